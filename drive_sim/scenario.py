@@ -1,0 +1,400 @@
+"""Scenario files (``scenarios/*.toml``): the one loader and the one typed config.
+
+Every key is documented in ``scenarios/README.md``. Validation is strict: an unknown
+key, a wrong type, NaN/inf or a value out of range raises ``ScenarioError`` with one
+line naming the file and the key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from positioning.camera import CameraIntrinsics, Rig, RigCamera
+from positioning.lamps import LampMap
+
+
+class ScenarioError(ValueError):
+    """A scenario file that cannot be used; the message is one line: where and what."""
+
+
+def _check(cond: bool, where: str, msg: str) -> None:
+    if not cond:
+        raise ScenarioError(f"{where}: {msg}")
+
+
+@dataclass(frozen=True)
+class LaneChange:
+    at_s: float = 0.0  # time of the lane-change command [s]
+    lane: int = 0  # target lane index (highway-env: 0 = leftmost)
+
+    def validate(self, where: str) -> None:
+        _check(self.at_s >= 0, f"{where}.at_s", "must be >= 0")
+        _check(self.lane >= 0, f"{where}.lane", "must be >= 0")
+
+
+@dataclass(frozen=True)
+class DriveConfig:
+    source: str = "straight"  # "highway-env" | "straight"
+    speed_kmh: float = 100.0  # ego speed [km/h]; 0 with `frames` = static vehicle
+    duration_s: float | None = None  # drive length [s] (or distance_m, or frames)
+    distance_m: float | None = None  # drive length [m]
+    frames: int | None = None  # number of camera frames (overrides duration/distance)
+    frame_rate_hz: float = 10.0  # camera frame rate [Hz]
+    sample_every_m: float | None = None  # paper's position sampling pace [m] (replaces frame_rate_hz)
+    lanes: int = 3  # highway-env lanes
+    vehicles: int = 10  # highway-env other vehicles
+    lane: int = 1  # starting lane (highway-env: 0 = leftmost)
+    lane_changes: tuple[LaneChange, ...] = ()  # highway-env lane-change commands
+    start_x_m: float = 0.0  # straight: world X of the vehicle origin [m]
+    start_y_m: float = 0.0  # world Y of the vehicle origin at t = 0 [m]
+    lane_width_m: float = 4.0  # highway-env lane width [m]
+
+    def validate(self, where: str) -> None:
+        _check(self.source in ("highway-env", "straight"), f"{where}.source", f"must be 'highway-env' or 'straight', got {self.source!r}")
+        _check(0 <= self.speed_kmh <= 300, f"{where}.speed_kmh", f"must be in [0, 300], got {self.speed_kmh}")
+        _check(0 < self.frame_rate_hz <= 1000, f"{where}.frame_rate_hz", f"must be in (0, 1000], got {self.frame_rate_hz}")
+        for key in ("duration_s", "distance_m", "sample_every_m"):
+            v = getattr(self, key)
+            _check(v is None or v > 0, f"{where}.{key}", f"must be > 0, got {v}")
+        _check(self.frames is None or self.frames >= 1, f"{where}.frames", "must be >= 1")
+        _check(
+            self.frames is not None or self.duration_s is not None or self.distance_m is not None,
+            where, "give one of frames, duration_s or distance_m",
+        )
+        _check(self.sample_every_m is None or self.speed_kmh > 0, f"{where}.sample_every_m", "needs speed_kmh > 0")
+        _check(self.distance_m is None or self.speed_kmh > 0 or self.frames is not None, f"{where}.distance_m", "needs speed_kmh > 0 (a static vehicle takes frames)")
+        _check(1 <= self.lanes <= 8, f"{where}.lanes", "must be in [1, 8]")
+        _check(0 <= self.vehicles <= 100, f"{where}.vehicles", "must be in [0, 100]")
+        _check(0 <= self.lane < self.lanes, f"{where}.lane", f"must be in [0, {self.lanes - 1}]")
+        _check(self.lane_width_m > 0, f"{where}.lane_width_m", "must be > 0")
+        for k, lc in enumerate(self.lane_changes):
+            lc.validate(f"{where}.lane_changes[{k}]")
+            _check(lc.lane < self.lanes, f"{where}.lane_changes[{k}].lane", f"must be < lanes ({self.lanes})")
+
+    @property
+    def speed_mps(self) -> float:
+        return self.speed_kmh / 3.6
+
+    @property
+    def frame_interval_s(self) -> float:
+        """Time between frame starts [s]: 1/frame_rate, or sample_every_m / speed."""
+        if self.sample_every_m is not None:
+            return self.sample_every_m / self.speed_mps
+        return 1.0 / self.frame_rate_hz
+
+    @property
+    def n_frames(self) -> int:
+        """Number of frames the drive lasts."""
+        if self.frames is not None:
+            return int(self.frames)
+        if self.distance_m is not None:
+            duration = self.distance_m / self.speed_mps
+        else:
+            duration = float(self.duration_s)
+        return int(math.floor(duration / self.frame_interval_s + 1e-9)) + 1
+
+
+@dataclass(frozen=True)
+class SpeedometerConfig:
+    error_fraction: float = 0.10  # bias bound: per-run scale bias drawn in +-error_fraction (paper: 10 %)
+    noise_fraction: float = 0.005  # per-reading noise, std as a fraction of the speed
+
+    def validate(self, where: str) -> None:
+        _check(0 <= self.error_fraction < 1, f"{where}.error_fraction", "must be in [0, 1)")
+        _check(0 <= self.noise_fraction < 1, f"{where}.noise_fraction", "must be in [0, 1)")
+
+
+@dataclass(frozen=True)
+class GyroConfig:
+    noise_rps: float = 0.002  # yaw-rate noise std [rad/s]
+    bias_rps: float = 0.001  # bound of the per-run bias [rad/s]
+
+    def validate(self, where: str) -> None:
+        _check(self.noise_rps >= 0, f"{where}.noise_rps", "must be >= 0")
+        _check(self.bias_rps >= 0, f"{where}.bias_rps", "must be >= 0")
+
+
+@dataclass(frozen=True)
+class LampEntry:
+    id: int = 0
+    position_m: tuple[float, float, float] = (0.0, 0.0, 7.0)
+
+    def validate(self, where: str) -> None:
+        _check(self.id >= 0, f"{where}.id", "must be >= 0")
+
+
+@dataclass(frozen=True)
+class LightsConfig:
+    rows_x_m: tuple[float, ...] = (-5.0, 5.0)  # world X of each row of lamps [m]
+    spacing_m: float = 25.0  # distance between lamps along a row [m]
+    height_m: float = 7.0  # height of the emitting faces [m]
+    size_m: float = 0.3  # side of the square emitting face [m]
+    luminance_cd_m2: float = 4096.0  # face luminance [cd/m^2]
+    first_y_m: float = 0.0  # world Y of the first lamp of each row [m]
+    count_per_row: int = 40  # lamps per row
+    lamp: tuple[LampEntry, ...] = ()  # explicit lamps (replace the rows when given)
+
+    def validate(self, where: str) -> None:
+        _check(len(self.rows_x_m) >= 1, f"{where}.rows_x_m", "needs at least one row")
+        _check(self.spacing_m > 0, f"{where}.spacing_m", "must be > 0")
+        _check(0 < self.size_m < 10, f"{where}.size_m", "must be in (0, 10)")
+        _check(self.luminance_cd_m2 >= 0, f"{where}.luminance_cd_m2", "must be >= 0")
+        _check(1 <= self.count_per_row <= 100000, f"{where}.count_per_row", "must be in [1, 100000]")
+        ids = [lamp.id for lamp in self.lamp]
+        _check(len(set(ids)) == len(ids), f"{where}.lamp", "lamp ids must be unique")
+        for k, lamp in enumerate(self.lamp):
+            lamp.validate(f"{where}.lamp[{k}]")
+
+    def lamp_map(self) -> LampMap:
+        if self.lamp:
+            ids = [lamp.id for lamp in self.lamp]
+            pos = [lamp.position_m for lamp in self.lamp]
+            return LampMap(np.array(ids), np.array(pos, dtype=float), self.size_m, self.luminance_cd_m2)
+        return LampMap.rows(
+            self.rows_x_m, self.spacing_m, self.height_m, self.first_y_m,
+            self.count_per_row, self.size_m, self.luminance_cd_m2,
+        )
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    sensor_mm: tuple[float, float] = (36.0, 24.0)  # physical sensor size (w, h) [mm]
+    resolution_px: tuple[int, int] = (3600, 2400)  # (w, h) [px]
+    focal_length_mm: float = 35.0  # lens focal length [mm]
+    readout_time_s: float = 0.05  # row 0 start to last row start [s]
+    exposure_s: float = 1.0 / 2000.0  # exposure of each row [s]
+    iso: float = 100.0  # ISO speed S
+    f_number: float = 4.0  # lens aperture N
+    gamma: float = 2.2  # gamma encoding
+    pose_deg: tuple[float, float, float] = (5.0, 0.0, 0.0)  # (pitch up, yaw left, roll) [deg]
+
+    def validate(self, where: str) -> None:
+        _check(all(s > 0 for s in self.sensor_mm), f"{where}.sensor_mm", "must be > 0")
+        _check(all(4 <= r <= 20000 for r in self.resolution_px), f"{where}.resolution_px", "must be in [4, 20000]")
+        _check(0 < self.focal_length_mm <= 2000, f"{where}.focal_length_mm", "must be in (0, 2000]")
+        _check(0 <= self.readout_time_s <= 1, f"{where}.readout_time_s", "must be in [0, 1]")
+        _check(0 < self.exposure_s <= 1, f"{where}.exposure_s", "must be in (0, 1]")
+        _check(self.iso > 0 and self.f_number > 0 and self.gamma > 0, where, "iso, f_number and gamma must be > 0")
+
+    def intrinsics(self) -> CameraIntrinsics:
+        return CameraIntrinsics.from_sensor(
+            self.sensor_mm, self.resolution_px, self.focal_length_mm, self.readout_time_s, self.exposure_s
+        )
+
+
+@dataclass(frozen=True)
+class RigEntry:
+    name: str = "cam"
+    offset_m: tuple[float, float, float] = (0.0, 0.0, 1.5)  # vehicle frame (x right, y forward, z up) [m]
+    pose_deg: tuple[float, float, float] | None = None  # overrides [camera].pose_deg
+
+    def validate(self, where: str) -> None:
+        _check(bool(self.name), f"{where}.name", "must not be empty")
+
+
+# Default rig (Fig. 8(b): camera 1 one metre right of and one metre behind camera 2).
+# Heights differ by 0.3 m: with both cameras at one height and all lamps at one
+# height every effective point of the paper's fused DLT lies in one plane and the
+# DLT is degenerate (DESIGN.md); `equal_heights.toml` shows that case.
+DEFAULT_RIG = (
+    RigEntry("cam1", (0.5, 1.0, 1.3)),
+    RigEntry("cam2", (-0.5, 2.0, 1.6)),
+)
+
+
+@dataclass(frozen=True)
+class EffectsConfig:
+    noise_fraction: float = 0.05  # max random perturbation of exposure times (paper: 0-10 %)
+    blooming_level: float = 0.0  # halo spans k x the LED size (0 = none)
+    background_luminance_cd_m2: float = 1.0  # night-sky / road background [cd/m^2]
+
+    def validate(self, where: str) -> None:
+        _check(0 <= self.noise_fraction <= 1, f"{where}.noise_fraction", "must be in [0, 1]")
+        _check(0 <= self.blooming_level <= 20, f"{where}.blooming_level", "must be in [0, 20]")
+        _check(self.background_luminance_cd_m2 >= 0, f"{where}.background_luminance_cd_m2", "must be >= 0")
+
+
+@dataclass(frozen=True)
+class RenderConfig:
+    renderer: str = "fast"  # "fast" | "reference" (literal Algorithm 1, slow)
+    time_step_s: float = 0.0  # Algorithm 1's sub-period T_i [s]; 0 = one row time
+
+    def validate(self, where: str) -> None:
+        _check(self.renderer in ("fast", "reference"), f"{where}.renderer", "must be 'fast' or 'reference'")
+        _check(self.time_step_s >= 0, f"{where}.time_step_s", "must be >= 0")
+
+
+SOLVERS = ("paper_dlt", "paper_dlt_uncompensated", "rig", "rig_uncompensated", "dlt")
+
+
+@dataclass(frozen=True)
+class PositioningConfig:
+    solvers: tuple[str, ...] = ("paper_dlt", "rig")  # solvers run every frame
+    compensation: bool = True  # rolling-shutter compensation
+    velocity: str = "speedometer"  # "speedometer" | "tracker" | "estimated"
+    ids: str = "truth"  # lamp-ID source; "truth" = stand-in for perfect VLC decoding
+    max_reprojection_rms_px: float = 2.0  # fixes above this are rejected [px]
+    min_blob_pixels: int = 4  # detections smaller than this are not trusted [px]
+
+    def validate(self, where: str) -> None:
+        for s in self.solvers:
+            _check(s in SOLVERS, f"{where}.solvers", f"unknown solver {s!r} (have {', '.join(SOLVERS)})")
+        _check(self.velocity in ("speedometer", "tracker", "estimated"), f"{where}.velocity", "must be 'speedometer', 'tracker' or 'estimated'")
+        _check(self.ids in ("truth",), f"{where}.ids", "must be 'truth' (VLC decoding comes next)")
+        _check(self.max_reprojection_rms_px > 0, f"{where}.max_reprojection_rms_px", "must be > 0")
+        _check(self.min_blob_pixels >= 1, f"{where}.min_blob_pixels", "must be >= 1")
+
+
+@dataclass(frozen=True)
+class TrackingConfig:
+    enabled: bool = True
+    accel_std_mps2: float = 1.0  # process noise: longitudinal/lateral acceleration [m/s^2]
+    yaw_accel_std_rps2: float = 0.5  # process noise: yaw acceleration [rad/s^2]
+    vertical_std_mps: float = 0.05  # process noise: vertical velocity random walk [m/s]
+    gate_chi2: float = 16.27  # Mahalanobis gate of a fix (chi2, 3 dof, p = 0.999)
+    speed_bias: bool = True  # estimate the speedometer scale bias
+
+    def validate(self, where: str) -> None:
+        _check(self.accel_std_mps2 > 0 and self.yaw_accel_std_rps2 > 0, where, "process noise must be > 0")
+        _check(self.vertical_std_mps >= 0, f"{where}.vertical_std_mps", "must be >= 0")
+        _check(self.gate_chi2 > 0, f"{where}.gate_chi2", "must be > 0")
+
+
+@dataclass(frozen=True)
+class RecordConfig:
+    image_scale: float = 0.25  # camera images downscaled by this factor in the .rrd
+    jpeg_quality: int = 80  # JPEG quality of recorded images
+    every_n_frames: int = 1  # log camera images every n-th frame (scalars every frame)
+
+    def validate(self, where: str) -> None:
+        _check(0 < self.image_scale <= 1, f"{where}.image_scale", "must be in (0, 1]")
+        _check(1 <= self.jpeg_quality <= 100, f"{where}.jpeg_quality", "must be in [1, 100]")
+        _check(self.every_n_frames >= 1, f"{where}.every_n_frames", "must be >= 1")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str = "scenario"
+    seed: int = 1  # every random draw of a run comes from this seed
+    drive: DriveConfig = field(default_factory=lambda: DriveConfig(frames=1))
+    speedometer: SpeedometerConfig = field(default_factory=SpeedometerConfig)
+    gyro: GyroConfig = field(default_factory=GyroConfig)
+    lights: LightsConfig = field(default_factory=LightsConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    rig: tuple[RigEntry, ...] = DEFAULT_RIG
+    effects: EffectsConfig = field(default_factory=EffectsConfig)
+    render: RenderConfig = field(default_factory=RenderConfig)
+    positioning: PositioningConfig = field(default_factory=PositioningConfig)
+    tracking: TrackingConfig = field(default_factory=TrackingConfig)
+    record: RecordConfig = field(default_factory=RecordConfig)
+    source: str = "<defaults>"  # path the scenario was read from
+
+    def validate(self, where: str) -> None:
+        _check(bool(self.name), f"{where}: name", "must not be empty")
+        _check(len(self.rig) >= 1, f"{where}: rig", "needs at least one camera")
+        names = [r.name for r in self.rig]
+        _check(len(set(names)) == len(names), f"{where}: rig", f"camera names must be unique, got {names}")
+        for key in ("drive", "speedometer", "gyro", "lights", "camera", "effects", "render", "positioning", "tracking", "record"):
+            getattr(self, key).validate(f"{where}: {key}")
+        for k, r in enumerate(self.rig):
+            r.validate(f"{where}: rig[{k}]")
+
+    # --- the objects the simulator and the receiver share -------------------------
+    def lamp_map(self) -> LampMap:
+        return self.lights.lamp_map()
+
+    def rig_model(self) -> Rig:
+        intr = self.camera.intrinsics()
+        return Rig(tuple(
+            RigCamera.mounted(r.name, intr, r.offset_m, r.pose_deg if r.pose_deg is not None else self.camera.pose_deg)
+            for r in self.rig
+        ))
+
+    def replace(self, **sections) -> "Scenario":
+        """A copy with whole sections replaced, or ``section__key=value`` for one key."""
+        out = self
+        for key, value in sections.items():
+            if "__" in key:
+                sec, sub = key.split("__", 1)
+                out = dataclasses.replace(out, **{sec: dataclasses.replace(getattr(out, sec), **{sub: value})})
+            else:
+                out = dataclasses.replace(out, **{key: value})
+        out.validate(out.source)
+        return out
+
+
+# --- generic, strict TOML -> dataclass conversion ------------------------------------
+
+def _convert(value, tp, where: str):
+    origin = typing.get_origin(tp)
+    args = typing.get_args(tp)
+    if origin is typing.Union or (origin is not None and str(origin) == "<class 'types.UnionType'>"):
+        non_none = [a for a in args if a is not type(None)]
+        return _convert(value, non_none[0], where)
+    if tp is float:
+        _check(isinstance(value, (int, float)) and not isinstance(value, bool), where, f"must be a number, got {value!r}")
+        _check(math.isfinite(value), where, f"must be finite, got {value!r}")
+        return float(value)
+    if tp is int:
+        _check(isinstance(value, int) and not isinstance(value, bool), where, f"must be an integer, got {value!r}")
+        return int(value)
+    if tp is bool:
+        _check(isinstance(value, bool), where, f"must be true or false, got {value!r}")
+        return value
+    if tp is str:
+        _check(isinstance(value, str), where, f"must be a string, got {value!r}")
+        return value
+    if dataclasses.is_dataclass(tp):
+        _check(isinstance(value, dict), where, f"must be a table, got {value!r}")
+        return _build(tp, value, where)
+    if origin is tuple:
+        _check(isinstance(value, list), where, f"must be an array, got {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_convert(v, args[0], f"{where}[{k}]") for k, v in enumerate(value))
+        _check(len(value) == len(args), where, f"must have {len(args)} elements, got {len(value)}")
+        return tuple(_convert(v, a, f"{where}[{k}]") for k, (v, a) in enumerate(zip(value, args)))
+    raise TypeError(f"unsupported config type {tp} at {where}")
+
+
+def _build(cls, table: dict, where: str):
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    if cls is Scenario:
+        names.discard("source")  # set by the loader, not by the file
+    kwargs = {}
+    for key, value in table.items():
+        _check(key in names, f"{where}.{key}" if where else key, f"unknown key (known: {', '.join(sorted(names))})")
+        kwargs[key] = _convert(value, hints[key], f"{where}.{key}" if where else key)
+    return cls(**kwargs)
+
+
+def load(path: str | Path) -> Scenario:
+    """Read and validate a scenario file; raise ScenarioError (one line) on any problem."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot read: {exc.strerror}") from None
+    try:
+        table = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+    return from_dict(table, str(path))
+
+
+def from_dict(table: dict, source: str = "<dict>") -> Scenario:
+    """Build a validated Scenario from a parsed TOML table."""
+    try:
+        scenario = _build(Scenario, table, "")
+    except ScenarioError as exc:
+        raise ScenarioError(f"{source}: {exc}") from None
+    scenario = dataclasses.replace(scenario, source=source)
+    scenario.validate(source)
+    return scenario

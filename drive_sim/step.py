@@ -1,0 +1,49 @@
+"""What one step of the drive loop produced: the record the loop hands to the
+recorder and to the metrics (truth lives here, never in ``positioning``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from drive_sim.trajectory import VehicleState
+from positioning.records import Detection, Fix, SolveFailure
+
+
+@dataclass(eq=False)
+class StepResult:
+    """One frame of the drive.
+
+    index : frame number (Rerun timeline ``frame``)
+    t_s : receiver time of the frame: the middle of row 0's exposure [s]
+        (Rerun timeline ``sim_time``); fixes and truth refer to this instant
+    truth : truth vehicle state at ``t_s``
+    images : camera name -> uint8 frame (H, W), full resolution
+    blobs : camera name -> detected blobs (positioning.detect.Blob)
+    detections : labelled detections handed to the solvers
+    truth_pixels : camera name -> {lamp_id: (u, v)} rolling-shutter projected centres [px]
+    fixes : solver name -> Fix or SolveFailure
+    track : the Kalman state after this frame (positioning.tracking), or None
+    speedometer_mps, gyro_rps : what the car's sensors read [m/s], [rad/s]
+    errors_m : solver name (and "kalman") -> position error (3,) world [m], fix - truth
+    traffic_m : (M, 3) other vehicles' positions [m] (NaN rows: not on the road)
+    timing_ms : stage -> wall time [ms]
+    messages : warnings and failures of this frame (text log)
+    """
+
+    index: int
+    t_s: float
+    truth: VehicleState
+    images: dict[str, np.ndarray] = field(default_factory=dict)
+    blobs: dict[str, list] = field(default_factory=dict)
+    detections: tuple[Detection, ...] = ()
+    truth_pixels: dict[str, dict[int, tuple[float, float]]] = field(default_factory=dict)
+    fixes: dict[str, Fix | SolveFailure] = field(default_factory=dict)
+    track: object | None = None
+    speedometer_mps: float = 0.0
+    gyro_rps: float = 0.0
+    errors_m: dict[str, np.ndarray] = field(default_factory=dict)
+    traffic_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    timing_ms: dict[str, float] = field(default_factory=dict)
+    messages: list[str] = field(default_factory=list)

@@ -1,0 +1,210 @@
+"""Camera intrinsics, rolling-shutter timing, the two-camera rig, and projection.
+
+Pixel (u, v): u is the column, v the row; (0, 0) is the centre of the top-left pixel.
+Rows are read top to bottom: row v starts exposing at ``t_frame + v * row_time_s``
+and stays exposed for ``exposure_s``. A point seen at row v was seen at
+``t_frame + v * row_time_s`` (plus half the exposure for a blur centroid, Fig. 16).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from positioning import geometry
+
+
+@dataclass(frozen=True)
+class CameraIntrinsics:
+    """Pinhole intrinsics and rolling-shutter timing of one camera.
+
+    focal_length_px : (fx, fy) [px]
+    principal_point_px : (cx, cy) [px], pixel-centre convention
+    resolution_px : (width, height) [px]
+    row_time_s : delay between the exposure starts of two consecutive rows [s]
+        (Table 1: readout 0.05 s for the whole frame, so row_time = 0.05 / rows)
+    exposure_s : exposure time of every row [s]
+    """
+
+    focal_length_px: tuple[float, float]
+    principal_point_px: tuple[float, float]
+    resolution_px: tuple[int, int]
+    row_time_s: float
+    exposure_s: float = 1.0 / 2000.0
+
+    def __post_init__(self) -> None:
+        w, h = self.resolution_px
+        if w <= 0 or h <= 0:
+            raise ValueError(f"resolution_px must be positive, got {self.resolution_px}")
+        if min(self.focal_length_px) <= 0:
+            raise ValueError(f"focal_length_px must be positive, got {self.focal_length_px}")
+        if self.row_time_s < 0 or self.exposure_s <= 0:
+            raise ValueError(
+                f"row_time_s must be >= 0 and exposure_s > 0, got {self.row_time_s}, {self.exposure_s}"
+            )
+
+    @classmethod
+    def from_sensor(
+        cls,
+        sensor_mm: tuple[float, float],
+        resolution_px: tuple[int, int],
+        focal_length_mm: float,
+        readout_time_s: float,
+        exposure_s: float,
+    ) -> "CameraIntrinsics":
+        """Intrinsics from the physical sensor (Table 1 style).
+
+        sensor_mm : (width, height) of the sensor [mm]
+        resolution_px : (width, height) [px]
+        focal_length_mm : lens focal length [mm]
+        readout_time_s : time from row 0's exposure start to the last row's [s]
+
+        >>> cam = CameraIntrinsics.from_sensor((36, 24), (3600, 2400), 35, 0.05, 1/2000)
+        >>> cam.focal_length_px, cam.principal_point_px, cam.row_time_s
+        ((3500.0, 3500.0), (1799.5, 1199.5), 2.0833333333333333e-05)
+        """
+        w, h = int(resolution_px[0]), int(resolution_px[1])
+        fx = focal_length_mm * w / sensor_mm[0]
+        fy = focal_length_mm * h / sensor_mm[1]
+        return cls(
+            focal_length_px=(float(fx), float(fy)),
+            principal_point_px=((w - 1) / 2.0, (h - 1) / 2.0),
+            resolution_px=(w, h),
+            row_time_s=readout_time_s / h,
+            exposure_s=float(exposure_s),
+        )
+
+    @property
+    def width(self) -> int:
+        return int(self.resolution_px[0])
+
+    @property
+    def height(self) -> int:
+        return int(self.resolution_px[1])
+
+    @property
+    def K(self) -> np.ndarray:
+        """Calibration matrix, shape (3, 3)."""
+        (fx, fy), (cx, cy) = self.focal_length_px, self.principal_point_px
+        return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+
+    @property
+    def readout_time_s(self) -> float:
+        """Time from the first row's exposure start to the last row's [s]."""
+        return self.row_time_s * self.height
+
+    def project(self, points_camera: np.ndarray) -> np.ndarray:
+        """Pinhole projection.
+
+        points_camera : array, shape (N, 3)
+            Points in the camera frame [m].
+
+        Returns array, shape (N, 2): pixels (u, v) [px]; points on or behind the
+        image plane (z <= 0) give NaN.
+        """
+        p = geometry.check_points(points_camera, "points_camera")
+        z = p[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = self.focal_length_px[0] * p[:, 0] / z + self.principal_point_px[0]
+            v = self.focal_length_px[1] * p[:, 1] / z + self.principal_point_px[1]
+        uv = np.stack([u, v], axis=1)
+        uv[z <= 0] = np.nan
+        return uv
+
+    def rays(self, pixels: np.ndarray) -> np.ndarray:
+        """Camera-frame bearing vectors (N, 3) with z = 1 for pixels (N, 2) [px]."""
+        px = np.asarray(pixels, dtype=float).reshape(-1, 2)
+        (fx, fy), (cx, cy) = self.focal_length_px, self.principal_point_px
+        return np.stack([(px[:, 0] - cx) / fx, (px[:, 1] - cy) / fy, np.ones(len(px))], axis=1)
+
+    def row_start_time(self, v_px: np.ndarray | float, t_frame_s: float = 0.0) -> np.ndarray:
+        """Time [s] at which row ``v_px`` starts exposing (fractional rows allowed)."""
+        return t_frame_s + np.asarray(v_px, dtype=float) * self.row_time_s
+
+    def in_image(self, uv: np.ndarray, margin_px: float = 0.0) -> np.ndarray:
+        """Boolean mask (N,): pixel centres inside the image (NaN -> False)."""
+        uv = np.asarray(uv, dtype=float).reshape(-1, 2)
+        with np.errstate(invalid="ignore"):
+            return (
+                (uv[:, 0] >= -0.5 + margin_px)
+                & (uv[:, 0] <= self.width - 0.5 - margin_px)
+                & (uv[:, 1] >= -0.5 + margin_px)
+                & (uv[:, 1] <= self.height - 0.5 - margin_px)
+            )
+
+
+@dataclass(frozen=True, eq=False)
+class RigCamera:
+    """One camera of the rig: its intrinsics and its mounting on the vehicle.
+
+    vehicle_from_camera : array, shape (4, 4)
+        Maps camera-frame points into the vehicle frame (x right, y forward, z up) [m].
+    """
+
+    name: str
+    intrinsics: CameraIntrinsics
+    vehicle_from_camera: np.ndarray = field(repr=False)
+
+    def __post_init__(self) -> None:
+        T = np.asarray(self.vehicle_from_camera, dtype=float)
+        if T.shape != (4, 4):
+            raise ValueError(f"vehicle_from_camera of {self.name} must be 4x4, got {T.shape}")
+        R = T[:3, :3]
+        if not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
+            raise ValueError(f"vehicle_from_camera of {self.name} is not a rotation")
+        object.__setattr__(self, "vehicle_from_camera", T)
+
+    @classmethod
+    def mounted(
+        cls,
+        name: str,
+        intrinsics: CameraIntrinsics,
+        offset_m: tuple[float, float, float],
+        pose_deg: tuple[float, float, float] = (5.0, 0.0, 0.0),
+    ) -> "RigCamera":
+        """A camera at ``offset_m`` in the vehicle frame [m], pose (pitch, yaw, roll) [deg]."""
+        R = geometry.mount_rotation(*pose_deg)
+        return cls(name, intrinsics, geometry.transform(R, np.asarray(offset_m, dtype=float)))
+
+    @property
+    def camera_from_vehicle(self) -> np.ndarray:
+        return geometry.invert(self.vehicle_from_camera)
+
+    def project_world(self, world_from_vehicle: np.ndarray, points_world: np.ndarray) -> np.ndarray:
+        """Project world points (N, 3) [m] with the vehicle at ``world_from_vehicle`` (4x4).
+
+        Returns pixels (N, 2) [px]; points behind the camera give NaN. Global-shutter
+        projection: for a moving vehicle, evaluate ``world_from_vehicle`` at each
+        point's row time (see ``drive_sim`` renderers, ``positioning.rig``).
+        """
+        camera_from_world = geometry.invert(world_from_vehicle @ self.vehicle_from_camera)
+        return self.intrinsics.project(geometry.apply(camera_from_world, points_world))
+
+
+@dataclass(frozen=True, eq=False)
+class Rig:
+    """The car's cameras (two in the paper, Fig. 8(b)); synchronised frame starts."""
+
+    cameras: tuple[RigCamera, ...]
+
+    def __post_init__(self) -> None:
+        names = [c.name for c in self.cameras]
+        if len(set(names)) != len(names):
+            raise ValueError(f"rig camera names must be unique, got {names}")
+
+    def __getitem__(self, name: str) -> RigCamera:
+        for cam in self.cameras:
+            if cam.name == name:
+                return cam
+        raise KeyError(f"no camera named {name!r} in the rig (have {[c.name for c in self.cameras]})")
+
+    def __iter__(self):
+        return iter(self.cameras)
+
+    def __len__(self) -> int:
+        return len(self.cameras)
+
+    @property
+    def names(self) -> list[str]:
+        return [c.name for c in self.cameras]

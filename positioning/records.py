@@ -1,0 +1,124 @@
+"""Records that cross module boundaries: observations in, fixes or failures out.
+
+An observation is one lamp seen by one camera at one pixel. Its time comes from its
+row: a detection at row v was seen at ``t_s + v * row_time_s`` (rolling shutter).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Detection:
+    """One lamp image seen by one camera, with the lamp it is believed to be.
+
+    camera : name of the rig camera
+    lamp_id : id of the lamp (decoded by VLC, or given by the drive loop's stand-in)
+    pixel : (u, v) centroid [px]
+    """
+
+    camera: str
+    lamp_id: int
+    pixel: tuple[float, float]
+
+
+@dataclass(frozen=True)
+class ObservationFrame:
+    """Everything the car has for one synchronised frame of the rig.
+
+    t_s : start of row 0's exposure [s]
+    speed_mps : speedometer reading [m/s] (None if the car has none)
+    heading_rad : prior heading (tracker or previous fix) [rad], 0 = along +Y, CCW
+    yaw_rate_rps : gyro reading [rad/s], same sign as heading
+    detections : tuple of Detection
+    """
+
+    t_s: float
+    detections: tuple[Detection, ...]
+    speed_mps: float | None = None
+    heading_rad: float | None = None
+    yaw_rate_rps: float | None = None
+    position_prior_m: tuple[float, float, float] | None = None
+    velocity_mps: tuple[float, float, float] | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class Fix:
+    """A solver's answer for one frame.
+
+    position_m : vehicle-frame origin in the world at ``t_s`` (row 0's start) [m], (3,)
+    rotation : world_from_vehicle rotation at ``t_s``, (3, 3)
+    heading_rad : heading of ``rotation`` [rad]
+    reprojection_rms_px : RMS of the pixel residuals of the inliers [px]
+    covariance : covariance of [position (3) [m], rotation vector (3) [rad]] (6, 6),
+        or None where the solver does not estimate one
+    velocity_mps : velocity used or estimated in the solve, world frame [m/s], (3,)
+    lamps_used : ids of the lamps that the solve kept (inliers)
+    """
+
+    solver: str
+    position_m: np.ndarray
+    rotation: np.ndarray = field(repr=False)
+    heading_rad: float
+    reprojection_rms_px: float
+    covariance: np.ndarray | None = field(default=None, repr=False)
+    velocity_mps: np.ndarray | None = field(default=None, repr=False)
+    yaw_rate_rps: float | None = None
+    lamps_used: tuple[int, ...] = ()
+    n_observations: int = 0
+
+    @property
+    def ok(self) -> bool:
+        return True
+
+    def to_json(self) -> dict:
+        out = {
+            "position_m": [float(x) for x in self.position_m],
+            "heading_rad": float(self.heading_rad),
+            "reprojection_rms_px": float(self.reprojection_rms_px),
+            "lamps_used": [int(i) for i in self.lamps_used],
+        }
+        if self.velocity_mps is not None:
+            out["velocity_mps"] = [float(x) for x in self.velocity_mps]
+        if self.yaw_rate_rps is not None:
+            out["yaw_rate_rps"] = float(self.yaw_rate_rps)
+        if self.covariance is not None:
+            out["position_std_m"] = [float(x) for x in np.sqrt(np.diag(self.covariance)[:3])]
+        return out
+
+
+# The kinds of failure a solver may report (``SolveFailure.kind``).
+FAILURE_KINDS = (
+    "too_few_lamps",  # not enough observations / distinct lamps for the method
+    "degenerate",  # geometry does not determine the pose (coplanar/collinear points)
+    "no_prior",  # the method needs an input the caller did not give (e.g. heading)
+    "no_convergence",  # the iterative solve did not converge
+    "high_residual",  # solved, but the reprojection RMS is above the threshold
+    "no_consensus",  # RANSAC found no hypothesis with enough inliers
+)
+
+
+@dataclass(frozen=True)
+class SolveFailure:
+    """A solver that cannot solve says why (never a garbage position)."""
+
+    solver: str
+    kind: str
+    reason: str
+
+    def __post_init__(self) -> None:
+        if self.kind not in FAILURE_KINDS:
+            raise ValueError(f"unknown failure kind {self.kind!r}")
+
+    @property
+    def ok(self) -> bool:
+        return False
+
+    def to_json(self) -> dict:
+        return {"error": f"{self.kind}: {self.reason}"}
+
+    def __str__(self) -> str:
+        return f"{self.solver}: {self.kind}: {self.reason}"
