@@ -98,6 +98,7 @@ FAILURE_KINDS = (
     "no_convergence",  # the iterative solve did not converge
     "high_residual",  # solved, but the reprojection RMS is above the threshold
     "no_consensus",  # RANSAC found no hypothesis with enough inliers
+    "unsupported",  # the inputs are outside what the method handles (e.g. rig layout)
 )
 
 
