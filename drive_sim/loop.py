@@ -1,0 +1,336 @@
+"""The drive loop: at every camera frame render both rolling-shutter frames, detect
+the lamps, label them (``ids``), solve with every configured solver, track, record.
+
+A run is a pure function of (scenario, seed): same scenario file, same numbers.
+Time convention: frame k starts (row 0 starts exposing) at ``t_frame = k * interval``;
+the receiver's time of the frame is ``t_s = t_frame + exposure/2`` (the middle of row
+0's exposure, so a blob centroid at row v was seen at ``t_s + v * row_time``); fixes
+and truth are compared at ``t_s``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from drive_sim import ids as ids_mod
+from drive_sim.scenario import Scenario, load
+from drive_sim.sensors import Sensors
+from drive_sim.step import StepResult
+from drive_sim.world import build_world, frame_times
+from positioning import solvers as solvers_mod
+from positioning.records import Fix, ObservationFrame
+
+STAGES = ("render", "detect", "solve", "track", "record", "step")
+RIG_FAMILY = ("rig", "rig_uncompensated")
+
+
+def tracker_params(scenario: Scenario):
+    """Map the scenario's [tracking] (and sensor noise) onto the receiver's TrackerParams."""
+    from positioning.tracking import TrackerParams
+
+    t = scenario.tracking
+    return TrackerParams(
+        accel_std_mps2=t.accel_std_mps2,
+        yaw_accel_std_rps2=t.yaw_accel_std_rps2,
+        vertical_std_mps=t.vertical_std_mps,
+        gate_chi2=t.gate_chi2,
+        speed_bias=t.speed_bias,
+        speed_noise_fraction=max(scenario.speedometer.noise_fraction, 1e-4),
+        gyro_noise_rps=max(math.hypot(scenario.gyro.noise_rps, scenario.gyro.bias_rps), 1e-4),
+    )
+
+
+@dataclass
+class _Accumulator:
+    """Per-solver error and fix bookkeeping for the metrics."""
+
+    errors: dict[str, list[np.ndarray]] = field(default_factory=dict)
+    attempts: dict[str, int] = field(default_factory=dict)
+    failures: dict[str, dict[str, int]] = field(default_factory=dict)
+    nees: list[float] = field(default_factory=list)
+    timing: dict[str, list[float]] = field(default_factory=lambda: {s: [] for s in STAGES})
+
+    def add(self, name: str, error: np.ndarray | None, failure_kind: str | None = None) -> None:
+        self.attempts[name] = self.attempts.get(name, 0) + 1
+        self.errors.setdefault(name, [])
+        if error is not None:
+            self.errors[name].append(np.asarray(error, dtype=float))
+        elif failure_kind is not None:
+            kinds = self.failures.setdefault(name, {})
+            kinds[failure_kind] = kinds.get(failure_kind, 0) + 1
+
+
+def error_stats(errors: list[np.ndarray]) -> dict:
+    """mean / p95 / max of the 3D error and mean |x|, |y|, |z| [m] (NaN when empty)."""
+    if not errors:
+        nan = float("nan")
+        return {"mean": nan, "p95": nan, "max": nan, "mean_abs_x": nan, "mean_abs_y": nan, "mean_abs_z": nan}
+    e = np.asarray(errors)
+    n = np.linalg.norm(e, axis=1)
+    return {
+        "mean": float(n.mean()),
+        "p95": float(np.percentile(n, 95)),
+        "max": float(n.max()),
+        "mean_abs_x": float(np.abs(e[:, 0]).mean()),
+        "mean_abs_y": float(np.abs(e[:, 1]).mean()),
+        "mean_abs_z": float(np.abs(e[:, 2]).mean()),
+    }
+
+
+class Drive:
+    """One drive of a scenario, stepped frame by frame (``run`` drives it all)."""
+
+    def __init__(self, scenario: Scenario):
+        from drive_sim import render
+        from positioning import detect
+
+        self.scenario = scenario
+        self.world = build_world(scenario)
+        self.rig = scenario.rig_model()
+        self.lamps = scenario.lamp_map()
+        self.sensors = Sensors(scenario)
+        self.times = frame_times(scenario)
+        self._render = render
+        self._detect = detect
+        self.tracker = None
+        if scenario.tracking.enabled:
+            from positioning.tracking import Tracker
+
+            self.tracker = Tracker(tracker_params(scenario))
+        self.last_heading: float | None = None
+        self.acc = _Accumulator()
+
+    def _solver_options(self, name: str) -> dict:
+        p = self.scenario.positioning
+        if name not in RIG_FAMILY:
+            return {}
+        velocity = p.velocity
+        return {"velocity": velocity, "max_rms_px": p.max_reprojection_rms_px}
+
+    def step(self, k: int) -> StepResult:
+        sc = self.scenario
+        traj = self.world.trajectory
+        t0 = time.perf_counter()
+        t_frame = float(self.times[k])
+        t_s = t_frame + sc.camera.exposure_s / 2.0
+        truth = traj.state(t_s)
+        step = StepResult(index=k, t_s=t_s, truth=truth)
+
+        # --- render -------------------------------------------------------------
+        tic = time.perf_counter()
+        step.images = self._render.render_rig(sc, traj, t_frame, frame_index=k, lamps=self.lamps)
+        step.timing_ms["render"] = (time.perf_counter() - tic) * 1e3
+
+        # --- detect + lamp IDs (the truth stand-in, drive_sim.ids) ----------------
+        tic = time.perf_counter()
+        detections = []
+        for cam in self.rig:
+            result = self._detect.detect_leds(step.images[cam.name], min_pixels=sc.positioning.min_blob_pixels)
+            step.blobs[cam.name] = list(result.blobs)
+            truth_list = self._render.visible_truth(sc, cam, traj, t_frame, lamps=self.lamps)
+            step.truth_pixels[cam.name] = {int(t.lamp_id): (float(t.centre_px[0]), float(t.centre_px[1])) for t in truth_list}
+            labelled, notes = ids_mod.truth_ids(cam.name, result.blobs, step.truth_pixels[cam.name])
+            detections.extend(labelled)
+            step.messages.extend(notes)
+        step.detections = tuple(detections)
+        step.timing_ms["detect"] = (time.perf_counter() - tic) * 1e3
+
+        # --- sensors and the priors the receiver has -------------------------------
+        step.speedometer_mps, step.gyro_rps = self.sensors.read(truth.speed_mps, truth.yaw_rate_rps)
+        heading_prior, velocity_prior = self.last_heading, None
+        if self.tracker is not None:
+            pred = self.tracker.predict_state(t_s) if hasattr(self.tracker, "predict_state") else None
+            if pred is not None and pred.initialised:
+                heading_prior = float(pred.heading_rad)
+                velocity_prior = tuple(float(x) for x in pred.velocity_mps)
+        frame = ObservationFrame(
+            t_s=t_s,
+            detections=step.detections,
+            speed_mps=step.speedometer_mps,
+            heading_rad=heading_prior,
+            yaw_rate_rps=step.gyro_rps,
+            velocity_mps=velocity_prior if sc.positioning.velocity == "tracker" else None,
+        )
+
+        # --- solve: the rig family first, so its heading can prime the paper DLT ----
+        tic = time.perf_counter()
+        order = sorted(sc.positioning.solvers, key=lambda n: n not in RIG_FAMILY)
+        for name in order:
+            if name not in RIG_FAMILY and frame.heading_rad is None and isinstance(step.fixes.get("rig"), Fix):
+                # no tracker yet: the paper DLT's Delta-C needs a heading; take this frame's rig fix
+                frame = ObservationFrame(**{**frame.__dict__, "heading_rad": step.fixes["rig"].heading_rad})
+            if name in RIG_FAMILY and sc.positioning.velocity == "tracker" and frame.velocity_mps is None:
+                opts = {**self._solver_options(name), "velocity": "speedometer"}
+            else:
+                opts = self._solver_options(name)
+            result = solvers_mod.solve(name, frame, self.rig, self.lamps, **opts)
+            step.fixes[name] = result
+            if isinstance(result, Fix):
+                step.errors_m[name] = np.asarray(result.position_m) - truth.position_m
+                self.acc.add(name, step.errors_m[name])
+            else:
+                step.messages.append(f"frame {k}: {result}")
+                self.acc.add(name, None, result.kind)
+        rig_fix = step.fixes.get("rig")
+        if isinstance(rig_fix, Fix):
+            self.last_heading = rig_fix.heading_rad
+        step.timing_ms["solve"] = (time.perf_counter() - tic) * 1e3
+
+        # --- track ------------------------------------------------------------------
+        tic = time.perf_counter()
+        if self.tracker is not None:
+            from positioning.tracking import nees
+
+            step.track = self.tracker.step(t_s, rig_fix if isinstance(rig_fix, Fix) else None,
+                                           step.speedometer_mps, step.gyro_rps)
+            if step.track.initialised:
+                step.errors_m["kalman"] = np.asarray(step.track.position_m) - truth.position_m
+                self.acc.add("kalman", step.errors_m["kalman"])
+                self.acc.nees.append(float(nees(step.track, truth.position_m)))
+                if not step.track.fix_accepted and isinstance(rig_fix, Fix):
+                    step.messages.append(f"frame {k}: kalman: {step.track.reason}")
+            else:
+                self.acc.add("kalman", None, "not_initialised")
+        step.timing_ms["track"] = (time.perf_counter() - tic) * 1e3
+        if len(self.world.traffic.t_s):
+            kk = min(k, len(self.world.traffic.t_s) - 1)
+            step.traffic_m = self.world.traffic.positions_m[kk]
+        step.timing_ms["step_compute"] = (time.perf_counter() - t0) * 1e3
+        return step
+
+    def metrics(self) -> dict:
+        acc = self.acc
+        names = list(self.scenario.positioning.solvers) + (["kalman"] if self.tracker is not None else [])
+        solvers = {}
+        for name in names:
+            n = acc.attempts.get(name, 0)
+            solvers[name] = {
+                "fix_rate": (len(acc.errors.get(name, [])) / n) if n else 0.0,
+                "fixes": len(acc.errors.get(name, [])),
+                "error_m": error_stats(acc.errors.get(name, [])),
+                "failures": acc.failures.get(name, {}),
+            }
+        out = {
+            "scenario": self.scenario.name,
+            "seed": self.scenario.seed,
+            "frames": int(max(acc.attempts.values(), default=0)),
+            "solvers": solvers,
+            "timing_ms": {s: (float(np.median(v)) if v else 0.0) for s, v in acc.timing.items()},
+            "speedometer_bias_fraction": self.sensors.speed_bias_fraction,
+        }
+        if self.tracker is not None:
+            out["tracking"] = {
+                "error_m": solvers["kalman"]["error_m"],
+                "nees_mean": float(np.mean(acc.nees)) if acc.nees else float("nan"),
+                "nees_dof": 3,
+            }
+        return out
+
+
+def run_scenario(
+    scenario: Scenario,
+    out_rrd: str | Path | None = None,
+    metrics_path: str | Path | None = None,
+    frames: int | None = None,
+    record: bool = True,
+    progress: bool = True,
+) -> dict:
+    """Drive ``scenario`` end to end; return the metrics dict (and write the files).
+
+    out_rrd : recording path (default recordings/NAME.rrd); ignored with record=False
+    metrics_path : where to write the metrics JSON (atomically), or None
+    frames : stop after this many frames (default: the whole drive)
+    """
+    drive = Drive(scenario)
+    n = len(drive.times) if frames is None else min(int(frames), len(drive.times))
+    recorder = None
+    if record:
+        from drive_sim.record import Recorder
+
+        out_rrd = Path(out_rrd) if out_rrd else Path("recordings") / f"{scenario.name}.rrd"
+        out_rrd.parent.mkdir(parents=True, exist_ok=True)
+        recorder = Recorder(str(out_rrd), scenario, drive.lamps, drive.rig, drive.world)
+    from tqdm import tqdm
+
+    bar = tqdm(total=n, desc=scenario.name, unit="frame", disable=not progress, file=sys.stderr, leave=False)
+    try:
+        for k in range(n):
+            tic = time.perf_counter()
+            step = drive.step(k)
+            if recorder is not None:
+                t_rec = time.perf_counter()
+                recorder.log_step(step)
+                step.timing_ms["record"] = (time.perf_counter() - t_rec) * 1e3
+            step.timing_ms["step"] = (time.perf_counter() - tic) * 1e3
+            for s in STAGES:
+                if s in step.timing_ms:
+                    drive.acc.timing[s].append(step.timing_ms[s])
+            bar.update(1)
+            rig_err = step.errors_m.get("rig")
+            if rig_err is not None:
+                bar.set_postfix_str(f"rig {np.linalg.norm(rig_err) * 100:.1f} cm")
+    finally:
+        bar.close()
+        if recorder is not None:
+            recorder.close()
+    metrics = drive.metrics()
+    if record:
+        metrics["recording"] = str(out_rrd)
+    if metrics_path is not None:
+        write_json_atomic(metrics_path, metrics)
+    return metrics
+
+
+def write_json_atomic(path: str | Path, data: dict) -> None:
+    """Write JSON to ``path`` via a temporary file in the same folder, then rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".partial")
+    tmp.write_text(json.dumps(data, indent=2, allow_nan=True) + "\n")
+    os.replace(tmp, path)
+
+
+def summary_table(metrics: dict) -> str:
+    """A plain-text table: one row per solver (errors in cm)."""
+    rows = [f"{'solver':<26}{'fix rate':>9}{'mean cm':>10}{'p95 cm':>10}{'max cm':>10}{'|x| cm':>9}{'|y| cm':>9}{'|z| cm':>9}"]
+    for name, s in metrics["solvers"].items():
+        e = s["error_m"]
+        cm = lambda v: f"{v * 100:.2f}" if v == v else "-"  # NaN -> "-"
+        rows.append(
+            f"{name:<26}{s['fix_rate'] * 100:>8.1f}%{cm(e['mean']):>10}{cm(e['p95']):>10}{cm(e['max']):>10}"
+            f"{cm(e['mean_abs_x']):>9}{cm(e['mean_abs_y']):>9}{cm(e['mean_abs_z']):>9}"
+        )
+    t = metrics.get("tracking")
+    if t:
+        rows.append(f"kalman NEES mean {t['nees_mean']:.2f} (3 dof: consistent near 3)")
+    tm = metrics["timing_ms"]
+    rows.append("median ms per frame: " + ", ".join(f"{k} {v:.1f}" for k, v in tm.items()))
+    return "\n".join(rows)
+
+
+def run_command(args) -> int:
+    """``drive-sim run``: the CLI's thin wrapper."""
+    scenario = load(args.scenario)
+    metrics = run_scenario(
+        scenario,
+        out_rrd=None if args.no_record else args.out,
+        metrics_path=args.metrics,
+        frames=args.frames,
+        record=not args.no_record,
+        progress=not args.quiet,
+    )
+    print(f"scenario {metrics['scenario']}: {metrics['frames']} frames")
+    print(summary_table(metrics))
+    if "recording" in metrics:
+        print(f"recording: {metrics['recording']}  (open with: rerun {metrics['recording']})")
+    if args.metrics:
+        print(f"metrics: {args.metrics}")
+    return 0

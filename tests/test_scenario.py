@@ -1,0 +1,114 @@
+"""The scenario loader: every shipped file loads; bad files fail in one line."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from drive_sim import scenario as sc
+from drive_sim.sensors import Sensors
+
+ROOT = Path(__file__).resolve().parents[1]
+SHIPPED = sorted((ROOT / "scenarios").glob("*.toml"))
+
+
+def test_scenarios_are_shipped():
+    names = {p.stem for p in SHIPPED}
+    assert {"default", "paper_table1", "equal_heights"} <= names
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.stem)
+def test_shipped_scenario_loads(path):
+    s = sc.load(path)
+    assert s.name == path.stem
+    assert s.drive.n_frames >= 1
+    assert len(s.rig_model()) == 2
+    assert len(s.lamp_map()) >= 2
+
+
+def test_frame_count_from_distance_and_pace():
+    # 0..100 m every 0.1 m is 1001 positions (both ends included)
+    s = sc.from_dict({"drive": {"speed_kmh": 100.0, "distance_m": 100.0, "sample_every_m": 0.1}})
+    assert s.drive.n_frames == 1001
+    assert s.drive.frame_interval_s == pytest.approx(0.1 / (100 / 3.6))
+    # 2 s at 10 Hz: frames at 0.0, 0.1, ..., 2.0
+    s = sc.from_dict({"drive": {"duration_s": 2.0, "frame_rate_hz": 10.0}})
+    assert s.drive.n_frames == 21
+
+
+def test_static_vehicle_takes_frames():
+    s = sc.from_dict({"drive": {"speed_kmh": 0.0, "frames": 4}})
+    assert s.drive.n_frames == 4
+
+
+def test_table1_intrinsics():
+    # 35 mm on a 36 mm / 3600 px sensor: 10 um pixels, f = 3500 px; readout 0.05 s / 2400 rows
+    intr = sc.Scenario().camera.intrinsics()
+    assert intr.focal_length_px == (3500.0, 3500.0)
+    assert intr.row_time_s == pytest.approx(0.05 / 2400)
+
+
+@pytest.mark.parametrize(
+    "table, message",
+    [
+        ({"drive": {"frames": 2, "speeed_kmh": 1.0}}, "drive.speeed_kmh: unknown key"),
+        ({"drive": {"frames": 2, "speed_kmh": float("nan")}}, "drive.speed_kmh: must be finite"),
+        ({"drive": {"frames": 2, "speed_kmh": -1.0}}, "drive.speed_kmh: must be in [0, 300]"),
+        ({"drive": {"frames": 2, "source": "carla"}}, "drive.source"),
+        ({"drive": {}}, "give one of frames, duration_s or distance_m"),
+        ({"drive": {"frames": 2}, "camera": {"resolution_px": [100]}}, "camera.resolution_px: must have 2 elements"),
+        ({"drive": {"frames": 2}, "positioning": {"solvers": ["magic"]}}, "unknown solver 'magic'"),
+        ({"drive": {"frames": 2}, "nonsense": 1}, "nonsense: unknown key"),
+        ({"drive": {"frames": 2}, "rig": [{"name": "a"}, {"name": "a"}]}, "camera names must be unique"),
+    ],
+)
+def test_bad_scenarios_fail_in_one_line(table, message):
+    with pytest.raises(sc.ScenarioError) as info:
+        sc.from_dict(table, "bad.toml")
+    text = str(info.value)
+    assert message in text and text.startswith("bad.toml") and "\n" not in text
+
+
+def test_replace_keeps_validation():
+    s = sc.Scenario()
+    assert s.replace(camera__exposure_s=1 / 15).camera.exposure_s == pytest.approx(1 / 15)
+    with pytest.raises(sc.ScenarioError):
+        s.replace(camera__exposure_s=-1.0)
+
+
+def test_sensors_are_seeded_and_bounded():
+    s = sc.from_dict({"seed": 7, "drive": {"frames": 1}, "speedometer": {"error_fraction": 0.1, "noise_fraction": 0.0}})
+    a, b = Sensors(s), Sensors(s)
+    assert a.speed_bias_fraction == b.speed_bias_fraction
+    assert abs(a.speed_bias_fraction) <= 0.1
+    # no noise: the reading is the true speed scaled by exactly (1 + bias)
+    speed, _ = a.read(20.0, 0.0)
+    assert speed == pytest.approx(20.0 * (1 + a.speed_bias_fraction))
+    other = Sensors(sc.from_dict({"seed": 8, "drive": {"frames": 1}}))
+    assert other.speed_bias_fraction != a.speed_bias_fraction
+
+
+def _cli(*args, cwd=ROOT):
+    return subprocess.run([sys.executable, "-m", "drive_sim.cli", *args], capture_output=True, text=True, cwd=cwd)
+
+
+def test_cli_bad_scenario_exits_2_in_one_line(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "x"\n[drive]\nframes = 1\nspeed_kmh = "fast"\n')
+    out = tmp_path / "out"
+    for args in (["run", str(bad), "--no-record"], ["render", str(bad), "--out", str(out)]):
+        proc = _cli(*args)
+        assert proc.returncode == 2, proc.stderr
+        lines = proc.stderr.strip().splitlines()
+        assert len(lines) == 1 and "drive.speed_kmh: must be a number" in lines[0]
+    assert not out.exists()  # nothing half-written
+
+
+def test_cli_missing_file_exits_2(tmp_path):
+    proc = _cli("run", str(tmp_path / "nope.toml"), "--no-record")
+    assert proc.returncode == 2
+    assert "cannot read" in proc.stderr
