@@ -112,3 +112,18 @@ def test_cli_missing_file_exits_2(tmp_path):
     proc = _cli("run", str(tmp_path / "nope.toml"), "--no-record")
     assert proc.returncode == 2
     assert "cannot read" in proc.stderr
+
+
+def test_every_key_is_documented():
+    import dataclasses
+
+    text = (ROOT / "scenarios" / "README.md").read_text()
+    sections = [sc.Scenario, sc.DriveConfig, sc.SpeedometerConfig, sc.GyroConfig, sc.LightsConfig, sc.CameraConfig,
+                sc.RigEntry, sc.EffectsConfig, sc.RenderConfig, sc.PositioningConfig, sc.TrackingConfig, sc.RecordConfig]
+    missing = [
+        f"{cls.__name__}.{f.name}"
+        for cls in sections
+        for f in dataclasses.fields(cls)
+        if f.name != "source" and f"`{f.name}`" not in text and f"[{f.name}]" not in text and f"[[{f.name}]]" not in text
+    ]
+    assert not missing, f"undocumented scenario keys: {missing}"
