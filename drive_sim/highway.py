@@ -1,0 +1,186 @@
+"""Ego trajectory and traffic from highway-env 1.12 (``[drive] source = "highway-env"``).
+
+A straight road of ``lanes`` lanes ``lane_width_m`` wide. The ego is a highway-env
+``ControlledVehicle`` (cruise control at the scenario speed, cascaded lateral
+controller) that changes lane only when ``lane_changes`` commands it, by setting its
+``target_lane_index``. Its lateral time constants are softened (``EgoVehicle``):
+highway-env's stock ones (TAU_LATERAL 0.6 s, TAU_HEADING 0.2 s) turn the car at a peak
+yaw rate of about 1.2-1.5 rad/s and change lane in ~1.2 s, where real lane changes peak
+at 0.1-0.3 rad/s over 3-6 s; ours peak at about 0.19 rad/s at 100 km/h (90 % of the
+lateral move in ~3 s). The other vehicles are highway-env IDM/MOBIL traffic spawned
+ahead of the ego by ``create_random`` (as ``HighwayEnv`` does) and driving 0-20 %
+faster than the ego, so the cruise-controlled ego (which brakes for nobody) never
+closes on them and its speed holds the scenario speed exactly. Limitation: the ego does
+not react to traffic; a crash (possible only if a commanded lane change cuts into a
+vehicle alongside) is reported with a warning.
+
+highway-env has no per-sub-step hook, so ``simulate`` steps ``road.act(); road.step(dt)``
+itself: ``n_sub`` sub-steps per camera frame interval (sub-step <= ``MAX_SUBSTEP_S``),
+recording the ego at every sub-step into a cubic Hermite ``SampledTrajectory``
+(continuous in time: the renderer asks for poses inside each frame's readout) and the
+traffic at every frame start. Every random draw comes from ``scenario.seed``
+(``road.np_random``); nothing is ever rendered (no pygame window).
+
+Vehicle origin (ego and traffic): the point on the ground under the rear axle. In
+highway-env's kinematic bicycle the position is the centre of the 5 m x 2 m box and
+the rear axle is ``LENGTH / 2`` behind it (``heading_rate = v sin(beta) / (LENGTH / 2)``),
+i.e. at the rear edge of the box; that point moves exactly along the heading
+(velocity ``v cos(beta)`` forward, no side slip), which is what a vehicle frame with
+heading = direction of travel needs.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import warnings
+
+import numpy as np
+
+from drive_sim.scenario import Scenario
+from drive_sim.trajectory import SampledTrajectory
+from drive_sim.world import Traffic, World
+
+os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")  # highway_env imports pygame; we never render
+
+from highway_env.road.lane import LineType, StraightLane  # noqa: E402
+from highway_env.road.road import Road, RoadNetwork  # noqa: E402
+from highway_env.vehicle.behavior import IDMVehicle  # noqa: E402
+from highway_env.vehicle.controller import ControlledVehicle  # noqa: E402
+
+MAX_SUBSTEP_S = 0.02  # longest integration step of the highway-env dynamics [s]
+TRAFFIC_SPEED_GAIN = (0.0, 0.20)  # other vehicles drive (1 + U(lo, hi)) x the ego speed
+VEHICLE_LENGTH_M = ControlledVehicle.LENGTH  # highway-env box length [m]; origin at its rear edge
+VEHICLE_WIDTH_M = ControlledVehicle.WIDTH  # highway-env box width [m]
+
+
+class EgoVehicle(ControlledVehicle):
+    """highway-env's controlled vehicle with softer lateral control (see the module
+    docstring): lateral position -> heading -> steering cascade with these constants."""
+
+    TAU_LATERAL = 1.5  # lateral position loop time constant [s] (stock 0.6)
+    TAU_HEADING = 0.5  # heading loop time constant [s] (stock 0.2)
+    TAU_PURSUIT = 0.5 * TAU_HEADING  # look-ahead time for the lane heading [s]
+    KP_LATERAL = 1 / TAU_LATERAL  # [1/s]
+    KP_HEADING = 1 / TAU_HEADING  # [1/s]
+
+
+def world_from_highway(xy_hw: np.ndarray, heading_hw: np.ndarray, x0_hw: float,
+                       road_centre_y_hw: float, start_y_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """The one adapter from highway-env's road frame to the world frame.
+
+    highway-env: x along the road [m], y to the right of travel [m] (lane i centre at
+    y = i * lane_width), heading measured from +x towards +y [rad] (a right turn is
+    positive). World (DESIGN.md): X across the road to the right, Y along the road
+    forward, Z up [m]; heading 0 = +Y, counter-clockwise seen from above (a right turn
+    is negative). So
+
+        X = y_hw - road_centre_y_hw      (lanes centred on X = 0)
+        Y = x_hw - x0_hw + start_y_m     (the ego starts at Y = start_y_m)
+        Z = 0                            (flat road)
+        heading = -heading_hw
+
+    The same map applies to rates: (vX, vY) = (vy_hw, vx_hw), yaw rate = -yaw rate_hw.
+
+    xy_hw : array, shape (..., 2) highway-env positions [m] (NaN passes through)
+    heading_hw : array, shape (...) highway-env headings [rad]
+    Returns positions (..., 3) [m] and headings (...) [rad] in the world.
+    """
+    xy_hw = np.asarray(xy_hw, dtype=float)
+    p = np.stack([xy_hw[..., 1] - road_centre_y_hw, xy_hw[..., 0] - x0_hw + start_y_m,
+                  np.zeros(xy_hw.shape[:-1])], axis=-1)
+    p[..., 2] = np.where(np.isnan(xy_hw[..., 0]), np.nan, p[..., 2])
+    return p, -np.asarray(heading_hw, dtype=float)
+
+
+def _rear_axle(vehicle) -> np.ndarray:
+    """Vehicle origin in highway-env's frame: ground under the rear axle [m], (2,)."""
+    return vehicle.position - 0.5 * vehicle.LENGTH * vehicle.direction
+
+
+def _ego_rates(ego) -> tuple[np.ndarray, float]:
+    """Rear-axle velocity (2,) [m/s] and yaw rate [rad/s] in highway-env's frame for the
+    action about to be applied (the kinematic bicycle of ``Vehicle.step``)."""
+    ego.clip_actions()
+    beta = np.arctan(0.5 * np.tan(ego.action["steering"]))  # slip angle at the centre
+    velocity = ego.speed * np.cos(beta) * ego.direction  # rear axle: no side slip
+    yaw_rate = ego.speed * np.sin(beta) / (0.5 * ego.LENGTH)
+    return velocity, float(yaw_rate)
+
+
+def _road(lanes: int, lane_width_m: float, length_m: float, rng: np.random.RandomState) -> Road:
+    """Straight lanes along +x, lane i centred at y = i * lane_width_m, no speed limit
+    (every vehicle keeps its own target speed)."""
+    net = RoadNetwork()
+    for i in range(lanes):
+        line_types = (LineType.CONTINUOUS_LINE if i == 0 else LineType.STRIPED,
+                      LineType.CONTINUOUS_LINE if i == lanes - 1 else LineType.NONE)
+        y = i * lane_width_m
+        net.add_lane("0", "1", StraightLane([0.0, y], [length_m, y], width=lane_width_m,
+                                            line_types=line_types, speed_limit=None))
+    return Road(network=net, np_random=rng, record_history=False)
+
+
+def simulate(scenario: Scenario) -> World:
+    """Drive the scenario's highway: ego trajectory (continuous) and traffic per frame.
+
+    The simulation runs for ``n_frames`` frame intervals plus a margin covering the last
+    frame's readout and exposure, so poses inside every frame's readout are samples, not
+    extrapolation. Same scenario (and seed) -> identical World.
+    """
+    d = scenario.drive
+    if d.speed_mps <= 0:
+        raise ValueError("highway-env needs speed_kmh > 0 (a static vehicle uses source = 'straight')")
+    frame_dt = d.frame_interval_s
+    n_sub = max(1, math.ceil(frame_dt / MAX_SUBSTEP_S - 1e-9))
+    dt = frame_dt / n_sub
+    margin_frames = math.ceil((scenario.camera.readout_time_s + scenario.camera.exposure_s) / frame_dt) + 1
+    n_steps = (d.n_frames + margin_frames) * n_sub
+
+    duration_s = n_steps * dt
+    length_m = 2000.0 + 3.0 * d.speed_mps * duration_s  # the road never ends during the drive
+    road = _road(d.lanes, d.lane_width_m, length_m, np.random.RandomState(scenario.seed))
+    lane_index = ("0", "1", d.lane)
+    spawn = EgoVehicle.create_random(road, speed=d.speed_mps, lane_id=d.lane, spacing=2.0)
+    ego = EgoVehicle(road, spawn.position, spawn.heading, d.speed_mps, target_lane_index=lane_index,
+                     target_speed=d.speed_mps)
+    road.vehicles.append(ego)
+    others = []
+    for _ in range(d.vehicles):
+        speed = d.speed_mps * (1.0 + road.np_random.uniform(*TRAFFIC_SPEED_GAIN))
+        v = IDMVehicle.create_random(road, speed=speed)
+        v.randomize_behavior()
+        road.vehicles.append(v)
+        others.append(v)
+
+    changes = sorted(d.lane_changes, key=lambda c: c.at_s)
+    t = np.arange(n_steps + 1) * dt
+    xy = np.zeros((n_steps + 1, 2))
+    vel = np.zeros((n_steps + 1, 2))
+    head = np.zeros(n_steps + 1)
+    yaw = np.zeros(n_steps + 1)
+    traffic_xy = np.full((d.n_frames, len(others), 2), np.nan)
+    traffic_head = np.full((d.n_frames, len(others)), np.nan)
+    for k in range(n_steps + 1):
+        while changes and changes[0].at_s <= t[k] + 1e-9:
+            ego.target_lane_index = ("0", "1", changes.pop(0).lane)
+        road.act()
+        xy[k], head[k] = _rear_axle(ego), ego.heading
+        vel[k], yaw[k] = _ego_rates(ego)
+        if k % n_sub == 0 and k // n_sub < d.n_frames:
+            for m, v in enumerate(others):
+                traffic_xy[k // n_sub, m], traffic_head[k // n_sub, m] = _rear_axle(v), v.heading
+        if k < n_steps:
+            road.step(dt)
+    if ego.crashed:
+        warnings.warn(f"{scenario.source}: the highway-env ego crashed; its trajectory after the crash is erratic")
+
+    centre_y = 0.5 * (d.lanes - 1) * d.lane_width_m
+    args = dict(x0_hw=float(xy[0, 0]), road_centre_y_hw=centre_y, start_y_m=d.start_y_m)
+    pos, heading = world_from_highway(xy, head, **args)
+    vel_world = np.stack([vel[:, 1], vel[:, 0], np.zeros(len(t))], axis=1)  # (vy_hw, vx_hw, 0), see adapter
+    traj = SampledTrajectory(t, pos, vel_world, heading, -yaw)  # yaw rate: sign flips with heading
+    traffic_pos, traffic_heading = world_from_highway(traffic_xy, traffic_head, **args)
+    traffic = Traffic(np.arange(d.n_frames) * frame_dt, traffic_pos, traffic_heading)
+    lanes_x = tuple(float(i * d.lane_width_m - centre_y) for i in range(d.lanes))
+    return World(traj, traffic, lanes_x, d.lane_width_m)
