@@ -1,0 +1,111 @@
+"""highway-env trajectory source: determinism, the frame adapter, lane changes, speed."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from drive_sim import scenario as scenario_mod
+from drive_sim.highway import simulate, world_from_highway
+
+
+def _scenario(seed=3, **drive):
+    table = {"source": "highway-env", "speed_kmh": 72.0, "frames": 21, "frame_rate_hz": 10.0,
+             "lanes": 3, "lane": 1, "vehicles": 0}
+    table.update(drive)
+    return scenario_mod.from_dict({"seed": seed, "drive": table})
+
+
+@pytest.fixture(scope="module")
+def lane_change_world():
+    """100 km/h, 10 s, ten vehicles; lane 1 -> 2 (right) at 1 s, back to 1 at 5 s."""
+    sc = _scenario(speed_kmh=100.0, frames=101, vehicles=10,
+                   lane_changes=[{"at_s": 1.0, "lane": 2}, {"at_s": 5.0, "lane": 1}])
+    return sc, simulate(sc)
+
+
+def test_same_seed_gives_identical_samples(lane_change_world):
+    sc, world = lane_change_world
+    again = simulate(sc)
+    t = np.linspace(0.0, 10.0, 777)
+    for a, b in zip(world.trajectory.sample(t), again.trajectory.sample(t)):
+        assert np.array_equal(a, b)
+    assert np.array_equal(world.traffic.positions_m, again.traffic.positions_m)
+    other = simulate(_scenario(seed=4, speed_kmh=100.0, frames=101, vehicles=10))
+    assert not np.allclose(other.traffic.positions_m, world.traffic.positions_m)
+
+
+def test_adapter_maps_axes_by_hand():
+    # highway-env (x along, y right of travel, heading +x -> +y) to world (X right, Y forward)
+    p, h = world_from_highway(np.array([[105.0, 8.0]]), np.array([0.1]), x0_hw=100.0,
+                              road_centre_y_hw=4.0, start_y_m=20.0)
+    np.testing.assert_allclose(p, [[4.0, 25.0, 0.0]])  # 4 m right of the centre, 5 m on
+    np.testing.assert_allclose(h, [-0.1])  # turning right is clockwise: negative heading
+
+
+def test_straight_20mps_for_2s_is_40m_along_y():
+    sc = _scenario(start_y_m=10.0)  # 72 km/h = 20 m/s, no traffic, no lane change
+    world = simulate(sc)
+    p, h = world.trajectory.sample(np.array([0.0, 2.0]))
+    v, w = world.trajectory.velocity(np.array([0.0, 2.0]))
+    np.testing.assert_allclose(p[:, 1], [10.0, 50.0], atol=1e-6)  # 20 m/s x 2 s = 40 m
+    np.testing.assert_allclose(p[:, 0], 0.0, atol=1e-9)  # middle lane of 3 is at X = 0
+    np.testing.assert_allclose(h, 0.0, atol=1e-12)
+    np.testing.assert_allclose(v, [[0.0, 20.0, 0.0]] * 2, atol=1e-9)
+    np.testing.assert_allclose(w, 0.0, atol=1e-12)
+    assert world.lane_centres_x_m == (-4.0, 0.0, 4.0)
+
+
+def test_lane_change_moves_one_lane_right_and_yaw_rate_agrees(lane_change_world):
+    sc, world = lane_change_world
+    t = np.arange(0.0, 10.0, 0.005)
+    p, h = world.trajectory.sample(t)
+    _, w = world.trajectory.velocity(t)
+    x_at = lambda ts: p[np.searchsorted(t, ts), 0]  # noqa: E731
+    assert abs(x_at(0.9)) < 1e-6  # in lane 1 (X = 0) before the command
+    assert abs(x_at(4.9) - 4.0) < 0.15  # one lane width (4 m) to the right, +X, settled
+    assert abs(x_at(9.9)) < 0.15  # and back
+    # Turning right first: heading goes negative (clockwise), and the yaw rate integrates
+    # to the heading (same sign convention; 5 ms trapezoids across the 20 ms sub-step where
+    # the commanded yaw rate steps from 0 to 0.19 rad/s: a few 1e-4 rad)
+    assert h[np.searchsorted(t, 1.5)] < -0.02
+    assert w[np.searchsorted(t, 1.2)] < -0.05
+    integral = np.concatenate([[0.0], np.cumsum(0.5 * (w[1:] + w[:-1]) * np.diff(t))])
+    np.testing.assert_allclose(integral, h - h[0], atol=5e-4)
+    # Softened controller: peak yaw rate like a real lane change (0.1-0.3 rad/s)
+    assert 0.1 < np.abs(w).max() < 0.3
+
+
+def test_speed_holds_the_scenario_speed(lane_change_world):
+    _, world = lane_change_world
+    v, _ = world.trajectory.velocity(np.arange(0.0, 10.0, 0.01))
+    # rear-axle speed is v cos(slip), slip < 0.1 rad in a lane change: within 0.1 %
+    np.testing.assert_allclose(np.linalg.norm(v, axis=1), 100 / 3.6, rtol=1e-3)
+
+
+def test_trajectory_is_continuous_and_covers_the_last_readout(lane_change_world):
+    sc, world = lane_change_world
+    t_last = (sc.drive.n_frames - 1) * sc.drive.frame_interval_s
+    assert world.trajectory.t_s[-1] >= t_last + sc.camera.readout_time_s + sc.camera.exposure_s
+    t = np.arange(0.0, t_last + 0.06, 1e-3)
+    p, h = world.trajectory.sample(t)
+    # 1 ms apart at 27.8 m/s: steps of 2.78 cm, never a jump
+    steps = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    np.testing.assert_allclose(steps, 100 / 3.6 * 1e-3, rtol=0.01)
+    assert np.abs(np.diff(h)).max() < 1e-3
+
+
+def test_traffic_is_sampled_per_frame_on_the_lanes(lane_change_world):
+    sc, world = lane_change_world
+    tr = world.traffic
+    assert tr.positions_m.shape == (sc.drive.n_frames, 10, 3)
+    assert tr.headings_rad.shape == (sc.drive.n_frames, 10)
+    np.testing.assert_allclose(tr.t_s, np.arange(sc.drive.n_frames) * 0.1)
+    # at t = 0 every vehicle is on a lane centre, ahead of the ego (create_random)
+    np.testing.assert_allclose(np.min(np.abs(tr.positions_m[0, :, :1] - np.array(world.lane_centres_x_m)), axis=1), 0.0, atol=1e-9)
+    assert np.all(tr.positions_m[0, :, 1] > 0.0)
+
+
+def test_static_vehicle_is_refused():
+    with pytest.raises(ValueError, match="speed_kmh > 0"):
+        simulate(_scenario(speed_kmh=0.0))
