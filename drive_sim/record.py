@@ -1,0 +1,517 @@
+"""The Rerun recording of a drive (``.rrd``): the 3D world, both cameras, error plots, log.
+
+One ``Recorder`` per drive. It writes to ``PATH.partial`` and renames the file to
+``PATH`` only when the drive completes (``close()``): a run that dies (exception,
+Ctrl-C) leaves a readable ``PATH.partial`` and never a ``PATH`` that looks complete.
+A default blueprint is embedded in the file, so ``rerun PATH`` opens the layout below
+without a click.
+
+Entity tree (world frame: X right across the road, Y along the road, Z up [m])::
+
+    world                          ViewCoordinates RIGHT_HAND_Z_UP (static)
+    world/road/surface|edges|markings  road from the lanes and the lamps' Y extent (static)
+    world/lamps                    lamp faces (Boxes3D) labelled with their IDs (static)
+    world/vehicle                  Transform3D = truth world_from_vehicle, every frame
+    world/vehicle/body             the car's box in the vehicle frame (static)
+    world/vehicle/CAM              Transform3D = vehicle_from_camera (static)
+    world/vehicle/CAM/image        Pinhole (static), JPEG frame every n-th frame, and
+    world/vehicle/CAM/image/blobs|detections|truth   2D overlays in image pixels
+    world/traffic                  other vehicles (Boxes3D), every frame
+    world/trajectory/NAME          NAME = truth, each solver, kalman: a 2-point segment
+                                   and a point per frame; the blueprint shows each
+                                   trajectory over all past frames (a trail)
+    metrics/error/{x,y,z,total}/NAME   fix - truth [m], only on frames NAME gave one
+    metrics/speed/{truth,speedometer,track}   [m/s]
+    metrics/lamps_used/SOLVER, metrics/fix_rate/SOLVER (running), metrics/nees/kalman
+    metrics/detections/CAM, metrics/timing_ms/STAGE
+    log                            TextLog of the step's messages (INFO / WARN / ERROR)
+
+Timelines: ``frame`` (sequence, ``StepResult.index``) and ``sim_time`` (duration,
+``StepResult.t_s`` [s]).
+
+Image coordinates (the convention crossing into Rerun): ``positioning`` puts the
+centre of the top-left pixel at (0, 0); Rerun puts that pixel's top-left *corner* at
+(0, 0). The image is downscaled by ``[record].image_scale`` (s_x = w'/w, s_y = h'/h),
+and every 2D overlay and the Pinhole are logged in the downscaled image's pixels:
+``u' = (u + 0.5) * s_x`` and ``v' = (v + 0.5) * s_y``; the Pinhole gets
+``f' = f * s`` and ``c' = (c + 0.5) * s``, so 3D projections land on the same pixels.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import uuid
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+os.environ.setdefault("RERUN_ANALYTICS", "0")  # no network here; never phone home
+
+import rerun as rr  # noqa: E402
+import rerun.blueprint as rrb  # noqa: E402
+
+from drive_sim.scenario import Scenario  # noqa: E402
+from drive_sim.step import StepResult  # noqa: E402
+from drive_sim.world import World  # noqa: E402
+from positioning.camera import Rig  # noqa: E402
+from positioning.lamps import LampMap  # noqa: E402
+from positioning.records import FAILURE_KINDS, Fix  # noqa: E402
+
+APPLICATION_ID = "vlc_drive_sim"
+ERROR_AXES = ("x", "y", "z", "total")
+IMAGE_PLANE_DISTANCE_M = 3.0  # how far in front of each camera its frustum's image is drawn [m]
+CAR_HALF_SIZE_M = (0.9, 2.25, 0.7)  # half width, half length, half height of a car [m]
+EGO_BODY_CENTRE_M = (0.0, 1.25, 0.7)  # ego box centre in the vehicle frame (origin under the rear axle) [m]
+DASH_M, GAP_M = 3.0, 9.0  # lane-marking dash and gap lengths [m]
+ROAD_MARGIN_M = 25.0  # road drawn this far beyond the first and last lamp [m]
+
+# One colour per trajectory / series name (RGB); unknown names cycle through _PALETTE.
+_COLOURS = {
+    "truth": (40, 200, 80),
+    "rig": (60, 140, 255),
+    "rig_uncompensated": (150, 190, 255),
+    "paper_dlt": (255, 150, 40),
+    "paper_dlt_uncompensated": (255, 210, 120),
+    "dlt": (230, 80, 80),
+    "kalman": (220, 60, 220),
+    "speedometer": (255, 150, 40),
+    "track": (220, 60, 220),
+}
+_PALETTE = ((0, 190, 190), (190, 190, 0), (160, 100, 60), (120, 120, 120))
+
+
+def colour_of(name: str) -> tuple[int, int, int]:
+    """Fixed display colour (RGB) of a trajectory or series name."""
+    if name in _COLOURS:
+        return _COLOURS[name]
+    return _PALETTE[sum(name.encode()) % len(_PALETTE)]
+
+
+def message_level(message: str) -> str:
+    """Rerun TextLog level ("INFO", "WARN", "ERROR") of a step message: ERROR if it
+    says error; WARN for solver and tracker failures (a failure kind, 'fail',
+    'reject'); INFO otherwise (notes such as a blob that matches no lamp)."""
+    low = message.lower()
+    if "error" in low:
+        return "ERROR"
+    if any(kind in low for kind in FAILURE_KINDS) or "fail" in low or "reject" in low:
+        return "WARN"
+    return "INFO"
+
+
+def _camera_entity(name: str) -> str:
+    return f"world/vehicle/{name}"
+
+
+def _image_entity(name: str) -> str:
+    return f"world/vehicle/{name}/image"
+
+
+def blueprint(camera_names: list[str], start_m: np.ndarray) -> rrb.Blueprint:
+    """The default layout: 3D world (follows the car; an overview tab) above one 2D view
+    per camera, and beside them the error / speed / lamp plots above the text log.
+
+    start_m : (3,) vehicle position at the start [m], to place the 3D eye behind the car
+    """
+    x0, y0, _ = (float(v) for v in start_m)
+    trail = rrb.VisibleTimeRanges(
+        timeline="frame", start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.cursor_relative()
+    )
+    trails = {f"world/trajectory/{n}": trail for n in ("truth", "rig", "rig_uncompensated", "paper_dlt",
+                                                        "paper_dlt_uncompensated", "dlt", "kalman")}
+    follow = rrb.Spatial3DView(
+        origin="world",
+        name="World (follows the car)",
+        overrides=trails,
+        eye_controls=rrb.EyeControls3D(
+            position=(x0 + 10.0, y0 - 22.0, 12.0),
+            look_target=(x0, y0 + 25.0, 3.0),
+            eye_up=(0.0, 0.0, 1.0),
+            tracking_entity="world/vehicle",
+        ),
+    )
+    overview = rrb.Spatial3DView(origin="world", name="World (overview)", overrides=trails)
+    cameras = [rrb.Spatial2DView(origin=_image_entity(n), name=n) for n in camera_names]
+
+    def series(origin: str, name: str) -> rrb.TimeSeriesView:
+        return rrb.TimeSeriesView(origin=origin, name=name)
+
+    plots = rrb.Vertical(
+        series("metrics/error/total", "Position error |fix - truth| [m]"),
+        rrb.Tabs(
+            series("metrics/error/x", "Error x [m]"),
+            series("metrics/error/y", "Error y [m]"),
+            series("metrics/error/z", "Error z [m]"),
+        ),
+        rrb.Tabs(
+            series("metrics/speed", "Speed [m/s]"),
+            series("metrics/lamps_used", "Lamps used"),
+            series("metrics/fix_rate", "Fix rate"),
+            series("metrics/nees", "Kalman NEES (3 dof)"),
+            series("metrics/detections", "Detections per camera"),
+            series("metrics/timing_ms", "Timing [ms]"),
+        ),
+        rrb.TextLogView(origin="log", name="Log"),
+        row_shares=[3, 2, 2, 2],
+    )
+    left = rrb.Vertical(rrb.Tabs(follow, overview), rrb.Horizontal(*cameras), row_shares=[3, 2])
+    return rrb.Blueprint(
+        rrb.Horizontal(left, plots, column_shares=[3, 2]),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(timeline="frame"),
+    )
+
+
+class Recorder:
+    """Writes one drive to ``path`` (a Rerun ``.rrd``); a context manager.
+
+    path : final recording path; data go to ``path + ".partial"`` until ``close()``
+    scenario : the drive's Scenario ([record] sets image scale, JPEG quality, cadence)
+    lamps : the lamp map (drawn once, labelled with the IDs)
+    rig : the car's cameras (frusta, 2D views)
+    world : lane centres and width for the road drawing; the trajectory's start for the eye
+    recording_id : Rerun recording id (default: derived from the scenario name and seed,
+        so a rerun of a scenario is the same recording)
+
+    ``close()`` finishes the file and renames it; ``abort()`` finishes the file and
+    keeps the partial name. Leaving a ``with`` block by an exception aborts, and so does
+    ``close()`` called while an exception propagates (e.g. from a ``finally`` block).
+    """
+
+    def __init__(self, path: str | os.PathLike, scenario: Scenario, lamps: LampMap, rig: Rig, world: World,
+                 recording_id: str | None = None):
+        self.path = Path(path)
+        self.partial_path = self.path.with_name(self.path.name + ".partial")
+        self.scenario = scenario
+        self.rig = rig
+        self.lamps = lamps
+        self.world = world
+        cfg = scenario.record
+        self.image_scale = float(cfg.image_scale)
+        self.jpeg_quality = int(cfg.jpeg_quality)
+        self.every_n_frames = int(cfg.every_n_frames)
+        self._last_position: dict[str, np.ndarray] = {}  # trajectory name -> last logged position [m]
+        self._attempts: dict[str, int] = {}
+        self._fixes: dict[str, int] = {}
+        self._known_series: set[str] = set()
+        self._traffic_logged = False
+        self._closed = False
+        if recording_id is None:
+            recording_id = str(uuid.uuid5(uuid.NAMESPACE_URL, f"vlc_drive_sim/{scenario.name}/{scenario.seed}"))
+        self.rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
+        self.rec.set_log_time_enabled(False)  # identical reruns: no wall clock in the file
+        self.rec.set_log_tick_enabled(False)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        start_m = np.asarray(world.trajectory.state(0.0).position_m, dtype=float)
+        self.rec.save(self.partial_path, default_blueprint=blueprint(rig.names, start_m))
+        self.rec.send_recording_name(scenario.name)
+        self._log_static()
+
+    # --- static scene -------------------------------------------------------------
+    def _log_static(self) -> None:
+        rec = self.rec
+        rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        self._log_road()
+        ids = [str(int(i)) for i in self.lamps.ids]
+        half = np.stack([self.lamps.size_m / 2, self.lamps.size_m / 2, np.full(len(self.lamps), 0.05)], axis=1)
+        rec.log("world/lamps", rr.Boxes3D(
+            centers=self.lamps.positions_m, half_sizes=half, labels=ids, colors=(255, 230, 120),
+            fill_mode="solid", show_labels=True,
+        ), static=True)
+        rec.log("world/vehicle/body", rr.Boxes3D(
+            centers=[EGO_BODY_CENTRE_M], half_sizes=[CAR_HALF_SIZE_M], colors=(60, 140, 255), labels=["ego"],
+        ), static=True)
+        for cam in self.rig:
+            T = cam.vehicle_from_camera
+            rec.log(_camera_entity(cam.name), rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]), static=True)
+            sx, sy = self._scale(cam)
+            (fx, fy), (cx, cy) = cam.intrinsics.focal_length_px, cam.intrinsics.principal_point_px
+            K = np.array([[fx * sx, 0.0, (cx + 0.5) * sx], [0.0, fy * sy, (cy + 0.5) * sy], [0.0, 0.0, 1.0]])
+            w, h = self._scaled_size(cam)
+            rec.log(_image_entity(cam.name), rr.Pinhole(
+                image_from_camera=K, resolution=[w, h], camera_xyz=rr.ViewCoordinates.RDF,
+                image_plane_distance=IMAGE_PLANE_DISTANCE_M, color=colour_of("truth"),
+            ), static=True)
+        rec.log("metrics/speed/truth", rr.SeriesLines(names="truth", colors=colour_of("truth")), static=True)
+        rec.log("metrics/speed/speedometer", rr.SeriesLines(names="speedometer", colors=colour_of("speedometer")), static=True)
+        rec.log("metrics/speed/track", rr.SeriesLines(names="kalman", colors=colour_of("track")), static=True)
+        rec.log("metrics/nees/kalman", rr.SeriesLines(names="NEES", colors=colour_of("kalman")), static=True)
+        rec.log("metrics/nees/expected", rr.SeriesLines(names="3 (consistent)", colors=(150, 150, 150)), static=True)
+
+    def _log_road(self) -> None:
+        centres = np.sort(np.asarray(self.world.lane_centres_x_m, dtype=float))
+        w = float(self.world.lane_width_m)
+        x_left, x_right = centres[0] - w / 2, centres[-1] + w / 2
+        ys = self.lamps.positions_m[:, 1]
+        y0, y1 = float(ys.min()) - ROAD_MARGIN_M, float(ys.max()) + ROAD_MARGIN_M
+        self.rec.log("world/road/surface", rr.Boxes3D(
+            centers=[((x_left + x_right) / 2, (y0 + y1) / 2, -0.03)],
+            half_sizes=[((x_right - x_left) / 2, (y1 - y0) / 2, 0.02)],
+            colors=(55, 55, 60), fill_mode="solid",
+        ), static=True)
+        self.rec.log("world/road/edges", rr.LineStrips3D(
+            [[(x, y0, 0.01), (x, y1, 0.01)] for x in (x_left, x_right)], colors=(235, 235, 235), radii=0.08,
+        ), static=True)
+        dashes = []
+        starts = np.arange(y0, y1 - DASH_M, DASH_M + GAP_M)
+        for x in (centres[1:] + centres[:-1]) / 2:  # lane separators between neighbouring lanes
+            dashes.extend([[(x, s, 0.01), (x, s + DASH_M, 0.01)] for s in starts])
+        if dashes:
+            self.rec.log("world/road/markings", rr.LineStrips3D(dashes, colors=(235, 235, 235), radii=0.06), static=True)
+
+    # --- image geometry -------------------------------------------------------------
+    def _scaled_size(self, cam) -> tuple[int, int]:
+        """(w', h') of the recorded image [px]."""
+        w, h = cam.intrinsics.resolution_px
+        return max(1, int(round(w * self.image_scale))), max(1, int(round(h * self.image_scale)))
+
+    def _scale(self, cam) -> tuple[float, float]:
+        """(s_x, s_y) = recorded / full-resolution size."""
+        w, h = cam.intrinsics.resolution_px
+        ws, hs = self._scaled_size(cam)
+        return ws / w, hs / h
+
+    def to_recorded_px(self, cam_name: str, uv: np.ndarray) -> np.ndarray:
+        """Full-resolution pixels (N, 2) (centre of top-left pixel = (0, 0)) -> Rerun
+        pixels of the downscaled image (corner of top-left pixel = (0, 0))."""
+        sx, sy = self._scale(self.rig[cam_name])
+        uv = np.asarray(uv, dtype=float).reshape(-1, 2)
+        return (uv + 0.5) * np.array([sx, sy])
+
+    def _encode(self, cam, image: np.ndarray) -> rr.EncodedImage:
+        img = np.asarray(image)
+        if img.dtype != np.uint8:
+            img = np.clip(img, 0, 255).astype(np.uint8)
+        if img.ndim == 3 and img.shape[2] == 3:
+            img = cv2.cvtColor(img, cv2.COLOR_RGB2BGR)  # cv2 encodes BGR
+        size = self._scaled_size(cam)
+        if (img.shape[1], img.shape[0]) != size:
+            img = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
+        ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
+        if not ok:
+            raise ValueError(f"JPEG encoding of {cam.name}'s frame failed")
+        return rr.EncodedImage(contents=buf.tobytes(), media_type="image/jpeg")
+
+    # --- per frame --------------------------------------------------------------------
+    def log_step(self, step: StepResult) -> None:
+        """Log one frame of the drive (timelines ``frame`` = step.index, ``sim_time`` = step.t_s)."""
+        if self._closed:
+            raise RuntimeError("Recorder is closed")
+        rec = self.rec
+        rec.set_time("frame", sequence=int(step.index))
+        rec.set_time("sim_time", duration=float(step.t_s))
+        T = np.asarray(step.truth.world_from_vehicle, dtype=float)
+        rec.log("world/vehicle", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
+        self._log_traffic(step)
+        self._log_trajectories(step)
+        if step.index % self.every_n_frames == 0:
+            for cam in self.rig:
+                self._log_camera(step, cam)
+        self._log_metrics(step)
+        for message in step.messages:
+            rec.log("log", rr.TextLog(str(message), level=message_level(str(message))))
+
+    def _log_traffic(self, step: StepResult) -> None:
+        pos = np.asarray(step.traffic_m, dtype=float).reshape(-1, 3)
+        pos = pos[np.all(np.isfinite(pos), axis=1)]
+        if len(pos) == 0 and not self._traffic_logged:
+            return
+        self._traffic_logged = True
+        centres = pos + np.array([0.0, 0.0, CAR_HALF_SIZE_M[2]])  # positions are on the ground
+        self.rec.log("world/traffic", rr.Boxes3D(
+            centers=centres, half_sizes=np.tile(CAR_HALF_SIZE_M, (len(pos), 1)), colors=(200, 200, 200),
+        ))
+
+    def _estimates(self, step: StepResult) -> dict[str, np.ndarray]:
+        """Name -> estimated vehicle position [m]: each solver's fix, and the filtered
+        estimates that only have an error (kalman: truth + errors_m, by definition)."""
+        out = {name: np.asarray(f.position_m, dtype=float) for name, f in step.fixes.items() if isinstance(f, Fix)}
+        truth = np.asarray(step.truth.position_m, dtype=float)
+        for name, err in step.errors_m.items():
+            if name not in out:
+                out[name] = truth + np.asarray(err, dtype=float)
+        return out
+
+    def _log_trajectories(self, step: StepResult) -> None:
+        positions = {"truth": np.asarray(step.truth.position_m, dtype=float), **self._estimates(step)}
+        for name, p in positions.items():
+            entity = f"world/trajectory/{name}"
+            colour = colour_of(name)
+            prev = self._last_position.get(name, p)
+            # One segment per frame (the blueprint shows all past frames: a trail), O(frames)
+            self.rec.log(entity, rr.LineStrips3D([[prev, p]], colors=colour, radii=0.05),
+                         rr.Points3D([p], colors=colour, radii=0.12))
+            self._last_position[name] = p
+
+    def _log_camera(self, step: StepResult, cam) -> None:
+        name = cam.name
+        entity = _image_entity(name)
+        image = step.images.get(name)
+        if image is None:
+            self.rec.log("log", rr.TextLog(f"{name}: no image this frame", level=rr.TextLogLevel.WARN))
+            return
+        self.rec.log(entity, self._encode(cam, image))
+        sx, sy = self._scale(cam)
+        blobs = step.blobs.get(name, [])
+        labels = {}
+        for d in step.detections:
+            if d.camera == name:
+                labels[(round(float(d.pixel[0]), 3), round(float(d.pixel[1]), 3))] = int(d.lamp_id)
+        mins, sizes, centres, blob_labels = [], [], [], []
+        for b in blobs:
+            (r0, r1), (c0, c1) = b.rows, b.cols  # inclusive pixel index ranges
+            mins.append((c0 * sx, r0 * sy))
+            sizes.append(((c1 - c0 + 1) * sx, (r1 - r0 + 1) * sy))
+            u, v = (float(x) for x in b.centroid_px)
+            centres.append((u, v))
+            lamp = labels.get((round(u, 3), round(v, 3)))
+            blob_labels.append(f"{lamp}" if lamp is not None else f"? ({int(b.pixel_count)} px)")
+        self.rec.log(f"{entity}/blobs", rr.Boxes2D(
+            mins=np.reshape(mins, (-1, 2)), sizes=np.reshape(sizes, (-1, 2)), labels=blob_labels,
+            colors=(255, 120, 40), show_labels=True,
+        ))
+        self.rec.log(f"{entity}/detections", rr.Points2D(
+            self.to_recorded_px(name, np.reshape(centres, (-1, 2))), colors=(255, 120, 40), radii=1.5,
+        ))
+        truth = step.truth_pixels.get(name, {})
+        uv = np.array([truth[k] for k in sorted(truth)], dtype=float).reshape(-1, 2)
+        self.rec.log(f"{entity}/truth", rr.Points2D(
+            self.to_recorded_px(name, uv), colors=colour_of("truth"), radii=1.0,
+            labels=[str(k) for k in sorted(truth)], show_labels=False,
+        ))
+
+    def _series(self, entity: str, value: float, name: str, colour) -> None:
+        if entity not in self._known_series:
+            self.rec.log(entity, rr.SeriesLines(names=name, colors=colour), static=True)
+            self._known_series.add(entity)
+        self.rec.log(entity, rr.Scalars(float(value)))
+
+    def _log_metrics(self, step: StepResult) -> None:
+        for name, err in step.errors_m.items():
+            e = np.asarray(err, dtype=float).reshape(3)
+            values = (*e, float(np.linalg.norm(e)))
+            for axis, value in zip(ERROR_AXES, values):
+                self._series(f"metrics/error/{axis}/{name}", value, name, colour_of(name))
+        for name, result in step.fixes.items():
+            ok = isinstance(result, Fix)
+            self._attempts[name] = self._attempts.get(name, 0) + 1
+            self._fixes[name] = self._fixes.get(name, 0) + int(ok)
+            self._series(f"metrics/fix_rate/{name}", self._fixes[name] / self._attempts[name], name, colour_of(name))
+            self._series(f"metrics/lamps_used/{name}", len(result.lamps_used) if ok else 0, name, colour_of(name))
+        rec = self.rec
+        rec.log("metrics/speed/truth", rr.Scalars(step.truth.speed_mps))
+        rec.log("metrics/speed/speedometer", rr.Scalars(float(step.speedometer_mps)))
+        track = step.track
+        if track is not None and getattr(track, "initialised", True):
+            speed = getattr(track, "speed_mps", None)
+            if speed is None and getattr(track, "velocity_mps", None) is not None:
+                speed = float(np.linalg.norm(np.asarray(track.velocity_mps, dtype=float)[:2]))
+            if speed is not None and np.isfinite(speed):
+                rec.log("metrics/speed/track", rr.Scalars(float(speed)))
+            value = _nees(track, step.truth.position_m)
+            if value is not None:
+                rec.log("metrics/nees/kalman", rr.Scalars(value))
+                rec.log("metrics/nees/expected", rr.Scalars(3.0))
+        for cam in self.rig:
+            n = sum(1 for d in step.detections if d.camera == cam.name)
+            self._series(f"metrics/detections/{cam.name}", n, cam.name, colour_of(cam.name))
+        for stage, ms in step.timing_ms.items():
+            self._series(f"metrics/timing_ms/{stage}", ms, stage, colour_of(stage))
+
+    # --- end of the drive -------------------------------------------------------------
+    def _finish(self) -> None:
+        self.rec.flush()
+        self.rec.disconnect()  # closes the file (writes the footer)
+        self._closed = True
+
+    def close(self) -> None:
+        """Finish the file and rename ``PATH.partial`` to ``PATH`` (idempotent). Called
+        while an exception propagates (a ``finally`` block), it aborts instead."""
+        if self._closed:
+            return
+        if sys.exc_info()[0] is not None:
+            self.abort()
+            return
+        self._finish()
+        os.replace(self.partial_path, self.path)
+
+    def abort(self) -> None:
+        """Finish the file but keep the partial name: the run did not complete."""
+        if not self._closed:
+            self._finish()
+
+    def __enter__(self) -> "Recorder":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+
+def _nees(track, truth_position_m) -> float | None:
+    """The tracker's position NEES at this frame, if the track gives the means: the
+    receiver's ``positioning.tracking.nees``, or a ``nees`` attribute; else None."""
+    value = getattr(track, "nees", None)
+    if value is None:
+        try:
+            from positioning.tracking import nees
+        except ImportError:
+            return None
+        try:
+            value = nees(track, np.asarray(truth_position_m, dtype=float))
+        except (AttributeError, TypeError, ValueError, np.linalg.LinAlgError):
+            return None
+    value = float(value)
+    return value if np.isfinite(value) else None
+
+
+# --- reading a recording back ----------------------------------------------------------
+
+def read_scalars(path: str | os.PathLike, entity: str, timeline: str = "frame") -> tuple[np.ndarray, np.ndarray]:
+    """A scalar series of a recording, sorted by ``timeline``.
+
+    Returns (times, values): times (N,) — int frame numbers for ``frame``, seconds
+    (float) for ``sim_time``; values (N,) float (or (N, k) if each row holds k scalars).
+    The data come in several chunks; they are concatenated and sorted here.
+    """
+    from rerun.chunk import RrdReader
+
+    entity = "/" + entity.strip("/")
+    chunks = RrdReader(str(path)).stream().filter(
+        content=entity, is_static=False, components="Scalars:scalars"
+    ).to_chunks()
+    times, values = [], []
+    for chunk in chunks:
+        if chunk.entity_path != entity:
+            continue
+        batch = chunk.to_record_batch()
+        names = batch.schema.names
+        if timeline not in names or "Scalars:scalars" not in names:
+            continue
+        t = batch.column(timeline)
+        if timeline == "frame":
+            times.append(np.asarray(t.to_numpy(zero_copy_only=False), dtype=np.int64))
+        else:
+            times.append(np.asarray(t.cast("int64").to_numpy(zero_copy_only=False), dtype=float) * 1e-9)
+        values.extend(np.asarray(v, dtype=float) for v in batch.column("Scalars:scalars").to_pylist())
+    if not times:
+        return np.zeros(0), np.zeros(0)
+    t = np.concatenate(times)
+    v = np.array(values)
+    if v.ndim == 2 and v.shape[1] == 1:
+        v = v[:, 0]
+    order = np.argsort(t, kind="stable")
+    return t[order], v[order]
+
+
+def entity_paths(path: str | os.PathLike) -> set[str]:
+    """Every entity path with data in the recording (not the blueprint), without the
+    leading slash, e.g. ``world/vehicle/cam1/image``."""
+    from rerun.chunk import RrdReader
+
+    return {chunk.entity_path.lstrip("/") for chunk in RrdReader(str(path)).stream().to_chunks()}

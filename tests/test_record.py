@@ -1,0 +1,223 @@
+"""The Rerun recording: write a short drive of hand-made steps, read it back."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from drive_sim import scenario as scenario_mod
+from drive_sim.record import Recorder, entity_paths, message_level, read_scalars
+from drive_sim.step import StepResult
+from drive_sim.world import build_world
+from positioning.records import Detection, Fix, SolveFailure
+
+FRAMES = 5
+EVERY_N = 2
+
+
+@dataclass
+class FakeBlob:
+    """Stand-in for positioning.detect.Blob (the attributes the recorder reads)."""
+
+    centroid_px: tuple[float, float]
+    rows: tuple[int, int]
+    cols: tuple[int, int]
+    pixel_count: int
+
+
+def small_scenario(frames: int = FRAMES, every_n: int = EVERY_N):
+    return scenario_mod.from_dict({
+        "name": "t",
+        "drive": {"frames": frames},
+        "camera": {"resolution_px": [360, 240], "sensor_mm": [36, 24], "focal_length_mm": 3.5},
+        "record": {"every_n_frames": every_n},
+    })
+
+
+def fake_step(k: int, sc, world, rig, lamps) -> StepResult:
+    """Frame k of the scenario's straight drive; the rig solver
+    always fixes (1 cm off), the paper DLT fails on odd frames, kalman 5 mm off."""
+    t = k * sc.drive.frame_interval_s
+    truth = world.trajectory.state(t)
+    T = truth.world_from_vehicle
+    images, blobs, truth_px, dets = {}, {}, {}, []
+    for cam in rig:
+        w, h = cam.intrinsics.resolution_px
+        img = np.full((h, w), 10, dtype=np.uint8)
+        uv = cam.project_world(T, lamps.positions_m)
+        seen = cam.intrinsics.in_image(uv, margin_px=3)
+        truth_px[cam.name] = {int(i): (float(u), float(v)) for i, (u, v) in zip(lamps.ids[seen], uv[seen])}
+        blobs[cam.name] = []
+        for lamp_id, (u, v) in truth_px[cam.name].items():
+            ui, vi = int(round(u)), int(round(v))
+            img[vi - 1:vi + 2, ui - 1:ui + 2] = 255
+            blobs[cam.name].append(FakeBlob((u, v), (vi - 1, vi + 1), (ui - 1, ui + 1), 9))
+            dets.append(Detection(cam.name, lamp_id, (u, v)))
+        images[cam.name] = img
+    fixes = {"rig": Fix("rig", truth.position_m + [0.01, 0.0, 0.0], np.eye(3), 0.0, 0.2, lamps_used=(1, 2, 3))}
+    if k % 2:
+        fixes["paper_dlt"] = SolveFailure("paper_dlt", "degenerate", "coplanar effective points")
+    else:
+        fixes["paper_dlt"] = Fix("paper_dlt", truth.position_m + [0.0, 0.3, 0.4], np.eye(3), 0.0, 0.5, lamps_used=(1, 2))
+    errors = {n: np.asarray(f.position_m) - truth.position_m for n, f in fixes.items() if isinstance(f, Fix)}
+    errors["kalman"] = np.array([0.0, 0.005, 0.0])
+    return StepResult(
+        index=k, t_s=t, truth=truth, images=images, blobs=blobs, detections=tuple(dets),
+        truth_pixels=truth_px, fixes=fixes, speedometer_mps=truth.speed_mps * 1.05, errors_m=errors,
+        traffic_m=np.array([[4.0, truth.position_m[1] + 20.0, 0.0], [np.nan, np.nan, np.nan]]),
+        timing_ms={"render": 12.0},
+        messages=[f"frame {k}: {fixes['paper_dlt']}"] if k % 2 else [],
+    )
+
+
+def _parts(sc):
+    return sc.lamp_map(), sc.rig_model(), build_world(sc)
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory):
+    sc = small_scenario()
+    lamps, rig, world = _parts(sc)
+    path = tmp_path_factory.mktemp("rec") / "drive.rrd"
+    with Recorder(path, sc, lamps, rig, world) as rec:
+        steps = [fake_step(k, sc, world, rig, lamps) for k in range(FRAMES)]
+        for step in steps:
+            rec.log_step(step)
+    return path, steps, rec
+
+
+def _frames_of(path, entity: str, component: str) -> np.ndarray:
+    from rerun.chunk import RrdReader
+
+    chunks = RrdReader(str(path)).stream().filter(content=entity, is_static=False, components=component).to_chunks()
+    return np.sort(np.concatenate([np.asarray(c.to_record_batch().column("frame")) for c in chunks]))
+
+
+def test_entity_paths(recording):
+    path, _, _ = recording
+    paths = entity_paths(path)
+    expected = {
+        "world", "world/road/surface", "world/road/edges", "world/lamps", "world/vehicle", "world/vehicle/body",
+        "world/traffic", "world/trajectory/truth", "world/trajectory/rig", "world/trajectory/paper_dlt",
+        "world/trajectory/kalman", "log", "metrics/speed/truth", "metrics/speed/speedometer",
+    }
+    for cam in ("cam1", "cam2"):
+        expected |= {f"world/vehicle/{cam}", f"world/vehicle/{cam}/image", f"world/vehicle/{cam}/image/blobs",
+                     f"world/vehicle/{cam}/image/detections", f"world/vehicle/{cam}/image/truth"}
+    for solver in ("rig", "paper_dlt", "kalman"):
+        expected |= {f"metrics/error/{axis}/{solver}" for axis in ("x", "y", "z", "total")}
+    for solver in ("rig", "paper_dlt"):
+        expected |= {f"metrics/lamps_used/{solver}", f"metrics/fix_rate/{solver}"}
+    assert expected <= paths, sorted(expected - paths)
+
+
+def test_error_series_one_row_per_fix(recording):
+    path, _, _ = recording
+    frames, total = read_scalars(path, "metrics/error/total/paper_dlt")
+    np.testing.assert_array_equal(frames, [0, 2, 4])  # fails on odd frames: no row there
+    np.testing.assert_allclose(total, 0.5, atol=1e-9)  # |(0, 0.3, 0.4)| = 0.5 m
+    frames, x = read_scalars(path, "metrics/error/x/rig")
+    np.testing.assert_array_equal(frames, np.arange(FRAMES))
+    np.testing.assert_allclose(x, 0.01, atol=1e-9)
+    t, _ = read_scalars(path, "metrics/error/x/rig", timeline="sim_time")
+    np.testing.assert_allclose(t, np.arange(FRAMES) * 0.1, atol=1e-9)  # 10 Hz [s]
+    _, rate = read_scalars(path, "metrics/fix_rate/paper_dlt")
+    np.testing.assert_allclose(rate, [1, 1 / 2, 2 / 3, 2 / 4, 3 / 5])
+
+
+def test_images_every_n_frames(recording):
+    path, _, _ = recording
+    for cam in ("cam1", "cam2"):
+        frames = _frames_of(path, f"/world/vehicle/{cam}/image", "EncodedImage:blob")
+        np.testing.assert_array_equal(frames, [0, 2, 4])
+
+
+def test_overlays_in_recorded_pixels(recording):
+    """Truth centres are logged as (u + 0.5) * scale in the downscaled image."""
+    from rerun.chunk import RrdReader
+
+    path, steps, rec = recording
+    chunks = RrdReader(str(path)).stream().filter(
+        content="/world/vehicle/cam1/image/truth", is_static=False, components="Points2D:positions").to_chunks()
+    batch = chunks[0].to_record_batch()
+    first = np.array(batch.column("Points2D:positions").to_pylist()[0])
+    truth = steps[0].truth_pixels["cam1"]
+    uv = np.array([truth[k] for k in sorted(truth)])
+    assert len(uv) > 0
+    np.testing.assert_allclose(first, (uv + 0.5) * 0.25, atol=1e-4)  # 360x240 -> 90x60
+
+
+def test_blueprint_embedded(recording):
+    from rerun.chunk import RrdReader
+
+    path, _, _ = recording
+    reader = RrdReader(str(path))
+    (bp,) = reader.blueprints()
+    assert bp.application_id == "vlc_drive_sim"
+    bp_paths = {c.entity_path for c in reader.stream(store=bp).to_chunks()}
+    assert "/viewport" in bp_paths
+    assert sum(p.startswith("/view/") and p.count("/") == 2 for p in bp_paths) >= 5  # 3D, 2 cameras, plots, log
+
+
+def test_rrd_verify(recording):
+    cli = shutil.which("rerun") or str(Path(__file__).resolve().parents[1] / ".venv" / "bin" / "rerun")
+    if not Path(cli).exists():
+        pytest.skip("the rerun CLI is not installed")
+    path, _, _ = recording
+    out = subprocess.run([cli, "rrd", "verify", str(path)], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr[-2000:]
+
+
+def test_partial_renamed_only_on_close(tmp_path):
+    sc = small_scenario(frames=2)
+    lamps, rig, world = _parts(sc)
+    path = tmp_path / "d.rrd"
+    rec = Recorder(path, sc, lamps, rig, world)
+    rec.log_step(fake_step(0, sc, world, rig, lamps))
+    assert rec.partial_path == tmp_path / "d.rrd.partial"
+    assert rec.partial_path.exists() and not path.exists()
+    rec.close()
+    assert path.exists() and not rec.partial_path.exists()
+    rec.close()  # idempotent
+    assert "world/vehicle" in entity_paths(path)
+
+
+def test_exception_leaves_partial_only(tmp_path):
+    sc = small_scenario(frames=3)
+    lamps, rig, world = _parts(sc)
+    path = tmp_path / "d.rrd"
+    with pytest.raises(RuntimeError, match="boom"):
+        with Recorder(path, sc, lamps, rig, world) as rec:
+            rec.log_step(fake_step(0, sc, world, rig, lamps))
+            rec.log_step(fake_step(1, sc, world, rig, lamps))
+            raise RuntimeError("boom")
+    assert not path.exists()
+    partial = tmp_path / "d.rrd.partial"
+    frames, _ = read_scalars(partial, "metrics/error/x/rig")  # the partial file stays readable
+    np.testing.assert_array_equal(frames, [0, 1])
+
+
+def test_close_in_finally_during_exception_aborts(tmp_path):
+    """The drive loop's pattern: ``try: ... finally: recorder.close()``."""
+    sc = small_scenario(frames=1)
+    lamps, rig, world = _parts(sc)
+    path = tmp_path / "d.rrd"
+    rec = Recorder(path, sc, lamps, rig, world)
+    with pytest.raises(KeyboardInterrupt):
+        try:
+            rec.log_step(fake_step(0, sc, world, rig, lamps))
+            raise KeyboardInterrupt
+        finally:
+            rec.close()
+    assert not path.exists() and rec.partial_path.exists()
+
+
+def test_message_levels():
+    assert message_level("frame 3: paper_dlt: degenerate: coplanar") == "WARN"
+    assert message_level("cam1: blob at (1.0, 2.0) px matches no lamp; not used") == "INFO"
+    assert message_level("render error: out of memory") == "ERROR"
