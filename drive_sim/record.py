@@ -355,20 +355,18 @@ class Recorder:
             return
         self.rec.log(entity, self._encode(cam, image))
         sx, sy = self._scale(cam)
-        blobs = step.blobs.get(name, [])
-        labels = {}
-        for d in step.detections:
-            if d.camera == name:
-                labels[(round(float(d.pixel[0]), 3), round(float(d.pixel[1]), 3))] = int(d.lamp_id)
+        dets = [d for d in step.detections if d.camera == name]
         mins, sizes, centres, blob_labels = [], [], [], []
-        for b in blobs:
+        for b in step.blobs.get(name, []):
             (r0, r1), (c0, c1) = b.rows, b.cols  # inclusive pixel index ranges
             mins.append((c0 * sx, r0 * sy))
             sizes.append(((c1 - c0 + 1) * sx, (r1 - r0 + 1) * sy))
             u, v = (float(x) for x in b.centroid_px)
             centres.append((u, v))
-            lamp = labels.get((round(u, 3), round(v, 3)))
-            blob_labels.append(f"{lamp}" if lamp is not None else f"? ({int(b.pixel_count)} px)")
+            # the blob's lamp: the detection whose pixel lies on the blob (nearest the centroid)
+            on_blob = [d for d in dets if c0 - 0.5 <= d.pixel[0] <= c1 + 0.5 and r0 - 0.5 <= d.pixel[1] <= r1 + 0.5]
+            on_blob.sort(key=lambda d: (d.pixel[0] - u) ** 2 + (d.pixel[1] - v) ** 2)
+            blob_labels.append(str(on_blob[0].lamp_id) if on_blob else f"? ({int(b.pixel_count)} px)")
         self.rec.log(f"{entity}/blobs", rr.Boxes2D(
             mins=np.reshape(mins, (-1, 2)), sizes=np.reshape(sizes, (-1, 2)), labels=blob_labels,
             colors=(255, 120, 40), show_labels=True,

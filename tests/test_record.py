@@ -221,3 +221,14 @@ def test_message_levels():
     assert message_level("frame 3: paper_dlt: degenerate: coplanar") == "WARN"
     assert message_level("cam1: blob at (1.0, 2.0) px matches no lamp; not used") == "INFO"
     assert message_level("render error: out of memory") == "ERROR"
+
+
+def test_blobs_labelled_with_lamp_ids(recording):
+    from rerun.chunk import RrdReader
+
+    path, steps, _ = recording
+    chunks = RrdReader(str(path)).stream().filter(
+        content="/world/vehicle/cam2/image/blobs", is_static=False, components="Boxes2D:labels").to_chunks()
+    labels = chunks[0].to_record_batch().column("Boxes2D:labels").to_pylist()[0]
+    expected = [str(d.lamp_id) for d in steps[0].detections if d.camera == "cam2"]
+    assert labels == expected and len(expected) > 0
