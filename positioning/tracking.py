@@ -1,0 +1,344 @@
+"""Kalman tracking of the vehicle: the paper's future work (§6), on filterpy's EKF.
+
+The paper's fixes are frame-by-frame; its conclusion expects the vertical errors (15 cm
+mean, 150 cm max) to improve "when filters such as Kalman filters, which can fine-tune
+the positioning result by using knowledge on the physical model of the vehicle
+movement, are applied". This module is that filter.
+
+Model: an extended Kalman filter with a constant-turn-rate-and-velocity (CTRV) motion
+model on a flat road (Bar-Shalom, Li & Kirubarajan, *Estimation with Applications to
+Tracking and Navigation*, 2001, §11.7 "coordinated turn", p. 467), and a speedometer
+whose scale is off by a per-run bias (paper, before Fig. 11: "the error of a typical
+speedometer in a car is 10%"). State ``x`` (7,):
+
+    x = [X, Y, Z, v, psi, omega, b]
+        X, Y, Z : vehicle-frame origin in the world [m] (DESIGN.md frames)
+        v       : speed along the heading [m/s]
+        psi     : heading [rad], 0 = along +Y, counter-clockwise seen from above
+        omega   : yaw rate d psi / dt [rad/s]
+        b       : speedometer scale bias [-]: the speedometer reads v (1 + b)
+
+Process noise ``Q``: piecewise-constant white longitudinal and lateral acceleration
+(``accel_std_mps2``) and yaw acceleration (``yaw_accel_std_rps2``) over each step
+(Bar-Shalom p. 273, "discrete white noise acceleration"); ``Z`` is a random walk whose
+increment over 1 s has std ``vertical_std_mps`` x 1 s (white vertical velocity, so Q_zz =
+sigma^2 dt); ``b`` is a constant (tiny random walk for numerical health).
+
+Measurements ``z`` with their ``H`` and ``R``:
+    fix (rig solver): [X, Y, Z, psi], linear; R from ``Fix.covariance`` (position block
+        and the z component of the rotation vector, which is the heading for a level
+        vehicle), or ``TrackerParams`` defaults when the solver gives none. Gated on the
+        3-dof Mahalanobis distance of the position innovation: d^2 = y' S^-1 y >
+        ``gate_chi2`` (16.27 = chi^2 3 dof, p = 0.999) rejects the fix.
+    speedometer: s = v (1 + b), nonlinear (H = [.., 1 + b, .., v]); std
+        ``speed_noise_fraction`` x s.
+    gyro: omega, linear; std ``gyro_noise_rps``. (A per-run gyro bias is not modelled:
+        the heading fixes absorb it.)
+
+The tracker sees only what the car has (fixes, speedometer, gyro, time); truth reaches
+it never. ``nees`` is for the caller that has truth (the drive loop's metrics).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from filterpy.kalman import ExtendedKalmanFilter
+
+from positioning.records import Fix
+
+# State indices
+IX, IY, IZ, IV, IPSI, IW, IB = range(7)
+DIM_X = 7
+_POS = slice(IX, IZ + 1)
+
+
+@dataclass(frozen=True)
+class TrackerParams:
+    """Tuning of the tracker (the drive loop maps the scenario's [tracking] onto it)."""
+
+    accel_std_mps2: float = 1.0  # process noise: longitudinal and lateral acceleration [m/s^2]
+    yaw_accel_std_rps2: float = 0.5  # process noise: yaw acceleration [rad/s^2]
+    vertical_std_mps: float = 0.05  # process noise: Z random walk, std of its 1 s increment / 1 s [m/s]
+    gate_chi2: float = 16.27  # fix gate on the position innovation (chi^2, 3 dof, p = 0.999)
+    speed_bias: bool = True  # estimate the speedometer scale bias (else b is held at 0)
+    speed_noise_fraction: float = 0.005  # speedometer noise std, as a fraction of the reading [-]
+    gyro_noise_rps: float = 0.002  # gyro yaw-rate noise std [rad/s]
+    speed_bias_std: float = 0.10  # prior std of the speedometer bias [-] (paper: 10 % typical)
+    bias_drift_per_sqrt_s: float = 1e-5  # random walk of the bias [1/sqrt(s)]
+    fix_std_m: tuple[float, float, float] = (0.1, 0.1, 0.3)  # fix position std when Fix.covariance is None [m]
+    fix_heading_std_rad: float = 0.02  # fix heading std when Fix.covariance is None [rad]
+    initial_speed_std_mps: float = 30.0  # prior speed std without a speedometer reading [m/s]
+    initial_yaw_rate_std_rps: float = 0.3  # prior yaw-rate std without a gyro reading [rad/s]
+    max_gated_fixes: int = 5  # after this many fixes gated in a row, re-initialise on the next one
+
+    def __post_init__(self) -> None:
+        for name in ("accel_std_mps2", "yaw_accel_std_rps2", "gate_chi2", "speed_noise_fraction",
+                     "gyro_noise_rps", "speed_bias_std", "fix_heading_std_rad",
+                     "initial_speed_std_mps", "initial_yaw_rate_std_rps"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"TrackerParams.{name} must be > 0, got {getattr(self, name)}")
+        if self.vertical_std_mps < 0 or self.bias_drift_per_sqrt_s < 0:
+            raise ValueError("TrackerParams: vertical_std_mps and bias_drift_per_sqrt_s must be >= 0")
+        if len(self.fix_std_m) != 3 or min(self.fix_std_m) <= 0:
+            raise ValueError(f"TrackerParams.fix_std_m must be 3 values > 0, got {self.fix_std_m}")
+        if self.max_gated_fixes < 1:
+            raise ValueError("TrackerParams.max_gated_fixes must be >= 1")
+
+
+@dataclass(frozen=True, eq=False)
+class TrackState:
+    """The tracker's estimate at ``t_s`` (after this step's measurements).
+
+    position_m : (3,) vehicle-frame origin in the world [m]
+    velocity_mps : (3,) world-frame velocity v (-sin psi, cos psi, 0) [m/s]; feeds the
+        rolling-shutter compensation (``velocity = "tracker"``)
+    speed_mps [m/s], heading_rad [rad], yaw_rate_rps [rad/s], speed_bias [-]
+    covariance : (7, 7) over [X, Y, Z, v, psi, omega, b]; position_covariance its (3, 3)
+    fix_accepted : this step's fix was used; gate_distance : its d^2 (None without a fix)
+    reason : 'accepted', 'initialised', 'reinitialised: ...', 'gated: ...', 'no fix',
+        'waiting for a first fix'
+    Before the first fix ``initialised`` is False and the numbers are NaN.
+    """
+
+    t_s: float
+    initialised: bool
+    position_m: np.ndarray
+    velocity_mps: np.ndarray
+    speed_mps: float
+    heading_rad: float
+    yaw_rate_rps: float
+    speed_bias: float
+    covariance: np.ndarray = field(repr=False)
+    position_covariance: np.ndarray = field(repr=False)
+    fix_accepted: bool = False
+    gate_distance: float | None = None
+    reason: str = ""
+
+    def __repr__(self) -> str:
+        if not self.initialised:
+            return f"TrackState(t={self.t_s:.3f} s, not initialised: {self.reason})"
+        p = self.position_m
+        sd = np.sqrt(np.diag(self.position_covariance))
+        gate = "" if self.gate_distance is None else f", d2={self.gate_distance:.2f}"
+        return (f"TrackState(t={self.t_s:.3f} s, pos=({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m "
+                f"+-({sd[0]:.3f}, {sd[1]:.3f}, {sd[2]:.3f}), v={self.speed_mps:.2f} m/s, "
+                f"heading={np.degrees(self.heading_rad):.2f} deg, yaw rate={self.yaw_rate_rps:.4f} rad/s, "
+                f"bias={100 * self.speed_bias:+.2f} %, {self.reason}{gate})")
+
+
+def nees(state: TrackState, truth_position_m: np.ndarray) -> float:
+    """Normalised estimation error squared of the position: e' P_pos^-1 e, e = estimate -
+    truth (3,) [m]. A consistent filter gives chi^2 with 3 dof (mean 3). NaN before the
+    first fix. The caller supplies truth; the tracker never sees it."""
+    if not state.initialised:
+        return float("nan")
+    e = state.position_m - np.asarray(truth_position_m, dtype=float).reshape(3)
+    return float(e @ np.linalg.solve(state.position_covariance, e))
+
+
+def wrap_angle(a):
+    """Angle(s) wrapped to [-pi, pi) [rad]."""
+    return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def ctrv_predict(x: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """CTRV motion over ``dt`` [s]: the predicted state x' = f(x) and the Jacobian F = df/dx.
+
+    Forward is (-sin psi, cos psi) (heading 0 = +Y, CCW). Integrating v (-sin, cos)(psi + omega t)
+    over [0, dt] gives X' = X + v/omega (cos psi1 - cos psi), Y' = Y + v/omega (sin psi1 - sin psi),
+    psi1 = psi + omega dt; for |omega| dt < 1e-6 the second-order Taylor form is used.
+    """
+    X, Y, _, v, psi, w, _ = x
+    psi1 = psi + w * dt
+    s0, c0, s1, c1 = np.sin(psi), np.cos(psi), np.sin(psi1), np.cos(psi1)
+    F = np.eye(DIM_X)
+    if abs(w * dt) > 1e-6:
+        dX, dY = v / w * (c1 - c0), v / w * (s1 - s0)
+        F[IX, IPSI], F[IY, IPSI] = v / w * (s0 - s1), v / w * (c1 - c0)
+        F[IX, IV], F[IY, IV] = (c1 - c0) / w, (s1 - s0) / w
+        F[IX, IW] = -dX / w - v / w * s1 * dt
+        F[IY, IW] = -dY / w + v / w * c1 * dt
+    else:  # omega -> 0: X' = X - v sin(psi) dt - v omega cos(psi) dt^2 / 2, etc.
+        h = 0.5 * dt * dt
+        dX, dY = -v * s0 * dt - v * w * c0 * h, v * c0 * dt - v * w * s0 * h
+        F[IX, IPSI], F[IY, IPSI] = -v * c0 * dt + v * w * s0 * h, -v * s0 * dt - v * w * c0 * h
+        F[IX, IV], F[IY, IV] = -s0 * dt - w * c0 * h, c0 * dt - w * s0 * h
+        F[IX, IW], F[IY, IW] = -v * c0 * h, -v * s0 * h
+    F[IPSI, IW] = dt
+    x1 = x.copy()
+    x1[IX] += dX
+    x1[IY] += dY
+    x1[IPSI] = wrap_angle(psi1)
+    return x1, F
+
+
+class _CtrvEKF(ExtendedKalmanFilter):
+    """filterpy's EKF with the CTRV state propagation (set ``dt`` before ``predict``)."""
+
+    dt = 0.0
+
+    def predict_x(self, u=0):
+        self.x, self.F = ctrv_predict(self.x, self.dt)  # x = f(x); F = df/dx at the prior
+
+
+def _fix_residual(z: np.ndarray, hx: np.ndarray) -> np.ndarray:
+    y = z - hx  # y = z - h(x), heading wrapped
+    y[3] = wrap_angle(y[3])
+    return y
+
+
+_H_FIX = np.zeros((4, DIM_X))
+_H_FIX[0, IX] = _H_FIX[1, IY] = _H_FIX[2, IZ] = _H_FIX[3, IPSI] = 1.0
+_H_GYRO = np.zeros((1, DIM_X))
+_H_GYRO[0, IW] = 1.0
+
+
+class Tracker:
+    """Vehicle tracker: ``step`` once a frame with whatever the car measured.
+
+    >>> tr = Tracker(TrackerParams())
+    >>> tr.step(0.0, None, 20.0, 0.0).initialised
+    False
+    """
+
+    def __init__(self, params: TrackerParams = TrackerParams()):
+        self.params = params
+        self.ekf = _CtrvEKF(dim_x=DIM_X, dim_z=4)
+        self.ekf.x = np.zeros(DIM_X)
+        self.t_s: float | None = None
+        self.initialised = False
+        self.gated_in_a_row = 0
+
+    def __repr__(self) -> str:
+        return f"Tracker(initialised={self.initialised}, t={self.t_s}, x={np.array2string(self.ekf.x, precision=4)})"
+
+    # --- the model ----------------------------------------------------------------
+    def _Q(self, dt: float) -> np.ndarray:
+        """Process noise over ``dt`` [s]: Q = G diag(q) G' (white accelerations held over dt)."""
+        p, psi = self.params, self.ekf.x[IPSI]
+        fwd, right = np.array([-np.sin(psi), np.cos(psi)]), np.array([np.cos(psi), np.sin(psi)])
+        h = 0.5 * dt * dt
+        G = np.zeros((DIM_X, 3))  # columns: longitudinal accel, lateral accel, yaw accel
+        G[[IX, IY], 0], G[IV, 0] = h * fwd, dt
+        G[[IX, IY], 1] = h * right
+        G[IPSI, 2], G[IW, 2] = h, dt
+        Q = G @ np.diag([p.accel_std_mps2**2, p.accel_std_mps2**2, p.yaw_accel_std_rps2**2]) @ G.T
+        Q[IZ, IZ] += p.vertical_std_mps**2 * dt  # Z random walk: Var(dZ) = sigma^2 dt (1 s)
+        if p.speed_bias:
+            Q[IB, IB] += p.bias_drift_per_sqrt_s**2 * dt
+        return Q
+
+    def _fix_R(self, fix: Fix) -> np.ndarray:
+        """R of a fix over [X, Y, Z, psi]: the position block and rotation-vector z of
+        ``Fix.covariance`` (heading = rotation about world Z for a level vehicle)."""
+        if fix.covariance is None:
+            p = self.params
+            return np.diag([*(s * s for s in p.fix_std_m), p.fix_heading_std_rad**2])
+        C = np.asarray(fix.covariance, dtype=float)
+        if C.shape != (6, 6):
+            raise ValueError(f"Fix.covariance must have shape (6, 6), got {C.shape}")
+        idx = [0, 1, 2, 5]
+        R = C[np.ix_(idx, idx)]
+        return 0.5 * (R + R.T) + 1e-12 * np.eye(4)  # symmetric, never singular
+
+    def _initialise(self, fix: Fix, speed_mps: float | None, yaw_rate_rps: float | None) -> None:
+        p = self.params
+        x = np.zeros(DIM_X)
+        P = np.zeros((DIM_X, DIM_X))
+        x[_POS] = fix.position_m
+        x[IPSI] = wrap_angle(fix.heading_rad)
+        R = self._fix_R(fix)
+        P[np.ix_([IX, IY, IZ, IPSI], [IX, IY, IZ, IPSI])] = R
+        sb = p.speed_bias_std if p.speed_bias else 0.0
+        if speed_mps is not None:
+            # s = v (1 + b) with b ~ N(0, sb^2): v = s, Var v = (s sb)^2 + noise, Cov(v, b) = -s sb^2
+            x[IV] = speed_mps
+            P[IV, IV] = (speed_mps * sb) ** 2 + (p.speed_noise_fraction * speed_mps) ** 2 + 1e-6
+            P[IV, IB] = P[IB, IV] = -speed_mps * sb**2
+        else:
+            P[IV, IV] = p.initial_speed_std_mps**2
+        P[IB, IB] = sb**2
+        if yaw_rate_rps is not None:
+            x[IW], P[IW, IW] = yaw_rate_rps, p.gyro_noise_rps**2
+        else:
+            P[IW, IW] = p.initial_yaw_rate_std_rps**2
+        self.ekf.x, self.ekf.P = x, P
+        self.initialised = True
+        self.gated_in_a_row = 0
+
+    # --- one frame ------------------------------------------------------------------
+    def step(self, t_s: float, fix: Fix | None, speed_mps: float | None = None,
+             yaw_rate_rps: float | None = None) -> TrackState:
+        """Predict to ``t_s`` [s], then update with the speedometer [m/s], the gyro [rad/s]
+        and the fix (if it passes the gate); any of them may be None (coasting = predict
+        only, the covariance grows). Times must not decrease. Initialises on the first fix."""
+        t_s = float(t_s)
+        if self.t_s is not None and t_s < self.t_s:
+            raise ValueError(f"time went backwards: {t_s} < {self.t_s}")
+        lost = self.initialised and self.gated_in_a_row >= self.params.max_gated_fixes
+        if lost and fix is None:  # keep coasting until a fix arrives to re-initialise on
+            return self._coast_and_update(t_s, None, speed_mps, yaw_rate_rps, "no fix (lost: re-initialising on the next fix)")
+        if not self.initialised or lost:
+            self.t_s = t_s
+            if fix is None:
+                return self._not_initialised(t_s)
+            n = self.gated_in_a_row
+            self._initialise(fix, speed_mps, yaw_rate_rps)
+            return self._state(t_s, True, None, f"reinitialised after {n} gated fixes" if lost else "initialised")
+        return self._coast_and_update(t_s, fix, speed_mps, yaw_rate_rps, None)
+
+    def _coast_and_update(self, t_s, fix, speed_mps, yaw_rate_rps, reason):
+        ekf, p = self.ekf, self.params
+        dt = t_s - self.t_s if self.t_s is not None else 0.0
+        self.t_s = t_s
+        if dt > 0:
+            ekf.dt = dt
+            ekf.Q = self._Q(dt)
+            ekf.predict()  # x = f(x); P = F P F' + Q
+        if speed_mps is not None:
+            R = np.array([[(p.speed_noise_fraction * max(abs(speed_mps), 0.1)) ** 2]])
+            ekf.update(np.array([speed_mps]), _speed_H, _speed_h, R=R)  # K = P H' S^-1; x = x + K y
+        if yaw_rate_rps is not None:
+            ekf.update(np.array([yaw_rate_rps]), lambda x: _H_GYRO, lambda x: _H_GYRO @ x,
+                       R=np.array([[p.gyro_noise_rps**2]]))
+        if fix is None:
+            return self._state(t_s, False, None, reason or "no fix")
+        z = np.array([*fix.position_m, fix.heading_rad], dtype=float)
+        R = self._fix_R(fix)
+        y = _fix_residual(z, _H_FIX @ ekf.x)  # innovation y = z - H x
+        S = _H_FIX @ ekf.P @ _H_FIX.T + R  # S = H P H' + R
+        d2 = float(y[:3] @ np.linalg.solve(S[:3, :3], y[:3]))  # d^2 = y' S^-1 y (position, 3 dof)
+        if d2 > p.gate_chi2:
+            self.gated_in_a_row += 1
+            return self._state(t_s, False, d2, f"gated: d2 = {d2:.1f} > {p.gate_chi2:g}")
+        ekf.update(z, lambda x: _H_FIX, lambda x: _H_FIX @ x, R=R, residual=_fix_residual)
+        ekf.x[IPSI] = wrap_angle(ekf.x[IPSI])
+        self.gated_in_a_row = 0
+        return self._state(t_s, True, d2, "accepted")
+
+    def _not_initialised(self, t_s: float) -> TrackState:
+        nan3 = np.full(3, np.nan)
+        return TrackState(t_s, False, nan3, nan3.copy(), np.nan, np.nan, np.nan, np.nan,
+                          np.full((DIM_X, DIM_X), np.nan), np.full((3, 3), np.nan),
+                          reason="waiting for a first fix")
+
+    def _state(self, t_s: float, accepted: bool, d2: float | None, reason: str) -> TrackState:
+        x, P = self.ekf.x.copy(), self.ekf.P.copy()
+        v, psi = x[IV], x[IPSI]
+        return TrackState(
+            t_s, True, x[_POS].copy(), np.array([-v * np.sin(psi), v * np.cos(psi), 0.0]),
+            float(v), float(psi), float(x[IW]), float(x[IB]), P, P[_POS, _POS].copy(),
+            fix_accepted=accepted, gate_distance=d2, reason=reason,
+        )
+
+
+def _speed_h(x: np.ndarray) -> np.ndarray:
+    return np.array([x[IV] * (1.0 + x[IB])])  # speedometer reads s = v (1 + b)
+
+
+def _speed_H(x: np.ndarray) -> np.ndarray:
+    H = np.zeros((1, DIM_X))
+    H[0, IV], H[0, IB] = 1.0 + x[IB], x[IV]  # ds/dv, ds/db
+    return H
