@@ -1,0 +1,303 @@
+"""LED detection: paper Algorithm 2 (Sec. 4.2.2), and a faster equivalent.
+
+Algorithm 2, as implemented by ``detect_leds`` (full resolution, literal):
+
+1. background  = grey morphological opening of the frame (square ``kernel_px`` window)
+2. no_bg       = frame - background (saturating at 0)
+3. stretched   = linear contrast stretch of no_bg, [0, max] -> [0, 255]
+4. binary      = Otsu's threshold of ``stretched`` -- raised to a floor (below)
+5. blobs       = 8-connected components of ``binary``, measured on ``no_bg``
+
+Choices the paper leaves open (said here once):
+
+- Kernel: an opening with a k x k square keeps only bright structures that contain a
+  whole k x k square, so k must exceed an LED's *smaller* side (a 60 x 20 px lamp or
+  a long thin blur streak both need k > 20, not > 60). Default
+  ``default_kernel_px``: 1/32 of the smaller image side, odd, at least 15 (75 px at
+  3600 x 2400) -- an LED that fills 75 x 75 px at 35 mm is a 30 cm face less than
+  ~14 m away, i.e. the car is under it. A larger face would be opened away entirely
+  (no_bg = 0 inside) and missed: pass a larger ``kernel_px``.
+- Contrast stretch: linear from 0 to the maximum (not Matlab's imadjust 1 %/99 %
+  quantiles: with LEDs covering < 1 % of the frame the 99 % quantile is background
+  noise, and stretching to it turns noise into "LEDs").
+- Threshold floor: Otsu always splits a histogram in two, even one of pure noise (a
+  frame with no LED, or one nearly all dark with a few tiny LEDs where Otsu lands in
+  the noise tail). The threshold actually used is
+  ``max(Otsu, median + noise_sigmas * 1.4826 * MAD, min_contrast)`` in grey levels of
+  ``no_bg``: the MAD term is a robust noise estimate from a subsample of the frame
+  (opening leaves no_bg >= 0 with a positive noise bias of ~3 sigma; 8 sigma above
+  the median is above the largest noise excursion of a 9-Mpx frame), the absolute
+  ``min_contrast`` covers a clean, noise-free dark frame (MAD = 0). A frame whose
+  ``no_bg`` never exceeds ``min_contrast`` has no LED.
+- Centroids: ``centroid_px`` is the paper's mean pixel coordinate of the component
+  ("average coordinates of all pixels", Sec. 4.3.4); ``centroid_weighted_px`` weights
+  each pixel by its background-subtracted grey. The weighted one is the better
+  estimate (anti-aliased edges count by coverage; tests/test_detect.py measures it):
+  ``RECOMMENDED_CENTROID`` names it and ``Blob.pixel`` returns it.
+- Rejected: components touching the frame edge (a cut LED has a biased centroid) and
+  components with fewer than ``min_pixels`` pixels; each is returned with its reason.
+
+Pixel convention (positioning.camera): (u, v) = (column, row), (0, 0) is the centre of
+the top-left pixel.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+# Which centroid the drive loop should hand to the solvers (attribute of ``Blob``).
+RECOMMENDED_CENTROID = "centroid_weighted_px"
+
+# Bounding box of a blob: ((r0, r1), (c0, c1)), rows and columns inclusive [px].
+BBox = tuple[tuple[int, int], tuple[int, int]]
+
+
+@dataclass(frozen=True, eq=False)
+class Blob:
+    """One LED image.
+
+    centroid_px : (u, v) mean pixel coordinate of the component (paper) [px]
+    centroid_weighted_px : (u, v) centroid weighted by background-subtracted grey [px]
+    pixel_count : pixels in the component
+    rows : (r0, r1) first and last row, inclusive [px]
+    cols : (c0, c1) first and last column, inclusive [px]
+    row_profile : array, shape (r1 - r0 + 1,)
+        Mean background-subtracted grey of the component's pixels in each row (0 for a
+        row the component does not touch); the VLC decoder's input.
+    peak : largest grey of the component in the input frame (255 = saturated)
+    """
+
+    centroid_px: tuple[float, float]
+    centroid_weighted_px: tuple[float, float]
+    pixel_count: int
+    rows: tuple[int, int]
+    cols: tuple[int, int]
+    row_profile: np.ndarray = field(repr=False)
+    peak: int
+
+    @property
+    def pixel(self) -> tuple[float, float]:
+        """The recommended centroid (``RECOMMENDED_CENTROID``) [px]."""
+        return getattr(self, RECOMMENDED_CENTROID)
+
+    @property
+    def bbox(self) -> BBox:
+        return (self.rows, self.cols)
+
+
+@dataclass(frozen=True, eq=False)
+class DetectionResult:
+    """Blobs found in one frame, and the components rejected with the reason.
+
+    rejected : tuple of (reason, bbox), reason "edge" (touches the frame edge) or
+        "small" (fewer than ``min_pixels`` pixels); bbox ((r0, r1), (c0, c1)).
+    threshold : grey level of the background-subtracted frame above which a pixel is
+        LED (None: the frame has no LED contrast at all)
+    kernel_px : side of the opening's square window [px]
+    """
+
+    blobs: tuple[Blob, ...]
+    rejected: tuple[tuple[str, BBox], ...] = ()
+    threshold: float | None = None
+    kernel_px: int = 0
+
+
+def default_kernel_px(shape: tuple[int, int]) -> int:
+    """Opening window for a frame of ``shape`` (H, W): 1/32 of the smaller side, odd,
+    at least 15 [px]. See the module docstring.
+
+    >>> default_kernel_px((2400, 3600))
+    75
+    """
+    k = max(15, min(shape[:2]) // 32)
+    return k if k % 2 == 1 else k + 1
+
+
+def _check_image(image: np.ndarray) -> np.ndarray:
+    img = np.asarray(image)
+    if img.ndim != 2 or img.dtype != np.uint8:
+        raise ValueError(f"image must be uint8 of shape (H, W), got {img.dtype} {img.shape}")
+    return np.ascontiguousarray(img)
+
+
+def _subtract_background(image: np.ndarray, kernel_px: int) -> np.ndarray:
+    """Steps 1-2: image - opening(image), uint8 (saturating)."""
+    kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (kernel_px, kernel_px))
+    background = cv2.morphologyEx(image, cv2.MORPH_OPEN, kernel)
+    return cv2.subtract(image, background)
+
+
+def _threshold(no_bg: np.ndarray, min_contrast: float, noise_sigmas: float) -> float | None:
+    """Steps 3-4: the grey level of ``no_bg`` above which a pixel is LED, or None."""
+    top = float(no_bg.max())
+    if top <= min_contrast:
+        return None
+    stretched = cv2.convertScaleAbs(no_bg, alpha=255.0 / top)  # [0, top] -> [0, 255]
+    otsu, _ = cv2.threshold(stretched, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
+    sample = no_bg[::7, ::7].astype(np.float32)  # ~1/49 of the pixels: robust noise level
+    med = float(np.median(sample))
+    mad = float(np.median(np.abs(sample - med)))
+    floor = med + noise_sigmas * 1.4826 * mad
+    return max(otsu * top / 255.0, floor, float(min_contrast))
+
+
+def _measure(
+    labels: np.ndarray,
+    stats: np.ndarray,
+    no_bg: np.ndarray,
+    image: np.ndarray,
+    offset: tuple[int, int],
+    frame_shape: tuple[int, int],
+    min_pixels: int,
+    blobs: list,
+    rejected: list,
+) -> None:
+    """Step 5 on one labelled region whose top-left pixel is ``offset`` (row, col) of
+    the frame; appends to ``blobs`` / ``rejected``."""
+    H, W = frame_shape
+    oy, ox = offset
+    for k in range(1, len(stats)):
+        x, y, w, h, area = (int(s) for s in stats[k])
+        r0, c0 = y + oy, x + ox
+        bbox = ((r0, r0 + h - 1), (c0, c0 + w - 1))
+        if r0 == 0 or c0 == 0 or r0 + h == H or c0 + w == W:
+            rejected.append(("edge", bbox))
+            continue
+        if area < min_pixels:
+            rejected.append(("small", bbox))
+            continue
+        sl = (slice(y, y + h), slice(x, x + w))
+        mask = labels[sl] == k
+        ys, xs = np.nonzero(mask)
+        wts = no_bg[sl][mask].astype(np.float64)
+        total = wts.sum()
+        u_mean, v_mean = xs.mean() + c0, ys.mean() + r0
+        u_w = float(xs @ wts / total) + c0 if total > 0 else u_mean
+        v_w = float(ys @ wts / total) + r0 if total > 0 else v_mean
+        counts = np.bincount(ys, minlength=h)
+        sums = np.bincount(ys, weights=wts, minlength=h)
+        profile = np.divide(sums, counts, out=np.zeros(h), where=counts > 0)
+        profile.setflags(write=False)
+        blobs.append(Blob(
+            centroid_px=(float(u_mean), float(v_mean)),
+            centroid_weighted_px=(float(u_w), float(v_w)),
+            pixel_count=int(area),
+            rows=bbox[0],
+            cols=bbox[1],
+            row_profile=profile,
+            peak=int(image[sl][mask].max()),
+        ))
+
+
+def detect_leds(
+    image: np.ndarray,
+    min_pixels: int = 4,
+    kernel_px: int | None = None,
+    min_contrast: float = 12.0,
+    noise_sigmas: float = 8.0,
+) -> DetectionResult:
+    """Paper Algorithm 2 on the whole frame at full resolution.
+
+    image : array, shape (H, W), uint8
+        One camera frame (grey).
+    min_pixels : components with fewer pixels are rejected ("small") [px]
+    kernel_px : side of the opening's square window [px], odd; None =
+        ``default_kernel_px`` (must exceed the smaller side of the largest LED)
+    min_contrast : least LED grey above the background [grey levels]
+    noise_sigmas : threshold floor above the median, in robust noise sigmas
+
+    Returns a ``DetectionResult``; a frame without LEDs gives no blobs.
+    """
+    img = _check_image(image)
+    k = default_kernel_px(img.shape) if kernel_px is None else int(kernel_px)
+    no_bg = _subtract_background(img, k)
+    threshold = _threshold(no_bg, min_contrast, noise_sigmas)
+    if threshold is None:
+        return DetectionResult((), (), None, k)
+    binary = (no_bg > threshold).view(np.uint8)
+    _, labels, stats, _ = cv2.connectedComponentsWithStats(binary, connectivity=8)
+    blobs: list[Blob] = []
+    rejected: list = []
+    _measure(labels, stats, no_bg, img, (0, 0), img.shape, min_pixels, blobs, rejected)
+    return DetectionResult(tuple(blobs), tuple(rejected), threshold, k)
+
+
+def _max_pool(image: np.ndarray, factor: int) -> np.ndarray:
+    """Max over factor x factor cells (factor a power of two); a tiny LED keeps its
+    peak grey in the small frame (an area average would dim it by factor^2)."""
+    H, W = image.shape
+    a = image[: H - H % factor, : W - W % factor]
+    while factor > 1:
+        a = np.maximum(a[0::2], a[1::2])
+        a = np.maximum(a[:, 0::2], a[:, 1::2])
+        factor //= 2
+    return a
+
+
+def detect_leds_fast(
+    image: np.ndarray,
+    min_pixels: int = 4,
+    kernel_px: int | None = None,
+    min_contrast: float = 12.0,
+    noise_sigmas: float = 8.0,
+    factor: int = 4,
+) -> DetectionResult:
+    """Algorithm 2 with the search on a small frame and the measurement at full size.
+
+    1. Max-pool the frame by ``factor``; run steps 1-4 there (kernel / factor) to get
+       the threshold and the candidate components.
+    2. For each candidate, take a full-resolution window around it, padded by the
+       window's own opening kernel (just over the candidate's larger side, at most
+       ``kernel_px``), and run steps 1, 2 and 5 in it with the threshold of step 1.
+
+    Same arguments as ``detect_leds``, plus ``factor`` (1, 2, 4 or 8). The centroids
+    agree with ``detect_leds`` to a few hundredths of a pixel (the threshold comes from
+    the small frame, and each window's opening kernel is smaller): see
+    tests/test_detect.py.
+    """
+    if factor not in (1, 2, 4, 8):
+        raise ValueError(f"factor must be 1, 2, 4 or 8, got {factor}")
+    img = _check_image(image)
+    H, W = img.shape
+    k = default_kernel_px(img.shape) if kernel_px is None else int(kernel_px)
+    small = _max_pool(img, factor)
+    k_small = max(3, (k // factor) | 1)
+    no_bg_small = _subtract_background(small, k_small)
+    threshold = _threshold(no_bg_small, min_contrast, noise_sigmas)
+    if threshold is None:
+        return DetectionResult((), (), None, k)
+    binary = (no_bg_small > threshold).view(np.uint8)
+    n, _, stats, _ = cv2.connectedComponentsWithStats(binary, connectivity=8)
+    blobs: list[Blob] = []
+    rejected: list = []
+    # Neighbouring candidates are measured in one window each; a blob found in two
+    # windows is kept once (by its bbox).
+    seen: set = set()
+    for j in range(1, n):
+        x, y, w, h, _ = (int(s) for s in stats[j])
+        # candidate in full-resolution pixels, one small pixel of margin
+        r0, r1 = max(0, (y - 1) * factor), min(H, (y + h + 1) * factor)
+        c0, c1 = max(0, (x - 1) * factor), min(W, (x + w + 1) * factor)
+        k_roi = min(k, (max(r1 - r0, c1 - c0) + 2) | 1)
+        R0, R1 = max(0, r0 - k_roi), min(H, r1 + k_roi)
+        C0, C1 = max(0, c0 - k_roi), min(W, c1 + k_roi)
+        window = img[R0:R1, C0:C1]
+        no_bg = _subtract_background(window, k_roi)
+        core = np.zeros_like(no_bg)
+        core[r0 - R0 : r1 - R0, c0 - C0 : c1 - C0] = no_bg[r0 - R0 : r1 - R0, c0 - C0 : c1 - C0]
+        _, labels, st, _ = cv2.connectedComponentsWithStats((core > threshold).view(np.uint8), connectivity=8)
+        found: list[Blob] = []
+        rej: list = []
+        _measure(labels, st, no_bg, window, (R0, C0), (H, W), min_pixels, found, rej)
+        for b in found:
+            if b.bbox not in seen:
+                seen.add(b.bbox)
+                blobs.append(b)
+        for r in rej:
+            if r[1] not in seen:
+                seen.add(r[1])
+                rejected.append(r)
+    return DetectionResult(tuple(blobs), tuple(rejected), threshold, k)

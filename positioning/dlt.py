@@ -1,0 +1,398 @@
+"""The DLT solvers: single-camera DLT (Eq. 3-5) and the paper's fused two-camera DLT
+with rolling-shutter compensation (Eq. 10, 13-16, 18).
+
+Both solve the 12 entries of P = K [R | -R C] from x ~ P X by SVD (Eq. 5), with
+Hartley normalisation of the pixels and of the points (Hartley & Zisserman, 2nd ed.,
+Alg. 4.2, p. 109 and Sec. 7.1, p. 181). The camera centre C is the null vector of P
+(H&Z p. 163); R is the rotation nearest to K^-1 P[:, :3] (K known from calibration).
+
+Lemma 1 turns every camera displacement into a lamp displacement: a lamp X seen from
+C + d looks the same as X - d seen from C. So an observation becomes an *effective
+point* X_eff seen by camera 1 at the frame start:
+
+- camera 1:  X_eff = X - dc_i          (Eq. 16)
+- camera 2:  X_eff = X - dc_i - dC     (Eq. 18)
+
+with dc_i = v * r_i * t_r (Eq. 13-14: r_i the detection row, t_r the row time, v the
+vehicle velocity) and dC = C2 - C1 in the WORLD frame, which is the rig's camera
+offset rotated by the vehicle heading: the paper's Eq. 10 silently needs a heading,
+taken here from ``frame.heading_rad`` (tracker or previous fix).
+
+The paper's model gives both cameras one K and one R. A rig whose camera 2 has other
+intrinsics or another mounting rotation is handled exactly by re-imaging camera 2's
+pixels into a virtual camera with camera 1's K and orientation at camera 2's centre:
+x' ~ K1 R_c1_from_c2 K2^-1 x2 (a pure-rotation homography; the rig gives R_c1_from_c2).
+
+Degeneracy (DESIGN.md, "A fact about the paper's solver"): if the effective points
+are coplanar (all lamps at one height, both cameras at one height, horizontal speed)
+only Z0 p3 + p4 is observable and the DLT has a 4-dimensional null space. The solvers
+check two singular-value tests and return ``SolveFailure(kind="degenerate")``:
+
+1. Effective point cloud: singular values s1 >= s2 >= s3 of the centred points.
+   s3 / s1 < ``PLANAR_TOL`` = 1e-6 means coplanar, s2 / s1 < 1e-6 collinear. Exactly
+   coplanar points give ~1e-16 in double precision; 1e-6 is 0.1 mm over 100 m, far
+   below any lamp survey. This test catches the exact case deterministically.
+2. Design matrix (normalised, 2N x 12), singular values sigma_1 >= ... >= sigma_12:
+   the solution is the right singular vector of sigma_12, and it is determined only if
+   sigma_11 stands clear of it. Fail if sigma_11 / sigma_1 < ``RANK_TOL`` = 1e-9
+   (an exact second null vector, noise-free data) or sigma_11 / sigma_12 <
+   ``MIN_GAP`` = 3 (with noisy data a degenerate system has sigma_9..sigma_12 all at
+   the noise level, ratios ~1-2; a determined one has sigma_12 at the noise level and
+   sigma_11 at the geometry level, see tests/test_dlt.py for the measured values).
+   This test also catches nearly coplanar geometry that the first test lets through.
+3. Calibration consistency (after the solve): K^-1 P[:, :3] must be a scaled rotation;
+   its singular-value spread s1/s3 is 1 for a true camera. Above ``MAX_ANISOTROPY`` = 2
+   the linear solution is not a camera with the calibrated K and no pose can be read
+   from it. Measured on the Table 1 drive (0.3 px, 10 % speed error, paper selection):
+   median 1.2, and a few frames with ~1e4 whose "fixes" are 1 km off with a 3e4 px
+   reprojection RMS -- six points near a critical configuration fit exactly (12
+   equations, 11 unknowns) by a P that is no camera, so tests 1-2 pass.
+
+Frame time (positioning.records): a detection at row v was seen at
+``frame.t_s + v * row_time_s``; the returned pose is the vehicle's at ``frame.t_s``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from itertools import product
+
+import numpy as np
+
+from positioning import geometry
+from positioning.camera import Rig, RigCamera
+from positioning.lamps import LampMap
+from positioning.records import Fix, ObservationFrame, SolveFailure
+
+PLANAR_TOL = 1e-6  # s3/s1 (s2/s1) of the centred effective points below this: coplanar (collinear)
+RANK_TOL = 1e-9  # sigma_11/sigma_1 of the normalised design matrix below this: exact 2-D null space
+MIN_GAP = 3.0  # sigma_11/sigma_12 below this: the null vector is not determined by the data
+MAX_ANISOTROPY = 2.0  # s1/s3 of K^-1 P[:, :3] above this: the linear P is not a calibrated camera
+MIN_POINTS = 6  # 12 equations for the 11 degrees of freedom of P (Sec. 2.2.2)
+EXHAUSTIVE_MAX = 10  # paper selection: try all 2^n camera choices up to this many lamps
+
+
+@dataclass(frozen=True)
+class _Obs:
+    """One detection ready for the DLT: the pixel in camera 1's virtual image and
+    the effective point (Lemma 1)."""
+
+    camera: int  # index in the rig
+    lamp_id: int
+    pixel: np.ndarray  # (2,) as observed by its own camera [px]
+    pixel_c1: np.ndarray  # (2,) re-imaged into camera 1's K and orientation [px]
+    point_eff: np.ndarray  # (3,) effective world point [m]
+    dc: np.ndarray  # (3,) camera displacement since the frame start (Eq. 14) [m]
+    elevation_rad: float  # elevation of the ray in the vehicle frame (nearness proxy)
+
+
+# --- linear algebra ------------------------------------------------------------------
+
+def _normalise(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Hartley normalisation of (N, d) points: centroid to 0, mean distance sqrt(d).
+    Returns the normalised homogeneous points (N, d + 1) and the (d+1, d+1) matrix."""
+    d = points.shape[1]
+    centre = points.mean(axis=0)
+    mean_dist = np.linalg.norm(points - centre, axis=1).mean()
+    s = np.sqrt(d) / mean_dist if mean_dist > 0 else 1.0
+    T = np.eye(d + 1)
+    T[:d, :d] *= s
+    T[:d, d] = -s * centre
+    homog = np.hstack([points, np.ones((len(points), 1))]) @ T.T
+    return homog, T
+
+
+def dlt_matrix(pixels: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """P from x ~ P X by normalised DLT (Eq. 3-5).
+
+    pixels : array, shape (N, 2) [px]; points : array, shape (N, 3), world [m]
+
+    Returns P (3, 4), scaled to unit Frobenius norm, and the 12 singular values of the
+    normalised design matrix, largest first (zeros appended when 2N < 12).
+    """
+    xn, T = _normalise(np.asarray(pixels, float))
+    Xn, U = _normalise(geometry.check_points(points))
+    n = len(Xn)
+    A = np.zeros((2 * n, 12))
+    # Eq. (2): [0, -X^T, y X^T; X^T, 0, -x X^T] (p1; p2; p3) = 0, x and X normalised
+    A[0::2, 4:8] = -Xn
+    A[0::2, 8:12] = xn[:, 1:2] * Xn
+    A[1::2, 0:4] = Xn
+    A[1::2, 8:12] = -xn[:, 0:1] * Xn
+    _, sv, Vt = np.linalg.svd(A, full_matrices=True)
+    sv = np.concatenate([sv, np.zeros(12 - len(sv))])
+    P = np.linalg.inv(T) @ Vt[-1].reshape(3, 4) @ U  # undo the normalisation
+    return P / np.linalg.norm(P), sv
+
+
+def degeneracy(points: np.ndarray, sv: np.ndarray) -> str | None:
+    """The two singular-value tests of the module docstring; a reason, or None.
+
+    points : array, shape (N, 3) effective points [m]; sv : (12,) from ``dlt_matrix``
+    """
+    centred = points - points.mean(axis=0)
+    s = np.linalg.svd(centred, compute_uv=False)
+    s = np.concatenate([s, np.zeros(3 - len(s))])
+    if s[1] <= PLANAR_TOL * s[0]:
+        return f"effective points are collinear (s2/s1 = {s[1] / s[0]:.1e} < {PLANAR_TOL:.0e})"
+    if s[2] <= PLANAR_TOL * s[0]:
+        return f"effective points are coplanar (s3/s1 = {s[2] / s[0]:.1e} < {PLANAR_TOL:.0e})"
+    if sv[10] <= RANK_TOL * sv[0]:
+        return f"design matrix has a >= 2-D null space (sigma11/sigma1 = {sv[10] / sv[0]:.1e})"
+    if sv[10] < MIN_GAP * sv[11]:
+        return (f"null vector not determined: sigma11/sigma12 = {sv[10] / sv[11]:.2f} < {MIN_GAP} "
+                f"(points s3/s1 = {s[2] / s[0]:.1e})")
+    return None
+
+
+def camera_from_projection(P: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """Camera pose from P ~ K [R | -R C] with K known.
+
+    Returns (camera_from_world rotation R (3, 3), centre C (3,) world [m], anisotropy).
+    C is the right null vector of P; R is the rotation nearest to K^-1 P[:, :3] with
+    the sign of P fixed so that det > 0. ``anisotropy`` = s1/s3 of K^-1 P[:, :3]: 1 for
+    a P that is a camera with this K, large when the linear solution is not one. A
+    camera at infinity (null vector with w = 0) raises ValueError.
+
+    >>> K = np.diag([1000.0, 1000.0, 1.0]); R0 = geometry.rotation_x(0.1)
+    >>> R, C, a = camera_from_projection(-2 * K @ np.hstack([R0, -R0 @ [[1.0], [2.0], [3.0]]]), K)
+    >>> np.allclose(R, R0), np.allclose(C, [1, 2, 3]), round(a, 12)
+    (True, True, 1.0)
+    """
+    _, _, Vt = np.linalg.svd(P)
+    c = Vt[-1]
+    if abs(c[3]) < 1e-12 * np.linalg.norm(c):
+        raise ValueError("P has its centre at infinity")
+    C = c[:3] / c[3]
+    M = np.linalg.solve(K, P[:, :3])
+    if np.linalg.det(M) < 0:
+        M = -M
+    U, s, Wt = np.linalg.svd(M)
+    return U @ Wt, C, float(s[0] / s[2])  # det(U Wt) = sign det(M) = +1
+
+
+# --- observations --------------------------------------------------------------------
+
+def _velocity(frame: ObservationFrame) -> np.ndarray | None:
+    """World velocity [m/s]: frame.velocity_mps, else the speedometer along the heading."""
+    if frame.velocity_mps is not None:
+        return np.asarray(frame.velocity_mps, dtype=float)
+    if frame.speed_mps is None or frame.heading_rad is None:
+        return None
+    h = frame.heading_rad
+    return frame.speed_mps * np.array([-np.sin(h), np.cos(h), 0.0])  # heading 0 = +Y
+
+
+def _observations(
+    frame: ObservationFrame,
+    rig: Rig,
+    lamps: LampMap,
+    cameras: list[int],
+    velocity: np.ndarray | None,
+    heading_rad: float | None,
+) -> list[_Obs]:
+    """Effective points of every detection of ``cameras`` (rig indices) whose lamp is
+    in the map; the first detection of a lamp in a camera is kept (duplicates from
+    wrong IDs are dropped). ``velocity`` None = no compensation; ``heading_rad`` is
+    needed for any camera other than ``cameras[0]`` (dC in world coordinates)."""
+    ref = rig.cameras[cameras[0]]
+    out: list[_Obs] = []
+    seen: set = set()
+    for d in frame.detections:
+        try:
+            j = rig.names.index(d.camera)
+        except ValueError:
+            continue
+        if j not in cameras or (j, d.lamp_id) in seen or not lamps.has(d.lamp_id):
+            continue
+        seen.add((j, d.lamp_id))
+        cam = rig.cameras[j]
+        X = lamps.position_of([d.lamp_id])[0]
+        px = np.asarray(d.pixel, dtype=float)
+        dc = np.zeros(3) if velocity is None else velocity * (px[1] * cam.intrinsics.row_time_s)  # Eq. 13-14
+        # camera j's ray re-imaged into the reference camera's K and orientation
+        c1_from_cj = (ref.camera_from_vehicle @ cam.vehicle_from_camera)[:3, :3]
+        ray_j = cam.intrinsics.rays(px[None])[0]
+        h = ref.intrinsics.K @ (c1_from_cj @ ray_j)
+        point = X - dc
+        if j != cameras[0]:
+            # Eq. 10/18: dC = C_j - C_1 in the world, from the rig offset and the heading
+            offset_v = cam.vehicle_from_camera[:3, 3] - ref.vehicle_from_camera[:3, 3]
+            point = point - geometry.rotation_z(heading_rad) @ offset_v
+        ray_v = cam.vehicle_from_camera[:3, :3] @ ray_j
+        out.append(_Obs(j, int(d.lamp_id), px, h[:2] / h[2], point, dc,
+                        float(np.arctan2(ray_v[2], np.hypot(ray_v[0], ray_v[1])))))
+    return out
+
+
+def _thickness(points: np.ndarray) -> np.ndarray:
+    """Smallest singular value of centred point sets, points (..., N, 3) -> (...)."""
+    centred = points - points.mean(axis=-2, keepdims=True)
+    return np.linalg.svd(centred, compute_uv=False)[..., -1]
+
+
+def select_paper(obs: list[_Obs], max_lamps: int | None = 6) -> list[_Obs]:
+    """The LED selection of Sec. 3.3.2 (and Fig. 10), as implemented here.
+
+    1. Nearer lamps first (Fig. 10: a near lamp's pixel carries more metres). The
+       receiver has no position, so nearness is ranked by the elevation of the lamp's
+       ray in the vehicle frame (rig calibration only): for lamps above the cameras a
+       steeper ray is a nearer lamp. The ``max_lamps`` highest are kept (None = all).
+    2. If at least 6 lamps remain, each contributes ONE of its effective LEDs (paper:
+       "only one of them is selected"); which camera's copy is chosen so that the
+       effective points are "apart as much as possible": the choice that maximises the
+       smallest singular value of the centred effective points (their thickness out of
+       the best-fit plane -- the direction the fused DLT needs). All 2^n choices are
+       tried for up to ``EXHAUSTIVE_MAX`` lamps seen by both cameras; beyond that the
+       nearest ``EXHAUSTIVE_MAX`` are chosen exhaustively and each farther lamp
+       greedily, in order.
+    3. With fewer than 6 lamps every copy is used (paper: "the camera position can be
+       determined with only 3 LEDs", 4 equations each).
+    """
+    by_lamp: dict[int, list[_Obs]] = {}
+    for o in obs:
+        by_lamp.setdefault(o.lamp_id, []).append(o)
+    order = sorted(by_lamp, key=lambda i: -max(o.elevation_rad for o in by_lamp[i]))
+    if max_lamps is not None:
+        order = order[:max_lamps]
+    if len(order) < MIN_POINTS:
+        return [o for i in order for o in by_lamp[i]]
+    single = [by_lamp[i][0] for i in order if len(by_lamp[i]) == 1]
+    both = [by_lamp[i][:2] for i in order if len(by_lamp[i]) >= 2]
+    head, tail = both[:EXHAUSTIVE_MAX], both[EXHAUSTIVE_MAX:]
+    chosen = list(single)
+    if head:
+        fixed = np.array([o.point_eff for o in chosen]).reshape(-1, 3)
+        choices = np.array(list(product((0, 1), repeat=len(head))))  # (2^n, n)
+        cand = np.array([[pair[c].point_eff for pair, c in zip(head, row)] for row in choices])
+        cand = np.concatenate([np.broadcast_to(fixed, (len(choices),) + fixed.shape), cand], axis=1)
+        best = choices[int(np.argmax(_thickness(cand)))]
+        chosen += [pair[c] for pair, c in zip(head, best)]
+    for pair in tail:
+        pts = np.array([o.point_eff for o in chosen])
+        score = [_thickness(np.vstack([pts, o.point_eff])) for o in pair]
+        chosen.append(pair[int(np.argmax(score))])
+    return chosen
+
+
+# --- the fix ---------------------------------------------------------------------------
+
+def _fix(
+    solver: str,
+    P: np.ndarray,
+    rig: Rig,
+    ref: int,
+    used: list[_Obs],
+    all_obs: list[_Obs],
+    lamps: LampMap,
+    velocity: np.ndarray | None,
+    max_anisotropy: float,
+) -> Fix | SolveFailure:
+    """Vehicle pose from P (camera ``ref`` at the frame start) and its reprojection."""
+    cam1 = rig.cameras[ref]
+    try:
+        R_cw, C, anisotropy = camera_from_projection(P, cam1.intrinsics.K)
+    except ValueError as exc:
+        return SolveFailure(solver, "degenerate", str(exc))
+    if anisotropy > max_anisotropy:
+        return SolveFailure(solver, "degenerate", (
+            f"linear solution is not a camera with the calibrated K: s1/s3 of K^-1 P[:, :3] "
+            f"= {anisotropy:.3g} > {max_anisotropy} (near-critical lamp configuration)"))
+    world_from_vehicle = geometry.transform(R_cw.T, C) @ cam1.camera_from_vehicle
+    ids = sorted({o.lamp_id for o in used})
+    errors = []
+    for o in (o for o in all_obs if o.lamp_id in ids):
+        cam: RigCamera = rig.cameras[o.camera]
+        X = lamps.position_of([o.lamp_id])[0]
+        # Lemma 1: seen from C_j + dc is seen as X - dc from the frame-start pose
+        p_cam = geometry.apply(geometry.invert(world_from_vehicle @ cam.vehicle_from_camera), (X - o.dc)[None])
+        if p_cam[0, 2] <= 0:
+            return SolveFailure(solver, "degenerate", f"solution puts lamp {o.lamp_id} behind camera {cam.name}")
+        errors.append(cam.intrinsics.project(p_cam)[0] - o.pixel)
+    rms = float(np.sqrt(np.mean(np.sum(np.square(errors), axis=1))))
+    R = world_from_vehicle[:3, :3]
+    return Fix(
+        solver=solver,
+        position_m=world_from_vehicle[:3, 3].copy(),
+        rotation=R,
+        heading_rad=geometry.heading_of(R),
+        reprojection_rms_px=rms,
+        velocity_mps=None if velocity is None else velocity.copy(),
+        lamps_used=tuple(ids),
+        n_observations=len(used),
+    )
+
+
+def _solve(solver: str, used: list[_Obs], rig, ref, all_obs, lamps, velocity, max_anisotropy) -> Fix | SolveFailure:
+    if len(used) < MIN_POINTS:
+        return SolveFailure(solver, "too_few_lamps", f"{len(used)} effective points, need {MIN_POINTS}")
+    pts = np.array([o.point_eff for o in used])
+    P, sv = dlt_matrix(np.array([o.pixel_c1 for o in used]), pts)
+    reason = degeneracy(pts, sv)
+    if reason is not None:
+        return SolveFailure(solver, "degenerate", reason)
+    return _fix(solver, P, rig, ref, used, all_obs, lamps, velocity, max_anisotropy)
+
+
+def solve_dlt(
+    frame: ObservationFrame,
+    rig: Rig,
+    lamps: LampMap,
+    camera: str | None = None,
+    compensation: bool = False,
+    max_anisotropy: float = MAX_ANISOTROPY,
+) -> Fix | SolveFailure:
+    """Single-camera DLT, Eq. (3)-(5), every lamp the camera sees.
+
+    camera : rig camera name (default: the rig's first)
+    compensation : shift each lamp by the camera displacement since the frame start
+        (Eq. 16; needs frame.velocity_mps, or speed_mps and heading_rad)
+
+    Fails with ``too_few_lamps`` (< 6 distinct lamps), ``degenerate`` (collinear or
+    coplanar lamps -- e.g. two rows of street lights at one height), ``no_prior``
+    (compensation without a velocity), ``unsupported`` (unknown camera name).
+    """
+    name = "dlt"
+    if camera is None:
+        ref = 0
+    elif camera in rig.names:
+        ref = rig.names.index(camera)
+    else:
+        return SolveFailure(name, "unsupported", f"no camera {camera!r} in the rig ({rig.names})")
+    velocity = _velocity(frame) if compensation else None
+    if compensation and velocity is None:
+        return SolveFailure(name, "no_prior", "compensation needs velocity_mps, or speed_mps and heading_rad")
+    obs = _observations(frame, rig, lamps, [ref], velocity, None)
+    return _solve(name, obs, rig, ref, obs, lamps, velocity, max_anisotropy)
+
+
+def solve_paper_dlt(
+    frame: ObservationFrame,
+    rig: Rig,
+    lamps: LampMap,
+    compensation: bool = True,
+    max_lamps: int | None = 6,
+    max_anisotropy: float = MAX_ANISOTROPY,
+) -> Fix | SolveFailure:
+    """The paper's fused two-camera DLT, Eq. (10); with compensation Eq. (13)-(16), (18).
+
+    Cameras 1 and 2 are the rig's first two. Each effective point is X - dc - dC (module
+    docstring) with dC from ``frame.heading_rad`` and dc from ``frame.velocity_mps`` or
+    the speedometer along the heading. LED selection: ``select_paper`` (nearest
+    ``max_lamps`` lamps, one effective LED each; None = every lamp seen).
+
+    Fails with ``no_prior`` (no heading; or compensation without a speed),
+    ``too_few_lamps`` (< 6 effective points), ``degenerate`` (the singular-value tests
+    of the module docstring), ``unsupported`` (a rig of fewer than two cameras).
+    """
+    name = "paper_dlt" if compensation else "paper_dlt_uncompensated"
+    if len(rig) < 2:
+        return SolveFailure(name, "unsupported", f"needs two cameras, the rig has {len(rig)}")
+    if frame.heading_rad is None:
+        return SolveFailure(name, "no_prior", "dC of Eq. 10 is in world coordinates: needs heading_rad")
+    velocity = _velocity(frame) if compensation else None
+    if compensation and velocity is None:
+        return SolveFailure(name, "no_prior", "compensation needs velocity_mps or speed_mps")
+    obs = _observations(frame, rig, lamps, [0, 1], velocity, frame.heading_rad)
+    used = select_paper(obs, max_lamps)
+    return _solve(name, used, rig, 0, obs, lamps, velocity, max_anisotropy)
