@@ -391,7 +391,7 @@ def solve_rig(
     tau = inlier_px if inlier_px is not None else max(1.5, 5.0 * pixel_noise_px)
     tau_h = 2.0 * tau + 3.0  # hypothesis threshold: minimal-sample poses extrapolate worse
 
-    def refine(R_ref, p, sp, om, idx, max_nfev=50):
+    def refine(R_ref, p, sp, om, idx, max_nfev=50, robust=True):
         sub = d.subset(idx)
         cache = {}
 
@@ -402,11 +402,16 @@ def solve_rig(
                 cache[key] = model.evaluate(x, R_ref, sub, jac=True)
             return cache[key]
 
-        res = least_squares(
-            lambda x: run(x)[0], model.pack(p, sp, om), jac=lambda x: run(x)[2],
-            loss=loss, f_scale=f_scale_px, method="trf", x_scale="jac", max_nfev=max_nfev,
-            ftol=1e-6, xtol=1e-9, gtol=1e-8,
-        )
+        # plain least squares converges in a few steps from afar (TRF with a robust loss
+        # crawls in its linear region); the robust loss then polishes from there
+        x0 = model.pack(p, sp, om)
+        for stage_loss in ("linear", loss) if robust and loss != "linear" else ("linear",):
+            res = least_squares(
+                lambda x: run(x)[0], x0, jac=lambda x: run(x)[2],
+                loss=stage_loss, f_scale=f_scale_px, method="trf", x_scale="jac", max_nfev=max_nfev,
+                ftol=1e-6, xtol=1e-9, gtol=1e-8,
+            )
+            x0 = res.x
         p2, R2, sp2, om2 = model.unpack(res.x, R_ref)
         return R2, p2, sp2, om2, res
 
@@ -447,10 +452,12 @@ def solve_rig(
     best = None  # (R, p, speed, omega, inliers, least-squares result on exactly those inliers)
     if R0 is not None and np.all(np.isfinite(p0)):
         all_in = np.ones(n_obs, dtype=bool)
-        R1, p1, sp1, om1, res = refine(R0, p0, speed, omega, np.flatnonzero(all_in), max_nfev=30)
+        # plain least squares on everything: if every ID agrees, this is the answer
+        R1, p1, sp1, om1, res = refine(R0, p0, speed, omega, np.flatnonzero(all_in), max_nfev=15, robust=False)
         e, _ = _score(model, R1, p1, sp1, om1, d, tau)
         if (e < tau).all():
-            best = (R1, p1, sp1, om1, all_in, res)  # every ID agrees: no RANSAC
+            R1, p1, sp1, om1, res = refine(R1, p1, sp1, om1, np.flatnonzero(all_in))
+            best = (R1, p1, sp1, om1, all_in, res)  # no RANSAC needed
         elif not ransac:
             best = polish(R1, p1, sp1, om1, e < tau)
         else:
@@ -458,7 +465,7 @@ def solve_rig(
 
     if ransac and (best is None or best[5] is None):
         rng = np.random.default_rng(seed)
-        sa, oa = (best[2], best[3]) if best is not None else (speed, omega)
+        sa, oa = speed, omega  # the sensors' motion (a contaminated first solve's is not to be trusted)
         per_cam = [np.flatnonzero(d.cam == k) for k in range(len(rig))]
         usable = [s for s in per_cam if len(np.unique(d.lamp_ids[s])) >= 3]
         if not usable:
