@@ -97,8 +97,8 @@ class TrackState:
     speed_mps [m/s], heading_rad [rad], yaw_rate_rps [rad/s], speed_bias [-]
     covariance : (7, 7) over [X, Y, Z, v, psi, omega, b]; position_covariance its (3, 3)
     fix_accepted : this step's fix was used; gate_distance : its d^2 (None without a fix)
-    reason : 'accepted', 'initialised', 'reinitialised: ...', 'gated: ...', 'no fix',
-        'waiting for a first fix'
+    reason : 'accepted', 'initialised', 'reinitialised after N gated fixes', 'gated: ...',
+        'no fix', 'no fix (lost: ...)', 'waiting for a first fix', 'predicted' (predict_state)
     Before the first fix ``initialised`` is False and the numbers are NaN.
     """
 
@@ -269,6 +269,20 @@ class Tracker:
         self.gated_in_a_row = 0
 
     # --- one frame ------------------------------------------------------------------
+    def predict_state(self, t_s: float) -> TrackState:
+        """The prior at ``t_s`` [s] without changing the tracker (nothing is measured):
+        heading and ``velocity_mps`` for the rolling-shutter compensation of the frame
+        about to be solved (``velocity = "tracker"``). Not initialised before a first fix."""
+        t_s = float(t_s)
+        if not self.initialised:
+            return self._not_initialised(t_s)
+        dt = t_s - self.t_s
+        if dt < 0:
+            raise ValueError(f"time went backwards: {t_s} < {self.t_s}")
+        x, F = ctrv_predict(self.ekf.x, dt)  # x = f(x)
+        P = F @ self.ekf.P @ F.T + self._Q(dt)  # P = F P F' + Q
+        return _make_state(t_s, x, P, False, None, "predicted")
+
     def step(self, t_s: float, fix: Fix | None, speed_mps: float | None = None,
              yaw_rate_rps: float | None = None) -> TrackState:
         """Predict to ``t_s`` [s], then update with the speedometer [m/s], the gyro [rad/s]
@@ -325,13 +339,17 @@ class Tracker:
                           reason="waiting for a first fix")
 
     def _state(self, t_s: float, accepted: bool, d2: float | None, reason: str) -> TrackState:
-        x, P = self.ekf.x.copy(), self.ekf.P.copy()
-        v, psi = x[IV], x[IPSI]
-        return TrackState(
-            t_s, True, x[_POS].copy(), np.array([-v * np.sin(psi), v * np.cos(psi), 0.0]),
-            float(v), float(psi), float(x[IW]), float(x[IB]), P, P[_POS, _POS].copy(),
-            fix_accepted=accepted, gate_distance=d2, reason=reason,
-        )
+        return _make_state(t_s, self.ekf.x, self.ekf.P, accepted, d2, reason)
+
+
+def _make_state(t_s, x, P, accepted, d2, reason) -> TrackState:
+    x, P = np.array(x, dtype=float), np.array(P, dtype=float)
+    v, psi = x[IV], x[IPSI]
+    return TrackState(
+        t_s, True, x[_POS].copy(), np.array([-v * np.sin(psi), v * np.cos(psi), 0.0]),
+        float(v), float(psi), float(x[IW]), float(x[IB]), P, P[_POS, _POS].copy(),
+        fix_accepted=accepted, gate_distance=d2, reason=reason,
+    )
 
 
 def _speed_h(x: np.ndarray) -> np.ndarray:

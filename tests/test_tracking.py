@@ -181,3 +181,20 @@ def test_ctrv_prediction_follows_the_constant_turn():
     x1, _ = ctrv_predict(x, 1.0)
     np.testing.assert_allclose(x1[:3], s1.position_m, atol=1e-9)
     assert abs(x1[4] - s1.heading_rad) < 1e-12
+
+
+def test_predict_state_is_the_prior_and_changes_nothing(default_run):
+    tr = Tracker()
+    for k in range(30):
+        truth = TRAJ.state(k * DT_S)
+        tr.step(k * DT_S, _fix(truth, np.zeros(6)), truth.speed_mps, truth.yaw_rate_rps)
+    before = tr.ekf.x.copy()
+    pred = tr.predict_state(3.0)
+    assert pred.reason == "predicted" and np.array_equal(tr.ekf.x, before)
+    coast = tr.step(3.0, None, None, None)  # predict only: the same prior
+    np.testing.assert_allclose(pred.position_m, coast.position_m, atol=1e-12)
+    np.testing.assert_allclose(pred.covariance, coast.covariance, atol=1e-12)
+    # the velocity prior for the rolling-shutter compensation: world frame, 25 m/s along the heading
+    truth = TRAJ.state(3.0)
+    np.testing.assert_allclose(pred.velocity_mps, truth.velocity_mps, atol=0.05)
+    assert not Tracker().predict_state(0.0).initialised
