@@ -152,7 +152,7 @@ def test_same_seed_same_frame_bit_for_bit_different_seed_different_noise():
     assert np.array_equal(a, b)
     c = render.render_camera(sc.replace(seed=2), cam, traj, 0.01, lamps, frame_index=3)
     d = render.render_camera(sc, cam, traj, 0.01, lamps, frame_index=4)
-    # background 300 cd/m2: grey 43.8 .. 45.7 under 10 % noise, so most pixels differ
+    # background 300 cd/m2: grey 36.4 .. 38.0 under 10 % noise, so most pixels differ
     assert (a != c).mean() > 0.3 and (a != d).mean() > 0.3
 
 
