@@ -66,6 +66,8 @@ CAR_HALF_SIZE_M = (0.9, 2.25, 0.7)  # half width, half length, half height of a 
 EGO_BODY_CENTRE_M = (0.0, 1.25, 0.7)  # ego box centre in the vehicle frame (origin under the rear axle) [m]
 DASH_M, GAP_M = 3.0, 9.0  # lane-marking dash and gap lengths [m]
 ROAD_MARGIN_M = 25.0  # road drawn this far beyond the first and last lamp [m]
+FLUSH_TICK_S = 5.0  # Rerun batching: write the buffered rows to the file at least this often [s]
+FLUSH_NUM_BYTES = 4 * 1024 * 1024  # ... or when this many bytes are buffered
 
 # One colour per trajectory / series name (RGB); unknown names cycle through _PALETTE.
 _COLOURS = {
@@ -201,7 +203,12 @@ class Recorder:
         self._closed = False
         if recording_id is None:
             recording_id = str(uuid.uuid5(uuid.NAMESPACE_URL, f"vlc_drive_sim/{scenario.name}/{scenario.seed}"))
-        self.rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
+        # A frame of the drive takes ~0.25 s; with Rerun's default 0.2 s batching tick
+        # every entity got a chunk (and a ~1.5 kB schema) per frame: 67 kB/frame instead
+        # of ~20 kB. A 5 s tick batches ~20 frames per chunk; a hard kill loses at most
+        # that much of the partial file (Ctrl-C and exceptions flush it, see abort()).
+        batching = rr.ChunkBatcherConfig(flush_tick=FLUSH_TICK_S, flush_num_bytes=FLUSH_NUM_BYTES)
+        self.rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id, batcher_config=batching)
         self.rec.set_log_time_enabled(False)  # identical reruns: no wall clock in the file
         self.rec.set_log_tick_enabled(False)
         self.path.parent.mkdir(parents=True, exist_ok=True)
