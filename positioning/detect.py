@@ -51,6 +51,8 @@ import numpy as np
 # Which centroid the drive loop should hand to the solvers (attribute of ``Blob``).
 RECOMMENDED_CENTROID = "centroid_weighted_px"
 
+_SQUARE3 = cv2.getStructuringElement(cv2.MORPH_RECT, (3, 3))
+
 # Bounding box of a blob: ((r0, r1), (c0, c1)), rows and columns inclusive [px].
 BBox = tuple[tuple[int, int], tuple[int, int]]
 
@@ -130,6 +132,13 @@ def _subtract_background(image: np.ndarray, kernel_px: int) -> np.ndarray:
     return cv2.subtract(image, background)
 
 
+def _noise(no_bg: np.ndarray) -> tuple[float, float]:
+    """Median and MAD of ``no_bg`` on a 1/49 subsample (mostly background) [grey]."""
+    sample = no_bg[::7, ::7].astype(np.float32)
+    med = float(np.median(sample))
+    return med, float(np.median(np.abs(sample - med)))
+
+
 def _threshold(no_bg: np.ndarray, min_contrast: float, noise_sigmas: float) -> float | None:
     """Steps 3-4: the grey level of ``no_bg`` above which a pixel is LED, or None."""
     top = float(no_bg.max())
@@ -137,9 +146,7 @@ def _threshold(no_bg: np.ndarray, min_contrast: float, noise_sigmas: float) -> f
         return None
     stretched = cv2.convertScaleAbs(no_bg, alpha=255.0 / top)  # [0, top] -> [0, 255]
     otsu, _ = cv2.threshold(stretched, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
-    sample = no_bg[::7, ::7].astype(np.float32)  # ~1/49 of the pixels: robust noise level
-    med = float(np.median(sample))
-    mad = float(np.median(np.abs(sample - med)))
+    med, mad = _noise(no_bg)
     floor = med + noise_sigmas * 1.4826 * mad
     return max(otsu * top / 255.0, floor, float(min_contrast))
 
@@ -152,11 +159,13 @@ def _measure(
     offset: tuple[int, int],
     frame_shape: tuple[int, int],
     min_pixels: int,
+    bias: float,
     blobs: list,
     rejected: list,
 ) -> None:
     """Step 5 on one labelled region whose top-left pixel is ``offset`` (row, col) of
-    the frame; appends to ``blobs`` / ``rejected``."""
+    the frame; appends to ``blobs`` / ``rejected``. ``bias``: the noise level of
+    ``no_bg`` on the background (its median), removed from the centroid weights."""
     H, W = frame_shape
     oy, ox = offset
     for k in range(1, len(stats)):
@@ -173,10 +182,18 @@ def _measure(
         mask = labels[sl] == k
         ys, xs = np.nonzero(mask)
         wts = no_bg[sl][mask].astype(np.float64)
-        total = wts.sum()
         u_mean, v_mean = xs.mean() + c0, ys.mean() + r0
-        u_w = float(xs @ wts / total) + c0 if total > 0 else u_mean
-        v_w = float(ys @ wts / total) + r0 if total > 0 else v_mean
+        # weighted centroid over the component and its one-pixel fringe (the
+        # anti-aliased edge below the threshold), weights above the noise bias
+        y0, x0 = max(0, y - 1), max(0, x - 1)
+        ring = (slice(y0, y + h + 1), slice(x0, x + w + 1))
+        lab = labels[ring]
+        grown = cv2.dilate((lab == k).view(np.uint8), _SQUARE3).view(bool) & ((lab == 0) | (lab == k))
+        gy, gx = np.nonzero(grown)
+        gw = np.clip(no_bg[ring][grown].astype(np.float64) - bias, 0.0, None)
+        total = gw.sum()
+        u_w = float(gx @ gw / total) + x0 + ox if total > 0 else u_mean
+        v_w = float(gy @ gw / total) + y0 + oy if total > 0 else v_mean
         counts = np.bincount(ys, minlength=h)
         sums = np.bincount(ys, weights=wts, minlength=h)
         profile = np.divide(sums, counts, out=np.zeros(h), where=counts > 0)
@@ -221,20 +238,24 @@ def detect_leds(
     _, labels, stats, _ = cv2.connectedComponentsWithStats(binary, connectivity=8)
     blobs: list[Blob] = []
     rejected: list = []
-    _measure(labels, stats, no_bg, img, (0, 0), img.shape, min_pixels, blobs, rejected)
+    _measure(labels, stats, no_bg, img, (0, 0), img.shape, min_pixels, _noise(no_bg)[0], blobs, rejected)
     return DetectionResult(tuple(blobs), tuple(rejected), threshold, k)
 
 
 def _max_pool(image: np.ndarray, factor: int) -> np.ndarray:
-    """Max over factor x factor cells (factor a power of two); a tiny LED keeps its
-    peak grey in the small frame (an area average would dim it by factor^2)."""
+    """Max over factor x factor cells; a tiny LED keeps its peak grey in the small
+    frame (an area average would dim it by up to factor^2). The last H % factor rows
+    and W % factor columns are dropped."""
     H, W = image.shape
-    a = image[: H - H % factor, : W - W % factor]
-    while factor > 1:
-        a = np.maximum(a[0::2], a[1::2])
-        a = np.maximum(a[:, 0::2], a[:, 1::2])
-        factor //= 2
-    return a
+    Hs, Ws = H // factor, W // factor
+    a = image[: Hs * factor, : Ws * factor].reshape(Hs, factor * Ws * factor)
+    n = Ws * factor
+    rows = a[:, :n]
+    for i in range(1, factor):  # max over the factor rows of each cell
+        rows = cv2.max(rows, a[:, i * n : (i + 1) * n])
+    # max over the factor columns: a (1 x factor) dilation anchored at the cell's left
+    cols = cv2.dilate(np.ascontiguousarray(rows), np.ones((1, factor), np.uint8), anchor=(0, 0))
+    return np.ascontiguousarray(cols[:, ::factor])
 
 
 def detect_leds_fast(
@@ -284,14 +305,19 @@ def detect_leds_fast(
         k_roi = min(k, (max(r1 - r0, c1 - c0) + 2) | 1)
         R0, R1 = max(0, r0 - k_roi), min(H, r1 + k_roi)
         C0, C1 = max(0, c0 - k_roi), min(W, c1 + k_roi)
-        window = img[R0:R1, C0:C1]
-        no_bg = _subtract_background(window, k_roi)
-        core = np.zeros_like(no_bg)
-        core[r0 - R0 : r1 - R0, c0 - C0 : c1 - C0] = no_bg[r0 - R0 : r1 - R0, c0 - C0 : c1 - C0]
-        _, labels, st, _ = cv2.connectedComponentsWithStats((core > threshold).view(np.uint8), connectivity=8)
+        no_bg = _subtract_background(img[R0:R1, C0:C1], k_roi)
+        bias = float(np.median(no_bg[::3, ::3]))
+        # label the candidate's box only (plus a one-pixel ring for the fringe)
+        a0, a1 = max(0, r0 - 1), min(H, r1 + 1)
+        b0, b1 = max(0, c0 - 1), min(W, c1 + 1)
+        sub = no_bg[a0 - R0 : a1 - R0, b0 - C0 : b1 - C0]
+        binary = (sub > threshold).view(np.uint8)
+        binary[: r0 - a0], binary[binary.shape[0] - (a1 - r1) :] = 0, 0
+        binary[:, : c0 - b0], binary[:, binary.shape[1] - (b1 - c1) :] = 0, 0
+        _, labels, st, _ = cv2.connectedComponentsWithStats(binary, connectivity=8)
         found: list[Blob] = []
         rej: list = []
-        _measure(labels, st, no_bg, window, (R0, C0), (H, W), min_pixels, found, rej)
+        _measure(labels, st, sub, img[a0:a1, b0:b1], (a0, b0), (H, W), min_pixels, bias, found, rej)
         for b in found:
             if b.bbox not in seen:
                 seen.add(b.bbox)
