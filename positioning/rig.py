@@ -16,7 +16,12 @@ X as a camera at C sees X - dc); the rotation during readout is the yaw term.
 Velocity sources (``velocity=``):
 
 - ``"speedometer"``: ``speed_mps`` along the vehicle's own *solved* forward axis (the
-  rig solve knows its heading; no heading prior is needed);
+  rig solve knows its heading; no heading prior is needed). A speed error dv moves
+  the fix by about dv * 0.015-0.025 s (the lamps' rows are read that long after row
+  0): 10 % at 100 km/h is 4-7 cm, for any single-frame solver (PoseLib with Lemma 1
+  too). ``speed_std_fraction > 0`` makes the reading a prior (std = that fraction of
+  the reading) and the speed one more unknown: better with a biased speedometer
+  (p50 1.0 vs 3.8 cm at 10 % off), worse with a good one (p95 2.8 vs 1.5 cm);
 - ``"tracker"``: ``frame.velocity_mps`` (world frame) as given;
 - ``"estimated"``: the forward speed is one more unknown (speedometer-free). The car is
   assumed to move along its forward axis (no side slip). It is observable only
@@ -39,8 +44,8 @@ non-coplanar lamps) on the camera that sees the most lamps, converted to a vehic
 through its mounting.
 
 Covariance: sigma^2 (J^T J)^-1 over [position (3) [m], rotation vector (3) [rad]] with
-sigma = ``pixel_noise_px``; the rotation vector is a world-frame (left) perturbation,
-R_true = exp([e]x) R. When speed or yaw rate are estimated, the 6x6 block is their
+sigma = ``pixel_noise_px``; the error it describes is (p_est - p_true,
+log(R_est R_true^T)): a world-frame (left) rotation perturbation, R_est = exp([e]x) R_true. When speed or yaw rate are estimated, the 6x6 block is their
 marginal (it includes their uncertainty). A biased speedometer is not in it.
 """
 
@@ -314,7 +319,7 @@ def solve_rig(
     min_inlier_fraction: float = 0.5,
     max_ransac_iterations: int = 100,
     max_position_std_m: float = 0.5,
-    speed_std_fraction: float = 0.10,
+    speed_std_fraction: float = 0.0,
     solver: str | None = None,
 ) -> Fix | SolveFailure:
     """Vehicle pose at ``frame.t_s`` from lamps seen by the rig.
@@ -326,6 +331,8 @@ def solve_rig(
     compensation : model the rolling shutter (False: every row seen at ``t_s``)
     velocity : "speedometer" | "tracker" | "estimated" (see the module docstring)
     yaw_rate : "gyro" | "estimated" | "none"
+    speed_std_fraction : 0 = the speedometer is exact (hard constraint); > 0 = it is a
+        prior with this relative std (e.g. 0.10, the paper's typical error)
     max_rms_px : fixes whose inlier reprojection RMS exceeds this are ``high_residual`` [px]
     pixel_noise_px : centroid noise std that scales the covariance [px]
     ransac : reject wrong lamp IDs by RANSAC (else: Huber loss only)

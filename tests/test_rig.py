@@ -1,0 +1,186 @@
+"""The rig solver on projected points: Table 1 geometry (3600x2400 px, 35 mm, readout
+0.05 s, lamps 7 m high, 25 m apart, rows at X = +-5 m), the default two-camera rig,
+0.3 px centroid noise, 40 frames 25 ms apart (one full 25 m lamp period at 100 km/h,
+so every lamp geometry of the drive is in the statistics).
+
+Figures measured with seed 0 (cm, p50 / p95):
+exact speedometer 0.35 / 1.5; 10 % off 3.8 / 6.3 (prior mode 1.0 / 4.2); uncompensated
+50 / 62; 20 % wrong IDs ~0.4 / ~2; lane change 0.2 rad/s with gyro 0.4 / 1.5, without 10 / 11;
+speedometer-free 0.7 / 4.7 (speed error rms 1.6 m/s).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from drive_sim.synthetic import observe
+from drive_sim.trajectory import ConstantTurn
+from positioning import geometry, solvers
+from positioning.records import Detection, ObservationFrame
+from positioning.rig import solve_rig
+
+N_FRAMES = 40
+FRAME_STEP_S = 0.025  # 40 x 25 ms at 27.8 m/s = 27.8 m: one lamp period
+
+
+def run(rig, lamps, trajectory, obs=None, tracker_velocity=False, frames_out=None, **options):
+    """Solve N_FRAMES frames; returns (3D errors [m], fixes, truths); fails on any failure.
+    ``frames_out`` (a list) receives the observation frames."""
+    rng = np.random.default_rng(0)
+    errors, fixes, truths = [], [], []
+    for k in range(N_FRAMES):
+        frame, truth = observe(rig, lamps, trajectory, k * FRAME_STEP_S, rng, **(obs or {}))
+        if tracker_velocity:
+            frame = dataclasses.replace(frame, velocity_mps=tuple(truth.velocity_mps))
+        fix = solve_rig(frame, rig, lamps, **options)
+        if frames_out is not None:
+            frames_out.append(frame)
+        assert fix.ok, f"frame {k}: {fix}"
+        errors.append(np.linalg.norm(fix.position_m - truth.position_m))
+        fixes.append(fix)
+        truths.append(truth)
+    return np.array(errors), fixes, truths
+
+
+def p95(errors):
+    return float(np.percentile(errors, 95))
+
+
+def test_speedometer_10pct_off_and_uncompensated(table1, straight_100kmh):
+    _, rig, lamps = table1
+    obs = dict(noise_px=0.3, speed_scale=1.1)
+    err, fixes, truths = run(rig, lamps, straight_100kmh, obs)
+    # A 10 % speed error (2.8 m/s) shifts the fix by dv x 0.015-0.025 s (the rows the
+    # lamps are read at): 4-7 cm, for any single-frame solver (PoseLib with Lemma 1 gives
+    # the same 5.9 cm p95, drive_sim.compare). The brief's 3 cm needs a better speed
+    # (the tracker's bias-corrected one): see test_exact_speed_and_tracker_velocity.
+    assert 0.03 < p95(err) < 0.08
+    # the fix is still the right pose, the residuals say so
+    assert max(f.reprojection_rms_px for f in fixes) < 0.6
+    # the heading is solved, not taken from the prior: 100 km/h straight is heading 0
+    assert max(abs(f.heading_rad) for f in fixes) < 2e-3
+    # Without compensation every row is taken as seen at t_s: the car moves 0.4-0.7 m
+    # while the lamps are read, so the fix is tens of cm off -- ~10x worse.
+    err_unc, _, _ = run(rig, lamps, straight_100kmh, obs, compensation=False)
+    assert 0.3 < np.median(err_unc) < 1.0
+    assert np.median(err_unc) > 8 * np.median(err)
+    # the speedometer as a 10 % prior (speed estimated too) halves the typical error
+    err_prior, _, _ = run(rig, lamps, straight_100kmh, obs, speed_std_fraction=0.10)
+    assert np.median(err_prior) < 0.6 * np.median(err)
+
+
+def test_exact_speed_and_tracker_velocity(table1, straight_100kmh):
+    _, rig, lamps = table1
+    err, fixes, _ = run(rig, lamps, straight_100kmh)
+    # 0.3 px at 25-250 m range: ~0.5 cm typical, 1.5 cm p95; not better than 1 mm
+    assert 0.001 < p95(err) < 0.03
+    err_trk, _, _ = run(rig, lamps, straight_100kmh, tracker_velocity=True, velocity="tracker")
+    # a world velocity from the tracker is the same information here
+    assert 0.001 < p95(err_trk) < 0.03
+    assert fixes[0].velocity_mps[1] == pytest.approx(100 / 3.6)
+
+
+def test_wrong_ids_rejected(table1, straight_100kmh):
+    _, rig, lamps = table1
+    frames = []
+    err, fixes, _ = run(rig, lamps, straight_100kmh, dict(wrong_id_fraction=0.2), frames_out=frames)
+    # RANSAC over correspondences drops the wrong IDs; what is left is the clean solve
+    # on ~80 % of the observations (clean: 1.5 cm p95)
+    assert 0.001 < p95(err) < 0.05
+    # 20 % of the IDs are wrong, so ~80 % are kept (a wrong ID between two far lamps a
+    # few px apart can pass as an inlier, a good one can fall out at the threshold)
+    kept = np.array([f.n_observations / len(fr.detections) for f, fr in zip(fixes, frames)])
+    assert 0.7 < kept.mean() < 0.85
+    assert all(f.reprojection_rms_px < 0.6 for f in fixes)
+    # with the speedometer 10 % off as well: the speed bias dominates (see above)
+    err_off, _, _ = run(rig, lamps, straight_100kmh, dict(wrong_id_fraction=0.2, speed_scale=1.1))
+    assert 0.03 < p95(err_off) < 0.09
+
+
+def test_lane_change_yaw_rate(table1):
+    _, rig, lamps = table1
+    turn = ConstantTurn(start_m=(0.0, 0.0, 0.0), speed_mps=100 / 3.6, heading0_rad=0.0, yaw_rate_rps=0.2)
+    err, fixes, truths = run(rig, lamps, turn)
+    # with the gyro the car's rotation during readout is modelled: as good as straight
+    assert 0.001 < p95(err) < 0.03
+    # 0.2 rad/s x ~0.02 s = 4 mrad of yaw, seen on lamps 25-250 m away: ~10 cm if ignored
+    err_none, _, _ = run(rig, lamps, turn, yaw_rate="none")
+    assert 0.05 < np.median(err_none) < 0.2
+    assert np.median(err_none) > 5 * np.median(err)
+    heading_err = [abs(f.heading_rad - t.heading_rad) for f, t in zip(fixes, truths)]
+    assert max(heading_err) < 2e-3  # [rad]
+
+
+def test_speedometer_free(table1, straight_100kmh):
+    _, rig, lamps = table1
+    err_spd, _, _ = run(rig, lamps, straight_100kmh, dict(speed_scale=1.1))
+    err, fixes, truths = run(rig, lamps, straight_100kmh, dict(speed_scale=1.1), velocity="estimated")
+    speed_err = np.array([np.linalg.norm(f.velocity_mps) - t.speed_mps for f, t in zip(fixes, truths)])
+    print(f"p95 speedometer 10% off {p95(err_spd):.4f} m, speed estimated {p95(err):.4f} m, "
+          f"speed error rms {np.sqrt(np.mean(speed_err**2)):.2f} m/s")
+    # The speed is seen only through the rolling shutter (lamps span ~0.025 s of readout):
+    # 0.2-4 m/s depending on how near the nearest lamp is (1.6 m/s rms). Position:
+    # ~0.7 cm typical, 5 cm p95 -- comparable to a 10 %-off speedometer, never metres.
+    assert 0.005 < p95(err) < 0.10
+    assert 0.3 < np.sqrt(np.mean(speed_err**2)) < 3.0
+    # the covariance knows about it: position std is larger than with a speedometer
+    assert np.median([np.sqrt(f.covariance[1, 1]) for f in fixes]) > 1e-3
+
+
+def test_noiseless_round_trip(table1, straight_100kmh):
+    _, rig, lamps = table1
+    err, fixes, _ = run(rig, lamps, straight_100kmh, dict(noise_px=0.0))
+    # exact speed, exact pixels: only the solver's tolerance is left
+    assert err.max() < 1e-3
+    assert max(f.reprojection_rms_px for f in fixes) < 1e-3
+
+
+def test_covariance_consistent(table1, straight_100kmh):
+    _, rig, lamps = table1
+    _, fixes, truths = run(rig, lamps, straight_100kmh, pixel_noise_px=0.3)
+    nees = []
+    for f, t in zip(fixes, truths):
+        # error convention of Fix.covariance: (p_est - p_true, log(R_est R_true^T)), world frame
+        e_rot = geometry.vector_from_rotation(f.rotation @ t.world_from_vehicle[:3, :3].T)
+        e = np.concatenate([f.position_m - t.position_m, e_rot])
+        nees.append(e @ np.linalg.solve(f.covariance, e))
+    # chi-square with 6 dof: mean 6; the mean of 40 has std 0.55, so 4-8.5 is a ~3-sigma band
+    assert 4.0 < np.mean(nees) < 8.5
+
+
+def test_failures(table1, straight_100kmh):
+    _, rig, lamps = table1
+    frame, _ = observe(rig, lamps, straight_100kmh, 0.0, np.random.default_rng(0))
+    few = dataclasses.replace(frame, detections=frame.detections[:2])
+    assert solve_rig(few, rig, lamps).kind == "too_few_lamps"
+    # garbage: real lamp ids at random pixels -> a typed failure, never a position
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        junk = tuple(Detection(d.camera, d.lamp_id, tuple(rng.uniform(0, 2400, 2))) for d in frame.detections)
+        out = solve_rig(dataclasses.replace(frame, detections=junk), rig, lamps)
+        assert not out.ok and out.kind in ("no_consensus", "high_residual", "degenerate"), out
+    # a camera that is not in the rig, no speedometer
+    alien = dataclasses.replace(frame, detections=frame.detections + (Detection("cam9", 3, (10.0, 10.0)),))
+    assert solve_rig(alien, rig, lamps).kind == "unsupported"
+    assert solve_rig(dataclasses.replace(frame, speed_mps=None), rig, lamps).kind == "no_prior"
+    # lamps missing from the map are skipped, not fatal
+    unknown = dataclasses.replace(frame, detections=frame.detections + (Detection("cam1", 999, (10.0, 10.0)),))
+    assert solve_rig(unknown, rig, lamps).ok
+    # a residual threshold below the noise rejects the fix as high_residual
+    assert solve_rig(frame, rig, lamps, max_rms_px=0.05).kind == "high_residual"
+
+
+def test_initial_and_registry(table1, straight_100kmh):
+    _, rig, lamps = table1
+    frame, truth = observe(rig, lamps, straight_100kmh, 0.3, np.random.default_rng(0))
+    a = solvers.solve("rig", frame, rig, lamps)
+    b = solve_rig(frame, rig, lamps, initial=(truth.position_m + [0.5, -1.0, 0.2], 0.05))
+    c = solve_rig(dataclasses.replace(frame, position_prior_m=(1.0, 8.0, 0.0), heading_rad=0.03), rig, lamps, initial=a)
+    for fix in (a, b, c):  # the same answer from any start
+        assert np.linalg.norm(fix.position_m - a.position_m) < 1e-4
+    u = solvers.solve("rig_uncompensated", frame, rig, lamps)
+    assert u.ok and u.solver == "rig_uncompensated" and u.velocity_mps is None
+    assert a.covariance.shape == (6, 6) and set(a.lamps_used) <= set(lamps.ids)
