@@ -3,11 +3,12 @@
 A straight road of ``lanes`` lanes ``lane_width_m`` wide. The ego is a highway-env
 ``ControlledVehicle`` (cruise control at the scenario speed, cascaded lateral
 controller) that changes lane only when ``lane_changes`` commands it, by setting its
-``target_lane_index``. Its lateral time constants are softened (``EgoVehicle``):
-highway-env's stock ones (TAU_LATERAL 0.6 s, TAU_HEADING 0.2 s) turn the car at a peak
-yaw rate of about 1.2-1.5 rad/s and change lane in ~1.2 s, where real lane changes peak
-at 0.1-0.3 rad/s over 3-6 s; ours peak at about 0.19 rad/s at 100 km/h (90 % of the
-lateral move in ~3 s). The other vehicles are highway-env IDM/MOBIL traffic spawned
+``target_lane_index``. Its lateral control is softened (``EgoVehicle``): highway-env's
+stock time constants (TAU_LATERAL 0.6 s, TAU_HEADING 0.2 s) turn the car at a peak yaw
+rate of about 1.2-1.5 rad/s, stepped from 0 within one step, and change lane in ~1.2 s,
+where real lane changes peak at 0.1-0.3 rad/s over 3-6 s; ours (1.5 s, 0.5 s and a
+0.3 s steering lag) peak at about 0.12 rad/s and 0.6 rad/s^2 at 100 km/h, 90 % of the
+lateral move in ~2.6 s. The other vehicles are highway-env IDM/MOBIL traffic spawned
 ahead of the ego by ``create_random`` (as ``HighwayEnv`` does) and driving 0-20 %
 faster than the ego, so the cruise-controlled ego (which brakes for nobody) never
 closes on them and its speed holds the scenario speed exactly. Limitation: the ego does
@@ -56,13 +57,25 @@ VEHICLE_WIDTH_M = ControlledVehicle.WIDTH  # highway-env box width [m]
 
 class EgoVehicle(ControlledVehicle):
     """highway-env's controlled vehicle with softer lateral control (see the module
-    docstring): lateral position -> heading -> steering cascade with these constants."""
+    docstring): the lateral position -> heading -> steering cascade with slower time
+    constants, and a first-order steering actuator (a real wheel does not step; without it
+    the commanded lane change steps the yaw rate from 0 to its peak within one sub-step,
+    an infinite yaw acceleration)."""
 
     TAU_LATERAL = 1.5  # lateral position loop time constant [s] (stock 0.6)
     TAU_HEADING = 0.5  # heading loop time constant [s] (stock 0.2)
     TAU_PURSUIT = 0.5 * TAU_HEADING  # look-ahead time for the lane heading [s]
     KP_LATERAL = 1 / TAU_LATERAL  # [1/s]
     KP_HEADING = 1 / TAU_HEADING  # [1/s]
+    TAU_STEERING = 0.3  # steering actuator lag [s]
+    sub_step_s = MAX_SUBSTEP_S  # integration step the lag is discretised with [s] (set by simulate)
+    steering_rad = 0.0  # actual steering angle [rad]
+
+    def act(self, action=None) -> None:
+        super().act(action)  # the controllers' steering command -> self.action
+        alpha = 1.0 - math.exp(-self.sub_step_s / self.TAU_STEERING)
+        self.steering_rad += alpha * (self.action["steering"] - self.steering_rad)  # first-order lag
+        self.action["steering"] = self.steering_rad
 
 
 def world_from_highway(xy_hw: np.ndarray, heading_hw: np.ndarray, x0_hw: float,
@@ -144,6 +157,7 @@ def simulate(scenario: Scenario) -> World:
     spawn = EgoVehicle.create_random(road, speed=d.speed_mps, lane_id=d.lane, spacing=2.0)
     ego = EgoVehicle(road, spawn.position, spawn.heading, d.speed_mps, target_lane_index=lane_index,
                      target_speed=d.speed_mps)
+    ego.sub_step_s = dt
     road.vehicles.append(ego)
     others = []
     for _ in range(d.vehicles):

@@ -18,20 +18,20 @@ def _scenario(seed=3, **drive):
 
 @pytest.fixture(scope="module")
 def lane_change_world():
-    """100 km/h, 10 s, ten vehicles; lane 1 -> 2 (right) at 1 s, back to 1 at 5 s."""
-    sc = _scenario(speed_kmh=100.0, frames=101, vehicles=10,
-                   lane_changes=[{"at_s": 1.0, "lane": 2}, {"at_s": 5.0, "lane": 1}])
+    """100 km/h, 12 s, ten vehicles; lane 1 -> 2 (right) at 1 s, back to 1 at 6.5 s."""
+    sc = _scenario(speed_kmh=100.0, frames=121, vehicles=10,
+                   lane_changes=[{"at_s": 1.0, "lane": 2}, {"at_s": 6.5, "lane": 1}])
     return sc, simulate(sc)
 
 
 def test_same_seed_gives_identical_samples(lane_change_world):
     sc, world = lane_change_world
     again = simulate(sc)
-    t = np.linspace(0.0, 10.0, 777)
+    t = np.linspace(0.0, 12.0, 777)
     for a, b in zip(world.trajectory.sample(t), again.trajectory.sample(t)):
         assert np.array_equal(a, b)
     assert np.array_equal(world.traffic.positions_m, again.traffic.positions_m)
-    other = simulate(_scenario(seed=4, speed_kmh=100.0, frames=101, vehicles=10))
+    other = simulate(_scenario(seed=4, speed_kmh=100.0, frames=121, vehicles=10))
     assert not np.allclose(other.traffic.positions_m, world.traffic.positions_m)
 
 
@@ -58,27 +58,32 @@ def test_straight_20mps_for_2s_is_40m_along_y():
 
 def test_lane_change_moves_one_lane_right_and_yaw_rate_agrees(lane_change_world):
     sc, world = lane_change_world
-    t = np.arange(0.0, 10.0, 0.005)
+    t = np.arange(0.0, 12.0, 0.005)
     p, h = world.trajectory.sample(t)
     _, w = world.trajectory.velocity(t)
     x_at = lambda ts: p[np.searchsorted(t, ts), 0]  # noqa: E731
     assert abs(x_at(0.9)) < 1e-6  # in lane 1 (X = 0) before the command
-    assert abs(x_at(4.9) - 4.0) < 0.15  # one lane width (4 m) to the right, +X, settled
-    assert abs(x_at(9.9)) < 0.15  # and back
+    # one lane width (4 m) to the right, +X, and back: 99 % of the move takes ~5.3 s
+    assert abs(x_at(6.4) - 4.0) < 0.05
+    assert abs(x_at(11.9)) < 0.05
     # Turning right first: heading goes negative (clockwise), and the yaw rate integrates
     # to the heading (same sign convention; 5 ms trapezoids across the 20 ms sub-step where
-    # the commanded yaw rate steps from 0 to 0.19 rad/s: a few 1e-4 rad)
+    # the yaw rate bends fastest: a few 1e-4 rad)
     assert h[np.searchsorted(t, 1.5)] < -0.02
     assert w[np.searchsorted(t, 1.2)] < -0.05
     integral = np.concatenate([[0.0], np.cumsum(0.5 * (w[1:] + w[:-1]) * np.diff(t))])
     np.testing.assert_allclose(integral, h - h[0], atol=5e-4)
-    # Softened controller: peak yaw rate like a real lane change (0.1-0.3 rad/s)
+    # Softened controller: peak yaw rate like a real lane change (0.1-0.3 rad/s), and the
+    # steering lag keeps the yaw acceleration finite (measured peaks 0.12 rad/s, 0.62 rad/s^2)
     assert 0.1 < np.abs(w).max() < 0.3
+    ts = world.trajectory.t_s  # the highway-env sub-steps (20 ms)
+    _, w_steps = world.trajectory.velocity(ts)
+    assert np.abs(np.diff(w_steps) / np.diff(ts)).max() < 1.0
 
 
 def test_speed_holds_the_scenario_speed(lane_change_world):
     _, world = lane_change_world
-    v, _ = world.trajectory.velocity(np.arange(0.0, 10.0, 0.01))
+    v, _ = world.trajectory.velocity(np.arange(0.0, 12.0, 0.01))
     # rear-axle speed is v cos(slip), slip < 0.1 rad in a lane change: within 0.1 %
     np.testing.assert_allclose(np.linalg.norm(v, axis=1), 100 / 3.6, rtol=1e-3)
 
