@@ -1,0 +1,291 @@
+"""LED detection (paper Algorithm 2) on synthetic frames with known answers.
+
+Quads are drawn with exact area coverage (8 x 8 supersampling per pixel), so their
+analytic centroid is the right answer to ~0.01 px. Run with ``-s`` for the figures.
+
+Benchmark (not a test): ``.venv/bin/python tests/test_detect.py`` times both paths on
+full-resolution 3600 x 2400 frames (synthetic quads and the fast renderer's frames).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from positioning.detect import (
+    RECOMMENDED_CENTROID,
+    default_kernel_px,
+    detect_leds,
+    detect_leds_fast,
+)
+
+SS = 8  # supersampling per pixel side for exact-coverage drawing
+
+
+def draw(shape, quads, value=200.0, background=10.0, noise=1.0, rng=None, saturate=True):
+    """Frame (H, W) uint8: ``background`` (scalar or (H, W) array) + area coverage of
+    each quad (4 corners (u, v) [px], pixel-centre convention) times ``value``, plus
+    Gaussian noise of std ``noise`` [grey]."""
+    H, W = shape
+    cover = np.zeros((H, W), np.float64)
+    for q in quads:
+        q = np.asarray(q, float)
+        x0, y0 = int(np.floor(q[:, 0].min())) - 1, int(np.floor(q[:, 1].min())) - 1
+        x1, y1 = int(np.ceil(q[:, 0].max())) + 2, int(np.ceil(q[:, 1].max())) + 2
+        X0, Y0 = max(x0, 0), max(y0, 0)
+        # sub-pixel centres; pixel i covers [i - 0.5, i + 0.5]
+        sx = x0 - 0.5 + (np.arange((x1 - x0) * SS) + 0.5) / SS
+        sy = y0 - 0.5 + (np.arange((y1 - y0) * SS) + 0.5) / SS
+        gx, gy = np.meshgrid(sx, sy)
+        inside = np.ones(gx.shape, bool)
+        e1, e2 = q[1] - q[0], q[2] - q[1]
+        sign = np.sign(e1[0] * e2[1] - e1[1] * e2[0])  # orientation of the convex quad
+        for a, b in zip(q, np.roll(q, -1, axis=0)):  # inside = left of every edge (or right)
+            inside &= sign * ((b[0] - a[0]) * (gy - a[1]) - (b[1] - a[1]) * (gx - a[0])) >= 0
+        cov = inside.reshape(y1 - y0, SS, x1 - x0, SS).mean(axis=(1, 3))
+        cov = cov[Y0 - y0 : min(y1, H) - y0, X0 - x0 : min(x1, W) - x0]
+        cover[Y0 : Y0 + cov.shape[0], X0 : X0 + cov.shape[1]] += cov
+    rng = np.random.default_rng(0) if rng is None else rng
+    img = background + value * cover + rng.normal(0.0, noise, (H, W))
+    return np.clip(np.round(img), 0, 255).astype(np.uint8)
+
+
+def centroid(q):
+    """Area centroid (u, v) of a simple polygon (shoelace)."""
+    q = np.asarray(q, float)
+    x, y = q[:, 0], q[:, 1]
+    x1, y1 = np.roll(x, -1), np.roll(y, -1)
+    c = x * y1 - x1 * y
+    a = c.sum() / 2
+    return np.array([((x + x1) * c).sum() / (6 * a), ((y + y1) * c).sum() / (6 * a)])
+
+
+def lamp_quads(rng, n, shape, half_h=(1.5, 10.0), margin=40):
+    """n perspective-like quads (trapezoids, wider than tall, 3-60 px wide) at random
+    sub-pixel positions, not touching each other (on a grid of cells)."""
+    H, W = shape
+    cells = [(r, c) for r in range(margin, H - margin, 2 * margin) for c in range(margin, W - margin, 3 * margin)]
+    pick = rng.choice(len(cells), size=n, replace=False)
+    quads = []
+    for k in pick:
+        cy, cx = np.array(cells[k]) + rng.uniform(-3, 3, 2)
+        h = rng.uniform(*half_h)
+        a = rng.uniform(1.0, 3.0) * h
+        top, bottom = a * rng.uniform(0.8, 1.0), a * rng.uniform(1.0, 1.2)
+        quads.append([(cx - top, cy - h), (cx + top, cy - h * 1.05), (cx + bottom, cy + h), (cx - bottom, cy + h * 0.95)])
+    return quads
+
+
+def match(blobs, points, attr="centroid_weighted_px"):
+    """For each point, the nearest blob's ``attr`` minus the point (N, 2) [px]."""
+    c = np.array([getattr(b, attr) for b in blobs])
+    return np.array([c[np.argmin(np.linalg.norm(c - p, axis=1))] - p for p in points])
+
+
+def uneven(shape, level=25.0, amplitude=40.0):
+    """A street-scene-like background: a ramp plus slow waves (sky glow, road) [grey]."""
+    H, W = shape
+    yy, xx = np.mgrid[0:H, 0:W]
+    return level + amplitude * (0.5 * xx / W + 0.3 * np.sin(yy / 90.0) * np.cos(xx / 130.0))
+
+
+SHAPE = (600, 900)
+KERNEL = 75  # the full-resolution default; small test frames would get 19 px by default
+
+
+def test_default_kernel():
+    assert default_kernel_px((2400, 3600)) == 75
+    assert default_kernel_px((480, 640)) == 15
+    assert default_kernel_px((1080, 1920)) % 2 == 1
+
+
+def test_centroid_of_drawn_quads():
+    rng = np.random.default_rng(1)
+    quads = lamp_quads(rng, 12, SHAPE)
+    img = draw(SHAPE, quads, rng=rng)
+    res = detect_leds(img, kernel_px=KERNEL)
+    assert len(res.blobs) == 12 and res.rejected == ()
+    truth = [centroid(q) for q in quads]
+    weighted = np.linalg.norm(match(res.blobs, truth), axis=1)
+    binary = np.linalg.norm(match(res.blobs, truth, "centroid_px"), axis=1)
+    print(f"\nweighted centroid error max {weighted.max():.3f} px, mean {weighted.mean():.3f}; "
+          f"binary (paper) max {binary.max():.3f}, mean {binary.mean():.3f}")
+    assert weighted.max() < 0.05
+
+
+def test_weighted_centroid_is_the_better_one():
+    """Over many small quads (3-20 px, 1 px noise) the weighted centroid beats the
+    paper's mean pixel coordinate: the mean of a thresholded shape moves by whole
+    pixels as edge pixels cross the threshold."""
+    rng = np.random.default_rng(2)
+    errs_w, errs_b = [], []
+    for _ in range(4):
+        quads = lamp_quads(rng, 12, SHAPE, half_h=(1.5, 4.0))
+        res = detect_leds(draw(SHAPE, quads, rng=rng), kernel_px=KERNEL)
+        truth = [centroid(q) for q in quads]
+        errs_w += list(np.linalg.norm(match(res.blobs, truth), axis=1))
+        errs_b += list(np.linalg.norm(match(res.blobs, truth, "centroid_px"), axis=1))
+    rms_w, rms_b = np.sqrt(np.mean(np.square(errs_w))), np.sqrt(np.mean(np.square(errs_b)))
+    print(f"\nsmall quads: weighted RMS {rms_w:.3f} px, binary RMS {rms_b:.3f} px")
+    assert rms_w < 0.5 * rms_b
+    assert RECOMMENDED_CENTROID == "centroid_weighted_px"
+    b = res.blobs[0]
+    assert b.pixel == b.centroid_weighted_px
+
+
+def test_blob_fields():
+    rect = [(100.0 - 0.5, 50.0 - 0.5), (130.0 - 0.5, 50.0 - 0.5), (130.0 - 0.5, 60.0 - 0.5), (100.0 - 0.5, 60.0 - 0.5)]
+    img = draw(SHAPE, [rect], value=200.0, noise=0.0)  # covers columns 100..129, rows 50..59
+    (b,) = detect_leds(img, kernel_px=KERNEL).blobs
+    assert b.rows == (50, 59) and b.cols == (100, 129) and b.pixel_count == 300
+    assert np.allclose(b.centroid_px, (114.5, 54.5)) and np.allclose(b.centroid_weighted_px, (114.5, 54.5))
+    assert b.peak == 210
+    assert b.row_profile.shape == (10,) and np.allclose(b.row_profile, 200.0, atol=1.0)
+
+
+def test_row_profile_shows_stripes():
+    """A lamp blinking during readout: alternate bright and dimmer rows (still above
+    threshold) appear in the row profile."""
+    bg = np.full(SHAPE, 10.0)
+    img = draw(SHAPE, [], background=bg, noise=0.5)
+    img[200:240, 300:340] = np.where((np.arange(40) // 4) % 2 == 0, 230, 120)[:, None]
+    (b,) = detect_leds(img, kernel_px=KERNEL).blobs
+    on = b.row_profile[(np.arange(40) // 4) % 2 == 0]
+    off = b.row_profile[(np.arange(40) // 4) % 2 == 1]
+    assert np.all(on > 200) and np.all((off > 90) & (off < 130))
+
+
+def test_saturated_lamp():
+    """Clipping flattens partly covered edge pixels (40 % of 600 grey is already 240):
+    a centroid of a saturated lamp is biased by up to a fraction of an edge pixel
+    unless its edges are symmetric. Measured here: weighted 0.09 px, binary 0.05 px."""
+    symmetric = [(200.3, 100.2), (240.7, 100.2), (240.7, 112.8), (200.3, 112.8)]
+    asymmetric = [(300.3, 300.2), (340.7, 300.2), (340.7, 312.9), (300.3, 312.9)]
+    img = draw(SHAPE, [symmetric, asymmetric], value=600.0)  # clipped at 255
+    res = detect_leds(img, kernel_px=KERNEL)
+    assert [b.peak for b in res.blobs] == [255, 255]
+    assert np.linalg.norm(match(res.blobs, [centroid(symmetric)])) < 0.05
+    for attr in ("centroid_weighted_px", "centroid_px"):
+        assert np.linalg.norm(match(res.blobs, [centroid(asymmetric)], attr)) < 0.15
+
+
+def test_edge_and_small_blobs_rejected():
+    quads = [
+        [(-5.0, 100.0), (12.0, 100.0), (12.0, 108.0), (-5.0, 108.0)],  # cut by the left edge
+        [(400.0, 594.0), (420.0, 594.0), (420.0, 605.0), (400.0, 605.0)],  # cut by the bottom
+        [(300.0, 300.0), (301.0, 300.0), (301.0, 301.0), (300.0, 301.0)],  # 2 x 2 px, less than 4 px lit
+        [(500.0, 200.0), (520.0, 200.0), (520.0, 210.0), (500.0, 210.0)],  # a good one
+    ]
+    res = detect_leds(draw(SHAPE, quads, noise=0.5), kernel_px=KERNEL)
+    assert len(res.blobs) == 1 and abs(res.blobs[0].centroid_weighted_px[0] - 510.0) < 0.05
+    reasons = sorted(r for r, _ in res.rejected)
+    assert reasons == ["edge", "edge", "small"]
+    (small_bbox,) = [bb for r, bb in res.rejected if r == "small"]
+    assert small_bbox[0][0] >= 299 and small_bbox[1][1] <= 302
+
+
+@pytest.mark.parametrize("noise, background", [(0.0, 0.0), (2.0, 8.0), (3.0, None)])
+def test_frame_without_leds_gives_nothing(noise, background):
+    bg = uneven(SHAPE) if background is None else background
+    img = draw(SHAPE, [], background=bg, noise=noise, rng=np.random.default_rng(4))
+    for detect in (detect_leds, detect_leds_fast):
+        res = detect(img, kernel_px=KERNEL)
+        assert res.blobs == () and res.rejected == ()
+
+
+def test_noisy_uneven_background_only_the_leds():
+    rng = np.random.default_rng(5)
+    quads = lamp_quads(rng, 10, SHAPE)
+    img = draw(SHAPE, quads, value=150.0, background=uneven(SHAPE), noise=3.0, rng=rng)
+    for detect in (detect_leds, detect_leds_fast):
+        res = detect(img, kernel_px=KERNEL)
+        assert len(res.blobs) == 10 and res.rejected == ()
+        err = np.linalg.norm(match(res.blobs, [centroid(q) for q in quads]), axis=1)
+        assert err.max() < 0.1  # 3 grey noise on a 150 grey lamp, and a curved background
+
+
+def test_lamp_wider_than_the_kernel_needs_a_larger_kernel():
+    """The opening keeps what contains a whole k x k square: a 60 x 20 px lamp is fine
+    with k = 21, a 40 x 40 px one is opened away (and missed) unless k > 40."""
+    wide = [(100.0, 100.0), (160.0, 100.0), (160.0, 120.0), (100.0, 120.0)]
+    big = [(400.0, 300.0), (440.0, 300.0), (440.0, 340.0), (400.0, 340.0)]
+    img = draw(SHAPE, [wide, big], noise=0.5)
+    assert len(detect_leds(img, kernel_px=21).blobs) == 1
+    assert len(detect_leds(img, kernel_px=45).blobs) == 2
+
+
+def test_fast_path_equals_algorithm_2_full_frame():
+    shape = (2400, 3600)
+    rng = np.random.default_rng(6)
+    quads = lamp_quads(rng, 25, shape, half_h=(1.5, 10.0), margin=60)
+    img = draw(shape, quads, value=180.0, background=uneven(shape), noise=2.0, rng=rng)
+    full, fast = detect_leds(img), detect_leds_fast(img)
+    assert len(full.blobs) == len(fast.blobs) == 25
+    points = [b.centroid_weighted_px for b in full.blobs]
+    d_w = np.linalg.norm(match(fast.blobs, points), axis=1)
+    d_b = np.linalg.norm(match(fast.blobs, [b.centroid_px for b in full.blobs], "centroid_px"), axis=1)
+    print(f"\nfast - full: weighted max {d_w.max():.4f} px, binary max {d_b.max():.4f} px "
+          f"(thresholds {full.threshold:.1f} / {fast.threshold:.1f})")
+    assert d_w.max() < 0.05
+    # the binary centroid moves with the threshold (taken from the small frame here)
+    assert d_b.max() < 0.15
+
+
+def test_fast_path_on_rendered_frames():
+    """The fast renderer's frames (Table 1, 100 km/h): both paths agree, and each blob
+    sits on a lamp's rolling-shutter projected centre."""
+    from drive_sim import scenario as scenario_mod
+    from drive_sim.render import render_camera, visible_truth
+    from drive_sim.trajectory import ConstantTurn
+
+    sc = scenario_mod.Scenario()
+    traj = ConstantTurn(start_m=(0.0, 0.0, 0.0), speed_mps=100 / 3.6)
+    cam = sc.rig_model().cameras[0]
+    img = render_camera(sc, cam, traj, 0.5)
+    full, fast = detect_leds(img), detect_leds_fast(img)
+    assert len(full.blobs) == len(fast.blobs) >= 5
+    d = match(fast.blobs, [b.centroid_weighted_px for b in full.blobs])
+    assert np.abs(d).max() < 0.05
+    centres = np.array([lt.centre_px for lt in visible_truth(sc, cam, traj, 0.5)])
+    for b in full.blobs:
+        if b.pixel_count >= 20:
+            assert np.min(np.linalg.norm(centres - b.pixel, axis=1)) < 1.0
+
+
+def test_bad_input():
+    with pytest.raises(ValueError, match="uint8"):
+        detect_leds(np.zeros((10, 10), np.float32))
+    with pytest.raises(ValueError, match="factor"):
+        detect_leds_fast(np.zeros((10, 10), np.uint8), factor=3)
+
+
+def _benchmark(repeats: int = 10) -> None:
+    """Median and best wall time per 3600 x 2400 frame, both paths."""
+    import time
+
+    from drive_sim import scenario as scenario_mod
+    from drive_sim.render import render_camera
+    from drive_sim.trajectory import ConstantTurn
+
+    rng = np.random.default_rng(7)
+    shape = (2400, 3600)
+    quads = lamp_quads(rng, 20, shape, margin=60)
+    frames = {"synthetic 20 quads, uneven bg": draw(shape, quads, value=180.0, background=uneven(shape), noise=2.0, rng=rng)}
+    sc = scenario_mod.Scenario()
+    traj = ConstantTurn(start_m=(0.0, 0.0, 0.0), speed_mps=100 / 3.6)
+    for cam in sc.rig_model():
+        frames[f"rendered {cam.name} t=0.5 s"] = render_camera(sc, cam, traj, 0.5)
+    for name, img in frames.items():
+        for detect in (detect_leds, detect_leds_fast):
+            detect(img)
+            ts = []
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                res = detect(img)
+                ts.append(time.perf_counter() - t0)
+            print(f"{name:32s} {detect.__name__:17s} median {np.median(ts) * 1e3:6.1f} ms, "
+                  f"best {np.min(ts) * 1e3:6.1f} ms, {len(res.blobs)} blobs")
+
+
+if __name__ == "__main__":
+    _benchmark()
