@@ -445,22 +445,23 @@ def solve_rig(
     def polish(R, p, sp, om, inl):
         """Refine on the inliers and re-select them until the set is stable (LO step)."""
         res = None
-        for _ in range(3):
+        for _ in range(3):  # plain least squares while the set changes
             if inl.sum() < n_min:
-                break
-            idx = np.flatnonzero(inl)
-            R, p, sp, om, res = refine(R, p, sp, om, idx)
+                return R, p, sp, om, inl, None
+            R, p, sp, om, res = refine(R, p, sp, om, np.flatnonzero(inl), robust=False)
             e, _ = _score(model, R, p, sp, om, d, tau)
             if np.array_equal(e < tau, inl):
                 break
             inl = e < tau
+        if inl.sum() >= n_min and loss != "linear":  # the robust loss on the final set
+            R, p, sp, om, res = refine(R, p, sp, om, np.flatnonzero(inl))
         return R, p, sp, om, inl, res
 
     best = None  # (R, p, speed, omega, inliers, least-squares result on exactly those inliers)
     if R0 is not None and np.all(np.isfinite(p0)):
         all_in = np.ones(n_obs, dtype=bool)
         # plain least squares on everything: if every ID agrees, this is the answer
-        R1, p1, sp1, om1, res = refine(R0, p0, speed, omega, np.flatnonzero(all_in), max_nfev=15, robust=False)
+        R1, p1, sp1, om1, res = refine(R0, p0, speed, omega, np.flatnonzero(all_in), max_nfev=10, robust=False)
         e, _ = _score(model, R1, p1, sp1, om1, d, tau)
         if (e < tau).all():
             R1, p1, sp1, om1, res = refine(R1, p1, sp1, om1, np.flatnonzero(all_in))
