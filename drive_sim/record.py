@@ -111,28 +111,22 @@ def _image_entity(name: str) -> str:
     return f"world/vehicle/{name}/image"
 
 
-def blueprint(camera_names: list[str], start_m: np.ndarray) -> rrb.Blueprint:
+def blueprint(camera_names: list[str]) -> rrb.Blueprint:
     """The default layout: 3D world (follows the car; an overview tab) above one 2D view
-    per camera, and beside them the error / speed / lamp plots above the text log.
-
-    start_m : (3,) vehicle position at the start [m], to place the 3D eye behind the car
-    """
-    x0, y0, _ = (float(v) for v in start_m)
+    per camera, and beside them the error / speed / lamp plots above the text log."""
     trail = rrb.VisibleTimeRanges(
         timeline="frame", start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.cursor_relative()
     )
     trails = {f"world/trajectory/{n}": trail for n in ("truth", "rig", "rig_uncompensated", "paper_dlt",
                                                         "paper_dlt_uncompensated", "dlt", "kalman")}
+    # The follow view's origin is the car: the scene is drawn in the vehicle frame, so
+    # the eye (behind and above the car, looking ahead) moves with it.
     follow = rrb.Spatial3DView(
-        origin="world",
+        origin="world/vehicle",
+        contents="world/**",
         name="World (follows the car)",
         overrides=trails,
-        eye_controls=rrb.EyeControls3D(
-            position=(x0 + 10.0, y0 - 22.0, 12.0),
-            look_target=(x0, y0 + 25.0, 3.0),
-            eye_up=(0.0, 0.0, 1.0),
-            tracking_entity="world/vehicle",
-        ),
+        eye_controls=rrb.EyeControls3D(position=(7.0, -14.0, 8.0), look_target=(0.0, 25.0, 3.0), eye_up=(0.0, 0.0, 1.0)),
     )
     overview = rrb.Spatial3DView(origin="world", name="World (overview)", overrides=trails)
     cameras = [rrb.Spatial2DView(origin=_image_entity(n), name=n) for n in camera_names]
@@ -163,7 +157,7 @@ def blueprint(camera_names: list[str], start_m: np.ndarray) -> rrb.Blueprint:
         rrb.Horizontal(left, plots, column_shares=[3, 2]),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
-        rrb.TimePanel(timeline="frame"),
+        rrb.TimePanel(timeline="frame", state="collapsed"),
     )
 
 
@@ -174,7 +168,7 @@ class Recorder:
     scenario : the drive's Scenario ([record] sets image scale, JPEG quality, cadence)
     lamps : the lamp map (drawn once, labelled with the IDs)
     rig : the car's cameras (frusta, 2D views)
-    world : lane centres and width for the road drawing; the trajectory's start for the eye
+    world : lane centres and width for the road drawing
     recording_id : Rerun recording id (default: derived from the scenario name and seed,
         so a rerun of a scenario is the same recording)
 
@@ -212,8 +206,7 @@ class Recorder:
         self.rec.set_log_time_enabled(False)  # identical reruns: no wall clock in the file
         self.rec.set_log_tick_enabled(False)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        start_m = np.asarray(world.trajectory.state(0.0).position_m, dtype=float)
-        self.rec.save(self.partial_path, default_blueprint=blueprint(rig.names, start_m))
+        self.rec.save(self.partial_path, default_blueprint=blueprint(rig.names))
         self.rec.send_recording_name(scenario.name)
         self._log_static()
 
@@ -221,6 +214,7 @@ class Recorder:
     def _log_static(self) -> None:
         rec = self.rec
         rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        rec.log("world/vehicle", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)  # the follow view's origin
         self._log_road()
         ids = [str(int(i)) for i in self.lamps.ids]
         half = np.stack([self.lamps.size_m / 2, self.lamps.size_m / 2, np.full(len(self.lamps), 0.05)], axis=1)
