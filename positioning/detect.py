@@ -31,9 +31,14 @@ Choices the paper leaves open (said here once):
   ``no_bg`` never exceeds ``min_contrast`` has no LED.
 - Centroids: ``centroid_px`` is the paper's mean pixel coordinate of the component
   ("average coordinates of all pixels", Sec. 4.3.4); ``centroid_weighted_px`` weights
-  each pixel by its background-subtracted grey. The weighted one is the better
-  estimate (anti-aliased edges count by coverage; tests/test_detect.py measures it):
-  ``RECOMMENDED_CENTROID`` names it and ``Blob.pixel`` returns it.
+  each pixel by its background-subtracted grey minus the background's noise bias (the
+  median of no_bg), over the component and its one-pixel fringe (partly covered edge
+  pixels below the threshold count by their coverage). The weighted one is the better
+  estimate: on exact-coverage quads with 1 grey of noise its RMS error is ~0.02 px
+  against ~0.18 px for the mean pixel coordinate (tests/test_detect.py).
+  ``RECOMMENDED_CENTROID`` names it and ``Blob.pixel`` returns it. A saturated lamp
+  flattens its partly covered edge pixels; both centroids are then biased by up to
+  ~0.1 px unless the edges are symmetric.
 - Rejected: components touching the frame edge (a cut LED has a biased centroid) and
   components with fewer than ``min_pixels`` pixels; each is returned with its reason.
 
@@ -269,15 +274,19 @@ def detect_leds_fast(
     """Algorithm 2 with the search on a small frame and the measurement at full size.
 
     1. Max-pool the frame by ``factor``; run steps 1-4 there (kernel / factor) to get
-       the threshold and the candidate components.
+       the threshold and the candidate components (outer-contour bounding boxes).
     2. For each candidate, take a full-resolution window around it, padded by the
        window's own opening kernel (just over the candidate's larger side, at most
        ``kernel_px``), and run steps 1, 2 and 5 in it with the threshold of step 1.
 
-    Same arguments as ``detect_leds``, plus ``factor`` (1, 2, 4 or 8). The centroids
-    agree with ``detect_leds`` to a few hundredths of a pixel (the threshold comes from
-    the small frame, and each window's opening kernel is smaller): see
-    tests/test_detect.py.
+    Same arguments as ``detect_leds``, plus ``factor`` (1, 2, 4 or 8). The weighted
+    centroids agree with ``detect_leds`` to < 0.05 px (measured 0.03 px max on a noisy
+    uneven frame, 0 on rendered frames); the paper's binary centroid moves with the
+    threshold, which here comes from the small frame (a few grey levels off Algorithm
+    2's): up to ~0.14 px. Each window's opening kernel is just over the candidate's
+    size, so a lamp larger than the small frame saw it is measured with a smaller
+    kernel than ``detect_leds`` uses. See tests/test_detect.py; ~7-9 ms per 3600 x
+    2400 frame (``python tests/test_detect.py``).
     """
     if factor not in (1, 2, 4, 8):
         raise ValueError(f"factor must be 1, 2, 4 or 8, got {factor}")
@@ -291,14 +300,16 @@ def detect_leds_fast(
     if threshold is None:
         return DetectionResult((), (), None, k)
     binary = (no_bg_small > threshold).view(np.uint8)
-    n, _, stats, _ = cv2.connectedComponentsWithStats(binary, connectivity=8)
+    # candidates: bounding boxes of the outer contours (= of the 8-connected
+    # components; ~10x faster than labelling the small frame with statistics)
+    contours, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     blobs: list[Blob] = []
     rejected: list = []
     # Neighbouring candidates are measured in one window each; a blob found in two
     # windows is kept once (by its bbox).
     seen: set = set()
-    for j in range(1, n):
-        x, y, w, h, _ = (int(s) for s in stats[j])
+    for contour in contours:
+        x, y, w, h = cv2.boundingRect(contour)
         # candidate in full-resolution pixels, one small pixel of margin
         r0, r1 = max(0, (y - 1) * factor), min(H, (y + h + 1) * factor)
         c0, c1 = max(0, (x - 1) * factor), min(W, (x + w + 1) * factor)
