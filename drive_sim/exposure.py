@@ -96,25 +96,36 @@ class ExposureModel:
                    e.blooming_level, int(scenario.seed))
 
     def exposure_difference(self, luminous_exposure: np.ndarray) -> np.ndarray:
-        """ED [stops] of luminous exposure H [cd s/m^2]: log2(H S / (K N^2)); H = 0 gives -inf."""
-        with np.errstate(divide="ignore"):
-            return np.log2(np.asarray(luminous_exposure, float) * (self.iso / (K_METER * self.f_number ** 2)))
+        """ED [stops] of luminous exposure H [cd s/m^2]: log2(H S / (K N^2)); H = 0 gives
+        about -1000 (grey 0)."""
+        h = np.maximum(np.asarray(luminous_exposure, float), 1e-300)
+        return np.log2(h * (self.iso / (K_METER * self.f_number ** 2)))
+
+    @functools.cached_property
+    def _grey_steps(self) -> np.ndarray:
+        """Luminous exposures [cd s/m^2] at which the grey level steps up: grey >= n + 1
+        iff 118 (H S / (K N^2))^(1/gamma) >= n + 1/2, n = 0..254."""
+        return ((np.arange(255) + 0.5) / MIDDLE_GREY) ** self.gamma * (K_METER * self.f_number ** 2 / self.iso)
 
     def grey(self, luminous_exposure: np.ndarray) -> np.ndarray:
         """Grey level uint8: 118 * 2^(ED / gamma), rounded half up, clipped to 0..255.
 
-        >>> int(ExposureModel().grey(np.array([4096 / 2000]))[0])
+        Evaluated as the number of grey steps at or below H (one binary search per pixel,
+        the same function as the formula up to the last bit at a step).
+
+        >>> int(ExposureModel().grey(np.array([2.0]))[0])  # 2 cd s/m^2 at ISO 100, f/4: ED = 0
         118
         """
-        g = MIDDLE_GREY * np.exp2(self.exposure_difference(luminous_exposure) / self.gamma)
-        return np.clip(np.floor(g + 0.5), 0, 255).astype(np.uint8)
+        return np.searchsorted(self._grey_steps, luminous_exposure, side="right").astype(np.uint8)
 
     def pixel_grey(self, h_led: np.ndarray, exposure_s: float, u_led: np.ndarray, u_bg: np.ndarray) -> np.ndarray:
         """Grey of pixels with LED exposure ``h_led`` [cd s/m^2] and uniforms u in [0, 1):
-        H_led (1 + nf u_led) + L_bg t_exp (1 + nf u_bg)."""
+        H_led (1 + nf u_led) + L_bg t_exp (1 + nf u_bg) (u unused when nf = 0)."""
         nf = self.noise_fraction
-        h = h_led * (1.0 + nf * u_led) + self.background_luminance_cd_m2 * exposure_s * (1.0 + nf * u_bg)
-        return self.grey(h)
+        h_bg = self.background_luminance_cd_m2 * exposure_s
+        if nf == 0:
+            return self.grey(h_led + h_bg)
+        return self.grey(h_led * (1.0 + nf * u_led) + h_bg * (1.0 + nf * u_bg))
 
     def background_is_flat(self, exposure_s: float) -> bool:
         """True when the background noise cannot change the background grey level."""
@@ -240,12 +251,14 @@ def project_faces(camera, R: np.ndarray, c: np.ndarray, corners_m: np.ndarray) -
     Returns (uv (P,4,2) [px], valid (P,)): valid = all four corners in front (z > 0);
     a face with a corner behind the camera is not drawn.
     """
-    p = np.einsum("pji,pkj->pki", R, corners_m - c[:, None, :])
-    z = p[..., 2]
-    valid = np.all(z > 1e-6, axis=1)
+    p = (corners_m - c[:, None, :]) @ R  # rows (X - c)^T R = (R^T (X - c))^T
+    front = p[..., 2] > 1e-6
+    valid = np.all(front, axis=1)
     (fx, fy), (cx, cy) = camera.intrinsics.focal_length_px, camera.intrinsics.principal_point_px
-    with np.errstate(divide="ignore", invalid="ignore"):
-        uv = np.stack([fx * p[..., 0] / z + cx, fy * p[..., 1] / z + cy], axis=-1)
+    z = np.where(front, p[..., 2], np.nan)  # corners behind the camera give NaN
+    uv = np.empty(p.shape[:-1] + (2,))
+    uv[..., 0] = fx * p[..., 0] / z + cx
+    uv[..., 1] = fy * p[..., 1] / z + cy
     return uv, valid
 
 
@@ -272,7 +285,7 @@ def noise_offsets(seed: int, camera_name: str, frame_index: int, height: int, wi
 def noise_at(tex: np.ndarray, offset: tuple[int, int], rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
     """Uniforms at pixels (rows, cols): tex[(r + dy) mod H, (c + dx) mod W]."""
     h, w = tex.shape
-    return tex[(rows + offset[0]) % h, (cols + offset[1]) % w]
+    return tex.ravel()[(rows + offset[0]) % h * w + (cols + offset[1]) % w]
 
 
 def noise_full(tex: np.ndarray, offset: tuple[int, int]) -> np.ndarray:

@@ -36,7 +36,7 @@ import math
 import os
 import shutil
 import tempfile
-import warnings
+import weakref
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -62,28 +62,23 @@ class LampTruth:
     t_seen_s: float
 
 
-def _lamp_rows(camera: RigCamera, trajectory: Trajectory, t_frame_s: float, corners: np.ndarray, sp: ex.SubPeriods):
+def _lamp_rows(camera: RigCamera, R: np.ndarray, c: np.ndarray, corners: np.ndarray):
     """Cull: (kept lamp indices (M,), first row (M,), last row (M,)) of lamps that can
-    reach the image during the frame."""
+    reach the image, from their faces projected with the poses R (S,3,3), c (S,3) of
+    ``_CULL_SAMPLES`` instants spread over the exposure window."""
     intr = camera.intrinsics
     W, H = intr.width, intr.height
-    n = len(corners)
-    span = sp.offsets_s[-1] + sp.step_s
-    ts = t_frame_s + np.linspace(0.0, span, _CULL_SAMPLES)
-    R, c = ex.camera_from_world(camera, trajectory.world_from_vehicle(ts))
-    uv, valid = ex.project_faces(camera, np.repeat(R, n, 0), np.repeat(c, n, 0), np.tile(corners, (_CULL_SAMPLES, 1, 1)))
-    uv = uv.reshape(_CULL_SAMPLES, n, 4, 2)
-    valid = valid.reshape(_CULL_SAMPLES, n)
-    uv = np.where(valid[:, :, None, None], uv, np.nan)
-    with np.errstate(invalid="ignore"), warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN lamps (behind the camera)
-        lo = np.nanmin(uv, axis=(0, 2))  # (n, 2)
-        hi = np.nanmax(uv, axis=(0, 2))
-        centre = np.nanmean(uv, axis=2)  # (S, n, 2)
-        step = np.nanmax(np.abs(np.diff(centre, axis=0)), axis=0) if _CULL_SAMPLES > 1 else np.zeros((n, 2))
-    margin = 1.0 + np.nan_to_num(step, nan=0.0)
-    lo, hi = lo - margin, hi + margin
-    keep = np.any(valid, axis=0) & np.all(np.isfinite(lo) & np.isfinite(hi), axis=1)
+    n, s = len(corners), len(R)
+    uv, valid = ex.project_faces(camera, np.repeat(R, n, 0), np.repeat(c, n, 0), np.tile(corners, (s, 1, 1)))
+    uv = uv.reshape(s, n, 4, 2)
+    valid = valid.reshape(s, n)
+    ok = valid[:, :, None, None]
+    lo = np.where(ok, uv, np.inf).min(axis=2)  # (S, n, 2) box at each sample
+    hi = np.where(ok, uv, -np.inf).max(axis=2)
+    step = np.abs(np.diff(np.where(valid[:, :, None], lo, np.nan), axis=0))  # motion between samples pads the box
+    step = np.where(np.isnan(step), 0.0, step).max(axis=0)
+    lo, hi = lo.min(axis=0) - 1.0 - step, hi.max(axis=0) + 1.0 + step
+    keep = np.all(np.isfinite(lo) & np.isfinite(hi), axis=1)
     keep &= (hi[:, 0] >= 0) & (lo[:, 0] <= W - 1) & (hi[:, 1] >= 0) & (lo[:, 1] <= H - 1)
     idx = np.flatnonzero(keep)
     r0 = np.maximum(np.ceil(lo[idx, 1]), 0).astype(np.int64)
@@ -93,18 +88,29 @@ def _lamp_rows(camera: RigCamera, trajectory: Trajectory, t_frame_s: float, corn
 
 
 def _x_spans(uv: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """x-span (x_min, x_max) of convex quads uv (T,4,2) on the lines y (T,) [px]."""
-    a, b = uv, np.roll(uv, -1, axis=1)
-    ya, yb, xa, xb = a[..., 1], b[..., 1], a[..., 0], b[..., 0]
+    """x-span (x_min, x_max) of convex quads uv (T,4,2) on the lines y (T,) [px].
+
+    Closed: a line through a vertex or along an edge touches it. Horizontal edges are
+    skipped -- their ends are the ends of the neighbouring edges (a quad flattened to a
+    line, seen exactly edge-on, therefore covers nothing)."""
+    a, b = uv, uv[:, [1, 2, 3, 0]]
+    ya, yb, xa = a[..., 1], b[..., 1], a[..., 0]
     yy = y[:, None]
-    crosses = (np.minimum(ya, yb) <= yy) & (yy <= np.maximum(ya, yb))
-    flat = ya == yb
-    with np.errstate(divide="ignore", invalid="ignore"):
-        x = xa + (yy - ya) * (xb - xa) / (yb - ya)
-    # a horizontal edge lying on the line contributes both its ends
-    x_lo = np.where(crosses & ~flat, x, np.where(crosses & flat, np.minimum(xa, xb), np.inf))
-    x_hi = np.where(crosses & ~flat, x, np.where(crosses & flat, np.maximum(xa, xb), -np.inf))
-    return x_lo.min(axis=1), x_hi.max(axis=1)
+    crosses = (np.minimum(ya, yb) <= yy) & (yy <= np.maximum(ya, yb)) & (ya != yb)
+    slope = np.divide(b[..., 0] - xa, yb - ya, out=np.zeros_like(xa), where=crosses)
+    x = xa + (yy - ya) * slope
+    return np.where(crosses, x, np.inf).min(axis=1), np.where(crosses, x, -np.inf).max(axis=1)
+
+
+_CORNERS: "weakref.WeakKeyDictionary[LampMap, np.ndarray]" = weakref.WeakKeyDictionary()
+
+
+def _corners(lamps: LampMap) -> np.ndarray:
+    """``lamps.corners_m()``, computed once per lamp map."""
+    out = _CORNERS.get(lamps)
+    if out is None:
+        out = _CORNERS[lamps] = lamps.corners_m()
+    return out
 
 
 def led_exposure_sparse(
@@ -125,8 +131,11 @@ def led_exposure_sparse(
     if len(lamps) == 0:
         return empty
     sp = ex.sub_periods(intr, t_frame_s, time_step_s)
-    corners = lamps.corners_m()
-    lamp_idx, r0, r1 = _lamp_rows(camera, trajectory, t_frame_s, corners, sp)
+    corners = _corners(lamps)
+    # camera poses at the middle of every sub-period of the frame (one trajectory call)
+    R_all, c_all = ex.camera_from_world(camera, trajectory.world_from_vehicle(sp.times_s))
+    cull = np.linspace(0, len(sp.times_s) - 1, _CULL_SAMPLES).round().astype(int)
+    lamp_idx, r0, r1 = _lamp_rows(camera, R_all[cull], c_all[cull], corners)
     if len(lamp_idx) == 0:
         return empty
 
@@ -138,15 +147,11 @@ def led_exposure_sparse(
     pair_k = np.repeat(k_first, n_k) + (np.arange(len(pair_lamp)) - starts)
     if len(pair_k) == 0:
         return empty
-    kmin, kmax = int(pair_k.min()), int(pair_k.max())
-    R, c = ex.camera_from_world(camera, trajectory.world_from_vehicle(sp.times_s[kmin:kmax + 1]))
-    kk = pair_k - kmin
-    uv, valid = ex.project_faces(camera, R[kk], c[kk], corners[lamp_idx[pair_lamp]])
+    uv, valid = ex.project_faces(camera, R_all[pair_k], c_all[pair_k], corners[lamp_idx[pair_lamp]])
 
     # --- triples (lamp, sub-period, row) ----------------------------------------------
-    with np.errstate(invalid="ignore"):
-        ra = np.maximum(np.ceil(uv[..., 1].min(axis=1)), sp.first_row[pair_k])
-        rb = np.minimum(np.floor(uv[..., 1].max(axis=1)), sp.stop_row[pair_k] - 1)
+    ra = np.maximum(np.ceil(uv[..., 1].min(axis=1)), sp.first_row[pair_k])  # NaN for invalid pairs
+    rb = np.minimum(np.floor(uv[..., 1].max(axis=1)), sp.stop_row[pair_k] - 1)
     ra = np.maximum(ra, 0)
     rb = np.minimum(rb, H - 1)
     n_r = np.where(valid & (rb >= ra), rb - ra + 1, 0).astype(np.int64)
@@ -179,7 +184,10 @@ def led_exposure_sparse(
     t_lamp = pair_lamp[t_pair]  # triples stay grouped by lamp (pairs are lamp-major)
 
     # --- per-lamp boxes, difference arrays, cumulative sums ----------------------------
-    g_lamp, g_first = np.unique(t_lamp, return_index=True)
+    change = np.ones(len(t_lamp), bool)  # t_lamp is sorted: group starts where it changes
+    change[1:] = t_lamp[1:] != t_lamp[:-1]
+    g_first = np.flatnonzero(change)
+    g_lamp = t_lamp[g_first]
     g_rmin = np.minimum.reduceat(y, g_first)
     g_rmax = np.maximum.reduceat(y, g_first)
     g_cmin = np.minimum.reduceat(c0, g_first)
@@ -187,7 +195,7 @@ def led_exposure_sparse(
     g_rows = g_rmax - g_rmin + 1
     g_base = np.cumsum(g_rows) - g_rows
     width = int((g_cmax - g_cmin).max()) + 2
-    g_of_t = np.repeat(np.arange(len(g_lamp)), np.diff(np.append(g_first, len(t_lamp))))
+    g_of_t = np.cumsum(change) - 1  # group of each triple
     crow = g_base[g_of_t] + (y - g_rmin[g_of_t])
     i0 = crow * width + (c0 - g_cmin[g_of_t])
     i1 = crow * width + (c1 + 1 - g_cmin[g_of_t])
@@ -260,12 +268,12 @@ def render_camera(
     img = ex.background_image(model, intr.exposure_s, H, W, bg_off)
     flat, h = led_exposure_sparse(camera, trajectory, t_frame_s, lamps, model, waveforms, scenario.render.time_step_s)
     if len(flat):
-        rows, cols = np.divmod(flat, W)
-        tex = ex.noise_texture(model.seed, H, W) if model.noise_fraction > 0 else None
-        if tex is None:
-            u_led = u_bg = np.zeros(len(flat))
-        else:
+        if model.noise_fraction > 0:
+            rows, cols = np.divmod(flat, W)
+            tex = ex.noise_texture(model.seed, H, W)
             u_led, u_bg = ex.noise_at(tex, led_off, rows, cols), ex.noise_at(tex, bg_off, rows, cols)
+        else:
+            u_led = u_bg = None
         img.ravel()[flat] = model.pixel_grey(h, intr.exposure_s, u_led, u_bg)
     return img
 

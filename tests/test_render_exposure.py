@@ -23,6 +23,14 @@ def test_grey_level_middle_grey_and_stops():
     assert m.grey(np.array([1e6]))[0] == 255  # clipped
 
 
+def test_grey_steps_equal_the_formula():
+    m = ex.ExposureModel(iso=200.0, f_number=2.8, gamma=2.2)
+    h = np.exp(np.random.default_rng(0).uniform(np.log(1e-6), np.log(1e2), 20000))  # [cd s/m^2]
+    ed = np.log2(h * 200.0 / (12.5 * 2.8 ** 2))
+    by_formula = np.clip(np.floor(118 * 2 ** (ed / 2.2) + 0.5), 0, 255)
+    np.testing.assert_array_equal(m.grey(h), by_formula)
+
+
 def test_sub_periods_table1_one_row_time_and_24_per_row():
     intr = CameraIntrinsics.from_sensor((36, 24), (3600, 2400), 35, 0.05, 1 / 2000)
     sp = ex.sub_periods(intr, 1.0)

@@ -1,0 +1,225 @@
+"""``drive-sim bench``: each stage timed on its own, at full resolution.
+
+Geometry: the scenario's (default ``scenarios/paper_table1.toml``, Table 1), forced to
+a 3600x2400 sensor, a straight drive at 100 km/h and the fast renderer. Frames are
+taken one frame interval apart so the lamps move through the image.
+
+Stages (``--stages``, comma list or "all"):
+- render     fast renderer, ms per camera frame (both cameras); goal <= 15 ms median
+- reference  the literal Algorithm 1 against the fast renderer at 900x600 (same FOV):
+             speed-up (goal >= 1000x) and pixel agreement
+- detect     ``positioning.detect.detect_leds`` on full-resolution rendered frames
+- solve      ``positioning.solvers.solve`` ('rig', 'paper_dlt') on projected-point frames
+A stage whose module is not importable yet is skipped with a note.
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+
+from drive_sim import scenario as scenario_mod
+
+STAGES = ("render", "reference", "detect", "solve")
+DEFAULT_SCENARIO = Path(__file__).resolve().parent.parent / "scenarios" / "paper_table1.toml"
+
+
+def _stats_ms(times_s: list[float]) -> dict:
+    ms = np.array(times_s) * 1e3
+    return {"n": int(len(ms)), "median_ms": float(np.median(ms)), "p90_ms": float(np.percentile(ms, 90)),
+            "min_ms": float(ms.min()), "max_ms": float(ms.max())}
+
+
+def bench_scenario(path: str | None) -> scenario_mod.Scenario:
+    """The bench's scenario: the file's (or Table 1's) geometry at 3600x2400, 100 km/h straight."""
+    if path is not None:
+        sc = scenario_mod.load(path)
+    elif DEFAULT_SCENARIO.exists():
+        sc = scenario_mod.load(DEFAULT_SCENARIO)
+    else:
+        sc = scenario_mod.Scenario()
+    return sc.replace(camera__resolution_px=(3600, 2400), drive__source="straight", drive__speed_kmh=100.0,
+                      render__renderer="fast")
+
+
+def _frame_times(sc, n: int) -> np.ndarray:
+    return 0.1 + np.arange(n) * sc.drive.frame_interval_s
+
+
+def bench_render(sc, repeats: int) -> tuple[dict, dict]:
+    """Fast renderer at full resolution: per-camera-frame times; returns (figures, last frames)."""
+    from drive_sim import render
+    from drive_sim.world import build_world
+
+    traj = build_world(sc).trajectory
+    lamps, rig = sc.lamp_map(), sc.rig_model()
+    tic = time.perf_counter()
+    for cam in rig:  # warm-up: first use builds the cached noise texture / background
+        render.render_camera(sc, cam, traj, 0.0, lamps, frame_index=0)
+    warm = time.perf_counter() - tic
+    times, per_cam, frames = [], {c.name: [] for c in rig}, {}
+    for k, t in enumerate(_frame_times(sc, repeats)):
+        imgs = {}
+        for cam in rig:
+            tic = time.perf_counter()
+            imgs[cam.name] = render.render_camera(sc, cam, traj, float(t), lamps, frame_index=k + 1)
+            dt = time.perf_counter() - tic
+            times.append(dt)
+            per_cam[cam.name].append(dt)
+        frames = imgs  # keep only the last frames (for detect), as the drive loop does
+    out = {"resolution_px": list(rig.cameras[0].intrinsics.resolution_px), "exposure_s": sc.camera.exposure_s,
+           "lamps": len(lamps), "warmup_ms": warm * 1e3, **_stats_ms(times),
+           "per_camera_median_ms": {n: float(np.median(v) * 1e3) for n, v in per_cam.items()},
+           "goal_median_ms": 15.0}
+    return out, frames
+
+
+def bench_reference(sc, repeats: int) -> dict:
+    """Fast vs literal Algorithm 1 at 900x600 (Table 1 field of view)."""
+    from drive_sim import render
+    from drive_sim.reference import render_camera_reference
+    from drive_sim.world import build_world
+
+    small = sc.replace(camera__resolution_px=(900, 600))
+    traj = build_world(small).trajectory
+    lamps, rig = small.lamp_map(), small.rig_model()
+    n = max(1, min(repeats, 3))  # the reference takes about a second a frame
+    for cam in rig:
+        render.render_camera(small, cam, traj, 0.0, lamps)  # warm-up
+    fast_t, ref_t, within1, identical, max_diff = [], [], [], [], 0
+    for k, t in enumerate(_frame_times(small, n)):
+        for cam in rig:
+            ft = []
+            for _ in range(5):  # the fast one is quick: best-of-5 median for a stable ratio
+                tic = time.perf_counter()
+                fast = render.render_camera(small, cam, traj, float(t), lamps, frame_index=k)
+                ft.append(time.perf_counter() - tic)
+            fast_t.append(statistics.median(ft))
+            tic = time.perf_counter()
+            ref = render_camera_reference(small, cam, traj, float(t), lamps, frame_index=k)
+            ref_t.append(time.perf_counter() - tic)
+            d = np.abs(fast.astype(int) - ref.astype(int))
+            within1.append(float((d <= 1).mean()))
+            identical.append(float((d == 0).mean()))
+            max_diff = max(max_diff, int(d.max()))
+    f, r = float(np.median(fast_t)), float(np.median(ref_t))
+    return {"resolution_px": [900, 600], "frames": len(ref_t), "fast_median_ms": f * 1e3,
+            "reference_median_ms": r * 1e3, "speedup": r / f, "goal_speedup": 1000.0,
+            "min_fraction_within_1_grey": min(within1), "min_fraction_identical": min(identical),
+            "max_abs_grey_diff": max_diff}
+
+
+def bench_detect(sc, frames: dict, repeats: int) -> dict:
+    try:
+        from positioning.detect import detect_leds
+    except ImportError as exc:
+        return {"skipped": f"positioning.detect not importable yet: {exc}"}
+    if not frames:
+        from drive_sim import render
+        from drive_sim.world import build_world
+
+        frames = render.render_rig(sc, build_world(sc).trajectory, 0.1)
+    times, n_blobs = [], []
+    for _ in range(repeats):
+        for img in frames.values():
+            tic = time.perf_counter()
+            res = detect_leds(img)
+            times.append(time.perf_counter() - tic)
+            n_blobs.append(len(res.blobs))
+    return {**_stats_ms(times), "blobs_per_frame": float(np.mean(n_blobs))}
+
+
+def bench_solve(sc, repeats: int) -> dict:
+    try:
+        from positioning import solvers
+    except ImportError as exc:
+        return {"skipped": f"positioning.solvers not importable yet: {exc}"}
+    from drive_sim.synthetic import observe
+    from drive_sim.world import build_world
+
+    traj = build_world(sc).trajectory
+    lamps, rig = sc.lamp_map(), sc.rig_model()
+    rng = np.random.default_rng(sc.seed)
+    frames = [observe(rig, lamps, traj, float(t) + sc.camera.exposure_s / 2, rng)[0] for t in _frame_times(sc, repeats)]
+    out = {}
+    for name in ("rig", "paper_dlt"):
+        times, failures, note = [], 0, None
+        for frame in frames:
+            tic = time.perf_counter()
+            try:
+                fix = solvers.solve(name, frame, rig, lamps)
+            except (ImportError, NotImplementedError) as exc:
+                note = f"{name} not available yet: {exc}"
+                break
+            times.append(time.perf_counter() - tic)
+            failures += type(fix).__name__ == "SolveFailure"
+        out[name] = {"skipped": note} if note else {**_stats_ms(times), "failures": failures,
+                                                   "detections_per_frame": float(np.mean([len(f.detections) for f in frames]))}
+    return out
+
+
+def run_bench(scenario_path: str | None, repeats: int = 20, stages=STAGES) -> dict:
+    """All requested stages; returns the figures as a JSON-ready dict."""
+    sc = bench_scenario(scenario_path)
+    results: dict = {"scenario": sc.name, "source": sc.source, "repeats": repeats}
+    frames: dict = {}
+    if "render" in stages:
+        results["render"], frames = bench_render(sc, repeats)
+    if "reference" in stages:
+        results["reference"] = bench_reference(sc, repeats)
+    if "detect" in stages:
+        results["detect"] = bench_detect(sc, frames, max(1, repeats // 4))
+    if "solve" in stages:
+        results["solve"] = bench_solve(sc, repeats)
+    return results
+
+
+def _table(results: dict) -> str:
+    lines = [f"drive-sim bench: {results['scenario']} ({results['source']}), repeats {results['repeats']}",
+             f"{'stage':<22}{'median ms':>12}{'p90 ms':>10}{'n':>6}  note"]
+
+    def row(name, r, note=""):
+        if "skipped" in r:
+            lines.append(f"{name:<22}{'-':>12}{'-':>10}{'-':>6}  skipped: {r['skipped']}")
+        else:
+            lines.append(f"{name:<22}{r['median_ms']:>12.2f}{r['p90_ms']:>10.2f}{r['n']:>6}  {note}")
+
+    if "render" in results:
+        r = results["render"]
+        w, h = r["resolution_px"]
+        row(f"render {w}x{h}", r, f"per camera frame, goal <= {r['goal_median_ms']:g} ms, {r['lamps']} lamps")
+    if "reference" in results:
+        r = results["reference"]
+        lines.append(f"{'reference 900x600':<22}{r['reference_median_ms']:>12.1f}{'':>10}{r['frames']:>6}  "
+                     f"fast {r['fast_median_ms']:.2f} ms -> speed-up {r['speedup']:.0f}x (goal >= {r['goal_speedup']:g}x); "
+                     f"within 1 grey {100 * r['min_fraction_within_1_grey']:.3f} %, identical "
+                     f"{100 * r['min_fraction_identical']:.3f} %, max diff {r['max_abs_grey_diff']}")
+    if "detect" in results:
+        r = results["detect"]
+        row("detect", r, "" if "skipped" in r else f"{r['blobs_per_frame']:.1f} blobs per frame")
+    if "solve" in results:
+        for name, r in results["solve"].items():
+            row(f"solve {name}", r, "" if "skipped" in r else f"{r['detections_per_frame']:.1f} detections, {r['failures']} failures")
+    return "\n".join(lines)
+
+
+def bench_command(args) -> dict:
+    """CLI entry: args.scenario, args.repeats, args.stages ("all" or comma list), args.out."""
+    from drive_sim.cli import InputError
+
+    stages = STAGES if args.stages in (None, "all") else tuple(s.strip() for s in args.stages.split(",") if s.strip())
+    unknown = [s for s in stages if s not in STAGES]
+    if unknown or not stages:
+        raise InputError(f"--stages: unknown stage(s) {', '.join(unknown) or '(none)'} (have {', '.join(STAGES)}, all)")
+    results = run_bench(args.scenario, int(args.repeats), stages)
+    print(_table(results))
+    if args.out:
+        out = Path(args.out)
+        tmp = out.with_name(out.name + ".tmp")
+        tmp.write_text(json.dumps(results, indent=2) + "\n", encoding="utf-8")
+        tmp.replace(out)
+    return results
