@@ -35,7 +35,7 @@ import json
 import math
 import os
 import shutil
-import tempfile
+import secrets
 import weakref
 from dataclasses import dataclass
 from pathlib import Path
@@ -347,7 +347,8 @@ def render_command(scenario_path, at_s: float, out_dir) -> Path:
             for cam in rig
         },
     }
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=parent))
+    tmp = parent / f".{out.name}.tmp-{os.getpid()}-{secrets.token_hex(4)}"
+    tmp.mkdir()  # (not mkdtemp: the renamed directory keeps the umask's permissions)
     try:
         for name, img in images.items():
             if not cv2.imwrite(str(tmp / f"{name}.png"), img):
