@@ -173,15 +173,18 @@ def test_edge_and_small_blobs_rejected():
     quads = [
         [(-5.0, 100.0), (12.0, 100.0), (12.0, 108.0), (-5.0, 108.0)],  # cut by the left edge
         [(400.0, 594.0), (420.0, 594.0), (420.0, 605.0), (400.0, 605.0)],  # cut by the bottom
-        [(300.0, 300.0), (301.0, 300.0), (301.0, 301.0), (300.0, 301.0)],  # 2 x 2 px, less than 4 px lit
+        [(299.5, 299.5), (301.5, 299.5), (301.5, 300.5), (299.5, 300.5)],  # 2 x 1 px: fewer than 4 px
         [(500.0, 200.0), (520.0, 200.0), (520.0, 210.0), (500.0, 210.0)],  # a good one
     ]
-    res = detect_leds(draw(SHAPE, quads, noise=0.5), kernel_px=KERNEL)
-    assert len(res.blobs) == 1 and abs(res.blobs[0].centroid_weighted_px[0] - 510.0) < 0.05
-    reasons = sorted(r for r, _ in res.rejected)
-    assert reasons == ["edge", "edge", "small"]
-    (small_bbox,) = [bb for r, bb in res.rejected if r == "small"]
-    assert small_bbox[0][0] >= 299 and small_bbox[1][1] <= 302
+    img = draw(SHAPE, quads, noise=0.5)
+    for detect in (detect_leds, detect_leds_fast):
+        res = detect(img, kernel_px=KERNEL)
+        assert len(res.blobs) == 1 and abs(res.blobs[0].centroid_weighted_px[0] - 510.0) < 0.05
+        reasons = sorted(r for r, _ in res.rejected)
+        assert reasons == ["edge", "edge", "small"]
+        (small_bbox,) = [bb for r, bb in res.rejected if r == "small"]
+        assert small_bbox[0][0] >= 299 and small_bbox[1][1] <= 302
+        assert ((100, 108), (0, 12)) in [bb for r, bb in res.rejected if r == "edge"]
 
 
 @pytest.mark.parametrize("noise, background", [(0.0, 0.0), (2.0, 8.0), (3.0, None)])
