@@ -52,6 +52,7 @@ marginal (it includes their uncertainty). A biased speedometer is not in it.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from types import SimpleNamespace
 
 import cv2
 import numpy as np
@@ -199,6 +200,35 @@ class _Model:
             prior_row[0, 6] = self.prior_weight
             J = np.vstack([J, prior_row])
         return r, z, J
+
+
+def _levenberg_marquardt(fun_jac, x0: np.ndarray, max_nfev: int) -> SimpleNamespace:
+    """Plain least squares min |r(x)|^2 by Levenberg-Marquardt (Marquardt's diagonal
+    scaling); ``fun_jac(x) -> (r, _, J)``. Returns x, status (> 0 converged, 0 not),
+    message and nfev, like scipy's OptimizeResult."""
+    x = np.asarray(x0, dtype=float).copy()
+    r, _, J = fun_jac(x)
+    cost, lam, nfev = float(r @ r), 1e-3, 1
+    while nfev < max_nfev:
+        A, g = J.T @ J, J.T @ r
+        try:
+            dx = -np.linalg.solve(A + lam * np.diag(np.diag(A) + 1e-12), g)
+        except np.linalg.LinAlgError:
+            return SimpleNamespace(x=x, status=0, message="singular normal equations", nfev=nfev)
+        xn = x + dx
+        rn, _, Jn = fun_jac(xn)
+        nfev += 1
+        cn = float(rn @ rn)
+        if np.isfinite(cn) and cn <= cost:
+            small = cost - cn <= 1e-10 * cost or np.linalg.norm(dx) <= 1e-10 * (1.0 + np.linalg.norm(x))
+            x, r, J, cost, lam = xn, rn, Jn, cn, max(lam / 10.0, 1e-12)
+            if small:
+                return SimpleNamespace(x=x, status=1, message="converged", nfev=nfev)
+        else:
+            lam *= 10.0
+            if lam > 1e10:  # no step decreases the cost: at a minimum
+                return SimpleNamespace(x=x, status=2, message="converged (no decrease)", nfev=nfev)
+    return SimpleNamespace(x=x, status=0, message=f"{max_nfev} evaluations without convergence", nfev=nfev)
 
 
 def _gather(frame: ObservationFrame, rig: Rig, lamps: LampMap, compensation: bool):
@@ -395,6 +425,10 @@ def solve_rig(
     n_min = 4 + (model.n_params - 6)  # 2N residuals > P unknowns, plus redundancy
     if n_lamps < 3 or n_obs < n_min:
         return fail("too_few_lamps", f"{n_obs} observations of {n_lamps} known lamps (need >= {n_min} of >= 3)")
+    uniq = lamps.position_of(np.unique(d.lamp_ids))
+    sv = np.linalg.svd(uniq - uniq.mean(axis=0), compute_uv=False)
+    if sv[1] < 1e-3 * sv[0]:  # 1 mm per metre: the lamps seen lie on one line (one row)
+        return fail("degenerate", f"the {n_lamps} lamps seen are collinear: the rotation about their line is not determined")
     tau = inlier_px if inlier_px is not None else max(1.5, 5.0 * pixel_noise_px)
     tau_h = 2.0 * tau + 3.0  # hypothesis threshold: minimal-sample poses extrapolate worse
 
@@ -409,16 +443,16 @@ def solve_rig(
                 cache[key] = model.evaluate(x, R_ref, sub, jac=True)
             return cache[key]
 
-        # plain least squares converges in a few steps from afar (TRF with a robust loss
-        # crawls in its linear region); the robust loss then polishes from there
-        x0 = model.pack(p, sp, om)
-        for stage_loss in ("linear", loss) if robust and loss != "linear" else ("linear",):
+        # plain least squares (a small Levenberg-Marquardt) converges in a few steps from
+        # afar; scipy's TRF with the robust loss (which crawls in its linear region when
+        # started far away) then polishes from there
+        res = _levenberg_marquardt(run, model.pack(p, sp, om), max_nfev)
+        if robust and loss != "linear":
             res = least_squares(
-                lambda x: run(x)[0], x0, jac=lambda x: run(x)[2],
-                loss=stage_loss, f_scale=f_scale_px, method="trf", x_scale="jac", max_nfev=max_nfev,
+                lambda x: run(x)[0], res.x, jac=lambda x: run(x)[2],
+                loss=loss, f_scale=f_scale_px, method="trf", x_scale="jac", max_nfev=max_nfev,
                 ftol=1e-6, xtol=1e-9, gtol=1e-8,
             )
-            x0 = res.x
         p2, R2, sp2, om2 = model.unpack(res.x, R_ref)
         return R2, p2, sp2, om2, res
 

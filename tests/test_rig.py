@@ -162,6 +162,9 @@ def test_failures(table1, straight_100kmh):
         junk = tuple(Detection(d.camera, d.lamp_id, tuple(rng.uniform(0, 2400, 2))) for d in frame.detections)
         out = solve_rig(dataclasses.replace(frame, detections=junk), rig, lamps)
         assert not out.ok and out.kind in ("no_consensus", "high_residual", "degenerate"), out
+    # one row of lamps only: collinear points leave the rotation about the row free
+    one_row = dataclasses.replace(frame, detections=tuple(d for d in frame.detections if d.lamp_id <= 40))
+    assert solve_rig(one_row, rig, lamps).kind == "degenerate"
     # a camera that is not in the rig, no speedometer
     alien = dataclasses.replace(frame, detections=frame.detections + (Detection("cam9", 3, (10.0, 10.0)),))
     assert solve_rig(alien, rig, lamps).kind == "unsupported"
