@@ -3,8 +3,8 @@ with rolling-shutter compensation (Eq. 10, 13-16, 18).
 
 Both solve the 12 entries of P = K [R | -R C] from x ~ P X by SVD (Eq. 5), with
 Hartley normalisation of the pixels and of the points (Hartley & Zisserman, 2nd ed.,
-Alg. 4.2, p. 109 and Sec. 7.1, p. 181). The camera centre C is the null vector of P
-(H&Z p. 163); R is the rotation nearest to K^-1 P[:, :3] (K known from calibration).
+Sec. 4.4 and 7.1). The camera centre C is the null vector of P (H&Z Sec. 6.2.4); R is
+the rotation nearest to K^-1 P[:, :3] (K known from calibration).
 
 Lemma 1 turns every camera displacement into a lamp displacement: a lamp X seen from
 C + d looks the same as X - d seen from C. So an observation becomes an *effective
@@ -26,7 +26,8 @@ x' ~ K1 R_c1_from_c2 K2^-1 x2 (a pure-rotation homography; the rig gives R_c1_fr
 Degeneracy (DESIGN.md, "A fact about the paper's solver"): if the effective points
 are coplanar (all lamps at one height, both cameras at one height, horizontal speed)
 only Z0 p3 + p4 is observable and the DLT has a 4-dimensional null space. The solvers
-check two singular-value tests and return ``SolveFailure(kind="degenerate")``:
+run three singular-value tests and return ``SolveFailure(kind="degenerate")`` when one
+fails (never a garbage position):
 
 1. Effective point cloud: singular values s1 >= s2 >= s3 of the centred points.
    s3 / s1 < ``PLANAR_TOL`` = 1e-6 means coplanar, s2 / s1 < 1e-6 collinear. Exactly
@@ -38,15 +39,20 @@ check two singular-value tests and return ``SolveFailure(kind="degenerate")``:
    (an exact second null vector, noise-free data) or sigma_11 / sigma_12 <
    ``MIN_GAP`` = 3 (with noisy data a degenerate system has sigma_9..sigma_12 all at
    the noise level, ratios ~1-2; a determined one has sigma_12 at the noise level and
-   sigma_11 at the geometry level, see tests/test_dlt.py for the measured values).
-   This test also catches nearly coplanar geometry that the first test lets through.
+   sigma_11 at the geometry level). Measured on the Table 1 drive with the paper
+   selection, 0.3 px: default rig (heights 1.3 / 1.6 m) sigma11/sigma12 min 14.5,
+   median 71 over 50 frames; equal heights with the lamp heights scattered by 1 mm
+   (not exactly coplanar, so test 1 passes) median 4.4, min 1.4. Noise-free equal
+   heights: sigma_9..sigma_12 / sigma_1 ~ 1e-17 (the 4-D null space).
 3. Calibration consistency (after the solve): K^-1 P[:, :3] must be a scaled rotation;
    its singular-value spread s1/s3 is 1 for a true camera. Above ``MAX_ANISOTROPY`` = 2
    the linear solution is not a camera with the calibrated K and no pose can be read
    from it. Measured on the Table 1 drive (0.3 px, 10 % speed error, paper selection):
    median 1.2, and a few frames with ~1e4 whose "fixes" are 1 km off with a 3e4 px
    reprojection RMS -- six points near a critical configuration fit exactly (12
-   equations, 11 unknowns) by a P that is no camera, so tests 1-2 pass.
+   equations, 11 unknowns) by a P that is no camera, so tests 1-2 pass. On the
+   1 mm-scatter equal-height case tests 2 and 3 together reject all 50 frames (18 by
+   the gap, 32 by the anisotropy).
 
 Frame time (positioning.records): a detection at row v was seen at
 ``frame.t_s + v * row_time_s``; the returned pose is the vehicle's at ``frame.t_s``.
