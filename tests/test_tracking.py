@@ -21,15 +21,15 @@ FIX_COV = np.diag([0.05**2, 0.05**2, 0.30**2, 1e-4, 1e-4, 0.01**2])
 MATCHED = TrackerParams(accel_std_mps2=0.01, yaw_accel_std_rps2=0.001, vertical_std_mps=0.0)
 
 
-def _fix(state, noise):
+def _fix(state, noise, cov=FIX_COV):
     heading = state.heading_rad + noise[5]
-    return Fix("rig", state.position_m + noise[:3], geometry.rotation_z(heading), heading, 0.3, covariance=FIX_COV)
+    return Fix("rig", state.position_m + noise[:3], geometry.rotation_z(heading), heading, 0.3, covariance=cov)
 
 
-def drive(seed, params=TrackerParams(), n=200, bias=0.10, gyro=True, missing=(), outliers=(), traj=TRAJ):
+def drive(seed, params=TrackerParams(), n=200, bias=0.10, gyro=True, missing=(), outliers=(), traj=TRAJ, cov=FIX_COV):
     """Run the tracker over n frames; returns per-frame (truth, raw fix, TrackState) lists."""
     rng = np.random.default_rng(seed)
-    L = np.linalg.cholesky(FIX_COV)
+    L = np.linalg.cholesky(cov)
     tracker = Tracker(params)
     out = []
     for k in range(n):
@@ -38,7 +38,7 @@ def drive(seed, params=TrackerParams(), n=200, bias=0.10, gyro=True, missing=(),
         noise = L @ rng.standard_normal(6)
         if k in outliers:
             noise[:3] += (5.0, 0.0, 0.0)  # 5 m off across the road
-        fix = None if k in missing else _fix(truth, noise)
+        fix = None if k in missing else _fix(truth, noise, cov)
         speed = truth.speed_mps * (1.0 + bias) * (1.0 + 0.005 * rng.standard_normal())
         yaw_rate = truth.yaw_rate_rps + 0.002 * rng.standard_normal() if gyro else None
         out.append((truth, fix, tracker.step(t, fix, speed, yaw_rate)))
@@ -198,3 +198,18 @@ def test_predict_state_is_the_prior_and_changes_nothing(default_run):
     truth = TRAJ.state(3.0)
     np.testing.assert_allclose(pred.velocity_mps, truth.velocity_mps, atol=0.05)
     assert not Tracker().predict_state(0.0).initialised
+
+
+def test_tracks_a_highway_env_lane_change_without_gating():
+    # Two lane changes (peak 0.12 rad/s, 0.6 rad/s^2) against the default yaw-acceleration
+    # noise of 0.5 rad/s^2: the manoeuvres stay inside the model, so no fix is gated
+    # (but for a chance one at p = 0.999) and the filter still beats the raw fixes.
+    from drive_sim import highway, scenario as scenario_mod
+
+    sc = scenario_mod.from_dict({"seed": 2, "drive": {
+        "source": "highway-env", "speed_kmh": 100.0, "frames": 121, "vehicles": 0,
+        "lane_changes": [{"at_s": 2.0, "lane": 2}, {"at_s": 7.0, "lane": 1}]}})
+    run = drive(6, n=121, traj=highway.simulate(sc).trajectory)
+    assert sum(not s.fix_accepted for _, _, s in run[1:]) <= 1
+    filt, raw = _errors(run)
+    assert np.percentile(filt, 95) < 0.5 * np.percentile(raw, 95)
