@@ -7,7 +7,7 @@ taken one frame interval apart so the lamps move through the image.
 Stages (``--stages``, comma list or "all"):
 - render     fast renderer, ms per camera frame (both cameras); goal <= 15 ms median
 - reference  the literal Algorithm 1 against the fast renderer at 900x600 (same FOV):
-             speed-up (goal >= 1000x) and pixel agreement
+             speed-up (goal >= 1000x) and pixel agreement; plus one 3600x2400 frame
 - detect     ``positioning.detect.detect_leds`` on full-resolution rendered frames
 - solve      ``positioning.solvers.solve`` ('rig', 'paper_dlt') on projected-point frames
 A stage whose module is not importable yet is skipped with a note.
@@ -107,10 +107,27 @@ def bench_reference(sc, repeats: int) -> dict:
             identical.append(float((d == 0).mean()))
             max_diff = max(max_diff, int(d.max()))
     f, r = float(np.median(fast_t)), float(np.median(ref_t))
-    return {"resolution_px": [900, 600], "frames": len(ref_t), "fast_median_ms": f * 1e3,
-            "reference_median_ms": r * 1e3, "speedup": r / f, "goal_speedup": 1000.0,
-            "min_fraction_within_1_grey": min(within1), "min_fraction_identical": min(identical),
-            "max_abs_grey_diff": max_diff}
+    out = {"resolution_px": [900, 600], "frames": len(ref_t), "fast_median_ms": f * 1e3,
+           "reference_median_ms": r * 1e3, "speedup": r / f, "goal_speedup": 1000.0,
+           "min_fraction_within_1_grey": min(within1), "min_fraction_identical": min(identical),
+           "max_abs_grey_diff": max_diff}
+    # one full-resolution frame too (the reference takes several seconds there)
+    traj = build_world(sc).trajectory
+    cam, lamps = sc.rig_model().cameras[0], sc.lamp_map()
+    ft = []
+    for _ in range(5):
+        tic = time.perf_counter()
+        fast = render.render_camera(sc, cam, traj, 0.1, lamps, frame_index=1)
+        ft.append(time.perf_counter() - tic)
+    tic = time.perf_counter()
+    ref = render_camera_reference(sc, cam, traj, 0.1, lamps, frame_index=1)
+    rt = time.perf_counter() - tic
+    d = np.abs(fast.astype(int) - ref.astype(int))
+    out["full_resolution"] = {"resolution_px": list(cam.intrinsics.resolution_px), "frames": 1,
+                              "fast_ms": statistics.median(ft) * 1e3, "reference_ms": rt * 1e3,
+                              "speedup": rt / statistics.median(ft), "fraction_identical": float((d == 0).mean()),
+                              "max_abs_grey_diff": int(d.max())}
+    return out
 
 
 def bench_detect(sc, frames: dict, repeats: int) -> dict:
@@ -198,6 +215,11 @@ def _table(results: dict) -> str:
                      f"fast {r['fast_median_ms']:.2f} ms -> speed-up {r['speedup']:.0f}x (goal >= {r['goal_speedup']:g}x); "
                      f"within 1 grey {100 * r['min_fraction_within_1_grey']:.3f} %, identical "
                      f"{100 * r['min_fraction_identical']:.3f} %, max diff {r['max_abs_grey_diff']}")
+        fr = r["full_resolution"]
+        w, h = fr["resolution_px"]
+        lines.append(f"{f'reference {w}x{h}':<22}{fr['reference_ms']:>12.1f}{'':>10}{fr['frames']:>6}  "
+                     f"fast {fr['fast_ms']:.2f} ms -> speed-up {fr['speedup']:.0f}x; identical "
+                     f"{100 * fr['fraction_identical']:.3f} %, max diff {fr['max_abs_grey_diff']}")
     if "detect" in results:
         r = results["detect"]
         row("detect", r, "" if "skipped" in r else f"{r['blobs_per_frame']:.1f} blobs per frame")

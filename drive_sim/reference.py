@@ -7,8 +7,9 @@ the trajectory at that instant, the projection of the 4 corners of every lamp
 both hold (weighted by the lamp's luminance and waveform, ``drive_sim.exposure``).
 Then BG_exptime = ones * exp_time, the noise, and GRAY_SCALE.
 
-It touches the whole frame at every sub-period, so it is slow by nature (seconds at
-900x600); use it at small resolutions to check ``drive_sim.render`` against. The one
+It touches the whole frame at every sub-period, so it is slow by nature (about 0.5 s
+a frame at 900x600, 5 s at 3600x2400 for Table 1); use it at small resolutions to
+check ``drive_sim.render`` against. The one
 liberty taken: the point-in-quad test is evaluated only for pixel centres inside the
 quad's bounding box (no other pixel can be inside), then written into the frame mask.
 """

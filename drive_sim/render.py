@@ -4,9 +4,9 @@ Same sub-periods, row windows, coverage rule, luminous exposure, noise, grey lev
 blooming as the literal ``drive_sim.reference`` (all in ``drive_sim.exposure``); what
 differs is the bookkeeping:
 
-1. Cull: every lamp's face corners are projected at 5 instants spread over the frame's
-   exposure window; lamps whose (motion-padded) box misses the image are dropped, and
-   the rest give the rows they can reach.
+1. Cull: every lamp's centre is projected at 5 instants spread over the frame's
+   exposure window, with a bounding circle of its face; lamps whose (motion-padded)
+   box misses the image are dropped, and the rest give the rows they can reach.
 2. Pairs (lamp, sub-period k) for the sub-periods of those rows only; the 4 corners
    projected with the pose at the middle of sub-period k.
 3. Triples (lamp, k, row) for rows both on exposure during k and crossed by the quad;
@@ -62,27 +62,36 @@ class LampTruth:
     t_seen_s: float
 
 
-def _lamp_rows(camera: RigCamera, R: np.ndarray, c: np.ndarray, corners: np.ndarray):
+def _lamp_rows(camera: RigCamera, R: np.ndarray, c: np.ndarray, lamps: LampMap):
     """Cull: (kept lamp indices (M,), first row (M,), last row (M,)) of lamps that can
-    reach the image, from their faces projected with the poses R (S,3,3), c (S,3) of
-    ``_CULL_SAMPLES`` instants spread over the exposure window."""
+    reach the image, from poses R (S,3,3), c (S,3) at ``_CULL_SAMPLES`` instants spread
+    over the exposure window. Each face is bounded by the circle of its half-diagonal
+    h seen at depth z - h, padded by the image motion between samples (conservative;
+    a face within h of the camera plane is not drawn, as behind-camera faces)."""
     intr = camera.intrinsics
     W, H = intr.width, intr.height
-    n, s = len(corners), len(R)
-    uv, valid = ex.project_faces(camera, np.repeat(R, n, 0), np.repeat(c, n, 0), np.tile(corners, (s, 1, 1)))
-    uv = uv.reshape(s, n, 4, 2)
-    valid = valid.reshape(s, n)
-    ok = valid[:, :, None, None]
-    lo = np.where(ok, uv, np.inf).min(axis=2)  # (S, n, 2) box at each sample
-    hi = np.where(ok, uv, -np.inf).max(axis=2)
-    step = np.abs(np.diff(np.where(valid[:, :, None], lo, np.nan), axis=0))  # motion between samples pads the box
-    step = np.where(np.isnan(step), 0.0, step).max(axis=0)
-    lo, hi = lo.min(axis=0) - 1.0 - step, hi.max(axis=0) + 1.0 + step
-    keep = np.all(np.isfinite(lo) & np.isfinite(hi), axis=1)
-    keep &= (hi[:, 0] >= 0) & (lo[:, 0] <= W - 1) & (hi[:, 1] >= 0) & (lo[:, 1] <= H - 1)
+    (fx, fy), (cx, cy) = intr.focal_length_px, intr.principal_point_px
+    p = (lamps.positions_m[None, :, :] - c[:, None, :]) @ R  # (S, N, 3) camera frame [m]
+    half = lamps.size_m * np.sqrt(0.5)  # half-diagonal [m]
+    z = p[..., 2]
+    near = z - half
+    valid = near > 1e-6
+    zc = np.where(valid, z, np.nan)
+    r = half / np.where(valid, near, np.nan)  # bound of the face's angular radius
+    u, v = fx * p[..., 0] / zc + cx, fy * p[..., 1] / zc + cy
+    ru, rv = fx * r, fy * r
+    step_u = np.abs(np.diff(u, axis=0))  # motion between samples pads the box
+    step_v = np.abs(np.diff(v, axis=0))
+    pad_u = 1.0 + np.where(np.isnan(step_u), 0.0, step_u).max(axis=0)
+    pad_v = 1.0 + np.where(np.isnan(step_v), 0.0, step_v).max(axis=0)
+    u_lo = np.where(valid, u - ru, np.inf).min(axis=0) - pad_u
+    u_hi = np.where(valid, u + ru, -np.inf).max(axis=0) + pad_u
+    v_lo = np.where(valid, v - rv, np.inf).min(axis=0) - pad_v
+    v_hi = np.where(valid, v + rv, -np.inf).max(axis=0) + pad_v
+    keep = valid.any(axis=0) & (u_hi >= 0) & (u_lo <= W - 1) & (v_hi >= 0) & (v_lo <= H - 1)
     idx = np.flatnonzero(keep)
-    r0 = np.maximum(np.ceil(lo[idx, 1]), 0).astype(np.int64)
-    r1 = np.minimum(np.floor(hi[idx, 1]), H - 1).astype(np.int64)
+    r0 = np.maximum(np.ceil(v_lo[idx]), 0).astype(np.int64)
+    r1 = np.minimum(np.floor(v_hi[idx]), H - 1).astype(np.int64)
     ok = r0 <= r1
     return idx[ok], r0[ok], r1[ok]
 
@@ -135,7 +144,7 @@ def led_exposure_sparse(
     # camera poses at the middle of every sub-period of the frame (one trajectory call)
     R_all, c_all = ex.camera_from_world(camera, trajectory.world_from_vehicle(sp.times_s))
     cull = np.linspace(0, len(sp.times_s) - 1, _CULL_SAMPLES).round().astype(int)
-    lamp_idx, r0, r1 = _lamp_rows(camera, R_all[cull], c_all[cull], corners)
+    lamp_idx, r0, r1 = _lamp_rows(camera, R_all[cull], c_all[cull], lamps)
     if len(lamp_idx) == 0:
         return empty
 
