@@ -24,11 +24,14 @@ Choices the paper leaves open (said here once):
   frame with no LED, or one nearly all dark with a few tiny LEDs where Otsu lands in
   the noise tail). The threshold actually used is
   ``max(Otsu, median + noise_sigmas * 1.4826 * MAD, min_contrast)`` in grey levels of
-  ``no_bg``: the MAD term is a robust noise estimate from a subsample of the frame
-  (opening leaves no_bg >= 0 with a positive noise bias of ~3 sigma; 8 sigma above
-  the median is above the largest noise excursion of a 9-Mpx frame), the absolute
-  ``min_contrast`` covers a clean, noise-free dark frame (MAD = 0). A frame whose
-  ``no_bg`` never exceeds ``min_contrast`` has no LED.
+  ``no_bg``: median and MAD of the whole no_bg are a robust noise estimate (LEDs
+  are a tiny fraction of the pixels; opening leaves no_bg >= 0 with a positive noise
+  bias of ~3 sigma, and 8 sigma above the median is above the largest noise
+  excursion of a 9-Mpx frame); the absolute ``min_contrast`` covers a clean,
+  noise-free dark frame (MAD = 0). A frame whose ``no_bg`` never exceeds
+  ``min_contrast`` has no LED. Steps 3-4 are computed on the 256-bin histogram of
+  no_bg (stretching and Otsu only need the histogram), which is what lets the fast
+  path reproduce them.
 - Centroids: ``centroid_px`` is the paper's mean pixel coordinate of the component
   ("average coordinates of all pixels", Sec. 4.3.4); ``centroid_weighted_px`` weights
   each pixel by its background-subtracted grey minus the background's noise bias (the
@@ -137,23 +140,51 @@ def _subtract_background(image: np.ndarray, kernel_px: int) -> np.ndarray:
     return cv2.subtract(image, background)
 
 
-def _noise(no_bg: np.ndarray) -> tuple[float, float]:
-    """Median and MAD of ``no_bg`` on a 1/49 subsample (mostly background) [grey]."""
-    sample = no_bg[::7, ::7].astype(np.float32)
-    med = float(np.median(sample))
-    return med, float(np.median(np.abs(sample - med)))
+def _histogram(no_bg: np.ndarray) -> np.ndarray:
+    """256-bin histogram of a uint8 image, float64."""
+    return cv2.calcHist([no_bg], [0], None, [256], [0, 256]).ravel().astype(np.float64)
 
 
-def _threshold(no_bg: np.ndarray, min_contrast: float, noise_sigmas: float) -> float | None:
-    """Steps 3-4: the grey level of ``no_bg`` above which a pixel is LED, or None."""
-    top = float(no_bg.max())
+def _median(hist: np.ndarray) -> float:
+    """Lower median of the grey levels counted in ``hist``."""
+    return float(np.searchsorted(np.cumsum(hist), hist.sum() / 2.0))
+
+
+def _otsu(hist: np.ndarray) -> int:
+    """Otsu's threshold of a 256-bin histogram: the level t maximising the
+    between-class variance of {<= t} and {> t} (as OpenCV's THRESH_OTSU)."""
+    p = hist / hist.sum()
+    levels = np.arange(256)
+    w0 = np.cumsum(p)
+    m0 = np.cumsum(p * levels)
+    w1 = 1.0 - w0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        between = (m0[-1] * w0 - m0) ** 2 / (w0 * w1)  # w0 w1 (mu0 - mu1)^2
+    between[(w0 < 1e-12) | (w1 < 1e-12)] = 0.0
+    return int(np.argmax(between))
+
+
+def _noise_floor(hist: np.ndarray, noise_sigmas: float) -> tuple[float, float]:
+    """(median, median + noise_sigmas * 1.4826 * MAD) of the levels in ``hist``."""
+    med = _median(hist)
+    dev = np.zeros(256)
+    np.add.at(dev, np.abs(np.arange(256) - int(med)), hist)
+    return med, med + noise_sigmas * 1.4826 * _median(dev)
+
+
+def _threshold(hist: np.ndarray, min_contrast: float, noise_sigmas: float) -> tuple[float | None, float]:
+    """Steps 3-4 from the histogram of no_bg: (grey level above which a pixel is LED,
+    or None for a frame without LED contrast; the noise bias = median of no_bg)."""
+    med, floor = _noise_floor(hist, noise_sigmas)
+    levels = np.arange(256)
+    top = float(levels[hist > 0].max())
     if top <= min_contrast:
-        return None
-    stretched = cv2.convertScaleAbs(no_bg, alpha=255.0 / top)  # [0, top] -> [0, 255]
-    otsu, _ = cv2.threshold(stretched, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
-    med, mad = _noise(no_bg)
-    floor = med + noise_sigmas * 1.4826 * mad
-    return max(otsu * top / 255.0, floor, float(min_contrast))
+        return None, med
+    # step 3, contrast stretch [0, top] -> [0, 255], applied to the histogram's bins
+    stretched = np.zeros(256)
+    np.add.at(stretched, np.minimum(np.rint(levels * (255.0 / top)), 255).astype(int), hist)
+    otsu = _otsu(stretched) * top / 255.0  # step 4, back in grey levels of no_bg
+    return max(otsu, floor, float(min_contrast)), med
 
 
 def _measure(
@@ -236,14 +267,14 @@ def detect_leds(
     img = _check_image(image)
     k = default_kernel_px(img.shape) if kernel_px is None else int(kernel_px)
     no_bg = _subtract_background(img, k)
-    threshold = _threshold(no_bg, min_contrast, noise_sigmas)
+    threshold, bias = _threshold(_histogram(no_bg), min_contrast, noise_sigmas)
     if threshold is None:
         return DetectionResult((), (), None, k)
     binary = (no_bg > threshold).view(np.uint8)
     _, labels, stats, _ = cv2.connectedComponentsWithStats(binary, connectivity=8)
     blobs: list[Blob] = []
     rejected: list = []
-    _measure(labels, stats, no_bg, img, (0, 0), img.shape, min_pixels, _noise(no_bg)[0], blobs, rejected)
+    _measure(labels, stats, no_bg, img, (0, 0), img.shape, min_pixels, bias, blobs, rejected)
     return DetectionResult(tuple(blobs), tuple(rejected), threshold, k)
 
 
@@ -273,20 +304,24 @@ def detect_leds_fast(
 ) -> DetectionResult:
     """Algorithm 2 with the search on a small frame and the measurement at full size.
 
-    1. Max-pool the frame by ``factor``; run steps 1-4 there (kernel / factor) to get
-       the threshold and the candidate components (outer-contour bounding boxes).
-    2. For each candidate, take a full-resolution window around it, padded by the
-       window's own opening kernel (just over the candidate's larger side, at most
-       ``kernel_px``), and run steps 1, 2 and 5 in it with the threshold of step 1.
+    1. Max-pool the frame by ``factor`` and open it (kernel / factor); every component
+       above that small frame's noise floor is a candidate (outer-contour boxes).
+    2. Around each candidate, a full-resolution window padded by the kernel: the
+       opening inside the candidate's box is then exactly the whole frame's (step 1-2).
+    3. Steps 3-4 on an estimate of the whole frame's no_bg histogram: the candidate
+       boxes exactly, the rest of the frame taken to look like the windows' padding
+       (background near the lamps).
+    4. Step 5 in each candidate box with that threshold.
 
-    Same arguments as ``detect_leds``, plus ``factor`` (1, 2, 4 or 8). The weighted
-    centroids agree with ``detect_leds`` to < 0.05 px (measured 0.03 px max on a noisy
-    uneven frame, 0 on rendered frames); the paper's binary centroid moves with the
-    threshold, which here comes from the small frame (a few grey levels off Algorithm
-    2's): up to ~0.14 px. Each window's opening kernel is just over the candidate's
-    size, so a lamp larger than the small frame saw it is measured with a smaller
-    kernel than ``detect_leds`` uses. See tests/test_detect.py; ~7-9 ms per 3600 x
-    2400 frame (``python tests/test_detect.py``).
+    Same arguments as ``detect_leds``, plus ``factor`` (1, 2, 4 or 8). Where the
+    estimated histogram gives Algorithm 2's threshold (it did on every frame tried in
+    tests/test_detect.py, noisy, uneven or rendered) the blobs are identical; a
+    threshold a grey level off moves the weighted centroids by < 0.01 px and the
+    paper's binary ones by up to ~0.1 px. Candidates closer than two small pixels
+    overlap and count their shared pixels twice in the histogram; a lamp in the last
+    H % factor rows (W % factor columns) is not searched. About 6-9 ms per 3600 x 2400
+    frame on this 2-core machine, Algorithm 2 ~100-200 ms (``python
+    tests/test_detect.py``).
     """
     if factor not in (1, 2, 4, 8):
         raise ValueError(f"factor must be 1, 2, 4 or 8, got {factor}")
@@ -294,37 +329,48 @@ def detect_leds_fast(
     H, W = img.shape
     k = default_kernel_px(img.shape) if kernel_px is None else int(kernel_px)
     small = _max_pool(img, factor)
-    k_small = max(3, (k // factor) | 1)
-    no_bg_small = _subtract_background(small, k_small)
-    threshold = _threshold(no_bg_small, min_contrast, noise_sigmas)
-    if threshold is None:
+    no_bg_small = _subtract_background(small, max(3, (k // factor) | 1))
+    hist_small = _histogram(no_bg_small)
+    if _threshold(hist_small, min_contrast, noise_sigmas)[0] is None:
         return DetectionResult((), (), None, k)
-    binary = (no_bg_small > threshold).view(np.uint8)
-    # candidates: bounding boxes of the outer contours (= of the 8-connected
-    # components; ~10x faster than labelling the small frame with statistics)
+    # candidates: anything above the small frame's noise floor (not its Otsu level,
+    # which can sit above Algorithm 2's); bounding boxes of the outer contours
+    candidate_level = max(_noise_floor(hist_small, noise_sigmas)[1], float(min_contrast))
+    binary = (no_bg_small > candidate_level).view(np.uint8)
     contours, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-    blobs: list[Blob] = []
-    rejected: list = []
-    # Neighbouring candidates are measured in one window each; a blob found in two
-    # windows is kept once (by its bbox).
-    seen: set = set()
+    # full-resolution windows: the candidate box ("core", one small pixel of margin)
+    # padded by k, so that the opening inside the core equals the whole frame's
+    windows = []
+    hist_core, hist_pad = np.zeros(256), np.zeros(256)
     for contour in contours:
         x, y, w, h = cv2.boundingRect(contour)
-        # candidate in full-resolution pixels, one small pixel of margin
         r0, r1 = max(0, (y - 1) * factor), min(H, (y + h + 1) * factor)
         c0, c1 = max(0, (x - 1) * factor), min(W, (x + w + 1) * factor)
-        k_roi = min(k, (max(r1 - r0, c1 - c0) + 2) | 1)
-        R0, R1 = max(0, r0 - k_roi), min(H, r1 + k_roi)
-        C0, C1 = max(0, c0 - k_roi), min(W, c1 + k_roi)
-        no_bg = _subtract_background(img[R0:R1, C0:C1], k_roi)
-        bias = float(np.median(no_bg[::3, ::3]))
-        # label the candidate's box only (plus a one-pixel ring for the fringe)
-        a0, a1 = max(0, r0 - 1), min(H, r1 + 1)
-        b0, b1 = max(0, c0 - 1), min(W, c1 + 1)
+        R0, R1, C0, C1 = max(0, r0 - k), min(H, r1 + k), max(0, c0 - k), min(W, c1 + k)
+        no_bg = _subtract_background(img[R0:R1, C0:C1], k)
+        core = no_bg[r0 - R0 : r1 - R0, c0 - C0 : c1 - C0]
+        h_core = _histogram(np.ascontiguousarray(core))
+        hist_core += h_core
+        hist_pad += _histogram(no_bg) - h_core
+        windows.append((no_bg, (R0, C0), (r0, r1, c0, c1)))
+    # Algorithm 2's whole-frame histogram: the cores exactly, the rest of the frame
+    # taken to look like the windows' padding (background near the lamps)
+    rest = H * W - hist_core.sum()
+    hist = hist_core + (hist_pad * (rest / hist_pad.sum()) if hist_pad.sum() > 0 else 0.0)
+    threshold, bias = _threshold(hist, min_contrast, noise_sigmas)
+    if threshold is None:
+        return DetectionResult((), (), None, k)
+    blobs: list[Blob] = []
+    rejected: list = []
+    # Candidates closer than two small pixels share window pixels; a blob found in
+    # two windows is kept once (by its bbox).
+    seen: set = set()
+    for no_bg, (R0, C0), (r0, r1, c0, c1) in windows:
+        # label the core only (plus a one-pixel ring for the fringe)
+        a0, a1, b0, b1 = max(0, r0 - 1), min(H, r1 + 1), max(0, c0 - 1), min(W, c1 + 1)
         sub = no_bg[a0 - R0 : a1 - R0, b0 - C0 : b1 - C0]
-        binary = (sub > threshold).view(np.uint8)
-        binary[: r0 - a0], binary[binary.shape[0] - (a1 - r1) :] = 0, 0
-        binary[:, : c0 - b0], binary[:, binary.shape[1] - (b1 - c1) :] = 0, 0
+        binary = np.zeros(sub.shape, np.uint8)
+        binary[r0 - a0 : r1 - a0, c0 - b0 : c1 - b0] = sub[r0 - a0 : r1 - a0, c0 - b0 : c1 - b0] > threshold
         _, labels, st, _ = cv2.connectedComponentsWithStats(binary, connectivity=8)
         found: list[Blob] = []
         rej: list = []

@@ -229,9 +229,8 @@ def test_fast_path_equals_algorithm_2_full_frame():
     d_b = np.linalg.norm(match(fast.blobs, [b.centroid_px for b in full.blobs], "centroid_px"), axis=1)
     print(f"\nfast - full: weighted max {d_w.max():.4f} px, binary max {d_b.max():.4f} px "
           f"(thresholds {full.threshold:.1f} / {fast.threshold:.1f})")
-    assert d_w.max() < 0.05
-    # the binary centroid moves with the threshold (taken from the small frame here)
-    assert d_b.max() < 0.15
+    assert fast.threshold == pytest.approx(full.threshold)
+    assert d_w.max() < 0.05 and d_b.max() < 0.05
 
 
 def test_fast_path_on_rendered_frames():
@@ -247,8 +246,9 @@ def test_fast_path_on_rendered_frames():
     img = render_camera(sc, cam, traj, 0.5)
     full, fast = detect_leds(img), detect_leds_fast(img)
     assert len(full.blobs) == len(fast.blobs) >= 5
-    d = match(fast.blobs, [b.centroid_weighted_px for b in full.blobs])
-    assert np.abs(d).max() < 0.05
+    for attr in ("centroid_weighted_px", "centroid_px"):
+        d = match(fast.blobs, [getattr(b, attr) for b in full.blobs], attr)
+        assert np.abs(d).max() < 0.05
     centres = np.array([lt.centre_px for lt in visible_truth(sc, cam, traj, 0.5)])
     for b in full.blobs:
         if b.pixel_count >= 20:
