@@ -314,10 +314,10 @@ def detect_leds_fast(
     4. Step 5 in each candidate box with that threshold.
 
     Same arguments as ``detect_leds``, plus ``factor`` (1, 2, 4 or 8). Where the
-    estimated histogram gives Algorithm 2's threshold (it did on every frame tried in
-    tests/test_detect.py, noisy, uneven or rendered) the blobs are identical; a
-    threshold a grey level off moves the weighted centroids by < 0.01 px and the
-    paper's binary ones by up to ~0.1 px. Candidates closer than two small pixels
+    estimated histogram gives Algorithm 2's threshold (the frames of
+    tests/test_detect.py, noisy, uneven or rendered; 18 of 24 random synthetic frames
+    and factors tried) the blobs are identical; where it is a grey level off, the
+    weighted centroids moved by < 0.01 px and the paper's binary ones by up to 0.16 px. Candidates closer than two small pixels
     overlap and count their shared pixels twice in the histogram; a lamp in the last
     H % factor rows (W % factor columns) is not searched. About 6-9 ms per 3600 x 2400
     frame on this 2-core machine, Algorithm 2 ~100-200 ms (``python
