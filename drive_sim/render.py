@@ -50,6 +50,7 @@ from positioning.camera import RigCamera
 from positioning.lamps import LampMap
 
 _CULL_SAMPLES = 5  # instants over the exposure window at which lamps are culled
+_MAX_TRIPLES = 1_000_000  # (lamp, sub-period, row) triples handled at once (about)
 
 
 @dataclass(frozen=True)
@@ -122,32 +123,10 @@ def _corners(lamps: LampMap) -> np.ndarray:
     return out
 
 
-def led_exposure_sparse(
-    camera: RigCamera,
-    trajectory: Trajectory,
-    t_frame_s: float,
-    lamps: LampMap,
-    model: ex.ExposureModel,
-    waveforms: dict | None = None,
-    time_step_s: float = 0.0,
-) -> tuple[np.ndarray, np.ndarray]:
-    """LED luminous exposure at the pixels lamps reach: (flat pixel indices (M,) into
-    the (H, W) frame, row-major; exposure (M,) [cd s/m^2]), blooming included.
-    Every pixel not listed has zero LED exposure."""
-    intr = camera.intrinsics
-    W, H = intr.width, intr.height
-    empty = (np.zeros(0, np.int64), np.zeros(0))
-    if len(lamps) == 0:
-        return empty
-    sp = ex.sub_periods(intr, t_frame_s, time_step_s)
-    corners = _corners(lamps)
-    # camera poses at the middle of every sub-period of the frame (one trajectory call)
-    R_all, c_all = ex.camera_from_world(camera, trajectory.world_from_vehicle(sp.times_s))
-    cull = np.linspace(0, len(sp.times_s) - 1, _CULL_SAMPLES).round().astype(int)
-    lamp_idx, r0, r1 = _lamp_rows(camera, R_all[cull], c_all[cull], lamps)
-    if len(lamp_idx) == 0:
-        return empty
-
+def _lamps_exposure(camera, sp, R_all, c_all, corners, lamps, lamp_idx, r0, r1, model, waveforms):
+    """Luminous exposure of the lamps ``lamp_idx`` (rows r0..r1 reachable): lists of
+    (flat pixel indices, exposure) per lamp patch (a pixel may appear in several)."""
+    W, H = camera.intrinsics.width, camera.intrinsics.height
     # --- pairs (lamp, sub-period) ---------------------------------------------------
     k_first, k_stop = sp.first_k[r0], sp.stop_k[r1]
     n_k = np.maximum(k_stop - k_first, 0)
@@ -155,7 +134,7 @@ def led_exposure_sparse(
     starts = np.repeat(np.cumsum(n_k) - n_k, n_k)
     pair_k = np.repeat(k_first, n_k) + (np.arange(len(pair_lamp)) - starts)
     if len(pair_k) == 0:
-        return empty
+        return [], []
     uv, valid = ex.project_faces(camera, R_all[pair_k], c_all[pair_k], corners[lamp_idx[pair_lamp]])
 
     # --- triples (lamp, sub-period, row) ----------------------------------------------
@@ -166,7 +145,7 @@ def led_exposure_sparse(
     n_r = np.where(valid & (rb >= ra), rb - ra + 1, 0).astype(np.int64)
     sel = np.flatnonzero(n_r)
     if len(sel) == 0:
-        return empty
+        return [], []
     n_r = n_r[sel]
     t_pair = np.repeat(sel, n_r)
     t_start = np.repeat(np.cumsum(n_r) - n_r, n_r)
@@ -177,7 +156,7 @@ def led_exposure_sparse(
     ok = c0 <= c1
     t_pair, y, c0, c1 = t_pair[ok], y[ok].astype(np.int64), c0[ok], c1[ok]
     if len(t_pair) == 0:
-        return empty
+        return [], []
 
     # weight of each triple: L * waveform(t_k) * T
     lum = lamps.luminance_cd_m2[lamp_idx]
@@ -232,6 +211,47 @@ def led_exposure_sparse(
         g = np.searchsorted(g_base, cr, side="right") - 1
         flats.append((g_rmin[g] + cr - g_base[g]) * W + g_cmin[g] + cc)
         values.append(h[cr, cc])
+    return flats, values
+
+
+def led_exposure_sparse(
+    camera: RigCamera,
+    trajectory: Trajectory,
+    t_frame_s: float,
+    lamps: LampMap,
+    model: ex.ExposureModel,
+    waveforms: dict | None = None,
+    time_step_s: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """LED luminous exposure at the pixels lamps reach: (flat pixel indices (M,) into
+    the (H, W) frame, row-major; exposure (M,) [cd s/m^2]), blooming included.
+    Every pixel not listed has zero LED exposure."""
+    intr = camera.intrinsics
+    W, H = intr.width, intr.height
+    empty = (np.zeros(0, np.int64), np.zeros(0))
+    if len(lamps) == 0:
+        return empty
+    sp = ex.sub_periods(intr, t_frame_s, time_step_s)
+    corners = _corners(lamps)
+    # camera poses at the middle of every sub-period of the frame (one trajectory call)
+    R_all, c_all = ex.camera_from_world(camera, trajectory.world_from_vehicle(sp.times_s))
+    cull = np.linspace(0, len(sp.times_s) - 1, _CULL_SAMPLES).round().astype(int)
+    lamp_idx, r0, r1 = _lamp_rows(camera, R_all[cull], c_all[cull], lamps)
+    if len(lamp_idx) == 0:
+        return empty
+    # lamps in batches of at most ~_MAX_TRIPLES (lamp, sub-period, row) triples (bound:
+    # sub-periods x reachable rows): bounded memory for long exposures (1/15 s at
+    # 3600x2400: ~3300 sub-periods per lamp)
+    work = np.maximum(sp.stop_k[r1] - sp.first_k[r0], 0) * (r1 - r0 + 1)
+    batch = (np.cumsum(work) - work) // _MAX_TRIPLES
+    flats, values = [], []
+    for b in np.unique(batch):
+        m = batch == b
+        f, v = _lamps_exposure(camera, sp, R_all, c_all, corners, lamps, lamp_idx[m], r0[m], r1[m], model, waveforms)
+        flats += f
+        values += v
+    if not flats:
+        return empty
     flat, val = np.concatenate(flats), np.concatenate(values)
     uniq, inv = np.unique(flat, return_inverse=True)
     if len(uniq) != len(flat):  # lamps overlapping in the image add up

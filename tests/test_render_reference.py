@@ -63,3 +63,22 @@ def test_fast_equals_reference_with_blooming_background_noise_and_waveforms():
         effects__noise_fraction=0.1, effects__background_luminance_cd_m2=300.0)
     square = {1: lambda t: 0.5 * (1 + np.sign(np.sin(2 * np.pi * 2000 * t))), 21: lambda t: 0.3 + 0 * t}
     _compare(sc, sc.rig_model(), waveforms=square)
+
+
+def test_fast_equals_reference_turning_with_lamps_cut_by_the_image_border():
+    """A 0.5 rad/s turn at 100 km/h (rotation during the frame) and a lamp grid dense
+    enough that some faces are cut by the image border, with blooming spilling over it."""
+    from drive_sim.trajectory import ConstantTurn
+
+    sc = scenario_mod.Scenario().replace(camera__resolution_px=(360, 240), camera__exposure_s=1 / 250,
+                                         effects__noise_fraction=0.1, effects__blooming_level=2.0)
+    lamps = LampMap.rows((-9.0, -6.0, -3.0, 0.0, 3.0, 6.0, 9.0), 6.0, 7.0, 10.0, 6, size_m=0.6)
+    traj = ConstantTurn(speed_mps=100 / 3.6, yaw_rate_rps=0.5)
+    for cam in sc.rig_model():
+        fast = render.render_camera(sc, cam, traj, 0.3, lamps, frame_index=2)
+        ref = render_camera_reference(sc, cam, traj, 0.3, lamps, frame_index=2)
+        diff = np.abs(fast.astype(int) - ref.astype(int))
+        assert (diff <= 1).mean() >= 0.999
+        lit = ref > np.median(ref) + 20
+        edge = np.concatenate([lit[0], lit[-1], lit[:, 0], lit[:, -1]])
+        assert edge.any()  # the case is real: something lit touches the border
