@@ -101,11 +101,9 @@ class ExposureModel:
         h = np.maximum(np.asarray(luminous_exposure, float), 1e-300)
         return np.log2(h * (self.iso / (K_METER * self.f_number ** 2)))
 
-    @functools.cached_property
+    @property
     def _grey_steps(self) -> np.ndarray:
-        """Luminous exposures [cd s/m^2] at which the grey level steps up: grey >= n + 1
-        iff 118 (H S / (K N^2))^(1/gamma) >= n + 1/2, n = 0..254."""
-        return ((np.arange(255) + 0.5) / MIDDLE_GREY) ** self.gamma * (K_METER * self.f_number ** 2 / self.iso)
+        return _grey_steps(self.iso, self.f_number, self.gamma)
 
     def grey(self, luminous_exposure: np.ndarray) -> np.ndarray:
         """Grey level uint8: 118 * 2^(ED / gamma), rounded half up, clipped to 0..255.
@@ -150,6 +148,15 @@ def bloom(patch: np.ndarray, sigma_px: float) -> np.ndarray:
 def bloom_radius(sigma_px: float) -> int:
     """Reach [px] of ``bloom``'s kernel (scipy: int(4 sigma + 0.5))."""
     return int(4.0 * sigma_px + 0.5) if sigma_px > 0 else 0
+
+
+@functools.lru_cache(maxsize=32)
+def _grey_steps(iso: float, f_number: float, gamma: float) -> np.ndarray:
+    """Luminous exposures [cd s/m^2] at which the grey level steps up: grey >= n + 1
+    iff 118 (H S / (K N^2))^(1/gamma) >= n + 1/2, n = 0..254."""
+    steps = ((np.arange(255) + 0.5) / MIDDLE_GREY) ** gamma * (K_METER * f_number ** 2 / iso)
+    steps.setflags(write=False)
+    return steps
 
 
 # --- sub-periods and row windows --------------------------------------------------------
@@ -275,8 +282,8 @@ def noise_texture(seed: int, height: int, width: int) -> np.ndarray:
 def noise_offsets(seed: int, camera_name: str, frame_index: int, height: int, width: int) -> tuple[tuple[int, int], tuple[int, int]]:
     """Per-frame torus offsets ((dy, dx) of the background draw, (dy, dx) of the LED draw)."""
     rng = np.random.default_rng([int(seed), zlib.crc32(camera_name.encode()), int(frame_index)])
-    bg = (int(rng.integers(height)), int(rng.integers(width)))
-    led = (int(rng.integers(height)), int(rng.integers(width)))
+    dy_bg, dx_bg, dy_led, dx_led = (int(x) for x in rng.integers(0, [height, width, height, width]))
+    bg, led = (dy_bg, dx_bg), (dy_led, dx_led)
     if led == bg:  # the two draws must be different texture cells
         led = ((led[0] + height // 2) % height, (led[1] + width // 2 + 1) % width)
     return bg, led
@@ -307,7 +314,16 @@ def background_image(model: ExposureModel, exposure_s: float, height: int, width
     Flat when the noise cannot change the level (the usual night case); otherwise the
     background grey of the whole texture, computed once, rolled to the frame's offset.
     """
-    if model.background_is_flat(exposure_s) or model.noise_fraction == 0:
-        g = model.pixel_grey(np.zeros(1), exposure_s, np.zeros(1), np.zeros(1))[0]
-        return np.full((height, width), g, dtype=np.uint8)
+    flat = _flat_background(model, float(exposure_s))
+    if flat is not None:
+        return np.full((height, width), flat, dtype=np.uint8)
     return noise_full(_background_of_texture(model, float(exposure_s), height, width), bg_offset)
+
+
+@functools.lru_cache(maxsize=32)
+def _flat_background(model: ExposureModel, exposure_s: float) -> int | None:
+    """The background grey when the noise cannot change it, else None."""
+    if model.noise_fraction == 0 or model.background_is_flat(exposure_s):
+        return int(model.pixel_grey(np.zeros(1), exposure_s, None, None)[0] if model.noise_fraction == 0
+                   else model.pixel_grey(np.zeros(1), exposure_s, np.zeros(1), np.zeros(1))[0])
+    return None

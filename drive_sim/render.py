@@ -242,17 +242,20 @@ def led_exposure_sparse(
     # lamps in batches of at most ~_MAX_TRIPLES (lamp, sub-period, row) triples (bound:
     # sub-periods x reachable rows): bounded memory for long exposures (1/15 s at
     # 3600x2400: ~3300 sub-periods per lamp)
-    work = np.maximum(sp.stop_k[r1] - sp.first_k[r0], 0) * (r1 - r0 + 1)
-    batch = (np.cumsum(work) - work) // _MAX_TRIPLES
-    flats, values = [], []
-    for b in np.unique(batch):
-        m = batch == b
-        f, v = _lamps_exposure(camera, sp, R_all, c_all, corners, lamps, lamp_idx[m], r0[m], r1[m], model, waveforms)
-        flats += f
-        values += v
+    work = np.cumsum((sp.stop_k[r1] - sp.first_k[r0]) * (r1 - r0 + 1))
+    if work[-1] <= _MAX_TRIPLES:
+        flats, values = _lamps_exposure(camera, sp, R_all, c_all, corners, lamps, lamp_idx, r0, r1, model, waveforms)
+    else:
+        batch = np.concatenate([[0], work[:-1]]) // _MAX_TRIPLES
+        flats, values = [], []
+        for b in np.unique(batch):
+            m = batch == b
+            f, v = _lamps_exposure(camera, sp, R_all, c_all, corners, lamps, lamp_idx[m], r0[m], r1[m], model, waveforms)
+            flats += f
+            values += v
     if not flats:
         return empty
-    flat, val = np.concatenate(flats), np.concatenate(values)
+    flat, val = (flats[0], values[0]) if len(flats) == 1 else (np.concatenate(flats), np.concatenate(values))
     uniq, inv = np.unique(flat, return_inverse=True)
     if len(uniq) != len(flat):  # lamps overlapping in the image add up
         val = np.bincount(inv, val, len(uniq))
