@@ -2,7 +2,8 @@
 
 Projected lamp centres (``drive_sim.synthetic.observe``) on Table 1 geometry with the
 default rig, 100 km/h, 0.3 px centroid noise and a speedometer reading 10 % high, in
-three cases: clean IDs, 20 % wrong IDs, and a yaw rate of 0.2 rad/s (a lane change).
+three cases: clean IDs, 20 % wrong IDs, and a yaw rate of 0.2 rad/s (a lane change);
+and a fourth with an exact speedometer (what a tracker's bias-corrected speed gives).
 
 PoseLib (``estimate_generalized_absolute_pose``: gp3p in LO-RANSAC + refinement) has no
 rolling-shutter model, so it is given the lamps shifted by Lemma 1: X - v * dt with
@@ -30,10 +31,11 @@ from positioning.rig import solve_rig
 
 SPEED_MPS = 100 / 3.6
 FRAME_SPACING_M = SPEED_MPS * 0.1  # 10 Hz along the road
-CASES = {  # name: (wrong_id_fraction, yaw_rate_rps)
-    "clean": (0.0, 0.0),
-    "wrong_ids_20pct": (0.2, 0.0),
-    "yaw_rate_0.2": (0.0, 0.2),
+CASES = {  # name: (wrong_id_fraction, yaw_rate_rps, speedometer scale or None = the run's)
+    "clean": (0.0, 0.0, None),
+    "wrong_ids_20pct": (0.2, 0.0, None),
+    "yaw_rate_0.2": (0.0, 0.2, None),
+    "exact_speed": (0.0, 0.0, 1.0),  # what a bias-corrected (tracker) speed gives both
 }
 POSELIB_RANSAC = {"max_reproj_error": 4.0}  # [px]; rig's hypothesis threshold is 6 px, final 1.5 px
 
@@ -103,7 +105,8 @@ def compare(frames: int = 200, seed: int = 0, speed_scale: float = 1.1, noise_px
     cameras, exts = _poselib_inputs(rig) if have_poselib else (None, None)
     out = {"frames": int(frames), "seed": int(seed), "speed_scale": speed_scale, "noise_px": noise_px,
            "poselib": have_poselib, "cases": {}}
-    for case_index, (name, (wrong, yaw_rate)) in enumerate(CASES.items()):
+    for case_index, (name, (wrong, yaw_rate, scale)) in enumerate(CASES.items()):
+        scale = speed_scale if scale is None else scale
         rng = np.random.default_rng([seed, case_index])
         err = {"rig": [], "poselib": []}
         times = {"rig": [], "poselib": []}
@@ -111,7 +114,7 @@ def compare(frames: int = 200, seed: int = 0, speed_scale: float = 1.1, noise_px
         for k in range(frames):
             traj = ConstantTurn((0.0, k * FRAME_SPACING_M, 0.0), SPEED_MPS, 0.0, yaw_rate)
             frame, truth = observe(rig, lamps, traj, 0.0, rng, noise_px=noise_px,
-                                   speed_scale=speed_scale, wrong_id_fraction=wrong)
+                                   speed_scale=scale, wrong_id_fraction=wrong)
             t = time.perf_counter()
             fix = solve_rig(frame, rig, lamps, seed=seed)
             times["rig"].append(time.perf_counter() - t)
@@ -127,7 +130,7 @@ def compare(frames: int = 200, seed: int = 0, speed_scale: float = 1.1, noise_px
                     fails["poselib"] += 1
                 else:
                     err["poselib"].append(float(np.linalg.norm(res[0] - truth.position_m)))
-        case = {"wrong_id_fraction": wrong, "yaw_rate_rps": yaw_rate,
+        case = {"wrong_id_fraction": wrong, "yaw_rate_rps": yaw_rate, "speed_scale": scale,
                 "rig": _stats(err["rig"], times["rig"], fails["rig"])}
         if have_poselib:
             case["poselib"] = _stats(err["poselib"], times["poselib"], fails["poselib"])

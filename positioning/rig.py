@@ -316,7 +316,9 @@ def _p3p_hypotheses(sample: _Data, camera, model: _Model, speed: float, omega: f
     out = []
     for R, p in _p3p(sample.X, sample.uv, camera):
         if model.velocity == "tracker" or speed != 0.0 or omega != 0.0:
-            out += _p3p(_shifted_points(sample, model, R, p, speed, omega), sample.uv, camera)
+            again = _p3p(_shifted_points(sample, model, R, p, speed, omega), sample.uv, camera)
+            if again:  # the shift moves the pose by < 1 m: keep the branch nearest to the first
+                out.append(min(again, key=lambda h: np.linalg.norm(h[1] - p) + np.linalg.norm(h[0] - R)))
         else:
             out.append((R, p))
     return out
@@ -371,7 +373,7 @@ def solve_rig(
         frame's ``position_prior_m`` + ``heading_rad`` if both are given, else PnP
     f_scale_px : Huber / soft-L1 scale [px]
     inlier_px : final inlier threshold on an observation's residual norm [px]
-        (default max(1.5, 5 * pixel_noise_px))
+        (default max(3, 8 * pixel_noise_px))
     min_inlier_fraction : fewer inliers than this fraction of the observations is
         ``no_consensus``
 
@@ -429,8 +431,11 @@ def solve_rig(
     sv = np.linalg.svd(uniq - uniq.mean(axis=0), compute_uv=False)
     if sv[1] < 1e-3 * sv[0]:  # 1 mm per metre: the lamps seen lie on one line (one row)
         return fail("degenerate", f"the {n_lamps} lamps seen are collinear: the rotation about their line is not determined")
-    tau = inlier_px if inlier_px is not None else max(1.5, 5.0 * pixel_noise_px)
+    # 3 px: 10 sigma of the noise, and room for a 10 % speed error's residual on the
+    # nearest lamp (~1.5 px); wrong IDs land >= 7 px away (the closest are far lamps 25 m apart)
+    tau = inlier_px if inlier_px is not None else max(3.0, 8.0 * pixel_noise_px)
     tau_h = 2.0 * tau + 3.0  # hypothesis threshold: minimal-sample poses extrapolate worse
+    grow_px = 5.0 * tau  # observations this close are tried again after the LO step
 
     def refine(R_ref, p, sp, om, idx, max_nfev=50, robust=True):
         sub = d.subset(idx)
@@ -477,15 +482,28 @@ def solve_rig(
             R0, p0 = init
 
     def polish(R, p, sp, om, inl):
-        """Refine on the inliers and re-select them until the set is stable (LO step)."""
+        """Refine on the inliers and re-select them until the set is stable (LO step);
+        then try to win back observations just outside the threshold: a near lamp read
+        at the top rows pins the pose at t_s, and a solution biased by a speed error can
+        push it to ~10 px before it is included."""
         res = None
-        for _ in range(3):  # plain least squares while the set changes
+        grown = False
+        for _ in range(4):  # plain least squares while the set changes
             if inl.sum() < n_min:
                 return R, p, sp, om, inl, None
             R, p, sp, om, res = refine(R, p, sp, om, np.flatnonzero(inl), robust=False)
             e, _ = _score(model, R, p, sp, om, d, tau)
             if np.array_equal(e < tau, inl):
-                break
+                near = (e < grow_px) & ~inl
+                if grown or not near.any():
+                    break
+                grown = True
+                trial = refine(R, p, sp, om, np.flatnonzero(inl | near))
+                e2, _ = _score(model, trial[0], trial[1], trial[2], trial[3], d, tau)
+                if (e2 < tau).sum() <= inl.sum():
+                    break
+                R, p, sp, om, res = trial
+                e = e2
             inl = e < tau
         if inl.sum() >= n_min and loss != "linear":  # the robust loss on the final set
             R, p, sp, om, res = refine(R, p, sp, om, np.flatnonzero(inl))

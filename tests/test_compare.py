@@ -16,14 +16,15 @@ def test_small_compare_run(tmp_path, capsys):
     compare.compare_command(argparse.Namespace(frames=8, seed=0, out=str(out)))
     table = capsys.readouterr().out
     result = json.loads(out.read_text())
-    assert set(result["cases"]) == {"clean", "wrong_ids_20pct", "yaw_rate_0.2"}
+    assert set(result["cases"]) == {"clean", "wrong_ids_20pct", "yaw_rate_0.2", "exact_speed"}
     for name, case in result["cases"].items():
         for solver in ("rig", "poselib"):
             s = case[solver]
             assert s["failures"] == 0, (name, solver)
-            # 10 % speedometer error at 100 km/h: a few cm for both (bias x readout lag);
+            # 10 % speedometer error at 100 km/h: a few cm for both (bias x readout lag),
+            # ~1 cm with the exact speed;
             # PoseLib ~10 cm in the turn (below); never metres, never suspiciously exact
-            assert 0.005 < s["p50_m"] < 0.15, (name, solver, s)
+            assert 0.001 < s["p50_m"] < 0.15, (name, solver, s)
             assert s["ms_per_solve"] > 0
         assert case["ratio_p95_rig_over_poselib"] > 0
     # PoseLib has no rotation during readout: 0.2 rad/s costs it ~10 cm, the rig solver
