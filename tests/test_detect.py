@@ -207,6 +207,18 @@ def test_noisy_uneven_background_only_the_leds():
         assert err.max() < 0.1  # 3 grey noise on a 150 grey lamp, and a curved background
 
 
+@pytest.mark.parametrize("factor", [1, 2, 8])
+def test_fast_path_factors_and_odd_sizes(factor):
+    shape = (601, 899)  # not a multiple of the factor
+    rng = np.random.default_rng(8)
+    quads = lamp_quads(rng, 8, shape)
+    img = draw(shape, quads, value=150.0, background=uneven(shape), noise=2.0, rng=rng)
+    full, fast = detect_leds(img, kernel_px=KERNEL), detect_leds_fast(img, kernel_px=KERNEL, factor=factor)
+    assert len(fast.blobs) == len(full.blobs) == 8
+    d = match(fast.blobs, [b.centroid_weighted_px for b in full.blobs])
+    assert np.abs(d).max() < 0.05
+
+
 def test_lamp_wider_than_the_kernel_needs_a_larger_kernel():
     """The opening keeps what contains a whole k x k square: a 60 x 20 px lamp is fine
     with k = 21, a 40 x 40 px one is opened away (and missed) unless k > 40."""
