@@ -229,3 +229,15 @@ def test_render_command_bad_input(tmp_path, capsys):
     assert not out.exists()  # nothing half-written
     with pytest.raises(scenario_mod.ScenarioError):
         render.render_command(tmp_path / "missing.toml", 0.0, out)
+
+
+def test_render_rig_honours_the_renderer_choice():
+    sc = small_scenario(lights__count_per_row=3, lights__first_y_m=25.0, effects__noise_fraction=0.05)
+    traj = ConstantTurn(speed_mps=V100)
+    fast = render.render_rig(sc, traj, 0.1, frame_index=2)
+    ref = render.render_rig(sc.replace(render__renderer="reference"), traj, 0.1, frame_index=2)
+    assert list(fast) == list(ref) == ["cam1", "cam2"]
+    for name in fast:
+        assert fast[name].shape == (240, 360) and fast[name].dtype == np.uint8
+        assert (np.abs(fast[name].astype(int) - ref[name]) <= 1).mean() >= 0.999
+        assert (fast[name] > 50).sum() > 0
