@@ -52,7 +52,7 @@ os.environ.setdefault("RERUN_ANALYTICS", "0")  # no network here; never phone ho
 import rerun as rr  # noqa: E402
 import rerun.blueprint as rrb  # noqa: E402
 
-from drive_sim.scenario import Scenario  # noqa: E402
+from drive_sim.scenario import SOLVERS, Scenario  # noqa: E402
 from drive_sim.step import StepResult  # noqa: E402
 from drive_sim.world import World  # noqa: E402
 from positioning.camera import Rig  # noqa: E402
@@ -66,8 +66,9 @@ CAR_HALF_SIZE_M = (0.9, 2.25, 0.7)  # half width, half length, half height of a 
 EGO_BODY_CENTRE_M = (0.0, 1.25, 0.7)  # ego box centre in the vehicle frame (origin under the rear axle) [m]
 DASH_M, GAP_M = 3.0, 9.0  # lane-marking dash and gap lengths [m]
 ROAD_MARGIN_M = 25.0  # road drawn this far beyond the first and last lamp [m]
-FLUSH_TICK_S = 5.0  # Rerun batching: write the buffered rows to the file at least this often [s]
-FLUSH_NUM_BYTES = 4 * 1024 * 1024  # ... or when this many bytes are buffered
+FLUSH_EVERY_FRAMES = 20  # the recorder writes its buffered rows to the file every n frames
+FLUSH_TICK_S = 600.0  # Rerun's own batching tick, a backstop only [s]
+FLUSH_NUM_BYTES = 8 * 1024 * 1024  # ... and Rerun flushes when this many bytes are buffered
 
 # One colour per trajectory / series name (RGB); unknown names cycle through _PALETTE.
 _COLOURS = {
@@ -117,8 +118,7 @@ def blueprint(camera_names: list[str]) -> rrb.Blueprint:
     trail = rrb.VisibleTimeRanges(
         timeline="frame", start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.cursor_relative()
     )
-    trails = {f"world/trajectory/{n}": trail for n in ("truth", "rig", "rig_uncompensated", "paper_dlt",
-                                                        "paper_dlt_uncompensated", "dlt", "kalman")}
+    trails = {f"world/trajectory/{n}": trail for n in ("truth", *SOLVERS, "kalman")}
     # The follow view's origin is the car: the scene is drawn in the vehicle frame, so
     # the eye (behind and above the car, looking ahead) moves with it.
     follow = rrb.Spatial3DView(
@@ -194,13 +194,15 @@ class Recorder:
         self._fixes: dict[str, int] = {}
         self._known_series: set[str] = set()
         self._traffic_logged = False
+        self._frames_logged = 0
         self._closed = False
         if recording_id is None:
             recording_id = str(uuid.uuid5(uuid.NAMESPACE_URL, f"vlc_drive_sim/{scenario.name}/{scenario.seed}"))
-        # A frame of the drive takes ~0.25 s; with Rerun's default 0.2 s batching tick
+        # A frame of the drive takes 0.25-0.7 s; with Rerun's default 0.2 s batching tick
         # every entity got a chunk (and a ~1.5 kB schema) per frame: 67 kB/frame instead
-        # of ~20 kB. A 5 s tick batches ~20 frames per chunk; a hard kill loses at most
-        # that much of the partial file (Ctrl-C and exceptions flush it, see abort()).
+        # of ~10 kB. So the recorder flushes every FLUSH_EVERY_FRAMES frames itself (the
+        # same chunks however fast the machine); a hard kill loses at most that many
+        # frames of the partial file (Ctrl-C and exceptions flush it, see abort()).
         batching = rr.ChunkBatcherConfig(flush_tick=FLUSH_TICK_S, flush_num_bytes=FLUSH_NUM_BYTES)
         self.rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id, batcher_config=batching)
         self.rec.set_log_time_enabled(False)  # identical reruns: no wall clock in the file
@@ -314,6 +316,9 @@ class Recorder:
         self._log_metrics(step)
         for message in step.messages:
             rec.log("log", rr.TextLog(str(message), level=message_level(str(message))))
+        self._frames_logged += 1
+        if self._frames_logged % FLUSH_EVERY_FRAMES == 0:
+            rec.flush()
 
     def _log_traffic(self, step: StepResult) -> None:
         pos = np.asarray(step.traffic_m, dtype=float).reshape(-1, 3)
