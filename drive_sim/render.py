@@ -20,13 +20,19 @@ differs is the bookkeeping:
    noisy background rolled to the frame's offset when the noise can change its level).
 
 Coverage: a pixel is lit during a sub-period iff its centre is inside the projected
-face. A face thinner than a pixel -- a horizontal 30 cm face at 150 m seen from a
-camera 5.7 m below is about 0.1 px tall -- lights a row only while its quad straddles
-that row's centre line: it shows as a 1-row streak in some frames and vanishes in
-others (flickers from frame to frame as it moves). That is what a point-sampling
-sensor model does; real pixels integrate area and would show a dim dot instead.
-``visible_truth`` still lists such lamps (their centre is in the image); the receiver
-must cope with lamps it cannot see.
+face (point sampling, as Algorithm 1). A horizontal face seen from below at distance d
+is h L f / d^2 pixels tall (h height above the camera, L side): Table 1 (h = 5.7 m,
+L = 0.3 m, f = 3500 px) gives 0.27 px at 150 m and 0.1 px at 250 m. Such a face
+lights a row only while its quad straddles that row's centre line, so it shows as a
+1-row streak in some frames and vanishes in others (it flickers as it moves). On the
+Table 1 drive (cam1, 20 frames) lamps in view rendered at least one pixel: 100 % within
+50 m, 93 % at 50-100 m, 38 % at 100-150 m, 25 % at 150-200 m, about 10 % beyond.
+Real pixels integrate area and would show a dim dot instead; an area-coverage
+(supersampled) mode is not implemented. ``visible_truth`` still lists such lamps
+(their centre is in the image): the receiver must cope with lamps it cannot see.
+
+Waveforms are called with arrays of instants and must be elementwise (the fast
+renderer asks only for the instants it needs, the reference for all of them).
 """
 
 from __future__ import annotations
