@@ -25,9 +25,11 @@ Velocity sources (``velocity=``):
 - ``"tracker"``: ``frame.velocity_mps`` (world frame) as given;
 - ``"estimated"``: the forward speed is one more unknown (speedometer-free). The car is
   assumed to move along its forward axis (no side slip). It is observable only
-  through the rolling shutter: the lamps span ~0.025 s of the 0.05 s readout, so the
-  speed is known to about 1 m/s at 0.3 px noise (see tests/test_rig.py), and the
-  position is about 2x worse than with a 10 %-off speedometer.
+  through the rolling shutter: the lamps are read 14-30 ms after row 0 (of the 0.05 s
+  readout), so at 0.3 px noise the speed is known to 0.35-4 m/s (predicted std,
+  median 1.35; measured rms 1.6 m/s at 100 km/h), best when a near lamp sits in the
+  top rows. Position: p50 0.7 cm, p95 4.7 cm -- like a 10 %-off speedometer
+  (3.8 / 6.3 cm), worse than a good one (0.35 / 1.5 cm). tests/test_rig.py.
 
 Yaw rate (``yaw_rate=``): ``"gyro"`` (``frame.yaw_rate_rps``; a missing gyro reading is
 taken as 0), ``"estimated"`` (one more unknown), or ``"none"`` (0).

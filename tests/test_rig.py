@@ -3,10 +3,11 @@
 0.3 px centroid noise, 40 frames 25 ms apart (one full 25 m lamp period at 100 km/h,
 so every lamp geometry of the drive is in the statistics).
 
-Figures measured with seed 0 (cm, p50 / p95):
-exact speedometer 0.35 / 1.5; 10 % off 3.8 / 6.3 (prior mode 1.0 / 4.2); uncompensated
-50 / 62; 20 % wrong IDs ~0.4 / ~2; lane change 0.2 rad/s with gyro 0.4 / 1.5, without 10 / 11;
-speedometer-free 0.7 / 4.7 (speed error rms 1.6 m/s).
+Figures measured with seed 0 (cm, p50 / p95): exact speedometer 0.35 / 1.5;
+10 % off 3.8 / 6.3 (as a 10 % prior, speed_std_fraction=0.1: 1.0 / 4.2); uncompensated
+47 / 61; 20 % wrong IDs 0.4 / 1.3 (10 % off too: 4.1 / 6.3); lane change 0.2 rad/s with
+the gyro 0.4 / 1.5, ignoring it 9.6 / 11, estimating it 2.7 / 6.4; speedometer-free
+0.7 / 4.7 (speed error rms 1.6 m/s; predicted std 0.35-4.1 m/s, median 1.35).
 """
 
 from __future__ import annotations
@@ -110,6 +111,9 @@ def test_lane_change_yaw_rate(table1):
     err_none, _, _ = run(rig, lamps, turn, yaw_rate="none")
     assert 0.05 < np.median(err_none) < 0.2
     assert np.median(err_none) > 5 * np.median(err)
+    # estimating the yaw rate from one frame (4 mrad over the readout) is possible but weak
+    err_est, _, _ = run(rig, lamps, turn, yaw_rate="estimated")
+    assert np.median(err) < np.median(err_est) < np.median(err_none)
     heading_err = [abs(f.heading_rad - t.heading_rad) for f, t in zip(fixes, truths)]
     assert max(heading_err) < 2e-3  # [rad]
 
