@@ -260,7 +260,7 @@ def project_faces(camera, R: np.ndarray, c: np.ndarray, corners_m: np.ndarray) -
     """
     p = (corners_m - c[:, None, :]) @ R  # rows (X - c)^T R = (R^T (X - c))^T
     front = p[..., 2] > 1e-6
-    valid = np.all(front, axis=1)
+    valid = front[:, 0] & front[:, 1] & front[:, 2] & front[:, 3]
     (fx, fy), (cx, cy) = camera.intrinsics.focal_length_px, camera.intrinsics.principal_point_px
     z = np.where(front, p[..., 2], np.nan)  # corners behind the camera give NaN
     uv = np.empty(p.shape[:-1] + (2,))

@@ -115,7 +115,9 @@ def _x_spans(uv: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     crosses = (np.minimum(ya, yb) <= yy) & (yy <= np.maximum(ya, yb)) & (ya != yb)
     slope = np.divide(b[..., 0] - xa, yb - ya, out=np.zeros_like(xa), where=crosses)
     x = xa + (yy - ya) * slope
-    return np.where(crosses, x, np.inf).min(axis=1), np.where(crosses, x, -np.inf).max(axis=1)
+    lo, hi = np.where(crosses, x, np.inf), np.where(crosses, x, -np.inf)
+    return (np.minimum(np.minimum(lo[:, 0], lo[:, 1]), np.minimum(lo[:, 2], lo[:, 3])),
+            np.maximum(np.maximum(hi[:, 0], hi[:, 1]), np.maximum(hi[:, 2], hi[:, 3])))
 
 
 _CORNERS: "weakref.WeakKeyDictionary[LampMap, np.ndarray]" = weakref.WeakKeyDictionary()
@@ -144,8 +146,11 @@ def _lamps_exposure(camera, sp, R_all, c_all, corners, lamps, lamp_idx, r0, r1, 
     uv, valid = ex.project_faces(camera, R_all[pair_k], c_all[pair_k], corners[lamp_idx[pair_lamp]])
 
     # --- triples (lamp, sub-period, row) ----------------------------------------------
-    ra = np.maximum(np.ceil(uv[..., 1].min(axis=1)), sp.first_row[pair_k])  # NaN for invalid pairs
-    rb = np.minimum(np.floor(uv[..., 1].max(axis=1)), sp.stop_row[pair_k] - 1)
+    v = uv[..., 1]  # (4 columns reduced explicitly: much faster than .min(axis=1) on (P, 4))
+    ra = np.maximum(np.ceil(np.minimum(np.minimum(v[:, 0], v[:, 1]), np.minimum(v[:, 2], v[:, 3]))),
+                    sp.first_row[pair_k])  # NaN for invalid pairs
+    rb = np.minimum(np.floor(np.maximum(np.maximum(v[:, 0], v[:, 1]), np.maximum(v[:, 2], v[:, 3]))),
+                    sp.stop_row[pair_k] - 1)
     ra = np.maximum(ra, 0)
     rb = np.minimum(rb, H - 1)
     n_r = np.where(valid & (rb >= ra), rb - ra + 1, 0).astype(np.int64)
