@@ -379,9 +379,12 @@ def solve_rig(
     min_inlier_fraction : fewer inliers than this fraction of the observations is
         ``no_consensus``
 
-    Returns a ``Fix`` (reprojection RMS = sqrt(mean |r_i|^2) over inliers, residual
-    norms per observation) or a ``SolveFailure`` with kind too_few_lamps, no_prior,
-    unsupported, no_consensus, no_convergence, high_residual or degenerate.
+    Returns a ``Fix`` (reprojection RMS = sqrt(mean |r_i|^2) over the inliers, r_i the
+    pixel residual vector of observation i; ``n_observations`` = inlier observations,
+    ``lamps_used`` = their lamp ids; ``velocity_mps`` the world velocity at ``t_s`` used
+    or estimated, None without compensation) or a ``SolveFailure`` with kind
+    too_few_lamps, no_prior, unsupported, no_consensus, no_convergence, high_residual
+    or degenerate.
     """
     name = solver or (SOLVER if compensation else "rig_uncompensated")
 
