@@ -309,19 +309,19 @@ def detect_leds_fast(
     2. Around each candidate, a full-resolution window padded by the kernel: the
        opening inside the candidate's box is then exactly the whole frame's (step 1-2).
     3. Steps 3-4 on an estimate of the whole frame's no_bg histogram: the candidate
-       boxes exactly, the rest of the frame taken to look like the windows' padding
-       (background near the lamps).
+       boxes exactly, the rest of the frame taken to look like the ring of k/2 around
+       them (background near the lamps).
     4. Step 5 in each candidate box with that threshold.
 
     Same arguments as ``detect_leds``, plus ``factor`` (1, 2, 4 or 8). Where the
     estimated histogram gives Algorithm 2's threshold (the frames of
-    tests/test_detect.py, noisy, uneven or rendered; 18 of 24 random synthetic frames
+    tests/test_detect.py, noisy, uneven or rendered; 15 of 24 random synthetic frames
     and factors tried) the blobs are identical; where it is a grey level off, the
     weighted centroids moved by < 0.01 px and the paper's binary ones by up to 0.16 px. Candidates closer than two small pixels
     overlap and count their shared pixels twice in the histogram; a lamp in the last
-    H % factor rows (W % factor columns) is not searched. About 6-9 ms per 3600 x 2400
-    frame on this 2-core machine, Algorithm 2 ~100-200 ms (``python
-    tests/test_detect.py``).
+    H % factor rows (W % factor columns) is not searched. About 7-11 ms of CPU per
+    3600 x 2400 frame on this 2-core machine, Algorithm 2 ~100 ms (``python
+    tests/test_detect.py`` for wall times).
     """
     if factor not in (1, 2, 4, 8):
         raise ValueError(f"factor must be 1, 2, 4 or 8, got {factor}")
@@ -342,19 +342,26 @@ def detect_leds_fast(
     # padded by k, so that the opening inside the core equals the whole frame's
     windows = []
     hist_core, hist_pad = np.zeros(256), np.zeros(256)
+    square = cv2.getStructuringElement(cv2.MORPH_RECT, (k, k))
+    half = k // 2
     for contour in contours:
         x, y, w, h = cv2.boundingRect(contour)
         r0, r1 = max(0, (y - 1) * factor), min(H, (y + h + 1) * factor)
         c0, c1 = max(0, (x - 1) * factor), min(W, (x + w + 1) * factor)
+        # opening = dilate(erode): the erosion is exact within k/2 + 1 of the core if
+        # computed on the core +- k, the dilation then exact on the core +- 1
         R0, R1, C0, C1 = max(0, r0 - k), min(H, r1 + k), max(0, c0 - k), min(W, c1 + k)
-        no_bg = _subtract_background(img[R0:R1, C0:C1], k)
-        core = no_bg[r0 - R0 : r1 - R0, c0 - C0 : c1 - C0]
+        D0, D1, E0, E1 = max(0, r0 - half - 1), min(H, r1 + half + 1), max(0, c0 - half - 1), min(W, c1 + half + 1)
+        eroded = cv2.erode(img[R0:R1, C0:C1], square)
+        background = cv2.dilate(eroded[D0 - R0 : D1 - R0, E0 - C0 : E1 - C0], square)
+        no_bg = cv2.subtract(img[D0:D1, E0:E1], background)
+        core = no_bg[r0 - D0 : r1 - D0, c0 - E0 : c1 - E0]
         h_core = _histogram(np.ascontiguousarray(core))
         hist_core += h_core
         hist_pad += _histogram(no_bg) - h_core
-        windows.append((no_bg, (R0, C0), (r0, r1, c0, c1)))
+        windows.append((no_bg, (D0, E0), (r0, r1, c0, c1)))
     # Algorithm 2's whole-frame histogram: the cores exactly, the rest of the frame
-    # taken to look like the windows' padding (background near the lamps)
+    # taken to look like the ring around them (background near the lamps)
     rest = H * W - hist_core.sum()
     hist = hist_core + (hist_pad * (rest / hist_pad.sum()) if hist_pad.sum() > 0 else 0.0)
     threshold, bias = _threshold(hist, min_contrast, noise_sigmas)
