@@ -354,6 +354,7 @@ def solve_rig(
     max_ransac_iterations: int = 100,
     max_position_std_m: float = 0.5,
     speed_std_fraction: float = 0.0,
+    speed_consider_fraction: float = 0.0,
     solver: str | None = None,
 ) -> Fix | SolveFailure:
     """Vehicle pose at ``frame.t_s`` from lamps seen by the rig.
@@ -367,6 +368,9 @@ def solve_rig(
     yaw_rate : "gyro" | "estimated" | "none"
     speed_std_fraction : 0 = the speedometer is exact (hard constraint); > 0 = it is a
         prior with this relative std (e.g. 0.10, the paper's typical error)
+    speed_consider_fraction : > 0 adds the speedometer's error (this relative std) to
+        the covariance of a hard-constrained solve ("consider" covariance); 0 = the
+        covariance holds the pixel noise only
     max_rms_px : fixes whose inlier reprojection RMS exceeds this are ``high_residual`` [px]
     pixel_noise_px : centroid noise std that scales the covariance [px]
     ransac : reject wrong lamp IDs by RANSAC (else: Huber loss only)
@@ -586,6 +590,13 @@ def solve_rig(
         return fail("degenerate", "the lamps seen do not determine the pose (singular normal matrix)")
     if np.linalg.cond(JtJ) > 1e14 or not np.all(np.isfinite(cov_full)):
         return fail("degenerate", "the lamps seen do not determine the pose (ill-conditioned)")
+    if speed_consider_fraction > 0 and model.velocity == "speedometer" and not model.est_speed and compensation:
+        # "consider" covariance: the speedometer's own error (std = fraction x reading),
+        # propagated through the solution's sensitivity dx/ds = -(J'J)^-1 J' J_s
+        with_speed = _Model("estimated", yaw_rate, sp, None, om)
+        Js = with_speed.evaluate(with_speed.pack(p, sp, om), R, sub, jac=True)[2][:, 6]
+        dx_ds = -np.linalg.solve(JtJ, J.T @ Js)
+        cov_full = cov_full + (speed_consider_fraction * sp) ** 2 * np.outer(dx_ds, dx_ds)
     pos_std = np.sqrt(np.clip(np.diag(cov_full)[:3], 0, None))
     if pos_std.max() > max_position_std_m:
         return fail("degenerate", f"position std {pos_std.max():.3g} m > {max_position_std_m:g} m: geometry too weak")

@@ -155,6 +155,25 @@ def test_covariance_consistent(table1, straight_100kmh):
     assert 4.0 < np.mean(nees) < 8.5
 
 
+def test_covariance_with_speedometer_error(table1, straight_100kmh):
+    _, rig, lamps = table1
+    obs = dict(speed_scale=1.1)
+
+    def mean_nees(**options):
+        _, fixes, truths = run(rig, lamps, straight_100kmh, obs, **options)
+        out = []
+        for f, t in zip(fixes, truths):
+            e = np.concatenate([f.position_m - t.position_m,
+                                geometry.vector_from_rotation(f.rotation @ t.world_from_vehicle[:3, :3].T)])
+            out.append(e @ np.linalg.solve(f.covariance, e))
+        return np.mean(out)
+
+    # pixel noise only: a 10 % speed bias is ~10x the stated std -> NEES in the hundreds
+    assert mean_nees() > 50
+    # with the speedometer's 10 % in the covariance ("consider"): consistent again
+    assert 3.0 < mean_nees(speed_consider_fraction=0.10) < 9.0
+
+
 def test_failures(table1, straight_100kmh):
     _, rig, lamps = table1
     frame, _ = observe(rig, lamps, straight_100kmh, 0.0, np.random.default_rng(0))
