@@ -48,7 +48,9 @@ through its mounting.
 Covariance: sigma^2 (J^T J)^-1 over [position (3) [m], rotation vector (3) [rad]] with
 sigma = ``pixel_noise_px``; the error it describes is (p_est - p_true,
 log(R_est R_true^T)): a world-frame (left) rotation perturbation, R_est = exp([e]x) R_true. When speed or yaw rate are estimated, the 6x6 block is their
-marginal (it includes their uncertainty). A biased speedometer is not in it.
+marginal (it includes their uncertainty). A speedometer error is in it only with
+``speed_consider_fraction`` > 0 (or ``speed_std_fraction`` > 0): at 10 % off the
+pixel-only covariance gives NEES ~140 instead of 6.
 """
 
 from __future__ import annotations
