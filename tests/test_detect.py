@@ -275,7 +275,8 @@ def test_bad_input():
 
 
 def _benchmark(repeats: int = 10) -> None:
-    """Median and best wall time per 3600 x 2400 frame, both paths."""
+    """Wall (median, best) and CPU time per 3600 x 2400 frame, both paths. On a loaded
+    machine the wall time includes waiting for a core; the CPU time does not."""
     import time
 
     from drive_sim import scenario as scenario_mod
@@ -293,13 +294,14 @@ def _benchmark(repeats: int = 10) -> None:
     for name, img in frames.items():
         for detect in (detect_leds, detect_leds_fast):
             detect(img)
-            ts = []
+            ts, cpu = [], []
             for _ in range(repeats):
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 res = detect(img)
                 ts.append(time.perf_counter() - t0)
-            print(f"{name:32s} {detect.__name__:17s} median {np.median(ts) * 1e3:6.1f} ms, "
-                  f"best {np.min(ts) * 1e3:6.1f} ms, {len(res.blobs)} blobs")
+                cpu.append(time.process_time() - c0)
+            print(f"{name:32s} {detect.__name__:17s} wall median {np.median(ts) * 1e3:6.1f} ms, "
+                  f"best {np.min(ts) * 1e3:6.1f} ms; CPU median {np.median(cpu) * 1e3:6.1f} ms; {len(res.blobs)} blobs")
 
 
 if __name__ == "__main__":
