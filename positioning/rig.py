@@ -34,10 +34,14 @@ Velocity sources (``velocity=``):
 Yaw rate (``yaw_rate=``): ``"gyro"`` (``frame.yaw_rate_rps``; a missing gyro reading is
 taken as 0), ``"estimated"`` (one more unknown), or ``"none"`` (0).
 
-Robustness: residuals go through a Huber loss (``f_scale`` in px), and a RANSAC over
-lamp correspondences (P3P on one camera's three lamps, with lamp positions shifted by
-Lemma 1, scored with the full rolling-shutter model on all cameras) rejects wrong IDs.
-When the first solve already explains every observation, RANSAC is skipped.
+Robustness: a RANSAC over lamp correspondences (P3P on one camera's three lamps, with
+lamp positions shifted by Lemma 1, MSAC-scored with the full rolling-shutter model on
+all cameras, adaptive stop) rejects wrong IDs; a local-optimisation step re-selects
+the inliers (3 px) and wins back near lamps a biased first solution pushed out. Each
+refinement is plain Levenberg-Marquardt (fast from afar), then scipy's
+``least_squares`` with the robust loss (Huber, ``f_scale_px``) on the inliers. When
+the first plain solve already explains every observation, RANSAC is skipped: a clean
+frame costs ~2 ms, one with wrong IDs ~6-10 ms (2-core machine).
 
 Initialisation (lamps at one height are coplanar, which breaks DLT-style methods):
 ``initial`` (a previous ``Fix``, or ``(position_m, heading_rad)``), else the frame's
@@ -47,7 +51,8 @@ through its mounting.
 
 Covariance: sigma^2 (J^T J)^-1 over [position (3) [m], rotation vector (3) [rad]] with
 sigma = ``pixel_noise_px``; the error it describes is (p_est - p_true,
-log(R_est R_true^T)): a world-frame (left) rotation perturbation, R_est = exp([e]x) R_true. When speed or yaw rate are estimated, the 6x6 block is their
+log(R_est R_true^T)): a world-frame (left) rotation perturbation,
+R_est = exp([e]x) R_true. When speed or yaw rate are estimated, the 6x6 block is their
 marginal (it includes their uncertainty). A speedometer error is in it only with
 ``speed_consider_fraction`` > 0 (or ``speed_std_fraction`` > 0): at 10 % off the
 pixel-only covariance gives NEES ~140 instead of 6.
