@@ -18,7 +18,6 @@ the same lamp geometry at every frame, only the motion during readout differs).
 
 from __future__ import annotations
 
-import json
 import time
 
 import numpy as np
@@ -169,6 +168,6 @@ def compare_command(args) -> None:
     result = compare(frames=args.frames, seed=args.seed)
     print(format_table(result))
     if args.out:
-        from positioning.obsfile import _write_json_atomic
+        from positioning.obsfile import write_json_atomic
 
-        _write_json_atomic(args.out, result)
+        write_json_atomic(args.out, result)

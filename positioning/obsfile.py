@@ -276,7 +276,7 @@ def obs_to_json(rig: Rig, lamps: LampMap, frames) -> dict:
     }
 
 
-def _write_json_atomic(path: str | Path, content: dict) -> None:
+def write_json_atomic(path: str | Path, content: dict) -> None:
     """Write JSON to ``path`` through a temporary file in the same folder and a rename."""
     path = Path(path)
     folder = path.parent if str(path.parent) else Path(".")
@@ -295,7 +295,7 @@ def _write_json_atomic(path: str | Path, content: dict) -> None:
 
 def write_obs(path: str | Path, rig: Rig, lamps: LampMap, frames) -> None:
     """Write OBS.json (atomically) for a rig, a lamp map and observation frames."""
-    _write_json_atomic(path, obs_to_json(rig, lamps, frames))
+    write_json_atomic(path, obs_to_json(rig, lamps, frames))
 
 
 def check_solvers(solvers) -> tuple[str, ...]:
@@ -348,5 +348,5 @@ def solve_file(obs_path: str | Path, out_path: str | Path, solvers=DEFAULT_SOLVE
         "solvers": list(names),
         "frames": solve_frames(rig, lamps, frames, names),
     }
-    _write_json_atomic(out_path, content)
+    write_json_atomic(out_path, content)
     return content

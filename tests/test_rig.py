@@ -20,7 +20,7 @@ import pytest
 from drive_sim.synthetic import observe
 from drive_sim.trajectory import ConstantTurn
 from positioning import geometry, solvers
-from positioning.records import Detection, ObservationFrame
+from positioning.records import Detection
 from positioning.rig import solve_rig
 
 N_FRAMES = 40
