@@ -109,6 +109,7 @@ def bench_reference(sc, repeats: int) -> dict:
     f, r = float(np.median(fast_t)), float(np.median(ref_t))
     out = {"resolution_px": [900, 600], "frames": len(ref_t), "fast_median_ms": f * 1e3,
            "reference_median_ms": r * 1e3, "speedup": r / f, "goal_speedup": 1000.0,
+           "speedup_of_best_times": min(ref_t) / min(fast_t),
            "min_fraction_within_1_grey": min(within1), "min_fraction_identical": min(identical),
            "max_abs_grey_diff": max_diff}
     # one full-resolution frame too (the reference takes several seconds there)
@@ -212,7 +213,8 @@ def _table(results: dict) -> str:
     if "reference" in results:
         r = results["reference"]
         lines.append(f"{'reference 900x600':<22}{r['reference_median_ms']:>12.1f}{'':>10}{r['frames']:>6}  "
-                     f"fast {r['fast_median_ms']:.2f} ms -> speed-up {r['speedup']:.0f}x (goal >= {r['goal_speedup']:g}x); "
+                     f"fast {r['fast_median_ms']:.2f} ms -> speed-up {r['speedup']:.0f}x "
+                     f"(best times {r['speedup_of_best_times']:.0f}x; goal >= {r['goal_speedup']:g}x); "
                      f"within 1 grey {100 * r['min_fraction_within_1_grey']:.3f} %, identical "
                      f"{100 * r['min_fraction_identical']:.3f} %, max diff {r['max_abs_grey_diff']}")
         fr = r["full_resolution"]
