@@ -20,18 +20,19 @@ def truth_ids(
 ) -> tuple[list[Detection], list[str]]:
     """Label blobs of one camera with the lamp whose projected centre lies on them.
 
-    blobs : detected blobs (``positioning.detect.Blob``: centroid_px, rows, cols)
+    blobs : detected blobs (``positioning.detect.Blob``: pixel, rows, cols)
     truth_pixels : lamp id -> projected centre (u, v) [px] at the time its row saw it
     margin_px : a centre this close outside a blob's bounding box still counts [px]
 
-    Returns the labelled detections (pixel = the blob's centroid) and messages for
+    Returns the labelled detections (pixel = the blob's recommended centroid,
+    ``Blob.pixel``) and messages for
     blobs that match no lamp or several (merged far lamps: the nearest is kept).
     """
     detections: list[Detection] = []
     messages: list[str] = []
     for blob in blobs:
         (r0, r1), (c0, c1) = blob.rows, blob.cols
-        u, v = blob.centroid_px
+        u, v = blob.pixel
         inside = [
             (lamp_id, (pu - u) ** 2 + (pv - v) ** 2)
             for lamp_id, (pu, pv) in truth_pixels.items()

@@ -133,7 +133,7 @@ class Drive:
         tic = time.perf_counter()
         detections = []
         for cam in self.rig:
-            result = self._detect.detect_leds(step.images[cam.name], min_pixels=sc.positioning.min_blob_pixels)
+            result = self._detect.detect_leds_fast(step.images[cam.name], min_pixels=sc.positioning.min_blob_pixels)
             step.blobs[cam.name] = list(result.blobs)
             truth_list = self._render.visible_truth(sc, cam, traj, t_frame, lamps=self.lamps)
             step.truth_pixels[cam.name] = {int(t.lamp_id): (float(t.centre_px[0]), float(t.centre_px[1])) for t in truth_list}

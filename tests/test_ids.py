@@ -13,6 +13,10 @@ class FakeBlob:
     rows: tuple[int, int]
     cols: tuple[int, int]
 
+    @property
+    def pixel(self):
+        return self.centroid_px
+
 
 def test_blob_gets_the_lamp_projected_on_it():
     blobs = [FakeBlob((10.0, 20.0), (18, 22), (5, 15)), FakeBlob((100.0, 50.0), (49, 51), (99, 101))]
