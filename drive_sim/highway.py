@@ -1,19 +1,20 @@
 """Ego trajectory and traffic from highway-env 1.12 (``[drive] source = "highway-env"``).
 
-A straight road of ``lanes`` lanes ``lane_width_m`` wide. The ego is a highway-env
-``ControlledVehicle`` (cruise control at the scenario speed, cascaded lateral
-controller) that changes lane only when ``lane_changes`` commands it, by setting its
-``target_lane_index``. Its lateral control is softened (``EgoVehicle``): highway-env's
+A straight road of ``lanes`` lanes ``lane_width_m`` wide. The ego (``EgoVehicle``) is
+a highway-env controlled vehicle (cruise control at the scenario speed, cascaded
+lateral controller) that changes lane only when ``lane_changes`` requests it, one lane
+at a time and once the target lane is safe, by setting its ``target_lane_index``; it
+brakes (adaptive cruise control) only for a vehicle closer ahead than IDM's desired
+gap. Its lateral control is softened: highway-env's
 stock time constants (TAU_LATERAL 0.6 s, TAU_HEADING 0.2 s) turn the car at a peak yaw
 rate of about 1.2-1.5 rad/s, stepped from 0 within one step, and change lane in ~1.2 s,
 where real lane changes peak at 0.1-0.3 rad/s over 3-6 s; ours (1.5 s, 0.5 s and a
 0.3 s steering lag) peak at about 0.12 rad/s and 0.6 rad/s^2 at 100 km/h, 90 % of the
 lateral move in ~2.6 s. The other vehicles are highway-env IDM/MOBIL traffic spawned
-ahead of the ego by ``create_random`` (as ``HighwayEnv`` does) and driving 0-20 %
-faster than the ego, so the cruise-controlled ego (which brakes for nobody) never
-closes on them and its speed holds the scenario speed exactly. Limitation: the ego does
-not react to traffic; a crash (possible only if a commanded lane change cuts into a
-vehicle alongside) is reported with a warning.
+ahead of the ego by ``create_random`` (as ``HighwayEnv`` does) with target speeds 5-25 %
+above the ego's, so the ego mostly holds the scenario speed exactly; it slows only when
+traffic bunches up ahead of it (IDM followers and MOBIL cut-ins drop below their target
+speeds). A crash, should one still happen, is reported with a warning.
 
 highway-env has no per-sub-step hook, so ``simulate`` steps ``road.act(); road.step(dt)``
 itself: ``n_sub`` sub-steps per camera frame interval (sub-step <= ``MAX_SUBSTEP_S``),
@@ -50,17 +51,26 @@ from highway_env.vehicle.behavior import IDMVehicle  # noqa: E402
 from highway_env.vehicle.controller import ControlledVehicle  # noqa: E402
 
 MAX_SUBSTEP_S = 0.02  # longest integration step of the highway-env dynamics [s]
-TRAFFIC_SPEED_GAIN = (0.0, 0.20)  # other vehicles drive (1 + U(lo, hi)) x the ego speed
+TRAFFIC_SPEED_GAIN = (0.05, 0.25)  # other vehicles drive (1 + U(lo, hi)) x the ego speed
 VEHICLE_LENGTH_M = ControlledVehicle.LENGTH  # highway-env box length [m]; origin at its rear edge
 VEHICLE_WIDTH_M = ControlledVehicle.WIDTH  # highway-env box width [m]
 
 
-class EgoVehicle(ControlledVehicle):
-    """highway-env's controlled vehicle with softer lateral control (see the module
-    docstring): the lateral position -> heading -> steering cascade with slower time
-    constants, and a first-order steering actuator (a real wheel does not step; without it
-    the commanded lane change steps the yaw rate from 0 to its peak within one sub-step,
-    an infinite yaw acceleration)."""
+class EgoVehicle(IDMVehicle):
+    """The ego: highway-env's controlled vehicle (cruise control at ``target_speed``,
+    lateral cascade to ``target_lane_index``) with
+
+    - softer lateral control and a first-order steering actuator (module docstring;
+      without the lag a commanded lane change steps the yaw rate from 0 to its peak
+      within one sub-step, an infinite yaw acceleration);
+    - adaptive cruise control: it brakes only when a vehicle ahead (in its lane or the
+      lane it is moving into) is closer than IDM's desired gap d*, with the IDM gap term
+      shifted to vanish at d = d*: a = KP_A (v0 - v) - a_max max(0, (d*/d)^2 - 1);
+    - requested lane changes (``requested_lane``) taken one lane at a time and only when
+      the target lane is safe (MOBIL's safety criterion: the new follower would brake
+      less than LANE_CHANGE_MAX_BRAKING_IMPOSED, and the new leader is beyond d*/2).
+      Its own MOBIL lane changes are off.
+    """
 
     TAU_LATERAL = 1.5  # lateral position loop time constant [s] (stock 0.6)
     TAU_HEADING = 0.5  # heading loop time constant [s] (stock 0.2)
@@ -70,16 +80,42 @@ class EgoVehicle(ControlledVehicle):
     TAU_STEERING = 0.3  # steering actuator lag [s]
     sub_step_s = MAX_SUBSTEP_S  # integration step the lag is discretised with [s] (set by simulate)
     steering_rad = 0.0  # actual steering angle [rad]
+    requested_lane: int | None = None  # lane index the driver wants to reach
+
+    def _safe_to_enter(self, lane_index) -> bool:
+        ahead, behind = self.road.neighbour_vehicles(self, lane_index)
+        if ahead is not None and self.lane_distance_to(ahead) < 0.5 * self.desired_gap(self, ahead):
+            return False
+        if behind is not None:
+            return self.acceleration(ego_vehicle=behind, front_vehicle=self) >= -self.LANE_CHANGE_MAX_BRAKING_IMPOSED
+        return True
 
     def act(self, action=None) -> None:
-        super().act(action)  # the controllers' steering command -> self.action
+        _from, _to, lane = self.target_lane_index
+        if self.requested_lane is not None and self.lane_index == self.target_lane_index:
+            if lane == self.requested_lane:
+                self.requested_lane = None
+            else:
+                step = (_from, _to, lane + (1 if self.requested_lane > lane else -1))
+                if self._safe_to_enter(step):
+                    self.target_lane_index = step
+        ControlledVehicle.act(self)  # steering command and cruise acceleration -> self.action
+        brake = 0.0
+        for lane_index in {self.lane_index, self.target_lane_index}:
+            front, _ = self.road.neighbour_vehicles(self, lane_index)
+            if front is not None:
+                d = max(self.lane_distance_to(front), 1e-3)
+                brake = max(brake, (self.desired_gap(self, front) / d) ** 2 - 1.0)
+        acceleration = self.action["acceleration"] - self.COMFORT_ACC_MAX * brake  # adaptive cruise control
+        self.action["acceleration"] = float(np.clip(acceleration, -self.ACC_MAX, self.ACC_MAX))
         alpha = 1.0 - math.exp(-self.sub_step_s / self.TAU_STEERING)
         self.steering_rad += alpha * (self.action["steering"] - self.steering_rad)  # first-order lag
         self.action["steering"] = self.steering_rad
 
 
-def world_from_highway(xy_hw: np.ndarray, heading_hw: np.ndarray, x0_hw: float,
-                       road_centre_y_hw: float, start_y_m: float) -> tuple[np.ndarray, np.ndarray]:
+def world_from_highway(xy_hw: np.ndarray, heading_hw: np.ndarray, x0_hw: float, road_centre_y_hw: float,
+                       start_y_m: float, velocity_hw: np.ndarray | None = None,
+                       yaw_rate_hw: np.ndarray | None = None):
     """The one adapter from highway-env's road frame to the world frame.
 
     highway-env: x along the road [m], y to the right of travel [m] (lane i centre at
@@ -92,18 +128,23 @@ def world_from_highway(xy_hw: np.ndarray, heading_hw: np.ndarray, x0_hw: float,
         Y = x_hw - x0_hw + start_y_m     (the ego starts at Y = start_y_m)
         Z = 0                            (flat road)
         heading = -heading_hw
-
-    The same map applies to rates: (vX, vY) = (vy_hw, vx_hw), yaw rate = -yaw rate_hw.
+        (vX, vY, vZ) = (vy_hw, vx_hw, 0),  yaw rate = -yaw_rate_hw
 
     xy_hw : array, shape (..., 2) highway-env positions [m] (NaN passes through)
     heading_hw : array, shape (...) highway-env headings [rad]
-    Returns positions (..., 3) [m] and headings (...) [rad] in the world.
+    velocity_hw : optional array, shape (..., 2) [m/s]; yaw_rate_hw : optional (...) [rad/s]
+    Returns positions (..., 3) [m], headings (...) [rad], velocities (..., 3) [m/s] or
+    None, yaw rates (...) [rad/s] or None, in the world.
     """
     xy_hw = np.asarray(xy_hw, dtype=float)
-    p = np.stack([xy_hw[..., 1] - road_centre_y_hw, xy_hw[..., 0] - x0_hw + start_y_m,
-                  np.zeros(xy_hw.shape[:-1])], axis=-1)
-    p[..., 2] = np.where(np.isnan(xy_hw[..., 0]), np.nan, p[..., 2])
-    return p, -np.asarray(heading_hw, dtype=float)
+    zeros = np.where(np.isnan(xy_hw[..., 0]), np.nan, 0.0)
+    p = np.stack([xy_hw[..., 1] - road_centre_y_hw, xy_hw[..., 0] - x0_hw + start_y_m, zeros], axis=-1)
+    v = None
+    if velocity_hw is not None:
+        velocity_hw = np.asarray(velocity_hw, dtype=float)
+        v = np.stack([velocity_hw[..., 1], velocity_hw[..., 0], np.zeros(velocity_hw.shape[:-1])], axis=-1)
+    w = None if yaw_rate_hw is None else -np.asarray(yaw_rate_hw, dtype=float)
+    return p, -np.asarray(heading_hw, dtype=float), v, w
 
 
 def _rear_axle(vehicle) -> np.ndarray:
@@ -156,7 +197,7 @@ def simulate(scenario: Scenario) -> World:
     lane_index = ("0", "1", d.lane)
     spawn = EgoVehicle.create_random(road, speed=d.speed_mps, lane_id=d.lane, spacing=2.0)
     ego = EgoVehicle(road, spawn.position, spawn.heading, d.speed_mps, target_lane_index=lane_index,
-                     target_speed=d.speed_mps)
+                     target_speed=d.speed_mps, enable_lane_change=False)
     ego.sub_step_s = dt
     road.vehicles.append(ego)
     others = []
@@ -177,7 +218,7 @@ def simulate(scenario: Scenario) -> World:
     traffic_head = np.full((d.n_frames, len(others)), np.nan)
     for k in range(n_steps + 1):
         while changes and changes[0].at_s <= t[k] + 1e-9:
-            ego.target_lane_index = ("0", "1", changes.pop(0).lane)
+            ego.requested_lane = changes.pop(0).lane
         road.act()
         xy[k], head[k] = _rear_axle(ego), ego.heading
         vel[k], yaw[k] = _ego_rates(ego)
@@ -188,13 +229,15 @@ def simulate(scenario: Scenario) -> World:
             road.step(dt)
     if ego.crashed:
         warnings.warn(f"{scenario.source}: the highway-env ego crashed; its trajectory after the crash is erratic")
+    if ego.requested_lane is not None:
+        warnings.warn(f"{scenario.source}: the ego did not reach the requested lane {ego.requested_lane} "
+                      f"before the drive ended (traffic blocked it; it is in lane {ego.target_lane_index[2]})")
 
     centre_y = 0.5 * (d.lanes - 1) * d.lane_width_m
     args = dict(x0_hw=float(xy[0, 0]), road_centre_y_hw=centre_y, start_y_m=d.start_y_m)
-    pos, heading = world_from_highway(xy, head, **args)
-    vel_world = np.stack([vel[:, 1], vel[:, 0], np.zeros(len(t))], axis=1)  # (vy_hw, vx_hw, 0), see adapter
-    traj = SampledTrajectory(t, pos, vel_world, heading, -yaw)  # yaw rate: sign flips with heading
-    traffic_pos, traffic_heading = world_from_highway(traffic_xy, traffic_head, **args)
+    pos, heading, vel_world, yaw_world = world_from_highway(xy, head, velocity_hw=vel, yaw_rate_hw=yaw, **args)
+    traj = SampledTrajectory(t, pos, vel_world, heading, yaw_world)
+    traffic_pos, traffic_heading, _, _ = world_from_highway(traffic_xy, traffic_head, **args)
     traffic = Traffic(np.arange(d.n_frames) * frame_dt, traffic_pos, traffic_heading)
     lanes_x = tuple(float(i * d.lane_width_m - centre_y) for i in range(d.lanes))
     return World(traj, traffic, lanes_x, d.lane_width_m)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 
@@ -37,10 +39,13 @@ def test_same_seed_gives_identical_samples(lane_change_world):
 
 def test_adapter_maps_axes_by_hand():
     # highway-env (x along, y right of travel, heading +x -> +y) to world (X right, Y forward)
-    p, h = world_from_highway(np.array([[105.0, 8.0]]), np.array([0.1]), x0_hw=100.0,
-                              road_centre_y_hw=4.0, start_y_m=20.0)
+    p, h, v, w = world_from_highway(np.array([[105.0, 8.0]]), np.array([0.1]), x0_hw=100.0,
+                                    road_centre_y_hw=4.0, start_y_m=20.0,
+                                    velocity_hw=np.array([[20.0, 2.0]]), yaw_rate_hw=np.array([0.1]))
     np.testing.assert_allclose(p, [[4.0, 25.0, 0.0]])  # 4 m right of the centre, 5 m on
     np.testing.assert_allclose(h, [-0.1])  # turning right is clockwise: negative heading
+    np.testing.assert_allclose(v, [[2.0, 20.0, 0.0]])  # 20 m/s forward, drifting right
+    np.testing.assert_allclose(w, [-0.1])
 
 
 def test_straight_20mps_for_2s_is_40m_along_y():
@@ -114,3 +119,14 @@ def test_traffic_is_sampled_per_frame_on_the_lanes(lane_change_world):
 def test_static_vehicle_is_refused():
     with pytest.raises(ValueError, match="speed_kmh > 0"):
         simulate(_scenario(speed_kmh=0.0))
+
+
+def test_lane_change_waits_for_a_gap_and_nobody_crashes():
+    # Dense traffic (20 vehicles), a two-lane request: taken one lane at a time, when safe.
+    sc = _scenario(seed=2, speed_kmh=100.0, frames=201, vehicles=20,
+                   lane_changes=[{"at_s": 3.0, "lane": 2}, {"at_s": 12.0, "lane": 0}])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a crash or an unreached lane would warn
+        world = simulate(sc)
+    p, _ = world.trajectory.sample(np.array([11.9, 19.9]))
+    np.testing.assert_allclose(p[:, 0], [0.0, -4.0], atol=0.05)  # seed 2 waits for lane 2, gets lane 0
