@@ -1,8 +1,9 @@
 """The Rerun recording of a drive (``.rrd``): the 3D world, both cameras, error plots, log.
 
-One ``Recorder`` per drive. It writes to ``PATH.partial`` and renames the file to
-``PATH`` only when the drive completes (``close()``): a run that dies (exception,
-Ctrl-C) leaves a readable ``PATH.partial`` and never a ``PATH`` that looks complete.
+One ``Recorder`` per drive. It writes to ``NAME.partial.rrd`` beside ``NAME.rrd`` and
+renames the file to ``NAME.rrd`` only when the drive completes (``close()``): a run
+that dies (exception, Ctrl-C) leaves a readable (and viewable) ``NAME.partial.rrd`` and
+never a ``NAME.rrd`` that looks complete.
 A default blueprint is embedded in the file, so ``rerun PATH`` opens the layout below
 without a click.
 
@@ -164,7 +165,7 @@ def blueprint(camera_names: list[str]) -> rrb.Blueprint:
 class Recorder:
     """Writes one drive to ``path`` (a Rerun ``.rrd``); a context manager.
 
-    path : final recording path; data go to ``path + ".partial"`` until ``close()``
+    path : final recording path ``NAME.rrd``; data go to ``NAME.partial.rrd`` until ``close()``
     scenario : the drive's Scenario ([record] sets image scale, JPEG quality, cadence)
     lamps : the lamp map (drawn once, labelled with the IDs)
     rig : the car's cameras (frusta, 2D views)
@@ -180,7 +181,9 @@ class Recorder:
     def __init__(self, path: str | os.PathLike, scenario: Scenario, lamps: LampMap, rig: Rig, world: World,
                  recording_id: str | None = None):
         self.path = Path(path)
-        self.partial_path = self.path.with_name(self.path.name + ".partial")
+        # NAME.partial.rrd, not NAME.rrd.partial: the viewer picks its importer by the
+        # extension, so a partial recording opens as it is (`rerun NAME.partial.rrd`)
+        self.partial_path = self.path.with_name(f"{self.path.stem}.partial{self.path.suffix or '.rrd'}")
         self.scenario = scenario
         self.rig = rig
         self.lamps = lamps
@@ -432,7 +435,7 @@ class Recorder:
         self._closed = True
 
     def close(self) -> None:
-        """Finish the file and rename ``PATH.partial`` to ``PATH`` (idempotent). Called
+        """Finish the file and rename ``NAME.partial.rrd`` to ``NAME.rrd`` (idempotent). Called
         while an exception propagates (a ``finally`` block), it aborts instead."""
         if self._closed:
             return

@@ -179,7 +179,7 @@ def test_partial_renamed_only_on_close(tmp_path):
     path = tmp_path / "d.rrd"
     rec = Recorder(path, sc, lamps, rig, world)
     rec.log_step(fake_step(0, sc, world, rig, lamps))
-    assert rec.partial_path == tmp_path / "d.rrd.partial"
+    assert rec.partial_path == tmp_path / "d.partial.rrd"  # .rrd last: the viewer opens it as it is
     assert rec.partial_path.exists() and not path.exists()
     rec.close()
     assert path.exists() and not rec.partial_path.exists()
@@ -197,7 +197,7 @@ def test_exception_leaves_partial_only(tmp_path):
             rec.log_step(fake_step(1, sc, world, rig, lamps))
             raise RuntimeError("boom")
     assert not path.exists()
-    partial = tmp_path / "d.rrd.partial"
+    partial = tmp_path / "d.partial.rrd"
     frames, _ = read_scalars(partial, "metrics/error/x/rig")  # the partial file stays readable
     np.testing.assert_array_equal(frames, [0, 1])
 
@@ -232,3 +232,34 @@ def test_blobs_labelled_with_lamp_ids(recording):
     labels = chunks[0].to_record_batch().column("Boxes2D:labels").to_pylist()[0]
     expected = [str(d.lamp_id) for d in steps[0].detections if d.camera == "cam2"]
     assert labels == expected and len(expected) > 0
+
+
+@pytest.mark.filterwarnings("ignore:RRD file has no footer")  # expected: the process never closed it
+def test_hard_kill_leaves_readable_partial(tmp_path):
+    """A process that dies without any cleanup (os._exit, like SIGKILL) keeps every
+    frame up to the recorder's last flush in NAME.partial.rrd."""
+    import sys
+    import textwrap
+
+    script = textwrap.dedent(f"""
+        import os, sys
+        sys.path[:0] = [{str(Path(__file__).parent)!r}, {str(Path(__file__).parents[1])!r}]
+        import test_record as T
+        from drive_sim.record import FLUSH_EVERY_FRAMES, Recorder
+        sc = T.small_scenario(frames=FLUSH_EVERY_FRAMES + 2, every_n=1000)
+        lamps, rig, world = T._parts(sc)
+        rec = Recorder({str(tmp_path / "d.rrd")!r}, sc, lamps, rig, world)
+        step = T.fake_step(0, sc, world, rig, lamps)
+        for k in range(FLUSH_EVERY_FRAMES + 2):
+            step.index, step.t_s = k, k * 0.1
+            rec.log_step(step)
+        os._exit(1)
+    """)
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 1, out.stderr[-2000:]
+    assert not (tmp_path / "d.rrd").exists()
+    frames, _ = read_scalars(tmp_path / "d.partial.rrd", "metrics/error/x/rig")
+    from drive_sim.record import FLUSH_EVERY_FRAMES
+
+    assert FLUSH_EVERY_FRAMES <= len(frames) <= FLUSH_EVERY_FRAMES + 2
+    np.testing.assert_array_equal(frames, np.arange(len(frames)))
