@@ -224,7 +224,7 @@ class EffectsConfig:
 @dataclass(frozen=True)
 class RenderConfig:
     renderer: str = "fast"  # "fast" | "reference" (literal Algorithm 1, slow)
-    time_step_s: float = 0.0  # Algorithm 1's sub-period T_i [s]; 0 = one row time
+    time_step_s: float = 0.0  # Algorithm 1's sub-period T_i [s]; 0 = exposure / ceil(exposure / row time) (one row time at Table 1)
 
     def validate(self, where: str) -> None:
         _check(self.renderer in ("fast", "reference"), f"{where}.renderer", "must be 'fast' or 'reference'")
