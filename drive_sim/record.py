@@ -3,9 +3,11 @@
 One ``Recorder`` per drive. It writes to ``NAME.partial.rrd`` beside ``NAME.rrd`` and
 renames the file to ``NAME.rrd`` only when the drive completes (``close()``): a run
 that dies (exception, Ctrl-C) leaves a readable (and viewable) ``NAME.partial.rrd`` and
-never a ``NAME.rrd`` that looks complete.
-A default blueprint is embedded in the file, so ``rerun PATH`` opens the layout below
-without a click.
+never a ``NAME.rrd`` that looks complete (a ``NAME.rrd`` of an earlier run is left
+alone until a run completes). A default blueprint is embedded in the file
+(``RecordingStream.save(..., default_blueprint=...)``), so ``rerun NAME.rrd`` opens the
+layout of ``blueprint()`` without a click (a layout the user changed in the viewer wins
+until "Reset blueprint"). Read back with ``read_scalars`` and ``entity_paths``.
 
 Entity tree (world frame: X right across the road, Y along the road, Z up [m])::
 
@@ -23,7 +25,8 @@ Entity tree (world frame: X right across the road, Y along the road, Z up [m])::
                                    trajectory over all past frames (a trail)
     metrics/error/{x,y,z,total}/NAME   fix - truth [m], only on frames NAME gave one
     metrics/speed/{truth,speedometer,track}   [m/s]
-    metrics/lamps_used/SOLVER, metrics/fix_rate/SOLVER (running), metrics/nees/kalman
+    metrics/lamps_used/SOLVER, metrics/fix_rate/SOLVER (running fraction of frames fixed)
+    metrics/nees/{kalman,expected}  the tracker's position NEES and its mean, 3
     metrics/detections/CAM, metrics/timing_ms/STAGE
     log                            TextLog of the step's messages (INFO / WARN / ERROR)
 
