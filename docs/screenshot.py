@@ -8,7 +8,8 @@ Serves the recording with the viewer that ships in the rerun-sdk wheel
 the viewer to load and draw, and captures the page through the DevTools protocol.
 Chromium's own ``--screenshot`` flag fires on the page's load event, before the viewer's
 WebAssembly has drawn anything, hence the DevTools client below (standard library only).
-Everything listens on 127.0.0.1 only; both processes are stopped by their pids at the end.
+Everything listens on 127.0.0.1 only; both processes (and their children) are stopped
+at the end through the process groups of the pids started here.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import base64
 import json
 import os
 import shutil
+import signal
 import socket
 import struct
 import subprocess
@@ -115,7 +117,7 @@ def screenshot(rrd: Path, out: Path, width: int, height: int, wait_s: float, chr
         procs.append(subprocess.Popen(
             [rerun, "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port", str(web_port),
              "--port", str(grpc_port), str(rrd)],
-            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
         ))
         wait_port(web_port, 30)
         wait_port(grpc_port, 30)
@@ -125,7 +127,7 @@ def screenshot(rrd: Path, out: Path, width: int, height: int, wait_s: float, chr
         procs.append(subprocess.Popen(
             [chromium, *CHROMIUM_FLAGS, f"--user-data-dir={profile}", f"--window-size={width},{height}",
              "--remote-debugging-address=127.0.0.1", f"--remote-debugging-port={cdp_port}", "about:blank"],
-            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
         ))
         wait_port(cdp_port, 30)
         with urllib.request.urlopen(f"http://127.0.0.1:{cdp_port}/json/list", timeout=10) as resp:
@@ -139,12 +141,18 @@ def screenshot(rrd: Path, out: Path, width: int, height: int, wait_s: float, chr
         out.write_bytes(base64.b64decode(shot["data"]))
         shutil.rmtree(profile, ignore_errors=True)
     finally:
+        # Each was started in its own session: stop its process group (the rerun wrapper
+        # script's viewer binary, Chromium's helper processes), by the pid we started.
         for p in reversed(procs):
-            p.terminate()
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
+            for sig in (signal.SIGTERM, signal.SIGKILL):
+                try:
+                    os.killpg(p.pid, sig)
+                    p.wait(timeout=10)
+                    break
+                except ProcessLookupError:
+                    break
+                except subprocess.TimeoutExpired:
+                    continue
 
 
 def main(argv: list[str] | None = None) -> int:
