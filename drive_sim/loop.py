@@ -10,6 +10,7 @@ and truth are compared at ``t_s``.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -108,12 +109,29 @@ class Drive:
         self.last_heading: float | None = None
         self.acc = _Accumulator()
 
-    def _solver_options(self, name: str) -> dict:
+    def _rig_inputs(self, frame: ObservationFrame, pred) -> tuple[ObservationFrame, dict]:
+        """The frame and options of a rig-family solve: where its velocity comes from,
+        and how far the speed may be off (added to the fix covariance as a "consider"
+        term, so that the tracker weighs each fix honestly).
+
+        - ``speedometer``: the reading, off by up to the spec bound ``error_fraction``
+          (what a car knows of its speedometer, not the drawn bias);
+        - ``tracker``: the tracker's bias-corrected speed, along the solve's own heading,
+          with the tracker's own speed std; the speedometer until the tracker starts;
+        - ``estimated``: solved with the pose (the speedometer is not read).
+        """
+        from positioning.tracking import IV
+
         p = self.scenario.positioning
-        if name not in RIG_FAMILY:
-            return {}
-        velocity = p.velocity
-        return {"velocity": velocity, "max_rms_px": p.max_reprojection_rms_px}
+        velocity, consider = p.velocity, self.scenario.speedometer.error_fraction
+        if velocity == "tracker":
+            velocity = "speedometer"
+            if pred is not None and pred.initialised:
+                frame = dataclasses.replace(frame, speed_mps=float(pred.speed_mps))
+                consider = float(np.sqrt(pred.covariance[IV, IV])) / max(float(pred.speed_mps), 1e-3)
+        options = {"velocity": velocity, "max_rms_px": p.max_reprojection_rms_px,
+                   "speed_consider_fraction": consider if velocity == "speedometer" else 0.0}
+        return frame, options
 
     def step(self, k: int) -> StepResult:
         sc = self.scenario
@@ -145,10 +163,10 @@ class Drive:
 
         # --- sensors and the priors the receiver has -------------------------------
         step.speedometer_mps, step.gyro_rps = self.sensors.read(truth.speed_mps, truth.yaw_rate_rps)
-        heading_prior, velocity_prior = self.last_heading, None
+        heading_prior, velocity_prior, pred = self.last_heading, None, None
         if self.tracker is not None:
-            pred = self.tracker.predict_state(t_s) if hasattr(self.tracker, "predict_state") else None
-            if pred is not None and pred.initialised:
+            pred = self.tracker.predict_state(t_s)
+            if pred.initialised:
                 heading_prior = float(pred.heading_rad)
                 velocity_prior = tuple(float(x) for x in pred.velocity_mps)
         frame = ObservationFrame(
@@ -159,6 +177,7 @@ class Drive:
             yaw_rate_rps=step.gyro_rps,
             velocity_mps=velocity_prior if sc.positioning.velocity == "tracker" else None,
         )
+        rig_frame, rig_options = self._rig_inputs(frame, pred)
 
         # --- solve: the rig family first, so its heading can prime the paper DLT ----
         tic = time.perf_counter()
@@ -166,12 +185,11 @@ class Drive:
         for name in order:
             if name not in RIG_FAMILY and frame.heading_rad is None and isinstance(step.fixes.get("rig"), Fix):
                 # no tracker yet: the paper DLT's Delta-C needs a heading; take this frame's rig fix
-                frame = ObservationFrame(**{**frame.__dict__, "heading_rad": step.fixes["rig"].heading_rad})
-            if name in RIG_FAMILY and sc.positioning.velocity == "tracker" and frame.velocity_mps is None:
-                opts = {**self._solver_options(name), "velocity": "speedometer"}
+                frame = dataclasses.replace(frame, heading_rad=step.fixes["rig"].heading_rad)
+            if name in RIG_FAMILY:
+                result = solvers_mod.solve(name, rig_frame, self.rig, self.lamps, **rig_options)
             else:
-                opts = self._solver_options(name)
-            result = solvers_mod.solve(name, frame, self.rig, self.lamps, **opts)
+                result = solvers_mod.solve(name, frame, self.rig, self.lamps)
             step.fixes[name] = result
             if isinstance(result, Fix):
                 step.errors_m[name] = np.asarray(result.position_m) - truth.position_m

@@ -105,9 +105,11 @@ class DriveConfig:
 class SpeedometerConfig:
     error_fraction: float = 0.10  # bias bound: per-run scale bias drawn in +-error_fraction (paper: 10 %)
     noise_fraction: float = 0.005  # per-reading noise, std as a fraction of the speed
+    bias_fraction: float | None = None  # fixed scale bias (e.g. 0.10 = reads 10 % high) instead of a random draw
 
     def validate(self, where: str) -> None:
         _check(0 <= self.error_fraction < 1, f"{where}.error_fraction", "must be in [0, 1)")
+        _check(self.bias_fraction is None or -1 < self.bias_fraction < 1, f"{where}.bias_fraction", "must be in (-1, 1)")
         _check(0 <= self.noise_fraction < 1, f"{where}.noise_fraction", "must be in [0, 1)")
 
 

@@ -2,7 +2,8 @@
 
 Speedometer (paper §4.3.1: "the error of a typical speedometer in a car is 10%"):
 reading = true speed * (1 + b) * (1 + n), with a per-run scale bias b drawn uniformly
-in [-error_fraction, +error_fraction] and per-reading noise n ~ N(0, noise_fraction).
+in [-error_fraction, +error_fraction] (or fixed by ``bias_fraction``) and per-reading
+noise n ~ N(0, noise_fraction).
 Gyro: reading = true yaw rate + b_g + n_g, b_g uniform in [-bias_rps, +bias_rps],
 n_g ~ N(0, noise_rps).
 """
@@ -23,7 +24,8 @@ class Sensors:
     def __init__(self, scenario: Scenario):
         self._rng = np.random.default_rng([scenario.seed, STREAM_SENSORS])
         sp, gy = scenario.speedometer, scenario.gyro
-        self.speed_bias_fraction = float(self._rng.uniform(-sp.error_fraction, sp.error_fraction)) if sp.error_fraction > 0 else 0.0
+        drawn = float(self._rng.uniform(-sp.error_fraction, sp.error_fraction)) if sp.error_fraction > 0 else 0.0
+        self.speed_bias_fraction = drawn if sp.bias_fraction is None else float(sp.bias_fraction)
         self.gyro_bias_rps = float(self._rng.uniform(-gy.bias_rps, gy.bias_rps)) if gy.bias_rps > 0 else 0.0
         self._speed_noise = sp.noise_fraction
         self._gyro_noise = gy.noise_rps

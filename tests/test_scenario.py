@@ -127,3 +127,9 @@ def test_every_key_is_documented():
         if f.name != "source" and f"`{f.name}`" not in text and f"[{f.name}]" not in text and f"[[{f.name}]]" not in text
     ]
     assert not missing, f"undocumented scenario keys: {missing}"
+
+
+def test_fixed_speedometer_bias():
+    s = sc.from_dict({"drive": {"frames": 1}, "speedometer": {"bias_fraction": 0.1, "noise_fraction": 0.0}})
+    speed, _ = Sensors(s).read(25.0, 0.0)
+    assert speed == pytest.approx(27.5)  # reads exactly 10 % high
