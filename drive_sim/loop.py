@@ -10,7 +10,6 @@ and truth are compared at ``t_s``.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import os
@@ -26,26 +25,38 @@ from drive_sim.scenario import Scenario, load
 from drive_sim.sensors import Sensors
 from drive_sim.step import StepResult
 from drive_sim.world import build_world, frame_times
-from positioning import solvers as solvers_mod
-from positioning.records import Fix, ObservationFrame
+from positioning.records import Fix
 
 STAGES = ("render", "detect", "solve", "track", "record", "step")
-RIG_FAMILY = ("rig", "rig_uncompensated")
 
 
-def tracker_params(scenario: Scenario):
-    """Map the scenario's [tracking] (and sensor noise) onto the receiver's TrackerParams."""
+def receiver_config(scenario: Scenario):
+    """Map the scenario's [positioning], [tracking] and sensor specs onto the receiver's
+    config: only what a car knows of itself (spec bounds and noise levels, never the
+    drawn biases)."""
+    from positioning.receiver import ReceiverConfig
     from positioning.tracking import TrackerParams
 
-    t = scenario.tracking
-    return TrackerParams(
-        accel_std_mps2=t.accel_std_mps2,
-        yaw_accel_std_rps2=t.yaw_accel_std_rps2,
-        vertical_std_mps=t.vertical_std_mps,
-        gate_chi2=t.gate_chi2,
-        speed_bias=t.speed_bias,
-        speed_noise_fraction=max(scenario.speedometer.noise_fraction, 1e-4),
-        gyro_noise_rps=max(math.hypot(scenario.gyro.noise_rps, scenario.gyro.bias_rps), 1e-4),
+    p, t = scenario.positioning, scenario.tracking
+    tracker = None
+    if t.enabled:
+        tracker = TrackerParams(
+            accel_std_mps2=t.accel_std_mps2,
+            yaw_accel_std_rps2=t.yaw_accel_std_rps2,
+            vertical_std_mps=t.vertical_std_mps,
+            gate_chi2=t.gate_chi2,
+            speed_bias=t.speed_bias,
+            speed_noise_fraction=max(scenario.speedometer.noise_fraction, 1e-4),
+            gyro_noise_rps=max(math.hypot(scenario.gyro.noise_rps, scenario.gyro.bias_rps), 1e-4),
+            speed_bias_std=max(scenario.speedometer.error_fraction, 1e-3),
+        )
+    return ReceiverConfig(
+        solvers=tuple(p.solvers),
+        compensation=p.compensation,
+        velocity=p.velocity,
+        speedometer_error_fraction=scenario.speedometer.error_fraction,
+        max_reprojection_rms_px=p.max_reprojection_rms_px,
+        tracker=tracker,
     )
 
 
@@ -101,37 +112,10 @@ class Drive:
         self.times = frame_times(scenario)
         self._render = render
         self._detect = detect
-        self.tracker = None
-        if scenario.tracking.enabled:
-            from positioning.tracking import Tracker
+        from positioning.receiver import Receiver
 
-            self.tracker = Tracker(tracker_params(scenario))
-        self.last_heading: float | None = None
+        self.receiver = Receiver(self.rig, self.lamps, receiver_config(scenario))
         self.acc = _Accumulator()
-
-    def _rig_inputs(self, frame: ObservationFrame, pred) -> tuple[ObservationFrame, dict]:
-        """The frame and options of a rig-family solve: where its velocity comes from,
-        and how far the speed may be off (added to the fix covariance as a "consider"
-        term, so that the tracker weighs each fix honestly).
-
-        - ``speedometer``: the reading, off by up to the spec bound ``error_fraction``
-          (what a car knows of its speedometer, not the drawn bias);
-        - ``tracker``: the tracker's bias-corrected speed, along the solve's own heading,
-          with the tracker's own speed std; the speedometer until the tracker starts;
-        - ``estimated``: solved with the pose (the speedometer is not read).
-        """
-        from positioning.tracking import IV
-
-        p = self.scenario.positioning
-        velocity, consider = p.velocity, self.scenario.speedometer.error_fraction
-        if velocity == "tracker":
-            velocity = "speedometer"
-            if pred is not None and pred.initialised:
-                frame = dataclasses.replace(frame, speed_mps=float(pred.speed_mps))
-                consider = float(np.sqrt(pred.covariance[IV, IV])) / max(float(pred.speed_mps), 1e-3)
-        options = {"velocity": velocity, "max_rms_px": p.max_reprojection_rms_px,
-                   "speed_consider_fraction": consider if velocity == "speedometer" else 0.0}
-        return frame, options
 
     def step(self, k: int) -> StepResult:
         sc = self.scenario
@@ -161,63 +145,29 @@ class Drive:
         step.detections = tuple(detections)
         step.timing_ms["detect"] = (time.perf_counter() - tic) * 1e3
 
-        # --- sensors and the priors the receiver has -------------------------------
+        # --- the receiver: solvers and tracker (positioning.receiver) ---------------
         step.speedometer_mps, step.gyro_rps = self.sensors.read(truth.speed_mps, truth.yaw_rate_rps)
-        heading_prior, velocity_prior, pred = self.last_heading, None, None
-        if self.tracker is not None:
-            pred = self.tracker.predict_state(t_s)
-            if pred.initialised:
-                heading_prior = float(pred.heading_rad)
-                velocity_prior = tuple(float(x) for x in pred.velocity_mps)
-        frame = ObservationFrame(
-            t_s=t_s,
-            detections=step.detections,
-            speed_mps=step.speedometer_mps,
-            heading_rad=heading_prior,
-            yaw_rate_rps=step.gyro_rps,
-            velocity_mps=velocity_prior if sc.positioning.velocity == "tracker" else None,
-        )
-        rig_frame, rig_options = self._rig_inputs(frame, pred)
-
-        # --- solve: the rig family first, so its heading can prime the paper DLT ----
-        tic = time.perf_counter()
-        order = sorted(sc.positioning.solvers, key=lambda n: n not in RIG_FAMILY)
-        for name in order:
-            if name not in RIG_FAMILY and frame.heading_rad is None and isinstance(step.fixes.get("rig"), Fix):
-                # no tracker yet: the paper DLT's Delta-C needs a heading; take this frame's rig fix
-                frame = dataclasses.replace(frame, heading_rad=step.fixes["rig"].heading_rad)
-            if name in RIG_FAMILY:
-                result = solvers_mod.solve(name, rig_frame, self.rig, self.lamps, **rig_options)
-            else:
-                result = solvers_mod.solve(name, frame, self.rig, self.lamps)
-            step.fixes[name] = result
+        out = self.receiver.process(t_s, step.detections, step.speedometer_mps, step.gyro_rps)
+        step.fixes, step.track = out.fixes, out.track
+        step.timing_ms.update(out.timing_ms)
+        for name, result in out.fixes.items():
             if isinstance(result, Fix):
                 step.errors_m[name] = np.asarray(result.position_m) - truth.position_m
                 self.acc.add(name, step.errors_m[name])
             else:
                 step.messages.append(f"frame {k}: {result}")
                 self.acc.add(name, None, result.kind)
-        rig_fix = step.fixes.get("rig")
-        if isinstance(rig_fix, Fix):
-            self.last_heading = rig_fix.heading_rad
-        step.timing_ms["solve"] = (time.perf_counter() - tic) * 1e3
-
-        # --- track ------------------------------------------------------------------
-        tic = time.perf_counter()
-        if self.tracker is not None:
+        if step.track is not None:
             from positioning.tracking import nees
 
-            step.track = self.tracker.step(t_s, rig_fix if isinstance(rig_fix, Fix) else None,
-                                           step.speedometer_mps, step.gyro_rps)
             if step.track.initialised:
                 step.errors_m["kalman"] = np.asarray(step.track.position_m) - truth.position_m
                 self.acc.add("kalman", step.errors_m["kalman"])
                 self.acc.nees.append(float(nees(step.track, truth.position_m)))
-                if not step.track.fix_accepted and isinstance(rig_fix, Fix):
+                if not step.track.fix_accepted and out.tracked_fix is not None:
                     step.messages.append(f"frame {k}: kalman: {step.track.reason}")
             else:
                 self.acc.add("kalman", None, "not_initialised")
-        step.timing_ms["track"] = (time.perf_counter() - tic) * 1e3
         if len(self.world.traffic.t_s):
             kk = min(k, len(self.world.traffic.t_s) - 1)
             step.traffic_m = self.world.traffic.positions_m[kk]
@@ -226,7 +176,8 @@ class Drive:
 
     def metrics(self) -> dict:
         acc = self.acc
-        names = list(self.scenario.positioning.solvers) + (["kalman"] if self.tracker is not None else [])
+        tracking = self.receiver.tracker is not None
+        names = list(self.scenario.positioning.solvers) + (["kalman"] if tracking else [])
         solvers = {}
         for name in names:
             n = acc.attempts.get(name, 0)
@@ -244,7 +195,7 @@ class Drive:
             "timing_ms": {s: (float(np.median(v)) if v else 0.0) for s, v in acc.timing.items()},
             "speedometer_bias_fraction": self.sensors.speed_bias_fraction,
         }
-        if self.tracker is not None:
+        if tracking:
             out["tracking"] = {
                 "error_m": solvers["kalman"]["error_m"],
                 "nees_mean": float(np.mean(acc.nees)) if acc.nees else float("nan"),

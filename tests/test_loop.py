@@ -4,12 +4,8 @@ error bands bounded on both sides; the recording reads back and verifies."""
 from __future__ import annotations
 
 import json
-import shutil
-import subprocess
-import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from drive_sim import loop
