@@ -8,7 +8,8 @@ Stages (``--stages``, comma list or "all"):
 - render     fast renderer, ms per camera frame (both cameras); goal <= 15 ms median
 - reference  the literal Algorithm 1 against the fast renderer at 900x600 (same FOV):
              speed-up (goal >= 1000x) and pixel agreement; plus one 3600x2400 frame
-- detect     ``positioning.detect.detect_leds`` on full-resolution rendered frames
+- detect     ``positioning.detect.detect_leds`` (Algorithm 2) and ``detect_leds_fast`` (the
+             drive loop's path) on full-resolution rendered frames
 - solve      ``positioning.solvers.solve`` ('rig', 'paper_dlt') on projected-point frames
 A stage whose module is not importable yet is skipped with a note.
 """
@@ -132,8 +133,11 @@ def bench_reference(sc, repeats: int) -> dict:
 
 
 def bench_detect(sc, frames: dict, repeats: int) -> dict:
+    """Both detection paths on the same full-resolution frames: Algorithm 2 as written
+    (``detect_leds``) and the fast path the drive loop runs (``detect_leds_fast``), with
+    the largest difference of their recommended centroids [px]."""
     try:
-        from positioning.detect import detect_leds
+        from positioning.detect import detect_leds, detect_leds_fast
     except ImportError as exc:
         return {"skipped": f"positioning.detect not importable yet: {exc}"}
     if not frames:
@@ -141,14 +145,28 @@ def bench_detect(sc, frames: dict, repeats: int) -> dict:
         from drive_sim.world import build_world
 
         frames = render.render_rig(sc, build_world(sc).trajectory, 0.1)
-    times, n_blobs = [], []
-    for _ in range(repeats):
-        for img in frames.values():
-            tic = time.perf_counter()
-            res = detect_leds(img)
-            times.append(time.perf_counter() - tic)
-            n_blobs.append(len(res.blobs))
-    return {**_stats_ms(times), "blobs_per_frame": float(np.mean(n_blobs))}
+    out = {}
+    results = {}
+    for label, fn in (("algorithm2", detect_leds), ("fast", detect_leds_fast)):
+        times, n_blobs = [], []
+        for _ in range(repeats):
+            for name, img in frames.items():
+                tic = time.perf_counter()
+                res = fn(img)
+                times.append(time.perf_counter() - tic)
+                n_blobs.append(len(res.blobs))
+                results[label, name] = res
+        out[label] = {**_stats_ms(times), "blobs_per_frame": float(np.mean(n_blobs))}
+    diffs = []
+    for name in frames:
+        a = sorted(b.pixel for b in results["algorithm2", name].blobs)
+        f = sorted(b.pixel for b in results["fast", name].blobs)
+        if len(a) != len(f):
+            out["fast"]["blob_count_differs"] = True
+            continue
+        diffs += [float(np.hypot(p[0] - q[0], p[1] - q[1])) for p, q in zip(a, f)]
+    out["max_centroid_diff_px"] = max(diffs, default=float("nan"))
+    return out
 
 
 def bench_solve(sc, repeats: int) -> dict:
@@ -224,7 +242,11 @@ def _table(results: dict) -> str:
                      f"{100 * fr['fraction_identical']:.3f} %, max diff {fr['max_abs_grey_diff']}")
     if "detect" in results:
         r = results["detect"]
-        row("detect", r, "" if "skipped" in r else f"{r['blobs_per_frame']:.1f} blobs per frame")
+        if "skipped" in r:
+            row("detect", r, "")
+        else:
+            row("detect Algorithm 2", r["algorithm2"], f"{r['algorithm2']['blobs_per_frame']:.1f} blobs per frame")
+            row("detect fast", r["fast"], f"goal <= 10 ms; centroids within {r['max_centroid_diff_px']:.4f} px of Algorithm 2's")
     if "solve" in results:
         for name, r in results["solve"].items():
             row(f"solve {name}", r, "" if "skipped" in r else f"{r['detections_per_frame']:.1f} detections, {r['failures']} failures")
