@@ -35,3 +35,43 @@ def test_shipped_scenario_runs_a_few_frames(name, tmp_path):
         assert saved["solvers"]["paper_dlt"]["fix_rate"] == 0.0
         assert saved["solvers"]["paper_dlt"]["failures"].get("degenerate", 0) == 3
     assert saved["solvers"]["rig"]["fix_rate"] == 1.0
+
+
+def test_short_default_drive_lands_in_its_error_bands():
+    """30 frames (3 s) of the default drive at full resolution, speedometer 10 % high."""
+    s = sc.load(ROOT / "scenarios" / "default.toml")
+    m = loop.run_scenario(s, frames=30, record=False, progress=False)
+    rig, kal, dlt = (m["solvers"][n] for n in ("rig", "kalman", "paper_dlt"))
+    assert rig["fix_rate"] == 1.0 and kal["fix_rate"] == 1.0
+    # rendered, detected centroids at 16-250 m with the tracker's bias-corrected speed:
+    # ~0.5 cm mean; the first frames use the raw, 10 %-high speedometer (~3-4 cm).
+    # Below 1 mm would mean the receiver was handed truth.
+    assert 0.001 < rig["error_m"]["mean"] < 0.02
+    assert 0.002 < rig["error_m"]["p95"] < 0.05
+    assert rig["error_m"]["max"] < 0.10
+    # the filter does not make it worse
+    assert 0.001 < kal["error_m"]["p95"] < rig["error_m"]["p95"] * 1.5
+    # lateral and vertical errors are far smaller than along-road (paper Fig. 12)
+    assert rig["error_m"]["mean_abs_x"] < rig["error_m"]["mean_abs_y"]
+    # the paper's DLT is metre-level on the same frames (DESIGN.md), yet not absurd
+    assert 0.2 < dlt["error_m"]["mean"] < 5.0
+    # consistency: a NEES mean far above 3 is an overconfident filter
+    assert 0.3 < m["tracking"]["nees_mean"] < 10.0
+
+
+def test_recording_reads_back(tmp_path):
+    from drive_sim.record import entity_paths, read_scalars
+
+    s = sc.load(ROOT / "scenarios" / "equal_heights.toml")
+    path = tmp_path / "eq.rrd"
+    m = loop.run_scenario(s, out_rrd=path, frames=6, progress=False)
+    paths = entity_paths(str(path))
+    for entity in ("world/lamps", "world/vehicle", "world/vehicle/cam1/image", "world/vehicle/cam2/image",
+                   "metrics/error/total/rig", "log"):
+        assert entity in paths, entity
+    t, v = read_scalars(str(path), "metrics/error/total/rig")
+    assert len(t) == 6  # one row per frame: the rig solver fixed every frame
+    assert abs(float(v[-1]) - 0.0) < 0.1
+    # the paper DLT never fixed (degenerate): its error series has no rows
+    assert "metrics/error/total/paper_dlt" not in paths or len(read_scalars(str(path), "metrics/error/total/paper_dlt")[0]) == 0
+    assert m["solvers"]["paper_dlt"]["failures"] == {"degenerate": 6}
