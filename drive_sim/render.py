@@ -238,7 +238,6 @@ def led_exposure_sparse(
     the (H, W) frame, row-major; exposure (M,) [cd s/m^2]), blooming included.
     Every pixel not listed has zero LED exposure."""
     intr = camera.intrinsics
-    W, H = intr.width, intr.height
     empty = (np.zeros(0, np.int64), np.zeros(0))
     if len(lamps) == 0:
         return empty

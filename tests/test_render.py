@@ -17,7 +17,7 @@ import pytest
 from drive_sim import cli, exposure as ex, render
 from drive_sim import scenario as scenario_mod
 from drive_sim.trajectory import ConstantTurn
-from positioning.camera import CameraIntrinsics, RigCamera
+from positioning.camera import RigCamera
 from positioning.lamps import LampMap
 
 V100 = 100 / 3.6  # [m/s]
