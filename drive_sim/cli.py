@@ -61,6 +61,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--metrics", help="metrics JSON path (default: none)")
     p.add_argument("--frames", type=_positive_int, help="stop after N frames")
     p.add_argument("--no-record", action="store_true", help="do not write a recording")
+    p.add_argument("--obs", help="also write what the receiver was given as OBS.json (for drive-sim solve)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
     p = sub.add_parser("bench", help="time each stage at full resolution")

@@ -10,9 +10,7 @@ and truth are compared at ``t_s``.
 
 from __future__ import annotations
 
-import json
 import math
-import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -25,6 +23,7 @@ from drive_sim.scenario import Scenario, load
 from drive_sim.sensors import Sensors
 from drive_sim.step import StepResult
 from drive_sim.world import build_world, frame_times
+from positioning.obsfile import write_json_atomic, write_obs
 from positioning.records import Fix
 
 STAGES = ("render", "detect", "solve", "track", "record", "step")
@@ -81,10 +80,10 @@ class _Accumulator:
 
 
 def error_stats(errors: list[np.ndarray]) -> dict:
-    """mean / p95 / max of the 3D error and mean |x|, |y|, |z| [m] (NaN when empty)."""
+    """mean / p95 / max of the 3D error and mean |x|, |y|, |z| [m] (None when no fix:
+    the metrics file is strict JSON)."""
     if not errors:
-        nan = float("nan")
-        return {"mean": nan, "p95": nan, "max": nan, "mean_abs_x": nan, "mean_abs_y": nan, "mean_abs_z": nan}
+        return dict.fromkeys(("mean", "p95", "max", "mean_abs_x", "mean_abs_y", "mean_abs_z"))
     e = np.asarray(errors)
     n = np.linalg.norm(e, axis=1)
     return {
@@ -148,6 +147,7 @@ class Drive:
         # --- the receiver: solvers and tracker (positioning.receiver) ---------------
         step.speedometer_mps, step.gyro_rps = self.sensors.read(truth.speed_mps, truth.yaw_rate_rps)
         out = self.receiver.process(t_s, step.detections, step.speedometer_mps, step.gyro_rps)
+        step.observation = out.frame
         step.fixes, step.track = out.fixes, out.track
         step.timing_ms.update(out.timing_ms)
         for name, result in out.fixes.items():
@@ -198,7 +198,7 @@ class Drive:
         if tracking:
             out["tracking"] = {
                 "error_m": solvers["kalman"]["error_m"],
-                "nees_mean": float(np.mean(acc.nees)) if acc.nees else float("nan"),
+                "nees_mean": float(np.mean(acc.nees)) if acc.nees else None,
                 "nees_dof": 3,
             }
         return out
@@ -211,12 +211,16 @@ def run_scenario(
     frames: int | None = None,
     record: bool = True,
     progress: bool = True,
+    obs_path: str | Path | None = None,
 ) -> dict:
     """Drive ``scenario`` end to end; return the metrics dict (and write the files).
 
     out_rrd : recording path (default recordings/NAME.rrd); ignored with record=False
     metrics_path : where to write the metrics JSON (atomically), or None
     frames : stop after this many frames (default: the whole drive)
+    obs_path : where to write what the receiver was given, as OBS.json (labelled
+        detections, speedometer, gyro, heading prior per frame; rig and lamp map), so
+        that ``drive-sim solve`` can position it again offline
     """
     drive = Drive(scenario)
     n = len(drive.times) if frames is None else min(int(frames), len(drive.times))
@@ -229,11 +233,13 @@ def run_scenario(
         recorder = Recorder(str(out_rrd), scenario, drive.lamps, drive.rig, drive.world)
     from tqdm import tqdm
 
+    observations = []
     bar = tqdm(total=n, desc=scenario.name, unit="frame", disable=not progress, file=sys.stderr, leave=False)
     try:
         for k in range(n):
             tic = time.perf_counter()
             step = drive.step(k)
+            observations.append(step.observation)
             if recorder is not None:
                 t_rec = time.perf_counter()
                 recorder.log_step(step)
@@ -255,30 +261,27 @@ def run_scenario(
         metrics["recording"] = str(out_rrd)
     if metrics_path is not None:
         write_json_atomic(metrics_path, metrics)
+    if obs_path is not None:
+        write_obs(obs_path, drive.rig, drive.lamps, observations)
     return metrics
 
 
-def write_json_atomic(path: str | Path, data: dict) -> None:
-    """Write JSON to ``path`` via a temporary file in the same folder, then rename."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".partial")
-    tmp.write_text(json.dumps(data, indent=2, allow_nan=True) + "\n")
-    os.replace(tmp, path)
+def _cm(value_m: float | None) -> str:
+    return "-" if value_m is None else f"{value_m * 100:.2f}"
 
 
 def summary_table(metrics: dict) -> str:
     """A plain-text table: one row per solver (errors in cm)."""
+    cm = _cm
     rows = [f"{'solver':<26}{'fix rate':>9}{'mean cm':>10}{'p95 cm':>10}{'max cm':>10}{'|x| cm':>9}{'|y| cm':>9}{'|z| cm':>9}"]
     for name, s in metrics["solvers"].items():
         e = s["error_m"]
-        cm = lambda v: f"{v * 100:.2f}" if v == v else "-"  # NaN -> "-"
         rows.append(
             f"{name:<26}{s['fix_rate'] * 100:>8.1f}%{cm(e['mean']):>10}{cm(e['p95']):>10}{cm(e['max']):>10}"
             f"{cm(e['mean_abs_x']):>9}{cm(e['mean_abs_y']):>9}{cm(e['mean_abs_z']):>9}"
         )
     t = metrics.get("tracking")
-    if t:
+    if t and t["nees_mean"] is not None:
         rows.append(f"kalman NEES mean {t['nees_mean']:.2f} (3 dof: consistent near 3)")
     tm = metrics["timing_ms"]
     rows.append("median ms per frame: " + ", ".join(f"{k} {v:.1f}" for k, v in tm.items()))
@@ -295,6 +298,7 @@ def run_command(args) -> int:
         frames=args.frames,
         record=not args.no_record,
         progress=not args.quiet,
+        obs_path=args.obs,
     )
     print(f"scenario {metrics['scenario']}: {metrics['frames']} frames")
     print(summary_table(metrics))
@@ -302,4 +306,6 @@ def run_command(args) -> int:
         print(f"recording: {metrics['recording']}  (open with: rerun {metrics['recording']})")
     if args.metrics:
         print(f"metrics: {args.metrics}")
+    if args.obs:
+        print(f"observations: {args.obs}  (position them again with: drive-sim solve {args.obs} --out FIXES.json)")
     return 0

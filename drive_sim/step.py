@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from drive_sim.trajectory import VehicleState
-from positioning.records import Detection, Fix, SolveFailure
+from positioning.records import Detection, Fix, ObservationFrame, SolveFailure
 
 
 @dataclass(eq=False)
@@ -22,6 +22,7 @@ class StepResult:
     images : camera name -> uint8 frame (H, W), full resolution
     blobs : camera name -> detected blobs (positioning.detect.Blob)
     detections : labelled detections handed to the solvers
+    observation : the ObservationFrame the receiver's solvers saw (with its priors)
     truth_pixels : camera name -> {lamp_id: (u, v)} rolling-shutter projected centres [px]
     fixes : solver name -> Fix or SolveFailure
     track : the Kalman state after this frame (positioning.tracking), or None
@@ -38,6 +39,7 @@ class StepResult:
     images: dict[str, np.ndarray] = field(default_factory=dict)
     blobs: dict[str, list] = field(default_factory=dict)
     detections: tuple[Detection, ...] = ()
+    observation: ObservationFrame | None = None
     truth_pixels: dict[str, dict[int, tuple[float, float]]] = field(default_factory=dict)
     fixes: dict[str, Fix | SolveFailure] = field(default_factory=dict)
     track: object | None = None
