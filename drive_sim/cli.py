@@ -103,6 +103,10 @@ def main(argv: list[str] | None = None) -> int:
             from drive_sim import compare
 
             compare.compare_command(args)
+    except KeyboardInterrupt:
+        # the recorder keeps what it flushed as NAME.partial.rrd; no final file is written
+        print("drive-sim: interrupted (a recording in progress is kept as NAME.partial.rrd)", file=sys.stderr)
+        return 130
     except (ScenarioError, InputError) as exc:
         print(f"drive-sim: error: {exc}", file=sys.stderr)
         return 2
