@@ -41,7 +41,7 @@ import numpy as np
 
 from drive_sim.scenario import Scenario
 from drive_sim.trajectory import SampledTrajectory
-from drive_sim.world import Traffic, World
+from drive_sim.world import Traffic, World, highway_lane_centres_x_m
 
 os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")  # highway_env imports pygame; we never render
 
@@ -184,7 +184,7 @@ def simulate(scenario: Scenario) -> World:
     """
     d = scenario.drive
     if d.speed_mps <= 0:
-        raise ValueError("highway-env needs speed_kmh > 0 (a static vehicle uses source = 'straight')")
+        raise ValueError("highway-env needs speed_kmh > 0 (build_world parks a static vehicle without it)")
     frame_dt = d.frame_interval_s
     n_sub = max(1, math.ceil(frame_dt / MAX_SUBSTEP_S - 1e-9))
     dt = frame_dt / n_sub
@@ -239,5 +239,5 @@ def simulate(scenario: Scenario) -> World:
     traj = SampledTrajectory(t, pos, vel_world, heading, yaw_world)
     traffic_pos, traffic_heading, _, _ = world_from_highway(traffic_xy, traffic_head, **args)
     traffic = Traffic(np.arange(d.n_frames) * frame_dt, traffic_pos, traffic_heading)
-    lanes_x = tuple(float(i * d.lane_width_m - centre_y) for i in range(d.lanes))
+    lanes_x = highway_lane_centres_x_m(d.lanes, d.lane_width_m)
     return World(traj, traffic, lanes_x, d.lane_width_m)

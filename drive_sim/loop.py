@@ -55,6 +55,7 @@ def receiver_config(scenario: Scenario):
         velocity=p.velocity,
         speedometer_error_fraction=scenario.speedometer.error_fraction,
         max_reprojection_rms_px=p.max_reprojection_rms_px,
+        dlt_max_reprojection_rms_px=p.dlt_max_reprojection_rms_px or None,  # 0 = no gate
         tracker=tracker,
     )
 
@@ -280,6 +281,10 @@ def summary_table(metrics: dict) -> str:
             f"{name:<26}{s['fix_rate'] * 100:>8.1f}%{cm(e['mean']):>10}{cm(e['p95']):>10}{cm(e['max']):>10}"
             f"{cm(e['mean_abs_x']):>9}{cm(e['mean_abs_y']):>9}{cm(e['mean_abs_z']):>9}"
         )
+    for name, s in metrics["solvers"].items():
+        if s["failures"]:
+            kinds = ", ".join(f"{k} {n}" for k, n in sorted(s["failures"].items(), key=lambda kv: -kv[1]))
+            rows.append(f"{name} failures: {kinds}")
     t = metrics.get("tracking")
     if t and t["nees_mean"] is not None:
         rows.append(f"kalman NEES mean {t['nees_mean']:.2f} (3 dof: consistent near 3)")

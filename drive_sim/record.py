@@ -56,7 +56,8 @@ os.environ.setdefault("RERUN_ANALYTICS", "0")  # no network here; never phone ho
 import rerun as rr  # noqa: E402
 import rerun.blueprint as rrb  # noqa: E402
 
-from drive_sim.scenario import SOLVERS, Scenario  # noqa: E402
+from drive_sim.scenario import Scenario  # noqa: E402
+from positioning.solvers import NAMES as SOLVERS  # noqa: E402
 from drive_sim.step import StepResult  # noqa: E402
 from drive_sim.world import World  # noqa: E402
 from positioning.camera import Rig  # noqa: E402

@@ -18,6 +18,8 @@ import numpy as np
 
 from positioning.camera import CameraIntrinsics, Rig, RigCamera
 from positioning.lamps import LampMap
+from positioning.receiver import TRACKED_SOLVER, VELOCITY_SOURCES
+from positioning.solvers import NAMES as SOLVER_NAMES
 
 
 class ScenarioError(ValueError):
@@ -41,7 +43,7 @@ class LaneChange:
 
 @dataclass(frozen=True)
 class DriveConfig:
-    source: str = "straight"  # "highway-env" | "straight"
+    source: str = "highway-env"  # "highway-env" | "straight"
     speed_kmh: float = 100.0  # ego speed [km/h]; 0 with `frames` = static vehicle
     duration_s: float | None = None  # drive length [s] (or distance_m, or frames)
     distance_m: float | None = None  # drive length [m]
@@ -233,24 +235,24 @@ class RenderConfig:
         _check(self.time_step_s >= 0, f"{where}.time_step_s", "must be >= 0")
 
 
-SOLVERS = ("paper_dlt", "paper_dlt_uncompensated", "rig", "rig_uncompensated", "dlt")
-
-
 @dataclass(frozen=True)
 class PositioningConfig:
     solvers: tuple[str, ...] = ("paper_dlt", "rig")  # solvers run every frame
     compensation: bool = True  # rolling-shutter compensation
     velocity: str = "speedometer"  # "speedometer" | "tracker" | "estimated"
     ids: str = "truth"  # lamp-ID source; "truth" = stand-in for perfect VLC decoding
-    max_reprojection_rms_px: float = 2.0  # fixes above this are rejected [px]
+    max_reprojection_rms_px: float = 2.0  # rig-solver fixes above this are rejected [px]
+    dlt_max_reprojection_rms_px: float = 10.0  # DLT-family fixes above this are rejected [px]; 0 = no gate
     min_blob_pixels: int = 4  # detections smaller than this are not trusted [px]
 
     def validate(self, where: str) -> None:
         for s in self.solvers:
-            _check(s in SOLVERS, f"{where}.solvers", f"unknown solver {s!r} (have {', '.join(SOLVERS)})")
-        _check(self.velocity in ("speedometer", "tracker", "estimated"), f"{where}.velocity", "must be 'speedometer', 'tracker' or 'estimated'")
+            _check(s in SOLVER_NAMES, f"{where}.solvers", f"unknown solver {s!r} (have {', '.join(SOLVER_NAMES)})")
+        _check(len(self.solvers) >= 1, f"{where}.solvers", "needs at least one solver")
+        _check(self.velocity in VELOCITY_SOURCES, f"{where}.velocity", f"must be one of {', '.join(VELOCITY_SOURCES)}")
         _check(self.ids in ("truth",), f"{where}.ids", "must be 'truth' (VLC decoding comes next)")
         _check(self.max_reprojection_rms_px > 0, f"{where}.max_reprojection_rms_px", "must be > 0")
+        _check(self.dlt_max_reprojection_rms_px >= 0, f"{where}.dlt_max_reprojection_rms_px", "must be >= 0 (0 = no gate)")
         _check(self.min_blob_pixels >= 1, f"{where}.min_blob_pixels", "must be >= 1")
 
 
@@ -307,6 +309,10 @@ class Scenario:
             getattr(self, key).validate(f"{where}: {key}")
         for k, r in enumerate(self.rig):
             r.validate(f"{where}: rig[{k}]")
+        _check(not self.tracking.enabled or TRACKED_SOLVER in self.positioning.solvers, f"{where}: tracking.enabled",
+               f"the tracker is fed by the {TRACKED_SOLVER!r} solver: add it to positioning.solvers, or disable tracking")
+        _check(self.positioning.velocity != "tracker" or self.tracking.enabled, f"{where}: positioning.velocity",
+               "'tracker' needs [tracking] enabled = true")
 
     # --- the objects the simulator and the receiver share -------------------------
     def lamp_map(self) -> LampMap:

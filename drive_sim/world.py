@@ -33,12 +33,25 @@ def frame_times(scenario: Scenario) -> np.ndarray:
     return np.arange(scenario.drive.n_frames) * scenario.drive.frame_interval_s
 
 
+def highway_lane_centres_x_m(lanes: int, lane_width_m: float) -> tuple[float, ...]:
+    """World X of highway-env's lane centres: lanes centred on the road axis X = 0 [m]."""
+    return tuple(float((i - 0.5 * (lanes - 1)) * lane_width_m) for i in range(lanes))
+
+
 def build_world(scenario: Scenario) -> World:
-    """Ego trajectory and traffic for the scenario (``straight`` or ``highway-env``)."""
+    """Ego trajectory and traffic for the scenario (``straight`` or ``highway-env``).
+
+    A speed of 0 is a static vehicle whatever the source: parked at ``start_x_m`` on a
+    straight road, or on the centre of lane ``lane`` of the highway-env road (no traffic
+    simulation: highway-env's vehicles need the ego to drive)."""
     d = scenario.drive
     if d.source == "straight":
         traj = ConstantTurn(start_m=(d.start_x_m, d.start_y_m, 0.0), speed_mps=d.speed_mps)
         return World(traj, lane_centres_x_m=(d.start_x_m,), lane_width_m=d.lane_width_m)
+    if d.speed_kmh == 0:
+        lanes = highway_lane_centres_x_m(d.lanes, d.lane_width_m)
+        traj = ConstantTurn(start_m=(lanes[d.lane], d.start_y_m, 0.0), speed_mps=0.0)
+        return World(traj, lane_centres_x_m=lanes, lane_width_m=d.lane_width_m)
     from drive_sim import highway
 
     return highway.simulate(scenario)

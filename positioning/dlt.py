@@ -74,6 +74,11 @@ PLANAR_TOL = 1e-6  # s3/s1 (s2/s1) of the centred effective points below this: c
 RANK_TOL = 1e-9  # sigma_11/sigma_1 of the normalised design matrix below this: exact 2-D null space
 MIN_GAP = 3.0  # sigma_11/sigma_12 below this: the null vector is not determined by the data
 MAX_ANISOTROPY = 2.0  # s1/s3 of K^-1 P[:, :3] above this: the linear P is not a calibrated camera
+# Fixes whose reprojection RMS exceeds this are ``high_residual`` [px]. The RMS is of the
+# decomposed camera (calibrated K, a rotation, a centre), not of the 12-unknown P: on
+# Table 1 geometry 10 px is a few cm, and the fused DLT's metre-level fixes reproject at
+# hundreds of px (measured on the default drive: 7.5 px -> 2 cm, 87 px -> 31 cm, 340 px -> 1.2 m).
+MAX_RMS_PX = 10.0
 MIN_POINTS = 6  # 12 equations for the 11 degrees of freedom of P (Sec. 2.2.2)
 EXHAUSTIVE_MAX = 10  # paper selection: try all 2^n camera choices up to this many lamps
 
@@ -293,8 +298,11 @@ def _fix(
     lamps: LampMap,
     velocity: np.ndarray | None,
     max_anisotropy: float,
+    max_rms_px: float | None,
 ) -> Fix | SolveFailure:
-    """Vehicle pose from P (camera ``ref`` at the frame start) and its reprojection."""
+    """Vehicle pose from P (camera ``ref`` at the frame start) and its reprojection;
+    ``high_residual`` when the RMS over every detection of the lamps used exceeds
+    ``max_rms_px`` (None: no gate, as the paper reports every solve)."""
     cam1 = rig.cameras[ref]
     try:
         R_cw, C, anisotropy = camera_from_projection(P, cam1.intrinsics.K)
@@ -316,6 +324,9 @@ def _fix(
             return SolveFailure(solver, "degenerate", f"solution puts lamp {o.lamp_id} behind camera {cam.name}")
         errors.append(cam.intrinsics.project(p_cam)[0] - o.pixel)
     rms = float(np.sqrt(np.mean(np.sum(np.square(errors), axis=1))))
+    if max_rms_px is not None and rms > max_rms_px:
+        return SolveFailure(solver, "high_residual", (
+            f"reprojection RMS {rms:.3g} px > {max_rms_px:g} px over the lamps used"))
     R = world_from_vehicle[:3, :3]
     return Fix(
         solver=solver,
@@ -329,7 +340,8 @@ def _fix(
     )
 
 
-def _solve(solver: str, used: list[_Obs], rig, ref, all_obs, lamps, velocity, max_anisotropy) -> Fix | SolveFailure:
+def _solve(solver: str, used: list[_Obs], rig, ref, all_obs, lamps, velocity, max_anisotropy,
+           max_rms_px) -> Fix | SolveFailure:
     if len(used) < MIN_POINTS:
         return SolveFailure(solver, "too_few_lamps", f"{len(used)} effective points, need {MIN_POINTS}")
     pts = np.array([o.point_eff for o in used])
@@ -337,7 +349,7 @@ def _solve(solver: str, used: list[_Obs], rig, ref, all_obs, lamps, velocity, ma
     reason = degeneracy(pts, sv)
     if reason is not None:
         return SolveFailure(solver, "degenerate", reason)
-    return _fix(solver, P, rig, ref, used, all_obs, lamps, velocity, max_anisotropy)
+    return _fix(solver, P, rig, ref, used, all_obs, lamps, velocity, max_anisotropy, max_rms_px)
 
 
 def solve_dlt(
@@ -347,6 +359,7 @@ def solve_dlt(
     camera: str | None = None,
     compensation: bool = False,
     max_anisotropy: float = MAX_ANISOTROPY,
+    max_rms_px: float | None = MAX_RMS_PX,
 ) -> Fix | SolveFailure:
     """Single-camera DLT, Eq. (3)-(5), every lamp the camera sees.
 
@@ -356,7 +369,8 @@ def solve_dlt(
 
     Fails with ``too_few_lamps`` (< 6 distinct lamps), ``degenerate`` (collinear or
     coplanar lamps -- e.g. two rows of street lights at one height), ``no_prior``
-    (compensation without a velocity), ``unsupported`` (unknown camera name).
+    (compensation without a velocity), ``unsupported`` (unknown camera name),
+    ``high_residual`` (reprojection RMS above ``max_rms_px`` [px]; None = no gate).
     """
     name = "dlt"
     if camera is None:
@@ -369,7 +383,7 @@ def solve_dlt(
     if compensation and velocity is None:
         return SolveFailure(name, "no_prior", "compensation needs velocity_mps, or speed_mps and heading_rad")
     obs = _observations(frame, rig, lamps, [ref], velocity, None)
-    return _solve(name, obs, rig, ref, obs, lamps, velocity, max_anisotropy)
+    return _solve(name, obs, rig, ref, obs, lamps, velocity, max_anisotropy, max_rms_px)
 
 
 def solve_paper_dlt(
@@ -379,6 +393,7 @@ def solve_paper_dlt(
     compensation: bool = True,
     max_lamps: int | None = 6,
     max_anisotropy: float = MAX_ANISOTROPY,
+    max_rms_px: float | None = MAX_RMS_PX,
 ) -> Fix | SolveFailure:
     """The paper's fused two-camera DLT, Eq. (10); with compensation Eq. (13)-(16), (18).
 
@@ -389,7 +404,10 @@ def solve_paper_dlt(
 
     Fails with ``no_prior`` (no heading; or compensation without a speed),
     ``too_few_lamps`` (< 6 effective points), ``degenerate`` (the singular-value tests
-    of the module docstring), ``unsupported`` (a rig of fewer than two cameras).
+    of the module docstring), ``unsupported`` (a rig of fewer than two cameras),
+    ``high_residual`` (reprojection RMS above ``max_rms_px`` [px]; None = no gate, as
+    the paper reports every solve -- at 0.3 px noise on Table 1 geometry most fused
+    DLT fixes reproject at tens to hundreds of px, metres off).
     """
     name = "paper_dlt" if compensation else "paper_dlt_uncompensated"
     if len(rig) < 2:
@@ -401,4 +419,4 @@ def solve_paper_dlt(
         return SolveFailure(name, "no_prior", "compensation needs velocity_mps or speed_mps")
     obs = _observations(frame, rig, lamps, [0, 1], velocity, frame.heading_rad)
     used = select_paper(obs, max_lamps)
-    return _solve(name, used, rig, 0, obs, lamps, velocity, max_anisotropy)
+    return _solve(name, used, rig, 0, obs, lamps, velocity, max_anisotropy, max_rms_px)

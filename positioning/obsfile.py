@@ -315,9 +315,11 @@ def solve_frames(rig: Rig, lamps: LampMap, frames, solvers=DEFAULT_SOLVERS) -> l
     """Run every solver on every frame; returns FIXES.json's "frames" entries.
 
     Each entry: {"t_s", "fixes": {solver: Fix.to_json() + "n_observations", or
-    {"error": "<kind>: <reason>"}}, "notes": [...] (only if any)}.
+    {"error": "<kind>: <reason>"}}, "notes": [...] (only if any)}. Frames are solved
+    independently; within a frame, a DLT without a heading takes the rig fix's
+    (``positioning.receiver.solve_all``).
     """
-    from positioning import solvers as registry
+    from positioning.receiver import solve_all
 
     names = check_solvers(solvers)
     out = []
@@ -326,8 +328,7 @@ def solve_frames(rig: Rig, lamps: LampMap, frames, solvers=DEFAULT_SOLVERS) -> l
         unknown = sorted({d.lamp_id for d in fr.detections if not lamps.has(d.lamp_id)})
         if unknown:
             entry["notes"] = [f"skipped detections of lamps not in the map: {unknown}"]
-        for name in names:
-            result = registry.solve(name, fr, rig, lamps)
+        for name, result in solve_all(names, fr, rig, lamps).items():
             js = result.to_json()
             if result.ok:
                 js["n_observations"] = int(result.n_observations)

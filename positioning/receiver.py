@@ -31,6 +31,7 @@ from positioning.records import Detection, Fix, ObservationFrame, SolveFailure
 from positioning.tracking import IV, Tracker, TrackerParams, TrackState
 
 RIG_FAMILY = ("rig", "rig_uncompensated")
+TRACKED_SOLVER = "rig"  # whose fixes feed the tracker
 VELOCITY_SOURCES = ("speedometer", "tracker", "estimated")
 
 
@@ -45,7 +46,11 @@ class ReceiverConfig:
         the tracker starts) or "estimated" (solved with the pose)
     speedometer_error_fraction : the speedometer's spec bound (paper: 10 %) [-]
     max_reprojection_rms_px : rig fixes with a larger RMS are rejected [px]
-    tracker : tracker tuning, or None for no tracking
+    dlt_max_reprojection_rms_px : DLT-family fixes with a larger RMS are rejected [px];
+        None = no gate (the paper reports every solve)
+    tracker : tracker tuning, or None for no tracking; it is fed by the ``rig`` solver
+        (never by ``rig_uncompensated``, whose fixes are tens of cm off at speed while
+        their covariance does not say so)
     """
 
     solvers: tuple[str, ...] = ("paper_dlt", "rig")
@@ -53,6 +58,7 @@ class ReceiverConfig:
     velocity: str = "speedometer"
     speedometer_error_fraction: float = 0.10
     max_reprojection_rms_px: float = 2.0
+    dlt_max_reprojection_rms_px: float | None = 10.0
     tracker: TrackerParams | None = field(default_factory=TrackerParams)
 
     def __post_init__(self) -> None:
@@ -63,25 +69,21 @@ class ReceiverConfig:
             raise ValueError(f"velocity must be one of {VELOCITY_SOURCES}, got {self.velocity!r}")
         if self.velocity == "tracker" and self.tracker is None:
             raise ValueError("velocity = 'tracker' needs a tracker")
+        if self.tracker is not None and TRACKED_SOLVER not in self.solvers:
+            raise ValueError(f"the tracker is fed by {TRACKED_SOLVER!r}: add it to the solvers or drop the tracker")
 
 
 @dataclass(eq=False)
 class ReceiverOutput:
-    """One frame's answer: the frame as the solvers saw it (with priors), each solver's
-    fix or failure, the tracked state (None without a tracker), timings [ms]."""
+    """One frame's answer: the frame with the priors from before this frame's solves
+    (what an OBS.json export holds), each solver's fix or failure, the fix that fed the
+    tracker (None if it failed), the tracked state (None without a tracker), timings [ms]."""
 
     frame: ObservationFrame
     fixes: dict[str, Fix | SolveFailure]
+    tracked_fix: Fix | None
     track: TrackState | None
     timing_ms: dict[str, float]
-
-    @property
-    def tracked_fix(self) -> Fix | None:
-        """The rig-family fix that fed the tracker (None if it failed)."""
-        for name in RIG_FAMILY:
-            if isinstance(self.fixes.get(name), Fix):
-                return self.fixes[name]
-        return None
 
 
 class Receiver:
@@ -144,23 +146,43 @@ class Receiver:
         extra = {} if c.compensation else {"compensation": False}
 
         tic = time.perf_counter()
-        fixes: dict[str, Fix | SolveFailure] = {}
-        for name in sorted(c.solvers, key=lambda n: n not in RIG_FAMILY):
-            if name in RIG_FAMILY:
-                fixes[name] = solvers_mod.solve(name, rig_frame, self.rig, self.lamps, **rig_options, **extra)
-                continue
-            rig_fix = next((fixes[n] for n in RIG_FAMILY if isinstance(fixes.get(n), Fix)), None)
-            if frame.heading_rad is None and rig_fix is not None:
-                frame = dataclasses.replace(frame, heading_rad=rig_fix.heading_rad)
-            fixes[name] = solvers_mod.solve(name, frame, self.rig, self.lamps, **extra)
-        out = ReceiverOutput(frame, {n: fixes[n] for n in c.solvers}, None, timing)
+        fixes = solve_all(c.solvers, frame, self.rig, self.lamps, rig_frame=rig_frame,
+                          rig_options={**rig_options, **extra},
+                          dlt_options={"max_rms_px": c.dlt_max_reprojection_rms_px, **extra})
         timing["solve"] = (time.perf_counter() - tic) * 1e3
 
         tic = time.perf_counter()
-        tracked = out.tracked_fix
+        tracked = fixes.get(TRACKED_SOLVER)
+        tracked = tracked if isinstance(tracked, Fix) else None
         if tracked is not None:
             self._last_fix = tracked
-        if self.tracker is not None:
-            out.track = self.tracker.step(t_s, tracked, speed_mps, yaw_rate_rps)
+        track = self.tracker.step(t_s, tracked, speed_mps, yaw_rate_rps) if self.tracker is not None else None
         timing["track"] = (time.perf_counter() - tic) * 1e3
-        return out
+        return ReceiverOutput(frame, fixes, tracked, track, timing)
+
+
+def solve_all(
+    solvers: tuple[str, ...],
+    frame: ObservationFrame,
+    rig: Rig,
+    lamps: LampMap,
+    rig_frame: ObservationFrame | None = None,
+    rig_options: dict | None = None,
+    dlt_options: dict | None = None,
+) -> dict[str, Fix | SolveFailure]:
+    """Every solver on one frame, in the configured order (a dict keyed like ``solvers``).
+
+    The rig family runs first (on ``rig_frame`` if given: e.g. the tracker's speed in
+    place of the speedometer's), so that a DLT without a heading prior can take this
+    frame's rig heading (the fused DLT's Delta-C is in world coordinates)."""
+    fixes: dict[str, Fix | SolveFailure] = {}
+    dlt_frame = frame
+    for name in sorted(solvers, key=lambda n: n not in RIG_FAMILY):
+        if name in RIG_FAMILY:
+            fixes[name] = solvers_mod.solve(name, rig_frame or frame, rig, lamps, **(rig_options or {}))
+            continue
+        rig_fix = next((fixes[n] for n in RIG_FAMILY if isinstance(fixes.get(n), Fix)), None)
+        if dlt_frame.heading_rad is None and rig_fix is not None:
+            dlt_frame = dataclasses.replace(dlt_frame, heading_rad=rig_fix.heading_rad)
+        fixes[name] = solvers_mod.solve(name, dlt_frame, rig, lamps, **(dlt_options or {}))
+    return {n: fixes[n] for n in solvers}

@@ -15,6 +15,8 @@ from __future__ import annotations
 from functools import partial
 from typing import Callable
 
+import numpy as np
+
 from positioning.camera import Rig
 from positioning.lamps import LampMap
 from positioning.records import Fix, ObservationFrame, SolveFailure
@@ -38,8 +40,19 @@ NAMES = ("dlt", "paper_dlt", "paper_dlt_uncompensated", "rig", "rig_uncompensate
 
 
 def solve(name: str, frame: ObservationFrame, rig: Rig, lamps: LampMap, **options) -> Fix | SolveFailure:
-    """Run the solver ``name`` on one frame; unknown names raise ValueError."""
+    """Run the solver ``name`` on one frame; unknown names raise ValueError.
+
+    A numerical breakdown inside a solver (an SVD or a factorisation that does not
+    converge, e.g. on absurd inputs) is a ``no_convergence`` failure, never an exception
+    that takes the whole drive or file down."""
     registry = _registry()
     if name not in registry:
         raise ValueError(f"unknown solver {name!r} (have {', '.join(NAMES)})")
-    return registry[name](frame, rig, lamps, **options)
+    try:
+        with np.errstate(all="ignore"):
+            result = registry[name](frame, rig, lamps, **options)
+    except np.linalg.LinAlgError as exc:
+        return SolveFailure(name, "no_convergence", f"linear algebra failed: {exc}")
+    if isinstance(result, Fix) and not (np.all(np.isfinite(result.position_m)) and np.isfinite(result.reprojection_rms_px)):
+        return SolveFailure(name, "no_convergence", "the solution is not finite")
+    return result

@@ -30,11 +30,11 @@ def _frames(rig, lamps, traj, n, noise_px, speed_scale, seed=0, t0_s=0.5, dt_s=0
     return [observe(rig, lamps, traj, t0_s + k * dt_s, rng, noise_px=noise_px, speed_scale=speed_scale) for k in range(n)]
 
 
-def _errors(solver, frames, rig, lamps):
+def _errors(solver, frames, rig, lamps, **options):
     """Position errors [m] of the fixes and the failure kinds."""
     errs, kinds = [], []
     for frame, truth in frames:
-        fix = solvers.solve(solver, frame, rig, lamps)
+        fix = solvers.solve(solver, frame, rig, lamps, **options)
         if fix.ok:
             errs.append(np.linalg.norm(fix.position_m - truth.position_m))
         else:
@@ -85,7 +85,7 @@ def test_paper_dlt_noise_free_round_trip(table1, straight_100kmh):
     """Exact speed, no noise: compensation removes the rolling shutter exactly."""
     _, rig, lamps = table1
     for frame, truth in _frames(rig, lamps, straight_100kmh, 8, 0.0, 1.0):
-        fix = dlt.solve_paper_dlt(frame, rig, lamps, compensation=True)
+        fix = dlt.solve_paper_dlt(frame, rig, lamps, compensation=True, max_rms_px=None)
         assert fix.ok, fix
         assert np.linalg.norm(fix.position_m - truth.position_m) < 1e-3
         assert np.allclose(fix.rotation, truth.world_from_vehicle[:3, :3], atol=1e-5)
@@ -93,7 +93,7 @@ def test_paper_dlt_noise_free_round_trip(table1, straight_100kmh):
         assert fix.reprojection_rms_px < 1e-2
         assert fix.n_observations == 6 and len(fix.lamps_used) == 6
         # without compensation: 100 km/h x ~25 ms of readout is decimetres to metres
-        plain = dlt.solve_paper_dlt(frame, rig, lamps, compensation=False)
+        plain = dlt.solve_paper_dlt(frame, rig, lamps, compensation=False, max_rms_px=None)
         assert plain.ok and np.linalg.norm(plain.position_m - truth.position_m) > 0.1
 
 
@@ -104,17 +104,21 @@ def test_paper_dlt_error_band(table1, straight_100kmh):
     frames = _frames(rig, lamps, straight_100kmh, 50, 0.3, 1.1)
     out = {}
     for name in ("paper_dlt", "paper_dlt_uncompensated"):
-        errs, kinds = _errors(name, frames, rig, lamps)
+        errs, kinds = _errors(name, frames, rig, lamps, max_rms_px=None)  # the paper's method ungated
         p50, p95 = np.percentile(errs, [50, 95])
         out[name] = (p50, p95)
         print(f"\n{name}: {len(errs)}/50 fixes, p50 {p50:.2f} m, p95 {p95:.2f} m, failures {kinds}")
         assert set(kinds) <= {"degenerate"} and len(errs) >= 40
         # metre-level, as measured (1.3 / 3.1 m compensated, 1.3 / 3.7 m not); never km
         assert 0.3 < p50 < 3.0 and p95 < 10.0
+        # with its default gate the DLT keeps only the fixes that reproject (few here)
+        gated, gated_kinds = _errors(name, frames, rig, lamps)
+        assert set(gated_kinds) <= {"degenerate", "high_residual"}
+        assert len(gated) == 0 or np.max(gated) < 0.5  # what passes the 10 px gate is not metres off
     # noise-free with the 10 % speed error: compensation still helps (decimetres -> cm)
     clean = _frames(rig, lamps, straight_100kmh, 10, 0.0, 1.1)
-    comp, _ = _errors("paper_dlt", clean, rig, lamps)
-    plain, _ = _errors("paper_dlt_uncompensated", clean, rig, lamps)
+    comp, _ = _errors("paper_dlt", clean, rig, lamps, max_rms_px=None)
+    plain, _ = _errors("paper_dlt_uncompensated", clean, rig, lamps, max_rms_px=None)
     print(f"noise-free, speed 10 % high: compensated p50 {np.median(comp):.3f} m, uncompensated {np.median(plain):.3f} m")
     assert np.median(comp) < 0.5 * np.median(plain)
 
@@ -150,7 +154,7 @@ def test_paper_dlt_failures(table1, straight_100kmh):
     assert dlt.solve_paper_dlt(no_heading, rig, lamps).kind == "no_prior"
     no_speed = ObservationFrame(frame.t_s, frame.detections, heading_rad=0.0)
     assert dlt.solve_paper_dlt(no_speed, rig, lamps).kind == "no_prior"
-    assert dlt.solve_paper_dlt(no_speed, rig, lamps, compensation=False).ok
+    assert dlt.solve_paper_dlt(no_speed, rig, lamps, compensation=False, max_rms_px=None).ok
     assert dlt.solve_paper_dlt(frame, Rig(rig.cameras[:1]), lamps).kind == "unsupported"
     few = ObservationFrame(frame.t_s, frame.detections[:2], frame.speed_mps, frame.heading_rad)
     assert dlt.solve_paper_dlt(few, rig, lamps).kind == "too_few_lamps"
@@ -215,7 +219,7 @@ def test_dlt_point_cloud_recovers_pose(table1):
     errs = []
     for _ in range(20):
         frame, truth = observe(rig, cloud, static, 0.0, rng, noise_px=0.3)
-        errs.append(np.linalg.norm(dlt.solve_dlt(frame, rig, cloud).position_m - truth.position_m))
+        errs.append(np.linalg.norm(dlt.solve_dlt(frame, rig, cloud, max_rms_px=None).position_m - truth.position_m))
     print(f"\ndlt on a point cloud, 0.3 px: p50 {np.median(errs) * 100:.1f} cm, max {np.max(errs) * 100:.1f} cm")
     assert 0.002 < np.median(errs) < 0.3
 
@@ -227,7 +231,7 @@ def test_dlt_moving_with_compensation(table1, straight_100kmh):
     moving = ConstantTurn(start_m=(0.0, -20.0, 0.0), speed_mps=100 / 3.6)
     frame, truth = observe(rig, cloud, moving, 0.5, rng, noise_px=0.0)
     comp = dlt.solve_dlt(frame, rig, cloud, compensation=True)
-    plain = dlt.solve_dlt(frame, rig, cloud)
+    plain = dlt.solve_dlt(frame, rig, cloud, max_rms_px=None)
     assert np.linalg.norm(comp.position_m - truth.position_m) < 1e-6
     assert np.linalg.norm(plain.position_m - truth.position_m) > 0.05
 

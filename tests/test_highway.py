@@ -116,9 +116,16 @@ def test_traffic_is_sampled_per_frame_on_the_lanes(lane_change_world):
     assert np.all(tr.positions_m[0, :, 1] > 0.0)
 
 
-def test_static_vehicle_is_refused():
+def test_static_vehicle_is_refused_by_the_simulator_but_parked_by_the_world():
     with pytest.raises(ValueError, match="speed_kmh > 0"):
         simulate(_scenario(speed_kmh=0.0))
+    from drive_sim.world import build_world
+
+    sc = _scenario(speed_kmh=0.0)
+    world = build_world(sc)  # a parked car on its lane centre, no traffic
+    s0, s1 = world.trajectory.state(0.0), world.trajectory.state(1.0)
+    assert s0.position_m == pytest.approx(s1.position_m)
+    assert s0.position_m[0] == pytest.approx(world.lane_centres_x_m[sc.drive.lane])
 
 
 def test_lane_change_waits_for_a_gap_and_nobody_crashes():

@@ -53,8 +53,11 @@ def test_short_default_drive_lands_in_its_error_bands():
     assert 0.001 < kal["error_m"]["p95"] < rig["error_m"]["p95"] * 1.5
     # lateral and vertical errors are far smaller than along-road (paper Fig. 12)
     assert rig["error_m"]["mean_abs_x"] < rig["error_m"]["mean_abs_y"]
-    # the paper's DLT is metre-level on the same frames (DESIGN.md), yet not absurd
-    assert 0.2 < dlt["error_m"]["mean"] < 5.0
+    # the paper's DLT is metre-level on these frames (DESIGN.md): it reprojects at tens
+    # to hundreds of px, and its 10 px gate turns nearly all of it into typed failures
+    assert dlt["fix_rate"] < 0.2
+    assert set(dlt["failures"]) <= {"high_residual", "degenerate"} and dlt["failures"].get("high_residual", 0) > 15
+    assert dlt["error_m"]["max"] is None or dlt["error_m"]["max"] < 0.5  # what it does return is not metres off
     # consistency: a NEES mean far above 3 is an overconfident filter
     assert 0.3 < m["tracking"]["nees_mean"] < 10.0
 

@@ -48,8 +48,9 @@ def test_speedometer_10pct_off_raw_reading_is_the_single_frame_limit(table1, str
 def test_paper_dlt_takes_the_rig_heading_before_the_tracker_starts(table1, straight_100kmh):
     _, _, outs = drive(table1, straight_100kmh, "speedometer", n=2, solvers=("paper_dlt", "rig"))
     first = outs[0]
-    # nothing is known before the first frame: the DLT's Delta-C takes this frame's rig heading
-    assert first.frame.heading_rad == pytest.approx(first.fixes["rig"].heading_rad)
+    # nothing is known before the first frame (the output keeps the pre-solve priors) ...
+    assert first.frame.heading_rad is None
+    # ... so the DLT's Delta-C took this frame's rig heading instead of failing
     assert not (hasattr(first.fixes["paper_dlt"], "kind") and first.fixes["paper_dlt"].kind == "no_prior")
     assert list(first.fixes) == ["paper_dlt", "rig"]  # reported in the configured order
 
