@@ -81,6 +81,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     from drive_sim.scenario import ScenarioError
+    from positioning.obsfile import ObsFileError
 
     try:
         if args.command == "render":
@@ -107,14 +108,9 @@ def main(argv: list[str] | None = None) -> int:
         # the recorder keeps what it flushed as NAME.partial.rrd; no final file is written
         print("drive-sim: interrupted (a recording in progress is kept as NAME.partial.rrd)", file=sys.stderr)
         return 130
-    except (ScenarioError, InputError) as exc:
+    except (ScenarioError, ObsFileError, InputError) as exc:
         print(f"drive-sim: error: {exc}", file=sys.stderr)
         return 2
-    except ValueError as exc:  # obsfile.ObsFileError and friends are ValueErrors
-        if type(exc).__name__.endswith("Error") and type(exc) is not ValueError:
-            print(f"drive-sim: error: {exc}", file=sys.stderr)
-            return 2
-        raise
     return 0
 
 

@@ -11,6 +11,7 @@ and truth are compared at ``t_s``.
 from __future__ import annotations
 
 import math
+import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -223,14 +224,14 @@ def run_scenario(
         detections, speedometer, gyro, heading prior per frame; rig and lamp map), so
         that ``drive-sim solve`` can position it again offline
     """
+    out_rrd = (Path(out_rrd) if out_rrd else Path("recordings") / f"{scenario.name}.rrd") if record else None
+    check_outputs(p for p in (out_rrd, metrics_path, obs_path) if p is not None)  # fail now, not after the drive
     drive = Drive(scenario)
     n = len(drive.times) if frames is None else min(int(frames), len(drive.times))
     recorder = None
     if record:
         from drive_sim.record import Recorder
 
-        out_rrd = Path(out_rrd) if out_rrd else Path("recordings") / f"{scenario.name}.rrd"
-        out_rrd.parent.mkdir(parents=True, exist_ok=True)
         recorder = Recorder(str(out_rrd), scenario, drive.lamps, drive.rig, drive.world)
     from tqdm import tqdm
 
@@ -265,6 +266,22 @@ def run_scenario(
     if obs_path is not None:
         write_obs(obs_path, drive.rig, drive.lamps, observations)
     return metrics
+
+
+def check_outputs(paths) -> None:
+    """Every output path must be a file path in a folder we can write (created if
+    missing); raise InputError (one line) otherwise."""
+    from drive_sim.cli import InputError
+
+    for path in map(Path, paths):
+        if path.is_dir():
+            raise InputError(f"{path}: is a directory, need a file path")
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise InputError(f"{path}: cannot create its folder: {exc.strerror}") from None
+        if not os.access(path.parent, os.W_OK):
+            raise InputError(f"{path}: folder is not writable")
 
 
 def _cm(value_m: float | None) -> str:

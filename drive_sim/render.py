@@ -371,6 +371,9 @@ def render_command(scenario_path, at_s: float, out_dir) -> Path:
     parent = out.resolve().parent
     if not parent.is_dir():
         raise InputError(f"{out}: parent directory does not exist")
+    last_s = (sc.drive.n_frames - 1) * sc.drive.frame_interval_s
+    if at_s > last_s + 1e-9:
+        raise InputError(f"--at-s: {at_s:g} s is after the drive's last frame start ({last_s:g} s)")
     traj = build_world(sc).trajectory
     frame_index = int(round(at_s / sc.drive.frame_interval_s))
     images = render_rig(sc, traj, at_s, frame_index=frame_index)
