@@ -152,7 +152,7 @@ def _read_camera(r: _Reader, value, where: str) -> RigCamera:
     if w < 1 or h < 1:
         r.fail(res_where, f"must be positive, got {[w, h]}")
     if not (-w <= c[0] <= 2 * w and -h <= c[1] <= 2 * h):
-        r.fail(_join(where, "principal_point_px"), f"{list(c)} is far outside the {w}x{h} image")
+        r.fail(_join(where, "principal_point_px"), f"[{c[0]:g}, {c[1]:g}] is far outside the {w}x{h} image")
     row_time = r.number(t["row_time_s"], _join(where, "row_time_s"), low=0.0)
     exposure = t.get("exposure_s")
     exposure = 1.0 / 2000.0 if exposure is None else r.number(exposure, _join(where, "exposure_s"), positive=True)

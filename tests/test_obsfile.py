@@ -76,7 +76,7 @@ BAD_CASES = {  # name: (edit of a good document, text the one-line message must 
     "not_rotation": (lambda d: d["cameras"][1]["vehicle_from_camera"].update(rotation=[[1, 0, 0], [0, 2, 0], [0, 0, 1]]), "cameras[1].vehicle_from_camera.rotation: is not a rotation"),
     "unknown_key": (lambda d: d["frames"][0].update(speed_kmh=100), "frames[0].speed_kmh: unknown key"),
     "string_time": (lambda d: d["frames"][0].update(t_s="0"), "frames[0].t_s: must be a number"),
-    "absurd_principal_point": (lambda d: d["cameras"][0].update(principal_point_px=[1e300, 1.0]), "cameras[0].principal_point_px: [1e+300, 1.0] is far outside"),
+    "absurd_principal_point": (lambda d: d["cameras"][0].update(principal_point_px=[1e300, 1.0]), "cameras[0].principal_point_px: [1e+300, 1] is far outside"),
 }
 
 
