@@ -36,7 +36,7 @@ CASES = {  # name: (wrong_id_fraction, yaw_rate_rps, speedometer scale or None =
     "yaw_rate_0.2": (0.0, 0.2, None),
     "exact_speed": (0.0, 0.0, 1.0),  # what a bias-corrected (tracker) speed gives both
 }
-POSELIB_RANSAC = {"max_reproj_error": 4.0}  # [px]; rig's hypothesis threshold is 6 px, final 1.5 px
+POSELIB_RANSAC = {"max_reproj_error": 4.0}  # [px]; the rig solver's inlier threshold is 3 px, its hypothesis threshold 9 px
 
 
 def _poselib_inputs(rig):

@@ -52,8 +52,6 @@ from highway_env.vehicle.controller import ControlledVehicle  # noqa: E402
 
 MAX_SUBSTEP_S = 0.02  # longest integration step of the highway-env dynamics [s]
 TRAFFIC_SPEED_GAIN = (0.05, 0.25)  # other vehicles drive (1 + U(lo, hi)) x the ego speed
-VEHICLE_LENGTH_M = ControlledVehicle.LENGTH  # highway-env box length [m]; origin at its rear edge
-VEHICLE_WIDTH_M = ControlledVehicle.WIDTH  # highway-env box width [m]
 
 
 class EgoVehicle(IDMVehicle):

@@ -173,6 +173,7 @@ class Drive:
         if len(self.world.traffic.t_s):
             kk = min(k, len(self.world.traffic.t_s) - 1)
             step.traffic_m = self.world.traffic.positions_m[kk]
+            step.traffic_headings_rad = self.world.traffic.headings_rad[kk]
         step.timing_ms["step_compute"] = (time.perf_counter() - t0) * 1e3
         return step
 
@@ -194,7 +195,7 @@ class Drive:
             "seed": self.scenario.seed,
             "frames": int(max(acc.attempts.values(), default=0)),
             "solvers": solvers,
-            "timing_ms": {s: (float(np.median(v)) if v else 0.0) for s, v in acc.timing.items()},
+            "timing_ms": {s: (float(np.median(v)) if v else None) for s, v in acc.timing.items()},  # None: not run
             "speedometer_bias_fraction": self.sensors.speed_bias_fraction,
         }
         if tracking:
@@ -306,7 +307,7 @@ def summary_table(metrics: dict) -> str:
     if t and t["nees_mean"] is not None:
         rows.append(f"kalman NEES mean {t['nees_mean']:.2f} (3 dof: consistent near 3)")
     tm = metrics["timing_ms"]
-    rows.append("median ms per frame: " + ", ".join(f"{k} {v:.1f}" for k, v in tm.items()))
+    rows.append("median ms per frame: " + ", ".join(f"{k} {v:.1f}" for k, v in tm.items() if v is not None))
     return "\n".join(rows)
 
 

@@ -329,13 +329,22 @@ class Recorder:
 
     def _log_traffic(self, step: StepResult) -> None:
         pos = np.asarray(step.traffic_m, dtype=float).reshape(-1, 3)
-        pos = pos[np.all(np.isfinite(pos), axis=1)]
+        heading = np.asarray(step.traffic_headings_rad, dtype=float).reshape(-1)
+        if len(heading) != len(pos):
+            heading = np.zeros(len(pos))
+        ok = np.all(np.isfinite(pos), axis=1) & np.isfinite(heading)
+        pos, heading = pos[ok], heading[ok]
         if len(pos) == 0 and not self._traffic_logged:
             return
         self._traffic_logged = True
-        centres = pos + np.array([0.0, 0.0, CAR_HALF_SIZE_M[2]])  # positions are on the ground
+        # positions are vehicle origins (ground under the rear axle, as the ego's): the
+        # box centre is EGO_BODY_CENTRE_M in each vehicle's own frame, turned by its heading
+        c, s = np.cos(heading), np.sin(heading)
+        bx, by, bz = EGO_BODY_CENTRE_M
+        centres = pos + np.stack([c * bx - s * by, s * bx + c * by, np.full(len(pos), bz)], axis=1)
         self.rec.log("world/traffic", rr.Boxes3D(
             centers=centres, half_sizes=np.tile(CAR_HALF_SIZE_M, (len(pos), 1)), colors=(200, 200, 200),
+            quaternions=[rr.Quaternion(xyzw=[0.0, 0.0, np.sin(h / 2), np.cos(h / 2)]) for h in heading],
         ))
 
     def _estimates(self, step: StepResult) -> dict[str, np.ndarray]:

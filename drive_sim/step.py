@@ -28,7 +28,8 @@ class StepResult:
     track : the Kalman state after this frame (positioning.tracking), or None
     speedometer_mps, gyro_rps : what the car's sensors read [m/s], [rad/s]
     errors_m : solver name (and "kalman") -> position error (3,) world [m], fix - truth
-    traffic_m : (M, 3) other vehicles' positions [m] (NaN rows: not on the road)
+    traffic_m : (M, 3) other vehicles' origins (ground under the rear axle) [m] (NaN rows: not on the road)
+    traffic_headings_rad : (M,) their headings [rad]
     timing_ms : stage -> wall time [ms]
     messages : warnings and failures of this frame (text log)
     """
@@ -47,5 +48,6 @@ class StepResult:
     gyro_rps: float = 0.0
     errors_m: dict[str, np.ndarray] = field(default_factory=dict)
     traffic_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    traffic_headings_rad: np.ndarray = field(default_factory=lambda: np.zeros(0))
     timing_ms: dict[str, float] = field(default_factory=dict)
     messages: list[str] = field(default_factory=list)

@@ -118,10 +118,6 @@ class CameraIntrinsics:
         (fx, fy), (cx, cy) = self.focal_length_px, self.principal_point_px
         return np.stack([(px[:, 0] - cx) / fx, (px[:, 1] - cy) / fy, np.ones(len(px))], axis=1)
 
-    def row_start_time(self, v_px: np.ndarray | float, t_frame_s: float = 0.0) -> np.ndarray:
-        """Time [s] at which row ``v_px`` starts exposing (fractional rows allowed)."""
-        return t_frame_s + np.asarray(v_px, dtype=float) * self.row_time_s
-
     def in_image(self, uv: np.ndarray, margin_px: float = 0.0) -> np.ndarray:
         """Boolean mask (N,): pixel centres inside the image (NaN -> False)."""
         uv = np.asarray(uv, dtype=float).reshape(-1, 2)

@@ -29,7 +29,9 @@ class Detection:
 class ObservationFrame:
     """Everything the car has for one synchronised frame of the rig.
 
-    t_s : start of row 0's exposure [s]
+    t_s : the instant row 0 sees the scene [s]: for blob centroids the middle of row
+        0's exposure (the drive loop passes frame start + exposure / 2); a detection
+        at row v was seen at t_s + v * row_time_s
     speed_mps : speedometer reading [m/s] (None if the car has none)
     heading_rad : prior heading (tracker or previous fix) [rad], 0 = along +Y, CCW
     yaw_rate_rps : gyro reading [rad/s], same sign as heading
@@ -49,7 +51,7 @@ class ObservationFrame:
 class Fix:
     """A solver's answer for one frame.
 
-    position_m : vehicle-frame origin in the world at ``t_s`` (row 0's start) [m], (3,)
+    position_m : vehicle-frame origin in the world at the frame's ``t_s`` [m], (3,)
     rotation : world_from_vehicle rotation at ``t_s``, (3, 3)
     heading_rad : heading of ``rotation`` [rad]
     reprojection_rms_px : RMS of the pixel residuals of the inliers [px]

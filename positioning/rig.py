@@ -2,7 +2,8 @@
 
 What it knows: every camera's intrinsics and mounting (``positioning.camera.Rig``),
 the lamp map, and the frame's sensors. What it solves: the 6-DoF vehicle pose
-``world_from_vehicle`` at the frame time ``t_s`` (row 0's start), by nonlinear least
+``world_from_vehicle`` at the frame time ``t_s`` (the instant row 0 is seen: for blob
+centroids the middle of row 0's exposure), by nonlinear least
 squares on pixel residuals, each observation at its own time (rolling shutter):
 
     a detection at row v was seen at  t_i = t_s + dt_i,  dt_i = v * row_time_s
