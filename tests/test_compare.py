@@ -26,7 +26,9 @@ def test_small_compare_run(tmp_path, capsys):
             # PoseLib ~10 cm in the turn (below); never metres, never suspiciously exact
             assert 0.001 < s["p50_m"] < 0.15, (name, solver, s)
             assert s["ms_per_solve"] > 0
-        assert case["ratio_p95_rig_over_poselib"] > 0
+        if name != "yaw_rate_0.2":
+            # on a straight road both solve the same model from the same points: on a par
+            assert 0.8 < case["ratio_p95_rig_over_poselib"] < 1.25, (name, case["ratio_p95_rig_over_poselib"])
     # PoseLib has no rotation during readout: 0.2 rad/s costs it ~10 cm, the rig solver
     # (gyro) keeps its straight-road figure
     yaw = result["cases"]["yaw_rate_0.2"]

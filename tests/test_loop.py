@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from drive_sim import loop
@@ -87,11 +88,16 @@ def test_observations_export_and_solve_again(tmp_path):
     obs, fixes = tmp_path / "obs.json", tmp_path / "fixes.json"
     s = sc.load(ROOT / "scenarios" / "equal_heights.toml")
     m = loop.run_scenario(s, frames=3, record=False, progress=False, obs_path=obs)
+    assert m["solvers"]["rig"]["fix_rate"] == 1.0
     assert cli.main(["solve", str(obs), "--out", str(fixes), "--solvers", "rig,paper_dlt"]) == 0
     out = json.loads(fixes.read_text())
     assert len(out["frames"]) == 3
-    for frame in out["frames"]:
-        assert "position_m" in frame["fixes"]["rig"]
+    drive = loop.Drive(s)
+    for k, frame in enumerate(out["frames"]):
+        online = drive.step(k).fixes["rig"]
+        assert frame["t_s"] == pytest.approx(drive.times[k] + s.camera.exposure_s / 2)  # mid row-0 exposure
         assert frame["fixes"]["paper_dlt"]["error"].startswith("degenerate")
-    # offline, without the tracker, the rig fixes stay within a few cm of the online ones
-    assert m["solvers"]["rig"]["fix_rate"] == 1.0
+        # offline (no tracker: speedometer, no priors) the rig fix stays within a few cm
+        # of the online one (tracker speed from frame 2 on); it is not the same number
+        gap = np.linalg.norm(np.array(frame["fixes"]["rig"]["position_m"]) - online.position_m)
+        assert gap < 0.03, (k, gap)

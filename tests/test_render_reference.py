@@ -49,7 +49,8 @@ def test_fast_equals_reference_360x240(speed_kmh, exposure_s):
     _compare(sc, sc.rig_model())
 
 
-@pytest.mark.parametrize("speed_kmh, exposure_s", [(0.0, 1 / 2000), (50.0, 1 / 2000), (100.0, 1 / 2000), (100.0, 1 / 15)])
+@pytest.mark.parametrize("speed_kmh", [0.0, 50.0, 100.0])
+@pytest.mark.parametrize("exposure_s", [1 / 2000, 1 / 15])
 def test_fast_equals_reference_900x600(speed_kmh, exposure_s):
     sc = scenario_mod.Scenario().replace(
         camera__resolution_px=(900, 600), camera__exposure_s=exposure_s, drive__speed_kmh=speed_kmh,
