@@ -151,13 +151,15 @@ class Receiver:
                           dlt_options={"max_rms_px": c.dlt_max_reprojection_rms_px, **extra})
         timing["solve"] = (time.perf_counter() - tic) * 1e3
 
-        tic = time.perf_counter()
         tracked = fixes.get(TRACKED_SOLVER)
         tracked = tracked if isinstance(tracked, Fix) else None
         if tracked is not None:
             self._last_fix = tracked
-        track = self.tracker.step(t_s, tracked, speed_mps, yaw_rate_rps) if self.tracker is not None else None
-        timing["track"] = (time.perf_counter() - tic) * 1e3
+        track = None
+        if self.tracker is not None:
+            tic = time.perf_counter()
+            track = self.tracker.step(t_s, tracked, speed_mps, yaw_rate_rps)
+            timing["track"] = (time.perf_counter() - tic) * 1e3
         return ReceiverOutput(frame, fixes, tracked, track, timing)
 
 
