@@ -42,20 +42,14 @@ def _compare(sc, cameras, t_frame=0.2, waveforms=None, frame_index=1):
 
 @pytest.mark.parametrize("speed_kmh", [0.0, 50.0, 100.0])
 @pytest.mark.parametrize("exposure_s", [1 / 2000, 1 / 15])
-def test_fast_equals_reference_360x240(speed_kmh, exposure_s):
+@pytest.mark.parametrize("resolution_px, noise_fraction, cameras", [((360, 240), 0.1, 2), ((900, 600), 0.05, 1)])
+def test_fast_equals_reference(speed_kmh, exposure_s, resolution_px, noise_fraction, cameras):
+    """The issue's grid: 360x240 and 900x600 (both cameras at the small size, camera 1 at
+    the larger to keep the literal renderer's time down), 0/50/100 km/h, 1/2000 and 1/15 s."""
     sc = scenario_mod.Scenario().replace(
-        camera__resolution_px=(360, 240), camera__exposure_s=exposure_s, drive__speed_kmh=speed_kmh,
-        effects__noise_fraction=0.1)
-    _compare(sc, sc.rig_model())
-
-
-@pytest.mark.parametrize("speed_kmh", [0.0, 50.0, 100.0])
-@pytest.mark.parametrize("exposure_s", [1 / 2000, 1 / 15])
-def test_fast_equals_reference_900x600(speed_kmh, exposure_s):
-    sc = scenario_mod.Scenario().replace(
-        camera__resolution_px=(900, 600), camera__exposure_s=exposure_s, drive__speed_kmh=speed_kmh,
-        effects__noise_fraction=0.05)
-    _compare(sc, sc.rig_model().cameras[:1])
+        camera__resolution_px=resolution_px, camera__exposure_s=exposure_s, drive__speed_kmh=speed_kmh,
+        effects__noise_fraction=noise_fraction)
+    _compare(sc, sc.rig_model().cameras[:cameras])
 
 
 def test_fast_equals_reference_with_blooming_background_noise_and_waveforms():
