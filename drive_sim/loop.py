@@ -20,23 +20,24 @@ from pathlib import Path
 import numpy as np
 
 from drive_sim import ids as ids_mod
+from drive_sim import render
 from drive_sim.scenario import Scenario, load
 from drive_sim.sensors import Sensors
 from drive_sim.step import StepResult
 from drive_sim.world import build_world, frame_times
+from positioning.detect import detect_leds_fast
 from positioning.obsfile import write_json_atomic, write_obs
+from positioning.receiver import Receiver, ReceiverConfig
 from positioning.records import Fix
+from positioning.tracking import TrackerParams, nees
 
-STAGES = ("render", "detect", "solve", "track", "record", "step")
+STAGES = ("render", "detect", "solve", "track", "record", "step")  # "detect" includes the lamp-ID labelling
 
 
 def receiver_config(scenario: Scenario):
     """Map the scenario's [positioning], [tracking] and sensor specs onto the receiver's
     config: only what a car knows of itself (spec bounds and noise levels, never the
     drawn biases)."""
-    from positioning.receiver import ReceiverConfig
-    from positioning.tracking import TrackerParams
-
     p, t = scenario.positioning, scenario.tracking
     tracker = None
     if t.enabled:
@@ -102,26 +103,18 @@ class Drive:
     """One drive of a scenario, stepped frame by frame (``run`` drives it all)."""
 
     def __init__(self, scenario: Scenario):
-        from drive_sim import render
-        from positioning import detect
-
         self.scenario = scenario
         self.world = build_world(scenario)
         self.rig = scenario.rig_model()
         self.lamps = scenario.lamp_map()
         self.sensors = Sensors(scenario)
         self.times = frame_times(scenario)
-        self._render = render
-        self._detect = detect
-        from positioning.receiver import Receiver
-
         self.receiver = Receiver(self.rig, self.lamps, receiver_config(scenario))
         self.acc = _Accumulator()
 
     def step(self, k: int) -> StepResult:
         sc = self.scenario
         traj = self.world.trajectory
-        t0 = time.perf_counter()
         t_frame = float(self.times[k])
         t_s = t_frame + sc.camera.exposure_s / 2.0
         truth = traj.state(t_s)
@@ -129,16 +122,16 @@ class Drive:
 
         # --- render -------------------------------------------------------------
         tic = time.perf_counter()
-        step.images = self._render.render_rig(sc, traj, t_frame, frame_index=k, lamps=self.lamps)
+        step.images = render.render_rig(sc, traj, t_frame, frame_index=k, lamps=self.lamps)
         step.timing_ms["render"] = (time.perf_counter() - tic) * 1e3
 
         # --- detect + lamp IDs (the truth stand-in, drive_sim.ids) ----------------
         tic = time.perf_counter()
         detections = []
         for cam in self.rig:
-            result = self._detect.detect_leds_fast(step.images[cam.name], min_pixels=sc.positioning.min_blob_pixels)
+            result = detect_leds_fast(step.images[cam.name], min_pixels=sc.positioning.min_blob_pixels)
             step.blobs[cam.name] = list(result.blobs)
-            truth_list = self._render.visible_truth(sc, cam, traj, t_frame, lamps=self.lamps)
+            truth_list = render.visible_truth(sc, cam, traj, t_frame, lamps=self.lamps)
             step.truth_pixels[cam.name] = {int(t.lamp_id): (float(t.centre_px[0]), float(t.centre_px[1])) for t in truth_list}
             labelled, notes = ids_mod.truth_ids(cam.name, result.blobs, step.truth_pixels[cam.name])
             detections.extend(labelled)
@@ -160,8 +153,6 @@ class Drive:
                 step.messages.append(f"frame {k}: {result}")
                 self.acc.add(name, None, result.kind)
         if step.track is not None:
-            from positioning.tracking import nees
-
             if step.track.initialised:
                 step.errors_m["kalman"] = np.asarray(step.track.position_m) - truth.position_m
                 self.acc.add("kalman", step.errors_m["kalman"])
@@ -174,7 +165,6 @@ class Drive:
             kk = min(k, len(self.world.traffic.t_s) - 1)
             step.traffic_m = self.world.traffic.positions_m[kk]
             step.traffic_headings_rad = self.world.traffic.headings_rad[kk]
-        step.timing_ms["step_compute"] = (time.perf_counter() - t0) * 1e3
         return step
 
     def metrics(self) -> dict:
