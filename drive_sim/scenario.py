@@ -76,6 +76,8 @@ class DriveConfig:
         _check(0 <= self.vehicles <= 100, f"{where}.vehicles", "must be in [0, 100]")
         _check(0 <= self.lane < self.lanes, f"{where}.lane", f"must be in [0, {self.lanes - 1}]")
         _check(self.lane_width_m > 0, f"{where}.lane_width_m", "must be > 0")
+        _check(not self.lane_changes or self.source == "highway-env", f"{where}.lane_changes",
+               "lane changes need source = 'highway-env' (a straight drive keeps its line)")
         for k, lc in enumerate(self.lane_changes):
             lc.validate(f"{where}.lane_changes[{k}]")
             _check(lc.lane < self.lanes, f"{where}.lane_changes[{k}].lane", f"must be < lanes ({self.lanes})")

@@ -63,6 +63,9 @@ def test_table1_intrinsics():
         ({"drive": {"frames": 2}, "positioning": {"solvers": ["magic"]}}, "unknown solver 'magic'"),
         ({"drive": {"frames": 2}, "nonsense": 1}, "nonsense: unknown key"),
         ({"drive": {"frames": 2}, "rig": [{"name": "a"}, {"name": "a"}]}, "camera names must be unique"),
+        ({"drive": {"frames": 2, "source": "straight", "lane_changes": [{"at_s": 1.0, "lane": 0}]}}, "lane changes need source"),
+        ({"drive": {"frames": 2}, "positioning": {"solvers": ["paper_dlt"]}}, "the tracker is fed by the 'rig' solver"),
+        ({"drive": {"frames": 2}, "positioning": {"velocity": "tracker"}, "tracking": {"enabled": False}}, "'tracker' needs [tracking] enabled"),
     ],
 )
 def test_bad_scenarios_fail_in_one_line(table, message):
