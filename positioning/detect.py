@@ -294,6 +294,62 @@ def _max_pool(image: np.ndarray, factor: int) -> np.ndarray:
     return np.ascontiguousarray(cols[:, ::factor])
 
 
+def _merge_boxes(boxes: list) -> list:
+    """Merge half-open boxes (r0, r1, c0, c1) that overlap or touch (also diagonally)
+    until every two are at least one pixel apart: an 8-connected component inside
+    their union then lies inside one of them."""
+    boxes = list(boxes)
+    changed = True
+    while changed:
+        changed = False
+        out: list = []
+        for b in boxes:
+            for i, o in enumerate(out):
+                if b[0] <= o[1] and o[0] <= b[1] and b[2] <= o[3] and o[2] <= b[3]:
+                    out[i] = (min(b[0], o[0]), max(b[1], o[1]), min(b[2], o[2]), max(b[3], o[3]))
+                    changed = True
+                    break
+            else:
+                out.append(b)
+        boxes = out
+    return boxes
+
+
+def _label_box(no_bg_box, binary, img_box, offset, frame_shape, min_pixels, bias, blobs, rejected):
+    """Step 5 in one box: ``binary`` (uint8, the box's LED pixels, zero on its
+    one-pixel ring), ``no_bg_box`` / ``img_box`` the same window of the frame."""
+    _, labels, st, _ = cv2.connectedComponentsWithStats(binary, connectivity=8)
+    _measure(labels, st, no_bg_box, img_box, offset, frame_shape, min_pixels, bias, blobs, rejected)
+
+
+def _blobs_from_full(img, no_bg, threshold, bias, factor, min_pixels):
+    """Step 5 given the whole frame's no_bg, without labelling the whole frame: the
+    factor x factor cells holding LED pixels, grouped 8-connected (an 8-connected
+    component's cells are 8-connected), labelled one group at a time at full size."""
+    H, W = img.shape
+    binary = cv2.threshold(no_bg, threshold, 1, cv2.THRESH_BINARY)[1]  # no_bg > threshold
+    Hs, Ws = -(-H // factor), -(-W // factor)
+    if Hs * factor != H or Ws * factor != W:
+        padded = np.zeros((Hs * factor, Ws * factor), np.uint8)
+        padded[:H, :W] = binary
+    else:
+        padded = binary
+    cells = _max_pool(padded, factor) if factor > 1 else padded
+    n, cell_labels, cell_stats, _ = cv2.connectedComponentsWithStats(cells, connectivity=8)
+    blobs: list[Blob] = []
+    rejected: list = []
+    for g in range(1, n):
+        x, y, w, h = (int(s) for s in cell_stats[g, :4])
+        r0, r1, c0, c1 = y * factor, min(H, (y + h) * factor), x * factor, min(W, (x + w) * factor)
+        a0, a1, b0, b1 = max(0, r0 - 1), min(H, r1 + 1), max(0, c0 - 1), min(W, c1 + 1)
+        own = (cell_labels[y : y + h, x : x + w] == g).view(np.uint8)
+        own = np.repeat(np.repeat(own, factor, axis=0), factor, axis=1)[: r1 - r0, : c1 - c0]
+        box = np.zeros((a1 - a0, b1 - b0), np.uint8)
+        box[r0 - a0 : r1 - a0, c0 - b0 : c1 - b0] = binary[r0:r1, c0:c1] & own
+        _label_box(no_bg[a0:a1, b0:b1], box, img[a0:a1, b0:b1], (a0, b0), (H, W), min_pixels, bias, blobs, rejected)
+    return blobs, rejected
+
+
 def detect_leds_fast(
     image: np.ndarray,
     min_pixels: int = 4,
@@ -302,52 +358,67 @@ def detect_leds_fast(
     noise_sigmas: float = 8.0,
     factor: int = 4,
 ) -> DetectionResult:
-    """Algorithm 2 with the search on a small frame and the measurement at full size.
+    """Algorithm 2, exactly (same threshold, blobs and centroids as ``detect_leds``),
+    with the search on a small frame and the measurement at full size.
 
     1. Max-pool the frame by ``factor`` and open it (kernel / factor); every component
-       above that small frame's noise floor is a candidate (outer-contour boxes).
-    2. Around each candidate, a full-resolution window padded by the kernel: the
-       opening inside the candidate's box is then exactly the whole frame's (step 1-2).
-    3. Steps 3-4 on an estimate of the whole frame's no_bg histogram: the candidate
-       boxes exactly, the rest of the frame taken to look like the ring of k/2 around
-       them (background near the lamps).
-    4. Step 5 in each candidate box with that threshold.
+       above that small frame's noise floor is a candidate; its box ("core", one small
+       pixel of margin) is merged with any core it overlaps or touches.
+    2. Around each core, a full-resolution window padded by the kernel: the opening
+       inside the core is then exactly the whole frame's (steps 1-2), and so is the
+       core's no_bg histogram.
+    3. The rest of the frame: if every pixel outside the cores has the frame's minimum
+       grey g (checked on the max-pooled frame), the opening there is g too
+       (g <= erosion <= opening <= image = g), so its no_bg is exactly 0 and the whole
+       frame's histogram -- hence Algorithm 2's threshold and noise bias -- is exact.
+       Step 5 then runs in each core (all LED pixels are in the cores).
+    4. Otherwise (a noisy or uneven background outside the cores, a frame whose size
+       is not a multiple of ``factor``): no_bg of the whole frame as Algorithm 2
+       computes it, its histogram, and step 5 one group of LED cells at a time (no
+       full-frame labelling, Algorithm 2's costliest step).
 
-    Same arguments as ``detect_leds``, plus ``factor`` (1, 2, 4 or 8). Where the
-    estimated histogram gives Algorithm 2's threshold (the frames of
-    tests/test_detect.py, noisy, uneven or rendered; 15 of 24 random synthetic frames
-    and factors tried) the blobs are identical; where it is a grey level off, the
-    weighted centroids moved by < 0.01 px and the paper's binary ones by up to 0.16 px. Candidates closer than two small pixels
-    overlap and count their shared pixels twice in the histogram; a lamp in the last
-    H % factor rows (W % factor columns) is not searched. About 7-11 ms of CPU per
-    3600 x 2400 frame on this 2-core machine, Algorithm 2 ~100 ms (``python
-    tests/test_detect.py`` for wall times).
+    Same arguments as ``detect_leds``, plus ``factor`` (1, 2, 4 or 8). Cost per
+    3600 x 2400 frame on this 2-core machine: ~7 ms in case 3 (the renderer's frames,
+    flat night background), ~20 ms in case 4 (Algorithm 2: ~60 ms); the full-frame
+    opening alone is ~14 ms, so an exact histogram of a noisy background cannot be had
+    for less (``python tests/test_detect.py`` for wall times).
     """
     if factor not in (1, 2, 4, 8):
         raise ValueError(f"factor must be 1, 2, 4 or 8, got {factor}")
     img = _check_image(image)
     H, W = img.shape
     k = default_kernel_px(img.shape) if kernel_px is None else int(kernel_px)
+    if H % factor or W % factor or H < 3 * factor or W < 3 * factor:
+        return _detect_exact_histogram(img, k, min_pixels, min_contrast, noise_sigmas, factor)
     small = _max_pool(img, factor)
+    gmin = int(img.min())
+    if 4 * np.count_nonzero(small > gmin) > small.size:
+        # a noisy or uneven background: step 3's certificate cannot hold (the cores
+        # never cover three quarters of the frame)
+        return _detect_exact_histogram(img, k, min_pixels, min_contrast, noise_sigmas, factor)
     no_bg_small = _subtract_background(small, max(3, (k // factor) | 1))
     hist_small = _histogram(no_bg_small)
-    if _threshold(hist_small, min_contrast, noise_sigmas)[0] is None:
-        return DetectionResult((), (), None, k)
-    # candidates: anything above the small frame's noise floor (not its Otsu level,
-    # which can sit above Algorithm 2's); bounding boxes of the outer contours
+    # candidates: anything above the small frame's noise floor; outer-contour boxes
     candidate_level = max(_noise_floor(hist_small, noise_sigmas)[1], float(min_contrast))
     binary = (no_bg_small > candidate_level).view(np.uint8)
     contours, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-    # full-resolution windows: the candidate box ("core", one small pixel of margin)
-    # padded by k, so that the opening inside the core equals the whole frame's
-    windows = []
-    hist_core, hist_pad = np.zeros(256), np.zeros(256)
-    square = cv2.getStructuringElement(cv2.MORPH_RECT, (k, k))
-    half = k // 2
+    cores = []
     for contour in contours:
         x, y, w, h = cv2.boundingRect(contour)
-        r0, r1 = max(0, (y - 1) * factor), min(H, (y + h + 1) * factor)
-        c0, c1 = max(0, (x - 1) * factor), min(W, (x + w + 1) * factor)
+        cores.append((max(0, (y - 1) * factor), min(H, (y + h + 1) * factor),
+                      max(0, (x - 1) * factor), min(W, (x + w + 1) * factor)))
+    cores = _merge_boxes(cores)
+    # the certificate of step 3: outside the cores every pixel is the frame's minimum
+    rest = small.copy()
+    for r0, r1, c0, c1 in cores:
+        rest[r0 // factor : r1 // factor, c0 // factor : c1 // factor] = gmin
+    if int(rest.max()) > gmin:
+        return _detect_exact_histogram(img, k, min_pixels, min_contrast, noise_sigmas, factor)
+    windows = []
+    hist = np.zeros(256)
+    square = cv2.getStructuringElement(cv2.MORPH_RECT, (k, k))
+    half = k // 2
+    for r0, r1, c0, c1 in cores:
         # opening = dilate(erode): the erosion is exact within k/2 + 1 of the core if
         # computed on the core +- k, the dilation then exact on the core +- 1
         R0, R1, C0, C1 = max(0, r0 - k), min(H, r1 + k), max(0, c0 - k), min(W, c1 + k)
@@ -355,39 +426,32 @@ def detect_leds_fast(
         eroded = cv2.erode(img[R0:R1, C0:C1], square)
         background = cv2.dilate(eroded[D0 - R0 : D1 - R0, E0 - C0 : E1 - C0], square)
         no_bg = cv2.subtract(img[D0:D1, E0:E1], background)
-        core = no_bg[r0 - D0 : r1 - D0, c0 - E0 : c1 - E0]
-        h_core = _histogram(np.ascontiguousarray(core))
-        hist_core += h_core
-        hist_pad += _histogram(no_bg) - h_core
+        hist += _histogram(np.ascontiguousarray(no_bg[r0 - D0 : r1 - D0, c0 - E0 : c1 - E0]))
         windows.append((no_bg, (D0, E0), (r0, r1, c0, c1)))
-    # Algorithm 2's whole-frame histogram: the cores exactly, the rest of the frame
-    # taken to look like the ring around them (background near the lamps)
-    rest = H * W - hist_core.sum()
-    hist = hist_core + (hist_pad * (rest / hist_pad.sum()) if hist_pad.sum() > 0 else 0.0)
+    hist[0] += H * W - hist.sum()  # the rest of the frame: no_bg = 0 exactly
     threshold, bias = _threshold(hist, min_contrast, noise_sigmas)
     if threshold is None:
         return DetectionResult((), (), None, k)
     blobs: list[Blob] = []
     rejected: list = []
-    # Candidates closer than two small pixels share window pixels; a blob found in
-    # two windows is kept once (by its bbox).
-    seen: set = set()
     for no_bg, (R0, C0), (r0, r1, c0, c1) in windows:
         # label the core only (plus a one-pixel ring for the fringe)
         a0, a1, b0, b1 = max(0, r0 - 1), min(H, r1 + 1), max(0, c0 - 1), min(W, c1 + 1)
         sub = no_bg[a0 - R0 : a1 - R0, b0 - C0 : b1 - C0]
-        binary = np.zeros(sub.shape, np.uint8)
-        binary[r0 - a0 : r1 - a0, c0 - b0 : c1 - b0] = sub[r0 - a0 : r1 - a0, c0 - b0 : c1 - b0] > threshold
-        _, labels, st, _ = cv2.connectedComponentsWithStats(binary, connectivity=8)
-        found: list[Blob] = []
-        rej: list = []
-        _measure(labels, st, sub, img[a0:a1, b0:b1], (a0, b0), (H, W), min_pixels, bias, found, rej)
-        for b in found:
-            if b.bbox not in seen:
-                seen.add(b.bbox)
-                blobs.append(b)
-        for r in rej:
-            if r[1] not in seen:
-                seen.add(r[1])
-                rejected.append(r)
+        box = np.zeros(sub.shape, np.uint8)
+        box[r0 - a0 : r1 - a0, c0 - b0 : c1 - b0] = sub[r0 - a0 : r1 - a0, c0 - b0 : c1 - b0] > threshold
+        _label_box(sub, box, img[a0:a1, b0:b1], (a0, b0), (H, W), min_pixels, bias, blobs, rejected)
+    return DetectionResult(tuple(blobs), tuple(rejected), threshold, k)
+
+
+def _detect_exact_histogram(img, k, min_pixels, min_contrast, noise_sigmas, factor) -> DetectionResult:
+    """Step 4 of ``detect_leds_fast``: Algorithm 2's steps 1-4 on the whole frame,
+    step 5 per group of LED cells. The opening as erode then dilate (what
+    cv2.morphologyEx does, same borders, same result; ~30 % faster called directly)."""
+    square = cv2.getStructuringElement(cv2.MORPH_RECT, (k, k))
+    no_bg = cv2.subtract(img, cv2.dilate(cv2.erode(img, square), square))
+    threshold, bias = _threshold(_histogram(no_bg), min_contrast, noise_sigmas)
+    if threshold is None:
+        return DetectionResult((), (), None, k)
+    blobs, rejected = _blobs_from_full(img, no_bg, threshold, bias, factor, min_pixels)
     return DetectionResult(tuple(blobs), tuple(rejected), threshold, k)

@@ -267,6 +267,74 @@ def test_fast_path_on_rendered_frames():
             assert np.min(np.linalg.norm(centres - b.pixel, axis=1)) < 1.0
 
 
+def _same_detection(full, fast):
+    """Largest |difference| of the two centroids over matched blobs [px]; asserts the
+    two results have the same threshold, blobs (by bbox) and rejections."""
+    assert fast.threshold == full.threshold
+    assert sorted(full.rejected) == sorted(fast.rejected)
+    a = {b.bbox: b for b in full.blobs}
+    f = {b.bbox: b for b in fast.blobs}
+    assert a.keys() == f.keys() and len(f) == len(fast.blobs)
+    diffs = {"centroid_px": 0.0, "centroid_weighted_px": 0.0}
+    for bb, b in a.items():
+        assert (f[bb].pixel_count, f[bb].peak) == (b.pixel_count, b.peak)
+        assert np.array_equal(f[bb].row_profile, b.row_profile)
+        for attr in diffs:
+            diffs[attr] = max(diffs[attr], float(np.abs(np.subtract(getattr(f[bb], attr), getattr(b, attr))).max()))
+    return diffs
+
+
+def test_fast_path_is_exactly_algorithm_2_on_random_frames():
+    """Seeded random frames, both branches of the fast path (flat background: the
+    certified histogram; noise or uneven background: the whole-frame no_bg): same
+    threshold, blobs and both centroids as Algorithm 2 (to 1e-9 px)."""
+    from drive_sim import scenario as scenario_mod
+    from drive_sim.render import render_camera
+    from drive_sim.trajectory import ConstantTurn
+
+    rng = np.random.default_rng(11)
+    frames = []
+    shape = (600, 900)
+    flat = np.full(shape, 10.0)
+    for i in range(24):
+        quads = lamp_quads(rng, int(rng.integers(1, 16)), shape, half_h=(1.5, 10.0))
+        value = float(rng.uniform(30.0, 230.0))
+        kind = i % 4
+        if kind == 0:  # flat background, 10 % exposure noise on the lamps only
+            img = draw(shape, quads, value=value, background=flat, noise=0.0)
+            gain = 1.0 + rng.uniform(0.0, 0.1, shape)
+            img = np.clip(np.round(10.0 + (img.astype(float) - 10.0) * gain), 0, 255).astype(np.uint8)
+        elif kind == 1:  # uneven background, no noise
+            img = draw(shape, quads, value=value, background=uneven(shape), noise=0.0, rng=rng)
+        elif kind == 2:  # uneven background, noise
+            img = draw(shape, quads, value=value, background=uneven(shape), noise=float(rng.uniform(0.5, 5.0)), rng=rng)
+        else:  # flat background, noise, two lamps almost touching
+            q = quads[0]
+            quads.append([(u + 9.0, v + 1.0) for u, v in q])
+            img = draw(shape, quads, value=value, background=20.0, noise=float(rng.uniform(0.0, 3.0)), rng=rng)
+        frames.append((img, {"kernel_px": KERNEL}))
+    odd = draw((601, 899), lamp_quads(rng, 6, (601, 899)), background=10.0, noise=0.0)
+    frames.append((odd, {"kernel_px": KERNEL}))
+    sc = scenario_mod.Scenario()
+    traj = ConstantTurn(start_m=(0.0, 0.0, 0.0), speed_mps=100 / 3.6)
+    cams = sc.rig_model().cameras
+    for t, cam in ((0.1, cams[0]), (0.9, cams[1])):
+        frames.append((render_camera(sc, cam, traj, t), {}))
+    worst = {"centroid_px": 0.0, "centroid_weighted_px": 0.0}
+    blobs = 0
+    for img, kw in frames:
+        full = detect_leds(img, **kw)
+        for factor in (4, 2):
+            fast = detect_leds_fast(img, factor=factor, **kw)
+            d = _same_detection(full, fast)
+            worst = {a: max(worst[a], d[a]) for a in worst}
+        blobs += len(full.blobs)
+    print(f"\n{len(frames)} frames, {blobs} blobs: fast - Algorithm 2 max |d| "
+          f"centroid_px {worst['centroid_px']:.2e} px, weighted {worst['centroid_weighted_px']:.2e} px")
+    assert blobs > 100
+    assert worst["centroid_px"] <= 1e-9 and worst["centroid_weighted_px"] <= 1e-9
+
+
 def test_bad_input():
     with pytest.raises(ValueError, match="uint8"):
         detect_leds(np.zeros((10, 10), np.float32))
