@@ -324,17 +324,18 @@ def _label_box(no_bg_box, binary, img_box, offset, frame_shape, min_pixels, bias
 
 def _blobs_from_full(img, no_bg, threshold, bias, factor, min_pixels):
     """Step 5 given the whole frame's no_bg, without labelling the whole frame: the
-    factor x factor cells holding LED pixels, grouped 8-connected (an 8-connected
-    component's cells are 8-connected), labelled one group at a time at full size."""
+    factor x factor cells holding LED pixels (max-pooled no_bg above the threshold),
+    grouped 8-connected (an 8-connected component's cells are 8-connected), labelled
+    one group at a time at full size."""
     H, W = img.shape
-    binary = cv2.threshold(no_bg, threshold, 1, cv2.THRESH_BINARY)[1]  # no_bg > threshold
     Hs, Ws = -(-H // factor), -(-W // factor)
     if Hs * factor != H or Ws * factor != W:
-        padded = np.zeros((Hs * factor, Ws * factor), np.uint8)
-        padded[:H, :W] = binary
+        padded = np.zeros((Hs * factor, Ws * factor), np.uint8)  # 0: never LED
+        padded[:H, :W] = no_bg
     else:
-        padded = binary
-    cells = _max_pool(padded, factor) if factor > 1 else padded
+        padded = no_bg
+    small = _max_pool(padded, factor) if factor > 1 else padded
+    cells = cv2.threshold(small, threshold, 1, cv2.THRESH_BINARY)[1]  # > threshold
     n, cell_labels, cell_stats, _ = cv2.connectedComponentsWithStats(cells, connectivity=8)
     blobs: list[Blob] = []
     rejected: list = []
@@ -342,10 +343,10 @@ def _blobs_from_full(img, no_bg, threshold, bias, factor, min_pixels):
         x, y, w, h = (int(s) for s in cell_stats[g, :4])
         r0, r1, c0, c1 = y * factor, min(H, (y + h) * factor), x * factor, min(W, (x + w) * factor)
         a0, a1, b0, b1 = max(0, r0 - 1), min(H, r1 + 1), max(0, c0 - 1), min(W, c1 + 1)
-        own = (cell_labels[y : y + h, x : x + w] == g).view(np.uint8)
+        own = cell_labels[y : y + h, x : x + w] == g
         own = np.repeat(np.repeat(own, factor, axis=0), factor, axis=1)[: r1 - r0, : c1 - c0]
         box = np.zeros((a1 - a0, b1 - b0), np.uint8)
-        box[r0 - a0 : r1 - a0, c0 - b0 : c1 - b0] = binary[r0:r1, c0:c1] & own
+        box[r0 - a0 : r1 - a0, c0 - b0 : c1 - b0] = (no_bg[r0:r1, c0:c1] > threshold) & own
         _label_box(no_bg[a0:a1, b0:b1], box, img[a0:a1, b0:b1], (a0, b0), (H, W), min_pixels, bias, blobs, rejected)
     return blobs, rejected
 
@@ -379,9 +380,10 @@ def detect_leds_fast(
 
     Same arguments as ``detect_leds``, plus ``factor`` (1, 2, 4 or 8). Cost per
     3600 x 2400 frame on this 2-core machine: ~7 ms in case 3 (the renderer's frames,
-    flat night background), ~20 ms in case 4 (Algorithm 2: ~60 ms); the full-frame
-    opening alone is ~14 ms, so an exact histogram of a noisy background cannot be had
-    for less (``python tests/test_detect.py`` for wall times).
+    flat night background), ~25 ms in case 4 (Algorithm 2: ~60 ms, most of it the
+    full-frame labelling). The full-frame opening alone is ~12-14 ms, and on a noisy
+    background no_bg is not 0 anywhere in particular, so case 4 cannot be exact for
+    less (``python tests/test_detect.py`` for wall times).
     """
     if factor not in (1, 2, 4, 8):
         raise ValueError(f"factor must be 1, 2, 4 or 8, got {factor}")
