@@ -392,12 +392,13 @@ def detect_leds_fast(
     k = default_kernel_px(img.shape) if kernel_px is None else int(kernel_px)
     if H % factor or W % factor or H < 3 * factor or W < 3 * factor:
         return _detect_exact_histogram(img, k, min_pixels, min_contrast, noise_sigmas, factor)
+    # routing only (both branches are exact): a noisy or uneven background, where
+    # step 3's certificate would fail, shows on a sparse sample of the frame
+    sample = img[::8, ::8]
+    if 4 * np.count_nonzero(sample > sample.min()) > sample.size:
+        return _detect_exact_histogram(img, k, min_pixels, min_contrast, noise_sigmas, factor)
     small = _max_pool(img, factor)
     gmin = int(img.min())
-    if 4 * np.count_nonzero(small > gmin) > small.size:
-        # a noisy or uneven background: step 3's certificate cannot hold (the cores
-        # never cover three quarters of the frame)
-        return _detect_exact_histogram(img, k, min_pixels, min_contrast, noise_sigmas, factor)
     no_bg_small = _subtract_background(small, max(3, (k // factor) | 1))
     hist_small = _histogram(no_bg_small)
     # candidates: anything above the small frame's noise floor; outer-contour boxes
