@@ -69,142 +69,230 @@ class LampTruth:
     t_seen_s: float
 
 
-def _lamp_rows(camera: RigCamera, R: np.ndarray, c: np.ndarray, lamps: LampMap):
+class _CameraConstants:
+    """Per-camera constants of the fast renderer (intrinsics are immutable)."""
+
+    __slots__ = ("W", "H", "fx", "fy", "cx", "cy", "f2", "c2", "last_px", "grids", "__weakref__")
+
+    def __init__(self, camera: RigCamera):
+        intr = camera.intrinsics
+        self.W, self.H = intr.width, intr.height
+        (self.fx, self.fy), (self.cx, self.cy) = intr.focal_length_px, intr.principal_point_px
+        self.f2 = np.array([self.fx, self.fy], float)[:, None, None]  # (2, 1, 1): u, v
+        self.c2 = np.array([self.cx, self.cy], float)[:, None, None]
+        self.last_px = np.array([[self.W - 1.0], [self.H - 1.0]])  # (2, 1)
+        self.grids: dict = {}
+
+
+class _FrameGrid:
+    """A camera's sub-period grid for one ``time_step_s`` (``ex.sub_periods`` without t_frame):
+    step T, middles (k + 1/2) T, cull sample indices, first_k/stop_k per row, first_row /
+    stop_row - 1 per sub-period."""
+
+    __slots__ = ("step", "half", "cull", "first_k", "stop_k", "first_row", "last_row")
+
+    def __init__(self, intr, time_step_s: float):
+        step = ex.time_step(intr, time_step_s)
+        offsets, _, _, fk, sk, fr, sr = ex._sub_period_grid(
+            intr.height, float(intr.row_time_s), float(intr.exposure_s), step)
+        self.step = step
+        self.half = (np.arange(len(offsets)) + 0.5) * step  # times = t_frame + half (as ex.sub_periods)
+        self.cull = np.linspace(0, len(offsets) - 1, _CULL_SAMPLES).round().astype(int)
+        self.first_k, self.stop_k, self.first_row, self.last_row = fk, sk, fr, sr - 1
+
+
+_CAMERAS: "weakref.WeakKeyDictionary[RigCamera, _CameraConstants]" = weakref.WeakKeyDictionary()
+
+
+def _camera_constants(camera: RigCamera) -> _CameraConstants:
+    cc = _CAMERAS.get(camera)
+    if cc is None:
+        cc = _CAMERAS[camera] = _CameraConstants(camera)
+    return cc
+
+
+def _frame_grid(camera: RigCamera, cc: _CameraConstants, time_step_s: float) -> _FrameGrid:
+    g = cc.grids.get(time_step_s)
+    if g is None:
+        g = cc.grids[time_step_s] = _FrameGrid(camera.intrinsics, time_step_s)
+    return g
+
+
+class _LampConstants:
+    """Per-lamp-map constants: corners (N, 12) [m] (4 corners x xyz), centres, half-diagonals,
+    luminance x T per sub-period length T."""
+
+    __slots__ = ("corners12", "pos", "half", "lum", "lum_step", "__weakref__")
+
+    def __init__(self, lamps: LampMap):
+        corners = lamps.corners_m()
+        self.corners12 = np.ascontiguousarray(corners.reshape(len(corners), 12))
+        self.pos = lamps.positions_m
+        self.half = lamps.size_m * np.sqrt(0.5)  # half-diagonal [m]
+        self.lum = lamps.luminance_cd_m2
+        self.lum_step: dict = {}
+
+    def weights(self, step: float) -> np.ndarray:
+        w = self.lum_step.get(step)
+        if w is None:
+            w = self.lum_step[step] = self.lum * step
+        return w
+
+
+_LAMPS: "weakref.WeakKeyDictionary[LampMap, _LampConstants]" = weakref.WeakKeyDictionary()
+
+
+def _lamp_constants(lamps: LampMap) -> _LampConstants:
+    lc = _LAMPS.get(lamps)
+    if lc is None:
+        lc = _LAMPS[lamps] = _LampConstants(lamps)
+    return lc
+
+
+def _lamp_rows(cc: _CameraConstants, R: np.ndarray, c: np.ndarray, lc: _LampConstants):
     """Cull: (kept lamp indices (M,), first row (M,), last row (M,)) of lamps that can
     reach the image, from poses R (S,3,3), c (S,3) at ``_CULL_SAMPLES`` instants spread
     over the exposure window. Each face is bounded by the circle of its half-diagonal
     h seen at depth z - h, padded by the image motion between samples (conservative;
-    a face within h of the camera plane is not drawn, as behind-camera faces)."""
-    intr = camera.intrinsics
-    W, H = intr.width, intr.height
-    (fx, fy), (cx, cy) = intr.focal_length_px, intr.principal_point_px
-    p = (lamps.positions_m[None, :, :] - c[:, None, :]) @ R  # (S, N, 3) camera frame [m]
-    half = lamps.size_m * np.sqrt(0.5)  # half-diagonal [m]
-    z = p[..., 2]
+    a face within h of the camera plane is not drawn, as behind-camera faces).
+    u and v are handled together: arrays (2, S, N)."""
+    p = ((lc.pos[None, :, :] - c[:, None, :]) @ R).transpose(2, 0, 1)  # (3, S, N) camera frame [m]
+    half = lc.half
+    z = p[2]
     near = z - half
     valid = near > 1e-6
     zc = np.where(valid, z, np.nan)
     r = half / np.where(valid, near, np.nan)  # bound of the face's angular radius
-    u, v = fx * p[..., 0] / zc + cx, fy * p[..., 1] / zc + cy
-    ru, rv = fx * r, fy * r
-    step_u = np.abs(np.diff(u, axis=0))  # motion between samples pads the box
-    step_v = np.abs(np.diff(v, axis=0))
-    pad_u = 1.0 + np.where(np.isnan(step_u), 0.0, step_u).max(axis=0)
-    pad_v = 1.0 + np.where(np.isnan(step_v), 0.0, step_v).max(axis=0)
-    u_lo = np.where(valid, u - ru, np.inf).min(axis=0) - pad_u
-    u_hi = np.where(valid, u + ru, -np.inf).max(axis=0) + pad_u
-    v_lo = np.where(valid, v - rv, np.inf).min(axis=0) - pad_v
-    v_hi = np.where(valid, v + rv, -np.inf).max(axis=0) + pad_v
-    keep = valid.any(axis=0) & (u_hi >= 0) & (u_lo <= W - 1) & (v_hi >= 0) & (v_lo <= H - 1)
-    idx = np.flatnonzero(keep)
-    r0 = np.maximum(np.ceil(v_lo[idx]), 0).astype(np.int64)
-    r1 = np.minimum(np.floor(v_hi[idx]), H - 1).astype(np.int64)
-    ok = r0 <= r1
-    return idx[ok], r0[ok], r1[ok]
+    uv = cc.f2 * p[:2] / zc + cc.c2
+    ruv = cc.f2 * r
+    # motion between samples pads the box (NaN steps, from invalid samples, count 0)
+    step = np.abs(uv[:, 1:] - uv[:, :-1])
+    pad = step[:, 0]
+    for i in range(1, step.shape[1]):
+        pad = np.fmax(pad, step[:, i])
+    pad = 1.0 + np.fmax(pad, 0.0)
+    # (an all-invalid lamp gets inf / -inf bounds and fails the tests below)
+    lo = np.minimum.reduce(np.where(valid, uv - ruv, np.inf), axis=1) - pad  # (2, N): u, v
+    hi = np.maximum.reduce(np.where(valid, uv + ruv, -np.inf), axis=1) + pad
+    r0 = np.maximum(np.ceil(lo[1]), 0)
+    r1 = np.minimum(np.floor(hi[1]), cc.H - 1)
+    inside = (hi >= 0) & (lo <= cc.last_px)
+    idx = (inside[0] & inside[1] & (r0 <= r1)).nonzero()[0]
+    return idx, r0[idx].astype(np.int64), r1[idx].astype(np.int64)
 
 
-def _x_spans(uv: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """x-span (x_min, x_max) of convex quads uv (T,4,2) on the lines y (T,) [px].
-
-    Closed: a line through a vertex or along an edge touches it. Horizontal edges are
-    skipped -- their ends are the ends of the neighbouring edges (a quad flattened to a
-    line, seen exactly edge-on, therefore covers nothing)."""
-    a, b = uv, uv[:, [1, 2, 3, 0]]
-    ya, yb, xa = a[..., 1], b[..., 1], a[..., 0]
-    yy = y[:, None]
-    crosses = (np.minimum(ya, yb) <= yy) & (yy <= np.maximum(ya, yb)) & (ya != yb)
-    slope = np.divide(b[..., 0] - xa, yb - ya, out=np.zeros_like(xa), where=crosses)
-    x = xa + (yy - ya) * slope
-    lo, hi = np.where(crosses, x, np.inf), np.where(crosses, x, -np.inf)
-    return (np.minimum(np.minimum(lo[:, 0], lo[:, 1]), np.minimum(lo[:, 2], lo[:, 3])),
-            np.maximum(np.maximum(hi[:, 0], hi[:, 1]), np.maximum(hi[:, 2], hi[:, 3])))
+_NEXT_CORNER = np.array([1, 2, 3, 0])
+_C12 = np.array([0, 1, 2] * 4)
 
 
-_CORNERS: "weakref.WeakKeyDictionary[LampMap, np.ndarray]" = weakref.WeakKeyDictionary()
-
-
-def _corners(lamps: LampMap) -> np.ndarray:
-    """``lamps.corners_m()``, computed once per lamp map."""
-    out = _CORNERS.get(lamps)
-    if out is None:
-        out = _CORNERS[lamps] = lamps.corners_m()
-    return out
-
-
-def _lamps_exposure(camera, sp, R_all, c_all, corners, lamps, lamp_idx, r0, r1, model, waveforms):
-    """Luminous exposure of the lamps ``lamp_idx`` (rows r0..r1 reachable): lists of
-    (flat pixel indices, exposure) per lamp patch (a pixel may appear in several)."""
-    W, H = camera.intrinsics.width, camera.intrinsics.height
+def _lamps_exposure(cc, g, times, T, k_lo, lc, lamps, lamp_idx, k_first, k_stop, model, waveforms):
+    """Luminous exposure of the lamps ``lamp_idx`` (sub-periods k_first..k_stop - 1 each;
+    T (K, 4, 4): camera poses of sub-periods k_lo ..): lists of (flat pixel indices,
+    exposure) per lamp patch (a pixel may appear in several)."""
+    W, H = cc.W, cc.H
     # --- pairs (lamp, sub-period) ---------------------------------------------------
-    k_first, k_stop = sp.first_k[r0], sp.stop_k[r1]
-    n_k = np.maximum(k_stop - k_first, 0)
-    pair_lamp = np.repeat(np.arange(len(lamp_idx)), n_k)  # index into lamp_idx
-    starts = np.repeat(np.cumsum(n_k) - n_k, n_k)
-    pair_k = np.repeat(k_first, n_k) + (np.arange(len(pair_lamp)) - starts)
-    if len(pair_k) == 0:
+    n_k = k_stop - k_first
+    cs = n_k.cumsum()
+    n_pairs = int(cs[-1])
+    if n_pairs == 0:
         return [], []
-    uv, valid = ex.project_faces(camera, R_all[pair_k], c_all[pair_k], corners[lamp_idx[pair_lamp]])
+    pair_k = np.arange(n_pairs) - (cs - n_k - (k_first - k_lo)).repeat(n_k)  # relative to k_lo
+    pair_l = np.arange(len(lamp_idx)).repeat(n_k)  # index into lamp_idx (pairs are lamp-major)
+    pair_lg = lamp_idx.repeat(n_k)
+    # LEDS_PROJECTION: corners in the camera frame at the middle of sub-period k
+    R = np.ascontiguousarray(T[:, :3, :3]).take(pair_k, axis=0)
+    c12 = T[:, _C12, 3].take(pair_k, axis=0)  # camera centre repeated for the 4 corners
+    p = (lc.corners12.take(pair_lg, axis=0) - c12).reshape(n_pairs, 4, 3) @ R
+    pz = p[..., 2]
+    z = np.where(pz > 1e-6, pz, np.nan)  # corners behind the camera give NaN (pair not drawn)
+    v = cc.fy * p[..., 1] / z + cc.cy
 
     # --- triples (lamp, sub-period, row) ----------------------------------------------
-    v = uv[..., 1]  # (4 columns reduced explicitly: much faster than .min(axis=1) on (P, 4))
+    # rows crossed by the quad and on exposure during k (NaN, never, for invalid pairs)
+    k_abs = pair_k + k_lo
     ra = np.maximum(np.ceil(np.minimum(np.minimum(v[:, 0], v[:, 1]), np.minimum(v[:, 2], v[:, 3]))),
-                    sp.first_row[pair_k])  # NaN for invalid pairs
+                    g.first_row[k_abs])
     rb = np.minimum(np.floor(np.maximum(np.maximum(v[:, 0], v[:, 1]), np.maximum(v[:, 2], v[:, 3]))),
-                    sp.stop_row[pair_k] - 1)
-    ra = np.maximum(ra, 0)
-    rb = np.minimum(rb, H - 1)
-    n_r = np.where(valid & (rb >= ra), rb - ra + 1, 0).astype(np.int64)
-    sel = np.flatnonzero(n_r)
+                    g.last_row[k_abs])
+    d = rb - ra
+    sel = (d >= 0).nonzero()[0]
     if len(sel) == 0:
         return [], []
-    n_r = n_r[sel]
-    t_pair = np.repeat(sel, n_r)
-    t_start = np.repeat(np.cumsum(n_r) - n_r, n_r)
-    y = np.repeat(ra[sel], n_r) + (np.arange(len(t_pair)) - t_start)
-    x_lo, x_hi = _x_spans(uv[t_pair], y)
+    n_r = (d[sel] + 1).astype(np.int64)
+    cs = n_r.cumsum()
+    n_t = int(cs[-1])
+    t_sel = np.arange(len(sel)).repeat(n_r)  # triple -> selected pair
+    y = (ra[sel] - (cs - n_r)).repeat(n_r) + np.arange(n_t)  # pixel-centre line of each triple
+    # x-span of the quad on line y (closed; horizontal edges skipped): per selected pair
+    # and edge a -> b: [min y, max y, slope, x_a, y_a] (edges along axis 1, pairs last)
+    vs = v[sel]
+    us = cc.fx * p[sel, :, 0] / z[sel] + cc.cx
+    E = np.full((5, 4, len(sel)), -1.0)  # -1: a horizontal edge crosses no line y >= 0
+    ya, xa = vs.T, us.T
+    yb, xb = ya[_NEXT_CORNER], xa[_NEXT_CORNER]
+    dy = yb - ya
+    nh = dy != 0
+    np.minimum(ya, yb, out=E[0], where=nh)
+    np.maximum(ya, yb, out=E[1], where=nh)
+    np.divide(xb - xa, dy, out=E[2], where=nh)
+    E[3] = xa
+    E[4] = ya
+    Et = E.take(t_sel, axis=2)  # (5, 4, n_t)
+    crosses = (Et[0] <= y) & (y <= Et[1])
+    x = Et[3] + (y - Et[4]) * Et[2]
+    lo, hi = np.where(crosses, x, np.inf), np.where(crosses, x, -np.inf)
+    x_lo = np.minimum(np.minimum(lo[0], lo[1]), np.minimum(lo[2], lo[3]))
+    x_hi = np.maximum(np.maximum(hi[0], hi[1]), np.maximum(hi[2], hi[3]))
     c0 = np.maximum(np.ceil(x_lo), 0).astype(np.int64)
     c1 = np.minimum(np.floor(x_hi), W - 1).astype(np.int64)
     ok = c0 <= c1
-    t_pair, y, c0, c1 = t_pair[ok], y[ok].astype(np.int64), c0[ok], c1[ok]
-    if len(t_pair) == 0:
-        return [], []
+    t_pair = sel[t_sel]
+    if not ok.all():
+        keep = ok.nonzero()[0]
+        if len(keep) == 0:
+            return [], []
+        t_pair, y, c0, c1 = t_pair[keep], y[keep], c0[keep], c1[keep]
+    y = y.astype(np.int64)
 
     # weight of each triple: L * waveform(t_k) * T
-    lum = lamps.luminance_cd_m2[lamp_idx]
-    w_pair = lum[pair_lamp] * sp.step_s
     if waveforms:
+        w_pair = lc.weights(g.step).take(pair_lg)
         kept = {int(lamps.ids[j]): m for m, j in enumerate(lamp_idx)}
         for lamp_id, fn in waveforms.items():
             m = kept.get(int(lamp_id))
             if m is not None and fn is not None:
-                at = pair_lamp == m
-                w_pair[at] *= ex.waveform_values(fn, sp.times_s[pair_k[at]])
-    w = w_pair[t_pair]
-    t_lamp = pair_lamp[t_pair]  # triples stay grouped by lamp (pairs are lamp-major)
+                at = pair_l == m
+                w_pair[at] *= ex.waveform_values(fn, times[k_abs[at]])
+        w = w_pair.take(t_pair)
+    else:
+        w = lc.weights(g.step).take(pair_lg.take(t_pair))
+    t_lamp = pair_l.take(t_pair)  # triples stay grouped by lamp (pairs are lamp-major)
 
     # --- per-lamp boxes, difference arrays, cumulative sums ----------------------------
-    change = np.ones(len(t_lamp), bool)  # t_lamp is sorted: group starts where it changes
-    change[1:] = t_lamp[1:] != t_lamp[:-1]
-    g_first = np.flatnonzero(change)
-    g_lamp = t_lamp[g_first]
+    n_t = len(t_lamp)
+    change = np.empty(n_t, bool)  # t_lamp is sorted: group starts where it changes
+    change[0] = True
+    np.not_equal(t_lamp[1:], t_lamp[:-1], out=change[1:])
+    g_first = change.nonzero()[0]
     g_rmin = np.minimum.reduceat(y, g_first)
     g_rmax = np.maximum.reduceat(y, g_first)
     g_cmin = np.minimum.reduceat(c0, g_first)
     g_cmax = np.maximum.reduceat(c1, g_first)
     g_rows = g_rmax - g_rmin + 1
-    g_base = np.cumsum(g_rows) - g_rows
+    g_base = g_rows.cumsum() - g_rows
     width = int((g_cmax - g_cmin).max()) + 2
-    g_of_t = np.cumsum(change) - 1  # group of each triple
-    crow = g_base[g_of_t] + (y - g_rmin[g_of_t])
-    i0 = crow * width + (c0 - g_cmin[g_of_t])
-    i1 = crow * width + (c1 + 1 - g_cmin[g_of_t])
-    size = int(g_rows.sum()) * width
-    h = (np.bincount(i0, w, size) - np.bincount(i1, w, size)).reshape(-1, width).cumsum(axis=1)
-    cnt = (np.bincount(i0, minlength=size) - np.bincount(i1, minlength=size)).reshape(-1, width).cumsum(axis=1)
+    n_rows = int(g_base[-1] + g_rows[-1])
+    g_of_t = change.cumsum() - 1  # group of each triple
+    at = y * width + ((g_base - g_rmin) * width - g_cmin).take(g_of_t)  # box row start of each triple
+    i0 = at + c0
+    i1 = at + c1 + 1
+    size = n_rows * width
+    h = (np.bincount(i0, w, size) - np.bincount(i1, w, size)).reshape(n_rows, width).cumsum(axis=1)
+    cnt = (np.bincount(i0, minlength=size) - np.bincount(i1, minlength=size)).reshape(n_rows, width).cumsum(axis=1)
 
     flats, values = [], []
     if model.blooming_level > 1.0:
-        for g in range(len(g_lamp)):
+        for g in range(len(g_first)):
             rows_g, cols_g = int(g_rows[g]), int(g_cmax[g] - g_cmin[g] + 1)
             block = np.where(cnt[g_base[g]:g_base[g] + rows_g, :cols_g] > 0, h[g_base[g]:g_base[g] + rows_g, :cols_g], 0.0)
             sigma = model.blooming_sigma(rows_g, cols_g)
@@ -214,14 +302,15 @@ def _lamps_exposure(camera, sp, R_all, c_all, corners, lamps, lamp_idx, r0, r1, 
             patch = np.zeros((bottom - top + 1, right - left + 1))
             patch[g_rmin[g] - top:g_rmin[g] - top + rows_g, g_cmin[g] - left:g_cmin[g] - left + cols_g] = block
             patch = ex.bloom(patch, sigma)
-            rr, cc = np.mgrid[top:bottom + 1, left:right + 1]
-            flats.append((rr * W + cc).ravel())
+            rr, cc_ = np.mgrid[top:bottom + 1, left:right + 1]
+            flats.append((rr * W + cc_).ravel())
             values.append(patch.ravel())
     else:
-        cr, cc = np.nonzero(cnt > 0)
-        g = np.searchsorted(g_base, cr, side="right") - 1
-        flats.append((g_rmin[g] + cr - g_base[g]) * W + g_cmin[g] + cc)
-        values.append(h[cr, cc])
+        cr, ccol = (cnt > 0).nonzero()
+        # image flat index of each box row's first column
+        row_flat = np.arange(n_rows) * W + ((g_rmin - g_base) * W + g_cmin).repeat(g_rows)
+        flats.append(row_flat.take(cr) + ccol)
+        values.append(h[cr, ccol])
     return flats, values
 
 
@@ -237,39 +326,50 @@ def led_exposure_sparse(
     """LED luminous exposure at the pixels lamps reach: (flat pixel indices (M,) into
     the (H, W) frame, row-major; exposure (M,) [cd s/m^2]), blooming included.
     Every pixel not listed has zero LED exposure."""
-    intr = camera.intrinsics
     empty = (np.zeros(0, np.int64), np.zeros(0))
     if len(lamps) == 0:
         return empty
-    sp = ex.sub_periods(intr, t_frame_s, time_step_s)
-    corners = _corners(lamps)
-    # camera poses at the middle of every sub-period of the frame (one trajectory call)
-    R_all, c_all = ex.camera_from_world(camera, trajectory.world_from_vehicle(sp.times_s))
-    cull = np.linspace(0, len(sp.times_s) - 1, _CULL_SAMPLES).round().astype(int)
-    lamp_idx, r0, r1 = _lamp_rows(camera, R_all[cull], c_all[cull], lamps)
+    cc = _camera_constants(camera)
+    g = _frame_grid(camera, cc, time_step_s)
+    lc = _lamp_constants(lamps)
+    times = float(t_frame_s) + g.half  # middles of the sub-periods (ex.sub_periods' times_s)
+    # vehicle poses at the middle of every sub-period of the frame (one trajectory call);
+    # camera poses (world_from_camera) only where needed
+    wv = trajectory.world_from_vehicle(times)
+    vfc = camera.vehicle_from_camera
+    tc = wv.take(g.cull, axis=0) @ vfc
+    lamp_idx, r0, r1 = _lamp_rows(cc, tc[:, :3, :3], tc[:, :3, 3], lc)
     if len(lamp_idx) == 0:
         return empty
+    k_first, k_stop = g.first_k.take(r0), g.stop_k.take(r1)
     # lamps in batches of at most ~_MAX_TRIPLES (lamp, sub-period, row) triples (bound:
     # sub-periods x reachable rows): bounded memory for long exposures (1/15 s at
     # 3600x2400: ~3300 sub-periods per lamp)
-    work = np.cumsum((sp.stop_k[r1] - sp.first_k[r0]) * (r1 - r0 + 1))
+    work = ((k_stop - k_first) * (r1 - r0 + 1)).cumsum()
     if work[-1] <= _MAX_TRIPLES:
-        flats, values = _lamps_exposure(camera, sp, R_all, c_all, corners, lamps, lamp_idx, r0, r1, model, waveforms)
+        batches = [None]
     else:
         batch = np.concatenate([[0], work[:-1]]) // _MAX_TRIPLES
-        flats, values = [], []
-        for b in np.unique(batch):
-            m = batch == b
-            f, v = _lamps_exposure(camera, sp, R_all, c_all, corners, lamps, lamp_idx[m], r0[m], r1[m], model, waveforms)
-            flats += f
-            values += v
+        batches = [batch == b for b in np.unique(batch)]
+    flats, values = [], []
+    for m in batches:
+        li, kf, ks = (lamp_idx, k_first, k_stop) if m is None else (lamp_idx[m], k_first[m], k_stop[m])
+        k_lo, k_hi = int(kf.min()), int(ks.max())
+        if k_hi <= k_lo:
+            continue
+        T = wv[k_lo:k_hi] @ vfc  # world_from_camera of sub-periods k_lo .. k_hi - 1
+        f, v = _lamps_exposure(cc, g, times, T, k_lo, lc, lamps, li, kf, ks, model, waveforms)
+        flats += f
+        values += v
     if not flats:
         return empty
     flat, val = (flats[0], values[0]) if len(flats) == 1 else (np.concatenate(flats), np.concatenate(values))
-    uniq, inv = np.unique(flat, return_inverse=True)
-    if len(uniq) != len(flat):  # lamps overlapping in the image add up
-        val = np.bincount(inv, val, len(uniq))
-        flat = uniq
+    if len(flat) > 1:
+        s = np.sort(flat)
+        if (s[1:] == s[:-1]).any():  # lamps overlapping in the image add up
+            uniq, inv = np.unique(flat, return_inverse=True)
+            val = np.bincount(inv, val, len(uniq))
+            flat = uniq
     return flat, val
 
 
@@ -310,13 +410,17 @@ def render_camera(
     img = ex.background_image(model, intr.exposure_s, H, W, bg_off)
     flat, h = led_exposure_sparse(camera, trajectory, t_frame_s, lamps, model, waveforms, scenario.render.time_step_s)
     if len(flat):
-        if model.noise_fraction > 0:
-            rows, cols = np.divmod(flat, W)
+        nf = model.noise_fraction
+        h_bg = model.background_luminance_cd_m2 * intr.exposure_s
+        if nf > 0:
+            # both draws at once: row 0 the LED's, row 1 the background's (ex.noise_at)
             tex = ex.noise_texture(model.seed, H, W)
-            u_led, u_bg = ex.noise_at(tex, led_off, rows, cols), ex.noise_at(tex, bg_off, rows, cols)
+            rows, cols = np.divmod(flat, W)
+            at = (rows + np.array([[led_off[0]], [bg_off[0]]])) % H * W + (cols + np.array([[led_off[1]], [bg_off[1]]])) % W
+            a = 1.0 + nf * tex.ravel().take(at)  # (ex.ExposureModel.pixel_grey)
+            img.ravel()[flat] = model.grey(h * a[0] + h_bg * a[1])
         else:
-            u_led = u_bg = None
-        img.ravel()[flat] = model.pixel_grey(h, intr.exposure_s, u_led, u_bg)
+            img.ravel()[flat] = model.grey(h + h_bg)
     return img
 
 
