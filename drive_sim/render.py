@@ -72,7 +72,7 @@ class LampTruth:
 class _CameraConstants:
     """Per-camera constants of the fast renderer (intrinsics are immutable)."""
 
-    __slots__ = ("W", "H", "fx", "fy", "cx", "cy", "f2", "c2", "last_px", "grids", "__weakref__")
+    __slots__ = ("W", "H", "fx", "fy", "cx", "cy", "f2", "c2", "last_px", "col_lim", "wrap_rows", "wrap_cols", "grids", "__weakref__")
 
     def __init__(self, camera: RigCamera):
         intr = camera.intrinsics
@@ -81,6 +81,11 @@ class _CameraConstants:
         self.f2 = np.array([self.fx, self.fy], float)[:, None, None]  # (2, 1, 1): u, v
         self.c2 = np.array([self.cx, self.cy], float)[:, None, None]
         self.last_px = np.array([[self.W - 1.0], [self.H - 1.0]])  # (2, 1)
+        self.col_lim = np.array([[0.0], [1.0 - self.W]])  # (2, 1)
+        # torus lookups of the noise texture without a modulo: row r + dy (< 2H) -> flat
+        # row start ((r + dy) mod H) W, column c + dx (< 2W) -> (c + dx) mod W
+        self.wrap_rows = np.arange(2 * self.H) % self.H * self.W
+        self.wrap_cols = np.arange(2 * self.W) % self.W
         self.grids: dict = {}
 
 
@@ -166,11 +171,7 @@ def _lamp_rows(cc: _CameraConstants, R: np.ndarray, c: np.ndarray, lc: _LampCons
     uv = cc.f2 * p[:2] / zc + cc.c2
     ruv = cc.f2 * r
     # motion between samples pads the box (NaN steps, from invalid samples, count 0)
-    step = np.abs(uv[:, 1:] - uv[:, :-1])
-    pad = step[:, 0]
-    for i in range(1, step.shape[1]):
-        pad = np.fmax(pad, step[:, i])
-    pad = 1.0 + np.fmax(pad, 0.0)
+    pad = 1.0 + np.fmax.reduce(np.abs(uv[:, 1:] - uv[:, :-1]), axis=1, initial=0.0)
     # (an all-invalid lamp gets inf / -inf bounds and fails the tests below)
     lo = np.minimum.reduce(np.where(valid, uv - ruv, np.inf), axis=1) - pad  # (2, N): u, v
     hi = np.maximum.reduce(np.where(valid, uv + ruv, -np.inf), axis=1) + pad
@@ -197,23 +198,20 @@ def _lamps_exposure(cc, g, times, T, k_lo, lc, lamps, lamp_idx, k_first, k_stop,
     if n_pairs == 0:
         return [], []
     pair_k = np.arange(n_pairs) - (cs - n_k - (k_first - k_lo)).repeat(n_k)  # relative to k_lo
-    pair_l = np.arange(len(lamp_idx)).repeat(n_k)  # index into lamp_idx (pairs are lamp-major)
-    pair_lg = lamp_idx.repeat(n_k)
+    pair_lg = lamp_idx.repeat(n_k)  # lamp of each pair (pairs are lamp-major)
     # LEDS_PROJECTION: corners in the camera frame at the middle of sub-period k
-    R = np.ascontiguousarray(T[:, :3, :3]).take(pair_k, axis=0)
-    c12 = T[:, _C12, 3].take(pair_k, axis=0)  # camera centre repeated for the 4 corners
-    p = (lc.corners12.take(pair_lg, axis=0) - c12).reshape(n_pairs, 4, 3) @ R
+    Tp = T.take(pair_k, axis=0)  # (P, 4, 4) world_from_camera
+    p = (lc.corners12.take(pair_lg, axis=0) - Tp[:, _C12, 3]).reshape(n_pairs, 4, 3) @ Tp[:, :3, :3]
     pz = p[..., 2]
     z = np.where(pz > 1e-6, pz, np.nan)  # corners behind the camera give NaN (pair not drawn)
     v = cc.fy * p[..., 1] / z + cc.cy
 
     # --- triples (lamp, sub-period, row) ----------------------------------------------
     # rows crossed by the quad and on exposure during k (NaN, never, for invalid pairs)
-    k_abs = pair_k + k_lo
     ra = np.maximum(np.ceil(np.minimum(np.minimum(v[:, 0], v[:, 1]), np.minimum(v[:, 2], v[:, 3]))),
-                    g.first_row[k_abs])
+                    g.first_row[k_lo:].take(pair_k))
     rb = np.minimum(np.floor(np.maximum(np.maximum(v[:, 0], v[:, 1]), np.maximum(v[:, 2], v[:, 3]))),
-                    g.last_row[k_abs])
+                    g.last_row[k_lo:].take(pair_k))
     d = rb - ra
     sel = (d >= 0).nonzero()[0]
     if len(sel) == 0:
@@ -224,27 +222,29 @@ def _lamps_exposure(cc, g, times, T, k_lo, lc, lamps, lamp_idx, k_first, k_stop,
     t_sel = np.arange(len(sel)).repeat(n_r)  # triple -> selected pair
     y = (ra[sel] - (cs - n_r)).repeat(n_r) + np.arange(n_t)  # pixel-centre line of each triple
     # x-span of the quad on line y (closed; horizontal edges skipped): per selected pair
-    # and edge a -> b: [min y, max y, slope, x_a, y_a] (edges along axis 1, pairs last)
-    vs = v[sel]
-    us = cc.fx * p[sel, :, 0] / z[sel] + cc.cx
+    # and edge a -> b: E = [min y, max y, slope, x_a, y_a], shape (5, 4 edges, pairs)
     E = np.full((5, 4, len(sel)), -1.0)  # -1: a horizontal edge crosses no line y >= 0
-    ya, xa = vs.T, us.T
-    yb, xb = ya[_NEXT_CORNER], xa[_NEXT_CORNER]
-    dy = yb - ya
+    ps = p.take(sel, axis=0).transpose(2, 1, 0)  # (3, 4, S): all corners in front
+    np.add(cc.f2 * ps[:2] / ps[2], cc.c2, out=E[3:])  # u, v as above
+    ya = E[4]
+    d = E[3:, _NEXT_CORNER] - E[3:]  # (dx, dy) of each edge
+    dy = d[1]
     nh = dy != 0
+    yb = E[4, _NEXT_CORNER]
     np.minimum(ya, yb, out=E[0], where=nh)
     np.maximum(ya, yb, out=E[1], where=nh)
-    np.divide(xb - xa, dy, out=E[2], where=nh)
-    E[3] = xa
-    E[4] = ya
+    np.divide(d[0], dy, out=E[2], where=nh)
     Et = E.take(t_sel, axis=2)  # (5, 4, n_t)
     crosses = (Et[0] <= y) & (y <= Et[1])
-    x = Et[3] + (y - Et[4]) * Et[2]
-    lo, hi = np.where(crosses, x, np.inf), np.where(crosses, x, -np.inf)
-    x_lo = np.minimum(np.minimum(lo[0], lo[1]), np.minimum(lo[2], lo[3]))
-    x_hi = np.maximum(np.maximum(hi[0], hi[1]), np.maximum(hi[2], hi[3]))
-    c0 = np.maximum(np.ceil(x_lo), 0).astype(np.int64)
-    c1 = np.minimum(np.floor(x_hi), W - 1).astype(np.int64)
+    xx = np.empty((2, 4, n_t))
+    np.add(Et[3], (y - Et[4]) * Et[2], out=xx[0])
+    np.negative(xx[0], out=xx[1])
+    xx = np.where(crosses, xx, np.inf)  # [x; -x] on crossing edges
+    xm = np.minimum(np.minimum(xx[:, 0], xx[:, 1]), np.minimum(xx[:, 2], xx[:, 3]))  # [x_lo; -x_hi]
+    # [c0; -c1] = [max(ceil(x_lo), 0); -min(floor(x_hi), W - 1)]
+    cols = np.maximum(np.ceil(xm), cc.col_lim).astype(np.int64)
+    c0 = cols[0]
+    c1 = -cols[1]
     ok = c0 <= c1
     t_pair = sel[t_sel]
     if not ok.all():
@@ -254,6 +254,7 @@ def _lamps_exposure(cc, g, times, T, k_lo, lc, lamps, lamp_idx, k_first, k_stop,
         t_pair, y, c0, c1 = t_pair[keep], y[keep], c0[keep], c1[keep]
     y = y.astype(np.int64)
 
+    t_lamp = pair_lg.take(t_pair)  # triples stay grouped by lamp (pairs are lamp-major)
     # weight of each triple: L * waveform(t_k) * T
     if waveforms:
         w_pair = lc.weights(g.step).take(pair_lg)
@@ -261,12 +262,11 @@ def _lamps_exposure(cc, g, times, T, k_lo, lc, lamps, lamp_idx, k_first, k_stop,
         for lamp_id, fn in waveforms.items():
             m = kept.get(int(lamp_id))
             if m is not None and fn is not None:
-                at = pair_l == m
-                w_pair[at] *= ex.waveform_values(fn, times[k_abs[at]])
+                at = pair_lg == lamp_idx[m]
+                w_pair[at] *= ex.waveform_values(fn, times[k_lo:][pair_k[at]])
         w = w_pair.take(t_pair)
     else:
-        w = lc.weights(g.step).take(pair_lg.take(t_pair))
-    t_lamp = pair_l.take(t_pair)  # triples stay grouped by lamp (pairs are lamp-major)
+        w = lc.weights(g.step).take(t_lamp)
 
     # --- per-lamp boxes, difference arrays, cumulative sums ----------------------------
     n_t = len(t_lamp)
@@ -403,7 +403,7 @@ def render_camera(
     frame_index : frame number; with the scenario seed and camera name it seeds the noise
     """
     lamps = scenario.lamp_map() if lamps is None else lamps
-    model = ex.ExposureModel.from_scenario(scenario)
+    model = _exposure_model(scenario)
     intr = camera.intrinsics
     H, W = intr.height, intr.width
     bg_off, led_off = ex.noise_offsets(model.seed, camera.name, frame_index, H, W)
@@ -414,14 +414,30 @@ def render_camera(
         h_bg = model.background_luminance_cd_m2 * intr.exposure_s
         if nf > 0:
             # both draws at once: row 0 the LED's, row 1 the background's (ex.noise_at)
-            tex = ex.noise_texture(model.seed, H, W)
+            cc = _camera_constants(camera)
             rows, cols = np.divmod(flat, W)
-            at = (rows + np.array([[led_off[0]], [bg_off[0]]])) % H * W + (cols + np.array([[led_off[1]], [bg_off[1]]])) % W
-            a = 1.0 + nf * tex.ravel().take(at)  # (ex.ExposureModel.pixel_grey)
+            at = (cc.wrap_rows.take(rows + np.array([[led_off[0]], [bg_off[0]]]))
+                  + cc.wrap_cols.take(cols + np.array([[led_off[1]], [bg_off[1]]])))
+            a = 1.0 + nf * ex.noise_texture(model.seed, H, W).ravel().take(at)  # (ex.ExposureModel.pixel_grey)
             img.ravel()[flat] = model.grey(h * a[0] + h_bg * a[1])
         else:
             img.ravel()[flat] = model.grey(h + h_bg)
     return img
+
+
+_LAST_MODEL: list = [None, None]  # [weak reference to the last scenario, its ExposureModel]
+
+
+def _exposure_model(scenario) -> ex.ExposureModel:
+    """``ExposureModel.from_scenario``, reused while the same (frozen) scenario renders."""
+    ref, model = _LAST_MODEL
+    if ref is None or ref() is not scenario:
+        model = ex.ExposureModel.from_scenario(scenario)
+        try:
+            _LAST_MODEL[:] = [weakref.ref(scenario), model]
+        except TypeError:  # not weak-referenceable: no reuse
+            pass
+    return model
 
 
 def render_rig(
