@@ -202,15 +202,16 @@ def _lamps_exposure(cc, g, times, T, k_lo, lc, lamps, lamp_idx, k_first, k_stop,
     # LEDS_PROJECTION: corners in the camera frame at the middle of sub-period k
     Tp = T.take(pair_k, axis=0)  # (P, 4, 4) world_from_camera
     p = (lc.corners12.take(pair_lg, axis=0) - Tp[:, _C12, 3]).reshape(n_pairs, 4, 3) @ Tp[:, :3, :3]
-    pz = p[..., 2]
+    pt = p.transpose(2, 1, 0)  # (3, 4 corners, P): rows of v contiguous below
+    pz = pt[2]
     z = np.where(pz > 1e-6, pz, np.nan)  # corners behind the camera give NaN (pair not drawn)
-    v = cc.fy * p[..., 1] / z + cc.cy
+    v = cc.fy * pt[1] / z + cc.cy  # (4, P)
 
     # --- triples (lamp, sub-period, row) ----------------------------------------------
     # rows crossed by the quad and on exposure during k (NaN, never, for invalid pairs)
-    ra = np.maximum(np.ceil(np.minimum(np.minimum(v[:, 0], v[:, 1]), np.minimum(v[:, 2], v[:, 3]))),
+    ra = np.maximum(np.ceil(np.minimum(np.minimum(v[0], v[1]), np.minimum(v[2], v[3]))),
                     g.first_row[k_lo:].take(pair_k))
-    rb = np.minimum(np.floor(np.maximum(np.maximum(v[:, 0], v[:, 1]), np.maximum(v[:, 2], v[:, 3]))),
+    rb = np.minimum(np.floor(np.maximum(np.maximum(v[0], v[1]), np.maximum(v[2], v[3]))),
                     g.last_row[k_lo:].take(pair_k))
     d = rb - ra
     sel = (d >= 0).nonzero()[0]
