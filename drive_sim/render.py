@@ -109,18 +109,21 @@ class _FrameGrid:
 _CAMERAS: "weakref.WeakKeyDictionary[RigCamera, _CameraConstants]" = weakref.WeakKeyDictionary()
 
 
+def _cached(cache, key, make):
+    """``cache[key]``, made by ``make(key)`` the first time (caches keyed on the objects,
+    never on frames or times)."""
+    value = cache.get(key)
+    if value is None:
+        value = cache[key] = make(key)
+    return value
+
+
 def _camera_constants(camera: RigCamera) -> _CameraConstants:
-    cc = _CAMERAS.get(camera)
-    if cc is None:
-        cc = _CAMERAS[camera] = _CameraConstants(camera)
-    return cc
+    return _cached(_CAMERAS, camera, _CameraConstants)
 
 
 def _frame_grid(camera: RigCamera, cc: _CameraConstants, time_step_s: float) -> _FrameGrid:
-    g = cc.grids.get(time_step_s)
-    if g is None:
-        g = cc.grids[time_step_s] = _FrameGrid(camera.intrinsics, time_step_s)
-    return g
+    return _cached(cc.grids, time_step_s, lambda step: _FrameGrid(camera.intrinsics, step))
 
 
 class _LampConstants:
@@ -138,20 +141,14 @@ class _LampConstants:
         self.lum_step: dict = {}
 
     def weights(self, step: float) -> np.ndarray:
-        w = self.lum_step.get(step)
-        if w is None:
-            w = self.lum_step[step] = self.lum * step
-        return w
+        return _cached(self.lum_step, step, lambda s: self.lum * s)
 
 
 _LAMPS: "weakref.WeakKeyDictionary[LampMap, _LampConstants]" = weakref.WeakKeyDictionary()
 
 
 def _lamp_constants(lamps: LampMap) -> _LampConstants:
-    lc = _LAMPS.get(lamps)
-    if lc is None:
-        lc = _LAMPS[lamps] = _LampConstants(lamps)
-    return lc
+    return _cached(_LAMPS, lamps, _LampConstants)
 
 
 def _lamp_rows(cc: _CameraConstants, R: np.ndarray, c: np.ndarray, lc: _LampConstants):
