@@ -91,7 +91,7 @@ class ExposureModel:
 
     @classmethod
     def from_scenario(cls, scenario) -> "ExposureModel":
-        c, e = scenario.camera, scenario.effects
+        c, e = scenario.camera.intrinsics(), scenario.effects  # the optics of the camera type
         return cls(c.iso, c.f_number, c.gamma, e.noise_fraction, e.background_luminance_cd_m2,
                    e.blooming_level, int(scenario.seed))
 

@@ -191,7 +191,8 @@ class CameraConfig:
 
     def intrinsics(self) -> CameraIntrinsics:
         return CameraIntrinsics.from_sensor(
-            self.sensor_mm, self.resolution_px, self.focal_length_mm, self.readout_time_s, self.exposure_s
+            self.sensor_mm, self.resolution_px, self.focal_length_mm, self.readout_time_s, self.exposure_s,
+            self.iso, self.f_number, self.gamma,
         )
 
 

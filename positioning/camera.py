@@ -25,6 +25,10 @@ class CameraIntrinsics:
     row_time_s : delay between the exposure starts of two consecutive rows [s]
         (Table 1: readout 0.05 s for the whole frame, so row_time = 0.05 / rows)
     exposure_s : exposure time of every row [s]
+    iso : ISO speed S; f_number : lens aperture N; gamma : gamma encoding of the grey
+        level (Table 1: 100, 4, 2.2). The solvers do not need them; the exposure model
+        that turns luminance into grey levels does (``drive_sim.exposure``), and so would
+        a real car's exposure control.
     """
 
     focal_length_px: tuple[float, float]
@@ -32,6 +36,9 @@ class CameraIntrinsics:
     resolution_px: tuple[int, int]
     row_time_s: float
     exposure_s: float = 1.0 / 2000.0
+    iso: float = 100.0
+    f_number: float = 4.0
+    gamma: float = 2.2
 
     def __post_init__(self) -> None:
         w, h = self.resolution_px
@@ -43,6 +50,8 @@ class CameraIntrinsics:
             raise ValueError(
                 f"row_time_s must be >= 0 and exposure_s > 0, got {self.row_time_s}, {self.exposure_s}"
             )
+        if not (self.iso > 0 and self.f_number > 0 and self.gamma > 0):
+            raise ValueError(f"iso, f_number and gamma must be > 0, got {self.iso}, {self.f_number}, {self.gamma}")
 
     @classmethod
     def from_sensor(
@@ -52,6 +61,9 @@ class CameraIntrinsics:
         focal_length_mm: float,
         readout_time_s: float,
         exposure_s: float,
+        iso: float = 100.0,
+        f_number: float = 4.0,
+        gamma: float = 2.2,
     ) -> "CameraIntrinsics":
         """Intrinsics from the physical sensor (Table 1 style).
 
@@ -73,6 +85,9 @@ class CameraIntrinsics:
             resolution_px=(w, h),
             row_time_s=readout_time_s / h,
             exposure_s=float(exposure_s),
+            iso=float(iso),
+            f_number=float(f_number),
+            gamma=float(gamma),
         )
 
     @property

@@ -49,6 +49,10 @@ def test_table1_intrinsics():
     intr = sc.Scenario().camera.intrinsics()
     assert intr.focal_length_px == (3500.0, 3500.0)
     assert intr.row_time_s == pytest.approx(0.05 / 2400)
+    assert (intr.exposure_s, intr.iso, intr.f_number, intr.gamma) == (1 / 2000, 100.0, 4.0, 2.2)
+    # the optics reach the camera type the renderer's exposure model reads
+    custom = sc.Scenario().replace(camera__iso=400.0, camera__f_number=2.8)
+    assert (custom.rig_model().cameras[0].intrinsics.iso, custom.rig_model().cameras[0].intrinsics.f_number) == (400.0, 2.8)
 
 
 @pytest.mark.parametrize(
