@@ -62,7 +62,7 @@ def solve_poselib(frame, rig, lamps, cameras, exts):
     import poselib
 
     heading = frame.heading_rad or 0.0
-    v = frame.speed_mps * np.array([-np.sin(heading), np.cos(heading), 0.0])
+    v = frame.speed_mps * geometry.forward(heading)
     pts2, pts3 = [], []
     for cam in rig:
         dets = [d for d in frame.detections if d.camera == cam.name and lamps.has(d.lamp_id)]

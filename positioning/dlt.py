@@ -190,8 +190,7 @@ def _velocity(frame: ObservationFrame) -> np.ndarray | None:
         return np.asarray(frame.velocity_mps, dtype=float)
     if frame.speed_mps is None or frame.heading_rad is None:
         return None
-    h = frame.heading_rad
-    return frame.speed_mps * np.array([-np.sin(h), np.cos(h), 0.0])  # heading 0 = +Y
+    return frame.speed_mps * geometry.forward(frame.heading_rad)
 
 
 def _observations(

@@ -68,6 +68,16 @@ def world_from_vehicle(position_m: np.ndarray, heading_rad: float) -> np.ndarray
     return transform(rotation_z(heading_rad), np.asarray(position_m, dtype=float))
 
 
+def forward(heading_rad: float) -> np.ndarray:
+    """World-frame unit vector (3,) a vehicle with this heading drives along:
+    (-sin h, cos h, 0); heading 0 = +Y, counter-clockwise seen from above.
+
+    >>> forward(0.0).tolist()
+    [-0.0, 1.0, 0.0]
+    """
+    return np.array([-np.sin(heading_rad), np.cos(heading_rad), 0.0])
+
+
 def heading_of(world_from_vehicle_rotation: np.ndarray) -> float:
     """Heading [rad] of a vehicle rotation: the angle of its forward axis (+y)
     from world +Y, counter-clockwise seen from above."""

@@ -98,11 +98,14 @@ class Receiver:
         return f"Receiver(cameras={self.rig.names}, lamps={len(self.lamps)}, {self.config})"
 
     def _rig_inputs(self, frame: ObservationFrame, pred: TrackState | None) -> tuple[ObservationFrame, dict]:
+        """The rig solver's frame and options: its speed source and the relative speed
+        error to consider in the fix covariance (``pred``: the initialised tracker's
+        prediction, or None)."""
         c = self.config
         velocity, consider = c.velocity, c.speedometer_error_fraction
         if velocity == "tracker":
             velocity = "speedometer"
-            if pred is not None and pred.initialised:
+            if pred is not None:
                 frame = dataclasses.replace(frame, speed_mps=float(pred.speed_mps))
                 consider = float(np.sqrt(pred.covariance[IV, IV])) / max(float(pred.speed_mps), 1e-3)
         options = {
