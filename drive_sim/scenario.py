@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from drive_sim.checks import Check
 from positioning.camera import CameraIntrinsics, Rig, RigCamera
 from positioning.lamps import LampMap
 from positioning.receiver import TRACKED_SOLVER, VELOCITY_SOURCES
@@ -301,6 +302,7 @@ class Scenario:
     positioning: PositioningConfig = field(default_factory=PositioningConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
     record: RecordConfig = field(default_factory=RecordConfig)
+    check: tuple[Check, ...] = ()  # [[check]] error bounds for `drive-sim run --check` (drive_sim.checks)
     source: str = "<defaults>"  # path the scenario was read from
 
     def validate(self, where: str) -> None:
@@ -312,6 +314,8 @@ class Scenario:
             getattr(self, key).validate(f"{where}: {key}")
         for k, r in enumerate(self.rig):
             r.validate(f"{where}: rig[{k}]")
+        for k, c in enumerate(self.check):
+            c.validate(f"{where}: check[{k}]")
         _check(not self.tracking.enabled or TRACKED_SOLVER in self.positioning.solvers, f"{where}: tracking.enabled",
                f"the tracker is fed by the {TRACKED_SOLVER!r} solver: add it to positioning.solvers, or disable tracking")
         _check(self.positioning.velocity != "tracker" or self.tracking.enabled, f"{where}: positioning.velocity",

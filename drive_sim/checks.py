@@ -1,0 +1,128 @@
+"""Error bounds as exit codes: a scenario's ``[[check]]`` entries.
+
+Each entry names a number of the metrics JSON by its dotted path and bounds it::
+
+    [[check]]
+    metric = "solvers.rig.error_m.p95"   # [m], like the metric
+    max = 0.03
+
+``drive-sim run SCENARIO --check`` evaluates every bound after the drive, prints one
+line per bound and exits 1 if any fails, so a CI job gates on accuracy without Python.
+A path is checked against the metrics' own structure (``Drive.metrics()`` of the
+scenario before the first frame) before the drive starts: a misspelt metric is bad
+input (exit 2), not a check that silently never fails.
+"""
+
+from __future__ import annotations
+
+import difflib
+from dataclasses import dataclass
+
+from positioning.records import FAILURE_KINDS
+
+
+@dataclass(frozen=True)
+class Check:
+    metric: str = ""  # dotted path into the metrics JSON, e.g. "solvers.rig.error_m.p95"
+    max: float | None = None  # the value must be <= max (the metric's unit)
+    min: float | None = None  # the value must be >= min (the metric's unit)
+
+    def validate(self, where: str) -> None:
+        from drive_sim.scenario import ScenarioError
+
+        if not self.metric or any(not part for part in self.metric.split(".")):
+            raise ScenarioError(f"{where}.metric: must be a dotted path such as 'solvers.rig.error_m.p95', got {self.metric!r}")
+        if self.max is None and self.min is None:
+            raise ScenarioError(f"{where}: give max, min or both")
+        if self.max is not None and self.min is not None and self.min > self.max:
+            raise ScenarioError(f"{where}: min {self.min} is above max {self.max}")
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """One bound of one check, evaluated."""
+
+    metric: str
+    bound: str  # "max" or "min"
+    limit: float
+    value: float | None  # None: the metric has no value (e.g. a solver that never fixed)
+
+    @property
+    def passed(self) -> bool:
+        if self.value is None:
+            return False
+        return self.value <= self.limit if self.bound == "max" else self.value >= self.limit
+
+    def line(self) -> str:
+        """``check solvers.rig.error_m.p95 = 0.0133 <= 0.03 (max): pass``"""
+        value = "none" if self.value is None else f"{self.value:.4g}"
+        op = "<=" if self.bound == "max" else ">="
+        return f"check {self.metric} = {value} {op} {self.limit:g} ({self.bound}): {'pass' if self.passed else 'FAIL'}"
+
+
+def _leaves(tree: dict, prefix: str = "") -> dict[str, float | None]:
+    out: dict[str, float | None] = {}
+    for key, value in tree.items():
+        path = f"{prefix}{key}"
+        if isinstance(value, dict):
+            out.update(_leaves(value, f"{path}."))
+        elif value is None or (isinstance(value, (int, float)) and not isinstance(value, bool)):
+            out[path] = value
+    return out
+
+
+def _failure_paths(metrics: dict) -> set[str]:
+    """Failure counts exist in the metrics only once they happened; zero until then."""
+    return {f"solvers.{name}.failures.{kind}" for name in metrics.get("solvers", {}) for kind in FAILURE_KINDS}
+
+
+def metric_paths(metrics: dict) -> set[str]:
+    """Every path a check may name: the numeric leaves of ``metrics`` (a metrics dict,
+    or the skeleton of one from before the first frame) and the failure counts."""
+    return set(_leaves(metrics)) | _failure_paths(metrics)
+
+
+def validate_paths(checks, metrics_skeleton: dict, where: str) -> None:
+    """Raise ScenarioError (one line) for the first check whose metric does not exist."""
+    from drive_sim.scenario import ScenarioError
+
+    known = metric_paths(metrics_skeleton)
+    for k, check in enumerate(checks):
+        if check.metric not in known:
+            near = difflib.get_close_matches(check.metric, sorted(known), n=3)
+            hint = f" (did you mean {', '.join(near)}?)" if near else " (see the metrics JSON, drive-sim run --metrics)"
+            raise ScenarioError(f"{where}: check[{k}].metric: unknown metric {check.metric!r}{hint}")
+
+
+def value_of(metrics: dict, path: str) -> float | None:
+    """The number at ``path`` (a failure count that never happened is 0)."""
+    leaves = _leaves(metrics)
+    if path in leaves:
+        return None if leaves[path] is None else float(leaves[path])
+    if path in _failure_paths(metrics):
+        return 0.0
+    raise KeyError(path)
+
+
+def evaluate(checks, metrics: dict) -> list[Outcome]:
+    """One Outcome per bound, in the order of the checks (max before min)."""
+    out = []
+    for check in checks:
+        value = value_of(metrics, check.metric)
+        for bound in ("max", "min"):
+            limit = getattr(check, bound)
+            if limit is not None:
+                out.append(Outcome(check.metric, bound, float(limit), value))
+    return out
+
+
+def describe(checks) -> str:
+    """The bounds in one short line, e.g. ``rig.error_m.p95 <= 0.03, rig.fix_rate >= 0.99``."""
+    parts = []
+    for check in checks:
+        name = check.metric.removeprefix("solvers.")
+        if check.max is not None:
+            parts.append(f"{name} <= {check.max:g}")
+        if check.min is not None:
+            parts.append(f"{name} >= {check.min:g}")
+    return ", ".join(parts) if parts else "no checks"
