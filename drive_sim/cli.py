@@ -1,4 +1,9 @@
-"""``drive-sim``: the thin command layer (argument parsing only) over library calls.
+"""``drive-sim``: the thin command layer over library calls.
+
+Each ``_cmd_*`` function turns parsed arguments into one library call
+(``loop.run_scenario``, ``render.write_frames``, ``obsfile.solve_file``,
+``bench.run_bench``, ``compare.compare``) and prints its summary table (the tables are
+here too); library modules never see argparse objects.
 
 Bad input (a scenario or observation file that cannot be used, a bad option) prints
 one line ``drive-sim: error: <where>: <what>`` and exits with code 2, leaving nothing
@@ -8,14 +13,13 @@ half-written.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 
 os.environ.setdefault("RERUN_ANALYTICS", "0")  # no network here; never phone home
 
-
-class InputError(ValueError):
-    """Bad user input: one line, exit code 2."""
+from drive_sim.errors import InputError  # noqa: E402
 
 
 def _positive_float(text: str) -> float:
@@ -38,7 +42,13 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _solver_list(text: str) -> tuple[str, ...]:
+    return tuple(s.strip() for s in text.split(",") if s.strip())
+
+
 def build_parser() -> argparse.ArgumentParser:
+    from positioning.solvers import DEFAULT_SOLVERS
+
     parser = argparse.ArgumentParser(
         prog="drive-sim",
         description="VLC street-light vehicle positioning with rolling-shutter cameras: simulate, solve, record.",
@@ -49,11 +59,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("scenario", help="scenario TOML file")
     p.add_argument("--at-s", type=_positive_float, default=0.0, help="frame start time [s] (default 0)")
     p.add_argument("--out", required=True, help="output directory")
+    p.set_defaults(func=_cmd_render)
 
     p = sub.add_parser("solve", help="position every frame of an observation file (OBS.json -> FIXES.json)")
     p.add_argument("obs", help="observation JSON file")
     p.add_argument("--out", required=True, help="fixes JSON file to write")
-    p.add_argument("--solvers", default="paper_dlt,rig", help="comma-separated solver names (default paper_dlt,rig)")
+    p.add_argument("--solvers", type=_solver_list, default=DEFAULT_SOLVERS,
+                   help=f"comma-separated solver names (default {','.join(DEFAULT_SOLVERS)}; "
+                        "`drive-sim solvers` lists them)")
+    p.set_defaults(func=_cmd_solve)
+
+    p = sub.add_parser("solvers", help="list the registered solvers (name, family, what each needs)")
+    p.set_defaults(func=_cmd_solvers)
 
     p = sub.add_parser("run", help="drive a scenario end to end and record it")
     p.add_argument("scenario", help="scenario TOML file")
@@ -63,17 +80,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-record", action="store_true", help="do not write a recording")
     p.add_argument("--obs", help="also write what the receiver was given as OBS.json (for drive-sim solve)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser("bench", help="time each stage at full resolution")
     p.add_argument("--scenario", default=None, help="scenario TOML (default scenarios/paper_table1.toml geometry)")
     p.add_argument("--repeats", type=_positive_int, default=20, help="frames timed per stage")
-    p.add_argument("--stages", default="all", help="comma-separated: render,reference,detect,solve (default all)")
+    p.add_argument("--stages", default="all", help="comma-separated stages, or all (default all)")
     p.add_argument("--out", default=None, help="write the figures as JSON here")
+    p.set_defaults(func=_cmd_bench)
 
-    p = sub.add_parser("compare", help="rig solver vs PoseLib on the same projected observations")
+    p = sub.add_parser("compare", help="solvers side by side (default rig vs PoseLib) on the same projected observations")
     p.add_argument("--frames", type=_positive_int, default=200, help="frames compared")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--solvers", type=_solver_list, default=("rig", "poselib"),
+                   help="comma-separated solver names (default rig,poselib)")
     p.add_argument("--out", default=None, help="write the figures as JSON here")
+    p.set_defaults(func=_cmd_compare)
     return parser
 
 
@@ -84,26 +106,7 @@ def main(argv: list[str] | None = None) -> int:
     from positioning.obsfile import ObsFileError
 
     try:
-        if args.command == "render":
-            from drive_sim import render
-
-            render.render_command(args.scenario, args.at_s, args.out)
-        elif args.command == "solve":
-            from positioning import obsfile
-
-            obsfile.solve_file(args.obs, args.out, tuple(s for s in args.solvers.split(",") if s))
-        elif args.command == "run":
-            from drive_sim import loop
-
-            return loop.run_command(args)
-        elif args.command == "bench":
-            from drive_sim import bench
-
-            bench.bench_command(args)
-        elif args.command == "compare":
-            from drive_sim import compare
-
-            compare.compare_command(args)
+        return int(args.func(args) or 0)
     except KeyboardInterrupt:
         # the recorder keeps what it flushed as NAME.partial.rrd; no final file is written
         print("drive-sim: interrupted (a recording in progress is kept as NAME.partial.rrd)", file=sys.stderr)
@@ -111,7 +114,196 @@ def main(argv: list[str] | None = None) -> int:
     except (ScenarioError, ObsFileError, InputError) as exc:
         print(f"drive-sim: error: {exc}", file=sys.stderr)
         return 2
+
+
+# --- commands ------------------------------------------------------------------------
+
+def _cmd_render(args) -> int:
+    from drive_sim import render
+    from drive_sim.scenario import load
+
+    if not math.isfinite(args.at_s):
+        raise InputError(f"--at-s: must be a finite number >= 0, got {args.at_s!r}")
+    render.write_frames(load(args.scenario), args.at_s, args.out)
     return 0
+
+
+def _cmd_solve(args) -> int:
+    from positioning import obsfile
+
+    obsfile.solve_file(args.obs, args.out, args.solvers)
+    return 0
+
+
+def _cmd_solvers(args) -> int:
+    from positioning import solvers
+
+    print(solvers_table(solvers.REGISTRY))
+    return 0
+
+
+def _cmd_run(args) -> int:
+    from drive_sim import loop
+    from drive_sim.scenario import load
+
+    scenario = load(args.scenario)
+    metrics = loop.run_scenario(
+        scenario,
+        out_rrd=None if args.no_record else args.out,
+        metrics_path=args.metrics,
+        frames=args.frames,
+        record=not args.no_record,
+        progress=not args.quiet,
+        obs_path=args.obs,
+    )
+    print(f"scenario {metrics['scenario']}: {metrics['frames']} frames")
+    print(summary_table(metrics))
+    if "recording" in metrics:
+        print(f"recording: {metrics['recording']}  (open with: rerun {metrics['recording']})")
+    if args.metrics:
+        print(f"metrics: {args.metrics}")
+    if args.obs:
+        print(f"observations: {args.obs}  (position them again with: drive-sim solve {args.obs} --out FIXES.json)")
+    return 0
+
+
+def _cmd_bench(args) -> int:
+    from drive_sim import bench
+    from positioning.obsfile import write_json_atomic
+
+    stages = bench.STAGES if args.stages in (None, "all") else _solver_list(args.stages)
+    unknown = [s for s in stages if s not in bench.STAGES]
+    if unknown or not stages:
+        raise InputError(f"--stages: unknown stage(s) {', '.join(unknown) or '(none)'} (have {', '.join(bench.STAGES)}, all)")
+    if args.out:
+        from drive_sim.loop import check_outputs
+
+        check_outputs([args.out])
+    results = bench.run_bench(args.scenario, int(args.repeats), stages)
+    print(bench_table(results))
+    if args.out:
+        write_json_atomic(args.out, results)
+    return 0
+
+
+def _cmd_compare(args) -> int:
+    from drive_sim import compare
+    from positioning import solvers
+    from positioning.obsfile import write_json_atomic
+
+    try:
+        names = solvers.check_names(args.solvers, require_available=False)
+    except ValueError as exc:
+        raise InputError(f"--solvers: {exc}") from None
+    if args.out:
+        from drive_sim.loop import check_outputs
+
+        check_outputs([args.out])
+    result = compare.compare(frames=args.frames, seed=args.seed, solvers=names)
+    print(compare_table(result))
+    if args.out:
+        write_json_atomic(args.out, result)
+    return 0
+
+
+# --- summary tables ------------------------------------------------------------------
+
+def _cm(value_m: float | None) -> str:
+    return "-" if value_m is None else f"{value_m * 100:.2f}"
+
+
+def summary_table(metrics: dict) -> str:
+    """A plain-text table: one row per solver (errors in cm)."""
+    cm = _cm
+    rows = [f"{'solver':<26}{'fix rate':>9}{'mean cm':>10}{'p95 cm':>10}{'max cm':>10}{'|x| cm':>9}{'|y| cm':>9}{'|z| cm':>9}"]
+    for name, s in metrics["solvers"].items():
+        e = s["error_m"]
+        rows.append(
+            f"{name:<26}{s['fix_rate'] * 100:>8.1f}%{cm(e['mean']):>10}{cm(e['p95']):>10}{cm(e['max']):>10}"
+            f"{cm(e['mean_abs_x']):>9}{cm(e['mean_abs_y']):>9}{cm(e['mean_abs_z']):>9}"
+        )
+    for name, s in metrics["solvers"].items():
+        if s["failures"]:
+            kinds = ", ".join(f"{k} {n}" for k, n in sorted(s["failures"].items(), key=lambda kv: -kv[1]))
+            rows.append(f"{name} failures: {kinds}")
+    t = metrics.get("tracking")
+    if t and t["nees_mean"] is not None:
+        rows.append(f"kalman NEES mean {t['nees_mean']:.2f} (3 dof: consistent near 3)")
+    tm = metrics["timing_ms"]
+    rows.append("median ms per frame: " + ", ".join(f"{k} {v:.1f}" for k, v in tm.items() if v is not None))
+    return "\n".join(rows)
+
+
+def bench_table(results: dict) -> str:
+    lines = [f"drive-sim bench: {results['scenario']} ({results['source']}), repeats {results['repeats']}",
+             f"{'stage':<22}{'median ms':>12}{'p90 ms':>10}{'n':>6}  note"]
+
+    def row(name, r, note=""):
+        if "skipped" in r:
+            lines.append(f"{name:<22}{'-':>12}{'-':>10}{'-':>6}  skipped: {r['skipped']}")
+        else:
+            lines.append(f"{name:<22}{r['median_ms']:>12.2f}{r['p90_ms']:>10.2f}{r['n']:>6}  {note}")
+
+    if "render" in results:
+        r = results["render"]
+        w, h = r["resolution_px"]
+        row(f"render {w}x{h}", r, f"per camera frame, goal <= {r['goal_median_ms']:g} ms, {r['lamps']} lamps")
+    if "reference" in results:
+        r = results["reference"]
+        lines.append(f"{'reference 900x600':<22}{r['reference_median_ms']:>12.1f}{'':>10}{r['frames']:>6}  "
+                     f"fast {r['fast_median_ms']:.2f} ms -> speed-up {r['speedup']:.0f}x "
+                     f"(best times {r['speedup_of_best_times']:.0f}x; goal >= {r['goal_speedup']:g}x); "
+                     f"within 1 grey {100 * r['min_fraction_within_1_grey']:.3f} %, identical "
+                     f"{100 * r['min_fraction_identical']:.3f} %, max diff {r['max_abs_grey_diff']}")
+        fr = r["full_resolution"]
+        w, h = fr["resolution_px"]
+        lines.append(f"{f'reference {w}x{h}':<22}{fr['reference_ms']:>12.1f}{'':>10}{fr['frames']:>6}  "
+                     f"fast {fr['fast_ms']:.2f} ms -> speed-up {fr['speedup']:.0f}x; identical "
+                     f"{100 * fr['fraction_identical']:.3f} %, max diff {fr['max_abs_grey_diff']}")
+    if "detect" in results:
+        r = results["detect"]
+        if "skipped" in r:
+            row("detect", r, "")
+        else:
+            row("detect Algorithm 2", r["algorithm2"], f"{r['algorithm2']['blobs_per_frame']:.1f} blobs per frame")
+            row("detect fast", r["fast"], f"goal <= 10 ms; centroids within {r['max_centroid_diff_px']:.4f} px of Algorithm 2's")
+    if "solve" in results:
+        for name, r in results["solve"].items():
+            row(f"solve {name}", r, "" if "skipped" in r else f"{r['detections_per_frame']:.1f} detections, {r['failures']} failures")
+    return "\n".join(lines)
+
+
+def compare_table(result: dict) -> str:
+    """The figures of ``compare.compare`` as a plain-text table (cm, ms)."""
+    names = result["solvers"]
+    pair = f"{names[0]}/{names[1]} p95" if len(names) >= 2 else ""
+    lines = [
+        f"{' vs '.join(names) or 'no solver'}: {result['frames']} frames, seed {result['seed']}, 100 km/h, "
+        f"{result['noise_px']} px noise, speedometer x{result['speed_scale']}",
+        f"{'case':18s} {'solver':10s} {'p50 cm':>7s} {'p95 cm':>7s} {'max cm':>7s} {'ms':>6s} {'fail':>5s}  {pair}",
+    ]
+    cm = lambda x: f"{100 * x:7.2f}" if x is not None else f"{'-':>7s}"  # noqa: E731
+    for case_name, case in result["cases"].items():
+        for k, solver in enumerate(names):
+            s = case[solver]
+            ms = f"{s['ms_per_solve']:6.2f}" if s["ms_per_solve"] is not None else f"{'-':>6s}"
+            ratio = case.get("ratio_p95") if k == 0 else None
+            lines.append(f"{case_name:18s} {solver:10s} {cm(s['p50_m'])} {cm(s['p95_m'])} {cm(s['max_m'])} {ms} "
+                         f"{s['failures']:5d}  {'' if ratio is None else f'{ratio:.2f}'}")
+    for solver, why in result["unavailable"].items():
+        lines.append(f"({solver} left out: {why})")
+    return "\n".join(lines)
+
+
+def solvers_table(registry) -> str:
+    """One line per registered solver: name, family, needs, availability, summary."""
+    rows = [f"{'solver':<26}{'family':<9}{'needs':<22}summary"]
+    for spec in registry.values():
+        needs = ", ".join(sorted(spec.needs)) or "-"
+        missing = spec.unavailable_reason()
+        note = f"  [unavailable: {missing}]" if missing else ""
+        rows.append(f"{spec.name:<26}{spec.family:<9}{needs:<22}{spec.summary}{note}")
+    return "\n".join(rows)
 
 
 if __name__ == "__main__":

@@ -34,6 +34,7 @@ heading = direction of travel needs.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 import os
 import warnings
 
@@ -41,7 +42,6 @@ import numpy as np
 
 from drive_sim.scenario import Scenario
 from drive_sim.trajectory import SampledTrajectory
-from drive_sim.world import Traffic, World, highway_lane_centres_x_m
 
 os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")  # highway_env imports pygame; we never render
 
@@ -173,12 +173,25 @@ def _road(lanes: int, lane_width_m: float, length_m: float, rng: np.random.Rando
     return Road(network=net, np_random=rng, record_history=False)
 
 
-def simulate(scenario: Scenario) -> World:
+@dataclass(frozen=True, eq=False)
+class HighwayRun:
+    """What a highway-env drive produced, in world coordinates (``world_from_highway``):
+    the ego's continuous trajectory and the other vehicles at every frame start
+    (t_s (K,) [s], positions_m (K, M, 3) [m], headings_rad (K, M) [rad]; NaN rows for
+    vehicles not on the road). ``drive_sim.world.build_world`` assembles the World."""
+
+    trajectory: SampledTrajectory
+    traffic_t_s: np.ndarray
+    traffic_positions_m: np.ndarray
+    traffic_headings_rad: np.ndarray
+
+
+def simulate(scenario: Scenario) -> HighwayRun:
     """Drive the scenario's highway: ego trajectory (continuous) and traffic per frame.
 
     The simulation runs for ``n_frames`` frame intervals plus a margin covering the last
     frame's readout and exposure, so poses inside every frame's readout are samples, not
-    extrapolation. Same scenario (and seed) -> identical World.
+    extrapolation. Same scenario (and seed) -> identical run.
     """
     d = scenario.drive
     if d.speed_mps <= 0:
@@ -236,6 +249,4 @@ def simulate(scenario: Scenario) -> World:
     pos, heading, vel_world, yaw_world = world_from_highway(xy, head, velocity_hw=vel, yaw_rate_hw=yaw, **args)
     traj = SampledTrajectory(t, pos, vel_world, heading, yaw_world)
     traffic_pos, traffic_heading, _, _ = world_from_highway(traffic_xy, traffic_head, **args)
-    traffic = Traffic(np.arange(d.n_frames) * frame_dt, traffic_pos, traffic_heading)
-    lanes_x = highway_lane_centres_x_m(d.lanes, d.lane_width_m)
-    return World(traj, traffic, lanes_x, d.lane_width_m)
+    return HighwayRun(traj, np.arange(d.n_frames) * frame_dt, traffic_pos, traffic_heading)

@@ -10,7 +10,6 @@ and truth are compared at ``t_s``.
 
 from __future__ import annotations
 
-import math
 import os
 import sys
 import time
@@ -21,45 +20,18 @@ import numpy as np
 
 from drive_sim import ids as ids_mod
 from drive_sim import render
+from drive_sim.errors import InputError
 from drive_sim.scenario import Scenario, load
 from drive_sim.sensors import Sensors
 from drive_sim.step import StepResult
 from drive_sim.world import build_world, frame_times
 from positioning.detect import detect_leds_fast
 from positioning.obsfile import write_json_atomic, write_obs
-from positioning.receiver import Receiver, ReceiverConfig
+from positioning.receiver import Receiver
 from positioning.records import Fix
-from positioning.tracking import TrackerParams, nees
+from positioning.tracking import nees
 
 STAGES = ("render", "detect", "solve", "track", "record", "step")  # "detect" includes the lamp-ID labelling
-
-
-def receiver_config(scenario: Scenario):
-    """Map the scenario's [positioning], [tracking] and sensor specs onto the receiver's
-    config: only what a car knows of itself (spec bounds and noise levels, never the
-    drawn biases)."""
-    p, t = scenario.positioning, scenario.tracking
-    tracker = None
-    if t.enabled:
-        tracker = TrackerParams(
-            accel_std_mps2=t.accel_std_mps2,
-            yaw_accel_std_rps2=t.yaw_accel_std_rps2,
-            vertical_std_mps=t.vertical_std_mps,
-            gate_chi2=t.gate_chi2,
-            speed_bias=t.speed_bias,
-            speed_noise_fraction=max(scenario.speedometer.noise_fraction, 1e-4),
-            gyro_noise_rps=max(math.hypot(scenario.gyro.noise_rps, scenario.gyro.bias_rps), 1e-4),
-            speed_bias_std=max(scenario.speedometer.error_fraction, 1e-3),
-        )
-    return ReceiverConfig(
-        solvers=tuple(p.solvers),
-        compensation=p.compensation,
-        velocity=p.velocity,
-        speedometer_error_fraction=scenario.speedometer.error_fraction,
-        max_reprojection_rms_px=p.max_reprojection_rms_px,
-        dlt_max_reprojection_rms_px=p.dlt_max_reprojection_rms_px or None,  # 0 = no gate
-        tracker=tracker,
-    )
 
 
 @dataclass
@@ -109,7 +81,9 @@ class Drive:
         self.lamps = scenario.lamp_map()
         self.sensors = Sensors(scenario)
         self.times = frame_times(scenario)
-        self.receiver = Receiver(self.rig, self.lamps, receiver_config(scenario))
+        # the receiver gets only what a car knows of itself: its own config, the tracker's
+        # tuning, and the sensors' spec bounds and noise levels (never the drawn biases)
+        self.receiver = Receiver(self.rig, self.lamps, scenario.positioning, scenario.tracking, scenario.sensor_specs())
         self.acc = _Accumulator()
 
     def step(self, k: int) -> StepResult:
@@ -156,7 +130,8 @@ class Drive:
             if step.track.initialised:
                 step.errors_m["kalman"] = np.asarray(step.track.position_m) - truth.position_m
                 self.acc.add("kalman", step.errors_m["kalman"])
-                self.acc.nees.append(float(nees(step.track, truth.position_m)))
+                step.nees = float(nees(step.track, truth.position_m))
+                self.acc.nees.append(step.nees)
                 if not step.track.fix_accepted and out.tracked_fix is not None:
                     step.messages.append(f"frame {k}: kalman: {step.track.reason}")
             else:
@@ -262,8 +237,6 @@ def run_scenario(
 def check_outputs(paths) -> None:
     """Every output path must be a file path in a folder we can write (created if
     missing); raise InputError (one line) otherwise."""
-    from drive_sim.cli import InputError
-
     for path in map(Path, paths):
         if path.is_dir():
             raise InputError(f"{path}: is a directory, need a file path")
@@ -273,52 +246,3 @@ def check_outputs(paths) -> None:
             raise InputError(f"{path}: cannot create its folder: {exc.strerror}") from None
         if not os.access(path.parent, os.W_OK):
             raise InputError(f"{path}: folder is not writable")
-
-
-def _cm(value_m: float | None) -> str:
-    return "-" if value_m is None else f"{value_m * 100:.2f}"
-
-
-def summary_table(metrics: dict) -> str:
-    """A plain-text table: one row per solver (errors in cm)."""
-    cm = _cm
-    rows = [f"{'solver':<26}{'fix rate':>9}{'mean cm':>10}{'p95 cm':>10}{'max cm':>10}{'|x| cm':>9}{'|y| cm':>9}{'|z| cm':>9}"]
-    for name, s in metrics["solvers"].items():
-        e = s["error_m"]
-        rows.append(
-            f"{name:<26}{s['fix_rate'] * 100:>8.1f}%{cm(e['mean']):>10}{cm(e['p95']):>10}{cm(e['max']):>10}"
-            f"{cm(e['mean_abs_x']):>9}{cm(e['mean_abs_y']):>9}{cm(e['mean_abs_z']):>9}"
-        )
-    for name, s in metrics["solvers"].items():
-        if s["failures"]:
-            kinds = ", ".join(f"{k} {n}" for k, n in sorted(s["failures"].items(), key=lambda kv: -kv[1]))
-            rows.append(f"{name} failures: {kinds}")
-    t = metrics.get("tracking")
-    if t and t["nees_mean"] is not None:
-        rows.append(f"kalman NEES mean {t['nees_mean']:.2f} (3 dof: consistent near 3)")
-    tm = metrics["timing_ms"]
-    rows.append("median ms per frame: " + ", ".join(f"{k} {v:.1f}" for k, v in tm.items() if v is not None))
-    return "\n".join(rows)
-
-
-def run_command(args) -> int:
-    """``drive-sim run``: the CLI's thin wrapper."""
-    scenario = load(args.scenario)
-    metrics = run_scenario(
-        scenario,
-        out_rrd=None if args.no_record else args.out,
-        metrics_path=args.metrics,
-        frames=args.frames,
-        record=not args.no_record,
-        progress=not args.quiet,
-        obs_path=args.obs,
-    )
-    print(f"scenario {metrics['scenario']}: {metrics['frames']} frames")
-    print(summary_table(metrics))
-    if "recording" in metrics:
-        print(f"recording: {metrics['recording']}  (open with: rerun {metrics['recording']})")
-    if args.metrics:
-        print(f"metrics: {args.metrics}")
-    if args.obs:
-        print(f"observations: {args.obs}  (position them again with: drive-sim solve {args.obs} --out FIXES.json)")
-    return 0

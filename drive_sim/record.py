@@ -425,16 +425,11 @@ class Recorder:
         rec.log("metrics/speed/truth", rr.Scalars(step.truth.speed_mps))
         rec.log("metrics/speed/speedometer", rr.Scalars(float(step.speedometer_mps)))
         track = step.track
-        if track is not None and getattr(track, "initialised", True):
-            speed = getattr(track, "speed_mps", None)
-            if speed is None and getattr(track, "velocity_mps", None) is not None:
-                speed = float(np.linalg.norm(np.asarray(track.velocity_mps, dtype=float)[:2]))
-            if speed is not None and np.isfinite(speed):
-                rec.log("metrics/speed/track", rr.Scalars(float(speed)))
-            value = _nees(track, step.truth.position_m)
-            if value is not None:
-                rec.log("metrics/nees/kalman", rr.Scalars(value))
-                rec.log("metrics/nees/expected", rr.Scalars(3.0))
+        if track is not None and track.initialised:
+            rec.log("metrics/speed/track", rr.Scalars(float(track.speed_mps)))
+        if step.nees is not None and np.isfinite(step.nees):  # computed once, by the drive loop
+            rec.log("metrics/nees/kalman", rr.Scalars(float(step.nees)))
+            rec.log("metrics/nees/expected", rr.Scalars(3.0))
         for cam in self.rig:
             n = sum(1 for d in step.detections if d.camera == cam.name)
             self._series(f"metrics/detections/{cam.name}", n, cam.name, colour_of(cam.name))
@@ -471,23 +466,6 @@ class Recorder:
             self.close()
         else:
             self.abort()
-
-
-def _nees(track, truth_position_m) -> float | None:
-    """The tracker's position NEES at this frame, if the track gives the means: the
-    receiver's ``positioning.tracking.nees``, or a ``nees`` attribute; else None."""
-    value = getattr(track, "nees", None)
-    if value is None:
-        try:
-            from positioning.tracking import nees
-        except ImportError:
-            return None
-        try:
-            value = nees(track, np.asarray(truth_position_m, dtype=float))
-        except (AttributeError, TypeError, ValueError, np.linalg.LinAlgError):
-            return None
-    value = float(value)
-    return value if np.isfinite(value) else None
 
 
 # --- reading a recording back ----------------------------------------------------------

@@ -468,19 +468,18 @@ def visible_truth(scenario, camera: RigCamera, trajectory: Trajectory, t_frame_s
     return [LampTruth(int(lamps.ids[i]), (float(uv[i, 0]), float(uv[i, 1])), float(t_seen[i])) for i in np.flatnonzero(ok)]
 
 
-def render_command(scenario_path, at_s: float, out_dir) -> Path:
-    """``drive-sim render``: both cameras' frames at frame start ``at_s`` [s] as
-    ``<camera>.png`` plus ``truth.json``, written to a temporary directory and moved
-    into ``out_dir`` (so a failure leaves nothing half-written). Returns ``out_dir``.
+def write_frames(sc, at_s: float, out_dir) -> Path:
+    """Both cameras' frames of scenario ``sc`` at frame start ``at_s`` [s] as
+    ``<camera>.png`` plus ``truth.json`` (``drive-sim render``), written to a temporary
+    directory and moved into ``out_dir`` (so a failure leaves nothing half-written).
+    Returns ``out_dir``.
 
     The noise uses frame index round(at_s / frame interval), i.e. the drive loop's
-    frame at that time. Raise ScenarioError / InputError (one line) on bad input.
+    frame at that time. Raise InputError (one line) on bad input.
     """
-    from drive_sim import scenario as scenario_mod
-    from drive_sim.cli import InputError
+    from drive_sim.errors import InputError
     from drive_sim.world import build_world
 
-    sc = scenario_mod.load(scenario_path)
     if not (isinstance(at_s, (int, float)) and math.isfinite(at_s) and at_s >= 0):
         raise InputError(f"--at-s: must be a finite number >= 0, got {at_s!r}")
     out = Path(out_dir)

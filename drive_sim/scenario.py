@@ -18,8 +18,8 @@ import numpy as np
 
 from positioning.camera import CameraIntrinsics, Rig, RigCamera
 from positioning.lamps import LampMap
-from positioning.receiver import TRACKED_SOLVER, VELOCITY_SOURCES
-from positioning.solvers import NAMES as SOLVER_NAMES
+from positioning.receiver import ReceiverConfig, check_tracking
+from positioning.tracking import SensorSpecs, TrackerParams
 
 
 class ScenarioError(ValueError):
@@ -238,40 +238,9 @@ class RenderConfig:
         _check(self.time_step_s >= 0, f"{where}.time_step_s", "must be >= 0")
 
 
-@dataclass(frozen=True)
-class PositioningConfig:
-    solvers: tuple[str, ...] = ("paper_dlt", "rig")  # solvers run every frame
-    compensation: bool = True  # rolling-shutter compensation
-    velocity: str = "speedometer"  # "speedometer" | "tracker" | "estimated"
-    ids: str = "truth"  # lamp-ID source; "truth" = stand-in for perfect VLC decoding
-    max_reprojection_rms_px: float = 2.0  # rig-solver fixes above this are rejected [px]
-    dlt_max_reprojection_rms_px: float = 10.0  # DLT-family fixes above this are rejected [px]; 0 = no gate
-    min_blob_pixels: int = 4  # detections smaller than this are not trusted [px]
-
-    def validate(self, where: str) -> None:
-        for s in self.solvers:
-            _check(s in SOLVER_NAMES, f"{where}.solvers", f"unknown solver {s!r} (have {', '.join(SOLVER_NAMES)})")
-        _check(len(self.solvers) >= 1, f"{where}.solvers", "needs at least one solver")
-        _check(self.velocity in VELOCITY_SOURCES, f"{where}.velocity", f"must be one of {', '.join(VELOCITY_SOURCES)}")
-        _check(self.ids in ("truth",), f"{where}.ids", "must be 'truth' (VLC decoding comes next)")
-        _check(self.max_reprojection_rms_px > 0, f"{where}.max_reprojection_rms_px", "must be > 0")
-        _check(self.dlt_max_reprojection_rms_px >= 0, f"{where}.dlt_max_reprojection_rms_px", "must be >= 0 (0 = no gate)")
-        _check(self.min_blob_pixels >= 1, f"{where}.min_blob_pixels", "must be >= 1")
-
-
-@dataclass(frozen=True)
-class TrackingConfig:
-    enabled: bool = True
-    accel_std_mps2: float = 1.0  # process noise: longitudinal/lateral acceleration [m/s^2]
-    yaw_accel_std_rps2: float = 0.5  # process noise: yaw acceleration [rad/s^2]
-    vertical_std_mps: float = 0.05  # process noise: vertical velocity random walk [m/s]
-    gate_chi2: float = 16.27  # Mahalanobis gate of a fix (chi2, 3 dof, p = 0.999)
-    speed_bias: bool = True  # estimate the speedometer scale bias
-
-    def validate(self, where: str) -> None:
-        _check(self.accel_std_mps2 > 0 and self.yaw_accel_std_rps2 > 0, where, "process noise must be > 0")
-        _check(self.vertical_std_mps >= 0, f"{where}.vertical_std_mps", "must be >= 0")
-        _check(self.gate_chi2 > 0, f"{where}.gate_chi2", "must be > 0")
+# [positioning] is the receiver's own ``positioning.receiver.ReceiverConfig`` and
+# [tracking] the tracker's ``positioning.tracking.TrackerParams``: one place for each
+# default, validated by their constructors (messages start with the key).
 
 
 @dataclass(frozen=True)
@@ -298,8 +267,8 @@ class Scenario:
     rig: tuple[RigEntry, ...] = DEFAULT_RIG
     effects: EffectsConfig = field(default_factory=EffectsConfig)
     render: RenderConfig = field(default_factory=RenderConfig)
-    positioning: PositioningConfig = field(default_factory=PositioningConfig)
-    tracking: TrackingConfig = field(default_factory=TrackingConfig)
+    positioning: ReceiverConfig = field(default_factory=ReceiverConfig)
+    tracking: TrackerParams = field(default_factory=TrackerParams)
     record: RecordConfig = field(default_factory=RecordConfig)
     source: str = "<defaults>"  # path the scenario was read from
 
@@ -308,18 +277,27 @@ class Scenario:
         _check(len(self.rig) >= 1, f"{where}: rig", "needs at least one camera")
         names = [r.name for r in self.rig]
         _check(len(set(names)) == len(names), f"{where}: rig", f"camera names must be unique, got {names}")
-        for key in ("drive", "speedometer", "gyro", "lights", "camera", "effects", "render", "positioning", "tracking", "record"):
+        for key in ("drive", "speedometer", "gyro", "lights", "camera", "effects", "render", "record"):
             getattr(self, key).validate(f"{where}: {key}")
         for k, r in enumerate(self.rig):
             r.validate(f"{where}: rig[{k}]")
-        _check(not self.tracking.enabled or TRACKED_SOLVER in self.positioning.solvers, f"{where}: tracking.enabled",
-               f"the tracker is fed by the {TRACKED_SOLVER!r} solver: add it to positioning.solvers, or disable tracking")
-        _check(self.positioning.velocity != "tracker" or self.tracking.enabled, f"{where}: positioning.velocity",
-               "'tracker' needs [tracking] enabled = true")
+        try:
+            check_tracking(self.positioning, self.tracking)
+        except ValueError as exc:
+            raise ScenarioError(f"{where}: {exc}") from None
 
     # --- the objects the simulator and the receiver share -------------------------
     def lamp_map(self) -> LampMap:
         return self.lights.lamp_map()
+
+    def sensor_specs(self) -> SensorSpecs:
+        """What the car knows of its sensors: the spec bounds and noise levels of
+        [speedometer] and [gyro], never the biases a run draws."""
+        return SensorSpecs(
+            speedometer_error_fraction=self.speedometer.error_fraction,
+            speedometer_noise_fraction=self.speedometer.noise_fraction,
+            gyro_noise_rps=math.hypot(self.gyro.noise_rps, self.gyro.bias_rps),
+        )
 
     def rig_model(self) -> Rig:
         intr = self.camera.intrinsics()
@@ -343,6 +321,10 @@ class Scenario:
 
 # --- generic, strict TOML -> dataclass conversion ------------------------------------
 
+# Keys whose value may be +inf (TOML ``inf``): "no limit".
+_INF_OK = {"dlt_max_reprojection_rms_px"}
+
+
 def _convert(value, tp, where: str):
     origin = typing.get_origin(tp)
     args = typing.get_args(tp)
@@ -351,7 +333,8 @@ def _convert(value, tp, where: str):
         return _convert(value, non_none[0], where)
     if tp is float:
         _check(isinstance(value, (int, float)) and not isinstance(value, bool), where, f"must be a number, got {value!r}")
-        _check(math.isfinite(value), where, f"must be finite, got {value!r}")
+        _check(math.isfinite(value) or (value == math.inf and where.rpartition(".")[2] in _INF_OK), where,
+               f"must be finite, got {value!r}" + (" (inf = no gate)" if where.rpartition(".")[2] in _INF_OK else ""))
         return float(value)
     if tp is int:
         _check(isinstance(value, int) and not isinstance(value, bool), where, f"must be an integer, got {value!r}")
@@ -383,7 +366,12 @@ def _build(cls, table: dict, where: str):
     for key, value in table.items():
         _check(key in names, f"{where}.{key}" if where else key, f"unknown key (known: {', '.join(sorted(names))})")
         kwargs[key] = _convert(value, hints[key], f"{where}.{key}" if where else key)
-    return cls(**kwargs)
+    try:
+        return cls(**kwargs)
+    except ValueError as exc:  # the receiver's own dataclasses validate themselves ("key: what")
+        if isinstance(exc, ScenarioError):
+            raise
+        raise ScenarioError(f"{where}.{exc}" if where else str(exc)) from None
 
 
 def load(path: str | Path) -> Scenario:

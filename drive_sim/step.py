@@ -9,6 +9,7 @@ import numpy as np
 
 from drive_sim.trajectory import VehicleState
 from positioning.records import Detection, Fix, ObservationFrame, SolveFailure
+from positioning.tracking import TrackState
 
 
 @dataclass(eq=False)
@@ -26,6 +27,7 @@ class StepResult:
     truth_pixels : camera name -> {lamp_id: (u, v)} rolling-shutter projected centres [px]
     fixes : solver name -> Fix or SolveFailure
     track : the Kalman state after this frame (positioning.tracking), or None
+    nees : the tracker's position NEES against truth at this frame (None: no track yet)
     speedometer_mps, gyro_rps : what the car's sensors read [m/s], [rad/s]
     errors_m : solver name (and "kalman") -> position error (3,) world [m], fix - truth
     traffic_m : (M, 3) other vehicles' origins (ground under the rear axle) [m] (NaN rows: not on the road)
@@ -43,7 +45,8 @@ class StepResult:
     observation: ObservationFrame | None = None
     truth_pixels: dict[str, dict[int, tuple[float, float]]] = field(default_factory=dict)
     fixes: dict[str, Fix | SolveFailure] = field(default_factory=dict)
-    track: object | None = None
+    track: TrackState | None = None
+    nees: float | None = None
     speedometer_mps: float = 0.0
     gyro_rps: float = 0.0
     errors_m: dict[str, np.ndarray] = field(default_factory=dict)

@@ -52,6 +52,8 @@ def build_world(scenario: Scenario) -> World:
         lanes = highway_lane_centres_x_m(d.lanes, d.lane_width_m)
         traj = ConstantTurn(start_m=(lanes[d.lane], d.start_y_m, 0.0), speed_mps=0.0)
         return World(traj, lane_centres_x_m=lanes, lane_width_m=d.lane_width_m)
-    from drive_sim import highway
+    from drive_sim import highway  # highway-env is imported only when a drive needs it
 
-    return highway.simulate(scenario)
+    run = highway.simulate(scenario)
+    traffic = Traffic(run.traffic_t_s, run.traffic_positions_m, run.traffic_headings_rad)
+    return World(run.trajectory, traffic, highway_lane_centres_x_m(d.lanes, d.lane_width_m), d.lane_width_m)

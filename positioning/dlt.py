@@ -65,7 +65,7 @@ from itertools import product
 
 import numpy as np
 
-from positioning import geometry
+from positioning import compensation, geometry
 from positioning.camera import Rig, RigCamera
 from positioning.lamps import LampMap
 from positioning.records import Fix, ObservationFrame, SolveFailure
@@ -81,6 +81,34 @@ MAX_ANISOTROPY = 2.0  # s1/s3 of K^-1 P[:, :3] above this: the linear P is not a
 MAX_RMS_PX = 10.0
 MIN_POINTS = 6  # 12 equations for the 11 degrees of freedom of P (Sec. 2.2.2)
 EXHAUSTIVE_MAX = 10  # paper selection: try all 2^n camera choices up to this many lamps
+
+
+@dataclass(frozen=True)
+class DltOptions:
+    """Options of the DLT solvers.
+
+    compensation : shift every lamp by the camera displacement since the frame start
+        (Eq. 13-16, 18; needs frame.velocity_mps, or speed_mps and heading_rad)
+    camera : ``dlt`` only: the rig camera it uses (None: the rig's first)
+    max_lamps : ``paper_dlt`` only: the nearest lamps it keeps (None: every lamp seen)
+    max_anisotropy : s1/s3 of K^-1 P[:, :3] above this is ``degenerate`` (module docstring)
+    max_rms_px : fixes whose reprojection RMS exceeds this are ``high_residual`` [px];
+        ``math.inf`` = no gate (the paper reports every solve)
+    """
+
+    compensation: bool = True
+    camera: str | None = None
+    max_lamps: int | None = 6
+    max_anisotropy: float = MAX_ANISOTROPY
+    max_rms_px: float = MAX_RMS_PX
+
+    def __post_init__(self) -> None:
+        if self.max_lamps is not None and self.max_lamps < 3:
+            raise ValueError(f"max_lamps: must be >= 3 or None, got {self.max_lamps}")
+        if not self.max_anisotropy >= 1:
+            raise ValueError(f"max_anisotropy: must be >= 1, got {self.max_anisotropy}")
+        if not self.max_rms_px > 0:
+            raise ValueError(f"max_rms_px: must be > 0 (math.inf = no gate), got {self.max_rms_px}")
 
 
 @dataclass(frozen=True)
@@ -190,7 +218,7 @@ def _velocity(frame: ObservationFrame) -> np.ndarray | None:
         return np.asarray(frame.velocity_mps, dtype=float)
     if frame.speed_mps is None or frame.heading_rad is None:
         return None
-    return frame.speed_mps * geometry.forward(frame.heading_rad)
+    return compensation.velocity_along(frame.heading_rad, frame.speed_mps)
 
 
 def _observations(
@@ -219,7 +247,8 @@ def _observations(
         cam = rig.cameras[j]
         X = lamps.position_of([d.lamp_id])[0]
         px = np.asarray(d.pixel, dtype=float)
-        dc = np.zeros(3) if velocity is None else velocity * (px[1] * cam.intrinsics.row_time_s)  # Eq. 13-14
+        dc = (np.zeros(3) if velocity is None  # Eq. 13-14
+              else compensation.displacement_m(compensation.row_times_s([px[1]], cam.intrinsics.row_time_s), velocity)[0])
         # camera j's ray re-imaged into the reference camera's K and orientation
         c1_from_cj = (ref.camera_from_vehicle @ cam.vehicle_from_camera)[:3, :3]
         ray_j = cam.intrinsics.rays(px[None])[0]
@@ -297,11 +326,11 @@ def _fix(
     lamps: LampMap,
     velocity: np.ndarray | None,
     max_anisotropy: float,
-    max_rms_px: float | None,
+    max_rms_px: float,
 ) -> Fix | SolveFailure:
     """Vehicle pose from P (camera ``ref`` at the frame start) and its reprojection;
     ``high_residual`` when the RMS over every detection of the lamps used exceeds
-    ``max_rms_px`` (None: no gate, as the paper reports every solve)."""
+    ``max_rms_px`` (math.inf: no gate, as the paper reports every solve)."""
     cam1 = rig.cameras[ref]
     try:
         R_cw, C, anisotropy = camera_from_projection(P, cam1.intrinsics.K)
@@ -323,7 +352,7 @@ def _fix(
             return SolveFailure(solver, "degenerate", f"solution puts lamp {o.lamp_id} behind camera {cam.name}")
         errors.append(cam.intrinsics.project(p_cam)[0] - o.pixel)
     rms = float(np.sqrt(np.mean(np.sum(np.square(errors), axis=1))))
-    if max_rms_px is not None and rms > max_rms_px:
+    if rms > max_rms_px:
         return SolveFailure(solver, "high_residual", (
             f"reprojection RMS {rms:.3g} px > {max_rms_px:g} px over the lamps used"))
     R = world_from_vehicle[:3, :3]
@@ -351,71 +380,53 @@ def _solve(solver: str, used: list[_Obs], rig, ref, all_obs, lamps, velocity, ma
     return _fix(solver, P, rig, ref, used, all_obs, lamps, velocity, max_anisotropy, max_rms_px)
 
 
-def solve_dlt(
-    frame: ObservationFrame,
-    rig: Rig,
-    lamps: LampMap,
-    camera: str | None = None,
-    compensation: bool = False,
-    max_anisotropy: float = MAX_ANISOTROPY,
-    max_rms_px: float | None = MAX_RMS_PX,
-) -> Fix | SolveFailure:
-    """Single-camera DLT, Eq. (3)-(5), every lamp the camera sees.
-
-    camera : rig camera name (default: the rig's first)
-    compensation : shift each lamp by the camera displacement since the frame start
-        (Eq. 16; needs frame.velocity_mps, or speed_mps and heading_rad)
+def solve_dlt(frame: ObservationFrame, rig: Rig, lamps: LampMap, options: DltOptions = DltOptions(compensation=False),
+              name: str = "dlt") -> Fix | SolveFailure:
+    """Single-camera DLT, Eq. (3)-(5), every lamp the camera (``options.camera``) sees.
 
     Fails with ``too_few_lamps`` (< 6 distinct lamps), ``degenerate`` (collinear or
     coplanar lamps -- e.g. two rows of street lights at one height), ``no_prior``
     (compensation without a velocity), ``unsupported`` (unknown camera name),
-    ``high_residual`` (reprojection RMS above ``max_rms_px`` [px]; None = no gate).
+    ``high_residual`` (reprojection RMS above ``options.max_rms_px``).
     """
-    name = "dlt"
-    if camera is None:
+    o = options
+    if o.camera is None:
         ref = 0
-    elif camera in rig.names:
-        ref = rig.names.index(camera)
+    elif o.camera in rig.names:
+        ref = rig.names.index(o.camera)
     else:
-        return SolveFailure(name, "unsupported", f"no camera {camera!r} in the rig ({rig.names})")
-    velocity = _velocity(frame) if compensation else None
-    if compensation and velocity is None:
+        return SolveFailure(name, "unsupported", f"no camera {o.camera!r} in the rig ({rig.names})")
+    velocity = _velocity(frame) if o.compensation else None
+    if o.compensation and velocity is None:
         return SolveFailure(name, "no_prior", "compensation needs velocity_mps, or speed_mps and heading_rad")
     obs = _observations(frame, rig, lamps, [ref], velocity, None)
-    return _solve(name, obs, rig, ref, obs, lamps, velocity, max_anisotropy, max_rms_px)
+    return _solve(name, obs, rig, ref, obs, lamps, velocity, o.max_anisotropy, o.max_rms_px)
 
 
-def solve_paper_dlt(
-    frame: ObservationFrame,
-    rig: Rig,
-    lamps: LampMap,
-    compensation: bool = True,
-    max_lamps: int | None = 6,
-    max_anisotropy: float = MAX_ANISOTROPY,
-    max_rms_px: float | None = MAX_RMS_PX,
-) -> Fix | SolveFailure:
+def solve_paper_dlt(frame: ObservationFrame, rig: Rig, lamps: LampMap, options: DltOptions = DltOptions(),
+                    name: str = "paper_dlt") -> Fix | SolveFailure:
     """The paper's fused two-camera DLT, Eq. (10); with compensation Eq. (13)-(16), (18).
 
     Cameras 1 and 2 are the rig's first two. Each effective point is X - dc - dC (module
     docstring) with dC from ``frame.heading_rad`` and dc from ``frame.velocity_mps`` or
     the speedometer along the heading. LED selection: ``select_paper`` (nearest
-    ``max_lamps`` lamps, one effective LED each; None = every lamp seen).
+    ``options.max_lamps`` lamps, one effective LED each; None = every lamp seen).
 
     Fails with ``no_prior`` (no heading; or compensation without a speed),
     ``too_few_lamps`` (< 6 effective points), ``degenerate`` (the singular-value tests
     of the module docstring), ``unsupported`` (a rig of fewer than two cameras),
-    ``high_residual`` (reprojection RMS above ``max_rms_px`` [px]; None = no gate, as
-    the paper reports every solve -- at 0.3 px noise on Table 1 geometry most fused
-    DLT fixes reproject at tens to hundreds of px, metres off).
+    ``high_residual`` (reprojection RMS above ``options.max_rms_px`` -- at 0.3 px noise
+    on Table 1 geometry most fused DLT fixes reproject at tens to hundreds of px,
+    metres off).
     """
-    name = "paper_dlt" if compensation else "paper_dlt_uncompensated"
+    o = options
     if len(rig) < 2:
         return SolveFailure(name, "unsupported", f"needs two cameras, the rig has {len(rig)}")
     if frame.heading_rad is None:
         return SolveFailure(name, "no_prior", "dC of Eq. 10 is in world coordinates: needs heading_rad")
-    velocity = _velocity(frame) if compensation else None
-    if compensation and velocity is None:
+    velocity = _velocity(frame) if o.compensation else None
+    if o.compensation and velocity is None:
         return SolveFailure(name, "no_prior", "compensation needs velocity_mps or speed_mps")
     obs = _observations(frame, rig, lamps, [0, 1], velocity, frame.heading_rad)
-    used = select_paper(obs, max_lamps)
-    return _solve(name, used, rig, 0, obs, lamps, velocity, max_anisotropy, max_rms_px)
+    used = select_paper(obs, o.max_lamps)
+    return _solve(name, used, rig, 0, obs, lamps, velocity, o.max_anisotropy, o.max_rms_px)

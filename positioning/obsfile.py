@@ -54,8 +54,8 @@ import numpy as np
 from positioning.camera import CameraIntrinsics, Rig, RigCamera
 from positioning.lamps import LampMap
 from positioning.records import Detection, ObservationFrame
+from positioning.solvers import DEFAULT_SOLVERS, check_names
 
-DEFAULT_SOLVERS = ("paper_dlt", "rig")
 _CAMERA_KEYS = {"name", "focal_length_px", "principal_point_px", "resolution_px", "row_time_s",
                 "exposure_s", "vehicle_from_camera"}
 _FRAME_KEYS = {"t_s", "speed_mps", "heading_rad", "yaw_rate_rps", "position_prior_m", "velocity_mps", "detections"}
@@ -301,16 +301,12 @@ def write_obs(path: str | Path, rig: Rig, lamps: LampMap, frames) -> None:
 
 
 def check_solvers(solvers) -> tuple[str, ...]:
-    """The solver names, validated against the registry; ObsFileError for unknown ones."""
-    from positioning import solvers as registry
-
-    names = tuple(solvers)
-    if not names:
-        raise ObsFileError("--solvers: no solver given")
-    for name in names:
-        if name not in registry.NAMES:
-            raise ObsFileError(f"--solvers: unknown solver {name!r} (have {', '.join(registry.NAMES)})")
-    return names
+    """The solver names, validated against the registry (known, runnable here);
+    ObsFileError (one line) otherwise."""
+    try:
+        return check_names(solvers)
+    except ValueError as exc:
+        raise ObsFileError(f"--solvers: {exc}") from None
 
 
 def solve_frames(rig: Rig, lamps: LampMap, frames, solvers=DEFAULT_SOLVERS) -> list[dict]:

@@ -2,11 +2,12 @@
 fixes from every configured solver and the tracked state out.
 
 What it composes (each piece is its own module):
-- priors from the tracker's prediction: heading (the paper DLT's Delta-C is in world
-  coordinates, so it needs one), position (the rig solver's initial guess) and
-  velocity (rolling-shutter compensation with ``velocity = "tracker"``);
-- the solvers (``positioning.solvers``), the rig family first, so that before the
-  tracker starts the paper DLT can take its heading from this frame's rig fix;
+- priors from the tracker's prediction (or, without a tracker, the previous fix):
+  heading (the paper DLT's Delta-C is in world coordinates, so it needs one), position
+  (the rig solver's initial guess) and velocity (rolling-shutter compensation with
+  ``velocity = "tracker"``);
+- the solvers (``positioning.solvers``), the rig family first, so that a solver that
+  needs a heading and has no prior takes this frame's rig heading;
 - the tracker (``positioning.tracking``), fed with the rig fix, the speedometer and
   the gyro.
 
@@ -14,13 +15,18 @@ The speed uncertainty behind the rolling-shutter compensation is added to each r
 fix's covariance (a "consider" term): the speedometer's spec bound, or the tracker's own
 speed std. Without it a 10 % speedometer error shifts fixes by centimetres that their
 pixel-only covariance does not admit, and the tracker gates good fixes.
+
+Configuration: ``ReceiverConfig`` is the scenario's ``[positioning]`` table,
+``TrackerParams`` its ``[tracking]`` table and ``SensorSpecs`` what the car knows of its
+sensors (from ``[speedometer]`` and ``[gyro]``); every default lives once, here and in
+``positioning.tracking``.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -28,49 +34,62 @@ from positioning import solvers as solvers_mod
 from positioning.camera import Rig
 from positioning.lamps import LampMap
 from positioning.records import Detection, Fix, ObservationFrame, SolveFailure
-from positioning.tracking import IV, Tracker, TrackerParams, TrackState
+from positioning.tracking import IV, SensorSpecs, Tracker, TrackerParams, TrackState
 
-RIG_FAMILY = ("rig", "rig_uncompensated")
 TRACKED_SOLVER = "rig"  # whose fixes feed the tracker
-VELOCITY_SOURCES = ("speedometer", "tracker", "estimated")
+VELOCITY_SOURCES = ("speedometer", "tracker", "estimated")  # where compensation takes its speed
+ID_SOURCES = ("truth",)  # where blobs get their lamp IDs ("truth": the drive loop's stand-in)
 
 
 @dataclass(frozen=True)
 class ReceiverConfig:
-    """What the car runs and what it knows of its sensors.
+    """What the car runs (the scenario's ``[positioning]`` table).
 
-    solvers : names from ``positioning.solvers.NAMES``
+    solvers : names from ``positioning.solvers.NAMES``, run every frame
     compensation : False turns the rolling-shutter compensation off in every solver
-    velocity : compensation velocity of the rig solver: "speedometer", "tracker" (the
-        tracker's bias-corrected speed along the solved heading; the speedometer until
-        the tracker starts) or "estimated" (solved with the pose)
-    speedometer_error_fraction : the speedometer's spec bound (paper: 10 %) [-]
-    max_reprojection_rms_px : rig fixes with a larger RMS are rejected [px]
+    velocity : where compensation takes the speed: "speedometer"; "tracker" (the
+        tracker's bias-corrected speed, the speedometer until the tracker starts; the
+        rig solver applies it along its own solved heading); "estimated" (the rig
+        solver solves the speed with the pose)
+    ids : lamp-ID source of the blobs; "truth" = the drive loop's stand-in for VLC
+    max_reprojection_rms_px : rig and PoseLib fixes with a larger RMS are rejected [px]
     dlt_max_reprojection_rms_px : DLT-family fixes with a larger RMS are rejected [px];
-        None = no gate (the paper reports every solve)
-    tracker : tracker tuning, or None for no tracking; it is fed by the ``rig`` solver
-        (never by ``rig_uncompensated``, whose fixes are tens of cm off at speed while
-        their covariance does not say so)
+        ``inf`` = no gate (the paper reports every solve)
+    min_blob_pixels : detections smaller than this are not trusted [px]
     """
 
-    solvers: tuple[str, ...] = ("paper_dlt", "rig")
+    solvers: tuple[str, ...] = solvers_mod.DEFAULT_SOLVERS
     compensation: bool = True
     velocity: str = "speedometer"
-    speedometer_error_fraction: float = 0.10
+    ids: str = "truth"
     max_reprojection_rms_px: float = 2.0
-    dlt_max_reprojection_rms_px: float | None = 10.0
-    tracker: TrackerParams | None = field(default_factory=TrackerParams)
+    dlt_max_reprojection_rms_px: float = 10.0
+    min_blob_pixels: int = 4
 
     def __post_init__(self) -> None:
-        unknown = [s for s in self.solvers if s not in solvers_mod.NAMES]
-        if unknown:
-            raise ValueError(f"unknown solvers {unknown} (have {', '.join(solvers_mod.NAMES)})")
+        try:
+            solvers_mod.check_names(self.solvers)
+        except ValueError as exc:
+            raise ValueError(f"solvers: {exc}") from None
         if self.velocity not in VELOCITY_SOURCES:
-            raise ValueError(f"velocity must be one of {VELOCITY_SOURCES}, got {self.velocity!r}")
-        if self.velocity == "tracker" and self.tracker is None:
-            raise ValueError("velocity = 'tracker' needs a tracker")
-        if self.tracker is not None and TRACKED_SOLVER not in self.solvers:
-            raise ValueError(f"the tracker is fed by {TRACKED_SOLVER!r}: add it to the solvers or drop the tracker")
+            raise ValueError(f"velocity: must be one of {', '.join(VELOCITY_SOURCES)}, got {self.velocity!r}")
+        if self.ids not in ID_SOURCES:
+            raise ValueError(f"ids: must be one of {', '.join(ID_SOURCES)}, got {self.ids!r}")
+        if not self.max_reprojection_rms_px > 0:
+            raise ValueError(f"max_reprojection_rms_px: must be > 0, got {self.max_reprojection_rms_px}")
+        if not self.dlt_max_reprojection_rms_px > 0:
+            raise ValueError(f"dlt_max_reprojection_rms_px: must be > 0 (inf = no gate), got {self.dlt_max_reprojection_rms_px}")
+        if self.min_blob_pixels < 1:
+            raise ValueError(f"min_blob_pixels: must be >= 1, got {self.min_blob_pixels}")
+
+
+def check_tracking(config: ReceiverConfig, tracking: TrackerParams) -> None:
+    """The constraints between [positioning] and [tracking]; ValueError (one line)."""
+    if tracking.enabled and TRACKED_SOLVER not in config.solvers:
+        raise ValueError(f"tracking.enabled: the tracker is fed by the {TRACKED_SOLVER!r} solver: "
+                         "add it to positioning.solvers, or disable tracking")
+    if config.velocity == "tracker" and not tracking.enabled:
+        raise ValueError("positioning.velocity: 'tracker' needs [tracking] enabled = true")
 
 
 @dataclass(eq=False)
@@ -89,33 +108,36 @@ class ReceiverOutput:
 class Receiver:
     """The car's positioning loop over frames (times must not decrease)."""
 
-    def __init__(self, rig: Rig, lamps: LampMap, config: ReceiverConfig = ReceiverConfig()):
-        self.rig, self.lamps, self.config = rig, lamps, config
-        self.tracker = Tracker(config.tracker) if config.tracker is not None else None
+    def __init__(self, rig: Rig, lamps: LampMap, config: ReceiverConfig = ReceiverConfig(),
+                 tracking: TrackerParams = TrackerParams(), sensors: SensorSpecs = SensorSpecs()):
+        check_tracking(config, tracking)
+        self.rig, self.lamps, self.config, self.sensors = rig, lamps, config, sensors
+        self.tracker = Tracker(tracking, sensors) if tracking.enabled else None
         self._last_fix: Fix | None = None
 
     def __repr__(self) -> str:
         return f"Receiver(cameras={self.rig.names}, lamps={len(self.lamps)}, {self.config})"
 
-    def _rig_inputs(self, frame: ObservationFrame, pred: TrackState | None) -> tuple[ObservationFrame, dict]:
-        """The rig solver's frame and options: its speed source and the relative speed
-        error to consider in the fix covariance (``pred``: the initialised tracker's
-        prediction, or None)."""
+    def _options(self, speed_consider_fraction: float) -> dict:
+        """Each configured solver's options: its defaults with this receiver's gates,
+        compensation switch and velocity source."""
         c = self.config
-        velocity, consider = c.velocity, c.speedometer_error_fraction
-        if velocity == "tracker":
-            velocity = "speedometer"
-            if pred is not None:
-                frame = dataclasses.replace(frame, speed_mps=float(pred.speed_mps))
-                consider = float(np.sqrt(pred.covariance[IV, IV])) / max(float(pred.speed_mps), 1e-3)
-        options = {
-            "velocity": velocity,
-            "max_rms_px": c.max_reprojection_rms_px,
-            "speed_consider_fraction": consider if velocity == "speedometer" else 0.0,
-        }
-        if self._last_fix is not None and pred is None:  # no tracker: start from the last fix
-            options["initial"] = self._last_fix
-        return frame, options
+        out = {}
+        for name in c.solvers:
+            spec = solvers_mod.spec(name)
+            compensation = spec.compensated and c.compensation
+            if spec.family == "rig":
+                velocity = "estimated" if c.velocity == "estimated" else "forward_speed"
+                out[name] = dataclasses.replace(
+                    spec.options, compensation=compensation, velocity=velocity, max_rms_px=c.max_reprojection_rms_px,
+                    speed_consider_fraction=speed_consider_fraction if velocity == "forward_speed" else 0.0)
+            elif spec.family == "dlt":
+                out[name] = dataclasses.replace(spec.options, compensation=compensation,
+                                                max_rms_px=c.dlt_max_reprojection_rms_px)
+            else:
+                out[name] = dataclasses.replace(spec.options, compensation=compensation,
+                                                max_rms_px=c.max_reprojection_rms_px)
+        return out
 
     def process(
         self,
@@ -135,23 +157,33 @@ class Receiver:
         pred = self.tracker.predict_state(t_s) if self.tracker is not None else None
         if pred is not None and not pred.initialised:
             pred = None
-        heading = pred.heading_rad if pred is not None else (self._last_fix.heading_rad if self._last_fix else None)
+        last = self._last_fix if self.tracker is None else None  # without a tracker: the previous fix
+        if pred is not None:
+            heading, position = pred.heading_rad, pred.position_m
+            velocity = pred.velocity_mps if c.velocity == "tracker" else None
+        elif last is not None:
+            heading, position = last.heading_rad, last.position_m
+            velocity = last.velocity_mps if c.velocity == "estimated" else None
+        else:
+            heading = position = velocity = None
         frame = ObservationFrame(
             t_s=float(t_s),
             detections=tuple(detections),
             speed_mps=speed_mps,
             heading_rad=None if heading is None else float(heading),
             yaw_rate_rps=yaw_rate_rps,
-            position_prior_m=None if pred is None else tuple(float(x) for x in pred.position_m),
-            velocity_mps=None if pred is None or c.velocity != "tracker" else tuple(float(x) for x in pred.velocity_mps),
+            position_prior_m=None if position is None else tuple(float(x) for x in position),
+            velocity_mps=None if velocity is None else tuple(float(x) for x in velocity),
         )
-        rig_frame, rig_options = self._rig_inputs(frame, pred)
-        extra = {} if c.compensation else {"compensation": False}
+        # compensation speed of the rig and PoseLib solvers: the tracker's bias-corrected
+        # speed (velocity = "tracker", once it runs), considered with its own std
+        motion_frame, consider = frame, self.sensors.speedometer_error_fraction
+        if c.velocity == "tracker" and pred is not None:
+            motion_frame = dataclasses.replace(frame, speed_mps=float(pred.speed_mps))
+            consider = float(np.sqrt(pred.covariance[IV, IV])) / max(float(pred.speed_mps), 1e-3)
 
         tic = time.perf_counter()
-        fixes = solve_all(c.solvers, frame, self.rig, self.lamps, rig_frame=rig_frame,
-                          rig_options={**rig_options, **extra},
-                          dlt_options={"max_rms_px": c.dlt_max_reprojection_rms_px, **extra})
+        fixes = solve_all(c.solvers, frame, self.rig, self.lamps, self._options(consider), motion_frame)
         timing["solve"] = (time.perf_counter() - tic) * 1e3
 
         tracked = fixes.get(TRACKED_SOLVER)
@@ -167,27 +199,32 @@ class Receiver:
 
 
 def solve_all(
-    solvers: tuple[str, ...],
+    names: tuple[str, ...],
     frame: ObservationFrame,
     rig: Rig,
     lamps: LampMap,
-    rig_frame: ObservationFrame | None = None,
-    rig_options: dict | None = None,
-    dlt_options: dict | None = None,
+    options: dict | None = None,
+    motion_frame: ObservationFrame | None = None,
 ) -> dict[str, Fix | SolveFailure]:
-    """Every solver on one frame, in the configured order (a dict keyed like ``solvers``).
+    """Every solver on one frame, in the configured order (a dict keyed like ``names``).
 
-    The rig family runs first (on ``rig_frame`` if given: e.g. the tracker's speed in
-    place of the speedometer's), so that a DLT without a heading prior can take this
-    frame's rig heading (the fused DLT's Delta-C is in world coordinates)."""
+    options : solver name -> options (default: each solver's own)
+    motion_frame : the frame the rig and PoseLib families solve (e.g. the tracker's speed
+        in place of the speedometer's); default ``frame``
+
+    The rig family runs first, so that a solver that needs a heading (the fused DLT's
+    Delta-C is in world coordinates; the DLTs and PoseLib apply the speed along it) and
+    has no prior takes this frame's rig heading."""
+    options = options or {}
+    motion_frame = motion_frame or frame
     fixes: dict[str, Fix | SolveFailure] = {}
-    dlt_frame = frame
-    for name in sorted(solvers, key=lambda n: n not in RIG_FAMILY):
-        if name in RIG_FAMILY:
-            fixes[name] = solvers_mod.solve(name, rig_frame or frame, rig, lamps, **(rig_options or {}))
-            continue
-        rig_fix = next((fixes[n] for n in RIG_FAMILY if isinstance(fixes.get(n), Fix)), None)
-        if dlt_frame.heading_rad is None and rig_fix is not None:
-            dlt_frame = dataclasses.replace(dlt_frame, heading_rad=rig_fix.heading_rad)
-        fixes[name] = solvers_mod.solve(name, dlt_frame, rig, lamps, **(dlt_options or {}))
-    return {n: fixes[n] for n in solvers}
+    specs = [solvers_mod.spec(n) for n in names]
+    for s in sorted(specs, key=lambda s: s.family != "rig"):
+        fr = motion_frame if s.family in ("rig", "poselib") else frame
+        if "heading" in s.needs and fr.heading_rad is None:
+            rig_fix = next((fixes[n] for n in fixes if isinstance(fixes[n], Fix)
+                            and solvers_mod.spec(n).family == "rig"), None)
+            if rig_fix is not None:
+                fr = dataclasses.replace(fr, heading_rad=rig_fix.heading_rad)
+        fixes[s.name] = solvers_mod.solve(s.name, fr, rig, lamps, options.get(s.name))
+    return {n: fixes[n] for n in names}

@@ -14,16 +14,16 @@ with ``v`` the world velocity at ``t_s`` and ``w`` the yaw rate. Lemma 1 of the 
 (Do & Yoo 2017) is the translation part of this model (a camera displaced by dc sees
 X as a camera at C sees X - dc); the rotation during readout is the yaw term.
 
-Velocity sources (``velocity=``):
+Velocity sources (``RigOptions.velocity``):
 
-- ``"speedometer"``: ``speed_mps`` along the vehicle's own *solved* forward axis (the
+- ``"forward_speed"``: ``frame.speed_mps`` (a speedometer, or a tracker's speed) along the vehicle's own *solved* forward axis (the
   rig solve knows its heading; no heading prior is needed). A speed error dv moves
   the fix by about dv * 0.015-0.025 s (the lamps' rows are read that long after row
   0): 10 % at 100 km/h is 4-7 cm, for any single-frame solver (PoseLib with Lemma 1
   too). ``speed_std_fraction > 0`` makes the reading a prior (std = that fraction of
   the reading) and the speed one more unknown: better with a biased speedometer
   (p50 1.0 vs 3.8 cm at 10 % off), worse with a good one (p95 2.8 vs 1.5 cm);
-- ``"tracker"``: ``frame.velocity_mps`` (world frame) as given;
+- ``"given"``: ``frame.velocity_mps`` (world frame, e.g. a tracker's) as given;
 - ``"estimated"``: the forward speed is one more unknown (speedometer-free). The car is
   assumed to move along its forward axis (no side slip). It is observable only
   through the rolling shutter: the lamps are read 14-30 ms after row 0 (of the 0.05 s
@@ -32,21 +32,29 @@ Velocity sources (``velocity=``):
   top rows. Position: p50 0.7 cm, p95 4.7 cm -- like a 10 %-off speedometer
   (3.8 / 6.3 cm), worse than a good one (0.35 / 1.5 cm). tests/test_rig.py.
 
-Yaw rate (``yaw_rate=``): ``"gyro"`` (``frame.yaw_rate_rps``; a missing gyro reading is
+Yaw rate (``RigOptions.yaw_rate``): ``"gyro"`` (``frame.yaw_rate_rps``; a missing gyro reading is
 taken as 0), ``"estimated"`` (one more unknown), or ``"none"`` (0).
 
-Robustness: a RANSAC over lamp correspondences (P3P on one camera's three lamps, with
+Robustness (``RigOptions.ransac``): a RANSAC over lamp correspondences (P3P on one camera's three lamps, with
 lamp positions shifted by Lemma 1, MSAC-scored with the full rolling-shutter model on
 all cameras, adaptive stop) rejects wrong IDs; a local-optimisation step re-selects
 the inliers (3 px) and wins back near lamps a biased first solution pushed out. Each
-refinement is plain Levenberg-Marquardt (fast from afar), then scipy's
-``least_squares`` with the robust loss (Huber, ``f_scale_px``) on the inliers. When
+refinement is plain least squares (``plain_method``: the small Levenberg-Marquardt
+below, fast from afar; "scipy" = ``scipy.optimize.least_squares(method="lm")``, MINPACK,
+for the bench row that compares them), then scipy's ``least_squares`` with the robust
+loss (Huber, ``f_scale_px``) on the inliers. When
 the first plain solve already explains every observation, RANSAC is skipped: a clean
 frame costs ~2 ms, one with wrong IDs ~6-10 ms (2-core machine).
 
+The solve runs in named stages (``_RigProblem``): ``initialise`` (the frame's prior,
+else PnP), ``first_solve`` (plain least squares on everything: a clean frame ends
+here), ``select`` (RANSAC), ``polish`` (the local-optimisation step and the robust
+refinement), ``covariance``. Each threshold is a named constant with its reason.
+
 Initialisation (lamps at one height are coplanar, which breaks DLT-style methods):
-``initial`` (a previous ``Fix``, or ``(position_m, heading_rad)``), else the frame's
-prior (``position_prior_m`` + ``heading_rad``), else planar PnP (OpenCV IPPE; SQPnP for
+the frame's prior (``position_prior_m`` + ``heading_rad``: a tracker's prediction or
+the previous fix; with ``velocity = "estimated"`` the start speed is the norm of
+``frame.velocity_mps`` when given), else planar PnP (OpenCV IPPE; SQPnP for
 non-coplanar lamps) on the camera that sees the most lamps, converted to a vehicle pose
 through its mounting.
 
@@ -61,6 +69,7 @@ pixel-only covariance gives NEES ~140 instead of 6.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from types import SimpleNamespace
 
@@ -68,15 +77,115 @@ import cv2
 import numpy as np
 from scipy.optimize import least_squares
 
-from positioning import geometry
+from positioning import compensation, geometry
 from positioning.camera import Rig
 from positioning.lamps import LampMap
 from positioning.records import Fix, ObservationFrame, SolveFailure
 
-SOLVER = "rig"
-VELOCITY_MODES = ("speedometer", "tracker", "estimated")
+VELOCITY_MODES = ("forward_speed", "given", "estimated")
 YAW_RATE_MODES = ("gyro", "estimated", "none")
+LOSSES = ("huber", "soft_l1", "linear", "cauchy")
+PLAIN_METHODS = ("lm", "scipy")
 _EZ = np.array([0.0, 0.0, 1.0])
+
+# --- thresholds, each with its reason ---------------------------------------------------
+# Inlier threshold on an observation's residual norm: max(INLIER_FLOOR_PX,
+# INLIER_SIGMAS x pixel noise). 3 px is 10 sigma of the 0.3 px noise and leaves room for a
+# 10 % speed error's residual on the nearest lamp (~1.5 px); wrong IDs land >= 7 px away
+# (the closest are far lamps 25 m apart).
+INLIER_FLOOR_PX = 3.0
+INLIER_SIGMAS = 8.0
+# RANSAC scores a minimal-sample (P3P) pose with a wider threshold, 2 tau + 3 px: a pose
+# from three lamps extrapolates to the others worse than the refined pose (measured on
+# Table 1 frames: clean P3P poses from far lamps leave 3-6 px on near ones).
+HYPOTHESIS_SCALE, HYPOTHESIS_SLACK_PX = 2.0, 3.0
+# After the LO step, observations within GROW_SCALE x tau are tried again: a near lamp
+# read at the top rows pins the pose at t_s, and a solution biased by a speed error can
+# push it to ~10 px (3 tau at the 3 px floor) before it is included.
+GROW_SCALE = 5.0
+# Lamps whose centred positions have s2 / s1 below this lie on one line (1 mm per metre):
+# the rotation about that line is not determined.
+COLLINEAR_TOL = 1e-3
+# P3P samples whose three lamps span a triangle smaller than this are skipped [m^2]:
+# near-collinear lamps make P3P degenerate (lamps of one row are exactly collinear).
+P3P_MIN_AREA_M2 = 1.0
+# RANSAC's adaptive stop: P(at least one all-inlier sample) = RANSAC_CONFIDENCE, with the
+# inlier ratio floored at RANSAC_MIN_INLIER_RATIO (so a bad first hypothesis cannot ask
+# for millions of samples).
+RANSAC_CONFIDENCE, RANSAC_MIN_INLIER_RATIO = 0.999, 0.05
+# LO step: at most this many refine / re-select rounds while the inlier set changes.
+LO_ROUNDS = 4
+# Normal matrices J'J with a condition number above this are treated as singular: the
+# pose is not determined (1e14 leaves ~2 significant digits of a double's 16).
+MAX_CONDITION = 1e14
+# Iteration budgets: evaluations of the first plain solve (from a prior or PnP, a few
+# steps suffice; a contaminated frame should fail fast into RANSAC) and of every other.
+FIRST_SOLVE_NFEV, REFINE_NFEV = 10, 50
+
+
+@dataclass(frozen=True)
+class RigOptions:
+    """Options of the rig solver (see the module docstring for each mode).
+
+    compensation : model the rolling shutter (False: every row seen at ``t_s``)
+    velocity : "forward_speed" | "given" | "estimated"
+    yaw_rate : "gyro" | "estimated" | "none"
+    max_rms_px : fixes whose inlier reprojection RMS exceeds this are ``high_residual`` [px]
+    pixel_noise_px : centroid noise std that scales the covariance [px]
+    ransac : reject wrong lamp IDs by RANSAC (else: the robust loss only)
+    seed : RANSAC sampling seed
+    loss : robust loss of the final refinement ("huber", "soft_l1", "cauchy", "linear")
+    f_scale_px : its scale [px]
+    inlier_px : inlier threshold [px]; None = max(INLIER_FLOOR_PX, INLIER_SIGMAS x noise)
+    min_inlier_fraction : fewer inliers than this fraction of the observations is
+        ``no_consensus`` [-]
+    max_ransac_iterations : RANSAC sample budget
+    max_position_std_m : fixes with a larger position std are ``degenerate`` [m]
+    speed_std_fraction : 0 = ``frame.speed_mps`` is exact (hard constraint); > 0 = it is
+        a prior with this relative std (e.g. 0.10, the paper's typical error) [-]
+    speed_consider_fraction : > 0 adds a speed error of this relative std to the
+        covariance of a hard-constrained solve ("consider" covariance) [-]
+    plain_method : "lm" (the small Levenberg-Marquardt here) or "scipy" (MINPACK)
+    """
+
+    compensation: bool = True
+    velocity: str = "forward_speed"
+    yaw_rate: str = "gyro"
+    max_rms_px: float = 2.0
+    pixel_noise_px: float = 0.3
+    ransac: bool = True
+    seed: int = 0
+    loss: str = "huber"
+    f_scale_px: float = 1.0
+    inlier_px: float | None = None
+    min_inlier_fraction: float = 0.5
+    max_ransac_iterations: int = 100
+    max_position_std_m: float = 0.5
+    speed_std_fraction: float = 0.0
+    speed_consider_fraction: float = 0.0
+    plain_method: str = "lm"
+
+    def __post_init__(self) -> None:
+        for key, allowed in (("velocity", VELOCITY_MODES), ("yaw_rate", YAW_RATE_MODES), ("loss", LOSSES),
+                             ("plain_method", PLAIN_METHODS)):
+            if getattr(self, key) not in allowed:
+                raise ValueError(f"{key}: must be one of {', '.join(allowed)}, got {getattr(self, key)!r}")
+        for key in ("max_rms_px", "pixel_noise_px", "f_scale_px", "max_position_std_m"):
+            if not getattr(self, key) > 0:
+                raise ValueError(f"{key}: must be > 0, got {getattr(self, key)}")
+        if self.inlier_px is not None and not self.inlier_px > 0:
+            raise ValueError(f"inlier_px: must be > 0 or None, got {self.inlier_px}")
+        if not 0 <= self.min_inlier_fraction <= 1:
+            raise ValueError(f"min_inlier_fraction: must be in [0, 1], got {self.min_inlier_fraction}")
+        if self.max_ransac_iterations < 1:
+            raise ValueError(f"max_ransac_iterations: must be >= 1, got {self.max_ransac_iterations}")
+        if self.speed_std_fraction < 0 or self.speed_consider_fraction < 0:
+            raise ValueError("speed_std_fraction and speed_consider_fraction: must be >= 0")
+
+    @property
+    def tau_px(self) -> float:
+        """The inlier threshold [px]."""
+        return self.inlier_px if self.inlier_px is not None else max(INLIER_FLOOR_PX, INLIER_SIGMAS * self.pixel_noise_px)
 
 
 def _left_jacobian(phi: np.ndarray) -> np.ndarray:
@@ -124,10 +233,10 @@ class _Model:
 
     def __init__(self, velocity: str, yaw_rate: str, speed_mps: float, v_world, yaw_rate_rps: float,
                  speed_prior_weight: float = 0.0):
-        self.velocity = velocity
+        self.velocity, self.yaw_rate = velocity, yaw_rate
         # speed_prior_weight > 0: the speed is an unknown with the speedometer as a prior,
         # residual weight * (speed - speedometer) [px-equivalent]
-        self.prior_weight = float(speed_prior_weight) if velocity == "speedometer" else 0.0
+        self.prior_weight = float(speed_prior_weight) if velocity == "forward_speed" else 0.0
         self.est_speed = velocity == "estimated" or self.prior_weight > 0
         self.est_yaw = yaw_rate == "estimated"
         self.speed = float(speed_mps)
@@ -153,7 +262,8 @@ class _Model:
         return x[:3].copy(), R, speed, omega
 
     def velocity_of(self, R, speed) -> np.ndarray:
-        if self.velocity == "tracker":
+        """World velocity at t_s [m/s]: given, or ``speed`` along the forward axis of R."""
+        if self.velocity == "given":
             return self.v_world
         return speed * R[:, 1]
 
@@ -163,11 +273,10 @@ class _Model:
         v = self.velocity_of(R, speed)
         dt = d.dt
         zxv = np.array([-v[1], v[0], 0.0])
-        dp = dt[:, None] * v + 0.5 * w * (dt**2)[:, None] * zxv
-        D = d.X - p - dp  # (N, 3)
+        D = d.X - p - compensation.displacement_m(dt, v, w)  # (N, 3)
         a = w * dt
         ca, sa = np.cos(a), np.sin(a)
-        q = np.stack([ca * D[:, 0] + sa * D[:, 1], -sa * D[:, 0] + ca * D[:, 1], D[:, 2]], axis=1)  # Rz(-a) D
+        q = compensation.unrotate_yaw(D, a)  # Rz(-a) D: the shifted lamp minus p (Lemma 1)
         y = q @ R  # R^T q: vehicle frame
         pc = np.einsum("nij,nj->ni", d.R_cv, y - d.t_vc)  # camera frame
         z = pc[:, 2]
@@ -190,7 +299,7 @@ class _Model:
         cols = [-H]  # p
         Jl = _left_jacobian(x[3:6])
         Jrot = np.einsum("nij,njk->nik", G, _skew_rows(q))  # y = R^T q, R -> exp([e]x) R
-        if self.velocity != "tracker":
+        if self.velocity != "given":
             # v = speed * R e_y also turns with R: d v / d e = -speed [f]x
             Zs = geometry.skew(_EZ)
             A = dt[:, None, None] * np.eye(3) + 0.5 * w * (dt**2)[:, None, None] * Zs  # d dp / d v
@@ -241,7 +350,7 @@ def _levenberg_marquardt(fun_jac, x0: np.ndarray, max_nfev: int) -> SimpleNamesp
     return SimpleNamespace(x=x, status=0, message=f"{max_nfev} evaluations without convergence", nfev=nfev)
 
 
-def _gather(frame: ObservationFrame, rig: Rig, lamps: LampMap, compensation: bool):
+def _gather(frame: ObservationFrame, rig: Rig, lamps: LampMap, compensate: bool):
     """Observations of the frame whose camera is in the rig and whose lamp is in the map."""
     names = {cam.name: k for k, cam in enumerate(rig)}
     keep = [det for det in frame.detections if det.camera in names and lamps.has(det.lamp_id)]
@@ -260,7 +369,7 @@ def _gather(frame: ObservationFrame, rig: Rig, lamps: LampMap, compensation: boo
     f = np.array([c.intrinsics.focal_length_px for c in cams], dtype=float)
     c0 = np.array([c.intrinsics.principal_point_px for c in cams], dtype=float)
     row_time = np.array([c.intrinsics.row_time_s for c in cams])
-    dt = uv[:, 1] * row_time[cam] if compensation else np.zeros(n)
+    dt = compensation.row_times_s(uv[:, 1], row_time[cam]) if compensate else np.zeros(n)
     X = lamps.position_of(ids) if n else np.zeros((0, 3))
     return _Data(cam, ids, X, uv, dt, R_cv[cam], t_vc[cam], f[cam], c0[cam]), ""
 
@@ -273,16 +382,9 @@ def _vehicle_from_camera_pose(R_cw: np.ndarray, t_cw: np.ndarray, camera) -> tup
 
 
 def _shifted_points(d: _Data, model: _Model, R: np.ndarray, p: np.ndarray, speed: float, omega: float):
-    """Lemma 1 with rotation: lamp positions as a camera at the t_s pose would see them.
-
-    X' = p + Rz(-w dt)(X - p - dp): exact for the rotation about ``p`` of an anchor pose.
-    """
-    v = model.velocity_of(R, speed)
-    dp = d.dt[:, None] * v + 0.5 * omega * (d.dt**2)[:, None] * np.array([-v[1], v[0], 0.0])
-    D = d.X - p - dp
-    a = omega * d.dt
-    ca, sa = np.cos(a), np.sin(a)
-    return p + np.stack([ca * D[:, 0] + sa * D[:, 1], -sa * D[:, 0] + ca * D[:, 1], D[:, 2]], axis=1)
+    """Lemma 1 with rotation (``compensation.shift_lamps``): lamp positions as a camera
+    at the t_s pose (R, p) would see them."""
+    return compensation.shift_lamps(d.X, d.dt, model.velocity_of(R, speed), omega, anchor_m=p)
 
 
 def _pnp_initial(d: _Data, rig: Rig, Xs: np.ndarray):
@@ -325,7 +427,7 @@ def _p3p_hypotheses(sample: _Data, camera, model: _Model, speed: float, omega: f
     the lamps shifted by Lemma 1 along each first solution's own heading and position."""
     out = []
     for R, p in _p3p(sample.X, sample.uv, camera):
-        if model.velocity == "tracker" or speed != 0.0 or omega != 0.0:
+        if model.velocity == "given" or speed != 0.0 or omega != 0.0:
             again = _p3p(_shifted_points(sample, model, R, p, speed, omega), sample.uv, camera)
             if again:  # the shift moves the pose by < 1 m: keep the branch nearest to the first
                 out.append(min(again, key=lambda h: np.linalg.norm(h[1] - p) + np.linalg.norm(h[0] - R)))
@@ -343,53 +445,254 @@ def _score(model, R, p, speed, omega, d: _Data, tau: float):
     return e, float(np.sum(np.minimum(e, tau) ** 2))  # MSAC cost
 
 
-def solve_rig(
-    frame: ObservationFrame,
-    rig: Rig,
-    lamps: LampMap,
-    compensation: bool = True,
-    velocity: str = "speedometer",
-    yaw_rate: str = "gyro",
-    max_rms_px: float = 2.0,
-    pixel_noise_px: float = 0.3,
-    ransac: bool = True,
-    seed: int = 0,
-    initial=None,
-    loss: str = "huber",
-    f_scale_px: float = 1.0,
-    inlier_px: float | None = None,
-    min_inlier_fraction: float = 0.5,
-    max_ransac_iterations: int = 100,
-    max_position_std_m: float = 0.5,
-    speed_std_fraction: float = 0.0,
-    speed_consider_fraction: float = 0.0,
-    solver: str | None = None,
-) -> Fix | SolveFailure:
+@dataclass
+class _Hypothesis:
+    """A pose hypothesis of the frame: world_from_vehicle (R, p) at t_s, the speed and
+    yaw rate it assumes, the observations it explains (inliers, bool (N,), or None before
+    scoring) and the least-squares result that produced it on exactly those inliers
+    (None for a hypothesis not yet refined on its inlier set)."""
+
+    R: np.ndarray
+    p: np.ndarray
+    speed_mps: float
+    yaw_rate_rps: float
+    inliers: np.ndarray | None = None
+    result: object | None = None
+
+
+class _RigProblem:
+    """One frame's rig solve, in named stages (see ``solve_rig``)."""
+
+    def __init__(self, d: _Data, model: _Model, rig: Rig, options: RigOptions, speed: float, omega: float):
+        self.d, self.model, self.rig, self.o = d, model, rig, options
+        self.speed, self.omega = speed, omega  # the sensors' motion (where RANSAC starts)
+        self.n_obs = len(d.dt)
+        self.n_min = 4 + (model.n_params - 6)  # 2N residuals > P unknowns, plus redundancy
+        self.tau = options.tau_px
+        self.tau_h = HYPOTHESIS_SCALE * self.tau + HYPOTHESIS_SLACK_PX
+        self.grow_px = GROW_SCALE * self.tau
+
+    # --- building blocks ---------------------------------------------------------------
+    def refine(self, h: _Hypothesis, idx, max_nfev: int = REFINE_NFEV, robust: bool = True) -> _Hypothesis:
+        """Least squares on the observations ``idx``, from ``h``: plain first (fast from
+        afar), then the robust loss (scipy's TRF crawls in its linear region when started
+        far away, so it only polishes)."""
+        sub = self.d.subset(idx)
+        cache = {}
+
+        def run(x):
+            key = x.tobytes()
+            if key not in cache:
+                cache.clear()
+                cache[key] = self.model.evaluate(x, h.R, sub, jac=True)
+            return cache[key]
+
+        x0 = self.model.pack(h.p, h.speed_mps, h.yaw_rate_rps)
+        if self.o.plain_method == "lm":
+            res = _levenberg_marquardt(run, x0, max_nfev)
+        else:
+            res = least_squares(lambda x: run(x)[0], x0, jac=lambda x: run(x)[2], method="lm",
+                                max_nfev=max_nfev, ftol=1e-10, xtol=1e-10)
+        if robust and self.o.loss != "linear":
+            res = least_squares(
+                lambda x: run(x)[0], res.x, jac=lambda x: run(x)[2],
+                loss=self.o.loss, f_scale=self.o.f_scale_px, method="trf", x_scale="jac", max_nfev=max_nfev,
+                ftol=1e-6, xtol=1e-9, gtol=1e-8,
+            )
+        p, R, speed, omega = self.model.unpack(res.x, h.R)
+        return _Hypothesis(R, p, speed, omega, h.inliers, res)
+
+    def score(self, h: _Hypothesis, tau: float) -> tuple[np.ndarray, float]:
+        """Per-observation residual norms [px] of ``h`` (inf behind a camera) and its MSAC cost."""
+        return _score(self.model, h.R, h.p, h.speed_mps, h.yaw_rate_rps, self.d, tau)
+
+    # --- stages ------------------------------------------------------------------------
+    def initialise(self, frame: ObservationFrame) -> _Hypothesis | None:
+        """The frame's prior (position + heading), else PnP on the best camera (lamps
+        shifted by Lemma 1 along the heading prior, if any); None if neither."""
+        if frame.position_prior_m is not None and frame.heading_rad is not None:
+            R, p = geometry.rotation_z(float(frame.heading_rad)), np.asarray(frame.position_prior_m, float)
+        else:
+            Xs = self.d.X
+            if frame.heading_rad is not None:
+                Xs = _shifted_points(self.d, self.model, geometry.rotation_z(frame.heading_rad), np.zeros(3), self.speed, 0.0)
+            init = _pnp_initial(self.d, self.rig, Xs)
+            if init is None:
+                return None
+            R, p = init
+        if not np.all(np.isfinite(p)):
+            return None
+        return _Hypothesis(R, p, self.speed, self.omega)
+
+    def first_solve(self, h0: _Hypothesis) -> _Hypothesis:
+        """Plain least squares on everything: if every ID agrees this is the answer
+        (refined with the robust loss, ``result`` set); else the inliers it explains
+        (``result`` None, to be settled by ``select`` / ``polish``)."""
+        everything = np.arange(self.n_obs)
+        h = self.refine(h0, everything, max_nfev=FIRST_SOLVE_NFEV, robust=False)
+        e, _ = self.score(h, self.tau)
+        if (e < self.tau).all():
+            h = self.refine(h, everything)
+            h.inliers = np.ones(self.n_obs, dtype=bool)
+            return h
+        h.inliers, h.result = e < self.tau, None
+        return h
+
+    def select(self) -> _Hypothesis | SolveFailure:
+        """RANSAC: P3P on three lamps of one camera (Lemma 1-aware), MSAC-scored with the
+        full rolling-shutter model on every camera, adaptive stop. Returns the best
+        hypothesis with its inliers at ``tau_h`` (not refined), or a failure."""
+        d, o = self.d, self.o
+        rng = np.random.default_rng(o.seed)
+        per_cam = [np.flatnonzero(d.cam == k) for k in range(len(self.rig))]
+        usable = [s for s in per_cam if len(np.unique(d.lamp_ids[s])) >= 3]
+        if not usable:
+            return SolveFailure("", "too_few_lamps", "no camera sees 3 distinct lamps for a RANSAC hypothesis")
+        weights = np.array([len(s) for s in usable], dtype=float)
+        weights /= weights.sum()
+        best, best_cost = None, np.inf
+        n_needed, it = o.max_ransac_iterations, 0
+        while it < min(n_needed, o.max_ransac_iterations):
+            it += 1
+            sel = usable[rng.choice(len(usable), p=weights)]
+            pick = rng.choice(sel, size=3, replace=False)
+            if len(np.unique(d.lamp_ids[pick])) < 3:
+                continue
+            if np.linalg.norm(np.cross(d.X[pick[1]] - d.X[pick[0]], d.X[pick[2]] - d.X[pick[0]])) < P3P_MIN_AREA_M2:
+                continue
+            camera = self.rig.cameras[int(d.cam[pick[0]])]
+            for R, p in _p3p_hypotheses(d.subset(pick), camera, self.model, self.speed, self.omega):
+                h = _Hypothesis(R, p, self.speed, self.omega)
+                e, cost = self.score(h, self.tau_h)
+                if cost < best_cost:
+                    best, best_cost = h, cost
+                    h.inliers = e < self.tau_h
+                    w = h.inliers.mean()  # adaptive stop
+                    n_needed = 1 if w >= 1 else int(np.ceil(
+                        np.log(1 - RANSAC_CONFIDENCE) / np.log(min(1 - 1e-9, 1 - max(w, RANSAC_MIN_INLIER_RATIO) ** 3))))
+        if best is None:
+            return SolveFailure("", "no_consensus", f"no RANSAC hypothesis in {it} samples")
+        return best
+
+    def polish(self, h: _Hypothesis) -> _Hypothesis | None:
+        """Refine on the inliers and re-select them until the set is stable (LO step);
+        then try to win back observations just outside the threshold (``GROW_SCALE``);
+        finally the robust loss on the final set. None if too few inliers remain."""
+        inl, grown = h.inliers, False
+        for _ in range(LO_ROUNDS):  # plain least squares while the set changes
+            if inl.sum() < self.n_min:
+                return None
+            h = self.refine(h, np.flatnonzero(inl), robust=False)
+            e, _ = self.score(h, self.tau)
+            if np.array_equal(e < self.tau, inl):
+                near = (e < self.grow_px) & ~inl
+                if grown or not near.any():
+                    break
+                grown = True
+                trial = self.refine(h, np.flatnonzero(inl | near))
+                e2, _ = self.score(trial, self.tau)
+                if (e2 < self.tau).sum() <= inl.sum():
+                    break
+                h, e = trial, e2
+            inl = e < self.tau
+        if inl.sum() >= self.n_min and self.o.loss != "linear":
+            h = self.refine(h, np.flatnonzero(inl))
+        h.inliers = inl
+        return h
+
+    def covariance(self, h: _Hypothesis, name: str) -> Fix | SolveFailure:
+        """The fix at ``h`` on its inliers: RMS gate, sigma^2 (J'J)^-1 (plus the
+        speedometer's "consider" term), position-std gate."""
+        o, model = self.o, self.model
+        lamps_in = np.unique(self.d.lamp_ids[h.inliers])
+        n_in = int(h.inliers.sum())
+        if n_in < max(self.n_min, int(np.ceil(o.min_inlier_fraction * self.n_obs))) or len(lamps_in) < 3:
+            return SolveFailure(name, "no_consensus", f"only {n_in} of {self.n_obs} observations ({len(lamps_in)} lamps) "
+                                                      f"agree within {self.tau:.2g} px")
+        if h.result.status <= 0 or not np.all(np.isfinite(h.result.x)):
+            return SolveFailure(name, "no_convergence", f"least squares stopped: {h.result.message}")
+        idx = np.flatnonzero(h.inliers)
+        sub = self.d.subset(idx)
+        # phi = 0: J is w.r.t. the left perturbation
+        r, z, J = model.evaluate(model.pack(h.p, h.speed_mps, h.yaw_rate_rps), h.R, sub, jac=True)
+        e = np.linalg.norm(r[: 2 * len(z)].reshape(-1, 2), axis=1)
+        rms = float(np.sqrt(np.mean(e**2)))
+        if not np.all(z > 0):
+            return SolveFailure(name, "no_convergence", "solution puts lamps behind a camera")
+        if rms > o.max_rms_px:
+            return SolveFailure(name, "high_residual", f"reprojection RMS {rms:.3g} px > {o.max_rms_px:g} px "
+                                                       f"over {len(idx)} observations")
+        JtJ = J.T @ J
+        try:
+            cov = o.pixel_noise_px**2 * np.linalg.inv(JtJ)  # sigma^2 (J'J)^-1
+        except np.linalg.LinAlgError:
+            return SolveFailure(name, "degenerate", "the lamps seen do not determine the pose (singular normal matrix)")
+        if np.linalg.cond(JtJ) > MAX_CONDITION or not np.all(np.isfinite(cov)):
+            return SolveFailure(name, "degenerate", "the lamps seen do not determine the pose (ill-conditioned)")
+        if (o.speed_consider_fraction > 0 and model.velocity == "forward_speed" and not model.est_speed
+                and o.compensation):
+            # "consider" covariance: the speed's own error (std = fraction x reading),
+            # propagated through the solution's sensitivity dx/ds = -(J'J)^-1 J' J_s
+            with_speed = _Model("estimated", model.yaw_rate, h.speed_mps, None, h.yaw_rate_rps)
+            Js = with_speed.evaluate(with_speed.pack(h.p, h.speed_mps, h.yaw_rate_rps), h.R, sub, jac=True)[2][:, 6]
+            dx_ds = -np.linalg.solve(JtJ, J.T @ Js)
+            cov = cov + (o.speed_consider_fraction * h.speed_mps) ** 2 * np.outer(dx_ds, dx_ds)
+        pos_std = np.sqrt(np.clip(np.diag(cov)[:3], 0, None))
+        if pos_std.max() > o.max_position_std_m:
+            return SolveFailure(name, "degenerate", f"position std {pos_std.max():.3g} m > {o.max_position_std_m:g} m: "
+                                                    "geometry too weak")
+        v_used = model.velocity_of(h.R, h.speed_mps) if o.compensation else None
+        return Fix(
+            solver=name,
+            position_m=h.p,
+            rotation=h.R,
+            heading_rad=geometry.heading_of(h.R),
+            reprojection_rms_px=rms,
+            covariance=cov[:6, :6],
+            velocity_mps=None if v_used is None else np.asarray(v_used, dtype=float).copy(),
+            yaw_rate_rps=float(h.yaw_rate_rps) if o.compensation else None,
+            lamps_used=tuple(int(i) for i in lamps_in),
+            n_observations=len(idx),
+        )
+
+
+def _motion(frame: ObservationFrame, o: RigOptions) -> tuple[_Model, float, float] | str:
+    """The motion during readout from the frame's sensors: (model, speed [m/s], yaw rate
+    [rad/s]) to start from, or the reason it cannot be had (a ``no_prior`` failure)."""
+    velocity, yaw_rate = o.velocity, o.yaw_rate
+    speed, v_world, omega = 0.0, None, 0.0
+    if not o.compensation:
+        velocity, yaw_rate = "forward_speed", "none"  # dt = 0: motion does not enter
+    elif velocity == "forward_speed":
+        if frame.speed_mps is None or not np.isfinite(frame.speed_mps):
+            return "velocity='forward_speed' but the frame has no speed_mps (speedometer) reading"
+        speed = float(frame.speed_mps)
+    elif velocity == "given":
+        if frame.velocity_mps is None:
+            return "velocity='given' but the frame has no velocity_mps"
+        v_world = np.asarray(frame.velocity_mps, dtype=float)
+    elif frame.velocity_mps is not None:  # estimated: start from a prior velocity, never the speedometer
+        speed = float(np.linalg.norm(frame.velocity_mps))
+    if o.compensation and yaw_rate == "gyro" and frame.yaw_rate_rps is not None:
+        omega = float(frame.yaw_rate_rps)
+    weight = 0.0
+    if velocity == "forward_speed" and o.speed_std_fraction > 0 and speed > 0:
+        weight = o.pixel_noise_px / (o.speed_std_fraction * speed)  # prior residual in px-equivalents
+    return _Model(velocity, yaw_rate, speed, v_world, omega, weight), speed, omega
+
+
+def solve_rig(frame: ObservationFrame, rig: Rig, lamps: LampMap, options: RigOptions = RigOptions(),
+              name: str = "rig") -> Fix | SolveFailure:
     """Vehicle pose at ``frame.t_s`` from lamps seen by the rig.
 
-    frame : the observations, speedometer, gyro and priors of one frame
+    frame : the observations, sensors (speedometer, gyro) and priors of one frame
     rig : calibrated cameras (intrinsics, ``vehicle_from_camera``)
     lamps : the lamp map; detections of lamps not in it are skipped (a real map can
         miss a lamp), detections of cameras not in the rig are an ``unsupported`` failure
-    compensation : model the rolling shutter (False: every row seen at ``t_s``)
-    velocity : "speedometer" | "tracker" | "estimated" (see the module docstring)
-    yaw_rate : "gyro" | "estimated" | "none"
-    speed_std_fraction : 0 = the speedometer is exact (hard constraint); > 0 = it is a
-        prior with this relative std (e.g. 0.10, the paper's typical error)
-    speed_consider_fraction : > 0 adds the speedometer's error (this relative std) to
-        the covariance of a hard-constrained solve ("consider" covariance); 0 = the
-        covariance holds the pixel noise only
-    max_rms_px : fixes whose inlier reprojection RMS exceeds this are ``high_residual`` [px]
-    pixel_noise_px : centroid noise std that scales the covariance [px]
-    ransac : reject wrong lamp IDs by RANSAC (else: Huber loss only)
-    seed : RANSAC sampling seed
-    initial : a previous ``Fix`` or ``(position_m (3,), heading_rad)``; default: the
-        frame's ``position_prior_m`` + ``heading_rad`` if both are given, else PnP
-    f_scale_px : Huber / soft-L1 scale [px]
-    inlier_px : final inlier threshold on an observation's residual norm [px]
-        (default max(3, 8 * pixel_noise_px))
-    min_inlier_fraction : fewer inliers than this fraction of the observations is
-        ``no_consensus``
+    options : ``RigOptions``; name : the solver name the result carries
+
+    Stages: gather -> motion -> checks -> ``initialise`` -> ``first_solve`` ->
+    (``select`` by RANSAC ->) ``polish`` -> ``covariance``.
 
     Returns a ``Fix`` (reprojection RMS = sqrt(mean |r_i|^2) over the inliers, r_i the
     pixel residual vector of observation i; ``n_observations`` = inlier observations,
@@ -398,226 +701,42 @@ def solve_rig(
     too_few_lamps, no_prior, unsupported, no_consensus, no_convergence, high_residual
     or degenerate.
     """
-    name = solver or (SOLVER if compensation else "rig_uncompensated")
+    o = options
 
     def fail(kind, reason):
         return SolveFailure(name, kind, reason)
 
-    if velocity not in VELOCITY_MODES:
-        raise ValueError(f"velocity must be one of {VELOCITY_MODES}, got {velocity!r}")
-    if yaw_rate not in YAW_RATE_MODES:
-        raise ValueError(f"yaw_rate must be one of {YAW_RATE_MODES}, got {yaw_rate!r}")
-    if loss not in ("huber", "soft_l1", "linear", "cauchy"):
-        raise ValueError(f"unsupported loss {loss!r}")
-    d, why = _gather(frame, rig, lamps, compensation)
+    d, why = _gather(frame, rig, lamps, o.compensation)
     if d is None:
         return fail("unsupported", why)
+    motion = _motion(frame, o)
+    if isinstance(motion, str):
+        return fail("no_prior", motion)
+    model, speed, omega = motion
+    problem = _RigProblem(d, model, rig, o, speed, omega)
 
-    # --- the motion during readout: speed, world velocity, yaw rate ---------------
-    speed, v_world, omega = 0.0, None, 0.0
-    init_fix = initial if isinstance(initial, Fix) else None
-    if not compensation:
-        velocity, yaw_rate = "speedometer", "none"  # dt = 0: motion does not enter
-    elif velocity == "speedometer":
-        if frame.speed_mps is None or not np.isfinite(frame.speed_mps):
-            return fail("no_prior", "velocity='speedometer' but the frame has no speedometer reading")
-        speed = float(frame.speed_mps)
-    elif velocity == "tracker":
-        if frame.velocity_mps is None:
-            return fail("no_prior", "velocity='tracker' but the frame has no velocity_mps")
-        v_world = np.asarray(frame.velocity_mps, dtype=float)
-    else:  # estimated: start from a previous fix's or the tracker's velocity, never the speedometer
-        if init_fix is not None and init_fix.velocity_mps is not None:
-            speed = float(np.linalg.norm(init_fix.velocity_mps))
-        elif frame.velocity_mps is not None:
-            speed = float(np.linalg.norm(frame.velocity_mps))
-    if compensation and yaw_rate == "gyro" and frame.yaw_rate_rps is not None:
-        omega = float(frame.yaw_rate_rps)
-    elif yaw_rate == "estimated" and init_fix is not None and init_fix.yaw_rate_rps is not None:
-        omega = float(init_fix.yaw_rate_rps)
-    weight = 0.0
-    if velocity == "speedometer" and speed_std_fraction > 0 and speed > 0:
-        weight = pixel_noise_px / (speed_std_fraction * speed)
-    model = _Model(velocity, yaw_rate, speed, v_world, omega, weight)
-
-    n_obs, n_lamps = len(d.dt), len(np.unique(d.lamp_ids))
-    n_min = 4 + (model.n_params - 6)  # 2N residuals > P unknowns, plus redundancy
-    if n_lamps < 3 or n_obs < n_min:
-        return fail("too_few_lamps", f"{n_obs} observations of {n_lamps} known lamps (need >= {n_min} of >= 3)")
+    n_obs, n_lamps = problem.n_obs, len(np.unique(d.lamp_ids))
+    if n_lamps < 3 or n_obs < problem.n_min:
+        return fail("too_few_lamps", f"{n_obs} observations of {n_lamps} known lamps (need >= {problem.n_min} of >= 3)")
     uniq = lamps.position_of(np.unique(d.lamp_ids))
     sv = np.linalg.svd(uniq - uniq.mean(axis=0), compute_uv=False)
-    if sv[1] < 1e-3 * sv[0]:  # 1 mm per metre: the lamps seen lie on one line (one row)
+    if sv[1] < COLLINEAR_TOL * sv[0]:
         return fail("degenerate", f"the {n_lamps} lamps seen are collinear: the rotation about their line is not determined")
-    # 3 px: 10 sigma of the noise, and room for a 10 % speed error's residual on the
-    # nearest lamp (~1.5 px); wrong IDs land >= 7 px away (the closest are far lamps 25 m apart)
-    tau = inlier_px if inlier_px is not None else max(3.0, 8.0 * pixel_noise_px)
-    tau_h = 2.0 * tau + 3.0  # hypothesis threshold: minimal-sample poses extrapolate worse
-    grow_px = 5.0 * tau  # observations this close are tried again after the LO step
 
-    def refine(R_ref, p, sp, om, idx, max_nfev=50, robust=True):
-        sub = d.subset(idx)
-        cache = {}
-
-        def run(x):
-            key = x.tobytes()
-            if key not in cache:
-                cache.clear()
-                cache[key] = model.evaluate(x, R_ref, sub, jac=True)
-            return cache[key]
-
-        # plain least squares (a small Levenberg-Marquardt) converges in a few steps from
-        # afar; scipy's TRF with the robust loss (which crawls in its linear region when
-        # started far away) then polishes from there
-        res = _levenberg_marquardt(run, model.pack(p, sp, om), max_nfev)
-        if robust and loss != "linear":
-            res = least_squares(
-                lambda x: run(x)[0], res.x, jac=lambda x: run(x)[2],
-                loss=loss, f_scale=f_scale_px, method="trf", x_scale="jac", max_nfev=max_nfev,
-                ftol=1e-6, xtol=1e-9, gtol=1e-8,
-            )
-        p2, R2, sp2, om2 = model.unpack(res.x, R_ref)
-        return R2, p2, sp2, om2, res
-
-    # --- initial pose ---------------------------------------------------------------
-    R0 = p0 = None
-    if initial is not None:
-        if init_fix is not None:
-            R0, p0 = np.asarray(init_fix.rotation, float), np.asarray(init_fix.position_m, float)
-        else:
-            pos, head = initial
-            R0, p0 = geometry.rotation_z(float(head)), np.asarray(pos, dtype=float)
-    elif frame.position_prior_m is not None and frame.heading_rad is not None:
-        R0, p0 = geometry.rotation_z(float(frame.heading_rad)), np.asarray(frame.position_prior_m, float)
-    if R0 is None:
-        Xs = d.X
-        if frame.heading_rad is not None:  # Lemma 1 shift along the prior heading
-            Xs = _shifted_points(d, model, geometry.rotation_z(frame.heading_rad), np.zeros(3), speed, 0.0)
-        init = _pnp_initial(d, rig, Xs)
-        if init is None and not ransac:
-            return fail("too_few_lamps", "no camera sees 4 lamps for the PnP initialiser and RANSAC is off")
-        if init is not None:
-            R0, p0 = init
-
-    def polish(R, p, sp, om, inl):
-        """Refine on the inliers and re-select them until the set is stable (LO step);
-        then try to win back observations just outside the threshold: a near lamp read
-        at the top rows pins the pose at t_s, and a solution biased by a speed error can
-        push it to ~10 px before it is included."""
-        res = None
-        grown = False
-        for _ in range(4):  # plain least squares while the set changes
-            if inl.sum() < n_min:
-                return R, p, sp, om, inl, None
-            R, p, sp, om, res = refine(R, p, sp, om, np.flatnonzero(inl), robust=False)
-            e, _ = _score(model, R, p, sp, om, d, tau)
-            if np.array_equal(e < tau, inl):
-                near = (e < grow_px) & ~inl
-                if grown or not near.any():
-                    break
-                grown = True
-                trial = refine(R, p, sp, om, np.flatnonzero(inl | near))
-                e2, _ = _score(model, trial[0], trial[1], trial[2], trial[3], d, tau)
-                if (e2 < tau).sum() <= inl.sum():
-                    break
-                R, p, sp, om, res = trial
-                e = e2
-            inl = e < tau
-        if inl.sum() >= n_min and loss != "linear":  # the robust loss on the final set
-            R, p, sp, om, res = refine(R, p, sp, om, np.flatnonzero(inl))
-        return R, p, sp, om, inl, res
-
-    best = None  # (R, p, speed, omega, inliers, least-squares result on exactly those inliers)
-    if R0 is not None and np.all(np.isfinite(p0)):
-        all_in = np.ones(n_obs, dtype=bool)
-        # plain least squares on everything: if every ID agrees, this is the answer
-        R1, p1, sp1, om1, res = refine(R0, p0, speed, omega, np.flatnonzero(all_in), max_nfev=10, robust=False)
-        e, _ = _score(model, R1, p1, sp1, om1, d, tau)
-        if (e < tau).all():
-            R1, p1, sp1, om1, res = refine(R1, p1, sp1, om1, np.flatnonzero(all_in))
-            best = (R1, p1, sp1, om1, all_in, res)  # no RANSAC needed
-        elif not ransac:
-            best = polish(R1, p1, sp1, om1, e < tau)
-        else:
-            best = (R1, p1, sp1, om1, e < tau, None)
-
-    if ransac and (best is None or best[5] is None):
-        rng = np.random.default_rng(seed)
-        sa, oa = speed, omega  # the sensors' motion (a contaminated first solve's is not to be trusted)
-        per_cam = [np.flatnonzero(d.cam == k) for k in range(len(rig))]
-        usable = [s for s in per_cam if len(np.unique(d.lamp_ids[s])) >= 3]
-        if not usable:
-            return fail("too_few_lamps", "no camera sees 3 distinct lamps for a RANSAC hypothesis")
-        weights = np.array([len(s) for s in usable], dtype=float)
-        weights /= weights.sum()
-        hyp = None  # (MSAC cost, R, p, inliers)
-        n_needed, it = max_ransac_iterations, 0
-        while it < min(n_needed, max_ransac_iterations):
-            it += 1
-            sel = usable[rng.choice(len(usable), p=weights)]
-            pick = rng.choice(sel, size=3, replace=False)
-            if len(np.unique(d.lamp_ids[pick])) < 3:
-                continue
-            if np.linalg.norm(np.cross(d.X[pick[1]] - d.X[pick[0]], d.X[pick[2]] - d.X[pick[0]])) < 1.0:
-                continue  # ~collinear lamps [m^2]: P3P is degenerate
-            for R, p in _p3p_hypotheses(d.subset(pick), rig.cameras[int(d.cam[pick[0]])], model, sa, oa):
-                e, cost = _score(model, R, p, sa, oa, d, tau_h)
-                if hyp is None or cost < hyp[0]:
-                    hyp = (cost, R, p, e < tau_h)
-                    w = hyp[3].mean()  # adaptive stop: P(>= one all-inlier sample) = 0.999
-                    n_needed = 1 if w >= 1 else int(np.ceil(np.log(1e-3) / np.log(min(1 - 1e-9, 1 - max(w, 0.05) ** 3))))
-        if hyp is None:
-            return fail("no_consensus", f"no RANSAC hypothesis in {it} samples")
-        _, R, p, inl = hyp
-        if best is not None and best[4].sum() > inl.sum():
-            R, p, inl = best[0], best[1], best[4]
-        best = polish(R, p, sa, oa, inl)
-
-    if best is None or best[5] is None:
+    h0 = problem.initialise(frame)
+    if h0 is None and not o.ransac:
+        return fail("too_few_lamps", "no finite pose prior, no camera sees 4 lamps for the PnP initialiser, and RANSAC is off")
+    best = None if h0 is None else problem.first_solve(h0)
+    if best is not None and best.result is None and not o.ransac:
+        best = problem.polish(best)
+    elif o.ransac and (best is None or best.result is None):
+        hyp = problem.select()
+        if isinstance(hyp, SolveFailure):
+            return fail(hyp.kind, hyp.reason)
+        if best is not None and best.inliers.sum() > hyp.inliers.sum():
+            # the first solve explains more than any sample: polish it at the sensors' motion
+            hyp = _Hypothesis(best.R, best.p, speed, omega, best.inliers)
+        best = problem.polish(hyp)
+    if best is None or best.result is None:
         return fail("no_consensus", "no pose hypothesis explains enough observations")
-    R, p, sp, om, inl, res = best
-    n_in, lamps_in = int(inl.sum()), np.unique(d.lamp_ids[inl])
-    if n_in < max(n_min, int(np.ceil(min_inlier_fraction * n_obs))) or len(lamps_in) < 3:
-        return fail("no_consensus", f"only {n_in} of {n_obs} observations ({len(lamps_in)} lamps) agree within {tau:.2g} px")
-
-    # --- the solution on the inliers, covariance at it -----------------------------------
-    idx = np.flatnonzero(inl)
-    if res.status <= 0 or not np.all(np.isfinite(res.x)):
-        return fail("no_convergence", f"least squares stopped: {res.message}")
-    sub = d.subset(idx)
-    r, z, J = model.evaluate(model.pack(p, sp, om), R, sub, jac=True)  # phi = 0: J is w.r.t. the left perturbation
-    e = np.linalg.norm(r[: 2 * len(z)].reshape(-1, 2), axis=1)
-    rms = float(np.sqrt(np.mean(e**2)))
-    if not np.all(z > 0):
-        return fail("no_convergence", "solution puts lamps behind a camera")
-    if rms > max_rms_px:
-        return fail("high_residual", f"reprojection RMS {rms:.3g} px > {max_rms_px:g} px over {len(idx)} observations")
-    JtJ = J.T @ J
-    try:
-        cov_full = pixel_noise_px**2 * np.linalg.inv(JtJ)
-    except np.linalg.LinAlgError:
-        return fail("degenerate", "the lamps seen do not determine the pose (singular normal matrix)")
-    if np.linalg.cond(JtJ) > 1e14 or not np.all(np.isfinite(cov_full)):
-        return fail("degenerate", "the lamps seen do not determine the pose (ill-conditioned)")
-    if speed_consider_fraction > 0 and model.velocity == "speedometer" and not model.est_speed and compensation:
-        # "consider" covariance: the speedometer's own error (std = fraction x reading),
-        # propagated through the solution's sensitivity dx/ds = -(J'J)^-1 J' J_s
-        with_speed = _Model("estimated", yaw_rate, sp, None, om)
-        Js = with_speed.evaluate(with_speed.pack(p, sp, om), R, sub, jac=True)[2][:, 6]
-        dx_ds = -np.linalg.solve(JtJ, J.T @ Js)
-        cov_full = cov_full + (speed_consider_fraction * sp) ** 2 * np.outer(dx_ds, dx_ds)
-    pos_std = np.sqrt(np.clip(np.diag(cov_full)[:3], 0, None))
-    if pos_std.max() > max_position_std_m:
-        return fail("degenerate", f"position std {pos_std.max():.3g} m > {max_position_std_m:g} m: geometry too weak")
-    v_used = model.velocity_of(R, sp) if compensation else None
-    return Fix(
-        solver=name,
-        position_m=p,
-        rotation=R,
-        heading_rad=geometry.heading_of(R),
-        reprojection_rms_px=rms,
-        covariance=cov_full[:6, :6],
-        velocity_mps=None if v_used is None else np.asarray(v_used, dtype=float).copy(),
-        yaw_rate_rps=float(om) if compensation else None,
-        lamps_used=tuple(int(i) for i in lamps_in),
-        n_observations=len(idx),
-    )
+    return problem.covariance(best, name)

@@ -31,8 +31,8 @@ Measurements ``z`` with their ``H`` and ``R``:
         3-dof Mahalanobis distance of the position innovation: d^2 = y' S^-1 y >
         ``gate_chi2`` (16.27 = chi^2 3 dof, p = 0.999) rejects the fix.
     speedometer: s = v (1 + b), nonlinear (H = [.., 1 + b, .., v]); std
-        ``speed_noise_fraction`` x s.
-    gyro: omega, linear; std ``gyro_noise_rps``. (A per-run gyro bias is not modelled:
+        ``SensorSpecs.speedometer_noise_fraction`` x s.
+    gyro: omega, linear; std ``SensorSpecs.gyro_noise_rps``. (A per-run gyro bias is not modelled:
         the heading fixes absorb it.)
 
 The tracker sees only what the car has (fixes, speedometer, gyro, time); truth reaches
@@ -46,6 +46,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
+from positioning import geometry
 from positioning.records import Fix
 
 # State indices
@@ -54,18 +55,23 @@ DIM_X = 7
 _POS = slice(IX, IZ + 1)
 
 
+# Floors on the sensor specs the filter uses: a zero-noise measurement (an exact
+# simulated sensor) would make the innovation covariance singular.
+SPEED_NOISE_FLOOR = 1e-4  # speedometer noise, fraction of the reading [-]
+GYRO_NOISE_FLOOR_RPS = 1e-4  # gyro noise [rad/s]
+BIAS_STD_FLOOR = 1e-3  # prior std of the speedometer bias [-]
+
+
 @dataclass(frozen=True)
 class TrackerParams:
-    """Tuning of the tracker (the drive loop maps the scenario's [tracking] onto it)."""
+    """Tuning of the tracker: the scenario's ``[tracking]`` table (scenarios/README.md)."""
 
+    enabled: bool = True  # run the tracker (the receiver has none when False)
     accel_std_mps2: float = 1.0  # process noise: longitudinal and lateral acceleration [m/s^2]
     yaw_accel_std_rps2: float = 0.5  # process noise: yaw acceleration [rad/s^2]
     vertical_std_mps: float = 0.05  # process noise: Z random walk, std of its 1 s increment / 1 s [m/s]
     gate_chi2: float = 16.27  # fix gate on the position innovation (chi^2, 3 dof, p = 0.999)
     speed_bias: bool = True  # estimate the speedometer scale bias (else b is held at 0)
-    speed_noise_fraction: float = 0.005  # speedometer noise std, as a fraction of the reading [-]
-    gyro_noise_rps: float = 0.002  # gyro yaw-rate noise std [rad/s]
-    speed_bias_std: float = 0.10  # prior std of the speedometer bias [-] (paper: 10 % typical)
     bias_drift_per_sqrt_s: float = 1e-5  # random walk of the bias [1/sqrt(s)]
     fix_std_m: tuple[float, float, float] = (0.1, 0.1, 0.3)  # fix position std when Fix.covariance is None [m]
     fix_heading_std_rad: float = 0.02  # fix heading std when Fix.covariance is None [rad]
@@ -74,17 +80,32 @@ class TrackerParams:
     max_gated_fixes: int = 5  # after this many fixes gated in a row, re-initialise on the next one
 
     def __post_init__(self) -> None:
-        for name in ("accel_std_mps2", "yaw_accel_std_rps2", "gate_chi2", "speed_noise_fraction",
-                     "gyro_noise_rps", "speed_bias_std", "fix_heading_std_rad",
+        for name in ("accel_std_mps2", "yaw_accel_std_rps2", "gate_chi2", "fix_heading_std_rad",
                      "initial_speed_std_mps", "initial_yaw_rate_std_rps"):
             if not getattr(self, name) > 0:
-                raise ValueError(f"TrackerParams.{name} must be > 0, got {getattr(self, name)}")
-        if self.vertical_std_mps < 0 or self.bias_drift_per_sqrt_s < 0:
-            raise ValueError("TrackerParams: vertical_std_mps and bias_drift_per_sqrt_s must be >= 0")
-        if len(self.fix_std_m) != 3 or min(self.fix_std_m) <= 0:
-            raise ValueError(f"TrackerParams.fix_std_m must be 3 values > 0, got {self.fix_std_m}")
+                raise ValueError(f"{name}: must be > 0, got {getattr(self, name)}")
+        for name in ("vertical_std_mps", "bias_drift_per_sqrt_s"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name}: must be >= 0, got {getattr(self, name)}")
+        if len(self.fix_std_m) != 3 or not min(self.fix_std_m) > 0:
+            raise ValueError(f"fix_std_m: must be 3 values > 0, got {self.fix_std_m}")
         if self.max_gated_fixes < 1:
-            raise ValueError("TrackerParams.max_gated_fixes must be >= 1")
+            raise ValueError(f"max_gated_fixes: must be >= 1, got {self.max_gated_fixes}")
+
+
+@dataclass(frozen=True)
+class SensorSpecs:
+    """What the car knows of its motion sensors: spec-sheet bounds and noise levels,
+    never the errors a simulator drew (the scenario's [speedometer] and [gyro])."""
+
+    speedometer_error_fraction: float = 0.10  # bound of the speedometer's scale bias (paper: 10 %) [-]
+    speedometer_noise_fraction: float = 0.005  # per-reading noise std, fraction of the reading [-]
+    gyro_noise_rps: float = 0.002  # gyro yaw-rate error std, noise and bias together [rad/s]
+
+    def __post_init__(self) -> None:
+        for name in ("speedometer_error_fraction", "speedometer_noise_fraction", "gyro_noise_rps"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name}: must be >= 0, got {getattr(self, name)}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -203,8 +224,11 @@ class Tracker:
     False
     """
 
-    def __init__(self, params: TrackerParams = TrackerParams()):
-        self.params = params
+    def __init__(self, params: TrackerParams = TrackerParams(), sensors: SensorSpecs = SensorSpecs()):
+        self.params, self.sensors = params, sensors
+        self.speed_noise_fraction = max(sensors.speedometer_noise_fraction, SPEED_NOISE_FLOOR)
+        self.gyro_noise_rps = max(sensors.gyro_noise_rps, GYRO_NOISE_FLOOR_RPS)
+        self.speed_bias_std = max(sensors.speedometer_error_fraction, BIAS_STD_FLOOR)
         self.ekf = _CtrvEKF(dim_x=DIM_X, dim_z=4)
         self.ekf.x = np.zeros(DIM_X)
         self.t_s: float | None = None
@@ -218,7 +242,7 @@ class Tracker:
     def _Q(self, dt: float) -> np.ndarray:
         """Process noise over ``dt`` [s]: Q = G diag(q) G' (white accelerations held over dt)."""
         p, psi = self.params, self.ekf.x[IPSI]
-        fwd, right = np.array([-np.sin(psi), np.cos(psi)]), np.array([np.cos(psi), np.sin(psi)])
+        fwd, right = geometry.forward(psi)[:2], np.array([np.cos(psi), np.sin(psi)])
         h = 0.5 * dt * dt
         G = np.zeros((DIM_X, 3))  # columns: longitudinal accel, lateral accel, yaw accel
         G[[IX, IY], 0], G[IV, 0] = h * fwd, dt
@@ -251,17 +275,17 @@ class Tracker:
         x[IPSI] = wrap_angle(fix.heading_rad)
         R = self._fix_R(fix)
         P[np.ix_([IX, IY, IZ, IPSI], [IX, IY, IZ, IPSI])] = R
-        sb = p.speed_bias_std if p.speed_bias else 0.0
+        sb = self.speed_bias_std if p.speed_bias else 0.0
         if speed_mps is not None:
             # s = v (1 + b) with b ~ N(0, sb^2): v = s, Var v = (s sb)^2 + noise, Cov(v, b) = -s sb^2
             x[IV] = speed_mps
-            P[IV, IV] = (speed_mps * sb) ** 2 + (p.speed_noise_fraction * speed_mps) ** 2 + 1e-6
+            P[IV, IV] = (speed_mps * sb) ** 2 + (self.speed_noise_fraction * speed_mps) ** 2 + 1e-6
             P[IV, IB] = P[IB, IV] = -speed_mps * sb**2
         else:
             P[IV, IV] = p.initial_speed_std_mps**2
         P[IB, IB] = sb**2
         if yaw_rate_rps is not None:
-            x[IW], P[IW, IW] = yaw_rate_rps, p.gyro_noise_rps**2
+            x[IW], P[IW, IW] = yaw_rate_rps, self.gyro_noise_rps**2
         else:
             P[IW, IW] = p.initial_yaw_rate_std_rps**2
         self.ekf.x, self.ekf.P = x, P
@@ -312,11 +336,11 @@ class Tracker:
             ekf.Q = self._Q(dt)
             ekf.predict()  # x = f(x); P = F P F' + Q
         if speed_mps is not None:
-            R = np.array([[(p.speed_noise_fraction * max(abs(speed_mps), 0.1)) ** 2]])
+            R = np.array([[(self.speed_noise_fraction * max(abs(speed_mps), 0.1)) ** 2]])
             ekf.update(np.array([speed_mps]), _speed_H, _speed_h, R=R)  # K = P H' S^-1; x = x + K y
         if yaw_rate_rps is not None:
             ekf.update(np.array([yaw_rate_rps]), lambda x: _H_GYRO, lambda x: _H_GYRO @ x,
-                       R=np.array([[p.gyro_noise_rps**2]]))
+                       R=np.array([[self.gyro_noise_rps**2]]))
         if fix is None:
             return self._state(t_s, False, None, reason or "no fix")
         z = np.array([*fix.position_m, fix.heading_rad], dtype=float)
@@ -346,7 +370,7 @@ def _make_state(t_s, x, P, accepted, d2, reason) -> TrackState:
     x, P = np.array(x, dtype=float), np.array(P, dtype=float)
     v, psi = x[IV], x[IPSI]
     return TrackState(
-        t_s, True, x[_POS].copy(), np.array([-v * np.sin(psi), v * np.cos(psi), 0.0]),
+        t_s, True, x[_POS].copy(), v * geometry.forward(psi),
         float(v), float(psi), float(x[IW]), float(x[IB]), P, P[_POS, _POS].copy(),
         fix_accepted=accepted, gate_distance=d2, reason=reason,
     )

@@ -2,18 +2,17 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 
 import pytest
 
-from drive_sim import compare
+from drive_sim import cli, compare
 
 
 def test_small_compare_run(tmp_path, capsys):
     pytest.importorskip("poselib")
     out = tmp_path / "cmp.json"
-    compare.compare_command(argparse.Namespace(frames=8, seed=0, out=str(out)))
+    assert cli.main(["compare", "--frames", "8", "--seed", "0", "--out", str(out)]) == 0
     table = capsys.readouterr().out
     result = json.loads(out.read_text())
     assert set(result["cases"]) == {"clean", "wrong_ids_20pct", "yaw_rate_0.2", "exact_speed"}
@@ -28,12 +27,12 @@ def test_small_compare_run(tmp_path, capsys):
             assert s["ms_per_solve"] > 0
         if name != "yaw_rate_0.2":
             # on a straight road both solve the same model from the same points: on a par
-            assert 0.8 < case["ratio_p95_rig_over_poselib"] < 1.25, (name, case["ratio_p95_rig_over_poselib"])
-    # PoseLib has no rotation during readout: 0.2 rad/s costs it ~10 cm, the rig solver
-    # (gyro) keeps its straight-road figure
+            assert 0.8 < case["ratio_p95"] < 1.25, (name, case["ratio_p95"])
+    # PoseLib gets the rotation during readout through compensation (the gyro, Lemma 1
+    # with the turn): both keep the straight-road figure at 0.2 rad/s
     yaw = result["cases"]["yaw_rate_0.2"]
-    assert yaw["rig"]["p50_m"] < 0.7 * yaw["poselib"]["p50_m"]
-    assert "rig/PoseLib" in table and "poselib" in table
+    assert 0.7 < yaw["ratio_p95"] < 1.4, yaw
+    assert "rig/poselib p95" in table and "poselib" in table
 
 
 def test_compare_without_poselib(monkeypatch):
@@ -48,6 +47,6 @@ def test_compare_without_poselib(monkeypatch):
 
     monkeypatch.setattr(builtins, "__import__", no_poselib)
     result = compare.compare(frames=2, seed=0)
-    assert not result["poselib"]
+    assert result["solvers"] == ["rig"] and "compare" in result["unavailable"]["poselib"]
     assert all("poselib" not in case for case in result["cases"].values())
-    assert "rig only" in compare.format_table(result)
+    assert "poselib left out" in cli.compare_table(result)

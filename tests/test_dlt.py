@@ -5,6 +5,8 @@ Run with ``-s`` to see the measured error percentiles and singular values.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -12,6 +14,7 @@ from drive_sim import scenario as scenario_mod
 from drive_sim.synthetic import observe
 from drive_sim.trajectory import ConstantTurn
 from positioning import dlt, geometry, solvers
+from positioning.dlt import DltOptions
 from positioning.camera import Rig, RigCamera
 from positioning.lamps import LampMap
 from positioning.records import ObservationFrame
@@ -34,7 +37,7 @@ def _errors(solver, frames, rig, lamps, **options):
     """Position errors [m] of the fixes and the failure kinds."""
     errs, kinds = [], []
     for frame, truth in frames:
-        fix = solvers.solve(solver, frame, rig, lamps, **options)
+        fix = solvers.solve(solver, frame, rig, lamps, solvers.options_for(solver, **options) if options else None)
         if fix.ok:
             errs.append(np.linalg.norm(fix.position_m - truth.position_m))
         else:
@@ -85,7 +88,7 @@ def test_paper_dlt_noise_free_round_trip(table1, straight_100kmh):
     """Exact speed, no noise: compensation removes the rolling shutter exactly."""
     _, rig, lamps = table1
     for frame, truth in _frames(rig, lamps, straight_100kmh, 8, 0.0, 1.0):
-        fix = dlt.solve_paper_dlt(frame, rig, lamps, compensation=True, max_rms_px=None)
+        fix = dlt.solve_paper_dlt(frame, rig, lamps, DltOptions(compensation=True, max_rms_px=math.inf))
         assert fix.ok, fix
         assert np.linalg.norm(fix.position_m - truth.position_m) < 1e-3
         assert np.allclose(fix.rotation, truth.world_from_vehicle[:3, :3], atol=1e-5)
@@ -93,7 +96,7 @@ def test_paper_dlt_noise_free_round_trip(table1, straight_100kmh):
         assert fix.reprojection_rms_px < 1e-2
         assert fix.n_observations == 6 and len(fix.lamps_used) == 6
         # without compensation: 100 km/h x ~25 ms of readout is decimetres to metres
-        plain = dlt.solve_paper_dlt(frame, rig, lamps, compensation=False, max_rms_px=None)
+        plain = dlt.solve_paper_dlt(frame, rig, lamps, DltOptions(compensation=False, max_rms_px=math.inf))
         assert plain.ok and np.linalg.norm(plain.position_m - truth.position_m) > 0.1
 
 
@@ -104,7 +107,7 @@ def test_paper_dlt_error_band(table1, straight_100kmh):
     frames = _frames(rig, lamps, straight_100kmh, 50, 0.3, 1.1)
     out = {}
     for name in ("paper_dlt", "paper_dlt_uncompensated"):
-        errs, kinds = _errors(name, frames, rig, lamps, max_rms_px=None)  # the paper's method ungated
+        errs, kinds = _errors(name, frames, rig, lamps, max_rms_px=math.inf)  # the paper's method ungated
         p50, p95 = np.percentile(errs, [50, 95])
         out[name] = (p50, p95)
         print(f"\n{name}: {len(errs)}/50 fixes, p50 {p50:.2f} m, p95 {p95:.2f} m, failures {kinds}")
@@ -117,8 +120,8 @@ def test_paper_dlt_error_band(table1, straight_100kmh):
         assert len(gated) == 0 or np.max(gated) < 0.5  # what passes the 10 px gate is not metres off
     # noise-free with the 10 % speed error: compensation still helps (decimetres -> cm)
     clean = _frames(rig, lamps, straight_100kmh, 10, 0.0, 1.1)
-    comp, _ = _errors("paper_dlt", clean, rig, lamps, max_rms_px=None)
-    plain, _ = _errors("paper_dlt_uncompensated", clean, rig, lamps, max_rms_px=None)
+    comp, _ = _errors("paper_dlt", clean, rig, lamps, max_rms_px=math.inf)
+    plain, _ = _errors("paper_dlt_uncompensated", clean, rig, lamps, max_rms_px=math.inf)
     print(f"noise-free, speed 10 % high: compensated p50 {np.median(comp):.3f} m, uncompensated {np.median(plain):.3f} m")
     assert np.median(comp) < 0.5 * np.median(plain)
 
@@ -154,7 +157,7 @@ def test_paper_dlt_failures(table1, straight_100kmh):
     assert dlt.solve_paper_dlt(no_heading, rig, lamps).kind == "no_prior"
     no_speed = ObservationFrame(frame.t_s, frame.detections, heading_rad=0.0)
     assert dlt.solve_paper_dlt(no_speed, rig, lamps).kind == "no_prior"
-    assert dlt.solve_paper_dlt(no_speed, rig, lamps, compensation=False, max_rms_px=None).ok
+    assert dlt.solve_paper_dlt(no_speed, rig, lamps, DltOptions(compensation=False, max_rms_px=math.inf)).ok
     assert dlt.solve_paper_dlt(frame, Rig(rig.cameras[:1]), lamps).kind == "unsupported"
     few = ObservationFrame(frame.t_s, frame.detections[:2], frame.speed_mps, frame.heading_rad)
     assert dlt.solve_paper_dlt(few, rig, lamps).kind == "too_few_lamps"
@@ -213,13 +216,13 @@ def test_dlt_point_cloud_recovers_pose(table1):
     assert np.linalg.norm(fix.position_m - truth.position_m) < 1e-6
     assert np.allclose(fix.rotation, truth.world_from_vehicle[:3, :3], atol=1e-8)
     # camera 2 alone gives the same vehicle pose
-    fix2 = dlt.solve_dlt(frame, rig, cloud, camera="cam2")
+    fix2 = dlt.solve_dlt(frame, rig, cloud, DltOptions(compensation=False, camera="cam2"))
     assert np.linalg.norm(fix2.position_m - truth.position_m) < 1e-6
     # 0.3 px noise: centimetres (20 points, 15-60 m)
     errs = []
     for _ in range(20):
         frame, truth = observe(rig, cloud, static, 0.0, rng, noise_px=0.3)
-        errs.append(np.linalg.norm(dlt.solve_dlt(frame, rig, cloud, max_rms_px=None).position_m - truth.position_m))
+        errs.append(np.linalg.norm(dlt.solve_dlt(frame, rig, cloud, DltOptions(compensation=False, max_rms_px=math.inf)).position_m - truth.position_m))
     print(f"\ndlt on a point cloud, 0.3 px: p50 {np.median(errs) * 100:.1f} cm, max {np.max(errs) * 100:.1f} cm")
     assert 0.002 < np.median(errs) < 0.3
 
@@ -230,8 +233,8 @@ def test_dlt_moving_with_compensation(table1, straight_100kmh):
     cloud = _cloud(rng)
     moving = ConstantTurn(start_m=(0.0, -20.0, 0.0), speed_mps=100 / 3.6)
     frame, truth = observe(rig, cloud, moving, 0.5, rng, noise_px=0.0)
-    comp = dlt.solve_dlt(frame, rig, cloud, compensation=True)
-    plain = dlt.solve_dlt(frame, rig, cloud, max_rms_px=None)
+    comp = dlt.solve_dlt(frame, rig, cloud, DltOptions(compensation=True))
+    plain = dlt.solve_dlt(frame, rig, cloud, DltOptions(compensation=False, max_rms_px=math.inf))
     assert np.linalg.norm(comp.position_m - truth.position_m) < 1e-6
     assert np.linalg.norm(plain.position_m - truth.position_m) > 0.05
 
@@ -242,9 +245,9 @@ def test_dlt_failures(table1):
     cloud = _cloud(rng, 5)
     frame, _ = observe(rig, cloud, ConstantTurn(), 0.0, rng, noise_px=0.0)
     assert dlt.solve_dlt(frame, rig, cloud).kind == "too_few_lamps"
-    assert dlt.solve_dlt(frame, rig, cloud, camera="nope").kind == "unsupported"
+    assert dlt.solve_dlt(frame, rig, cloud, DltOptions(compensation=False, camera="nope")).kind == "unsupported"
     bare = ObservationFrame(frame.t_s, frame.detections)  # no speedometer, no heading
-    assert dlt.solve_dlt(bare, rig, cloud, compensation=True).kind == "no_prior"
+    assert dlt.solve_dlt(bare, rig, cloud, DltOptions(compensation=True)).kind == "no_prior"
 
 
 def test_camera_from_projection_hand_made():

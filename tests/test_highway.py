@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from drive_sim import scenario as scenario_mod
-from drive_sim.highway import simulate, world_from_highway
+from drive_sim.highway import world_from_highway
+from drive_sim.world import build_world
 
 
 def _scenario(seed=3, **drive):
@@ -23,17 +24,17 @@ def lane_change_world():
     """100 km/h, 12 s, ten vehicles; lane 1 -> 2 (right) at 1 s, back to 1 at 6.5 s."""
     sc = _scenario(speed_kmh=100.0, frames=121, vehicles=10,
                    lane_changes=[{"at_s": 1.0, "lane": 2}, {"at_s": 6.5, "lane": 1}])
-    return sc, simulate(sc)
+    return sc, build_world(sc)
 
 
 def test_same_seed_gives_identical_samples(lane_change_world):
     sc, world = lane_change_world
-    again = simulate(sc)
+    again = build_world(sc)
     t = np.linspace(0.0, 12.0, 777)
     for a, b in zip(world.trajectory.sample(t), again.trajectory.sample(t)):
         assert np.array_equal(a, b)
     assert np.array_equal(world.traffic.positions_m, again.traffic.positions_m)
-    other = simulate(_scenario(seed=4, speed_kmh=100.0, frames=121, vehicles=10))
+    other = build_world(_scenario(seed=4, speed_kmh=100.0, frames=121, vehicles=10))
     assert not np.allclose(other.traffic.positions_m, world.traffic.positions_m)
 
 
@@ -50,7 +51,7 @@ def test_adapter_maps_axes_by_hand():
 
 def test_straight_20mps_for_2s_is_40m_along_y():
     sc = _scenario(start_y_m=10.0)  # 72 km/h = 20 m/s, no traffic, no lane change
-    world = simulate(sc)
+    world = build_world(sc)
     p, h = world.trajectory.sample(np.array([0.0, 2.0]))
     v, w = world.trajectory.velocity(np.array([0.0, 2.0]))
     np.testing.assert_allclose(p[:, 1], [10.0, 50.0], atol=1e-6)  # 20 m/s x 2 s = 40 m
@@ -117,9 +118,10 @@ def test_traffic_is_sampled_per_frame_on_the_lanes(lane_change_world):
 
 
 def test_static_vehicle_is_refused_by_the_simulator_but_parked_by_the_world():
+    from drive_sim import highway
+
     with pytest.raises(ValueError, match="speed_kmh > 0"):
-        simulate(_scenario(speed_kmh=0.0))
-    from drive_sim.world import build_world
+        highway.simulate(_scenario(speed_kmh=0.0))
 
     sc = _scenario(speed_kmh=0.0)
     world = build_world(sc)  # a parked car on its lane centre, no traffic
@@ -134,6 +136,6 @@ def test_lane_change_waits_for_a_gap_and_nobody_crashes():
                    lane_changes=[{"at_s": 3.0, "lane": 2}, {"at_s": 12.0, "lane": 0}])
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # a crash or an unreached lane would warn
-        world = simulate(sc)
+        world = build_world(sc)
     p, _ = world.trajectory.sample(np.array([11.9, 19.9]))
     np.testing.assert_allclose(p[:, 0], [0.0, -4.0], atol=0.05)  # seed 2 waits for lane 2, gets lane 0

@@ -9,6 +9,7 @@ import pytest
 from drive_sim.synthetic import observe
 from positioning.receiver import Receiver, ReceiverConfig
 from positioning.records import Fix
+from positioning.tracking import TrackerParams
 
 WARM_UP = 5  # frames (0.5 s at 10 Hz) for the tracker to learn the speedometer bias
 
@@ -55,8 +56,23 @@ def test_paper_dlt_takes_the_rig_heading_before_the_tracker_starts(table1, strai
     assert list(first.fixes) == ["paper_dlt", "rig"]  # reported in the configured order
 
 
-def test_bad_config():
-    with pytest.raises(ValueError, match="unknown solvers"):
+def test_bad_config(table1):
+    _, rig, lamps = table1
+    with pytest.raises(ValueError, match="solvers: unknown solver 'magic'"):
         ReceiverConfig(solvers=("magic",))
-    with pytest.raises(ValueError, match="needs a tracker"):
-        ReceiverConfig(velocity="tracker", tracker=None)
+    with pytest.raises(ValueError, match="needs \\[tracking\\] enabled"):
+        Receiver(rig, lamps, ReceiverConfig(velocity="tracker"), TrackerParams(enabled=False))
+    with pytest.raises(ValueError, match="fed by the 'rig' solver"):
+        Receiver(rig, lamps, ReceiverConfig(solvers=("paper_dlt",)))
+
+
+def test_poselib_beside_the_rig_solver(table1, straight_100kmh):
+    pytest.importorskip("poselib")
+    rig_err, _, outs = drive(table1, straight_100kmh, "tracker", n=12, solvers=("rig", "poselib"))
+    pl = [o.fixes["poselib"] for o in outs]
+    assert all(isinstance(f, Fix) and f.solver == "poselib" for f in pl), pl
+    # same speed source (the tracker's) and the same Lemma 1 model: on a par with the rig
+    # solver, a few cm at most (the raw speedometer in the first frames)
+    _, _, lamps = table1
+    assert list(outs[0].fixes) == ["rig", "poselib"]
+    assert all(set(f.lamps_used) <= set(lamps.ids) for f in pl)

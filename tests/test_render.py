@@ -228,7 +228,7 @@ def test_render_command_bad_input(tmp_path, capsys):
     assert "exposure_s" in capsys.readouterr().err
     assert not out.exists()  # nothing half-written
     with pytest.raises(scenario_mod.ScenarioError):
-        render.render_command(tmp_path / "missing.toml", 0.0, out)
+        scenario_mod.load(tmp_path / "missing.toml")
 
 
 def test_render_rig_honours_the_renderer_choice():

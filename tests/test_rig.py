@@ -21,7 +21,7 @@ from drive_sim.synthetic import observe
 from drive_sim.trajectory import ConstantTurn
 from positioning import geometry, solvers
 from positioning.records import Detection
-from positioning.rig import solve_rig
+from positioning.rig import RigOptions, solve_rig
 
 N_FRAMES = 40
 FRAME_STEP_S = 0.025  # 40 x 25 ms at 27.8 m/s = 27.8 m: one lamp period
@@ -36,7 +36,7 @@ def run(rig, lamps, trajectory, obs=None, tracker_velocity=False, frames_out=Non
         frame, truth = observe(rig, lamps, trajectory, k * FRAME_STEP_S, rng, **(obs or {}))
         if tracker_velocity:
             frame = dataclasses.replace(frame, velocity_mps=tuple(truth.velocity_mps))
-        fix = solve_rig(frame, rig, lamps, **options)
+        fix = solve_rig(frame, rig, lamps, RigOptions(**options))
         if frames_out is not None:
             frames_out.append(frame)
         assert fix.ok, f"frame {k}: {fix}"
@@ -78,7 +78,7 @@ def test_exact_speed_and_tracker_velocity(table1, straight_100kmh):
     err, fixes, _ = run(rig, lamps, straight_100kmh)
     # 0.3 px at 25-250 m range: ~0.5 cm typical, 1.5 cm p95; not better than 1 mm
     assert 0.001 < p95(err) < 0.03
-    err_trk, _, _ = run(rig, lamps, straight_100kmh, tracker_velocity=True, velocity="tracker")
+    err_trk, _, _ = run(rig, lamps, straight_100kmh, tracker_velocity=True, velocity="given")
     # a world velocity from the tracker is the same information here
     assert 0.001 < p95(err_trk) < 0.03
     assert fixes[0].velocity_mps[1] == pytest.approx(100 / 3.6)
@@ -196,17 +196,65 @@ def test_failures(table1, straight_100kmh):
     unknown = dataclasses.replace(frame, detections=frame.detections + (Detection("cam1", 999, (10.0, 10.0)),))
     assert solve_rig(unknown, rig, lamps).ok
     # a residual threshold below the noise rejects the fix as high_residual
-    assert solve_rig(frame, rig, lamps, max_rms_px=0.05).kind == "high_residual"
+    assert solve_rig(frame, rig, lamps, RigOptions(max_rms_px=0.05)).kind == "high_residual"
 
 
 def test_initial_and_registry(table1, straight_100kmh):
     _, rig, lamps = table1
     frame, truth = observe(rig, lamps, straight_100kmh, 0.3, np.random.default_rng(0))
-    a = solvers.solve("rig", frame, rig, lamps)
-    b = solve_rig(frame, rig, lamps, initial=(truth.position_m + [0.5, -1.0, 0.2], 0.05))
-    c = solve_rig(dataclasses.replace(frame, position_prior_m=(1.0, 8.0, 0.0), heading_rad=0.03), rig, lamps, initial=a)
+    a = solvers.solve("rig", frame, rig, lamps)  # no position prior: PnP initialiser
+    b = solve_rig(dataclasses.replace(frame, position_prior_m=tuple(truth.position_m + [0.5, -1.0, 0.2]),
+                                      heading_rad=0.05), rig, lamps)
+    c = solve_rig(dataclasses.replace(frame, position_prior_m=(1.0, 8.0, 0.0), heading_rad=0.03), rig, lamps)
     for fix in (a, b, c):  # the same answer from any start
         assert np.linalg.norm(fix.position_m - a.position_m) < 1e-4
     u = solvers.solve("rig_uncompensated", frame, rig, lamps)
     assert u.ok and u.solver == "rig_uncompensated" and u.velocity_mps is None
     assert a.covariance.shape == (6, 6) and set(a.lamps_used) <= set(lamps.ids)
+    with pytest.raises(ValueError, match="takes RigOptions"):
+        solvers.solve("rig", frame, rig, lamps, solvers.options_for("paper_dlt"))
+
+
+def test_plain_solver_choice_gives_the_same_fix(table1, straight_100kmh):
+    # the hand-written LM and scipy's MINPACK converge to the same minimum (the bench
+    # row `solve rig (scipy lm)` shows what each costs)
+    _, rig, lamps = table1
+    frame, _ = observe(rig, lamps, straight_100kmh, 0.3, np.random.default_rng(3), speed_scale=1.1)
+    a = solve_rig(frame, rig, lamps, RigOptions(plain_method="lm"))
+    b = solve_rig(frame, rig, lamps, RigOptions(plain_method="scipy"))
+    assert a.ok and b.ok and np.linalg.norm(a.position_m - b.position_m) < 1e-4
+
+
+@pytest.mark.parametrize("velocity, yaw_rate, speed_std", [
+    ("forward_speed", "gyro", 0.0), ("forward_speed", "estimated", 0.0), ("forward_speed", "gyro", 0.1),
+    ("given", "gyro", 0.0), ("given", "estimated", 0.0), ("estimated", "gyro", 0.0), ("estimated", "estimated", 0.0),
+])
+def test_jacobian_matches_finite_differences(table1, velocity, yaw_rate, speed_std):
+    """The analytic Jacobian of the rolling-shutter residuals against central differences,
+    in every velocity and yaw-rate mode (speed and yaw rate as unknowns included)."""
+    from positioning import rig as rig_mod
+
+    _, rig, lamps = table1
+    turn = ConstantTurn(start_m=(0.3, 2.0, 0.0), speed_mps=25.0, heading0_rad=0.02, yaw_rate_rps=0.15)
+    frame, truth = observe(rig, lamps, turn, 0.0, np.random.default_rng(1))
+    d, _ = rig_mod._gather(frame, rig, lamps, True)
+    weight = 0.3 / (speed_std * 25.0) if speed_std else 0.0
+    model = rig_mod._Model(velocity, yaw_rate, 25.0, truth.velocity_mps, 0.15, weight)
+    R_ref = truth.world_from_vehicle[:3, :3]
+    rng = np.random.default_rng(2)
+    x = model.pack(truth.position_m + rng.normal(0, 0.3, 3), 26.0, 0.1)
+    x[3:6] = rng.normal(0, 0.01, 3)  # away from phi = 0, where the left Jacobian is the identity
+    _, _, J = model.evaluate(x, R_ref, d, jac=True)
+    num = np.zeros_like(J)
+    for k in range(len(x)):
+        h = 1e-6 * max(1.0, abs(x[k]))
+        xp, xm = x.copy(), x.copy()
+        xp[k] += h
+        xm[k] -= h
+        num[:, k] = (model.evaluate(xp, R_ref, d)[0] - model.evaluate(xm, R_ref, d)[0]) / (2 * h)
+    assert J.shape == (2 * len(d.dt) + (weight > 0), model.n_params)
+    # central differences are exact to ~h^2 x third derivative: 1e-5 px per unit of x
+    # against entries up to ~1e4 px per unit
+    np.testing.assert_allclose(J, num, rtol=1e-5, atol=1e-4 * np.abs(num).max())
+
+

@@ -123,9 +123,19 @@ def test_cli_missing_file_exits_2(tmp_path):
 def test_every_key_is_documented():
     import dataclasses
 
+    import typing
+
     text = (ROOT / "scenarios" / "README.md").read_text()
-    sections = [sc.Scenario, sc.DriveConfig, sc.SpeedometerConfig, sc.GyroConfig, sc.LightsConfig, sc.CameraConfig,
-                sc.RigEntry, sc.EffectsConfig, sc.RenderConfig, sc.PositioningConfig, sc.TrackingConfig, sc.RecordConfig]
+    # every dataclass reachable from Scenario's fields (tables, arrays of tables)
+    sections, todo = [], [sc.Scenario]
+    while todo:
+        cls = todo.pop()
+        if cls in sections:
+            continue
+        sections.append(cls)
+        for tp in typing.get_type_hints(cls).values():
+            todo += [a for a in (tp, *typing.get_args(tp)) if dataclasses.is_dataclass(a)]
+    assert len(sections) >= 12
     missing = [
         f"{cls.__name__}.{f.name}"
         for cls in sections
