@@ -10,8 +10,9 @@ Stages (``--stages``, comma list or "all"):
              speed-up (goal >= 1000x) and pixel agreement; plus one 3600x2400 frame
 - detect     ``positioning.detect.detect_leds`` (Algorithm 2) and ``detect_leds_fast`` (the
              drive loop's path) on full-resolution rendered frames
-- solve      ``positioning.solvers.solve`` ('rig', 'paper_dlt') on projected-point frames
-A stage whose module is not importable yet is skipped with a note.
+- solve      registered solvers (``positioning.solvers.solve``: rig, poselib, paper_dlt)
+             on projected-point frames, clean and with 20 % wrong IDs
+A row whose solver cannot run here (PoseLib not installed) is skipped with a note.
 """
 
 from __future__ import annotations
@@ -169,32 +170,49 @@ def bench_detect(sc, frames: dict, repeats: int) -> dict:
     return out
 
 
+# solve-stage rows: (row name, registry name, option changes, frame set)
+SOLVE_ROWS = (
+    ("rig", "rig", {}, "clean"),
+    ("rig, 20% wrong IDs", "rig", {}, "wrong_ids"),
+    ("rig, no RANSAC", "rig", {"ransac": False}, "clean"),
+    ("poselib", "poselib", {}, "clean"),
+    ("poselib, 20% wrong IDs", "poselib", {}, "wrong_ids"),
+    ("paper_dlt", "paper_dlt", {}, "clean"),
+)
+
+
 def bench_solve(sc, repeats: int) -> dict:
-    try:
-        from positioning import solvers
-    except ImportError as exc:
-        return {"skipped": f"positioning.solvers not importable yet: {exc}"}
+    """Solvers through the registry on projected-point frames (0.3 px noise, exact
+    speedometer), clean and with 20 % wrong IDs: ms per solve, failures, p95 error."""
     from drive_sim.synthetic import observe
     from drive_sim.world import build_world
+    from positioning import solvers
 
     traj = build_world(sc).trajectory
     lamps, rig = sc.lamp_map(), sc.rig_model()
     rng = np.random.default_rng(sc.seed)
-    frames = [observe(rig, lamps, traj, float(t) + sc.camera.exposure_s / 2, rng)[0] for t in _frame_times(sc, repeats)]
+    times_s = [float(t) + sc.camera.exposure_s / 2 for t in _frame_times(sc, repeats)]
+    sets = {"clean": [observe(rig, lamps, traj, t, rng) for t in times_s],
+            "wrong_ids": [observe(rig, lamps, traj, t, rng, wrong_id_fraction=0.2) for t in times_s]}
     out = {}
-    for name in ("rig", "paper_dlt"):
-        times, failures, note = [], 0, None
-        for frame in frames:
+    for row, name, changes, which in SOLVE_ROWS:
+        missing = solvers.spec(name).unavailable_reason()
+        if missing:
+            out[row] = {"skipped": missing}
+            continue
+        options = solvers.options_for(name, **changes)
+        times, errors, failures = [], [], 0
+        for frame, truth in sets[which]:
             tic = time.perf_counter()
-            try:
-                fix = solvers.solve(name, frame, rig, lamps)
-            except (ImportError, NotImplementedError) as exc:
-                note = f"{name} not available yet: {exc}"
-                break
+            fix = solvers.solve(name, frame, rig, lamps, options)
             times.append(time.perf_counter() - tic)
-            failures += type(fix).__name__ == "SolveFailure"
-        out[name] = {"skipped": note} if note else {**_stats_ms(times), "failures": failures,
-                                                   "detections_per_frame": float(np.mean([len(f.detections) for f in frames]))}
+            if fix.ok:
+                errors.append(float(np.linalg.norm(fix.position_m - truth.position_m)))
+            else:
+                failures += 1
+        out[row] = {**_stats_ms(times), "failures": failures,
+                    "p95_error_m": float(np.percentile(errors, 95)) if errors else None,
+                    "detections_per_frame": float(np.mean([len(f.detections) for f, _ in sets[which]]))}
     return out
 
 

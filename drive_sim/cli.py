@@ -236,13 +236,13 @@ def summary_table(metrics: dict) -> str:
 
 def bench_table(results: dict) -> str:
     lines = [f"drive-sim bench: {results['scenario']} ({results['source']}), repeats {results['repeats']}",
-             f"{'stage':<22}{'median ms':>12}{'p90 ms':>10}{'n':>6}  note"]
+             f"{'stage':<30}{'median ms':>12}{'p90 ms':>10}{'n':>6}  note"]
 
     def row(name, r, note=""):
         if "skipped" in r:
-            lines.append(f"{name:<22}{'-':>12}{'-':>10}{'-':>6}  skipped: {r['skipped']}")
+            lines.append(f"{name:<30}{'-':>12}{'-':>10}{'-':>6}  skipped: {r['skipped']}")
         else:
-            lines.append(f"{name:<22}{r['median_ms']:>12.2f}{r['p90_ms']:>10.2f}{r['n']:>6}  {note}")
+            lines.append(f"{name:<30}{r['median_ms']:>12.2f}{r['p90_ms']:>10.2f}{r['n']:>6}  {note}")
 
     if "render" in results:
         r = results["render"]
@@ -250,14 +250,14 @@ def bench_table(results: dict) -> str:
         row(f"render {w}x{h}", r, f"per camera frame, goal <= {r['goal_median_ms']:g} ms, {r['lamps']} lamps")
     if "reference" in results:
         r = results["reference"]
-        lines.append(f"{'reference 900x600':<22}{r['reference_median_ms']:>12.1f}{'':>10}{r['frames']:>6}  "
+        lines.append(f"{'reference 900x600':<30}{r['reference_median_ms']:>12.1f}{'':>10}{r['frames']:>6}  "
                      f"fast {r['fast_median_ms']:.2f} ms -> speed-up {r['speedup']:.0f}x "
                      f"(best times {r['speedup_of_best_times']:.0f}x; goal >= {r['goal_speedup']:g}x); "
                      f"within 1 grey {100 * r['min_fraction_within_1_grey']:.3f} %, identical "
                      f"{100 * r['min_fraction_identical']:.3f} %, max diff {r['max_abs_grey_diff']}")
         fr = r["full_resolution"]
         w, h = fr["resolution_px"]
-        lines.append(f"{f'reference {w}x{h}':<22}{fr['reference_ms']:>12.1f}{'':>10}{fr['frames']:>6}  "
+        lines.append(f"{f'reference {w}x{h}':<30}{fr['reference_ms']:>12.1f}{'':>10}{fr['frames']:>6}  "
                      f"fast {fr['fast_ms']:.2f} ms -> speed-up {fr['speedup']:.0f}x; identical "
                      f"{100 * fr['fraction_identical']:.3f} %, max diff {fr['max_abs_grey_diff']}")
     if "detect" in results:
@@ -269,7 +269,10 @@ def bench_table(results: dict) -> str:
             row("detect fast", r["fast"], f"goal <= 10 ms; centroids within {r['max_centroid_diff_px']:.4f} px of Algorithm 2's")
     if "solve" in results:
         for name, r in results["solve"].items():
-            row(f"solve {name}", r, "" if "skipped" in r else f"{r['detections_per_frame']:.1f} detections, {r['failures']} failures")
+            note = "" if "skipped" in r else (
+                f"{r['detections_per_frame']:.1f} detections, {r['failures']} failures, p95 "
+                + ("-" if r["p95_error_m"] is None else f"{100 * r['p95_error_m']:.2f} cm"))
+            row(f"solve {name}", r, note)
     return "\n".join(lines)
 
 

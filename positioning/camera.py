@@ -73,8 +73,8 @@ class CameraIntrinsics:
         readout_time_s : time from row 0's exposure start to the last row's [s]
 
         >>> cam = CameraIntrinsics.from_sensor((36, 24), (3600, 2400), 35, 0.05, 1/2000)
-        >>> cam.focal_length_px, cam.principal_point_px, cam.row_time_s
-        ((3500.0, 3500.0), (1799.5, 1199.5), 2.0833333333333333e-05)
+        >>> cam.focal_length_px, cam.principal_point_px, round(cam.row_time_s * 1e6, 4)  # row time [us]
+        ((3500.0, 3500.0), (1799.5, 1199.5), 20.8333)
         """
         w, h = int(resolution_px[0]), int(resolution_px[1])
         fx = focal_length_mm * w / sensor_mm[0]

@@ -39,10 +39,11 @@ Robustness (``RigOptions.ransac``): a RANSAC over lamp correspondences (P3P on o
 lamp positions shifted by Lemma 1, MSAC-scored with the full rolling-shutter model on
 all cameras, adaptive stop) rejects wrong IDs; a local-optimisation step re-selects
 the inliers (3 px) and wins back near lamps a biased first solution pushed out. Each
-refinement is plain least squares (``plain_method``: the small Levenberg-Marquardt
-below, fast from afar; "scipy" = ``scipy.optimize.least_squares(method="lm")``, MINPACK,
-for the bench row that compares them), then scipy's ``least_squares`` with the robust
-loss (Huber, ``f_scale_px``) on the inliers. When
+refinement is plain least squares (``scipy.optimize.least_squares(method="lm")``,
+MINPACK's Levenberg-Marquardt: fast from afar; it replaced a hand-written one that the
+bench measured no faster, 2.5 ms per clean frame both, 8.4 vs 7.3 ms with 20 % wrong
+IDs), then scipy's ``least_squares`` with the robust loss (Huber, ``f_scale_px``) on the
+inliers. When
 the first plain solve already explains every observation, RANSAC is skipped: a clean
 frame costs ~2 ms, one with wrong IDs ~6-10 ms (2-core machine).
 
@@ -71,7 +72,6 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from types import SimpleNamespace
 
 import cv2
 import numpy as np
@@ -85,7 +85,6 @@ from positioning.records import Fix, ObservationFrame, SolveFailure
 VELOCITY_MODES = ("forward_speed", "given", "estimated")
 YAW_RATE_MODES = ("gyro", "estimated", "none")
 LOSSES = ("huber", "soft_l1", "linear", "cauchy")
-PLAIN_METHODS = ("lm", "scipy")
 _EZ = np.array([0.0, 0.0, 1.0])
 
 # --- thresholds, each with its reason ---------------------------------------------------
@@ -145,7 +144,6 @@ class RigOptions:
         a prior with this relative std (e.g. 0.10, the paper's typical error) [-]
     speed_consider_fraction : > 0 adds a speed error of this relative std to the
         covariance of a hard-constrained solve ("consider" covariance) [-]
-    plain_method : "lm" (the small Levenberg-Marquardt here) or "scipy" (MINPACK)
     """
 
     compensation: bool = True
@@ -163,11 +161,9 @@ class RigOptions:
     max_position_std_m: float = 0.5
     speed_std_fraction: float = 0.0
     speed_consider_fraction: float = 0.0
-    plain_method: str = "lm"
 
     def __post_init__(self) -> None:
-        for key, allowed in (("velocity", VELOCITY_MODES), ("yaw_rate", YAW_RATE_MODES), ("loss", LOSSES),
-                             ("plain_method", PLAIN_METHODS)):
+        for key, allowed in (("velocity", VELOCITY_MODES), ("yaw_rate", YAW_RATE_MODES), ("loss", LOSSES)):
             if getattr(self, key) not in allowed:
                 raise ValueError(f"{key}: must be one of {', '.join(allowed)}, got {getattr(self, key)!r}")
         for key in ("max_rms_px", "pixel_noise_px", "f_scale_px", "max_position_std_m"):
@@ -321,35 +317,6 @@ class _Model:
         return r, z, J
 
 
-def _levenberg_marquardt(fun_jac, x0: np.ndarray, max_nfev: int) -> SimpleNamespace:
-    """Plain least squares min |r(x)|^2 by Levenberg-Marquardt (Marquardt's diagonal
-    scaling); ``fun_jac(x) -> (r, _, J)``. Returns x, status (> 0 converged, 0 not),
-    message and nfev, like scipy's OptimizeResult."""
-    x = np.asarray(x0, dtype=float).copy()
-    r, _, J = fun_jac(x)
-    cost, lam, nfev = float(r @ r), 1e-3, 1
-    while nfev < max_nfev:
-        A, g = J.T @ J, J.T @ r
-        try:
-            dx = -np.linalg.solve(A + lam * np.diag(np.diag(A) + 1e-12), g)
-        except np.linalg.LinAlgError:
-            return SimpleNamespace(x=x, status=0, message="singular normal equations", nfev=nfev)
-        xn = x + dx
-        rn, _, Jn = fun_jac(xn)
-        nfev += 1
-        cn = float(rn @ rn)
-        if np.isfinite(cn) and cn <= cost:
-            small = cost - cn <= 1e-10 * cost or np.linalg.norm(dx) <= 1e-10 * (1.0 + np.linalg.norm(x))
-            x, r, J, cost, lam = xn, rn, Jn, cn, max(lam / 10.0, 1e-12)
-            if small:
-                return SimpleNamespace(x=x, status=1, message="converged", nfev=nfev)
-        else:
-            lam *= 10.0
-            if lam > 1e10:  # no step decreases the cost: at a minimum
-                return SimpleNamespace(x=x, status=2, message="converged (no decrease)", nfev=nfev)
-    return SimpleNamespace(x=x, status=0, message=f"{max_nfev} evaluations without convergence", nfev=nfev)
-
-
 def _gather(frame: ObservationFrame, rig: Rig, lamps: LampMap, compensate: bool):
     """Observations of the frame whose camera is in the rig and whose lamp is in the map."""
     names = {cam.name: k for k, cam in enumerate(rig)}
@@ -474,9 +441,9 @@ class _RigProblem:
 
     # --- building blocks ---------------------------------------------------------------
     def refine(self, h: _Hypothesis, idx, max_nfev: int = REFINE_NFEV, robust: bool = True) -> _Hypothesis:
-        """Least squares on the observations ``idx``, from ``h``: plain first (fast from
-        afar), then the robust loss (scipy's TRF crawls in its linear region when started
-        far away, so it only polishes)."""
+        """Least squares on the observations ``idx``, from ``h``: plain first (MINPACK's
+        Levenberg-Marquardt, fast from afar), then the robust loss (scipy's TRF crawls in
+        its linear region when started far away, so it only polishes)."""
         sub = self.d.subset(idx)
         cache = {}
 
@@ -488,11 +455,8 @@ class _RigProblem:
             return cache[key]
 
         x0 = self.model.pack(h.p, h.speed_mps, h.yaw_rate_rps)
-        if self.o.plain_method == "lm":
-            res = _levenberg_marquardt(run, x0, max_nfev)
-        else:
-            res = least_squares(lambda x: run(x)[0], x0, jac=lambda x: run(x)[2], method="lm",
-                                max_nfev=max_nfev, ftol=1e-10, xtol=1e-10)
+        res = least_squares(lambda x: run(x)[0], x0, jac=lambda x: run(x)[2], method="lm",  # MINPACK
+                            max_nfev=max_nfev, ftol=1e-10, xtol=1e-10)
         if robust and self.o.loss != "linear":
             res = least_squares(
                 lambda x: run(x)[0], res.x, jac=lambda x: run(x)[2],

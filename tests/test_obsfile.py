@@ -50,6 +50,26 @@ def test_round_trip(tmp_path, obs_frames):
     assert not list(tmp_path.glob(".*tmp"))  # no temporary file left behind
 
 
+def test_solve_with_poselib_beside_the_paper_and_rig_solvers(tmp_path, obs_frames):
+    """drive-sim solve OBS.json --solvers paper_dlt,rig,poselib: a poselib entry per frame,
+    in the same schema as the others."""
+    pytest.importorskip("poselib")
+    rig, lamps, frames, truths = obs_frames
+    obs, out = tmp_path / "obs.json", tmp_path / "fixes.json"
+    obsfile.write_obs(obs, rig, lamps, frames)
+    assert cli.main(["solve", str(obs), "--out", str(out), "--solvers", "paper_dlt,rig,poselib"]) == 0
+    fixes = json.loads(out.read_text())
+    assert fixes["solvers"] == ["paper_dlt", "rig", "poselib"]
+    for entry, truth in zip(fixes["frames"], truths):
+        assert list(entry["fixes"]) == ["paper_dlt", "rig", "poselib"]
+        pl, rg = entry["fixes"]["poselib"], entry["fixes"]["rig"]
+        assert set(rg) - {"position_std_m"} == set(pl)  # the rig's schema, less the covariance PoseLib has not
+        # exact speedometer, 0.3 px: both ~1 cm from truth and from each other (same model)
+        assert np.linalg.norm(np.array(pl["position_m"]) - truth.position_m) < 0.05
+        assert np.linalg.norm(np.array(pl["position_m"]) - np.array(rg["position_m"])) < 0.03
+        assert 0.05 < pl["reprojection_rms_px"] < 1.0 and pl["n_observations"] > 10
+
+
 def test_unknown_lamp_is_skipped_with_a_note(tmp_path, obs_frames):
     rig, lamps, frames, truths = obs_frames
     extra = frames[0].detections + (Detection("cam1", 999, (100.0, 100.0)),)
@@ -115,3 +135,27 @@ def test_not_json_missing_file_unknown_solver(tmp_path, obs_frames, capsys):
     assert not out.exists()
     with pytest.raises(obsfile.ObsFileError):  # a ValueError for library callers
         obsfile.read_obs(bad)
+
+
+def test_missing_poselib_is_one_clear_line(tmp_path, obs_frames, capsys, monkeypatch):
+    import builtins
+
+    from drive_sim import scenario as scenario_mod
+
+    rig, lamps, frames, _ = obs_frames
+    obs, out = tmp_path / "obs.json", tmp_path / "fixes.json"
+    obsfile.write_obs(obs, rig, lamps, frames)
+    real_import = builtins.__import__
+
+    def no_poselib(name, *args, **kwargs):
+        if name == "poselib":
+            raise ImportError("No module named 'poselib'")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_poselib)
+    assert cli.main(["solve", str(obs), "--out", str(out), "--solvers", "rig,poselib"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "'compare' extra" in err and "--solvers" in err, err
+    assert not out.exists()
+    with pytest.raises(scenario_mod.ScenarioError, match=r"positioning\.solvers: solver 'poselib'.*compare"):
+        scenario_mod.from_dict({"drive": {"frames": 1}, "positioning": {"solvers": ["rig", "poselib"]}}, "s.toml")

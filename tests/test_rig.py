@@ -215,16 +215,6 @@ def test_initial_and_registry(table1, straight_100kmh):
         solvers.solve("rig", frame, rig, lamps, solvers.options_for("paper_dlt"))
 
 
-def test_plain_solver_choice_gives_the_same_fix(table1, straight_100kmh):
-    # the hand-written LM and scipy's MINPACK converge to the same minimum (the bench
-    # row `solve rig (scipy lm)` shows what each costs)
-    _, rig, lamps = table1
-    frame, _ = observe(rig, lamps, straight_100kmh, 0.3, np.random.default_rng(3), speed_scale=1.1)
-    a = solve_rig(frame, rig, lamps, RigOptions(plain_method="lm"))
-    b = solve_rig(frame, rig, lamps, RigOptions(plain_method="scipy"))
-    assert a.ok and b.ok and np.linalg.norm(a.position_m - b.position_m) < 1e-4
-
-
 @pytest.mark.parametrize("velocity, yaw_rate, speed_std", [
     ("forward_speed", "gyro", 0.0), ("forward_speed", "estimated", 0.0), ("forward_speed", "gyro", 0.1),
     ("given", "gyro", 0.0), ("given", "estimated", 0.0), ("estimated", "gyro", 0.0), ("estimated", "estimated", 0.0),
