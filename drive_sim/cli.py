@@ -300,12 +300,12 @@ def compare_table(result: dict) -> str:
 
 def solvers_table(registry) -> str:
     """One line per registered solver: name, family, needs, availability, summary."""
-    rows = [f"{'solver':<26}{'family':<9}{'needs':<22}summary"]
+    rows = [f"{'solver':<26}{'family':<9}{'needs':<25}summary"]
     for spec in registry.values():
         needs = ", ".join(sorted(spec.needs)) or "-"
         missing = spec.unavailable_reason()
         note = f"  [unavailable: {missing}]" if missing else ""
-        rows.append(f"{spec.name:<26}{spec.family:<9}{needs:<22}{spec.summary}{note}")
+        rows.append(f"{spec.name:<26}{spec.family:<9}{needs:<25}{spec.summary}{note}")
     return "\n".join(rows)
 
 

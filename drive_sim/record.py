@@ -83,6 +83,7 @@ _COLOURS = {
     "paper_dlt": (255, 150, 40),
     "paper_dlt_uncompensated": (255, 210, 120),
     "dlt": (230, 80, 80),
+    "poselib": (0, 190, 190),
     "kalman": (220, 60, 220),
     "speedometer": (255, 150, 40),
     "track": (220, 60, 220),

@@ -101,3 +101,26 @@ def test_observations_export_and_solve_again(tmp_path):
         # of the online one (tracker speed from frame 2 on); it is not the same number
         gap = np.linalg.norm(np.array(frame["fixes"]["rig"]["position_m"]) - online.position_m)
         assert gap < 0.03, (k, gap)
+
+
+def test_poselib_is_a_scenario_solver(tmp_path):
+    """A registered solver is selectable in a scenario: PoseLib rides along the drive,
+    recorded and in the metrics like the others."""
+    pytest.importorskip("poselib")
+    s = sc.load(ROOT / "scenarios" / "default.toml").replace(positioning__solvers=("rig", "poselib"))
+    m = loop.run_scenario(s, out_rrd=tmp_path / "p.rrd", frames=4, progress=False)
+    assert m["solvers"]["poselib"]["fix_rate"] == 1.0
+    # same speed source (the tracker's, the speedometer's before it starts) and Lemma 1:
+    # centimetres like the rig solver, never metres
+    assert 0.0005 < m["solvers"]["poselib"]["error_m"]["max"] < 0.10
+
+
+def test_solvers_command_lists_the_registry(capsys):
+    from drive_sim import cli
+    from positioning import solvers
+
+    assert cli.main(["solvers"]) == 0
+    out = capsys.readouterr().out
+    for name in solvers.NAMES:
+        assert f"\n{name} " in out
+    assert "heading" in out and "poselib" in out
