@@ -10,8 +10,9 @@ Stages (``--stages``, comma list or "all"):
              speed-up (goal >= 1000x) and pixel agreement; plus one 3600x2400 frame
 - detect     ``positioning.detect.detect_leds`` (Algorithm 2) and ``detect_leds_fast`` (the
              drive loop's path) on full-resolution rendered frames
-- solve      ``positioning.solvers.solve`` ('rig', 'paper_dlt') on projected-point frames
-A stage whose module is not importable yet is skipped with a note.
+- solve      registered solvers (``positioning.solvers.solve``: rig, poselib, paper_dlt)
+             on projected-point frames, clean and with 20 % wrong IDs
+A row whose solver cannot run here (PoseLib not installed) is skipped with a note.
 """
 
 from __future__ import annotations
@@ -169,32 +170,49 @@ def bench_detect(sc, frames: dict, repeats: int) -> dict:
     return out
 
 
+# solve-stage rows: (row name, registry name, option changes, frame set)
+SOLVE_ROWS = (
+    ("rig", "rig", {}, "clean"),
+    ("rig, 20% wrong IDs", "rig", {}, "wrong_ids"),
+    ("rig, no RANSAC", "rig", {"ransac": False}, "clean"),
+    ("poselib", "poselib", {}, "clean"),
+    ("poselib, 20% wrong IDs", "poselib", {}, "wrong_ids"),
+    ("paper_dlt", "paper_dlt", {}, "clean"),
+)
+
+
 def bench_solve(sc, repeats: int) -> dict:
-    try:
-        from positioning import solvers
-    except ImportError as exc:
-        return {"skipped": f"positioning.solvers not importable yet: {exc}"}
+    """Solvers through the registry on projected-point frames (0.3 px noise, exact
+    speedometer), clean and with 20 % wrong IDs: ms per solve, failures, p95 error."""
     from drive_sim.synthetic import observe
     from drive_sim.world import build_world
+    from positioning import solvers
 
     traj = build_world(sc).trajectory
     lamps, rig = sc.lamp_map(), sc.rig_model()
     rng = np.random.default_rng(sc.seed)
-    frames = [observe(rig, lamps, traj, float(t) + sc.camera.exposure_s / 2, rng)[0] for t in _frame_times(sc, repeats)]
+    times_s = [float(t) + sc.camera.exposure_s / 2 for t in _frame_times(sc, repeats)]
+    sets = {"clean": [observe(rig, lamps, traj, t, rng) for t in times_s],
+            "wrong_ids": [observe(rig, lamps, traj, t, rng, wrong_id_fraction=0.2) for t in times_s]}
     out = {}
-    for name in ("rig", "paper_dlt"):
-        times, failures, note = [], 0, None
-        for frame in frames:
+    for row, name, changes, which in SOLVE_ROWS:
+        missing = solvers.spec(name).unavailable_reason()
+        if missing:
+            out[row] = {"skipped": missing}
+            continue
+        options = solvers.options_for(name, **changes)
+        times, errors, failures = [], [], 0
+        for frame, truth in sets[which]:
             tic = time.perf_counter()
-            try:
-                fix = solvers.solve(name, frame, rig, lamps)
-            except (ImportError, NotImplementedError) as exc:
-                note = f"{name} not available yet: {exc}"
-                break
+            fix = solvers.solve(name, frame, rig, lamps, options)
             times.append(time.perf_counter() - tic)
-            failures += type(fix).__name__ == "SolveFailure"
-        out[name] = {"skipped": note} if note else {**_stats_ms(times), "failures": failures,
-                                                   "detections_per_frame": float(np.mean([len(f.detections) for f in frames]))}
+            if fix.ok:
+                errors.append(float(np.linalg.norm(fix.position_m - truth.position_m)))
+            else:
+                failures += 1
+        out[row] = {**_stats_ms(times), "failures": failures,
+                    "p95_error_m": float(np.percentile(errors, 95)) if errors else None,
+                    "detections_per_frame": float(np.mean([len(f.detections) for f, _ in sets[which]]))}
     return out
 
 
@@ -211,61 +229,4 @@ def run_bench(scenario_path: str | None, repeats: int = 20, stages=STAGES) -> di
         results["detect"] = bench_detect(sc, frames, max(1, repeats // 4))
     if "solve" in stages:
         results["solve"] = bench_solve(sc, repeats)
-    return results
-
-
-def _table(results: dict) -> str:
-    lines = [f"drive-sim bench: {results['scenario']} ({results['source']}), repeats {results['repeats']}",
-             f"{'stage':<22}{'median ms':>12}{'p90 ms':>10}{'n':>6}  note"]
-
-    def row(name, r, note=""):
-        if "skipped" in r:
-            lines.append(f"{name:<22}{'-':>12}{'-':>10}{'-':>6}  skipped: {r['skipped']}")
-        else:
-            lines.append(f"{name:<22}{r['median_ms']:>12.2f}{r['p90_ms']:>10.2f}{r['n']:>6}  {note}")
-
-    if "render" in results:
-        r = results["render"]
-        w, h = r["resolution_px"]
-        row(f"render {w}x{h}", r, f"per camera frame, goal <= {r['goal_median_ms']:g} ms, {r['lamps']} lamps")
-    if "reference" in results:
-        r = results["reference"]
-        lines.append(f"{'reference 900x600':<22}{r['reference_median_ms']:>12.1f}{'':>10}{r['frames']:>6}  "
-                     f"fast {r['fast_median_ms']:.2f} ms -> speed-up {r['speedup']:.0f}x "
-                     f"(best times {r['speedup_of_best_times']:.0f}x; goal >= {r['goal_speedup']:g}x); "
-                     f"within 1 grey {100 * r['min_fraction_within_1_grey']:.3f} %, identical "
-                     f"{100 * r['min_fraction_identical']:.3f} %, max diff {r['max_abs_grey_diff']}")
-        fr = r["full_resolution"]
-        w, h = fr["resolution_px"]
-        lines.append(f"{f'reference {w}x{h}':<22}{fr['reference_ms']:>12.1f}{'':>10}{fr['frames']:>6}  "
-                     f"fast {fr['fast_ms']:.2f} ms -> speed-up {fr['speedup']:.0f}x; identical "
-                     f"{100 * fr['fraction_identical']:.3f} %, max diff {fr['max_abs_grey_diff']}")
-    if "detect" in results:
-        r = results["detect"]
-        if "skipped" in r:
-            row("detect", r, "")
-        else:
-            row("detect Algorithm 2", r["algorithm2"], f"{r['algorithm2']['blobs_per_frame']:.1f} blobs per frame")
-            row("detect fast", r["fast"], f"goal <= 10 ms; centroids within {r['max_centroid_diff_px']:.4f} px of Algorithm 2's")
-    if "solve" in results:
-        for name, r in results["solve"].items():
-            row(f"solve {name}", r, "" if "skipped" in r else f"{r['detections_per_frame']:.1f} detections, {r['failures']} failures")
-    return "\n".join(lines)
-
-
-def bench_command(args) -> dict:
-    """CLI entry: args.scenario, args.repeats, args.stages ("all" or comma list), args.out."""
-    from drive_sim.cli import InputError
-
-    stages = STAGES if args.stages in (None, "all") else tuple(s.strip() for s in args.stages.split(",") if s.strip())
-    unknown = [s for s in stages if s not in STAGES]
-    if unknown or not stages:
-        raise InputError(f"--stages: unknown stage(s) {', '.join(unknown) or '(none)'} (have {', '.join(STAGES)}, all)")
-    results = run_bench(args.scenario, int(args.repeats), stages)
-    print(_table(results))
-    if args.out:
-        out = Path(args.out)
-        tmp = out.with_name(out.name + ".tmp")
-        tmp.write_text(json.dumps(results, indent=2) + "\n", encoding="utf-8")
-        tmp.replace(out)
     return results
