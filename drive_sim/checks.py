@@ -18,6 +18,7 @@ from __future__ import annotations
 import difflib
 from dataclasses import dataclass
 
+from drive_sim.errors import InputError
 from positioning.records import FAILURE_KINDS
 
 
@@ -28,14 +29,14 @@ class Check:
     min: float | None = None  # the value must be >= min (the metric's unit)
 
     def validate(self, where: str) -> None:
-        from drive_sim.scenario import ScenarioError
-
+        """Raise ValueError (one line, starting with ``where``); the scenario loader
+        turns it into its ScenarioError."""
         if not self.metric or any(not part for part in self.metric.split(".")):
-            raise ScenarioError(f"{where}.metric: must be a dotted path such as 'solvers.rig.error_m.p95', got {self.metric!r}")
+            raise ValueError(f"{where}.metric: must be a dotted path such as 'solvers.rig.error_m.p95', got {self.metric!r}")
         if self.max is None and self.min is None:
-            raise ScenarioError(f"{where}: give max, min or both")
+            raise ValueError(f"{where}: give max, min or both")
         if self.max is not None and self.min is not None and self.min > self.max:
-            raise ScenarioError(f"{where}: min {self.min} is above max {self.max}")
+            raise ValueError(f"{where}: min {self.min} is above max {self.max}")
 
 
 @dataclass(frozen=True)
@@ -83,15 +84,14 @@ def metric_paths(metrics: dict) -> set[str]:
 
 
 def validate_paths(checks, metrics_skeleton: dict, where: str) -> None:
-    """Raise ScenarioError (one line) for the first check whose metric does not exist."""
-    from drive_sim.scenario import ScenarioError
-
+    """Raise InputError (one line: ``where``, the check, the metric, close matches) for
+    the first check whose metric does not exist."""
     known = metric_paths(metrics_skeleton)
     for k, check in enumerate(checks):
         if check.metric not in known:
             near = difflib.get_close_matches(check.metric, sorted(known), n=3)
             hint = f" (did you mean {', '.join(near)}?)" if near else " (see the metrics JSON, drive-sim run --metrics)"
-            raise ScenarioError(f"{where}: check[{k}].metric: unknown metric {check.metric!r}{hint}")
+            raise InputError(f"{where}: check[{k}].metric: unknown metric {check.metric!r}{hint}")
 
 
 def value_of(metrics: dict, path: str) -> float | None:

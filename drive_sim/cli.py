@@ -7,7 +7,7 @@ here too); library modules never see argparse objects.
 
 Bad input (a scenario or observation file that cannot be used, a bad option) prints
 one line ``drive-sim: error: <where>: <what>`` and exits with code 2, leaving nothing
-half-written.
+half-written. Exit codes: ``EXIT_CODES``.
 """
 
 from __future__ import annotations
@@ -42,6 +42,25 @@ def _positive_int(text: str) -> int:
     return value
 
 
+EXIT_CODES = ("exit codes: 0 success; 1 a --check bound failed; 2 bad input (scenario, option, file); "
+              "130 interrupted (Ctrl-C)")
+
+
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
+    """Every option's help ends with its default; an option without one (None) says in
+    its own words what happens when it is not given."""
+
+    def _get_help_string(self, action):
+        default = action.default
+        if default is None or default is argparse.SUPPRESS or not action.option_strings:
+            return action.help
+        if isinstance(default, bool):
+            default = "on" if default else "off"
+        elif isinstance(default, tuple):
+            default = ",".join(map(str, default))
+        return f"{action.help} (default: {default})"
+
+
 def _solver_list(text: str) -> tuple[str, ...]:
     return tuple(s.strip() for s in text.split(",") if s.strip())
 
@@ -52,49 +71,74 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="drive-sim",
         description="VLC street-light vehicle positioning with rolling-shutter cameras: simulate, solve, record.",
+        epilog=EXIT_CODES, formatter_class=_HelpFormatter,
     )
     sub = parser.add_subparsers(dest="command", required=True)
 
-    p = sub.add_parser("render", help="render both cameras' frames at one instant (PNG + truth.json)")
+    def command(name, **kwargs):
+        return sub.add_parser(name, formatter_class=_HelpFormatter, epilog=EXIT_CODES, **kwargs)
+
+    p = command("render", help="render both cameras' frames at one instant (PNG + truth.json)")
     p.add_argument("scenario", help="scenario TOML file")
-    p.add_argument("--at-s", type=_positive_float, default=0.0, help="frame start time [s] (default 0)")
-    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--at-s", type=_positive_float, default=0.0, help="frame start time [s]")
+    p.add_argument("--out", required=True, help="output directory (required)")
     p.set_defaults(func=_cmd_render)
 
-    p = sub.add_parser("solve", help="position every frame of an observation file (OBS.json -> FIXES.json)")
+    p = command("solve", help="position every frame of an observation file (OBS.json -> FIXES.json)")
     p.add_argument("obs", help="observation JSON file")
-    p.add_argument("--out", required=True, help="fixes JSON file to write")
+    p.add_argument("--out", required=True, help="fixes JSON file to write (required)")
     p.add_argument("--solvers", type=_solver_list, default=DEFAULT_SOLVERS,
-                   help=f"comma-separated solver names (default {','.join(DEFAULT_SOLVERS)}; "
-                        "`drive-sim solvers` lists them)")
+                   help="comma-separated solver names (`drive-sim solvers` lists them)")
     p.set_defaults(func=_cmd_solve)
 
-    p = sub.add_parser("solvers", help="list the registered solvers (name, family, what each needs)")
+    p = command("solvers", help="list the registered solvers (name, family, what each needs)")
     p.set_defaults(func=_cmd_solvers)
 
-    p = sub.add_parser("run", help="drive a scenario end to end and record it")
+    p = command("scenarios", help="list the shipped scenarios: name, what each drives, what it checks")
+    p.set_defaults(func=_cmd_scenarios)
+
+    from drive_sim.live import DEFAULT_GRPC_PORT, DEFAULT_WEB_PORT, grpc_url
+
+    p = command("run", help="drive a scenario end to end and record it",
+                       description="Drive a scenario end to end; save the .rrd (default), or stream it live to a "
+                                   "viewer as well (--spawn, --connect, --serve-web), with the same layout.")
     p.add_argument("scenario", help="scenario TOML file")
-    p.add_argument("--out", help="recording path (default recordings/NAME.rrd)")
-    p.add_argument("--metrics", help="metrics JSON path (default: none)")
-    p.add_argument("--frames", type=_positive_int, help="stop after N frames")
-    p.add_argument("--no-record", action="store_true", help="do not write a recording")
-    p.add_argument("--obs", help="also write what the receiver was given as OBS.json (for drive-sim solve)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--out", "--save", dest="out", metavar="PATH",
+                   help="recording path; NAME.png (errors, fix rate, lamps used) is written beside it "
+                        "(default: recordings/NAME.rrd)")
+    p.add_argument("--metrics", help="metrics JSON path (default: none written)")
+    p.add_argument("--frames", type=_positive_int, help="stop after N frames (default: the whole drive)")
+    p.add_argument("--obs", help="also write what the receiver was given as OBS.json, for drive-sim solve "
+                                 "(default: none written)")
+    p.add_argument("--check", action="store_true",
+                   help="evaluate the scenario's [[check]] bounds after the drive: one line each, exit 1 if one fails")
+    p.add_argument("--quiet", action="store_true", help="no progress (a bar on a terminal, a line every 5 %% otherwise)")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--no-record", action="store_true", help="write no recording (and no PNG)")
+    where.add_argument("--spawn", action="store_true",
+                       help="also start the desktop viewer and stream the drive to it live (it stays open)")
+    where.add_argument("--connect", nargs="?", const=grpc_url(DEFAULT_GRPC_PORT), metavar="URL",
+                       help=f"also stream live to a running viewer (default URL when given bare: {grpc_url(DEFAULT_GRPC_PORT)})")
+    where.add_argument("--serve-web", action="store_true",
+                       help="also serve the drive live to a browser on 127.0.0.1, and keep serving after it until Ctrl-C")
+    p.add_argument("--port", type=_positive_int, default=DEFAULT_GRPC_PORT,
+                   help="gRPC port of the viewer started by --spawn / --serve-web")
+    p.add_argument("--web-viewer-port", type=_positive_int, default=DEFAULT_WEB_PORT,
+                   help="port of the web viewer's page for --serve-web")
     p.set_defaults(func=_cmd_run)
 
-    p = sub.add_parser("bench", help="time each stage at full resolution")
+    p = command("bench", help="time each stage at full resolution")
     p.add_argument("--scenario", default=None, help="scenario TOML (default scenarios/paper_table1.toml geometry)")
     p.add_argument("--repeats", type=_positive_int, default=20, help="frames timed per stage")
-    p.add_argument("--stages", default="all", help="comma-separated stages, or all (default all)")
-    p.add_argument("--out", default=None, help="write the figures as JSON here")
+    p.add_argument("--stages", default="all", help="comma-separated stages, or all")
+    p.add_argument("--out", default=None, help="write the figures as JSON here (default: none written)")
     p.set_defaults(func=_cmd_bench)
 
-    p = sub.add_parser("compare", help="solvers side by side (default rig vs PoseLib) on the same projected observations")
+    p = command("compare", help="solvers side by side (default rig vs PoseLib) on the same projected observations")
     p.add_argument("--frames", type=_positive_int, default=200, help="frames compared")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--solvers", type=_solver_list, default=("rig", "poselib"),
-                   help="comma-separated solver names (default rig,poselib)")
-    p.add_argument("--out", default=None, help="write the figures as JSON here")
+    p.add_argument("--seed", type=int, default=0, help="seed of the projected observations")
+    p.add_argument("--solvers", type=_solver_list, default=("rig", "poselib"), help="comma-separated solver names")
+    p.add_argument("--out", default=None, help="write the figures as JSON here (default: none written)")
     p.set_defaults(func=_cmd_compare)
     return parser
 
@@ -142,28 +186,77 @@ def _cmd_solvers(args) -> int:
     return 0
 
 
+def _live(args):
+    """The live mode the options ask for (drive_sim.live.Live), or None."""
+    from drive_sim.live import Live
+
+    if args.spawn:
+        return Live("spawn", grpc_port=args.port)
+    if args.connect:
+        return Live("connect", url=args.connect)
+    if args.serve_web:
+        return Live("serve_web", grpc_port=args.port, web_port=args.web_viewer_port)
+    return None
+
+
 def _cmd_run(args) -> int:
-    from drive_sim import loop
+    import contextlib
+
+    from drive_sim import checks, loop
     from drive_sim.scenario import load
 
     scenario = load(args.scenario)
-    metrics = loop.run_scenario(
-        scenario,
-        out_rrd=None if args.no_record else args.out,
-        metrics_path=args.metrics,
-        frames=args.frames,
-        record=not args.no_record,
-        progress=not args.quiet,
-        obs_path=args.obs,
-    )
-    print(f"scenario {metrics['scenario']}: {metrics['frames']} frames")
-    print(summary_table(metrics))
-    if "recording" in metrics:
-        print(f"recording: {metrics['recording']}  (open with: rerun {metrics['recording']})")
-    if args.metrics:
-        print(f"metrics: {args.metrics}")
-    if args.obs:
-        print(f"observations: {args.obs}  (position them again with: drive-sim solve {args.obs} --out FIXES.json)")
+    if args.check and not scenario.check:
+        raise InputError(f"{args.scenario}: --check: the scenario has no [[check]] entries")
+    live = _live(args)
+    if live is not None:
+        live.check_usable()
+    with live.session() if live is not None else contextlib.nullcontext():
+        metrics = loop.run_scenario(
+            scenario,
+            out_rrd=None if args.no_record else args.out,
+            metrics_path=args.metrics,
+            frames=args.frames,
+            record=not args.no_record,
+            progress=not args.quiet,
+            obs_path=args.obs,
+            live=live,
+        )
+        print(f"scenario {metrics['scenario']}: {metrics['frames']} frames")
+        print(summary_table(metrics))
+        if "recording" in metrics:
+            print(f"recording: {metrics['recording']}  (open with: rerun {metrics['recording']})")
+            print(f"plot: {metrics['plot']}")
+        if args.metrics:
+            print(f"metrics: {args.metrics}")
+        if args.obs:
+            print(f"observations: {args.obs}  (position them again with: drive-sim solve {args.obs} --out FIXES.json)")
+        outcomes = checks.evaluate(scenario.check, metrics) if args.check else []
+        for outcome in outcomes:
+            print(outcome.line())
+        if live is not None and live.mode == "serve_web":
+            _serve_until_interrupted(live.page_url)
+    return 1 if any(not o.passed for o in outcomes) else 0
+
+
+def _serve_until_interrupted(page_url: str) -> None:
+    import time
+
+    print(f"serving the drive at {page_url}  (Ctrl-C to stop)", flush=True)
+    try:
+        while True:
+            time.sleep(1.0)
+    except KeyboardInterrupt:
+        print("stopped serving")
+
+
+def _cmd_scenarios(args) -> int:
+    from drive_sim import catalog
+
+    entries = catalog.shipped()
+    width = max((len(e.name) for e in entries), default=0) + 2
+    for e in entries:
+        print(f"{e.name:<{width}}{e.drives}; checks: {e.checks}")
     return 0
 
 

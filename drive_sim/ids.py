@@ -9,6 +9,7 @@ receiver; a VLC decoder replaces this module without touching the solvers.
 
 from __future__ import annotations
 
+from drive_sim.messages import Message
 from positioning.records import Detection
 
 
@@ -17,7 +18,7 @@ def truth_ids(
     blobs,
     truth_pixels: dict[int, tuple[float, float]],
     margin_px: float = 2.0,
-) -> tuple[list[Detection], list[str]]:
+) -> tuple[list[Detection], list[Message]]:
     """Label blobs of one camera with the lamp whose projected centre lies on them.
 
     blobs : detected blobs (``positioning.detect.Blob``: pixel, rows, cols)
@@ -25,11 +26,12 @@ def truth_ids(
     margin_px : a centre this close outside a blob's bounding box still counts [px]
 
     Returns the labelled detections (pixel = the blob's recommended centroid,
-    ``Blob.pixel``) and messages for
-    blobs that match no lamp or several (merged far lamps: the nearest is kept).
+    ``Blob.pixel``) and INFO messages for
+    blobs that match no lamp or several (merged far lamps: the nearest is kept),
+    keyed per camera: a far lamp can stay unmatched for many frames.
     """
     detections: list[Detection] = []
-    messages: list[str] = []
+    messages: list[Message] = []
     for blob in blobs:
         (r0, r1), (c0, c1) = blob.rows, blob.cols
         u, v = blob.pixel
@@ -39,12 +41,14 @@ def truth_ids(
             if c0 - margin_px <= pu <= c1 + margin_px and r0 - margin_px <= pv <= r1 + margin_px
         ]
         if not inside:
-            messages.append(f"{camera}: blob at ({u:.1f}, {v:.1f}) px matches no lamp; not used")
+            messages.append(Message.info(f"{camera}: blob at ({u:.1f}, {v:.1f}) px matches no lamp; not used",
+                                         key=f"{camera}/blob_without_lamp"))
             continue
         inside.sort(key=lambda item: item[1])
         if len(inside) > 1:
-            messages.append(
-                f"{camera}: blob at ({u:.1f}, {v:.1f}) px covers lamps {[i for i, _ in inside]}; labelled {inside[0][0]}"
-            )
+            messages.append(Message.info(
+                f"{camera}: blob at ({u:.1f}, {v:.1f}) px covers lamps {[i for i, _ in inside]}; labelled {inside[0][0]}",
+                key=f"{camera}/merged_blob",
+            ))
         detections.append(Detection(camera, int(inside[0][0]), (float(u), float(v))))
     return detections, messages

@@ -11,16 +11,18 @@ and truth are compared at ``t_s``.
 from __future__ import annotations
 
 import os
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from drive_sim import checks, plots
 from drive_sim import ids as ids_mod
 from drive_sim import render
 from drive_sim.errors import InputError
+from drive_sim.messages import Message
+from drive_sim.progress import progress as progress_reporter
 from drive_sim.scenario import Scenario, load
 from drive_sim.sensors import Sensors
 from drive_sim.step import StepResult
@@ -124,7 +126,7 @@ class Drive:
                 step.errors_m[name] = np.asarray(result.position_m) - truth.position_m
                 self.acc.add(name, step.errors_m[name])
             else:
-                step.messages.append(f"frame {k}: {result}")
+                step.messages.append(Message.warn(f"frame {k}: {result}", key=f"{name}/{result.kind}"))
                 self.acc.add(name, None, result.kind)
         if step.track is not None:
             if step.track.initialised:
@@ -133,7 +135,7 @@ class Drive:
                 step.nees = float(nees(step.track, truth.position_m))
                 self.acc.nees.append(step.nees)
                 if not step.track.fix_accepted and out.tracked_fix is not None:
-                    step.messages.append(f"frame {k}: kalman: {step.track.reason}")
+                    step.messages.append(Message.warn(f"frame {k}: kalman: {step.track.reason}", key="kalman/rejected"))
             else:
                 self.acc.add("kalman", None, "not_initialised")
         if len(self.world.traffic.t_s):
@@ -180,6 +182,7 @@ def run_scenario(
     record: bool = True,
     progress: bool = True,
     obs_path: str | Path | None = None,
+    live=None,
 ) -> dict:
     """Drive ``scenario`` end to end; return the metrics dict (and write the files).
 
@@ -189,25 +192,33 @@ def run_scenario(
     obs_path : where to write what the receiver was given, as OBS.json (labelled
         detections, speedometer, gyro, heading prior per frame; rig and lamp map), so
         that ``drive-sim solve`` can position it again offline
+    live : a ``drive_sim.live.Live``: also stream the recording to a viewer (needs record=True)
+
+    With a recording, ``NAME.png`` beside ``NAME.rrd`` shows the errors, fix rates and
+    lamps used over the drive (``drive_sim.plots``). The scenario's [[check]] metric
+    paths are validated before the first frame (``InputError``).
     """
     out_rrd = (Path(out_rrd) if out_rrd else Path("recordings") / f"{scenario.name}.rrd") if record else None
-    check_outputs(p for p in (out_rrd, metrics_path, obs_path) if p is not None)  # fail now, not after the drive
+    png = out_rrd.with_suffix(".png") if record else None
+    check_outputs(p for p in (out_rrd, png, metrics_path, obs_path) if p is not None)  # fail now, not after the drive
     drive = Drive(scenario)
+    checks.validate_paths(scenario.check, drive.metrics(), scenario.source)
     n = len(drive.times) if frames is None else min(int(frames), len(drive.times))
     recorder = None
     if record:
         from drive_sim.record import Recorder
 
-        recorder = Recorder(str(out_rrd), scenario, drive.lamps, drive.rig, drive.world)
-    from tqdm import tqdm
+        recorder = Recorder(str(out_rrd), scenario, drive.lamps, drive.rig, drive.world, live=live)
 
     observations = []
-    bar = tqdm(total=n, desc=scenario.name, unit="frame", disable=not progress, file=sys.stderr, leave=False)
+    series = plots.DriveSeries()
+    bar = progress_reporter(n, scenario.name, enabled=progress)
     try:
         for k in range(n):
             tic = time.perf_counter()
             step = drive.step(k)
             observations.append(step.observation)
+            series.add(step)
             if recorder is not None:
                 t_rec = time.perf_counter()
                 recorder.log_step(step)
@@ -227,6 +238,7 @@ def run_scenario(
     metrics = drive.metrics()
     if record:
         metrics["recording"] = str(out_rrd)
+        metrics["plot"] = str(plots.write_png(png, series, f"{scenario.name}: {metrics['frames']} frames"))
     if metrics_path is not None:
         write_json_atomic(metrics_path, metrics)
     if obs_path is not None:

@@ -28,7 +28,9 @@ Entity tree (world frame: X right across the road, Y along the road, Z up [m])::
     metrics/lamps_used/SOLVER, metrics/fix_rate/SOLVER (running fraction of frames fixed)
     metrics/nees/{kalman,expected}  the tracker's position NEES and its mean, 3
     metrics/detections/CAM, metrics/timing_ms/STAGE
-    log                            TextLog of the step's messages (INFO / WARN / ERROR)
+    metrics/repeats/KEY            frames so far with a repeating message (drive_sim.messages)
+    log                            TextLog of the step's messages at their own levels; a
+                                   repeating one when it starts and stops
 
 Timelines: ``frame`` (sequence, ``StepResult.index``) and ``sim_time`` (duration,
 ``StepResult.t_s`` [s]).
@@ -62,7 +64,8 @@ from drive_sim.step import StepResult  # noqa: E402
 from drive_sim.world import World  # noqa: E402
 from positioning.camera import Rig  # noqa: E402
 from positioning.lamps import LampMap  # noqa: E402
-from positioning.records import FAILURE_KINDS, Fix  # noqa: E402
+from drive_sim.messages import Repeats  # noqa: E402
+from positioning.records import Fix  # noqa: E402
 
 APPLICATION_ID = "vlc_drive_sim"
 ERROR_AXES = ("x", "y", "z", "total")
@@ -96,18 +99,6 @@ def colour_of(name: str) -> tuple[int, int, int]:
     if name in _COLOURS:
         return _COLOURS[name]
     return _PALETTE[sum(name.encode()) % len(_PALETTE)]
-
-
-def message_level(message: str) -> str:
-    """Rerun TextLog level ("INFO", "WARN", "ERROR") of a step message: ERROR if it
-    says error; WARN for solver and tracker failures (a failure kind, 'fail',
-    'reject'); INFO otherwise (notes such as a blob that matches no lamp)."""
-    low = message.lower()
-    if "error" in low:
-        return "ERROR"
-    if any(kind in low for kind in FAILURE_KINDS) or "fail" in low or "reject" in low:
-        return "WARN"
-    return "INFO"
 
 
 def _camera_entity(name: str) -> str:
@@ -153,6 +144,7 @@ def blueprint(camera_names: list[str]) -> rrb.Blueprint:
             series("metrics/fix_rate", "Fix rate"),
             series("metrics/nees", "Kalman NEES (3 dof)"),
             series("metrics/detections", "Detections per camera"),
+            series("metrics/repeats", "Repeated messages (frames so far)"),
             series("metrics/timing_ms", "Timing [ms]"),
         ),
         rrb.TextLogView(origin="log", name="Log"),
@@ -177,6 +169,7 @@ class Recorder:
     world : lane centres and width for the road drawing
     recording_id : Rerun recording id (default: derived from the scenario name and seed,
         so a rerun of a scenario is the same recording)
+    live : a ``drive_sim.live.Live`` to stream to a viewer as well as to the file, or None
 
     ``close()`` finishes the file and renames it; ``abort()`` finishes the file and
     keeps the partial name. Leaving a ``with`` block by an exception aborts, and so does
@@ -184,7 +177,7 @@ class Recorder:
     """
 
     def __init__(self, path: str | os.PathLike, scenario: Scenario, lamps: LampMap, rig: Rig, world: World,
-                 recording_id: str | None = None):
+                 recording_id: str | None = None, live=None):
         self.path = Path(path)
         # NAME.partial.rrd, not NAME.rrd.partial: the viewer picks its importer by the
         # extension, so a partial recording opens as it is (`rerun NAME.partial.rrd`)
@@ -204,6 +197,8 @@ class Recorder:
         self._traffic_logged = False
         self._frames_logged = 0
         self._closed = False
+        self._repeats = Repeats()
+        self._last_index = -1
         if recording_id is None:
             recording_id = str(uuid.uuid5(uuid.NAMESPACE_URL, f"vlc_drive_sim/{scenario.name}/{scenario.seed}"))
         # A frame of the drive takes 0.25-0.7 s; with Rerun's default 0.2 s batching tick
@@ -216,7 +211,10 @@ class Recorder:
         self.rec.set_log_time_enabled(False)  # identical reruns: no wall clock in the file
         self.rec.set_log_tick_enabled(False)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.rec.save(self.partial_path, default_blueprint=blueprint(rig.names))
+        if live is None:
+            self.rec.save(self.partial_path, default_blueprint=blueprint(rig.names))
+        else:  # the file and a viewer (drive_sim.live), the same blueprint
+            live.attach(self.rec, self.partial_path, blueprint(rig.names))
         self.rec.send_recording_name(scenario.name)
         self._log_static()
 
@@ -322,8 +320,10 @@ class Recorder:
             for cam in self.rig:
                 self._log_camera(step, cam)
         self._log_metrics(step)
-        for message in step.messages:
-            rec.log("log", rr.TextLog(str(message), level=message_level(str(message))))
+        self._log_messages(self._repeats.frame(step.index, step.messages))
+        for key, frames in self._repeats.counts.items():
+            self._series(f"metrics/repeats/{key}", frames, key, colour_of(key))
+        self._last_index = int(step.index)
         self._frames_logged += 1
         if self._frames_logged % FLUSH_EVERY_FRAMES == 0:
             rec.flush()
@@ -437,8 +437,13 @@ class Recorder:
         for stage, ms in step.timing_ms.items():
             self._series(f"metrics/timing_ms/{stage}", ms, stage, colour_of(stage))
 
+    def _log_messages(self, messages) -> None:
+        for m in messages:
+            self.rec.log("log", rr.TextLog(m.text, level=m.level))
+
     # --- end of the drive -------------------------------------------------------------
     def _finish(self) -> None:
+        self._log_messages(self._repeats.finish(self._last_index))
         self.rec.flush()
         self.rec.disconnect()  # closes the file (writes the footer)
         self._closed = True

@@ -284,7 +284,10 @@ class Scenario:
         for k, r in enumerate(self.rig):
             r.validate(f"{where}: rig[{k}]")
         for k, c in enumerate(self.check):
-            c.validate(f"{where}: check[{k}]")
+            try:
+                c.validate(f"check[{k}]")
+            except ValueError as exc:
+                raise ScenarioError(f"{where}: {exc}") from None
         try:
             check_tracking(self.positioning, self.tracking)
         except ValueError as exc:

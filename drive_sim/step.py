@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from drive_sim.messages import Message
 from drive_sim.trajectory import VehicleState
 from positioning.records import Detection, Fix, ObservationFrame, SolveFailure
 from positioning.tracking import TrackState
@@ -33,7 +34,7 @@ class StepResult:
     traffic_m : (M, 3) other vehicles' origins (ground under the rear axle) [m] (NaN rows: not on the road)
     traffic_headings_rad : (M,) their headings [rad]
     timing_ms : stage -> wall time [ms]
-    messages : warnings and failures of this frame (text log)
+    messages : what this frame has to say, typed with its level (the text log; drive_sim.messages)
     """
 
     index: int
@@ -53,4 +54,4 @@ class StepResult:
     traffic_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     traffic_headings_rad: np.ndarray = field(default_factory=lambda: np.zeros(0))
     timing_ms: dict[str, float] = field(default_factory=dict)
-    messages: list[str] = field(default_factory=list)
+    messages: list[Message] = field(default_factory=list)

@@ -32,4 +32,5 @@ def test_unmatched_and_merged_blobs_are_reported():
     truth = {1: (9.0, 20.0), 2: (13.0, 21.0)}
     dets, notes = truth_ids("cam2", blobs, truth)
     assert [d.lamp_id for d in dets] == [1]  # nearest of the two merged lamps
-    assert len(notes) == 2 and "covers lamps" in notes[0] and "matches no lamp" in notes[1]
+    assert len(notes) == 2 and "covers lamps" in notes[0].text and "matches no lamp" in notes[1].text
+    assert {n.level for n in notes} == {"INFO"} and notes[1].key == "cam2/blob_without_lamp"

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from drive_sim import scenario as scenario_mod
-from drive_sim.record import Recorder, entity_paths, message_level, read_scalars
+from drive_sim.messages import Message
+from drive_sim.record import Recorder, entity_paths, read_scalars
 from drive_sim.step import StepResult
 from drive_sim.world import build_world
 from positioning.records import Detection, Fix, SolveFailure
@@ -71,7 +72,7 @@ def fake_step(k: int, sc, world, rig, lamps) -> StepResult:
         truth_pixels=truth_px, fixes=fixes, speedometer_mps=truth.speed_mps * 1.05, errors_m=errors,
         traffic_m=np.array([[4.0, truth.position_m[1] + 20.0, 0.0], [np.nan, np.nan, np.nan]]),
         timing_ms={"render": 12.0},
-        messages=[f"frame {k}: {fixes['paper_dlt']}"] if k % 2 else [],
+        messages=[Message.warn(f"frame {k}: {fixes['paper_dlt']}", key="paper_dlt/degenerate")] if k % 2 else [],
     )
 
 
@@ -215,12 +216,6 @@ def test_close_in_finally_during_exception_aborts(tmp_path):
         finally:
             rec.close()
     assert not path.exists() and rec.partial_path.exists()
-
-
-def test_message_levels():
-    assert message_level("frame 3: paper_dlt: degenerate: coplanar") == "WARN"
-    assert message_level("cam1: blob at (1.0, 2.0) px matches no lamp; not used") == "INFO"
-    assert message_level("render error: out of memory") == "ERROR"
 
 
 def test_blobs_labelled_with_lamp_ids(recording):
