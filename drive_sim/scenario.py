@@ -8,6 +8,7 @@ line naming the file and the key.
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import math
 import tomllib
 import typing
@@ -24,6 +25,19 @@ from positioning.tracking import SensorSpecs, TrackerParams
 
 class ScenarioError(ValueError):
     """A scenario file that cannot be used; the message is one line: where and what."""
+
+
+# --- limits that protect the machine, checked before any work starts ------------------
+SEED_MAX = 2**32 - 1  # numpy's seeding takes 32-bit words
+MAX_FRAMES = 1_000_000  # ~28 h at 10 Hz; a one-hour drive is 36,000
+MEMORY_BUDGET_BYTES = 12 * 2**30  # half of the project's 24 GiB machine
+# Working set of the renderer and the detector per pixel of one camera frame: the seeded
+# noise texture (float64, 8 B), the frame and its background (uint8), the detector's
+# opening / top-hat / threshold images (float32 and uint8), with room for a copy [B/px].
+BYTES_PER_PIXEL = 32
+# What a drive keeps per frame: highway-env samples of the ego (8 float64 per sub-step),
+# the traffic (4 float64 per vehicle) and the metrics' per-solver errors (~200 B each) [B].
+BYTES_PER_SUBSTEP, BYTES_PER_VEHICLE_FRAME, BYTES_PER_SOLVER_FRAME = 64, 32, 200
 
 
 def _check(cond: bool, where: str, msg: str) -> None:
@@ -285,6 +299,55 @@ class Scenario:
             check_tracking(self.positioning, self.tracking)
         except ValueError as exc:
             raise ScenarioError(f"{where}: {exc}") from None
+        _check(0 <= self.seed <= SEED_MAX, f"{where}: seed", f"must be in [0, 2**32 - 1], got {self.seed}")
+        self._check_limits(where)
+        self._check_physics(where)
+
+    def memory_estimate_bytes(self) -> int:
+        """Peak memory a drive of this scenario needs, estimated from its sizes [B]
+        (the constants above): every camera's frame working set plus what the drive keeps
+        per frame."""
+        d = self.drive
+        cameras = sum(c.intrinsics.width * c.intrinsics.height for c in self.rig_model())
+        substeps = max(1, math.ceil(d.frame_interval_s / 0.05))  # highway-env sub-steps per frame (<= 50 ms)
+        per_frame = (substeps * BYTES_PER_SUBSTEP + d.vehicles * BYTES_PER_VEHICLE_FRAME
+                     + (len(self.positioning.solvers) + 1) * BYTES_PER_SOLVER_FRAME)
+        return int(cameras * BYTES_PER_PIXEL + d.n_frames * per_frame)
+
+    def _check_limits(self, where: str) -> None:
+        n = self.drive.n_frames
+        _check(n <= MAX_FRAMES, f"{where}: drive", f"{n:,} frames is more than the limit of {MAX_FRAMES:,} "
+                                                    f"(~{MAX_FRAMES * self.drive.frame_interval_s / 3600:.0f} h here)")
+        need = self.memory_estimate_bytes()
+        _check(need <= MEMORY_BUDGET_BYTES, where, f"a drive would need about {need / 2**30:.1f} GiB of memory, more "
+                                                   f"than the limit of {MEMORY_BUDGET_BYTES / 2**30:.0f} GiB "
+                                                   "(fewer frames or smaller sensors)")
+
+    def _check_physics(self, where: str) -> None:
+        """Files that parse but describe no possible drive: a camera that cannot deliver
+        the frame rate, lamps behind every camera."""
+        d = self.drive
+        rig = self.rig_model()
+        # a video stream; one frame has no period, and sample_every_m drives are the
+        # paper's independent snapshots (every 0.1 m at 100 km/h is one per 3.6 ms)
+        if d.sample_every_m is None and d.n_frames > 1:
+            period = d.frame_interval_s
+            for cam in rig:
+                intr = cam.intrinsics
+                busy = intr.readout_time_s + intr.exposure_s
+                _check(period >= busy - 1e-12, f"{where}: drive.frame_rate_hz",
+                       f"a frame every {period * 1e3:.3g} ms is shorter than {cam.name}'s readout "
+                       f"{intr.readout_time_s * 1e3:.3g} ms + exposure {intr.exposure_s * 1e3:.3g} ms: no rolling-shutter "
+                       f"sensor delivers it (at most {1 / busy:.3g} Hz)")
+        lamps = self.lamp_map()
+        start = np.array([d.start_x_m, d.start_y_m, 0.0])
+        from positioning import geometry
+
+        wv = geometry.world_from_vehicle(start, 0.0)
+        in_front = any(np.any(geometry.apply(geometry.invert(wv @ cam.vehicle_from_camera), lamps.positions_m)[:, 2] > 0)
+                       for cam in rig)
+        _check(in_front, f"{where}: lights", "every lamp is behind every camera at the start of the drive: "
+                                             "nothing to position from")
 
     # --- the objects the simulator and the receiver share -------------------------
     def lamp_map(self) -> LampMap:
@@ -364,7 +427,10 @@ def _build(cls, table: dict, where: str):
         names.discard("source")  # set by the loader, not by the file
     kwargs = {}
     for key, value in table.items():
-        _check(key in names, f"{where}.{key}" if where else key, f"unknown key (known: {', '.join(sorted(names))})")
+        if key not in names:
+            near = difflib.get_close_matches(key, sorted(names), n=1)
+            hint = f"did you mean {near[0]!r}? " if near else ""
+            _check(False, f"{where}.{key}" if where else key, f"unknown key ({hint}known: {', '.join(sorted(names))})")
         kwargs[key] = _convert(value, hints[key], f"{where}.{key}" if where else key)
     try:
         return cls(**kwargs)
