@@ -21,6 +21,7 @@ import numpy as np
 from drive_sim import ids as ids_mod
 from drive_sim import render
 from drive_sim.errors import InputError
+from drive_sim.faults import Faults
 from drive_sim.scenario import Scenario, load
 from drive_sim.sensors import Sensors
 from drive_sim.step import StepResult
@@ -39,16 +40,21 @@ class _Accumulator:
     """Per-solver error and fix bookkeeping for the metrics."""
 
     errors: dict[str, list[np.ndarray]] = field(default_factory=dict)
+    error_frames: dict[str, list[int]] = field(default_factory=dict)  # frame index of each error
     attempts: dict[str, int] = field(default_factory=dict)
     failures: dict[str, dict[str, int]] = field(default_factory=dict)
+    rejected: dict[str, int] = field(default_factory=dict)  # outlier observations each solver rejected
     nees: list[float] = field(default_factory=list)
+    faulty_frames: list[int] = field(default_factory=list)  # frames with a transient fault active
     timing: dict[str, list[float]] = field(default_factory=lambda: {s: [] for s in STAGES})
 
-    def add(self, name: str, error: np.ndarray | None, failure_kind: str | None = None) -> None:
+    def add(self, name: str, error: np.ndarray | None, failure_kind: str | None = None, frame: int = -1) -> None:
         self.attempts[name] = self.attempts.get(name, 0) + 1
         self.errors.setdefault(name, [])
+        self.error_frames.setdefault(name, [])
         if error is not None:
             self.errors[name].append(np.asarray(error, dtype=float))
+            self.error_frames[name].append(frame)
         elif failure_kind is not None:
             kinds = self.failures.setdefault(name, {})
             kinds[failure_kind] = kinds.get(failure_kind, 0) + 1
@@ -81,10 +87,14 @@ class Drive:
         self.lamps = scenario.lamp_map()
         self.sensors = Sensors(scenario)
         self.times = frame_times(scenario)
+        self.faults = Faults(scenario, self.lamps)
         # the receiver gets only what a car knows of itself: its own config, the tracker's
-        # tuning, and the sensors' spec bounds and noise levels (never the drawn biases)
-        self.receiver = Receiver(self.rig, self.lamps, scenario.positioning, scenario.tracking, scenario.sensor_specs())
+        # tuning, the sensors' spec bounds and noise levels (never the drawn biases), and
+        # its lamp map (the true one unless [faults] map_errors says otherwise)
+        self.receiver = Receiver(self.rig, self.faults.receiver_lamps(self.lamps), scenario.positioning,
+                                 scenario.tracking, scenario.sensor_specs())
         self.acc = _Accumulator()
+        self._pending: list[str] = []  # messages of dropped frames, logged with the next frame
 
     def step(self, k: int) -> StepResult:
         sc = self.scenario
@@ -93,10 +103,26 @@ class Drive:
         t_s = t_frame + sc.camera.exposure_s / 2.0
         truth = traj.state(t_s)
         step = StepResult(index=k, t_s=t_s, truth=truth)
+        faults = self.faults
+        blind = faults.blind_cameras(t_s)
+        step.speedometer_mps, step.gyro_rps = self.sensors.read(truth.speed_mps, truth.yaw_rate_rps)
+        speed_read = faults.speedometer(t_s, step.speedometer_mps)
+        events = faults.events(k, t_s, blind, speed_read is None or speed_read != step.speedometer_mps)
+        step.speedometer_mps = speed_read
+        if faults.dropped(k):  # the cameras never deliver this frame: the receiver sees nothing
+            faults.counts["dropped_frames"] += 1
+            step.dropped = True
+            self._pending += events
+            return step
+        step.messages += self._pending + events
+        self._pending = []
 
         # --- render -------------------------------------------------------------
         tic = time.perf_counter()
-        step.images = render.render_rig(sc, traj, t_frame, frame_index=k, lamps=self.lamps)
+        step.images = render.render_rig(sc, traj, t_frame, frame_index=k, lamps=self.lamps, waveforms=faults.waveforms())
+        for name in blind:  # a blind camera delivers a black frame
+            step.images[name] = np.zeros_like(step.images[name])
+            faults.counts["blind_frames"][name] += 1
         step.timing_ms["render"] = (time.perf_counter() - tic) * 1e3
 
         # --- detect + lamp IDs (the truth stand-in, drive_sim.ids) ----------------
@@ -110,26 +136,29 @@ class Drive:
             labelled, notes = ids_mod.truth_ids(cam.name, result.blobs, step.truth_pixels[cam.name])
             detections.extend(labelled)
             step.messages.extend(notes)
-        step.detections = tuple(detections)
+        step.detections = tuple(faults.relabel(detections))
         step.timing_ms["detect"] = (time.perf_counter() - tic) * 1e3
 
         # --- the receiver: solvers and tracker (positioning.receiver) ---------------
-        step.speedometer_mps, step.gyro_rps = self.sensors.read(truth.speed_mps, truth.yaw_rate_rps)
-        out = self.receiver.process(t_s, step.detections, step.speedometer_mps, step.gyro_rps)
+        out = self.receiver.process(faults.receiver_time(t_s), step.detections, step.speedometer_mps, step.gyro_rps)
         step.observation = out.frame
         step.fixes, step.track = out.fixes, out.track
         step.timing_ms.update(out.timing_ms)
+        step.messages += [f"frame {k}: {note}" for note in out.notes]
+        if blind or speed_read is None or (self.scenario.faults.speedometer and speed_read != out.frame.speed_mps):
+            self.acc.faulty_frames.append(k)
         for name, result in out.fixes.items():
             if isinstance(result, Fix):
                 step.errors_m[name] = np.asarray(result.position_m) - truth.position_m
-                self.acc.add(name, step.errors_m[name])
+                self.acc.add(name, step.errors_m[name], frame=k)
+                self.acc.rejected[name] = self.acc.rejected.get(name, 0) + result.n_rejected
             else:
                 step.messages.append(f"frame {k}: {result}")
                 self.acc.add(name, None, result.kind)
         if step.track is not None:
             if step.track.initialised:
                 step.errors_m["kalman"] = np.asarray(step.track.position_m) - truth.position_m
-                self.acc.add("kalman", step.errors_m["kalman"])
+                self.acc.add("kalman", step.errors_m["kalman"], frame=k)
                 step.nees = float(nees(step.track, truth.position_m))
                 self.acc.nees.append(step.nees)
                 if not step.track.fix_accepted and out.tracked_fix is not None:
@@ -169,7 +198,22 @@ class Drive:
                 "nees_mean": float(np.mean(acc.nees)) if acc.nees else None,
                 "nees_dof": 3,
             }
+        if self.scenario.faults.any:
+            out["faults"] = self._fault_metrics(names)
         return out
+
+    def _fault_metrics(self, names: list[str]) -> dict:
+        """What the faults did: their counts, the outliers each solver rejected, and the
+        error on the frames with a transient fault (blind camera, speedometer) against
+        the others."""
+        acc, faulty = self.acc, set(self.acc.faulty_frames)
+        during, outside = {}, {}
+        for name in names:
+            errs, frames = acc.errors.get(name, []), acc.error_frames.get(name, [])
+            during[name] = error_stats([e for e, f in zip(errs, frames) if f in faulty])
+            outside[name] = error_stats([e for e, f in zip(errs, frames) if f not in faulty])
+        return {**self.faults.counts, "faulty_frames": len(faulty), "outliers_rejected": dict(acc.rejected),
+                "error_m_during_faults": during, "error_m_outside_faults": outside}
 
 
 def run_scenario(
@@ -207,8 +251,9 @@ def run_scenario(
         for k in range(n):
             tic = time.perf_counter()
             step = drive.step(k)
-            observations.append(step.observation)
-            if recorder is not None:
+            if obs_path is not None and not step.dropped:  # kept only when asked for: long drives stay flat
+                observations.append(step.observation)
+            if recorder is not None and not step.dropped:
                 t_rec = time.perf_counter()
                 recorder.log_step(step)
                 step.timing_ms["record"] = (time.perf_counter() - t_rec) * 1e3

@@ -25,7 +25,8 @@ Entity tree (world frame: X right across the road, Y along the road, Z up [m])::
                                    trajectory over all past frames (a trail)
     metrics/error/{x,y,z,total}/NAME   fix - truth [m], only on frames NAME gave one
     metrics/speed/{truth,speedometer,track}   [m/s]
-    metrics/lamps_used/SOLVER, metrics/fix_rate/SOLVER (running fraction of frames fixed)
+    metrics/lamps_used/SOLVER, metrics/fix_rate/SOLVER (running fraction of frames fixed),
+    metrics/outliers/SOLVER          observations the solver rejected (wrong IDs, map errors)
     metrics/nees/{kalman,expected}  the tracker's position NEES and its mean, 3
     metrics/detections/CAM, metrics/timing_ms/STAGE
     log                            TextLog of the step's messages (INFO / WARN / ERROR)
@@ -422,9 +423,12 @@ class Recorder:
             self._fixes[name] = self._fixes.get(name, 0) + int(ok)
             self._series(f"metrics/fix_rate/{name}", self._fixes[name] / self._attempts[name], name, colour_of(name))
             self._series(f"metrics/lamps_used/{name}", len(result.lamps_used) if ok else 0, name, colour_of(name))
+            if ok:  # observations the solver rejected as outliers (wrong IDs, a wrong map entry)
+                self._series(f"metrics/outliers/{name}", result.n_rejected, name, colour_of(name))
         rec = self.rec
         rec.log("metrics/speed/truth", rr.Scalars(step.truth.speed_mps))
-        rec.log("metrics/speed/speedometer", rr.Scalars(float(step.speedometer_mps)))
+        if step.speedometer_mps is not None:  # None: no reading (a [faults] dropout)
+            rec.log("metrics/speed/speedometer", rr.Scalars(float(step.speedometer_mps)))
         track = step.track
         if track is not None and track.initialised:
             rec.log("metrics/speed/track", rr.Scalars(float(track.speed_mps)))

@@ -258,6 +258,65 @@ class RenderConfig:
 
 
 @dataclass(frozen=True)
+class BlindInterval:
+    camera: str = "all"  # rig camera name, or "all"
+    from_s: float = 0.0  # start of the interval [s]
+    to_s: float = 0.0  # end of the interval [s] (exclusive)
+
+    def validate(self, where: str) -> None:
+        _check(bool(self.camera), f"{where}.camera", "must not be empty")
+        _check(0 <= self.from_s < self.to_s, where, f"needs 0 <= from_s < to_s, got {self.from_s}, {self.to_s}")
+
+
+@dataclass(frozen=True)
+class MapError:
+    id: int = 0  # lamp id whose map entry is wrong
+    offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)  # map entry minus the true position [m]
+
+    def validate(self, where: str) -> None:
+        _check(all(abs(x) <= 1000 for x in self.offset_m), f"{where}.offset_m", "must be within +-1000 m")
+
+
+@dataclass(frozen=True)
+class SpeedometerFault:
+    mode: str = "dropout"  # "dropout" (no reading) | "stuck" (the reading freezes)
+    from_s: float = 0.0  # start [s]
+    to_s: float = 0.0  # end [s] (exclusive)
+
+    def validate(self, where: str) -> None:
+        _check(self.mode in ("dropout", "stuck"), f"{where}.mode", f"must be 'dropout' or 'stuck', got {self.mode!r}")
+        _check(0 <= self.from_s < self.to_s, where, f"needs 0 <= from_s < to_s, got {self.from_s}, {self.to_s}")
+
+
+@dataclass(frozen=True)
+class FaultsConfig:
+    blind: tuple[BlindInterval, ...] = ()  # cameras that see nothing (black frames) for an interval
+    dead_lamps: tuple[int, ...] = ()  # lamp ids that stay dark the whole drive
+    map_errors: tuple[MapError, ...] = ()  # lamp-map entries the receiver has wrong
+    wrong_id_fraction: float = 0.0  # fraction of detected blobs handed a wrong lamp id
+    speedometer: tuple[SpeedometerFault, ...] = ()  # speedometer dropouts and stuck readings
+    dropped_frames: tuple[int, ...] = ()  # frame indices the cameras never deliver
+    drop_fraction: float = 0.0  # random fraction of frames never delivered
+    timestamp_jitter_s: float = 0.0  # std of the error of the frame time the receiver is given [s]
+
+    def validate(self, where: str) -> None:
+        for k, b in enumerate(self.blind):
+            b.validate(f"{where}.blind[{k}]")
+        for k, m in enumerate(self.map_errors):
+            m.validate(f"{where}.map_errors[{k}]")
+        for k, f in enumerate(self.speedometer):
+            f.validate(f"{where}.speedometer[{k}]")
+        _check(0 <= self.wrong_id_fraction <= 1, f"{where}.wrong_id_fraction", "must be in [0, 1]")
+        _check(0 <= self.drop_fraction < 1, f"{where}.drop_fraction", "must be in [0, 1)")
+        _check(all(i >= 0 for i in self.dropped_frames), f"{where}.dropped_frames", "frame indices must be >= 0")
+        _check(0 <= self.timestamp_jitter_s <= 0.01, f"{where}.timestamp_jitter_s", "must be in [0, 0.01] s")
+
+    @property
+    def any(self) -> bool:
+        return self != FaultsConfig()
+
+
+@dataclass(frozen=True)
 class RecordConfig:
     image_scale: float = 0.25  # camera images downscaled by this factor in the .rrd
     jpeg_quality: int = 80  # JPEG quality of recorded images
@@ -284,6 +343,7 @@ class Scenario:
     positioning: ReceiverConfig = field(default_factory=ReceiverConfig)
     tracking: TrackerParams = field(default_factory=TrackerParams)
     record: RecordConfig = field(default_factory=RecordConfig)
+    faults: FaultsConfig = field(default_factory=FaultsConfig)
     source: str = "<defaults>"  # path the scenario was read from
 
     def validate(self, where: str) -> None:
@@ -291,10 +351,17 @@ class Scenario:
         _check(len(self.rig) >= 1, f"{where}: rig", "needs at least one camera")
         names = [r.name for r in self.rig]
         _check(len(set(names)) == len(names), f"{where}: rig", f"camera names must be unique, got {names}")
-        for key in ("drive", "speedometer", "gyro", "lights", "camera", "effects", "render", "record"):
+        for key in ("drive", "speedometer", "gyro", "lights", "camera", "effects", "render", "record", "faults"):
             getattr(self, key).validate(f"{where}: {key}")
         for k, r in enumerate(self.rig):
             r.validate(f"{where}: rig[{k}]")
+        cams = {r.name for r in self.rig} | {"all"}
+        for k, b in enumerate(self.faults.blind):
+            _check(b.camera in cams, f"{where}: faults.blind[{k}].camera", f"no camera {b.camera!r} (have {', '.join(sorted(cams))})")
+        ids = set(int(i) for i in self.lamp_map().ids)
+        for key, wanted in (("dead_lamps", self.faults.dead_lamps), ("map_errors", [m.id for m in self.faults.map_errors])):
+            unknown = sorted(set(wanted) - ids)
+            _check(not unknown, f"{where}: faults.{key}", f"lamp ids not on the road: {unknown}")
         try:
             check_tracking(self.positioning, self.tracking)
         except ValueError as exc:

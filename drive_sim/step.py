@@ -28,7 +28,8 @@ class StepResult:
     fixes : solver name -> Fix or SolveFailure
     track : the Kalman state after this frame (positioning.tracking), or None
     nees : the tracker's position NEES against truth at this frame (None: no track yet)
-    speedometer_mps, gyro_rps : what the car's sensors read [m/s], [rad/s]
+    speedometer_mps, gyro_rps : what the car's sensors read [m/s], [rad/s] (speed None: no reading)
+    dropped : the cameras never delivered this frame ([faults]): nothing but truth is set
     errors_m : solver name (and "kalman") -> position error (3,) world [m], fix - truth
     traffic_m : (M, 3) other vehicles' origins (ground under the rear axle) [m] (NaN rows: not on the road)
     traffic_headings_rad : (M,) their headings [rad]
@@ -47,7 +48,8 @@ class StepResult:
     fixes: dict[str, Fix | SolveFailure] = field(default_factory=dict)
     track: TrackState | None = None
     nees: float | None = None
-    speedometer_mps: float = 0.0
+    speedometer_mps: float | None = 0.0
+    dropped: bool = False
     gyro_rps: float = 0.0
     errors_m: dict[str, np.ndarray] = field(default_factory=dict)
     traffic_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))

@@ -161,4 +161,5 @@ def solve_poselib(frame: ObservationFrame, rig: Rig, lamps: LampMap, options: Po
         yaw_rate_rps=yaw_rate if o.compensation else None,
         lamps_used=tuple(sorted(int(i) for i in used)),
         n_observations=n_in,
+        n_rejected=n_obs - n_in,
     )

@@ -25,8 +25,9 @@ sensors (from ``[speedometer]`` and ``[gyro]``); every default lives once, here 
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -34,11 +35,17 @@ from positioning import solvers as solvers_mod
 from positioning.camera import Rig
 from positioning.lamps import LampMap
 from positioning.records import Detection, Fix, ObservationFrame, SolveFailure
-from positioning.tracking import IV, SensorSpecs, Tracker, TrackerParams, TrackState
+from positioning.tracking import IB, IV, SensorSpecs, Tracker, TrackerParams, TrackState
 
 TRACKED_SOLVER = "rig"  # whose fixes feed the tracker
 VELOCITY_SOURCES = ("speedometer", "tracker", "estimated")  # where compensation takes its speed
 ID_SOURCES = ("truth",)  # where blobs get their lamp IDs ("truth": the drive loop's stand-in)
+# A speedometer reading that differs from the tracker's predicted reading v (1 + b) by
+# more than SPEED_GATE_SIGMAS of its predicted std (plus SPEED_GATE_FLOOR_MPS for what
+# the constant-speed model misses between frames) is not used: a stuck or failing
+# sensor (a stuck reading at an unchanged speed agrees, and does no harm). 5 sigma: a
+# good reading is refused once in ~2 million frames.
+SPEED_GATE_SIGMAS, SPEED_GATE_FLOOR_MPS = 5.0, 0.3
 
 
 @dataclass(frozen=True)
@@ -95,7 +102,8 @@ def check_tracking(config: ReceiverConfig, tracking: TrackerParams) -> None:
 @dataclass(eq=False)
 class ReceiverOutput:
     """One frame's answer: the frame with the priors from before this frame's solves
-    (what an OBS.json export holds), each solver's fix or failure, the fix that fed the
+    (what an OBS.json export holds; its ``speed_mps`` is the reading the receiver used,
+    None when missing or stuck), each solver's fix or failure, the fix that fed the
     tracker (None if it failed), the tracked state (None without a tracker), timings [ms]."""
 
     frame: ObservationFrame
@@ -103,6 +111,7 @@ class ReceiverOutput:
     tracked_fix: Fix | None
     track: TrackState | None
     timing_ms: dict[str, float]
+    notes: list[str] = field(default_factory=list)  # what the receiver noticed (a sensor it did not use)
 
 
 class Receiver:
@@ -139,6 +148,24 @@ class Receiver:
                                                 max_rms_px=c.max_reprojection_rms_px)
         return out
 
+    def _speed_reading(self, speed_mps: float | None, pred: TrackState | None) -> tuple[float | None, str | None]:
+        """The speedometer reading to use, or None with the reason: missing, not finite,
+        or inconsistent with the tracker's prediction (``SPEED_GATE_SIGMAS``)."""
+        if speed_mps is None:
+            return None, "speedometer: no reading"
+        if not math.isfinite(speed_mps):
+            return None, f"speedometer: reading {speed_mps} is not finite: not used"
+        if pred is not None:
+            v, b, P = float(pred.speed_mps), float(pred.speed_bias), pred.covariance
+            expected = v * (1.0 + b)  # s = v (1 + b)
+            H = np.zeros(len(P))
+            H[IV], H[IB] = 1.0 + b, v
+            std = math.sqrt(max(float(H @ P @ H), 0.0) + (self.sensors.speedometer_noise_fraction * expected) ** 2)
+            if abs(speed_mps - expected) > SPEED_GATE_SIGMAS * std + SPEED_GATE_FLOOR_MPS:
+                return None, (f"speedometer: reads {speed_mps:.2f} m/s, the tracker expects {expected:.2f} +- {std:.2f}: "
+                              "not used (stuck or failing?)")
+        return float(speed_mps), None
+
     def process(
         self,
         t_s: float,
@@ -154,9 +181,13 @@ class Receiver:
         """
         c = self.config
         timing: dict[str, float] = {}
+        notes: list[str] = []
         pred = self.tracker.predict_state(t_s) if self.tracker is not None else None
         if pred is not None and not pred.initialised:
             pred = None
+        speed_mps, why = self._speed_reading(speed_mps, pred)
+        if why:
+            notes.append(why)
         last = self._last_fix if self.tracker is None else None  # without a tracker: the previous fix
         if pred is not None:
             heading, position = pred.heading_rad, pred.position_m
@@ -176,9 +207,10 @@ class Receiver:
             velocity_mps=None if velocity is None else tuple(float(x) for x in velocity),
         )
         # compensation speed of the rig and PoseLib solvers: the tracker's bias-corrected
-        # speed (velocity = "tracker", once it runs), considered with its own std
+        # speed (velocity = "tracker", once it runs; or when the speedometer is missing or
+        # stuck), considered with its own std
         motion_frame, consider = frame, self.sensors.speedometer_error_fraction
-        if c.velocity == "tracker" and pred is not None:
+        if pred is not None and (c.velocity == "tracker" or speed_mps is None):
             motion_frame = dataclasses.replace(frame, speed_mps=float(pred.speed_mps))
             consider = float(np.sqrt(pred.covariance[IV, IV])) / max(float(pred.speed_mps), 1e-3)
 
@@ -195,7 +227,7 @@ class Receiver:
             tic = time.perf_counter()
             track = self.tracker.step(t_s, tracked, speed_mps, yaw_rate_rps)
             timing["track"] = (time.perf_counter() - tic) * 1e3
-        return ReceiverOutput(frame, fixes, tracked, track, timing)
+        return ReceiverOutput(frame, fixes, tracked, track, timing, notes)
 
 
 def solve_all(

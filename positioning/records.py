@@ -59,6 +59,9 @@ class Fix:
         or None where the solver does not estimate one
     velocity_mps : velocity used or estimated in the solve, world frame [m/s], (3,)
     lamps_used : ids of the lamps that the solve kept (inliers)
+    n_observations : observations the solve kept (inliers)
+    n_rejected : observations of known lamps it rejected as outliers (wrong IDs, a
+        wrong map entry, a reflection)
     """
 
     solver: str
@@ -71,6 +74,7 @@ class Fix:
     yaw_rate_rps: float | None = None
     lamps_used: tuple[int, ...] = ()
     n_observations: int = 0
+    n_rejected: int = 0
 
     @property
     def ok(self) -> bool:
@@ -82,6 +86,7 @@ class Fix:
             "heading_rad": float(self.heading_rad),
             "reprojection_rms_px": float(self.reprojection_rms_px),
             "lamps_used": [int(i) for i in self.lamps_used],
+            "n_rejected": int(self.n_rejected),
         }
         if self.velocity_mps is not None:
             out["velocity_mps"] = [float(x) for x in self.velocity_mps]

@@ -617,6 +617,7 @@ class _RigProblem:
             yaw_rate_rps=float(h.yaw_rate_rps) if o.compensation else None,
             lamps_used=tuple(int(i) for i in lamps_in),
             n_observations=len(idx),
+            n_rejected=self.n_obs - len(idx),
         )
 
 
