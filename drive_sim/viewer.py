@@ -178,18 +178,22 @@ def screenshot(driver) -> np.ndarray:
     return cv2.cvtColor(cv2.imdecode(png, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
 
 
-def is_welcome_screen(image: np.ndarray) -> bool:
-    """The viewer's start page (no recording open): the area under the top bar is
-    light and nearly uniform; any recording draws dark camera images and a road."""
-    body = image[TOP_BAR_PX:-TIME_PANEL_PX].astype(int)
-    return bool((body.min(axis=2) < 100).mean() < 0.02)
+def nothing_drawn(image: np.ndarray) -> bool:
+    """No dark area under the top bar: the viewer's welcome screen, or a page still
+    loading (the viewer's theme is light; a drive draws dark camera frames and a road,
+    text only thin dark strokes). Dark area: 16 x 16 px blocks of mean grey < 70."""
+    body = image[TOP_BAR_PX:-TIME_PANEL_PX].mean(axis=2)
+    h, w = (body.shape[0] // 16) * 16, (body.shape[1] // 16) * 16
+    blocks = body[:h, :w].reshape(h // 16, 16, w // 16, 16).mean(axis=(1, 3))
+    return bool((blocks < 70).mean() < 0.02)
 
 
-def capture(driver, url: str, timeout_s: float = 90.0, min_wait_s: float = 6.0) -> np.ndarray:
-    """Open ``url`` and return the first screenshot that is not the welcome screen
-    and equals the one taken ``POLL_S`` before (the recording has streamed in and been
-    drawn). After ``timeout_s`` the last screenshot is returned as it is: the layout
-    checks then say what is missing."""
+def capture(driver, url: str, timeout_s: float = 90.0, min_wait_s: float = 6.0, until_drawn: bool = True) -> np.ndarray:
+    """Open ``url`` and return the first screenshot that equals the one taken
+    ``POLL_S`` before (the recording has streamed in and been drawn) and, with
+    ``until_drawn``, shows something drawn (``nothing_drawn`` is false). After
+    ``timeout_s`` the last screenshot is returned as it is: the layout checks then say
+    what is missing."""
     driver.get(url)
     start = time.monotonic()
     previous = None
@@ -199,10 +203,20 @@ def capture(driver, url: str, timeout_s: float = 90.0, min_wait_s: float = 6.0) 
         elapsed = time.monotonic() - start
         if elapsed >= timeout_s:
             return image
-        if previous is not None and elapsed >= min_wait_s and not is_welcome_screen(image):
+        if previous is not None and elapsed >= min_wait_s and not (until_drawn and nothing_drawn(image)):
             if np.abs(image.astype(np.int16) - previous).mean() < SETTLED_DIFF:
                 return image
         previous = image.astype(np.int16)
+
+
+def welcome_url(page_url: str) -> str:
+    """The same viewer page without a recording to open: its welcome screen."""
+    return page_url.split("?", 1)[0] + "?renderer=webgl"
+
+
+def difference(image: np.ndarray, reference: np.ndarray, region: "Region") -> float:
+    """Mean |image - reference| over ``region`` [grey levels, 0..255]."""
+    return float(np.abs(region.crop(image).astype(int) - region.crop(reference).astype(int)).mean())
 
 
 # --- the blueprint's layout, read off a screenshot ----------------------------------

@@ -3,10 +3,10 @@
 A short drive is served with ``rerun --serve-web --bind 127.0.0.1``, photographed by
 Chromium (Selenium + Debian's chromium-driver), and the embedded blueprint's layout is
 read off the screenshot (``drive_sim.viewer.layout_checks``). The same checks fail on
-a recording without frames and on one without the blueprint: that is what makes the
-positive case mean something. Skipped (with the reason) where Chromium is missing;
-``.ci/run`` installs it. About 60-70 s of wall time on 2 cores (three page loads:
-the viewer's WebAssembly and software WebGL take ~20 s each).
+a recording without frames, on one without the blueprint and on the viewer's
+welcome screen: that is what makes the positive case mean something. Skipped (with the reason) where Chromium is missing;
+``.ci/run`` installs it. About 90 s of wall time on 2 cores: four page loads (the
+welcome screen ~8 s; a recording 15-30 s, the viewer's WebAssembly and software WebGL).
 """
 
 from __future__ import annotations
@@ -53,21 +53,29 @@ def driver():
         os.killpg(d.service.process.pid, 0)
 
 
-def _photograph(driver, rrd: Path):
+def _photograph(driver, rrd: Path, welcome: bool = False):
+    """The viewer showing ``rrd`` (or, with welcome, the same viewer's welcome screen)."""
     with viewer.serve_recording(rrd) as url:
-        image = viewer.capture(driver, url, timeout_s=90)
+        if welcome:
+            image = viewer.capture(driver, viewer.welcome_url(url), until_drawn=False)
+        else:
+            image = viewer.capture(driver, url, timeout_s=90)
         web_port = urllib.parse.urlparse(url).port
     with socket.socket() as s:  # the server's process group is gone: nothing listens
         assert s.connect_ex(("127.0.0.1", web_port)) != 0
-    png = rrd.with_suffix(".png")
+    png = rrd.with_name(f"{rrd.stem}{'_welcome' * welcome}.viewer.png")  # NAME.png is the drive's plot
     cv2.imwrite(str(png), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))  # to look at when a check fails
     return image, png
 
 
 def test_blueprint_layout_is_on_screen(driver, recordings):
+    welcome, welcome_png = _photograph(driver, recordings / "good.rrd", welcome=True)
+    assert viewer.nothing_drawn(welcome), welcome_png
+    assert not any(ok for ok, _ in viewer.layout_checks(welcome).values()), welcome_png
     image, png = _photograph(driver, recordings / "good.rrd")
     assert image.shape[:2] == WINDOW_PX[::-1]
-    assert not viewer.is_welcome_screen(image), png
+    for region in (viewer.VIEW_3D, *viewer.CAMERAS):  # each view differs from the welcome screen
+        assert viewer.difference(image, welcome, region) > 20, (region.name, png, welcome_png)
     checks = viewer.layout_checks(image)
     assert set(checks) == {"3D view", "cam1 view", "cam2 view", "error plot"}
     failed = {name: why for name, (ok, why) in checks.items() if not ok}
@@ -85,7 +93,7 @@ def test_empty_recording_fails(driver, recordings):
 def test_missing_blueprint_fails(driver, recordings):
     """The viewer's own grid layout: the views are elsewhere, the checks do not find them."""
     image, png = _photograph(driver, recordings / "no_blueprint.rrd")
-    assert not viewer.is_welcome_screen(image), png  # the data did load
+    assert not viewer.nothing_drawn(image), png  # the data did load
     checks = viewer.layout_checks(image)
     failed = [name for name, (ok, _) in checks.items() if not ok]
     assert "3D view" in failed and "error plot" in failed, (png, checks)
