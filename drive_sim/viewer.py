@@ -194,12 +194,20 @@ def capture(driver, url: str, timeout_s: float = 90.0, min_wait_s: float = 6.0, 
     ``until_drawn``, shows something drawn (``nothing_drawn`` is false). After
     ``timeout_s`` the last screenshot is returned as it is: the layout checks then say
     what is missing."""
+    from selenium.common.exceptions import TimeoutException
+
     driver.get(url)
     start = time.monotonic()
     previous = None
     while True:
         time.sleep(POLL_S)
-        image = screenshot(driver)
+        try:
+            image = screenshot(driver)
+        except TimeoutException:  # the renderer is busy ingesting the recording: not settled
+            if time.monotonic() - start >= timeout_s:
+                raise
+            previous = None
+            continue
         elapsed = time.monotonic() - start
         if elapsed >= timeout_s:
             return image
