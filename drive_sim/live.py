@@ -16,8 +16,10 @@ and a gRPC sink (``RecordingStream.set_sinks``), with the same default blueprint
 from __future__ import annotations
 
 import os
+import socket
 import subprocess
 import sys
+import urllib.parse
 from contextlib import contextmanager
 from dataclasses import dataclass
 
@@ -70,8 +72,14 @@ class Live:
         no_display = sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
         if self.mode == "spawn" and no_display:
             raise InputError("--spawn: no display here (DISPLAY / WAYLAND_DISPLAY unset); use --serve-web and open the printed address")
-        if self.mode == "connect" and not self.target.startswith(("rerun://", "rerun+http://", "rerun+https://")):
-            raise InputError(f"--connect: {self.target!r} is not a Rerun gRPC URL (rerun+http://HOST:PORT/proxy)")
+        if self.mode == "connect":
+            url = urllib.parse.urlparse(self.target)
+            if url.scheme not in ("rerun", "rerun+http", "rerun+https") or not url.hostname:
+                raise InputError(f"--connect: {self.target!r} is not a Rerun gRPC URL (rerun+http://HOST:PORT/proxy)")
+            try:  # a viewer that is not there would cost a timeout and a traceback after the drive
+                socket.create_connection((url.hostname, url.port or DEFAULT_GRPC_PORT), timeout=5).close()
+            except OSError as exc:
+                raise InputError(f"--connect: no viewer at {self.target} ({exc.strerror or exc}); start one with `rerun`") from None
 
     @contextmanager
     def session(self):

@@ -11,7 +11,6 @@ import signal
 import socket
 import subprocess
 import sys
-import time
 import urllib.request
 from pathlib import Path
 
@@ -105,3 +104,24 @@ def test_spawn_starts_the_desktop_viewer(tmp_path):
             viewer.stop_group(os.getpgid(viewer_pid))
         viewer.stop_group(xvfb.pid)
         xvfb.wait(timeout=10)
+
+
+def test_connect_streams_to_a_running_viewer(tmp_path):
+    """--connect to a running Rerun server (the web viewer's gRPC proxy, started here):
+    the drive streams and exits 0; to a port where nothing listens: one line, exit 2.
+    Checked: the stream connected and flushed without error; not checked: what a
+    viewer would draw of it."""
+    from drive_sim.live import Live
+
+    grpc_port, web_port = viewer.free_port(), viewer.free_port()
+    with Live("serve_web", grpc_port=grpc_port, web_port=web_port).session():
+        proc = _run("--connect", f"rerun+http://127.0.0.1:{grpc_port}/proxy", "--out", str(tmp_path / "d.rrd"))
+        out, err = proc.communicate(timeout=120)
+        assert proc.returncode == 0, err[-2000:]
+    assert (tmp_path / "d.rrd").exists()
+    proc = _run("--connect", f"rerun+http://127.0.0.1:{viewer.free_port()}/proxy", "--out", str(tmp_path / "e.rrd"))
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "--connect: no viewer at rerun+http://127.0.0.1:" in lines[0]
+    assert not (tmp_path / "e.rrd").exists()
