@@ -27,6 +27,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -40,12 +41,20 @@ from positioning.tracking import IB, IV, SensorSpecs, Tracker, TrackerParams, Tr
 TRACKED_SOLVER = "rig"  # whose fixes feed the tracker
 VELOCITY_SOURCES = ("speedometer", "tracker", "estimated")  # where compensation takes its speed
 ID_SOURCES = ("truth",)  # where blobs get their lamp IDs ("truth": the drive loop's stand-in)
-# A speedometer reading that differs from the tracker's predicted reading v (1 + b) by
-# more than SPEED_GATE_SIGMAS of its predicted std (plus SPEED_GATE_FLOOR_MPS for what
-# the constant-speed model misses between frames) is not used: a stuck or failing
-# sensor (a stuck reading at an unchanged speed agrees, and does no harm). 5 sigma: a
-# good reading is refused once in ~2 million frames.
-SPEED_GATE_SIGMAS, SPEED_GATE_FLOOR_MPS = 5.0, 0.3
+# The speedometer is checked against the fixes: over the last SPEED_CHECK_FRAMES frames,
+# the mean bias-corrected reading must match the speed of the rig fixes' displacement
+# within SPEED_GATE_SIGMAS of their combined std plus SPEED_GATE_FLOOR_MPS (what a chord
+# and a trapezoid average miss). Otherwise the reading is not used -- a stuck or failing
+# sensor -- and compensation takes the tracker's speed. (The tracker itself cannot tell:
+# it weighs a 0.5 % speedometer far above the speed it reads from fixes.) A stuck reading
+# at an unchanged speed agrees, and does no harm. 5 sigma: a good reading is refused
+# about once in two million checks.
+SPEED_CHECK_FRAMES = 5
+# The tracker's speed stands in for a missing speedometer only when its std is below
+# this (a just re-initialised tracker's is 30 m/s); otherwise the rig solver estimates
+# the speed with the pose (speedometer-free: ~1.6 m/s rms, cm-level fixes).
+TRACKER_SPEED_MAX_STD_MPS = 1.0
+SPEED_GATE_SIGMAS, SPEED_GATE_FLOOR_MPS = 5.0, 0.2
 
 
 @dataclass(frozen=True)
@@ -123,20 +132,27 @@ class Receiver:
         self.rig, self.lamps, self.config, self.sensors = rig, lamps, config, sensors
         self.tracker = Tracker(tracking, sensors) if tracking.enabled else None
         self._last_fix: Fix | None = None
+        # (t_s [s], raw speedometer reading [m/s] or None, rig fix position (3,) or None, its std [m])
+        self._recent: deque = deque(maxlen=SPEED_CHECK_FRAMES)
+        # the speedometer bias (b, var b) the tracker had learned while the readings were
+        # trusted: a refused speedometer is judged by it (a re-initialised tracker knows none)
+        self._trusted_bias: tuple[float, float] | None = None
+        self._speed_suspect = False
 
     def __repr__(self) -> str:
         return f"Receiver(cameras={self.rig.names}, lamps={len(self.lamps)}, {self.config})"
 
-    def _options(self, speed_consider_fraction: float) -> dict:
+    def _options(self, speed_consider_fraction: float, speed_known: bool = True) -> dict:
         """Each configured solver's options: its defaults with this receiver's gates,
-        compensation switch and velocity source."""
+        compensation switch and velocity source (``speed_known`` False: neither the
+        speedometer nor the tracker knows the speed, so the rig solver estimates it)."""
         c = self.config
         out = {}
         for name in c.solvers:
             spec = solvers_mod.spec(name)
             compensation = spec.compensated and c.compensation
             if spec.family == "rig":
-                velocity = "estimated" if c.velocity == "estimated" else "forward_speed"
+                velocity = "estimated" if (c.velocity == "estimated" or not speed_known) else "forward_speed"
                 out[name] = dataclasses.replace(
                     spec.options, compensation=compensation, velocity=velocity, max_rms_px=c.max_reprojection_rms_px,
                     speed_consider_fraction=speed_consider_fraction if velocity == "forward_speed" else 0.0)
@@ -150,20 +166,36 @@ class Receiver:
 
     def _speed_reading(self, speed_mps: float | None, pred: TrackState | None) -> tuple[float | None, str | None]:
         """The speedometer reading to use, or None with the reason: missing, not finite,
-        or inconsistent with the tracker's prediction (``SPEED_GATE_SIGMAS``)."""
+        or inconsistent with the speed of the recent fixes (``SPEED_CHECK_FRAMES``)."""
         if speed_mps is None:
             return None, "speedometer: no reading"
         if not math.isfinite(speed_mps):
             return None, f"speedometer: reading {speed_mps} is not finite: not used"
+        rows = [r for r in self._recent if r[1] is not None and r[2] is not None]
+        if len(rows) < 3:
+            return float(speed_mps), None
+        T = rows[-1][0] - rows[0][0]
+        if T <= 0:
+            return float(speed_mps), None
+        v_fix = float(np.linalg.norm(rows[-1][2][:2] - rows[0][2][:2])) / T  # mean speed of the fixes
+        reads = np.array([r[1] for r in rows])
+        dts = np.diff([r[0] for r in rows])
+        mean_read = float(np.sum(0.5 * (reads[1:] + reads[:-1]) * dts) / T)  # trapezoid mean over the window
+        if self._speed_suspect and self._trusted_bias is not None:
+            b, var_b = self._trusted_bias
+        elif pred is not None:
+            b, var_b = float(pred.speed_bias), float(pred.covariance[IB, IB])
+        else:  # no tracker: the bias is only known to within the spec bound
+            b, var_b = 0.0, self.sensors.speedometer_error_fraction**2
+        v_read = mean_read / (1.0 + b)  # s = v (1 + b)
+        sd_fix = math.hypot(rows[0][3], rows[-1][3]) / T
+        sd = math.sqrt(sd_fix**2 + v_read**2 * var_b + (self.sensors.speedometer_noise_fraction * v_read) ** 2 / len(rows))
+        self._speed_suspect = abs(v_read - v_fix) > SPEED_GATE_SIGMAS * sd + SPEED_GATE_FLOOR_MPS
+        if self._speed_suspect:
+            return None, (f"speedometer: reads {v_read:.2f} m/s (bias-corrected) over the last {T:.2f} s, the fixes "
+                          f"moved at {v_fix:.2f} +- {sd:.2f}: not used (stuck or failing?)")
         if pred is not None:
-            v, b, P = float(pred.speed_mps), float(pred.speed_bias), pred.covariance
-            expected = v * (1.0 + b)  # s = v (1 + b)
-            H = np.zeros(len(P))
-            H[IV], H[IB] = 1.0 + b, v
-            std = math.sqrt(max(float(H @ P @ H), 0.0) + (self.sensors.speedometer_noise_fraction * expected) ** 2)
-            if abs(speed_mps - expected) > SPEED_GATE_SIGMAS * std + SPEED_GATE_FLOOR_MPS:
-                return None, (f"speedometer: reads {speed_mps:.2f} m/s, the tracker expects {expected:.2f} +- {std:.2f}: "
-                              "not used (stuck or failing?)")
+            self._trusted_bias = (float(pred.speed_bias), float(pred.covariance[IB, IB]))
         return float(speed_mps), None
 
     def process(
@@ -185,6 +217,7 @@ class Receiver:
         pred = self.tracker.predict_state(t_s) if self.tracker is not None else None
         if pred is not None and not pred.initialised:
             pred = None
+        raw_speed = speed_mps
         speed_mps, why = self._speed_reading(speed_mps, pred)
         if why:
             notes.append(why)
@@ -210,18 +243,23 @@ class Receiver:
         # speed (velocity = "tracker", once it runs; or when the speedometer is missing or
         # stuck), considered with its own std
         motion_frame, consider = frame, self.sensors.speedometer_error_fraction
-        if pred is not None and (c.velocity == "tracker" or speed_mps is None):
+        tracker_speed_ok = pred is not None and float(np.sqrt(pred.covariance[IV, IV])) <= TRACKER_SPEED_MAX_STD_MPS
+        if tracker_speed_ok and (c.velocity == "tracker" or speed_mps is None):
             motion_frame = dataclasses.replace(frame, speed_mps=float(pred.speed_mps))
             consider = float(np.sqrt(pred.covariance[IV, IV])) / max(float(pred.speed_mps), 1e-3)
+        speed_known = motion_frame.speed_mps is not None
 
         tic = time.perf_counter()
-        fixes = solve_all(c.solvers, frame, self.rig, self.lamps, self._options(consider), motion_frame)
+        fixes = solve_all(c.solvers, frame, self.rig, self.lamps, self._options(consider, speed_known), motion_frame)
         timing["solve"] = (time.perf_counter() - tic) * 1e3
 
         tracked = fixes.get(TRACKED_SOLVER)
         tracked = tracked if isinstance(tracked, Fix) else None
         if tracked is not None:
             self._last_fix = tracked
+        pos_sd = None if tracked is None or tracked.covariance is None else float(np.sqrt(np.trace(tracked.covariance[:2, :2])))
+        self._recent.append((float(t_s), raw_speed if raw_speed is not None and math.isfinite(raw_speed) else None,
+                             None if pos_sd is None else np.asarray(tracked.position_m, float), pos_sd))
         track = None
         if self.tracker is not None:
             tic = time.perf_counter()

@@ -117,6 +117,10 @@ LO_ROUNDS = 4
 # Normal matrices J'J with a condition number above this are treated as singular: the
 # pose is not determined (1e14 leaves ~2 significant digits of a double's 16).
 MAX_CONDITION = 1e14
+# After rejecting outliers, the inliers must hold at least this many lamps: any three lamps
+# fit a pose exactly (P3P), so with three the rejected one may as well be the right one
+# (measured: 4 lamps seen, one with a 2 m map error, gave fixes 4-5 m off at 3 lamps).
+MIN_LAMPS_AFTER_REJECTION = 4
 # Iteration budgets: evaluations of the first plain solve (from a prior or PnP, a few
 # steps suffice; a contaminated frame should fail fast into RANSAC) and of every other.
 FIRST_SOLVE_NFEV, REFINE_NFEV = 10, 50
@@ -573,6 +577,9 @@ class _RigProblem:
         if n_in < max(self.n_min, int(np.ceil(o.min_inlier_fraction * self.n_obs))) or len(lamps_in) < 3:
             return SolveFailure(name, "no_consensus", f"only {n_in} of {self.n_obs} observations ({len(lamps_in)} lamps) "
                                                       f"agree within {self.tau:.2g} px")
+        if n_in < self.n_obs and len(lamps_in) < MIN_LAMPS_AFTER_REJECTION:
+            return SolveFailure(name, "no_consensus", f"{self.n_obs - n_in} observations rejected and only "
+                                                      f"{len(lamps_in)} lamps agree: not enough to tell which are wrong")
         if h.result.status <= 0 or not np.all(np.isfinite(h.result.x)):
             return SolveFailure(name, "no_convergence", f"least squares stopped: {h.result.message}")
         idx = np.flatnonzero(h.inliers)

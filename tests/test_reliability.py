@@ -251,3 +251,145 @@ def test_mutated_obs_files_solve_or_fail_cleanly(obs_base, data, tmp_path_factor
                 assert "error" in fix or all(math.isfinite(x) for x in fix["position_m"])
     else:
         assert_clean_refusal(rc, err, str(obs), [out])
+
+
+# --- 3. faults survived ---------------------------------------------------------------
+# A 30-frame straight drive on the default street at full resolution (3 s at 10 Hz,
+# 100 km/h, speedometer 10 % high): clean, the rig solver's p95 is 2.2 cm and the
+# filter's 2.2 cm (the first frames, before the tracker knows the speedometer's bias,
+# dominate the p95 of so short a drive).
+
+def faulty(**faults):
+    base = sc.load(ROOT / "scenarios" / "default.toml")
+    s = base.replace(drive__source="straight", drive__frames=30, drive__duration_s=None, drive__lane_changes=(),
+                     positioning__solvers=("rig",))
+    return s.replace(faults=sc.FaultsConfig(**faults))
+
+
+def drive_faulty(s):
+    from drive_sim import loop
+
+    d = loop.Drive(s)
+    steps = [d.step(k) for k in range(s.drive.n_frames)]
+    return d, steps, d.metrics()
+
+
+def test_one_camera_blind_the_rig_solver_goes_on_with_the_other():
+    s = faulty(blind=(sc.BlindInterval("cam2", 1.0, 2.5),)).replace(positioning__solvers=("paper_dlt", "rig"))
+    d, steps, m = drive_faulty(s)
+    blind = [st for st in steps if 1.0 <= st.t_s < 2.5]
+    assert m["faults"]["blind_frames"] == {"cam1": 0, "cam2": len(blind)} and len(blind) == 15
+    # cam1 alone sees both rows of lamps (not collinear): the rig solver keeps fixing
+    assert all(st.fixes["rig"].ok and not any(x.camera == "cam2" for x in st.detections) for st in blind)
+    # one camera's lamps are fewer and nearer the edge: a little worse than with two, still cm
+    assert 0.002 < m["faults"]["error_m_during_faults"]["rig"]["p95"] < 0.05
+    # the paper's fused DLT needs both cameras: a typed failure, never a guess
+    assert all(not st.fixes["paper_dlt"].ok for st in blind)
+    # the log says when it started and ended
+    log = [msg for st in steps for msg in st.messages]
+    assert any("fault starts: cam2 blind" in x for x in log) and any("fault ends: cam2 blind" in x for x in log)
+
+
+def test_both_cameras_blind_the_tracker_coasts_and_reacquires():
+    d, steps, m = drive_faulty(faulty(blind=(sc.BlindInterval("all", 2.0, 2.5),)))
+    blind = [k for k, st in enumerate(steps) if 2.0 <= st.t_s < 2.5]
+    assert len(blind) == 5 and all(steps[k].fixes["rig"].kind == "too_few_lamps" for k in blind)
+    sd = [float(np.sqrt(np.trace(steps[k].track.position_covariance))) for k in range(blind[0] - 1, blind[-1] + 2)]
+    # coasting: the covariance grows every blind frame, and shrinks at the first fix after
+    assert all(b > a for a, b in zip(sd[:-2], sd[1:-1])) and sd[-1] < sd[-2]
+    after = steps[blind[-1] + 1].track
+    assert after.fix_accepted, after  # re-acquired (the grown covariance lets the fix in)
+    # 0.5 s of dead reckoning at 100 km/h on a learned speed: centimetres, not metres
+    coast = [np.linalg.norm(steps[k].errors_m["kalman"]) for k in blind]
+    assert max(coast) < 0.10
+    assert m["faults"]["error_m_during_faults"]["kalman"]["p95"] < 0.10
+
+
+def test_dead_lamps_are_never_detected_and_the_fix_holds():
+    dead = (4, 5, 34, 35)  # the nearest lamps of both rows for most of the drive
+    d, steps, m = drive_faulty(faulty(dead_lamps=dead))
+    assert not any(x.lamp_id in dead for st in steps for x in st.detections)
+    assert m["solvers"]["rig"]["fix_rate"] >= 0.9
+    # with the nearest lamps dark the next ones, 25 m farther, carry the fix: a few cm
+    # (measured 7 cm p95 against 2.2 cm clean)
+    assert 0.01 < m["solvers"]["rig"]["error_m"]["p95"] < 0.12
+
+
+def test_wrong_map_entries_are_rejected_as_outliers():
+    d, steps, m = drive_faulty(faulty(map_errors=(sc.MapError(4, (2.0, 0.0, 0.0)), sc.MapError(34, (0.0, 2.0, 0.0)))))
+    assert m["faults"]["outliers_rejected"]["rig"] >= 10  # lamp 4 and 34 in view for most frames
+    # the receiver's map is the wrong one, the world's the true one
+    assert np.allclose(d.receiver.lamps.position_of([4])[0] - d.lamps.position_of([4])[0], [2.0, 0.0, 0.0])
+    # rejected, not averaged in: a 2 m error would move an unprotected fix by decimetres
+    assert m["solvers"]["rig"]["fix_rate"] >= 0.9
+    assert 0.005 < m["solvers"]["rig"]["error_m"]["p95"] < 0.06
+
+
+def test_wrong_ids_are_rejected_and_counted():
+    d, steps, m = drive_faulty(faulty(wrong_id_fraction=0.10))
+    f = m["faults"]
+    assert 20 < f["wrong_ids_injected"] < 80  # 10 % of ~500 blobs
+    # nearly every wrong id lands many px off and is rejected (one between two far lamps
+    # a few px apart can pass as an inlier: harmless)
+    assert f["outliers_rejected"]["rig"] >= 0.8 * f["wrong_ids_injected"]
+    assert 0.005 < m["solvers"]["rig"]["error_m"]["p95"] < 0.04
+
+
+def test_speedometer_dropout_compensation_takes_the_tracker_speed():
+    d, steps, m = drive_faulty(faulty(speedometer=(sc.SpeedometerFault("dropout", 1.0, 2.0),)))
+    out = [st for st in steps if 1.0 <= st.t_s < 2.0]
+    assert all(st.speedometer_mps is None and st.fixes["rig"].ok for st in out)
+    assert all(any("speedometer: no reading" in msg for msg in st.messages) for st in out)
+    # the tracker's bias-corrected speed is as good as the reading: the fix stays at its floor
+    assert m["faults"]["error_m_during_faults"]["rig"]["p95"] < 0.03
+
+
+def test_stuck_speedometer_is_refused_while_the_car_brakes(table1):
+    """A reading frozen while the car brakes at 3 m/s^2 disagrees with the tracked speed
+    within a few frames; the receiver stops using it and compensates with the tracker's."""
+    from drive_sim.synthetic import observe
+    from drive_sim.trajectory import SampledTrajectory
+    from positioning.receiver import Receiver, ReceiverConfig
+
+    _, rig, lamps = table1
+    t = np.linspace(0.0, 4.0, 401)
+    v0, a = 27.0, 3.0
+    brake = t >= 2.0
+    speed = np.where(brake, v0 - a * (t - 2.0), v0)
+    y = np.where(brake, v0 * t - 0.5 * a * (t - 2.0) ** 2, v0 * t)
+    traj = SampledTrajectory(t, np.c_[np.zeros_like(t), y, np.zeros_like(t)], np.c_[np.zeros_like(t), speed, np.zeros_like(t)],
+                             np.zeros_like(t), np.zeros_like(t))
+    rx = Receiver(rig, lamps, ReceiverConfig(solvers=("rig",), velocity="speedometer"))
+    rng = np.random.default_rng(4)
+    refused, errs = [], []
+    stuck_at = None
+    for k in range(36):
+        frame, truth = observe(rig, lamps, traj, 0.1 * k, rng, speed_scale=1.05)
+        reading = frame.speed_mps
+        if frame.t_s >= 2.0:  # stuck from the moment the car starts braking
+            stuck_at = reading if stuck_at is None else stuck_at
+            reading = stuck_at
+        out = rx.process(frame.t_s, frame.detections, reading, frame.yaw_rate_rps)
+        refused.append(any("not used" in n for n in out.notes))
+        errs.append(np.linalg.norm(out.fixes["rig"].position_m - truth.position_m))
+    assert not any(refused[:21])  # a good reading is never refused
+    # the gap grows by 0.3 m/s a frame and the check averages 0.4 s of fixes: refused
+    # within 0.7 s of the first braking frame, and from then on (judged by the bias the
+    # tracker had learned, even after the tracker re-initialises)
+    first = refused.index(True)
+    assert 21 < first <= 28 and all(refused[first:])
+    # a stale speed costs dv x ~0.025 s (6 cm at 2.4 m/s off) until the refusal; after it
+    # the tracker's speed, or the rig solver's own estimate while the tracker has none
+    assert max(errs) < 0.08 and max(errs[first + 1:]) < 0.05
+
+
+def test_dropped_frames_and_timestamp_jitter():
+    d, steps, m = drive_faulty(faulty(dropped_frames=(10, 11, 12), drop_fraction=0.05, timestamp_jitter_s=0.001))
+    f = m["faults"]
+    assert f["dropped_frames"] >= 3 and all(steps[k].dropped for k in (10, 11, 12))
+    assert m["frames"] == 30 - f["dropped_frames"]  # only delivered frames are solved
+    # the rig fix is of the instant the rows were read, whatever the stamp: unchanged
+    assert m["solvers"]["rig"]["error_m"]["p95"] < 0.04
+    # the filter files a fix at the stamped time: 1 ms x 27.8 m/s = 2.8 cm of time error
+    # per frame, which it cannot tell from motion (measured 11 cm p95): bounded, reported
+    assert 0.01 < m["solvers"]["kalman"]["error_m"]["p95"] < 0.25
