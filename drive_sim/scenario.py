@@ -321,6 +321,7 @@ class RecordConfig:
     image_scale: float = 0.25  # camera images downscaled by this factor in the .rrd
     jpeg_quality: int = 80  # JPEG quality of recorded images
     every_n_frames: int = 1  # log camera images every n-th frame (scalars every frame)
+    timings: bool = False  # log per-stage wall times [ms]; off: two runs give identical recordings
 
     def validate(self, where: str) -> None:
         _check(0 < self.image_scale <= 1, f"{where}.image_scale", "must be in (0, 1]")

@@ -393,3 +393,118 @@ def test_dropped_frames_and_timestamp_jitter():
     # the filter files a fix at the stamped time: 1 ms x 27.8 m/s = 2.8 cm of time error
     # per frame, which it cannot tell from motion (measured 11 cm p95): bounded, reported
     assert 0.01 < m["solvers"]["kalman"]["error_m"]["p95"] < 0.25
+
+
+# --- 4. same answer twice; long drives, nothing lost --------------------------------------
+
+SMALL_TOML = """
+name = "small"
+seed = 3
+[drive]
+source = "straight"
+speed_kmh = 100.0
+frames = 12
+[lights]
+count_per_row = 8
+first_y_m = 10.0
+[camera]
+resolution_px = [900, 600]
+[positioning]
+solvers = ["paper_dlt", "rig"]
+velocity = "tracker"
+"""
+
+
+def _rerun_cli() -> str:
+    import shutil
+
+    cli_path = shutil.which("rerun") or str(ROOT / ".venv" / "bin" / "rerun")
+    if not Path(cli_path).exists():
+        pytest.skip("the rerun CLI is not installed")
+    return cli_path
+
+
+def _without_timings(m: dict) -> dict:
+    return {k: v for k, v in m.items() if k not in ("timing_ms", "recording")}
+
+
+def test_same_scenario_and_seed_same_metrics_and_recording(tmp_path, capsys):
+    import subprocess
+
+    path = tmp_path / "small.toml"
+    path.write_text(SMALL_TOML)
+    runs = []
+    for name in ("a", "b"):
+        assert cli.main(["run", str(path), "--out", str(tmp_path / f"{name}.rrd"), "--metrics",
+                         str(tmp_path / f"{name}.json"), "--quiet"]) == 0
+        runs.append(json.loads((tmp_path / f"{name}.json").read_text()))
+    assert _without_timings(runs[0]) == _without_timings(runs[1])
+    out = subprocess.run([_rerun_cli(), "rrd", "compare", "--unordered", str(tmp_path / "a.rrd"), str(tmp_path / "b.rrd")],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-1500:]
+    # another seed: other noise, other numbers
+    path.write_text(SMALL_TOML.replace("seed = 3", "seed = 4"))
+    assert cli.main(["run", str(path), "--no-record", "--metrics", str(tmp_path / "c.json"), "--quiet"]) == 0
+    other = json.loads((tmp_path / "c.json").read_text())
+    assert other["solvers"]["rig"]["error_m"] != runs[0]["solvers"]["rig"]["error_m"]
+    capsys.readouterr()
+
+
+def test_results_do_not_depend_on_the_number_of_threads(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    path = tmp_path / "small.toml"
+    path.write_text(SMALL_TOML)
+    metrics = []
+    for threads in ("1", "2"):
+        env = {**os.environ, "OMP_NUM_THREADS": threads, "OPENBLAS_NUM_THREADS": threads, "MKL_NUM_THREADS": threads,
+               "RERUN_ANALYTICS": "0"}
+        out = tmp_path / f"m{threads}.json"
+        subprocess.run([sys.executable, "-m", "drive_sim.cli", "run", str(path), "--no-record", "--quiet", "--metrics",
+                        str(out)], env=env, check=True, capture_output=True, timeout=300, cwd=ROOT)
+        metrics.append(_without_timings(json.loads(out.read_text())))
+    assert metrics[0] == metrics[1]
+
+
+def test_sigint_leaves_a_verified_partial_recording(tmp_path):
+    """Ctrl-C during `drive-sim run`: exit 130, one line, no NAME.rrd, and a NAME.partial.rrd
+    that `rerun rrd verify` accepts, holding the frames flushed so far."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from drive_sim.record import FLUSH_EVERY_FRAMES, read_scalars
+
+    path = tmp_path / "long.toml"
+    path.write_text(SMALL_TOML.replace("frames = 12", "frames = 400"))
+    rrd = tmp_path / "long.rrd"
+    partial = tmp_path / "long.partial.rrd"
+    proc = subprocess.Popen([sys.executable, "-m", "drive_sim.cli", "run", str(path), "--out", str(rrd), "--quiet"],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "RERUN_ANALYTICS": "0"})
+    try:
+        deadline = time.monotonic() + 120
+        # wait until at least one flush has reached the file, then interrupt
+        while time.monotonic() < deadline:
+            if partial.exists() and partial.stat().st_size > 50_000:
+                break
+            if proc.poll() is not None:
+                pytest.fail(f"drive ended early: {proc.communicate()}")
+            time.sleep(0.2)
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err
+    assert err.strip().count("\n") == 0 and "interrupted" in err
+    assert not rrd.exists() and partial.exists()
+    out = subprocess.run([_rerun_cli(), "rrd", "verify", str(partial)], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr[-1500:]
+    frames, _ = read_scalars(partial, "metrics/error/x/rig")
+    assert FLUSH_EVERY_FRAMES <= len(frames) < 400
