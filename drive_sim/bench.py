@@ -13,6 +13,12 @@ Stages (``--stages``, comma list or "all"):
 - solve      registered solvers (``positioning.solvers.solve``: rig, poselib, paper_dlt)
              on projected-point frames, clean and with 20 % wrong IDs
 A row whose solver cannot run here (PoseLib not installed) is skipped with a note.
+- long       (by name only) long drives in fresh processes: peak memory of a one-minute
+             and a ``LONG_MINUTES`` drive without recording, and the .rrd size of
+             recorded drives of ``LONG_RECORD_MINUTES`` (MB per minute of drive, verified
+             by ``rerun rrd verify``). The default street at 10 Hz on a 900x600 sensor
+             (the same field of view): memory flatness is about what a drive keeps per
+             frame, not about the frame size.
 """
 
 from __future__ import annotations
@@ -26,7 +32,10 @@ import numpy as np
 
 from drive_sim import scenario as scenario_mod
 
-STAGES = ("render", "reference", "detect", "solve")
+STAGES = ("render", "reference", "detect", "solve")  # "all"
+EXTRA_STAGES = ("long",)  # asked for by name only (minutes of work)
+LONG_MINUTES = 60.0  # the long drive of the "long" stage [min of drive]
+LONG_RECORD_MINUTES = (1.0, 10.0)  # recorded drives whose .rrd sizes show the growth [min]
 DEFAULT_SCENARIO = Path(__file__).resolve().parent.parent / "scenarios" / "paper_table1.toml"
 
 
@@ -229,4 +238,62 @@ def run_bench(scenario_path: str | None, repeats: int = 20, stages=STAGES) -> di
         results["detect"] = bench_detect(sc, frames, max(1, repeats // 4))
     if "solve" in stages:
         results["solve"] = bench_solve(sc, repeats)
+    if "long" in stages:
+        results["long"] = bench_long()
     return results
+
+
+_LONG_DRIVE = """
+import json, resource, sys, time
+from drive_sim import loop, scenario
+minutes, out, record = float(sys.argv[1]), sys.argv[2], sys.argv[3] == "1"
+sc = scenario.load(sys.argv[4]).replace(camera__resolution_px=(900, 600), drive__duration_s=60.0 * minutes,
+                                        drive__lane_changes=())
+tic = time.perf_counter()
+m = loop.run_scenario(sc, out_rrd=out if record else None, record=record, progress=False)
+print(json.dumps({"frames": m["frames"], "seconds": time.perf_counter() - tic,
+                  "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+                  "rig_p95_m": m["solvers"]["rig"]["error_m"]["p95"]}))
+"""
+
+
+def _long_drive(minutes: float, out_rrd: Path | None) -> dict:
+    import os
+    import subprocess
+    import sys
+
+    default = Path(__file__).resolve().parent.parent / "scenarios" / "default.toml"
+    proc = subprocess.run([sys.executable, "-c", _LONG_DRIVE, str(minutes), str(out_rrd or ""), "1" if out_rrd else "0",
+                           str(default)], capture_output=True, text=True, check=True,
+                          env={**os.environ, "RERUN_ANALYTICS": "0"})
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def bench_long(minutes: float = LONG_MINUTES, record_minutes=LONG_RECORD_MINUTES) -> dict:
+    """Peak RSS of a one-minute and a long drive (no recording) and the .rrd growth of
+    recorded drives, each in a fresh process (see the module docstring)."""
+    import shutil
+    import subprocess
+    import tempfile
+
+    out = {"no_record": {}, "record": {}}
+    for m in sorted({1.0, float(minutes)}):
+        out["no_record"][f"{m:g} min"] = _long_drive(m, None)
+    rss = [r["peak_rss_mb"] for r in out["no_record"].values()]
+    out["peak_rss_ratio_long_over_1min"] = rss[-1] / rss[0]
+    rerun = shutil.which("rerun") or str(Path(sys_prefix_bin()) / "rerun")
+    with tempfile.TemporaryDirectory() as tmp:
+        for m in record_minutes:
+            path = Path(tmp) / f"d{m:g}.rrd"
+            r = _long_drive(m, path)
+            r["rrd_mb"] = path.stat().st_size / 1e6
+            r["rrd_mb_per_min"] = r["rrd_mb"] / m
+            r["verified"] = subprocess.run([rerun, "rrd", "verify", str(path)], capture_output=True).returncode == 0
+            out["record"][f"{m:g} min"] = r
+    return out
+
+
+def sys_prefix_bin() -> str:
+    import sys
+
+    return str(Path(sys.executable).parent)

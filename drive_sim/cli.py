@@ -172,9 +172,10 @@ def _cmd_bench(args) -> int:
     from positioning.obsfile import write_json_atomic
 
     stages = bench.STAGES if args.stages in (None, "all") else _solver_list(args.stages)
-    unknown = [s for s in stages if s not in bench.STAGES]
+    known = bench.STAGES + bench.EXTRA_STAGES
+    unknown = [s for s in stages if s not in known]
     if unknown or not stages:
-        raise InputError(f"--stages: unknown stage(s) {', '.join(unknown) or '(none)'} (have {', '.join(bench.STAGES)}, all)")
+        raise InputError(f"--stages: unknown stage(s) {', '.join(unknown) or '(none)'} (have {', '.join(known)}, all)")
     if args.out:
         from drive_sim.loop import check_outputs
 
@@ -267,6 +268,15 @@ def bench_table(results: dict) -> str:
         else:
             row("detect Algorithm 2", r["algorithm2"], f"{r['algorithm2']['blobs_per_frame']:.1f} blobs per frame")
             row("detect fast", r["fast"], f"goal <= 10 ms; centroids within {r['max_centroid_diff_px']:.4f} px of Algorithm 2's")
+    if "long" in results:
+        r = results["long"]
+        for name, x in r["no_record"].items():
+            lines.append(f"{'long drive ' + name:<30}{'':>12}{'':>10}{x['frames']:>6}  peak RSS {x['peak_rss_mb']:.0f} MB, "
+                         f"{x['seconds']:.0f} s, no recording, rig p95 {100 * x['rig_p95_m']:.2f} cm")
+        lines.append(f"{'':<30}{'':>12}{'':>10}{'':>6}  peak RSS long / 1 min = {r['peak_rss_ratio_long_over_1min']:.3f}")
+        for name, x in r["record"].items():
+            lines.append(f"{'recorded drive ' + name:<30}{'':>12}{'':>10}{x['frames']:>6}  .rrd {x['rrd_mb']:.1f} MB = "
+                         f"{x['rrd_mb_per_min']:.2f} MB per minute, verified {x['verified']}, peak RSS {x['peak_rss_mb']:.0f} MB")
     if "solve" in results:
         for name, r in results["solve"].items():
             note = "" if "skipped" in r else (
