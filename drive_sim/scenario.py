@@ -508,18 +508,41 @@ def _build(cls, table: dict, where: str):
         raise ScenarioError(f"{where}.{exc}" if where else str(exc)) from None
 
 
-def load(path: str | Path) -> Scenario:
-    """Read and validate a scenario file; raise ScenarioError (one line) on any problem."""
-    path = Path(path)
+def _read_table(path: Path, chain: tuple[Path, ...] = ()) -> dict:
+    """The TOML table of ``path`` merged over its ``base`` (a scenario file it extends,
+    relative to it): tables merge key by key, everything else (arrays included) replaces."""
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
-        raise ScenarioError(f"{path}: cannot read: {exc.strerror}") from None
+        where = f"{chain[-1]}: base" if chain else str(path)
+        raise ScenarioError(f"{where}: cannot read {path}: {exc.strerror}") from None
     try:
         table = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
-    return from_dict(table, str(path))
+    base = table.pop("base", None)
+    if base is None:
+        return table
+    _check(isinstance(base, str) and bool(base), f"{path}: base", f"must be a scenario file path, got {base!r}")
+    base_path = (path.parent / base).resolve()
+    _check(base_path not in chain and base_path != path.resolve(), f"{path}: base", f"{base} extends itself")
+    if len(chain) >= 8:
+        raise ScenarioError(f"{path}: base: more than 8 levels of base scenarios")
+    return _merge(_read_table(base_path, chain + (path.resolve(),)), table)
+
+
+def _merge(base: dict, over: dict) -> dict:
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merge(base[k], v) if isinstance(v, dict) and isinstance(base.get(k), dict) else v
+    return out
+
+
+def load(path: str | Path) -> Scenario:
+    """Read and validate a scenario file (and the ``base`` it extends, if any); raise
+    ScenarioError (one line) on any problem."""
+    path = Path(path)
+    return from_dict(_read_table(path), str(path))
 
 
 def from_dict(table: dict, source: str = "<dict>") -> Scenario:

@@ -149,3 +149,25 @@ def test_fixed_speedometer_bias():
     s = sc.from_dict({"drive": {"frames": 1}, "speedometer": {"bias_fraction": 0.1, "noise_fraction": 0.0}})
     speed, _ = Sensors(s).read(25.0, 0.0)
     assert speed == pytest.approx(27.5)  # reads exactly 10 % high
+
+
+def test_base_scenario_is_extended(tmp_path):
+    (tmp_path / "a.toml").write_text('name = "a"\nseed = 5\n[drive]\nframes = 3\nsource = "straight"\n[camera]\nfocal_length_mm = 50.0\n')
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "sub" / "b.toml").write_text('base = "../a.toml"\nname = "b"\n[camera]\niso = 200.0\n')
+    s = sc.load(tmp_path / "sub" / "b.toml")
+    # tables merge key by key: b keeps a's drive and focal length, and sets its own name and ISO
+    assert (s.name, s.seed, s.drive.frames, s.camera.focal_length_mm, s.camera.iso) == ("b", 5, 3, 50.0, 200.0)
+    (tmp_path / "loop.toml").write_text('base = "loop.toml"\n')
+    with pytest.raises(sc.ScenarioError, match="extends itself"):
+        sc.load(tmp_path / "loop.toml")
+    (tmp_path / "missing.toml").write_text('base = "nope.toml"\n')
+    with pytest.raises(sc.ScenarioError, match="missing.toml: base: cannot read"):
+        sc.load(tmp_path / "missing.toml")
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "scenarios" / "faults").glob("*.toml")), ids=lambda p: p.stem)
+def test_fault_scenarios_load(path):
+    s = sc.load(path)
+    assert s.name == f"fault_{path.stem}" and s.faults.any
+    assert s.drive.n_frames == sc.load(ROOT / "scenarios" / "default.toml").drive.n_frames  # the default drive
