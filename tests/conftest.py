@@ -34,3 +34,18 @@ def straight_100kmh():
 @pytest.fixture
 def rng():
     return np.random.default_rng(0)
+
+
+@pytest.fixture
+def no_poselib(monkeypatch):
+    """PoseLib made unimportable for one test (as without the ``compare`` extra)."""
+    import builtins
+
+    real_import = builtins.__import__
+
+    def guarded(name, *args, **kwargs):
+        if name == "poselib":
+            raise ImportError("No module named 'poselib'")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", guarded)

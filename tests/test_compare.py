@@ -35,17 +35,7 @@ def test_small_compare_run(tmp_path, capsys):
     assert "rig/poselib p95" in table and "poselib" in table
 
 
-def test_compare_without_poselib(monkeypatch):
-    import builtins
-
-    real_import = builtins.__import__
-
-    def no_poselib(name, *args, **kwargs):
-        if name == "poselib":
-            raise ImportError("no poselib")
-        return real_import(name, *args, **kwargs)
-
-    monkeypatch.setattr(builtins, "__import__", no_poselib)
+def test_compare_without_poselib(no_poselib):
     result = compare.compare(frames=2, seed=0)
     assert result["solvers"] == ["rig"] and "compare" in result["unavailable"]["poselib"]
     assert all("poselib" not in case for case in result["cases"].values())

@@ -137,22 +137,12 @@ def test_not_json_missing_file_unknown_solver(tmp_path, obs_frames, capsys):
         obsfile.read_obs(bad)
 
 
-def test_missing_poselib_is_one_clear_line(tmp_path, obs_frames, capsys, monkeypatch):
-    import builtins
-
+def test_missing_poselib_is_one_clear_line(tmp_path, obs_frames, capsys, no_poselib):
     from drive_sim import scenario as scenario_mod
 
     rig, lamps, frames, _ = obs_frames
     obs, out = tmp_path / "obs.json", tmp_path / "fixes.json"
     obsfile.write_obs(obs, rig, lamps, frames)
-    real_import = builtins.__import__
-
-    def no_poselib(name, *args, **kwargs):
-        if name == "poselib":
-            raise ImportError("No module named 'poselib'")
-        return real_import(name, *args, **kwargs)
-
-    monkeypatch.setattr(builtins, "__import__", no_poselib)
     assert cli.main(["solve", str(obs), "--out", str(out), "--solvers", "rig,poselib"]) == 2
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and "'compare' extra" in err and "--solvers" in err, err
