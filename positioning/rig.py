@@ -94,13 +94,14 @@ _EZ = np.array([0.0, 0.0, 1.0])
 # (the closest are far lamps 25 m apart).
 INLIER_FLOOR_PX = 3.0
 INLIER_SIGMAS = 8.0
-# RANSAC scores a minimal-sample (P3P) pose with a wider threshold, 2 tau + 3 px: a pose
-# from three lamps extrapolates to the others worse than the refined pose (measured on
-# Table 1 frames: clean P3P poses from far lamps leave 3-6 px on near ones).
+# RANSAC scores a minimal-sample (P3P) pose with a wider threshold, 2 tau + 3 px = 9 px: a
+# pose from three lamps extrapolates to the others worse than the refined pose. Measured
+# on 40 Table 1 frames (0.3 px, speedometer 10 % high) with clean samples: 80 % of the
+# observations lie within 3 px of 75 % of the P3P poses, within 9 px of 93 %.
 HYPOTHESIS_SCALE, HYPOTHESIS_SLACK_PX = 2.0, 3.0
-# After the LO step, observations within GROW_SCALE x tau are tried again: a near lamp
-# read at the top rows pins the pose at t_s, and a solution biased by a speed error can
-# push it to ~10 px (3 tau at the 3 px floor) before it is included.
+# After the LO step, observations within GROW_SCALE x tau (15 px at the 3 px floor) are
+# tried again: a near lamp read at the top rows pins the pose at t_s, and a solution
+# biased by a speed error can push it to ~10 px before it is included.
 GROW_SCALE = 5.0
 # Lamps whose centred positions have s2 / s1 below this lie on one line (1 mm per metre):
 # the rotation about that line is not determined.
