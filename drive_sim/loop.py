@@ -13,7 +13,6 @@ from __future__ import annotations
 import os
 import sys
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -35,37 +34,45 @@ from positioning.tracking import nees
 STAGES = ("render", "detect", "solve", "track", "record", "step")  # "detect" includes the lamp-ID labelling
 
 
-@dataclass
 class _Accumulator:
-    """Per-solver error and fix bookkeeping for the metrics."""
+    """Per-solver error and fix bookkeeping for the metrics, in arrays allocated once per
+    drive (one row per frame, NaN where nothing was recorded): a long drive keeps a few
+    dozen bytes per frame, not a Python object per value."""
 
-    errors: dict[str, list[np.ndarray]] = field(default_factory=dict)
-    error_frames: dict[str, list[int]] = field(default_factory=dict)  # frame index of each error
-    attempts: dict[str, int] = field(default_factory=dict)
-    failures: dict[str, dict[str, int]] = field(default_factory=dict)
-    rejected: dict[str, int] = field(default_factory=dict)  # outlier observations each solver rejected
-    nees: list[float] = field(default_factory=list)
-    faulty_frames: list[int] = field(default_factory=list)  # frames with a transient fault active
-    timing: dict[str, list[float]] = field(default_factory=lambda: {s: [] for s in STAGES})
+    def __init__(self, n_frames: int):
+        self.n = int(n_frames)
+        self.errors: dict[str, np.ndarray] = {}  # name -> (n, 3) fix - truth [m], NaN rows: no fix
+        self.attempts: dict[str, int] = {}
+        self.failures: dict[str, dict[str, int]] = {}
+        self.rejected: dict[str, int] = {}  # outlier observations each solver rejected
+        self.nees = np.full(self.n, np.nan)
+        self.faulty = np.zeros(self.n, dtype=bool)  # frames with a transient fault active
+        self.timing: dict[str, np.ndarray] = {s: np.full(self.n, np.nan, dtype=np.float32) for s in STAGES}
 
-    def add(self, name: str, error: np.ndarray | None, failure_kind: str | None = None, frame: int = -1) -> None:
+    def add(self, name: str, k: int, error: np.ndarray | None, failure_kind: str | None = None) -> None:
         self.attempts[name] = self.attempts.get(name, 0) + 1
-        self.errors.setdefault(name, [])
-        self.error_frames.setdefault(name, [])
+        rows = self.errors.get(name)
+        if rows is None:
+            rows = self.errors[name] = np.full((self.n, 3), np.nan)
         if error is not None:
-            self.errors[name].append(np.asarray(error, dtype=float))
-            self.error_frames[name].append(frame)
+            rows[k] = error
         elif failure_kind is not None:
             kinds = self.failures.setdefault(name, {})
             kinds[failure_kind] = kinds.get(failure_kind, 0) + 1
 
+    def errors_of(self, name: str, frames: np.ndarray | None = None) -> np.ndarray:
+        """The (m, 3) errors [m] of ``name``'s fixes (on ``frames``, a boolean mask, if given)."""
+        rows = self.errors.get(name, np.zeros((0, 3)))
+        ok = np.isfinite(rows[:, 0])
+        return rows[ok if frames is None else ok & frames[: len(rows)]]
 
-def error_stats(errors: list[np.ndarray]) -> dict:
+
+def error_stats(errors) -> dict:
     """mean / p95 / max of the 3D error and mean |x|, |y|, |z| [m] (None when no fix:
     the metrics file is strict JSON)."""
-    if not errors:
+    e = np.asarray(errors, dtype=float).reshape(-1, 3)
+    if len(e) == 0:
         return dict.fromkeys(("mean", "p95", "max", "mean_abs_x", "mean_abs_y", "mean_abs_z"))
-    e = np.asarray(errors)
     n = np.linalg.norm(e, axis=1)
     return {
         "mean": float(n.mean()),
@@ -93,7 +100,7 @@ class Drive:
         # its lamp map (the true one unless [faults] map_errors says otherwise)
         self.receiver = Receiver(self.rig, self.faults.receiver_lamps(self.lamps), scenario.positioning,
                                  scenario.tracking, scenario.sensor_specs())
-        self.acc = _Accumulator()
+        self.acc = _Accumulator(len(self.times))
         self._pending: list[str] = []  # messages of dropped frames, logged with the next frame
 
     def step(self, k: int) -> StepResult:
@@ -146,25 +153,25 @@ class Drive:
         step.timing_ms.update(out.timing_ms)
         step.messages += [f"frame {k}: {note}" for note in out.notes]
         if blind or speed_read is None or (self.scenario.faults.speedometer and speed_read != out.frame.speed_mps):
-            self.acc.faulty_frames.append(k)
+            self.acc.faulty[k] = True
         for name, result in out.fixes.items():
             if isinstance(result, Fix):
                 step.errors_m[name] = np.asarray(result.position_m) - truth.position_m
-                self.acc.add(name, step.errors_m[name], frame=k)
+                self.acc.add(name, k, step.errors_m[name])
                 self.acc.rejected[name] = self.acc.rejected.get(name, 0) + result.n_rejected
             else:
                 step.messages.append(f"frame {k}: {result}")
-                self.acc.add(name, None, result.kind)
+                self.acc.add(name, k, None, result.kind)
         if step.track is not None:
             if step.track.initialised:
                 step.errors_m["kalman"] = np.asarray(step.track.position_m) - truth.position_m
-                self.acc.add("kalman", step.errors_m["kalman"], frame=k)
+                self.acc.add("kalman", k, step.errors_m["kalman"])
                 step.nees = float(nees(step.track, truth.position_m))
-                self.acc.nees.append(step.nees)
+                self.acc.nees[k] = step.nees
                 if not step.track.fix_accepted and out.tracked_fix is not None:
                     step.messages.append(f"frame {k}: kalman: {step.track.reason}")
             else:
-                self.acc.add("kalman", None, "not_initialised")
+                self.acc.add("kalman", k, None, "not_initialised")
         if len(self.world.traffic.t_s):
             kk = min(k, len(self.world.traffic.t_s) - 1)
             step.traffic_m = self.world.traffic.positions_m[kk]
@@ -178,10 +185,11 @@ class Drive:
         solvers = {}
         for name in names:
             n = acc.attempts.get(name, 0)
+            errors = acc.errors_of(name)
             solvers[name] = {
-                "fix_rate": (len(acc.errors.get(name, [])) / n) if n else 0.0,
-                "fixes": len(acc.errors.get(name, [])),
-                "error_m": error_stats(acc.errors.get(name, [])),
+                "fix_rate": (len(errors) / n) if n else 0.0,
+                "fixes": len(errors),
+                "error_m": error_stats(errors),
                 "failures": acc.failures.get(name, {}),
             }
         out = {
@@ -189,13 +197,14 @@ class Drive:
             "seed": self.scenario.seed,
             "frames": int(max(acc.attempts.values(), default=0)),
             "solvers": solvers,
-            "timing_ms": {s: (float(np.median(v)) if v else None) for s, v in acc.timing.items()},  # None: not run
+            "timing_ms": {s: (float(np.nanmedian(v)) if np.isfinite(v).any() else None)  # None: not run
+                          for s, v in acc.timing.items()},
             "speedometer_bias_fraction": self.sensors.speed_bias_fraction,
         }
         if tracking:
             out["tracking"] = {
                 "error_m": solvers["kalman"]["error_m"],
-                "nees_mean": float(np.mean(acc.nees)) if acc.nees else None,
+                "nees_mean": float(np.nanmean(acc.nees)) if np.isfinite(acc.nees).any() else None,
                 "nees_dof": 3,
             }
         if self.scenario.faults.any:
@@ -206,13 +215,10 @@ class Drive:
         """What the faults did: their counts, the outliers each solver rejected, and the
         error on the frames with a transient fault (blind camera, speedometer) against
         the others."""
-        acc, faulty = self.acc, set(self.acc.faulty_frames)
-        during, outside = {}, {}
-        for name in names:
-            errs, frames = acc.errors.get(name, []), acc.error_frames.get(name, [])
-            during[name] = error_stats([e for e, f in zip(errs, frames) if f in faulty])
-            outside[name] = error_stats([e for e, f in zip(errs, frames) if f not in faulty])
-        return {**self.faults.counts, "faulty_frames": len(faulty), "outliers_rejected": dict(acc.rejected),
+        acc = self.acc
+        during = {name: error_stats(acc.errors_of(name, acc.faulty)) for name in names}
+        outside = {name: error_stats(acc.errors_of(name, ~acc.faulty)) for name in names}
+        return {**self.faults.counts, "faulty_frames": int(acc.faulty.sum()), "outliers_rejected": dict(acc.rejected),
                 "error_m_during_faults": during, "error_m_outside_faults": outside}
 
 
@@ -260,7 +266,7 @@ def run_scenario(
             step.timing_ms["step"] = (time.perf_counter() - tic) * 1e3
             for s in STAGES:
                 if s in step.timing_ms:
-                    drive.acc.timing[s].append(step.timing_ms[s])
+                    drive.acc.timing[s][k] = step.timing_ms[s]
             bar.update(1)
             rig_err = step.errors_m.get("rig")
             if rig_err is not None:
