@@ -94,13 +94,14 @@ _EZ = np.array([0.0, 0.0, 1.0])
 # (the closest are far lamps 25 m apart).
 INLIER_FLOOR_PX = 3.0
 INLIER_SIGMAS = 8.0
-# RANSAC scores a minimal-sample (P3P) pose with a wider threshold, 2 tau + 3 px: a pose
-# from three lamps extrapolates to the others worse than the refined pose (measured on
-# Table 1 frames: clean P3P poses from far lamps leave 3-6 px on near ones).
+# RANSAC scores a minimal-sample (P3P) pose with a wider threshold, 2 tau + 3 px = 9 px: a
+# pose from three lamps extrapolates to the others worse than the refined pose. Measured
+# on 40 Table 1 frames (0.3 px, speedometer 10 % high) with clean samples: 80 % of the
+# observations lie within 3 px of 75 % of the P3P poses, within 9 px of 93 %.
 HYPOTHESIS_SCALE, HYPOTHESIS_SLACK_PX = 2.0, 3.0
-# After the LO step, observations within GROW_SCALE x tau are tried again: a near lamp
-# read at the top rows pins the pose at t_s, and a solution biased by a speed error can
-# push it to ~10 px (3 tau at the 3 px floor) before it is included.
+# After the LO step, observations within GROW_SCALE x tau (15 px at the 3 px floor) are
+# tried again: a near lamp read at the top rows pins the pose at t_s, and a solution
+# biased by a speed error can push it to ~10 px before it is included.
 GROW_SCALE = 5.0
 # Lamps whose centred positions have s2 / s1 below this lie on one line (1 mm per metre):
 # the rotation about that line is not determined.
@@ -117,6 +118,10 @@ LO_ROUNDS = 4
 # Normal matrices J'J with a condition number above this are treated as singular: the
 # pose is not determined (1e14 leaves ~2 significant digits of a double's 16).
 MAX_CONDITION = 1e14
+# After rejecting outliers, the inliers must hold at least this many lamps: any three lamps
+# fit a pose exactly (P3P), so with three the rejected one may as well be the right one
+# (measured: 4 lamps seen, one with a 2 m map error, gave fixes 4-5 m off at 3 lamps).
+MIN_LAMPS_AFTER_REJECTION = 4
 # Iteration budgets: evaluations of the first plain solve (from a prior or PnP, a few
 # steps suffice; a contaminated frame should fail fast into RANSAC) and of every other.
 FIRST_SOLVE_NFEV, REFINE_NFEV = 10, 50
@@ -573,6 +578,9 @@ class _RigProblem:
         if n_in < max(self.n_min, int(np.ceil(o.min_inlier_fraction * self.n_obs))) or len(lamps_in) < 3:
             return SolveFailure(name, "no_consensus", f"only {n_in} of {self.n_obs} observations ({len(lamps_in)} lamps) "
                                                       f"agree within {self.tau:.2g} px")
+        if n_in < self.n_obs and len(lamps_in) < MIN_LAMPS_AFTER_REJECTION:
+            return SolveFailure(name, "no_consensus", f"{self.n_obs - n_in} observations rejected and only "
+                                                      f"{len(lamps_in)} lamps agree: not enough to tell which are wrong")
         if h.result.status <= 0 or not np.all(np.isfinite(h.result.x)):
             return SolveFailure(name, "no_convergence", f"least squares stopped: {h.result.message}")
         idx = np.flatnonzero(h.inliers)
