@@ -286,7 +286,7 @@ def test_one_camera_blind_the_rig_solver_goes_on_with_the_other():
     # the paper's fused DLT needs both cameras: a typed failure, never a guess
     assert all(not st.fixes["paper_dlt"].ok for st in blind)
     # the log says when it started and ended
-    log = [msg for st in steps for msg in st.messages]
+    log = [msg.text for st in steps for msg in st.messages]
     assert any("fault starts: cam2 blind" in x for x in log) and any("fault ends: cam2 blind" in x for x in log)
 
 
@@ -339,7 +339,7 @@ def test_speedometer_dropout_compensation_takes_the_tracker_speed():
     d, steps, m = drive_faulty(faulty(speedometer=(sc.SpeedometerFault("dropout", 1.0, 2.0),)))
     out = [st for st in steps if 1.0 <= st.t_s < 2.0]
     assert all(st.speedometer_mps is None and st.fixes["rig"].ok for st in out)
-    assert all(any("speedometer: no reading" in msg for msg in st.messages) for st in out)
+    assert all(any("speedometer: no reading" in msg.text for msg in st.messages) for st in out)
     # the tracker's bias-corrected speed is as good as the reading: the fix stays at its floor
     assert m["faults"]["error_m_during_faults"]["rig"]["p95"] < 0.03
 
@@ -425,7 +425,7 @@ def _rerun_cli() -> str:
 
 
 def _without_timings(m: dict) -> dict:
-    return {k: v for k, v in m.items() if k not in ("timing_ms", "recording")}
+    return {k: v for k, v in m.items() if k not in ("timing_ms", "recording", "plot")}  # output paths differ
 
 
 def test_same_scenario_and_seed_same_metrics_and_recording(tmp_path, capsys):

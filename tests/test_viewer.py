@@ -39,7 +39,7 @@ def recordings(tmp_path_factory):
     drive = loop.Drive(s)
     record.Recorder(out / "empty.rrd", s, drive.lamps, drive.rig, drive.world).close()
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(record, "blueprint", lambda camera_names: None)  # save(..., default_blueprint=None)
+        mp.setattr(record, "blueprint", lambda *args, **kwargs: None)  # save(..., default_blueprint=None)
         loop.run_scenario(s, out_rrd=out / "no_blueprint.rrd", frames=FRAMES, progress=False)
     return out
 
