@@ -8,9 +8,10 @@ One code path for the README picture (``docs/screenshot.py``) and the browser te
 2. ``browser()`` starts Debian's Chromium headless through Selenium and Debian's
    ``chromium-driver`` (no browser download: both are given by path), with WebGL on
    SwiftShader (software, no GPU);
-3. ``capture(driver, url)`` opens the viewer and takes screenshots until the picture
-   has left the welcome screen and stopped changing (the recording has streamed in
-   and drawn);
+3. ``capture(driver, url)`` opens the viewer and takes screenshots until something is
+   drawn (``nothing_drawn`` is false) and the picture stopped changing (the recording
+   has streamed in and been drawn); ``welcome_url`` gives the same viewer's welcome
+   screen, the picture every view must differ from;
 4. ``layout_checks(image)`` reads the embedded blueprint's layout off the picture:
    3D view, both camera views, the error plot (``drive_sim.record.blueprint``).
 
