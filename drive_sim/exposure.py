@@ -1,8 +1,9 @@
-"""The physics both renderers share: sub-periods, row windows, grey level, noise, blooming.
+"""The physics both renderers share: sub-periods, row windows, coverage, grey level,
+noise, lens blur, blooming.
 
 Everything that decides a pixel's value lives here once, so the fast renderer
 (``drive_sim.render``) and the literal Algorithm 1 (``drive_sim.reference``) differ only
-in *how* they find which pixel centres a lamp covers at which instant.
+in *how* they find how much of each pixel a lamp covers at which instant.
 
 Sub-periods (Algorithm 1's T_i)
     The frame's exposure window [t_frame, t_frame + readout + exposure] is cut into
@@ -17,24 +18,40 @@ Sub-periods (Algorithm 1's T_i)
     Table 1, where exposure = 24 row times). A T that does not divide the exposure gives
     rows floor(E/T) or ceil(E/T) sub-periods, i.e. a faint horizontal striping.
 
-Luminous exposure
-    Each pixel accumulates H_led = sum_k L_lamp * w_lamp(t_k) * T [cd s / m^2] over the
-    sub-periods during which its row is on exposure and its centre is inside the lamp's
-    projected face (lamps covering one pixel add). A constant waveform w = 1 gives
-    L * t_led with t_led the paper's LED_exptime. The background gives L_bg * t_bg with
-    t_bg = exposure (BG_exptime = ones * exp_time).
+Luminous exposure and coverage
+    Each pixel accumulates H_led = sum_k L_lamp * w_lamp(t_k) * T * a_k [cd s / m^2]
+    over the sub-periods during which its row is on exposure (lamps covering one pixel
+    add). a_k is the pixel's coverage by the lamp's projected face during sub-period k:
+    ``coverage = "centre"`` (Algorithm 1): 1 if the pixel centre is inside the face,
+    else 0; ``coverage = "area"``: the fraction of the pixel's square inside the face
+    (a real sensor integrates over the pixel). A constant waveform w = 1 gives L * t_led
+    with t_led the paper's LED_exptime. The background gives L_bg * t_bg with t_bg =
+    exposure (BG_exptime = ones * exp_time).
 
-Noise (paper 4.2.1)
+Lens blur (``psf_sigma_px``)
+    A unit-mass Gaussian of the LED exposure, in the linear exposure before the noise
+    and the tone curve (the lens spreads light, the sensor then counts it). The
+    background is uniform and the blur leaves it so. Zero outside the frame.
+
+Sensor noise (``noise = "sensor"``)
+    The charge of a pixel is Poisson(c (H_led + H_bg)) photo-electrons plus N(0,
+    read_noise_e) read noise, clipped to [0, full well]; c [e- per cd s/m^2] puts
+    ``full_well_e`` at the exposure the tone curve maps to grey 255 at ISO 100; the
+    charge goes back to exposure (e / c) and through the paper's tone curve. Drawn
+    afresh for every frame by ``default_rng([seed, crc32(camera name), frame index,
+    SENSOR_STREAM])``: independent from frame to frame, reproducible bit for bit
+    (``ExposureModel.frame``).
+
+Paper noise (``noise = "paper"``, paper 4.2.1)
     t_bg -> t_bg * (1 + U(0, nf)) and H_led -> H_led * (1 + U'(0, nf)) per pixel, U, U'
     independent, nf = ``effects.noise_fraction``. The uniforms come from one texture of
     i.i.d. U(0, 1) per (seed, sensor size), drawn once by ``numpy.random.default_rng``,
     read at a per-frame random torus offset (one offset for the background draw, one
     for the LED draw) from ``default_rng([seed, crc32(camera name), frame index])``.
-    So a pixel's value is a pure function of (scenario seed, camera, frame, pixel):
-    either renderer can look it up for any subset of pixels and every frame is
-    reproducible bit for bit. Within a frame the draws are independent; from frame to
-    frame the pattern is the same texture shifted (not independent) -- documented
-    shortcut that keeps the fast renderer from drawing 8.6 M numbers per frame.
+    So a pixel's value is a pure function of (scenario seed, camera, frame, pixel) and
+    every frame is reproducible bit for bit. Within a frame the draws are independent;
+    from frame to frame the pattern is the same texture shifted (not independent): the
+    paper's model, kept for its scenarios; the sensor noise is the physical one.
 
 Grey level (paper's shortcut method, DESIGN.md)
     ED = log2(H_total * S / (K * N^2)), K = 12.5; grey = 118 * 2^(ED / gamma), rounded
@@ -45,7 +62,8 @@ Blooming level k (Fig. 8(d), Fig. 19)
     exposure patch added to it, sigma = (k - 1) * s_j / 6 with s_j = sqrt(rows x columns
     of the lamp's lit pixel extent) [px]: the blur reaches 3 sigma beyond each edge, so
     the halo spans s_j + 6 sigma = k * s_j. Levels k <= 1 add nothing (level 0 = none).
-    Applied before the noise; kernel truncated at 4 sigma; zero outside the frame.
+    Applied before the lens blur and the noise; kernel truncated at 4 sigma; zero
+    outside the frame.
 """
 
 from __future__ import annotations
@@ -56,26 +74,38 @@ import zlib
 from dataclasses import dataclass
 from typing import Callable
 
+import cv2
 import numpy as np
-from scipy import ndimage
+from scipy import ndimage, stats
 
 from positioning.camera import CameraIntrinsics
 
 K_METER = 12.5  # reflected-light meter calibration constant K [cd s / m^2 per ISO]
 MIDDLE_GREY = 118.0  # grey level of ED = 0 (sRGB middle grey)
 WINDOW_EPS = 1e-9  # tolerance of the row-window test, as a fraction of T
+BASE_ISO = 100.0  # the ISO at which ``full_well_e`` is the charge at grey 255 (the sensor's unity gain point)
+SENSOR_STREAM = 0x5E5302  # fourth seed word of the sensor noise (apart from every other draw of the run)
 
 Waveform = Callable[[np.ndarray], np.ndarray]  # times (K,) [s] -> relative intensity (K,) in [0, 1]
 
 
-# --- grey level -----------------------------------------------------------------------
+# --- grey level ---------------------------------------------------------------------
 
 @dataclass(frozen=True)
 class ExposureModel:
-    """What turns luminous exposure into grey levels, from one scenario.
+    """What turns one camera's luminous exposure into grey levels: its optics and
+    sensor, and the scenario's [effects]. One per camera (``for_camera``), built once
+    per drive; the bare defaults are Algorithm 1 without effects.
 
-    iso : ISO speed S; f_number : aperture N; gamma : gamma encoding
-    noise_fraction : nf, exposure perturbation U(0, nf) per pixel
+    iso : ISO speed S; f_number : aperture N; gamma : gamma encoding (the camera's)
+    exposure_s : exposure of each row [s]
+    coverage : "centre" (a pixel is lit while its centre is inside the face, Algorithm 1)
+        or "area" (it receives the fraction of its area inside the face)
+    psf_sigma_px : lens blur, Gaussian sigma [px] in the linear exposure (0 = none)
+    noise : "paper" (exposure factors 1 + U(0, nf)) or "sensor" (shot + read noise)
+    noise_fraction : nf of the paper's noise
+    read_noise_e, full_well_e : the sensor's read noise std [e-] and its charge at
+        grey 255 at ISO ``BASE_ISO`` [e-]
     background_luminance_cd_m2 : L_bg [cd/m^2]
     blooming_level : k (halo spans k x the LED size; <= 1 = none)
     seed : the scenario seed (all noise comes from it)
@@ -84,16 +114,30 @@ class ExposureModel:
     iso: float = 100.0
     f_number: float = 4.0
     gamma: float = 2.2
+    exposure_s: float = 1.0 / 2000.0
+    coverage: str = "centre"
+    psf_sigma_px: float = 0.0
+    noise: str = "paper"
     noise_fraction: float = 0.0
+    read_noise_e: float = 3.0
+    full_well_e: float = 100000.0
     background_luminance_cd_m2: float = 1.0
     blooming_level: float = 0.0
     seed: int = 1
 
     @classmethod
-    def from_scenario(cls, scenario) -> "ExposureModel":
-        c, e = scenario.camera.intrinsics(), scenario.effects  # the optics of the camera type
-        return cls(c.iso, c.f_number, c.gamma, e.noise_fraction, e.background_luminance_cd_m2,
-                   e.blooming_level, int(scenario.seed))
+    def for_camera(cls, intrinsics: CameraIntrinsics, effects, seed: int) -> "ExposureModel":
+        """The model of one camera: its ISO, f-number, gamma and exposure, the scenario's
+        ``[effects]`` (an ``EffectsConfig``) and seed."""
+        e = effects
+        return cls(intrinsics.iso, intrinsics.f_number, intrinsics.gamma, intrinsics.exposure_s, e.coverage,
+                   e.psf_sigma_px, e.noise, e.noise_fraction, e.read_noise_e, e.full_well_e,
+                   e.background_luminance_cd_m2, e.blooming_level, int(seed))
+
+    @property
+    def background_exposure(self) -> float:
+        """H_bg = L_bg * t_exp [cd s/m^2]."""
+        return self.background_luminance_cd_m2 * self.exposure_s
 
     def exposure_difference(self, luminous_exposure: np.ndarray) -> np.ndarray:
         """ED [stops] of luminous exposure H [cd s/m^2]: log2(H S / (K N^2)); H = 0 gives
@@ -101,9 +145,13 @@ class ExposureModel:
         h = np.maximum(np.asarray(luminous_exposure, float), 1e-300)
         return np.log2(h * (self.iso / (K_METER * self.f_number ** 2)))
 
-    @property
+    @functools.cached_property
     def _grey_steps(self) -> np.ndarray:
-        return _grey_steps(self.iso, self.f_number, self.gamma)
+        """Luminous exposures [cd s/m^2] at which the grey level steps up: grey >= n + 1
+        iff 118 (H S / (K N^2))^(1/gamma) >= n + 1/2, n = 0..254."""
+        steps = ((np.arange(255) + 0.5) / MIDDLE_GREY) ** self.gamma * (K_METER * self.f_number ** 2 / self.iso)
+        steps.setflags(write=False)
+        return steps
 
     def grey(self, luminous_exposure: np.ndarray) -> np.ndarray:
         """Grey level uint8: 118 * 2^(ED / gamma), rounded half up, clipped to 0..255.
@@ -116,20 +164,11 @@ class ExposureModel:
         """
         return np.searchsorted(self._grey_steps, luminous_exposure, side="right").astype(np.uint8)
 
-    def pixel_grey(self, h_led: np.ndarray, exposure_s: float, u_led: np.ndarray, u_bg: np.ndarray) -> np.ndarray:
-        """Grey of pixels with LED exposure ``h_led`` [cd s/m^2] and uniforms u in [0, 1):
-        H_led (1 + nf u_led) + L_bg t_exp (1 + nf u_bg) (u unused when nf = 0)."""
+    def pixel_grey(self, h_led: np.ndarray, u_led: np.ndarray, u_bg: np.ndarray) -> np.ndarray:
+        """The paper's noise: grey of pixels with LED exposure ``h_led`` [cd s/m^2] and
+        uniforms u in [0, 1): H_led (1 + nf u_led) + L_bg t_exp (1 + nf u_bg)."""
         nf = self.noise_fraction
-        h_bg = self.background_luminance_cd_m2 * exposure_s
-        if nf == 0:
-            return self.grey(h_led + h_bg)
-        return self.grey(h_led * (1.0 + nf * u_led) + h_bg * (1.0 + nf * u_bg))
-
-    def background_is_flat(self, exposure_s: float) -> bool:
-        """True when the background noise cannot change the background grey level."""
-        h0 = self.background_luminance_cd_m2 * exposure_s
-        lo, hi = self.grey(np.array([h0, h0 * (1.0 + self.noise_fraction)]))
-        return bool(lo == hi)
+        return self.grey(h_led * (1.0 + nf * u_led) + self.background_exposure * (1.0 + nf * u_bg))
 
     def blooming_sigma(self, extent_rows: int, extent_cols: int) -> float:
         """Gaussian sigma [px] of a lamp whose lit pixels span rows x cols (0 = no blooming)."""
@@ -137,26 +176,95 @@ class ExposureModel:
             return 0.0
         return (self.blooming_level - 1.0) * math.sqrt(extent_rows * extent_cols) / 6.0
 
+    # --- the sensor (noise = "sensor") ---------------------------------------------
+    @property
+    def electrons_per_exposure(self) -> float:
+        """Charge per luminous exposure [e- per cd s/m^2]: ``full_well_e`` at the exposure
+        the tone curve maps to grey 255 at ISO ``BASE_ISO``. The charge does not depend
+        on the ISO (the ISO is the gain after it): at ISO 400 grey 255 is a quarter of
+        the full well, at ISO 50 the well fills at grey 233."""
+        h_255 = (255.0 / MIDDLE_GREY) ** self.gamma * K_METER * self.f_number ** 2 / BASE_ISO
+        return self.full_well_e / h_255
 
-def bloom(patch: np.ndarray, sigma_px: float) -> np.ndarray:
-    """``patch + G_sigma * patch`` (zero outside the patch, kernel truncated at 4 sigma)."""
-    if sigma_px <= 0:
-        return patch
-    return patch + ndimage.gaussian_filter(patch, sigma_px, mode="constant", cval=0.0, truncate=4.0)
+    def sensor_grey(self, electrons: np.ndarray) -> np.ndarray:
+        """Grey of read-out charges [e-]: clipped to [0, full well], back to luminous
+        exposure, the paper's tone curve."""
+        return self.grey(np.clip(electrons, 0.0, self.full_well_e) / self.electrons_per_exposure)
+
+    @functools.cached_property
+    def background_lut(self) -> np.ndarray:
+        """(256,) uint8: grey of a background pixel from one uniform byte i, the quantile
+        at (i + 1/2) / 256 of the exact grey distribution of Poisson(H_bg c) + N(0,
+        read noise) electrons. Sampling it with one byte per pixel quantises each
+        level's probability to 1/256 (its total-variation distance from the exact
+        distribution is below (levels + 1) / 512, tests/test_render_sensor.py); every
+        LED pixel is drawn exactly."""
+        c = self.electrons_per_exposure
+        lam = self.background_exposure * c
+        n = np.arange(int(math.ceil(lam + 12.0 * math.sqrt(lam) + 12.0)))
+        pmf = stats.poisson.pmf(n, lam)
+        t = self._grey_steps * c  # charge at which grey steps to g + 1 [e-]
+        if self.read_noise_e > 0:
+            below = stats.norm.cdf((t[:, None] - n[None, :]) / self.read_noise_e) @ pmf  # P(x < t_g)
+        else:
+            below = (n[None, :] < t[:, None]) @ pmf
+        below = np.where(t > self.full_well_e, 1.0, below)  # the well clips the charge below t_g
+        lut = np.searchsorted(below, (np.arange(256) + 0.5) / 256.0, side="right").astype(np.uint8)
+        lut.setflags(write=False)
+        return lut
+
+    # --- the frame -----------------------------------------------------------------
+    def frame(self, camera_name: str, frame_index: int, shape: tuple[int, int], flat: np.ndarray, h_led: np.ndarray) -> np.ndarray:
+        """The camera's grey frame (H, W) uint8 from the LED exposure ``h_led`` (M,)
+        [cd s/m^2] at flat pixel indices ``flat`` (M,) (sorted, unique; every other pixel
+        has none), with this model's noise. A pure function of (seed, camera name, frame
+        index) and the exposure: both renderers call it.
+
+        sensor: one generator ``default_rng([seed, crc32(name), frame, SENSOR_STREAM])``
+        draws, in this order, one byte per pixel for the background (``background_lut``),
+        then Poisson(mean charge) and N(0, read noise) for the pixels with LED light (in
+        flat-index order). Fresh draws every frame: frames are independent.
+        paper: the seeded texture read at the frame's offsets (module docstring).
+        """
+        H, W = shape
+        if self.noise == "sensor":
+            rng = np.random.default_rng([int(self.seed), zlib.crc32(camera_name.encode()), int(frame_index), SENSOR_STREAM])
+            # one raw 64-bit draw per 8 pixels, mapped in place (no second 8.6 MB frame)
+            img = rng.bit_generator.random_raw(-(-H * W // 8)).view(np.uint8)[:H * W].reshape(H, W)
+            cv2.LUT(img, self.background_lut, dst=img)
+            keep = h_led > 0
+            flat, h = flat[keep], h_led[keep]
+            if len(flat):
+                c = self.electrons_per_exposure
+                electrons = rng.poisson((h + self.background_exposure) * c) + rng.normal(0.0, self.read_noise_e, len(flat))
+                img.ravel()[flat] = self.sensor_grey(electrons)
+            return img
+        bg_off, led_off = noise_offsets(self.seed, camera_name, frame_index, H, W)
+        img = background_image(self, H, W, bg_off)
+        if len(flat):
+            if self.noise_fraction > 0:
+                tex = noise_texture(self.seed, H, W)
+                rows, cols = np.divmod(flat, W)
+                img.ravel()[flat] = self.pixel_grey(h_led, noise_at(tex, led_off, rows, cols), noise_at(tex, bg_off, rows, cols))
+            else:
+                img.ravel()[flat] = self.grey(h_led + self.background_exposure)
+        return img
 
 
-def bloom_radius(sigma_px: float) -> int:
-    """Reach [px] of ``bloom``'s kernel (scipy: int(4 sigma + 0.5))."""
+def spread(patch: np.ndarray, bloom_sigma_px: float, psf_sigma_px: float) -> np.ndarray:
+    """Blooming then lens blur of an exposure patch: ``B + G_psf * B`` with ``B = patch +
+    G_bloom * patch`` (unit-mass Gaussians, zero outside the patch, kernels truncated at
+    4 sigma; a sigma of 0 skips its step)."""
+    if bloom_sigma_px > 0:
+        patch = patch + ndimage.gaussian_filter(patch, bloom_sigma_px, mode="constant", cval=0.0, truncate=4.0)
+    if psf_sigma_px > 0:
+        patch = ndimage.gaussian_filter(patch, psf_sigma_px, mode="constant", cval=0.0, truncate=4.0)
+    return patch
+
+
+def spread_radius(sigma_px: float) -> int:
+    """Reach [px] of one of ``spread``'s kernels (scipy: int(4 sigma + 0.5))."""
     return int(4.0 * sigma_px + 0.5) if sigma_px > 0 else 0
-
-
-@functools.lru_cache(maxsize=32)
-def _grey_steps(iso: float, f_number: float, gamma: float) -> np.ndarray:
-    """Luminous exposures [cd s/m^2] at which the grey level steps up: grey >= n + 1
-    iff 118 (H S / (K N^2))^(1/gamma) >= n + 1/2, n = 0..254."""
-    steps = ((np.arange(255) + 0.5) / MIDDLE_GREY) ** gamma * (K_METER * f_number ** 2 / iso)
-    steps.setflags(write=False)
-    return steps
 
 
 # --- sub-periods and row windows --------------------------------------------------------
@@ -408,30 +516,21 @@ def noise_full(tex: np.ndarray, offset: tuple[int, int]) -> np.ndarray:
     return np.roll(tex, (-offset[0], -offset[1]), axis=(0, 1))
 
 
+def background_image(model: ExposureModel, height: int, width: int, bg_offset: tuple[int, int]) -> np.ndarray:
+    """The paper's noise: grey levels (H, W) uint8 of a frame without lamps (a fresh,
+    writable array). Flat when the noise cannot change the level (the usual night
+    case: 1 cd/m^2 for 1/2000 s is grey 2.7 .. 2.8 under 10 % noise, always 3);
+    otherwise the background grey of the whole texture, rolled to the frame's offset."""
+    lo, hi = model.pixel_grey(np.zeros(2), np.zeros(2), np.array([0.0, 1.0]))
+    if lo == hi:
+        return np.full((height, width), lo, dtype=np.uint8)
+    return noise_full(_textured_background(model, height, width), bg_offset)
+
+
 @functools.lru_cache(maxsize=4)
-def _background_of_texture(model: ExposureModel, exposure_s: float, height: int, width: int) -> np.ndarray:
-    tex = noise_texture(model.seed, height, width)
-    img = model.pixel_grey(np.zeros(1), exposure_s, np.zeros(1), tex)
+def _textured_background(model: ExposureModel, height: int, width: int) -> np.ndarray:
+    """Background grey of the whole noise texture (computed once per camera: a grey
+    look-up of 8.6 M pixels is ~0.1 s, a roll ~5 ms)."""
+    img = model.pixel_grey(np.zeros(1), np.zeros(1), noise_texture(model.seed, height, width))
     img.setflags(write=False)
     return img
-
-
-def background_image(model: ExposureModel, exposure_s: float, height: int, width: int, bg_offset: tuple[int, int]) -> np.ndarray:
-    """Grey levels (H, W) uint8 of a frame without lamps (a fresh, writable array).
-
-    Flat when the noise cannot change the level (the usual night case); otherwise the
-    background grey of the whole texture, computed once, rolled to the frame's offset.
-    """
-    flat = _flat_background(model, float(exposure_s))
-    if flat is not None:
-        return np.full((height, width), flat, dtype=np.uint8)
-    return noise_full(_background_of_texture(model, float(exposure_s), height, width), bg_offset)
-
-
-@functools.lru_cache(maxsize=32)
-def _flat_background(model: ExposureModel, exposure_s: float) -> int | None:
-    """The background grey when the noise cannot change it, else None."""
-    if model.noise_fraction == 0 or model.background_is_flat(exposure_s):
-        return int(model.pixel_grey(np.zeros(1), exposure_s, None, None)[0] if model.noise_fraction == 0
-                   else model.pixel_grey(np.zeros(1), exposure_s, np.zeros(1), np.zeros(1))[0])
-    return None

@@ -107,6 +107,7 @@ class Drive:
         self.world = build_world(scenario)
         self.rig = scenario.rig_model()
         self.lamps = scenario.lamp_map()
+        self.renderer = render.RigRenderer(scenario, self.lamps)  # each camera's exposure model, once per drive
         self.sensors = Sensors(scenario)
         self.times = frame_times(scenario)
         self.receiver = Receiver(self.rig, self.lamps, receiver_config(scenario))
@@ -122,7 +123,7 @@ class Drive:
 
         # --- render -------------------------------------------------------------
         tic = time.perf_counter()
-        step.images = render.render_rig(sc, traj, t_frame, frame_index=k, lamps=self.lamps)
+        step.images = self.renderer.render(traj, t_frame, frame_index=k)
         step.timing_ms["render"] = (time.perf_counter() - tic) * 1e3
 
         # --- detect + lamp IDs (the truth stand-in, drive_sim.ids) ----------------

@@ -4,7 +4,8 @@ For every global sub-period T_i of the frame's exposure window: the camera pose 
 the trajectory at that instant, the projection of the 4 corners of every lamp
 (LEDS_PROJECTION), the mask of pixels whose centre is inside a lamp's projected quad
 (exposed_pxs), the mask of rows on exposure (on_exp_pxs), and LED_exptime += T_i where
-both hold (weighted by the lamp's luminance and waveform, ``drive_sim.exposure``).
+both hold (``coverage = "area"``: += T_i times each pixel's covered fraction, by brute
+force 16 x 16 supersampling) (weighted by the lamp's luminance and waveform, ``drive_sim.exposure``).
 Then BG_exptime = ones * exp_time, the noise, and GRAY_SCALE.
 
 It touches the whole frame at every sub-period, so it is slow by nature (about 0.5 s
@@ -24,22 +25,30 @@ from positioning.camera import RigCamera
 from positioning.lamps import LampMap
 
 
-def _inside_quad(quad: np.ndarray, width: int, height: int) -> tuple[slice, slice, np.ndarray] | None:
-    """Pixel centres inside (or on) the convex quad (4,2) [px]: (row slice, col slice,
-    boolean mask of that box), or None when the box misses the frame."""
-    u0, v0 = np.ceil(quad.min(axis=0)).astype(int)
-    u1, v1 = np.floor(quad.max(axis=0)).astype(int)
+AREA_SAMPLES = 16  # area coverage: samples per pixel side (16 x 16 per pixel, brute force)
+
+
+def _inside_quad(quad: np.ndarray, width: int, height: int, samples: int = 1) -> tuple[slice, slice, np.ndarray] | None:
+    """Coverage of pixels by the convex quad (4,2) [px]: (row slice, col slice, coverage
+    of that box in [0, 1]), or None when the box misses the frame. ``samples = 1``: 1 where
+    the pixel centre is inside (or on) the quad (Algorithm 1); n: the fraction of n x n
+    points at the centres of the pixel's n x n sub-squares that are inside."""
+    u0, v0 = np.floor(quad.min(axis=0) + 0.5).astype(int)  # pixels whose square meets the box
+    u1, v1 = np.ceil(quad.max(axis=0) - 0.5).astype(int)
     u0, v0, u1, v1 = max(u0, 0), max(v0, 0), min(u1, width - 1), min(v1, height - 1)
     if u0 > u1 or v0 > v1:
         return None
-    uu, vv = np.meshgrid(np.arange(u0, u1 + 1, dtype=float), np.arange(v0, v1 + 1, dtype=float))
+    sub = (np.arange(samples) + 0.5) / samples - 0.5  # sample offsets from the pixel centre [px]
+    uu, vv = np.meshgrid((np.arange(u0, u1 + 1)[:, None] + sub).ravel(), (np.arange(v0, v1 + 1)[:, None] + sub).ravel())
     pos = np.ones(uu.shape, bool)
     neg = np.ones(uu.shape, bool)
     for a, b in zip(quad, np.roll(quad, -1, axis=0)):
         cross = (b[0] - a[0]) * (vv - a[1]) - (b[1] - a[1]) * (uu - a[0])  # (b - a) x (p - a)
         pos &= cross >= 0
         neg &= cross <= 0
-    return slice(v0, v1 + 1), slice(u0, u1 + 1), pos | neg
+    inside = pos | neg
+    cover = inside.reshape(v1 - v0 + 1, samples, u1 - u0 + 1, samples).mean(axis=(1, 3))
+    return slice(v0, v1 + 1), slice(u0, u1 + 1), cover
 
 
 def led_exposure_reference(
@@ -51,9 +60,12 @@ def led_exposure_reference(
     waveforms: dict | None = None,
     time_step_s: float = 0.0,
 ) -> np.ndarray:
-    """LED luminous exposure (H, W) [cd s/m^2] by Algorithm 1 (lines 8-19), blooming included."""
+    """LED luminous exposure (H, W) [cd s/m^2] by Algorithm 1 (lines 8-19), with the
+    model's coverage (``AREA_SAMPLES`` x ``AREA_SAMPLES`` supersampling for "area"),
+    blooming and lens blur included."""
     intr = camera.intrinsics
     W, H = intr.width, intr.height
+    samples = AREA_SAMPLES if model.coverage == "area" else 1
     sp = ex.sub_periods(intr, t_frame_s, time_step_s)
     corners = lamps.corners_m()
     waveforms = waveforms or {}
@@ -73,23 +85,23 @@ def led_exposure_reference(
         R, c = ex.camera_from_world(camera, pose)
         uv, valid = ex.project_faces(camera, np.repeat(R, len(corners), 0), np.repeat(c, len(corners), 0), corners)
         for j in np.flatnonzero(valid):
-            hit = _inside_quad(uv[j], W, H)  # exposed_pxs of lamp j
+            hit = _inside_quad(uv[j], W, H, samples)  # exposed_pxs of lamp j (its coverage)
             if hit is None:
                 continue
-            rs, cs, mask = hit
-            eff = mask & on_exp[rs, None]  # eff_exp_pxs
+            rs, cs, cover = hit
+            eff = cover * on_exp[rs, None]  # eff_exp_pxs
             if not eff.any():
                 continue
             target = led
             if blooming:
                 target = per_lamp.setdefault(j, np.zeros((H, W)))
-                lit.setdefault(j, np.zeros((H, W), bool))[rs, cs] |= eff
+                lit.setdefault(j, np.zeros((H, W), bool))[rs, cs] |= eff > 0
             target[rs, cs] += eff * weights[j, k]  # LED_exptime[eff] += T_i
     for j, hj in per_lamp.items():
         rows, cols = np.flatnonzero(lit[j].any(axis=1)), np.flatnonzero(lit[j].any(axis=0))
         sigma = model.blooming_sigma(rows[-1] - rows[0] + 1, cols[-1] - cols[0] + 1)
-        led += ex.bloom(hj, sigma)
-    return led
+        led += ex.spread(hj, sigma, 0.0)
+    return ex.spread(led, 0.0, model.psf_sigma_px)
 
 
 def render_camera_reference(
@@ -102,12 +114,9 @@ def render_camera_reference(
     frame_index: int = 0,
 ) -> np.ndarray:
     """One camera frame (H, W) uint8 by the literal Algorithm 1 (same signature and,
-    within rounding ties, same pixels as ``drive_sim.render.render_camera``)."""
-    lamps = scenario.lamp_map() if lamps is None else lamps
-    model = ex.ExposureModel.from_scenario(scenario)
-    intr = camera.intrinsics
-    led = led_exposure_reference(camera, trajectory, t_frame_s, lamps, model, waveforms, scenario.render.time_step_s)
-    tex = ex.noise_texture(model.seed, intr.height, intr.width)
-    bg_off, led_off = ex.noise_offsets(model.seed, camera.name, frame_index, intr.height, intr.width)
-    # BG_exptime = ones * exp_time (+ noise), LED_exptime (+ noise), GRAY_SCALE
-    return model.pixel_grey(led, intr.exposure_s, ex.noise_full(tex, led_off), ex.noise_full(tex, bg_off))
+    within rounding ties, same pixels as ``drive_sim.render.render_camera`` in "centre"
+    coverage; within the supersampling error in "area")."""
+    from drive_sim.render import CameraRenderer  # (render imports this module lazily too)
+
+    return CameraRenderer.for_scenario(scenario.replace(render__renderer="reference"), camera, lamps).render(
+        trajectory, t_frame_s, frame_index, waveforms)

@@ -42,7 +42,6 @@ import math
 import os
 import shutil
 import secrets
-import weakref
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -57,6 +56,9 @@ from positioning.lamps import LampMap
 
 _CULL_SAMPLES = 5  # instants over the exposure window at which lamps are culled
 _MAX_TRIPLES = 1_000_000  # (lamp, sub-period, row) triples handled at once (about)
+# Coverage below this many pixel-sub-periods is rounding residue of the row sums, not
+# light: 1e-9 of a pixel at the brightest Table 1 lamp is 1e-3 of the first grey step.
+_COVERAGE_EPS = 1e-9
 
 
 @dataclass(frozen=True)
@@ -69,68 +71,11 @@ class LampTruth:
     t_seen_s: float
 
 
-class _CameraConstants:
-    """Per-camera constants of the fast renderer (intrinsics are immutable)."""
-
-    __slots__ = ("W", "H", "fx", "fy", "cx", "cy", "f2", "c2", "last_px", "col_lim", "wrap_rows", "wrap_cols", "grids", "__weakref__")
-
-    def __init__(self, camera: RigCamera):
-        intr = camera.intrinsics
-        self.W, self.H = intr.width, intr.height
-        (self.fx, self.fy), (self.cx, self.cy) = intr.focal_length_px, intr.principal_point_px
-        self.f2 = np.array([self.fx, self.fy], float)[:, None, None]  # (2, 1, 1): u, v
-        self.c2 = np.array([self.cx, self.cy], float)[:, None, None]
-        self.last_px = np.array([[self.W - 1.0], [self.H - 1.0]])  # (2, 1)
-        self.col_lim = np.array([[0.0], [1.0 - self.W]])  # (2, 1)
-        # torus lookups of the noise texture without a modulo: row r + dy (< 2H) -> flat
-        # row start ((r + dy) mod H) W, column c + dx (< 2W) -> (c + dx) mod W
-        self.wrap_rows = np.arange(2 * self.H) % self.H * self.W
-        self.wrap_cols = np.arange(2 * self.W) % self.W
-        self.grids: dict = {}
-
-
-class _FrameGrid:
-    """A camera's sub-period grid for one ``time_step_s`` (``ex.sub_periods`` without t_frame):
-    step T, middles (k + 1/2) T, cull sample indices, first_k/stop_k per row, first_row /
-    stop_row - 1 per sub-period."""
-
-    __slots__ = ("step", "half", "cull", "first_k", "stop_k", "first_row", "last_row")
-
-    def __init__(self, intr, time_step_s: float):
-        step = ex.time_step(intr, time_step_s)
-        offsets, _, _, fk, sk, fr, sr = ex._sub_period_grid(
-            intr.height, float(intr.row_time_s), float(intr.exposure_s), step)
-        self.step = step
-        self.half = (np.arange(len(offsets)) + 0.5) * step  # times = t_frame + half (as ex.sub_periods)
-        self.cull = np.linspace(0, len(offsets) - 1, _CULL_SAMPLES).round().astype(int)
-        self.first_k, self.stop_k, self.first_row, self.last_row = fk, sk, fr, sr - 1
-
-
-_CAMERAS: "weakref.WeakKeyDictionary[RigCamera, _CameraConstants]" = weakref.WeakKeyDictionary()
-
-
-def _cached(cache, key, make):
-    """``cache[key]``, made by ``make(key)`` the first time (caches keyed on the objects,
-    never on frames or times)."""
-    value = cache.get(key)
-    if value is None:
-        value = cache[key] = make(key)
-    return value
-
-
-def _camera_constants(camera: RigCamera) -> _CameraConstants:
-    return _cached(_CAMERAS, camera, _CameraConstants)
-
-
-def _frame_grid(camera: RigCamera, cc: _CameraConstants, time_step_s: float) -> _FrameGrid:
-    return _cached(cc.grids, time_step_s, lambda step: _FrameGrid(camera.intrinsics, step))
-
-
 class _LampConstants:
     """Per-lamp-map constants: corners (N, 12) [m] (4 corners x xyz), centres, half-diagonals,
-    luminance x T per sub-period length T."""
+    luminance [cd/m^2]."""
 
-    __slots__ = ("corners12", "pos", "half", "lum", "lum_step", "__weakref__")
+    __slots__ = ("corners12", "pos", "half", "lum", "ids")
 
     def __init__(self, lamps: LampMap):
         corners = lamps.corners_m()
@@ -138,237 +83,368 @@ class _LampConstants:
         self.pos = lamps.positions_m
         self.half = lamps.size_m * np.sqrt(0.5)  # half-diagonal [m]
         self.lum = lamps.luminance_cd_m2
-        self.lum_step: dict = {}
-
-    def weights(self, step: float) -> np.ndarray:
-        return _cached(self.lum_step, step, lambda s: self.lum * s)
-
-
-_LAMPS: "weakref.WeakKeyDictionary[LampMap, _LampConstants]" = weakref.WeakKeyDictionary()
-
-
-def _lamp_constants(lamps: LampMap) -> _LampConstants:
-    return _cached(_LAMPS, lamps, _LampConstants)
-
-
-def _lamp_rows(cc: _CameraConstants, R: np.ndarray, c: np.ndarray, lc: _LampConstants):
-    """Cull: (kept lamp indices (M,), first row (M,), last row (M,)) of lamps that can
-    reach the image, from poses R (S,3,3), c (S,3) at ``_CULL_SAMPLES`` instants spread
-    over the exposure window. Each face is bounded by the circle of its half-diagonal
-    h seen at depth z - h, padded by the image motion between samples (conservative;
-    a face within h of the camera plane is not drawn, as behind-camera faces).
-    u and v are handled together: arrays (2, S, N)."""
-    p = ((lc.pos[None, :, :] - c[:, None, :]) @ R).transpose(2, 0, 1)  # (3, S, N) camera frame [m]
-    half = lc.half
-    z = p[2]
-    near = z - half
-    valid = near > 1e-6
-    zc = np.where(valid, z, np.nan)
-    r = half / np.where(valid, near, np.nan)  # bound of the face's angular radius
-    uv = cc.f2 * p[:2] / zc + cc.c2
-    ruv = cc.f2 * r
-    # motion between samples pads the box (NaN steps, from invalid samples, count 0)
-    pad = 1.0 + np.fmax.reduce(np.abs(uv[:, 1:] - uv[:, :-1]), axis=1, initial=0.0)
-    # (an all-invalid lamp gets inf / -inf bounds and fails the tests below)
-    lo = np.minimum.reduce(np.where(valid, uv - ruv, np.inf), axis=1) - pad  # (2, N): u, v
-    hi = np.maximum.reduce(np.where(valid, uv + ruv, -np.inf), axis=1) + pad
-    r0 = np.maximum(np.ceil(lo[1]), 0)
-    r1 = np.minimum(np.floor(hi[1]), cc.H - 1)
-    inside = (hi >= 0) & (lo <= cc.last_px)
-    idx = (inside[0] & inside[1] & (r0 <= r1)).nonzero()[0]
-    return idx, r0[idx].astype(np.int64), r1[idx].astype(np.int64)
+        self.ids = lamps.ids
 
 
 _NEXT_CORNER = np.array([1, 2, 3, 0])
 _C12 = np.array([0, 1, 2] * 4)
 
 
-def _lamps_exposure(cc, g, times, T, k_lo, lc, lamps, lamp_idx, k_first, k_stop, model, waveforms):
-    """Luminous exposure of the lamps ``lamp_idx`` (sub-periods k_first..k_stop - 1 each;
-    T (K, 4, 4): camera poses of sub-periods k_lo ..): lists of (flat pixel indices,
-    exposure) per lamp patch (a pixel may appear in several)."""
-    W, H = cc.W, cc.H
-    # --- pairs (lamp, sub-period) ---------------------------------------------------
-    n_k = k_stop - k_first
-    cs = n_k.cumsum()
-    n_pairs = int(cs[-1])
-    if n_pairs == 0:
-        return [], []
-    pair_k = np.arange(n_pairs) - (cs - n_k - (k_first - k_lo)).repeat(n_k)  # relative to k_lo
-    pair_lg = lamp_idx.repeat(n_k)  # lamp of each pair (pairs are lamp-major)
-    # LEDS_PROJECTION: corners in the camera frame at the middle of sub-period k
-    Tp = T.take(pair_k, axis=0)  # (P, 4, 4) world_from_camera
-    p = (lc.corners12.take(pair_lg, axis=0) - Tp[:, _C12, 3]).reshape(n_pairs, 4, 3) @ Tp[:, :3, :3]
-    pt = p.transpose(2, 1, 0)  # (3, 4 corners, P): rows of v contiguous below
-    pz = pt[2]
-    z = np.where(pz > 1e-6, pz, np.nan)  # corners behind the camera give NaN (pair not drawn)
-    v = cc.fy * pt[1] / z + cc.cy  # (4, P)
+class CameraRenderer:
+    """One camera's fast renderer, built once per drive: the camera, its own exposure
+    model (ISO, f-number, gamma, exposure and the scenario's effects), the lamp map and
+    every per-camera constant (intrinsics, sub-period grid).
 
-    # --- triples (lamp, sub-period, row) ----------------------------------------------
-    # rows crossed by the quad and on exposure during k (NaN, never, for invalid pairs)
-    ra = np.maximum(np.ceil(np.minimum(np.minimum(v[0], v[1]), np.minimum(v[2], v[3]))),
-                    g.first_row[k_lo:].take(pair_k))
-    rb = np.minimum(np.floor(np.maximum(np.maximum(v[0], v[1]), np.maximum(v[2], v[3]))),
-                    g.last_row[k_lo:].take(pair_k))
-    d = rb - ra
-    sel = (d >= 0).nonzero()[0]
-    if len(sel) == 0:
-        return [], []
-    n_r = (d[sel] + 1).astype(np.int64)
-    cs = n_r.cumsum()
-    n_t = int(cs[-1])
-    t_sel = np.arange(len(sel)).repeat(n_r)  # triple -> selected pair
-    y = (ra[sel] - (cs - n_r)).repeat(n_r) + np.arange(n_t)  # pixel-centre line of each triple
-    # x-span of the quad on line y (closed; horizontal edges skipped): per selected pair
-    # and edge a -> b: E = [min y, max y, slope, x_a, y_a], shape (5, 4 edges, pairs)
-    E = np.full((5, 4, len(sel)), -1.0)  # -1: a horizontal edge crosses no line y >= 0
-    ps = p.take(sel, axis=0).transpose(2, 1, 0)  # (3, 4, S): all corners in front
-    np.add(cc.f2 * ps[:2] / ps[2], cc.c2, out=E[3:])  # u, v as above
-    ya = E[4]
-    d = E[3:, _NEXT_CORNER] - E[3:]  # (dx, dy) of each edge
-    dy = d[1]
-    nh = dy != 0
-    yb = E[4, _NEXT_CORNER]
-    np.minimum(ya, yb, out=E[0], where=nh)
-    np.maximum(ya, yb, out=E[1], where=nh)
-    np.divide(d[0], dy, out=E[2], where=nh)
-    Et = E.take(t_sel, axis=2)  # (5, 4, n_t)
-    crosses = (Et[0] <= y) & (y <= Et[1])
-    xx = np.empty((2, 4, n_t))
-    np.add(Et[3], (y - Et[4]) * Et[2], out=xx[0])
-    np.negative(xx[0], out=xx[1])
-    xx = np.where(crosses, xx, np.inf)  # [x; -x] on crossing edges
-    xm = np.minimum(np.minimum(xx[:, 0], xx[:, 1]), np.minimum(xx[:, 2], xx[:, 3]))  # [x_lo; -x_hi]
-    # [c0; -c1] = [max(ceil(x_lo), 0); -min(floor(x_hi), W - 1)]
-    cols = np.maximum(np.ceil(xm), cc.col_lim).astype(np.int64)
-    c0 = cols[0]
-    c1 = -cols[1]
-    ok = c0 <= c1
-    t_pair = sel[t_sel]
-    if not ok.all():
-        keep = ok.nonzero()[0]
-        if len(keep) == 0:
-            return [], []
-        t_pair, y, c0, c1 = t_pair[keep], y[keep], c0[keep], c1[keep]
-    y = y.astype(np.int64)
+    camera : the rig camera (intrinsics incl. row time and exposure, mounting)
+    model : its ``ExposureModel`` (``ExposureModel.for_camera``)
+    lamps : the lamp map
+    time_step_s : Algorithm 1's sub-period T [s] (0 = ``exposure.time_step``'s default)
+    reference : render with the literal Algorithm 1 (``drive_sim.reference``) instead
+    """
 
-    t_lamp = pair_lg.take(t_pair)  # triples stay grouped by lamp (pairs are lamp-major)
-    # weight of each triple: L * waveform(t_k) * T
-    if waveforms:
-        w_pair = lc.weights(g.step).take(pair_lg)
-        kept = {int(lamps.ids[j]): m for m, j in enumerate(lamp_idx)}
-        for lamp_id, fn in waveforms.items():
-            m = kept.get(int(lamp_id))
-            if m is not None and fn is not None:
-                at = pair_lg == lamp_idx[m]
-                w_pair[at] *= ex.waveform_values(fn, times[k_lo:][pair_k[at]])
-        w = w_pair.take(t_pair)
-    else:
-        w = lc.weights(g.step).take(t_lamp)
+    def __init__(self, camera: RigCamera, model: ex.ExposureModel, lamps: LampMap, time_step_s: float = 0.0,
+                 reference: bool = False):
+        self.camera, self.model, self.lamps, self.time_step_s, self.reference = camera, model, lamps, time_step_s, reference
+        self.lc = _LampConstants(lamps)
+        intr = camera.intrinsics
+        self.W, self.H = intr.width, intr.height
+        (self.fx, self.fy), (self.cx, self.cy) = intr.focal_length_px, intr.principal_point_px
+        self.f2 = np.array([self.fx, self.fy], float)[:, None, None]  # (2, 1, 1): u, v
+        self.c2 = np.array([self.cx, self.cy], float)[:, None, None]
+        self.last_px = np.array([[self.W - 1.0], [self.H - 1.0]])  # (2, 1)
+        self.col_lim = np.array([[0.0], [1.0 - self.W]])  # (2, 1)
+        # the sub-period grid (ex.sub_periods without t_frame): step T, middles (k + 1/2) T,
+        # cull sample indices, first_k/stop_k per row, first_row / stop_row - 1 per sub-period
+        self.step = ex.time_step(intr, time_step_s)
+        offsets, _, _, self.first_k, self.stop_k, self.first_row, stop_row = ex._sub_period_grid(
+            intr.height, float(intr.row_time_s), float(intr.exposure_s), self.step)
+        self.last_row = stop_row - 1
+        self.half = (np.arange(len(offsets)) + 0.5) * self.step  # times = t_frame + half (as ex.sub_periods)
+        self.cull = np.linspace(0, len(offsets) - 1, _CULL_SAMPLES).round().astype(int)
+        self.lum_step = self.lc.lum * self.step  # L T per lamp [cd s/m^2]
 
-    # --- per-lamp boxes, difference arrays, cumulative sums ----------------------------
-    n_t = len(t_lamp)
-    change = np.empty(n_t, bool)  # t_lamp is sorted: group starts where it changes
-    change[0] = True
-    np.not_equal(t_lamp[1:], t_lamp[:-1], out=change[1:])
-    g_first = change.nonzero()[0]
-    g_rmin = np.minimum.reduceat(y, g_first)
-    g_rmax = np.maximum.reduceat(y, g_first)
-    g_cmin = np.minimum.reduceat(c0, g_first)
-    g_cmax = np.maximum.reduceat(c1, g_first)
-    g_rows = g_rmax - g_rmin + 1
-    g_base = g_rows.cumsum() - g_rows
-    width = int((g_cmax - g_cmin).max()) + 2
-    n_rows = int(g_base[-1] + g_rows[-1])
-    g_of_t = change.cumsum() - 1  # group of each triple
-    at = y * width + ((g_base - g_rmin) * width - g_cmin).take(g_of_t)  # box row start of each triple
-    i0 = at + c0
-    i1 = at + c1 + 1
-    size = n_rows * width
-    h = (np.bincount(i0, w, size) - np.bincount(i1, w, size)).reshape(n_rows, width).cumsum(axis=1)
-    cnt = (np.bincount(i0, minlength=size) - np.bincount(i1, minlength=size)).reshape(n_rows, width).cumsum(axis=1)
+    @classmethod
+    def for_scenario(cls, scenario, camera: RigCamera, lamps: LampMap | None = None) -> "CameraRenderer":
+        lamps = scenario.lamp_map() if lamps is None else lamps
+        model = ex.ExposureModel.for_camera(camera.intrinsics, scenario.effects, scenario.seed)
+        return cls(camera, model, lamps, scenario.render.time_step_s, scenario.render.renderer == "reference")
 
-    flats, values = [], []
-    if model.blooming_level > 1.0:
-        for g in range(len(g_first)):
-            rows_g, cols_g = int(g_rows[g]), int(g_cmax[g] - g_cmin[g] + 1)
-            block = np.where(cnt[g_base[g]:g_base[g] + rows_g, :cols_g] > 0, h[g_base[g]:g_base[g] + rows_g, :cols_g], 0.0)
-            sigma = model.blooming_sigma(rows_g, cols_g)
-            rad = ex.bloom_radius(sigma)
-            top, left = max(int(g_rmin[g]) - rad, 0), max(int(g_cmin[g]) - rad, 0)
-            bottom, right = min(int(g_rmax[g]) + rad, H - 1), min(int(g_cmax[g]) + rad, W - 1)
-            patch = np.zeros((bottom - top + 1, right - left + 1))
-            patch[g_rmin[g] - top:g_rmin[g] - top + rows_g, g_cmin[g] - left:g_cmin[g] - left + cols_g] = block
-            patch = ex.bloom(patch, sigma)
-            rr, cc_ = np.mgrid[top:bottom + 1, left:right + 1]
-            flats.append((rr * W + cc_).ravel())
-            values.append(patch.ravel())
-    else:
-        cr, ccol = (cnt > 0).nonzero()
-        # image flat index of each box row's first column
-        row_flat = np.arange(n_rows) * W + ((g_rmin - g_base) * W + g_cmin).repeat(g_rows)
-        flats.append(row_flat.take(cr) + ccol)
-        values.append(h[cr, ccol])
-    return flats, values
+    def render(self, trajectory: Trajectory, t_frame_s: float, frame_index: int = 0, waveforms: dict | None = None) -> np.ndarray:
+        """The camera's rolling-shutter frame, uint8 (H, W).
 
+        trajectory : truth vehicle trajectory
+        t_frame_s : start of row 0's exposure [s]
+        frame_index : frame number; with the seed and the camera name it seeds the noise
+        waveforms : lamp id -> callable(times (K,) [s]) -> relative intensity (K,) in [0, 1];
+            lamps without one are constant (fully on)
+        """
+        if self.reference:
+            from drive_sim.reference import led_exposure_reference
 
-def led_exposure_sparse(
-    camera: RigCamera,
-    trajectory: Trajectory,
-    t_frame_s: float,
-    lamps: LampMap,
-    model: ex.ExposureModel,
-    waveforms: dict | None = None,
-    time_step_s: float = 0.0,
-) -> tuple[np.ndarray, np.ndarray]:
-    """LED luminous exposure at the pixels lamps reach: (flat pixel indices (M,) into
-    the (H, W) frame, row-major; exposure (M,) [cd s/m^2]), blooming included.
-    Every pixel not listed has zero LED exposure."""
-    empty = (np.zeros(0, np.int64), np.zeros(0))
-    if len(lamps) == 0:
-        return empty
-    cc = _camera_constants(camera)
-    g = _frame_grid(camera, cc, time_step_s)
-    lc = _lamp_constants(lamps)
-    times = float(t_frame_s) + g.half  # middles of the sub-periods (ex.sub_periods' times_s)
-    # vehicle poses at the middle of every sub-period of the frame (one trajectory call);
-    # camera poses (world_from_camera) only where needed
-    wv = trajectory.world_from_vehicle(times)
-    vfc = camera.vehicle_from_camera
-    tc = wv.take(g.cull, axis=0) @ vfc
-    lamp_idx, r0, r1 = _lamp_rows(cc, tc[:, :3, :3], tc[:, :3, 3], lc)
-    if len(lamp_idx) == 0:
-        return empty
-    k_first, k_stop = g.first_k.take(r0), g.stop_k.take(r1)
-    # lamps in batches of at most ~_MAX_TRIPLES (lamp, sub-period, row) triples (bound:
-    # sub-periods x reachable rows): bounded memory for long exposures (1/15 s at
-    # 3600x2400: ~3300 sub-periods per lamp)
-    work = ((k_stop - k_first) * (r1 - r0 + 1)).cumsum()
-    if work[-1] <= _MAX_TRIPLES:
-        batches = [None]
-    else:
-        batch = np.concatenate([[0], work[:-1]]) // _MAX_TRIPLES
-        batches = [batch == b for b in np.unique(batch)]
-    flats, values = [], []
-    for m in batches:
-        li, kf, ks = (lamp_idx, k_first, k_stop) if m is None else (lamp_idx[m], k_first[m], k_stop[m])
-        k_lo, k_hi = int(kf.min()), int(ks.max())
-        if k_hi <= k_lo:
-            continue
-        T = wv[k_lo:k_hi] @ vfc  # world_from_camera of sub-periods k_lo .. k_hi - 1
-        f, v = _lamps_exposure(cc, g, times, T, k_lo, lc, lamps, li, kf, ks, model, waveforms)
-        flats += f
-        values += v
-    if not flats:
-        return empty
-    flat, val = (flats[0], values[0]) if len(flats) == 1 else (np.concatenate(flats), np.concatenate(values))
-    if len(flat) > 1:
-        s = np.sort(flat)
-        if (s[1:] == s[:-1]).any():  # lamps overlapping in the image add up
+            led = led_exposure_reference(self.camera, trajectory, t_frame_s, self.lamps, self.model, waveforms,
+                                         self.time_step_s).ravel()
+            flat = np.flatnonzero(led)
+            h = led[flat]
+        else:
+            flat, h = self.led_exposure(trajectory, t_frame_s, waveforms)
+        return self.model.frame(self.camera.name, frame_index, (self.H, self.W), flat, h)
+
+    # --- LED exposure -------------------------------------------------------------
+    def led_exposure(self, trajectory: Trajectory, t_frame_s: float, waveforms: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """LED luminous exposure at the pixels lamps reach: (flat pixel indices (M,) into
+        the (H, W) frame, row-major, sorted and unique; exposure (M,) [cd s/m^2]),
+        blooming and lens blur included. Every pixel not listed has zero LED exposure."""
+        empty = (np.zeros(0, np.int64), np.zeros(0))
+        if len(self.lamps) == 0:
+            return empty
+        times = float(t_frame_s) + self.half  # middles of the sub-periods (ex.sub_periods' times_s)
+        # vehicle poses at the middle of every sub-period of the frame (one trajectory call);
+        # camera poses (world_from_camera) only where needed
+        wv = trajectory.world_from_vehicle(times)
+        vfc = self.camera.vehicle_from_camera
+        tc = wv.take(self.cull, axis=0) @ vfc
+        lamp_idx, r0, r1 = self._lamp_rows(tc[:, :3, :3], tc[:, :3, 3])
+        if len(lamp_idx) == 0:
+            return empty
+        k_first, k_stop = self.first_k.take(r0), self.stop_k.take(r1)
+        # lamps in batches of at most ~_MAX_TRIPLES (lamp, sub-period, row) triples (bound:
+        # sub-periods x reachable rows): bounded memory for long exposures (1/15 s at
+        # 3600x2400: ~3300 sub-periods per lamp)
+        work = ((k_stop - k_first) * (r1 - r0 + 1)).cumsum()
+        if work[-1] <= _MAX_TRIPLES:
+            batches = [None]
+        else:
+            batch = np.concatenate([[0], work[:-1]]) // _MAX_TRIPLES
+            batches = [batch == b for b in np.unique(batch)]
+        flats, values = [], []
+        for m in batches:
+            li, kf, ks = (lamp_idx, k_first, k_stop) if m is None else (lamp_idx[m], k_first[m], k_stop[m])
+            k_lo, k_hi = int(kf.min()), int(ks.max())
+            if k_hi <= k_lo:
+                continue
+            T = wv[k_lo:k_hi] @ vfc  # world_from_camera of sub-periods k_lo .. k_hi - 1
+            f, v = self._lamps_exposure(times, T, k_lo, li, kf, ks, waveforms)
+            flats += f
+            values += v
+        if not flats:
+            return empty
+        flat, val = np.concatenate(flats), np.concatenate(values)
+        order = np.argsort(flat, kind="stable")
+        flat, val = flat[order], val[order]
+        if len(flat) > 1 and (flat[1:] == flat[:-1]).any():  # lamps overlapping in the image add up
             uniq, inv = np.unique(flat, return_inverse=True)
             val = np.bincount(inv, val, len(uniq))
             flat = uniq
-    return flat, val
+        return flat, val
+
+    def _lamp_rows(self, R: np.ndarray, c: np.ndarray):
+        """Cull: (kept lamp indices (M,), first row (M,), last row (M,)) of lamps that can
+        reach the image, from poses R (S,3,3), c (S,3) at ``_CULL_SAMPLES`` instants spread
+        over the exposure window. Each face is bounded by the circle of its half-diagonal
+        h seen at depth z - h, padded by the image motion between samples and by the
+        lens blur (conservative; a face within h of the camera plane is not drawn, as
+        behind-camera faces). u and v are handled together: arrays (2, S, N)."""
+        lc = self.lc
+        p = ((lc.pos[None, :, :] - c[:, None, :]) @ R).transpose(2, 0, 1)  # (3, S, N) camera frame [m]
+        half = lc.half
+        z = p[2]
+        near = z - half
+        valid = near > 1e-6
+        zc = np.where(valid, z, np.nan)
+        r = half / np.where(valid, near, np.nan)  # bound of the face's angular radius
+        uv = self.f2 * p[:2] / zc + self.c2
+        ruv = self.f2 * r
+        # motion between samples pads the box (NaN steps, from invalid samples, count 0)
+        pad = 1.0 + ex.spread_radius(self.model.psf_sigma_px) + np.fmax.reduce(np.abs(uv[:, 1:] - uv[:, :-1]), axis=1, initial=0.0)
+        # (an all-invalid lamp gets inf / -inf bounds and fails the tests below)
+        lo = np.minimum.reduce(np.where(valid, uv - ruv, np.inf), axis=1) - pad  # (2, N): u, v
+        hi = np.maximum.reduce(np.where(valid, uv + ruv, -np.inf), axis=1) + pad
+        r0 = np.maximum(np.ceil(lo[1]), 0)
+        r1 = np.minimum(np.floor(hi[1]), self.H - 1)
+        inside = (hi >= 0) & (lo <= self.last_px)
+        idx = (inside[0] & inside[1] & (r0 <= r1)).nonzero()[0]
+        return idx, r0[idx].astype(np.int64), r1[idx].astype(np.int64)
+
+    def _lamps_exposure(self, times, T, k_lo, lamp_idx, k_first, k_stop, waveforms):
+        """Luminous exposure of the lamps ``lamp_idx`` (sub-periods k_first..k_stop - 1 each;
+        T (K, 4, 4): camera poses of sub-periods k_lo ..): lists of (flat pixel indices,
+        exposure) per lamp patch (a pixel may appear in several)."""
+        lc = self.lc
+        # --- pairs (lamp, sub-period) ---------------------------------------------------
+        n_k = k_stop - k_first
+        cs = n_k.cumsum()
+        n_pairs = int(cs[-1])
+        if n_pairs == 0:
+            return [], []
+        pair_k = np.arange(n_pairs) - (cs - n_k - (k_first - k_lo)).repeat(n_k)  # relative to k_lo
+        pair_lg = lamp_idx.repeat(n_k)  # lamp of each pair (pairs are lamp-major)
+        # LEDS_PROJECTION: corners in the camera frame at the middle of sub-period k
+        Tp = T.take(pair_k, axis=0)  # (P, 4, 4) world_from_camera
+        p = (lc.corners12.take(pair_lg, axis=0) - Tp[:, _C12, 3]).reshape(n_pairs, 4, 3) @ Tp[:, :3, :3]
+        pt = p.transpose(2, 1, 0)  # (3, 4 corners, P): rows of v contiguous below
+        pz = pt[2]
+        z = np.where(pz > 1e-6, pz, np.nan)  # corners behind the camera give NaN (pair not drawn)
+        v = self.fy * pt[1] / z + self.cy  # (4, P)
+        vmin = np.minimum(np.minimum(v[0], v[1]), np.minimum(v[2], v[3]))
+        vmax = np.maximum(np.maximum(v[0], v[1]), np.maximum(v[2], v[3]))
+        area = self.model.coverage == "area"
+        # rows the face reaches (centre: the row's centre line crosses the quad; area: the
+        # row's strip [r - 1/2, r + 1/2] overlaps it) and on exposure during k (NaN, never,
+        # for invalid pairs)
+        ra = np.maximum(np.floor(vmin + 0.5) if area else np.ceil(vmin), self.first_row[k_lo:].take(pair_k))
+        rb = np.minimum(np.ceil(vmax + 0.5) - 1 if area else np.floor(vmax), self.last_row[k_lo:].take(pair_k))
+        sel = (rb - ra >= 0).nonzero()[0]
+        if len(sel) == 0:
+            return [], []
+        # weight of each selected pair: L * waveform(t_k) * T
+        w_pair = self.lum_step.take(pair_lg)
+        if waveforms:
+            kept = {int(lc.ids[j]): m for m, j in enumerate(lamp_idx)}
+            for lamp_id, fn in waveforms.items():
+                m = kept.get(int(lamp_id))
+                if m is not None and fn is not None:
+                    at = pair_lg == lamp_idx[m]
+                    w_pair[at] *= ex.waveform_values(fn, times[k_lo:][pair_k[at]])
+        ps = p.take(sel, axis=0).transpose(2, 1, 0)  # (3, 4, S): all corners in front
+        uv = self.f2 * ps[:2] / ps[2] + self.c2  # (2, 4, S) [px]
+        deposit = self._area_deposits if area else self._centre_deposits
+        dep = deposit(uv, ra[sel], rb[sel], w_pair.take(sel))
+        if dep is None:
+            return [], []
+        pair_of, rows, cols, val, cov = dep
+        return self._accumulate(pair_lg.take(sel).take(pair_of), rows, cols, val, cov)
+
+    def _centre_deposits(self, uv, ra, rb, w):
+        """Algorithm 1's coverage: for each (pair, row) the quad's x-span on the row's
+        centre line y = row gives the covered columns ceil(x_min) .. floor(x_max);
+        deposits (pair (D,), row, column, exposure, coverage) whose running sums along
+        each row are the exposure and the covering sub-periods: +w at the first column,
+        -w one past the last (pair-major order)."""
+        n_r = (rb - ra + 1).astype(np.int64)
+        cs = n_r.cumsum()
+        n_t = int(cs[-1])
+        t_sel = np.arange(len(ra)).repeat(n_r)  # triple -> selected pair
+        y = (ra - (cs - n_r)).repeat(n_r) + np.arange(n_t)  # pixel-centre line of each triple
+        # x-span of the quad on line y (closed; horizontal edges skipped): per selected pair
+        # and edge a -> b: E = [min y, max y, slope, x_a, y_a], shape (5, 4 edges, pairs)
+        E = np.full((5, 4, len(ra)), -1.0)  # -1: a horizontal edge crosses no line y >= 0
+        E[3:] = uv
+        ya = E[4]
+        d = E[3:, _NEXT_CORNER] - E[3:]  # (dx, dy) of each edge
+        dy = d[1]
+        nh = dy != 0
+        yb = E[4, _NEXT_CORNER]
+        np.minimum(ya, yb, out=E[0], where=nh)
+        np.maximum(ya, yb, out=E[1], where=nh)
+        np.divide(d[0], dy, out=E[2], where=nh)
+        Et = E.take(t_sel, axis=2)  # (5, 4, n_t)
+        crosses = (Et[0] <= y) & (y <= Et[1])
+        xx = np.empty((2, 4, n_t))
+        np.add(Et[3], (y - Et[4]) * Et[2], out=xx[0])
+        np.negative(xx[0], out=xx[1])
+        xx = np.where(crosses, xx, np.inf)  # [x; -x] on crossing edges
+        xm = np.minimum(np.minimum(xx[:, 0], xx[:, 1]), np.minimum(xx[:, 2], xx[:, 3]))  # [x_lo; -x_hi]
+        # [c0; -c1] = [max(ceil(x_lo), 0); -min(floor(x_hi), W - 1)]
+        cols = np.maximum(np.ceil(xm), self.col_lim).astype(np.int64)
+        c0, c1 = cols[0], -cols[1]
+        keep = (c0 <= c1).nonzero()[0]
+        if len(keep) == 0:
+            return None
+        t_sel, y, c0, c1 = t_sel[keep], y[keep].astype(np.int64), c0[keep], c1[keep]
+        w_t = w.take(t_sel)
+        two = lambda a, b: np.stack([a, b], axis=1).ravel()  # interleaved: pair-major order kept
+        return two(t_sel, t_sel), two(y, y), two(c0, c1 + 1), two(w_t, -w_t), two(np.ones(len(y)), -np.ones(len(y)))
+
+    def _area_deposits(self, uv, ra, rb, w):
+        """Exact area coverage, as an anti-aliasing rasteriser's accumulation buffer (the
+        signed-area method of font rasterisers, e.g. font-rs), vectorised: every edge of
+        a quad, in the strip of each row it crosses, deposits into the cells it sweeps
+        amounts whose running sum along the row is the signed area of the pixel squares
+        to the right of the edge; summed over the 4 edges the running sums are the area
+        of each pixel inside the quad, exactly (convex or not). Coordinates X = u + 1/2,
+        Y = v + 1/2, so pixel (r, c) is the cell [c, c + 1) x [r, r + 1). Rows are clipped
+        to those on exposure during the pair's sub-period (ra .. rb); columns to the
+        image +- 1 (edge parts outside are moved onto X = -1/2 or W + 1/2, which changes
+        no pixel of the image). Deposits (pair (D,), row, column, exposure, coverage)
+        in pair-major order."""
+        X, Y = uv[0] + 0.5, uv[1] + 0.5  # (4 corners, S)
+        # orientation: inside must come out positive (shoelace area < 0 in these axes)
+        orient = -np.sign((X * Y[_NEXT_CORNER] - X[_NEXT_CORNER] * Y).sum(axis=0))
+        xa, ya = X, Y
+        dx, dy = X[_NEXT_CORNER] - xa, Y[_NEXT_CORNER] - ya
+        # split each edge where it crosses X = -1/2 and X = W + 1/2: 3 pieces per edge
+        XL, XR = -0.5, self.W + 0.5
+        tb = np.zeros((4,) + xa.shape)
+        tb[3] = 1.0
+        for i, xc in ((1, XL), (2, XR)):
+            np.divide(xc - xa, dx, out=tb[i], where=dx != 0)
+        tb = np.sort(np.clip(tb, 0.0, 1.0), axis=0)
+        px = np.clip(xa + tb * dx, XL, XR)  # (4 breakpoints, 4 edges, S)
+        py = ya + tb * dy
+        # pieces (S, 12), pair-major
+        x0, x1 = px[:-1].transpose(2, 1, 0).reshape(-1), px[1:].transpose(2, 1, 0).reshape(-1)
+        y0, y1 = py[:-1].transpose(2, 1, 0).reshape(-1), py[1:].transpose(2, 1, 0).reshape(-1)
+        piece_pair = np.arange(len(ra)).repeat(12)
+        # clip each piece to the rows on exposure: Y in [ra, rb + 1]
+        lo_y = np.maximum(np.minimum(y0, y1), ra.take(piece_pair))
+        hi_y = np.minimum(np.maximum(y0, y1), rb.take(piece_pair) + 1.0)
+        keep = (hi_y > lo_y).nonzero()[0]
+        if len(keep) == 0:
+            return None
+        x0, x1, y0, y1, lo_y, hi_y, piece_pair = (a[keep] for a in (x0, x1, y0, y1, lo_y, hi_y, piece_pair))
+        slope = (x1 - x0) / (y1 - y0)  # dX/dY (pieces with y0 == y1 were dropped)
+        sign = np.sign(y1 - y0) * orient.take(piece_pair)
+        # (piece, row) items: the piece's part in the strip of row r
+        r_first = np.floor(lo_y)
+        n_r = (np.ceil(hi_y) - r_first).astype(np.int64)
+        cs = n_r.cumsum()
+        it = np.arange(len(keep)).repeat(n_r)
+        row = r_first.repeat(n_r) + (np.arange(int(cs[-1])) - (cs - n_r).repeat(n_r))
+        ys = np.maximum(lo_y.take(it), row)
+        ye = np.minimum(hi_y.take(it), row + 1.0)
+        xs = x0.take(it) + (ys - y0.take(it)) * slope.take(it)
+        xe = x0.take(it) + (ye - y0.take(it)) * slope.take(it)
+        d = (ye - ys) * sign.take(it)  # signed height of the item [px]
+        xlo, xhi = np.minimum(xs, xe), np.maximum(xs, xe)
+        # cells f0 .. max(ceil(xhi), f0 + 1): deposit d (psi(c + 1) - 2 psi(c) + psi(c - 1)),
+        # psi(s) = (1 / dX) int ramp(s - x) dx over the item's x-range (its area to the left of s)
+        f0 = np.floor(xlo)
+        n_c = (np.maximum(np.ceil(xhi), f0 + 1.0) - f0 + 1.0).astype(np.int64)
+        cs = n_c.cumsum()
+        ic = np.arange(len(it)).repeat(n_c)
+        col = f0.take(ic) + (np.arange(int(cs[-1])) - (cs - n_c).repeat(n_c))
+        q = col - xlo.take(ic)  # cell position relative to the item's left end [px]
+        span = np.maximum(xhi - xlo, 1e-300).take(ic)
+
+        def psi(s):
+            return np.where(s <= 0.0, 0.0, np.where(s <= span, s * s / (2.0 * span), s - 0.5 * span))
+
+        acc = d.take(ic) * (psi(q + 1.0) - 2.0 * psi(q) + psi(q - 1.0))
+        pair_of = piece_pair.take(it).take(ic)
+        return pair_of, row.take(ic).astype(np.int64), col.astype(np.int64), acc * w.take(pair_of), acc
+
+    def _accumulate(self, lamp_of, rows, cols, val, cov):
+        """Per-lamp boxes from deposits (lamp (D,), row, column, exposure, coverage; grouped
+        by lamp): running sums along the rows give each box's exposure and coverage;
+        pixels with light inside the image, after blooming and lens blur: lists of (flat
+        pixel indices, exposure) per patch."""
+        W, H, model = self.W, self.H, self.model
+        psf = model.psf_sigma_px
+        n = len(lamp_of)
+        change = np.empty(n, bool)  # lamp_of is grouped: group starts where it changes
+        change[0] = True
+        np.not_equal(lamp_of[1:], lamp_of[:-1], out=change[1:])
+        g_first = change.nonzero()[0]
+        g_rmin = np.minimum.reduceat(rows, g_first)
+        g_rmax = np.maximum.reduceat(rows, g_first)
+        g_cmin = np.minimum.reduceat(cols, g_first)
+        g_cmax = np.maximum.reduceat(cols, g_first)
+        blooming = model.blooming_level > 1.0
+        m = 0 if blooming else ex.spread_radius(psf)  # margin of each box for the lens blur [px]
+        g_rows = g_rmax - g_rmin + 1 + 2 * m
+        g_base = g_rows.cumsum() - g_rows
+        width = int((g_cmax - g_cmin).max()) + 1 + 2 * m
+        n_rows = int(g_base[-1] + g_rows[-1])
+        g_of = change.cumsum() - 1  # group of each deposit
+        r_img = (np.arange(n_rows) - (g_base - g_rmin + m).repeat(g_rows))  # image row of each box row
+        c_off = (g_cmin - m).repeat(g_rows)  # image column of each box row's first column
+        at = (rows + (g_base - g_rmin + m).take(g_of)) * width + (cols - (g_cmin - m).take(g_of))
+        size = n_rows * width
+        h = np.bincount(at, val, size).reshape(n_rows, width).cumsum(axis=1)
+        lit = np.bincount(at, cov, size).reshape(n_rows, width).cumsum(axis=1) > _COVERAGE_EPS
+        c_img = c_off[:, None] + np.arange(width)
+        lit &= (c_img >= 0) & (c_img < W)  # light outside the frame is not in it (as the reference)
+        h = np.where(lit, h, 0.0)
+        if not blooming:
+            h = ex.spread(h, 0.0, psf)  # boxes are 2 m apart: no box blurs into another
+            rr, cc_ = (h > 0).nonzero()
+            return [r_img.take(rr) * W + c_off.take(rr) + cc_], [h[rr, cc_]]
+        flats, values = [], []
+        for g in range(len(g_first)):
+            b0, b1 = int(g_base[g]), int(g_base[g] + g_rows[g])
+            block = h[b0:b1]
+            sel_r, sel_c = lit[b0:b1].any(axis=1).nonzero()[0], lit[b0:b1].any(axis=0).nonzero()[0]
+            if len(sel_r) == 0:
+                continue
+            sigma = model.blooming_sigma(len(range(sel_r[0], sel_r[-1] + 1)), int(sel_c[-1] - sel_c[0] + 1))
+            rad = ex.spread_radius(sigma) + ex.spread_radius(psf)
+            top, bottom = max(int(g_rmin[g]) - rad, 0), min(int(g_rmax[g]) + rad, H - 1)
+            left, right = max(int(g_cmin[g]) - rad, 0), min(int(g_cmax[g]) + rad, W - 1)
+            patch = np.zeros((bottom - top + 1, right - left + 1))
+            # the block's in-image part (rows g_rmin .. g_rmax, columns g_cmin ..)
+            c_lo, c_hi = max(int(g_cmin[g]), 0), min(int(g_cmax[g]), W - 1)
+            patch[g_rmin[g] - top:g_rmax[g] - top + 1, c_lo - left:c_hi - left + 1] = block[:, c_lo - g_cmin[g]:c_hi - g_cmin[g] + 1]
+            patch = ex.spread(patch, sigma, psf)
+            rr, cc_ = np.mgrid[top:bottom + 1, left:right + 1]
+            flats.append((rr * W + cc_).ravel())
+            values.append(patch.ravel())
+        return flats, values
+
+
+def led_exposure_sparse(camera, trajectory, t_frame_s, lamps, model, waveforms=None, time_step_s=0.0):
+    """``CameraRenderer(camera, model, lamps, time_step_s).led_exposure``: (flat pixel
+    indices (M,), exposure (M,) [cd s/m^2]) (for tests and analysis)."""
+    return CameraRenderer(camera, model, lamps, time_step_s).led_exposure(trajectory, t_frame_s, waveforms)
 
 
 def led_exposure_image(camera, trajectory, t_frame_s, lamps, model, waveforms=None, time_step_s=0.0) -> np.ndarray:
@@ -380,81 +456,32 @@ def led_exposure_image(camera, trajectory, t_frame_s, lamps, model, waveforms=No
     return img.reshape(intr.height, intr.width)
 
 
-def render_camera(
-    scenario,
-    camera: RigCamera,
-    trajectory: Trajectory,
-    t_frame_s: float,
-    lamps: LampMap | None = None,
-    waveforms: dict | None = None,
-    frame_index: int = 0,
-) -> np.ndarray:
-    """One rolling-shutter camera frame, uint8 (H, W), by the fast renderer.
-
-    scenario : the Scenario (camera ISO/aperture/gamma, effects, render.time_step_s, seed)
-    camera : the rig camera (intrinsics incl. row time and exposure, mounting)
-    trajectory : truth vehicle trajectory
-    t_frame_s : start of row 0's exposure [s]
-    lamps : lamp map (default ``scenario.lamp_map()``)
-    waveforms : lamp id -> callable(times (K,) [s]) -> relative intensity (K,) in [0, 1];
-        lamps without one are constant (fully on)
-    frame_index : frame number; with the scenario seed and camera name it seeds the noise
-    """
-    lamps = scenario.lamp_map() if lamps is None else lamps
-    model = _exposure_model(scenario)
-    intr = camera.intrinsics
-    H, W = intr.height, intr.width
-    bg_off, led_off = ex.noise_offsets(model.seed, camera.name, frame_index, H, W)
-    img = ex.background_image(model, intr.exposure_s, H, W, bg_off)
-    flat, h = led_exposure_sparse(camera, trajectory, t_frame_s, lamps, model, waveforms, scenario.render.time_step_s)
-    if len(flat):
-        nf = model.noise_fraction
-        h_bg = model.background_luminance_cd_m2 * intr.exposure_s
-        if nf > 0:
-            # both draws at once: row 0 the LED's, row 1 the background's (ex.noise_at)
-            cc = _camera_constants(camera)
-            rows, cols = np.divmod(flat, W)
-            at = (cc.wrap_rows.take(rows + np.array([[led_off[0]], [bg_off[0]]]))
-                  + cc.wrap_cols.take(cols + np.array([[led_off[1]], [bg_off[1]]])))
-            a = 1.0 + nf * ex.noise_texture(model.seed, H, W).ravel().take(at)  # (ex.ExposureModel.pixel_grey)
-            img.ravel()[flat] = model.grey(h * a[0] + h_bg * a[1])
-        else:
-            img.ravel()[flat] = model.grey(h + h_bg)
-    return img
+def render_camera(scenario, camera: RigCamera, trajectory: Trajectory, t_frame_s: float, lamps: LampMap | None = None,
+                  waveforms: dict | None = None, frame_index: int = 0) -> np.ndarray:
+    """One camera frame, uint8 (H, W), by the fast renderer (``CameraRenderer``; a drive
+    builds one per camera once, this builds one per call)."""
+    return CameraRenderer.for_scenario(scenario.replace(render__renderer="fast"), camera, lamps).render(
+        trajectory, t_frame_s, frame_index, waveforms)
 
 
-_LAST_MODEL: list = [None, None]  # [weak reference to the last scenario, its ExposureModel]
+class RigRenderer:
+    """Every rig camera's renderer, built once per drive (``scenario.render.renderer``:
+    "fast", or "reference" for the literal Algorithm 1)."""
+
+    def __init__(self, scenario, lamps: LampMap | None = None):
+        lamps = scenario.lamp_map() if lamps is None else lamps
+        self.rig = scenario.rig_model()
+        self.cameras = tuple(CameraRenderer.for_scenario(scenario, cam, lamps) for cam in self.rig)
+
+    def render(self, trajectory: Trajectory, t_frame_s: float, frame_index: int = 0, waveforms: dict | None = None) -> dict[str, np.ndarray]:
+        """Every camera's frame {name: uint8 (H, W)} (arguments as ``CameraRenderer.render``)."""
+        return {r.camera.name: r.render(trajectory, t_frame_s, frame_index, waveforms) for r in self.cameras}
 
 
-def _exposure_model(scenario) -> ex.ExposureModel:
-    """``ExposureModel.from_scenario``, reused while the same (frozen) scenario renders."""
-    ref, model = _LAST_MODEL
-    if ref is None or ref() is not scenario:
-        model = ex.ExposureModel.from_scenario(scenario)
-        try:
-            _LAST_MODEL[:] = [weakref.ref(scenario), model]
-        except TypeError:  # not weak-referenceable: no reuse
-            pass
-    return model
-
-
-def render_rig(
-    scenario,
-    trajectory: Trajectory,
-    t_frame_s: float,
-    frame_index: int = 0,
-    lamps: LampMap | None = None,
-    waveforms: dict | None = None,
-) -> dict[str, np.ndarray]:
-    """Every rig camera's frame {name: uint8 (H, W)}, by ``scenario.render.renderer``
-    ("fast": ``render_camera``; "reference": the literal Algorithm 1)."""
-    lamps = scenario.lamp_map() if lamps is None else lamps
-    if scenario.render.renderer == "reference":
-        from drive_sim.reference import render_camera_reference as fn
-    else:
-        fn = render_camera
-    return {cam.name: fn(scenario, cam, trajectory, t_frame_s, lamps, waveforms, frame_index)
-            for cam in scenario.rig_model()}
+def render_rig(scenario, trajectory: Trajectory, t_frame_s: float, frame_index: int = 0, lamps: LampMap | None = None,
+               waveforms: dict | None = None) -> dict[str, np.ndarray]:
+    """``RigRenderer(scenario, lamps).render(...)`` for one frame (a drive keeps the renderer)."""
+    return RigRenderer(scenario, lamps).render(trajectory, t_frame_s, frame_index, waveforms)
 
 
 def visible_truth(scenario, camera: RigCamera, trajectory: Trajectory, t_frame_s: float, lamps: LampMap | None = None) -> list[LampTruth]:

@@ -196,14 +196,36 @@ class CameraConfig:
         )
 
 
+# [camera] keys a [[rig]] entry may set for its own camera (``camera = { iso = 400.0 }``).
+# Not the shutter timing (exposure_s, readout_time_s): the rig's frames are synchronised
+# and the drive loop and the receiver time every frame of the rig at the middle of row
+# 0's exposure, one instant for all cameras. pose_deg stays the entry's own key.
+RIG_CAMERA_KEYS = ("sensor_mm", "resolution_px", "focal_length_mm", "iso", "f_number", "gamma")
+
+CameraOverrides = dataclasses.make_dataclass(
+    "CameraOverrides",
+    [(f.name, f.type + " | None", field(default=None)) for f in dataclasses.fields(CameraConfig) if f.name in RIG_CAMERA_KEYS],
+    frozen=True,
+    namespace={"__module__": __name__, "__doc__": "A [[rig]] entry's own [camera] settings (None: the shared [camera] value).",
+               "changes": lambda self: {k: v for k, v in dataclasses.asdict(self).items() if v is not None}},
+)
+
+
 @dataclass(frozen=True)
 class RigEntry:
     name: str = "cam"
     offset_m: tuple[float, float, float] = (0.0, 0.0, 1.5)  # vehicle frame (x right, y forward, z up) [m]
     pose_deg: tuple[float, float, float] | None = None  # overrides [camera].pose_deg
+    camera: CameraOverrides = field(default_factory=CameraOverrides)  # this camera's own [camera] keys
 
     def validate(self, where: str) -> None:
         _check(bool(self.name), f"{where}.name", "must not be empty")
+
+    def camera_config(self, shared: CameraConfig, where: str) -> CameraConfig:
+        """The shared [camera] with this entry's own keys applied, validated."""
+        cfg = dataclasses.replace(shared, **self.camera.changes())
+        cfg.validate(f"{where}.camera")
+        return cfg
 
 
 # Default rig (Fig. 8(b): camera 1 one metre right of and one metre behind camera 2).
@@ -218,11 +240,24 @@ DEFAULT_RIG = (
 
 @dataclass(frozen=True)
 class EffectsConfig:
-    noise_fraction: float = 0.05  # max random perturbation of exposure times (paper: 0-10 %)
+    coverage: str = "area"  # "area": each pixel integrates the face over its area; "centre": Algorithm 1's pixel-centre test
+    # Lens blur, Gaussian sigma [px] in the linear exposure. A good lens at f/4 with
+    # 10 um pixels: diffraction alone is sigma ~ 0.42 lambda N = 0.9 um (550 nm), and the
+    # residual aberrations and focus error of a good lens bring the spot to ~3 um RMS.
+    psf_sigma_px: float = 0.3
+    noise: str = "sensor"  # "sensor": shot (Poisson) + read noise per frame; "paper": the paper's 0-10 % exposure factor
+    read_noise_e: float = 3.0  # sensor: read noise std [e-] (modern CMOS at base ISO: 2-5 e-)
+    full_well_e: float = 100000.0  # sensor: charge at grey 255 at ISO 100 [e-] (10 um pixel, ~1000 e-/um^2)
+    noise_fraction: float = 0.05  # paper: max random perturbation of exposure times (paper: 0-10 %)
     blooming_level: float = 0.0  # halo spans k x the LED size (0 = none)
     background_luminance_cd_m2: float = 1.0  # night-sky / road background [cd/m^2]
 
     def validate(self, where: str) -> None:
+        _check(self.coverage in ("area", "centre"), f"{where}.coverage", f"must be 'area' or 'centre', got {self.coverage!r}")
+        _check(0 <= self.psf_sigma_px <= 10, f"{where}.psf_sigma_px", "must be in [0, 10]")
+        _check(self.noise in ("sensor", "paper"), f"{where}.noise", f"must be 'sensor' or 'paper', got {self.noise!r}")
+        _check(0 <= self.read_noise_e <= 1000, f"{where}.read_noise_e", "must be in [0, 1000]")
+        _check(1 <= self.full_well_e <= 1e8, f"{where}.full_well_e", "must be in [1, 1e8]")
         _check(0 <= self.noise_fraction <= 1, f"{where}.noise_fraction", "must be in [0, 1]")
         _check(0 <= self.blooming_level <= 20, f"{where}.blooming_level", "must be in [0, 20]")
         _check(self.background_luminance_cd_m2 >= 0, f"{where}.background_luminance_cd_m2", "must be >= 0")
@@ -312,6 +347,7 @@ class Scenario:
             getattr(self, key).validate(f"{where}: {key}")
         for k, r in enumerate(self.rig):
             r.validate(f"{where}: rig[{k}]")
+            r.camera_config(self.camera, f"{where}: rig[{k}]")
         _check(not self.tracking.enabled or TRACKED_SOLVER in self.positioning.solvers, f"{where}: tracking.enabled",
                f"the tracker is fed by the {TRACKED_SOLVER!r} solver: add it to positioning.solvers, or disable tracking")
         _check(self.positioning.velocity != "tracker" or self.tracking.enabled, f"{where}: positioning.velocity",
@@ -322,9 +358,10 @@ class Scenario:
         return self.lights.lamp_map()
 
     def rig_model(self) -> Rig:
-        intr = self.camera.intrinsics()
+        """The rig: each camera from [camera] with its [[rig]] entry's own keys applied."""
         return Rig(tuple(
-            RigCamera.mounted(r.name, intr, r.offset_m, r.pose_deg if r.pose_deg is not None else self.camera.pose_deg)
+            RigCamera.mounted(r.name, r.camera_config(self.camera, r.name).intrinsics(), r.offset_m,
+                              r.pose_deg if r.pose_deg is not None else self.camera.pose_deg)
             for r in self.rig
         ))
 

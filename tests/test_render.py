@@ -25,9 +25,11 @@ V100 = 100 / 3.6  # [m/s]
 
 def small_scenario(exposure_s=1 / 2000, **kw) -> scenario_mod.Scenario:
     """Table 1 optics on a 360x240 sensor (same 36x24 mm, so the field of view is kept):
-    f = 350 px, readout 0.05 s, row time 2.083e-4 s."""
+    f = 350 px, readout 0.05 s, row time 2.083e-4 s; the paper's camera (centre coverage,
+    no lens blur, paper noise, here none) so that the answers can be worked out by hand."""
     sc = scenario_mod.Scenario().replace(camera__resolution_px=(360, 240), camera__exposure_s=exposure_s,
-                                         effects__noise_fraction=0.0)
+                                         effects__noise_fraction=0.0, effects__coverage="centre",
+                                         effects__psf_sigma_px=0.0, effects__noise="paper")
     return sc.replace(**kw) if kw else sc
 
 
@@ -64,6 +66,11 @@ def test_static_lamp_size_and_centre():
     assert abs((cols.max() - cols.min() + 1) - expected) < 1.0  # pixel centres in a 19.81 px span: 19 or 20
     assert abs((rows.max() - rows.min() + 1) - expected) < 1.0
     assert area == (cols.max() - cols.min() + 1) * (rows.max() - rows.min() + 1)  # a full square
+
+
+def model_of(sc) -> ex.ExposureModel:
+    """The exposure model of the scenario's (first) camera."""
+    return ex.ExposureModel.for_camera(sc.camera.intrinsics(), sc.effects, sc.seed)
 
 
 def grey_by_hand(L_led, t_led, L_bg, t_bg, iso=100.0, N=4.0, gamma=2.2):
@@ -108,7 +115,7 @@ def test_rolling_shutter_skew_is_lemma_1():
     lamps = LampMap([1], [[0.0, 0.5, d]], 0.3, 4096.0)
     traj = ConstantTurn(speed_mps=V100)
     t0 = 0.0
-    model = ex.ExposureModel.from_scenario(sc)
+    model = model_of(sc)
     h = render.led_exposure_image(cam, traj, t0, lamps, model, time_step_s=sc.render.time_step_s)
     rows, u_rows = _row_centroids(h)
     rt, e = cam.intrinsics.row_time_s, cam.intrinsics.exposure_s
@@ -133,7 +140,7 @@ def test_motion_blur_streak_length():
     cam = up_camera(sc, lateral=True)
     d, size = 5.0, 0.3
     lamps = LampMap([1], [[0.0, V100 * 0.058, d]], size, 4096.0)  # centred in the image mid-frame
-    h = render.led_exposure_image(cam, ConstantTurn(speed_mps=V100), 0.0, lamps, ex.ExposureModel.from_scenario(sc))
+    h = render.led_exposure_image(cam, ConstantTurn(speed_mps=V100), 0.0, lamps, model_of(sc))
     f = cam.intrinsics.focal_length_px[0]
     blur = V100 * (1 / 15) * f / d  # 129.6 px
     lengths = (h > 0).sum(axis=1)
@@ -161,7 +168,7 @@ def test_constant_waveform_changes_nothing_and_half_waveform_dims():
     cam = up_camera(sc, lateral=True)
     lamps = LampMap([7], [[0.0, 0.5, 5.0]], 0.3, 4096.0)
     traj = ConstantTurn(speed_mps=V100)
-    model = ex.ExposureModel.from_scenario(sc)
+    model = model_of(sc)
     h = render.led_exposure_image(cam, traj, 0.0, lamps, model)
     h1 = render.led_exposure_image(cam, traj, 0.0, lamps, model, {7: lambda t: np.ones_like(t)})
     h_half = render.led_exposure_image(cam, traj, 0.0, lamps, model, {7: lambda t: np.full_like(t, 0.5)})

@@ -67,13 +67,11 @@ def test_noise_is_a_pure_function_of_seed_camera_frame_pixel():
 
 
 def test_background_flat_unless_noise_can_move_it():
-    m = ex.ExposureModel(noise_fraction=0.1, background_luminance_cd_m2=1.0)
-    assert m.background_is_flat(1 / 2000)  # grey 2.7 .. 2.8: always 3
-    img = ex.background_image(m, 1 / 2000, 24, 36, (0, 0))
+    m = ex.ExposureModel(noise_fraction=0.1, background_luminance_cd_m2=1.0)  # 1/2000 s
+    img = ex.background_image(m, 24, 36, (0, 0))  # grey 2.7 .. 2.8: always 3
     assert np.all(img == 3)
     m = ex.ExposureModel(noise_fraction=0.1, background_luminance_cd_m2=300.0)
-    assert not m.background_is_flat(1 / 2000)  # 118 * (0.15 * 0.5)^(1/2.2) = 36.4 .. 38.0
-    img = ex.background_image(m, 1 / 2000, 24, 36, (3, 4))
+    img = ex.background_image(m, 24, 36, (3, 4))  # 118 * (0.15 * 0.5)^(1/2.2) = 36.4 .. 38.0
     assert 36 <= img.min() and img.max() <= 38 and img.max() > img.min()
 
 

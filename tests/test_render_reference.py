@@ -18,6 +18,7 @@ from drive_sim.reference import render_camera_reference
 from drive_sim.world import build_world
 from positioning.lamps import LampMap
 
+PAPER_CAMERA = dict(effects__coverage="centre", effects__noise="paper", effects__psf_sigma_px=0.0)  # Algorithm 1
 LAMPS = LampMap.rows((-5.0, 5.0), 25.0, 7.0, 25.0, 2)  # 4 lamps 11-50 m ahead
 
 
@@ -48,14 +49,14 @@ def test_fast_equals_reference(speed_kmh, exposure_s, resolution_px, noise_fract
     the larger to keep the literal renderer's time down), 0/50/100 km/h, 1/2000 and 1/15 s."""
     sc = scenario_mod.Scenario().replace(
         camera__resolution_px=resolution_px, camera__exposure_s=exposure_s, drive__speed_kmh=speed_kmh,
-        effects__noise_fraction=noise_fraction)
+        effects__noise_fraction=noise_fraction, **PAPER_CAMERA)
     _compare(sc, sc.rig_model().cameras[:cameras])
 
 
 def test_fast_equals_reference_with_blooming_background_noise_and_waveforms():
     sc = scenario_mod.Scenario().replace(
         camera__resolution_px=(360, 240), camera__exposure_s=1 / 500, effects__blooming_level=3.0,
-        effects__noise_fraction=0.1, effects__background_luminance_cd_m2=300.0)
+        effects__noise_fraction=0.1, effects__background_luminance_cd_m2=300.0, **PAPER_CAMERA)
     square = {1: lambda t: 0.5 * (1 + np.sign(np.sin(2 * np.pi * 2000 * t))), 21: lambda t: 0.3 + 0 * t}
     _compare(sc, sc.rig_model(), waveforms=square)
 
@@ -66,7 +67,7 @@ def test_fast_equals_reference_turning_with_lamps_cut_by_the_image_border():
     from drive_sim.trajectory import ConstantTurn
 
     sc = scenario_mod.Scenario().replace(camera__resolution_px=(360, 240), camera__exposure_s=1 / 250,
-                                         effects__noise_fraction=0.1, effects__blooming_level=2.0)
+                                         effects__noise_fraction=0.1, effects__blooming_level=2.0, **PAPER_CAMERA)
     lamps = LampMap.rows((-9.0, -6.0, -3.0, 0.0, 3.0, 6.0, 9.0), 6.0, 7.0, 10.0, 6, size_m=0.6)
     traj = ConstantTurn(speed_mps=100 / 3.6, yaw_rate_rps=0.5)
     for cam in sc.rig_model():

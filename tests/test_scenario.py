@@ -125,7 +125,7 @@ def test_every_key_is_documented():
 
     text = (ROOT / "scenarios" / "README.md").read_text()
     sections = [sc.Scenario, sc.DriveConfig, sc.SpeedometerConfig, sc.GyroConfig, sc.LightsConfig, sc.CameraConfig,
-                sc.RigEntry, sc.EffectsConfig, sc.RenderConfig, sc.PositioningConfig, sc.TrackingConfig, sc.RecordConfig]
+                sc.RigEntry, sc.CameraOverrides, sc.EffectsConfig, sc.RenderConfig, sc.PositioningConfig, sc.TrackingConfig, sc.RecordConfig]
     missing = [
         f"{cls.__name__}.{f.name}"
         for cls in sections
