@@ -5,7 +5,8 @@ Algorithm 2, as implemented by ``detect_leds`` (full resolution, literal):
 1. background  = grey morphological opening of the frame (square ``kernel_px`` window)
 2. no_bg       = frame - background (saturating at 0)
 3. stretched   = linear contrast stretch of no_bg, [0, max] -> [0, 255]
-4. binary      = Otsu's threshold of ``stretched`` -- raised to a floor (below)
+4. binary      = no_bg above the noise floor (the paper: Otsu's threshold of
+                 ``stretched``, ``threshold_rule = "otsu"``; below)
 5. blobs       = 8-connected components of ``binary``, measured on ``no_bg``
 
 Choices the paper leaves open (said here once):
@@ -20,18 +21,28 @@ Choices the paper leaves open (said here once):
 - Contrast stretch: linear from 0 to the maximum (not Matlab's imadjust 1 %/99 %
   quantiles: with LEDs covering < 1 % of the frame the 99 % quantile is background
   noise, and stretching to it turns noise into "LEDs").
-- Threshold floor: Otsu always splits a histogram in two, even one of pure noise (a
-  frame with no LED, or one nearly all dark with a few tiny LEDs where Otsu lands in
-  the noise tail). The threshold actually used is
-  ``max(Otsu, median + noise_sigmas * 1.4826 * MAD, min_contrast)`` in grey levels of
-  ``no_bg``: median and MAD of the whole no_bg are a robust noise estimate (LEDs
-  are a tiny fraction of the pixels; opening leaves no_bg >= 0 with a positive noise
-  bias of ~3 sigma, and 8 sigma above the median is above the largest noise
-  excursion of a 9-Mpx frame); the absolute ``min_contrast`` covers a clean,
-  noise-free dark frame (MAD = 0). A frame whose ``no_bg`` never exceeds
-  ``min_contrast`` has no LED. Steps 3-4 are computed on the 256-bin histogram of
-  no_bg (stretching and Otsu only need the histogram), which is what lets the fast
-  path reproduce them.
+- Threshold: the noise floor ``max(median + noise_sigmas * 1.4826 * MAD,
+  min_contrast)`` in grey levels of ``no_bg`` (``threshold_rule = "noise"``, the
+  default): median and MAD of the whole no_bg are a robust noise estimate (LEDs are a
+  tiny fraction of the pixels; opening leaves no_bg >= 0 with a positive noise bias of
+  ~3 sigma, and 8 sigma above the median is above the largest noise excursion of a
+  9-Mpx frame); the absolute ``min_contrast`` covers a clean, noise-free dark frame
+  (MAD = 0). The paper's step 4 is Otsu's threshold (``threshold_rule = "otsu"``,
+  raised to the same floor, since Otsu always splits a histogram in two, even one of
+  pure noise). Otsu splits the background from the *brightest* lamps and so cuts the
+  dim far ones that a sensor's area coverage shows: on a Table 1 frame of the physical
+  camera it lands at grey 55 while the lamps beyond 100 m peak at grey 24-58 (their
+  faces are under a row tall), and 17 of the 224 lamps at least 6 px wide within
+  175 m went missing over 8 frames (none with the noise floor, at grey ~15). With the
+  paper's binary coverage both rules give the same blobs. A frame whose ``no_bg``
+  never exceeds ``min_contrast`` has no LED. Steps 3-4 are computed on the 256-bin
+  histogram of no_bg (stretching and Otsu only need the histogram), which is what lets
+  the fast path reproduce them.
+- Minimum blob: ``MIN_BLOB_PIXELS`` = 4 pixels, and no minimum number of rows. A face
+  that faces down is under one row tall beyond ~100 m (Table 1) and images as a
+  streak one or two rows tall; a lamp at least 6 px wide (Table 1: within 175 m)
+  lights at least 6 pixels above the floor even then, while the 2-3-pixel fragments
+  of lamps beyond ~250 m have centroids 0.3-0.5 px off and are better left out.
 - Centroids: ``centroid_px`` is the paper's mean pixel coordinate of the component
   ("average coordinates of all pixels", Sec. 4.3.4); ``centroid_weighted_px`` weights
   each pixel by its background-subtracted grey minus the background's noise bias (the
@@ -58,6 +69,9 @@ import numpy as np
 
 # Which centroid the drive loop should hand to the solvers (attribute of ``Blob``).
 RECOMMENDED_CENTROID = "centroid_weighted_px"
+
+# Smallest component kept as a blob [px] (any number of rows, one included): module docstring.
+MIN_BLOB_PIXELS = 4
 
 _SQUARE3 = cv2.getStructuringElement(cv2.MORPH_RECT, (3, 3))
 
@@ -126,6 +140,11 @@ def default_kernel_px(shape: tuple[int, int]) -> int:
     return k if k % 2 == 1 else k + 1
 
 
+def _check_rule(threshold_rule: str) -> None:
+    if threshold_rule not in ("noise", "otsu"):
+        raise ValueError(f"threshold_rule must be 'noise' or 'otsu', got {threshold_rule!r}")
+
+
 def _check_image(image: np.ndarray) -> np.ndarray:
     img = np.asarray(image)
     if img.ndim != 2 or img.dtype != np.uint8:
@@ -172,14 +191,17 @@ def _noise_floor(hist: np.ndarray, noise_sigmas: float) -> tuple[float, float]:
     return med, med + noise_sigmas * 1.4826 * _median(dev)
 
 
-def _threshold(hist: np.ndarray, min_contrast: float, noise_sigmas: float) -> tuple[float | None, float]:
+def _threshold(hist: np.ndarray, min_contrast: float, noise_sigmas: float, rule: str = "noise") -> tuple[float | None, float]:
     """Steps 3-4 from the histogram of no_bg: (grey level above which a pixel is LED,
-    or None for a frame without LED contrast; the noise bias = median of no_bg)."""
+    or None for a frame without LED contrast; the noise bias = median of no_bg).
+    ``rule``: "noise" (the noise floor, module docstring) or "otsu" (the paper's)."""
     med, floor = _noise_floor(hist, noise_sigmas)
     levels = np.arange(256)
     top = float(levels[hist > 0].max())
     if top <= min_contrast:
         return None, med
+    if rule == "noise":
+        return max(floor, float(min_contrast)), med
     # step 3, contrast stretch [0, top] -> [0, 255], applied to the histogram's bins
     stretched = np.zeros(256)
     np.add.at(stretched, np.minimum(np.rint(levels * (255.0 / top)), 255).astype(int), hist)
@@ -247,10 +269,11 @@ def _measure(
 
 def detect_leds(
     image: np.ndarray,
-    min_pixels: int = 4,
+    min_pixels: int = MIN_BLOB_PIXELS,
     kernel_px: int | None = None,
     min_contrast: float = 12.0,
     noise_sigmas: float = 8.0,
+    threshold_rule: str = "noise",
 ) -> DetectionResult:
     """Paper Algorithm 2 on the whole frame at full resolution.
 
@@ -261,13 +284,16 @@ def detect_leds(
         ``default_kernel_px`` (must exceed the smaller side of the largest LED)
     min_contrast : least LED grey above the background [grey levels]
     noise_sigmas : threshold floor above the median, in robust noise sigmas
+    threshold_rule : "noise" (the noise floor) or "otsu" (the paper's step 4, raised
+        to the floor); see the module docstring
 
     Returns a ``DetectionResult``; a frame without LEDs gives no blobs.
     """
+    _check_rule(threshold_rule)
     img = _check_image(image)
     k = default_kernel_px(img.shape) if kernel_px is None else int(kernel_px)
     no_bg = _subtract_background(img, k)
-    threshold, bias = _threshold(_histogram(no_bg), min_contrast, noise_sigmas)
+    threshold, bias = _threshold(_histogram(no_bg), min_contrast, noise_sigmas, threshold_rule)
     if threshold is None:
         return DetectionResult((), (), None, k)
     binary = (no_bg > threshold).view(np.uint8)
@@ -353,10 +379,11 @@ def _blobs_from_full(img, no_bg, threshold, bias, factor, min_pixels):
 
 def detect_leds_fast(
     image: np.ndarray,
-    min_pixels: int = 4,
+    min_pixels: int = MIN_BLOB_PIXELS,
     kernel_px: int | None = None,
     min_contrast: float = 12.0,
     noise_sigmas: float = 8.0,
+    threshold_rule: str = "noise",
     factor: int = 4,
 ) -> DetectionResult:
     """Algorithm 2, exactly (same threshold, blobs and centroids as ``detect_leds``),
@@ -385,18 +412,19 @@ def detect_leds_fast(
     background no_bg is not 0 anywhere in particular, so case 4 cannot be exact for
     less (``python tests/test_detect.py`` for wall times).
     """
+    _check_rule(threshold_rule)
     if factor not in (1, 2, 4, 8):
         raise ValueError(f"factor must be 1, 2, 4 or 8, got {factor}")
     img = _check_image(image)
     H, W = img.shape
     k = default_kernel_px(img.shape) if kernel_px is None else int(kernel_px)
     if H % factor or W % factor or H < 3 * factor or W < 3 * factor:
-        return _detect_exact_histogram(img, k, min_pixels, min_contrast, noise_sigmas, factor)
+        return _detect_exact_histogram(img, k, min_pixels, min_contrast, noise_sigmas, threshold_rule, factor)
     # routing only (both branches are exact): a noisy or uneven background, where
     # step 3's certificate would fail, shows on a sparse sample of the frame
     sample = img[::8, ::8]
     if 4 * np.count_nonzero(sample > sample.min()) > sample.size:
-        return _detect_exact_histogram(img, k, min_pixels, min_contrast, noise_sigmas, factor)
+        return _detect_exact_histogram(img, k, min_pixels, min_contrast, noise_sigmas, threshold_rule, factor)
     small = _max_pool(img, factor)
     gmin = int(img.min())
     no_bg_small = _subtract_background(small, max(3, (k // factor) | 1))
@@ -416,7 +444,7 @@ def detect_leds_fast(
     for r0, r1, c0, c1 in cores:
         rest[r0 // factor : r1 // factor, c0 // factor : c1 // factor] = gmin
     if int(rest.max()) > gmin:
-        return _detect_exact_histogram(img, k, min_pixels, min_contrast, noise_sigmas, factor)
+        return _detect_exact_histogram(img, k, min_pixels, min_contrast, noise_sigmas, threshold_rule, factor)
     windows = []
     hist = np.zeros(256)
     square = cv2.getStructuringElement(cv2.MORPH_RECT, (k, k))
@@ -432,7 +460,7 @@ def detect_leds_fast(
         hist += _histogram(np.ascontiguousarray(no_bg[r0 - D0 : r1 - D0, c0 - E0 : c1 - E0]))
         windows.append((no_bg, (D0, E0), (r0, r1, c0, c1)))
     hist[0] += H * W - hist.sum()  # the rest of the frame: no_bg = 0 exactly
-    threshold, bias = _threshold(hist, min_contrast, noise_sigmas)
+    threshold, bias = _threshold(hist, min_contrast, noise_sigmas, threshold_rule)
     if threshold is None:
         return DetectionResult((), (), None, k)
     blobs: list[Blob] = []
@@ -447,13 +475,13 @@ def detect_leds_fast(
     return DetectionResult(tuple(blobs), tuple(rejected), threshold, k)
 
 
-def _detect_exact_histogram(img, k, min_pixels, min_contrast, noise_sigmas, factor) -> DetectionResult:
+def _detect_exact_histogram(img, k, min_pixels, min_contrast, noise_sigmas, threshold_rule, factor) -> DetectionResult:
     """Step 4 of ``detect_leds_fast``: Algorithm 2's steps 1-4 on the whole frame,
     step 5 per group of LED cells. The opening as erode then dilate (what
     cv2.morphologyEx does, same borders, same result; ~30 % faster called directly)."""
     square = cv2.getStructuringElement(cv2.MORPH_RECT, (k, k))
     no_bg = cv2.subtract(img, cv2.dilate(cv2.erode(img, square), square))
-    threshold, bias = _threshold(_histogram(no_bg), min_contrast, noise_sigmas)
+    threshold, bias = _threshold(_histogram(no_bg), min_contrast, noise_sigmas, threshold_rule)
     if threshold is None:
         return DetectionResult((), (), None, k)
     blobs, rejected = _blobs_from_full(img, no_bg, threshold, bias, factor, min_pixels)

@@ -32,6 +32,7 @@ import numpy as np
 
 from positioning import solvers as solvers_mod
 from positioning.camera import Rig
+from positioning.detect import MIN_BLOB_PIXELS
 from positioning.lamps import LampMap
 from positioning.records import Detection, Fix, ObservationFrame, SolveFailure
 from positioning.tracking import IV, SensorSpecs, Tracker, TrackerParams, TrackState
@@ -55,7 +56,7 @@ class ReceiverConfig:
     max_reprojection_rms_px : rig and PoseLib fixes with a larger RMS are rejected [px]
     dlt_max_reprojection_rms_px : DLT-family fixes with a larger RMS are rejected [px];
         ``inf`` = no gate (the paper reports every solve)
-    min_blob_pixels : detections smaller than this are not trusted [px]
+    min_blob_pixels : detections smaller than this are not trusted [px] (``positioning.detect``)
     """
 
     solvers: tuple[str, ...] = solvers_mod.DEFAULT_SOLVERS
@@ -64,7 +65,7 @@ class ReceiverConfig:
     ids: str = "truth"
     max_reprojection_rms_px: float = 2.0
     dlt_max_reprojection_rms_px: float = 10.0
-    min_blob_pixels: int = 4
+    min_blob_pixels: int = MIN_BLOB_PIXELS
 
     def __post_init__(self) -> None:
         try:
