@@ -125,6 +125,10 @@ class ExposureModel:
     blooming_level: float = 0.0
     seed: int = 1
 
+    def __post_init__(self) -> None:
+        if self.psf_sigma_px > 0 and self.coverage != "area":
+            raise ValueError("psf_sigma_px > 0 needs coverage = 'area' (pixel-centre coverage has no image to blur)")
+
     @classmethod
     def for_camera(cls, intrinsics: CameraIntrinsics, effects, seed: int) -> "ExposureModel":
         """The model of one camera: its ISO, f-number, gamma and exposure, the scenario's
@@ -251,20 +255,58 @@ class ExposureModel:
         return img
 
 
-def spread(patch: np.ndarray, bloom_sigma_px: float, psf_sigma_px: float) -> np.ndarray:
-    """Blooming then lens blur of an exposure patch: ``B + G_psf * B`` with ``B = patch +
-    G_bloom * patch`` (unit-mass Gaussians, zero outside the patch, kernels truncated at
-    4 sigma; a sigma of 0 skips its step)."""
-    if bloom_sigma_px > 0:
-        patch = patch + ndimage.gaussian_filter(patch, bloom_sigma_px, mode="constant", cval=0.0, truncate=4.0)
-    if psf_sigma_px > 0:
-        patch = ndimage.gaussian_filter(patch, psf_sigma_px, mode="constant", cval=0.0, truncate=4.0)
-    return patch
+def bloom(patch: np.ndarray, sigma_px: float) -> np.ndarray:
+    """``patch + G_sigma * patch`` (zero outside the patch, kernel truncated at 4 sigma)."""
+    if sigma_px <= 0:
+        return patch
+    return patch + ndimage.gaussian_filter(patch, sigma_px, mode="constant", cval=0.0, truncate=4.0)
 
 
-def spread_radius(sigma_px: float) -> int:
-    """Reach [px] of one of ``spread``'s kernels (scipy: int(4 sigma + 0.5))."""
+def bloom_radius(sigma_px: float) -> int:
+    """Reach [px] of ``bloom``'s kernel (scipy: int(4 sigma + 0.5))."""
     return int(4.0 * sigma_px + 0.5) if sigma_px > 0 else 0
+
+
+# The fast renderer applies the lens blur on a grid of PSF_SUPERSAMPLING x PSF_SUPERSAMPLING
+# cells per pixel (exact area coverage of each cell, light taken as uniform within a
+# cell), then sums the cells of each pixel: the blur acts on the image before the
+# pixels integrate it, so a face smaller than a pixel still moves its blob's centroid
+# (blurring the pixel grid instead would put all of a sub-row face's light on its row's
+# centre). Against a 64 x 64 grid: centroids within 0.003 px, pixels within 0.2 %
+# of the face's peak exposure (tests/test_render_camera.py).
+PSF_SUPERSAMPLING = 4
+
+
+def psf_kernel(sigma_px: float, cells_per_px: int) -> np.ndarray:
+    """(2R + 1,) weights of the lens blur on a grid of ``cells_per_px`` cells per pixel:
+    the light of a cell, uniform over it, blurred by a Gaussian of ``sigma_px`` [px] and
+    integrated over the cell j cells away: F(j + 1) - 2 F(j) + F(j - 1), F(t) =
+    s (z Phi(z) + phi(z)), z = t / s, s = sigma in cells. R = ceil(4 s) + 1; sums to 1."""
+    sc = sigma_px * cells_per_px
+    j = np.arange(-(math.ceil(4.0 * sc) + 1), math.ceil(4.0 * sc) + 2, dtype=float)
+
+    def F(t):
+        z = t / sc
+        return sc * (z * stats.norm.cdf(z) + stats.norm.pdf(z))
+
+    k = F(j + 1.0) - 2.0 * F(j) + F(j - 1.0)
+    return k / k.sum()
+
+
+def psf_reach_px(sigma_px: float, cells_per_px: int = PSF_SUPERSAMPLING) -> int:
+    """Pixels beyond a lit pixel that the lens blur reaches: ``psf_kernel``'s radius,
+    ceil(4 sigma cells) + 1 cells, in whole pixels (0 without blur)."""
+    if sigma_px <= 0:
+        return 0
+    return math.ceil((math.ceil(4.0 * sigma_px * cells_per_px) + 1) / cells_per_px)
+
+
+def lens_blur(cells: np.ndarray, sigma_px: float, cells_per_px: int) -> np.ndarray:
+    """``psf_kernel`` along both axes of an exposure image on a grid of ``cells_per_px``
+    cells per pixel (zero outside it)."""
+    k = psf_kernel(sigma_px, cells_per_px)
+    out = ndimage.correlate1d(cells, k, axis=0, mode="constant", cval=0.0)
+    return ndimage.correlate1d(out, k, axis=1, mode="constant", cval=0.0)
 
 
 # --- sub-periods and row windows --------------------------------------------------------

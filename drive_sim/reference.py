@@ -4,20 +4,23 @@ For every global sub-period T_i of the frame's exposure window: the camera pose 
 the trajectory at that instant, the projection of the 4 corners of every lamp
 (LEDS_PROJECTION), the mask of pixels whose centre is inside a lamp's projected quad
 (exposed_pxs), the mask of rows on exposure (on_exp_pxs), and LED_exptime += T_i where
-both hold (``coverage = "area"``: += T_i times each pixel's covered fraction, by brute
-force 16 x 16 supersampling) (weighted by the lamp's luminance and waveform, ``drive_sim.exposure``).
+both hold, weighted by the lamp's luminance and waveform (``drive_sim.exposure``).
+``coverage = "area"``: += T_i times each pixel's covered fraction, by brute force
+(16 x 16 samples per pixel), with the lens blur spreading each sample's light.
 Then BG_exptime = ones * exp_time, the noise, and GRAY_SCALE.
 
 It touches the whole frame at every sub-period, so it is slow by nature (about 0.5 s
 a frame at 900x600, 5 s at 3600x2400 for Table 1); use it at small resolutions to
 check ``drive_sim.render`` against. The one
-liberty taken: the point-in-quad test is evaluated only for pixel centres inside the
-quad's bounding box (no other pixel can be inside), then written into the frame mask.
+liberty taken: the point-in-quad test is evaluated only for the pixel centres (or
+samples) inside the quad's bounding box (no other can be inside), then written into
+the frame.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from scipy import stats
 
 from drive_sim import exposure as ex
 from drive_sim.trajectory import Trajectory
@@ -28,11 +31,11 @@ from positioning.lamps import LampMap
 AREA_SAMPLES = 16  # area coverage: samples per pixel side (16 x 16 per pixel, brute force)
 
 
-def _inside_quad(quad: np.ndarray, width: int, height: int, samples: int = 1) -> tuple[slice, slice, np.ndarray] | None:
-    """Coverage of pixels by the convex quad (4,2) [px]: (row slice, col slice, coverage
-    of that box in [0, 1]), or None when the box misses the frame. ``samples = 1``: 1 where
-    the pixel centre is inside (or on) the quad (Algorithm 1); n: the fraction of n x n
-    points at the centres of the pixel's n x n sub-squares that are inside."""
+def _inside_quad(quad: np.ndarray, width: int, height: int, samples: int = 1):
+    """Pixels covered by the convex quad (4,2) [px]: (first row, first column, inside
+    mask of the box's samples (rows * samples, cols * samples)), or None when the box
+    misses the frame. ``samples = 1``: the pixel centres (Algorithm 1); n: the centres of
+    each pixel's n x n sub-squares. Inside includes the edges."""
     u0, v0 = np.floor(quad.min(axis=0) + 0.5).astype(int)  # pixels whose square meets the box
     u1, v1 = np.ceil(quad.max(axis=0) - 0.5).astype(int)
     u0, v0, u1, v1 = max(u0, 0), max(v0, 0), min(u1, width - 1), min(v1, height - 1)
@@ -46,9 +49,23 @@ def _inside_quad(quad: np.ndarray, width: int, height: int, samples: int = 1) ->
         cross = (b[0] - a[0]) * (vv - a[1]) - (b[1] - a[1]) * (uu - a[0])  # (b - a) x (p - a)
         pos &= cross >= 0
         neg &= cross <= 0
-    inside = pos | neg
-    cover = inside.reshape(v1 - v0 + 1, samples, u1 - u0 + 1, samples).mean(axis=(1, 3))
-    return slice(v0, v1 + 1), slice(u0, u1 + 1), cover
+    return v0, u0, pos | neg
+
+
+def _response(start: int, n_px: int, samples: int, sigma_px: float, size: int) -> tuple[int, np.ndarray]:
+    """(first pixel, matrix (pixels, n_px * samples)): the share of each sample's light
+    (a point at its position, weight 1 / samples) that pixel p receives along one axis:
+    its interval [p - 1/2, p + 1/2] under a Gaussian of sigma_px [px] centred on the
+    sample (sigma 0: 1 in the sample's own pixel). Pixels within the frame (0 .. size - 1)."""
+    y = start + ((np.arange(n_px * samples) + 0.5) / samples - 0.5)  # sample positions [px]
+    reach = int(np.ceil(4.0 * sigma_px + 1.0)) if sigma_px > 0 else 0
+    p0, p1 = max(start - reach, 0), min(start + n_px - 1 + reach, size - 1)
+    p = np.arange(p0, p1 + 1, dtype=float)[:, None]
+    if sigma_px > 0:
+        share = stats.norm.cdf((p + 0.5 - y) / sigma_px) - stats.norm.cdf((p - 0.5 - y) / sigma_px)
+    else:
+        share = (np.floor(y + 0.5) == p).astype(float)
+    return p0, share / samples
 
 
 def led_exposure_reference(
@@ -61,8 +78,9 @@ def led_exposure_reference(
     time_step_s: float = 0.0,
 ) -> np.ndarray:
     """LED luminous exposure (H, W) [cd s/m^2] by Algorithm 1 (lines 8-19), with the
-    model's coverage (``AREA_SAMPLES`` x ``AREA_SAMPLES`` supersampling for "area"),
-    blooming and lens blur included."""
+    model's coverage (``AREA_SAMPLES`` x ``AREA_SAMPLES`` supersampling for "area"; the
+    lens blur spreads each sample's light over the pixels, an exact Gaussian integral
+    per pixel) and blooming."""
     intr = camera.intrinsics
     W, H = intr.width, intr.height
     samples = AREA_SAMPLES if model.coverage == "area" else 1
@@ -85,23 +103,30 @@ def led_exposure_reference(
         R, c = ex.camera_from_world(camera, pose)
         uv, valid = ex.project_faces(camera, np.repeat(R, len(corners), 0), np.repeat(c, len(corners), 0), corners)
         for j in np.flatnonzero(valid):
-            hit = _inside_quad(uv[j], W, H, samples)  # exposed_pxs of lamp j (its coverage)
+            hit = _inside_quad(uv[j], W, H, samples)  # exposed_pxs of lamp j (its samples)
             if hit is None:
                 continue
-            rs, cs, cover = hit
-            eff = cover * on_exp[rs, None]  # eff_exp_pxs
-            if not eff.any():
+            v0, u0, inside = hit
+            inside = inside & np.repeat(on_exp[v0:v0 + inside.shape[0] // samples], samples)[:, None]  # eff_exp_pxs
+            if not inside.any():
                 continue
+            # its light on the pixels: each sample's share (lens blur included), summed
+            r0, Ry = _response(v0, inside.shape[0] // samples, samples, model.psf_sigma_px, H)
+            c0, Rx = _response(u0, inside.shape[1] // samples, samples, model.psf_sigma_px, W)
+            cover = Ry @ inside @ Rx.T
+            rs, cs = slice(r0, r0 + cover.shape[0]), slice(c0, c0 + cover.shape[1])
             target = led
             if blooming:
                 target = per_lamp.setdefault(j, np.zeros((H, W)))
-                lit.setdefault(j, np.zeros((H, W), bool))[rs, cs] |= eff > 0
-            target[rs, cs] += eff * weights[j, k]  # LED_exptime[eff] += T_i
+                n_r, n_c = inside.shape[0] // samples, inside.shape[1] // samples  # lit pixels (before the blur)
+                lit.setdefault(j, np.zeros((H, W), bool))[v0:v0 + n_r, u0:u0 + n_c] |= inside.reshape(
+                    n_r, samples, n_c, samples).any(axis=(1, 3))
+            target[rs, cs] += cover * weights[j, k]  # LED_exptime[eff] += T_i
     for j, hj in per_lamp.items():
         rows, cols = np.flatnonzero(lit[j].any(axis=1)), np.flatnonzero(lit[j].any(axis=0))
         sigma = model.blooming_sigma(rows[-1] - rows[0] + 1, cols[-1] - cols[0] + 1)
-        led += ex.spread(hj, sigma, 0.0)
-    return ex.spread(led, 0.0, model.psf_sigma_px)
+        led += ex.bloom(hj, sigma)
+    return led
 
 
 def render_camera_reference(

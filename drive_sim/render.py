@@ -1,35 +1,37 @@
 """The fast renderer: Algorithm 1's physics, touching only the pixels lamps can reach.
 
-Same sub-periods, row windows, coverage rule, luminous exposure, noise, grey level and
+Same sub-periods, row windows, coverage, luminous exposure, noise, grey level and
 blooming as the literal ``drive_sim.reference`` (all in ``drive_sim.exposure``); what
-differs is the bookkeeping:
+differs is the bookkeeping. ``CameraRenderer`` holds one camera's constants and its
+own exposure model (built once per drive, ``RigRenderer`` for the rig):
 
 1. Cull: every lamp's centre is projected at 5 instants spread over the frame's
    exposure window, with a bounding circle of its face; lamps whose (motion-padded)
    box misses the image are dropped, and the rest give the rows they can reach.
 2. Pairs (lamp, sub-period k) for the sub-periods of those rows only; the 4 corners
    projected with the pose at the middle of sub-period k.
-3. Triples (lamp, k, row) for rows both on exposure during k and crossed by the quad;
-   on each such row the quad's x-span on the pixel-centre line y = row gives the
-   covered columns ceil(x_min) .. floor(x_max) (pixel centres inside or on the quad).
-4. Per lamp, a difference array over its own box (+w at the first column, -w one past
-   the last; w = L * waveform(t_k) * T) and a cumulative sum along rows gives the
-   luminous exposure; an integer twin counts covering sub-periods, so "lit" is exact.
-5. Blooming on each lamp's padded patch, noise looked up from the seeded texture at the
-   lit pixels only, grey level; the background is one flat fill (or the cached
-   noisy background rolled to the frame's offset when the noise can change its level).
+3. Deposits whose running sums along each row are the exposure, per pair and row on
+   exposure during k that the quad reaches:
+   - ``coverage = "centre"`` (Algorithm 1): the quad's x-span on the pixel-centre line
+     y = row gives the covered columns ceil(x_min) .. floor(x_max); +w at the first,
+     -w one past the last (w = L * waveform(t_k) * T);
+   - ``coverage = "area"``: each quad edge, in the strip of each row it crosses,
+     deposits the signed area it sweeps (an anti-aliasing rasteriser's accumulation
+     buffer): the running sums are each pixel's covered area, exactly. With a lens
+     blur this is done on ``exposure.PSF_SUPERSAMPLING`` cells per pixel side, blurred
+     there and summed into pixels (the lens blurs the image before the pixels
+     integrate it).
+4. Per lamp, a box: the deposits summed (bincount) and run along the rows (cumsum).
+5. Lens blur, blooming on each lamp's padded patch, the noise and the grey level
+   (``ExposureModel.frame``).
 
-Coverage: a pixel is lit during a sub-period iff its centre is inside the projected
-face (point sampling, as Algorithm 1). A horizontal face seen from below at distance d
+Coverage "centre" quantises a blob: a horizontal face seen from below at distance d
 is h L f / d^2 pixels tall (h height above the camera, L side): Table 1 (h = 5.7 m,
 L = 0.3 m, f = 3500 px) gives 0.27 px at 150 m and 0.1 px at 250 m. Such a face
 lights a row only while its quad straddles that row's centre line, so it shows as a
-1-row streak in some frames and vanishes in others (it flickers as it moves). On the
-Table 1 drive (cam1, 20 frames) lamps in view rendered at least one pixel: 100 % within
-50 m, 93 % at 50-100 m, 38 % at 100-150 m, 25 % at 150-200 m, about 10 % beyond.
-Real pixels integrate area and would show a dim dot instead; an area-coverage
-(supersampled) mode is not implemented. ``visible_truth`` still lists such lamps
-(their centre is in the image): the receiver must cope with lamps it cannot see.
+1-row streak in some frames and vanishes in others. "area" (the default) shows it as
+a dim streak one or two rows tall, as a sensor does. ``visible_truth`` lists every
+lamp whose centre is in the image: the receiver must cope with lamps it cannot see.
 
 Waveforms are called with arrays of instants and must be elementwise (the fast
 renderer asks only for the instants it needs, the reference for all of them).
@@ -47,6 +49,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from scipy import ndimage
 
 from drive_sim import exposure as ex
 from drive_sim.projection import project_rolling
@@ -122,6 +125,8 @@ class CameraRenderer:
         self.half = (np.arange(len(offsets)) + 0.5) * self.step  # times = t_frame + half (as ex.sub_periods)
         self.cull = np.linspace(0, len(offsets) - 1, _CULL_SAMPLES).round().astype(int)
         self.lum_step = self.lc.lum * self.step  # L T per lamp [cd s/m^2]
+        # the lens blur's kernel on the grid it is applied on (area coverage only)
+        self.psf_k = ex.psf_kernel(model.psf_sigma_px, ex.PSF_SUPERSAMPLING) if model.psf_sigma_px > 0 else None
 
     @classmethod
     def for_scenario(cls, scenario, camera: RigCamera, lamps: LampMap | None = None) -> "CameraRenderer":
@@ -215,7 +220,7 @@ class CameraRenderer:
         uv = self.f2 * p[:2] / zc + self.c2
         ruv = self.f2 * r
         # motion between samples pads the box (NaN steps, from invalid samples, count 0)
-        pad = 1.0 + ex.spread_radius(self.model.psf_sigma_px) + np.fmax.reduce(np.abs(uv[:, 1:] - uv[:, :-1]), axis=1, initial=0.0)
+        pad = 1.0 + ex.psf_reach_px(self.model.psf_sigma_px) + np.fmax.reduce(np.abs(uv[:, 1:] - uv[:, :-1]), axis=1, initial=0.0)
         # (an all-invalid lamp gets inf / -inf bounds and fails the tests below)
         lo = np.minimum.reduce(np.where(valid, uv - ruv, np.inf), axis=1) - pad  # (2, N): u, v
         hi = np.maximum.reduce(np.where(valid, uv + ruv, -np.inf), axis=1) + pad
@@ -267,19 +272,22 @@ class CameraRenderer:
                     w_pair[at] *= ex.waveform_values(fn, times[k_lo:][pair_k[at]])
         ps = p.take(sel, axis=0).transpose(2, 1, 0)  # (3, 4, S): all corners in front
         uv = self.f2 * ps[:2] / ps[2] + self.c2  # (2, 4, S) [px]
-        deposit = self._area_deposits if area else self._centre_deposits
-        dep = deposit(uv, ra[sel], rb[sel], w_pair.take(sel))
+        # area coverage with a lens blur: on PSF_SUPERSAMPLING cells per pixel side
+        cells = ex.PSF_SUPERSAMPLING if area and self.model.psf_sigma_px > 0 else 1
+        if area:
+            dep = self._area_deposits(uv, ra[sel], rb[sel], w_pair.take(sel), cells)
+        else:
+            dep = self._centre_deposits(uv, ra[sel], rb[sel], w_pair.take(sel))
         if dep is None:
             return [], []
-        pair_of, rows, cols, val, cov = dep
-        return self._accumulate(pair_lg.take(sel).take(pair_of), rows, cols, val, cov)
+        pair_of, rows, cols, val = dep
+        return self._accumulate(pair_lg.take(sel).take(pair_of), rows, cols, val, cells)
 
     def _centre_deposits(self, uv, ra, rb, w):
         """Algorithm 1's coverage: for each (pair, row) the quad's x-span on the row's
         centre line y = row gives the covered columns ceil(x_min) .. floor(x_max);
-        deposits (pair (D,), row, column, exposure, coverage) whose running sums along
-        each row are the exposure and the covering sub-periods: +w at the first column,
-        -w one past the last (pair-major order)."""
+        deposits (pair (D,), row, column, exposure) whose running sums along each row
+        are the exposure: +w at the first column, -w one past the last (pair-major order)."""
         n_r = (rb - ra + 1).astype(np.int64)
         cs = n_r.cumsum()
         n_t = int(cs[-1])
@@ -313,27 +321,28 @@ class CameraRenderer:
         t_sel, y, c0, c1 = t_sel[keep], y[keep].astype(np.int64), c0[keep], c1[keep]
         w_t = w.take(t_sel)
         two = lambda a, b: np.stack([a, b], axis=1).ravel()  # interleaved: pair-major order kept
-        return two(t_sel, t_sel), two(y, y), two(c0, c1 + 1), two(w_t, -w_t), two(np.ones(len(y)), -np.ones(len(y)))
+        return two(t_sel, t_sel), two(y, y), two(c0, c1 + 1), two(w_t, -w_t)
 
-    def _area_deposits(self, uv, ra, rb, w):
+    def _area_deposits(self, uv, ra, rb, w, cells):
         """Exact area coverage, as an anti-aliasing rasteriser's accumulation buffer (the
         signed-area method of font rasterisers, e.g. font-rs), vectorised: every edge of
         a quad, in the strip of each row it crosses, deposits into the cells it sweeps
         amounts whose running sum along the row is the signed area of the pixel squares
         to the right of the edge; summed over the 4 edges the running sums are the area
-        of each pixel inside the quad, exactly (convex or not). Coordinates X = u + 1/2,
-        Y = v + 1/2, so pixel (r, c) is the cell [c, c + 1) x [r, r + 1). Rows are clipped
-        to those on exposure during the pair's sub-period (ra .. rb); columns to the
-        image +- 1 (edge parts outside are moved onto X = -1/2 or W + 1/2, which changes
-        no pixel of the image). Deposits (pair (D,), row, column, exposure, coverage)
-        in pair-major order."""
-        X, Y = uv[0] + 0.5, uv[1] + 0.5  # (4 corners, S)
+        of each cell inside the quad, exactly (convex or not). ``cells`` per pixel side:
+        coordinates X = cells (u + 1/2), Y = cells (v + 1/2), so cell (i, j) is [j, j + 1)
+        x [i, i + 1) and pixel (r, c) holds cells i // cells = r, j // cells = c. Rows are
+        clipped to those on exposure during the pair's sub-period (pixel rows ra .. rb);
+        columns to the image +- 1 cell (edge parts outside are moved onto X = -1/2 or
+        cells W + 1/2, which changes no cell of the image). Deposits (pair (D,), cell
+        row, cell column, exposure [cd s/m^2 per pixel]) in pair-major order."""
+        X, Y = cells * (uv[0] + 0.5), cells * (uv[1] + 0.5)  # (4 corners, S)
         # orientation: inside must come out positive (shoelace area < 0 in these axes)
         orient = -np.sign((X * Y[_NEXT_CORNER] - X[_NEXT_CORNER] * Y).sum(axis=0))
         xa, ya = X, Y
         dx, dy = X[_NEXT_CORNER] - xa, Y[_NEXT_CORNER] - ya
         # split each edge where it crosses X = -1/2 and X = W + 1/2: 3 pieces per edge
-        XL, XR = -0.5, self.W + 0.5
+        XL, XR = -0.5, cells * self.W + 0.5
         tb = np.zeros((4,) + xa.shape)
         tb[3] = 1.0
         for i, xc in ((1, XL), (2, XR)):
@@ -345,9 +354,9 @@ class CameraRenderer:
         x0, x1 = px[:-1].transpose(2, 1, 0).reshape(-1), px[1:].transpose(2, 1, 0).reshape(-1)
         y0, y1 = py[:-1].transpose(2, 1, 0).reshape(-1), py[1:].transpose(2, 1, 0).reshape(-1)
         piece_pair = np.arange(len(ra)).repeat(12)
-        # clip each piece to the rows on exposure: Y in [ra, rb + 1]
-        lo_y = np.maximum(np.minimum(y0, y1), ra.take(piece_pair))
-        hi_y = np.minimum(np.maximum(y0, y1), rb.take(piece_pair) + 1.0)
+        # clip each piece to the rows on exposure: Y in [cells ra, cells (rb + 1)]
+        lo_y = np.maximum(np.minimum(y0, y1), cells * ra.take(piece_pair))
+        hi_y = np.minimum(np.maximum(y0, y1), cells * (rb.take(piece_pair) + 1.0))
         keep = (hi_y > lo_y).nonzero()[0]
         if len(keep) == 0:
             return None
@@ -381,60 +390,97 @@ class CameraRenderer:
 
         acc = d.take(ic) * (psi(q + 1.0) - 2.0 * psi(q) + psi(q - 1.0))
         pair_of = piece_pair.take(it).take(ic)
-        return pair_of, row.take(ic).astype(np.int64), col.astype(np.int64), acc * w.take(pair_of), acc
+        return pair_of, row.take(ic).astype(np.int64), col.astype(np.int64), acc * (w.take(pair_of) / cells ** 2)
 
-    def _accumulate(self, lamp_of, rows, cols, val, cov):
-        """Per-lamp boxes from deposits (lamp (D,), row, column, exposure, coverage; grouped
-        by lamp): running sums along the rows give each box's exposure and coverage;
-        pixels with light inside the image, after blooming and lens blur: lists of (flat
-        pixel indices, exposure) per patch."""
-        W, H, model = self.W, self.H, self.model
-        psf = model.psf_sigma_px
+    def _accumulate(self, lamp_of, rows, cols, val, cells=1):
+        """Per-lamp boxes from deposits (lamp (D,), cell row, cell column, exposure;
+        grouped by lamp; ``cells`` cells per pixel side): lists of (flat pixel indices,
+        exposure) per patch, pixels with light inside the image only (``_boxes``). The
+        boxes of one stack share its widest box's width, so lamps go in stacks of
+        similar width (a power of 2 apart): a near lamp 60 px wide would otherwise
+        make every far lamp's 8 px box 60 px wide."""
         n = len(lamp_of)
         change = np.empty(n, bool)  # lamp_of is grouped: group starts where it changes
         change[0] = True
         np.not_equal(lamp_of[1:], lamp_of[:-1], out=change[1:])
         g_first = change.nonzero()[0]
-        g_rmin = np.minimum.reduceat(rows, g_first)
-        g_rmax = np.maximum.reduceat(rows, g_first)
-        g_cmin = np.minimum.reduceat(cols, g_first)
-        g_cmax = np.maximum.reduceat(cols, g_first)
-        blooming = model.blooming_level > 1.0
-        m = 0 if blooming else ex.spread_radius(psf)  # margin of each box for the lens blur [px]
+        pc = cols // cells  # pixel column of each deposit
+        g_width = np.maximum.reduceat(pc, g_first) - np.minimum.reduceat(pc, g_first) + 1
+        stack = np.ceil(np.log2(g_width)).astype(np.int64)
+        if (stack == stack[0]).all():
+            return self._boxes(change, rows, cols, val, cells)
+        flats, values = [], []
+        of = stack.take(change.cumsum() - 1)  # stack of each deposit
+        for b in np.unique(stack):
+            at = (of == b).nonzero()[0]
+            f, v = self._boxes(change.take(at) | (at == at[0]), rows.take(at), cols.take(at), val.take(at), cells)
+            flats += f
+            values += v
+        return flats, values
+
+    def _boxes(self, change, rows, cols, val, cells):
+        """``_accumulate`` for one stack of lamps (``change``: True where a lamp's deposits
+        start): running sums along the rows give each box's exposure; the lens blur on
+        the cells, the cells summed into pixels, blooming per lamp."""
+        W, H, model = self.W, self.H, self.model
+        psf = model.psf_sigma_px
+        g_first = change.nonzero()[0]
+        pr, pc = rows // cells, cols // cells  # pixel of each deposit
+        g_rmin = np.minimum.reduceat(pr, g_first)
+        g_rmax = np.maximum.reduceat(pr, g_first)
+        g_cmin = np.minimum.reduceat(pc, g_first)
+        g_cmax = np.maximum.reduceat(pc, g_first)
+        m = ex.psf_reach_px(psf, cells)  # margin of each box for the lens blur [px]
         g_rows = g_rmax - g_rmin + 1 + 2 * m
         g_base = g_rows.cumsum() - g_rows
-        width = int((g_cmax - g_cmin).max()) + 1 + 2 * m
-        n_rows = int(g_base[-1] + g_rows[-1])
+        width = int((g_cmax - g_cmin).max()) + 1 + 2 * m  # [px]
+        n_rows = int(g_base[-1] + g_rows[-1])  # [px]
         g_of = change.cumsum() - 1  # group of each deposit
-        r_img = (np.arange(n_rows) - (g_base - g_rmin + m).repeat(g_rows))  # image row of each box row
+        r_img = np.arange(n_rows) - (g_base - g_rmin + m).repeat(g_rows)  # image row of each box row
         c_off = (g_cmin - m).repeat(g_rows)  # image column of each box row's first column
-        at = (rows + (g_base - g_rmin + m).take(g_of)) * width + (cols - (g_cmin - m).take(g_of))
-        size = n_rows * width
-        h = np.bincount(at, val, size).reshape(n_rows, width).cumsum(axis=1)
-        lit = np.bincount(at, cov, size).reshape(n_rows, width).cumsum(axis=1) > _COVERAGE_EPS
-        c_img = c_off[:, None] + np.arange(width)
-        lit &= (c_img >= 0) & (c_img < W)  # light outside the frame is not in it (as the reference)
-        h = np.where(lit, h, 0.0)
-        if not blooming:
-            h = ex.spread(h, 0.0, psf)  # boxes are 2 m apart: no box blurs into another
+        cw = cells * width
+        at = (rows + cells * (g_base - g_rmin + m).take(g_of)) * cw + (cols - cells * (g_cmin - m).take(g_of))
+        shape = (cells * n_rows, cw)
+        h = np.bincount(at, val, shape[0] * cw).reshape(shape).cumsum(axis=1)
+        # every row's deposits sum to zero: what the running sums leave elsewhere is
+        # rounding residue (~1e-16 of the deposits), not light
+        h[h <= _COVERAGE_EPS * np.abs(val).max()] = 0.0
+        for g in ((g_cmin - m < 0) | (g_cmin - m + width > W)).nonzero()[0]:  # light outside the frame is not in it
+            b0, b1 = cells * int(g_base[g]), cells * int(g_base[g] + g_rows[g])
+            c0 = int(g_cmin[g]) - m  # image column of the box's first column
+            h[b0:b1, :cells * max(-c0, 0)] = 0.0
+            h[b0:b1, cells * max(W - c0, 0):] = 0.0
+        lit = None
+        if model.blooming_level > 1.0:  # the lit pixels, before the lens blur (blooming's extent)
+            lit = (h > 0).reshape(n_rows, cells, width, cells).any(axis=(1, 3))
+        if psf > 0:  # along the columns, sum them into pixels, along the rows, sum them into pixels
+            h = ndimage.correlate1d(h, self.psf_k, axis=1, mode="constant", cval=0.0)
+        if cells > 1:
+            h = h.reshape(cells * n_rows, width, cells).sum(axis=2)
+        if psf > 0:  # boxes are 2 m pixels apart: none blurs into another
+            h = ndimage.correlate1d(h, self.psf_k, axis=0, mode="constant", cval=0.0)
+        if cells > 1:
+            h = h.reshape(n_rows, cells, width).sum(axis=1)
+        if model.blooming_level <= 1.0:
             rr, cc_ = (h > 0).nonzero()
             return [r_img.take(rr) * W + c_off.take(rr) + cc_], [h[rr, cc_]]
         flats, values = [], []
         for g in range(len(g_first)):
             b0, b1 = int(g_base[g]), int(g_base[g] + g_rows[g])
-            block = h[b0:b1]
-            sel_r, sel_c = lit[b0:b1].any(axis=1).nonzero()[0], lit[b0:b1].any(axis=0).nonzero()[0]
-            if len(sel_r) == 0:
+            lit_r, lit_c = lit[b0:b1].any(axis=1).nonzero()[0], lit[b0:b1].any(axis=0).nonzero()[0]
+            if len(lit_r) == 0:
                 continue
-            sigma = model.blooming_sigma(len(range(sel_r[0], sel_r[-1] + 1)), int(sel_c[-1] - sel_c[0] + 1))
-            rad = ex.spread_radius(sigma) + ex.spread_radius(psf)
-            top, bottom = max(int(g_rmin[g]) - rad, 0), min(int(g_rmax[g]) + rad, H - 1)
-            left, right = max(int(g_cmin[g]) - rad, 0), min(int(g_cmax[g]) + rad, W - 1)
+            sigma = model.blooming_sigma(int(lit_r[-1] - lit_r[0] + 1), int(lit_c[-1] - lit_c[0] + 1))
+            rad = ex.bloom_radius(sigma)
+            r0, c0 = int(g_rmin[g]) - m, int(g_cmin[g]) - m  # image position of the box
+            top, bottom = max(r0 - rad, 0), min(r0 + (b1 - b0) - 1 + rad, H - 1)
+            left, right = max(c0 - rad, 0), min(c0 + width - 1 + rad, W - 1)
             patch = np.zeros((bottom - top + 1, right - left + 1))
-            # the block's in-image part (rows g_rmin .. g_rmax, columns g_cmin ..)
-            c_lo, c_hi = max(int(g_cmin[g]), 0), min(int(g_cmax[g]), W - 1)
-            patch[g_rmin[g] - top:g_rmax[g] - top + 1, c_lo - left:c_hi - left + 1] = block[:, c_lo - g_cmin[g]:c_hi - g_cmin[g] + 1]
-            patch = ex.spread(patch, sigma, psf)
+            # the box's in-image part
+            i0, i1 = max(r0, 0), min(r0 + (b1 - b0), H)
+            j0, j1 = max(c0, 0), min(c0 + width, W)
+            patch[i0 - top:i1 - top, j0 - left:j1 - left] = h[b0 + i0 - r0:b0 + i1 - r0, j0 - c0:j1 - c0]
+            patch = ex.bloom(patch, sigma)
             rr, cc_ = np.mgrid[top:bottom + 1, left:right + 1]
             flats.append((rr * W + cc_).ravel())
             values.append(patch.ravel())

@@ -255,6 +255,8 @@ class EffectsConfig:
     def validate(self, where: str) -> None:
         _check(self.coverage in ("area", "centre"), f"{where}.coverage", f"must be 'area' or 'centre', got {self.coverage!r}")
         _check(0 <= self.psf_sigma_px <= 10, f"{where}.psf_sigma_px", "must be in [0, 10]")
+        _check(self.psf_sigma_px == 0 or self.coverage == "area", f"{where}.psf_sigma_px",
+               "a lens blur needs coverage = 'area' (pixel-centre coverage has no image to blur): set it to 0")
         _check(self.noise in ("sensor", "paper"), f"{where}.noise", f"must be 'sensor' or 'paper', got {self.noise!r}")
         _check(0 <= self.read_noise_e <= 1000, f"{where}.read_noise_e", "must be in [0, 1000]")
         _check(1 <= self.full_well_e <= 1e8, f"{where}.full_well_e", "must be in [1, 1e8]")

@@ -218,6 +218,7 @@ def _measure(
     frame_shape: tuple[int, int],
     min_pixels: int,
     bias: float,
+    gamma: float,
     blobs: list,
     rejected: list,
 ) -> None:
@@ -248,7 +249,11 @@ def _measure(
         lab = labels[ring]
         grown = cv2.dilate((lab == k).view(np.uint8), _SQUARE3).view(bool) & ((lab == 0) | (lab == k))
         gy, gx = np.nonzero(grown)
-        gw = np.clip(no_bg[ring][grown].astype(np.float64) - bias, 0.0, None)
+        # weights: linear exposure above the background's noise level, grey^gamma (the
+        # tone curve undone; gamma = 1 weights by grey)
+        g_ring = image[ring][grown].astype(np.float64)
+        level = np.maximum(g_ring - no_bg[ring][grown] + bias, 0.0)  # opening + noise bias [grey]
+        gw = np.clip(g_ring ** gamma - level ** gamma, 0.0, None)
         total = gw.sum()
         u_w = float(gx @ gw / total) + x0 + ox if total > 0 else u_mean
         v_w = float(gy @ gw / total) + y0 + oy if total > 0 else v_mean
@@ -274,6 +279,7 @@ def detect_leds(
     min_contrast: float = 12.0,
     noise_sigmas: float = 8.0,
     threshold_rule: str = "noise",
+    gamma: float = 2.2,
 ) -> DetectionResult:
     """Paper Algorithm 2 on the whole frame at full resolution.
 
@@ -286,6 +292,9 @@ def detect_leds(
     noise_sigmas : threshold floor above the median, in robust noise sigmas
     threshold_rule : "noise" (the noise floor) or "otsu" (the paper's step 4, raised
         to the floor); see the module docstring
+    gamma : the camera's tone-curve gamma (its calibration; Table 1: 2.2): the
+        weighted centroid weights pixels by grey^gamma, i.e. linear exposure; 1 =
+        by grey (a linear sensor)
 
     Returns a ``DetectionResult``; a frame without LEDs gives no blobs.
     """
@@ -300,7 +309,7 @@ def detect_leds(
     _, labels, stats, _ = cv2.connectedComponentsWithStats(binary, connectivity=8)
     blobs: list[Blob] = []
     rejected: list = []
-    _measure(labels, stats, no_bg, img, (0, 0), img.shape, min_pixels, bias, blobs, rejected)
+    _measure(labels, stats, no_bg, img, (0, 0), img.shape, min_pixels, bias, gamma, blobs, rejected)
     return DetectionResult(tuple(blobs), tuple(rejected), threshold, k)
 
 
@@ -341,14 +350,14 @@ def _merge_boxes(boxes: list) -> list:
     return boxes
 
 
-def _label_box(no_bg_box, binary, img_box, offset, frame_shape, min_pixels, bias, blobs, rejected):
+def _label_box(no_bg_box, binary, img_box, offset, frame_shape, min_pixels, bias, gamma, blobs, rejected):
     """Step 5 in one box: ``binary`` (uint8, the box's LED pixels, zero on its
     one-pixel ring), ``no_bg_box`` / ``img_box`` the same window of the frame."""
     _, labels, st, _ = cv2.connectedComponentsWithStats(binary, connectivity=8)
-    _measure(labels, st, no_bg_box, img_box, offset, frame_shape, min_pixels, bias, blobs, rejected)
+    _measure(labels, st, no_bg_box, img_box, offset, frame_shape, min_pixels, bias, gamma, blobs, rejected)
 
 
-def _blobs_from_full(img, no_bg, threshold, bias, factor, min_pixels):
+def _blobs_from_full(img, no_bg, threshold, bias, gamma, factor, min_pixels):
     """Step 5 given the whole frame's no_bg, without labelling the whole frame: the
     factor x factor cells holding LED pixels (max-pooled no_bg above the threshold),
     grouped 8-connected (an 8-connected component's cells are 8-connected), labelled
@@ -373,7 +382,7 @@ def _blobs_from_full(img, no_bg, threshold, bias, factor, min_pixels):
         own = np.repeat(np.repeat(own, factor, axis=0), factor, axis=1)[: r1 - r0, : c1 - c0]
         box = np.zeros((a1 - a0, b1 - b0), np.uint8)
         box[r0 - a0 : r1 - a0, c0 - b0 : c1 - b0] = (no_bg[r0:r1, c0:c1] > threshold) & own
-        _label_box(no_bg[a0:a1, b0:b1], box, img[a0:a1, b0:b1], (a0, b0), (H, W), min_pixels, bias, blobs, rejected)
+        _label_box(no_bg[a0:a1, b0:b1], box, img[a0:a1, b0:b1], (a0, b0), (H, W), min_pixels, bias, gamma, blobs, rejected)
     return blobs, rejected
 
 
@@ -384,6 +393,7 @@ def detect_leds_fast(
     min_contrast: float = 12.0,
     noise_sigmas: float = 8.0,
     threshold_rule: str = "noise",
+    gamma: float = 2.2,
     factor: int = 4,
 ) -> DetectionResult:
     """Algorithm 2, exactly (same threshold, blobs and centroids as ``detect_leds``),
@@ -419,12 +429,12 @@ def detect_leds_fast(
     H, W = img.shape
     k = default_kernel_px(img.shape) if kernel_px is None else int(kernel_px)
     if H % factor or W % factor or H < 3 * factor or W < 3 * factor:
-        return _detect_exact_histogram(img, k, min_pixels, min_contrast, noise_sigmas, threshold_rule, factor)
+        return _detect_exact_histogram(img, k, min_pixels, min_contrast, noise_sigmas, threshold_rule, gamma, factor)
     # routing only (both branches are exact): a noisy or uneven background, where
     # step 3's certificate would fail, shows on a sparse sample of the frame
     sample = img[::8, ::8]
     if 4 * np.count_nonzero(sample > sample.min()) > sample.size:
-        return _detect_exact_histogram(img, k, min_pixels, min_contrast, noise_sigmas, threshold_rule, factor)
+        return _detect_exact_histogram(img, k, min_pixels, min_contrast, noise_sigmas, threshold_rule, gamma, factor)
     small = _max_pool(img, factor)
     gmin = int(img.min())
     no_bg_small = _subtract_background(small, max(3, (k // factor) | 1))
@@ -444,7 +454,7 @@ def detect_leds_fast(
     for r0, r1, c0, c1 in cores:
         rest[r0 // factor : r1 // factor, c0 // factor : c1 // factor] = gmin
     if int(rest.max()) > gmin:
-        return _detect_exact_histogram(img, k, min_pixels, min_contrast, noise_sigmas, threshold_rule, factor)
+        return _detect_exact_histogram(img, k, min_pixels, min_contrast, noise_sigmas, threshold_rule, gamma, factor)
     windows = []
     hist = np.zeros(256)
     square = cv2.getStructuringElement(cv2.MORPH_RECT, (k, k))
@@ -471,11 +481,11 @@ def detect_leds_fast(
         sub = no_bg[a0 - R0 : a1 - R0, b0 - C0 : b1 - C0]
         box = np.zeros(sub.shape, np.uint8)
         box[r0 - a0 : r1 - a0, c0 - b0 : c1 - b0] = sub[r0 - a0 : r1 - a0, c0 - b0 : c1 - b0] > threshold
-        _label_box(sub, box, img[a0:a1, b0:b1], (a0, b0), (H, W), min_pixels, bias, blobs, rejected)
+        _label_box(sub, box, img[a0:a1, b0:b1], (a0, b0), (H, W), min_pixels, bias, gamma, blobs, rejected)
     return DetectionResult(tuple(blobs), tuple(rejected), threshold, k)
 
 
-def _detect_exact_histogram(img, k, min_pixels, min_contrast, noise_sigmas, threshold_rule, factor) -> DetectionResult:
+def _detect_exact_histogram(img, k, min_pixels, min_contrast, noise_sigmas, threshold_rule, gamma, factor) -> DetectionResult:
     """Step 4 of ``detect_leds_fast``: Algorithm 2's steps 1-4 on the whole frame,
     step 5 per group of LED cells. The opening as erode then dilate (what
     cv2.morphologyEx does, same borders, same result; ~30 % faster called directly)."""
@@ -484,5 +494,5 @@ def _detect_exact_histogram(img, k, min_pixels, min_contrast, noise_sigmas, thre
     threshold, bias = _threshold(_histogram(no_bg), min_contrast, noise_sigmas, threshold_rule)
     if threshold is None:
         return DetectionResult((), (), None, k)
-    blobs, rejected = _blobs_from_full(img, no_bg, threshold, bias, factor, min_pixels)
+    blobs, rejected = _blobs_from_full(img, no_bg, threshold, bias, gamma, factor, min_pixels)
     return DetectionResult(tuple(blobs), tuple(rejected), threshold, k)

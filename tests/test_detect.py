@@ -20,6 +20,7 @@ from positioning.detect import (
 )
 
 SS = 8  # supersampling per pixel side for exact-coverage drawing
+LINEAR = 1.0  # ``draw`` makes frames linear in grey (no tone curve): centroids weight by grey
 
 
 def draw(shape, quads, value=200.0, background=10.0, noise=1.0, rng=None, saturate=True):
@@ -103,7 +104,7 @@ def test_centroid_of_drawn_quads():
     rng = np.random.default_rng(1)
     quads = lamp_quads(rng, 12, SHAPE)
     img = draw(SHAPE, quads, rng=rng)
-    res = detect_leds(img, kernel_px=KERNEL)
+    res = detect_leds(img, kernel_px=KERNEL, gamma=LINEAR)
     assert len(res.blobs) == 12 and res.rejected == ()
     truth = [centroid(q) for q in quads]
     weighted = np.linalg.norm(match(res.blobs, truth), axis=1)
@@ -121,7 +122,7 @@ def test_weighted_centroid_is_the_better_one():
     errs_w, errs_b = [], []
     for _ in range(4):
         quads = lamp_quads(rng, 12, SHAPE, half_h=(1.5, 4.0))
-        res = detect_leds(draw(SHAPE, quads, rng=rng), kernel_px=KERNEL)
+        res = detect_leds(draw(SHAPE, quads, rng=rng), kernel_px=KERNEL, gamma=LINEAR)
         truth = [centroid(q) for q in quads]
         errs_w += list(np.linalg.norm(match(res.blobs, truth), axis=1))
         errs_b += list(np.linalg.norm(match(res.blobs, truth, "centroid_px"), axis=1))
@@ -136,7 +137,7 @@ def test_weighted_centroid_is_the_better_one():
 def test_blob_fields():
     rect = [(100.0 - 0.5, 50.0 - 0.5), (130.0 - 0.5, 50.0 - 0.5), (130.0 - 0.5, 60.0 - 0.5), (100.0 - 0.5, 60.0 - 0.5)]
     img = draw(SHAPE, [rect], value=200.0, noise=0.0)  # covers columns 100..129, rows 50..59
-    (b,) = detect_leds(img, kernel_px=KERNEL).blobs
+    (b,) = detect_leds(img, kernel_px=KERNEL, gamma=LINEAR).blobs
     assert b.rows == (50, 59) and b.cols == (100, 129) and b.pixel_count == 300
     assert np.allclose(b.centroid_px, (114.5, 54.5)) and np.allclose(b.centroid_weighted_px, (114.5, 54.5))
     assert b.peak == 210
@@ -149,7 +150,7 @@ def test_row_profile_shows_stripes():
     bg = np.full(SHAPE, 10.0)
     img = draw(SHAPE, [], background=bg, noise=0.5)
     img[200:240, 300:340] = np.where((np.arange(40) // 4) % 2 == 0, 230, 120)[:, None]
-    (b,) = detect_leds(img, kernel_px=KERNEL).blobs
+    (b,) = detect_leds(img, kernel_px=KERNEL, gamma=LINEAR).blobs
     on = b.row_profile[(np.arange(40) // 4) % 2 == 0]
     off = b.row_profile[(np.arange(40) // 4) % 2 == 1]
     assert np.all(on > 200) and np.all((off > 90) & (off < 130))
@@ -162,7 +163,7 @@ def test_saturated_lamp():
     symmetric = [(200.3, 100.2), (240.7, 100.2), (240.7, 112.8), (200.3, 112.8)]
     asymmetric = [(300.3, 300.2), (340.7, 300.2), (340.7, 312.9), (300.3, 312.9)]
     img = draw(SHAPE, [symmetric, asymmetric], value=600.0)  # clipped at 255
-    res = detect_leds(img, kernel_px=KERNEL)
+    res = detect_leds(img, kernel_px=KERNEL, gamma=LINEAR)
     assert [b.peak for b in res.blobs] == [255, 255]
     assert np.linalg.norm(match(res.blobs, [centroid(symmetric)])) < 0.05
     for attr in ("centroid_weighted_px", "centroid_px"):
@@ -213,7 +214,7 @@ def test_fast_path_factors_and_odd_sizes(factor):
     rng = np.random.default_rng(8)
     quads = lamp_quads(rng, 8, shape)
     img = draw(shape, quads, value=150.0, background=uneven(shape), noise=2.0, rng=rng)
-    full, fast = detect_leds(img, kernel_px=KERNEL), detect_leds_fast(img, kernel_px=KERNEL, factor=factor)
+    full, fast = detect_leds(img, kernel_px=KERNEL, gamma=LINEAR), detect_leds_fast(img, kernel_px=KERNEL, gamma=LINEAR, factor=factor)
     assert len(fast.blobs) == len(full.blobs) == 8
     d = match(fast.blobs, [b.centroid_weighted_px for b in full.blobs])
     assert np.abs(d).max() < 0.05
@@ -312,7 +313,8 @@ def test_fast_path_is_exactly_algorithm_2_on_random_frames():
             q = quads[0]
             quads.append([(u + 9.0, v + 1.0) for u, v in q])
             img = draw(shape, quads, value=value, background=20.0, noise=float(rng.uniform(0.0, 3.0)), rng=rng)
-        frames.append((img, {"kernel_px": KERNEL}))
+        # both threshold rules (the noise floor, the paper's Otsu)
+        frames.append((img, {"kernel_px": KERNEL, "threshold_rule": ("noise", "otsu")[i % 2]}))
     odd = draw((601, 899), lamp_quads(rng, 6, (601, 899)), background=10.0, noise=0.0)
     frames.append((odd, {"kernel_px": KERNEL}))
     sc = scenario_mod.Scenario()

@@ -54,10 +54,12 @@ def test_short_default_drive_lands_in_its_error_bands():
     assert 0.001 < kal["error_m"]["p95"] < rig["error_m"]["p95"] * 1.5
     # lateral and vertical errors are far smaller than along-road (paper Fig. 12)
     assert rig["error_m"]["mean_abs_x"] < rig["error_m"]["mean_abs_y"]
-    # the paper's DLT is metre-level on these frames (DESIGN.md): it reprojects at tens
-    # to hundreds of px, and its 10 px gate turns nearly all of it into typed failures
-    assert dlt["fix_rate"] < 0.2
-    assert set(dlt["failures"]) <= {"high_residual", "degenerate"} and dlt["failures"].get("high_residual", 0) > 15
+    # the paper's DLT is poorly conditioned on these frames (DESIGN.md): its 10 px gate
+    # turns many solves into typed failures. With the physical camera (area coverage,
+    # far lamps detected to ~350 m, centroids ~0.1 px) it passes the gate in half of
+    # the 30 frames (measured 15, at 2-4 cm); with the paper's camera in 2 of 30.
+    assert 0.2 < dlt["fix_rate"] < 0.8
+    assert set(dlt["failures"]) <= {"high_residual", "degenerate"} and dlt["failures"].get("high_residual", 0) >= 6
     assert dlt["error_m"]["max"] is None or dlt["error_m"]["max"] < 0.5  # what it does return is not metres off
     # consistency: a NEES mean far above 3 is an overconfident filter
     assert 0.3 < m["tracking"]["nees_mean"] < 10.0
