@@ -64,7 +64,7 @@ def check_centroids(scenario, frames: int, min_pixels: int | None = None) -> Cen
         images = renderer.render(traj, t_frame, frame_index=k)
         for cam in renderer.rig:
             truth = {t.lamp_id: t for t in render.visible_truth(scenario, cam, traj, t_frame, lamps)}
-            blobs = detect_leds_fast(images[cam.name], min_pixels=min_pixels).blobs
+            blobs = detect_leds_fast(images[cam.name], min_pixels=min_pixels, gamma=cam.intrinsics.gamma).blobs
             labelled, _ = ids_mod.truth_ids(cam.name, blobs, {i: t.centre_px for i, t in truth.items()})
             seen = {d.lamp_id: d.pixel for d in labelled}
             for lamp_id, t in truth.items():

@@ -272,8 +272,9 @@ def bloom_radius(sigma_px: float) -> int:
 # cell), then sums the cells of each pixel: the blur acts on the image before the
 # pixels integrate it, so a face smaller than a pixel still moves its blob's centroid
 # (blurring the pixel grid instead would put all of a sub-row face's light on its row's
-# centre). Against a 64 x 64 grid: centroids within 0.003 px, pixels within 0.2 %
-# of the face's peak exposure (tests/test_render_camera.py).
+# centre). Against a 64 x 64 grid: centroids within 0.001 px, pixels within 3 % of
+# the face's peak exposure (the light of a partly covered cell is spread over it;
+# tests/test_render_camera.py); 8 x 8 would cost 4x the cells for 0.5 %.
 PSF_SUPERSAMPLING = 4
 
 

@@ -104,7 +104,8 @@ class Drive:
         tic = time.perf_counter()
         detections = []
         for cam in self.rig:
-            result = detect_leds_fast(step.images[cam.name], min_pixels=sc.positioning.min_blob_pixels)
+            result = detect_leds_fast(step.images[cam.name], min_pixels=sc.positioning.min_blob_pixels,
+                                      gamma=cam.intrinsics.gamma)  # centroids in linear exposure
             step.blobs[cam.name] = list(result.blobs)
             truth_list = render.visible_truth(sc, cam, traj, t_frame, lamps=self.lamps)
             step.truth_pixels[cam.name] = {int(t.lamp_id): (float(t.centre_px[0]), float(t.centre_px[1])) for t in truth_list}

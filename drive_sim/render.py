@@ -463,7 +463,9 @@ class CameraRenderer:
             h = h.reshape(n_rows, cells, width).sum(axis=1)
         if model.blooming_level <= 1.0:
             rr, cc_ = (h > 0).nonzero()
-            return [r_img.take(rr) * W + c_off.take(rr) + cc_], [h[rr, cc_]]
+            r, c = r_img.take(rr), c_off.take(rr) + cc_
+            inside = (r >= 0) & (r < H) & (c >= 0) & (c < W)  # the blur spreads light off the frame too
+            return [(r * W + c)[inside]], [h[rr, cc_][inside]]
         flats, values = [], []
         for g in range(len(g_first)):
             b0, b1 = int(g_base[g]), int(g_base[g] + g_rows[g])
