@@ -129,6 +129,16 @@ def led_exposure_reference(
     return led
 
 
+def reference_frame(camera: RigCamera, model: ex.ExposureModel, trajectory: Trajectory, t_frame_s: float, lamps: LampMap,
+                    waveforms: dict | None = None, frame_index: int = 0, time_step_s: float = 0.0) -> np.ndarray:
+    """One camera frame (H, W) uint8 by the literal Algorithm 1 with the camera's model."""
+    intr = camera.intrinsics
+    led = led_exposure_reference(camera, trajectory, t_frame_s, lamps, model, waveforms, time_step_s).ravel()
+    flat = np.flatnonzero(led)
+    # BG_exptime = ones * exp_time, LED_exptime, the noise, GRAY_SCALE
+    return model.frame(camera.name, frame_index, (intr.height, intr.width), flat, led[flat])
+
+
 def render_camera_reference(
     scenario,
     camera: RigCamera,
@@ -138,10 +148,9 @@ def render_camera_reference(
     waveforms: dict | None = None,
     frame_index: int = 0,
 ) -> np.ndarray:
-    """One camera frame (H, W) uint8 by the literal Algorithm 1 (same signature and,
+    """``reference_frame`` with the camera's model from the scenario (same signature and,
     within rounding ties, same pixels as ``drive_sim.render.render_camera`` in "centre"
     coverage; within the supersampling error in "area")."""
-    from drive_sim.render import CameraRenderer  # (render imports this module lazily too)
-
-    return CameraRenderer.for_scenario(scenario.replace(render__renderer="reference"), camera, lamps).render(
-        trajectory, t_frame_s, frame_index, waveforms)
+    lamps = scenario.lamp_map() if lamps is None else lamps
+    model = ex.ExposureModel.for_camera(camera.intrinsics, scenario.effects, scenario.seed)
+    return reference_frame(camera, model, trajectory, t_frame_s, lamps, waveforms, frame_index, scenario.render.time_step_s)

@@ -53,6 +53,7 @@ from scipy import ndimage
 
 from drive_sim import exposure as ex
 from drive_sim.projection import project_rolling
+from drive_sim.reference import reference_frame
 from drive_sim.trajectory import Trajectory
 from positioning.camera import RigCamera
 from positioning.lamps import LampMap
@@ -144,14 +145,9 @@ class CameraRenderer:
             lamps without one are constant (fully on)
         """
         if self.reference:
-            from drive_sim.reference import led_exposure_reference
-
-            led = led_exposure_reference(self.camera, trajectory, t_frame_s, self.lamps, self.model, waveforms,
-                                         self.time_step_s).ravel()
-            flat = np.flatnonzero(led)
-            h = led[flat]
-        else:
-            flat, h = self.led_exposure(trajectory, t_frame_s, waveforms)
+            return reference_frame(self.camera, self.model, trajectory, t_frame_s, self.lamps, waveforms, frame_index,
+                                   self.time_step_s)
+        flat, h = self.led_exposure(trajectory, t_frame_s, waveforms)
         return self.model.frame(self.camera.name, frame_index, (self.H, self.W), flat, h)
 
     # --- LED exposure -------------------------------------------------------------
