@@ -5,7 +5,9 @@ a 3600x2400 sensor, a straight drive at 100 km/h and the fast renderer. Frames a
 taken one frame interval apart so the lamps move through the image.
 
 Stages (``--stages``, comma list or "all"):
-- render     fast renderer, ms per camera frame (both cameras); goal <= 15 ms median
+- render     fast renderer, ms per camera frame (both cameras), the physical camera
+             (area coverage, lens blur, sensor noise; goal <= 15 ms median) and the
+             paper's (pixel-centre coverage, the paper's noise) for its cost
 - reference  the literal Algorithm 1 against the fast renderer at 900x600 (same FOV):
              speed-up (goal >= 1000x) and pixel agreement; plus one 3600x2400 frame
 - detect     ``positioning.detect.detect_leds`` (Algorithm 2) and ``detect_leds_fast`` (the
@@ -52,31 +54,45 @@ def _frame_times(sc, n: int) -> np.ndarray:
     return 0.1 + np.arange(n) * sc.drive.frame_interval_s
 
 
+# The two cameras the render stage times: the physical default and the paper's Algorithm 1.
+CAMERAS = {
+    "area+sensor": dict(effects__coverage="area", effects__psf_sigma_px=0.3, effects__noise="sensor"),
+    "centre+paper": dict(effects__coverage="centre", effects__psf_sigma_px=0.0, effects__noise="paper"),
+}
+
+
 def bench_render(sc, repeats: int) -> tuple[dict, dict]:
-    """Fast renderer at full resolution: per-camera-frame times; returns (figures, last frames)."""
+    """Fast renderer at full resolution, per camera frame, with the physical camera
+    (``render``: area coverage, lens blur, sensor noise, the default) and the paper's
+    (``render_centre``); the renderer is built once, as in a drive. Returns (figures
+    by key, the physical camera's last frames)."""
     from drive_sim import render
     from drive_sim.world import build_world
 
     traj = build_world(sc).trajectory
-    lamps, rig = sc.lamp_map(), sc.rig_model()
-    tic = time.perf_counter()
-    for cam in rig:  # warm-up: first use builds the cached noise texture / background
-        render.render_camera(sc, cam, traj, 0.0, lamps, frame_index=0)
-    warm = time.perf_counter() - tic
-    times, per_cam, frames = [], {c.name: [] for c in rig}, {}
-    for k, t in enumerate(_frame_times(sc, repeats)):
-        imgs = {}
-        for cam in rig:
-            tic = time.perf_counter()
-            imgs[cam.name] = render.render_camera(sc, cam, traj, float(t), lamps, frame_index=k + 1)
-            dt = time.perf_counter() - tic
-            times.append(dt)
-            per_cam[cam.name].append(dt)
-        frames = imgs  # keep only the last frames (for detect), as the drive loop does
-    out = {"resolution_px": list(rig.cameras[0].intrinsics.resolution_px), "exposure_s": sc.camera.exposure_s,
-           "lamps": len(lamps), "warmup_ms": warm * 1e3, **_stats_ms(times),
-           "per_camera_median_ms": {n: float(np.median(v) * 1e3) for n, v in per_cam.items()},
-           "goal_median_ms": 15.0}
+    lamps = sc.lamp_map()
+    out, frames = {}, {}
+    for key, (label, changes) in zip(("render", "render_centre"), CAMERAS.items()):
+        renderer = render.RigRenderer(sc.replace(**changes), lamps)
+        tic = time.perf_counter()
+        renderer.render(traj, 0.0, 0)  # warm-up: the first frame builds the noise tables
+        warm = time.perf_counter() - tic
+        times, per_cam = [], {r.camera.name: [] for r in renderer.cameras}
+        for k, t in enumerate(_frame_times(sc, repeats)):
+            imgs = {}
+            for r in renderer.cameras:
+                tic = time.perf_counter()
+                imgs[r.camera.name] = r.render(traj, float(t), k + 1)
+                dt = time.perf_counter() - tic
+                times.append(dt)
+                per_cam[r.camera.name].append(dt)
+            if key == "render":
+                frames = imgs  # keep only the last frames (for detect), as the drive loop does
+        out[key] = {"camera": label, "resolution_px": list(renderer.rig.cameras[0].intrinsics.resolution_px),
+                    "exposure_s": sc.camera.exposure_s, "lamps": len(lamps), "warmup_ms": warm * 1e3, **_stats_ms(times),
+                    "per_camera_median_ms": {n: float(np.median(v) * 1e3) for n, v in per_cam.items()},
+                    "goal_median_ms": 15.0}
+    out["render"]["cost_vs_centre"] = out["render"]["median_ms"] / out["render_centre"]["median_ms"]
     return out, frames
 
 
@@ -222,7 +238,8 @@ def run_bench(scenario_path: str | None, repeats: int = 20, stages=STAGES) -> di
     results: dict = {"scenario": sc.name, "source": sc.source, "repeats": repeats}
     frames: dict = {}
     if "render" in stages:
-        results["render"], frames = bench_render(sc, repeats)
+        figures, frames = bench_render(sc, repeats)
+        results.update(figures)
     if "reference" in stages:
         results["reference"] = bench_reference(sc, repeats)
     if "detect" in stages:

@@ -247,7 +247,9 @@ def bench_table(results: dict) -> str:
     if "render" in results:
         r = results["render"]
         w, h = r["resolution_px"]
-        row(f"render {w}x{h}", r, f"per camera frame, goal <= {r['goal_median_ms']:g} ms, {r['lamps']} lamps")
+        row(f"render {w}x{h}", r, f"per camera frame, {r['camera']}, goal <= {r['goal_median_ms']:g} ms, {r['lamps']} lamps, "
+                                  f"{r['cost_vs_centre']:.1f}x the paper's camera")
+        row("  paper's camera", results["render_centre"], results["render_centre"]["camera"])
     if "reference" in results:
         r = results["reference"]
         lines.append(f"{'reference 900x600':<30}{r['reference_median_ms']:>12.1f}{'':>10}{r['frames']:>6}  "

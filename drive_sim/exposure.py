@@ -351,7 +351,6 @@ def time_step(intrinsics: CameraIntrinsics, time_step_s: float = 0.0) -> float:
     return e / math.ceil(e / rt - 1e-9)
 
 
-@functools.lru_cache(maxsize=16)
 def _sub_period_grid(height: int, row_time_s: float, exposure_s: float, step_s: float):
     eps = WINDOW_EPS * step_s
     t_end = height * row_time_s + exposure_s  # readout + exposure
