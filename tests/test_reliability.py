@@ -328,7 +328,8 @@ def test_wrong_map_entries_are_rejected_as_outliers():
 def test_wrong_ids_are_rejected_and_counted():
     d, steps, m = drive_faulty(faulty(wrong_id_fraction=0.10))
     f = m["faults"]
-    assert 20 < f["wrong_ids_injected"] < 80  # 10 % of ~500 blobs
+    blobs = sum(len(st.detections) for st in steps)  # ~1700 with the physical camera (~500 with the paper's)
+    assert 0.07 * blobs < f["wrong_ids_injected"] < 0.13 * blobs  # 10 %; binomial spread ~ +-1 % at 1000+ blobs
     # nearly every wrong id lands many px off and is rejected (one between two far lamps
     # a few px apart can pass as an inlier: harmless)
     assert f["outliers_rejected"]["rig"] >= 0.8 * f["wrong_ids_injected"]
