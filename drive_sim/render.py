@@ -126,8 +126,9 @@ class CameraRenderer:
         self.half = (np.arange(len(offsets)) + 0.5) * self.step  # times = t_frame + half (as ex.sub_periods)
         self.cull = np.linspace(0, len(offsets) - 1, _CULL_SAMPLES).round().astype(int)
         self.lum_step = self.lc.lum * self.step  # L T per lamp [cd s/m^2]
-        # the lens blur's kernel on the grid it is applied on (area coverage only)
-        self.psf_k = ex.psf_kernel(model.psf_sigma_px, ex.PSF_SUPERSAMPLING) if model.psf_sigma_px > 0 else None
+        # the lens blur (area coverage only): cells per pixel side and its kernel on them
+        self.psf_cells = ex.PSF_SUPERSAMPLING
+        self.psf_k = ex.psf_kernel(model.psf_sigma_px, self.psf_cells) if model.psf_sigma_px > 0 else None
 
     @classmethod
     def for_scenario(cls, scenario, camera: RigCamera, lamps: LampMap | None = None) -> "CameraRenderer":
@@ -216,7 +217,7 @@ class CameraRenderer:
         uv = self.f2 * p[:2] / zc + self.c2
         ruv = self.f2 * r
         # motion between samples pads the box (NaN steps, from invalid samples, count 0)
-        pad = 1.0 + ex.psf_reach_px(self.model.psf_sigma_px) + np.fmax.reduce(np.abs(uv[:, 1:] - uv[:, :-1]), axis=1, initial=0.0)
+        pad = 1.0 + ex.psf_reach_px(self.model.psf_sigma_px, self.psf_cells) + np.fmax.reduce(np.abs(uv[:, 1:] - uv[:, :-1]), axis=1, initial=0.0)
         # (an all-invalid lamp gets inf / -inf bounds and fails the tests below)
         lo = np.minimum.reduce(np.where(valid, uv - ruv, np.inf), axis=1) - pad  # (2, N): u, v
         hi = np.maximum.reduce(np.where(valid, uv + ruv, -np.inf), axis=1) + pad
@@ -269,7 +270,7 @@ class CameraRenderer:
         ps = p.take(sel, axis=0).transpose(2, 1, 0)  # (3, 4, S): all corners in front
         uv = self.f2 * ps[:2] / ps[2] + self.c2  # (2, 4, S) [px]
         # area coverage with a lens blur: on PSF_SUPERSAMPLING cells per pixel side
-        cells = ex.PSF_SUPERSAMPLING if area and self.model.psf_sigma_px > 0 else 1
+        cells = self.psf_cells if area and self.model.psf_sigma_px > 0 else 1
         if area:
             dep = self._area_deposits(uv, ra[sel], rb[sel], w_pair.take(sel), cells)
         else:

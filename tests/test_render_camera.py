@@ -8,6 +8,8 @@ full-resolution Table 1 frames.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from scipy import stats
@@ -25,7 +27,7 @@ from positioning.lamps import LampMap
 
 V100 = 100 / 3.6  # [m/s]
 AREA = dict(effects__coverage="area", effects__noise="paper", effects__noise_fraction=0.0)  # no noise
-ROOT_TABLE1 = scenario_mod.Path(__file__).resolve().parents[1] / "scenarios" / "paper_table1.toml"
+ROOT_TABLE1 = Path(__file__).resolve().parents[1] / "scenarios" / "paper_table1.toml"
 
 
 def small(**kw) -> scenario_mod.Scenario:
@@ -64,7 +66,7 @@ def test_area_coverage_of_a_square_is_exact():
     full = 4096.0 * sc.camera.exposure_s  # H of a fully covered pixel [cd s/m^2]
     # rounding of the running sums: ~1e-15 of a pixel's exposure
     np.testing.assert_allclose(h, area * full, rtol=0, atol=1e-9 * full)
-    assert 0.3 < area[area > 0].min() < 1.0 - 1e-6 or area[area > 0].min() < 0.3  # partly covered edge pixels exist
+    assert ((area > 0) & (area < 1.0 - 1e-6)).sum() >= 4 * 19  # the case is real: a ring of partly covered pixels
     assert h.sum() == pytest.approx((u1 - u0) * (v1 - v0) * full, rel=1e-12)  # 19.81^2 px^2
 
 
@@ -133,14 +135,10 @@ def test_lens_blur_against_a_fine_grid():
     cam = up_camera(sc)
     lamps = LampMap([1], [[0.011, 0.004, 60.0]], 0.3, 4096.0)  # 1.75 px square off the grid
     r = render.CameraRenderer(cam, model_of(sc), lamps)
+    assert r.psf_cells == ex.PSF_SUPERSAMPLING == 4
     flat4, h4 = r.led_exposure(ConstantTurn(), 0.0)
-    r.psf_k = ex.psf_kernel(0.3, 64)
-    old = ex.PSF_SUPERSAMPLING
-    try:
-        ex.PSF_SUPERSAMPLING = 64
-        flat64, h64 = r.led_exposure(ConstantTurn(), 0.0)
-    finally:
-        ex.PSF_SUPERSAMPLING = old
+    r.psf_cells, r.psf_k = 64, ex.psf_kernel(0.3, 64)
+    flat64, h64 = r.led_exposure(ConstantTurn(), 0.0)
     a, b = np.zeros(240 * 360), np.zeros(240 * 360)
     a[flat4], b[flat64] = h4, h64
     assert 0.005 * b.max() < np.abs(a - b).max() < 0.03 * b.max()

@@ -70,6 +70,12 @@ def test_table1_intrinsics():
         ({"drive": {"frames": 2, "source": "straight", "lane_changes": [{"at_s": 1.0, "lane": 0}]}}, "lane changes need source"),
         ({"drive": {"frames": 2}, "positioning": {"solvers": ["paper_dlt"]}}, "the tracker is fed by the 'rig' solver"),
         ({"drive": {"frames": 2}, "positioning": {"velocity": "tracker"}, "tracking": {"enabled": False}}, "'tracker' needs [tracking] enabled"),
+        ({"drive": {"frames": 2}, "effects": {"coverage": "square"}}, "effects.coverage: must be 'area' or 'centre'"),
+        ({"drive": {"frames": 2}, "effects": {"coverage": "centre"}}, "effects.psf_sigma_px: a lens blur needs coverage = 'area'"),
+        ({"drive": {"frames": 2}, "effects": {"noise": "pink"}}, "effects.noise: must be 'sensor' or 'paper'"),
+        ({"drive": {"frames": 2}, "effects": {"full_well_e": 0.0}}, "effects.full_well_e: must be in [1, 1e8]"),
+        ({"drive": {"frames": 2}, "rig": [{"name": "a", "camera": {"exposure_s": 0.001}}]}, "rig[0].camera.exposure_s: unknown key"),
+        ({"drive": {"frames": 2}, "rig": [{"name": "a", "camera": {"iso": -100.0}}]}, "rig[0].camera: iso, f_number and gamma must be > 0"),
     ],
 )
 def test_bad_scenarios_fail_in_one_line(table, message):
