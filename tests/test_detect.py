@@ -376,3 +376,23 @@ def _benchmark(repeats: int = 10) -> None:
 
 if __name__ == "__main__":
     _benchmark()
+
+
+def test_thin_dim_lamp_is_a_blob_beside_a_bright_one():
+    """A far lamp as area coverage shows it: a face 0.4 rows tall and 8 px wide, one or
+    two rows of grey ~40 above a noisy night background, beside a near saturated lamp.
+    The noise floor (the default threshold) keeps it as a blob of at least
+    MIN_BLOB_PIXELS pixels in at most 2 rows; Otsu's threshold, pulled up by the bright
+    lamp, loses it (why the default is the floor)."""
+    from positioning.detect import MIN_BLOB_PIXELS
+
+    near = [(100.3, 100.2), (160.7, 100.2), (160.7, 130.8), (100.3, 130.8)]
+    thin = [(300.2, 250.3), (308.4, 250.3), (308.4, 250.7), (300.2, 250.7)]  # 0.4 px tall, within row 250
+    img = draw(SHAPE, [near], value=400.0, background=3.0, noise=1.0)
+    img = np.maximum(img, draw(SHAPE, [thin], value=100.0, background=3.0, noise=0.0))
+    blobs = detect_leds(img, kernel_px=KERNEL, gamma=LINEAR).blobs
+    (b,) = [x for x in blobs if x.cols[0] > 250]
+    assert b.pixel_count >= MIN_BLOB_PIXELS and b.rows[1] - b.rows[0] <= 1
+    assert abs(b.pixel[0] - 304.3) < 0.2 and abs(b.pixel[1] - 250.5) < 0.3  # grey-weighted, as drawn
+    otsu = detect_leds(img, kernel_px=KERNEL, gamma=LINEAR, threshold_rule="otsu").blobs
+    assert len(otsu) == 1 and otsu[0].cols[0] < 250
