@@ -28,10 +28,13 @@ Luminous exposure and coverage
     with t_led the paper's LED_exptime. The background gives L_bg * t_bg with t_bg =
     exposure (BG_exptime = ones * exp_time).
 
-Lens blur (``psf_sigma_px``)
-    A unit-mass Gaussian of the LED exposure, in the linear exposure before the noise
-    and the tone curve (the lens spreads light, the sensor then counts it). The
-    background is uniform and the blur leaves it so. Zero outside the frame.
+Lens blur (``psf_sigma_px``, area coverage only)
+    A unit-mass Gaussian on the image before the pixels integrate it, in the linear
+    exposure before the noise and the tone curve (the lens spreads light, the sensor
+    then counts it): the fast renderer blurs the exact coverage of 4 x 4 cells per
+    pixel (``PSF_SUPERSAMPLING``, ``psf_kernel``), the reference spreads each of its
+    16 x 16 samples by the Gaussian's exact integral over every pixel. The background
+    is uniform and the blur leaves it so. Light blurred off the frame is lost.
 
 Sensor noise (``noise = "sensor"``)
     The charge of a pixel is Poisson(c (H_led + H_bg)) photo-electrons plus N(0,
@@ -83,7 +86,7 @@ from positioning.camera import CameraIntrinsics
 K_METER = 12.5  # reflected-light meter calibration constant K [cd s / m^2 per ISO]
 MIDDLE_GREY = 118.0  # grey level of ED = 0 (sRGB middle grey)
 WINDOW_EPS = 1e-9  # tolerance of the row-window test, as a fraction of T
-BASE_ISO = 100.0  # the ISO at which ``full_well_e`` is the charge at grey 255 (the sensor's unity gain point)
+BASE_ISO = 100.0  # the ISO at which ``full_well_e`` is the charge at grey 255 (the sensor's base ISO)
 SENSOR_STREAM = 0x5E5302  # fourth seed word of the sensor noise (apart from every other draw of the run)
 
 Waveform = Callable[[np.ndarray], np.ndarray]  # times (K,) [s] -> relative intensity (K,) in [0, 1]
@@ -186,7 +189,7 @@ class ExposureModel:
         """Charge per luminous exposure [e- per cd s/m^2]: ``full_well_e`` at the exposure
         the tone curve maps to grey 255 at ISO ``BASE_ISO``. The charge does not depend
         on the ISO (the ISO is the gain after it): at ISO 400 grey 255 is a quarter of
-        the full well, at ISO 50 the well fills at grey 233."""
+        the full well, at ISO 50 the well fills at grey 186 (255 * 2^(-1/2.2))."""
         h_255 = (255.0 / MIDDLE_GREY) ** self.gamma * K_METER * self.f_number ** 2 / BASE_ISO
         return self.full_well_e / h_255
 
@@ -201,7 +204,7 @@ class ExposureModel:
         at (i + 1/2) / 256 of the exact grey distribution of Poisson(H_bg c) + N(0,
         read noise) electrons. Sampling it with one byte per pixel quantises each
         level's probability to 1/256 (its total-variation distance from the exact
-        distribution is below (levels + 1) / 512, tests/test_render_sensor.py); every
+        distribution is below (levels + 1) / 512, tests/test_render_camera.py); every
         LED pixel is drawn exactly."""
         c = self.electrons_per_exposure
         lam = self.background_exposure * c

@@ -60,8 +60,9 @@ from positioning.lamps import LampMap
 
 _CULL_SAMPLES = 5  # instants over the exposure window at which lamps are culled
 _MAX_TRIPLES = 1_000_000  # (lamp, sub-period, row) triples handled at once (about)
-# Coverage below this many pixel-sub-periods is rounding residue of the row sums, not
-# light: 1e-9 of a pixel at the brightest Table 1 lamp is 1e-3 of the first grey step.
+# Exposure below this fraction of the largest deposit is rounding residue of the row
+# sums (they leave ~1e-16 of it where no light is), not light: 1e-9 of a pixel's
+# sub-period at a Table 1 lamp is 1e-5 of the first grey step.
 _COVERAGE_EPS = 1e-9
 
 
