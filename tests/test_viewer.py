@@ -96,4 +96,6 @@ def test_missing_blueprint_fails(driver, recordings):
     assert not viewer.nothing_drawn(image), png  # the data did load
     checks = viewer.layout_checks(image)
     failed = [name for name, (ok, _) in checks.items() if not ok]
-    assert "3D view" in failed and "error plot" in failed, (png, checks)
+    # the grid puts the 3D view and the cameras elsewhere (a time series may land where
+    # the error plot belongs: that check alone cannot tell one plot from another)
+    assert {"3D view", "cam1 view", "cam2 view"} <= set(failed), (png, checks)
