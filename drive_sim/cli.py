@@ -96,6 +96,17 @@ def build_parser() -> argparse.ArgumentParser:
                    help="comma-separated solver names (default rig,poselib)")
     p.add_argument("--out", default=None, help="write the figures as JSON here")
     p.set_defaults(func=_cmd_compare)
+
+    p = sub.add_parser("sweep", help="one of the paper's figures as a sweep (CSV, PNG, report), or `report`")
+    p.add_argument("name", help="speed, distance, resolution, exposure, focal, blooming, indoor, map_error, "
+                                "calibration; or report (gather docs/REPORT.md)")
+    p.add_argument("--quick", action="store_true", help="reduced version: fewer points, 900x600 px sensor")
+    p.add_argument("--workers", type=_positive_int, default=None, help="local worker processes (default all cores)")
+    p.add_argument("--scheduler", default=None, help="run the tasks on a Dask cluster at tcp://HOST:PORT")
+    p.add_argument("--out", default=None, help="output directory (default recordings/sweeps/NAME/; "
+                                               "for report: the folder holding the sweeps)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_sweep)
     return parser
 
 
@@ -204,6 +215,24 @@ def _cmd_compare(args) -> int:
     print(compare_table(result))
     if args.out:
         write_json_atomic(args.out, result)
+    return 0
+
+
+def _cmd_sweep(args) -> int:
+    from pathlib import Path
+
+    from drive_sim import sweep, sweep_report
+
+    if args.name == "report":
+        out = sweep_report.gather(Path(args.out) if args.out else sweep.DEFAULT_OUT, Path("docs"))
+        print(f"report: {out}")
+        return 0
+    meta = sweep.run_sweep(args.name, quick=args.quick, workers=args.workers, scheduler=args.scheduler,
+                           out_dir=args.out, progress=not args.quiet)
+    print(f"sweep {meta['sweep']}{' (quick)' if meta['quick'] else ''}: {meta['tasks']} tasks, {meta['frames']} frames "
+          f"in {meta['wall_s']} s ({meta['executor']})")
+    for key in ("samples", "summary", "plot", "report"):
+        print(f"{key}: {meta[key]}")
     return 0
 
 

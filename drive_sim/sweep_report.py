@@ -1,0 +1,442 @@
+"""Figures, per-sweep reports and ``docs/REPORT.md``: the paper's claims judged on
+the sweeps' ``summary.csv`` (``drive_sim.sweep``).
+
+Each claim of §4.3, §5 and §6 is a ``Claim`` with a judge: a function of the
+summaries that returns a verdict ("reproduced", "not reproduced", "not applicable")
+and our numbers, or None when the sweep it needs has not been run. A report made of
+``--quick`` sweeps says so on every line: quick sweeps have 4x larger pixels and few
+positions, so they judge trends, not the paper's centimetres.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+# solver -> (colour, label): compensated solid, uncompensated the same colour, light
+STYLE = {
+    "paper_dlt": ("tab:blue", "paper DLT, compensated"),
+    "paper_dlt_uncompensated": ("lightsteelblue", "paper DLT, uncompensated"),
+    "rig": ("tab:red", "rig solver, compensated"),
+    "rig_uncompensated": ("lightsalmon", "rig solver, uncompensated"),
+    "kalman": ("tab:green", "Kalman (rig fixes)"),
+    "dlt": ("tab:gray", "single-camera DLT"),
+}
+REPRODUCED, NOT_REPRODUCED, NOT_APPLICABLE = "reproduced", "not reproduced", "not applicable"
+
+
+def _rows(summary, variant=None, solver=None):
+    return [r for r in summary if (variant is None or r["variant"] == variant) and (solver is None or r["solver"] == solver)]
+
+
+def _series(summary, variant, solver, key):
+    rows = sorted(_rows(summary, variant, solver), key=lambda r: float(r["value"]))
+    return np.array([float(r["value"]) for r in rows]), np.array([float(r[key]) for r in rows])
+
+
+def plot(sweep, summary: list[dict], samples: list[tuple], path: Path) -> None:
+    """The paper's axes: mean (solid) and max (dashed) error against the parameter per
+    solver, one column per variant; below, the RMSE beside the CRLB from the measured
+    centroid noise. ``distance``: Fig. 12's X and Y error along the road instead."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if sweep.name == "distance":
+        _plot_distance(plt, samples, path)
+        return
+    variants = list(dict.fromkeys(r["variant"] for r in summary))
+    fig, axes = plt.subplots(2, len(variants), figsize=(6.5 * len(variants), 8), squeeze=False)
+    for col, variant in enumerate(variants):
+        top, bottom = axes[0, col], axes[1, col]
+        for solver in dict.fromkeys(r["solver"] for r in _rows(summary, variant)):
+            colour, label = STYLE.get(solver, ("black", solver))
+            x, mean = _series(summary, variant, solver, "mean_m")
+            _, mx = _series(summary, variant, solver, "max_m")
+            top.plot(x, 100 * mean, "-o", color=colour, label=f"{label}: mean")
+            top.plot(x, 100 * mx, "--", color=colour, label=f"{label}: max")
+            _, rmse = _series(summary, variant, solver, "rmse_m")
+            bottom.plot(x, 100 * rmse, "-o", color=colour, label=f"{label}: RMSE")
+        x, bound = _series(summary, variant, next(iter(_rows(summary, variant)))["solver"], "crlb_m")
+        bottom.plot(x, 100 * bound, "k-", lw=2, label="CRLB (measured centroid noise)")
+        top.set_title(variant)
+        top.set_ylabel("positioning error [cm]")
+        bottom.set_ylabel("RMSE and CRLB [cm]")
+        for ax in (top, bottom):
+            ax.set_xlabel(sweep.parameter)
+            ax.set_yscale("log")
+            if sweep.log_x:
+                ax.set_xscale("log")
+            ax.grid(True, which="both", alpha=0.3)
+        top.legend(fontsize=7)
+        bottom.legend(fontsize=7)
+    fig.suptitle(f"drive-sim sweep {sweep.name} ({sweep.figure})")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def _plot_distance(plt, samples, path: Path) -> None:
+    """Fig. 12 (a) without and (b) with compensation: X and Y error along the road."""
+    fig, axes = plt.subplots(3, 1, figsize=(11, 10), sharex=True)
+    pairs = ((axes[0], ("paper_dlt_uncompensated", "rig_uncompensated"), "(a) without compensation"),
+             (axes[1], ("paper_dlt", "rig"), "(b) with compensation"))
+    for ax, solvers, title in pairs:
+        for solver in solvers:
+            rows = [r for r in samples if r[6] == solver]
+            y = np.array([r[5] for r in rows])
+            colour, label = STYLE[solver]
+            ax.plot(y, 100 * np.array([r[9] for r in rows]), ":", color=colour, label=f"{label}: X error")
+            ax.plot(y, 100 * np.array([r[10] for r in rows]), "-", color=colour, label=f"{label}: Y error")
+        ax.set_title(title)
+        ax.set_ylabel("error [cm]")
+        ax.set_yscale("symlog", linthresh=1.0)
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7)
+    rows = [r for r in samples if r[6] == "rig"]
+    axes[2].plot([r[5] for r in rows], [100 * r[13] for r in rows], "k-", label="CRLB (measured centroid noise)")
+    axes[2].set_ylabel("CRLB [cm]")
+    axes[2].set_xlabel("position along the road [m]")
+    axes[2].grid(True, alpha=0.3)
+    axes[2].legend(fontsize=7)
+    fig.suptitle("drive-sim sweep distance (Fig. 12)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def _cm(x) -> str:
+    x = float(x)
+    return "-" if not np.isfinite(x) else f"{100 * x:.2f}"
+
+
+def summary_table(summary: list[dict]) -> str:
+    """The summary as a markdown table (cm)."""
+    lines = ["| variant | value | solver | fix rate | mean cm | max cm | RMSE cm | noise px | CRLB cm | RMSE/CRLB |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in summary:
+        ratio = float(r["rmse_over_crlb"])
+        lines.append(f"| {r['variant']} | {float(r['value']):g} | {r['solver']} | {100 * float(r['fix_rate']):.0f} % | "
+                     f"{_cm(r['mean_m'])} | {_cm(r['max_m'])} | {_cm(r['rmse_m'])} | {float(r['centroid_noise_px']):.2f} | "
+                     f"{_cm(r['crlb_m'])} | {'-' if not np.isfinite(ratio) else f'{ratio:.1f}'} |")
+    return "\n".join(lines)
+
+
+def sweep_markdown(sweep, summary: list[dict], meta: dict, png: str) -> str:
+    """The short report of one sweep: figure, the paper's claim, the verdicts, the table."""
+    label = "QUICK (reduced: 900 x 600 px sensor or few positions; trends only)" if meta["quick"] else "full"
+    verdicts = [c for c in CLAIMS if sweep.name in c.sweeps]
+    lines = [f"# drive-sim sweep {sweep.name} ({sweep.figure}) -- {label}", "",
+             f"![{sweep.name}]({png})", "", f"**The paper:** {sweep.claim}", "",
+             f"{meta['tasks']} tasks, {meta['frames']} frames, {meta['wall_s']} s wall time ({meta['executor']}).", ""]
+    for c in verdicts:
+        judged = c.judge({sweep.name: summary})
+        if judged is not None:
+            lines.append(f"- **{judged[0]}** ({c.section}): {c.text} -- {judged[1]}")
+    lines += ["", summary_table(summary), ""]
+    return "\n".join(lines)
+
+
+# --- the claims ------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Claim:
+    section: str
+    text: str
+    sweeps: tuple[str, ...]
+    judge: Callable[[dict], "tuple[str, str] | None"]
+
+
+def _need(data, *names):
+    return all(n in data for n in names)
+
+
+def _mean_at(summary, variant, solver, pick):
+    x, y = _series(summary, variant, solver, "mean_m")
+    return float(y[pick(x)]) if len(x) else float("nan")
+
+
+def _first(summary, prefix):
+    return next(r["variant"] for r in summary if r["variant"].startswith(prefix))
+
+
+def _judge_uncompensated_grows(data):
+    if not _need(data, "speed"):
+        return None
+    s = data["speed"]
+    v = _first(s, "speedometer exact")
+    parts, ok = [], True
+    for solver in ("paper_dlt_uncompensated", "rig_uncompensated"):
+        lo, hi = _mean_at(s, v, solver, np.argmin), _mean_at(s, v, solver, np.argmax)
+        ok &= hi > 1.25 * lo  # grows: by a quarter at least from the lowest to the highest speed
+        parts.append(f"{solver} mean {_cm(lo)} cm at the lowest speed, {_cm(hi)} cm at the highest")
+    return (REPRODUCED if ok else NOT_REPRODUCED), "; ".join(parts)
+
+
+def _judge_compensated_exact(data):
+    if not _need(data, "speed"):
+        return None
+    s = data["speed"]
+    v = _first(s, "speedometer exact")
+    parts, ok = [], True
+    for solver in ("paper_dlt", "rig"):
+        lo, hi = _mean_at(s, v, solver, np.argmin), _mean_at(s, v, solver, np.argmax)
+        ok &= hi < lo
+        parts.append(f"{solver} mean {_cm(lo)} cm at the lowest speed, {_cm(hi)} cm at the highest")
+    why = "" if ok else " (our compensation is exact at any speed, so the speed adds nothing to remove; the " \
+                        "paper's fall comes from nearer lamps chosen at speed, which its DLT's selection favours)"
+    return (REPRODUCED if ok else NOT_REPRODUCED), "; ".join(parts) + why
+
+
+def _judge_compensated_stable(data):
+    if not _need(data, "speed"):
+        return None
+    s = data["speed"]
+    v = _first(s, "speedometer +10")
+    parts, ok = [], True
+    for solver in ("paper_dlt", "rig"):
+        _, y = _series(s, v, solver, "mean_m")
+        spread = float(np.nanmax(y) / np.nanmin(y))
+        ok &= spread < 3.0  # "stable": within a factor 3 from 1 to 100 km/h
+        parts.append(f"{solver} mean {_cm(np.nanmin(y))}-{_cm(np.nanmax(y))} cm (x{spread:.1f})")
+    why = "" if ok else " (a 10 % speed error at speed v moves every lamp by 0.1 v x its row time: it grows with v " \
+                        "for any solver that trusts the speedometer)"
+    return (REPRODUCED if ok else NOT_REPRODUCED), "; ".join(parts) + why
+
+
+def _judge_always_better(data):
+    pairs = (("paper_dlt", "paper_dlt_uncompensated"), ("rig", "rig_uncompensated"))
+    paper = [n for n in ("speed", "resolution", "exposure", "focal", "blooming") if n in data]
+    if not paper:
+        return None
+    worse = []
+    total = 0
+    for name in paper:
+        for r in data[name]:
+            for comp, unc in pairs:
+                if r["solver"] != comp:
+                    continue
+                other = [q for q in data[name] if q["solver"] == unc and q["variant"] == r["variant"] and q["value"] == r["value"]]
+                if other:
+                    total += 1
+                    if not float(r["mean_m"]) < float(other[0]["mean_m"]):
+                        worse.append(f"{name} {float(r['value']):g} {comp}")
+    verdict = REPRODUCED if not worse else NOT_REPRODUCED
+    return verdict, f"compensated mean below uncompensated at {total - len(worse)} of {total} points of {', '.join(paper)}" + (
+        f"; not at {', '.join(worse[:6])}" if worse else "")
+
+
+def _judge_distance(data):
+    if not _need(data, "distance"):
+        return None
+    s = data["distance"]
+    v = s[0]["variant"]
+    rows = {r["solver"]: r for r in _rows(s, v)}
+    unc, comp = rows["rig_uncompensated"], rows["rig"]
+    x_small = unc["mean_abs_x_m"] < 0.5 * unc["mean_abs_y_m"]
+    x_same = abs(unc["mean_abs_x_m"] - comp["mean_abs_x_m"]) < 0.5 * max(unc["mean_abs_x_m"], comp["mean_abs_x_m"])
+    y_better = comp["mean_abs_y_m"] < 0.5 * unc["mean_abs_y_m"]
+    ok = x_small and x_same and y_better
+    return (REPRODUCED if ok else NOT_REPRODUCED), (
+        f"rig uncompensated mean |x| {_cm(unc['mean_abs_x_m'])} cm vs |y| {_cm(unc['mean_abs_y_m'])} cm; compensated "
+        f"|x| {_cm(comp['mean_abs_x_m'])} cm, |y| {_cm(comp['mean_abs_y_m'])} cm; paper DLT uncompensated |x| "
+        f"{_cm(rows['paper_dlt_uncompensated']['mean_abs_x_m'])}, |y| {_cm(rows['paper_dlt_uncompensated']['mean_abs_y_m'])} cm")
+
+
+def _judge_resolution(data):
+    if not _need(data, "resolution"):
+        return None
+    s = data["resolution"]
+    v = s[0]["variant"]
+    parts, ok = [], True
+    for solver in ("paper_dlt", "rig"):
+        x, y = _series(s, v, solver, "mean_m")
+        at = {float(a): float(b) for a, b in zip(x, y)}
+        lo, mid, hi = at[min(at)], at[min(at, key=lambda m: abs(m - 5))], at[max(at)]
+        ok &= lo > mid and hi > 0.5 * mid  # worse at the lowest; less than a halving beyond ~5 MP
+        parts.append(f"{solver} mean {_cm(lo)} / {_cm(mid)} / {_cm(hi)} cm at {min(at):g} / "
+                     f"{min(at, key=lambda m: abs(m - 5)):g} / {max(at):g} MP")
+    return (REPRODUCED if ok else NOT_REPRODUCED), "; ".join(parts)
+
+
+def _judge_exposure(data):
+    if not _need(data, "exposure"):
+        return None
+    s = data["exposure"]
+    v = s[0]["variant"]
+    _, comp = _series(s, v, "rig", "mean_m")
+    _, pd = _series(s, v, "paper_dlt", "mean_m")
+    spread = float(np.nanmax(comp) / np.nanmin(comp))
+    ok = spread < 1.5  # "remains the same": within 50 %
+    return (REPRODUCED if ok else NOT_REPRODUCED), (
+        f"rig compensated mean {_cm(np.nanmin(comp))}-{_cm(np.nanmax(comp))} cm over the exposures (x{spread:.2f}); "
+        f"paper DLT {_cm(np.nanmin(pd))}-{_cm(np.nanmax(pd))} cm")
+
+
+def _judge_focal(data):
+    if not _need(data, "focal"):
+        return None
+    s = data["focal"]
+    v = s[0]["variant"]
+    parts, ok = [], True
+    for solver in ("paper_dlt", "rig"):
+        x, y = _series(s, v, solver, "mean_m")
+        best = float(x[int(np.nanargmin(y))])
+        ok &= 45 <= best <= 60
+        parts.append(f"{solver} best at {best:g} mm ({_cm(np.nanmin(y))} cm)")
+    return (REPRODUCED if ok else NOT_REPRODUCED), "; ".join(parts)
+
+
+def _judge_blooming(data):
+    if not _need(data, "blooming"):
+        return None
+    s = data["blooming"]
+    v = s[0]["variant"]
+    x, y = _series(s, v, "rig", "mean_m")
+    ratio = float(y[-1] / y[0])
+    ok = 1.0 <= ratio < 2.0  # grows, but by less than double at the highest level
+    return (REPRODUCED if ok else NOT_REPRODUCED), (
+        f"rig compensated mean {_cm(y[0])} cm at level {x[0]:g}, {_cm(y[-1])} cm at level {x[-1]:g} (x{ratio:.2f})")
+
+
+def _judge_horizontal(data):
+    paper = [n for n in ("speed", "distance", "resolution", "exposure", "focal", "blooming") if n in data]
+    if not paper:
+        return None
+    worst = {}
+    for solver in ("paper_dlt", "rig"):
+        vals = [float(r["max_horizontal_m"]) for n in paper for r in data[n] if r["solver"] == solver]
+        worst[solver] = float(np.nanmax(vals))
+    ok = worst["paper_dlt"] < 0.10
+    return (REPRODUCED if ok else NOT_REPRODUCED), (
+        f"max horizontal error over {', '.join(paper)}: paper DLT {_cm(worst['paper_dlt'])} cm, rig {_cm(worst['rig'])} cm")
+
+
+def _judge_vertical(data):
+    if not _need(data, "speed"):
+        return None
+    s = data["speed"]
+    v = _first(s, "speedometer +10")
+    r = max(_rows(s, v, "paper_dlt"), key=lambda q: float(q["value"]))
+    rr = max(_rows(s, v, "rig"), key=lambda q: float(q["value"]))
+    ok = 0.05 < r["mean_abs_z_m"] < 0.45 and 0.5 < r["max_abs_z_m"] < 4.5  # 15 and 150 cm within a factor 3
+    return (REPRODUCED if ok else NOT_REPRODUCED), (
+        f"Table 1 setting ({float(r['value']):g} km/h, +10 %): paper DLT mean |z| {_cm(r['mean_abs_z_m'])} cm, max "
+        f"{_cm(r['max_abs_z_m'])} cm; rig {_cm(rr['mean_abs_z_m'])} / {_cm(rr['max_abs_z_m'])} cm")
+
+
+def _judge_indoor(data):
+    if not _need(data, "indoor"):
+        return None
+    s = data["indoor"]
+    v = s[0]["variant"]
+    parts = []
+    for solver in ("paper_dlt", "rig", "dlt"):
+        rows = sorted(_rows(s, v, solver), key=lambda q: float(q["value"]))
+        parts.append(f"{solver}: " + ", ".join(
+            f"k={float(q['value']):g} {_cm(q['mean_m'])} cm ({100 * float(q['fix_rate']):.0f} % fixes)" for q in rows))
+    low = [q for q in _rows(s, v, "paper_dlt") if float(q["value"]) <= 4]
+    dlt_ok = bool(low) and all(float(q["fix_rate"]) > 0 and float(q["mean_m"]) < 0.5 for q in low)
+    verdict = REPRODUCED if dlt_ok else NOT_REPRODUCED
+    why = "" if dlt_ok else (" (the paper's fused DLT on a room whose LEDs share one height and whose cameras share "
+                             "another: every effective point is coplanar and the DLT is degenerate, DESIGN.md)")
+    return verdict, "; ".join(parts) + why
+
+
+def _judge_indoor_noise(data):
+    if not _need(data, "indoor"):
+        return None
+    s = data["indoor"]
+    x, noise = _series(s, s[0]["variant"], "rig", "centroid_noise_px")
+    ok = noise[-1] > noise[0]
+    return (REPRODUCED if ok else NOT_REPRODUCED), "measured centroid error " + ", ".join(
+        f"{n:.2f} px at k={k:g}" for k, n in zip(x, noise))
+
+
+def _judge_crlb(data):
+    rows = [r for name in ("speed",) if name in data for r in data[name]
+            if r["solver"] == "rig" and r["variant"].startswith("speedometer exact")]
+    if not rows:
+        return None
+    ratios = np.array([float(r["rmse_over_crlb"]) for r in rows])
+    ok = bool(np.all((ratios > 0.5) & (ratios < 3.0)))  # efficient: within a few times the bound
+    return (REPRODUCED if ok else NOT_REPRODUCED), (
+        f"rig RMSE/CRLB with an exact speedometer: {', '.join(f'{x:.1f}' for x in ratios)} over the speeds "
+        f"(the 10 % speedometer adds a bias no bound covers: see the speed report)")
+
+
+CLAIMS = (
+    Claim("§4.3.1, Fig. 9", "without compensation the mean and maximum error grow with the speed", ("speed",),
+          _judge_uncompensated_grows),
+    Claim("§4.3.1, Fig. 9", "with compensation and an exact speedometer the error falls as the speed grows", ("speed",),
+          _judge_compensated_exact),
+    Claim("§4.3.1, Fig. 11; §6", "with a 10 % speedometer error the compensated error stays stable as speed grows",
+          ("speed",), _judge_compensated_stable),
+    Claim("§6", "with compensation the accuracy is always higher than without",
+          ("speed", "resolution", "exposure", "focal", "blooming"), _judge_always_better),
+    Claim("§4.3.2, Fig. 12", "X errors are small next to Y errors and the same with and without compensation; "
+          "compensation removes most of the Y error", ("distance",), _judge_distance),
+    Claim("§4.3.3, Fig. 13; §6", "4-6 MP are enough; little gain beyond 6 MP", ("resolution",), _judge_resolution),
+    Claim("§4.3.4, Fig. 15; §6", "the exposure time has a small effect; with compensation the error stays the same",
+          ("exposure",), _judge_exposure),
+    Claim("§4.3.5, Fig. 17; §6", "the best focal length is 50-55 mm", ("focal",), _judge_focal),
+    Claim("§4.3.6, Fig. 19; §6", "the error grows with blooming, but not much", ("blooming",), _judge_blooming),
+    Claim("§6", "the maximum horizontal error is below 10 cm in every simulated case",
+          ("speed", "distance", "resolution", "exposure", "focal", "blooming"), _judge_horizontal),
+    Claim("§6", "at the normal setting the mean and maximum vertical errors are 15 cm and 150 cm", ("speed",),
+          _judge_vertical),
+    Claim("§5, Fig. 23", "indoors the error is below 0.5 m at low blooming levels and grows with blooming",
+          ("indoor",), _judge_indoor),
+    Claim("§5, Fig. 22", "the LED pixel-coordinate error grows with the blooming level", ("indoor",), _judge_indoor_noise),
+    Claim("(ours) the limit", "the rig solver reaches the CRLB of the geometry at the measured centroid noise",
+          ("speed",), _judge_crlb),
+)
+
+
+def gather(sweeps_dir: Path, docs_dir: Path) -> Path:
+    """docs/REPORT.md from every sweep found under ``sweeps_dir`` (their plots copied to
+    ``docs_dir/sweeps/``): each claim with its verdict, or "not run yet"."""
+    from drive_sim.sweep import SWEEPS, read_summary
+
+    data, metas = {}, {}
+    for name in SWEEPS:
+        d = sweeps_dir / name
+        if (d / "summary.csv").exists() and (d / "meta.json").exists():
+            data[name] = read_summary(d / "summary.csv")
+            metas[name] = json.loads((d / "meta.json").read_text(encoding="utf-8"))
+    (docs_dir / "sweeps").mkdir(parents=True, exist_ok=True)
+    quick = any(m["quick"] for m in metas.values())
+    lines = ["# The paper's claims against the simulator", "",
+             "Do & Yoo (2017), §4.3, §5 and §6, judged by `drive-sim sweep NAME` (`drive_sim/sweep.py`); regenerate "
+             "with `drive-sim sweep report`.", ""]
+    if quick:
+        lines += ["**QUICK DATA.** Sweeps marked quick ran with `--quick`: a 900 x 600 px sensor (4x larger pixels "
+                  "than Table 1), a position every 2 m and few points. They show trends, not the paper's numbers; the "
+                  "full runs are still to come.", ""]
+    lines += ["| claim | where | verdict | our numbers |", "|---|---|---|---|"]
+    for c in CLAIMS:
+        judged = c.judge(data)
+        tag = " (quick)" if judged is not None and any(metas.get(n, {}).get("quick") for n in c.sweeps if n in data) else ""
+        verdict, numbers = judged if judged is not None else ("not run yet", f"needs `drive-sim sweep {c.sweeps[0]}`")
+        lines.append(f"| {c.text} | {c.section} | **{verdict}**{tag} | {numbers} |")
+    lines += ["", "## Sweeps", ""]
+    for name, meta in metas.items():
+        png = Path(meta["plot"])
+        if png.exists():
+            shutil.copyfile(png, docs_dir / "sweeps" / png.name)
+        label = "quick" if meta["quick"] else "full"
+        lines += [f"### {name} ({SWEEPS[name].figure}), {label}: {meta['frames']} frames in {meta['wall_s']} s "
+                  f"({meta['executor']})", "", f"**The paper:** {SWEEPS[name].claim}", "",
+                  f"![{name}](sweeps/{png.name})", ""]
+    missing = [n for n in SWEEPS if n not in metas]
+    if missing:
+        lines += [f"Not run yet: {', '.join(missing)}.", ""]
+    out = docs_dir / "REPORT.md"
+    out.write_text("\n".join(lines), encoding="utf-8")
+    return out

@@ -1,0 +1,66 @@
+"""The Cramér–Rao lower bound of the vehicle position from one frame's geometry.
+
+With white Gaussian centroid noise of std sigma [px] per axis on every observation,
+the Fisher information of the pose theta = [p (3) [m], phi (3) [rad]] is
+F = J^T J / sigma^2, J = d pixels / d theta of the rig solver's own rolling-shutter
+model (``positioning.rig``: lamps seen at their row times, the speed along the
+vehicle's forward axis known). Any unbiased estimator from the same observations has
+cov(theta) >= F^-1 (Kay, *Fundamentals of Statistical Signal Processing: Estimation
+Theory*, 1993, Ch. 3, p. 44); the position block of F^-1 marginalises the rotation.
+
+The bound scales with sigma, so it is computed per unit noise: ``position_crlb``
+returns sqrt(trace of the position block) [m per px of noise]; multiply by the
+centroid noise measured on the rendered frames to get the bound in metres.
+It is a bound for noise only: a speedometer bias or a map error adds a bias no
+estimator removes, so the achieved RMSE over it (``RMSE / CRLB``) shows how much
+of the error is noise (near 1) and how much is something else (>> 1).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from positioning import rig as rig_solver
+from positioning.camera import Rig
+from positioning.lamps import LampMap
+from positioning.records import ObservationFrame
+
+
+def position_crlb(
+    frame: ObservationFrame,
+    rig: Rig,
+    lamps: LampMap,
+    world_from_vehicle: np.ndarray,
+    speed_mps: float,
+    yaw_rate_rps: float = 0.0,
+) -> float:
+    """Root of the trace of the position CRLB per unit centroid noise [m/px].
+
+    frame : the observations (camera, lamp id, pixel) whose rows give each one's time;
+        evaluate at noise-free pixels (the bound is taken at the true parameters)
+    rig : calibrated cameras; lamps : the lamp map
+    world_from_vehicle : array, shape (4, 4), the vehicle pose at ``frame.t_s``
+    speed_mps : forward speed during the readout [m/s]; yaw_rate_rps : [rad/s]
+
+    Returns inf when the observations do not determine the pose (fewer than three
+    lamps, collinear lamps: a singular Fisher matrix).
+
+    Hand-checkable case: a camera 10 m under four lamps, f = 1000 px, sees a lateral
+    shift of 1 m as 100 px, so 1 px of noise is ~1 cm of position per axis, fewer
+    with more observations (tests/test_sweep.py).
+    """
+    T = np.asarray(world_from_vehicle, dtype=float)
+    if T.shape != (4, 4):
+        raise ValueError(f"world_from_vehicle must be 4x4, got {T.shape}")
+    data, why = rig_solver._gather(frame, rig, lamps, compensate=True)
+    if data is None:
+        raise ValueError(why)
+    if len(np.unique(data.lamp_ids)) < 3:
+        return float("inf")
+    model = rig_solver._Model("forward_speed", "gyro", float(speed_mps), None, float(yaw_rate_rps))
+    _, _, J = model.evaluate(model.pack(T[:3, 3], speed_mps, yaw_rate_rps), T[:3, :3], data, jac=True)
+    JtJ = J.T @ J  # sigma^2 F
+    if np.linalg.cond(JtJ) > rig_solver.MAX_CONDITION:
+        return float("inf")
+    cov = np.linalg.inv(JtJ)  # F^-1 at sigma = 1 px
+    return float(np.sqrt(np.trace(cov[:3, :3])))
