@@ -19,7 +19,7 @@ Scenes: ``scenarios/paper_table1.toml`` (Table 1, the paper's drive) for the §4
 sweeps; the same road driven at 10 Hz with the Kalman stage for the sweeps beyond the
 paper (``map_error``, ``calibration``); and §5's room (``indoor_scenario``).
 
-``quick=True``: fewer points, a position every 2 m instead of 0.1 m and a sensor of
+``quick=True``: fewer points, a position every 4 m instead of 0.1 m and a sensor of
 900 x 600 px on the same 36 x 24 mm (pixels 4x larger, so errors ~4x larger) -- the
 trends, not the paper's numbers; fit for the test suite.
 """
@@ -50,7 +50,7 @@ from positioning.records import Detection, ObservationFrame, SolveFailure
 PAPER_SCENARIO = Path(__file__).resolve().parent.parent / "scenarios" / "paper_table1.toml"
 DEFAULT_OUT = Path("recordings") / "sweeps"
 QUICK_RESOLUTION_PX = (900, 600)  # quick sensor: Table 1's 36 x 24 mm at a quarter of the pixels per side
-QUICK_SAMPLE_EVERY_M = 2.0  # quick pace along the road (paper: 0.1 m) [m]
+QUICK_SAMPLE_EVERY_M = 4.0  # quick pace along the road (paper: 0.1 m) [m]
 BASE_SEED = 20170101  # every task's seed derives from it, the point and the repeat
 SAMPLE_COLUMNS = ("sweep", "variant", "value", "repeat", "frame", "position_y_m", "solver", "compensated",
                   "failure", "error_x_m", "error_y_m", "error_z_m", "error_m", "crlb_m")

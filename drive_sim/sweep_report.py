@@ -417,7 +417,7 @@ def gather(sweeps_dir: Path, docs_dir: Path) -> Path:
              "with `drive-sim sweep report`.", ""]
     if quick:
         lines += ["**QUICK DATA.** Sweeps marked quick ran with `--quick`: a 900 x 600 px sensor (4x larger pixels "
-                  "than Table 1), a position every 2 m and few points. They show trends, not the paper's numbers; the "
+                  "than Table 1), a position every 4 m and few points. They show trends, not the paper's numbers; the "
                   "full runs are still to come.", ""]
     lines += ["| claim | where | verdict | our numbers |", "|---|---|---|---|"]
     for c in CLAIMS:
