@@ -13,7 +13,8 @@ Every frame also yields what the physical limit needs: the centroid error of eve
 detection against its rolling-shutter truth projection (``render.visible_truth``, the
 noise MEASURED on the rendered frames) and the rig geometry's CRLB per unit noise
 (``positioning.crlb``). A point's bound is its measured noise times the frames' RMS
-unit bound; ``RMSE / CRLB`` is in ``summary.csv``.
+unit bound; ``RMSE / CRLB`` is in ``summary.csv``. The bound is for one frame: the
+Kalman stage, which fuses many frames, may go below it.
 
 Scenes: ``scenarios/paper_table1.toml`` (Table 1, the paper's drive) for the §4.3
 sweeps; the same road driven at 10 Hz with the Kalman stage for the sweeps beyond the
@@ -34,6 +35,7 @@ import os
 import re
 import sys
 import time
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -56,7 +58,8 @@ SAMPLE_COLUMNS = ("sweep", "variant", "value", "repeat", "frame", "position_y_m"
                   "failure", "error_x_m", "error_y_m", "error_z_m", "error_m", "crlb_m")
 SUMMARY_COLUMNS = ("sweep", "variant", "value", "solver", "compensated", "frames", "fixes", "fix_rate",
                    "mean_m", "max_m", "rmse_m", "mean_abs_x_m", "mean_abs_y_m", "mean_abs_z_m",
-                   "max_horizontal_m", "max_abs_z_m", "centroid_noise_px", "detections", "crlb_m", "rmse_over_crlb")
+                   "max_horizontal_m", "max_abs_z_m", "centroid_noise_px", "detections", "crlb_m", "rmse_over_crlb",
+                   "failures")
 
 
 @dataclass(frozen=True)
@@ -153,7 +156,7 @@ INDOOR_EXPOSURES_S = tuple(float(x) for x in np.geomspace(1 / 32000, 1 / 5, 14))
 
 def indoor_scenario(quick: bool) -> Scenario:
     """§5's room: two Sony RX100 V (13.2 x 8.8 mm, 5472 x 3648 px, 9 mm) 0.3 m apart at
-    one height, looking straight up (pitch 90 deg), static (speed 0, several frames:
+    one height, looking straight up (pitch 90 deg, roll 90 deg), static (speed 0, several frames:
     the renderer's noise differs per frame); quick: a quarter of the pixels per side."""
     lamps = [{"id": 1 + row * 7 + k, "position_m": [x, -1.8 + 0.6 * k, INDOOR_CEILING_M]}
              for row, x in enumerate((-0.3, 0.3)) for k in range(7)]
@@ -165,7 +168,9 @@ def indoor_scenario(quick: bool) -> Scenario:
         "lights": {"size_m": INDOOR_LED_SIDE_M, "luminance_cd_m2": INDOOR_LUMINANCE_CD_M2, "lamp": lamps},
         "camera": {"sensor_mm": [13.2, 8.8], "resolution_px": [1368, 912] if quick else [5472, 3648],
                    "focal_length_mm": 9.0, "readout_time_s": 0.05, "exposure_s": INDOOR_EXPOSURES_S[0],
-                   "f_number": 2.8, "pose_deg": [90.0, 0.0, 0.0]},
+                   # straight up (pitch 90), rolled 90 deg so the long side of the image runs along
+                   # the lamp lines: 10 of the 14 LEDs in each view (6 unrolled)
+                   "f_number": 2.8, "pose_deg": [90.0, 0.0, 90.0]},
         "rig": [{"name": "cam1", "offset_m": [0.15, 0.0, INDOOR_CAMERA_HEIGHT_M]},
                 {"name": "cam2", "offset_m": [-0.15, 0.0, INDOOR_CAMERA_HEIGHT_M]}],
         # `dlt` is "without the proposed algorithm" (one camera); the DLTs get no gate
@@ -230,7 +235,7 @@ def _blooming_points(quick: bool) -> list[SweepPoint]:
 def _indoor_points(quick: bool) -> list[SweepPoint]:
     # Fig. 21-23: blooming level k at the k-th exposure (one stop each); the renderer's
     # halo spans k x the LED size (level <= 1: none), our reading of "level k"
-    levels = (0, 4, 8, 12) if quick else range(14)
+    levels = (0, 1, 2, 8, 12) if quick else range(14)
     base = indoor_scenario(quick)
     return [SweepPoint("static, 14 LEDs (Figs. 21-23)", float(k),
                        base.replace(camera__exposure_s=INDOOR_EXPOSURES_S[k], effects__blooming_level=float(k)))
@@ -485,6 +490,7 @@ def summarise(sweep: SweepSpec, results: list[TaskResult], tasks: list[Task]) ->
                 "max_abs_z_m": np.abs(e[:, 2]).max() if len(e) else nan,
                 "centroid_noise_px": noise_px, "detections": len(cen), "crlb_m": crlb_m,
                 "rmse_over_crlb": rmse / crlb_m if crlb_m > 0 else nan,
+                "failures": " ".join(f"{kind}:{n}" for kind, n in Counter(rows[j][8] for j in sel if rows[j][8]).most_common()),
             })
     return samples, summary
 
@@ -505,7 +511,7 @@ def read_summary(path: Path) -> list[dict]:
             conv = {}
             for k, v in row.items():
                 try:
-                    conv[k] = float(v) if k not in ("sweep", "variant", "solver", "compensated") else v
+                    conv[k] = float(v) if k not in ("sweep", "variant", "solver", "compensated", "failures") else v
                 except ValueError:
                     conv[k] = v
             out.append(conv)

@@ -118,13 +118,13 @@ def _cm(x) -> str:
 
 def summary_table(summary: list[dict]) -> str:
     """The summary as a markdown table (cm)."""
-    lines = ["| variant | value | solver | fix rate | mean cm | max cm | RMSE cm | noise px | CRLB cm | RMSE/CRLB |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| variant | value | solver | fix rate | mean cm | max cm | RMSE cm | noise px | CRLB cm | RMSE/CRLB | failures |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in summary:
         ratio = float(r["rmse_over_crlb"])
         lines.append(f"| {r['variant']} | {float(r['value']):g} | {r['solver']} | {100 * float(r['fix_rate']):.0f} % | "
                      f"{_cm(r['mean_m'])} | {_cm(r['max_m'])} | {_cm(r['rmse_m'])} | {float(r['centroid_noise_px']):.2f} | "
-                     f"{_cm(r['crlb_m'])} | {'-' if not np.isfinite(ratio) else f'{ratio:.1f}'} |")
+                     f"{_cm(r['crlb_m'])} | {'-' if not np.isfinite(ratio) else f'{ratio:.1f}'} | {r['failures'] or '-'} |")
     return "\n".join(lines)
 
 
@@ -189,8 +189,9 @@ def _judge_compensated_exact(data):
         lo, hi = _mean_at(s, v, solver, np.argmin), _mean_at(s, v, solver, np.argmax)
         ok &= hi < lo
         parts.append(f"{solver} mean {_cm(lo)} cm at the lowest speed, {_cm(hi)} cm at the highest")
-    why = "" if ok else " (our compensation is exact at any speed, so the speed adds nothing to remove; the " \
-                        "paper's fall comes from nearer lamps chosen at speed, which its DLT's selection favours)"
+    why = "" if ok else " (with an exact speedometer our compensation removes the rolling shutter at any speed, and " \
+                        "what is left is the centroid noise, whose CRLB does not depend on the speed; the paper " \
+                        "explains its fall by nearer lamps at speed, Fig. 10)"
     return (REPRODUCED if ok else NOT_REPRODUCED), "; ".join(parts) + why
 
 
@@ -331,22 +332,49 @@ def _judge_vertical(data):
         f"{_cm(r['max_abs_z_m'])} cm; rig {_cm(rr['mean_abs_z_m'])} / {_cm(rr['max_abs_z_m'])} cm")
 
 
+def _indoor_levels(s, solver):
+    rows = sorted(_rows(s, s[0]["variant"], solver), key=lambda q: float(q["value"]))
+    return ", ".join(f"k={float(q['value']):g}: " + (f"{_cm(q['mean_m'])} cm" if float(q["fix_rate"]) > 0 else "no fix")
+                     + (f" ({q['failures']})" if q["failures"] else "") for q in rows)
+
+
 def _judge_indoor(data):
     if not _need(data, "indoor"):
         return None
     s = data["indoor"]
     v = s[0]["variant"]
-    parts = []
-    for solver in ("paper_dlt", "rig", "dlt"):
-        rows = sorted(_rows(s, v, solver), key=lambda q: float(q["value"]))
-        parts.append(f"{solver}: " + ", ".join(
-            f"k={float(q['value']):g} {_cm(q['mean_m'])} cm ({100 * float(q['fix_rate']):.0f} % fixes)" for q in rows))
-    low = [q for q in _rows(s, v, "paper_dlt") if float(q["value"]) <= 4]
-    dlt_ok = bool(low) and all(float(q["fix_rate"]) > 0 and float(q["mean_m"]) < 0.5 for q in low)
-    verdict = REPRODUCED if dlt_ok else NOT_REPRODUCED
-    why = "" if dlt_ok else (" (the paper's fused DLT on a room whose LEDs share one height and whose cameras share "
-                             "another: every effective point is coplanar and the DLT is degenerate, DESIGN.md)")
-    return verdict, "; ".join(parts) + why
+    # Fig. 23's "low levels": 1/32000-1/2500 s, k <= 3
+    low = [q for q in _rows(s, v, "paper_dlt") if float(q["value"]) <= 3]
+    ok = bool(low) and all(float(q["fix_rate"]) > 0.5 and float(q["mean_m"]) < 0.5 for q in low)
+    rig_low = [q for q in _rows(s, v, "rig") if float(q["value"]) <= 3]
+    rig_ok = bool(rig_low) and all(float(q["fix_rate"]) > 0.5 and float(q["mean_m"]) < 0.5 for q in rig_low)
+    why = "" if ok else (" -- the paper's fused DLT: every LED at one height and both cameras at another make every "
+                         "effective point coplanar, and the DLT is degenerate (DESIGN.md)" + ("; the rig solver meets the claim" if rig_ok else ""))
+    return (REPRODUCED if ok else NOT_REPRODUCED), (
+        f"paper DLT {_indoor_levels(s, 'paper_dlt')}; rig {_indoor_levels(s, 'rig')}" + why)
+
+
+def _judge_indoor_blooming(data):
+    if not _need(data, "indoor"):
+        return None
+    s = data["indoor"]
+    rows = sorted(_rows(s, s[0]["variant"], "rig"), key=lambda q: float(q["value"]))
+    fixed = [q for q in rows if float(q["fix_rate"]) > 0.5]
+    grows = len(fixed) >= 2 and float(fixed[-1]["mean_m"]) > float(fixed[0]["mean_m"])
+    lost = [float(q["value"]) for q in rows if float(q["fix_rate"]) <= 0.5]
+    early = bool(lost) and min(lost) <= 8
+    why = (" -- from the lowest lost level on, the detector's top-hat (``positioning.detect``, a window of 1/32 of "
+           "the image side) is smaller than the blooming disc: it cuts each saturated disc into rim fragments that "
+           "match no lamp, so positions are lost long before the paper's level 12") if early else ""
+    return (REPRODUCED if grows and not early else NOT_REPRODUCED), f"rig {_indoor_levels(s, 'rig')}" + why
+
+
+def _judge_indoor_single_camera(data):
+    if not _need(data, "indoor"):
+        return None
+    rows = _rows(data["indoor"], data["indoor"][0]["variant"], "dlt")
+    ok = all(float(q["fix_rate"]) == 0 or float(q["mean_m"]) > 5.0 for q in rows)
+    return (REPRODUCED if ok else NOT_REPRODUCED), f"single-camera DLT {_indoor_levels(data['indoor'], 'dlt')}"
 
 
 def _judge_indoor_noise(data):
@@ -354,9 +382,16 @@ def _judge_indoor_noise(data):
         return None
     s = data["indoor"]
     x, noise = _series(s, s[0]["variant"], "rig", "centroid_noise_px")
-    ok = noise[-1] > noise[0]
-    return (REPRODUCED if ok else NOT_REPRODUCED), "measured centroid error " + ", ".join(
-        f"{n:.2f} px at k={k:g}" for k, n in zip(x, noise))
+    seen = np.isfinite(noise)
+    numbers = "measured centroid error " + ", ".join(
+        f"k={k:g}: {n:.2f} px" if np.isfinite(n) else f"k={k:g}: no lamp detected" for k, n in zip(x, noise))
+    if seen.sum() < 2:
+        return NOT_APPLICABLE, numbers + " (too few levels with detections)"
+    first, last = noise[seen][0], noise[seen][-1]
+    ok = last > 1.2 * first  # grows: by a fifth at least over the levels still detected
+    why = "" if ok else (" -- the renderer's halo is a symmetric Gaussian about the lamp, so it leaves the centroid "
+                         "where it was; the paper's real halo was not")
+    return (REPRODUCED if ok else NOT_REPRODUCED), numbers + why
 
 
 def _judge_crlb(data):
@@ -391,8 +426,12 @@ CLAIMS = (
           ("speed", "distance", "resolution", "exposure", "focal", "blooming"), _judge_horizontal),
     Claim("§6", "at the normal setting the mean and maximum vertical errors are 15 cm and 150 cm", ("speed",),
           _judge_vertical),
-    Claim("§5, Fig. 23", "indoors the error is below 0.5 m at low blooming levels and grows with blooming",
+    Claim("§5, Fig. 23", "indoors the two-camera algorithm positions below 0.5 m at low blooming levels (k <= 3)",
           ("indoor",), _judge_indoor),
+    Claim("§5, Fig. 23", "indoors the error grows with blooming, drastically above level 8, no position at 12-13",
+          ("indoor",), _judge_indoor_blooming),
+    Claim("§5.2", "without the two-camera algorithm (one camera, collinear-in-a-line LEDs) positioning fails",
+          ("indoor",), _judge_indoor_single_camera),
     Claim("§5, Fig. 22", "the LED pixel-coordinate error grows with the blooming level", ("indoor",), _judge_indoor_noise),
     Claim("(ours) the limit", "the rig solver reaches the CRLB of the geometry at the measured centroid noise",
           ("speed",), _judge_crlb),

@@ -45,9 +45,8 @@ def position_crlb(
     Returns inf when the observations do not determine the pose (fewer than three
     lamps, collinear lamps: a singular Fisher matrix).
 
-    Hand-checkable case: a camera 10 m under four lamps, f = 1000 px, sees a lateral
-    shift of 1 m as 100 px, so 1 px of noise is ~1 cm of position per axis, fewer
-    with more observations (tests/test_sweep.py).
+    Checked against a Monte Carlo of the rig solver, which is efficient at small
+    noise: its RMS error is this bound times the noise (tests/test_sweep.py).
     """
     T = np.asarray(world_from_vehicle, dtype=float)
     if T.shape != (4, 4):
