@@ -224,7 +224,7 @@ def _cmd_sweep(args) -> int:
     from drive_sim import sweep, sweep_report
 
     if args.name == "report":
-        out = sweep_report.gather(Path(args.out) if args.out else sweep.DEFAULT_OUT, Path("docs"))
+        out = sweep_report.gather(sweep.SWEEPS, Path(args.out) if args.out else sweep.DEFAULT_OUT, Path("docs"))
         print(f"report: {out}")
         return 0
     meta = sweep.run_sweep(args.name, quick=args.quick, workers=args.workers, scheduler=args.scheduler,

@@ -503,21 +503,6 @@ def write_csv(path: Path, columns, rows) -> None:
             w.writerow([_fmt(r[c] if isinstance(r, dict) else r[k]) for k, c in enumerate(columns)])
 
 
-def read_summary(path: Path) -> list[dict]:
-    """summary.csv back as dicts (numbers as float, the rest as text)."""
-    out = []
-    with open(path, newline="", encoding="utf-8") as fh:
-        for row in csv.DictReader(fh):
-            conv = {}
-            for k, v in row.items():
-                try:
-                    conv[k] = float(v) if k not in ("sweep", "variant", "solver", "compensated", "failures") else v
-                except ValueError:
-                    conv[k] = v
-            out.append(conv)
-    return out
-
-
 def run_sweep(name: str, quick: bool = False, workers: int | None = None, scheduler: str | None = None,
               out_dir: str | Path | None = None, progress: bool = True) -> dict:
     """Run the sweep ``name`` and write to ``out_dir`` (default recordings/sweeps/NAME/):

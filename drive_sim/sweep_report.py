@@ -10,6 +10,7 @@ positions, so they judge trends, not the paper's centimetres.
 
 from __future__ import annotations
 
+import csv
 import json
 import shutil
 from dataclasses import dataclass
@@ -390,7 +391,7 @@ def _judge_indoor_noise(data):
     first, last = noise[seen][0], noise[seen][-1]
     ok = last > 1.2 * first  # grows: by a fifth at least over the levels still detected
     why = "" if ok else (" -- the renderer's halo is a symmetric Gaussian about the lamp, so it leaves the centroid "
-                         "where it was; the paper's real halo was not")
+                         "where it was (the paper measured a growing scatter on real images)")
     return (REPRODUCED if ok else NOT_REPRODUCED), numbers + why
 
 
@@ -438,13 +439,27 @@ CLAIMS = (
 )
 
 
-def gather(sweeps_dir: Path, docs_dir: Path) -> Path:
-    """docs/REPORT.md from every sweep found under ``sweeps_dir`` (their plots copied to
-    ``docs_dir/sweeps/``): each claim with its verdict, or "not run yet"."""
-    from drive_sim.sweep import SWEEPS, read_summary
+def read_summary(path: Path) -> list[dict]:
+    """summary.csv back as dicts (numbers as float, the rest as text)."""
+    out = []
+    with open(path, newline="", encoding="utf-8") as fh:
+        for row in csv.DictReader(fh):
+            conv = {}
+            for k, v in row.items():
+                try:
+                    conv[k] = float(v) if k not in ("sweep", "variant", "solver", "compensated", "failures") else v
+                except ValueError:
+                    conv[k] = v
+            out.append(conv)
+    return out
 
+
+def gather(specs: dict, sweeps_dir: Path, docs_dir: Path) -> Path:
+    """docs/REPORT.md from every sweep of ``specs`` (name -> ``sweep.SweepSpec``) found
+    under ``sweeps_dir`` (their plots copied to ``docs_dir/sweeps/``): each claim with its
+    verdict, or "not run yet"."""
     data, metas = {}, {}
-    for name in SWEEPS:
+    for name in specs:
         d = sweeps_dir / name
         if (d / "summary.csv").exists() and (d / "meta.json").exists():
             data[name] = read_summary(d / "summary.csv")
@@ -470,10 +485,10 @@ def gather(sweeps_dir: Path, docs_dir: Path) -> Path:
         if png.exists():
             shutil.copyfile(png, docs_dir / "sweeps" / png.name)
         label = "quick" if meta["quick"] else "full"
-        lines += [f"### {name} ({SWEEPS[name].figure}), {label}: {meta['frames']} frames in {meta['wall_s']} s "
-                  f"({meta['executor']})", "", f"**The paper:** {SWEEPS[name].claim}", "",
+        lines += [f"### {name} ({specs[name].figure}), {label}: {meta['frames']} frames in {meta['wall_s']} s "
+                  f"({meta['executor']})", "", f"**The paper:** {specs[name].claim}", "",
                   f"![{name}](sweeps/{png.name})", ""]
-    missing = [n for n in SWEEPS if n not in metas]
+    missing = [n for n in specs if n not in metas]
     if missing:
         lines += [f"Not run yet: {', '.join(missing)}.", ""]
     out = docs_dir / "REPORT.md"

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from drive_sim import sweep
+from drive_sim import sweep, sweep_report
 from drive_sim.cli import main
 from drive_sim.trajectory import ConstantTurn
 from drive_sim.synthetic import observe
@@ -29,7 +29,7 @@ def speed_pool(tmp_path_factory):
     """The quick speed sweep on a local process pool of two workers."""
     out = tmp_path_factory.mktemp("speed_pool")
     meta = sweep.run_sweep("speed", quick=True, workers=2, out_dir=out, progress=False)
-    return out, meta, sweep.read_summary(out / "summary.csv")
+    return out, meta, sweep_report.read_summary(out / "summary.csv")
 
 
 def test_speed_quick_trends(speed_pool):
@@ -64,7 +64,7 @@ def test_speed_quick_trends(speed_pool):
 
 def test_exposure_quick_trends(tmp_path):
     sweep.run_sweep("exposure", quick=True, workers=2, out_dir=tmp_path, progress=False)
-    summary = sweep.read_summary(tmp_path / "summary.csv")
+    summary = sweep_report.read_summary(tmp_path / "summary.csv")
     v = "speedometer +10"
     comp = [_at(summary, v, "rig", e) for e in (1 / 2000, 1 / 125, 1 / 15)]
     # Fig. 16: a blurred blob's centroid is the lamp seen at the middle of its exposure,
