@@ -53,6 +53,9 @@ PAPER_SCENARIO = Path(__file__).resolve().parent.parent / "scenarios" / "paper_t
 DEFAULT_OUT = Path("recordings") / "sweeps"
 QUICK_RESOLUTION_PX = (900, 600)  # quick sensor: Table 1's 36 x 24 mm at a quarter of the pixels per side
 QUICK_SAMPLE_EVERY_M = 4.0  # quick pace along the road (paper: 0.1 m) [m]
+# what a quick sweep is, for its reports
+QUICK_NOTE = (f"--quick: a {QUICK_RESOLUTION_PX[0]} x {QUICK_RESOLUTION_PX[1]} px sensor on Table 1's 36 x 24 mm "
+              f"(4x larger pixels), a position every {QUICK_SAMPLE_EVERY_M:g} m, few points; trends, not the paper's numbers")
 BASE_SEED = 20170101  # every task's seed derives from it, the point and the repeat
 SAMPLE_COLUMNS = ("sweep", "variant", "value", "repeat", "frame", "position_y_m", "solver", "compensated",
                   "failure", "error_x_m", "error_y_m", "error_z_m", "error_m", "crlb_m")
@@ -162,7 +165,8 @@ def indoor_scenario(quick: bool) -> Scenario:
              for row, x in enumerate((-0.3, 0.3)) for k in range(7)]
     table = {
         "name": "indoor",
-        "drive": {"source": "straight", "speed_kmh": 0.0, "frames": 3 if quick else 20, "frame_rate_hz": 2.0},
+        # 5 frames per level (full): at 20 MP the blooming of level 13 costs ~90 s a frame
+        "drive": {"source": "straight", "speed_kmh": 0.0, "frames": 3 if quick else 5, "frame_rate_hz": 2.0},
         "speedometer": {"error_fraction": 0.0, "noise_fraction": 0.0},
         "gyro": {"noise_rps": 0.0, "bias_rps": 0.0},
         "lights": {"size_m": INDOOR_LED_SIDE_M, "luminance_cd_m2": INDOOR_LUMINANCE_CD_M2, "lamp": lamps},
@@ -527,7 +531,7 @@ def run_sweep(name: str, quick: bool = False, workers: int | None = None, schedu
     wall_s = time.perf_counter() - tic
     write_csv(out / "samples.csv", SAMPLE_COLUMNS, samples)
     write_csv(out / "summary.csv", SUMMARY_COLUMNS, summary)
-    meta = {"sweep": name, "quick": bool(quick), "tasks": len(tasks), "frames": sum(t.frames for t in tasks),
+    meta = {"sweep": name, "quick": bool(quick), "quick_note": QUICK_NOTE if quick else "", "tasks": len(tasks), "frames": sum(t.frames for t in tasks),
             "wall_s": round(wall_s, 1), "executor": scheduler or f"process pool, {workers} workers",
             "samples": str(out / "samples.csv"), "summary": str(out / "summary.csv"),
             "plot": str(out / f"{name}.png"), "report": str(out / "report.md")}

@@ -131,7 +131,7 @@ def summary_table(summary: list[dict]) -> str:
 
 def sweep_markdown(sweep, summary: list[dict], meta: dict, png: str) -> str:
     """The short report of one sweep: figure, the paper's claim, the verdicts, the table."""
-    label = "QUICK (reduced: 900 x 600 px sensor or few positions; trends only)" if meta["quick"] else "full"
+    label = f"QUICK ({meta['quick_note']})" if meta["quick"] else "full"
     verdicts = [c for c in CLAIMS if sweep.name in c.sweeps]
     lines = [f"# drive-sim sweep {sweep.name} ({sweep.figure}) -- {label}", "",
              f"![{sweep.name}]({png})", "", f"**The paper:** {sweep.claim}", "",
@@ -470,9 +470,8 @@ def gather(specs: dict, sweeps_dir: Path, docs_dir: Path) -> Path:
              "Do & Yoo (2017), §4.3, §5 and §6, judged by `drive-sim sweep NAME` (`drive_sim/sweep.py`); regenerate "
              "with `drive-sim sweep report`.", ""]
     if quick:
-        lines += ["**QUICK DATA.** Sweeps marked quick ran with `--quick`: a 900 x 600 px sensor (4x larger pixels "
-                  "than Table 1), a position every 4 m and few points. They show trends, not the paper's numbers; the "
-                  "full runs are still to come.", ""]
+        note = next(m["quick_note"] for m in metas.values() if m["quick"])
+        lines += [f"**QUICK DATA.** Sweeps marked quick ran with {note}. The full runs are still to come.", ""]
     lines += ["| claim | where | verdict | our numbers |", "|---|---|---|---|"]
     for c in CLAIMS:
         judged = c.judge(data)
@@ -481,7 +480,7 @@ def gather(specs: dict, sweeps_dir: Path, docs_dir: Path) -> Path:
         lines.append(f"| {c.text} | {c.section} | **{verdict}**{tag} | {numbers} |")
     lines += ["", "## Sweeps", ""]
     for name, meta in metas.items():
-        png = Path(meta["plot"])
+        png = sweeps_dir / name / f"{name}.png"
         if png.exists():
             shutil.copyfile(png, docs_dir / "sweeps" / png.name)
         label = "quick" if meta["quick"] else "full"

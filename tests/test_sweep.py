@@ -7,6 +7,8 @@ the paper's), so the bands below are in quick-sweep centimetres; each bound says
 
 from __future__ import annotations
 
+import shutil
+
 import numpy as np
 import pytest
 
@@ -60,6 +62,21 @@ def test_speed_quick_trends(speed_pool):
     assert max(band) < 0.3 * _at(summary, biased, "rig_uncompensated", 100.0)
     assert (out / "speed.png").stat().st_size > 10_000  # a real figure, not an empty canvas
     assert "QUICK" in (out / "report.md").read_text()
+
+
+def test_report_judges_the_claims_of_the_sweeps_run(speed_pool, tmp_path):
+    out, _, _ = speed_pool
+    sweeps_dir = tmp_path / "sweeps"
+    shutil.copytree(out, sweeps_dir / "speed")
+    report = sweep_report.gather(sweep.SWEEPS, sweeps_dir, tmp_path / "docs").read_text()
+    assert "QUICK DATA" in report
+    rows = [line for line in report.splitlines() if line.startswith("| ") and ("§" in line or "(ours)" in line)]
+    judged = [r for r in rows if "(quick)" in r]
+    # the speed sweep judges Fig. 9 (two claims), Fig. 11, §6's compensation, the
+    # horizontal and vertical errors and the CRLB; every other claim waits for its sweep
+    assert len(judged) == 7, judged
+    assert sum("not run yet" in r for r in rows) == len(sweep_report.CLAIMS) - 7
+    assert (tmp_path / "docs" / "sweeps" / "speed.png").exists()
 
 
 def test_exposure_quick_trends(tmp_path):
