@@ -388,8 +388,10 @@ def _judge_indoor_noise(data):
         f"k={k:g}: {n:.2f} px" if np.isfinite(n) else f"k={k:g}: no lamp detected" for k, n in zip(x, noise))
     if seen.sum() < 2:
         return NOT_APPLICABLE, numbers + " (too few levels with detections)"
-    first, last = noise[seen][0], noise[seen][-1]
-    ok = last > 1.2 * first  # grows: by a fifth at least over the levels still detected
+    detected = noise[seen]
+    # grows: never falls from one detected level to the next, and the last is above the
+    # first by a fifth and by 0.02 px at least (what a few frames' scatter can fake)
+    ok = bool(np.all(np.diff(detected) >= 0) and detected[-1] > max(1.2 * detected[0], detected[0] + 0.02))
     why = "" if ok else (" -- the renderer's halo is a symmetric Gaussian about the lamp, so it leaves the centroid "
                          "where it was (the paper measured a growing scatter on real images)")
     return (REPRODUCED if ok else NOT_REPRODUCED), numbers + why
