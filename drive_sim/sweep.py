@@ -189,7 +189,7 @@ def indoor_scenario(quick: bool) -> Scenario:
 
 # --- the sweeps ----------------------------------------------------------------------
 
-def _points(base: Scenario, variants: dict[str, dict], values, key: str | Callable, quick_note: str = "") -> list[SweepPoint]:
+def _points(base: Scenario, variants: dict[str, dict], values, key: str | Callable) -> list[SweepPoint]:
     """Points for every (variant, value): ``base`` with the variant's changes and ``key``
     (a ``section__key`` name, or a callable value -> changes) set to the value."""
     out = []
