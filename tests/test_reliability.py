@@ -478,7 +478,7 @@ def test_sigint_leaves_a_verified_partial_recording(tmp_path):
     import sys
     import time
 
-    from drive_sim.record import FLUSH_EVERY_FRAMES, read_scalars
+    from drive_sim.record import read_scalars
 
     path = tmp_path / "long.toml"
     path.write_text(SMALL_TOML.replace("frames = 12", "frames = 400"))
@@ -508,4 +508,7 @@ def test_sigint_leaves_a_verified_partial_recording(tmp_path):
     out = subprocess.run([_rerun_cli(), "rrd", "verify", str(partial)], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr[-1500:]
     frames, _ = read_scalars(partial, "metrics/error/x/rig")
-    assert FLUSH_EVERY_FRAMES <= len(frames) < 400
+    # what was flushed before the signal (the recorder flushes every FLUSH_EVERY_FRAMES
+    # frames, and Rerun by size): a prefix of the drive, frame 0 onwards
+    assert 1 <= len(frames) < 400
+    np.testing.assert_array_equal(frames, np.arange(len(frames)))
