@@ -64,7 +64,9 @@ def plot(sweep, summary: list[dict], samples: list[tuple], path: Path) -> None:
             top.plot(x, 100 * mx, "--", color=colour, label=f"{label}: max")
             _, rmse = _series(summary, variant, solver, "rmse_m")
             bottom.plot(x, 100 * rmse, "-o", color=colour, label=f"{label}: RMSE")
-        x, bound = _series(summary, variant, next(iter(_rows(summary, variant)))["solver"], "crlb_m")
+        # the bound over the frames a solver fixed: the rig solver's (it fixes the most)
+        ref = "rig" if _rows(summary, variant, "rig") else _rows(summary, variant)[0]["solver"]
+        x, bound = _series(summary, variant, ref, "crlb_m")
         bottom.plot(x, 100 * bound, "k-", lw=2, label="CRLB (measured centroid noise)")
         top.set_title(variant)
         top.set_ylabel("positioning error [cm]")
