@@ -42,6 +42,7 @@ class _Accumulator:
     attempts: dict[str, int] = field(default_factory=dict)
     failures: dict[str, dict[str, int]] = field(default_factory=dict)
     nees: list[float] = field(default_factory=list)
+    nis: list[float] = field(default_factory=list)  # every fix's NIS, gated ones too (3 dof)
     timing: dict[str, list[float]] = field(default_factory=lambda: {s: [] for s in STAGES})
 
     def add(self, name: str, error: np.ndarray | None, failure_kind: str | None = None) -> None:
@@ -132,6 +133,8 @@ class Drive:
                 self.acc.add("kalman", step.errors_m["kalman"])
                 step.nees = float(nees(step.track, truth.position_m))
                 self.acc.nees.append(step.nees)
+                if step.track.nis is not None:
+                    self.acc.nis.append(float(step.track.nis))
                 if not step.track.fix_accepted and out.tracked_fix is not None:
                     step.messages.append(f"frame {k}: kalman: {step.track.reason}")
             else:
@@ -168,6 +171,8 @@ class Drive:
                 "error_m": solvers["kalman"]["error_m"],
                 "nees_mean": float(np.mean(acc.nees)) if acc.nees else None,
                 "nees_dof": 3,
+                "nis_mean": float(np.mean(acc.nis)) if acc.nis else None,  # fix position innovations
+                "nis_dof": 3,
             }
         return out
 

@@ -226,5 +226,19 @@ def solve_all(
                             and solvers_mod.spec(n).family == "rig"), None)
             if rig_fix is not None:
                 fr = dataclasses.replace(fr, heading_rad=rig_fix.heading_rad)
-        fixes[s.name] = solvers_mod.solve(s.name, fr, rig, lamps, options.get(s.name))
+        fixes[s.name] = finite_or_failure(solvers_mod.solve(s.name, fr, rig, lamps, options.get(s.name)))
     return {n: fixes[n] for n in names}
+
+
+def finite_or_failure(result: Fix | SolveFailure) -> Fix | SolveFailure:
+    """A fix whose numbers are not all finite is not emitted: it becomes a
+    ``no_convergence`` failure that says which part was not finite."""
+    if not isinstance(result, Fix):
+        return result
+    parts = {"position": result.position_m, "rotation": result.rotation, "heading": [result.heading_rad],
+             "covariance": result.covariance, "velocity": result.velocity_mps,
+             "speed sensitivity": result.speed_sensitivity}
+    bad = [k for k, a in parts.items() if a is not None and not np.all(np.isfinite(np.asarray(a, dtype=float)))]
+    if bad:
+        return SolveFailure(result.solver, "no_convergence", f"the solution is not finite ({', '.join(bad)})")
+    return result

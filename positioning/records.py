@@ -59,6 +59,12 @@ class Fix:
         or None where the solver does not estimate one
     velocity_mps : velocity used or estimated in the solve, world frame [m/s], (3,)
     lamps_used : ids of the lamps that the solve kept (inliers)
+    speed_mps : the forward speed the rolling-shutter compensation was given [m/s]
+        (None where the solver solved or did not use one)
+    speed_sensitivity : d[position, rotation vector]/d speed_mps (6,) [m/(m/s), rad/(m/s)]:
+        how the fix moves with that speed (a tracker that knows the speed better models it)
+    speed_consider_std_mps : the speed std already added to ``covariance`` as a "consider"
+        term, speed_consider_std^2 g g' with g = speed_sensitivity [m/s] (0: none)
     """
 
     solver: str
@@ -71,6 +77,9 @@ class Fix:
     yaw_rate_rps: float | None = None
     lamps_used: tuple[int, ...] = ()
     n_observations: int = 0
+    speed_mps: float | None = None
+    speed_sensitivity: np.ndarray | None = field(default=None, repr=False)
+    speed_consider_std_mps: float = 0.0
 
     @property
     def ok(self) -> bool:

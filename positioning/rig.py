@@ -593,14 +593,17 @@ class _RigProblem:
             return SolveFailure(name, "degenerate", "the lamps seen do not determine the pose (singular normal matrix)")
         if np.linalg.cond(JtJ) > MAX_CONDITION or not np.all(np.isfinite(cov)):
             return SolveFailure(name, "degenerate", "the lamps seen do not determine the pose (ill-conditioned)")
-        if (o.speed_consider_fraction > 0 and model.velocity == "forward_speed" and not model.est_speed
-                and o.compensation):
-            # "consider" covariance: the speed's own error (std = fraction x reading),
-            # propagated through the solution's sensitivity dx/ds = -(J'J)^-1 J' J_s
+        dx_ds, consider_std = None, 0.0
+        if model.velocity == "forward_speed" and not model.est_speed and o.compensation:
+            # the solution's sensitivity to the compensation speed it was given,
+            # dx/ds = -(J'J)^-1 J' J_s (Fix.speed_sensitivity: a tracker models it)
             with_speed = _Model("estimated", model.yaw_rate, h.speed_mps, None, h.yaw_rate_rps)
             Js = with_speed.evaluate(with_speed.pack(h.p, h.speed_mps, h.yaw_rate_rps), h.R, sub, jac=True)[2][:, 6]
             dx_ds = -np.linalg.solve(JtJ, J.T @ Js)
-            cov = cov + (o.speed_consider_fraction * h.speed_mps) ** 2 * np.outer(dx_ds, dx_ds)
+            if o.speed_consider_fraction > 0:
+                # "consider" covariance: the speed's own error (std = fraction x reading)
+                consider_std = o.speed_consider_fraction * abs(h.speed_mps)
+                cov = cov + consider_std**2 * np.outer(dx_ds, dx_ds)
         pos_std = np.sqrt(np.clip(np.diag(cov)[:3], 0, None))
         if pos_std.max() > o.max_position_std_m:
             return SolveFailure(name, "degenerate", f"position std {pos_std.max():.3g} m > {o.max_position_std_m:g} m: "
@@ -617,6 +620,9 @@ class _RigProblem:
             yaw_rate_rps=float(h.yaw_rate_rps) if o.compensation else None,
             lamps_used=tuple(int(i) for i in lamps_in),
             n_observations=len(idx),
+            speed_mps=float(h.speed_mps) if dx_ds is not None else None,
+            speed_sensitivity=None if dx_ds is None else np.asarray(dx_ds[:6], dtype=float),
+            speed_consider_std_mps=consider_std,
         )
 
 

@@ -18,22 +18,49 @@ speedometer in a car is 10%"). State ``x`` (7,):
         omega   : yaw rate d psi / dt [rad/s]
         b       : speedometer scale bias [-]: the speedometer reads v (1 + b)
 
-Process noise ``Q``: piecewise-constant white longitudinal and lateral acceleration
-(``accel_std_mps2``) and yaw acceleration (``yaw_accel_std_rps2``) over each step
-(Bar-Shalom p. 273, "discrete white noise acceleration"); ``Z`` is a random walk whose
-increment over 1 s has std ``vertical_std_mps`` x 1 s (white vertical velocity, so Q_zz =
-sigma^2 dt); ``b`` is a constant (tiny random walk for numerical health).
+Process noise ``Q``: continuous white noise (Bar-Shalom et al. 2001, §6.2.2, p. 269-270,
+"continuous white noise acceleration"), integrated exactly over each step, so one tuning
+holds at 5 Hz and at 30 Hz: longitudinal acceleration on [along-track position, v] and
+yaw acceleration on [psi, omega], each Q = q [[dt^3/3, dt^2/2], [dt^2/2, dt]]; side slip
+(``lateral_std_mps``) and ``Z`` as random walks, Q = q dt; ``b`` is a constant (tiny
+random walk for numerical health). Each std is that of the change over 1 s (q = std^2 x 1 s).
 
 Measurements ``z`` with their ``H`` and ``R``:
-    fix (rig solver): [X, Y, Z, psi], linear; R from ``Fix.covariance`` (position block
-        and the z component of the rotation vector, which is the heading for a level
-        vehicle), or ``TrackerParams`` defaults when the solver gives none. Gated on the
+    fix (rig solver): [X, Y, Z, psi]; R from ``Fix.covariance`` (position block and the z
+        component of the rotation vector, which is the heading for a level vehicle), or
+        ``TrackerParams`` defaults when the solver gives none. A fix solved with a
+        compensation speed s_f moves with it (``Fix.speed_sensitivity`` g): h(x) = pose +
+        g (s_f - v), H = [pose | -g on v] (``_fix_model``); the solver's speed "consider"
+        term is taken back out of R, since the speed is now in the state. Gated on the
         3-dof Mahalanobis distance of the position innovation: d^2 = y' S^-1 y >
-        ``gate_chi2`` (16.27 = chi^2 3 dof, p = 0.999) rejects the fix.
+        ``gate_chi2`` (16.27 = chi^2 3 dof, p = 0.999) rejects the fix; d^2 is the NIS.
     speedometer: s = v (1 + b), nonlinear (H = [.., 1 + b, .., v]); std
         ``SensorSpecs.speedometer_noise_fraction`` x s.
     gyro: omega, linear; std ``SensorSpecs.gyro_noise_rps``. (A per-run gyro bias is not modelled:
         the heading fixes absorb it.)
+
+Why (issue 11, "an honest filter"; measured, tests/test_reliability_filter.py):
+
+1. Worse than what feeds it. At 20 Hz, 90 km/h, 50 mm lens, a lane change and the
+   receiver's default ``velocity = "speedometer"`` (a new user's scenario), the rig fixes
+   are solved with the speedometer's speed, so each carries the speed error along the
+   road, b v g (g ~ -20 ms: the lamps are read 14-30 ms after row 0). The solver's
+   "consider" term put that error in R as if it were white, fresh every frame; it is the
+   same bias every frame, and the filter averaged it as noise. Rendered drive (lamps 50 m
+   apart, rows at X = -8 / +4 m, 9 m high, traffic, two lane changes, +10 % speedometer,
+   seed 2): rig p95 6.36 cm, kalman 6.62 cm, NEES 8.8. Projected points (default street,
+   one lane change, seeds 1-2): rig 5.1-5.4 cm, kalman 3.6-3.8 cm, NEES 5.5-5.9. With
+   the fix's speed dependence in H (the filter estimates v and b, so it removes the bias and
+   keeps the correlation): kalman 0.6-0.8 cm, NEES 3.2-3.6 on the projected points,
+   kalman 2.1 cm on the rendered drive. With ``velocity = "tracker"`` the same model is
+   the exact form of the feedback (the fix's error is the prior's speed error); it changed
+   little there (kalman 0.79 -> 0.78 cm): that loop was not the fault.
+2. Not believable. The old process noise was discrete (acceleration held over each step,
+   Bar-Shalom p. 273), 1 m/s^2 sideways and 5 cm/s vertical, so its size depended on the
+   frame rate and it was far looser than the road: on the default drive (projected points)
+   the one-step prior claimed 15.9 mm vertical and 5.3 mm lateral std against 1.6 and
+   2.3 mm actual errors, and the NIS mean was 1.1-1.2 (3 expected). Continuous white
+   noise sized from the drive (``TrackerParams``) gives NIS 2.8 and NEES 2.8 at 10 Hz.
 
 The tracker sees only what the car has (fixes, speedometer, gyro, time); truth reaches
 it never. ``nees`` is for the caller that has truth (the drive loop's metrics).
@@ -41,6 +68,7 @@ it never. ``nees`` is for the caller that has truth (the drive loop's metrics).
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -67,9 +95,16 @@ class TrackerParams:
     """Tuning of the tracker: the scenario's ``[tracking]`` table (scenarios/README.md)."""
 
     enabled: bool = True  # run the tracker (the receiver has none when False)
-    accel_std_mps2: float = 1.0  # process noise: longitudinal and lateral acceleration [m/s^2]
-    yaw_accel_std_rps2: float = 0.5  # process noise: yaw acceleration [rad/s^2]
-    vertical_std_mps: float = 0.05  # process noise: Z random walk, std of its 1 s increment / 1 s [m/s]
+    # Process noise, continuous white noise (``Tracker._Q``): each std is that of the change
+    # it causes over 1 s, so the tuning holds at any frame rate. Values: the highway-env
+    # drives (default.toml: speed within 0.1 m/s, longitudinal accel rms 0.06 m/s^2; yaw
+    # accel rms 0.11, peak 0.63 rad/s^2 in a lane change; side slip of the rear-axle origin
+    # under 5 cm/s; a flat road), chosen so that NEES and NIS sit in their chi^2 bands
+    # (tests/test_reliability_filter.py).
+    accel_std_mps2: float = 0.1  # longitudinal acceleration: speed change over 1 s [m/s^2 x 1 s]
+    yaw_accel_std_rps2: float = 0.1  # yaw acceleration: yaw-rate change over 1 s [rad/s^2 x 1 s]
+    lateral_std_mps: float = 0.005  # side slip (white lateral velocity): sideways drift over 1 s / 1 s [m/s]
+    vertical_std_mps: float = 0.001  # Z random walk, std of its 1 s increment / 1 s [m/s]
     gate_chi2: float = 16.27  # fix gate on the position innovation (chi^2, 3 dof, p = 0.999)
     speed_bias: bool = True  # estimate the speedometer scale bias (else b is held at 0)
     bias_drift_per_sqrt_s: float = 1e-5  # random walk of the bias [1/sqrt(s)]
@@ -84,7 +119,7 @@ class TrackerParams:
                      "initial_speed_std_mps", "initial_yaw_rate_std_rps"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name}: must be > 0, got {getattr(self, name)}")
-        for name in ("vertical_std_mps", "bias_drift_per_sqrt_s"):
+        for name in ("lateral_std_mps", "vertical_std_mps", "bias_drift_per_sqrt_s"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name}: must be >= 0, got {getattr(self, name)}")
         if len(self.fix_std_m) != 3 or not min(self.fix_std_m) > 0:
@@ -117,10 +152,13 @@ class TrackState:
         rolling-shutter compensation (``velocity = "tracker"``)
     speed_mps [m/s], heading_rad [rad], yaw_rate_rps [rad/s], speed_bias [-]
     covariance : (7, 7) over [X, Y, Z, v, psi, omega, b]; position_covariance its (3, 3)
-    fix_accepted : this step's fix was used; gate_distance : its d^2 (None without a fix)
+    fix_accepted : this step's fix was used; gate_distance : its d^2 (None without a fix),
+        which is also the filter's NIS (``nis``)
     reason : 'accepted', 'initialised', 'reinitialised after N gated fixes', 'gated: ...',
         'no fix', 'no fix (lost: ...)', 'waiting for a first fix', 'predicted' (predict_state)
-    Before the first fix ``initialised`` is False and the numbers are NaN.
+    Before the first fix ``initialised`` is False and the numbers are NaN (no estimate is
+    emitted); an initialised state is finite, always (``Tracker.step`` resets rather than
+    emit a non-finite one).
     """
 
     t_s: float
@@ -136,6 +174,15 @@ class TrackState:
     fix_accepted: bool = False
     gate_distance: float | None = None
     reason: str = ""
+
+    @property
+    def nis(self) -> float | None:
+        """Normalised innovation squared of this step's fix: y' S^-1 y over the position
+        innovation y = z - h(x) (3,), S = H P H' + R its predicted covariance (Bar-Shalom
+        et al. 2001, §5.4.2, p. 236). chi^2 with 3 dof (mean 3) for a consistent filter;
+        the heading row is left out, as in the gate. None without a fix (gated fixes
+        count: their innovation is one of the filter's)."""
+        return self.gate_distance
 
     def __repr__(self) -> str:
         if not self.initialised:
@@ -212,6 +259,38 @@ def _fix_residual(z: np.ndarray, hx: np.ndarray) -> np.ndarray:
 
 _H_FIX = np.zeros((4, DIM_X))
 _H_FIX[0, IX] = _H_FIX[1, IY] = _H_FIX[2, IZ] = _H_FIX[3, IPSI] = 1.0
+_FIX_STATES = [IX, IY, IZ, IPSI]  # what a fix measures
+_FIX_ROWS = [0, 1, 2, 5]  # their rows in Fix.covariance: position, rotation-vector z
+
+
+def _speed_gain(fix: Fix) -> np.ndarray | None:
+    """g = d[X, Y, Z, psi]/ds (4,): how the fix moves with the speed its rolling-shutter
+    compensation was given [m/(m/s), rad/(m/s)]; None when the solver did not use one."""
+    if fix.speed_sensitivity is None or fix.speed_mps is None:
+        return None
+    return np.asarray(fix.speed_sensitivity, dtype=float).reshape(6)[_FIX_ROWS]
+
+
+def _fix_model(fix: Fix, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The fix's measurement h(x) (4,) and H = dh/dx (4, 7) over [X, Y, Z, psi].
+
+    A rig fix is solved with a compensation speed s_f (the speedometer's, or this
+    tracker's prior speed), and moves with it by g = ``_speed_gain``: the lamps are read
+    14-30 ms after row 0, so a speed error e moves the fix by about -e x 20 ms along the
+    road. So z = pose + g (s_f - v) + n: h(x) = H_pose x + g (s_f - v), H = [H_pose | -g
+    on v]. Its error is the filter's own speed error, not white noise: with
+    ``velocity = "speedometer"`` every fix carries the same bias b v g, with
+    ``velocity = "tracker"`` the prior's speed error. Modelled here, the filter removes
+    it (it estimates v and b) and its covariance keeps the correlation (no consider term in R).
+    """
+    g = _speed_gain(fix)
+    if g is None:
+        return _H_FIX, _H_FIX @ x
+    H = _H_FIX.copy()
+    H[:, IV] = -g  # dh/dv
+    return H, _H_FIX @ x + g * (fix.speed_mps - x[IV])  # h(x) = pose + g (s_f - v)
+
+
 _H_GYRO = np.zeros((1, DIM_X))
 _H_GYRO[0, IW] = 1.0
 
@@ -240,15 +319,19 @@ class Tracker:
 
     # --- the model ----------------------------------------------------------------
     def _Q(self, dt: float) -> np.ndarray:
-        """Process noise over ``dt`` [s]: Q = G diag(q) G' (white accelerations held over dt)."""
+        """Process noise over ``dt`` [s]: continuous white noise integrated over the step
+        (Bar-Shalom et al. 2001, eq. 6.2.2-12, p. 270), the same process at any frame rate."""
         p, psi = self.params, self.ekf.x[IPSI]
         fwd, right = geometry.forward(psi)[:2], np.array([np.cos(psi), np.sin(psi)])
-        h = 0.5 * dt * dt
-        G = np.zeros((DIM_X, 3))  # columns: longitudinal accel, lateral accel, yaw accel
-        G[[IX, IY], 0], G[IV, 0] = h * fwd, dt
-        G[[IX, IY], 1] = h * right
-        G[IPSI, 2], G[IW, 2] = h, dt
-        Q = G @ np.diag([p.accel_std_mps2**2, p.accel_std_mps2**2, p.yaw_accel_std_rps2**2]) @ G.T
+        Q = np.zeros((DIM_X, DIM_X))
+        qa, qw = p.accel_std_mps2**2, p.yaw_accel_std_rps2**2
+        c3, c2 = dt**3 / 3.0, dt**2 / 2.0
+        # along track [s, v]: q_a [[dt^3/3, dt^2/2], [dt^2/2, dt]]; sideways: q_l dt
+        Q[np.ix_([IX, IY], [IX, IY])] = qa * c3 * np.outer(fwd, fwd) + p.lateral_std_mps**2 * dt * np.outer(right, right)
+        Q[[IX, IY], IV] = Q[IV, [IX, IY]] = qa * c2 * fwd
+        Q[IV, IV] = qa * dt
+        # [psi, omega]: q_w [[dt^3/3, dt^2/2], [dt^2/2, dt]]
+        Q[IPSI, IPSI], Q[IPSI, IW], Q[IW, IPSI], Q[IW, IW] = qw * c3, qw * c2, qw * c2, qw * dt
         Q[IZ, IZ] += p.vertical_std_mps**2 * dt  # Z random walk: Var(dZ) = sigma^2 dt (1 s)
         if p.speed_bias:
             Q[IB, IB] += p.bias_drift_per_sqrt_s**2 * dt
@@ -256,15 +339,18 @@ class Tracker:
 
     def _fix_R(self, fix: Fix) -> np.ndarray:
         """R of a fix over [X, Y, Z, psi]: the position block and rotation-vector z of
-        ``Fix.covariance`` (heading = rotation about world Z for a level vehicle)."""
+        ``Fix.covariance`` (heading = rotation about world Z for a level vehicle), without
+        the solver's speed "consider" term when the speed is modelled in H (``_fix_model``)."""
         if fix.covariance is None:
             p = self.params
             return np.diag([*(s * s for s in p.fix_std_m), p.fix_heading_std_rad**2])
         C = np.asarray(fix.covariance, dtype=float)
         if C.shape != (6, 6):
             raise ValueError(f"Fix.covariance must have shape (6, 6), got {C.shape}")
-        idx = [0, 1, 2, 5]
-        R = C[np.ix_(idx, idx)]
+        R = C[np.ix_(_FIX_ROWS, _FIX_ROWS)]
+        g = _speed_gain(fix)
+        if g is not None and fix.speed_consider_std_mps > 0:
+            R = R - fix.speed_consider_std_mps**2 * np.outer(g, g)  # R = C - sigma_s^2 g g': the speed is in H
         return 0.5 * (R + R.T) + 1e-12 * np.eye(4)  # symmetric, never singular
 
     def _initialise(self, fix: Fix, speed_mps: float | None, yaw_rate_rps: float | None) -> None:
@@ -273,8 +359,7 @@ class Tracker:
         P = np.zeros((DIM_X, DIM_X))
         x[_POS] = fix.position_m
         x[IPSI] = wrap_angle(fix.heading_rad)
-        R = self._fix_R(fix)
-        P[np.ix_([IX, IY, IZ, IPSI], [IX, IY, IZ, IPSI])] = R
+        P[np.ix_(_FIX_STATES, _FIX_STATES)] = self._fix_R(fix)
         sb = self.speed_bias_std if p.speed_bias else 0.0
         if speed_mps is not None:
             # s = v (1 + b) with b ~ N(0, sb^2): v = s, Var v = (s sb)^2 + noise, Cov(v, b) = -s sb^2
@@ -288,6 +373,16 @@ class Tracker:
             x[IW], P[IW, IW] = yaw_rate_rps, self.gyro_noise_rps**2
         else:
             P[IW, IW] = p.initial_yaw_rate_std_rps**2
+        g = _speed_gain(fix)
+        if g is not None:
+            # the fix was solved with speed s_f: z = pose + g (s_f - v) + n, so the pose is
+            # z - g (s_f - v0) and its error n + g e_v: x0 = x + M (0, .., s_f - v0, ..)
+            # with M = I + g on the v column; P0 = M P M' (Cov(pose, v) = g P_vv)
+            M = np.eye(DIM_X)
+            M[_FIX_STATES, IV] = g
+            x[_FIX_STATES] -= g * (fix.speed_mps - x[IV])
+            x[IPSI] = wrap_angle(x[IPSI])
+            P = M @ P @ M.T  # P = M P M'
         self.ekf.x, self.ekf.P = x, P
         self.initialised = True
         self.gated_in_a_row = 0
@@ -313,8 +408,26 @@ class Tracker:
         and the fix (if it passes the gate); any of them may be None (coasting = predict
         only, the covariance grows). Times must not decrease. Initialises on the first fix."""
         t_s = float(t_s)
+        if not np.isfinite(t_s):
+            raise ValueError(f"t_s: must be finite, got {t_s}")
         if self.t_s is not None and t_s < self.t_s:
             raise ValueError(f"time went backwards: {t_s} < {self.t_s}")
+        # a reading or fix that is not finite is not a measurement: left out, never fused
+        speed_mps = speed_mps if speed_mps is not None and np.isfinite(speed_mps) else None
+        yaw_rate_rps = yaw_rate_rps if yaw_rate_rps is not None and np.isfinite(yaw_rate_rps) else None
+        finite_fix = fix is None or _finite_fix(fix)
+        before = self.ekf.x.copy(), self.ekf.P.copy()
+        state = self._step(t_s, fix if finite_fix else None, speed_mps, yaw_rate_rps)
+        if state.initialised and not (np.all(np.isfinite(self.ekf.x)) and np.all(np.isfinite(self.ekf.P))):
+            # never emit a non-finite estimate: forget it and re-initialise on the next fix
+            self.ekf.x, self.ekf.P = before
+            self.initialised = False
+            return dataclasses.replace(self._not_initialised(t_s), reason="reset: the update was not finite")
+        if not finite_fix:
+            state = dataclasses.replace(state, reason=f"{state.reason} (the fix was not finite: left out)")
+        return state
+
+    def _step(self, t_s, fix, speed_mps, yaw_rate_rps) -> TrackState:
         lost = self.initialised and self.gated_in_a_row >= self.params.max_gated_fixes
         if lost and fix is None:  # keep coasting until a fix arrives to re-initialise on
             return self._coast_and_update(t_s, None, speed_mps, yaw_rate_rps, "no fix (lost: re-initialising on the next fix)")
@@ -345,13 +458,14 @@ class Tracker:
             return self._state(t_s, False, None, reason or "no fix")
         z = np.array([*fix.position_m, fix.heading_rad], dtype=float)
         R = self._fix_R(fix)
-        y = _fix_residual(z, _H_FIX @ ekf.x)  # innovation y = z - H x
-        S = _H_FIX @ ekf.P @ _H_FIX.T + R  # S = H P H' + R
+        H, hx = _fix_model(fix, ekf.x)
+        y = _fix_residual(z, hx)  # innovation y = z - h(x)
+        S = H @ ekf.P @ H.T + R  # S = H P H' + R
         d2 = float(y[:3] @ np.linalg.solve(S[:3, :3], y[:3]))  # d^2 = y' S^-1 y (position, 3 dof)
         if d2 > p.gate_chi2:
             self.gated_in_a_row += 1
             return self._state(t_s, False, d2, f"gated: d2 = {d2:.1f} > {p.gate_chi2:g}")
-        ekf.update(z, lambda x: _H_FIX, lambda x: _H_FIX @ x, R=R, residual=_fix_residual)
+        ekf.update(z, lambda x: H, lambda x: hx, R=R, residual=_fix_residual)
         ekf.x[IPSI] = wrap_angle(ekf.x[IPSI])
         self.gated_in_a_row = 0
         return self._state(t_s, True, d2, "accepted")
@@ -374,6 +488,15 @@ def _make_state(t_s, x, P, accepted, d2, reason) -> TrackState:
         float(v), float(psi), float(x[IW]), float(x[IB]), P, P[_POS, _POS].copy(),
         fix_accepted=accepted, gate_distance=d2, reason=reason,
     )
+
+
+def _finite_fix(fix: Fix) -> bool:
+    """Position, heading and covariance (if any) of the fix are all finite."""
+    parts = [np.asarray(fix.position_m, dtype=float), np.asarray([fix.heading_rad], dtype=float)]
+    parts += [np.asarray(a, dtype=float) for a in (fix.covariance, fix.speed_sensitivity) if a is not None]
+    if fix.speed_mps is not None:
+        parts.append(np.asarray([fix.speed_mps], dtype=float))
+    return all(np.all(np.isfinite(a)) for a in parts)
 
 
 def _speed_h(x: np.ndarray) -> np.ndarray:

@@ -86,12 +86,14 @@ def test_nees_is_chi2_3dof_when_the_model_matches():
     assert lo < np.mean(last) < hi, np.mean(last)
 
 
-def test_default_tuning_is_conservative(default_run):
-    # Default process noise (1 m/s^2, 0.5 rad/s^2, Z walk 5 cm/s) is more than this
-    # constant-turn truth has, so the filter over-states its covariance: NEES mean < 3,
-    # measured ~2.1-2.4; above 1 means it is not grossly pessimistic either.
+def test_default_tuning_is_nearly_matched_here(default_run):
+    # The default process noise (continuous white: 0.1 m/s^2, 0.1 rad/s^2, 5 mm/s sideways,
+    # 1 mm/s vertical over 1 s) is tiny beside these 5 cm / 30 cm fixes, so against this
+    # no-acceleration truth the filter is nearly matched: NEES mean near 3 (measured 3.09).
+    # The 180 frames are correlated (one run), so the band is wide: below 1.5 would be a
+    # grossly pessimistic filter, above 4.5 an overconfident one.
     ne = [nees(s, tr.position_m) for tr, _, s in default_run[20:]]
-    assert 1.0 < np.mean(ne) < 3.0, np.mean(ne)
+    assert 1.5 < np.mean(ne) < 4.5, np.mean(ne)
 
 
 def test_outlier_5m_off_is_gated():
@@ -135,8 +137,11 @@ def test_gyro_helps_heading():
         return np.sqrt(np.mean([(s.heading_rad - tr.heading_rad) ** 2 for tr, _, s in run[20:]]))
 
     with_gyro, without = heading_rms(True), heading_rms(False)
-    # measured ~0.6 mrad with the 2 mrad/s gyro vs ~7 mrad from 10 mrad fixes alone
-    assert with_gyro < 0.3 * without, (with_gyro, without)
+    # measured 1.5 mrad with the 2 mrad/s gyro vs 5.5 mrad from 10 mrad fixes alone (ratio
+    # 0.27; it was 0.6 vs 7 mrad with the old discrete process noise, whose heading noise
+    # was all explained by the measured yaw rate; the continuous one leaves q dt^3 / 12 of
+    # heading per step that no gyro sees, so the bound is 0.4)
+    assert with_gyro < 0.4 * without, (with_gyro, without)
 
 
 def test_heading_wraps_through_pi():
