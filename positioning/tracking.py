@@ -101,7 +101,7 @@ class TrackerParams:
     # accel rms 0.11, peak 0.63 rad/s^2 in a lane change; side slip of the rear-axle origin
     # under 5 cm/s; a flat road), chosen so that NEES and NIS sit in their chi^2 bands
     # (tests/test_reliability_filter.py).
-    accel_std_mps2: float = 0.1  # longitudinal acceleration: speed change over 1 s [m/s^2 x 1 s]
+    accel_std_mps2: float = 0.05  # longitudinal acceleration: speed change over 1 s [m/s^2 x 1 s]
     yaw_accel_std_rps2: float = 0.1  # yaw acceleration: yaw-rate change over 1 s [rad/s^2 x 1 s]
     lateral_std_mps: float = 0.005  # side slip (white lateral velocity): sideways drift over 1 s / 1 s [m/s]
     vertical_std_mps: float = 0.001  # Z random walk, std of its 1 s increment / 1 s [m/s]
@@ -259,6 +259,8 @@ def _fix_residual(z: np.ndarray, hx: np.ndarray) -> np.ndarray:
 
 _H_FIX = np.zeros((4, DIM_X))
 _H_FIX[0, IX] = _H_FIX[1, IY] = _H_FIX[2, IZ] = _H_FIX[3, IPSI] = 1.0
+_GL3_NODES = np.array([-np.sqrt(0.6), 0.0, np.sqrt(0.6)])  # Gauss-Legendre on [-1, 1]
+_GL3_WEIGHTS = np.array([5.0, 8.0, 5.0]) / 9.0
 _FIX_STATES = [IX, IY, IZ, IPSI]  # what a fix measures
 _FIX_ROWS = [0, 1, 2, 5]  # their rows in Fix.covariance: position, rotation-vector z
 
@@ -319,23 +321,26 @@ class Tracker:
 
     # --- the model ----------------------------------------------------------------
     def _Q(self, dt: float) -> np.ndarray:
-        """Process noise over ``dt`` [s]: continuous white noise integrated over the step
-        (Bar-Shalom et al. 2001, eq. 6.2.2-12, p. 270), the same process at any frame rate."""
+        """Process noise over ``dt`` [s]: the continuous white inputs w (Q_c) carried through
+        the CTRV dynamics, Q = int_0^dt F(tau) G Q_c G' F(tau)' dtau (Bar-Shalom et al. 2001,
+        §6.2.2, p. 269-270, for the CWNA case), F(tau) = df/dx over tau from the current
+        state. Integrated by 3-point Gauss-Legendre, exact for the polynomial terms (up to
+        tau^4: a yaw acceleration moves the position by v q_w dt^5 / 20 in variance, which
+        matters at 5 Hz). Inputs: longitudinal acceleration -> v, yaw acceleration ->
+        omega, side-slip velocity -> position (sideways), vertical velocity -> Z, bias drift -> b.
+        The same process at any frame rate."""
         p, psi = self.params, self.ekf.x[IPSI]
-        fwd, right = geometry.forward(psi)[:2], np.array([np.cos(psi), np.sin(psi)])
+        G = np.zeros((DIM_X, 5))  # columns: the five white inputs above
+        G[IV, 0] = G[IW, 1] = G[IZ, 3] = G[IB, 4] = 1.0
+        G[[IX, IY], 2] = np.cos(psi), np.sin(psi)  # the vehicle's right in the world
+        qc = np.array([p.accel_std_mps2, p.yaw_accel_std_rps2, p.lateral_std_mps, p.vertical_std_mps,
+                       p.bias_drift_per_sqrt_s if p.speed_bias else 0.0]) ** 2  # PSDs: std^2 x 1 s
         Q = np.zeros((DIM_X, DIM_X))
-        qa, qw = p.accel_std_mps2**2, p.yaw_accel_std_rps2**2
-        c3, c2 = dt**3 / 3.0, dt**2 / 2.0
-        # along track [s, v]: q_a [[dt^3/3, dt^2/2], [dt^2/2, dt]]; sideways: q_l dt
-        Q[np.ix_([IX, IY], [IX, IY])] = qa * c3 * np.outer(fwd, fwd) + p.lateral_std_mps**2 * dt * np.outer(right, right)
-        Q[[IX, IY], IV] = Q[IV, [IX, IY]] = qa * c2 * fwd
-        Q[IV, IV] = qa * dt
-        # [psi, omega]: q_w [[dt^3/3, dt^2/2], [dt^2/2, dt]]
-        Q[IPSI, IPSI], Q[IPSI, IW], Q[IW, IPSI], Q[IW, IW] = qw * c3, qw * c2, qw * c2, qw * dt
-        Q[IZ, IZ] += p.vertical_std_mps**2 * dt  # Z random walk: Var(dZ) = sigma^2 dt (1 s)
-        if p.speed_bias:
-            Q[IB, IB] += p.bias_drift_per_sqrt_s**2 * dt
-        return Q
+        for node, weight in zip(_GL3_NODES, _GL3_WEIGHTS):
+            tau = 0.5 * dt * (1.0 + node)  # time from the input to the end of the step
+            FG = ctrv_predict(self.ekf.x, tau)[1] @ G
+            Q += 0.5 * dt * weight * (FG * qc) @ FG.T  # Q = int F G Q_c G' F' dtau
+        return 0.5 * (Q + Q.T)
 
     def _fix_R(self, fix: Fix) -> np.ndarray:
         """R of a fix over [X, Y, Z, psi]: the position block and rotation-vector z of

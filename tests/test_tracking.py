@@ -149,7 +149,9 @@ def test_heading_wraps_through_pi():
     run = drive(4, n=60, traj=traj)  # heading crosses +pi at t = 1 s
     err = [np.angle(np.exp(1j * (s.heading_rad - tr.heading_rad))) for tr, _, s in run[10:]]
     assert np.max(np.abs(err)) < 0.01
-    assert all(s.fix_accepted for _, _, s in run[1:])
+    # no fix gated but for a chance one (p = 0.999 each, 59 fixes: 6 %; this seed has one
+    # at d2 = 16.8 against the 16.27 gate, with the continuous process noise)
+    assert sum(not s.fix_accepted for _, _, s in run[1:]) <= 1
 
 
 def test_lost_track_reinitialises():

@@ -1,0 +1,226 @@
+"""Issue 11, "an honest filter": the tracker's covariance can be believed (NEES and NIS
+in their chi^2 bands), it is never worse than the fixes that feed it, and nothing it
+emits is non-finite.
+
+The drives are projected-point frames (``drive_sim.synthetic.observe``: every visible
+lamp centre projected with the rolling shutter, 0.3 px Gaussian centroid noise, the
+noise the rig solver's covariance assumes) on the scenario's own world: highway-env
+trajectory and traffic, lamp map, rig, speedometer (bias and noise) and gyro
+(``drive_sim.sensors``), through ``positioning.receiver.Receiver`` as a car runs it.
+Rendered frames are left out on purpose: their centroids are better than 0.3 px (the
+rendered default drive's fixes have a position NEES of 1.5, not 3), which would test the
+renderer's noise against the solver's assumption rather than the filter.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from drive_sim import loop
+from drive_sim import scenario as sc
+from drive_sim.scenario import LaneChange
+from drive_sim.sensors import Sensors
+from drive_sim.synthetic import observe
+from drive_sim.world import build_world, frame_times
+from positioning.receiver import Receiver, finite_or_failure
+from positioning.records import Fix, SolveFailure
+from positioning.tracking import Tracker, nees
+
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT = sc.load(ROOT / "scenarios" / "default.toml")
+NOISE_PX = 0.3  # = RigOptions.pixel_noise_px: the fixes' covariance is honest
+
+
+def drive(scenario: sc.Scenario):
+    """(truth, ReceiverOutput) per frame of the scenario, on projected points."""
+    world = build_world(scenario)
+    rig, lamps = scenario.rig_model(), scenario.lamp_map()
+    sensors = Sensors(scenario)
+    rng = np.random.default_rng([scenario.seed, 7])
+    rx = Receiver(rig, lamps, scenario.positioning, scenario.tracking, scenario.sensor_specs())
+    out = []
+    for t_frame in frame_times(scenario):
+        t_s = t_frame + scenario.camera.exposure_s / 2  # as the drive loop: mid row-0 exposure
+        frame, truth = observe(rig, lamps, world.trajectory, t_s, rng, noise_px=NOISE_PX)
+        speed, gyro = sensors.read(truth.speed_mps, truth.yaw_rate_rps)
+        out.append((truth, rx.process(t_s, frame.detections, speed, gyro)))
+    return out
+
+
+def p95_cm(run, name):
+    """p95 of the 3D error [cm] of the rig fixes ("rig") or the filter ("kalman")."""
+    if name == "rig":
+        e = [o.fixes["rig"].position_m - t.position_m for t, o in run if isinstance(o.fixes["rig"], Fix)]
+    else:
+        e = [o.track.position_m - t.position_m for t, o in run if o.track.initialised]
+    return float(np.percentile(np.linalg.norm(e, axis=1), 95) * 100)
+
+
+def street_20hz(**changes) -> sc.Scenario:
+    """The issue's street: 20 Hz, 90 km/h, 50 mm lens, one lane change, no traffic, a
+    speedometer reading 10 % high; readout 45 ms (a 50 ms readout cannot deliver 20 Hz)."""
+    return DEFAULT.replace(drive__frame_rate_hz=20.0, drive__speed_kmh=90.0, drive__duration_s=8.0,
+                           drive__vehicles=0, drive__lane_changes=(LaneChange(3.0, 2),),
+                           camera__focal_length_mm=50.0, camera__readout_time_s=0.045, **changes)
+
+
+# --- consistency: NEES and NIS in their 95 % bands -----------------------------------
+
+SEEDS = range(1, 7)  # six independent drives of the default scenario (traffic, lane changes, sensors)
+
+
+@pytest.fixture(scope="module")
+def default_runs():
+    return [drive(DEFAULT.replace(seed=s)) for s in SEEDS]
+
+
+def test_nis_inside_its_95pct_chi2_band_on_the_default_scenario(default_runs):
+    # NIS = the fix's position innovation y' S^-1 y (3 dof; TrackState.nis). A consistent
+    # filter's innovations are white (measured lag-1 autocorrelation 0.00), so the time
+    # average over K fixes of N runs is chi^2(3K) / K (Bar-Shalom et al. 2001, §5.4.2,
+    # p. 236-237). After a 1 s warm-up: K ~ 666, band [2.82, 3.19]; measured 3.11.
+    # (The old discrete process noise gave 1.1-1.2: a covariance too loose to believe.)
+    nis = np.array([o.track.nis for run in default_runs for _, o in run[10:] if o.track.nis is not None])
+    lo, hi = stats.chi2.ppf([0.025, 0.975], 3 * len(nis)) / len(nis)
+    assert lo < nis.mean() < hi, (nis.mean(), lo, hi)
+
+
+def test_nees_inside_its_95pct_chi2_band_on_the_default_scenario(default_runs):
+    # NEES of the position (3 dof) at frames 1 s apart (t = 2, 3, .. 12 s): the error's
+    # autocorrelation at a 1 s lag is measured under 0.13 (0.5-0.8 at one frame), so
+    # these N x M samples are nearly independent and their mean is chi^2(3NM) / NM:
+    # band [2.45, 3.61] for 6 x 11; measured 3.14.
+    e = np.array([nees(o.track, t.position_m) for run in default_runs for t, o in run[20::10]])
+    lo, hi = stats.chi2.ppf([0.025, 0.975], 3 * len(e)) / len(e)
+    assert lo < e.mean() < hi, (e.mean(), lo, hi)
+
+
+def test_drive_metrics_report_nis(tmp_path):
+    """The drive loop's metrics carry the NIS mean beside the NEES mean (rendered frames,
+    a small sensor: the plumbing, not the figure)."""
+    s = DEFAULT.replace(camera__resolution_px=(900, 600))
+    m = loop.run_scenario(s, frames=6, record=False, progress=False)
+    t = m["tracking"]
+    assert t["nis_dof"] == 3 and t["nees_dof"] == 3
+    # 5 fixes after the first (which initialises); a chi^2(3) mean of 5 is within 0.05-20
+    assert 0.05 < t["nis_mean"] < 20.0, t
+
+
+# --- the reported symptom: worse than what feeds it ------------------------------------
+
+def test_speedometer_compensated_fixes_at_20hz_the_filter_removes_the_bias():
+    """velocity = "speedometer" (the receiver's default, what a new scenario gets): every
+    fix carries the same speed error along the road, b v g with g ~ -20 ms. The tracker
+    models the fix's dependence on its compensation speed (Fix.speed_sensitivity) and
+    estimates v and b, so it removes the bias; treated as white noise (the solver's
+    "consider" term alone, the old model) the filter averages it and believes itself."""
+    run = drive(street_20hz(positioning__velocity="speedometer", seed=1))
+    rig, kal = p95_cm(run, "rig"), p95_cm(run, "kalman")
+    # the +10 % speedometer at 25 m/s moves every fix ~5 cm (measured rig p95 5.0 cm); the
+    # filter that knows the bias is back at the noise floor (measured 0.58 cm, NEES 3.6);
+    # the old tracker (white consider term, discrete process noise) gave 3.6 cm, NEES 5.9
+    assert 3.0 < rig < 8.0, rig
+    assert 0.2 < kal < 0.35 * rig, (kal, rig)
+
+    # the same fixes replayed into a tracker that is not told how they depend on the speed
+    fixes = [(t, o.tracked_fix, o.frame) for t, o in run]
+    blind = Tracker(DEFAULT.tracking, DEFAULT.sensor_specs())
+    err, ne = [], []
+    for truth, fix, frame in fixes:
+        plain = dataclasses.replace(fix, speed_sensitivity=None, speed_mps=None)
+        s = blind.step(frame.t_s, plain, frame.speed_mps, frame.yaw_rate_rps)
+        err.append(np.linalg.norm(s.position_m - truth.position_m))
+        ne.append(nees(s, truth.position_m))
+    # measured: p95 2.5 cm (the bias stays in), NEES mean 4.7 (3 expected: it believes
+    # itself better than it is)
+    assert np.percentile(err, 95) * 100 > 3 * kal
+    assert np.mean(ne[20:]) > 4.0
+
+
+# --- never worse than the fixes: shipped scenarios and a 5-30 Hz grid ---------------------
+
+@pytest.mark.parametrize("name", ["default", "equal_heights"])  # the shipped scenarios that track
+def test_filtered_p95_no_worse_than_the_rig_fixes_on_shipped_scenarios(name):
+    s = sc.load(ROOT / "scenarios" / f"{name}.toml")
+    assert s.tracking.enabled
+    run = drive(s)
+    rig, kal = p95_cm(run, "rig"), p95_cm(run, "kalman")
+    # measured: default 1.25 vs ~0.6 cm, equal_heights ~1.1 vs ~0.6 cm; the filter's
+    # p95 above 0.1 cm (not handed truth) and no worse than its input
+    assert 0.1 < kal <= rig, (kal, rig)
+
+
+# Frame rates 5-30 Hz (the readout shortened to 90 % of the frame period at 20 and 30 Hz,
+# as a camera must) x two manoeuvres: one lane change (right) and a double lane change
+# (two lanes left, then back one). Why this grid represents the cases: the process noise
+# is continuous-time, so the frame rate enters only through dt (the grid's ends, 5 and
+# 30 Hz, and the issue's 20 Hz); the lane change is the hardest motion highway-env makes
+# (peak yaw acceleration 0.6 rad/s^2, every other segment is straight or a constant
+# curve); 90 km/h and the 50 mm lens are the issue's street. The tracker's speed is the
+# compensation's (velocity = "tracker", the default scenario's) -- the speedometer mode
+# is the symptom test above.
+MANOEUVRES = {"lane change": (LaneChange(2.0, 2),), "double lane change": (LaneChange(1.5, 0), LaneChange(4.0, 1))}
+
+
+@pytest.mark.parametrize("rate_hz", [5.0, 10.0, 20.0, 30.0])
+@pytest.mark.parametrize("manoeuvre", list(MANOEUVRES))
+def test_filtered_p95_no_worse_than_the_rig_fixes_5_to_30hz(rate_hz, manoeuvre):
+    s = DEFAULT.replace(drive__frame_rate_hz=rate_hz, camera__readout_time_s=min(0.05, 0.9 / rate_hz),
+                        drive__speed_kmh=90.0, drive__duration_s=6.0, drive__vehicles=0,
+                        drive__lane_changes=MANOEUVRES[manoeuvre], camera__focal_length_mm=50.0)
+    run = drive(s)
+    assert all(isinstance(o.fixes["rig"], Fix) for _, o in run)  # every frame fixed
+    rig, kal = p95_cm(run, "rig"), p95_cm(run, "kalman")
+    # rig fixes ~1-1.5 cm at 0.3 px; the filter measured 0.4-0.9x of them (more frames a
+    # second, more smoothing); above 0.1 cm it was not handed truth
+    assert 0.1 < kal <= rig, (kal, rig)
+    gated = sum(1 for _, o in run if o.tracked_fix is not None and not o.track.fix_accepted)
+    assert gated <= max(1, len(run) // 100)  # the manoeuvres stay inside the model (p = 0.999 gate)
+
+
+# --- finite, or not emitted ------------------------------------------------------------
+
+def _a_fix(**changes) -> Fix:
+    f = Fix("rig", np.array([0.0, 10.0, 0.0]), np.eye(3), 0.0, 0.3, covariance=np.eye(6) * 1e-4)
+    return dataclasses.replace(f, **changes)
+
+
+def test_non_finite_fixes_become_failures():
+    bad = _a_fix(position_m=np.array([0.0, np.nan, 0.0]))
+    out = finite_or_failure(bad)
+    assert isinstance(out, SolveFailure) and out.kind == "no_convergence" and "position" in out.reason
+    cov = np.eye(6) * 1e-4
+    cov[2, 2] = np.inf
+    assert "covariance" in finite_or_failure(_a_fix(covariance=cov)).reason
+    good = _a_fix()
+    assert finite_or_failure(good) is good
+
+
+def test_tracker_leaves_out_what_is_not_finite():
+    tr = Tracker()
+    assert not tr.step(0.0, _a_fix(position_m=np.array([np.nan, 0.0, 0.0])), 25.0, 0.0).initialised
+    s = tr.step(0.1, _a_fix(), 25.0, 0.0)
+    assert s.initialised and s.reason == "initialised"
+    for k, (fix, speed, gyro) in enumerate([(_a_fix(heading_rad=np.inf), 25.0, 0.0),
+                                            (_a_fix(), np.nan, 0.0), (_a_fix(), 25.0, np.nan)], start=2):
+        s = tr.step(0.1 * k, fix, speed, gyro)
+        assert s.initialised
+        for a in (s.position_m, s.velocity_mps, s.covariance, [s.speed_mps, s.heading_rad, s.yaw_rate_rps, s.speed_bias]):
+            assert np.all(np.isfinite(a))
+    with pytest.raises(ValueError, match="finite"):
+        tr.step(np.nan, None)
+
+
+def test_every_emitted_estimate_is_finite(default_runs):
+    for run in default_runs:
+        for _, o in run:
+            assert o.track.initialised
+            s = o.track
+            for a in (s.position_m, s.velocity_mps, s.covariance, [s.speed_mps, s.heading_rad, s.speed_bias]):
+                assert np.all(np.isfinite(a))
+            assert np.all(np.linalg.eigvalsh(s.position_covariance) > 0)  # a covariance, not just numbers
