@@ -13,7 +13,6 @@ from __future__ import annotations
 import os
 import sys
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +20,7 @@ import numpy as np
 from drive_sim import ids as ids_mod
 from drive_sim import render
 from drive_sim.errors import InputError
+from drive_sim.faults import Faults
 from drive_sim.scenario import Scenario, load
 from drive_sim.sensors import Sensors
 from drive_sim.step import StepResult
@@ -34,33 +34,46 @@ from positioning.tracking import nees
 STAGES = ("render", "detect", "solve", "track", "record", "step")  # "detect" includes the lamp-ID labelling
 
 
-@dataclass
 class _Accumulator:
-    """Per-solver error and fix bookkeeping for the metrics."""
+    """Per-solver error and fix bookkeeping for the metrics, in arrays allocated once per
+    drive (one row per frame, NaN where nothing was recorded): a long drive keeps a few
+    dozen bytes per frame, not a Python object per value."""
 
-    errors: dict[str, list[np.ndarray]] = field(default_factory=dict)
-    attempts: dict[str, int] = field(default_factory=dict)
-    failures: dict[str, dict[str, int]] = field(default_factory=dict)
-    nees: list[float] = field(default_factory=list)
-    nis: list[float] = field(default_factory=list)  # every fix's NIS, gated ones too (3 dof)
-    timing: dict[str, list[float]] = field(default_factory=lambda: {s: [] for s in STAGES})
+    def __init__(self, n_frames: int):
+        self.n = int(n_frames)
+        self.errors: dict[str, np.ndarray] = {}  # name -> (n, 3) fix - truth [m], NaN rows: no fix
+        self.attempts: dict[str, int] = {}
+        self.failures: dict[str, dict[str, int]] = {}
+        self.rejected: dict[str, int] = {}  # outlier observations each solver rejected
+        self.nees = np.full(self.n, np.nan)
+        self.nis = np.full(self.n, np.nan)  # the fix's NIS (3 dof), gated fixes too; NaN: no fix
+        self.faulty = np.zeros(self.n, dtype=bool)  # frames with a transient fault active
+        self.timing: dict[str, np.ndarray] = {s: np.full(self.n, np.nan, dtype=np.float32) for s in STAGES}
 
-    def add(self, name: str, error: np.ndarray | None, failure_kind: str | None = None) -> None:
+    def add(self, name: str, k: int, error: np.ndarray | None, failure_kind: str | None = None) -> None:
         self.attempts[name] = self.attempts.get(name, 0) + 1
-        self.errors.setdefault(name, [])
+        rows = self.errors.get(name)
+        if rows is None:
+            rows = self.errors[name] = np.full((self.n, 3), np.nan)
         if error is not None:
-            self.errors[name].append(np.asarray(error, dtype=float))
+            rows[k] = error
         elif failure_kind is not None:
             kinds = self.failures.setdefault(name, {})
             kinds[failure_kind] = kinds.get(failure_kind, 0) + 1
 
+    def errors_of(self, name: str, frames: np.ndarray | None = None) -> np.ndarray:
+        """The (m, 3) errors [m] of ``name``'s fixes (on ``frames``, a boolean mask, if given)."""
+        rows = self.errors.get(name, np.zeros((0, 3)))
+        ok = np.isfinite(rows[:, 0])
+        return rows[ok if frames is None else ok & frames[: len(rows)]]
 
-def error_stats(errors: list[np.ndarray]) -> dict:
+
+def error_stats(errors) -> dict:
     """mean / p95 / max of the 3D error and mean |x|, |y|, |z| [m] (None when no fix:
     the metrics file is strict JSON)."""
-    if not errors:
+    e = np.asarray(errors, dtype=float).reshape(-1, 3)
+    if len(e) == 0:
         return dict.fromkeys(("mean", "p95", "max", "mean_abs_x", "mean_abs_y", "mean_abs_z"))
-    e = np.asarray(errors)
     n = np.linalg.norm(e, axis=1)
     return {
         "mean": float(n.mean()),
@@ -82,10 +95,14 @@ class Drive:
         self.lamps = scenario.lamp_map()
         self.sensors = Sensors(scenario)
         self.times = frame_times(scenario)
+        self.faults = Faults(scenario, self.lamps)
         # the receiver gets only what a car knows of itself: its own config, the tracker's
-        # tuning, and the sensors' spec bounds and noise levels (never the drawn biases)
-        self.receiver = Receiver(self.rig, self.lamps, scenario.positioning, scenario.tracking, scenario.sensor_specs())
-        self.acc = _Accumulator()
+        # tuning, the sensors' spec bounds and noise levels (never the drawn biases), and
+        # its lamp map (the true one unless [faults] map_errors says otherwise)
+        self.receiver = Receiver(self.rig, self.faults.receiver_lamps(self.lamps), scenario.positioning,
+                                 scenario.tracking, scenario.sensor_specs())
+        self.acc = _Accumulator(len(self.times))
+        self._pending: list[str] = []  # messages of dropped frames, logged with the next frame
 
     def step(self, k: int) -> StepResult:
         sc = self.scenario
@@ -94,10 +111,26 @@ class Drive:
         t_s = t_frame + sc.camera.exposure_s / 2.0
         truth = traj.state(t_s)
         step = StepResult(index=k, t_s=t_s, truth=truth)
+        faults = self.faults
+        blind = faults.blind_cameras(t_s)
+        step.speedometer_mps, step.gyro_rps = self.sensors.read(truth.speed_mps, truth.yaw_rate_rps)
+        speed_read = faults.speedometer(t_s, step.speedometer_mps)
+        events = faults.events(k, t_s, blind, speed_read is None or speed_read != step.speedometer_mps)
+        step.speedometer_mps = speed_read
+        if faults.dropped(k):  # the cameras never deliver this frame: the receiver sees nothing
+            faults.counts["dropped_frames"] += 1
+            step.dropped = True
+            self._pending += events
+            return step
+        step.messages += self._pending + events
+        self._pending = []
 
         # --- render -------------------------------------------------------------
         tic = time.perf_counter()
-        step.images = render.render_rig(sc, traj, t_frame, frame_index=k, lamps=self.lamps)
+        step.images = render.render_rig(sc, traj, t_frame, frame_index=k, lamps=self.lamps, waveforms=faults.waveforms())
+        for name in blind:  # a blind camera delivers a black frame
+            step.images[name] = np.zeros_like(step.images[name])
+            faults.counts["blind_frames"][name] += 1
         step.timing_ms["render"] = (time.perf_counter() - tic) * 1e3
 
         # --- detect + lamp IDs (the truth stand-in, drive_sim.ids) ----------------
@@ -111,34 +144,37 @@ class Drive:
             labelled, notes = ids_mod.truth_ids(cam.name, result.blobs, step.truth_pixels[cam.name])
             detections.extend(labelled)
             step.messages.extend(notes)
-        step.detections = tuple(detections)
+        step.detections = tuple(faults.relabel(detections))
         step.timing_ms["detect"] = (time.perf_counter() - tic) * 1e3
 
         # --- the receiver: solvers and tracker (positioning.receiver) ---------------
-        step.speedometer_mps, step.gyro_rps = self.sensors.read(truth.speed_mps, truth.yaw_rate_rps)
-        out = self.receiver.process(t_s, step.detections, step.speedometer_mps, step.gyro_rps)
+        out = self.receiver.process(faults.receiver_time(t_s), step.detections, step.speedometer_mps, step.gyro_rps)
         step.observation = out.frame
         step.fixes, step.track = out.fixes, out.track
         step.timing_ms.update(out.timing_ms)
+        step.messages += [f"frame {k}: {note}" for note in out.notes]
+        if blind or speed_read is None or (self.scenario.faults.speedometer and speed_read != out.frame.speed_mps):
+            self.acc.faulty[k] = True
         for name, result in out.fixes.items():
             if isinstance(result, Fix):
                 step.errors_m[name] = np.asarray(result.position_m) - truth.position_m
-                self.acc.add(name, step.errors_m[name])
+                self.acc.add(name, k, step.errors_m[name])
+                self.acc.rejected[name] = self.acc.rejected.get(name, 0) + result.n_rejected
             else:
                 step.messages.append(f"frame {k}: {result}")
-                self.acc.add(name, None, result.kind)
+                self.acc.add(name, k, None, result.kind)
         if step.track is not None:
             if step.track.initialised:
                 step.errors_m["kalman"] = np.asarray(step.track.position_m) - truth.position_m
-                self.acc.add("kalman", step.errors_m["kalman"])
+                self.acc.add("kalman", k, step.errors_m["kalman"])
                 step.nees = float(nees(step.track, truth.position_m))
-                self.acc.nees.append(step.nees)
+                self.acc.nees[k] = step.nees
                 if step.track.nis is not None:
-                    self.acc.nis.append(float(step.track.nis))
+                    self.acc.nis[k] = float(step.track.nis)
                 if not step.track.fix_accepted and out.tracked_fix is not None:
                     step.messages.append(f"frame {k}: kalman: {step.track.reason}")
             else:
-                self.acc.add("kalman", None, "not_initialised")
+                self.acc.add("kalman", k, None, "not_initialised")
         if len(self.world.traffic.t_s):
             kk = min(k, len(self.world.traffic.t_s) - 1)
             step.traffic_m = self.world.traffic.positions_m[kk]
@@ -152,10 +188,11 @@ class Drive:
         solvers = {}
         for name in names:
             n = acc.attempts.get(name, 0)
+            errors = acc.errors_of(name)
             solvers[name] = {
-                "fix_rate": (len(acc.errors.get(name, [])) / n) if n else 0.0,
-                "fixes": len(acc.errors.get(name, [])),
-                "error_m": error_stats(acc.errors.get(name, [])),
+                "fix_rate": (len(errors) / n) if n else 0.0,
+                "fixes": len(errors),
+                "error_m": error_stats(errors),
                 "failures": acc.failures.get(name, {}),
             }
         out = {
@@ -163,18 +200,31 @@ class Drive:
             "seed": self.scenario.seed,
             "frames": int(max(acc.attempts.values(), default=0)),
             "solvers": solvers,
-            "timing_ms": {s: (float(np.median(v)) if v else None) for s, v in acc.timing.items()},  # None: not run
+            "timing_ms": {s: (float(np.nanmedian(v)) if np.isfinite(v).any() else None)  # None: not run
+                          for s, v in acc.timing.items()},
             "speedometer_bias_fraction": self.sensors.speed_bias_fraction,
         }
         if tracking:
             out["tracking"] = {
                 "error_m": solvers["kalman"]["error_m"],
-                "nees_mean": float(np.mean(acc.nees)) if acc.nees else None,
+                "nees_mean": float(np.nanmean(acc.nees)) if np.isfinite(acc.nees).any() else None,
                 "nees_dof": 3,
-                "nis_mean": float(np.mean(acc.nis)) if acc.nis else None,  # fix position innovations
+                "nis_mean": float(np.nanmean(acc.nis)) if np.isfinite(acc.nis).any() else None,  # fix innovations
                 "nis_dof": 3,
             }
+        if self.scenario.faults.any:
+            out["faults"] = self._fault_metrics(names)
         return out
+
+    def _fault_metrics(self, names: list[str]) -> dict:
+        """What the faults did: their counts, the outliers each solver rejected, and the
+        error on the frames with a transient fault (blind camera, speedometer) against
+        the others."""
+        acc = self.acc
+        during = {name: error_stats(acc.errors_of(name, acc.faulty)) for name in names}
+        outside = {name: error_stats(acc.errors_of(name, ~acc.faulty)) for name in names}
+        return {**self.faults.counts, "faulty_frames": int(acc.faulty.sum()), "outliers_rejected": dict(acc.rejected),
+                "error_m_during_faults": during, "error_m_outside_faults": outside}
 
 
 def run_scenario(
@@ -212,15 +262,16 @@ def run_scenario(
         for k in range(n):
             tic = time.perf_counter()
             step = drive.step(k)
-            observations.append(step.observation)
-            if recorder is not None:
+            if obs_path is not None and not step.dropped:  # kept only when asked for: long drives stay flat
+                observations.append(step.observation)
+            if recorder is not None and not step.dropped:
                 t_rec = time.perf_counter()
                 recorder.log_step(step)
                 step.timing_ms["record"] = (time.perf_counter() - t_rec) * 1e3
             step.timing_ms["step"] = (time.perf_counter() - tic) * 1e3
             for s in STAGES:
                 if s in step.timing_ms:
-                    drive.acc.timing[s].append(step.timing_ms[s])
+                    drive.acc.timing[s][k] = step.timing_ms[s]
             bar.update(1)
             rig_err = step.errors_m.get("rig")
             if rig_err is not None:

@@ -25,9 +25,10 @@ Entity tree (world frame: X right across the road, Y along the road, Z up [m])::
                                    trajectory over all past frames (a trail)
     metrics/error/{x,y,z,total}/NAME   fix - truth [m], only on frames NAME gave one
     metrics/speed/{truth,speedometer,track}   [m/s]
-    metrics/lamps_used/SOLVER, metrics/fix_rate/SOLVER (running fraction of frames fixed)
+    metrics/lamps_used/SOLVER, metrics/fix_rate/SOLVER (running fraction of frames fixed),
+    metrics/outliers/SOLVER          observations the solver rejected (wrong IDs, map errors)
     metrics/nees/{kalman,expected}  the tracker's position NEES and its mean, 3
-    metrics/detections/CAM, metrics/timing_ms/STAGE
+    metrics/detections/CAM, metrics/timing_ms/STAGE ([record] timings = true only)
     log                            TextLog of the step's messages (INFO / WARN / ERROR)
 
 Timelines: ``frame`` (sequence, ``StepResult.index``) and ``sim_time`` (duration,
@@ -118,9 +119,10 @@ def _image_entity(name: str) -> str:
     return f"world/vehicle/{name}/image"
 
 
-def blueprint(camera_names: list[str]) -> rrb.Blueprint:
+def blueprint(camera_names: list[str], timings: bool = False) -> rrb.Blueprint:
     """The default layout: 3D world (follows the car; an overview tab) above one 2D view
-    per camera, and beside them the error / speed / lamp plots above the text log."""
+    per camera, and beside them the error / speed / lamp plots above the text log
+    (``timings``: with a tab of the per-stage wall times)."""
     trail = rrb.VisibleTimeRanges(
         timeline="frame", start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.cursor_relative()
     )
@@ -153,7 +155,8 @@ def blueprint(camera_names: list[str]) -> rrb.Blueprint:
             series("metrics/fix_rate", "Fix rate"),
             series("metrics/nees", "Kalman NEES (3 dof)"),
             series("metrics/detections", "Detections per camera"),
-            series("metrics/timing_ms", "Timing [ms]"),
+            series("metrics/outliers", "Outliers rejected"),
+            *([series("metrics/timing_ms", "Timing [ms]")] if timings else []),
         ),
         rrb.TextLogView(origin="log", name="Log"),
         row_shares=[3, 2, 2, 2],
@@ -216,7 +219,7 @@ class Recorder:
         self.rec.set_log_time_enabled(False)  # identical reruns: no wall clock in the file
         self.rec.set_log_tick_enabled(False)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.rec.save(self.partial_path, default_blueprint=blueprint(rig.names))
+        self.rec.save(self.partial_path, default_blueprint=blueprint(rig.names, scenario.record.timings))
         self.rec.send_recording_name(scenario.name)
         self._log_static()
 
@@ -422,9 +425,12 @@ class Recorder:
             self._fixes[name] = self._fixes.get(name, 0) + int(ok)
             self._series(f"metrics/fix_rate/{name}", self._fixes[name] / self._attempts[name], name, colour_of(name))
             self._series(f"metrics/lamps_used/{name}", len(result.lamps_used) if ok else 0, name, colour_of(name))
+            if ok:  # observations the solver rejected as outliers (wrong IDs, a wrong map entry)
+                self._series(f"metrics/outliers/{name}", result.n_rejected, name, colour_of(name))
         rec = self.rec
         rec.log("metrics/speed/truth", rr.Scalars(step.truth.speed_mps))
-        rec.log("metrics/speed/speedometer", rr.Scalars(float(step.speedometer_mps)))
+        if step.speedometer_mps is not None:  # None: no reading (a [faults] dropout)
+            rec.log("metrics/speed/speedometer", rr.Scalars(float(step.speedometer_mps)))
         track = step.track
         if track is not None and track.initialised:
             rec.log("metrics/speed/track", rr.Scalars(float(track.speed_mps)))
@@ -434,8 +440,9 @@ class Recorder:
         for cam in self.rig:
             n = sum(1 for d in step.detections if d.camera == cam.name)
             self._series(f"metrics/detections/{cam.name}", n, cam.name, colour_of(cam.name))
-        for stage, ms in step.timing_ms.items():
-            self._series(f"metrics/timing_ms/{stage}", ms, stage, colour_of(stage))
+        if self.scenario.record.timings:  # wall times are the machine's: off unless asked for
+            for stage, ms in step.timing_ms.items():
+                self._series(f"metrics/timing_ms/{stage}", ms, stage, colour_of(stage))
 
     # --- end of the drive -------------------------------------------------------------
     def _finish(self) -> None:

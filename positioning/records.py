@@ -59,6 +59,9 @@ class Fix:
         or None where the solver does not estimate one
     velocity_mps : velocity used or estimated in the solve, world frame [m/s], (3,)
     lamps_used : ids of the lamps that the solve kept (inliers)
+    n_observations : observations the solve kept (inliers)
+    n_rejected : observations of known lamps it rejected as outliers (wrong IDs, a
+        wrong map entry, a reflection)
     speed_mps : the forward speed the rolling-shutter compensation was given [m/s]
         (None where the solver solved or did not use one)
     speed_sensitivity : d[position, rotation vector]/d speed_mps (6,) [m/(m/s), rad/(m/s)]:
@@ -77,6 +80,7 @@ class Fix:
     yaw_rate_rps: float | None = None
     lamps_used: tuple[int, ...] = ()
     n_observations: int = 0
+    n_rejected: int = 0
     speed_mps: float | None = None
     speed_sensitivity: np.ndarray | None = field(default=None, repr=False)
     speed_consider_std_mps: float = 0.0
@@ -91,6 +95,7 @@ class Fix:
             "heading_rad": float(self.heading_rad),
             "reprojection_rms_px": float(self.reprojection_rms_px),
             "lamps_used": [int(i) for i in self.lamps_used],
+            "n_rejected": int(self.n_rejected),
         }
         if self.velocity_mps is not None:
             out["velocity_mps"] = [float(x) for x in self.velocity_mps]
