@@ -145,10 +145,10 @@ def test_speedometer_compensated_fixes_at_20hz_the_filter_removes_the_bias():
 # --- never worse than the fixes: shipped scenarios and a 5-30 Hz grid ---------------------
 
 @pytest.mark.parametrize("name", ["default", "equal_heights"])  # the shipped scenarios that track
-def test_filtered_p95_no_worse_than_the_rig_fixes_on_shipped_scenarios(name):
+def test_filtered_p95_no_worse_than_the_rig_fixes_on_shipped_scenarios(name, default_runs):
     s = sc.load(ROOT / "scenarios" / f"{name}.toml")
     assert s.tracking.enabled
-    run = drive(s)
+    run = default_runs[list(SEEDS).index(s.seed)] if name == "default" else drive(s)  # the same drive
     rig, kal = p95_cm(run, "rig"), p95_cm(run, "kalman")
     # measured: default 1.25 vs ~0.6 cm, equal_heights ~1.1 vs ~0.6 cm; the filter's
     # p95 above 0.1 cm (not handed truth) and no worse than its input
