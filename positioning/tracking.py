@@ -18,12 +18,12 @@ speedometer in a car is 10%"). State ``x`` (7,):
         omega   : yaw rate d psi / dt [rad/s]
         b       : speedometer scale bias [-]: the speedometer reads v (1 + b)
 
-Process noise ``Q``: continuous white noise (Bar-Shalom et al. 2001, §6.2.2, p. 269-270,
-"continuous white noise acceleration"), integrated exactly over each step, so one tuning
-holds at 5 Hz and at 30 Hz: longitudinal acceleration on [along-track position, v] and
-yaw acceleration on [psi, omega], each Q = q [[dt^3/3, dt^2/2], [dt^2/2, dt]]; side slip
-(``lateral_std_mps``) and ``Z`` as random walks, Q = q dt; ``b`` is a constant (tiny
-random walk for numerical health). Each std is that of the change over 1 s (q = std^2 x 1 s).
+Process noise ``Q``: continuous white inputs (Bar-Shalom et al. 2001, §6.2.2, p. 269-270,
+"continuous white noise acceleration") carried through the CTRV dynamics and integrated
+over each step (``Tracker._Q``), so one tuning holds at 5 Hz and at 30 Hz: longitudinal
+acceleration into v, yaw acceleration into omega, side slip (``lateral_std_mps``) and
+vertical velocity as random walks of the position, a tiny random walk of ``b`` (numerical
+health). Each std is that of the change over 1 s (PSD q = std^2 x 1 s).
 
 Measurements ``z`` with their ``H`` and ``R``:
     fix (rig solver): [X, Y, Z, psi]; R from ``Fix.covariance`` (position block and the z
@@ -52,7 +52,7 @@ Why (issue 11, "an honest filter"; measured, tests/test_reliability_filter.py):
    one lane change, seeds 1-2): rig 5.1-5.4 cm, kalman 3.6-3.8 cm, NEES 5.5-5.9. With
    the fix's speed dependence in H (the filter estimates v and b, so it removes the bias and
    keeps the correlation): kalman 0.6-0.8 cm, NEES 3.2-3.6 on the projected points,
-   kalman 2.1 cm on the rendered drive. With ``velocity = "tracker"`` the same model is
+   kalman 2.1 cm on the rendered drive (before the braking limit below). With ``velocity = "tracker"`` the same model is
    the exact form of the feedback (the fix's error is the prior's speed error); it changed
    little there (kalman 0.79 -> 0.78 cm): that loop was not the fault.
 2. Not believable. The old process noise was discrete (acceleration held over each step,
@@ -60,7 +60,21 @@ Why (issue 11, "an honest filter"; measured, tests/test_reliability_filter.py):
    frame rate and it was far looser than the road: on the default drive (projected points)
    the one-step prior claimed 15.9 mm vertical and 5.3 mm lateral std against 1.6 and
    2.3 mm actual errors, and the NIS mean was 1.1-1.2 (3 expected). Continuous white
-   noise sized from the drive (``TrackerParams``) gives NIS 2.8 and NEES 2.8 at 10 Hz.
+   noise sized from the drive (``TrackerParams``): NIS 2.88 (band 2.82-3.19) and NEES
+   2.98 (band 2.44-3.62) over six seeds.
+3. 5 Hz. White yaw acceleration moves the position too (variance v^2 q dt^5 / 20: 1 cm
+   at 5 Hz, 2 mm at 10 Hz); without that term the filter was worse than the fixes at 5 Hz
+   in a lane change (kalman p95 1.68 cm against rig 1.08 cm, NEES 6.6); with it 0.58 cm.
+
+Limits (measured, not fixed here):
+- Braking. The longitudinal level (0.05 m/s^2) is the default drive's; an ego that brakes
+  at ~4.6 m/s^2 behind traffic (20 Hz street above, seed 2) is outside it: the speed
+  lags by 1.5 m/s, five fixes are gated, kalman p95 8.7 cm against rig 6.4 cm. With
+  0.5 m/s^2 that drive gives 1.1 cm, but the default drive's NIS drops to 2.43
+  (pessimistic). A manoeuvre-adaptive level (Bar-Shalom ch. 11) or an IMM would serve both.
+- Frame times are taken as exact: 1 ms of timestamp jitter
+  (scenarios/faults/frames_and_time.toml) moves a fix by v x 1 ms = 2.8 cm that R does not
+  hold (kalman p95 15.9 cm against rig 1.9 cm; 9.7 vs 1.1 cm before these changes).
 
 The tracker sees only what the car has (fixes, speedometer, gyro, time); truth reaches
 it never. ``nees`` is for the caller that has truth (the drive loop's metrics).

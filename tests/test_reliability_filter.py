@@ -83,7 +83,7 @@ def test_nis_inside_its_95pct_chi2_band_on_the_default_scenario(default_runs):
     # NIS = the fix's position innovation y' S^-1 y (3 dof; TrackState.nis). A consistent
     # filter's innovations are white (measured lag-1 autocorrelation 0.00), so the time
     # average over K fixes of N runs is chi^2(3K) / K (Bar-Shalom et al. 2001, §5.4.2,
-    # p. 236-237). After a 1 s warm-up: K ~ 666, band [2.82, 3.19]; measured 3.11.
+    # p. 236-237). After a 1 s warm-up: K ~ 665, band [2.82, 3.19]; measured 2.88.
     # (The old discrete process noise gave 1.1-1.2: a covariance too loose to believe.)
     nis = np.array([o.track.nis for run in default_runs for _, o in run[10:] if o.track.nis is not None])
     lo, hi = stats.chi2.ppf([0.025, 0.975], 3 * len(nis)) / len(nis)
@@ -94,7 +94,7 @@ def test_nees_inside_its_95pct_chi2_band_on_the_default_scenario(default_runs):
     # NEES of the position (3 dof) at frames 1 s apart (t = 2, 3, .. 12 s): the error's
     # autocorrelation at a 1 s lag is measured under 0.13 (0.5-0.8 at one frame), so
     # these N x M samples are nearly independent and their mean is chi^2(3NM) / NM:
-    # band [2.45, 3.61] for 6 x 11; measured 3.14.
+    # band [2.44, 3.62] for 6 x 11; measured 2.98.
     e = np.array([nees(o.track, t.position_m) for run in default_runs for t, o in run[20::10]])
     lo, hi = stats.chi2.ppf([0.025, 0.975], 3 * len(e)) / len(e)
     assert lo < e.mean() < hi, (e.mean(), lo, hi)
@@ -176,7 +176,7 @@ def test_filtered_p95_no_worse_than_the_rig_fixes_5_to_30hz(rate_hz, manoeuvre):
     run = drive(s)
     assert all(isinstance(o.fixes["rig"], Fix) for _, o in run)  # every frame fixed
     rig, kal = p95_cm(run, "rig"), p95_cm(run, "kalman")
-    # rig fixes ~1-1.5 cm at 0.3 px; the filter measured 0.4-0.9x of them (more frames a
+    # rig fixes 1.0-1.5 cm at 0.3 px; the filter measured 0.32-0.62x of them (more frames a
     # second, more smoothing); above 0.1 cm it was not handed truth
     assert 0.1 < kal <= rig, (kal, rig)
     gated = sum(1 for _, o in run if o.tracked_fix is not None and not o.track.fix_accepted)
