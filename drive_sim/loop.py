@@ -93,6 +93,7 @@ class Drive:
         self.world = build_world(scenario)
         self.rig = scenario.rig_model()
         self.lamps = scenario.lamp_map()
+        self.renderer = render.RigRenderer(scenario, self.lamps)  # each camera's exposure model, once per drive
         self.sensors = Sensors(scenario)
         self.times = frame_times(scenario)
         self.faults = Faults(scenario, self.lamps)
@@ -127,7 +128,7 @@ class Drive:
 
         # --- render -------------------------------------------------------------
         tic = time.perf_counter()
-        step.images = render.render_rig(sc, traj, t_frame, frame_index=k, lamps=self.lamps, waveforms=faults.waveforms())
+        step.images = self.renderer.render(traj, t_frame, frame_index=k, waveforms=faults.waveforms())
         for name in blind:  # a blind camera delivers a black frame
             step.images[name] = np.zeros_like(step.images[name])
             faults.counts["blind_frames"][name] += 1
@@ -137,7 +138,8 @@ class Drive:
         tic = time.perf_counter()
         detections = []
         for cam in self.rig:
-            result = detect_leds_fast(step.images[cam.name], min_pixels=sc.positioning.min_blob_pixels)
+            result = detect_leds_fast(step.images[cam.name], min_pixels=sc.positioning.min_blob_pixels,
+                                      gamma=cam.intrinsics.gamma)  # centroids in linear exposure
             step.blobs[cam.name] = list(result.blobs)
             truth_list = render.visible_truth(sc, cam, traj, t_frame, lamps=self.lamps)
             step.truth_pixels[cam.name] = {int(t.lamp_id): (float(t.centre_px[0]), float(t.centre_px[1])) for t in truth_list}
