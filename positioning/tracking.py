@@ -68,10 +68,12 @@ Why (issue 11, "an honest filter"; measured, tests/test_reliability_filter.py):
 
 Limits (measured, not fixed here):
 - Braking. The longitudinal level (0.05 m/s^2) is the default drive's; an ego that brakes
-  at ~4.6 m/s^2 behind traffic (20 Hz street above, seed 2) is outside it: the speed
-  lags by 1.5 m/s, five fixes are gated, kalman p95 8.7 cm against rig 6.4 cm. With
-  0.5 m/s^2 that drive gives 1.1 cm, but the default drive's NIS drops to 2.43
-  (pessimistic). A manoeuvre-adaptive level (Bar-Shalom ch. 11) or an IMM would serve both.
+  at ~4.6 m/s^2 behind traffic (the rendered 20 Hz street above, seed 2) is outside it:
+  the speed lagged by 1.5 m/s, 15 fixes were gated, kalman p95 8.5 cm against rig 5.2 cm,
+  NEES 35. The speedometer's NIS now switches the level to ``manoeuvre_accel_std_mps2``
+  while it disagrees (``Tracker.manoeuvring``): kalman 1.8 cm, 5 fixes gated, NEES 7.3 --
+  better than its input, still overconfident while the switch lags; an IMM would do better.
+  On the default drive the switch does not fire (NIS and NEES unchanged).
 - Frame times are taken as exact: 1 ms of timestamp jitter
   (scenarios/faults/frames_and_time.toml) moves a fix by v x 1 ms = 2.8 cm that R does not
   hold (kalman p95 15.9 cm against rig 1.9 cm; 9.7 vs 1.1 cm before these changes).
@@ -116,6 +118,7 @@ class TrackerParams:
     # under 5 cm/s; a flat road), chosen so that NEES and NIS sit in their chi^2 bands
     # (tests/test_reliability_filter.py).
     accel_std_mps2: float = 0.05  # longitudinal acceleration: speed change over 1 s [m/s^2 x 1 s]
+    manoeuvre_accel_std_mps2: float = 2.0  # the same while the speedometer shows a manoeuvre (braking) [m/s^2 x 1 s]
     yaw_accel_std_rps2: float = 0.1  # yaw acceleration: yaw-rate change over 1 s [rad/s^2 x 1 s]
     lateral_std_mps: float = 0.005  # side slip (white lateral velocity): sideways drift over 1 s / 1 s [m/s]
     vertical_std_mps: float = 0.001  # Z random walk, std of its 1 s increment / 1 s [m/s]
@@ -129,7 +132,7 @@ class TrackerParams:
     max_gated_fixes: int = 5  # after this many fixes gated in a row, re-initialise on the next one
 
     def __post_init__(self) -> None:
-        for name in ("accel_std_mps2", "yaw_accel_std_rps2", "gate_chi2", "fix_heading_std_rad",
+        for name in ("accel_std_mps2", "manoeuvre_accel_std_mps2", "yaw_accel_std_rps2", "gate_chi2", "fix_heading_std_rad",
                      "initial_speed_std_mps", "initial_yaw_rate_std_rps"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name}: must be > 0, got {getattr(self, name)}")
@@ -273,6 +276,12 @@ def _fix_residual(z: np.ndarray, hx: np.ndarray) -> np.ndarray:
 
 _H_FIX = np.zeros((4, DIM_X))
 _H_FIX[0, IX] = _H_FIX[1, IY] = _H_FIX[2, IZ] = _H_FIX[3, IPSI] = 1.0
+# Speed manoeuvres (braking behind traffic): the speedometer's NIS (1 dof, mean 1) is
+# averaged with a fading memory of MANOEUVRE_MEMORY_S; above MANOEUVRE_NIS the
+# longitudinal level switches to ``manoeuvre_accel_std_mps2``. On straight driving the
+# average has std ~0.5 around 1, so 3 is a ~4-sigma alarm; braking at 4.6 m/s^2 at 20 Hz
+# passes it within a few frames.
+MANOEUVRE_MEMORY_S, MANOEUVRE_NIS = 0.5, 3.0
 _GL3_NODES = np.array([-np.sqrt(0.6), 0.0, np.sqrt(0.6)])  # Gauss-Legendre on [-1, 1]
 _GL3_WEIGHTS = np.array([5.0, 8.0, 5.0]) / 9.0
 _FIX_STATES = [IX, IY, IZ, IPSI]  # what a fix measures
@@ -329,6 +338,20 @@ class Tracker:
         self.t_s: float | None = None
         self.initialised = False
         self.gated_in_a_row = 0
+        self.speed_nis_avg = 1.0  # fading-memory mean of the speedometer's NIS (1 dof; 1 expected)
+
+    @property
+    def manoeuvring(self) -> bool:
+        """The speedometer disagrees with the model's speed (its NIS mean is above
+        ``MANOEUVRE_NIS``): braking or accelerating harder than ``accel_std_mps2`` allows."""
+        return self.speed_nis_avg > MANOEUVRE_NIS
+
+    @property
+    def accel_std_mps2(self) -> float:
+        """The longitudinal level in use: ``manoeuvre_accel_std_mps2`` while manoeuvring
+        (Bar-Shalom et al. 2001, §11.2, switching the process-noise level on the NIS)."""
+        p = self.params
+        return max(p.manoeuvre_accel_std_mps2, p.accel_std_mps2) if self.manoeuvring else p.accel_std_mps2
 
     def __repr__(self) -> str:
         return f"Tracker(initialised={self.initialised}, t={self.t_s}, x={np.array2string(self.ekf.x, precision=4)})"
@@ -347,7 +370,7 @@ class Tracker:
         G = np.zeros((DIM_X, 5))  # columns: the five white inputs above
         G[IV, 0] = G[IW, 1] = G[IZ, 3] = G[IB, 4] = 1.0
         G[[IX, IY], 2] = np.cos(psi), np.sin(psi)  # the vehicle's right in the world
-        qc = np.array([p.accel_std_mps2, p.yaw_accel_std_rps2, p.lateral_std_mps, p.vertical_std_mps,
+        qc = np.array([self.accel_std_mps2, p.yaw_accel_std_rps2, p.lateral_std_mps, p.vertical_std_mps,
                        p.bias_drift_per_sqrt_s if p.speed_bias else 0.0]) ** 2  # PSDs: std^2 x 1 s
         Q = np.zeros((DIM_X, DIM_X))
         for node, weight in zip(_GL3_NODES, _GL3_WEIGHTS):
@@ -405,6 +428,7 @@ class Tracker:
         self.ekf.x, self.ekf.P = x, P
         self.initialised = True
         self.gated_in_a_row = 0
+        self.speed_nis_avg = 1.0
 
     # --- one frame ------------------------------------------------------------------
     def predict_state(self, t_s: float) -> TrackState:
@@ -470,6 +494,10 @@ class Tracker:
         if speed_mps is not None:
             R = np.array([[(self.speed_noise_fraction * max(abs(speed_mps), 0.1)) ** 2]])
             ekf.update(np.array([speed_mps]), _speed_H, _speed_h, R=R)  # K = P H' S^-1; x = x + K y
+            # speed manoeuvre detection: fading-memory mean of eps = y' S^-1 y over ~0.5 s
+            a = np.exp(-dt / MANOEUVRE_MEMORY_S) if dt > 0 else 1.0
+            eps = float(ekf.y[0] ** 2 / ekf.S[0, 0])  # eps = y' S^-1 y (1 dof)
+            self.speed_nis_avg = a * self.speed_nis_avg + (1.0 - a) * eps
         if yaw_rate_rps is not None:
             ekf.update(np.array([yaw_rate_rps]), lambda x: _H_GYRO, lambda x: _H_GYRO @ x,
                        R=np.array([[self.gyro_noise_rps**2]]))
