@@ -48,6 +48,7 @@ class _Accumulator:
         self.failures: dict[str, dict[str, int]] = {}
         self.rejected: dict[str, int] = {}  # outlier observations each solver rejected
         self.nees = np.full(self.n, np.nan)
+        self.nis = np.full(self.n, np.nan)  # the fix's NIS (3 dof), gated fixes too; NaN: no fix
         self.faulty = np.zeros(self.n, dtype=bool)  # frames with a transient fault active
         self.timing: dict[str, np.ndarray] = {s: np.full(self.n, np.nan, dtype=np.float32) for s in STAGES}
 
@@ -173,6 +174,8 @@ class Drive:
                 self.acc.add("kalman", k, step.errors_m["kalman"])
                 step.nees = float(nees(step.track, truth.position_m))
                 self.acc.nees[k] = step.nees
+                if step.track.nis is not None:
+                    self.acc.nis[k] = float(step.track.nis)
                 if not step.track.fix_accepted and out.tracked_fix is not None:
                     step.messages.append(Message.warn(f"frame {k}: kalman: {step.track.reason}", key="kalman/rejected"))
             else:
@@ -211,6 +214,8 @@ class Drive:
                 "error_m": solvers["kalman"]["error_m"],
                 "nees_mean": float(np.nanmean(acc.nees)) if np.isfinite(acc.nees).any() else None,
                 "nees_dof": 3,
+                "nis_mean": float(np.nanmean(acc.nis)) if np.isfinite(acc.nis).any() else None,  # fix innovations
+                "nis_dof": 3,
             }
         if self.scenario.faults.any:
             out["faults"] = self._fault_metrics(names)

@@ -62,6 +62,12 @@ class Fix:
     n_observations : observations the solve kept (inliers)
     n_rejected : observations of known lamps it rejected as outliers (wrong IDs, a
         wrong map entry, a reflection)
+    speed_mps : the forward speed the rolling-shutter compensation was given [m/s]
+        (None where the solver solved or did not use one)
+    speed_sensitivity : d[position, rotation vector]/d speed_mps (6,) [m/(m/s), rad/(m/s)]:
+        how the fix moves with that speed (a tracker that knows the speed better models it)
+    speed_consider_std_mps : the speed std already added to ``covariance`` as a "consider"
+        term, speed_consider_std^2 g g' with g = speed_sensitivity [m/s] (0: none)
     """
 
     solver: str
@@ -75,6 +81,9 @@ class Fix:
     lamps_used: tuple[int, ...] = ()
     n_observations: int = 0
     n_rejected: int = 0
+    speed_mps: float | None = None
+    speed_sensitivity: np.ndarray | None = field(default=None, repr=False)
+    speed_consider_std_mps: float = 0.0
 
     @property
     def ok(self) -> bool:
