@@ -57,7 +57,7 @@ class Faults:
         self._last_rx_t: float | None = None
         self._active: set[str] = set()
         self.counts = {"blind_frames": {name: 0 for name in self.camera_names}, "dropped_frames": 0,
-                       "wrong_ids_injected": 0, "speedometer_faulty_frames": 0, "frames_with_faults": 0}
+                       "wrong_ids_injected": 0, "speedometer_faulty_frames": 0}
 
     # --- what the world and the renderer get -----------------------------------------
     def waveforms(self) -> dict | None:
@@ -98,16 +98,22 @@ class Faults:
             out.append(d)
         return out
 
+    def _speedometer_fault(self, t_s: float):
+        """(index, SpeedometerFault) active at ``t_s``, or None."""
+        return next(((k, f) for k, f in enumerate(self.config.speedometer) if f.from_s <= t_s < f.to_s), None)
+
+    def speedometer_faulty(self, t_s: float) -> bool:
+        return self._speedometer_fault(t_s) is not None
+
     def speedometer(self, t_s: float, reading: float) -> float | None:
         """The reading the car gets at ``t_s`` [m/s]: None during a dropout, the value at
         the fault's start while stuck."""
-        for k, f in enumerate(self.config.speedometer):
-            if f.from_s <= t_s < f.to_s:
-                self.counts["speedometer_faulty_frames"] += 1
-                if f.mode == "dropout":
-                    return None
-                return self._held_speed.setdefault(k, reading)
-        return reading
+        active = self._speedometer_fault(t_s)
+        if active is None:
+            return reading
+        k, f = active
+        self.counts["speedometer_faulty_frames"] += 1
+        return None if f.mode == "dropout" else self._held_speed.setdefault(k, reading)
 
     def receiver_time(self, t_s: float) -> float:
         """The frame time the receiver is given: t_s + N(0, jitter), kept increasing."""
@@ -120,16 +126,14 @@ class Faults:
         self._last_rx_t = t
         return t
 
-    def events(self, k: int, t_s: float, blind: set[str], speed_fault: bool) -> list[Message]:
+    def events(self, k: int, t_s: float, blind: set[str]) -> list[Message]:
         """Log lines for faults that start (WARN) or stop (INFO) at this frame."""
         now = {f"{name} blind" for name in blind}
-        if speed_fault:
+        if self.speedometer_faulty(t_s):
             now.add("speedometer fault")
         if self.dropped(k):
             now.add("frame dropped")
         out = [Message.warn(f"frame {k}: fault starts: {x} (t = {t_s:.2f} s)") for x in sorted(now - self._active)]
         out += [Message.info(f"frame {k}: fault ends: {x} (t = {t_s:.2f} s)") for x in sorted(self._active - now)]
         self._active = now
-        if now:
-            self.counts["frames_with_faults"] += 1
         return out

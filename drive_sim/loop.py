@@ -117,9 +117,8 @@ class Drive:
         faults = self.faults
         blind = faults.blind_cameras(t_s)
         step.speedometer_mps, step.gyro_rps = self.sensors.read(truth.speed_mps, truth.yaw_rate_rps)
-        speed_read = faults.speedometer(t_s, step.speedometer_mps)
-        events = faults.events(k, t_s, blind, speed_read is None or speed_read != step.speedometer_mps)
-        step.speedometer_mps = speed_read
+        step.speedometer_mps = faults.speedometer(t_s, step.speedometer_mps)
+        events = faults.events(k, t_s, blind)
         if faults.dropped(k):  # the cameras never deliver this frame: the receiver sees nothing
             faults.counts["dropped_frames"] += 1
             step.dropped = True
@@ -158,8 +157,7 @@ class Drive:
         step.timing_ms.update(out.timing_ms)
         # the receiver's notes (a sensor it did not use) repeat while the condition lasts
         step.messages += [Message.warn(f"frame {k}: {note}", key=f"receiver/{note.split(':')[0]}") for note in out.notes]
-        if blind or speed_read is None or (self.scenario.faults.speedometer and speed_read != out.frame.speed_mps):
-            self.acc.faulty[k] = True
+        self.acc.faulty[k] = bool(blind) or faults.speedometer_faulty(t_s)  # a transient fault is active
         for name, result in out.fixes.items():
             if isinstance(result, Fix):
                 step.errors_m[name] = np.asarray(result.position_m) - truth.position_m

@@ -12,9 +12,11 @@ What it composes (each piece is its own module):
   the gyro.
 
 The speed uncertainty behind the rolling-shutter compensation is added to each rig
-fix's covariance (a "consider" term): the speedometer's spec bound, or the tracker's own
-speed std. Without it a 10 % speedometer error shifts fixes by centimetres that their
-pixel-only covariance does not admit, and the tracker gates good fixes.
+fix's covariance (a "consider" term: the speedometer's spec bound, or the tracker's own
+speed std), so that a consumer of the fix sees a covariance that admits a 10 %
+speedometer error. The tracker takes that term back out and models the fix's speed
+dependence itself (``Fix.speed_sensitivity``, ``positioning.tracking``). The
+speedometer reading is checked against the fixes' own speed before it is used.
 
 Configuration: ``ReceiverConfig`` is the scenario's ``[positioning]`` table,
 ``TrackerParams`` its ``[tracking]`` table and ``SensorSpecs`` what the car knows of its
@@ -51,11 +53,11 @@ ID_SOURCES = ("truth",)  # where blobs get their lamp IDs ("truth": the drive lo
 # at an unchanged speed agrees, and does no harm. 5 sigma: a good reading is refused
 # about once in two million checks.
 SPEED_CHECK_FRAMES = 5
+SPEED_GATE_SIGMAS, SPEED_GATE_FLOOR_MPS = 5.0, 0.2
 # The tracker's speed stands in for a missing speedometer only when its std is below
 # this (a just re-initialised tracker's is 30 m/s); otherwise the rig solver estimates
 # the speed with the pose (speedometer-free: ~1.6 m/s rms, cm-level fixes).
 TRACKER_SPEED_MAX_STD_MPS = 1.0
-SPEED_GATE_SIGMAS, SPEED_GATE_FLOOR_MPS = 5.0, 0.2
 
 
 @dataclass(frozen=True)
@@ -297,19 +299,6 @@ def solve_all(
                             and solvers_mod.spec(n).family == "rig"), None)
             if rig_fix is not None:
                 fr = dataclasses.replace(fr, heading_rad=rig_fix.heading_rad)
-        fixes[s.name] = finite_or_failure(solvers_mod.solve(s.name, fr, rig, lamps, options.get(s.name)))
+        fixes[s.name] = solvers_mod.solve(s.name, fr, rig, lamps, options.get(s.name))
     return {n: fixes[n] for n in names}
 
-
-def finite_or_failure(result: Fix | SolveFailure) -> Fix | SolveFailure:
-    """A fix whose numbers are not all finite is not emitted: it becomes a
-    ``no_convergence`` failure that says which part was not finite."""
-    if not isinstance(result, Fix):
-        return result
-    parts = {"position": result.position_m, "rotation": result.rotation, "heading": [result.heading_rad],
-             "covariance": result.covariance, "velocity": result.velocity_mps,
-             "speed sensitivity": result.speed_sensitivity}
-    bad = [k for k, a in parts.items() if a is not None and not np.all(np.isfinite(np.asarray(a, dtype=float)))]
-    if bad:
-        return SolveFailure(result.solver, "no_convergence", f"the solution is not finite ({', '.join(bad)})")
-    return result

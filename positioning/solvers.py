@@ -173,6 +173,18 @@ def solve(name: str, frame: ObservationFrame, rig_: Rig, lamps: LampMap, options
             result = s.run(frame, rig_, lamps, options, name)
     except np.linalg.LinAlgError as exc:
         return SolveFailure(name, "no_convergence", f"linear algebra failed: {exc}")
-    if isinstance(result, Fix) and not (np.all(np.isfinite(result.position_m)) and np.isfinite(result.reprojection_rms_px)):
-        return SolveFailure(name, "no_convergence", "the solution is not finite")
+    return finite_or_failure(result)
+
+
+def finite_or_failure(result: Fix | SolveFailure) -> Fix | SolveFailure:
+    """A fix whose numbers are not all finite is not emitted: it becomes a
+    ``no_convergence`` failure that says which part was not finite."""
+    if not isinstance(result, Fix):
+        return result
+    parts = {"position": result.position_m, "rotation": result.rotation, "heading": [result.heading_rad],
+             "reprojection RMS": [result.reprojection_rms_px], "covariance": result.covariance,
+             "velocity": result.velocity_mps, "speed sensitivity": result.speed_sensitivity}
+    bad = [k for k, a in parts.items() if a is not None and not np.all(np.isfinite(np.asarray(a, dtype=float)))]
+    if bad:
+        return SolveFailure(result.solver, "no_convergence", f"the solution is not finite ({', '.join(bad)})")
     return result

@@ -76,7 +76,8 @@ Limits (measured, not fixed here):
   On the default drive the switch does not fire (NIS and NEES unchanged).
 - Frame times are taken as exact: 1 ms of timestamp jitter
   (scenarios/faults/frames_and_time.toml) moves a fix by v x 1 ms = 2.8 cm that R does not
-  hold (kalman p95 15.9 cm against rig 1.9 cm; 9.7 vs 1.1 cm before these changes).
+  hold (on the default drive with the physical camera: kalman p95 19.6 cm against rig
+  2.7 cm, NEES 77; README "What it survives").
 
 The tracker sees only what the car has (fixes, speedometer, gyro, time); truth reaches
 it never. ``nees`` is for the caller that has truth (the drive loop's metrics).

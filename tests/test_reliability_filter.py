@@ -27,8 +27,9 @@ from drive_sim.scenario import LaneChange
 from drive_sim.sensors import Sensors
 from drive_sim.synthetic import observe
 from drive_sim.world import build_world, frame_times
-from positioning.receiver import Receiver, finite_or_failure
+from positioning.receiver import Receiver
 from positioning.records import Fix, SolveFailure
+from positioning.solvers import finite_or_failure
 from positioning.tracking import Tracker, nees
 
 ROOT = Path(__file__).resolve().parents[1]
