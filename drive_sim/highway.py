@@ -247,6 +247,10 @@ def simulate(scenario: Scenario) -> HighwayRun:
     centre_y = 0.5 * (d.lanes - 1) * d.lane_width_m
     args = dict(x0_hw=float(xy[0, 0]), road_centre_y_hw=centre_y, start_y_m=d.start_y_m)
     pos, heading, vel_world, yaw_world = world_from_highway(xy, head, velocity_hw=vel, yaw_rate_hw=yaw, **args)
+    del xy, head, vel, yaw  # the spline's construction is the drive's memory peak: only its inputs stay
     traj = SampledTrajectory(t, pos, vel_world, heading, yaw_world)
+    del pos, heading, vel_world, yaw_world
     traffic_pos, traffic_heading, _, _ = world_from_highway(traffic_xy, traffic_head, **args)
-    return HighwayRun(traj, np.arange(d.n_frames) * frame_dt, traffic_pos, traffic_heading)
+    # traffic is drawn, never measured: float32 holds a position to 4 mm at 100 km (half the memory)
+    return HighwayRun(traj, np.arange(d.n_frames) * frame_dt, traffic_pos.astype(np.float32),
+                      traffic_heading.astype(np.float32))

@@ -151,7 +151,8 @@ class Drive:
         step.timing_ms["detect"] = (time.perf_counter() - tic) * 1e3
 
         # --- the receiver: solvers and tracker (positioning.receiver) ---------------
-        out = self.receiver.process(faults.receiver_time(t_s), step.detections, step.speedometer_mps, step.gyro_rps)
+        t_stamp = faults.receiver_time(t_s)  # the frame time the receiver is given
+        out = self.receiver.process(t_stamp, step.detections, step.speedometer_mps, step.gyro_rps)
         step.observation = out.frame
         step.fixes, step.track = out.fixes, out.track
         step.timing_ms.update(out.timing_ms)
@@ -168,9 +169,12 @@ class Drive:
                 self.acc.add(name, k, None, result.kind)
         if step.track is not None:
             if step.track.initialised:
-                step.errors_m["kalman"] = np.asarray(step.track.position_m) - truth.position_m
+                # the tracker estimates the car at its stamp (a time on the car's clock); a
+                # fix, of the instant its rows were read, is scored at that instant
+                at_stamp = truth if t_stamp == t_s else traj.state(t_stamp)
+                step.errors_m["kalman"] = np.asarray(step.track.position_m) - at_stamp.position_m
                 self.acc.add("kalman", k, step.errors_m["kalman"])
-                step.nees = float(nees(step.track, truth.position_m))
+                step.nees = float(nees(step.track, at_stamp.position_m))
                 self.acc.nees[k] = step.nees
                 if step.track.nis is not None:
                     self.acc.nis[k] = float(step.track.nis)

@@ -195,6 +195,9 @@ class CameraConfig:
     f_number: float = 4.0  # lens aperture N
     gamma: float = 2.2  # gamma encoding
     pose_deg: tuple[float, float, float] = (5.0, 0.0, 0.0)  # (pitch up, yaw left, roll) [deg]
+    # the spec of the frame timestamps, which the receiver knows (SensorSpecs): the std of
+    # their error [s]; [faults] timestamp_jitter_s is the error a drive draws
+    timestamp_std_s: float = 0.0
 
     def validate(self, where: str) -> None:
         _check(all(s > 0 for s in self.sensor_mm), f"{where}.sensor_mm", "must be > 0")
@@ -203,6 +206,7 @@ class CameraConfig:
         _check(0 <= self.readout_time_s <= 1, f"{where}.readout_time_s", "must be in [0, 1]")
         _check(0 < self.exposure_s <= 1, f"{where}.exposure_s", "must be in (0, 1]")
         _check(self.iso > 0 and self.f_number > 0 and self.gamma > 0, where, "iso, f_number and gamma must be > 0")
+        _check(0 <= self.timestamp_std_s <= 0.01, f"{where}.timestamp_std_s", "must be in [0, 0.01] s")
 
     def intrinsics(self) -> CameraIntrinsics:
         return CameraIntrinsics.from_sensor(
@@ -468,11 +472,12 @@ class Scenario:
 
     def sensor_specs(self) -> SensorSpecs:
         """What the car knows of its sensors: the spec bounds and noise levels of
-        [speedometer] and [gyro], never the biases a run draws."""
+        [speedometer] and [gyro] and the camera clock's spec, never the errors a run draws."""
         return SensorSpecs(
             speedometer_error_fraction=self.speedometer.error_fraction,
             speedometer_noise_fraction=self.speedometer.noise_fraction,
             gyro_noise_rps=math.hypot(self.gyro.noise_rps, self.gyro.bias_rps),
+            timestamp_std_s=self.camera.timestamp_std_s,
         )
 
     def rig_model(self) -> Rig:

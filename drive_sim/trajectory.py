@@ -128,4 +128,6 @@ class SampledTrajectory(Trajectory):
 
     def velocity(self, t_s):
         t = self._clip(t_s)
-        return self._pos.derivative()(t), self._head.derivative()(t)
+        # nu=1 evaluates the derivative in place; .derivative() would copy every coefficient
+        # (13 MB per call on an hour's drive, a peak that grew with the drive)
+        return self._pos(t, nu=1), self._head(t, nu=1)

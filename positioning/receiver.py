@@ -39,6 +39,7 @@ from positioning.camera import Rig
 from positioning.detect import MIN_BLOB_PIXELS
 from positioning.lamps import LampMap
 from positioning.records import Detection, Fix, ObservationFrame, SolveFailure
+from positioning.rig import RigOptions
 from positioning.tracking import IB, IV, SensorSpecs, Tracker, TrackerParams, TrackState
 
 TRACKED_SOLVER = "rig"  # whose fixes feed the tracker
@@ -75,6 +76,9 @@ class ReceiverConfig:
     dlt_max_reprojection_rms_px : DLT-family fixes with a larger RMS are rejected [px];
         ``inf`` = no gate (the paper reports every solve)
     min_blob_pixels : detections smaller than this are not trusted [px] (``positioning.detect``)
+    pixel_noise_px : the centroid noise std the rig solver's covariance assumes [px]
+        (``RigOptions.pixel_noise_px``); the Kalman stage weighs the fixes by it, so it
+        should be the camera's measured centroid error (``scenarios/default.toml``)
     """
 
     solvers: tuple[str, ...] = solvers_mod.DEFAULT_SOLVERS
@@ -84,6 +88,7 @@ class ReceiverConfig:
     max_reprojection_rms_px: float = 2.0
     dlt_max_reprojection_rms_px: float = 10.0
     min_blob_pixels: int = MIN_BLOB_PIXELS
+    pixel_noise_px: float = RigOptions.pixel_noise_px
 
     def __post_init__(self) -> None:
         try:
@@ -98,6 +103,8 @@ class ReceiverConfig:
             raise ValueError(f"max_reprojection_rms_px: must be > 0, got {self.max_reprojection_rms_px}")
         if not self.dlt_max_reprojection_rms_px > 0:
             raise ValueError(f"dlt_max_reprojection_rms_px: must be > 0 (inf = no gate), got {self.dlt_max_reprojection_rms_px}")
+        if not (self.pixel_noise_px > 0 and math.isfinite(self.pixel_noise_px)):
+            raise ValueError(f"pixel_noise_px: must be > 0 and finite, got {self.pixel_noise_px}")
         if self.min_blob_pixels < 1:
             raise ValueError(f"min_blob_pixels: must be >= 1, got {self.min_blob_pixels}")
 
@@ -158,6 +165,7 @@ class Receiver:
                 velocity = "estimated" if (c.velocity == "estimated" or not speed_known) else "forward_speed"
                 out[name] = dataclasses.replace(
                     spec.options, compensation=compensation, velocity=velocity, max_rms_px=c.max_reprojection_rms_px,
+                    pixel_noise_px=c.pixel_noise_px,
                     speed_consider_fraction=speed_consider_fraction if velocity == "forward_speed" else 0.0)
             elif spec.family == "dlt":
                 out[name] = dataclasses.replace(spec.options, compensation=compensation,

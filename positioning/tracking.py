@@ -74,10 +74,13 @@ Limits (measured, not fixed here):
   while it disagrees (``Tracker.manoeuvring``): kalman 1.8 cm, 5 fixes gated, NEES 7.3 --
   better than its input, still overconfident while the switch lags; an IMM would do better.
   On the default drive the switch does not fire (NIS and NEES unchanged).
-- Frame times are taken as exact: 1 ms of timestamp jitter
-  (scenarios/faults/frames_and_time.toml) moves a fix by v x 1 ms = 2.8 cm that R does not
-  hold (on the default drive with the physical camera: kalman p95 19.6 cm against rig
-  2.7 cm, NEES 77; README "What it survives").
+- Frame stamps. A stamp off by e files a fix, which is of the instant its rows were
+  read, at the wrong time: -v e along the road (2.8 cm at 100 km/h and 1 ms). Taken as
+  exact, 1 ms of jitter (scenarios/faults/frames_and_time.toml) gave kalman p95 19.6 cm
+  against rig 2.7 cm, NEES 77 (the tracker's speed, fed back into the compensation, was
+  wrong too). With the clock's spec (``SensorSpecs.timestamp_std_s``) in R
+  (``_timestamp_R``): kalman p95 2.5 cm scored at the stamp, where the fixes themselves
+  are 5.6 cm off, NEES 2.5; the rig fixes 0.42 cm (README "What it survives").
 
 The tracker sees only what the car has (fixes, speedometer, gyro, time); truth reaches
 it never. ``nees`` is for the caller that has truth (the drive loop's metrics).
@@ -154,9 +157,10 @@ class SensorSpecs:
     speedometer_error_fraction: float = 0.10  # bound of the speedometer's scale bias (paper: 10 %) [-]
     speedometer_noise_fraction: float = 0.005  # per-reading noise std, fraction of the reading [-]
     gyro_noise_rps: float = 0.002  # gyro yaw-rate error std, noise and bias together [rad/s]
+    timestamp_std_s: float = 0.0  # error std of the frame timestamps (the camera clock's spec) [s]
 
     def __post_init__(self) -> None:
-        for name in ("speedometer_error_fraction", "speedometer_noise_fraction", "gyro_noise_rps"):
+        for name in ("speedometer_error_fraction", "speedometer_noise_fraction", "gyro_noise_rps", "timestamp_std_s"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name}: must be >= 0, got {getattr(self, name)}")
 
@@ -396,6 +400,17 @@ class Tracker:
             R = R - fix.speed_consider_std_mps**2 * np.outer(g, g)  # R = C - sigma_s^2 g g': the speed is in H
         return 0.5 * (R + R.T) + 1e-12 * np.eye(4)  # symmetric, never singular
 
+    def _timestamp_R(self, x: np.ndarray) -> np.ndarray:
+        """What a stamp error adds to a fix's R over [X, Y, Z, psi]: the fix is of the
+        instant the rows were read, t, filed at the stamp t + e, e ~ N(0, sigma_t^2)
+        (``SensorSpecs.timestamp_std_s``), so it sits -d e from the state at the stamp,
+        d = (v_x, v_y, 0, omega) the rates of state ``x``: R_t = sigma_t^2 d d'."""
+        sigma = self.sensors.timestamp_std_s
+        if sigma <= 0:
+            return np.zeros((4, 4))
+        d = np.array([*(x[IV] * geometry.forward(x[IPSI]))[:2], 0.0, x[IW]])
+        return sigma**2 * np.outer(d, d)  # R_t = sigma_t^2 d d'
+
     def _initialise(self, fix: Fix, speed_mps: float | None, yaw_rate_rps: float | None) -> None:
         p = self.params
         x = np.zeros(DIM_X)
@@ -426,6 +441,7 @@ class Tracker:
             x[_FIX_STATES] -= g * (fix.speed_mps - x[IV])
             x[IPSI] = wrap_angle(x[IPSI])
             P = M @ P @ M.T  # P = M P M'
+        P[np.ix_(_FIX_STATES, _FIX_STATES)] += self._timestamp_R(x)  # the first fix's stamp is off too
         self.ekf.x, self.ekf.P = x, P
         self.initialised = True
         self.gated_in_a_row = 0
@@ -505,7 +521,7 @@ class Tracker:
         if fix is None:
             return self._state(t_s, False, None, reason or "no fix")
         z = np.array([*fix.position_m, fix.heading_rad], dtype=float)
-        R = self._fix_R(fix)
+        R = self._fix_R(fix) + self._timestamp_R(ekf.x)
         H, hx = _fix_model(fix, ekf.x)
         y = _fix_residual(z, hx)  # innovation y = z - h(x)
         S = H @ ekf.P @ H.T + R  # S = H P H' + R

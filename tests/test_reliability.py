@@ -385,15 +385,33 @@ def test_stuck_speedometer_is_refused_while_the_car_brakes(table1):
 
 
 def test_dropped_frames_and_timestamp_jitter():
-    d, steps, m = drive_faulty(faulty(dropped_frames=(10, 11, 12), drop_fraction=0.05, timestamp_jitter_s=0.001))
+    d, steps, m = drive_faulty(faulty(dropped_frames=(10, 11, 12), drop_fraction=0.05, timestamp_jitter_s=0.001)
+                               .replace(camera__timestamp_std_s=0.001))
     f = m["faults"]
     assert f["dropped_frames"] >= 3 and all(steps[k].dropped for k in (10, 11, 12))
     assert m["frames"] == 30 - f["dropped_frames"]  # only delivered frames are solved
-    # the rig fix is of the instant the rows were read, whatever the stamp: unchanged
+    # the rig fix is of the instant the rows were read, whatever the stamp: unchanged (the
+    # first frames, before the tracker knows the speedometer's 10 % bias, are off ~3.9 cm)
     assert m["solvers"]["rig"]["error_m"]["p95"] < 0.04
-    # the filter files a fix at the stamped time: 1 ms x 27.8 m/s = 2.8 cm of time error
-    # per frame, which it cannot tell from motion (measured 11 cm p95): bounded, reported
-    assert 0.01 < m["solvers"]["kalman"]["error_m"]["p95"] < 0.25
+    # the tracker files each fix at its stamp with the clock's spec in R (1 ms x 27.8 m/s =
+    # 2.8 cm along the road) and is scored at the stamp. Against the state at the stamp the
+    # fixes themselves are off by ~2.8 cm (measured p95 6.2 cm); the filter averages them
+    # (measured 2.5 cm, of which the first frames' speedometer bias is most)
+    traj = d.world.trajectory
+    delivered = [st for st in steps if not st.dropped]
+    rig_at_stamp = [np.linalg.norm(np.asarray(st.fixes["rig"].position_m) - traj.state(st.track.t_s).position_m)
+                    for st in delivered if st.fixes["rig"].ok]
+    kalman = m["solvers"]["kalman"]["error_m"]["p95"]
+    assert 0.002 < kalman < 0.8 * np.percentile(rig_at_stamp, 95)
+    # and it believes its covariance: NEES mean near 3 (30 frames: a loose band; measured 1.3)
+    assert 1.0 < m["tracking"]["nees_mean"] < 6.0
+
+
+def test_timestamp_jitter_beyond_the_clock_spec_is_seen_in_the_nees():
+    # the same jitter with a spec of 0: the filter takes the stamps as exact and its NEES
+    # says it is wrong (measured 230): the spec is what makes the jitter survivable
+    _, _, m = drive_faulty(faulty(timestamp_jitter_s=0.001))
+    assert m["tracking"]["nees_mean"] > 15.0
 
 
 # --- 4. same answer twice; long drives, nothing lost --------------------------------------

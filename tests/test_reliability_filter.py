@@ -4,12 +4,14 @@ emits is non-finite.
 
 The drives are projected-point frames (``drive_sim.synthetic.observe``: every visible
 lamp centre projected with the rolling shutter, 0.3 px Gaussian centroid noise, the
-noise the rig solver's covariance assumes) on the scenario's own world: highway-env
+noise the rig solver's covariance is told to assume) on the scenario's own world: highway-env
 trajectory and traffic, lamp map, rig, speedometer (bias and noise) and gyro
 (``drive_sim.sensors``), through ``positioning.receiver.Receiver`` as a car runs it.
 Rendered frames are left out on purpose: their centroids are better than 0.3 px (the
-rendered default drive's fixes have a position NEES of 1.5, not 3), which would test the
-renderer's noise against the solver's assumption rather than the filter.
+rendered default drive's fixes have a position NEES of 0.85 at 0.3 px, not 3), which
+would test the renderer's noise against the solver's assumption rather than the filter;
+default.toml sets ``pixel_noise_px = 0.15`` for them (fix NEES 3.3), and the README
+gives the rendered drives' figures.
 """
 
 from __future__ import annotations
@@ -33,8 +35,11 @@ from positioning.solvers import finite_or_failure
 from positioning.tracking import Tracker, nees
 
 ROOT = Path(__file__).resolve().parents[1]
-DEFAULT = sc.load(ROOT / "scenarios" / "default.toml")
-NOISE_PX = 0.3  # = RigOptions.pixel_noise_px: the fixes' covariance is honest
+NOISE_PX = 0.3  # projected centroid noise [px], and what the fixes' covariance assumes: it is honest
+# default.toml assumes its physical camera's 0.15 px; the projected points here carry
+# 0.3 px, the level the process noise was sized at. (At 0.15 px on projected points the
+# motion model shows: NIS 2.60 and NEES 4.70, both just outside their bands.)
+DEFAULT = sc.load(ROOT / "scenarios" / "default.toml").replace(positioning__pixel_noise_px=NOISE_PX)
 
 
 def drive(scenario: sc.Scenario):
