@@ -160,8 +160,9 @@ def _need(data, *names):
     return all(n in data for n in names)
 
 
-def _mean_at(summary, variant, solver, pick):
-    x, y = _series(summary, variant, solver, "mean_m")
+def _mean_at(summary, variant, solver, pick, column="mean_m"):
+    """``column`` of ``solver`` at the swept value pick(values) picks (np.argmin: the lowest)."""
+    x, y = _series(summary, variant, solver, column)
     return float(y[pick(x)]) if len(x) else float("nan")
 
 
@@ -183,19 +184,25 @@ def _judge_uncompensated_grows(data):
 
 
 def _judge_compensated_exact(data):
+    # judged on the rig solver, which reaches the CRLB; the paper's fused DLT is degenerate
+    # on these coplanar effective points (DESIGN.md): ~1 m at every speed, its trend is noise
     if not _need(data, "speed"):
         return None
     s = data["speed"]
     v = _first(s, "speedometer exact")
-    parts, ok = [], True
-    for solver in ("paper_dlt", "rig"):
-        lo, hi = _mean_at(s, v, solver, np.argmin), _mean_at(s, v, solver, np.argmax)
-        ok &= hi < lo
-        parts.append(f"{solver} mean {_cm(lo)} cm at the lowest speed, {_cm(hi)} cm at the highest")
-    why = "" if ok else " (with an exact speedometer our compensation removes the rolling shutter at any speed, and " \
-                        "what is left is the centroid noise, whose CRLB does not depend on the speed; the paper " \
-                        "explains its fall by nearer lamps at speed, Fig. 10)"
-    return (REPRODUCED if ok else NOT_REPRODUCED), "; ".join(parts) + why
+    lo, hi = _mean_at(s, v, "rig", np.argmin), _mean_at(s, v, "rig", np.argmax)
+    b_lo, b_hi = _mean_at(s, v, "rig", np.argmin, "crlb_m"), _mean_at(s, v, "rig", np.argmax, "crlb_m")
+    d_lo, d_hi = _mean_at(s, v, "paper_dlt", np.argmin), _mean_at(s, v, "paper_dlt", np.argmax)
+    ok = hi < 0.9 * lo  # falls: by a tenth at least from the lowest to the highest speed
+    text = (f"rig mean {_cm(lo)} cm at the lowest speed, {_cm(hi)} cm at the highest; its CRLB {_cm(b_lo)} -> "
+            f"{_cm(b_hi)} cm; paper_dlt {_cm(d_lo)} -> {_cm(d_hi)} cm (degenerate here: its trend is noise)")
+    if ok and b_hi < b_lo:
+        text += (" -- the bound falls with the error: at speed the rows of one frame are read along a longer stretch "
+                 "of road, a wider baseline for the same lamps")
+    elif not ok:
+        text += (" -- with an exact speedometer our compensation removes the rolling shutter at any speed and what "
+                 "is left is the centroid noise; the paper explains its fall by nearer lamps at speed, Fig. 10")
+    return (REPRODUCED if ok else NOT_REPRODUCED), text
 
 
 def _judge_compensated_stable(data):
@@ -219,8 +226,8 @@ def _judge_always_better(data):
     paper = [n for n in ("speed", "resolution", "exposure", "focal", "blooming") if n in data]
     if not paper:
         return None
-    worse = []
-    total = 0
+    worse = {comp: [] for comp, _ in pairs}
+    total = {comp: 0 for comp, _ in pairs}
     for name in paper:
         for r in data[name]:
             for comp, unc in pairs:
@@ -228,12 +235,14 @@ def _judge_always_better(data):
                     continue
                 other = [q for q in data[name] if q["solver"] == unc and q["variant"] == r["variant"] and q["value"] == r["value"]]
                 if other:
-                    total += 1
+                    total[comp] += 1
                     if not float(r["mean_m"]) < float(other[0]["mean_m"]):
-                        worse.append(f"{name} {float(r['value']):g} {comp}")
-    verdict = REPRODUCED if not worse else NOT_REPRODUCED
-    return verdict, f"compensated mean below uncompensated at {total - len(worse)} of {total} points of {', '.join(paper)}" + (
-        f"; not at {', '.join(worse[:6])}" if worse else "")
+                        worse[comp].append(f"{name} {float(r['value']):g}")
+    verdict = REPRODUCED if not any(worse.values()) else NOT_REPRODUCED
+    parts = [f"{comp}: compensated mean below uncompensated at {total[comp] - len(worse[comp])} of {total[comp]} points"
+             + (f" (not at {', '.join(worse[comp][:6])}{', ...' if len(worse[comp]) > 6 else ''})" if worse[comp] else "")
+             for comp, _ in pairs if total[comp]]
+    return verdict, f"over {', '.join(paper)}: " + "; ".join(parts)
 
 
 def _judge_distance(data):
