@@ -372,13 +372,21 @@ def _judge_indoor_blooming(data):
     s = data["indoor"]
     rows = sorted(_rows(s, s[0]["variant"], "rig"), key=lambda q: float(q["value"]))
     fixed = [q for q in rows if float(q["fix_rate"]) > 0.5]
-    grows = len(fixed) >= 2 and float(fixed[-1]["mean_m"]) > float(fixed[0]["mean_m"])
+    # grows: the last level with a fix at least twice the error of the first
+    grows = len(fixed) >= 2 and float(fixed[-1]["mean_m"]) > 2.0 * float(fixed[0]["mean_m"])
     lost = [float(q["value"]) for q in rows if float(q["fix_rate"]) <= 0.5]
-    early = bool(lost) and min(lost) <= 8
-    why = (" -- from the lowest lost level on, the detector's top-hat (``positioning.detect``, a window of 1/32 of "
-           "the image side) is smaller than the blooming disc: it cuts each saturated disc into rim fragments that "
-           "match no lamp, so positions are lost long before the paper's level 12") if early else ""
-    return (REPRODUCED if grows and not early else NOT_REPRODUCED), f"rig {_indoor_levels(s, 'rig')}" + why
+    lost_like_paper = bool(lost) and 10 <= min(lost) <= 13
+    why = []
+    if not grows:
+        why.append("the error does not grow before the loss: the renderer's halo is a symmetric Gaussian about each "
+                   "LED, so the weighted centroids stay put (the detector's window widens to the saturated disc, "
+                   "``positioning.detect.fit_kernel_px``)")
+    if lost:
+        why.append(f"positions are lost from level {min(lost):g}, where the saturated discs of neighbouring LEDs "
+                   "merge into one saturated region (a third of the frame at level 12) in which no blob is a single "
+                   "lamp (too_few_lamps)")
+    verdict = REPRODUCED if grows and lost_like_paper else NOT_REPRODUCED
+    return verdict, f"rig {_indoor_levels(s, 'rig')}" + (" -- " + "; ".join(why) if why else "")
 
 
 def _judge_indoor_single_camera(data):

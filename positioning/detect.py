@@ -16,8 +16,9 @@ Choices the paper leaves open (said here once):
   a long thin blur streak both need k > 20, not > 60). Default
   ``default_kernel_px``: 1/32 of the smaller image side, odd, at least 15 (75 px at
   3600 x 2400) -- an LED that fills 75 x 75 px at 35 mm is a 30 cm face less than
-  ~14 m away, i.e. the car is under it. A larger face would be opened away entirely
-  (no_bg = 0 inside) and missed: pass a larger ``kernel_px``.
+  ~14 m away, i.e. the car is under it. A larger bright blob (a lamp overhead, a
+  blooming disc) would be opened into rim fragments, so ``fit_kernel_px`` widens the
+  window for the frame whose largest bright blob would not fit it.
 - Contrast stretch: linear from 0 to the maximum (not Matlab's imadjust 1 %/99 %
   quantiles: with LEDs covering < 1 % of the frame the 99 % quantile is background
   noise, and stretching to it turns noise into "LEDs").
@@ -137,6 +138,41 @@ def default_kernel_px(shape: tuple[int, int]) -> int:
     75
     """
     k = max(15, min(shape[:2]) // 32)
+    return k if k % 2 == 1 else k + 1
+
+
+FIT_STRIDE = 4  # ``fit_kernel_px`` looks at every 4th row and column [px]
+FIT_MARGIN = 1.5  # the fitted window is this many times the largest bright blob's smaller side
+
+
+def fit_kernel_px(image: np.ndarray, kernel_px: int, min_contrast: float = 12.0) -> int:
+    """The opening window for this frame: ``kernel_px``, or wider where a bright blob
+    would not fit in it (a blooming disc, a lamp right overhead) [px], odd.
+
+    An opening with a k x k window cuts any bright structure whose smaller side is k or
+    more into rim fragments (no_bg = 0 inside), so such a lamp is lost, or found as
+    fragments. Bright = above half the frame's peak over its minimum (the saturated disc
+    of a blooming lamp, a lamp's face), on every ``FIT_STRIDE``-th row and column; if the
+    largest blob's smaller side s is within two strides of k, the window becomes
+    ``FIT_MARGIN`` x s (at most the smaller image side). Night frames of lamps smaller than
+    the window (every shipped scenario below blooming level ~2) keep ``kernel_px``.
+
+    >>> img = np.zeros((600, 600), np.uint8); img[200:400, 150:450] = 255
+    >>> fit_kernel_px(img, 19)
+    301
+    """
+    sample = image[::FIT_STRIDE, ::FIT_STRIDE]
+    lo, hi = int(sample.min()), int(sample.max())
+    if hi - lo < min_contrast:
+        return kernel_px
+    bright = (sample > lo + (hi - lo) // 2).view(np.uint8)
+    n, _, stats, _ = cv2.connectedComponentsWithStats(bright, connectivity=8)
+    if n <= 1:
+        return kernel_px
+    side = int(np.minimum(stats[1:, cv2.CC_STAT_WIDTH], stats[1:, cv2.CC_STAT_HEIGHT]).max()) * FIT_STRIDE
+    if side < kernel_px - 2 * FIT_STRIDE:
+        return kernel_px
+    k = min(int(FIT_MARGIN * side), min(image.shape[:2]))
     return k if k % 2 == 1 else k + 1
 
 
@@ -287,7 +323,8 @@ def detect_leds(
         One camera frame (grey).
     min_pixels : components with fewer pixels are rejected ("small") [px]
     kernel_px : side of the opening's square window [px], odd; None =
-        ``default_kernel_px`` (must exceed the smaller side of the largest LED)
+        ``default_kernel_px``, widened by ``fit_kernel_px`` where the frame's largest
+        bright blob would not fit (it must exceed the smaller side of the largest LED)
     min_contrast : least LED grey above the background [grey levels]
     noise_sigmas : threshold floor above the median, in robust noise sigmas
     threshold_rule : "noise" (the noise floor) or "otsu" (the paper's step 4, raised
@@ -300,7 +337,7 @@ def detect_leds(
     """
     _check_rule(threshold_rule)
     img = _check_image(image)
-    k = default_kernel_px(img.shape) if kernel_px is None else int(kernel_px)
+    k = fit_kernel_px(img, default_kernel_px(img.shape), min_contrast) if kernel_px is None else int(kernel_px)
     no_bg = _subtract_background(img, k)
     threshold, bias = _threshold(_histogram(no_bg), min_contrast, noise_sigmas, threshold_rule)
     if threshold is None:
@@ -427,7 +464,7 @@ def detect_leds_fast(
         raise ValueError(f"factor must be 1, 2, 4 or 8, got {factor}")
     img = _check_image(image)
     H, W = img.shape
-    k = default_kernel_px(img.shape) if kernel_px is None else int(kernel_px)
+    k = fit_kernel_px(img, default_kernel_px(img.shape), min_contrast) if kernel_px is None else int(kernel_px)
     if H % factor or W % factor or H < 3 * factor or W < 3 * factor:
         return _detect_exact_histogram(img, k, min_pixels, min_contrast, noise_sigmas, threshold_rule, gamma, factor)
     # routing only (both branches are exact): a noisy or uneven background, where

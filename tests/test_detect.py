@@ -17,6 +17,7 @@ from positioning.detect import (
     default_kernel_px,
     detect_leds,
     detect_leds_fast,
+    fit_kernel_px,
 )
 
 SS = 8  # supersampling per pixel side for exact-coverage drawing
@@ -228,6 +229,33 @@ def test_lamp_wider_than_the_kernel_needs_a_larger_kernel():
     img = draw(SHAPE, [wide, big], noise=0.5)
     assert len(detect_leds(img, kernel_px=21).blobs) == 1
     assert len(detect_leds(img, kernel_px=45).blobs) == 2
+
+
+def test_blooming_disc_wider_than_the_default_kernel_is_one_blob():
+    """A saturated blooming disc 240 px across with a Gaussian halo (what the renderer's
+    level-8 blooming makes of a 30 px lamp) at a 1/32-side default window of 75 px: fixed,
+    the opening cuts it into rim fragments whose centroids are off the lamp; fitted to
+    the frame (``fit_kernel_px``), it is one blob centred on the lamp, in both detectors."""
+    H, W = 2400, 3600
+    yy, xx = np.mgrid[0:H, 0:W]
+    cu, cv = 1800.3, 1200.7
+    r = np.hypot(xx - cu, yy - cv)
+    img = np.clip(5.0 + 400.0 * np.exp(-0.5 * (np.maximum(r - 90.0, 0.0) / 20.0) ** 2), 0, 255).astype(np.uint8)
+    k0 = default_kernel_px(img.shape)
+    fixed = detect_leds(img, kernel_px=k0)
+    assert len(fixed.blobs) != 1 or np.hypot(*np.subtract(fixed.blobs[0].pixel, (cu, cv))) > 1.0
+    k = fit_kernel_px(img, k0)
+    assert k > 1.0 * 2 * 90 and k % 2 == 1  # wider than the saturated disc (its smaller side)
+    for found in (detect_leds(img), detect_leds_fast(img)):
+        assert found.kernel_px == k and len(found.blobs) == 1
+        # symmetric disc: its weighted centroid is its centre (area coverage of the drawing: < 0.05 px)
+        assert np.hypot(*np.subtract(found.blobs[0].pixel, (cu, cv))) < 0.05
+
+
+def test_fit_kernel_leaves_lamps_that_fit_alone():
+    img = draw(SHAPE, [[(100.0, 100.0), (160.0, 100.0), (160.0, 120.0), (100.0, 120.0)]], noise=0.5)
+    assert fit_kernel_px(img, 45) == 45  # a 60 x 20 px lamp fits a 45 px window (smaller side 20)
+    assert fit_kernel_px(np.zeros((64, 64), np.uint8), 15) == 15  # nothing bright: unchanged
 
 
 def test_fast_path_equals_algorithm_2_full_frame():
