@@ -31,7 +31,9 @@ Measurements ``z`` with their ``H`` and ``R``:
         ``TrackerParams`` defaults when the solver gives none. A fix solved with a
         compensation speed s_f moves with it (``Fix.speed_sensitivity`` g): h(x) = pose +
         g (s_f - v), H = [pose | -g on v] (``_fix_model``); the solver's speed "consider"
-        term is taken back out of R, since the speed is now in the state. Gated on the
+        term is taken back out of R, since the speed is now in the state. A frame stamp
+        off by N(0, sigma_t^2) (``SensorSpecs.timestamp_std_s``, the clock's spec) adds
+        sigma_t^2 d d' to R, d = (v_x, v_y, 0, omega) (``_timestamp_R``). Gated on the
         3-dof Mahalanobis distance of the position innovation: d^2 = y' S^-1 y >
         ``gate_chi2`` (16.27 = chi^2 3 dof, p = 0.999) rejects the fix; d^2 is the NIS.
     speedometer: s = v (1 + b), nonlinear (H = [.., 1 + b, .., v]); std

@@ -220,3 +220,18 @@ def test_tracks_a_highway_env_lane_change_without_gating():
     assert sum(not s.fix_accepted for _, _, s in run[1:]) <= 1
     filt, raw = _errors(run)
     assert np.percentile(filt, 95) < 0.5 * np.percentile(raw, 95)
+
+
+def test_timestamp_spec_adds_v_squared_sigma_squared_along_the_heading():
+    # hand-computed: heading 0 drives along +Y, v = 27.8 m/s, omega = 0.1 rad/s, sigma_t = 1 ms:
+    # R_t = sigma_t^2 d d' with d = (0, 27.8, 0, 0.1): 7.7e-4 m^2 along Y (2.78 cm std), nothing across
+    from positioning.tracking import IPSI, IV, IW, SensorSpecs
+
+    tr = Tracker(TrackerParams(), SensorSpecs(timestamp_std_s=1e-3))
+    x = np.zeros(7)
+    x[IV], x[IPSI], x[IW] = 27.8, 0.0, 0.1
+    R = tr._timestamp_R(x)
+    assert R[1, 1] == pytest.approx(27.8**2 * 1e-6) and R[3, 3] == pytest.approx(0.01 * 1e-6)
+    assert R[1, 3] == pytest.approx(27.8 * 0.1 * 1e-6)
+    assert abs(R[0, 0]) < 1e-20 and R[2, 2] == 0.0
+    assert not Tracker(TrackerParams(), SensorSpecs())._timestamp_R(x).any()  # no spec: nothing added
