@@ -525,6 +525,7 @@ def run_sweep(name: str, quick: bool = False, workers: int | None = None, schedu
         raise InputError(f"--out: {out} is not writable")
     workers = (os.cpu_count() or 1) if workers is None else int(workers)
     tic = time.perf_counter()
+    load_start = os.getloadavg()[0]  # other work on the machine slows the wall time
     tasks = build_tasks(sweep, quick)
     results = run_tasks(tasks, workers, scheduler, progress)
     samples, summary = summarise(sweep, results, tasks)
@@ -533,6 +534,7 @@ def run_sweep(name: str, quick: bool = False, workers: int | None = None, schedu
     write_csv(out / "summary.csv", SUMMARY_COLUMNS, summary)
     meta = {"sweep": name, "quick": bool(quick), "quick_note": QUICK_NOTE if quick else "", "tasks": len(tasks), "frames": sum(t.frames for t in tasks),
             "wall_s": round(wall_s, 1), "executor": scheduler or f"process pool, {workers} workers",
+            "machine": {"cpus": os.cpu_count(), "load_start": round(load_start, 1), "load_end": round(os.getloadavg()[0], 1)},
             "samples": str(out / "samples.csv"), "summary": str(out / "summary.csv"),
             "plot": str(out / f"{name}.png"), "report": str(out / "report.md")}
     from drive_sim import sweep_report

@@ -137,7 +137,8 @@ def sweep_markdown(sweep, summary: list[dict], meta: dict, png: str) -> str:
     verdicts = [c for c in CLAIMS if sweep.name in c.sweeps]
     lines = [f"# drive-sim sweep {sweep.name} ({sweep.figure}) -- {label}", "",
              f"![{sweep.name}]({png})", "", f"**The paper:** {sweep.claim}", "",
-             f"{meta['tasks']} tasks, {meta['frames']} frames, {meta['wall_s']} s wall time ({meta['executor']}).", ""]
+             f"{meta['tasks']} tasks, {meta['frames']} frames, {meta['wall_s']} s wall time ({meta['executor']}"
+             f"{_machine(meta)}).", ""]
     for c in verdicts:
         judged = c.judge({sweep.name: summary})
         if judged is not None:
@@ -475,6 +476,14 @@ def read_summary(path: Path) -> list[dict]:
     return out
 
 
+def _machine(meta: dict) -> str:
+    """', on N cores at load L': what the wall time was measured on (older runs: nothing)."""
+    m = meta.get("machine")
+    if not m:
+        return ""
+    return f", {m['cpus']} cores, load average {m['load_start']:g} at the start, {m['load_end']:g} at the end"
+
+
 def gather(specs: dict, sweeps_dir: Path, docs_dir: Path) -> Path:
     """docs/REPORT.md from every sweep of ``specs`` (name -> ``sweep.SweepSpec``) found
     under ``sweeps_dir`` (their plots copied to ``docs_dir/sweeps/``): each claim with its
@@ -506,7 +515,7 @@ def gather(specs: dict, sweeps_dir: Path, docs_dir: Path) -> Path:
             shutil.copyfile(png, docs_dir / "sweeps" / png.name)
         label = "quick" if meta["quick"] else "full"
         lines += [f"### {name} ({specs[name].figure}), {label}: {meta['frames']} frames in {meta['wall_s']} s "
-                  f"({meta['executor']})", "", f"**The paper:** {specs[name].claim}", "",
+                  f"({meta['executor']}{_machine(meta)})", "", f"**The paper:** {specs[name].claim}", "",
                   f"![{name}](sweeps/{png.name})", ""]
     missing = [n for n in specs if n not in metas]
     if missing:
