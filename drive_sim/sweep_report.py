@@ -254,10 +254,15 @@ def _judge_distance(data):
     rows = {r["solver"]: r for r in _rows(s, v)}
     unc, comp = rows["rig_uncompensated"], rows["rig"]
     x_small = unc["mean_abs_x_m"] < 0.5 * unc["mean_abs_y_m"]
-    x_same = abs(unc["mean_abs_x_m"] - comp["mean_abs_x_m"]) < 0.5 * max(unc["mean_abs_x_m"], comp["mean_abs_x_m"])
+    # "almost the same" on the figure's scale: compensation changes X by under a tenth of
+    # what it changes Y (Fig. 12 plots both on one axis)
+    dx = abs(unc["mean_abs_x_m"] - comp["mean_abs_x_m"])
+    dy = abs(unc["mean_abs_y_m"] - comp["mean_abs_y_m"])
+    x_same = dx < 0.1 * dy
     y_better = comp["mean_abs_y_m"] < 0.5 * unc["mean_abs_y_m"]
     ok = x_small and x_same and y_better
     return (REPRODUCED if ok else NOT_REPRODUCED), (
+        f"compensation changes the rig's mean |x| by {_cm(dx)} cm and |y| by {_cm(dy)} cm; "
         f"rig uncompensated mean |x| {_cm(unc['mean_abs_x_m'])} cm vs |y| {_cm(unc['mean_abs_y_m'])} cm; compensated "
         f"|x| {_cm(comp['mean_abs_x_m'])} cm, |y| {_cm(comp['mean_abs_y_m'])} cm; paper DLT uncompensated |x| "
         f"{_cm(rows['paper_dlt_uncompensated']['mean_abs_x_m'])}, |y| {_cm(rows['paper_dlt_uncompensated']['mean_abs_y_m'])} cm")
