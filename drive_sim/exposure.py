@@ -380,12 +380,21 @@ def sub_periods(intrinsics: CameraIntrinsics, t_frame_s: float, time_step_s: flo
     return SubPeriods(step, offsets, times, ws, we, fk, sk, fr, sr)
 
 
-def waveform_values(waveform: Waveform | None, times_s: np.ndarray) -> np.ndarray:
+def waveform_values(waveform: Waveform | None, times_s: np.ndarray, step_s: float = 0.0) -> np.ndarray:
     """Relative intensity (K,) of a lamp at ``times_s``; None = constant 1.
+
+    step_s : the sub-period T [s] each instant stands for: a waveform with a
+        ``mean_over(times_s, width_s)`` method (``drive_sim.vlc``'s transmitters) gives its
+        exact mean over [t - T/2, t + T/2], so that chips shorter than or not aligned with
+        the sub-periods integrate right; others are sampled at the instants.
     Raise ValueError if the waveform returns a wrong shape or values outside [0, 1]."""
     if waveform is None:
         return np.ones(len(times_s))
-    w = np.asarray(waveform(np.asarray(times_s, float)), dtype=float)
+    mean_over = getattr(waveform, "mean_over", None)
+    if step_s > 0 and mean_over is not None:
+        w = np.asarray(mean_over(np.asarray(times_s, float), float(step_s)), dtype=float)
+    else:
+        w = np.asarray(waveform(np.asarray(times_s, float)), dtype=float)
     w = np.broadcast_to(w, np.shape(times_s)) if w.ndim == 0 else w
     if w.shape != np.shape(times_s):
         raise ValueError(f"waveform must return shape {np.shape(times_s)}, got {w.shape}")

@@ -88,7 +88,7 @@ def led_exposure_reference(
     corners = lamps.corners_m()
     waveforms = waveforms or {}
     weights = np.stack([  # (N, n) L_j * w_j(t_k) * T_i
-        lamps.luminance_cd_m2[j] * ex.waveform_values(waveforms.get(int(i)), sp.times_s) * sp.step_s
+        lamps.luminance_cd_m2[j] * ex.waveform_values(waveforms.get(int(i)), sp.times_s, sp.step_s) * sp.step_s
         for j, i in enumerate(lamps.ids)
     ]) if len(lamps) else np.zeros((0, len(sp.times_s)))
     blooming = model.blooming_level > 1.0

@@ -267,7 +267,7 @@ class CameraRenderer:
                 m = kept.get(int(lamp_id))
                 if m is not None and fn is not None:
                     at = pair_lg == lamp_idx[m]
-                    w_pair[at] *= ex.waveform_values(fn, times[k_lo:][pair_k[at]])
+                    w_pair[at] *= ex.waveform_values(fn, times[k_lo:][pair_k[at]], self.step)
         ps = p.take(sel, axis=0).transpose(2, 1, 0)  # (3, 4, S): all corners in front
         uv = self.f2 * ps[:2] / ps[2] + self.c2  # (2, 4, S) [px]
         # area coverage with a lens blur: on PSF_SUPERSAMPLING cells per pixel side

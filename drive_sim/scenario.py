@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from drive_sim.checks import Check
+from drive_sim.vlc import VlcConfig
 from positioning.camera import CameraIntrinsics, Rig, RigCamera
 from positioning.lamps import LampMap
 from positioning.receiver import ReceiverConfig, check_tracking
@@ -384,6 +385,7 @@ class Scenario:
     record: RecordConfig = field(default_factory=RecordConfig)
     check: tuple[Check, ...] = ()  # [[check]] error bounds for `drive-sim run --check` (drive_sim.checks)
     faults: FaultsConfig = field(default_factory=FaultsConfig)
+    vlc: VlcConfig = field(default_factory=VlcConfig)  # what the lamps broadcast (drive_sim.vlc)
     source: str = "<defaults>"  # path the scenario was read from
 
     def validate(self, where: str) -> None:
@@ -391,7 +393,7 @@ class Scenario:
         _check(len(self.rig) >= 1, f"{where}: rig", "needs at least one camera")
         names = [r.name for r in self.rig]
         _check(len(set(names)) == len(names), f"{where}: rig", f"camera names must be unique, got {names}")
-        for key in ("drive", "speedometer", "gyro", "lights", "camera", "effects", "render", "record", "faults"):
+        for key in ("drive", "speedometer", "gyro", "lights", "camera", "effects", "render", "record", "faults", "vlc"):
             getattr(self, key).validate(f"{where}: {key}")
         for k, r in enumerate(self.rig):
             r.validate(f"{where}: rig[{k}]")
@@ -408,6 +410,7 @@ class Scenario:
         for key, wanted in (("dead_lamps", self.faults.dead_lamps), ("map_errors", [m.id for m in self.faults.map_errors])):
             unknown = sorted(set(wanted) - ids)
             _check(not unknown, f"{where}: faults.{key}", f"lamp ids not on the road: {unknown}")
+        self._check_vlc(where)
         try:
             check_tracking(self.positioning, self.tracking)
         except ValueError as exc:
@@ -415,6 +418,20 @@ class Scenario:
         _check(0 <= self.seed <= SEED_MAX, f"{where}: seed", f"must be in [0, 2**32 - 1], got {self.seed}")
         self._check_limits(where)
         self._check_physics(where)
+
+    def _check_vlc(self, where: str) -> None:
+        """[vlc] against the rest: decoded IDs need lamps that broadcast them; the frame
+        scheme's carrier must be a multiple of its frame rate (two frames then sample one
+        level of a bit 0)."""
+        v = self.vlc
+        if self.positioning.ids == "decode":
+            _check(v.scheme == "manchester", f"{where}: positioning.ids",
+                   f"'decode' reads the Manchester stripes: needs [vlc] scheme = 'manchester', got {v.scheme!r}")
+        if v.scheme == "frame":
+            rate = v.frame_rate_hz or self.drive.frame_rate_hz
+            ratio = v.carrier_hz / rate
+            _check(abs(ratio - round(ratio)) < 1e-9, f"{where}: vlc.carrier_hz",
+                   f"must be a multiple of the frame rate {rate:g} Hz, got {v.carrier_hz:g}")
 
     def memory_estimate_bytes(self) -> int:
         """Peak memory a drive of this scenario needs, estimated from its sizes [B]

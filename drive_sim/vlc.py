@@ -1,0 +1,167 @@
+"""The lamps' transmitters: each lamp's intensity waveform from its ID and the
+scenario's ``[vlc]`` scheme, fed to the renderer's time-varying intensity hook
+(``waveforms``: lamp id -> callable(times [s]) -> relative intensity in [0, 1]).
+
+Schemes (``[vlc] scheme``; the numbers behind the defaults are in scenarios/README.md):
+
+- ``"manchester"``: the Manchester OOK packet of ``positioning.vlc.packet`` repeated
+  without gaps (preamble, local ID code, CRC-8), chips of ``chip_s``, "off" chips at
+  ``off_level``. Seen as stripes by a rolling shutter whose exposure is a few rows.
+- ``"frame"``: a frame-rate scheme in the spirit of IEEE 802.15.7's UFSOOK, for far
+  lamps and long exposures: one bit per two camera frames (at the nominal
+  ``frame_rate_hz``), sent as a square wave of ``carrier_hz`` (a multiple of the frame
+  rate: two frames sample the same level: bit 0) or ``carrier_hz + frame_rate_hz / 2``
+  (they sample opposite levels: bit 1), over the same bits as the Manchester packet
+  (a start-of-frame run of four 1s is its preamble). Square waves of a few hundred Hz
+  are flicker-free, and their mean is 1/2 at any exposure. (No receiver decodes it
+  yet: see README, issue 9.)
+- ``"none"``: constant lamps (the default of scenarios without a [vlc] table).
+
+Each lamp's clock has its own phase (uniform over a packet) and frequency error
+(uniform within +-``clock_ppm``), drawn from the scenario seed: the receiver knows
+neither (it folds by its own clock; scenarios/README.md says what the drift costs).
+
+Waveforms have ``mean_over(times, width)``: the exact mean over [t - w/2, t + w/2], so
+the renderer's sub-periods (one row time by default, 20.8 us, a quarter of a chip)
+integrate every chip edge exactly wherever it falls (``exposure.waveform_values``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from positioning.lamps import LampMap
+from positioning.vlc.packet import ManchesterPacket
+
+SCHEMES = ("none", "manchester", "frame")
+VLC_STREAM = 0x71C  # second seed word of the transmitters' clock draws (apart from every other draw)
+FRAME_SOF_BITS = (1, 1, 1, 1)  # the frame-rate scheme's start of frame
+
+
+@dataclass(frozen=True)
+class VlcConfig:
+    """The scenario's ``[vlc]`` table (units in brackets).
+
+    scheme : "none", "manchester" or "frame"
+    chip_s : Manchester chip [s] (4 Table 1 rows: 83.3 us)
+    id_bits : bits of each lamp's broadcast code (code = lamp id mod 2**id_bits)
+    off_level : relative intensity of an off chip, in [0, 1)
+    clock_ppm : bound of each lamp's clock frequency error [ppm]
+    carrier_hz : frame scheme: bit-0 square wave [Hz]; must be a multiple of the frame rate
+    frame_rate_hz : frame scheme: the nominal camera frame rate [Hz] (0 = the drive's)
+    """
+
+    scheme: str = "none"
+    chip_s: float = 0.05 / 2400 * 4
+    id_bits: int = 16
+    off_level: float = 0.2
+    clock_ppm: float = 10.0
+    carrier_hz: float = 400.0
+    frame_rate_hz: float = 0.0
+
+    def validate(self, where: str) -> None:
+        from drive_sim.scenario import _check
+
+        _check(self.scheme in SCHEMES, f"{where}.scheme", f"must be one of {', '.join(SCHEMES)}, got {self.scheme!r}")
+        _check(1e-6 <= self.chip_s <= 1e-2, f"{where}.chip_s", f"must be in [1e-6, 1e-2] s, got {self.chip_s}")
+        _check(1 <= self.id_bits <= 32, f"{where}.id_bits", f"must be in [1, 32], got {self.id_bits}")
+        _check(0 <= self.off_level < 1, f"{where}.off_level", f"must be in [0, 1), got {self.off_level}")
+        _check(0 <= self.clock_ppm <= 1000, f"{where}.clock_ppm", f"must be in [0, 1000], got {self.clock_ppm}")
+        _check(self.carrier_hz > 0, f"{where}.carrier_hz", f"must be > 0, got {self.carrier_hz}")
+        _check(self.frame_rate_hz >= 0, f"{where}.frame_rate_hz", f"must be >= 0 (0 = the drive's), got {self.frame_rate_hz}")
+
+    @property
+    def packet(self) -> ManchesterPacket:
+        return ManchesterPacket(self.chip_s, self.id_bits, self.off_level)
+
+
+class ChipWaveform:
+    """A periodic sequence of equal-length chips as a waveform: level(t) =
+    levels[floor(x) mod n], x = ((t - t0) (1 + drift)) / chip_s.
+
+    levels : (n,) relative intensities in [0, 1]; chip_s [s]; t0_s : lamp clock offset [s];
+    drift : fractional clock frequency error (10 ppm = 1e-5)
+    """
+
+    def __init__(self, levels: np.ndarray, chip_s: float, t0_s: float = 0.0, drift: float = 0.0):
+        self.levels = np.asarray(levels, dtype=float)
+        self.chip_s, self.t0_s, self.drift = float(chip_s), float(t0_s), float(drift)
+        self._prefix = np.concatenate([[0.0], np.cumsum(self.levels)])  # chips' cumulative sum
+
+    def _x(self, times_s):
+        return (np.asarray(times_s, float) - self.t0_s) * (1.0 + self.drift) / self.chip_s
+
+    def __call__(self, times_s: np.ndarray) -> np.ndarray:
+        return self.levels[np.floor(self._x(times_s)).astype(np.int64) % len(self.levels)]
+
+    def _integral(self, x: np.ndarray) -> np.ndarray:
+        """Integral of the level over chips [0, x] [chips]."""
+        n = len(self.levels)
+        k = np.floor(x)
+        whole, i = np.divmod(k.astype(np.int64), n)
+        return whole * self._prefix[-1] + self._prefix[i] + (x - k) * self.levels[i]
+
+    def mean_over(self, times_s: np.ndarray, width_s: float) -> np.ndarray:
+        """Exact mean level over [t - w/2, t + w/2] for every t (w = ``width_s`` [s])."""
+        x = self._x(times_s)
+        half = 0.5 * width_s * (1.0 + self.drift) / self.chip_s
+        return np.clip((self._integral(x + half) - self._integral(x - half)) / (2.0 * half), 0.0, 1.0)
+
+
+def manchester_levels(config: VlcConfig, lamp_id: int) -> np.ndarray:
+    """One packet of lamp ``lamp_id`` as chip levels (1 on, ``off_level`` off)."""
+    chips = config.packet.chips(config.packet.code_of(lamp_id))
+    return np.where(chips == 1, 1.0, config.off_level)
+
+
+def frame_waveform(config: VlcConfig, frame_rate_hz: float, lamp_id: int, t0_s: float, drift: float) -> "FrameWaveform":
+    """The frame scheme of lamp ``lamp_id``: start of frame, ID and CRC bits."""
+    packet = config.packet
+    bits = list(FRAME_SOF_BITS) + packet.payload_bits(packet.code_of(lamp_id))
+    return FrameWaveform(bits, config.carrier_hz, frame_rate_hz, t0_s, drift)
+
+
+class FrameWaveform:
+    """The frame-rate scheme of one lamp: bit j occupies [2j, 2j + 2) frame intervals of
+    its own clock; within it a square wave (level 1 in the first half of each period,
+    0 in the second) of ``carrier_hz`` (bit 0) or ``carrier_hz + rate / 2`` (bit 1),
+    restarted at each bit start. Mean 1/2 over every period."""
+
+    def __init__(self, bits, carrier_hz: float, frame_rate_hz: float, t0_s: float = 0.0, drift: float = 0.0):
+        self.bits = np.asarray(bits, dtype=np.int64)
+        self.carrier_hz, self.rate_hz = float(carrier_hz), float(frame_rate_hz)
+        self.t0_s, self.drift = float(t0_s), float(drift)
+        self.bit_s = 2.0 / self.rate_hz
+
+    def __call__(self, times_s: np.ndarray) -> np.ndarray:
+        t = (np.asarray(times_s, float) - self.t0_s) * (1.0 + self.drift)
+        j = np.floor(t / self.bit_s)
+        bit = self.bits[j.astype(np.int64) % len(self.bits)]
+        f = self.carrier_hz + 0.5 * self.rate_hz * bit
+        phase = ((t - j * self.bit_s) * f) % 1.0
+        return (phase < 0.5).astype(float)
+
+
+def clocks(lamps: LampMap, seed: int, period_s: float, ppm: float) -> tuple[np.ndarray, np.ndarray]:
+    """Each lamp's clock offset (N,) uniform in [0, period) [s] and fractional frequency
+    error (N,) uniform in [-ppm, ppm] 1e-6, from ``default_rng([seed, VLC_STREAM])``."""
+    rng = np.random.default_rng([int(seed), VLC_STREAM])
+    t0 = rng.uniform(0.0, period_s, len(lamps))
+    drift = rng.uniform(-ppm, ppm, len(lamps)) * 1e-6
+    return t0, drift
+
+
+def waveforms(config: VlcConfig, lamps: LampMap, seed: int, frame_rate_hz: float) -> dict | None:
+    """Lamp id -> waveform of every lamp under ``config`` (None for scheme "none")."""
+    if config.scheme == "none":
+        return None
+    if config.scheme == "manchester":
+        t0, drift = clocks(lamps, seed, config.packet.period_s, config.clock_ppm)
+        return {int(i): ChipWaveform(manchester_levels(config, int(i)), config.chip_s, t0[k], drift[k])
+                for k, i in enumerate(lamps.ids)}
+    rate = config.frame_rate_hz or frame_rate_hz
+    t0, drift = clocks(lamps, seed, 2.0 / rate, config.clock_ppm)
+    return {int(i): frame_waveform(config, rate, int(i), t0[k], drift[k]) for k, i in enumerate(lamps.ids)}

@@ -1,0 +1,173 @@
+"""The rolling-shutter stripe decoder of the Manchester packet (``positioning.vlc.packet``).
+
+A lamp that repeats its packet draws horizontal stripes across its blob: row r of a
+frame integrates the lamp's intensity over its exposure [t_r - E/2, t_r + E/2], t_r =
+t_s + r row_time (t_s: the middle of row 0's exposure). One frame shows a few chips of a
+54-chip packet; the decoder collects samples over frames and cameras and folds them
+onto the packet by their absolute time.
+
+1. ``row_samples`` -- per blob, one sample per interior row: the background-subtracted
+   *linear* exposure of the row (grey^gamma, the tone curve undone) summed over the
+   blob's columns and divided by the face's width at that row (its coverage per row).
+   The width comes from the bright rows themselves, modulation-free: a row's sum divided
+   by its peak is its width whatever the chip's level, and the widths of a
+   quadrilateral's rows lie on a line, fitted by weighted least squares; dark rows take
+   the fitted width. The first and last rows (partly covered vertically) are left out.
+2. ``StripeTrack`` -- the samples of one lamp (one tracked blob, both cameras), the last
+   ``span_s`` seconds of them (lamp clocks drift: 10 ppm over 1 s is 10 us, an eighth of a
+   chip).
+3. ``decode`` -- fold: phase = (t mod packet period) in sixteenths of a chip; for every
+   candidate start of the packet (864 of them), each chip's value is the mean of the
+   samples within a quarter chip of its centre (the exposure of 3/4 chip smears the
+   rest). The alignment that correlates best with its own hard decisions (preamble
+   1 1 1 0 0 0, then one sign per Manchester bit) wins, and then:
+   - every chip must have samples ("incomplete": not enough of the packet seen yet);
+   - the preamble's on - off amplitude A must be positive and every bit's chip
+     difference at least ``MIN_CONTRAST`` A ("no stripes": a long exposure averages the
+     modulation away -- at the paper's 1/2000 s the exposure is 6 chips long and the
+     contrast stays below 0.2);
+   - the CRC must hold ("crc").
+   Only then is there a code, with a confidence: the weakest bit's contrast (1 = as
+   clean as the preamble) times the margin of the winning alignment over the best
+   alignment at least half a chip from it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from positioning.vlc.packet import PREAMBLE, ManchesterPacket
+
+SUBBINS = 16  # phase bins per chip
+CENTRE_HALF_WIDTH = 0.25  # chips: samples this close to a chip's centre give its value
+MIN_CONTRAST = 0.4  # weakest bit's chip difference, as a fraction of the preamble's on - off
+SPAN_S = 1.0  # samples older than this are dropped [s]
+MIN_ROWS = 3  # a blob shorter than this has no interior row [rows]
+
+
+@dataclass(frozen=True)
+class Decoded:
+    """A decode attempt: ``code`` (None: undecodable, see ``reason``), ``confidence`` in
+    [0, 1], ``contrast`` (weakest bit / preamble amplitude), chips with samples."""
+
+    code: int | None
+    confidence: float
+    reason: str
+    contrast: float = 0.0
+    chips_seen: int = 0
+
+
+def row_samples(image: np.ndarray, rows: tuple[int, int], cols: tuple[int, int], t_s: float, row_time_s: float,
+                gamma: float = 2.2, margin_px: int = 2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One sample per interior row of a blob (module docstring, step 1).
+
+    image : (H, W) uint8 frame; rows, cols : the blob's (first, last) row and column [px]
+    t_s : the middle of row 0's exposure [s]; row_time_s [s]; gamma : the tone curve's
+    Returns (times (n,) [s], values (n,) linear exposure per covered pixel [grey^gamma /
+    255^gamma], weights (n,) the fitted width [px]); empty for blobs under ``MIN_ROWS``.
+    """
+    (r0, r1), (c0, c1) = rows, cols
+    empty = (np.zeros(0), np.zeros(0), np.zeros(0))
+    if r1 - r0 + 1 < MIN_ROWS:
+        return empty
+    H, W = image.shape
+    a0, a1, b0, b1 = max(r0 - margin_px, 0), min(r1 + margin_px + 1, H), max(c0 - margin_px, 0), min(c1 + margin_px + 1, W)
+    win = (image[a0:a1, b0:b1].astype(np.float64) / 255.0) ** gamma
+    ring = np.concatenate([win[0], win[-1], win[:, 0], win[:, -1]])
+    lin = np.clip(win - np.median(ring), 0.0, None)[r0 + 1 - a0:r1 - a0]  # interior rows
+    s = lin.sum(axis=1)
+    top = np.sort(lin, axis=1)[:, -2:].mean(axis=1) if lin.shape[1] >= 2 else lin.max(axis=1)
+    r = np.arange(r0 + 1, r1, dtype=float)
+    bright = top > 0.5 * top.max() if top.max() > 0 else np.zeros(len(top), bool)
+    if bright.sum() == 0:
+        return empty
+    width = s[bright] / top[bright]
+    if bright.sum() >= 2 and np.ptp(r[bright]) > 0:
+        wt = s[bright]
+        A = np.stack([np.ones(bright.sum()), r[bright]], axis=1) * wt[:, None]
+        coef = np.linalg.lstsq(A, width * wt, rcond=None)[0]
+        w_fit = coef[0] + coef[1] * r
+    else:
+        w_fit = np.full(len(r), width.mean())
+    ok = w_fit >= 1.0
+    return (t_s + r[ok] * row_time_s, s[ok] / w_fit[ok], w_fit[ok])
+
+
+class StripeTrack:
+    """The stripe samples of one lamp over frames and cameras (times must grow)."""
+
+    def __init__(self, span_s: float = SPAN_S):
+        self.span_s = float(span_s)
+        self.t = np.zeros(0)
+        self.v = np.zeros(0)
+        self.w = np.zeros(0)
+
+    def add(self, times_s: np.ndarray, values: np.ndarray, weights: np.ndarray) -> None:
+        if len(times_s) == 0:
+            return
+        self.t = np.concatenate([self.t, times_s])
+        self.v = np.concatenate([self.v, values])
+        self.w = np.concatenate([self.w, weights])
+        keep = self.t >= self.t.max() - self.span_s
+        if not keep.all():
+            self.t, self.v, self.w = self.t[keep], self.v[keep], self.w[keep]
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def decode(self, packet: ManchesterPacket) -> Decoded:
+        return decode(packet, self.t, self.v, self.w)
+
+
+def _box(a: np.ndarray, half: int) -> np.ndarray:
+    """Cyclic sums of a (B,) over bins c - half .. c + half - 1, for every c."""
+    c = np.concatenate([[0.0], np.cumsum(np.concatenate([a[-half:], a, a[:half]]))])
+    return c[2 * half:2 * half + len(a)] - c[:len(a)]
+
+
+def decode(packet: ManchesterPacket, times_s: np.ndarray, values: np.ndarray, weights: np.ndarray) -> Decoded:
+    """Decode the samples (times (n,) [s], values (n,), weights (n,)) of one lamp
+    (module docstring, step 3)."""
+    N = packet.n_chips
+    B = N * SUBBINS
+    if len(times_s) == 0:
+        return Decoded(None, 0.0, "incomplete: no samples")
+    phase = np.mod(np.asarray(times_s, float), packet.period_s) / packet.chip_s  # [chips]
+    b = np.minimum((phase * SUBBINS).astype(np.int64), B - 1)
+    w = np.asarray(weights, float)
+    sums = np.bincount(b, w * np.asarray(values, float), B)
+    cnts = np.bincount(b, w, B)
+    half = int(round(CENTRE_HALF_WIDTH * SUBBINS))
+    S, C = _box(sums, half), _box(cnts, half)
+    # chip j of the packet starting at bin s has its centre at bin s + 16 j + 8
+    idx = (np.arange(B)[:, None] + SUBBINS * np.arange(N)[None, :] + SUBBINS // 2) % B
+    Cs, Cc = S[idx], C[idx]
+    seen = Cc > 0
+    chip = np.divide(Cs, Cc, out=np.zeros_like(Cs), where=seen)
+    n_pre = len(PREAMBLE)
+    pre = np.array(PREAMBLE, bool)
+    amp = chip[:, :n_pre][:, pre].mean(axis=1) - chip[:, :n_pre][:, ~pre].mean(axis=1)
+    d = chip[:, n_pre::2] - chip[:, n_pre + 1::2]  # (B, bits): first minus second chip
+    score = np.abs(d).sum(axis=1) + n_pre / 2 * amp
+    complete = seen.all(axis=1)
+    n_seen = int(seen.sum(axis=1).max())
+    if not complete.any():
+        return Decoded(None, 0.0, f"incomplete: {n_seen} of {N} chips seen", chips_seen=n_seen)
+    score = np.where(complete, score, -np.inf)
+    s = int(np.argmax(score))
+    a = float(amp[s])
+    if not a > 0:
+        return Decoded(None, 0.0, "no stripes: no preamble contrast", chips_seen=N)
+    contrast = float(np.abs(d[s]).min() / a)
+    if contrast < MIN_CONTRAST:
+        return Decoded(None, 0.0, f"no stripes: bit contrast {contrast:.2f} < {MIN_CONTRAST}", contrast, N)
+    code = packet.check((d[s] > 0).astype(int))
+    if code is None:
+        return Decoded(None, 0.0, "crc: the bits do not check", contrast, N)
+    dist = np.abs((np.arange(B) - s + B // 2) % B - B // 2)  # cyclic distance from s [bins]
+    rival = np.max(np.where(dist >= SUBBINS // 2, score, -np.inf))
+    margin = 1.0 if not math.isfinite(rival) else max(0.0, 1.0 - max(rival, 0.0) / score[s])
+    return Decoded(code, float(min(1.0, contrast) * min(1.0, 4.0 * margin)), "ok", contrast, N)
