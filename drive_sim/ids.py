@@ -1,10 +1,12 @@
-"""Lamp IDs for detected blobs -- THE ONE PLACE where the receiver is handed truth.
+"""Lamp IDs for detected blobs from truth -- THE ONE PLACE where the receiver can be
+handed truth.
 
-Until lamps broadcast their IDs by visible light (the next capability), the drive
-loop labels each detected blob with the ID of the lamp whose rolling-shutter
-projection falls on it: a stand-in for perfect VLC decoding, selected by the
-scenario key ``[positioning] ids = "truth"``. Nothing else of the truth reaches the
-receiver; a VLC decoder replaces this module without touching the solvers.
+With ``[positioning] ids = "truth"`` (a labelled oracle for experiments, and the paper's
+own assumption in its scenarios) the drive loop labels each detected blob with the ID of
+the lamp whose rolling-shutter projection falls on it: perfect VLC decoding. With
+``ids = "decode"`` (the default) the receiver decodes the IDs itself
+(``positioning.vlc``) and this module only *scores* them (``truth_label``), in the
+metrics. Nothing else of the truth reaches the receiver.
 """
 
 from __future__ import annotations
@@ -33,18 +35,12 @@ def truth_ids(
     detections: list[Detection] = []
     messages: list[Message] = []
     for blob in blobs:
-        (r0, r1), (c0, c1) = blob.rows, blob.cols
         u, v = blob.pixel
-        inside = [
-            (lamp_id, (pu - u) ** 2 + (pv - v) ** 2)
-            for lamp_id, (pu, pv) in truth_pixels.items()
-            if c0 - margin_px <= pu <= c1 + margin_px and r0 - margin_px <= pv <= r1 + margin_px
-        ]
+        inside = lamps_on(blob, truth_pixels, margin_px)
         if not inside:
             messages.append(Message.info(f"{camera}: blob at ({u:.1f}, {v:.1f}) px matches no lamp; not used",
                                          key=f"{camera}/blob_without_lamp"))
             continue
-        inside.sort(key=lambda item: item[1])
         if len(inside) > 1:
             messages.append(Message.info(
                 f"{camera}: blob at ({u:.1f}, {v:.1f}) px covers lamps {[i for i, _ in inside]}; labelled {inside[0][0]}",
@@ -52,3 +48,23 @@ def truth_ids(
             ))
         detections.append(Detection(camera, int(inside[0][0]), (float(u), float(v))))
     return detections, messages
+
+
+def lamps_on(blob, truth_pixels: dict[int, tuple[float, float]], margin_px: float = 2.0) -> list[tuple[int, float]]:
+    """(lamp id, squared distance [px^2] from the blob's centroid) of every lamp whose
+    projected centre lies on the blob's box (within ``margin_px``), nearest first."""
+    (r0, r1), (c0, c1) = blob.rows, blob.cols
+    u, v = blob.pixel
+    inside = [
+        (lamp_id, (pu - u) ** 2 + (pv - v) ** 2)
+        for lamp_id, (pu, pv) in truth_pixels.items()
+        if c0 - margin_px <= pu <= c1 + margin_px and r0 - margin_px <= pv <= r1 + margin_px
+    ]
+    return sorted(inside, key=lambda item: item[1])
+
+
+def truth_label(blob, truth_pixels: dict[int, tuple[float, float]], margin_px: float = 2.0) -> int | None:
+    """The lamp a blob shows (the nearest of ``lamps_on``), None for none: how the drive
+    loop SCORES decoded IDs (never handed to the receiver with ids = "decode")."""
+    inside = lamps_on(blob, truth_pixels, margin_px)
+    return int(inside[0][0]) if inside else None

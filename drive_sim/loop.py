@@ -18,7 +18,7 @@ import numpy as np
 
 from drive_sim import checks, plots
 from drive_sim import ids as ids_mod
-from drive_sim import render
+from drive_sim import render, vlc
 from drive_sim.errors import InputError
 from drive_sim.messages import Message
 from drive_sim.progress import progress as progress_reporter
@@ -33,7 +33,7 @@ from positioning.receiver import Receiver
 from positioning.records import Fix
 from positioning.tracking import nees
 
-STAGES = ("render", "detect", "solve", "track", "record", "step")  # "detect" includes the lamp-ID labelling
+STAGES = ("render", "detect", "identify", "solve", "track", "record", "step")  # "identify": decoding, blob tracking, association
 
 
 class _Accumulator:
@@ -70,6 +70,61 @@ class _Accumulator:
         return rows[ok if frames is None else ok & frames[: len(rows)]]
 
 
+class _IdScore:
+    """How the blobs got their lamp IDs, scored against truth (``metrics()["ids"]``):
+
+    mode : "decode" or "truth"
+    time_to_first_fix_s : from the first frame to the first rig fix [s] (None: none)
+    decoded_lamps : lamps decoded right at least once (by a track or both cameras)
+    decode_wrong : tracks whose decoded ID was not the lamp they showed
+    used_wrong_fraction : of the detections handed to the solvers, those whose ID was
+        not the lamp the blob showed (or that showed no lamp)
+    associated : detections labelled (or confirmed) by map association
+    rejected : decoded IDs that contradicted a confident association (not used)
+    fix_rate_after_first_fix : rig fixes / frames from the first fix on
+    """
+
+    def __init__(self, mode: str):
+        self.mode = mode
+        self.first_fix_t: float | None = None
+        self.frames_after = self.fixes_after = 0
+        self.decoded: set[int] = set()
+        self.wrong_tracks: set[tuple[str, int]] = set()
+        self.used = self.used_wrong = self.associated = self.rejected = 0
+
+    def add(self, step: StepResult, fixed: bool) -> None:
+        if fixed and self.first_fix_t is None:
+            self.first_fix_t = step.t_s
+        if self.first_fix_t is not None:
+            self.frames_after += 1
+            self.fixes_after += int(fixed)
+        for b in step.blob_ids:
+            truth = step.blob_truth.get(b.camera, [])[b.index] if b.index < len(step.blob_truth.get(b.camera, [])) else None
+            if b.decoded_id is not None:
+                if b.decoded_id == truth:
+                    self.decoded.add(int(truth))
+                else:
+                    self.wrong_tracks.add((b.camera, b.track))
+            if b.lamp_id is not None:
+                self.used += 1
+                self.used_wrong += int(b.lamp_id != truth)
+            self.associated += int(b.state in ("associated", "decoded+associated"))
+            self.rejected += int(b.state == "rejected")
+
+    def metrics(self, acc: "_Accumulator", t0_s: float) -> dict:
+        decode = self.mode == "decode"
+        return {
+            "mode": self.mode,
+            "time_to_first_fix_s": None if self.first_fix_t is None else float(self.first_fix_t - t0_s),
+            "fix_rate_after_first_fix": (self.fixes_after / self.frames_after) if self.frames_after else 0.0,
+            "decoded_lamps": len(self.decoded) if decode else None,
+            "decode_wrong": len(self.wrong_tracks) if decode else None,
+            "used_wrong_fraction": (self.used_wrong / self.used if self.used else 0.0) if decode else 0.0,
+            "associated": self.associated if decode else None,
+            "rejected": self.rejected if decode else None,
+        }
+
+
 def error_stats(errors) -> dict:
     """mean / p95 / max of the 3D error and mean |x|, |y|, |z| [m] (None when no fix:
     the metrics file is strict JSON)."""
@@ -103,7 +158,11 @@ class Drive:
         # tuning, the sensors' spec bounds and noise levels (never the drawn biases), and
         # its lamp map (the true one unless [faults] map_errors says otherwise)
         self.receiver = Receiver(self.rig, self.faults.receiver_lamps(self.lamps), scenario.positioning,
-                                 scenario.tracking, scenario.sensor_specs())
+                                 scenario.tracking, scenario.sensor_specs(), scenario.vlc.packet)
+        # what the lamps broadcast ([vlc]); a dead lamp ([faults]) stays dark whatever it would send
+        self.waveforms = {**(vlc.waveforms(scenario.vlc, self.lamps, scenario.seed, scenario.drive.frame_rate_hz) or {}),
+                          **(self.faults.waveforms() or {})} or None
+        self.ids = _IdScore(scenario.positioning.ids)
         self.acc = _Accumulator(len(self.times))
         self._pending: list[Message] = []  # messages of dropped frames, logged with the next frame
 
@@ -129,26 +188,35 @@ class Drive:
 
         # --- render -------------------------------------------------------------
         tic = time.perf_counter()
-        step.images = self.renderer.render(traj, t_frame, frame_index=k, waveforms=faults.waveforms())
+        step.images = self.renderer.render(traj, t_frame, frame_index=k, waveforms=self.waveforms)
         for name in blind:  # a blind camera delivers a black frame
             step.images[name] = np.zeros_like(step.images[name])
             faults.counts["blind_frames"][name] += 1
         step.timing_ms["render"] = (time.perf_counter() - tic) * 1e3
 
-        # --- detect + lamp IDs (the truth stand-in, drive_sim.ids) ----------------
+        # --- detect + lamp IDs (decoded by the receiver, or the truth oracle) ------
         tic = time.perf_counter()
         detections = []
+        decode = sc.positioning.ids == "decode"
         for cam in self.rig:
             result = detect_leds_fast(step.images[cam.name], min_pixels=sc.positioning.min_blob_pixels,
                                       gamma=cam.intrinsics.gamma)  # centroids in linear exposure
             step.blobs[cam.name] = list(result.blobs)
             truth_list = render.visible_truth(sc, cam, traj, t_frame, lamps=self.lamps)
             step.truth_pixels[cam.name] = {int(t.lamp_id): (float(t.centre_px[0]), float(t.centre_px[1])) for t in truth_list}
-            labelled, notes = ids_mod.truth_ids(cam.name, result.blobs, step.truth_pixels[cam.name])
-            detections.extend(labelled)
-            step.messages.extend(notes)
-        step.detections = tuple(faults.relabel(detections))
+            if decode:  # truth only to score the receiver's IDs
+                step.blob_truth[cam.name] = [ids_mod.truth_label(b, step.truth_pixels[cam.name]) for b in result.blobs]
+            else:
+                labelled, notes = ids_mod.truth_ids(cam.name, result.blobs, step.truth_pixels[cam.name])
+                detections.extend(labelled)
+                step.messages.extend(notes)
         step.timing_ms["detect"] = (time.perf_counter() - tic) * 1e3
+        if decode:
+            tic = time.perf_counter()
+            detections, step.blob_ids = self.receiver.identify(faults.receiver_time(t_s), step.images, step.blobs,
+                                                                step.speedometer_mps, step.gyro_rps)
+            step.timing_ms["identify"] = (time.perf_counter() - tic) * 1e3
+        step.detections = tuple(faults.relabel(detections))
 
         # --- the receiver: solvers and tracker (positioning.receiver) ---------------
         out = self.receiver.process(faults.receiver_time(t_s), step.detections, step.speedometer_mps, step.gyro_rps)
@@ -158,6 +226,7 @@ class Drive:
         # the receiver's notes (a sensor it did not use) repeat while the condition lasts
         step.messages += [Message.warn(f"frame {k}: {note}", key=f"receiver/{note.split(':')[0]}") for note in out.notes]
         self.acc.faulty[k] = bool(blind) or faults.speedometer_faulty(t_s)  # a transient fault is active
+        self.ids.add(step, isinstance(out.fixes.get("rig"), Fix))
         for name, result in out.fixes.items():
             if isinstance(result, Fix):
                 step.errors_m[name] = np.asarray(result.position_m) - truth.position_m
@@ -215,6 +284,7 @@ class Drive:
                 "nis_mean": float(np.nanmean(acc.nis)) if np.isfinite(acc.nis).any() else None,  # fix innovations
                 "nis_dof": 3,
             }
+        out["ids"] = self.ids.metrics(self.acc, self.times[0] + self.scenario.camera.exposure_s / 2.0)
         if self.scenario.faults.any:
             out["faults"] = self._fault_metrics(names)
         return out

@@ -24,6 +24,8 @@ class StepResult:
     images : camera name -> uint8 frame (H, W), full resolution
     blobs : camera name -> detected blobs (positioning.detect.Blob)
     detections : labelled detections handed to the solvers
+    blob_ids : ids = "decode": what the receiver made of every blob (positioning.vlc.identify.BlobId)
+    blob_truth : ids = "decode": camera name -> the truth lamp of each blob (None: none), for scoring
     observation : the ObservationFrame the receiver's solvers saw (with its priors)
     truth_pixels : camera name -> {lamp_id: (u, v)} rolling-shutter projected centres [px]
     fixes : solver name -> Fix or SolveFailure
@@ -44,6 +46,8 @@ class StepResult:
     images: dict[str, np.ndarray] = field(default_factory=dict)
     blobs: dict[str, list] = field(default_factory=dict)
     detections: tuple[Detection, ...] = ()
+    blob_ids: list = field(default_factory=list)
+    blob_truth: dict[str, list] = field(default_factory=dict)
     observation: ObservationFrame | None = None
     truth_pixels: dict[str, dict[int, tuple[float, float]]] = field(default_factory=dict)
     fixes: dict[str, Fix | SolveFailure] = field(default_factory=dict)

@@ -46,7 +46,8 @@ class VlcConfig:
     """The scenario's ``[vlc]`` table (units in brackets).
 
     scheme : "none", "manchester" or "frame"
-    chip_s : Manchester chip [s] (4 Table 1 rows: 83.3 us)
+    chip_s : Manchester chip [s] (0.1 s / 4800.5: one Table 1 row, and half a chip of phase
+        shift from one 10 Hz frame to the next)
     id_bits : bits of each lamp's broadcast code (code = lamp id mod 2**id_bits)
     off_level : relative intensity of an off chip, in [0, 1)
     clock_ppm : bound of each lamp's clock frequency error [ppm]
@@ -55,8 +56,8 @@ class VlcConfig:
     """
 
     scheme: str = "none"
-    chip_s: float = 0.05 / 2400 * 4
-    id_bits: int = 16
+    chip_s: float = 0.1 / 4800.5
+    id_bits: int = 6
     off_level: float = 0.2
     clock_ppm: float = 10.0
     carrier_hz: float = 400.0
@@ -75,7 +76,7 @@ class VlcConfig:
 
     @property
     def packet(self) -> ManchesterPacket:
-        return ManchesterPacket(self.chip_s, self.id_bits, self.off_level)
+        return ManchesterPacket(self.chip_s, self.id_bits, self.off_level, self.clock_ppm)
 
 
 class ChipWaveform:

@@ -40,10 +40,12 @@ from positioning.detect import MIN_BLOB_PIXELS
 from positioning.lamps import LampMap
 from positioning.records import Detection, Fix, ObservationFrame, SolveFailure
 from positioning.tracking import IB, IV, SensorSpecs, Tracker, TrackerParams, TrackState
+from positioning.vlc.identify import BlobId, Identifier
+from positioning.vlc.packet import ManchesterPacket
 
 TRACKED_SOLVER = "rig"  # whose fixes feed the tracker
 VELOCITY_SOURCES = ("speedometer", "tracker", "estimated")  # where compensation takes its speed
-ID_SOURCES = ("truth",)  # where blobs get their lamp IDs ("truth": the drive loop's stand-in)
+ID_SOURCES = ("decode", "truth")  # where blobs get their lamp IDs ("decode": positioning.vlc; "truth": the drive loop's oracle)
 # The speedometer is checked against the fixes: over the last SPEED_CHECK_FRAMES frames,
 # the mean bias-corrected reading must match the speed of the rig fixes' displacement
 # within SPEED_GATE_SIGMAS of their combined std plus SPEED_GATE_FLOOR_MPS (what a chord
@@ -70,7 +72,9 @@ class ReceiverConfig:
         tracker's bias-corrected speed, the speedometer until the tracker starts; the
         rig solver applies it along its own solved heading); "estimated" (the rig
         solver solves the speed with the pose)
-    ids : lamp-ID source of the blobs; "truth" = the drive loop's stand-in for VLC
+    ids : lamp-ID source of the blobs: "decode" (``positioning.vlc.identify``: decoded from
+        the lamps' stripes, associated through the map) or "truth" (a labelled oracle: the
+        drive loop labels blobs from the simulator's truth)
     max_reprojection_rms_px : rig and PoseLib fixes with a larger RMS are rejected [px]
     dlt_max_reprojection_rms_px : DLT-family fixes with a larger RMS are rejected [px];
         ``inf`` = no gate (the paper reports every solve)
@@ -130,10 +134,13 @@ class Receiver:
     """The car's positioning loop over frames (times must not decrease)."""
 
     def __init__(self, rig: Rig, lamps: LampMap, config: ReceiverConfig = ReceiverConfig(),
-                 tracking: TrackerParams = TrackerParams(), sensors: SensorSpecs = SensorSpecs()):
+                 tracking: TrackerParams = TrackerParams(), sensors: SensorSpecs = SensorSpecs(),
+                 packet: ManchesterPacket | None = None):
         check_tracking(config, tracking)
         self.rig, self.lamps, self.config, self.sensors = rig, lamps, config, sensors
         self.tracker = Tracker(tracking, sensors) if tracking.enabled else None
+        # ids = "decode": the lamps' broadcast format (the standard the car implements)
+        self.identifier = Identifier(rig, lamps, packet or ManchesterPacket()) if config.ids == "decode" else None
         self._last_fix: Fix | None = None
         # (t_s [s], raw speedometer reading [m/s] or None, rig fix position (3,) or None, its std [m])
         self._recent: deque = deque(maxlen=SPEED_CHECK_FRAMES)
@@ -200,6 +207,20 @@ class Receiver:
         if pred is not None:
             self._trusted_bias = (float(pred.speed_bias), float(pred.covariance[IB, IB]))
         return float(speed_mps), None
+
+    def identify(self, t_s: float, images: dict, blobs: dict, speed_mps: float | None = None,
+                 yaw_rate_rps: float | None = None) -> tuple[list[Detection], list[BlobId]]:
+        """The lamp IDs of one frame's blobs (``ids = "decode"``): decoded from their
+        stripes, associated through the map from the tracker's prediction at ``t_s``
+        (``positioning.vlc.identify``). Returns (detections for ``process``, what became
+        of every blob). The speedometer and gyro readings move the blobs before a first fix."""
+        if self.identifier is None:
+            raise ValueError(f"identify: needs ids = 'decode', this receiver has ids = {self.config.ids!r}")
+        pred = self.tracker.predict_state(t_s) if self.tracker is not None else None
+        if pred is not None and not pred.initialised:
+            pred = None
+        speed = speed_mps if speed_mps is not None and math.isfinite(speed_mps) else None
+        return self.identifier.identify(t_s, images, blobs, pred, speed, yaw_rate_rps)
 
     def process(
         self,

@@ -16,11 +16,12 @@ so one lamp stays one blob and its centroid is not cut in pieces by the stripes)
 
 CRC-8: polynomial x^8 + x^2 + x + 1 (0x07), initial value 0, no reflection (CRC-8/SMBUS),
 over the ID's bytes, big-endian, ``ceil(id_bits / 8)`` of them. It detects every error
-of up to 3 bits and every burst of up to 8 bits in the 16 + 8 of a default packet; of
+of up to 3 bits (Hamming distance 4 at these lengths) and every burst of up to 8 bits; of
 random garbage it accepts 1 in 256 (the decoder's contrast and coverage tests come first).
 
-IDs: a lamp broadcasts ``code = lamp_id mod 2**id_bits`` (its local code; with 16 bits
-every lamp of a road of fewer than 65,536 lamps has its own).
+IDs: a lamp broadcasts ``code = lamp_id mod 2**id_bits`` (its local code; with 6 bits
+codes repeat every 64 lamps: the map and a pose prior tell them apart, see
+``positioning.vlc.identify``).
 """
 
 from __future__ import annotations
@@ -61,20 +62,24 @@ def _bits(value: int, n: int) -> list[int]:
 class ManchesterPacket:
     """The packet format ([vlc] of a scenario; defaults in scenarios/README.md).
 
-    chip_s : one chip [s] (83.3 us = 4 rows of Table 1's 20.8 us)
-    id_bits : bits of the broadcast code (16)
+    chip_s : one chip [s] (about one row of Table 1, 20.8 us; scenarios/README.md)
+    id_bits : bits of the broadcast code (6: unique among 64 consecutive lamps)
     off_level : relative intensity of an "off" chip, in [0, 1) (on = 1)
+    clock_ppm : the lamps' clock tolerance [ppm]: the receiver searches their drift within it
     """
 
-    chip_s: float = 0.05 / 2400 * 4
-    id_bits: int = 16
+    chip_s: float = 0.1 / 4800.5
+    id_bits: int = 6
     off_level: float = 0.2
+    clock_ppm: float = 10.0
 
     def __post_init__(self) -> None:
         if not (self.chip_s > 0 and math.isfinite(self.chip_s)):
             raise ValueError(f"chip_s: must be > 0, got {self.chip_s}")
         if not 1 <= self.id_bits <= 32:
             raise ValueError(f"id_bits: must be in [1, 32], got {self.id_bits}")
+        if not 0 <= self.clock_ppm <= 1000:
+            raise ValueError(f"clock_ppm: must be in [0, 1000], got {self.clock_ppm}")
         if not 0 <= self.off_level < 1:
             raise ValueError(f"off_level: must be in [0, 1), got {self.off_level}")
 

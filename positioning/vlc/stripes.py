@@ -21,7 +21,11 @@ onto the packet by their absolute time.
    samples within a quarter chip of its centre (the exposure of 3/4 chip smears the
    rest). The alignment that correlates best with its own hard decisions (preamble
    1 1 1 0 0 0, then one sign per Manchester bit) wins, and then:
-   - every chip must have samples ("incomplete": not enough of the packet seen yet);
+   - a Manchester bit needs one of its two chips (alone it is compared with the mid level,
+     the mean of all chips: the code is balanced); at most ``MAX_ERASURES`` bits with
+     neither, filled in by the CRC, which must accept exactly one filling; at least
+     ``MIN_PREAMBLE_SEEN`` chips of each preamble run ("incomplete" otherwise: not
+     enough of the packet seen yet);
    - the preamble's on - off amplitude A must be positive and every bit's chip
      difference at least ``MIN_CONTRAST`` A ("no stripes": a long exposure averages the
      modulation away -- at the paper's 1/2000 s the exposure is 6 chips long and the
@@ -41,11 +45,14 @@ import numpy as np
 
 from positioning.vlc.packet import PREAMBLE, ManchesterPacket
 
-SUBBINS = 16  # phase bins per chip
-CENTRE_HALF_WIDTH = 0.25  # chips: samples this close to a chip's centre give its value
+SUBBINS = 8  # phase bins per chip
+DRIFT_STEP_CHIPS = 0.1  # drift hypotheses this far apart in phase over the samples' span [chips]
+CENTRE_HALF_WIDTH = 0.375  # chips: samples this close to a chip's centre give its value (at 3/4-chip exposure at least 5/6 pure)
 MIN_CONTRAST = 0.4  # weakest bit's chip difference, as a fraction of the preamble's on - off
 SPAN_S = 1.0  # samples older than this are dropped [s]
 MIN_ROWS = 3  # a blob shorter than this has no interior row [rows]
+MIN_PREAMBLE_SEEN = 2  # preamble chips that must be seen, of the on run and of the off run
+MAX_ERASURES = 2  # bits of which neither chip was seen, filled by the CRC (its Hamming distance 4 fixes up to 3)
 
 
 @dataclass(frozen=True)
@@ -118,6 +125,15 @@ class StripeTrack:
     def __len__(self) -> int:
         return len(self.t)
 
+    def merged(self, other: "StripeTrack") -> "StripeTrack":
+        """A new track with both tracks' samples (the same lamp seen by two cameras)."""
+        out = StripeTrack(self.span_s)
+        order = np.argsort(np.concatenate([self.t, other.t]), kind="stable")
+        out.t = np.concatenate([self.t, other.t])[order]
+        out.v = np.concatenate([self.v, other.v])[order]
+        out.w = np.concatenate([self.w, other.w])[order]
+        return out
+
     def decode(self, packet: ManchesterPacket) -> Decoded:
         return decode(packet, self.t, self.v, self.w)
 
@@ -130,17 +146,36 @@ def _box(a: np.ndarray, half: int) -> np.ndarray:
 
 def decode(packet: ManchesterPacket, times_s: np.ndarray, values: np.ndarray, weights: np.ndarray) -> Decoded:
     """Decode the samples (times (n,) [s], values (n,), weights (n,)) of one lamp
-    (module docstring, step 3)."""
+    (module docstring, step 3), trying the lamp clock's drift within the packet's
+    ``clock_ppm`` in steps that move the last sample by ``DRIFT_STEP_CHIPS``; the
+    best-scoring decode wins."""
+    t = np.asarray(times_s, float)
+    if len(t) == 0:
+        return Decoded(None, 0.0, "incomplete: no samples")
+    rel = t - t.min()
+    span = float(rel.max())
+    n = 1 + 2 * math.ceil(packet.clock_ppm * 1e-6 * span / (DRIFT_STEP_CHIPS * packet.chip_s))
+    best: Decoded | None = None
+    t0 = float(t.min())
+    for drift in np.linspace(-packet.clock_ppm, packet.clock_ppm, n) * 1e-6 if n > 1 else [0.0]:
+        res = _decode_at(packet, t0 + rel * (1.0 + drift), values, weights)
+        if best is None or (res.code is not None and (best.code is None or res.confidence > best.confidence)):
+            best = res
+        elif best.code is None and res.code is None and res.chips_seen > best.chips_seen:
+            best = res
+    return best
+
+
+def _decode_at(packet: ManchesterPacket, times_s: np.ndarray, values: np.ndarray, weights: np.ndarray) -> Decoded:
+    """``decode`` for one clock drift (the times already in the lamp's clock)."""
     N = packet.n_chips
     B = N * SUBBINS
-    if len(times_s) == 0:
-        return Decoded(None, 0.0, "incomplete: no samples")
     phase = np.mod(np.asarray(times_s, float), packet.period_s) / packet.chip_s  # [chips]
     b = np.minimum((phase * SUBBINS).astype(np.int64), B - 1)
     w = np.asarray(weights, float)
     sums = np.bincount(b, w * np.asarray(values, float), B)
     cnts = np.bincount(b, w, B)
-    half = int(round(CENTRE_HALF_WIDTH * SUBBINS))
+    half = int(round(CENTRE_HALF_WIDTH * SUBBINS))  # (3 bins of 8: 0.375 chip)
     S, C = _box(sums, half), _box(cnts, half)
     # chip j of the packet starting at bin s has its centre at bin s + 16 j + 8
     idx = (np.arange(B)[:, None] + SUBBINS * np.arange(N)[None, :] + SUBBINS // 2) % B
@@ -149,25 +184,41 @@ def decode(packet: ManchesterPacket, times_s: np.ndarray, values: np.ndarray, we
     chip = np.divide(Cs, Cc, out=np.zeros_like(Cs), where=seen)
     n_pre = len(PREAMBLE)
     pre = np.array(PREAMBLE, bool)
-    amp = chip[:, :n_pre][:, pre].mean(axis=1) - chip[:, :n_pre][:, ~pre].mean(axis=1)
-    d = chip[:, n_pre::2] - chip[:, n_pre + 1::2]  # (B, bits): first minus second chip
-    score = np.abs(d).sum(axis=1) + n_pre / 2 * amp
-    complete = seen.all(axis=1)
+    on_seen, off_seen = seen[:, :n_pre][:, pre], seen[:, :n_pre][:, ~pre]
+    amp = ((chip[:, :n_pre][:, pre] * on_seen).sum(axis=1) / np.maximum(on_seen.sum(axis=1), 1)
+           - (chip[:, :n_pre][:, ~pre] * off_seen).sum(axis=1) / np.maximum(off_seen.sum(axis=1), 1))
+    mid = (chip * seen).sum(axis=1) / np.maximum(seen.sum(axis=1), 1)  # Manchester is balanced: the mid level
+    c1, c2 = chip[:, n_pre::2], chip[:, n_pre + 1::2]
+    s1, s2 = seen[:, n_pre::2], seen[:, n_pre + 1::2]
+    # each bit's evidence, first chip on minus second chip on (one chip alone: against the mid level)
+    d = np.where(s1 & s2, c1 - c2, np.where(s1, 2.0 * (c1 - mid[:, None]), np.where(s2, 2.0 * (mid[:, None] - c2), 0.0)))
+    known = s1 | s2
+    erased = (~known).sum(axis=1)
+    valid = (on_seen.sum(axis=1) >= MIN_PREAMBLE_SEEN) & (off_seen.sum(axis=1) >= MIN_PREAMBLE_SEEN) & (erased <= MAX_ERASURES)
     n_seen = int(seen.sum(axis=1).max())
-    if not complete.any():
-        return Decoded(None, 0.0, f"incomplete: {n_seen} of {N} chips seen", chips_seen=n_seen)
-    score = np.where(complete, score, -np.inf)
+    if not valid.any():
+        return Decoded(None, 0.0, f"incomplete: {n_seen} of {N} chips seen at best", chips_seen=n_seen)
+    score = np.where(valid, np.abs(d).sum(axis=1) + n_pre / 2 * amp, -np.inf)
     s = int(np.argmax(score))
     a = float(amp[s])
+    chips_seen = int(seen[s].sum())
     if not a > 0:
-        return Decoded(None, 0.0, "no stripes: no preamble contrast", chips_seen=N)
-    contrast = float(np.abs(d[s]).min() / a)
+        return Decoded(None, 0.0, "no stripes: no preamble contrast", chips_seen=chips_seen)
+    contrast = float(np.abs(d[s][known[s]]).min() / a)
     if contrast < MIN_CONTRAST:
-        return Decoded(None, 0.0, f"no stripes: bit contrast {contrast:.2f} < {MIN_CONTRAST}", contrast, N)
-    code = packet.check((d[s] > 0).astype(int))
-    if code is None:
-        return Decoded(None, 0.0, "crc: the bits do not check", contrast, N)
+        return Decoded(None, 0.0, f"no stripes: bit contrast {contrast:.2f} < {MIN_CONTRAST}", contrast, chips_seen)
+    bits = (d[s] > 0).astype(int)
+    holes = np.flatnonzero(~known[s])
+    codes = set()
+    for fill in range(1 << len(holes)):  # erased bits: every filling; the CRC must pick one
+        bits[holes] = [(fill >> k) & 1 for k in range(len(holes))]
+        code = packet.check(bits)
+        if code is not None:
+            codes.add(code)
+    if len(codes) != 1:
+        return Decoded(None, 0.0, "crc: the bits do not check" if not codes else "crc: erasures fit several codes",
+                       contrast, chips_seen)
     dist = np.abs((np.arange(B) - s + B // 2) % B - B // 2)  # cyclic distance from s [bins]
     rival = np.max(np.where(dist >= SUBBINS // 2, score, -np.inf))
     margin = 1.0 if not math.isfinite(rival) else max(0.0, 1.0 - max(rival, 0.0) / score[s])
-    return Decoded(code, float(min(1.0, contrast) * min(1.0, 4.0 * margin)), "ok", contrast, N)
+    return Decoded(codes.pop(), float(min(1.0, contrast) * min(1.0, 4.0 * margin)), "ok", contrast, chips_seen)

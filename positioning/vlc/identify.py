@@ -1,0 +1,468 @@
+"""Which lamp is each blob: decoded from its stripes, associated through the map, or both.
+
+Per frame and camera (``Identifier.identify``):
+
+1. Blob tracking. Every blob is matched to a track of the previous frames of its camera
+   (``scipy.optimize.linear_sum_assignment`` on the pixel distance to each track's
+   predicted position, gated at ``TRACK_GATE_PX`` plus half the blob's size plus
+   ``TRACK_GATE_FRACTION`` of the predicted motion). A track whose lamp is known is
+   predicted from the tracker's pose (the lamp's projection, rolling shutter included);
+   any other track by the car's motion since it was last seen (the tracker's speed and
+   yaw rate, or the speedometer before the first fix): its pixel's ray meets the plane of
+   the map's lamp height, that point moves with the car and is projected again
+   (``flow_predict``). The track
+   keeps the blob's stripe samples (``positioning.vlc.stripes.row_samples``) so partial
+   profiles combine over frames.
+2. Decoding. Each track's samples are folded and decoded (``stripes.decode``); so are
+   the samples of each associated lamp from both cameras together. A code names a lamp
+   through the map (code = lamp id mod 2**id_bits); a code that several lamps share is
+   resolved by the pose prior (the candidate predicted nearest the blob) or not at all.
+3. Association (with a tracker pose): every lamp's projection is predicted from the
+   tracker's pose, its covariance propagated to pixels (numerical Jacobian in x, y, z and
+   heading, plus ``PIXEL_SIGMA_PX`` of centroid noise and stripe shift), blobs assigned to
+   lamps by ``linear_sum_assignment`` on the squared Mahalanobis distance, gated at
+   ``GATE_CHI2`` (chi^2, 2 dof, 99.9 %). An assignment is *confident* when no second lamp
+   is inside the blob's gate.
+4. The ID a blob gets: decoded and confidently associated agree -> used
+   ("decoded+associated"); confident association alone -> used ("associated");
+   decoded alone -> used ("decoded": the bootstrap before the first fix, or a lamp the
+   pose does not predict); a decoded ID that contradicts a confident association ->
+   flagged ("rejected"), counted, and the blob not used this frame; nothing -> not used
+   ("unknown").
+
+Bootstrapping: the first fix comes from decoded IDs alone -- no coarse prior is needed
+while every code is unique on the map (16-bit codes, fewer than 65,536 lamps). Shorter
+local codes repeat along the road; then a decoded code is resolved only with a pose
+prior, and before the first fix an ambiguous code is not used (a GNSS-grade prior of
++-5 m would resolve codes unique among any 2 x 5 m / 25 m = 1 consecutive lamp... i.e.
+any local code: not implemented, see README).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from positioning import geometry
+from positioning.camera import Rig, RigCamera
+from positioning.lamps import LampMap
+from positioning.records import Detection
+from positioning.vlc import stripes
+from positioning.vlc.packet import ManchesterPacket
+
+TRACK_GATE_PX = 12.0  # a blob this far from a track's prediction (plus half its size) is another lamp [px]
+TRACK_GATE_FRACTION = 0.2  # ... plus this fraction of the predicted motion (a 10 % speed error, a lamp off its height)
+TRACK_MAX_AGE_S = 0.35  # a track unseen this long is dropped [s]
+GATE_CHI2 = 13.82  # chi^2 (2 dof) at 99.9 %: the association gate
+PIXEL_SIGMA_PX = 0.5  # centroid noise and stripe shift, added to the predicted pixel covariance [px]
+MIN_CONFIDENCE = 0.2  # decodes below this confidence are not used
+MAX_POSITION_STD_M = 2.0  # the pose is used for association only below this position std [m]
+# Bootstrap (no prior): two decoded lamps this far apart at least fix a flat-road pose [m]
+BOOTSTRAP_MIN_BASELINE_M = 5.0
+BOOTSTRAP_MAX_RESIDUAL_M = 1.0  # a decoded lamp this far from the fitted pose means a wrong ID [m]
+BOOTSTRAP_STD = (0.5, 0.1, math.radians(0.5))  # (x, y [m]; z [m]; heading [rad]) std of that pose
+STATES = ("decoded+associated", "associated", "decoded", "rejected", "unknown")
+
+
+@dataclass(frozen=True)
+class BlobId:
+    """What the identifier made of one blob.
+
+    camera, index : the blob's camera and its index in that camera's blob list
+    pixel : (u, v) centroid [px]
+    lamp_id : the ID handed to the solvers (None: not used)
+    state : one of ``STATES``
+    decoded_id, associated_id : what decoding and association said (None: nothing)
+    track : the track's number (stable from frame to frame)
+    confidence : the decode's confidence (0 without one)
+    """
+
+    camera: str
+    index: int
+    pixel: tuple[float, float]
+    lamp_id: int | None
+    state: str
+    decoded_id: int | None = None
+    associated_id: int | None = None
+    track: int = -1
+    confidence: float = 0.0
+
+
+@dataclass(frozen=True)
+class _Prior:
+    """A pose prior in the shape of ``positioning.tracking.TrackState`` (what ``_predict``
+    reads): the bootstrap pose before a first fix."""
+
+    position_m: np.ndarray
+    heading_rad: float
+    velocity_mps: np.ndarray
+    speed_mps: float
+    yaw_rate_rps: float
+    covariance: np.ndarray
+
+
+@dataclass(eq=False)
+class _Track:
+    number: int
+    pixel: np.ndarray
+    t_s: float
+    samples: stripes.StripeTrack = field(default_factory=stripes.StripeTrack)
+    decoded_id: int | None = None
+    confidence: float = 0.0
+    lamp_id: int | None = None  # the lamp last given to this track (decoded or associated)
+    pending: bool = True  # new samples since the last decode attempt
+
+
+def project_rolling(camera: RigCamera, p, psi, vel, w, X: np.ndarray) -> np.ndarray:
+    """Pixels (N, 2) of world points X (N, 3) [m] seen by a rolling shutter: the vehicle
+    at position p (3,) [m], heading psi [rad], velocity vel (3,) [m/s] and yaw rate w
+    [rad/s] at the frame's t_s, moved on to each point's row time v * row_time (a fixed
+    point, 3 passes: converged to ~1e-4 px at 100 km/h). Points behind the camera give NaN."""
+    rt = camera.intrinsics.row_time_s
+    intr = camera.intrinsics
+    (fx, fy), (cx, cy) = intr.focal_length_px, intr.principal_point_px
+    Rvc, tvc = camera.vehicle_from_camera[:3, :3], camera.vehicle_from_camera[:3, 3]
+    dt = np.zeros(len(X))
+    uv = np.full((len(X), 2), np.nan)
+    for _ in range(3):
+        h = psi + w * dt
+        c, s = np.cos(h), np.sin(h)
+        d = X - (np.asarray(p)[None, :] + np.asarray(vel)[None, :] * dt[:, None])  # world, from the vehicle
+        xv = c * d[:, 0] + s * d[:, 1]  # vehicle frame: Rz(h)^T d
+        yv = -s * d[:, 0] + c * d[:, 1]
+        pv = np.stack([xv, yv, d[:, 2]], axis=1) - tvc
+        pc = pv @ Rvc  # camera frame: Rvc^T (pv)
+        z = np.where(pc[:, 2] > 1e-6, pc[:, 2], np.nan)
+        uv = np.stack([fx * pc[:, 0] / z + cx, fy * pc[:, 1] / z + cy], axis=1)
+        dt = np.nan_to_num(uv[:, 1]) * rt
+    return uv
+
+
+def flow_predict(camera: RigCamera, pixels: np.ndarray, dt_s: float, speed_mps: float, yaw_rate_rps: float,
+                 lamp_height_m: float) -> np.ndarray:
+    """Where pixels (N, 2) [px] of lamps at ``lamp_height_m`` (vehicle frame z [m]) move
+    after the car drives ``speed_mps`` [m/s] along its heading for ``dt_s`` [s] turning at
+    ``yaw_rate_rps``: each pixel's ray meets the plane z = lamp height, the point moves
+    into the later vehicle frame and is projected again. Rays that do not rise to the
+    plane keep their pixel."""
+    px = np.asarray(pixels, float).reshape(-1, 2)
+    R, o = camera.vehicle_from_camera[:3, :3], camera.vehicle_from_camera[:3, 3]
+    d = camera.intrinsics.rays(px) @ R.T  # ray directions in the vehicle frame
+    up = d[:, 2] > 1e-6
+    s = np.where(up, (lamp_height_m - o[2]) / np.where(up, d[:, 2], 1.0), np.nan)
+    P = o + s[:, None] * d
+    P[:, 1] -= speed_mps * dt_s  # the car moved forward (vehicle +y)
+    a = -yaw_rate_rps * dt_s  # and turned: points rotate the other way
+    c, sn = math.cos(a), math.sin(a)
+    P = np.stack([c * P[:, 0] - sn * P[:, 1], sn * P[:, 0] + c * P[:, 1], P[:, 2]], axis=1)
+    uv = camera.intrinsics.project((P - o) @ R)
+    return np.where(np.isfinite(uv), uv, px)
+
+
+class Identifier:
+    """Blob IDs over a drive (one per receiver; frames in time order).
+
+    rig, lamps : the car's cameras and lamp map; packet : the broadcast format
+    """
+
+    def __init__(self, rig: Rig, lamps: LampMap, packet: ManchesterPacket):
+        self.rig, self.lamps, self.packet = rig, lamps, packet
+        self.codes = np.array([packet.code_of(i) for i in lamps.ids], dtype=np.int64)
+        self.lamp_height_m = float(np.median(lamps.positions_m[:, 2])) if len(lamps) else 0.0
+        self.tracks: dict[str, list[_Track]] = {cam.name: [] for cam in rig}
+        self.lamp_samples: dict[int, stripes.StripeTrack] = {}
+        self.lamp_decoded: dict[int, int | None] = {}  # lamp -> what its two-camera samples decoded to
+        self._next = 0
+        self.counts = {"decoded": 0, "associated": 0, "rejected": 0, "decode_attempts": 0}
+
+    # --- decoding ----------------------------------------------------------------
+    def _lamp_of_code(self, code: int, near: np.ndarray | None) -> int | None:
+        """The lamp broadcasting ``code``; several: the one whose predicted pixel is
+        nearest ``near`` (lamp index -> distance [px], NaN: not predicted), else None."""
+        cand = np.flatnonzero(self.codes == code)
+        if len(cand) == 1:
+            return int(self.lamps.ids[cand[0]])
+        if len(cand) == 0 or near is None:
+            return None
+        d = near[cand]
+        if not np.isfinite(d).any():
+            return None
+        return int(self.lamps.ids[cand[int(np.nanargmin(d))]])
+
+    def _decode(self, samples: stripes.StripeTrack) -> tuple[int | None, float]:
+        self.counts["decode_attempts"] += 1
+        res = samples.decode(self.packet)
+        if res.code is None or res.confidence < MIN_CONFIDENCE:
+            return None, 0.0
+        return res.code, res.confidence
+
+    # --- association -----------------------------------------------------------------
+    def _predict(self, camera: RigCamera, pred) -> tuple[np.ndarray, np.ndarray] | None:
+        """Predicted pixels (N, 2) of every lamp and their covariances (N, 2, 2) from the
+        tracker's state ``pred`` (None: no usable pose)."""
+        if pred is None:
+            return None
+        from positioning.tracking import IPSI, IX, IZ
+
+        P = np.asarray(pred.covariance)
+        idx = [IX, IX + 1, IZ, IPSI]
+        S = P[np.ix_(idx, idx)]
+        if not np.all(np.isfinite(S)) or math.sqrt(max(S[0, 0] + S[1, 1], 0.0)) > MAX_POSITION_STD_M:
+            return None
+        p = np.asarray(pred.position_m, float)
+        args = (pred.heading_rad, np.asarray(pred.velocity_mps, float), float(pred.yaw_rate_rps))
+        X = self.lamps.positions_m
+        uv = project_rolling(camera, p, *args, X)
+        J = np.zeros((len(X), 2, 4))
+        steps = (0.01, 0.01, 0.01, 1e-4)
+        for k, h in enumerate(steps):
+            if k < 3:
+                dp = np.zeros(3)
+                dp[k] = h
+                uv2 = project_rolling(camera, p + dp, *args, X)
+            else:
+                uv2 = project_rolling(camera, p, args[0] + h, args[1], args[2], X)
+            J[:, :, k] = (uv2 - uv) / h
+        cov = J @ S @ J.transpose(0, 2, 1) + PIXEL_SIGMA_PX**2 * np.eye(2)
+        return uv, cov
+
+    def _associate(self, pixels: np.ndarray, sizes: np.ndarray, predicted) -> tuple[list, list]:
+        """(lamp index or None per blob, confident per blob) by Mahalanobis assignment."""
+        n = len(pixels)
+        if predicted is None or n == 0:
+            return [None] * n, [False] * n
+        uv, cov = predicted
+        inside = np.isfinite(uv).all(axis=1) & (uv[:, 0] > -50) & (uv[:, 1] > -50) & (uv[:, 0] < 1e5) & (uv[:, 1] < 1e5)
+        lamps = np.flatnonzero(inside)
+        if len(lamps) == 0:
+            return [None] * n, [False] * n
+        # the blob's own extent widens its pixel noise: a stripe moves a centroid by a fraction of it
+        blob_var = (0.05 * sizes) ** 2
+        C = cov[lamps][None, :, :, :] + blob_var[:, None, None, None] * np.eye(2)
+        d = pixels[:, None, :] - uv[lamps][None, :, :]
+        inv = np.linalg.inv(C)
+        d2 = np.einsum("bli,blij,blj->bl", d, inv, d)
+        big = GATE_CHI2 * 1e3
+        rows, cols = linear_sum_assignment(np.where(d2 < GATE_CHI2, d2, big))
+        out, confident = [None] * n, [False] * n
+        for r, c in zip(rows, cols):
+            if d2[r, c] < GATE_CHI2:
+                out[r] = int(lamps[c])
+                confident[r] = int((d2[r] < GATE_CHI2).sum()) == 1 and int((d2[:, c] < GATE_CHI2).sum()) == 1
+        return out, confident
+
+    def _pairs(self, ca: RigCamera, pa: np.ndarray, sa: np.ndarray, cb: RigCamera, pb: np.ndarray, sb: np.ndarray):
+        """(i, j): blob i of camera a and blob j of camera b that show one lamp: a's pixel,
+        its ray met with the plane of the map's lamp height, projected into b, lands within
+        ``TRACK_GATE_PX`` / 2 + a fifth of the blob's size of b's (mutually nearest)."""
+        if len(pa) == 0 or len(pb) == 0:
+            return []
+        R, o = ca.vehicle_from_camera[:3, :3], ca.vehicle_from_camera[:3, 3]
+        d = ca.intrinsics.rays(pa) @ R.T
+        up = d[:, 2] > 1e-6
+        P = o + np.where(up, (self.lamp_height_m - o[2]) / np.where(up, d[:, 2], 1.0), np.nan)[:, None] * d
+        Rb, ob = cb.vehicle_from_camera[:3, :3], cb.vehicle_from_camera[:3, 3]
+        uv = cb.intrinsics.project((P - ob) @ Rb)
+        dist = np.linalg.norm(uv[:, None, :] - pb[None, :, :], axis=2)
+        dist = np.where(np.isfinite(dist), dist, np.inf)
+        gate = 0.5 * TRACK_GATE_PX + 0.2 * np.maximum(sa[:, None], sb[None, :])
+        out = []
+        for i in range(len(pa)):
+            j = int(np.argmin(dist[i]))
+            if dist[i, j] < gate[i, j] and int(np.argmin(dist[:, j])) == i:
+                out.append((i, j))
+        return out
+
+    def _bootstrap(self, t_s: float, per_cam, motion: tuple[float, float]):
+        """A pose from the decoded blobs alone (no prior): each decoded blob's ray meets the
+        horizontal plane of its lamp's mapped height, giving the lamp in the vehicle frame
+        at t_s (moved by the speedometer's speed over the blob's row time); a 2D rigid fit
+        (Kabsch, Arun et al. 1987) of those points to the lamps' map positions gives x, y
+        and heading on a flat road (the vehicle origin on the ground, z = 0). Needs two
+        lamps at least ``BOOTSTRAP_MIN_BASELINE_M`` apart; None otherwise. Returned as a
+        prediction with ``BOOTSTRAP_STD`` for the association gate."""
+        P, X = [], []
+        seen: set[int] = set()
+        for cam, bl, pixels, sizes, tracks, samples, predicted in per_cam:
+            R, o = cam.vehicle_from_camera[:3, :3], cam.vehicle_from_camera[:3, 3]
+            for b, tr in zip(bl, tracks):
+                if tr.decoded_id is None or not self.lamps.has(tr.decoded_id):
+                    continue
+                Xw = self.lamps.position_of([tr.decoded_id])[0]
+                d = R @ cam.intrinsics.rays(np.asarray(b.pixel, float))[0]
+                if d[2] <= 1e-6:
+                    continue
+                Pv = o + (Xw[2] - o[2]) / d[2] * d
+                Pv[1] += motion[0] * b.pixel[1] * cam.intrinsics.row_time_s  # seen later: further ahead at t_s
+                P.append(Pv[:2])
+                X.append(Xw[:2])
+                seen.add(int(tr.decoded_id))
+        if len(seen) < 2:
+            return None
+        P, X = np.array(P), np.array(X)
+        if np.ptp(X, axis=0).max() < BOOTSTRAP_MIN_BASELINE_M:
+            return None
+        pc, xc = P.mean(axis=0), X.mean(axis=0)
+        H = (P - pc).T @ (X - xc)  # X = R P + t
+        U, _, Vt = np.linalg.svd(H)
+        D = np.diag([1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
+        Rz = Vt.T @ D @ U.T
+        heading = math.atan2(Rz[1, 0], Rz[0, 0])
+        t = xc - Rz @ pc
+        if np.max(np.linalg.norm((P @ Rz.T + t) - X, axis=1)) > BOOTSTRAP_MAX_RESIDUAL_M:
+            return None  # the decoded lamps do not fit one flat-road pose: a wrong ID among them
+        from positioning.tracking import DIM_X, IPSI, IX, IY, IZ
+
+        cov = np.eye(DIM_X)
+        sx, sz, sh = BOOTSTRAP_STD
+        cov[IX, IX] = cov[IY, IY] = sx**2
+        cov[IZ, IZ] = sz**2
+        cov[IPSI, IPSI] = sh**2
+        return _Prior(np.array([t[0], t[1], 0.0]), heading, motion[0] * geometry.forward(heading), motion[0],
+                      motion[1], cov)
+
+    # --- one frame -------------------------------------------------------------------
+    def identify(self, t_s: float, images: dict, blobs: dict, pred=None, speed_mps: float | None = None,
+                 yaw_rate_rps: float | None = None) -> tuple[list[Detection], list[BlobId]]:
+        """Label the blobs of one rig frame.
+
+        t_s : the frame's time (middle of row 0's exposure) [s]
+        images : camera name -> uint8 frame; blobs : camera name -> blobs (``positioning.detect.Blob``)
+        pred : the tracker's prediction at t_s (``TrackState``, initialised) or None
+        speed_mps, yaw_rate_rps : the speedometer and gyro readings (image motion before a
+            first fix; None: none)
+        Returns the detections for the solvers and what became of every blob.
+        """
+        detections: list[Detection] = []
+        report: list[BlobId] = []
+        frame_lamp: dict[tuple[str, int], int] = {}
+        if pred is not None:
+            motion = (float(pred.speed_mps), float(pred.yaw_rate_rps))
+        else:
+            motion = (float(speed_mps or 0.0), float(yaw_rate_rps or 0.0))
+        # pass 1: track the blobs, collect their stripes, decode the tracks
+        per_cam = []
+        for cam in self.rig:
+            bl = list(blobs.get(cam.name, ()))
+            pixels = np.array([b.pixel for b in bl], float).reshape(-1, 2)
+            sizes = np.array([max(b.rows[1] - b.rows[0], b.cols[1] - b.cols[0]) + 1 for b in bl], float)
+            predicted = self._predict(cam, pred)
+            tracks = self._match(cam, t_s, pixels, sizes, predicted, motion)
+            img = images[cam.name]
+            samples = [stripes.row_samples(img, b.rows, b.cols, t_s, cam.intrinsics.row_time_s, cam.intrinsics.gamma)
+                       for b in bl]
+            for tr, smp in zip(tracks, samples):
+                tr.samples.add(*smp)
+                tr.pending = tr.pending or len(smp[0]) > 0
+            per_cam.append([cam, bl, pixels, sizes, tracks, samples, predicted])
+        # the same lamp in two cameras (stereo on the lamp-height plane): fold their samples together
+        partner: dict[int, _Track] = {}
+        for (ca, _, pa, sa, ta, _, _), (cb, _, pb, sb, tb, _, _) in zip(per_cam[:-1], per_cam[1:]):
+            for i, j in self._pairs(ca, pa, sa, cb, pb, sb):
+                partner[id(ta[i])], partner[id(tb[j])] = tb[j], ta[i]
+        for cam, bl, pixels, sizes, tracks, samples, predicted in per_cam:
+            for i, tr in enumerate(tracks):
+                other = partner.get(id(tr))
+                if tr.decoded_id is None and other is not None and other.decoded_id is not None and not other.pending:
+                    tr.decoded_id, tr.confidence = other.decoded_id, other.confidence  # the pair decoded already
+                if tr.decoded_id is None and (tr.pending or (other is not None and other.pending)) and len(tr.samples):
+                    pool = tr.samples if other is None else tr.samples.merged(other.samples)
+                    code, c = self._decode(pool)
+                    tr.pending = False
+                    if code is not None:
+                        near = None if predicted is None else np.linalg.norm(predicted[0] - pixels[i], axis=1)
+                        tr.decoded_id, tr.confidence = self._lamp_of_code(code, near), c
+        # pass 2, before a first fix: a pose from the decoded lamps alone, for the association
+        if pred is None:
+            pred = self._bootstrap(t_s, per_cam, motion)
+            if pred is not None:
+                for row in per_cam:
+                    row[6] = self._predict(row[0], pred)
+        # pass 3: associate; the two-camera samples of every associated lamp
+        for row in per_cam:
+            cam, bl, pixels, sizes, tracks, samples, predicted = row
+            assoc, confident = self._associate(pixels, sizes, predicted)
+            for smp, a, conf in zip(samples, assoc, confident):
+                if a is not None and conf:
+                    lamp = int(self.lamps.ids[a])
+                    self.lamp_samples.setdefault(lamp, stripes.StripeTrack()).add(*smp)
+            row += [assoc, confident]
+        for lamp, acc in self.lamp_samples.items():
+            if self.lamp_decoded.get(lamp) is None and len(acc):
+                code, _ = self._decode(acc)
+                if code is not None:
+                    named = self._lamp_of_code(code, None)  # None: a code several lamps share
+                    if named is None and self.packet.code_of(lamp) == code:
+                        named = lamp
+                    self.lamp_decoded[lamp] = -1 if named is None else named
+        # pass 4: the ID of every blob
+        for cam, bl, pixels, sizes, tracks, samples, predicted, assoc, confident in per_cam:
+            for i, (b, tr, a, conf) in enumerate(zip(bl, tracks, assoc, confident)):
+                decoded = tr.decoded_id
+                associated = int(self.lamps.ids[a]) if (a is not None and conf) else None
+                if associated is not None and decoded is None:
+                    two_cam = self.lamp_decoded.get(associated)
+                    if two_cam is not None:
+                        decoded = two_cam if two_cam >= 0 else None
+                if decoded is not None and associated is not None:
+                    if decoded == associated:
+                        lamp_id, state = decoded, "decoded+associated"
+                    else:
+                        lamp_id, state = None, "rejected"
+                        self.counts["rejected"] += 1
+                        tr.decoded_id = None  # let the track decode afresh
+                        tr.samples = stripes.StripeTrack()
+                elif associated is not None:
+                    lamp_id, state = associated, "associated"
+                elif decoded is not None:
+                    lamp_id, state = decoded, "decoded"
+                else:
+                    lamp_id, state = None, "unknown"
+                if state in ("decoded", "decoded+associated"):
+                    self.counts["decoded"] += 1
+                if state in ("associated", "decoded+associated"):
+                    self.counts["associated"] += 1
+                if lamp_id is not None and (cam.name, lamp_id) in frame_lamp:  # two blobs, one lamp: neither is sure
+                    lamp_id, state = None, "unknown"
+                tr.lamp_id = lamp_id if lamp_id is not None else tr.lamp_id
+                if lamp_id is not None:
+                    frame_lamp[(cam.name, lamp_id)] = i
+                    detections.append(Detection(cam.name, int(lamp_id), (float(b.pixel[0]), float(b.pixel[1]))))
+                report.append(BlobId(cam.name, i, (float(b.pixel[0]), float(b.pixel[1])), lamp_id, state,
+                                     tr.decoded_id, associated, tr.number, tr.confidence))
+        return detections, report
+
+    def _match(self, camera: RigCamera, t_s: float, pixels: np.ndarray, sizes: np.ndarray, predicted,
+               motion: tuple[float, float]) -> list[_Track]:
+        """The track of every blob (new tracks for blobs that match none)."""
+        tracks = [t for t in self.tracks[camera.name] if t_s - t.t_s <= TRACK_MAX_AGE_S]
+        out: list[_Track | None] = [None] * len(pixels)
+        if tracks and len(pixels):
+            guess = np.empty((len(tracks), 2))
+            for k, t in enumerate(tracks):
+                if t.lamp_id is not None and predicted is not None and self.lamps.has(t.lamp_id):
+                    guess[k] = predicted[0][self.lamps.index_of([t.lamp_id])[0]]  # from the tracker's pose
+                else:  # from the car's motion
+                    guess[k] = flow_predict(camera, t.pixel, t_s - t.t_s, motion[0], motion[1], self.lamp_height_m)[0]
+                if not np.isfinite(guess[k]).all():
+                    guess[k] = t.pixel
+            moved = np.linalg.norm(guess - np.array([t.pixel for t in tracks]), axis=1)
+            dist = np.linalg.norm(pixels[:, None, :] - guess[None, :, :], axis=2)
+            gate = TRACK_GATE_PX + 0.5 * sizes[:, None] + TRACK_GATE_FRACTION * moved[None, :]
+            big = 1e9
+            rows, cols = linear_sum_assignment(np.where(dist < gate, dist, big))
+            for r, c in zip(rows, cols):
+                if dist[r, c] < gate[r, c]:
+                    t = tracks[c]
+                    t.pixel, t.t_s = pixels[r].copy(), t_s
+                    out[r] = t
+        for r in range(len(pixels)):
+            if out[r] is None:
+                out[r] = _Track(self._next, pixels[r].copy(), t_s)
+                self._next += 1
+                tracks.append(out[r])
+        self.tracks[camera.name] = tracks
+        return out  # type: ignore[return-value]
