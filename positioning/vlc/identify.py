@@ -59,6 +59,7 @@ TRACK_MAX_AGE_S = 0.35  # a track unseen this long is dropped [s]
 GATE_CHI2 = 13.82  # chi^2 (2 dof) at 99.9 %: the association gate
 PIXEL_SIGMA_PX = 0.5  # centroid noise and stripe shift, added to the predicted pixel covariance [px]
 MIN_CONFIDENCE = 0.2  # decodes below this confidence are not used
+MIN_NEW_SAMPLES = 8  # a track or lamp is decoded again once it has this many new samples (rows)
 MAX_POSITION_STD_M = 2.0  # the pose is used for association only below this position std [m]
 # Bootstrap (no prior): two decoded lamps this far apart at least fix a flat-road pose [m]
 BOOTSTRAP_MIN_BASELINE_M = 5.0
@@ -113,12 +114,14 @@ class _Track:
     decoded_id: int | None = None
     confidence: float = 0.0
     lamp_id: int | None = None  # the lamp last given to this track (decoded or associated)
-    pending: bool = True  # new samples since the last decode attempt
+    pending: bool = True  # enough new samples since the last decode attempt
+    new: int = 0  # samples added since the last decode attempt
 
 
 def project_rolling(camera: RigCamera, p, psi, vel, w, X: np.ndarray) -> np.ndarray:
     """Pixels (N, 2) of world points X (N, 3) [m] seen by a rolling shutter: the vehicle
-    at position p (3,) [m], heading psi [rad], velocity vel (3,) [m/s] and yaw rate w
+    at position p (3,) or one per point (N, 3) [m], heading psi [rad] (scalar or (N,)),
+    velocity vel (3,) [m/s] and yaw rate w
     [rad/s] at the frame's t_s, moved on to each point's row time v * row_time (a fixed
     point, 3 passes: converged to ~1e-4 px at 100 km/h). Points behind the camera give NaN."""
     rt = camera.intrinsics.row_time_s
@@ -130,7 +133,7 @@ def project_rolling(camera: RigCamera, p, psi, vel, w, X: np.ndarray) -> np.ndar
     for _ in range(3):
         h = psi + w * dt
         c, s = np.cos(h), np.sin(h)
-        d = X - (np.asarray(p)[None, :] + np.asarray(vel)[None, :] * dt[:, None])  # world, from the vehicle
+        d = X - (np.asarray(p, float).reshape(-1, 3) + np.asarray(vel)[None, :] * dt[:, None])  # world, from the vehicle
         xv = c * d[:, 0] + s * d[:, 1]  # vehicle frame: Rz(h)^T d
         yv = -s * d[:, 0] + c * d[:, 1]
         pv = np.stack([xv, yv, d[:, 2]], axis=1) - tvc
@@ -175,6 +178,7 @@ class Identifier:
         self.tracks: dict[str, list[_Track]] = {cam.name: [] for cam in rig}
         self.lamp_samples: dict[int, stripes.StripeTrack] = {}
         self.lamp_decoded: dict[int, int | None] = {}  # lamp -> what its two-camera samples decoded to
+        self._lamp_tried: dict[int, int] = {}  # lamp -> its sample count at the last decode attempt
         self._next = 0
         self.counts = {"decoded": 0, "associated": 0, "rejected": 0, "decode_attempts": 0}
 
@@ -215,17 +219,16 @@ class Identifier:
         p = np.asarray(pred.position_m, float)
         args = (pred.heading_rad, np.asarray(pred.velocity_mps, float), float(pred.yaw_rate_rps))
         X = self.lamps.positions_m
-        uv = project_rolling(camera, p, *args, X)
-        J = np.zeros((len(X), 2, 4))
-        steps = (0.01, 0.01, 0.01, 1e-4)
-        for k, h in enumerate(steps):
-            if k < 3:
-                dp = np.zeros(3)
-                dp[k] = h
-                uv2 = project_rolling(camera, p + dp, *args, X)
-            else:
-                uv2 = project_rolling(camera, p, args[0] + h, args[1], args[2], X)
-            J[:, :, k] = (uv2 - uv) / h
+        n = len(X)
+        # the pose and its four perturbations (x, y, z, heading) in one projection
+        steps = np.array([0.01, 0.01, 0.01, 1e-4])
+        dp = np.zeros((5, 4))
+        dp[1:] = np.diag(steps)
+        P5 = (p[None, :] + dp[:, :3]).repeat(n, axis=0)
+        psi5 = (args[0] + dp[:, 3]).repeat(n)
+        uv5 = project_rolling(camera, P5, psi5, args[1], args[2], np.tile(X, (5, 1))).reshape(5, n, 2)
+        uv = uv5[0]
+        J = ((uv5[1:] - uv[None]) / steps[:, None, None]).transpose(1, 2, 0)  # (n, 2, 4)
         cov = J @ S @ J.transpose(0, 2, 1) + PIXEL_SIGMA_PX**2 * np.eye(2)
         return uv, cov
 
@@ -356,7 +359,12 @@ class Identifier:
                        for b in bl]
             for tr, smp in zip(tracks, samples):
                 tr.samples.add(*smp)
-                tr.pending = tr.pending or len(smp[0]) > 0
+                tr.new += len(smp[0])
+                tr.pending = tr.new >= MIN_NEW_SAMPLES
+                # a track whose lamp the map names and whose lamp's two-camera stripes decoded already
+                # needs no decode of its own
+                if pred is not None and tr.lamp_id is not None and self.lamp_decoded.get(tr.lamp_id) is not None:
+                    tr.pending = False
             per_cam.append([cam, bl, pixels, sizes, tracks, samples, predicted])
         # the same lamp in two cameras (stereo on the lamp-height plane): fold their samples together
         partner: dict[int, _Track] = {}
@@ -371,7 +379,7 @@ class Identifier:
                 if tr.decoded_id is None and (tr.pending or (other is not None and other.pending)) and len(tr.samples):
                     pool = tr.samples if other is None else tr.samples.merged(other.samples)
                     code, c = self._decode(pool)
-                    tr.pending = False
+                    tr.pending, tr.new = False, 0
                     if code is not None:
                         near = None if predicted is None else np.linalg.norm(predicted[0] - pixels[i], axis=1)
                         tr.decoded_id, tr.confidence = self._lamp_of_code(code, near), c
@@ -391,7 +399,8 @@ class Identifier:
                     self.lamp_samples.setdefault(lamp, stripes.StripeTrack()).add(*smp)
             row += [assoc, confident]
         for lamp, acc in self.lamp_samples.items():
-            if self.lamp_decoded.get(lamp) is None and len(acc):
+            if self.lamp_decoded.get(lamp) is None and len(acc) >= self._lamp_tried.get(lamp, 0) + MIN_NEW_SAMPLES:
+                self._lamp_tried[lamp] = len(acc)
                 code, _ = self._decode(acc)
                 if code is not None:
                     named = self._lamp_of_code(code, None)  # None: a code several lamps share

@@ -14,8 +14,8 @@ onto the packet by their absolute time.
    quadrilateral's rows lie on a line, fitted by weighted least squares; dark rows take
    the fitted width. The first and last rows (partly covered vertically) are left out.
 2. ``StripeTrack`` -- the samples of one lamp (one tracked blob, both cameras), the last
-   ``span_s`` seconds of them (lamp clocks drift: 10 ppm over 1 s is 10 us, an eighth of a
-   chip).
+   ``span_s`` seconds of them (the decoder searches the lamp clock's drift: 10 ppm over 0.6 s is
+   6 us, a fifth of a chip).
 3. ``decode`` -- fold: phase = (t mod packet period) in sixteenths of a chip; for every
    candidate start of the packet (864 of them), each chip's value is the mean of the
    samples within a quarter chip of its centre (the exposure of 3/4 chip smears the
@@ -49,7 +49,7 @@ SUBBINS = 8  # phase bins per chip
 DRIFT_STEP_CHIPS = 0.1  # drift hypotheses this far apart in phase over the samples' span [chips]
 CENTRE_HALF_WIDTH = 0.375  # chips: samples this close to a chip's centre give its value (at 3/4-chip exposure at least 5/6 pure)
 MIN_CONTRAST = 0.4  # weakest bit's chip difference, as a fraction of the preamble's on - off
-SPAN_S = 1.0  # samples older than this are dropped [s]
+SPAN_S = 0.6  # samples older than this are dropped [s] (a lamp is tall enough for ~0.5 s at 100 km/h)
 MIN_ROWS = 3  # a blob shorter than this has no interior row [rows]
 MIN_PREAMBLE_SEEN = 2  # preamble chips that must be seen, of the on run and of the off run
 MAX_ERASURES = 2  # bits of which neither chip was seen, filled by the CRC (its Hamming distance 4 fixes up to 3)

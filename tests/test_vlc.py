@@ -1,0 +1,136 @@
+"""VLC: the packet, the transmitters, the stripe decoder (issue 9)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from drive_sim import render, vlc
+from drive_sim import scenario as scenario_mod
+from drive_sim.world import build_world
+from positioning.detect import detect_leds_fast
+from positioning.vlc import stripes
+from positioning.vlc.packet import ManchesterPacket, crc8
+
+ROW_S = 0.05 / 2400  # Table 1 row time [s]
+
+
+def test_crc8_check_value():
+    assert crc8(b"123456789") == 0xF4  # CRC-8/SMBUS catalogue check value
+
+
+def test_every_one_and_two_bit_error_is_rejected():
+    # the CRC's Hamming distance is 4 at these lengths: no 1- or 2-bit error passes
+    p = ManchesterPacket()
+    for code in (0, 1, 37, 63):
+        bits = p.payload_bits(code)
+        assert p.check(bits) == code
+        n = len(bits)
+        for i in range(n):
+            for j in range(i, n):
+                flipped = list(bits)
+                flipped[i] ^= 1
+                if j != i:
+                    flipped[j] ^= 1
+                assert p.check(flipped) is None, (code, i, j)
+
+
+def test_packet_is_balanced_and_flicker_free():
+    cfg = vlc.VlcConfig(scheme="manchester")
+    p = cfg.packet
+    assert p.n_chips == 6 + 2 * (6 + 8)  # preamble, 6-bit code, CRC-8
+    for lamp_id in range(64):
+        levels = vlc.manchester_levels(cfg, lamp_id)
+        assert levels.mean() == pytest.approx(p.mean_level, abs=1e-12)  # the same mean for every lamp
+    # spectrum of lamp 5 over 100 packets: every line below 1.25 kHz (where IEEE 1789 sets
+    # limits) must be far inside its low-risk region (modulation < 0.08 % per Hz); the packet
+    # repeats at 1.06 kHz and its line is what a slow eye could see
+    wf = vlc.ChipWaveform(vlc.manchester_levels(cfg, 5), cfg.chip_s)
+    dt = cfg.chip_s / 8
+    t = np.arange(int(100 * p.period_s / dt)) * dt
+    x = wf(t)
+    spec = np.abs(np.fft.rfft(x)) / len(x) * 2
+    f = np.fft.rfftfreq(len(x), dt)
+    low = (f > 0) & (f < 1250)
+    modulation_percent = 100 * spec[low] / x.mean()
+    assert np.all(modulation_percent < 0.08 * f[low])
+
+
+def test_chip_waveform_mean_over_is_the_exact_integral():
+    rng = np.random.default_rng(0)
+    wf = vlc.ChipWaveform(rng.uniform(0, 1, 34), 27.7e-6, t0_s=3e-4, drift=7e-6)
+    t = rng.uniform(0, 0.01, 50)
+    width = 20.8e-6
+    fine = np.linspace(-0.5, 0.5, 20001)[:, None] * width + t[None, :]
+    numeric = wf(fine).mean(axis=0)
+    # 20,001 samples resolve a chip edge to 1/20,000 of the window
+    assert np.allclose(wf.mean_over(t, width), numeric, atol=2e-4)
+
+
+def _one_lamp(distance_m: float, exposure_s: float, chip_s: float, frames: int, speed_kmh: float = 0.0):
+    """A 400 x 400 Table 1 camera (10 um pixels, 35 mm, 20.8 us rows) pitched up 20 deg
+    at one lamp ``distance_m`` away along its axis (at mid-drive); the rendered frames'
+    stripe samples."""
+    th = math.radians(20.0)
+    travel_m = speed_kmh / 3.6 * frames * 0.1
+    lamp = (0.5, distance_m * math.cos(th) + 1.0 + travel_m / 2, 1.3 + distance_m * math.sin(th))
+    sc = scenario_mod.from_dict({
+        "name": "one_lamp",
+        "drive": {"source": "straight", "speed_kmh": speed_kmh, "frames": frames, "frame_rate_hz": 10.0},
+        "lights": {"lamp": [{"id": 37, "position_m": list(lamp)}]},
+        "camera": {"sensor_mm": [4.0, 4.0], "resolution_px": [400, 400], "readout_time_s": 400 * ROW_S,
+                   "exposure_s": exposure_s, "iso": 100.0 * 0.0005 / exposure_s, "pose_deg": [20.0, 0.0, 0.0]},
+        "rig": [{"name": "cam1", "offset_m": [0.5, 1.0, 1.3]}],
+        "vlc": {"scheme": "manchester", "chip_s": chip_s},
+    })
+    world, renderer = build_world(sc), render.RigRenderer(sc)
+    waveforms = vlc.waveforms(sc.vlc, sc.lamp_map(), sc.seed, 10.0)
+    cam = sc.rig_model().cameras[0]
+    track = stripes.StripeTrack()
+    rows = []
+    for k in range(frames):
+        t_frame = k * sc.drive.frame_interval_s
+        img = renderer.render(world.trajectory, t_frame, k, waveforms)["cam1"]
+        blobs = detect_leds_fast(img, kernel_px=81).blobs  # a kernel wider than the 30-row face
+        assert len(blobs) == 1  # the stripes never split the face (off chips at 0.2)
+        b = blobs[0]
+        rows.append(b.rows[1] - b.rows[0] + 1)
+        track.add(*stripes.row_samples(img, b.rows, b.cols, t_frame + exposure_s / 2, ROW_S))
+    return sc, track, rows
+
+
+@pytest.mark.parametrize("distance_m, exposure_rows", [(12.0, 1), (22.0, 1), (12.0, 2)])
+def test_one_lamp_decodes_to_its_id(distance_m, exposure_rows):
+    exposure_s = exposure_rows * ROW_S
+    chip_s = exposure_s * 4 / 3 * 1.0001  # exposure 3/4 of a chip, as the default; not commensurate with the frame
+    sc, track, rows = _one_lamp(distance_m, exposure_s, chip_s, frames=10, speed_kmh=5.0)
+    assert min(rows) >= 12  # tall enough to be a stripe decoder's case
+    res = track.decode(sc.vlc.packet)
+    assert res.code == sc.vlc.packet.code_of(37), res
+    assert res.confidence > 0.2  # above the identifier's MIN_CONFIDENCE
+
+
+def test_paper_exposure_is_undecodable_never_wrong():
+    # 1/2000 s is 24 rows, 18 chips of the default packet: every row averages the stripes away
+    sc, track, _ = _one_lamp(15.0, 0.0005, vlc.VlcConfig().chip_s, frames=10, speed_kmh=5.0)
+    res = track.decode(sc.vlc.packet)
+    assert res.code is None
+    assert res.reason.startswith("no stripes")
+
+
+def test_corrupt_packet_is_rejected_by_the_crc():
+    # samples of a lamp whose packet has one bit flipped (both chips swapped): decodable
+    # stripes, but the CRC refuses them
+    cfg = vlc.VlcConfig(scheme="manchester")
+    p = cfg.packet
+    levels = vlc.manchester_levels(cfg, 37).copy()
+    levels[6 + 2 * 3], levels[6 + 2 * 3 + 1] = levels[6 + 2 * 3 + 1], levels[6 + 2 * 3]  # bit 3 flipped
+    wf = vlc.ChipWaveform(levels, cfg.chip_s)
+    t = np.sort(np.random.default_rng(1).uniform(0, 0.3, 400))
+    res = stripes.decode(p, t, wf.mean_over(t, ROW_S), np.ones(len(t)))
+    assert res.code is None and res.reason.startswith("crc"), res
+    good = stripes.decode(p, t, vlc.ChipWaveform(vlc.manchester_levels(cfg, 37), cfg.chip_s).mean_over(t, ROW_S),
+                          np.ones(len(t)))
+    assert good.code == 37  # the same samples of the intact packet decode
