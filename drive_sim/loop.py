@@ -32,6 +32,7 @@ from positioning.obsfile import write_json_atomic, write_obs
 from positioning.receiver import Receiver
 from positioning.records import Fix
 from positioning.tracking import nees
+from positioning.vlc.stripes import demodulate_blobs
 
 STAGES = ("render", "detect", "identify", "solve", "track", "record", "step")  # "identify": decoding, blob tracking, association
 
@@ -202,12 +203,14 @@ class Drive:
             result = detect_leds_fast(step.images[cam.name], min_pixels=sc.positioning.min_blob_pixels,
                                       gamma=cam.intrinsics.gamma)  # centroids in linear exposure
             step.blobs[cam.name] = list(result.blobs)
+            if sc.vlc.scheme == "manchester":  # centroids weighted by coverage, not by the stripes' light
+                step.blobs[cam.name] = demodulate_blobs(step.images[cam.name], result.blobs, cam.intrinsics.gamma)
             truth_list = render.visible_truth(sc, cam, traj, t_frame, lamps=self.lamps)
             step.truth_pixels[cam.name] = {int(t.lamp_id): (float(t.centre_px[0]), float(t.centre_px[1])) for t in truth_list}
             if decode:  # truth only to score the receiver's IDs
-                step.blob_truth[cam.name] = [ids_mod.truth_label(b, step.truth_pixels[cam.name]) for b in result.blobs]
+                step.blob_truth[cam.name] = [ids_mod.truth_label(b, step.truth_pixels[cam.name]) for b in step.blobs[cam.name]]
             else:
-                labelled, notes = ids_mod.truth_ids(cam.name, result.blobs, step.truth_pixels[cam.name])
+                labelled, notes = ids_mod.truth_ids(cam.name, step.blobs[cam.name], step.truth_pixels[cam.name])
                 detections.extend(labelled)
                 step.messages.extend(notes)
         step.timing_ms["detect"] = (time.perf_counter() - tic) * 1e3

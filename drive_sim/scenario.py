@@ -18,11 +18,12 @@ from pathlib import Path
 import numpy as np
 
 from drive_sim.checks import Check
-from drive_sim.vlc import VlcConfig
+from drive_sim import vlc
 from positioning.camera import CameraIntrinsics, Rig, RigCamera
 from positioning.lamps import LampMap
 from positioning.receiver import ReceiverConfig, check_tracking
 from positioning.tracking import SensorSpecs, TrackerParams
+from positioning.vlc.packet import ManchesterPacket
 
 
 class ScenarioError(ValueError):
@@ -353,6 +354,42 @@ class FaultsConfig:
     @property
     def any(self) -> bool:
         return self != FaultsConfig()
+
+
+@dataclass(frozen=True)
+class VlcConfig:
+    """The scenario's ``[vlc]`` table (units in brackets).
+
+    scheme : "none", "manchester" or "frame"
+    chip_s : Manchester chip [s] (0.1 s / 3600.5 = 27.8 us: 4/3 of a Table 1 row, and half
+        a chip of phase shift from one 10 Hz frame to the next)
+    id_bits : bits of each lamp's broadcast code (code = lamp id mod 2**id_bits)
+    off_level : relative intensity of an off chip, in [0, 1)
+    clock_ppm : bound of each lamp's clock frequency error [ppm]
+    carrier_hz : frame scheme: bit-0 square wave [Hz]; must be a multiple of the frame rate
+    frame_rate_hz : frame scheme: the nominal camera frame rate [Hz] (0 = the drive's)
+    """
+
+    scheme: str = "none"
+    chip_s: float = 0.1 / 3600.5
+    id_bits: int = 6
+    off_level: float = 0.2
+    clock_ppm: float = 10.0
+    carrier_hz: float = 400.0
+    frame_rate_hz: float = 0.0
+
+    def validate(self, where: str) -> None:
+        _check(self.scheme in vlc.SCHEMES, f"{where}.scheme", f"must be one of {', '.join(vlc.SCHEMES)}, got {self.scheme!r}")
+        _check(1e-6 <= self.chip_s <= 1e-2, f"{where}.chip_s", f"must be in [1e-6, 1e-2] s, got {self.chip_s}")
+        _check(1 <= self.id_bits <= 32, f"{where}.id_bits", f"must be in [1, 32], got {self.id_bits}")
+        _check(0 <= self.off_level < 1, f"{where}.off_level", f"must be in [0, 1), got {self.off_level}")
+        _check(0 <= self.clock_ppm <= 1000, f"{where}.clock_ppm", f"must be in [0, 1000], got {self.clock_ppm}")
+        _check(self.carrier_hz > 0, f"{where}.carrier_hz", f"must be > 0, got {self.carrier_hz}")
+        _check(self.frame_rate_hz >= 0, f"{where}.frame_rate_hz", f"must be >= 0 (0 = the drive's), got {self.frame_rate_hz}")
+
+    @property
+    def packet(self) -> ManchesterPacket:
+        return ManchesterPacket(self.chip_s, self.id_bits, self.off_level, self.clock_ppm)
 
 
 @dataclass(frozen=True)

@@ -29,8 +29,6 @@ integrate every chip edge exactly wherever it falls (``exposure.waveform_values`
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-
 import numpy as np
 
 from positioning.lamps import LampMap
@@ -39,44 +37,6 @@ from positioning.vlc.packet import ManchesterPacket
 SCHEMES = ("none", "manchester", "frame")
 VLC_STREAM = 0x71C  # second seed word of the transmitters' clock draws (apart from every other draw)
 FRAME_SOF_BITS = (1, 1, 1, 1)  # the frame-rate scheme's start of frame
-
-
-@dataclass(frozen=True)
-class VlcConfig:
-    """The scenario's ``[vlc]`` table (units in brackets).
-
-    scheme : "none", "manchester" or "frame"
-    chip_s : Manchester chip [s] (0.1 s / 4800.5: one Table 1 row, and half a chip of phase
-        shift from one 10 Hz frame to the next)
-    id_bits : bits of each lamp's broadcast code (code = lamp id mod 2**id_bits)
-    off_level : relative intensity of an off chip, in [0, 1)
-    clock_ppm : bound of each lamp's clock frequency error [ppm]
-    carrier_hz : frame scheme: bit-0 square wave [Hz]; must be a multiple of the frame rate
-    frame_rate_hz : frame scheme: the nominal camera frame rate [Hz] (0 = the drive's)
-    """
-
-    scheme: str = "none"
-    chip_s: float = 0.1 / 4800.5
-    id_bits: int = 6
-    off_level: float = 0.2
-    clock_ppm: float = 10.0
-    carrier_hz: float = 400.0
-    frame_rate_hz: float = 0.0
-
-    def validate(self, where: str) -> None:
-        from drive_sim.scenario import _check
-
-        _check(self.scheme in SCHEMES, f"{where}.scheme", f"must be one of {', '.join(SCHEMES)}, got {self.scheme!r}")
-        _check(1e-6 <= self.chip_s <= 1e-2, f"{where}.chip_s", f"must be in [1e-6, 1e-2] s, got {self.chip_s}")
-        _check(1 <= self.id_bits <= 32, f"{where}.id_bits", f"must be in [1, 32], got {self.id_bits}")
-        _check(0 <= self.off_level < 1, f"{where}.off_level", f"must be in [0, 1), got {self.off_level}")
-        _check(0 <= self.clock_ppm <= 1000, f"{where}.clock_ppm", f"must be in [0, 1000], got {self.clock_ppm}")
-        _check(self.carrier_hz > 0, f"{where}.carrier_hz", f"must be > 0, got {self.carrier_hz}")
-        _check(self.frame_rate_hz >= 0, f"{where}.frame_rate_hz", f"must be >= 0 (0 = the drive's), got {self.frame_rate_hz}")
-
-    @property
-    def packet(self) -> ManchesterPacket:
-        return ManchesterPacket(self.chip_s, self.id_bits, self.off_level, self.clock_ppm)
 
 
 class ChipWaveform:
@@ -112,13 +72,13 @@ class ChipWaveform:
         return np.clip((self._integral(x + half) - self._integral(x - half)) / (2.0 * half), 0.0, 1.0)
 
 
-def manchester_levels(config: VlcConfig, lamp_id: int) -> np.ndarray:
+def manchester_levels(config, lamp_id: int) -> np.ndarray:
     """One packet of lamp ``lamp_id`` as chip levels (1 on, ``off_level`` off)."""
     chips = config.packet.chips(config.packet.code_of(lamp_id))
     return np.where(chips == 1, 1.0, config.off_level)
 
 
-def frame_waveform(config: VlcConfig, frame_rate_hz: float, lamp_id: int, t0_s: float, drift: float) -> "FrameWaveform":
+def frame_waveform(config, frame_rate_hz: float, lamp_id: int, t0_s: float, drift: float) -> "FrameWaveform":
     """The frame scheme of lamp ``lamp_id``: start of frame, ID and CRC bits."""
     packet = config.packet
     bits = list(FRAME_SOF_BITS) + packet.payload_bits(packet.code_of(lamp_id))
@@ -155,8 +115,9 @@ def clocks(lamps: LampMap, seed: int, period_s: float, ppm: float) -> tuple[np.n
     return t0, drift
 
 
-def waveforms(config: VlcConfig, lamps: LampMap, seed: int, frame_rate_hz: float) -> dict | None:
-    """Lamp id -> waveform of every lamp under ``config`` (None for scheme "none")."""
+def waveforms(config, lamps: LampMap, seed: int, frame_rate_hz: float) -> dict | None:
+    """Lamp id -> waveform of every lamp under ``config`` (the scenario's ``[vlc]``,
+    ``drive_sim.scenario.VlcConfig``; None for scheme "none")."""
     if config.scheme == "none":
         return None
     if config.scheme == "manchester":

@@ -35,7 +35,13 @@ def test_shipped_scenario_runs_a_few_frames(name, tmp_path):
         # every effective point in one plane: the paper's DLT must refuse, not guess
         assert saved["solvers"]["paper_dlt"]["fix_rate"] == 0.0
         assert saved["solvers"]["paper_dlt"]["failures"].get("degenerate", 0) == 3
-    assert saved["solvers"]["rig"]["fix_rate"] == 1.0
+    if saved["ids"]["mode"] == "decode":
+        # the receiver decodes the IDs first: its first fix comes from the first lamps it
+        # decoded (the default drive: after 2 frames, 0.2 s), then every frame is fixed
+        assert saved["ids"]["time_to_first_fix_s"] <= 0.2 + 1e-9
+        assert saved["ids"]["fix_rate_after_first_fix"] == 1.0
+    else:
+        assert saved["solvers"]["rig"]["fix_rate"] == 1.0
 
 
 def test_short_default_drive_lands_in_its_error_bands():

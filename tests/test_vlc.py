@@ -38,7 +38,7 @@ def test_every_one_and_two_bit_error_is_rejected():
 
 
 def test_packet_is_balanced_and_flicker_free():
-    cfg = vlc.VlcConfig(scheme="manchester")
+    cfg = scenario_mod.VlcConfig(scheme="manchester")
     p = cfg.packet
     assert p.n_chips == 6 + 2 * (6 + 8)  # preamble, 6-bit code, CRC-8
     for lamp_id in range(64):
@@ -114,7 +114,7 @@ def test_one_lamp_decodes_to_its_id(distance_m, exposure_rows):
 
 def test_paper_exposure_is_undecodable_never_wrong():
     # 1/2000 s is 24 rows, 18 chips of the default packet: every row averages the stripes away
-    sc, track, _ = _one_lamp(15.0, 0.0005, vlc.VlcConfig().chip_s, frames=10, speed_kmh=5.0)
+    sc, track, _ = _one_lamp(15.0, 0.0005, scenario_mod.VlcConfig().chip_s, frames=10, speed_kmh=5.0)
     res = track.decode(sc.vlc.packet)
     assert res.code is None
     assert res.reason.startswith("no stripes")
@@ -123,7 +123,7 @@ def test_paper_exposure_is_undecodable_never_wrong():
 def test_corrupt_packet_is_rejected_by_the_crc():
     # samples of a lamp whose packet has one bit flipped (both chips swapped): decodable
     # stripes, but the CRC refuses them
-    cfg = vlc.VlcConfig(scheme="manchester")
+    cfg = scenario_mod.VlcConfig(scheme="manchester")
     p = cfg.packet
     levels = vlc.manchester_levels(cfg, 37).copy()
     levels[6 + 2 * 3], levels[6 + 2 * 3 + 1] = levels[6 + 2 * 3 + 1], levels[6 + 2 * 3]  # bit 3 flipped

@@ -62,13 +62,13 @@ def _bits(value: int, n: int) -> list[int]:
 class ManchesterPacket:
     """The packet format ([vlc] of a scenario; defaults in scenarios/README.md).
 
-    chip_s : one chip [s] (about one row of Table 1, 20.8 us; scenarios/README.md)
+    chip_s : one chip [s] (27.8 us, 4/3 of a Table 1 row; scenarios/README.md)
     id_bits : bits of the broadcast code (6: unique among 64 consecutive lamps)
     off_level : relative intensity of an "off" chip, in [0, 1) (on = 1)
     clock_ppm : the lamps' clock tolerance [ppm]: the receiver searches their drift within it
     """
 
-    chip_s: float = 0.1 / 4800.5
+    chip_s: float = 0.1 / 3600.5
     id_bits: int = 6
     off_level: float = 0.2
     clock_ppm: float = 10.0

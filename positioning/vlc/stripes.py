@@ -67,30 +67,26 @@ class Decoded:
     chips_seen: int = 0
 
 
-def row_samples(image: np.ndarray, rows: tuple[int, int], cols: tuple[int, int], t_s: float, row_time_s: float,
-                gamma: float = 2.2, margin_px: int = 2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One sample per interior row of a blob (module docstring, step 1).
-
-    image : (H, W) uint8 frame; rows, cols : the blob's (first, last) row and column [px]
-    t_s : the middle of row 0's exposure [s]; row_time_s [s]; gamma : the tone curve's
-    Returns (times (n,) [s], values (n,) linear exposure per covered pixel [grey^gamma /
-    255^gamma], weights (n,) the fitted width [px]); empty for blobs under ``MIN_ROWS``.
-    """
+def _row_levels(image: np.ndarray, rows: tuple[int, int], cols: tuple[int, int], gamma: float, margin_px: int):
+    """The blob's window and each of its rows' stripe level (step 1): (a0, b0) the
+    window's top-left pixel, lin (h, w) background-subtracted linear exposure of the
+    window, r (n,) the interior rows, level (n,) their exposure per covered pixel, width
+    (n,) their fitted width [px]; None for a blob under ``MIN_ROWS`` or without light."""
     (r0, r1), (c0, c1) = rows, cols
-    empty = (np.zeros(0), np.zeros(0), np.zeros(0))
     if r1 - r0 + 1 < MIN_ROWS:
-        return empty
+        return None
     H, W = image.shape
     a0, a1, b0, b1 = max(r0 - margin_px, 0), min(r1 + margin_px + 1, H), max(c0 - margin_px, 0), min(c1 + margin_px + 1, W)
     win = (image[a0:a1, b0:b1].astype(np.float64) / 255.0) ** gamma
     ring = np.concatenate([win[0], win[-1], win[:, 0], win[:, -1]])
-    lin = np.clip(win - np.median(ring), 0.0, None)[r0 + 1 - a0:r1 - a0]  # interior rows
+    lin_all = np.clip(win - np.median(ring), 0.0, None)
+    lin = lin_all[r0 + 1 - a0:r1 - a0]  # interior rows
     s = lin.sum(axis=1)
     top = np.sort(lin, axis=1)[:, -2:].mean(axis=1) if lin.shape[1] >= 2 else lin.max(axis=1)
     r = np.arange(r0 + 1, r1, dtype=float)
-    bright = top > 0.5 * top.max() if top.max() > 0 else np.zeros(len(top), bool)
-    if bright.sum() == 0:
-        return empty
+    if not top.max() > 0:
+        return None
+    bright = top > 0.5 * top.max()
     width = s[bright] / top[bright]
     if bright.sum() >= 2 and np.ptp(r[bright]) > 0:
         wt = s[bright]
@@ -100,7 +96,60 @@ def row_samples(image: np.ndarray, rows: tuple[int, int], cols: tuple[int, int],
     else:
         w_fit = np.full(len(r), width.mean())
     ok = w_fit >= 1.0
-    return (t_s + r[ok] * row_time_s, s[ok] / w_fit[ok], w_fit[ok])
+    if not ok.any():
+        return None
+    return (a0, b0), lin_all, r[ok], s[ok] / w_fit[ok], w_fit[ok]
+
+
+def row_samples(image: np.ndarray, rows: tuple[int, int], cols: tuple[int, int], t_s: float, row_time_s: float,
+                gamma: float = 2.2, margin_px: int = 2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One sample per interior row of a blob (module docstring, step 1).
+
+    image : (H, W) uint8 frame; rows, cols : the blob's (first, last) row and column [px]
+    t_s : the middle of row 0's exposure [s]; row_time_s [s]; gamma : the tone curve's
+    Returns (times (n,) [s], values (n,) linear exposure per covered pixel [grey^gamma /
+    255^gamma], weights (n,) the fitted width [px]); empty for blobs under ``MIN_ROWS``.
+    """
+    out = _row_levels(image, rows, cols, gamma, margin_px)
+    if out is None:
+        return (np.zeros(0), np.zeros(0), np.zeros(0))
+    _, _, r, level, width = out
+    return (t_s + r * row_time_s, level, width)
+
+
+def demodulated_centroid(image: np.ndarray, rows: tuple[int, int], cols: tuple[int, int], gamma: float = 2.2,
+                         margin_px: int = 2) -> tuple[float, float] | None:
+    """The blob's centroid (u, v) [px] weighted by *coverage*, not by light: each row's
+    linear exposure divided by that row's stripe level (``_row_levels``; the rows above
+    and below the interior take the nearest interior row's), so a stripe pattern does not
+    pull the centroid towards the bright chips. None for a blob under ``MIN_ROWS`` rows
+    (no stripes to undo: use the detector's centroid)."""
+    out = _row_levels(image, rows, cols, gamma, margin_px)
+    if out is None:
+        return None
+    (a0, b0), lin, r, level, _ = out
+    rr = np.arange(lin.shape[0]) + a0
+    lev = np.interp(rr, r, level)  # nearest interior level beyond the ends
+    cover = lin / np.maximum(lev, 1e-12)[:, None]
+    total = cover.sum()
+    if not total > 0:
+        return None
+    v = float(cover.sum(axis=1) @ rr / total)
+    u = float(cover.sum(axis=0) @ (np.arange(lin.shape[1]) + b0) / total)
+    return u, v
+
+
+def demodulate_blobs(image: np.ndarray, blobs, gamma: float = 2.2) -> list:
+    """The blobs with their recommended centroid (``Blob.centroid_weighted_px``) replaced
+    by ``demodulated_centroid`` where it applies (blobs of ``MIN_ROWS`` rows or more):
+    what the solvers use when lamps broadcast by stripes."""
+    import dataclasses
+
+    out = []
+    for b in blobs:
+        c = demodulated_centroid(image, b.rows, b.cols, gamma)
+        out.append(b if c is None else dataclasses.replace(b, centroid_weighted_px=c))
+    return out
 
 
 class StripeTrack:
