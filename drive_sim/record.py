@@ -18,7 +18,9 @@ Entity tree (world frame: X right across the road, Y along the road, Z up [m])::
     world/vehicle/body             the car's box in the vehicle frame (static)
     world/vehicle/CAM              Transform3D = vehicle_from_camera (static)
     world/vehicle/CAM/image        Pinhole (static), JPEG frame every n-th frame, and
-    world/vehicle/CAM/image/blobs|detections|truth   2D overlays in image pixels
+    world/vehicle/CAM/image/blobs|detections|truth   2D overlays in image pixels; with
+                                   ids = "decode" each blob box is labelled with its ID and
+                                   state and coloured by it (``ID_STATE_COLOURS``)
     world/traffic                  other vehicles (Boxes3D), every frame
     world/trajectory/NAME          NAME = truth, each solver, kalman: a 2-point segment
                                    and a point per frame; the blueprint shows each
@@ -29,6 +31,8 @@ Entity tree (world frame: X right across the road, Y along the road, Z up [m])::
     metrics/outliers/SOLVER          observations the solver rejected (wrong IDs, map errors)
     metrics/nees/{kalman,expected}  the tracker's position NEES and its mean, 3
     metrics/detections/CAM, metrics/timing_ms/STAGE ([record] timings = true only)
+    metrics/ids/STATE              ids = "decode": blobs per state this frame (both cameras;
+                                   "decoded+associated" as decoded_associated)
     metrics/repeats/KEY            frames so far with a repeating message (drive_sim.messages)
     log                            TextLog of the step's messages at their own levels; a
                                    repeating one when it starts and stops
@@ -95,6 +99,18 @@ _COLOURS = {
 _PALETTE = ((0, 190, 190), (190, 190, 0), (160, 100, 60), (120, 120, 120))
 
 
+# blob box colours by ID state (ids = "decode", positioning.vlc.identify.STATES)
+ID_STATE_COLOURS = {
+    "decoded+associated": (60, 200, 80),  # green: the stripes and the map agree
+    "associated": (70, 140, 255),  # blue: named by the map from the tracker's pose
+    "decoded": (40, 220, 220),  # cyan: named by its stripes alone (the bootstrap)
+    "rejected": (230, 40, 40),  # red: the stripes contradicted a confident association
+    "unknown": (150, 150, 150),  # grey: no ID, not used
+}
+ID_STATE_SHORT = {"decoded+associated": "dec+map", "associated": "map", "decoded": "dec", "rejected": "REJECTED",
+                  "unknown": "?"}
+
+
 def colour_of(name: str) -> tuple[int, int, int]:
     """Fixed display colour (RGB) of a trajectory or series name."""
     if name in _COLOURS:
@@ -146,6 +162,7 @@ def blueprint(camera_names: list[str], timings: bool = False) -> rrb.Blueprint:
             series("metrics/fix_rate", "Fix rate"),
             series("metrics/nees", "Kalman NEES (3 dof)"),
             series("metrics/detections", "Detections per camera"),
+            series("metrics/ids", "Blob IDs per frame, by state"),
             series("metrics/outliers", "Outliers rejected"),
             series("metrics/repeats", "Repeated messages (frames so far)"),
             *([series("metrics/timing_ms", "Timing [ms]")] if timings else []),
@@ -382,8 +399,9 @@ class Recorder:
         self.rec.log(entity, self._encode(cam, image))
         sx, sy = self._scale(cam)
         dets = [d for d in step.detections if d.camera == name]
-        mins, sizes, centres, blob_labels = [], [], [], []
-        for b in step.blobs.get(name, []):
+        mins, sizes, centres, blob_labels, blob_colours = [], [], [], [], []
+        ids = {b.index: b for b in step.blob_ids if b.camera == name}
+        for i, b in enumerate(step.blobs.get(name, [])):
             (r0, r1), (c0, c1) = b.rows, b.cols  # inclusive pixel index ranges
             mins.append((c0 * sx, r0 * sy))
             sizes.append(((c1 - c0 + 1) * sx, (r1 - r0 + 1) * sy))
@@ -392,10 +410,17 @@ class Recorder:
             # the blob's lamp: the detection whose pixel lies on the blob (nearest the centroid)
             on_blob = [d for d in dets if c0 - 0.5 <= d.pixel[0] <= c1 + 0.5 and r0 - 0.5 <= d.pixel[1] <= r1 + 0.5]
             on_blob.sort(key=lambda d: (d.pixel[0] - u) ** 2 + (d.pixel[1] - v) ** 2)
-            blob_labels.append(str(on_blob[0].lamp_id) if on_blob else f"? ({int(b.pixel_count)} px)")
+            bid = ids.get(i)
+            if bid is not None:  # the receiver's own ID and how it got it
+                shown = bid.lamp_id if bid.lamp_id is not None else bid.decoded_id
+                blob_labels.append(f"{shown if shown is not None else '?'} {ID_STATE_SHORT[bid.state]}")
+                blob_colours.append(ID_STATE_COLOURS[bid.state])
+            else:
+                blob_labels.append(str(on_blob[0].lamp_id) if on_blob else f"? ({int(b.pixel_count)} px)")
+                blob_colours.append((255, 120, 40))
         self.rec.log(f"{entity}/blobs", rr.Boxes2D(
             mins=np.reshape(mins, (-1, 2)), sizes=np.reshape(sizes, (-1, 2)), labels=blob_labels,
-            colors=(255, 120, 40), show_labels=True,
+            colors=np.reshape(np.array(blob_colours, dtype=np.uint8), (-1, 3)), show_labels=True,
         ))
         self.rec.log(f"{entity}/detections", rr.Points2D(
             self.to_recorded_px(name, np.reshape(centres, (-1, 2))), colors=(255, 120, 40), radii=1.5,
@@ -440,6 +465,12 @@ class Recorder:
         for cam in self.rig:
             n = sum(1 for d in step.detections if d.camera == cam.name)
             self._series(f"metrics/detections/{cam.name}", n, cam.name, colour_of(cam.name))
+        if step.blob_ids:  # ids = "decode": how many blobs got their ID how
+            counts = dict.fromkeys(ID_STATE_COLOURS, 0)
+            for b in step.blob_ids:
+                counts[b.state] += 1
+            for state, n in counts.items():
+                self._series(f"metrics/ids/{state.replace('+', '_')}", n, state, ID_STATE_COLOURS[state])
         if self.scenario.record.timings:  # wall times are the machine's: off unless asked for
             for stage, ms in step.timing_ms.items():
                 self._series(f"metrics/timing_ms/{stage}", ms, stage, colour_of(stage))

@@ -64,6 +64,9 @@ MAX_POSITION_STD_M = 2.0  # the pose is used for association only below this pos
 # Bootstrap (no prior): two decoded lamps this far apart at least fix a flat-road pose [m]
 BOOTSTRAP_MIN_BASELINE_M = 5.0
 BOOTSTRAP_MAX_RESIDUAL_M = 1.0  # a decoded lamp this far from the fitted pose means a wrong ID [m]
+BOOTSTRAP_HEADING_STEP_RAD = math.radians(0.25)  # heading search step with one decoded lamp [rad]
+BOOTSTRAP_MATCH_M = 0.5  # an undecoded blob this close (+ 3 % of its range) to a mapped lamp matches [m]
+BOOTSTRAP_MIN_MATCHES = 3  # undecoded blobs a one-lamp bootstrap heading must match
 BOOTSTRAP_STD = (0.5, 0.1, math.radians(0.5))  # (x, y [m]; z [m]; heading [rad]) std of that pose
 STATES = ("decoded+associated", "associated", "decoded", "rejected", "unknown")
 
@@ -280,32 +283,51 @@ class Identifier:
         return out
 
     def _bootstrap(self, t_s: float, per_cam, motion: tuple[float, float]):
-        """A pose from the decoded blobs alone (no prior): each decoded blob's ray meets the
-        horizontal plane of its lamp's mapped height, giving the lamp in the vehicle frame
-        at t_s (moved by the speedometer's speed over the blob's row time); a 2D rigid fit
-        (Kabsch, Arun et al. 1987) of those points to the lamps' map positions gives x, y
-        and heading on a flat road (the vehicle origin on the ground, z = 0). Needs two
-        lamps at least ``BOOTSTRAP_MIN_BASELINE_M`` apart; None otherwise. Returned as a
-        prediction with ``BOOTSTRAP_STD`` for the association gate."""
-        P, X = [], []
+        """A pose from the decoded blobs alone (no prior). Each blob's ray meets the
+        horizontal plane of its lamp's mapped height (an undecoded blob: the map's median
+        height), giving the lamp in the vehicle frame at t_s (moved on by the speedometer's
+        speed over the blob's row time). On a flat road (vehicle origin on the ground, z = 0):
+
+        - two decoded lamps at least ``BOOTSTRAP_MIN_BASELINE_M`` apart: a 2D rigid fit
+          (Kabsch; Arun et al. 1987) of their vehicle-frame points to their map positions
+          gives x, y and heading;
+        - one decoded lamp: it anchors the position, and the heading is the one (searched
+          in ``BOOTSTRAP_HEADING_STEP_RAD`` steps all round) that puts the most undecoded
+          blobs within ``BOOTSTRAP_MATCH_M`` (+ 3 % of their range) of a mapped lamp, if at
+          least ``BOOTSTRAP_MIN_MATCHES`` and no heading 5 deg away does as well; then the
+          rigid fit of the anchor and those matches.
+
+        None otherwise. Returned as a prediction with ``BOOTSTRAP_STD`` for the association
+        gate, which then names the blobs and cross-checks the decoded ones."""
+        P, X, Q, rng_m = [], [], [], []
         seen: set[int] = set()
         for cam, bl, pixels, sizes, tracks, samples, predicted in per_cam:
             R, o = cam.vehicle_from_camera[:3, :3], cam.vehicle_from_camera[:3, 3]
             for b, tr in zip(bl, tracks):
-                if tr.decoded_id is None or not self.lamps.has(tr.decoded_id):
-                    continue
-                Xw = self.lamps.position_of([tr.decoded_id])[0]
+                decoded = tr.decoded_id is not None and self.lamps.has(tr.decoded_id)
+                Xw = self.lamps.position_of([tr.decoded_id])[0] if decoded else None
                 d = R @ cam.intrinsics.rays(np.asarray(b.pixel, float))[0]
                 if d[2] <= 1e-6:
                     continue
-                Pv = o + (Xw[2] - o[2]) / d[2] * d
+                height = Xw[2] if decoded else self.lamp_height_m
+                Pv = o + (height - o[2]) / d[2] * d
                 Pv[1] += motion[0] * b.pixel[1] * cam.intrinsics.row_time_s  # seen later: further ahead at t_s
-                P.append(Pv[:2])
-                X.append(Xw[:2])
-                seen.add(int(tr.decoded_id))
-        if len(seen) < 2:
+                if decoded:
+                    P.append(Pv[:2])
+                    X.append(Xw[:2])
+                    seen.add(int(tr.decoded_id))
+                elif b.rows[1] - b.rows[0] + 1 >= stripes.MIN_ROWS:  # near enough to place on the plane
+                    Q.append(Pv[:2])
+                    rng_m.append(float(np.hypot(*Pv[:2])))
+        if not seen:
             return None
         P, X = np.array(P), np.array(X)
+        if len(seen) == 1:
+            if len(Q) < BOOTSTRAP_MIN_MATCHES:
+                return None
+            P, X = self._anchored(P.mean(axis=0), X.mean(axis=0), np.array(Q), np.array(rng_m))
+            if P is None:
+                return None
         if np.ptp(X, axis=0).max() < BOOTSTRAP_MIN_BASELINE_M:
             return None
         pc, xc = P.mean(axis=0), X.mean(axis=0)
@@ -326,6 +348,30 @@ class Identifier:
         cov[IPSI, IPSI] = sh**2
         return _Prior(np.array([t[0], t[1], 0.0]), heading, motion[0] * geometry.forward(heading), motion[0],
                       motion[1], cov)
+
+    def _anchored(self, p0: np.ndarray, x0: np.ndarray, Q: np.ndarray, rng_m: np.ndarray):
+        """The heading search of ``_bootstrap`` around one decoded lamp (vehicle-frame
+        point p0, map point x0): (vehicle points, map points) of the anchor and the blobs
+        the best heading matches, or (None, None)."""
+        from scipy.spatial import cKDTree
+
+        tree = cKDTree(self.lamps.positions_m[:, :2])
+        psi = np.arange(0.0, 2 * math.pi, BOOTSTRAP_HEADING_STEP_RAD)
+        c, s_ = np.cos(psi), np.sin(psi)
+        d = Q - p0  # (M, 2)
+        wx = x0[0] + c[:, None] * d[None, :, 0] - s_[:, None] * d[None, :, 1]  # (K, M): x0 + Rz(psi) d
+        wy = x0[1] + s_[:, None] * d[None, :, 0] + c[:, None] * d[None, :, 1]
+        dist, idx = tree.query(np.stack([wx.ravel(), wy.ravel()], axis=1))
+        tol = BOOTSTRAP_MATCH_M + 0.03 * rng_m
+        ok = (dist.reshape(wx.shape) < tol[None, :])
+        counts = ok.sum(axis=1)
+        best = int(np.argmax(counts))
+        far = np.abs((psi - psi[best] + math.pi) % (2 * math.pi) - math.pi) > math.radians(5.0)
+        if counts[best] < BOOTSTRAP_MIN_MATCHES or counts[far].max(initial=0) >= counts[best]:
+            return None, None
+        m = ok[best]
+        lamps_xy = self.lamps.positions_m[idx.reshape(wx.shape)[best][m], :2]
+        return np.vstack([p0, Q[m]]), np.vstack([x0, lamps_xy])
 
     # --- one frame -------------------------------------------------------------------
     def identify(self, t_s: float, images: dict, blobs: dict, pred=None, speed_mps: float | None = None,
