@@ -15,6 +15,10 @@ Stages (``--stages``, comma list or "all"):
 - solve      registered solvers (``positioning.solvers.solve``: rig, poselib, paper_dlt)
              on projected-point frames, clean and with 20 % wrong IDs
 A row whose solver cannot run here (PoseLib not installed) is skipped with a note.
+- identify   lamp IDs with ``ids = "decode"`` (``positioning.vlc.identify``: stripe
+             decoding, blob tracking, map association) on the default drive
+             (``scenarios/default.toml``, 3600x2400, straight 100 km/h): ms per camera
+             frame, on the frames after the first fix (goal <= 3 ms), and before it
 - long       (by name only) long drives in fresh processes: peak memory of a one-minute
              and a ``LONG_MINUTES`` drive without recording, and the .rrd size of
              recorded drives of ``LONG_RECORD_MINUTES`` (MB per minute of drive, verified
@@ -34,7 +38,9 @@ import numpy as np
 
 from drive_sim import scenario as scenario_mod
 
-STAGES = ("render", "reference", "detect", "solve")  # "all"
+STAGES = ("render", "reference", "detect", "identify", "solve")  # "all"
+IDENTIFY_SCENARIO = Path(__file__).resolve().parent.parent / "scenarios" / "default.toml"
+IDENTIFY_GOAL_MS = 3.0  # decoding + tracking + association per full-resolution camera frame [ms]
 EXTRA_STAGES = ("long",)  # asked for by name only (minutes of work)
 LONG_MINUTES = 60.0  # the long drive of the "long" stage [min of drive]
 LONG_RECORD_MINUTES = (1.0, 10.0)  # recorded drives whose .rrd sizes show the growth [min]
@@ -195,6 +201,30 @@ def bench_detect(sc, frames: dict, repeats: int) -> dict:
     return out
 
 
+def bench_identify(repeats: int) -> dict:
+    """``Receiver.identify`` on the drive loop's own frames of the default drive (decoded
+    IDs), ms per camera frame (the rig frame's time over its cameras), after and before
+    the first fix; the rendering and detection around it are not timed."""
+    from drive_sim import loop
+
+    sc = scenario_mod.load(IDENTIFY_SCENARIO).replace(
+        camera__resolution_px=(3600, 2400), drive__source="straight", drive__speed_kmh=100.0,
+        drive__frames=max(6, repeats), drive__duration_s=None, drive__lane_changes=())
+    d = loop.Drive(sc)
+    n_cams = len(d.rig)
+    after, before = [], []
+    for k in range(sc.drive.n_frames):
+        fixed_before = d.receiver.tracker is not None and d.receiver.tracker.initialised
+        st = d.step(k)
+        ms = st.timing_ms.get("identify")
+        if ms is not None:
+            (after if fixed_before else before).append(ms / 1e3 / n_cams)
+    out = {"goal_median_ms": IDENTIFY_GOAL_MS}
+    out["after_first_fix"] = _stats_ms(after) if after else {"skipped": "no fix in these frames"}
+    out["before_first_fix"] = _stats_ms(before) if before else {"skipped": "fixed from the first frame"}
+    return out
+
+
 # solve-stage rows: (row name, registry name, option changes, frame set)
 SOLVE_ROWS = (
     ("rig", "rig", {}, "clean"),
@@ -253,6 +283,8 @@ def run_bench(scenario_path: str | None, repeats: int = 20, stages=STAGES) -> di
         results["reference"] = bench_reference(sc, repeats)
     if "detect" in stages:
         results["detect"] = bench_detect(sc, frames, max(1, repeats // 4))
+    if "identify" in stages:
+        results["identify"] = bench_identify(repeats)
     if "solve" in stages:
         results["solve"] = bench_solve(sc, repeats)
     if "long" in stages:

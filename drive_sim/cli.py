@@ -392,6 +392,11 @@ def bench_table(results: dict) -> str:
         else:
             row("detect Algorithm 2", r["algorithm2"], f"{r['algorithm2']['blobs_per_frame']:.1f} blobs per frame")
             row("detect fast", r["fast"], f"goal <= 10 ms; centroids within {r['max_centroid_diff_px']:.4f} px of Algorithm 2's")
+    if "identify" in results:
+        r = results["identify"]
+        row("identify (decode IDs)", r["after_first_fix"], f"per camera frame after the first fix: decode, track, associate; "
+                                                           f"goal <= {r['goal_median_ms']:g} ms")
+        row("  before the first fix", r["before_first_fix"], "decoding every track, bootstrap")
     if "long" in results:
         r = results["long"]
         for name, x in r["no_record"].items():

@@ -39,7 +39,7 @@ def test_default_drive_meets_its_bounds(tmp_path):
     proc = _cli("run", str(DEFAULT), "--check", "--out", str(tmp_path / "d.rrd"))
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     lines = [line for line in proc.stdout.splitlines() if line.startswith("check ")]
-    assert len(lines) == 5 and all(line.endswith(": pass") for line in lines), lines
+    assert len(lines) == 7 and all(line.endswith(": pass") for line in lines), lines
     assert "check solvers.rig.error_m.p95 = " in proc.stdout
     assert (tmp_path / "d.rrd").exists() and (tmp_path / "d.png").exists()
 

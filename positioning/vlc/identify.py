@@ -60,6 +60,7 @@ GATE_CHI2 = 13.82  # chi^2 (2 dof) at 99.9 %: the association gate
 PIXEL_SIGMA_PX = 0.5  # centroid noise and stripe shift, added to the predicted pixel covariance [px]
 MIN_CONFIDENCE = 0.2  # decodes below this confidence are not used
 MIN_NEW_SAMPLES = 8  # a track or lamp is decoded again once it has this many new samples (rows)
+LAMP_DECODES_PER_FRAME = 1  # two-camera cross-check decodes per frame (the real-time budget)
 MAX_POSITION_STD_M = 2.0  # the pose is used for association only below this position std [m]
 # Bootstrap (no prior): two decoded lamps this far apart at least fix a flat-road pose [m]
 BOOTSTRAP_MIN_BASELINE_M = 5.0
@@ -407,9 +408,9 @@ class Identifier:
                 tr.samples.add(*smp)
                 tr.new += len(smp[0])
                 tr.pending = tr.new >= MIN_NEW_SAMPLES
-                # a track whose lamp the map names and whose lamp's two-camera stripes decoded already
-                # needs no decode of its own
-                if pred is not None and tr.lamp_id is not None and self.lamp_decoded.get(tr.lamp_id) is not None:
+                # with a pose, a track the map names is decoded with its lamp's two-camera samples
+                # (the cross-check), not on its own
+                if pred is not None and tr.lamp_id is not None:
                     tr.pending = False
             per_cam.append([cam, bl, pixels, sizes, tracks, samples, predicted])
         # the same lamp in two cameras (stereo on the lamp-height plane): fold their samples together
@@ -444,15 +445,18 @@ class Identifier:
                     lamp = int(self.lamps.ids[a])
                     self.lamp_samples.setdefault(lamp, stripes.StripeTrack()).add(*smp)
             row += [assoc, confident]
-        for lamp, acc in self.lamp_samples.items():
-            if self.lamp_decoded.get(lamp) is None and len(acc) >= self._lamp_tried.get(lamp, 0) + MIN_NEW_SAMPLES:
-                self._lamp_tried[lamp] = len(acc)
-                code, _ = self._decode(acc)
-                if code is not None:
-                    named = self._lamp_of_code(code, None)  # None: a code several lamps share
-                    if named is None and self.packet.code_of(lamp) == code:
-                        named = lamp
-                    self.lamp_decoded[lamp] = -1 if named is None else named
+        due = sorted(((len(acc) - self._lamp_tried.get(lamp, 0), lamp) for lamp, acc in self.lamp_samples.items()
+                      if self.lamp_decoded.get(lamp) is None and len(acc) >= self._lamp_tried.get(lamp, 0) + MIN_NEW_SAMPLES
+                      and len(acc) >= self.packet.n_chips), reverse=True)
+        for _, lamp in due[:LAMP_DECODES_PER_FRAME]:  # the lamps with the most new samples first
+            acc = self.lamp_samples[lamp]
+            self._lamp_tried[lamp] = len(acc)
+            code, _ = self._decode(acc)
+            if code is not None:
+                named = self._lamp_of_code(code, None)  # None: a code several lamps share
+                if named is None and self.packet.code_of(lamp) == code:
+                    named = lamp
+                self.lamp_decoded[lamp] = -1 if named is None else named
         # pass 4: the ID of every blob
         for cam, bl, pixels, sizes, tracks, samples, predicted, assoc, confident in per_cam:
             for i, (b, tr, a, conf) in enumerate(zip(bl, tracks, assoc, confident)):
