@@ -188,76 +188,86 @@ class StripeTrack:
 
 
 def _box(a: np.ndarray, half: int) -> np.ndarray:
-    """Cyclic sums of a (B,) over bins c - half .. c + half - 1, for every c."""
-    c = np.concatenate([[0.0], np.cumsum(np.concatenate([a[-half:], a, a[:half]]))])
-    return c[2 * half:2 * half + len(a)] - c[:len(a)]
+    """Cyclic sums of a (K, B) along B over bins c - half .. c + half - 1, for every c."""
+    B = a.shape[1]
+    ext = np.concatenate([a[:, -half:], a, a[:, :half]], axis=1)
+    c = np.concatenate([np.zeros((len(a), 1)), np.cumsum(ext, axis=1)], axis=1)
+    return c[:, 2 * half:2 * half + B] - c[:, :B]
 
 
 def decode(packet: ManchesterPacket, times_s: np.ndarray, values: np.ndarray, weights: np.ndarray) -> Decoded:
     """Decode the samples (times (n,) [s], values (n,), weights (n,)) of one lamp
     (module docstring, step 3), trying the lamp clock's drift within the packet's
-    ``clock_ppm`` in steps that move the last sample by ``DRIFT_STEP_CHIPS``; the
-    best-scoring decode wins."""
+    ``clock_ppm`` in steps that move the last sample by ``DRIFT_STEP_CHIPS`` (all drifts
+    folded at once); each drift's best alignment is checked, best score first, and the
+    first that decodes wins (else the best one's refusal)."""
     t = np.asarray(times_s, float)
     if len(t) == 0:
         return Decoded(None, 0.0, "incomplete: no samples")
-    rel = t - t.min()
-    span = float(rel.max())
-    n = 1 + 2 * math.ceil(packet.clock_ppm * 1e-6 * span / (DRIFT_STEP_CHIPS * packet.chip_s))
-    best: Decoded | None = None
-    t0 = float(t.min())
-    for drift in np.linspace(-packet.clock_ppm, packet.clock_ppm, n) * 1e-6 if n > 1 else [0.0]:
-        res = _decode_at(packet, t0 + rel * (1.0 + drift), values, weights)
-        if best is None or (res.code is not None and (best.code is None or res.confidence > best.confidence)):
-            best = res
-        elif best.code is None and res.code is None and res.chips_seen > best.chips_seen:
-            best = res
-    return best
-
-
-def _decode_at(packet: ManchesterPacket, times_s: np.ndarray, values: np.ndarray, weights: np.ndarray) -> Decoded:
-    """``decode`` for one clock drift (the times already in the lamp's clock)."""
     N = packet.n_chips
     B = N * SUBBINS
-    phase = np.mod(np.asarray(times_s, float), packet.period_s) / packet.chip_s  # [chips]
-    b = np.minimum((phase * SUBBINS).astype(np.int64), B - 1)
-    w = np.asarray(weights, float)
-    sums = np.bincount(b, w * np.asarray(values, float), B)
-    cnts = np.bincount(b, w, B)
+    rel = t - t.min()
+    span = float(rel.max())
+    K = 1 + 2 * math.ceil(packet.clock_ppm * 1e-6 * span / (DRIFT_STEP_CHIPS * packet.chip_s))
+    drifts = np.linspace(-packet.clock_ppm, packet.clock_ppm, K) * 1e-6 if K > 1 else np.zeros(1)
+    lamp_t = t.min() + rel[None, :] * (1.0 + drifts[:, None])  # (K, n) the samples in each drift's lamp clock
+    phase = np.mod(lamp_t, packet.period_s) / packet.chip_s  # [chips]
+    b = np.minimum((phase * SUBBINS).astype(np.int64), B - 1) + B * np.arange(K)[:, None]
+    w = np.broadcast_to(np.asarray(weights, float), b.shape).ravel()
+    wv = np.broadcast_to(np.asarray(weights, float) * np.asarray(values, float), b.shape).ravel()
+    sums = np.bincount(b.ravel(), wv, K * B).reshape(K, B)
+    cnts = np.bincount(b.ravel(), w, K * B).reshape(K, B)
+    if (cnts[0] > 0).sum() < N // 2:  # a bit needs one of its two chips: fewer bins than bits cannot do
+        return Decoded(None, 0.0, f"incomplete: {(cnts[0] > 0).sum() / SUBBINS:.1f} of {N} chips seen")
     half = int(round(CENTRE_HALF_WIDTH * SUBBINS))  # (3 bins of 8: 0.375 chip)
     S, C = _box(sums, half), _box(cnts, half)
-    # chip j of the packet starting at bin s has its centre at bin s + 16 j + 8
+    # chip j of the packet starting at bin s has its centre at bin s + 8 j + 4
     idx = (np.arange(B)[:, None] + SUBBINS * np.arange(N)[None, :] + SUBBINS // 2) % B
-    Cs, Cc = S[idx], C[idx]
+    Cs, Cc = S[:, idx], C[:, idx]  # (K, B, N)
     seen = Cc > 0
     chip = np.divide(Cs, Cc, out=np.zeros_like(Cs), where=seen)
     n_pre = len(PREAMBLE)
     pre = np.array(PREAMBLE, bool)
-    on_seen, off_seen = seen[:, :n_pre][:, pre], seen[:, :n_pre][:, ~pre]
-    amp = ((chip[:, :n_pre][:, pre] * on_seen).sum(axis=1) / np.maximum(on_seen.sum(axis=1), 1)
-           - (chip[:, :n_pre][:, ~pre] * off_seen).sum(axis=1) / np.maximum(off_seen.sum(axis=1), 1))
-    mid = (chip * seen).sum(axis=1) / np.maximum(seen.sum(axis=1), 1)  # Manchester is balanced: the mid level
-    c1, c2 = chip[:, n_pre::2], chip[:, n_pre + 1::2]
-    s1, s2 = seen[:, n_pre::2], seen[:, n_pre + 1::2]
+    on_seen, off_seen = seen[..., :n_pre][..., pre], seen[..., :n_pre][..., ~pre]
+    n_on, n_off = on_seen.sum(axis=2), off_seen.sum(axis=2)
+    amp = ((chip[..., :n_pre][..., pre] * on_seen).sum(axis=2) / np.maximum(n_on, 1)
+           - (chip[..., :n_pre][..., ~pre] * off_seen).sum(axis=2) / np.maximum(n_off, 1))
+    mid = ((chip * seen).sum(axis=2) / np.maximum(seen.sum(axis=2), 1))[..., None]  # Manchester is balanced: the mid level
+    c1, c2 = chip[..., n_pre::2], chip[..., n_pre + 1::2]
+    s1, s2 = seen[..., n_pre::2], seen[..., n_pre + 1::2]
     # each bit's evidence, first chip on minus second chip on (one chip alone: against the mid level)
-    d = np.where(s1 & s2, c1 - c2, np.where(s1, 2.0 * (c1 - mid[:, None]), np.where(s2, 2.0 * (mid[:, None] - c2), 0.0)))
+    d = np.where(s1 & s2, c1 - c2, np.where(s1, 2.0 * (c1 - mid), np.where(s2, 2.0 * (mid - c2), 0.0)))
     known = s1 | s2
-    erased = (~known).sum(axis=1)
-    valid = (on_seen.sum(axis=1) >= MIN_PREAMBLE_SEEN) & (off_seen.sum(axis=1) >= MIN_PREAMBLE_SEEN) & (erased <= MAX_ERASURES)
-    n_seen = int(seen.sum(axis=1).max())
+    valid = (n_on >= MIN_PREAMBLE_SEEN) & (n_off >= MIN_PREAMBLE_SEEN) & ((~known).sum(axis=2) <= MAX_ERASURES)
     if not valid.any():
+        n_seen = int(seen.sum(axis=2).max())
         return Decoded(None, 0.0, f"incomplete: {n_seen} of {N} chips seen at best", chips_seen=n_seen)
-    score = np.where(valid, np.abs(d).sum(axis=1) + n_pre / 2 * amp, -np.inf)
-    s = int(np.argmax(score))
-    a = float(amp[s])
-    chips_seen = int(seen[s].sum())
+    score = np.where(valid, np.abs(d).sum(axis=2) + n_pre / 2 * amp, -np.inf)  # (K, B)
+    best_s = np.argmax(score, axis=1)
+    order = np.argsort(-score[np.arange(K), best_s], kind="stable")
+    first: Decoded | None = None
+    for k in order:
+        s_ = int(best_s[k])
+        if not np.isfinite(score[k, s_]):
+            break
+        res = _check_alignment(packet, score[k], s_, float(amp[k, s_]), d[k, s_], known[k, s_], int(seen[k, s_].sum()))
+        if res.code is not None:
+            return res
+        first = first or res
+    return first
+
+
+def _check_alignment(packet: ManchesterPacket, score: np.ndarray, s: int, a: float, d: np.ndarray, known: np.ndarray,
+                     chips_seen: int) -> Decoded:
+    """The refusals and the CRC at one drift's best alignment s (``decode``)."""
+    B = len(score)
     if not a > 0:
         return Decoded(None, 0.0, "no stripes: no preamble contrast", chips_seen=chips_seen)
-    contrast = float(np.abs(d[s][known[s]]).min() / a)
+    contrast = float(np.abs(d[known]).min() / a)
     if contrast < MIN_CONTRAST:
         return Decoded(None, 0.0, f"no stripes: bit contrast {contrast:.2f} < {MIN_CONTRAST}", contrast, chips_seen)
-    bits = (d[s] > 0).astype(int)
-    holes = np.flatnonzero(~known[s])
+    bits = (d > 0).astype(int)
+    holes = np.flatnonzero(~known)
     codes = set()
     for fill in range(1 << len(holes)):  # erased bits: every filling; the CRC must pick one
         bits[holes] = [(fill >> k) & 1 for k in range(len(holes))]
