@@ -464,6 +464,10 @@ class Scenario:
         if self.positioning.ids == "decode":
             _check(v.scheme == "manchester", f"{where}: positioning.ids",
                    f"'decode' reads the Manchester stripes: needs [vlc] scheme = 'manchester', got {v.scheme!r}")
+            exposure = self.camera.exposure_s
+            _check(exposure <= v.chip_s, f"{where}: positioning.ids",
+                   f"'decode' needs stripes: an exposure of {exposure * 1e6:.3g} us averages chips of "
+                   f"{v.chip_s * 1e6:.3g} us away (an exposure of about 3/4 chip shows them)")
         if v.scheme == "frame":
             rate = v.frame_rate_hz or self.drive.frame_rate_hz
             ratio = v.carrier_hz / rate

@@ -49,7 +49,10 @@ def test_short_default_drive_lands_in_its_error_bands():
     s = sc.load(ROOT / "scenarios" / "default.toml")
     m = loop.run_scenario(s, frames=30, record=False, progress=False)
     rig, kal, dlt = (m["solvers"][n] for n in ("rig", "kalman", "paper_dlt"))
-    assert rig["fix_rate"] == 1.0 and kal["fix_rate"] == 1.0
+    # decoded IDs: the first two frames have none yet (the first lamps decode at frame 2);
+    # from the first fix on every frame is fixed
+    assert m["ids"]["time_to_first_fix_s"] <= 0.2 + 1e-9 and m["ids"]["fix_rate_after_first_fix"] == 1.0
+    assert rig["fixes"] == kal["fixes"] == 28
     # rendered, detected centroids at 16-250 m with the tracker's bias-corrected speed:
     # ~0.5 cm mean; the first frames use the raw, 10 %-high speedometer (~3-4 cm).
     # Below 1 mm would mean the receiver was handed truth.
@@ -62,10 +65,11 @@ def test_short_default_drive_lands_in_its_error_bands():
     assert rig["error_m"]["mean_abs_x"] < rig["error_m"]["mean_abs_y"]
     # the paper's DLT is poorly conditioned on these frames (DESIGN.md): its 10 px gate
     # turns many solves into typed failures. With the physical camera (area coverage,
-    # far lamps detected to ~350 m, centroids ~0.1 px) it passes the gate in half of
-    # the 30 frames (measured 15, at 2-4 cm); with the paper's camera in 2 of 30.
-    assert 0.2 < dlt["fix_rate"] < 0.8
-    assert set(dlt["failures"]) <= {"high_residual", "degenerate"} and dlt["failures"].get("high_residual", 0) >= 6
+    # far lamps detected to ~350 m, centroids ~0.1 px) it passed the gate in half of
+    # the 30 frames at 1/2000 s; with the one-row exposure that shows the stripes (24x less
+    # light: fewer far lamps, noisier centroids) in none of them (3 % over the whole drive)
+    assert dlt["fix_rate"] < 0.2
+    assert set(dlt["failures"]) <= {"high_residual", "degenerate", "no_prior"} and dlt["failures"].get("high_residual", 0) >= 6
     assert dlt["error_m"]["max"] is None or dlt["error_m"]["max"] < 0.5  # what it does return is not metres off
     # consistency: a NEES mean far above 3 is an overconfident filter
     assert 0.3 < m["tracking"]["nees_mean"] < 10.0
@@ -115,7 +119,9 @@ def test_poselib_is_a_scenario_solver(tmp_path):
     """A registered solver is selectable in a scenario: PoseLib rides along the drive,
     recorded and in the metrics like the others."""
     pytest.importorskip("poselib")
-    s = sc.load(ROOT / "scenarios" / "default.toml").replace(positioning__solvers=("rig", "poselib"))
+    # IDs from the oracle: this is about the solver registry, not about when IDs arrive
+    s = sc.load(ROOT / "scenarios" / "default.toml").replace(positioning__solvers=("rig", "poselib"),
+                                                            positioning__ids="truth")
     m = loop.run_scenario(s, out_rrd=tmp_path / "p.rrd", frames=4, progress=False)
     assert m["solvers"]["poselib"]["fix_rate"] == 1.0
     # same speed source (the tracker's, the speedometer's before it starts) and Lemma 1:

@@ -104,7 +104,8 @@ def test_nees_inside_its_95pct_chi2_band_on_the_default_scenario(default_runs):
 def test_drive_metrics_report_nis(tmp_path):
     """The drive loop's metrics carry the NIS mean beside the NEES mean (rendered frames,
     a small sensor: the plumbing, not the figure)."""
-    s = DEFAULT.replace(camera__resolution_px=(900, 600))
+    # IDs from the oracle: on a 900x600 sensor a row lasts 83 us, three chips: no stripes
+    s = DEFAULT.replace(camera__resolution_px=(900, 600), positioning__ids="truth")
     m = loop.run_scenario(s, frames=6, record=False, progress=False)
     t = m["tracking"]
     assert t["nis_dof"] == 3 and t["nees_dof"] == 3

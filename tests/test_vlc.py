@@ -134,3 +134,30 @@ def test_corrupt_packet_is_rejected_by_the_crc():
     good = stripes.decode(p, t, vlc.ChipWaveform(vlc.manchester_levels(cfg, 37), cfg.chip_s).mean_over(t, ROW_S),
                           np.ones(len(t)))
     assert good.code == 37  # the same samples of the intact packet decode
+
+
+@pytest.mark.parametrize("table, message", [
+    ({"vlc": {"scheme": "morse"}}, "vlc.scheme: must be one of none, manchester, frame, got 'morse'"),
+    ({"vlc": {"off_level": 1.0}}, "vlc.off_level: must be in [0, 1)"),
+    ({"positioning": {"ids": "decode"}}, "positioning.ids: 'decode' reads the Manchester stripes"),
+    # the paper's 1/2000 s against 28 us chips: nothing to decode, refused before the drive
+    ({"positioning": {"ids": "decode"}, "vlc": {"scheme": "manchester"}}, "averages chips of 27.8 us away"),
+    ({"vlc": {"scheme": "frame", "carrier_hz": 405.0}}, "vlc.carrier_hz: must be a multiple of the frame rate 10 Hz"),
+])
+def test_vlc_table_is_validated_in_one_line(table, message):
+    with pytest.raises(scenario_mod.ScenarioError) as exc:
+        scenario_mod.from_dict({"drive": {"frames": 2}, **table}, "bad.toml")
+    text = str(exc.value)
+    assert message in text and "\n" not in text and text.startswith("bad.toml")
+
+
+def test_frame_scheme_is_balanced_and_two_frames_tell_a_bit():
+    # the frame-rate transmitter: a 400 Hz square wave (bit 0) shows one level in two frames
+    # 0.1 s apart; 405 Hz (bit 1) shows opposite levels; every period averages to 1/2
+    wf = vlc.FrameWaveform([0, 1], 400.0, 10.0)
+    t0 = np.array([0.0101, 0.0101 + 0.1])  # two samples inside bit 0 (0 .. 0.2 s)
+    assert wf(t0)[0] == wf(t0)[1]
+    t1 = t0 + 0.2  # inside bit 1
+    assert wf(t1)[0] != wf(t1)[1]
+    t = np.arange(0, 0.4, 1e-6)
+    assert wf(t).mean() == pytest.approx(0.5, abs=0.01)
