@@ -10,32 +10,36 @@ Per frame and camera (``Identifier.identify``):
    any other track by the car's motion since it was last seen (the tracker's speed and
    yaw rate, or the speedometer before the first fix): its pixel's ray meets the plane of
    the map's lamp height, that point moves with the car and is projected again
-   (``flow_predict``). The track
-   keeps the blob's stripe samples (``positioning.vlc.stripes.row_samples``) so partial
-   profiles combine over frames.
-2. Decoding. Each track's samples are folded and decoded (``stripes.decode``); so are
-   the samples of each associated lamp from both cameras together. A code names a lamp
-   through the map (code = lamp id mod 2**id_bits); a code that several lamps share is
-   resolved by the pose prior (the candidate predicted nearest the blob) or not at all.
-3. Association (with a tracker pose): every lamp's projection is predicted from the
-   tracker's pose, its covariance propagated to pixels (numerical Jacobian in x, y, z and
-   heading, plus ``PIXEL_SIGMA_PX`` of centroid noise and stripe shift), blobs assigned to
-   lamps by ``linear_sum_assignment`` on the squared Mahalanobis distance, gated at
-   ``GATE_CHI2`` (chi^2, 2 dof, 99.9 %). An assignment is *confident* when no second lamp
-   is inside the blob's gate.
+   (``flow_predict``). The track keeps the blob's stripe samples
+   (``positioning.vlc.stripes.row_samples``) so partial profiles combine over frames; the
+   same lamp in the other camera (``_pairs``: stereo on the lamp-height plane) folds in too.
+2. Decoding. Each track's samples are folded and decoded (``stripes.decode``) every
+   ``MIN_NEW_SAMPLES`` new rows until it decodes; once there is a pose, a track the map
+   names is decoded only through its lamp's two-camera samples (``LAMP_DECODES_PER_FRAME``
+   of them per frame: the cross-check). A code names a lamp through the map (code = lamp
+   id mod 2**id_bits); a code that several lamps share is resolved by the pose (the
+   candidate predicted nearest the blob) or not at all.
+3. Association (with a pose): every lamp's projection is predicted from the tracker's
+   pose, its covariance propagated to pixels (numerical Jacobian in x, y, z and heading,
+   plus ``PIXEL_SIGMA_PX`` of centroid noise and 5 % of the blob's size for the stripes),
+   blobs assigned to lamps by ``linear_sum_assignment`` on the squared Mahalanobis
+   distance, gated at ``GATE_CHI2`` (chi^2, 2 dof, 99.9 %). An assignment is *confident*
+   when no second lamp is inside the blob's gate and no second blob inside the lamp's.
 4. The ID a blob gets: decoded and confidently associated agree -> used
    ("decoded+associated"); confident association alone -> used ("associated");
    decoded alone -> used ("decoded": the bootstrap before the first fix, or a lamp the
    pose does not predict); a decoded ID that contradicts a confident association ->
-   flagged ("rejected"), counted, and the blob not used this frame; nothing -> not used
-   ("unknown").
+   flagged ("rejected"), counted, and the blob not used this frame (its track decodes
+   afresh); nothing -> not used ("unknown"). Two blobs of one camera with one ID: neither.
 
-Bootstrapping: the first fix comes from decoded IDs alone -- no coarse prior is needed
-while every code is unique on the map (16-bit codes, fewer than 65,536 lamps). Shorter
-local codes repeat along the road; then a decoded code is resolved only with a pose
-prior, and before the first fix an ambiguous code is not used (a GNSS-grade prior of
-+-5 m would resolve codes unique among any 2 x 5 m / 25 m = 1 consecutive lamp... i.e.
-any local code: not implemented, see README).
+Bootstrapping (``_bootstrap``): before the first fix there is no prior at all; the first
+pose comes from the decoded lamps (two, or one and the map's other lamps) and the
+association it allows. That needs no coarse prior while every code is unique on the map
+(6-bit codes, the default road's 60 lamps). On a longer road the codes repeat every
+2**id_bits lamps: a decoded code is then resolved only with a pose, so the bootstrap
+would need a coarse prior (a GNSS-grade +-5 m, +-5 deg tells apart codes that repeat
+every 64 lamps, 800 m of a two-row road) -- not implemented: without one, such codes are
+not used before the first fix.
 """
 
 from __future__ import annotations
