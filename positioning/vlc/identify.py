@@ -100,6 +100,9 @@ class BlobId:
     confidence: float = 0.0
 
 
+_NO_SAMPLES = (np.zeros(0), np.zeros(0), np.zeros(0))
+
+
 @dataclass(frozen=True)
 class _Prior:
     """A pose prior in the shape of ``positioning.tracking.TrackState`` (what ``_predict``
@@ -406,8 +409,10 @@ class Identifier:
             predicted = self._predict(cam, pred)
             tracks = self._match(cam, t_s, pixels, sizes, predicted, motion)
             img = images[cam.name]
+            # stripes only where an ID is still to be read (a decoded track, a decoded lamp: none)
             samples = [stripes.row_samples(img, b.rows, b.cols, t_s, cam.intrinsics.row_time_s, cam.intrinsics.gamma)
-                       for b in bl]
+                       if tr.decoded_id is None and self.lamp_decoded.get(tr.lamp_id) is None else _NO_SAMPLES
+                       for b, tr in zip(bl, tracks)]
             for tr, smp in zip(tracks, samples):
                 tr.samples.add(*smp)
                 tr.new += len(smp[0])
