@@ -2,8 +2,8 @@
 
 A lamp that repeats its packet draws horizontal stripes across its blob: row r of a
 frame integrates the lamp's intensity over its exposure [t_r - E/2, t_r + E/2], t_r =
-t_s + r row_time (t_s: the middle of row 0's exposure). One frame shows a few chips of a
-54-chip packet; the decoder collects samples over frames and cameras and folds them
+t_s + r row_time (t_s: the middle of row 0's exposure). One frame shows part of the
+34-chip packet (a 20-row face: 15 chips); the decoder collects samples over frames and cameras and folds them
 onto the packet by their absolute time.
 
 1. ``row_samples`` -- per blob, one sample per interior row: the background-subtracted
@@ -16,10 +16,10 @@ onto the packet by their absolute time.
 2. ``StripeTrack`` -- the samples of one lamp (one tracked blob, both cameras), the last
    ``span_s`` seconds of them (the decoder searches the lamp clock's drift: 10 ppm over 0.6 s is
    6 us, a fifth of a chip).
-3. ``decode`` -- fold: phase = (t mod packet period) in sixteenths of a chip; for every
-   candidate start of the packet (864 of them), each chip's value is the mean of the
-   samples within a quarter chip of its centre (the exposure of 3/4 chip smears the
-   rest). The alignment that correlates best with its own hard decisions (preamble
+3. ``decode`` -- fold: phase = (t mod packet period) in eighths of a chip, for every
+   clock drift tried; for every candidate start of the packet (272 of them), each chip's
+   value is the mean of the samples within 3/8 chip of its centre (the exposure of 3/4
+   chip smears the rest). The alignment that correlates best with its own hard decisions (preamble
    1 1 1 0 0 0, then one sign per Manchester bit) wins, and then:
    - a Manchester bit needs one of its two chips (alone it is compared with the mid level,
      the mean of all chips: the code is balanced); at most ``MAX_ERASURES`` bits with
@@ -28,8 +28,8 @@ onto the packet by their absolute time.
      enough of the packet seen yet);
    - the preamble's on - off amplitude A must be positive and every bit's chip
      difference at least ``MIN_CONTRAST`` A ("no stripes": a long exposure averages the
-     modulation away -- at the paper's 1/2000 s the exposure is 6 chips long and the
-     contrast stays below 0.2);
+     modulation away -- at the paper's 1/2000 s the exposure is 18 chips long and the
+     contrast stays near 0);
    - the CRC must hold ("crc").
    Only then is there a code, with a confidence: the weakest bit's contrast (1 = as
    clean as the preamble) times the margin of the winning alignment over the best
