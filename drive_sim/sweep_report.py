@@ -137,7 +137,8 @@ def sweep_markdown(sweep, summary: list[dict], meta: dict, png: str) -> str:
     verdicts = [c for c in CLAIMS if sweep.name in c.sweeps]
     lines = [f"# drive-sim sweep {sweep.name} ({sweep.figure}) -- {label}", "",
              f"![{sweep.name}]({png})", "", f"**The paper:** {sweep.claim}", "",
-             f"{meta['tasks']} tasks, {meta['frames']} frames, {meta['wall_s']} s wall time ({meta['executor']}).", ""]
+             f"{meta['tasks']} tasks, {meta['frames']} frames, {meta['wall_s']} s wall time ({meta['executor']}"
+             f"{_machine(meta)}).", ""]
     for c in verdicts:
         judged = c.judge({sweep.name: summary})
         if judged is not None:
@@ -253,10 +254,15 @@ def _judge_distance(data):
     rows = {r["solver"]: r for r in _rows(s, v)}
     unc, comp = rows["rig_uncompensated"], rows["rig"]
     x_small = unc["mean_abs_x_m"] < 0.5 * unc["mean_abs_y_m"]
-    x_same = abs(unc["mean_abs_x_m"] - comp["mean_abs_x_m"]) < 0.5 * max(unc["mean_abs_x_m"], comp["mean_abs_x_m"])
+    # "almost the same" on the figure's scale: compensation changes X by under a tenth of
+    # what it changes Y (Fig. 12 plots both on one axis)
+    dx = abs(unc["mean_abs_x_m"] - comp["mean_abs_x_m"])
+    dy = abs(unc["mean_abs_y_m"] - comp["mean_abs_y_m"])
+    x_same = dx < 0.1 * dy
     y_better = comp["mean_abs_y_m"] < 0.5 * unc["mean_abs_y_m"]
     ok = x_small and x_same and y_better
     return (REPRODUCED if ok else NOT_REPRODUCED), (
+        f"compensation changes the rig's mean |x| by {_cm(dx)} cm and |y| by {_cm(dy)} cm; "
         f"rig uncompensated mean |x| {_cm(unc['mean_abs_x_m'])} cm vs |y| {_cm(unc['mean_abs_y_m'])} cm; compensated "
         f"|x| {_cm(comp['mean_abs_x_m'])} cm, |y| {_cm(comp['mean_abs_y_m'])} cm; paper DLT uncompensated |x| "
         f"{_cm(rows['paper_dlt_uncompensated']['mean_abs_x_m'])}, |y| {_cm(rows['paper_dlt_uncompensated']['mean_abs_y_m'])} cm")
@@ -475,6 +481,14 @@ def read_summary(path: Path) -> list[dict]:
     return out
 
 
+def _machine(meta: dict) -> str:
+    """', on N cores at load L': what the wall time was measured on (older runs: nothing)."""
+    m = meta.get("machine")
+    if not m:
+        return ""
+    return f", {m['cpus']} cores, load average {m['load_start']:g} at the start, {m['load_end']:g} at the end"
+
+
 def gather(specs: dict, sweeps_dir: Path, docs_dir: Path) -> Path:
     """docs/REPORT.md from every sweep of ``specs`` (name -> ``sweep.SweepSpec``) found
     under ``sweeps_dir`` (their plots copied to ``docs_dir/sweeps/``): each claim with its
@@ -506,7 +520,7 @@ def gather(specs: dict, sweeps_dir: Path, docs_dir: Path) -> Path:
             shutil.copyfile(png, docs_dir / "sweeps" / png.name)
         label = "quick" if meta["quick"] else "full"
         lines += [f"### {name} ({specs[name].figure}), {label}: {meta['frames']} frames in {meta['wall_s']} s "
-                  f"({meta['executor']})", "", f"**The paper:** {specs[name].claim}", "",
+                  f"({meta['executor']}{_machine(meta)})", "", f"**The paper:** {specs[name].claim}", "",
                   f"![{name}](sweeps/{png.name})", ""]
     missing = [n for n in specs if n not in metas]
     if missing:
