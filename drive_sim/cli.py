@@ -143,7 +143,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = command("sweep", help="one of the paper's figures as a sweep (CSV, PNG, report), or `report`")
     p.add_argument("name", help="speed, distance, resolution, exposure, focal, blooming, indoor, map_error, "
-                                "calibration; or report (gather docs/REPORT.md)")
+                                "calibration, ids; or report (gather docs/REPORT.md)")
     p.add_argument("--quick", action="store_true", help="reduced version: fewer points, 900x600 px sensor")
     p.add_argument("--workers", type=_positive_int, default=None, help="local worker processes (default all cores)")
     p.add_argument("--scheduler", default=None, help="run the tasks on a Dask cluster at tcp://HOST:PORT (default: local worker processes)")

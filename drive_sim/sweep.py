@@ -18,7 +18,8 @@ Kalman stage, which fuses many frames, may go below it.
 
 Scenes: ``scenarios/paper_table1.toml`` (Table 1, the paper's drive) for the §4.3
 sweeps; the same road driven at 10 Hz with the Kalman stage for the sweeps beyond the
-paper (``map_error``, ``calibration``); and §5's room (``indoor_scenario``).
+paper (``map_error``, ``calibration``); §5's room (``indoor_scenario``); and the default
+drive, whose lamps broadcast their IDs, for ``ids``.
 
 ``quick=True``: fewer points, a position every 4 m instead of 0.1 m and a sensor of
 900 x 600 px on the same 36 x 24 mm (pixels 4x larger, so errors ~4x larger) -- the
@@ -260,6 +261,21 @@ def _calibration_points(quick: bool) -> list[SweepPoint]:
     return [SweepPoint(kind, v, base, (kind, v)) for kind, values in kinds.items() for v in values]
 
 
+DEFAULT_SCENARIO = PAPER_SCENARIO.parent / "default.toml"
+
+
+def _ids_points(quick: bool) -> list[SweepPoint]:
+    # the default drive (lamps broadcast Manchester packets, one-row exposure, tracked):
+    # decoded IDs against the truth oracle on the same drive, over the speed, which sets
+    # how many frames a lamp stays tall enough to decode (quick: 2 s at one speed)
+    base = load(DEFAULT_SCENARIO)
+    if quick:
+        base = base.replace(drive__duration_s=2.0, drive__lane_changes=())
+    speeds = (100.0,) if quick else (60.0, 80.0, 100.0, 120.0)
+    return _points(base, {"decoded IDs": {"positioning__ids": "decode"},
+                          "truth IDs (oracle)": {"positioning__ids": "truth"}}, speeds, "drive__speed_kmh")
+
+
 SWEEPS: dict[str, SweepSpec] = {s.name: s for s in (
     SweepSpec("speed", "speed [km/h]", "Figs. 9 and 11",
               "Without compensation the mean and maximum error grow with speed; with compensation and an exact "
@@ -289,8 +305,12 @@ SWEEPS: dict[str, SweepSpec] = {s.name: s for s in (
     SweepSpec("calibration", "calibration error (per variant)", "beyond the paper",
               "(not in the paper) The receiver's rig calibration is off: mounting angle, mounting offset or focal length.",
               _calibration_points, chunk_frames=None, repeats=lambda quick: 1 if quick else 5),
+    SweepSpec("ids", "speed [km/h]", "beyond the paper",
+              "(not in the paper, which assumes the IDs known) The lamps broadcast their IDs and the receiver decodes "
+              "them from the rolling-shutter stripes (scenarios/default.toml): decoded against truth IDs.",
+              _ids_points, chunk_frames=None, repeats=lambda quick: 1 if quick else 3),
 )}
-NOT_YET = {"ids": "needs VLC decoding of the lamp IDs, which has not landed (IDs still come from truth, drive_sim/ids.py)"}
+NOT_YET: dict[str, str] = {}  # sweeps that cannot run yet, and why
 
 
 def spec(name: str) -> SweepSpec:

@@ -422,6 +422,24 @@ def _judge_indoor_noise(data):
     return (REPRODUCED if ok else NOT_REPRODUCED), numbers + why
 
 
+def _judge_ids(data):
+    if not _need(data, "ids"):
+        return None
+    s = data["ids"]
+    parts, ok = [], True
+    for value in sorted({float(r["value"]) for r in s}):
+        dec = [r for r in s if r["solver"] == "rig" and float(r["value"]) == value and r["variant"].startswith("decoded")]
+        tru = [r for r in s if r["solver"] == "rig" and float(r["value"]) == value and r["variant"].startswith("truth")]
+        if not dec or not tru:
+            continue
+        d, t = dec[0], tru[0]
+        # as the acceptance: decoded within 20 % of truth, and (almost) every frame fixed
+        ok &= float(d["rmse_m"]) <= 1.2 * float(t["rmse_m"]) and float(d["fix_rate"]) >= 0.95
+        parts.append(f"{value:g} km/h: rig RMSE {_cm(d['rmse_m'])} cm decoded, {_cm(t['rmse_m'])} cm truth; fix rate "
+                     f"{100 * float(d['fix_rate']):.1f} % decoded, {100 * float(t['fix_rate']):.1f} % truth")
+    return (REPRODUCED if ok else NOT_REPRODUCED), "; ".join(parts)
+
+
 def _judge_crlb(data):
     rows = [r for name in ("speed",) if name in data for r in data[name]
             if r["solver"] == "rig" and r["variant"].startswith("speedometer exact")]
@@ -463,6 +481,8 @@ CLAIMS = (
     Claim("§5, Fig. 22", "the LED pixel-coordinate error grows with the blooming level", ("indoor",), _judge_indoor_noise),
     Claim("(ours) the limit", "the rig solver reaches the CRLB of the geometry at the measured centroid noise",
           ("speed",), _judge_crlb),
+    Claim("(ours) VLC", "IDs decoded from the light position as well as known IDs (RMSE within 20 %, >= 95 % of frames "
+          "fixed, first frames before a decode included)", ("ids",), _judge_ids),
 )
 
 

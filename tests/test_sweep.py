@@ -95,6 +95,19 @@ def test_exposure_quick_trends(tmp_path):
     assert _at(summary, v, "rig", 1 / 15, "centroid_noise_px") > _at(summary, v, "rig", 1 / 2000, "centroid_noise_px")
 
 
+def test_ids_quick_decoded_against_truth(tmp_path):
+    # the default drive for 2 s (21 full-resolution frames) with decoded and with truth IDs
+    sweep.run_sweep("ids", quick=True, workers=2, out_dir=tmp_path, progress=False)
+    summary = sweep_report.read_summary(tmp_path / "summary.csv")
+    rows = {r["variant"]: r for r in summary if r["solver"] == "rig"}
+    dec, tru = rows["decoded IDs"], rows["truth IDs (oracle)"]
+    # decoding needs a frame or two of stripes before the first fix (measured 2 of 21)
+    assert 0.8 <= dec["fix_rate"] < 1.0 and tru["fix_rate"] == 1.0
+    # once fixed, decoded IDs position as truth IDs do (the truth run also has the worst
+    # first frames, before the tracker knows the speedometer bias: measured 0.80 vs 1.16 cm)
+    assert 0.2 * tru["rmse_m"] < dec["rmse_m"] < 1.2 * tru["rmse_m"]
+
+
 def test_pool_and_dask_give_identical_csvs(speed_pool, tmp_path):
     distributed = pytest.importorskip("distributed")
     pool_out, _, _ = speed_pool
@@ -164,7 +177,6 @@ def test_indoor_scene_is_the_papers_room():
 
 @pytest.mark.parametrize("argv, expected", [
     (["sweep", "nope"], "unknown sweep 'nope'"),
-    (["sweep", "ids"], "VLC decoding"),
     (["sweep", "speed", "--quick", "--scheduler", "http://localhost:8786"], "expected tcp://HOST:PORT"),
 ])
 def test_bad_sweep_arguments_give_one_line_and_exit_2(argv, expected, capsys, tmp_path):
