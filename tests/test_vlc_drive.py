@@ -83,3 +83,31 @@ def test_recording_draws_ids_and_counts(tmp_path):
     assert {"metrics/ids/associated", "metrics/ids/unknown", "metrics/ids/decoded_associated"} <= paths
     frames, counts = read_scalars(out, "metrics/ids/associated")
     assert counts[0] == 0 and counts[-1] > 0  # nothing named before the first fix, the map names blobs after
+
+
+# What the identifier made of the first 10 frames of other_street (blobs, the lamp IDs
+# used, the IDs decoded), recorded before the identify stage was optimised for the 3 ms
+# budget (issue 9): vectorised decoding and row profiles must not change a single ID.
+# (A change to the renderer or the street changes this too: regenerate it then, after
+# checking the IDs against the truth.)
+FIRST_FRAMES = [
+    (18, [], []),
+    (18, [], []),
+    (18, [], []),
+    (18, [], []),
+    (20, [], []),
+    (21, [3, 3, 4, 4, 5, 5, 6, 6, 7, 7, 23, 23, 24, 24, 25, 25, 26, 26, 27, 27, 28], [23]),
+    (19, [3, 4, 4, 5, 5, 6, 6, 7, 8, 23, 23, 24, 24, 25, 25, 26, 27, 27, 28], [23]),
+    (17, [3, 4, 4, 5, 5, 6, 7, 23, 23, 24, 24, 25, 25, 26, 26, 27, 28], [23]),
+    (21, [3, 4, 4, 5, 5, 6, 6, 7, 8, 9, 23, 23, 24, 24, 25, 25, 26, 27, 27, 28, 28], [23]),
+    (18, [4, 4, 5, 5, 6, 6, 7, 7, 23, 23, 24, 24, 25, 25, 26, 27, 27, 28], [23]),
+]
+
+
+def test_identified_blobs_of_the_first_frames_are_unchanged():
+    d = loop.Drive(other_street(len(FIRST_FRAMES)))
+    for k, expected in enumerate(FIRST_FRAMES):
+        st = d.step(k)
+        used = sorted(b.lamp_id for b in st.blob_ids if b.lamp_id is not None)
+        dec = sorted({b.decoded_id for b in st.blob_ids if b.decoded_id is not None})
+        assert (len(st.blob_ids), used, dec) == expected, f"frame {k}"

@@ -67,6 +67,17 @@ class Decoded:
     chips_seen: int = 0
 
 
+_LUTS: dict[float, np.ndarray] = {}
+
+
+def _linear_lut(gamma: float) -> np.ndarray:
+    """(g / 255) ** gamma for every grey g of a uint8 frame (256,), cached per gamma."""
+    lut = _LUTS.get(gamma)
+    if lut is None:
+        lut = _LUTS[gamma] = (np.arange(256, dtype=np.float64) / 255.0) ** gamma
+    return lut
+
+
 def _row_levels(image: np.ndarray, rows: tuple[int, int], cols: tuple[int, int], gamma: float, margin_px: int):
     """The blob's window and each of its rows' stripe level (step 1): (a0, b0) the
     window's top-left pixel, lin (h, w) background-subtracted linear exposure of the
@@ -77,12 +88,13 @@ def _row_levels(image: np.ndarray, rows: tuple[int, int], cols: tuple[int, int],
         return None
     H, W = image.shape
     a0, a1, b0, b1 = max(r0 - margin_px, 0), min(r1 + margin_px + 1, H), max(c0 - margin_px, 0), min(c1 + margin_px + 1, W)
-    win = (image[a0:a1, b0:b1].astype(np.float64) / 255.0) ** gamma
+    win = _linear_lut(gamma)[image[a0:a1, b0:b1]]  # (grey / 255) ** gamma, one table look-up per pixel
     ring = np.concatenate([win[0], win[-1], win[:, 0], win[:, -1]])
     lin_all = np.clip(win - np.median(ring), 0.0, None)
     lin = lin_all[r0 + 1 - a0:r1 - a0]  # interior rows
     s = lin.sum(axis=1)
-    top = np.sort(lin, axis=1)[:, -2:].mean(axis=1) if lin.shape[1] >= 2 else lin.max(axis=1)
+    # the mean of each row's two largest values (partition: the same two, in the same order as a sort)
+    top = np.partition(lin, lin.shape[1] - 2, axis=1)[:, -2:].mean(axis=1) if lin.shape[1] >= 2 else lin.max(axis=1)
     r = np.arange(r0 + 1, r1, dtype=float)
     if not top.max() > 0:
         return None
@@ -187,6 +199,17 @@ class StripeTrack:
         return decode(packet, self.t, self.v, self.w)
 
 
+_CHIP_BINS: dict[tuple[int, int], np.ndarray] = {}
+
+
+def _chip_bins(B: int, N: int) -> np.ndarray:
+    """(B, N): the bin of chip j's centre for the packet starting at bin s, (s + 8 j + 4) mod B (cached)."""
+    idx = _CHIP_BINS.get((B, N))
+    if idx is None:
+        idx = _CHIP_BINS[(B, N)] = (np.arange(B)[:, None] + SUBBINS * np.arange(N)[None, :] + SUBBINS // 2) % B
+    return idx
+
+
 def _box(a: np.ndarray, half: int) -> np.ndarray:
     """Cyclic sums of a (K, B) along B over bins c - half .. c + half - 1, for every c."""
     B = a.shape[1]
@@ -221,26 +244,33 @@ def decode(packet: ManchesterPacket, times_s: np.ndarray, values: np.ndarray, we
         return Decoded(None, 0.0, f"incomplete: {(cnts[0] > 0).sum() / SUBBINS:.1f} of {N} chips seen")
     half = int(round(CENTRE_HALF_WIDTH * SUBBINS))  # (3 bins of 8: 0.375 chip)
     S, C = _box(sums, half), _box(cnts, half)
+    # the value of a chip centred at every bin (K, B): the box mean, 0 where no sample
+    seen_b = C > 0
+    val_b = np.divide(S, C, out=np.zeros_like(S), where=seen_b)
     # chip j of the packet starting at bin s has its centre at bin s + 8 j + 4
-    idx = (np.arange(B)[:, None] + SUBBINS * np.arange(N)[None, :] + SUBBINS // 2) % B
-    Cs, Cc = S[:, idx], C[:, idx]  # (K, B, N)
-    seen = Cc > 0
-    chip = np.divide(Cs, Cc, out=np.zeros_like(Cs), where=seen)
+    idx = _chip_bins(B, N)  # (B, N)
     n_pre = len(PREAMBLE)
     pre = np.array(PREAMBLE, bool)
-    on_seen, off_seen = seen[..., :n_pre][..., pre], seen[..., :n_pre][..., ~pre]
+    ip_on, ip_off = idx[:, :n_pre][:, pre], idx[:, :n_pre][:, ~pre]
+    on_seen, off_seen = seen_b[:, ip_on], seen_b[:, ip_off]  # (K, B, 3)
     n_on, n_off = on_seen.sum(axis=2), off_seen.sum(axis=2)
-    amp = ((chip[..., :n_pre][..., pre] * on_seen).sum(axis=2) / np.maximum(n_on, 1)
-           - (chip[..., :n_pre][..., ~pre] * off_seen).sum(axis=2) / np.maximum(n_off, 1))
-    mid = ((chip * seen).sum(axis=2) / np.maximum(seen.sum(axis=2), 1))[..., None]  # Manchester is balanced: the mid level
-    c1, c2 = chip[..., n_pre::2], chip[..., n_pre + 1::2]
-    s1, s2 = seen[..., n_pre::2], seen[..., n_pre + 1::2]
+    amp = val_b[:, ip_on].sum(axis=2) / np.maximum(n_on, 1) - val_b[:, ip_off].sum(axis=2) / np.maximum(n_off, 1)
+    # Manchester is balanced: the mid level, the mean of all seen chips. A packet's chip
+    # centres are every 8th bin, so the mean depends only on the start's bin mod 8
+    res = (np.arange(B) + SUBBINS // 2) % SUBBINS
+    by_res_v = val_b.reshape(K, N, SUBBINS).sum(axis=1)
+    by_res_n = seen_b.reshape(K, N, SUBBINS).sum(axis=1)
+    mid = (by_res_v / np.maximum(by_res_n, 1))[:, res][..., None]  # (K, B, 1)
+    i1, i2 = idx[:, n_pre::2], idx[:, n_pre + 1::2]
+    c1, c2 = val_b[:, i1], val_b[:, i2]  # (K, B, bits)
+    s1, s2 = seen_b[:, i1], seen_b[:, i2]
+    seen_count = by_res_n[:, res]  # (K, B) chips seen of each alignment
     # each bit's evidence, first chip on minus second chip on (one chip alone: against the mid level)
     d = np.where(s1 & s2, c1 - c2, np.where(s1, 2.0 * (c1 - mid), np.where(s2, 2.0 * (mid - c2), 0.0)))
     known = s1 | s2
     valid = (n_on >= MIN_PREAMBLE_SEEN) & (n_off >= MIN_PREAMBLE_SEEN) & ((~known).sum(axis=2) <= MAX_ERASURES)
     if not valid.any():
-        n_seen = int(seen.sum(axis=2).max())
+        n_seen = int(seen_count.max())
         return Decoded(None, 0.0, f"incomplete: {n_seen} of {N} chips seen at best", chips_seen=n_seen)
     score = np.where(valid, np.abs(d).sum(axis=2) + n_pre / 2 * amp, -np.inf)  # (K, B)
     best_s = np.argmax(score, axis=1)
@@ -250,10 +280,10 @@ def decode(packet: ManchesterPacket, times_s: np.ndarray, values: np.ndarray, we
         s_ = int(best_s[k])
         if not np.isfinite(score[k, s_]):
             break
-        res = _check_alignment(packet, score[k], s_, float(amp[k, s_]), d[k, s_], known[k, s_], int(seen[k, s_].sum()))
-        if res.code is not None:
-            return res
-        first = first or res
+        out = _check_alignment(packet, score[k], s_, float(amp[k, s_]), d[k, s_], known[k, s_], int(seen_count[k, s_]))
+        if out.code is not None:
+            return out
+        first = first or out
     return first
 
 
