@@ -255,10 +255,12 @@ class Identifier:
             return [None] * n, [False] * n
         # the blob's own extent widens its pixel noise: a stripe moves a centroid by a fraction of it
         blob_var = (0.05 * sizes) ** 2
-        C = cov[lamps][None, :, :, :] + blob_var[:, None, None, None] * np.eye(2)
+        cl = cov[lamps]
+        a = cl[None, :, 0, 0] + blob_var[:, None]  # (blobs, lamps): the 2 x 2 [[a, b], [b, c]], inverted in closed form
+        b = 0.5 * (cl[None, :, 0, 1] + cl[None, :, 1, 0])
+        c = cl[None, :, 1, 1] + blob_var[:, None]
         d = pixels[:, None, :] - uv[lamps][None, :, :]
-        inv = np.linalg.inv(C)
-        d2 = np.einsum("bli,blij,blj->bl", d, inv, d)
+        d2 = (c * d[..., 0] ** 2 - 2.0 * b * d[..., 0] * d[..., 1] + a * d[..., 1] ** 2) / (a * c - b * b)
         big = GATE_CHI2 * 1e3
         rows, cols = linear_sum_assignment(np.where(d2 < GATE_CHI2, d2, big))
         out, confident = [None] * n, [False] * n
@@ -509,15 +511,19 @@ class Identifier:
         tracks = [t for t in self.tracks[camera.name] if t_s - t.t_s <= TRACK_MAX_AGE_S]
         out: list[_Track | None] = [None] * len(pixels)
         if tracks and len(pixels):
-            guess = np.empty((len(tracks), 2))
+            last = np.array([t.pixel for t in tracks])
+            guess = last.copy()
+            by_dt: dict[float, list[int]] = {}  # tracks moved by the car's motion, grouped by their age
             for k, t in enumerate(tracks):
                 if t.lamp_id is not None and predicted is not None and self.lamps.has(t.lamp_id):
                     guess[k] = predicted[0][self.lamps.index_of([t.lamp_id])[0]]  # from the tracker's pose
                 else:  # from the car's motion
-                    guess[k] = flow_predict(camera, t.pixel, t_s - t.t_s, motion[0], motion[1], self.lamp_height_m)[0]
-                if not np.isfinite(guess[k]).all():
-                    guess[k] = t.pixel
-            moved = np.linalg.norm(guess - np.array([t.pixel for t in tracks]), axis=1)
+                    by_dt.setdefault(t_s - t.t_s, []).append(k)
+            for dt, ks in by_dt.items():
+                guess[ks] = flow_predict(camera, last[ks], dt, motion[0], motion[1], self.lamp_height_m)
+            bad = ~np.isfinite(guess).all(axis=1)
+            guess[bad] = last[bad]
+            moved = np.linalg.norm(guess - last, axis=1)
             dist = np.linalg.norm(pixels[:, None, :] - guess[None, :, :], axis=2)
             gate = TRACK_GATE_PX + 0.5 * sizes[:, None] + TRACK_GATE_FRACTION * moved[None, :]
             big = 1e9
