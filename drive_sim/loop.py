@@ -159,7 +159,8 @@ class Drive:
         # tuning, the sensors' spec bounds and noise levels (never the drawn biases), and
         # its lamp map (the true one unless [faults] map_errors says otherwise)
         self.receiver = Receiver(self.rig, self.faults.receiver_lamps(self.lamps), scenario.positioning,
-                                 scenario.tracking, scenario.sensor_specs(), scenario.vlc.packet)
+                                 scenario.tracking, scenario.sensor_specs(), scenario.vlc.packet,
+                                 scenario.frame_scheme())
         # what the lamps broadcast ([vlc]); a dead lamp ([faults]) stays dark whatever it would send
         self.waveforms = {**(vlc.waveforms(scenario.vlc, self.lamps, scenario.seed, scenario.drive.frame_rate_hz) or {}),
                           **(self.faults.waveforms() or {})} or None

@@ -466,10 +466,16 @@ class Scenario:
         level of a bit 0)."""
         v = self.vlc
         if self.positioning.ids == "decode":
-            _check(v.scheme == "manchester", f"{where}: positioning.ids",
-                   f"'decode' reads the Manchester stripes: needs [vlc] scheme = 'manchester', got {v.scheme!r}")
+            _check(v.scheme in ("manchester", "frame"), f"{where}: positioning.ids",
+                   f"'decode' reads the Manchester stripes or the frame scheme: needs [vlc] scheme = 'manchester' "
+                   f"or 'frame', got {v.scheme!r}")
             exposure = self.camera.exposure_s
-            _check(exposure <= v.chip_s, f"{where}: positioning.ids",
+            if v.scheme == "frame":  # an exposure of a whole carrier period averages the square wave to 1/2
+                _check(exposure * (v.carrier_hz + 0.5 * (v.frame_rate_hz or self.drive.frame_rate_hz)) <= 0.35,
+                       f"{where}: positioning.ids",
+                       f"'decode' of the frame scheme needs an exposure of at most 0.35 carrier periods: "
+                       f"{exposure * 1e6:.3g} us against {v.carrier_hz:g} Hz")
+            _check(v.scheme == "frame" or exposure <= v.chip_s, f"{where}: positioning.ids",
                    f"'decode' needs stripes: an exposure of {exposure * 1e6:.3g} us averages chips of "
                    f"{v.chip_s * 1e6:.3g} us away (an exposure of about 3/4 chip shows them)")
         if v.scheme == "frame":
@@ -477,6 +483,15 @@ class Scenario:
             ratio = v.carrier_hz / rate
             _check(abs(ratio - round(ratio)) < 1e-9, f"{where}: vlc.carrier_hz",
                    f"must be a multiple of the frame rate {rate:g} Hz, got {v.carrier_hz:g}")
+
+    def frame_scheme(self):
+        """The frame-rate scheme the receiver decodes (``positioning.vlc.frames.FrameScheme``),
+        None unless [vlc] scheme = "frame"."""
+        if self.vlc.scheme != "frame":
+            return None
+        from positioning.vlc.frames import FrameScheme
+
+        return FrameScheme(self.vlc.frame_rate_hz or self.drive.frame_rate_hz, self.vlc.carrier_hz, self.vlc.packet)
 
     def memory_estimate_bytes(self) -> int:
         """Peak memory a drive of this scenario needs, estimated from its sizes [B]

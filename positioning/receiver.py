@@ -41,6 +41,7 @@ from positioning.lamps import LampMap
 from positioning.records import Detection, Fix, ObservationFrame, SolveFailure
 from positioning.rig import RigOptions
 from positioning.tracking import IB, IV, SensorSpecs, Tracker, TrackerParams, TrackState
+from positioning.vlc.frames import FrameScheme
 from positioning.vlc.identify import BlobId, Identifier
 from positioning.vlc.packet import ManchesterPacket
 
@@ -142,12 +143,14 @@ class Receiver:
 
     def __init__(self, rig: Rig, lamps: LampMap, config: ReceiverConfig = ReceiverConfig(),
                  tracking: TrackerParams = TrackerParams(), sensors: SensorSpecs = SensorSpecs(),
-                 packet: ManchesterPacket | None = None):
+                 packet: ManchesterPacket | None = None, frame_scheme: FrameScheme | None = None):
         check_tracking(config, tracking)
         self.rig, self.lamps, self.config, self.sensors = rig, lamps, config, sensors
         self.tracker = Tracker(tracking, sensors) if tracking.enabled else None
         # ids = "decode": the lamps' broadcast format (the standard the car implements)
-        self.identifier = Identifier(rig, lamps, packet or ManchesterPacket()) if config.ids == "decode" else None
+        # (frame_scheme: the lamps send the frame-rate scheme, positioning.vlc.frames; None: stripes)
+        self.identifier = (Identifier(rig, lamps, packet or ManchesterPacket(), frame_scheme)
+                           if config.ids == "decode" else None)
         self._last_fix: Fix | None = None
         # (t_s [s], raw speedometer reading [m/s] or None, rig fix position (3,) or None, its std [m])
         self._recent: deque = deque(maxlen=SPEED_CHECK_FRAMES)

@@ -54,12 +54,16 @@ from positioning import geometry
 from positioning.camera import Rig, RigCamera
 from positioning.lamps import LampMap
 from positioning.records import Detection
-from positioning.vlc import stripes
+from positioning.vlc import frames, stripes
 from positioning.vlc.packet import ManchesterPacket
 
 TRACK_GATE_PX = 12.0  # a blob this far from a track's prediction (plus half its size) is another lamp [px]
 TRACK_GATE_FRACTION = 0.2  # ... plus this fraction of the predicted motion (a 10 % speed error, a lamp off its height)
 TRACK_MAX_AGE_S = 0.35  # a track unseen this long is dropped [s]
+# ... with the frame scheme: a lamp sampled in its off half is not detected, and its
+# track is sampled at its predicted pixel meanwhile (five dark frames in a row at 10 Hz)
+FRAME_TRACK_MAX_AGE_S = 0.55
+FRAME_DECODE_EVERY = 2  # frame scheme: a track is decoded again after this many new frames (one bit)
 GATE_CHI2 = 13.82  # chi^2 (2 dof) at 99.9 %: the association gate
 PIXEL_SIGMA_PX = 0.5  # centroid noise and stripe shift, added to the predicted pixel covariance [px]
 MIN_CONFIDENCE = 0.2  # decodes below this confidence are not used
@@ -127,6 +131,9 @@ class _Track:
     lamp_id: int | None = None  # the lamp last given to this track (decoded or associated)
     pending: bool = True  # enough new samples since the last decode attempt
     new: int = 0  # samples added since the last decode attempt
+    flux: frames.FrameTrack | None = None  # frame scheme: one flux sample per frame
+    half_px: int = frames.MIN_WINDOW_PX  # frame scheme: the flux window's half size [px]
+    guess: np.ndarray | None = None  # this frame's predicted pixel (``_match``)
 
 
 def project_rolling(camera: RigCamera, p, psi, vel, w, X: np.ndarray) -> np.ndarray:
@@ -182,8 +189,10 @@ class Identifier:
     rig, lamps : the car's cameras and lamp map; packet : the broadcast format
     """
 
-    def __init__(self, rig: Rig, lamps: LampMap, packet: ManchesterPacket):
+    def __init__(self, rig: Rig, lamps: LampMap, packet: ManchesterPacket, frame: frames.FrameScheme | None = None):
         self.rig, self.lamps, self.packet = rig, lamps, packet
+        self.frame = frame  # the frame-rate scheme (None: Manchester stripes)
+        self.max_age_s = TRACK_MAX_AGE_S if frame is None else FRAME_TRACK_MAX_AGE_S
         self.codes = np.array([packet.code_of(i) for i in lamps.ids], dtype=np.int64)
         self.lamp_height_m = float(np.median(lamps.positions_m[:, 2])) if len(lamps) else 0.0
         self.tracks: dict[str, list[_Track]] = {cam.name: [] for cam in rig}
@@ -207,9 +216,10 @@ class Identifier:
             return None
         return int(self.lamps.ids[cand[int(np.nanargmin(d))]])
 
-    def _decode(self, samples: stripes.StripeTrack) -> tuple[int | None, float]:
+    def _decode(self, samples) -> tuple[int | None, float]:
+        """Decode a ``stripes.StripeTrack`` or a ``frames.FrameTrack``: (code, confidence) or (None, 0)."""
         self.counts["decode_attempts"] += 1
-        res = samples.decode(self.packet)
+        res = samples.decode() if isinstance(samples, frames.FrameTrack) else samples.decode(self.packet)
         if res.code is None or res.confidence < MIN_CONFIDENCE:
             return None, 0.0
         return res.code, res.confidence
@@ -412,10 +422,17 @@ class Identifier:
             tracks = self._match(cam, t_s, pixels, sizes, predicted, motion)
             img = images[cam.name]
             # stripes only where an ID is still to be read (a decoded track, a decoded lamp: none)
-            samples = [stripes.row_samples(img, b.rows, b.cols, t_s, cam.intrinsics.row_time_s, cam.intrinsics.gamma)
-                       if tr.decoded_id is None and self.lamp_decoded.get(tr.lamp_id) is None else _NO_SAMPLES
-                       for b, tr in zip(bl, tracks)]
+            if self.frame is not None:  # the frame scheme: a flux sample per track, no stripes
+                self._sample_flux(cam, img, t_s, bl, sizes, tracks)
+                samples = [_NO_SAMPLES] * len(bl)
+            else:
+                samples = [stripes.row_samples(img, b.rows, b.cols, t_s, cam.intrinsics.row_time_s, cam.intrinsics.gamma)
+                           if tr.decoded_id is None and self.lamp_decoded.get(tr.lamp_id) is None else _NO_SAMPLES
+                           for b, tr in zip(bl, tracks)]
             for tr, smp in zip(tracks, samples):
+                if self.frame is not None:  # decoded on its own, every bit, also as the cross-check with a pose
+                    tr.pending = tr.decoded_id is None and tr.new >= FRAME_DECODE_EVERY and len(tr.flux) >= self.frame.n_frames
+                    continue
                 tr.samples.add(*smp)
                 tr.new += len(smp[0])
                 tr.pending = tr.new >= MIN_NEW_SAMPLES
@@ -434,7 +451,14 @@ class Identifier:
                 other = partner.get(id(tr))
                 if tr.decoded_id is None and other is not None and other.decoded_id is not None and not other.pending:
                     tr.decoded_id, tr.confidence = other.decoded_id, other.confidence  # the pair decoded already
-                if tr.decoded_id is None and (tr.pending or (other is not None and other.pending)) and len(tr.samples):
+                if self.frame is not None:
+                    if tr.pending:
+                        code, c = self._decode(tr.flux)
+                        tr.pending, tr.new = False, 0
+                        if code is not None:
+                            near = None if predicted is None else np.linalg.norm(predicted[0] - pixels[i], axis=1)
+                            tr.decoded_id, tr.confidence = self._lamp_of_code(code, near), c
+                elif tr.decoded_id is None and (tr.pending or (other is not None and other.pending)) and len(tr.samples):
                     pool = tr.samples if other is None else tr.samples.merged(other.samples)
                     code, c = self._decode(pool)
                     tr.pending, tr.new = False, 0
@@ -485,6 +509,7 @@ class Identifier:
                         self.counts["rejected"] += 1
                         tr.decoded_id = None  # let the track decode afresh
                         tr.samples = stripes.StripeTrack()
+                        tr.flux = None if self.frame is None else frames.FrameTrack(self.frame)
                 elif associated is not None:
                     lamp_id, state = associated, "associated"
                 elif decoded is not None:
@@ -505,10 +530,29 @@ class Identifier:
                                      tr.decoded_id, associated, tr.number, tr.confidence))
         return detections, report
 
+    def _sample_flux(self, camera: RigCamera, image: np.ndarray, t_s: float, blobs, sizes: np.ndarray,
+                     tracks: list[_Track]) -> None:
+        """Frame scheme: one flux sample of every live track of ``camera`` at ``t_s``
+        (``frames.window_flux``): at its blob, or, for a track without a blob this frame
+        (its lamp dark), at its predicted pixel (``_match``)."""
+        gamma = camera.intrinsics.gamma
+        matched = {id(tr) for tr in tracks}
+        for b, size, tr in zip(blobs, sizes, tracks):
+            tr.half_px = max(tr.half_px, int(math.ceil(0.5 * size)) + 2)
+            tr.flux.add(t_s, frames.window_flux(image, b.pixel, tr.half_px, gamma))
+            tr.new += 1
+        for tr in self.tracks[camera.name]:
+            if id(tr) not in matched and tr.guess is not None and tr.flux is not None:
+                tr.flux.add(t_s, frames.window_flux(image, tr.guess, tr.half_px, gamma))
+                tr.new += 1
+                tr.guess = None
+
     def _match(self, camera: RigCamera, t_s: float, pixels: np.ndarray, sizes: np.ndarray, predicted,
                motion: tuple[float, float]) -> list[_Track]:
         """The track of every blob (new tracks for blobs that match none)."""
-        tracks = [t for t in self.tracks[camera.name] if t_s - t.t_s <= TRACK_MAX_AGE_S]
+        tracks = [t for t in self.tracks[camera.name] if t_s - t.t_s <= self.max_age_s]
+        for t in tracks:
+            t.guess = None
         out: list[_Track | None] = [None] * len(pixels)
         if tracks and len(pixels):
             last = np.array([t.pixel for t in tracks])
@@ -524,6 +568,8 @@ class Identifier:
             bad = ~np.isfinite(guess).all(axis=1)
             guess[bad] = last[bad]
             moved = np.linalg.norm(guess - last, axis=1)
+            for t, g in zip(tracks, guess):
+                t.guess = g
             dist = np.linalg.norm(pixels[:, None, :] - guess[None, :, :], axis=2)
             gate = TRACK_GATE_PX + 0.5 * sizes[:, None] + TRACK_GATE_FRACTION * moved[None, :]
             big = 1e9
@@ -535,7 +581,8 @@ class Identifier:
                     out[r] = t
         for r in range(len(pixels)):
             if out[r] is None:
-                out[r] = _Track(self._next, pixels[r].copy(), t_s)
+                out[r] = _Track(self._next, pixels[r].copy(), t_s,
+                                flux=None if self.frame is None else frames.FrameTrack(self.frame))
                 self._next += 1
                 tracks.append(out[r])
         self.tracks[camera.name] = tracks

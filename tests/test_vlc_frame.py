@@ -1,0 +1,133 @@
+"""The frame-rate scheme's receiver (issue 9): one brightness sample of a lamp per frame,
+demodulated over frames where the stripes are gone (far lamps, the paper's 1/2000 s)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from drive_sim import render, vlc
+from drive_sim import scenario as scenario_mod
+from drive_sim.world import build_world
+from positioning.detect import detect_leds_fast
+from positioning.vlc import frames, stripes
+
+ROW_S = 0.05 / 2400  # Table 1 row time [s]
+RATE_HZ = 10.0
+
+
+def _scheme(cfg: scenario_mod.VlcConfig) -> frames.FrameScheme:
+    return frames.FrameScheme(RATE_HZ, cfg.carrier_hz, cfg.packet)
+
+
+def _far_lamp(distance_m: float, frames_n: int, exposure_s: float = 0.0005, speed_kmh: float = 18.0):
+    """A 400 x 400 Table 1 camera (10 um pixels, 35 mm, 20.8 us rows, 1/2000 s) pitched up
+    10 deg at lamp 37 ``distance_m`` ahead along its axis (at mid-drive), broadcasting the
+    frame scheme; per frame the detected blob's flux sample and its stripe samples."""
+    th = math.radians(10.0)
+    travel_m = speed_kmh / 3.6 * frames_n / RATE_HZ
+    lamp = (0.5, distance_m * math.cos(th) + 1.0 + travel_m / 2, 1.3 + distance_m * math.sin(th))
+    sc = scenario_mod.from_dict({
+        "name": "far_lamp", "seed": 3,
+        "drive": {"source": "straight", "speed_kmh": speed_kmh, "frames": frames_n, "frame_rate_hz": RATE_HZ},
+        "lights": {"lamp": [{"id": 37, "position_m": list(lamp)}]},
+        "camera": {"sensor_mm": [4.0, 4.0], "resolution_px": [400, 400], "readout_time_s": 400 * ROW_S,
+                   "exposure_s": exposure_s, "iso": 100.0, "pose_deg": [10.0, 0.0, 0.0]},
+        "rig": [{"name": "cam1", "offset_m": [0.5, 1.0, 1.3]}],
+        "vlc": {"scheme": "frame"},
+    })
+    world, renderer = build_world(sc), render.RigRenderer(sc)
+    waveforms = vlc.waveforms(sc.vlc, sc.lamp_map(), sc.seed, RATE_HZ)
+    track, stripe = frames.FrameTrack(_scheme(sc.vlc)), stripes.StripeTrack(span_s=10.0)
+    last, rows, half = None, [], 4
+    for k in range(frames_n):
+        t_frame = k * sc.drive.frame_interval_s
+        t_s = t_frame + exposure_s / 2
+        img = renderer.render(world.trajectory, t_frame, k, waveforms)["cam1"]
+        blobs = detect_leds_fast(img).blobs
+        assert len(blobs) <= 1
+        if blobs:  # the lamp lit at this frame's sample
+            b = blobs[0]
+            last = b.pixel
+            rows.append(b.rows[1] - b.rows[0] + 1)
+            stripe.add(*stripes.row_samples(img, b.rows, b.cols, t_s, ROW_S))
+        if last is not None:  # dark: no blob; sampled where it was (it moves < 1 px a frame)
+            track.add(t_s, frames.window_flux(img, last, half))
+    return sc, track, stripe, rows
+
+
+def test_far_lamp_at_the_paper_exposure_decodes_over_frames():
+    # 120 m at 1/2000 s: a blob of a few rows, its exposure 24 rows: no stripes to read
+    sc, track, stripe, rows = _far_lamp(120.0, 46)
+    assert max(rows) <= 6  # far: a stripe decoder would need 8 rows or more
+    assert stripe.decode(sc.vlc.packet).code is None  # and it does not answer (never a wrong ID)
+    assert len(track) >= 40  # sampled in (almost) every frame, lit or dark
+    res = track.decode()
+    assert res.code == sc.vlc.packet.code_of(37), res  # 37 mod 64: the lamp's own code
+    assert res.confidence > 0.2  # above the identifier's MIN_CONFIDENCE
+
+
+def test_too_few_frames_is_incomplete_not_wrong():
+    sc, track, _, _ = _far_lamp(120.0, 30)
+    res = track.decode()
+    assert res.code is None and res.reason.startswith("incomplete")  # 30 < 36 frames: not one whole packet
+
+
+def _samples(bits, n, exposure_s=0.0005, seed=0, t0=0.037):
+    """Flux samples (frame times, flux) of a frame-scheme lamp sending ``bits``, one a frame
+    at row 300 (moving 2 rows a frame), with 2 % noise and the flux rising 20 % (approach)."""
+    rng = np.random.default_rng(seed)
+    wf = vlc.FrameWaveform(bits, 400.0, RATE_HZ, t0, 3e-6)
+    t_s = np.arange(n) / RATE_HZ + exposure_s / 2
+    t_row = t_s + (300 + 2 * np.arange(n)) * ROW_S
+    level = wf(t_row[:, None] + np.linspace(-0.5, 0.5, 101)[None, :] * exposure_s).mean(axis=1)
+    flux = 100.0 * np.linspace(1.0, 1.2, n) * level + rng.normal(0.0, 2.0, n)
+    return t_s, np.clip(flux, 0.0, None)
+
+
+def test_corrupt_sequence_is_rejected_by_the_crc():
+    cfg = scenario_mod.VlcConfig(scheme="frame")
+    p, sch = cfg.packet, _scheme(cfg)
+    bits = list(vlc.FRAME_SOF_BITS) + p.payload_bits(37)
+    good = frames.decode(sch, *_samples(bits, 60))
+    assert good.code == 37, good  # the intact sequence decodes
+    bad = list(bits)
+    bad[4 + 2] ^= 1  # one ID bit flipped at the transmitter: CRC-8 (distance 4) catches it
+    res = frames.decode(sch, *_samples(bad, 60))
+    assert res.code is None and res.reason.startswith("crc"), res
+
+
+def test_noise_and_constant_lamps_are_never_decoded():
+    sch = _scheme(scenario_mod.VlcConfig(scheme="frame"))
+    rng = np.random.default_rng(5)
+    t = np.arange(60) / RATE_HZ
+    # 300 sequences of random flux: none may pass (start of frame, consistency, one erasure, CRC)
+    assert all(frames.decode(sch, t, rng.uniform(0, 100, 60)).code is None for _ in range(300))
+    res = frames.decode(sch, t, 50.0 + rng.normal(0, 0.5, 60))  # an unmodulated lamp
+    assert res.code is None and res.reason.startswith("no modulation"), res
+
+
+FRAME_RATE_HZ = 20.0
+
+
+def frame_street(frames_n: int) -> scenario_mod.Scenario:
+    """other_street (tests/test_vlc_drive.py: 60 km/h, lamps 8 m high every 30 m in rows
+    12 m apart, a 1200 x 800 pair of 16 mm lenses pitched up 15 deg) at the paper's 1/2000 s
+    and 20 Hz, the lamps sending the frame scheme (400 / 410 Hz: one bit per 0.1 s)."""
+    rows, row_s = 800, 25e-6
+    return scenario_mod.from_dict({
+        "name": "frame_street", "seed": 7,
+        "drive": {"source": "straight", "speed_kmh": 60.0, "frames": frames_n, "frame_rate_hz": FRAME_RATE_HZ,
+                  "start_x_m": 2.0},
+        "lights": {"rows_x_m": [-6.0, 6.0], "spacing_m": 30.0, "height_m": 8.0, "size_m": 0.4,
+                   "luminance_cd_m2": 6000.0, "first_y_m": -30.0, "count_per_row": 20},
+        "camera": {"sensor_mm": [12.0, 8.0], "resolution_px": [1200, 800], "focal_length_mm": 16.0,
+                   "readout_time_s": rows * row_s, "exposure_s": 0.0005, "iso": 200.0, "f_number": 2.8,
+                   "pose_deg": [15.0, 0.0, 0.0]},
+        "rig": [{"name": "left", "offset_m": [-0.6, 1.5, 1.4]}, {"name": "right", "offset_m": [0.6, 0.5, 1.7]}],
+        "positioning": {"ids": "decode", "solvers": ["rig"], "velocity": "tracker"},
+        "tracking": {"enabled": True},
+        "vlc": {"scheme": "frame"},
+    })
