@@ -204,7 +204,7 @@ class Drive:
             result = detect_leds_fast(step.images[cam.name], min_pixels=sc.positioning.min_blob_pixels,
                                       gamma=cam.intrinsics.gamma)  # centroids in linear exposure
             step.blobs[cam.name] = list(result.blobs)
-            if sc.vlc.scheme == "manchester":  # centroids weighted by coverage, not by the stripes' light
+            if sc.vlc.scheme in ("manchester", "frame"):  # centroids weighted by coverage, not by the modulated light
                 step.blobs[cam.name] = demodulate_blobs(step.images[cam.name], result.blobs, cam.intrinsics.gamma)
             truth_list = render.visible_truth(sc, cam, traj, t_frame, lamps=self.lamps)
             step.truth_pixels[cam.name] = {int(t.lamp_id): (float(t.centre_px[0]), float(t.centre_px[1])) for t in truth_list}

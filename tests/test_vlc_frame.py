@@ -131,3 +131,28 @@ def frame_street(frames_n: int) -> scenario_mod.Scenario:
         "tracking": {"enabled": True},
         "vlc": {"scheme": "frame"},
     })
+
+
+def test_frame_street_positions_with_decoded_ids_at_the_paper_exposure():
+    from drive_sim import loop
+
+    m = loop.run_scenario(frame_street(60), record=False, progress=False)
+    ids, rig = m["ids"], m["solvers"]["rig"]
+    assert ids["mode"] == "decode"
+    # a packet is 18 bits of two frames: 36 frames, 1.75 s at 20 Hz is the earliest (measured 1.75 s)
+    assert 1.7 <= ids["time_to_first_fix_s"] <= 2.0
+    assert ids["fix_rate_after_first_fix"] == 1.0  # association carries every frame after it
+    assert ids["decoded_lamps"] >= 5 and ids["decode_wrong"] == 0  # measured 9 lamps decoded, none wrong
+    # measured 1 of 769 (an associated blob the truth names no lamp); the decoder itself none
+    assert ids["used_wrong_fraction"] <= 0.005
+    # measured 8.2 cm (5.7 cm with truth IDs on this drive: dim half-lit blobs at 1/2000 s);
+    # below 1 mm would mean truth leaked into the receiver
+    assert 0.001 < rig["error_m"]["p95"] <= 0.12
+
+
+def test_frame_scheme_exposure_is_validated():
+    table = {"drive": {"frames": 2}, "positioning": {"ids": "decode"}, "vlc": {"scheme": "frame"},
+             "camera": {"exposure_s": 0.002}}  # 0.8 carrier periods: every sample averages to 1/2
+    with pytest.raises(scenario_mod.ScenarioError) as exc:
+        scenario_mod.from_dict(table, "bad.toml")
+    assert "at most 0.35 carrier periods" in str(exc.value)
