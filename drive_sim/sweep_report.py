@@ -269,19 +269,27 @@ def _judge_distance(data):
 
 
 def _judge_resolution(data):
+    # judged on the rig solver's maximum error: its mean is the +10 % speedometer's bias
+    # (~3.7 cm at every resolution), which no pixel count changes; the paper's fused DLT
+    # is degenerate here and its numbers are given, not judged
     if not _need(data, "resolution"):
         return None
     s = data["resolution"]
     v = s[0]["variant"]
-    parts, ok = [], True
-    for solver in ("paper_dlt", "rig"):
-        x, y = _series(s, v, solver, "mean_m")
+
+    def at_mp(solver, key):
+        x, y = _series(s, v, solver, key)
         at = {float(a): float(b) for a, b in zip(x, y)}
-        lo, mid, hi = at[min(at)], at[min(at, key=lambda m: abs(m - 5))], at[max(at)]
-        ok &= lo > mid and hi > 0.5 * mid  # worse at the lowest; less than a halving beyond ~5 MP
-        parts.append(f"{solver} mean {_cm(lo)} / {_cm(mid)} / {_cm(hi)} cm at {min(at):g} / "
-                     f"{min(at, key=lambda m: abs(m - 5)):g} / {max(at):g} MP")
-    return (REPRODUCED if ok else NOT_REPRODUCED), "; ".join(parts)
+        mid = min(at, key=lambda m: abs(m - 5))
+        return (min(at), mid, max(at)), (at[min(at)], at[mid], at[max(at)])
+
+    (l, m, h), (lo, mid, hi) = at_mp("rig", "max_m")
+    ok = lo > 1.2 * mid and hi > 0.8 * mid  # worse at the lowest; under 20 % gained beyond ~5 MP
+    _, (mlo, mmid, mhi) = at_mp("rig", "mean_m")
+    _, (dlo, dmid, dhi) = at_mp("paper_dlt", "mean_m")
+    return (REPRODUCED if ok else NOT_REPRODUCED), (
+        f"rig max {_cm(lo)} / {_cm(mid)} / {_cm(hi)} cm at {l:g} / {m:g} / {h:g} MP (its mean {_cm(mlo)} / "
+        f"{_cm(mmid)} / {_cm(mhi)} cm is the speedometer's bias); paper_dlt mean {_cm(dlo)} / {_cm(dmid)} / {_cm(dhi)} cm")
 
 
 def _judge_exposure(data):
