@@ -541,7 +541,22 @@ def gather(specs: dict, sweeps_dir: Path, docs_dir: Path) -> Path:
         tag = " (quick)" if judged is not None and any(metas.get(n, {}).get("quick") for n in c.sweeps if n in data) else ""
         verdict, numbers = judged if judged is not None else ("not run yet", f"needs `drive-sim sweep {c.sweeps[0]}`")
         lines.append(f"| {c.text} | {c.section} | **{verdict}**{tag} | {numbers} |")
-    lines += ["", "## Sweeps", ""]
+    lines += ["", "## Where this simulator and the paper differ", "",
+              "- **The paper's fused DLT is degenerate here.** Every lamp stands at one height and the two cameras "
+              "are 0.3 m apart in height, so the effective points of Eq. 18 are nearly coplanar and its 12-unknown DLT "
+              "is ill-conditioned: 0.3 px of centroid noise gives metre-level errors (the paper DLT's curves at "
+              "~1 m in `sweeps/speed.png`; `degenerate` failures indoors, where the LEDs are exactly coplanar). The "
+              "rig solver (``positioning/rig.py``) solves the same observations to the CRLB; where a claim is about "
+              "the method, it is judged on the rig solver and says so.",
+              "- **The paper's exposure wipes out VLC stripes.** At Table 1's 1/2000 s a row integrates 24 rows' "
+              "worth of the lamp's waveform, so a lamp shows no stripes and no ID can be decoded from them: decode "
+              "rate 0 at 1/2000 s at every distance in `vlc_decode.png` (``docs/vlc_decode.py``). The paper assumes "
+              "the IDs known; its scenarios here keep `ids = \"truth\"`, and the default drive decodes its IDs at "
+              "a one-row exposure (`ids` sweep).",
+              "- **Blooming is a symmetric halo.** The renderer's blooming spreads light evenly about each lamp, so "
+              "it does not move centroids as the paper's real images did (Fig. 22); positions are lost only where "
+              "saturated discs merge.", ""]
+    lines += ["## Sweeps", ""]
     for name, meta in metas.items():
         png = sweeps_dir / name / f"{name}.png"
         if png.exists():
