@@ -269,19 +269,27 @@ def _judge_distance(data):
 
 
 def _judge_resolution(data):
+    # judged on the rig solver's maximum error: its mean is the +10 % speedometer's bias
+    # (~3.7 cm at every resolution), which no pixel count changes; the paper's fused DLT
+    # is degenerate here and its numbers are given, not judged
     if not _need(data, "resolution"):
         return None
     s = data["resolution"]
     v = s[0]["variant"]
-    parts, ok = [], True
-    for solver in ("paper_dlt", "rig"):
-        x, y = _series(s, v, solver, "mean_m")
+
+    def at_mp(solver, key):
+        x, y = _series(s, v, solver, key)
         at = {float(a): float(b) for a, b in zip(x, y)}
-        lo, mid, hi = at[min(at)], at[min(at, key=lambda m: abs(m - 5))], at[max(at)]
-        ok &= lo > mid and hi > 0.5 * mid  # worse at the lowest; less than a halving beyond ~5 MP
-        parts.append(f"{solver} mean {_cm(lo)} / {_cm(mid)} / {_cm(hi)} cm at {min(at):g} / "
-                     f"{min(at, key=lambda m: abs(m - 5)):g} / {max(at):g} MP")
-    return (REPRODUCED if ok else NOT_REPRODUCED), "; ".join(parts)
+        mid = min(at, key=lambda m: abs(m - 5))
+        return (min(at), mid, max(at)), (at[min(at)], at[mid], at[max(at)])
+
+    (l, m, h), (lo, mid, hi) = at_mp("rig", "max_m")
+    ok = lo > 1.2 * mid and hi > 0.8 * mid  # worse at the lowest; under 20 % gained beyond ~5 MP
+    _, (mlo, mmid, mhi) = at_mp("rig", "mean_m")
+    _, (dlo, dmid, dhi) = at_mp("paper_dlt", "mean_m")
+    return (REPRODUCED if ok else NOT_REPRODUCED), (
+        f"rig max {_cm(lo)} / {_cm(mid)} / {_cm(hi)} cm at {l:g} / {m:g} / {h:g} MP (its mean {_cm(mlo)} / "
+        f"{_cm(mmid)} / {_cm(mhi)} cm is the speedometer's bias); paper_dlt mean {_cm(dlo)} / {_cm(dmid)} / {_cm(dhi)} cm")
 
 
 def _judge_exposure(data):
@@ -533,7 +541,22 @@ def gather(specs: dict, sweeps_dir: Path, docs_dir: Path) -> Path:
         tag = " (quick)" if judged is not None and any(metas.get(n, {}).get("quick") for n in c.sweeps if n in data) else ""
         verdict, numbers = judged if judged is not None else ("not run yet", f"needs `drive-sim sweep {c.sweeps[0]}`")
         lines.append(f"| {c.text} | {c.section} | **{verdict}**{tag} | {numbers} |")
-    lines += ["", "## Sweeps", ""]
+    lines += ["", "## Where this simulator and the paper differ", "",
+              "- **The paper's fused DLT is degenerate here.** Every lamp stands at one height and the two cameras "
+              "are 0.3 m apart in height, so the effective points of Eq. 18 are nearly coplanar and its 12-unknown DLT "
+              "is ill-conditioned: 0.3 px of centroid noise gives metre-level errors (the paper DLT's curves at "
+              "~1 m in `sweeps/speed.png`; `degenerate` failures indoors, where the LEDs are exactly coplanar). The "
+              "rig solver (``positioning/rig.py``) solves the same observations to the CRLB; where a claim is about "
+              "the method, it is judged on the rig solver and says so.",
+              "- **The paper's exposure wipes out VLC stripes.** At Table 1's 1/2000 s a row integrates 24 rows' "
+              "worth of the lamp's waveform, so a lamp shows no stripes and no ID can be decoded from them: decode "
+              "rate 0 at 1/2000 s at every distance in `vlc_decode.png` (``docs/vlc_decode.py``). The paper assumes "
+              "the IDs known; its scenarios here keep `ids = \"truth\"`, and the default drive decodes its IDs at "
+              "a one-row exposure (`ids` sweep).",
+              "- **Blooming is a symmetric halo.** The renderer's blooming spreads light evenly about each lamp, so "
+              "it does not move centroids as the paper's real images did (Fig. 22); positions are lost only where "
+              "saturated discs merge.", ""]
+    lines += ["## Sweeps", ""]
     for name, meta in metas.items():
         png = sweeps_dir / name / f"{name}.png"
         if png.exists():
