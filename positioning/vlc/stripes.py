@@ -89,8 +89,10 @@ def _row_levels(image: np.ndarray, rows: tuple[int, int], cols: tuple[int, int],
     H, W = image.shape
     a0, a1, b0, b1 = max(r0 - margin_px, 0), min(r1 + margin_px + 1, H), max(c0 - margin_px, 0), min(c1 + margin_px + 1, W)
     win = _linear_lut(gamma)[image[a0:a1, b0:b1]]  # (grey / 255) ** gamma, one table look-up per pixel
-    ring = np.concatenate([win[0], win[-1], win[:, 0], win[:, -1]])
-    lin_all = np.clip(win - np.median(ring), 0.0, None)
+    ring = np.sort(np.concatenate([win[0], win[-1], win[:, 0], win[:, -1]]))
+    m = len(ring) // 2
+    median = ring[m] if len(ring) % 2 else 0.5 * (ring[m - 1] + ring[m])  # np.median's value, without its overhead
+    lin_all = np.clip(win - median, 0.0, None)
     lin = lin_all[r0 + 1 - a0:r1 - a0]  # interior rows
     s = lin.sum(axis=1)
     # the mean of each row's two largest values (partition: the same two, in the same order as a sort)
@@ -252,9 +254,11 @@ def decode(packet: ManchesterPacket, times_s: np.ndarray, values: np.ndarray, we
     n_pre = len(PREAMBLE)
     pre = np.array(PREAMBLE, bool)
     ip_on, ip_off = idx[:, :n_pre][:, pre], idx[:, :n_pre][:, ~pre]
-    on_seen, off_seen = seen_b[:, ip_on], seen_b[:, ip_off]  # (K, B, 3)
-    n_on, n_off = on_seen.sum(axis=2), off_seen.sum(axis=2)
-    amp = val_b[:, ip_on].sum(axis=2) / np.maximum(n_on, 1) - val_b[:, ip_off].sum(axis=2) / np.maximum(n_off, 1)
+    # (np.take: the same gathers as fancy indexing, several times faster)
+    n_on = np.count_nonzero(seen_b.take(ip_on, axis=1), axis=2)  # (K, B) preamble chips seen
+    n_off = np.count_nonzero(seen_b.take(ip_off, axis=1), axis=2)
+    amp = (val_b.take(ip_on, axis=1).sum(axis=2) / np.maximum(n_on, 1)
+           - val_b.take(ip_off, axis=1).sum(axis=2) / np.maximum(n_off, 1))
     # Manchester is balanced: the mid level, the mean of all seen chips. A packet's chip
     # centres are every 8th bin, so the mean depends only on the start's bin mod 8
     res = (np.arange(B) + SUBBINS // 2) % SUBBINS
@@ -262,13 +266,13 @@ def decode(packet: ManchesterPacket, times_s: np.ndarray, values: np.ndarray, we
     by_res_n = seen_b.reshape(K, N, SUBBINS).sum(axis=1)
     mid = (by_res_v / np.maximum(by_res_n, 1))[:, res][..., None]  # (K, B, 1)
     i1, i2 = idx[:, n_pre::2], idx[:, n_pre + 1::2]
-    c1, c2 = val_b[:, i1], val_b[:, i2]  # (K, B, bits)
-    s1, s2 = seen_b[:, i1], seen_b[:, i2]
+    c1, c2 = val_b.take(i1, axis=1), val_b.take(i2, axis=1)  # (K, B, bits)
+    s1, s2 = seen_b.take(i1, axis=1), seen_b.take(i2, axis=1)
     seen_count = by_res_n[:, res]  # (K, B) chips seen of each alignment
     # each bit's evidence, first chip on minus second chip on (one chip alone: against the mid level)
     d = np.where(s1 & s2, c1 - c2, np.where(s1, 2.0 * (c1 - mid), np.where(s2, 2.0 * (mid - c2), 0.0)))
     known = s1 | s2
-    valid = (n_on >= MIN_PREAMBLE_SEEN) & (n_off >= MIN_PREAMBLE_SEEN) & ((~known).sum(axis=2) <= MAX_ERASURES)
+    valid = (n_on >= MIN_PREAMBLE_SEEN) & (n_off >= MIN_PREAMBLE_SEEN) & (np.count_nonzero(~known, axis=2) <= MAX_ERASURES)
     if not valid.any():
         n_seen = int(seen_count.max())
         return Decoded(None, 0.0, f"incomplete: {n_seen} of {N} chips seen at best", chips_seen=n_seen)
