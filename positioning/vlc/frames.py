@@ -85,8 +85,10 @@ def window_flux(image: np.ndarray, pixel, half_px: int, gamma: float = 2.2) -> f
     if not (math.isfinite(pixel[0]) and math.isfinite(pixel[1])) or a0 < 0 or b0 < 0 or a1 > H or b1 > W:
         return float("nan")
     win = _linear_lut(gamma)[image[a0:a1, b0:b1]]
-    ring = np.concatenate([win[0], win[-1], win[1:-1, 0], win[1:-1, -1]])
-    return float(np.clip(win[1:-1, 1:-1] - np.median(ring), 0.0, None).sum())
+    ring = np.sort(np.concatenate([win[0], win[-1], win[1:-1, 0], win[1:-1, -1]]))
+    m = len(ring) // 2
+    median = ring[m] if len(ring) % 2 else 0.5 * (ring[m - 1] + ring[m])
+    return float(np.clip(win[1:-1, 1:-1] - median, 0.0, None).sum())
 
 
 class FrameTrack:
@@ -114,6 +116,19 @@ class FrameTrack:
 
     def decode(self) -> Decoded:
         return decode(self.scheme, np.array(self.t), np.array(self.x))
+
+
+_VALID: dict[ManchesterPacket, dict[int, int]] = {}
+
+
+def _valid_words(packet: ManchesterPacket) -> dict[int, int]:
+    """Every payload (ID and CRC bits as one integer, MSB first) the CRC accepts -> its
+    code (2**id_bits of them; cached per packet format): the CRC check as one look-up."""
+    table = _VALID.get(packet)
+    if table is None:
+        table = _VALID[packet] = {int("".join(map(str, packet.payload_bits(c))), 2): c
+                                  for c in range(1 << packet.id_bits)}
+    return table
 
 
 def decode(scheme: FrameScheme, times_s: np.ndarray, flux: np.ndarray) -> Decoded:
@@ -151,21 +166,24 @@ def decode(scheme: FrameScheme, times_s: np.ndarray, flux: np.ndarray) -> Decode
         if known.sum() < L - MAX_ERASURES:
             reasons.append(f"incomplete: {int(known.sum())} of {L} bits seen")
             continue
-        for r in range(L):
-            pos = (r + np.arange(L)) % L
-            sof, pay = pos[:len(SOF_BITS)], pos[len(SOF_BITS):]
-            if not (known[sof].all() and (bits[sof] == 1).all()):
-                reasons.append("no start of frame")
-                continue
+        rot = (np.arange(L)[:, None] + np.arange(L)[None, :]) % L  # rotation r: bits r, r + 1, ... (mod L)
+        n_sof = len(SOF_BITS)
+        sof_ok = (known[rot[:, :n_sof]] & (bits[rot[:, :n_sof]] == 1)).all(axis=1)
+        if not sof_ok.any():
+            reasons.append("no start of frame")
+        for r in np.flatnonzero(sof_ok):
+            pos = rot[r]
+            pay = pos[n_sof:]
             holes = pay[~known[pay]]
             if len(holes) > MAX_ERASURES:
                 reasons.append("incomplete: too many unknown bits")
                 continue
             found = set()
             b = bits.copy()
+            valid = _valid_words(scheme.packet)
             for fill in range(1 << len(holes)):
                 b[holes] = [(fill >> j) & 1 for j in range(len(holes))]
-                code = scheme.packet.check(b[pay])
+                code = valid.get(int(b[pay] @ (1 << np.arange(len(pay) - 1, -1, -1))))
                 if code is not None:
                     found.add(code)
             if len(found) != 1:
