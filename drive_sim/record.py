@@ -105,10 +105,11 @@ ID_STATE_COLOURS = {
     "associated": (70, 140, 255),  # blue: named by the map from the tracker's pose
     "decoded": (40, 220, 220),  # cyan: named by its stripes alone (the bootstrap)
     "rejected": (230, 40, 40),  # red: the stripes contradicted a confident association
+    "partial": (250, 150, 30),  # orange: frame scheme, caught partly lit: its ID kept, its centroid not used
     "unknown": (150, 150, 150),  # grey: no ID, not used
 }
 ID_STATE_SHORT = {"decoded+associated": "dec+map", "associated": "map", "decoded": "dec", "rejected": "REJECTED",
-                  "unknown": "?"}
+                  "partial": "part", "unknown": "?"}
 
 
 def colour_of(name: str) -> tuple[int, int, int]:

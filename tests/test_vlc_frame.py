@@ -109,45 +109,34 @@ def test_noise_and_constant_lamps_are_never_decoded():
     assert res.code is None and res.reason.startswith("no modulation"), res
 
 
-FRAME_RATE_HZ = 20.0
+ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
 
 
 def frame_street(frames_n: int) -> scenario_mod.Scenario:
-    """other_street (tests/test_vlc_drive.py: 60 km/h, lamps 8 m high every 30 m in rows
-    12 m apart, a 1200 x 800 pair of 16 mm lenses pitched up 15 deg) at the paper's 1/2000 s
-    and 20 Hz, the lamps sending the frame scheme (400 / 410 Hz: one bit per 0.1 s)."""
-    rows, row_s = 800, 25e-6
-    return scenario_mod.from_dict({
-        "name": "frame_street", "seed": 7,
-        "drive": {"source": "straight", "speed_kmh": 60.0, "frames": frames_n, "frame_rate_hz": FRAME_RATE_HZ,
-                  "start_x_m": 2.0},
-        "lights": {"rows_x_m": [-6.0, 6.0], "spacing_m": 30.0, "height_m": 8.0, "size_m": 0.4,
-                   "luminance_cd_m2": 6000.0, "first_y_m": -30.0, "count_per_row": 20},
-        "camera": {"sensor_mm": [12.0, 8.0], "resolution_px": [1200, 800], "focal_length_mm": 16.0,
-                   "readout_time_s": rows * row_s, "exposure_s": 0.0005, "iso": 200.0, "f_number": 2.8,
-                   "pose_deg": [15.0, 0.0, 0.0]},
-        "rig": [{"name": "left", "offset_m": [-0.6, 1.5, 1.4]}, {"name": "right", "offset_m": [0.6, 0.5, 1.7]}],
-        "positioning": {"ids": "decode", "solvers": ["rig"], "velocity": "tracker"},
-        "tracking": {"enabled": True},
-        "vlc": {"scheme": "frame"},
-    })
+    """scenarios/frame_street.toml (60 km/h, lamps 8 m high every 30 m, a 1200 x 800 pair
+    of 16 mm lenses, 20 Hz, the paper's 1/2000 s, the frame scheme), its first frames."""
+    return scenario_mod.load(ROOT / "scenarios" / "frame_street.toml").replace(drive__frames=frames_n)
 
 
 def test_frame_street_positions_with_decoded_ids_at_the_paper_exposure():
     from drive_sim import loop
 
-    m = loop.run_scenario(frame_street(60), record=False, progress=False)
+    d = loop.Drive(frame_street(60))
+    steps = [d.step(k) for k in range(60)]
+    m = d.metrics()
+    partial = [b for st in steps for b in st.blob_ids if b.state == "partial"]
+    assert partial and all(b.lamp_id is None for b in partial)  # partly lit blobs: seen, never used
     ids, rig = m["ids"], m["solvers"]["rig"]
     assert ids["mode"] == "decode"
     # a packet is 18 bits of two frames: 36 frames, 1.75 s at 20 Hz is the earliest (measured 1.75 s)
     assert 1.7 <= ids["time_to_first_fix_s"] <= 2.0
     assert ids["fix_rate_after_first_fix"] == 1.0  # association carries every frame after it
     assert ids["decoded_lamps"] >= 5 and ids["decode_wrong"] == 0  # measured 9 lamps decoded, none wrong
-    # measured 1 of 769 (an associated blob the truth names no lamp); the decoder itself none
-    assert ids["used_wrong_fraction"] <= 0.005
-    # measured 8.2 cm (5.7 cm with truth IDs on this drive: dim half-lit blobs at 1/2000 s);
-    # below 1 mm would mean truth leaked into the receiver
-    assert 0.001 < rig["error_m"]["p95"] <= 0.12
+    assert ids["used_wrong_fraction"] <= 0.001  # measured 0 of 469
+    # measured 1.2 cm: partly lit blobs (rows across an on/off edge, centroid off) are not
+    # used ("partial"); with truth IDs, which use them, 5.7 cm. Below 1 mm would mean truth
+    # leaked into the receiver
+    assert 0.001 < rig["error_m"]["p95"] <= 0.04
 
 
 def test_frame_scheme_exposure_is_validated():

@@ -114,6 +114,14 @@ class FrameTrack:
     def __len__(self) -> int:
         return len(self.t)
 
+    def fully_on(self, fraction: float = 0.9) -> bool:
+        """Whether the last sample is at least ``fraction`` of the on level (the largest
+        flux of the last ``2 NORM_HALF_FRAMES + 1`` samples): the lamp lit over all its rows."""
+        if not self.x:
+            return False
+        recent = self.x[-(2 * NORM_HALF_FRAMES + 1):]
+        return self.x[-1] >= fraction * max(recent) > 0
+
     def decode(self) -> Decoded:
         return decode(self.scheme, np.array(self.t), np.array(self.x))
 

@@ -31,6 +31,9 @@ Per frame and camera (``Identifier.identify``):
    pose does not predict); a decoded ID that contradicts a confident association ->
    flagged ("rejected"), counted, and the blob not used this frame (its track decodes
    afresh); nothing -> not used ("unknown"). Two blobs of one camera with one ID: neither.
+   With the frame scheme a blob caught partly lit (its flux below ``FULL_ON_FRACTION`` of
+   the lamp's on level: some of its rows dark, its centroid off) keeps its ID on its
+   track but is not used this frame ("partial").
 
 Bootstrapping (``_bootstrap``): before the first fix there is no prior at all; the first
 pose comes from the decoded lamps (two, or one and the map's other lamps) and the
@@ -77,7 +80,11 @@ BOOTSTRAP_HEADING_STEP_RAD = math.radians(0.25)  # heading search step with one 
 BOOTSTRAP_MATCH_M = 0.5  # an undecoded blob this close (+ 3 % of its range) to a mapped lamp matches [m]
 BOOTSTRAP_MIN_MATCHES = 3  # undecoded blobs a one-lamp bootstrap heading must match
 BOOTSTRAP_STD = (0.5, 0.1, math.radians(0.5))  # (x, y [m]; z [m]; heading [rad]) std of that pose
-STATES = ("decoded+associated", "associated", "decoded", "rejected", "unknown")
+# the frame scheme: a blob whose flux is below this fraction of its lamp's on level was
+# caught while its rows' exposures straddled an on/off edge: part of the face dark, its
+# centroid off (by up to half the face), so it is not handed to the solvers this frame
+FULL_ON_FRACTION = 0.9
+STATES = ("decoded+associated", "associated", "decoded", "rejected", "partial", "unknown")
 
 
 @dataclass(frozen=True)
@@ -522,6 +529,9 @@ class Identifier:
                     self.counts["associated"] += 1
                 if lamp_id is not None and (cam.name, lamp_id) in frame_lamp:  # two blobs, one lamp: neither is sure
                     lamp_id, state = None, "unknown"
+                if lamp_id is not None and self.frame is not None and not tr.flux.fully_on(FULL_ON_FRACTION):
+                    tr.lamp_id = lamp_id  # the track keeps its lamp; the solvers do not get this centroid
+                    lamp_id, state = None, "partial"
                 tr.lamp_id = lamp_id if lamp_id is not None else tr.lamp_id
                 if lamp_id is not None:
                     frame_lamp[(cam.name, lamp_id)] = i
