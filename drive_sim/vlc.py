@@ -13,8 +13,8 @@ Schemes (``[vlc] scheme``; the numbers behind the defaults are in scenarios/READ
   rate: two frames sample the same level: bit 0) or ``carrier_hz + frame_rate_hz / 2``
   (they sample opposite levels: bit 1), over the same bits as the Manchester packet
   (a start-of-frame run of four 1s is its preamble). Square waves of a few hundred Hz
-  are flicker-free, and their mean is 1/2 at any exposure. (No receiver decodes it
-  yet: see README, issue 9.)
+  are flicker-free, and their mean is 1/2 at any exposure. The receiver reads it from
+  each tracked lamp's brightness over frames (``positioning.vlc.frames``).
 - ``"none"``: constant lamps (the default of scenarios without a [vlc] table).
 
 Each lamp's clock has its own phase (uniform over a packet) and frequency error
