@@ -1,0 +1,1 @@
+"""Visible light communication: decoding lamp IDs from rolling-shutter stripes."""

@@ -1,0 +1,331 @@
+"""Decoding the lamps of one photo (PNG or JPEG, any size): blobs, row profiles, IDs.
+
+Pipeline (``decode_photo``):
+
+1. Scan axis: the rolling shutter advances along the rows (``scan="rows"``) or, for a
+   portrait frame a phone stored rotated, along the columns (``scan="cols"``): the
+   image is transposed so that axis 0 is always the scan axis, and pixels are mapped
+   back at the end.
+2. Detection on a reduced copy (area average by an integer factor, long side at most
+   ``DETECT_LONG_SIDE_PX``): background = grey opening with a square of 1/6 of the
+   short side (``background_of``; a lamp must be smaller than that), threshold = median + 6 robust
+   sigmas of the background-subtracted image, at least ``MIN_CONTRAST_GREY``; a
+   closing along the scan axis as long as the longest tone period merges the
+   stripes of a lamp (which split it into bars) into one component.
+3. Per component, at full resolution in its box: the lamp's pixels are those above
+   ``MASK_LEVEL`` of its bright level (the 99th percentile above background: a
+   half-maximum-like threshold that puts a blurred edge where it was and leaves
+   blooming glow out), closed along the scan axis the same way. When the ends of
+   the lit rows' chords lie on a circle (``fit_circle``), the mask is that disc
+   (``DISC_INSET_PX`` inside it): a lamp whose top or bottom falls in a dark stripe
+   shows fewer lit rows than it has, and the disc hands those dark rows back to the
+   profile (at 1 kHz and duty 0.25 a 117-px lamp lights only two bars, 63 rows; the
+   disc's 115 rows decode it). Other shapes keep the closed mask. The box's
+   background is the opening's median over the box.
+4. Row profile and decode by the scheme (``SCHEMES``; ``positioning.vlc.tones`` for
+   tones).
+
+Lamps cut by the frame edge are kept: a tone needs no whole lamp (their ``pixel`` is
+the visible part's centre). ``pixel`` is the mean pixel coordinate of the lamp's
+mask (the disc's centre for a round lamp), not intensity-weighted: stripes would move
+a weighted centroid. For a lamp that is not round and whose top or bottom falls in a
+dark stripe, the mask ends at the last lit stripe: its ``pixel`` and ``size_px`` are
+then short by up to half a dark stripe along the scan.
+
+Cost: reading a 7712 x 4352 JPEG and decoding it: README (``docs/tones_eval.py``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from positioning.vlc import tones as tones_mod
+
+# Detection runs on a copy reduced to at most this long side [px].
+DETECT_LONG_SIDE_PX = 2048
+
+# Smallest contrast above background a lamp pixel needs [grey levels].
+MIN_CONTRAST_GREY = 12.0
+
+# Robust sigmas above the background's median for a detection pixel.
+NOISE_SIGMAS = 6.0
+
+# A lamp's pixels: above this fraction of its bright level (above background).
+MASK_LEVEL = 0.35
+
+# Short side of the block-mean grid the background is opened on [cells].
+BACKGROUND_CELLS = 128
+
+# A round lamp's mask stays this far inside its fitted circle [px] (blurred edge).
+DISC_INSET_PX = 1.0
+
+# Smallest lamp kept [px across, at full resolution].
+MIN_LAMP_PX = 8
+
+# Lowest tone the detector must hold together [Hz] when no tone list is given
+# (Luxapose's tones are 1-10 kHz; a longer period would split a lamp into bars).
+DEFAULT_MIN_HZ = 1000.0
+
+
+class PhotoError(ValueError):
+    """A photo that cannot be decoded (unreadable, empty): one line naming the file."""
+
+
+@dataclass(frozen=True)
+class PhotoBlob:
+    """One decoded lamp.
+
+    pixel : (u, v) mean pixel of the lamp's mask in the stored image [px]
+    size_px : (w, h) the mask's box [px]
+    frequency_hz : the decoded tone [Hz], None when undecodable
+    id : index of the tone in the given list, None when not classified
+    confidence : in [0, 1] (``positioning.vlc.tones``)
+    touches_edge : the lamp is cut by the frame's edge
+    """
+
+    pixel: tuple[float, float]
+    size_px: tuple[int, int]
+    frequency_hz: float | None
+    id: int | None
+    confidence: float
+    touches_edge: bool = False
+
+    def to_json(self) -> dict:
+        return {"pixel": [round(self.pixel[0], 2), round(self.pixel[1], 2)], "size_px": list(self.size_px),
+                "frequency_hz": None if self.frequency_hz is None else round(self.frequency_hz, 2),
+                "id": self.id, "confidence": round(self.confidence, 3)}
+
+
+@dataclass(frozen=True)
+class DecodeOptions:
+    """What a scheme needs to know about the photo.
+
+    row_time_s : time between successive lines along the scan axis [s]
+    tones_hz : listed tones; a decoded tone's ID is its index here
+    min_hz : lowest tone searched [Hz]
+    """
+
+    row_time_s: float
+    tones_hz: tuple[float, ...] = ()
+    min_hz: float = 0.0
+
+
+@dataclass(frozen=True)
+class Scheme:
+    """A decoding scheme: name, one-line summary, and its decoder (profile, options ->
+    (frequency [Hz] or None, id or None, confidence)), or why it is unavailable."""
+
+    name: str
+    summary: str
+    decode: Callable[[tones_mod.RowProfile, DecodeOptions], tuple[float | None, int | None, float]] | None
+    unavailable: str | None = None
+
+
+def _decode_tone(profile: tones_mod.RowProfile, options: DecodeOptions):
+    tone = tones_mod.estimate_tone(profile, min_hz=0.8 * options.min_hz)
+    return tone.frequency_hz, tones_mod.classify(tone, options.tones_hz), tone.confidence
+
+
+SCHEMES: dict[str, Scheme] = {
+    "tones": Scheme("tones", "square-wave tones, ID = index of the frequency (Luxapose)", _decode_tone),
+    "manchester": Scheme("manchester", "Manchester packets folded over frames", None,
+                         "not available until issue 9's Manchester stripe decoder is on main "
+                         "(a single photo shows under one packet of a lamp anyway)"),
+}
+
+
+def read_grey(path) -> np.ndarray:
+    """An image file as 8-bit grey, shape (H, W); PhotoError when it cannot be read."""
+    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if img is None or img.size == 0:
+        raise PhotoError(f"{path}: cannot read it as an image (need a PNG or JPEG file)")
+    return img
+
+
+def _odd(n: float) -> int:
+    n = max(int(math.ceil(n)), 1)
+    return n if n % 2 else n + 1
+
+
+def _close_rows(binary: np.ndarray, kernel: np.ndarray) -> np.ndarray:
+    """Morphological closing with zeros beyond the border (OpenCV's default border
+    keeps a dilation that leaves the image from being eroded back)."""
+    py, px = kernel.shape[0] // 2 + 1, kernel.shape[1] // 2 + 1
+    padded = cv2.copyMakeBorder(binary, py, py, px, px, cv2.BORDER_CONSTANT, value=0)
+    closed = cv2.morphologyEx(padded, cv2.MORPH_CLOSE, kernel)
+    return closed[py:-py, px:-px]
+
+
+def background_of(small: np.ndarray) -> np.ndarray:
+    """The ambient background of a (reduced) grey image, shape as ``small``: a grey
+    opening with a square of 1/6 of the short side, computed on block means (a short
+    side of ~``BACKGROUND_CELLS`` cells: the minimum of block means is not dragged
+    down by pixel noise) and interpolated back."""
+    h, w = small.shape
+    c = max(1, min(h, w) // BACKGROUND_CELLS)
+    cells = cv2.resize(small, (max(1, w // c), max(1, h // c)), interpolation=cv2.INTER_AREA) if c > 1 else small
+    k = _odd(max(3, min(cells.shape) / 6))
+    opened = cv2.morphologyEx(cells, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_RECT, (k, k)),
+                              borderType=cv2.BORDER_REPLICATE)
+    return cv2.resize(opened, (w, h), interpolation=cv2.INTER_LINEAR) if c > 1 else opened
+
+
+def fit_circle(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float, float]:
+    """Least-squares circle through points (Kasa: x^2 + y^2 + D x + E y + F = 0):
+    centre (x, y), radius and RMS radial residual [px]."""
+    a = np.stack([x, y, np.ones_like(x)], axis=1)
+    (d, e, f), *_ = np.linalg.lstsq(a, -(x * x + y * y), rcond=None)
+    cx, cy = -d / 2, -e / 2
+    r2 = cx * cx + cy * cy - f
+    if not r2 > 0:
+        return cx, cy, 0.0, float("inf")
+    r = float(np.sqrt(r2))
+    return float(cx), float(cy), r, float(np.sqrt(np.mean((np.hypot(x - cx, y - cy) - r) ** 2)))
+
+
+def _disc(bright: np.ndarray, r0: int, c0: int, shape: tuple[int, int]):
+    """The round lamp whose bright rows ``bright`` (a mask at offset (r0, c0)) show: its
+    box and disc mask, or None when the chord ends do not lie on a circle. A lamp whose
+    top or bottom falls in a dark stripe shows fewer rows than it has; the disc gives
+    those dark rows back to the profile (they hold the tone's 'off' state)."""
+    h, w = shape
+    rows = np.flatnonzero(bright.any(axis=1))
+    if rows.size < 6:
+        return None
+    sub = bright[rows]
+    left = np.argmax(sub, axis=1) + c0
+    right = sub.shape[1] - 1 - np.argmax(sub[:, ::-1], axis=1) + c0
+    rr = (rows + r0).astype(float)
+    keep_l, keep_r = left > 0, right < w - 1  # a chord end on the frame's edge is not on the circle
+    x = np.concatenate([left[keep_l] - 0.5, right[keep_r] + 0.5]).astype(float)
+    y = np.concatenate([rr[keep_l], rr[keep_r]])
+    if x.size < 8:
+        return None
+    cx, cy, r, rms = fit_circle(x, y)
+    half_chord = 0.5 * float((right - left + 1).max())
+    if not (r > 0 and rms < 1.0 + 0.03 * r and r < 1.5 * half_chord + 2):
+        return None
+    rs = slice(max(0, int(np.floor(cy - r))), min(h, int(np.ceil(cy + r)) + 1))
+    cs = slice(max(0, int(np.floor(cx - r))), min(w, int(np.ceil(cx + r)) + 1))
+    yy, xx = np.mgrid[rs, cs]
+    mask = np.hypot(xx - cx, yy - cy) <= r - DISC_INSET_PX
+    return rs, cs, mask
+
+
+def find_lamps(grey: np.ndarray, close_rows: int) -> list[tuple[slice, slice, np.ndarray, float]]:
+    """Lamps of a grey image whose axis 0 is the scan axis: per lamp its box (row and
+    column slices), its mask in the box, and the box's background grey (steps 2-3 of
+    the module docstring). ``close_rows``: the longest stripe period [rows]."""
+    h, w = grey.shape
+    factor = max(1, math.ceil(max(h, w) / DETECT_LONG_SIDE_PX))
+    small = cv2.resize(grey, (w // factor, h // factor), interpolation=cv2.INTER_AREA) if factor > 1 else grey
+    small = small.astype(np.float32)
+    background = background_of(small)
+    fg = small - background
+    sample = fg[::4, ::4]
+    med = float(np.median(sample))
+    sigma = 1.4826 * float(np.median(np.abs(sample - med)))
+    thr = max(med + NOISE_SIGMAS * sigma, MIN_CONTRAST_GREY)
+    binary = (fg > thr).astype(np.uint8)
+    close_small = _odd(close_rows / factor + 1)
+    binary = _close_rows(binary, cv2.getStructuringElement(cv2.MORPH_RECT, (3, close_small)))
+    n, _, stats, _ = cv2.connectedComponentsWithStats(binary, connectivity=8)
+    close_full = cv2.getStructuringElement(cv2.MORPH_RECT, (3, _odd(close_rows + 2)))
+    lamps = []
+    for x, y, bw, bh, _area in stats[1:n]:
+        if max(bw, bh) * factor < MIN_LAMP_PX:
+            continue
+        pad = 2 * factor + 2
+        rs = slice(max(0, y * factor - pad), min(h, (y + bh) * factor + pad))
+        cs = slice(max(0, x * factor - pad), min(w, (x + bw) * factor + pad))
+        bg = float(np.median(background[y:y + bh, x:x + bw]))
+        roi = grey[rs, cs].astype(np.float32) - bg
+        bright = float(np.percentile(roi, 99))
+        if bright < MIN_CONTRAST_GREY:
+            continue
+        lit = (roi > MASK_LEVEL * bright).astype(np.uint8)
+        m, labels, mstats, _ = cv2.connectedComponentsWithStats(_close_rows(lit, close_full), connectivity=8)
+        if m < 2:
+            continue
+        best = 1 + int(np.argmax(mstats[1:, cv2.CC_STAT_AREA]))
+        mx, my, mw, mh = (int(v) for v in mstats[best, :4])
+        if max(mw, mh) < MIN_LAMP_PX or min(mw, mh) < MIN_LAMP_PX // 2:
+            continue
+        closed = labels[my:my + mh, mx:mx + mw] == best
+        disc = _disc(closed & (lit[my:my + mh, mx:mx + mw] > 0), rs.start + my, cs.start + mx, (h, w))
+        if disc is None:
+            disc = (slice(rs.start + my, rs.start + my + mh), slice(cs.start + mx, cs.start + mx + mw), closed)
+        lamps.append((*disc, bg))
+    return _unique(lamps)
+
+
+def _unique(lamps):
+    """Drop boxes inside an earlier one (a component's box can hold a neighbour's)."""
+    lamps = sorted(lamps, key=lambda x: -(x[0].stop - x[0].start) * (x[1].stop - x[1].start))
+    kept = []
+    for lamp in lamps:
+        rs, cs = lamp[0], lamp[1]
+        if not any(k[0].start <= rs.start and rs.stop <= k[0].stop and k[1].start <= cs.start and cs.stop <= k[1].stop
+                   for k in kept):
+            kept.append(lamp)
+    return kept
+
+
+def check_tones(tones_hz) -> tuple[float, ...]:
+    """The tone list as floats; ValueError unless every tone is finite and > 0."""
+    out = tuple(float(f) for f in tones_hz)
+    if any(not (math.isfinite(f) and f > 0) for f in out):
+        raise ValueError(f"tones must be finite frequencies > 0 [Hz], got {list(tones_hz)}")
+    return out
+
+
+def decode_photo(grey: np.ndarray, row_time_s: float, scheme: str = "tones", scan: str = "rows",
+                 tones_hz=(), min_hz: float | None = None) -> list[PhotoBlob]:
+    """Every lamp of a grey photo, decoded (module docstring).
+
+    grey : array, shape (H, W), uint8
+    row_time_s : time between lines along the scan axis [s], > 0
+    scan : "rows" (the shutter advances down the rows) or "cols" (along the columns)
+    tones_hz : listed tones [Hz] (IDs index them)
+    min_hz : lowest tone to hold together and search [Hz]; default the lowest listed
+        tone, else ``DEFAULT_MIN_HZ``
+    """
+    if not (math.isfinite(row_time_s) and row_time_s > 0):
+        raise ValueError(f"row_time_s must be a finite time > 0 [s], got {row_time_s!r}")
+    if scan not in ("rows", "cols"):
+        raise ValueError(f"scan must be 'rows' or 'cols', got {scan!r}")
+    if scheme not in SCHEMES:
+        raise ValueError(f"unknown scheme {scheme!r} (have {', '.join(SCHEMES)})")
+    spec = SCHEMES[scheme]
+    if spec.decode is None:
+        raise ValueError(f"scheme {scheme!r}: {spec.unavailable}")
+    if grey.ndim != 2 or grey.size == 0:
+        raise ValueError(f"need a grey image of shape (H, W), got {grey.shape}")
+    tones_hz = check_tones(tones_hz)
+    if min_hz is None:
+        min_hz = min(tones_hz) if tones_hz else DEFAULT_MIN_HZ
+    img = np.ascontiguousarray(grey.T) if scan == "cols" else grey
+    options = DecodeOptions(float(row_time_s), tones_hz, float(min_hz))
+    close_rows = math.ceil(1.25 / (min_hz * row_time_s))  # longest stripe period, and some [rows]
+    h, w = img.shape
+    blobs = []
+    for rs, cs, mask, bg in find_lamps(img, close_rows):
+        fg = img[rs, cs].astype(np.float32) - bg
+        profile = tones_mod.row_profile(fg, mask, row_time_s)
+        frequency, ident, confidence = spec.decode(profile, options)
+        rr, cc = np.nonzero(mask)
+        row_px, col_px = rs.start + float(rr.mean()), cs.start + float(cc.mean())
+        size = (int(cs.stop - cs.start), int(rs.stop - rs.start))  # (across the scan, along it)
+        edge = bool(rs.start == 0 or cs.start == 0 or rs.stop == h or cs.stop == w)
+        if scan == "cols":  # axis 0 of img is the stored image's columns
+            pixel, size = (row_px, col_px), (size[1], size[0])
+        else:
+            pixel = (col_px, row_px)
+        blobs.append(PhotoBlob(pixel, size, frequency, ident, float(confidence), edge))
+    blobs.sort(key=lambda b: (b.pixel[1], b.pixel[0]))
+    return blobs

@@ -1,0 +1,248 @@
+"""Tone decoding (Luxapose's scheme): a lamp's ID is the frequency of its square wave.
+
+A rolling-shutter camera exposes row r over [r T, r T + e] (T the row time [s], e the
+exposure [s]): each row integrates the lamp's waveform over its own window, so a lamp
+blinking at f shows stripes with a period of 1 / (f T) rows along the scan axis. The
+decoder turns one blob into a *row profile* and estimates f from it.
+
+Row profile (``row_profile``): for each row of the blob the mean of the
+background-subtracted grey over the blob's pixels in that row (its chord), so a round
+lamp's short top and bottom chords weigh the same grey as its wide middle; the weight
+of a row is its chord's width [px] (the mean of w pixels has 1/w of a pixel's noise
+variance).
+
+Frequency (``estimate_tone``), in two steps:
+
+1. Coarse: the profile minus a weighted quadratic trend (the lamp's dome, vignetting,
+   a background gradient), Hann-windowed, zero-padded to at least 16 x its length,
+   FFT; the highest peak in the band, refined by parabolic interpolation on the
+   magnitude. The natural resolution of N rows is 1 / (N T): 476 Hz for 100 rows of
+   21 us, a quarter of a 2 kHz tone's frequency, so this step only brackets the tone.
+2. Fine: weighted least squares of the profile on [1, t, t^2, cos 2 pi k f t,
+   sin 2 pi k f t for k = 1..HARMONICS] (linear for a fixed f), minimised over f within
+   half a natural bin of the coarse peak (bounded Brent). For a sinusoid in white noise
+   this is the maximum-likelihood frequency; the harmonics let a square wave of any
+   duty cycle, clipped stripe tops included, fit without bias (a harmonic above the
+   row rate's Nyquist limit aliases, and the sampled cosine aliases with it, so the
+   model stays right). Fitting the trend jointly with the tone matters when a blob
+   shows only two cycles (1 kHz on a 100-row lamp): subtracting a trend first would
+   bend the tone.
+
+What limits the error: the number of cycles the blob shows (frequency error of a fit
+~ noise / (amplitude x cycles x sqrt(rows))), and everything that is not the model:
+JPEG's 8x8 blocks, clipped rows, the blob's cut ends. The row time T is taken as
+given: a relative error in T is the same relative error in f. Measured figures:
+``docs/tones_eval.py`` and README.
+
+Confidence: the fraction of the detrended profile's weighted variance the tone model
+explains (R^2 in [0, 1]): 0.1-0.3 for pure noise of ~100 rows (the best of many trial
+frequencies), above 0.8 for visible stripes. Frequency uncertainty ``sigma_hz``: from
+the curvature of the residual at its minimum (the Cramer-Rao form for the fit),
+floored by ``REL_FLOOR`` of f for what the model leaves out.
+
+Classification (``classify``): a tone list's entry k is a candidate when
+|f - f_k| <= max(3 sigma, ``REL_TOL`` f_k); the ID is k only when exactly one entry is a
+candidate and the confidence reaches ``MIN_CONFIDENCE_ID``. No candidate (an unlisted
+tone) or two (ambiguous) give no ID: never a guess.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import minimize_scalar
+
+# Harmonics of the tone in the least-squares model (1 = pure sinusoid). Three fit a
+# square wave of duty 0.2-0.8 to within the noise of a blurred, JPEG-compressed photo.
+HARMONICS = 3
+
+# Fewest cycles a blob must show to decode a tone [cycles]; below, frequency is None.
+MIN_CYCLES = 1.5
+
+# Step of the coarse periodogram's grid [natural bins 1 / (N T)].
+GRID_STEP = 0.25
+
+# Confidence (R^2) below which no frequency is reported (noise fits reach ~0.3).
+MIN_CONFIDENCE_TONE = 0.35
+
+# Confidence below which no ID is given even for a single candidate tone.
+MIN_CONFIDENCE_ID = 0.5
+
+# Relative tolerance of a tone match and relative floor of sigma_hz [fraction of f].
+REL_TOL = 0.03
+REL_FLOOR = 0.005
+
+# Fewest rows of a profile that can carry a tone [rows].
+MIN_ROWS = 8
+
+
+@dataclass(frozen=True)
+class RowProfile:
+    """A blob's background-subtracted row profile along the scan axis.
+
+    grey : array, shape (N,)
+        Mean grey above background of the blob's pixels in each row [grey levels].
+    weight : array, shape (N,)
+        Pixels of the blob in each row [px]; 0 for a row without any.
+    row_time_s : float
+        Time between successive rows [s]; row n is read at n * row_time_s.
+    """
+
+    grey: np.ndarray
+    weight: np.ndarray
+    row_time_s: float
+
+    def __post_init__(self):
+        if self.grey.shape != self.weight.shape or self.grey.ndim != 1:
+            raise ValueError(f"grey and weight need the same shape (N,), got {self.grey.shape} and {self.weight.shape}")
+        if not self.row_time_s > 0:
+            raise ValueError(f"row_time_s must be > 0, got {self.row_time_s!r}")
+
+    @property
+    def rows(self) -> int:
+        return int(np.count_nonzero(self.weight > 0))
+
+
+def row_profile(foreground: np.ndarray, mask: np.ndarray, row_time_s: float) -> RowProfile:
+    """The row profile of one blob.
+
+    foreground : array, shape (R, C)
+        Grey minus background over the blob's box; axis 0 is the scan axis.
+    mask : array of bool, shape (R, C)
+        The blob's pixels.
+    """
+    weight = mask.sum(axis=1).astype(np.float64)
+    total = np.where(mask, foreground, 0).sum(axis=1, dtype=np.float64)
+    grey = np.divide(total, weight, out=np.zeros_like(total), where=weight > 0)  # chord mean
+    return RowProfile(grey, weight, float(row_time_s))
+
+
+@dataclass(frozen=True)
+class ToneEstimate:
+    """A decoded tone: frequency [Hz] (None when undecodable), its 1-sigma uncertainty
+    [Hz], confidence in [0, 1], cycles the blob shows, and why when undecodable."""
+
+    frequency_hz: float | None
+    sigma_hz: float | None
+    confidence: float
+    cycles: float
+    reason: str = ""
+
+    def __repr__(self):
+        if self.frequency_hz is None:
+            return f"ToneEstimate(undecodable: {self.reason}, confidence={self.confidence:.2f})"
+        return (f"ToneEstimate({self.frequency_hz:.1f} +- {self.sigma_hz:.1f} Hz, "
+                f"confidence={self.confidence:.2f}, cycles={self.cycles:.1f})")
+
+
+def _design(t: np.ndarray, f: float, harmonics: int) -> np.ndarray:
+    tn = (t - t.mean()) / max(np.ptp(t), 1e-30)  # trend columns on [-0.5, 0.5]: well conditioned
+    cols = [np.ones_like(t), tn, tn * tn]
+    for k in range(1, harmonics + 1):
+        phase = 2 * np.pi * k * f * t
+        cols += [np.cos(phase), np.sin(phase)]
+    return np.stack(cols, axis=1)
+
+
+def _rss(t, y, sw, f, harmonics) -> float:
+    a = _design(t, f, harmonics) * sw[:, None]
+    b = y * sw
+    coef, *_ = np.linalg.lstsq(a, b, rcond=1e-10)
+    r = b - a @ coef
+    return float(r @ r)
+
+
+def _periodogram(t, y, sw, freqs) -> np.ndarray:
+    """Fraction of the detrended profile's weighted variance a sinusoid explains, per
+    trial frequency (the trend fitted jointly): shape (F,)."""
+    a = _design(t, 0.0, 0) * sw[:, None]  # weighted trend columns, (N, 3)
+    q, _ = np.linalg.qr(a)
+    yw = y * sw
+    yr = yw - q @ (q.T @ yw)  # y with the trend projected out
+    phase = 2 * np.pi * freqs[:, None] * t[None, :]
+    c = np.cos(phase) * sw  # (F, N)
+    s = np.sin(phase) * sw
+    c -= (c @ q) @ q.T
+    s -= (s @ q) @ q.T
+    # per frequency: 2x2 normal equations [cc cs; cs ss] x = [cy; sy]
+    cc, ss, cs = (c * c).sum(1), (s * s).sum(1), (c * s).sum(1)
+    cy, sy = c @ yr, s @ yr
+    det = cc * ss - cs * cs
+    ok = det > 1e-12 * np.maximum(cc * ss, 1e-300)
+    explained = np.where(ok, (ss * cy * cy - 2 * cs * cy * sy + cc * sy * sy) / np.where(ok, det, 1.0), 0.0)
+    total = float(yr @ yr)
+    return explained / total if total > 0 else np.zeros(freqs.shape)
+
+
+def estimate_tone(profile: RowProfile, min_hz: float = 0.0, max_hz: float | None = None,
+                  harmonics: int = HARMONICS) -> ToneEstimate:
+    """The tone of one row profile (module docstring: method, confidence, limits).
+
+    min_hz, max_hz : float
+        Band searched [Hz]; max_hz defaults to the row rate's Nyquist limit 1 / (2 T).
+    """
+    T = profile.row_time_s
+    valid = profile.weight > 0
+    n_rows = profile.grey.size
+    if profile.rows < MIN_ROWS:
+        return ToneEstimate(None, None, 0.0, 0.0, f"{profile.rows} rows (need {MIN_ROWS})")
+    nyquist = 0.5 / T
+    max_hz = nyquist if max_hz is None else min(max_hz, nyquist)
+    span_s = n_rows * T
+    min_hz = max(min_hz, MIN_CYCLES / span_s)
+    if min_hz >= max_hz:
+        return ToneEstimate(None, None, 0.0, 0.0, f"a blob of {n_rows} rows shows under {MIN_CYCLES} cycles of any tone "
+                                                  f"up to {max_hz:.0f} Hz")
+    t = np.flatnonzero(valid) * T
+    y = profile.grey[valid]
+    sw = np.sqrt(profile.weight[valid])
+
+    # coarse: least-squares periodogram (sinusoid + trend) on a grid of GRID_STEP bins
+    step = GRID_STEP / span_s
+    grid = np.arange(min_hz, max_hz + 0.5 * step, step)
+    r2 = _periodogram(t, y, sw, grid)
+    k = int(np.argmax(r2))
+    f0 = float(grid[k])
+
+    # fine: least squares with harmonics over f within a grid step of the peak
+    lo, hi = max(min_hz, f0 - step), min(max_hz, f0 + step)
+    half_bin = 0.5 / span_s
+    res = minimize_scalar(lambda f: _rss(t, y, sw, f, harmonics), bounds=(lo, hi), method="bounded",
+                          options={"xatol": 1e-4 * f0})
+    f = float(res.x)
+    rss = float(res.fun)
+    trend = _design(t, 0.0, 0)
+    coef, *_ = np.linalg.lstsq(trend * sw[:, None], y * sw, rcond=1e-10)
+    rss_trend = float(np.sum((sw * (y - trend @ coef)) ** 2))
+    confidence = float(np.clip(1.0 - rss / rss_trend, 0.0, 1.0)) if rss_trend > 0 else 0.0
+    cycles = f * span_s
+
+    # sigma: the residual's curvature at the minimum, sigma_f^2 = 2 s^2 / RSS''(f)
+    h = 1e-3 * half_bin
+    curv = (_rss(t, y, sw, f + h, harmonics) - 2 * rss + _rss(t, y, sw, f - h, harmonics)) / (h * h)
+    dof = max(y.size - (3 + 2 * harmonics) - 1, 1)
+    s2 = rss / dof
+    sigma = float(np.sqrt(2 * s2 / curv)) if curv > 0 else float("inf")
+    sigma = max(sigma, REL_FLOOR * f)
+    if confidence < MIN_CONFIDENCE_TONE:
+        return ToneEstimate(None, None, confidence, cycles, f"no tone (confidence {confidence:.2f} < {MIN_CONFIDENCE_TONE})")
+    return ToneEstimate(f, sigma, confidence, cycles)
+
+
+def classify(tone: ToneEstimate, tones_hz) -> int | None:
+    """Index of the listed tone this estimate is, or None: no tone, confidence below
+    ``MIN_CONFIDENCE_ID``, an estimate too uncertain (3 sigma > ``REL_TOL`` f), no
+    listed tone within ``REL_TOL``, or another listed tone within ``REL_TOL`` + 3 sigma
+    (ambiguous). Never a guess."""
+    if tone.frequency_hz is None or tone.confidence < MIN_CONFIDENCE_ID or not len(tones_hz):
+        return None
+    f, three_sigma = tone.frequency_hz, 3 * tone.sigma_hz
+    if three_sigma > REL_TOL * f:
+        return None
+    listed = np.asarray(tones_hz, dtype=float)
+    gap = np.abs(f - listed)
+    near = np.flatnonzero(gap <= REL_TOL * listed + three_sigma)
+    if near.size != 1 or gap[near[0]] > REL_TOL * listed[near[0]]:
+        return None
+    return int(near[0])
