@@ -61,6 +61,9 @@ MASK_LEVEL = 0.35
 # Short side of the block-mean grid the background is opened on [cells].
 BACKGROUND_CELLS = 128
 
+# Rows lit at least this fraction of the bright level give the circle's chord ends.
+DISC_ROW_LEVEL = 0.7
+
 # A round lamp's mask stays this far inside its fitted circle [px] (blurred edge).
 DISC_INSET_PX = 1.0
 
@@ -188,12 +191,16 @@ def fit_circle(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float, float
     return float(cx), float(cy), r, float(np.sqrt(np.mean((np.hypot(x - cx, y - cy) - r) ** 2)))
 
 
-def _disc(bright: np.ndarray, r0: int, c0: int, shape: tuple[int, int]):
-    """The round lamp whose bright rows ``bright`` (a mask at offset (r0, c0)) show: its
-    box and disc mask, or None when the chord ends do not lie on a circle. A lamp whose
-    top or bottom falls in a dark stripe shows fewer rows than it has; the disc gives
-    those dark rows back to the profile (they hold the tone's 'off' state)."""
+def _disc(lit: np.ndarray, level: np.ndarray, r0: int, c0: int, shape: tuple[int, int]):
+    """The round lamp whose lit pixels ``lit`` (a mask at offset (r0, c0); ``level``
+    each row's lit fraction of the lamp's bright level) show: its box and disc mask, or
+    None when the chord ends do not lie on a circle. Only rows lit at least
+    ``DISC_ROW_LEVEL`` give chord ends (a dimmer row's threshold crossing moves in on a
+    diffuser's fall-off). A lamp whose top or bottom falls in a dark stripe shows fewer
+    rows than it has; the disc gives those dark rows back to the profile (they hold the
+    tone's 'off' state)."""
     h, w = shape
+    bright = lit & (level >= DISC_ROW_LEVEL)[:, None]
     rows = np.flatnonzero(bright.any(axis=1))
     if rows.size < 6:
         return None
@@ -207,8 +214,10 @@ def _disc(bright: np.ndarray, r0: int, c0: int, shape: tuple[int, int]):
     if x.size < 8:
         return None
     cx, cy, r, rms = fit_circle(x, y)
-    half_chord = 0.5 * float((right - left + 1).max())
-    if not (r > 0 and rms < 1.0 + 0.03 * r and r < 1.5 * half_chord + 2):
+    # the points must hold the circle: half as wide or as tall as it (an edge-cut lamp
+    # is tall, a lamp lit in a few middle rows wide)
+    support = 0.5 * max(float((right - left + 1).max()), float(rows[-1] - rows[0] + 1))
+    if not (r > 0 and rms < 1.0 + 0.03 * r and r < 1.5 * support + 2):
         return None
     rs = slice(max(0, int(np.floor(cy - r))), min(h, int(np.ceil(cy + r)) + 1))
     cs = slice(max(0, int(np.floor(cx - r))), min(w, int(np.ceil(cx + r)) + 1))
@@ -257,7 +266,10 @@ def find_lamps(grey: np.ndarray, close_rows: int) -> list[tuple[slice, slice, np
         if max(mw, mh) < MIN_LAMP_PX or min(mw, mh) < MIN_LAMP_PX // 2:
             continue
         closed = labels[my:my + mh, mx:mx + mw] == best
-        disc = _disc(closed & (lit[my:my + mh, mx:mx + mw] > 0), rs.start + my, cs.start + mx, (h, w))
+        lit_here = closed & (lit[my:my + mh, mx:mx + mw] > 0)
+        count = lit_here.sum(axis=1)
+        level = np.where(lit_here, roi[my:my + mh, mx:mx + mw], 0).sum(axis=1) / np.maximum(count, 1) / bright
+        disc = _disc(lit_here, level, rs.start + my, cs.start + mx, (h, w))
         if disc is None:
             disc = (slice(rs.start + my, rs.start + my + mh), slice(cs.start + mx, cs.start + mx + mw), closed)
         lamps.append((*disc, bg))
