@@ -8,11 +8,16 @@ duty 0.25-0.75, exposure 15-60 us, a line every 21 us, blur, noise, blooming, JP
 half of them rotated (scan along the columns) and half with a lamp cut by the edge;
 ``--full`` more at Luxapose's 7712 x 4352 (timed: read from JPEG and decode). A lamp
 is matched to the blob whose pixel is nearest its centre (within its radius).
+
+Also measured on the same seeds: ``stress`` (peak 1-3 x full well, blur 0.6-1.6 px:
+stripes blurred and clipped away), ``between`` (every lamp halfway between two listed
+tones: any ID is wrong) and ``steady`` (unmodulated lamps: any ID is wrong).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import tempfile
@@ -70,10 +75,17 @@ def main(argv=None) -> int:
     ap.add_argument("--full", type=int, default=2, help="full-size 7712 x 4352 photos (seeds 1000...)")
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
-    rows = []
+    rows, stress, between, steady = [], [], [], []
     for seed in range(args.photos):
         rp = tp.random_photo(seed)
         rows += evaluate(rp, tp.render(rp.spec))
+        rs = tp.random_photo(seed, peak=(1.0, 3.0), blur_px=(0.6, 1.6))
+        stress += evaluate(rs, tp.render(rs.spec))
+        for out, f_of in ((between, lambda k: (rp.tones_hz[k] * rp.tones_hz[k + 1]) ** 0.5), (steady, lambda k: 0.0)):
+            lamps = tuple(dataclasses.replace(lamp, frequency_hz=f_of(min(k, len(rp.tones_hz) - 2)))
+                          for lamp, k in zip(rp.spec.lamps, rp.tone_ids))
+            spec = dataclasses.replace(rp.spec, lamps=lamps)
+            out += evaluate(dataclasses.replace(rp, spec=spec, tone_ids=(-1,) * len(lamps)), tp.render(spec))
     small = summarise(rows)
     full_rows, timings = [], []
     with tempfile.TemporaryDirectory() as tmp:
@@ -86,11 +98,16 @@ def main(argv=None) -> int:
             t1 = time.perf_counter()
             full_rows += evaluate(rp, grey)
             timings.append({"read_s": round(t1 - t0, 3), "decode_s": round(time.perf_counter() - t1, 3)})
-    result = {"small_1600x1200": small, "full_7712x4352": summarise(full_rows), "full_timings": timings,
+    negatives = {name: {"lamps": len(x), "id_given": sum(r["id"] is not None for r in x),
+                        "frequency_given": sum(r["decoded_hz"] is not None for r in x)}
+                 for name, x in (("between", between), ("steady", steady))}
+    result = {"small_1600x1200": small, "stress_1600x1200": summarise(stress), **negatives,
+              "full_7712x4352": summarise(full_rows), "full_timings": timings,
               "worst": sorted((r for r in rows + full_rows if r["error_hz"] is not None),
                               key=lambda r: -abs(r["error_hz"]) / r["frequency_hz"])[:5],
               "missed": [r for r in rows + full_rows if r["id"] != r["true_id"]]}
-    print(json.dumps({k: result[k] for k in ("small_1600x1200", "full_7712x4352", "full_timings")}, indent=1))
+    print(json.dumps({k: result[k] for k in ("small_1600x1200", "stress_1600x1200", "between", "steady",
+                                             "full_7712x4352", "full_timings")}, indent=1))
     print("worst:", *result["worst"], sep="\n ")
     print("not decoded right:", *result["missed"], sep="\n ")
     if args.out:

@@ -2,7 +2,7 @@
 
 Each ``_cmd_*`` function turns parsed arguments into one library call
 (``loop.run_scenario``, ``render.write_frames``, ``obsfile.solve_file``,
-``bench.run_bench``, ``compare.compare``) and prints its summary table (the tables are
+``bench.run_bench``, ``compare.compare``, ``positioning.vlc.photo.decode_photo``) and prints its summary table (the tables are
 here too); library modules never see argparse objects.
 
 Bad input (a scenario or observation file that cannot be used, a bad option) prints
@@ -126,6 +126,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--web-viewer-port", type=_positive_int, default=DEFAULT_WEB_PORT,
                    help="port of the web viewer's page for --serve-web")
     p.set_defaults(func=_cmd_run)
+
+    from positioning.vlc.photo import SCHEMES
+
+    p = command("decode", help="decode the lamps in one photo (PNG or JPEG): pixel, size, tone, ID as JSON",
+                description="Decode the lamps in one photo (PNG or JPEG, any size) and print JSON "
+                            '{"blobs": [{"pixel": [u, v], "size_px": [w, h], "frequency_hz": f or null, '
+                            '"id": n or null, "confidence": c}]}. An ID is the index of the decoded tone in '
+                            "--tones-hz; null when unsure (never a guess).")
+    p.add_argument("image", help="PNG or JPEG file")
+    p.add_argument("--row-time-s", type=float, required=True,
+                   help="time between successive lines along the scan axis [s], e.g. 21e-6 (required)")
+    p.add_argument("--scheme", default="tones", help=f"decoding scheme: {', '.join(SCHEMES)}")
+    p.add_argument("--scan", choices=("rows", "cols"), default="rows",
+                   help="image axis along which the rolling shutter advances (a portrait photo stored rotated: cols)")
+    p.add_argument("--tones-hz", default=None,
+                   help="comma-separated listed tones [Hz]; a decoded tone's ID is its index (default: no IDs)")
+    p.add_argument("--out", default=None, help="also write the JSON here (default: none written)")
+    p.set_defaults(func=_cmd_decode)
 
     p = command("bench", help="time each stage at full resolution")
     p.add_argument("--scenario", default=None, help="scenario TOML (default scenarios/paper_table1.toml geometry)")
@@ -268,6 +286,41 @@ def _cmd_scenarios(args) -> int:
     width = max((len(e.name) for e in entries), default=0) + 2
     for e in entries:
         print(f"{e.name:<{width}}{e.drives}; checks: {e.checks}")
+    return 0
+
+
+def _cmd_decode(args) -> int:
+    import json
+
+    from positioning.obsfile import write_json_atomic
+    from positioning.vlc import photo
+
+    if not (math.isfinite(args.row_time_s) and args.row_time_s > 0):
+        raise InputError(f"--row-time-s: must be a finite time > 0 [s], got {args.row_time_s!r}")
+    scheme = photo.SCHEMES.get(args.scheme)
+    if scheme is None:
+        raise InputError(f"--scheme: unknown scheme {args.scheme!r} (have {', '.join(photo.SCHEMES)})")
+    if scheme.decode is None:
+        raise InputError(f"--scheme {args.scheme}: {scheme.unavailable}")
+    tones_hz = ()
+    if args.tones_hz is not None:
+        try:
+            tones_hz = photo.check_tones(float(x) for x in args.tones_hz.split(","))
+        except ValueError:
+            raise InputError(f"--tones-hz: need comma-separated frequencies > 0 [Hz], got {args.tones_hz!r}") from None
+    if args.out:
+        from drive_sim.loop import check_outputs
+
+        check_outputs([args.out])
+    try:
+        grey = photo.read_grey(args.image)
+    except photo.PhotoError as exc:
+        raise InputError(str(exc)) from None
+    blobs = photo.decode_photo(grey, args.row_time_s, scheme=args.scheme, scan=args.scan, tones_hz=tones_hz)
+    result = {"blobs": [b.to_json() for b in blobs]}
+    print(json.dumps(result, indent=1))
+    if args.out:
+        write_json_atomic(args.out, result)
     return 0
 
 

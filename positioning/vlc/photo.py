@@ -40,6 +40,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -84,7 +85,8 @@ class PhotoBlob:
     """One decoded lamp.
 
     pixel : (u, v) mean pixel of the lamp's mask in the stored image [px]
-    size_px : (w, h) the mask's box [px]
+    size_px : (w, h) the mask's box [px] (a round lamp's disc is ``DISC_INSET_PX``
+        inside its edge: 2 px short of its diameter)
     frequency_hz : the decoded tone [Hz], None when undecodable
     id : index of the tone in the given list, None when not classified
     confidence : in [0, 1] (``positioning.vlc.tones``)
@@ -143,10 +145,17 @@ SCHEMES: dict[str, Scheme] = {
 
 
 def read_grey(path) -> np.ndarray:
-    """An image file as 8-bit grey, shape (H, W); PhotoError when it cannot be read."""
-    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    """An image file as 8-bit grey, shape (H, W), pixels as stored: a JPEG's EXIF
+    orientation is ignored (a phone stores the sensor's rows as rows and only tags how
+    to show them; ``scan="cols"`` is for a photo whose pixels were turned upright).
+    PhotoError when it cannot be read."""
+    try:
+        data = np.frombuffer(Path(path).read_bytes(), dtype=np.uint8)
+    except OSError as exc:
+        raise PhotoError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    img = cv2.imdecode(data, cv2.IMREAD_GRAYSCALE | cv2.IMREAD_IGNORE_ORIENTATION) if data.size else None
     if img is None or img.size == 0:
-        raise PhotoError(f"{path}: cannot read it as an image (need a PNG or JPEG file)")
+        raise PhotoError(f"{path}: not a readable image (need a PNG or JPEG file)")
     return img
 
 
@@ -332,7 +341,7 @@ def decode_photo(grey: np.ndarray, row_time_s: float, scheme: str = "tones", sca
         frequency, ident, confidence = spec.decode(profile, options)
         rr, cc = np.nonzero(mask)
         row_px, col_px = rs.start + float(rr.mean()), cs.start + float(cc.mean())
-        size = (int(cs.stop - cs.start), int(rs.stop - rs.start))  # (across the scan, along it)
+        size = (int(np.ptp(cc)) + 1, int(np.ptp(rr)) + 1)  # the mask's box (across the scan, along it)
         edge = bool(rs.start == 0 or cs.start == 0 or rs.stop == h or cs.stop == w)
         if scan == "cols":  # axis 0 of img is the stored image's columns
             pixel, size = (row_px, col_px), (size[1], size[0])

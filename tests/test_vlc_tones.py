@@ -1,0 +1,255 @@
+"""Tone decoding on photos (positioning.vlc): estimator, classification, photo
+pipeline on synthetic phone photos of LED tags (drive_sim.tone_photos), the CLI.
+
+The figures the bounds come from: ``python docs/tones_eval.py`` (README): over 50
+seeded 1600 x 1200 photos (200 lamps) 99.5 % decoded to the right ID, none wrong,
+worst frequency error 0.48 %; two 7712 x 4352 JPEGs 16/16, read + decode ~0.35 s.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from drive_sim import cli
+from drive_sim import tone_photos as tp
+from positioning.vlc import photo, tones
+
+ROOT = Path(__file__).resolve().parents[1]
+T = tp.ROW_TIME_S
+
+
+# --- the waveform the renderer integrates (hand-computable) -----------------------------
+
+def test_row_levels_integrate_the_square_wave_over_the_exposure():
+    lamp = tp.Lamp(0, 0, 10, frequency_hz=1000.0, duty=0.5)  # on for [0, 0.5) ms of each 1 ms
+    rows = np.array([0, 10, 23, 47])
+    # row r starts at r * 21 us; a 42 us exposure: row 0 all on, row 10 (210-252 us) all on,
+    # row 23 (483-525 us) on for 17 of 42 us, row 47 (987-1029 us) on for 29 of 42 us
+    got = tp.row_levels(lamp, rows, T, 42e-6)
+    np.testing.assert_allclose(got, [1.0, 1.0, 17 / 42, 29 / 42], atol=1e-9)
+    assert np.all(tp.row_levels(dataclasses.replace(lamp, frequency_hz=0.0), rows, T, 42e-6) == 1.0)
+
+
+# --- the estimator on profiles -----------------------------------------------------------
+
+def _sine_profile(rng, f, rows=100, amp=10.0, noise=1.0):
+    r = np.arange(rows)
+    grey = 100 + 5 * (r / rows) ** 2 + amp * np.cos(2 * np.pi * f * r * T + rng.uniform(0, 2 * np.pi))
+    return tones.RowProfile(grey + noise * rng.standard_normal(rows), np.ones(rows), T)
+
+
+def test_estimate_tone_reaches_the_cramer_rao_bound_on_a_sinusoid():
+    rng = np.random.default_rng(0)
+    f, rows, amp, noise = 4000.0, 100, 10.0, 1.0
+    err = np.array([tones.estimate_tone(_sine_profile(rng, f, rows, amp, noise), 800).frequency_hz - f
+                    for _ in range(200)])
+    # CRLB of a sinusoid's frequency in white noise: var(w) >= 12 s^2 / (A^2 N (N^2 - 1)) [rad/row]
+    crlb_hz = np.sqrt(12 * noise ** 2 / (amp ** 2 * rows * (rows ** 2 - 1))) / (2 * np.pi * T)  # 2.6 Hz
+    rms = float(np.sqrt(np.mean(err ** 2)))
+    # the fit carries 6 harmonic and 3 trend terms, so it sits a little above the bound, never below
+    assert 0.8 * crlb_hz < rms < 1.6 * crlb_hz, (rms, crlb_hz)
+    assert abs(err.mean()) < 0.3 * crlb_hz  # unbiased
+
+
+def test_noise_alone_is_no_tone():
+    rng = np.random.default_rng(1)
+    confs = []
+    for _ in range(50):
+        est = tones.estimate_tone(_sine_profile(rng, 4000.0, amp=0.0), 800)
+        assert est.frequency_hz is None
+        confs.append(est.confidence)
+    # the best of ~150 trial frequencies explains 5-25 % of 100 rows of noise
+    assert 0.02 < np.median(confs) < tones.MIN_CONFIDENCE_TONE
+
+
+def test_too_few_rows_or_cycles_is_undecodable():
+    rng = np.random.default_rng(2)
+    assert "rows" in tones.estimate_tone(_sine_profile(rng, 4000.0, rows=6), 800).reason
+    # 30 rows of 21 us show 1.5 cycles only above 2.4 kHz: a 1 kHz band is not searched
+    est = tones.estimate_tone(_sine_profile(rng, 1000.0, rows=30), 800, max_hz=2000.0)
+    assert est.frequency_hz is None and "cycles" in est.reason
+
+
+def test_classify_gives_an_id_only_when_one_listed_tone_fits():
+    listed = (1000.0, 2000.0, 2050.0, 4000.0)
+    tone = lambda f, sigma=5.0, c=0.9: tones.ToneEstimate(f, sigma, c, 10.0)  # noqa: E731
+    assert tones.classify(tone(1010.0), listed) == 0
+    assert tones.classify(tone(3990.0), listed) == 3
+    assert tones.classify(tone(2020.0), listed) is None  # 2000 and 2050 both within 3 %: ambiguous
+    assert tones.classify(tone(3000.0), listed) is None  # no listed tone near
+    assert tones.classify(tone(1010.0, c=0.3), listed) is None  # low confidence
+    assert tones.classify(tone(1010.0, sigma=20.0), listed) is None  # 3 sigma = 6 % > 3 %: too uncertain
+    assert tones.classify(tones.ToneEstimate(None, None, 0.1, 0.0, "no tone"), listed) is None
+    assert tones.classify(tone(1010.0), ()) is None
+
+
+# --- whole photos ---------------------------------------------------------------------------
+
+def _match(rp, blobs):
+    """Per lamp of the photo: the nearest blob within its radius (or None)."""
+    out = []
+    for lamp in rp.spec.lamps:
+        u, v = tp.stored_pixel(rp.spec, lamp)
+        near = [b for b in blobs if np.hypot(b.pixel[0] - u, b.pixel[1] - v) < lamp.radius_px]
+        out.append(min(near, key=lambda b: np.hypot(b.pixel[0] - u, b.pixel[1] - v)) if near else None)
+    return out
+
+
+def _decode(rp, grey=None):
+    s = rp.spec
+    grey = tp.render(s) if grey is None else grey
+    return photo.decode_photo(grey, s.row_time_s, scan="cols" if s.rotate else "rows", tones_hz=rp.tones_hz)
+
+
+def test_decode_rate_and_frequency_error_on_synthetic_phone_photos():
+    right = wrong = lamps = 0
+    rel = []
+    for seed in range(30):  # 120 lamps: JPEG 75-95, blur, noise, clipped stripe tops, edge lamps, rotated
+        rp = tp.random_photo(seed)
+        for lamp, tone_id, blob in zip(rp.spec.lamps, rp.tone_ids, _match(rp, _decode(rp))):
+            lamps += 1
+            assert blob is not None, f"seed {seed}: lamp at {tp.stored_pixel(rp.spec, lamp)} not detected"
+            right += blob.id == tone_id
+            wrong += blob.id is not None and blob.id != tone_id
+            if blob.frequency_hz is not None:
+                rel.append(abs(blob.frequency_hz - lamp.frequency_hz) / lamp.frequency_hz)
+    # never a wrong ID: classify answers None when unsure
+    assert wrong == 0
+    # measured 199/200 over seeds 0-49; the one miss is saturated in every row (no stripes left)
+    assert right / lamps >= 0.95
+    # worst measured 0.48 % (1 kHz on a ~115-row lamp: 2.4 cycles); the 3 % tolerance of an ID
+    # needs the worst well inside it, the median is ~0.03 % (a many-cycle blob's fit)
+    assert max(rel) < 0.01
+    assert np.median(rel) < 0.002
+
+
+def test_unlisted_tones_and_steady_lamps_get_no_id():
+    for seed in range(8):
+        rp = tp.random_photo(seed)
+        between = tuple(dataclasses.replace(lamp, frequency_hz=(rp.tones_hz[k] * rp.tones_hz[k + 1]) ** 0.5)
+                        for lamp, k in zip(rp.spec.lamps, (min(i, len(rp.tones_hz) - 2) for i in rp.tone_ids)))
+        steady = tuple(dataclasses.replace(lamp, frequency_hz=0.0) for lamp in rp.spec.lamps)
+        for lamps, what in ((between, "between two listed tones"), (steady, "steady")):
+            spec = dataclasses.replace(rp.spec, lamps=lamps)
+            blobs = _decode(dataclasses.replace(rp, spec=spec))
+            assert len(blobs) == len(lamps)
+            assert all(b.id is None for b in blobs), f"seed {seed}: a lamp {what} got an ID"
+            if what == "steady":
+                assert all(b.frequency_hz is None for b in blobs)  # no stripes: no tone
+
+
+def test_scan_cols_decodes_a_rotated_photo_and_maps_pixels_back():
+    rp = tp.random_photo(3, rotate=True, edge_lamp=False)
+    grey = tp.render(rp.spec)
+    assert grey.shape == (rp.spec.width_px, rp.spec.height_px)  # portrait: stored rotated
+    for lamp, tone_id, blob in zip(rp.spec.lamps, rp.tone_ids, _match(rp, _decode(rp, grey))):
+        assert blob is not None and blob.id == tone_id
+        # a round lamp's mask is its fitted disc: the centre within a pixel, the box its
+        # diameter less the 1-px inset on each side (and whole pixels)
+        assert np.hypot(*(np.array(blob.pixel) - tp.stored_pixel(rp.spec, lamp))) < 1.0
+        for size in blob.size_px:
+            assert -4 < size - 2 * lamp.radius_px < 1
+    # read along the wrong axis the stripes are columns: no lamp gets the right ID by chance of a wrong axis
+    wrong_axis = photo.decode_photo(grey, T, scan="rows", tones_hz=rp.tones_hz)
+    assert all(b.id is None for b in wrong_axis)
+
+
+def test_a_full_size_jpeg_decodes_in_well_under_a_few_seconds(tmp_path):
+    rp = tp.random_photo(1000, *tp.FULL_SIZE_PX, lamps=8)
+    path = tmp_path / "photo.jpg"
+    cv2.imwrite(str(path), tp.render(rp.spec))
+    t0 = time.perf_counter()
+    blobs = _decode(rp, photo.read_grey(path))
+    seconds = time.perf_counter() - t0
+    matched = _match(rp, blobs)
+    assert all(b is not None and b.id == k for b, k in zip(matched, rp.tone_ids))
+    # measured ~0.35 s for read + decode on a loaded 2-core machine; "a few seconds" is the goal
+    assert seconds < 3.0
+
+
+# --- the command ---------------------------------------------------------------------------------
+
+def _photo_file(tmp_path, rotate=False):
+    rp = tp.random_photo(5, rotate=rotate, edge_lamp=True)
+    path = tmp_path / "tags.png"
+    cv2.imwrite(str(path), tp.render(rp.spec))
+    return rp, path
+
+
+def test_decode_command_prints_and_writes_the_json_schema(tmp_path, capsys):
+    rp, path = _photo_file(tmp_path)
+    out = tmp_path / "sub" / "blobs.json"
+    tones_arg = ",".join(f"{f:g}" for f in rp.tones_hz)
+    assert cli.main(["decode", str(path), "--row-time-s", "21e-6", "--tones-hz", tones_arg, "--out", str(out)]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert printed == json.loads(out.read_text())
+    assert set(printed) == {"blobs"} and len(printed["blobs"]) == len(rp.spec.lamps)
+    for b in printed["blobs"]:
+        assert set(b) == {"pixel", "size_px", "frequency_hz", "id", "confidence"}
+        assert len(b["pixel"]) == 2 and all(isinstance(x, float) for x in b["pixel"])
+        assert len(b["size_px"]) == 2 and all(isinstance(x, int) and x > 0 for x in b["size_px"])
+        assert b["frequency_hz"] is None or b["frequency_hz"] > 0
+        assert b["id"] is None or 0 <= b["id"] < len(rp.tones_hz)
+        assert 0.0 <= b["confidence"] <= 1.0
+    assert sorted(b["id"] for b in printed["blobs"]) == sorted(rp.tone_ids)
+    # without --tones-hz: frequencies, no IDs
+    assert cli.main(["decode", str(path), "--row-time-s", "21e-6"]) == 0
+    assert all(b["id"] is None and b["frequency_hz"] for b in json.loads(capsys.readouterr().out)["blobs"])
+
+
+def test_decode_command_scan_cols_on_a_rotated_photo(tmp_path, capsys):
+    rp, path = _photo_file(tmp_path, rotate=True)
+    tones_arg = ",".join(f"{f:g}" for f in rp.tones_hz)
+    assert cli.main(["decode", str(path), "--row-time-s", "21e-6", "--scan", "cols", "--tones-hz", tones_arg]) == 0
+    assert sorted(b["id"] for b in json.loads(capsys.readouterr().out)["blobs"]) == sorted(rp.tone_ids)
+
+
+@pytest.mark.parametrize("args, message", [
+    (["{missing}", "--row-time-s", "21e-6"], "cannot read"),
+    (["{text}", "--row-time-s", "21e-6"], "not a readable image"),
+    (["{photo}", "--row-time-s", "0"], "--row-time-s"),
+    (["{photo}", "--row-time-s=-2e-5"], "--row-time-s"),
+    (["{photo}", "--row-time-s", "nan"], "--row-time-s"),
+    (["{photo}", "--row-time-s", "21e-6", "--tones-hz", "1000,abc"], "--tones-hz"),
+    (["{photo}", "--row-time-s", "21e-6", "--tones-hz", "1000,-5"], "--tones-hz"),
+    (["{photo}", "--row-time-s", "21e-6", "--scheme", "morse"], "unknown scheme"),
+    (["{photo}", "--row-time-s", "21e-6", "--scheme", "manchester"], "not available until"),
+])
+def test_decode_command_bad_input_is_one_line_and_exit_2(tmp_path, capsys, args, message):
+    photo_path = tmp_path / "ok.png"
+    cv2.imwrite(str(photo_path), np.zeros((40, 60), np.uint8))
+    text = tmp_path / "notes.png"
+    text.write_text("not an image")
+    out = tmp_path / "blobs.json"
+    argv = [a.format(missing=tmp_path / "nope.jpg", text=text, photo=photo_path) for a in args]
+    assert cli.main(["decode", *argv, "--out", str(out)]) == 2
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("drive-sim: error:") and message in lines[0], captured.err
+    assert captured.out == ""
+    assert not out.exists()  # nothing half-written
+
+
+def test_decode_command_in_a_process_unreadable_image_prints_one_line_only(tmp_path):
+    # OpenCV's own warnings must not leak to stderr beside the error line
+    proc = subprocess.run([sys.executable, "-m", "drive_sim.cli", "decode", str(tmp_path / "nope.jpg"),
+                           "--row-time-s", "21e-6"], capture_output=True, text=True, cwd=ROOT)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [f"drive-sim: error: {tmp_path / 'nope.jpg'}: cannot read: "
+                                                "No such file or directory"]
+
+
+def test_photo_decoder_never_imports_the_simulator():
+    code = ("import sys, positioning.vlc.photo, positioning.vlc.tones\n"
+            "print(any(k == 'drive_sim' or k.startswith('drive_sim.') for k in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True)
+    assert out.stdout.strip() == "False"
