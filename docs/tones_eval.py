@@ -105,7 +105,8 @@ def main(argv=None) -> int:
               "full_7712x4352": summarise(full_rows), "full_timings": timings,
               "worst": sorted((r for r in rows + full_rows if r["error_hz"] is not None),
                               key=lambda r: -abs(r["error_hz"]) / r["frequency_hz"])[:5],
-              "missed": [r for r in rows + full_rows if r["id"] != r["true_id"]]}
+              "missed": [r for r in rows + full_rows if r["id"] != r["true_id"]],
+              "stress_missed": [r for r in stress if r["id"] != r["true_id"]]}
     print(json.dumps({k: result[k] for k in ("small_1600x1200", "stress_1600x1200", "between", "steady",
                                              "full_7712x4352", "full_timings")}, indent=1))
     print("worst:", *result["worst"], sep="\n ")
