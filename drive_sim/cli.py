@@ -2,8 +2,9 @@
 
 Each ``_cmd_*`` function turns parsed arguments into one library call
 (``loop.run_scenario``, ``render.write_frames``, ``obsfile.solve_file``,
-``bench.run_bench``, ``compare.compare``, ``positioning.vlc.photo.decode_photo``) and prints its summary table (the tables are
-here too); library modules never see argparse objects.
+``bench.run_bench``, ``compare.compare``, ``positioning.vlc.photo.decode_photo``) and
+prints its summary table (the tables are here too); library modules never see
+argparse objects.
 
 Bad input (a scenario or observation file that cannot be used, a bad option) prints
 one line ``drive-sim: error: <where>: <what>`` and exits with code 2, leaving nothing

@@ -3,13 +3,14 @@
 Pipeline (``decode_photo``):
 
 1. Scan axis: the rolling shutter advances along the rows (``scan="rows"``) or, for a
-   portrait frame a phone stored rotated, along the columns (``scan="cols"``): the
-   image is transposed so that axis 0 is always the scan axis, and pixels are mapped
-   back at the end.
+   portrait frame whose pixels were turned upright, along the columns
+   (``scan="cols"``): the image is transposed so that axis 0 is always the scan axis,
+   and pixels are mapped back at the end.
 2. Detection on a reduced copy (area average by an integer factor, long side at most
    ``DETECT_LONG_SIDE_PX``): background = grey opening with a square of 1/6 of the
-   short side (``background_of``; a lamp must be smaller than that), threshold = median + 6 robust
-   sigmas of the background-subtracted image, at least ``MIN_CONTRAST_GREY``; a
+   short side (``background_of``; a lamp must be smaller than that), threshold =
+   median + 6 robust sigmas of the background-subtracted image, at least
+   ``MIN_CONTRAST_GREY``; a
    closing along the scan axis as long as the longest tone period merges the
    stripes of a lamp (which split it into bars) into one component.
 3. Per component, at full resolution in its box: the lamp's pixels are those above
@@ -112,7 +113,7 @@ class DecodeOptions:
 
     row_time_s : time between successive lines along the scan axis [s]
     tones_hz : listed tones; a decoded tone's ID is its index here
-    min_hz : lowest tone searched [Hz]
+    min_hz : lowest tone expected [Hz] (the search starts at 0.8 of it)
     """
 
     row_time_s: float

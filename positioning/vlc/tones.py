@@ -13,20 +13,25 @@ variance).
 
 Frequency (``estimate_tone``), in two steps:
 
-1. Coarse: the profile minus a weighted quadratic trend (the lamp's dome, vignetting,
-   a background gradient), Hann-windowed, zero-padded to at least 16 x its length,
-   FFT; the highest peak in the band, refined by parabolic interpolation on the
-   magnitude. The natural resolution of N rows is 1 / (N T): 476 Hz for 100 rows of
-   21 us, a quarter of a 2 kHz tone's frequency, so this step only brackets the tone.
+1. Coarse: a least-squares periodogram (``_periodogram``): for trial frequencies
+   ``GRID_STEP`` natural bins apart across the band, the fraction of the profile's
+   weighted variance that a sinusoid explains, fitted jointly with a quadratic trend
+   (the lamp's dome, vignetting, a background gradient); its highest peak. The
+   natural resolution of N rows is 1 / (N T): 476 Hz for 100 rows of 21 us, a
+   quarter of a 2 kHz tone's frequency, so this step only brackets the tone. (A
+   Hann-windowed FFT of the detrended profile, tried first, lost the fundamental of
+   a lamp showing 2.5 cycles to the window and the trend, and locked onto its second
+   harmonic: 2180 Hz for a 1 kHz tone of duty 0.26.)
 2. Fine: weighted least squares of the profile on [1, t, t^2, cos 2 pi k f t,
    sin 2 pi k f t for k = 1..HARMONICS] (linear for a fixed f), minimised over f within
-   half a natural bin of the coarse peak (bounded Brent). For a sinusoid in white noise
+   a grid step of the coarse peak (bounded Brent). For a sinusoid in white noise
    this is the maximum-likelihood frequency; the harmonics let a square wave of any
    duty cycle, clipped stripe tops included, fit without bias (a harmonic above the
    row rate's Nyquist limit aliases, and the sampled cosine aliases with it, so the
    model stays right). Fitting the trend jointly with the tone matters when a blob
    shows only two cycles (1 kHz on a 100-row lamp): subtracting a trend first would
-   bend the tone.
+   bend the tone. On a pure sinusoid in white noise the error is within 1.6x the
+   Cramer-Rao bound (tests/test_vlc_tones.py).
 
 What limits the error: the number of cycles the blob shows (frequency error of a fit
 ~ noise / (amplitude x cycles x sqrt(rows))), and everything that is not the model:
@@ -35,15 +40,17 @@ given: a relative error in T is the same relative error in f. Measured figures:
 ``docs/tones_eval.py`` and README.
 
 Confidence: the fraction of the detrended profile's weighted variance the tone model
-explains (R^2 in [0, 1]): 0.1-0.3 for pure noise of ~100 rows (the best of many trial
-frequencies), above 0.8 for visible stripes. Frequency uncertainty ``sigma_hz``: from
-the curvature of the residual at its minimum (the Cramer-Rao form for the fit),
-floored by ``REL_FLOOR`` of f for what the model leaves out.
+explains (R^2 in [0, 1]): 0.05-0.25 for pure noise of ~100 rows (the best of many
+trial frequencies; steady lamps in photos reach 0.24), above 0.8 for visible stripes.
+Frequency uncertainty ``sigma_hz``: from the curvature of the residual at its minimum
+(the Cramer-Rao form for the fit), floored by ``REL_FLOOR`` of f for what the model
+leaves out.
 
-Classification (``classify``): a tone list's entry k is a candidate when
-|f - f_k| <= max(3 sigma, ``REL_TOL`` f_k); the ID is k only when exactly one entry is a
-candidate and the confidence reaches ``MIN_CONFIDENCE_ID``. No candidate (an unlisted
-tone) or two (ambiguous) give no ID: never a guess.
+Classification (``classify``): the ID is k only when the confidence reaches
+``MIN_CONFIDENCE_ID``, 3 sigma is within ``REL_TOL`` of f, |f - f_k| <= ``REL_TOL`` f_k,
+and no other listed tone lies within ``REL_TOL`` + 3 sigma of f. An unlisted tone or
+two listed ones in reach (ambiguous) give no ID: never a guess. ``REL_TOL`` = 3 % is
+six times the worst error measured on synthetic phone photos (0.48 %, README).
 """
 
 from __future__ import annotations
@@ -160,19 +167,23 @@ def _periodogram(t, y, sw, freqs) -> np.ndarray:
     q, _ = np.linalg.qr(a)
     yw = y * sw
     yr = yw - q @ (q.T @ yw)  # y with the trend projected out
-    phase = 2 * np.pi * freqs[:, None] * t[None, :]
-    c = np.cos(phase) * sw  # (F, N)
-    s = np.sin(phase) * sw
-    c -= (c @ q) @ q.T
-    s -= (s @ q) @ q.T
-    # per frequency: 2x2 normal equations [cc cs; cs ss] x = [cy; sy]
-    cc, ss, cs = (c * c).sum(1), (s * s).sum(1), (c * s).sum(1)
-    cy, sy = c @ yr, s @ yr
-    det = cc * ss - cs * cs
-    ok = det > 1e-12 * np.maximum(cc * ss, 1e-300)
-    explained = np.where(ok, (ss * cy * cy - 2 * cs * cy * sy + cc * sy * sy) / np.where(ok, det, 1.0), 0.0)
     total = float(yr @ yr)
-    return explained / total if total > 0 else np.zeros(freqs.shape)
+    explained = np.zeros(freqs.shape)
+    if total <= 0:
+        return explained
+    for i in range(0, freqs.size, 256):  # chunks of frequencies bound the memory: (256, N)
+        phase = 2 * np.pi * freqs[i:i + 256, None] * t[None, :]
+        c = np.cos(phase) * sw
+        s = np.sin(phase) * sw
+        c -= (c @ q) @ q.T
+        s -= (s @ q) @ q.T
+        # per frequency: 2x2 normal equations [cc cs; cs ss] x = [cy; sy]
+        cc, ss, cs = (c * c).sum(1), (s * s).sum(1), (c * s).sum(1)
+        cy, sy = c @ yr, s @ yr
+        det = cc * ss - cs * cs
+        ok = det > 1e-12 * np.maximum(cc * ss, 1e-300)
+        explained[i:i + 256] = np.where(ok, (ss * cy * cy - 2 * cs * cy * sy + cc * sy * sy) / np.where(ok, det, 1.0), 0)
+    return explained / total
 
 
 def estimate_tone(profile: RowProfile, min_hz: float = 0.0, max_hz: float | None = None,
@@ -202,12 +213,10 @@ def estimate_tone(profile: RowProfile, min_hz: float = 0.0, max_hz: float | None
     step = GRID_STEP / span_s
     grid = np.arange(min_hz, max_hz + 0.5 * step, step)
     r2 = _periodogram(t, y, sw, grid)
-    k = int(np.argmax(r2))
-    f0 = float(grid[k])
+    f0 = float(grid[int(np.argmax(r2))])
 
     # fine: least squares with harmonics over f within a grid step of the peak
     lo, hi = max(min_hz, f0 - step), min(max_hz, f0 + step)
-    half_bin = 0.5 / span_s
     res = minimize_scalar(lambda f: _rss(t, y, sw, f, harmonics), bounds=(lo, hi), method="bounded",
                           options={"xatol": 1e-4 * f0})
     f = float(res.x)
@@ -219,7 +228,7 @@ def estimate_tone(profile: RowProfile, min_hz: float = 0.0, max_hz: float | None
     cycles = f * span_s
 
     # sigma: the residual's curvature at the minimum, sigma_f^2 = 2 s^2 / RSS''(f)
-    h = 1e-3 * half_bin
+    h = 1e-3 * step
     curv = (_rss(t, y, sw, f + h, harmonics) - 2 * rss + _rss(t, y, sw, f - h, harmonics)) / (h * h)
     dof = max(y.size - (3 + 2 * harmonics) - 1, 1)
     s2 = rss / dof
