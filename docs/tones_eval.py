@@ -5,7 +5,8 @@
 Each photo (``drive_sim.tone_photos.random_photo``, seeds 0..photos-1) is 1600 x 1200
 px with 4 round lamps 100-250 px across, tones from ``DEFAULT_TONES_HZ`` (1-10 kHz),
 duty 0.25-0.75, exposure 15-60 us, a line every 21 us, blur, noise, blooming, JPEG,
-half of them rotated (scan along the columns) and half with a lamp cut by the edge;
+half of them rotated (scan along the columns), half colour JPEGs, half with a lamp
+cut by an edge;
 ``--full`` more at Luxapose's 7712 x 4352 (timed: read from JPEG and decode). A lamp
 is matched to the blob whose pixel is nearest its centre (within its radius).
 
@@ -42,11 +43,12 @@ def evaluate(rp: tp.RandomPhoto, grey: np.ndarray) -> list[dict]:
         u, v = tp.stored_pixel(spec, lamp)
         near = [b for b in blobs if np.hypot(b.pixel[0] - u, b.pixel[1] - v) < lamp.radius_px]
         b = min(near, key=lambda b: np.hypot(b.pixel[0] - u, b.pixel[1] - v)) if near else None
-        visible = min(lamp.u + lamp.radius_px, spec.width_px) - max(lamp.u - lamp.radius_px, 0)
+        visible = min(min(c + lamp.radius_px, size) - max(c - lamp.radius_px, 0)
+                      for c, size in ((lamp.u, spec.width_px), (lamp.v, spec.height_px)))
         rows.append({
             "seed": spec.seed, "frequency_hz": lamp.frequency_hz, "duty": round(lamp.duty, 3),
             "diameter_px": round(2 * lamp.radius_px, 1), "visible_fraction": round(visible / (2 * lamp.radius_px), 3),
-            "rotated": spec.rotate, "exposure_us": round(spec.exposure_s * 1e6, 1), "jpeg": spec.jpeg_quality,
+            "rotated": spec.rotate, "colour": spec.tint_bgr is not None, "exposure_us": round(spec.exposure_s * 1e6, 1), "jpeg": spec.jpeg_quality,
             "detected": b is not None,
             "decoded_hz": None if b is None else b.frequency_hz,
             "error_hz": None if b is None or b.frequency_hz is None else b.frequency_hz - lamp.frequency_hz,

@@ -63,6 +63,7 @@ class PhotoSpec:
     gamma: float = 1 / 2.2              # tone curve: stored = 255 (linear / 255) ** gamma
     jpeg_quality: int | None = 90       # None: a lossless PNG-like frame
     rotate: bool = False                # portrait: stored rotated, scan along the columns
+    tint_bgr: tuple[float, float, float] | None = None  # a colour JPEG (4:2:0 chroma) of this white [-]; None: grey
     seed: int = 0
 
 
@@ -118,9 +119,13 @@ def render(spec: PhotoSpec) -> np.ndarray:
     out = np.clip(255 * img ** spec.gamma + 0.5, 0, 255).astype(np.uint8)
     if spec.rotate:
         out = np.ascontiguousarray(np.rot90(out))  # portrait: sensor column c -> stored row W-1-c
+    if spec.tint_bgr is not None:  # the phone's colour image of a tinted white
+        out = np.clip(out[..., None] * np.asarray(spec.tint_bgr, np.float32) + 0.5, 0, 255).astype(np.uint8)
     if spec.jpeg_quality is not None:
         ok, buf = cv2.imencode(".jpg", out, [cv2.IMWRITE_JPEG_QUALITY, int(spec.jpeg_quality)])
         out = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE)
+    elif out.ndim == 3:
+        out = cv2.cvtColor(out, cv2.COLOR_BGR2GRAY)
     return out
 
 
@@ -148,10 +153,10 @@ def random_photo(seed: int, width_px: int = 1600, height_px: int = 1200, lamps: 
     """A photo with ``lamps`` non-overlapping round lamps, each a random listed tone,
     duty 0.25-0.75, random phase; exposure 15-60 us, blur sigma ``blur_px`` (0.5-1.3 px),
     an 'on' lamp ``peak`` times full well (0.8-2: stripe tops clip and bloom),
-    ambient 5-40 grey, JPEG quality 75-95; with
-    probability 1/2 (or ``edge_lamp``) one lamp is cut by the frame edge (a third to
-    two thirds of it visible), and with probability 1/2 (or ``rotate``) it is stored
-    rotated (scan along the columns)."""
+    ambient 5-40 grey, JPEG quality 75-95, half of them colour JPEGs of a tinted white;
+    with probability 1/2 (or ``edge_lamp``) one lamp is cut by one of the frame's four
+    edges (a third to two thirds of it visible), and with probability 1/2 (or
+    ``rotate``) it is stored rotated (scan along the columns)."""
     rng = np.random.default_rng(seed)
     rotate = bool(rng.random() < 0.5) if rotate is None else rotate
     edge_lamp = bool(rng.random() < 0.5) if edge_lamp is None else edge_lamp
@@ -160,10 +165,15 @@ def random_photo(seed: int, width_px: int = 1600, height_px: int = 1200, lamps: 
     for k in range(lamps):
         for _ in range(200):
             r = rng.uniform(*radius_px)
-            if edge_lamp and k == 0:  # cut by the left or right edge
+            if edge_lamp and k == 0:  # cut by one of the four edges
                 inside = rng.uniform(0.35, 0.65) * 2 * r
-                u = inside - r if rng.random() < 0.5 else width_px - inside + r
-                v = rng.uniform(r, height_px - r)
+                side = int(rng.integers(4))
+                if side < 2:  # left or right: every row keeps a shorter chord
+                    u = inside - r if side == 0 else width_px - inside + r
+                    v = rng.uniform(r, height_px - r)
+                else:  # top or bottom: the scan sees fewer rows
+                    u = rng.uniform(r, width_px - r)
+                    v = inside - r if side == 2 else height_px - inside + r
             else:
                 u, v = rng.uniform(r + 5, width_px - r - 5), rng.uniform(r + 5, height_px - r - 5)
             # apart by more than a 1 kHz period along the scan (the detector closes stripe gaps)
@@ -178,5 +188,5 @@ def random_photo(seed: int, width_px: int = 1600, height_px: int = 1200, lamps: 
     spec = PhotoSpec(width_px, height_px, tuple(placed), exposure_s=rng.uniform(15e-6, 60e-6),
                      peak_grey=255 * rng.uniform(*peak), blur_sigma_px=rng.uniform(*blur_px),
                      ambient_grey=rng.uniform(5, 40), jpeg_quality=int(rng.integers(75, 96)), rotate=rotate,
-                     seed=seed)
+                     tint_bgr=(tuple(rng.uniform(0.85, 1.0, 3)) if rng.random() < 0.5 else None), seed=seed)
     return RandomPhoto(spec, tuple(ids), tuple(tones_hz))

@@ -3,7 +3,7 @@ pipeline on synthetic phone photos of LED tags (drive_sim.tone_photos), the CLI.
 
 The figures the bounds come from: ``python docs/tones_eval.py`` (README): over 50
 seeded 1600 x 1200 photos (200 lamps) 99.5 % decoded to the right ID, none wrong,
-worst frequency error 0.48 %; two 7712 x 4352 JPEGs 16/16, read + decode ~0.35 s.
+worst frequency error 1.7 %; two 7712 x 4352 JPEGs 16/16, read + decode ~0.35 s.
 """
 
 from __future__ import annotations
@@ -126,9 +126,9 @@ def test_decode_rate_and_frequency_error_on_synthetic_phone_photos():
     assert wrong == 0
     # measured 199/200 over seeds 0-49; the one miss is saturated in every row (no stripes left)
     assert right / lamps >= 0.95
-    # worst measured 0.48 % (1 kHz on a ~115-row lamp: 2.4 cycles); the 3 % tolerance of an ID
-    # needs the worst well inside it, the median is ~0.03 % (a many-cycle blob's fit)
-    assert max(rel) < 0.01
+    # worst measured 1.7 % over seeds 0-49 (a lamp cut by the frame to 3 cycles, clipped
+    # stripes), 0.4 % over these; an ID's tolerance is 3 %. The median is ~0.03 % (many cycles)
+    assert max(rel) < 0.02
     assert np.median(rel) < 0.002
 
 

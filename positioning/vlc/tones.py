@@ -16,7 +16,9 @@ Frequency (``estimate_tone``), in two steps:
 1. Coarse: a least-squares periodogram (``_periodogram``): for trial frequencies
    ``GRID_STEP`` natural bins apart across the band, the fraction of the profile's
    weighted variance that a sinusoid explains, fitted jointly with a quadratic trend
-   (the lamp's dome, vignetting, a background gradient); its highest peak. The
+   (the lamp's dome, vignetting, a background gradient); its highest peak. A maximum
+   at the band's lowest frequency is no tone but a shape the trend leaves (a steady
+   lamp cut by the frame's edge gave "800 Hz" at confidence 0.39 before this rule). The
    natural resolution of N rows is 1 / (N T): 476 Hz for 100 rows of 21 us, a
    quarter of a 2 kHz tone's frequency, so this step only brackets the tone. (A
    Hann-windowed FFT of the detrended profile, tried first, lost the fundamental of
@@ -34,8 +36,13 @@ Frequency (``estimate_tone``), in two steps:
    Cramer-Rao bound (tests/test_vlc_tones.py).
 
 What limits the error: the number of cycles the blob shows (frequency error of a fit
-~ noise / (amplitude x cycles x sqrt(rows))), and everything that is not the model:
-JPEG's 8x8 blocks, clipped rows, the blob's cut ends. The row time T is taken as
+~ noise / (amplitude x cycles x sqrt(rows))), and the shape the model leaves out when
+few cycles show: clipped stripe tops, blooming, blur and the tone curve sharpen or
+skew the wave beyond three harmonics. Measured on a 1.4 kHz lamp of duty 0.33 cut by
+the frame to 3.1 cycles: -1.7 % as rendered, -1.4 ... -0.8 % with one of these
+distortions removed, -0.5 % with all four removed (the square wave's own harmonics
+beyond the third); JPEG and noise changed nothing. (Six harmonics: -1.3 % on this
+lamp, but a worse worst case on the stress set, 2.8 % against 2.3 %.) The row time T is taken as
 given: a relative error in T is the same relative error in f. Measured figures:
 ``docs/tones_eval.py`` and README.
 
@@ -50,7 +57,8 @@ Classification (``classify``): the ID is k only when the confidence reaches
 ``MIN_CONFIDENCE_ID``, 3 sigma is within ``REL_TOL`` of f, |f - f_k| <= ``REL_TOL`` f_k,
 and no other listed tone lies within ``REL_TOL`` + 3 sigma of f. An unlisted tone or
 two listed ones in reach (ambiguous) give no ID: never a guess. ``REL_TOL`` = 3 % is
-six times the worst error measured on synthetic phone photos (0.48 %, README).
+above the worst error measured on synthetic phone photos (1.7 %; 2.3 % with harder
+saturation and blur: README); a tone that lands further off gets no ID, not a wrong one.
 """
 
 from __future__ import annotations
@@ -79,6 +87,12 @@ MIN_CONFIDENCE_ID = 0.5
 # Relative tolerance of a tone match and relative floor of sigma_hz [fraction of f].
 REL_TOL = 0.03
 REL_FLOOR = 0.005
+
+# Degree of the polynomial trend fitted with the tone (the lamp's dome, a gradient).
+TREND_DEGREE = 2
+
+# Rows whose chord is under this fraction of the blob's widest are left out.
+MIN_CHORD_FRACTION = 0.3
 
 # Fewest rows of a profile that can carry a tone [rows].
 MIN_ROWS = 8
@@ -112,7 +126,9 @@ class RowProfile:
 
 
 def row_profile(foreground: np.ndarray, mask: np.ndarray, row_time_s: float) -> RowProfile:
-    """The row profile of one blob.
+    """The row profile of one blob; rows whose chord is under ``MIN_CHORD_FRACTION``
+    of the widest get weight 0 (all their pixels are near the lamp's edge, dimmed by
+    the blur: a round lamp's first and last ~5 % of rows).
 
     foreground : array, shape (R, C)
         Grey minus background over the blob's box; axis 0 is the scan axis.
@@ -120,6 +136,7 @@ def row_profile(foreground: np.ndarray, mask: np.ndarray, row_time_s: float) -> 
         The blob's pixels.
     """
     weight = mask.sum(axis=1).astype(np.float64)
+    weight[weight < MIN_CHORD_FRACTION * weight.max(initial=0)] = 0
     total = np.where(mask, foreground, 0).sum(axis=1, dtype=np.float64)
     grey = np.divide(total, weight, out=np.zeros_like(total), where=weight > 0)  # chord mean
     return RowProfile(grey, weight, float(row_time_s))
@@ -145,7 +162,7 @@ class ToneEstimate:
 
 def _design(t: np.ndarray, f: float, harmonics: int) -> np.ndarray:
     tn = (t - t.mean()) / max(np.ptp(t), 1e-30)  # trend columns on [-0.5, 0.5]: well conditioned
-    cols = [np.ones_like(t), tn, tn * tn]
+    cols = [tn ** k for k in range(TREND_DEGREE + 1)]
     for k in range(1, harmonics + 1):
         phase = 2 * np.pi * k * f * t
         cols += [np.cos(phase), np.sin(phase)]
@@ -163,7 +180,7 @@ def _rss(t, y, sw, f, harmonics) -> float:
 def _periodogram(t, y, sw, freqs) -> np.ndarray:
     """Fraction of the detrended profile's weighted variance a sinusoid explains, per
     trial frequency (the trend fitted jointly): shape (F,)."""
-    a = _design(t, 0.0, 0) * sw[:, None]  # weighted trend columns, (N, 3)
+    a = _design(t, 0.0, 0) * sw[:, None]  # weighted trend columns, (N, TREND_DEGREE + 1)
     q, _ = np.linalg.qr(a)
     yw = y * sw
     yr = yw - q @ (q.T @ yw)  # y with the trend projected out
@@ -213,7 +230,11 @@ def estimate_tone(profile: RowProfile, min_hz: float = 0.0, max_hz: float | None
     step = GRID_STEP / span_s
     grid = np.arange(min_hz, max_hz + 0.5 * step, step)
     r2 = _periodogram(t, y, sw, grid)
-    f0 = float(grid[int(np.argmax(r2))])
+    peak = int(np.argmax(r2))
+    if peak == 0 and grid.size > 1:  # still rising towards the lowest frequency: a trend, not a tone
+        return ToneEstimate(None, None, float(r2[0]), float(grid[0] * span_s),
+                            f"no tone (the periodogram peaks at the band's low edge, {grid[0]:.0f} Hz)")
+    f0 = float(grid[peak])
 
     # fine: least squares with harmonics over f within a grid step of the peak
     lo, hi = max(min_hz, f0 - step), min(max_hz, f0 + step)
@@ -230,7 +251,7 @@ def estimate_tone(profile: RowProfile, min_hz: float = 0.0, max_hz: float | None
     # sigma: the residual's curvature at the minimum, sigma_f^2 = 2 s^2 / RSS''(f)
     h = 1e-3 * step
     curv = (_rss(t, y, sw, f + h, harmonics) - 2 * rss + _rss(t, y, sw, f - h, harmonics)) / (h * h)
-    dof = max(y.size - (3 + 2 * harmonics) - 1, 1)
+    dof = max(y.size - (TREND_DEGREE + 1 + 2 * harmonics) - 1, 1)
     s2 = rss / dof
     sigma = float(np.sqrt(2 * s2 / curv)) if curv > 0 else float("inf")
     sigma = max(sigma, REL_FLOOR * f)
