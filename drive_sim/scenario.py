@@ -517,7 +517,7 @@ def _convert(value, tp, where: str):
         _check(isinstance(value, (int, float)) and not isinstance(value, bool), where, f"must be a number, got {value!r}")
         _check(math.isfinite(value) or (value == math.inf and where.rpartition(".")[2] in _INF_OK), where,
                f"must be finite, got {value!r}" + (" (inf = no gate)" if where.rpartition(".")[2] in _INF_OK else ""))
-        return float(value)
+        return float(value) + 0.0  # -0.0 -> 0.0: it passes ">= 0" but numpy's normal() rejects it as a scale
     if tp is int:
         _check(isinstance(value, int) and not isinstance(value, bool), where, f"must be an integer, got {value!r}")
         return int(value)
