@@ -39,10 +39,13 @@ def evaluate(rp: tp.RandomPhoto, grey: np.ndarray) -> list[dict]:
     spec = rp.spec
     blobs = photo.decode_photo(grey, spec.row_time_s, scan="cols" if spec.rotate else "rows", tones_hz=rp.tones_hz)
     rows = []
+    matched = set()
     for lamp, tone_id in zip(spec.lamps, rp.tone_ids):
         u, v = tp.stored_pixel(spec, lamp)
         near = [b for b in blobs if np.hypot(b.pixel[0] - u, b.pixel[1] - v) < lamp.radius_px]
         b = min(near, key=lambda b: np.hypot(b.pixel[0] - u, b.pixel[1] - v)) if near else None
+        if b is not None:
+            matched.add(id(b))
         visible = min(min(c + lamp.radius_px, size) - max(c - lamp.radius_px, 0)
                       for c, size in ((lamp.u, spec.width_px), (lamp.v, spec.height_px)))
         rows.append({
@@ -54,7 +57,9 @@ def evaluate(rp: tp.RandomPhoto, grey: np.ndarray) -> list[dict]:
             "error_hz": None if b is None or b.frequency_hz is None else b.frequency_hz - lamp.frequency_hz,
             "id": None if b is None else b.id, "true_id": tone_id,
             "confidence": None if b is None else b.confidence,
+            "extra_blobs": 0,
         })
+    rows[-1]["extra_blobs"] = sum(id(b) not in matched for b in blobs)  # spurious or duplicate blobs of the photo
     return rows
 
 
@@ -64,7 +69,7 @@ def summarise(rows: list[dict]) -> dict:
     wrong = sum(r["id"] is not None and r["id"] != r["true_id"] for r in rows)
     rel = [abs(r["error_hz"]) / r["frequency_hz"] for r in rows if r["error_hz"] is not None]
     ab = [abs(r["error_hz"]) for r in rows if r["error_hz"] is not None]
-    return {"lamps": n, "detected": sum(r["detected"] for r in rows),
+    return {"lamps": n, "detected": sum(r["detected"] for r in rows), "extra_blobs": sum(r["extra_blobs"] for r in rows),
             "frequency_decoded": len(rel), "id_right": right, "id_wrong": wrong, "id_none": n - right - wrong,
             "decode_rate": right / n if n else None,
             "max_rel_error": max(rel) if rel else None, "p95_rel_error": float(np.percentile(rel, 95)) if rel else None,

@@ -308,7 +308,8 @@ def _cmd_decode(args) -> int:
         try:
             tones_hz = photo.check_tones(float(x) for x in args.tones_hz.split(","))
         except ValueError:
-            raise InputError(f"--tones-hz: need comma-separated frequencies > 0 [Hz], got {args.tones_hz!r}") from None
+            raise InputError(f"--tones-hz: need comma-separated frequencies > 0 [Hz], each once, "
+                             f"got {args.tones_hz!r}") from None
     if args.out:
         from drive_sim.loop import check_outputs
 

@@ -221,6 +221,8 @@ def test_decode_command_scan_cols_on_a_rotated_photo(tmp_path, capsys):
     (["{photo}", "--row-time-s", "nan"], "--row-time-s"),
     (["{photo}", "--row-time-s", "21e-6", "--tones-hz", "1000,abc"], "--tones-hz"),
     (["{photo}", "--row-time-s", "21e-6", "--tones-hz", "1000,-5"], "--tones-hz"),
+    (["{photo}", "--row-time-s", "21e-6", "--tones-hz", "1000,2000,1000"], "--tones-hz"),
+    (["{photo}", "--row-time-s", "21e-6", "--tones-hz", ""], "--tones-hz"),
     (["{photo}", "--row-time-s", "21e-6", "--scheme", "morse"], "unknown scheme"),
     (["{photo}", "--row-time-s", "21e-6", "--scheme", "manchester"], "not available until"),
 ])

@@ -299,10 +299,13 @@ def _unique(lamps):
 
 
 def check_tones(tones_hz) -> tuple[float, ...]:
-    """The tone list as floats; ValueError unless every tone is finite and > 0."""
+    """The tone list as floats; ValueError unless every tone is finite, > 0 and listed
+    once (a tone listed twice could never be told apart)."""
     out = tuple(float(f) for f in tones_hz)
     if any(not (math.isfinite(f) and f > 0) for f in out):
-        raise ValueError(f"tones must be finite frequencies > 0 [Hz], got {list(tones_hz)}")
+        raise ValueError(f"tones must be finite frequencies > 0 [Hz], got {list(out)}")
+    if len(set(out)) != len(out):
+        raise ValueError(f"a tone is listed twice in {list(out)}")
     return out
 
 
