@@ -272,8 +272,8 @@ def _cmd_run(args) -> int:
 def _serve_until_interrupted(page_url: str) -> None:
     import time
 
-    print(f"serving the drive at {page_url}  (Ctrl-C to stop)", flush=True)
-    try:
+    try:  # the line inside: a Ctrl-C right after it (a waiting user, a test) is a clean stop too
+        print(f"serving the drive at {page_url}  (Ctrl-C to stop)", flush=True)
         while True:
             time.sleep(1.0)
     except KeyboardInterrupt:

@@ -336,8 +336,8 @@ def decode_photo(grey: np.ndarray, row_time_s: float, scheme: str = "tones", sca
         min_hz = min(tones_hz) if tones_hz else DEFAULT_MIN_HZ
     img = np.ascontiguousarray(grey.T) if scan == "cols" else grey
     options = DecodeOptions(float(row_time_s), tones_hz, float(min_hz))
-    close_rows = math.ceil(1.25 / (min_hz * row_time_s))  # longest stripe period, and some [rows]
     h, w = img.shape
+    close_rows = min(math.ceil(1.25 / (min_hz * row_time_s)), h)  # longest stripe period, and some [rows]
     blobs = []
     for rs, cs, mask, bg in find_lamps(img, close_rows):
         fg = img[rs, cs].astype(np.float32) - bg
