@@ -18,10 +18,12 @@ from pathlib import Path
 import numpy as np
 
 from drive_sim.checks import Check
+from drive_sim import vlc
 from positioning.camera import CameraIntrinsics, Rig, RigCamera
 from positioning.lamps import LampMap
 from positioning.receiver import ReceiverConfig, check_tracking
 from positioning.tracking import SensorSpecs, TrackerParams
+from positioning.vlc.packet import ManchesterPacket
 
 
 class ScenarioError(ValueError):
@@ -359,6 +361,42 @@ class FaultsConfig:
 
 
 @dataclass(frozen=True)
+class VlcConfig:
+    """The scenario's ``[vlc]`` table (units in brackets).
+
+    scheme : "none", "manchester" or "frame"
+    chip_s : Manchester chip [s] (0.1 s / 3600.5 = 27.8 us: 4/3 of a Table 1 row, and half
+        a chip of phase shift from one 10 Hz frame to the next)
+    id_bits : bits of each lamp's broadcast code (code = lamp id mod 2**id_bits)
+    off_level : relative intensity of an off chip, in [0, 1)
+    clock_ppm : bound of each lamp's clock frequency error [ppm]
+    carrier_hz : frame scheme: bit-0 square wave [Hz]; must be a multiple of the frame rate
+    frame_rate_hz : frame scheme: the nominal camera frame rate [Hz] (0 = the drive's)
+    """
+
+    scheme: str = "none"
+    chip_s: float = 0.1 / 3600.5
+    id_bits: int = 6
+    off_level: float = 0.2
+    clock_ppm: float = 10.0
+    carrier_hz: float = 400.0
+    frame_rate_hz: float = 0.0
+
+    def validate(self, where: str) -> None:
+        _check(self.scheme in vlc.SCHEMES, f"{where}.scheme", f"must be one of {', '.join(vlc.SCHEMES)}, got {self.scheme!r}")
+        _check(1e-6 <= self.chip_s <= 1e-2, f"{where}.chip_s", f"must be in [1e-6, 1e-2] s, got {self.chip_s}")
+        _check(1 <= self.id_bits <= 32, f"{where}.id_bits", f"must be in [1, 32], got {self.id_bits}")
+        _check(0 <= self.off_level < 1, f"{where}.off_level", f"must be in [0, 1), got {self.off_level}")
+        _check(0 <= self.clock_ppm <= 1000, f"{where}.clock_ppm", f"must be in [0, 1000], got {self.clock_ppm}")
+        _check(self.carrier_hz > 0, f"{where}.carrier_hz", f"must be > 0, got {self.carrier_hz}")
+        _check(self.frame_rate_hz >= 0, f"{where}.frame_rate_hz", f"must be >= 0 (0 = the drive's), got {self.frame_rate_hz}")
+
+    @property
+    def packet(self) -> ManchesterPacket:
+        return ManchesterPacket(self.chip_s, self.id_bits, self.off_level, self.clock_ppm)
+
+
+@dataclass(frozen=True)
 class RecordConfig:
     image_scale: float = 0.25  # camera images downscaled by this factor in the .rrd
     jpeg_quality: int = 80  # JPEG quality of recorded images
@@ -388,6 +426,7 @@ class Scenario:
     record: RecordConfig = field(default_factory=RecordConfig)
     check: tuple[Check, ...] = ()  # [[check]] error bounds for `drive-sim run --check` (drive_sim.checks)
     faults: FaultsConfig = field(default_factory=FaultsConfig)
+    vlc: VlcConfig = field(default_factory=VlcConfig)  # what the lamps broadcast (drive_sim.vlc)
     source: str = "<defaults>"  # path the scenario was read from
 
     def validate(self, where: str) -> None:
@@ -395,7 +434,7 @@ class Scenario:
         _check(len(self.rig) >= 1, f"{where}: rig", "needs at least one camera")
         names = [r.name for r in self.rig]
         _check(len(set(names)) == len(names), f"{where}: rig", f"camera names must be unique, got {names}")
-        for key in ("drive", "speedometer", "gyro", "lights", "camera", "effects", "render", "record", "faults"):
+        for key in ("drive", "speedometer", "gyro", "lights", "camera", "effects", "render", "record", "faults", "vlc"):
             getattr(self, key).validate(f"{where}: {key}")
         for k, r in enumerate(self.rig):
             r.validate(f"{where}: rig[{k}]")
@@ -412,6 +451,7 @@ class Scenario:
         for key, wanted in (("dead_lamps", self.faults.dead_lamps), ("map_errors", [m.id for m in self.faults.map_errors])):
             unknown = sorted(set(wanted) - ids)
             _check(not unknown, f"{where}: faults.{key}", f"lamp ids not on the road: {unknown}")
+        self._check_vlc(where)
         try:
             check_tracking(self.positioning, self.tracking)
         except ValueError as exc:
@@ -419,6 +459,24 @@ class Scenario:
         _check(0 <= self.seed <= SEED_MAX, f"{where}: seed", f"must be in [0, 2**32 - 1], got {self.seed}")
         self._check_limits(where)
         self._check_physics(where)
+
+    def _check_vlc(self, where: str) -> None:
+        """[vlc] against the rest: decoded IDs need lamps that broadcast them; the frame
+        scheme's carrier must be a multiple of its frame rate (two frames then sample one
+        level of a bit 0)."""
+        v = self.vlc
+        if self.positioning.ids == "decode":
+            _check(v.scheme == "manchester", f"{where}: positioning.ids",
+                   f"'decode' reads the Manchester stripes: needs [vlc] scheme = 'manchester', got {v.scheme!r}")
+            exposure = self.camera.exposure_s
+            _check(exposure <= v.chip_s, f"{where}: positioning.ids",
+                   f"'decode' needs stripes: an exposure of {exposure * 1e6:.3g} us averages chips of "
+                   f"{v.chip_s * 1e6:.3g} us away (an exposure of about 3/4 chip shows them)")
+        if v.scheme == "frame":
+            rate = v.frame_rate_hz or self.drive.frame_rate_hz
+            ratio = v.carrier_hz / rate
+            _check(abs(ratio - round(ratio)) < 1e-9, f"{where}: vlc.carrier_hz",
+                   f"must be a multiple of the frame rate {rate:g} Hz, got {v.carrier_hz:g}")
 
     def memory_estimate_bytes(self) -> int:
         """Peak memory a drive of this scenario needs, estimated from its sizes [B]

@@ -261,8 +261,12 @@ def test_mutated_obs_files_solve_or_fail_cleanly(obs_base, data, tmp_path_factor
 
 def faulty(**faults):
     base = sc.load(ROOT / "scenarios" / "default.toml")
+    # IDs from the oracle ("truth"): these faults test the solvers and the tracker against
+    # wrong IDs and map entries as a decoder could hand them; with decoded IDs the map
+    # association already keeps most of them out (and a timestamp jitter of 1 ms breaks
+    # the stripe fold, which needs frame times good to microseconds)
     s = base.replace(drive__source="straight", drive__frames=30, drive__duration_s=None, drive__lane_changes=(),
-                     positioning__solvers=("rig",))
+                     positioning__solvers=("rig",), positioning__ids="truth")
     return s.replace(faults=sc.FaultsConfig(**faults))
 
 
@@ -403,8 +407,10 @@ def test_dropped_frames_and_timestamp_jitter():
                     for st in delivered if st.fixes["rig"].ok]
     kalman = m["solvers"]["kalman"]["error_m"]["p95"]
     assert 0.002 < kalman < 0.8 * np.percentile(rig_at_stamp, 95)
-    # and it believes its covariance: NEES mean near 3 (30 frames: a loose band; measured 1.3)
-    assert 1.0 < m["tracking"]["nees_mean"] < 6.0
+    # and it believes its covariance: NEES mean near 3 (30 frames: a loose band; measured 1.3
+    # at 1/2000 s with 0.15 px centroids, 0.97 with the one-row exposure of issue 9 and its
+    # 0.3 px: slightly cautious, never overconfident)
+    assert 0.5 < m["tracking"]["nees_mean"] < 6.0
 
 
 def test_timestamp_jitter_beyond_the_clock_spec_is_seen_in_the_nees():

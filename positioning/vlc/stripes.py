@@ -1,0 +1,283 @@
+"""The rolling-shutter stripe decoder of the Manchester packet (``positioning.vlc.packet``).
+
+A lamp that repeats its packet draws horizontal stripes across its blob: row r of a
+frame integrates the lamp's intensity over its exposure [t_r - E/2, t_r + E/2], t_r =
+t_s + r row_time (t_s: the middle of row 0's exposure). One frame shows part of the
+34-chip packet (a 20-row face: 15 chips); the decoder collects samples over frames and cameras and folds them
+onto the packet by their absolute time.
+
+1. ``row_samples`` -- per blob, one sample per interior row: the background-subtracted
+   *linear* exposure of the row (grey^gamma, the tone curve undone) summed over the
+   blob's columns and divided by the face's width at that row (its coverage per row).
+   The width comes from the bright rows themselves, modulation-free: a row's sum divided
+   by its peak is its width whatever the chip's level, and the widths of a
+   quadrilateral's rows lie on a line, fitted by weighted least squares; dark rows take
+   the fitted width. The first and last rows (partly covered vertically) are left out.
+2. ``StripeTrack`` -- the samples of one lamp (one tracked blob, both cameras), the last
+   ``span_s`` seconds of them (the decoder searches the lamp clock's drift: 10 ppm over 0.6 s is
+   6 us, a fifth of a chip).
+3. ``decode`` -- fold: phase = (t mod packet period) in eighths of a chip, for every
+   clock drift tried; for every candidate start of the packet (272 of them), each chip's
+   value is the mean of the samples within 3/8 chip of its centre (the exposure of 3/4
+   chip smears the rest). The alignment that correlates best with its own hard decisions (preamble
+   1 1 1 0 0 0, then one sign per Manchester bit) wins, and then:
+   - a Manchester bit needs one of its two chips (alone it is compared with the mid level,
+     the mean of all chips: the code is balanced); at most ``MAX_ERASURES`` bits with
+     neither, filled in by the CRC, which must accept exactly one filling; at least
+     ``MIN_PREAMBLE_SEEN`` chips of each preamble run ("incomplete" otherwise: not
+     enough of the packet seen yet);
+   - the preamble's on - off amplitude A must be positive and every bit's chip
+     difference at least ``MIN_CONTRAST`` A ("no stripes": a long exposure averages the
+     modulation away -- at the paper's 1/2000 s the exposure is 18 chips long and the
+     contrast stays near 0);
+   - the CRC must hold ("crc").
+   Only then is there a code, with a confidence: the weakest bit's contrast (1 = as
+   clean as the preamble) times the margin of the winning alignment over the best
+   alignment at least half a chip from it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from positioning.vlc.packet import PREAMBLE, ManchesterPacket
+
+SUBBINS = 8  # phase bins per chip
+DRIFT_STEP_CHIPS = 0.1  # drift hypotheses this far apart in phase over the samples' span [chips]
+CENTRE_HALF_WIDTH = 0.375  # chips: samples this close to a chip's centre give its value (at 3/4-chip exposure at least 5/6 pure)
+MIN_CONTRAST = 0.4  # weakest bit's chip difference, as a fraction of the preamble's on - off
+SPAN_S = 0.6  # samples older than this are dropped [s] (a lamp is tall enough for ~0.5 s at 100 km/h)
+MIN_ROWS = 3  # a blob shorter than this has no interior row [rows]
+MIN_PREAMBLE_SEEN = 2  # preamble chips that must be seen, of the on run and of the off run
+MAX_ERASURES = 2  # bits of which neither chip was seen, filled by the CRC (its Hamming distance 4 fixes up to 3)
+
+
+@dataclass(frozen=True)
+class Decoded:
+    """A decode attempt: ``code`` (None: undecodable, see ``reason``), ``confidence`` in
+    [0, 1], ``contrast`` (weakest bit / preamble amplitude), chips with samples."""
+
+    code: int | None
+    confidence: float
+    reason: str
+    contrast: float = 0.0
+    chips_seen: int = 0
+
+
+def _row_levels(image: np.ndarray, rows: tuple[int, int], cols: tuple[int, int], gamma: float, margin_px: int):
+    """The blob's window and each of its rows' stripe level (step 1): (a0, b0) the
+    window's top-left pixel, lin (h, w) background-subtracted linear exposure of the
+    window, r (n,) the interior rows, level (n,) their exposure per covered pixel, width
+    (n,) their fitted width [px]; None for a blob under ``MIN_ROWS`` or without light."""
+    (r0, r1), (c0, c1) = rows, cols
+    if r1 - r0 + 1 < MIN_ROWS:
+        return None
+    H, W = image.shape
+    a0, a1, b0, b1 = max(r0 - margin_px, 0), min(r1 + margin_px + 1, H), max(c0 - margin_px, 0), min(c1 + margin_px + 1, W)
+    win = (image[a0:a1, b0:b1].astype(np.float64) / 255.0) ** gamma
+    ring = np.concatenate([win[0], win[-1], win[:, 0], win[:, -1]])
+    lin_all = np.clip(win - np.median(ring), 0.0, None)
+    lin = lin_all[r0 + 1 - a0:r1 - a0]  # interior rows
+    s = lin.sum(axis=1)
+    top = np.sort(lin, axis=1)[:, -2:].mean(axis=1) if lin.shape[1] >= 2 else lin.max(axis=1)
+    r = np.arange(r0 + 1, r1, dtype=float)
+    if not top.max() > 0:
+        return None
+    bright = top > 0.5 * top.max()
+    width = s[bright] / top[bright]
+    if bright.sum() >= 2 and np.ptp(r[bright]) > 0:
+        wt = s[bright]
+        A = np.stack([np.ones(bright.sum()), r[bright]], axis=1) * wt[:, None]
+        coef = np.linalg.lstsq(A, width * wt, rcond=None)[0]
+        w_fit = coef[0] + coef[1] * r
+    else:
+        w_fit = np.full(len(r), width.mean())
+    ok = w_fit >= 1.0
+    if not ok.any():
+        return None
+    return (a0, b0), lin_all, r[ok], s[ok] / w_fit[ok], w_fit[ok]
+
+
+def row_samples(image: np.ndarray, rows: tuple[int, int], cols: tuple[int, int], t_s: float, row_time_s: float,
+                gamma: float = 2.2, margin_px: int = 2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One sample per interior row of a blob (module docstring, step 1).
+
+    image : (H, W) uint8 frame; rows, cols : the blob's (first, last) row and column [px]
+    t_s : the middle of row 0's exposure [s]; row_time_s [s]; gamma : the tone curve's
+    Returns (times (n,) [s], values (n,) linear exposure per covered pixel [grey^gamma /
+    255^gamma], weights (n,) the fitted width [px]); empty for blobs under ``MIN_ROWS``.
+    """
+    out = _row_levels(image, rows, cols, gamma, margin_px)
+    if out is None:
+        return (np.zeros(0), np.zeros(0), np.zeros(0))
+    _, _, r, level, width = out
+    return (t_s + r * row_time_s, level, width)
+
+
+def demodulated_centroid(image: np.ndarray, rows: tuple[int, int], cols: tuple[int, int], gamma: float = 2.2,
+                         margin_px: int = 2) -> tuple[float, float] | None:
+    """The blob's centroid (u, v) [px] weighted by *coverage*, not by light: each row's
+    linear exposure divided by that row's stripe level (``_row_levels``; the rows above
+    and below the interior take the nearest interior row's), so a stripe pattern does not
+    pull the centroid towards the bright chips. None for a blob under ``MIN_ROWS`` rows
+    (no stripes to undo: use the detector's centroid)."""
+    out = _row_levels(image, rows, cols, gamma, margin_px)
+    if out is None:
+        return None
+    (a0, b0), lin, r, level, _ = out
+    rr = np.arange(lin.shape[0]) + a0
+    lev = np.interp(rr, r, level)  # nearest interior level beyond the ends
+    cover = lin / np.maximum(lev, 1e-12)[:, None]
+    total = cover.sum()
+    if not total > 0:
+        return None
+    v = float(cover.sum(axis=1) @ rr / total)
+    u = float(cover.sum(axis=0) @ (np.arange(lin.shape[1]) + b0) / total)
+    return u, v
+
+
+def demodulate_blobs(image: np.ndarray, blobs, gamma: float = 2.2) -> list:
+    """The blobs with their recommended centroid (``Blob.centroid_weighted_px``) replaced
+    by ``demodulated_centroid`` where it applies (blobs of ``MIN_ROWS`` rows or more):
+    what the solvers use when lamps broadcast by stripes."""
+    import dataclasses
+
+    out = []
+    for b in blobs:
+        c = demodulated_centroid(image, b.rows, b.cols, gamma)
+        out.append(b if c is None else dataclasses.replace(b, centroid_weighted_px=c))
+    return out
+
+
+class StripeTrack:
+    """The stripe samples of one lamp over frames and cameras (times must grow)."""
+
+    def __init__(self, span_s: float = SPAN_S):
+        self.span_s = float(span_s)
+        self.t = np.zeros(0)
+        self.v = np.zeros(0)
+        self.w = np.zeros(0)
+
+    def add(self, times_s: np.ndarray, values: np.ndarray, weights: np.ndarray) -> None:
+        if len(times_s) == 0:
+            return
+        self.t = np.concatenate([self.t, times_s])
+        self.v = np.concatenate([self.v, values])
+        self.w = np.concatenate([self.w, weights])
+        keep = self.t >= self.t.max() - self.span_s
+        if not keep.all():
+            self.t, self.v, self.w = self.t[keep], self.v[keep], self.w[keep]
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def merged(self, other: "StripeTrack") -> "StripeTrack":
+        """A new track with both tracks' samples (the same lamp seen by two cameras)."""
+        out = StripeTrack(self.span_s)
+        order = np.argsort(np.concatenate([self.t, other.t]), kind="stable")
+        out.t = np.concatenate([self.t, other.t])[order]
+        out.v = np.concatenate([self.v, other.v])[order]
+        out.w = np.concatenate([self.w, other.w])[order]
+        return out
+
+    def decode(self, packet: ManchesterPacket) -> Decoded:
+        return decode(packet, self.t, self.v, self.w)
+
+
+def _box(a: np.ndarray, half: int) -> np.ndarray:
+    """Cyclic sums of a (K, B) along B over bins c - half .. c + half - 1, for every c."""
+    B = a.shape[1]
+    ext = np.concatenate([a[:, -half:], a, a[:, :half]], axis=1)
+    c = np.concatenate([np.zeros((len(a), 1)), np.cumsum(ext, axis=1)], axis=1)
+    return c[:, 2 * half:2 * half + B] - c[:, :B]
+
+
+def decode(packet: ManchesterPacket, times_s: np.ndarray, values: np.ndarray, weights: np.ndarray) -> Decoded:
+    """Decode the samples (times (n,) [s], values (n,), weights (n,)) of one lamp
+    (module docstring, step 3), trying the lamp clock's drift within the packet's
+    ``clock_ppm`` in steps that move the last sample by ``DRIFT_STEP_CHIPS`` (all drifts
+    folded at once); each drift's best alignment is checked, best score first, and the
+    first that decodes wins (else the best one's refusal)."""
+    t = np.asarray(times_s, float)
+    if len(t) == 0:
+        return Decoded(None, 0.0, "incomplete: no samples")
+    N = packet.n_chips
+    B = N * SUBBINS
+    rel = t - t.min()
+    span = float(rel.max())
+    K = 1 + 2 * math.ceil(packet.clock_ppm * 1e-6 * span / (DRIFT_STEP_CHIPS * packet.chip_s))
+    drifts = np.linspace(-packet.clock_ppm, packet.clock_ppm, K) * 1e-6 if K > 1 else np.zeros(1)
+    lamp_t = t.min() + rel[None, :] * (1.0 + drifts[:, None])  # (K, n) the samples in each drift's lamp clock
+    phase = np.mod(lamp_t, packet.period_s) / packet.chip_s  # [chips]
+    b = np.minimum((phase * SUBBINS).astype(np.int64), B - 1) + B * np.arange(K)[:, None]
+    w = np.broadcast_to(np.asarray(weights, float), b.shape).ravel()
+    wv = np.broadcast_to(np.asarray(weights, float) * np.asarray(values, float), b.shape).ravel()
+    sums = np.bincount(b.ravel(), wv, K * B).reshape(K, B)
+    cnts = np.bincount(b.ravel(), w, K * B).reshape(K, B)
+    if (cnts[0] > 0).sum() < N // 2:  # a bit needs one of its two chips: fewer bins than bits cannot do
+        return Decoded(None, 0.0, f"incomplete: {(cnts[0] > 0).sum() / SUBBINS:.1f} of {N} chips seen")
+    half = int(round(CENTRE_HALF_WIDTH * SUBBINS))  # (3 bins of 8: 0.375 chip)
+    S, C = _box(sums, half), _box(cnts, half)
+    # chip j of the packet starting at bin s has its centre at bin s + 8 j + 4
+    idx = (np.arange(B)[:, None] + SUBBINS * np.arange(N)[None, :] + SUBBINS // 2) % B
+    Cs, Cc = S[:, idx], C[:, idx]  # (K, B, N)
+    seen = Cc > 0
+    chip = np.divide(Cs, Cc, out=np.zeros_like(Cs), where=seen)
+    n_pre = len(PREAMBLE)
+    pre = np.array(PREAMBLE, bool)
+    on_seen, off_seen = seen[..., :n_pre][..., pre], seen[..., :n_pre][..., ~pre]
+    n_on, n_off = on_seen.sum(axis=2), off_seen.sum(axis=2)
+    amp = ((chip[..., :n_pre][..., pre] * on_seen).sum(axis=2) / np.maximum(n_on, 1)
+           - (chip[..., :n_pre][..., ~pre] * off_seen).sum(axis=2) / np.maximum(n_off, 1))
+    mid = ((chip * seen).sum(axis=2) / np.maximum(seen.sum(axis=2), 1))[..., None]  # Manchester is balanced: the mid level
+    c1, c2 = chip[..., n_pre::2], chip[..., n_pre + 1::2]
+    s1, s2 = seen[..., n_pre::2], seen[..., n_pre + 1::2]
+    # each bit's evidence, first chip on minus second chip on (one chip alone: against the mid level)
+    d = np.where(s1 & s2, c1 - c2, np.where(s1, 2.0 * (c1 - mid), np.where(s2, 2.0 * (mid - c2), 0.0)))
+    known = s1 | s2
+    valid = (n_on >= MIN_PREAMBLE_SEEN) & (n_off >= MIN_PREAMBLE_SEEN) & ((~known).sum(axis=2) <= MAX_ERASURES)
+    if not valid.any():
+        n_seen = int(seen.sum(axis=2).max())
+        return Decoded(None, 0.0, f"incomplete: {n_seen} of {N} chips seen at best", chips_seen=n_seen)
+    score = np.where(valid, np.abs(d).sum(axis=2) + n_pre / 2 * amp, -np.inf)  # (K, B)
+    best_s = np.argmax(score, axis=1)
+    order = np.argsort(-score[np.arange(K), best_s], kind="stable")
+    first: Decoded | None = None
+    for k in order:
+        s_ = int(best_s[k])
+        if not np.isfinite(score[k, s_]):
+            break
+        res = _check_alignment(packet, score[k], s_, float(amp[k, s_]), d[k, s_], known[k, s_], int(seen[k, s_].sum()))
+        if res.code is not None:
+            return res
+        first = first or res
+    return first
+
+
+def _check_alignment(packet: ManchesterPacket, score: np.ndarray, s: int, a: float, d: np.ndarray, known: np.ndarray,
+                     chips_seen: int) -> Decoded:
+    """The refusals and the CRC at one drift's best alignment s (``decode``)."""
+    B = len(score)
+    if not a > 0:
+        return Decoded(None, 0.0, "no stripes: no preamble contrast", chips_seen=chips_seen)
+    contrast = float(np.abs(d[known]).min() / a)
+    if contrast < MIN_CONTRAST:
+        return Decoded(None, 0.0, f"no stripes: bit contrast {contrast:.2f} < {MIN_CONTRAST}", contrast, chips_seen)
+    bits = (d > 0).astype(int)
+    holes = np.flatnonzero(~known)
+    codes = set()
+    for fill in range(1 << len(holes)):  # erased bits: every filling; the CRC must pick one
+        bits[holes] = [(fill >> k) & 1 for k in range(len(holes))]
+        code = packet.check(bits)
+        if code is not None:
+            codes.add(code)
+    if len(codes) != 1:
+        return Decoded(None, 0.0, "crc: the bits do not check" if not codes else "crc: erasures fit several codes",
+                       contrast, chips_seen)
+    dist = np.abs((np.arange(B) - s + B // 2) % B - B // 2)  # cyclic distance from s [bins]
+    rival = np.max(np.where(dist >= SUBBINS // 2, score, -np.inf))
+    margin = 1.0 if not math.isfinite(rival) else max(0.0, 1.0 - max(rival, 0.0) / score[s])
+    return Decoded(codes.pop(), float(min(1.0, contrast) * min(1.0, 4.0 * margin)), "ok", contrast, chips_seen)
