@@ -12,7 +12,9 @@ is matched to the blob whose pixel is nearest its centre (within its radius).
 
 Also measured on the same seeds: ``stress`` (peak 1-3 x full well, blur 0.6-1.6 px:
 stripes blurred and clipped away), ``between`` (every lamp halfway between two listed
-tones: any ID is wrong) and ``steady`` (unmodulated lamps: any ID is wrong).
+tones: any ID is wrong), ``steady`` (unmodulated lamps: any ID is wrong) and
+``manchester`` (every lamp repeating a Manchester packet of a random 6-bit code, chips
+of 4 lines, exposure half a chip: ``--scheme manchester``).
 """
 
 from __future__ import annotations
@@ -32,6 +34,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from drive_sim import tone_photos as tp  # noqa: E402
 from positioning.vlc import photo  # noqa: E402
+from positioning.vlc.packet import ManchesterPacket  # noqa: E402
+
+# The Manchester set's chip [rows]: a chip must outlast the blur (1.3 rows, the drive's, does not).
+MANCHESTER_CHIP_ROWS = 4
 
 
 def evaluate(rp: tp.RandomPhoto, grey: np.ndarray) -> list[dict]:
@@ -83,9 +89,20 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
     rows, stress, between, steady = [], [], [], []
+    packet = ManchesterPacket(chip_s=MANCHESTER_CHIP_ROWS * tp.ROW_TIME_S)
+    manchester = {"lamps": 0, "id_right": 0, "id_wrong": 0}
     for seed in range(args.photos):
         rp = tp.random_photo(seed)
         rows += evaluate(rp, tp.render(rp.spec))
+        spec, codes = tp.with_packets(rp, packet)
+        blobs = photo.decode_photo(tp.render(spec), spec.row_time_s, scheme="manchester",
+                                   scan="cols" if spec.rotate else "rows", packet=packet)
+        for lamp, code in zip(spec.lamps, codes):
+            u, v = tp.stored_pixel(spec, lamp)
+            got = min(blobs, key=lambda b: np.hypot(b.pixel[0] - u, b.pixel[1] - v)).id
+            manchester["lamps"] += 1
+            manchester["id_right"] += got == code
+            manchester["id_wrong"] += got is not None and got != code
         rs = tp.random_photo(seed, peak=(1.0, 3.0), blur_px=(0.6, 1.6))
         stress += evaluate(rs, tp.render(rs.spec))
         for out, f_of in ((between, lambda k: (rp.tones_hz[k] * rp.tones_hz[k + 1]) ** 0.5), (steady, lambda k: 0.0)):
@@ -109,12 +126,13 @@ def main(argv=None) -> int:
                         "frequency_given": sum(r["decoded_hz"] is not None for r in x)}
                  for name, x in (("between", between), ("steady", steady))}
     result = {"small_1600x1200": small, "stress_1600x1200": summarise(stress), **negatives,
+              "manchester_1600x1200": manchester,
               "full_7712x4352": summarise(full_rows), "full_timings": timings,
               "worst": sorted((r for r in rows + full_rows if r["error_hz"] is not None),
                               key=lambda r: -abs(r["error_hz"]) / r["frequency_hz"])[:5],
               "missed": [r for r in rows + full_rows if r["id"] != r["true_id"]],
               "stress_missed": [r for r in stress if r["id"] != r["true_id"]]}
-    print(json.dumps({k: result[k] for k in ("small_1600x1200", "stress_1600x1200", "between", "steady",
+    print(json.dumps({k: result[k] for k in ("small_1600x1200", "stress_1600x1200", "between", "steady", "manchester_1600x1200",
                                              "full_7712x4352", "full_timings")}, indent=1))
     print("worst:", *result["worst"], sep="\n ")
     print("not decoded right:", *result["missed"], sep="\n ")

@@ -143,6 +143,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="image axis along which the rolling shutter advances (a portrait photo stored rotated: cols)")
     p.add_argument("--tones-hz", default=None,
                    help="comma-separated listed tones [Hz]; a decoded tone's ID is its index (default: no IDs)")
+    p.add_argument("--chip-s", type=float, default=None,
+                   help="--scheme manchester: one chip [s] (default: the drive's, 27.8 us; a phone photo needs "
+                        "a chip of several lines)")
+    p.add_argument("--id-bits", type=int, default=None, help="--scheme manchester: bits of the code (default: 6)")
     p.add_argument("--out", default=None, help="also write the JSON here (default: none written)")
     p.set_defaults(func=_cmd_decode)
 
@@ -298,11 +302,16 @@ def _cmd_decode(args) -> int:
 
     if not (math.isfinite(args.row_time_s) and args.row_time_s > 0):
         raise InputError(f"--row-time-s: must be a finite time > 0 [s], got {args.row_time_s!r}")
-    scheme = photo.SCHEMES.get(args.scheme)
-    if scheme is None:
+    if args.scheme not in photo.SCHEMES:
         raise InputError(f"--scheme: unknown scheme {args.scheme!r} (have {', '.join(photo.SCHEMES)})")
-    if scheme.decode is None:
-        raise InputError(f"--scheme {args.scheme}: {scheme.unavailable}")
+    from positioning.vlc.packet import ManchesterPacket
+
+    default = ManchesterPacket()
+    try:
+        packet = ManchesterPacket(chip_s=default.chip_s if args.chip_s is None else args.chip_s,
+                                  id_bits=default.id_bits if args.id_bits is None else args.id_bits)
+    except ValueError as exc:
+        raise InputError(f"--chip-s/--id-bits: {exc}") from None
     tones_hz = ()
     if args.tones_hz is not None:
         try:
@@ -318,7 +327,8 @@ def _cmd_decode(args) -> int:
         grey = photo.read_grey(args.image)
     except photo.PhotoError as exc:
         raise InputError(str(exc)) from None
-    blobs = photo.decode_photo(grey, args.row_time_s, scheme=args.scheme, scan=args.scan, tones_hz=tones_hz)
+    blobs = photo.decode_photo(grey, args.row_time_s, scheme=args.scheme, scan=args.scan, tones_hz=tones_hz,
+                               packet=packet)
     result = {"blobs": [b.to_json() for b in blobs]}
     print(json.dumps(result, indent=1))
     if args.out:

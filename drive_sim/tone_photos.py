@@ -15,7 +15,7 @@ Pixel convention (positioning.camera): (u, v) = (column, row) of the *stored* im
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -31,7 +31,8 @@ DEFAULT_TONES_HZ = tuple(float(round(1000 * 10 ** (k / 13))) for k in range(14))
 @dataclass(frozen=True)
 class Lamp:
     """One LED tag: centre (u, v) on the sensor [px], radius [px], tone [Hz] (0 =
-    steady light), duty cycle, phase [s], relative brightness."""
+    steady light), duty cycle, phase [s], relative brightness; or, with ``chips``, a
+    repeated Manchester packet of chips ``chip_s`` long."""
 
     u: float
     v: float
@@ -40,6 +41,8 @@ class Lamp:
     duty: float = 0.5
     phase_s: float = 0.0
     brightness: float = 1.0
+    chips: tuple[float, ...] | None = None  # a Manchester packet's chip levels instead of a tone
+    chip_s: float = 0.0                     # one chip [s] (with ``chips``)
 
 
 @dataclass(frozen=True)
@@ -68,7 +71,12 @@ class PhotoSpec:
 
 
 def row_levels(lamp: Lamp, rows: np.ndarray, row_time_s: float, exposure_s: float) -> np.ndarray:
-    """Mean 'on' fraction of the lamp's square wave over each row's exposure [0, 1]."""
+    """Mean 'on' fraction of the lamp's square wave (or chips) over each row's exposure [0, 1]."""
+    if lamp.chips is not None:
+        from drive_sim.vlc import ChipWaveform
+
+        wave = ChipWaveform(np.asarray(lamp.chips), lamp.chip_s, t0_s=-lamp.phase_s)
+        return wave.mean_over(rows * row_time_s + 0.5 * exposure_s, exposure_s)
     if lamp.frequency_hz <= 0:
         return np.ones(rows.shape)
     f, d = lamp.frequency_hz, lamp.duty
@@ -190,3 +198,15 @@ def random_photo(seed: int, width_px: int = 1600, height_px: int = 1200, lamps: 
                      ambient_grey=rng.uniform(5, 40), jpeg_quality=int(rng.integers(75, 96)), rotate=rotate,
                      tint_bgr=(tuple(rng.uniform(0.85, 1.0, 3)) if rng.random() < 0.5 else None), seed=seed)
     return RandomPhoto(spec, tuple(ids), tuple(tones_hz))
+
+
+def with_packets(photo: RandomPhoto, packet) -> tuple[PhotoSpec, tuple[int, ...]]:
+    """The same photo with each lamp repeating a Manchester packet
+    (``positioning.vlc.packet.ManchesterPacket``) of a seeded random code instead of
+    its tone, exposed for half a chip: the spec and the codes."""
+    rng = np.random.default_rng([photo.spec.seed, 9])
+    codes = tuple(int(c) for c in rng.integers(0, 1 << packet.id_bits, len(photo.spec.lamps)))
+    lamps = tuple(replace(lamp, chips=tuple(np.where(packet.chips(code) == 1, 1.0, packet.off_level)),
+                          chip_s=packet.chip_s, phase_s=float(rng.uniform(0, packet.period_s)))
+                  for lamp, code in zip(photo.spec.lamps, codes))
+    return replace(photo.spec, lamps=lamps, exposure_s=0.5 * packet.chip_s), codes

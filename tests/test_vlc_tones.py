@@ -224,7 +224,8 @@ def test_decode_command_scan_cols_on_a_rotated_photo(tmp_path, capsys):
     (["{photo}", "--row-time-s", "21e-6", "--tones-hz", "1000,2000,1000"], "--tones-hz"),
     (["{photo}", "--row-time-s", "21e-6", "--tones-hz", ""], "--tones-hz"),
     (["{photo}", "--row-time-s", "21e-6", "--scheme", "morse"], "unknown scheme"),
-    (["{photo}", "--row-time-s", "21e-6", "--scheme", "manchester"], "not available until"),
+    (["{photo}", "--row-time-s", "21e-6", "--scheme", "manchester", "--chip-s", "0"], "--chip-s"),
+    (["{photo}", "--row-time-s", "21e-6", "--scheme", "manchester", "--id-bits", "40"], "--id-bits"),
 ])
 def test_decode_command_bad_input_is_one_line_and_exit_2(tmp_path, capsys, args, message):
     photo_path = tmp_path / "ok.png"
@@ -248,6 +249,27 @@ def test_decode_command_in_a_process_unreadable_image_prints_one_line_only(tmp_p
     assert proc.returncode == 2
     assert proc.stderr.strip().splitlines() == [f"drive-sim: error: {tmp_path / 'nope.jpg'}: cannot read: "
                                                 "No such file or directory"]
+
+
+def test_decode_command_manchester_scheme_reads_packets_in_one_photo(tmp_path, capsys):
+    from positioning.vlc.packet import ManchesterPacket
+
+    packet = ManchesterPacket(chip_s=4 * T)  # 4 lines a chip: the drive's 1.3 lines are blurred away
+    spec, codes = tp.with_packets(tp.random_photo(3, radius_px=(90.0, 125.0)), packet)
+    path = tmp_path / "packets.png"
+    cv2.imwrite(str(path), tp.render(spec))
+    assert cli.main(["decode", str(path), "--row-time-s", "21e-6", "--scheme", "manchester", "--chip-s", str(4 * T),
+                     "--scan", "cols" if spec.rotate else "rows"]) == 0
+    blobs = json.loads(capsys.readouterr().out)["blobs"]
+    assert len(blobs) == len(codes) and all(b["frequency_hz"] is None for b in blobs)
+    got = []
+    for lamp in spec.lamps:  # the blob at each lamp
+        u, v = tp.stored_pixel(spec, lamp)
+        got.append(min(blobs, key=lambda b: np.hypot(b["pixel"][0] - u, b["pixel"][1] - v))["id"])
+    # docs/tones_eval.py: 151 of 200 lamps over 50 photos, none wrong (a lamp must show a whole
+    # 34-chip packet, 136 lines); the CRC refuses the rest
+    assert all(i is None or i == code for i, code in zip(got, codes))
+    assert sum(i is not None for i in got) >= 2
 
 
 def test_photo_decoder_never_imports_the_simulator():

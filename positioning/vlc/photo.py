@@ -23,8 +23,8 @@ Pipeline (``decode_photo``):
    profile (at 1 kHz and duty 0.25 a 117-px lamp lights only two bars, 63 rows; the
    disc's 115 rows decode it). Other shapes keep the closed mask. The box's
    background is the opening's median over the box.
-4. Row profile and decode by the scheme (``SCHEMES``; ``positioning.vlc.tones`` for
-   tones).
+4. Row profile and decode by the scheme (``SCHEMES``: ``positioning.vlc.tones`` for
+   tones, ``positioning.vlc.stripes`` for Manchester packets).
 
 Lamps cut by the frame edge are kept: a tone needs no whole lamp (their ``pixel`` is
 the visible part's centre). ``pixel`` is the mean pixel coordinate of the lamp's
@@ -46,7 +46,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from positioning.vlc import stripes
 from positioning.vlc import tones as tones_mod
+from positioning.vlc.packet import ManchesterPacket
 
 # Detection runs on a copy reduced to at most this long side [px].
 DETECT_LONG_SIDE_PX = 2048
@@ -114,22 +116,23 @@ class DecodeOptions:
     row_time_s : time between successive lines along the scan axis [s]
     tones_hz : listed tones; a decoded tone's ID is its index here
     min_hz : lowest tone expected [Hz] (the search starts at 0.8 of it)
+    packet : the Manchester packet format (scheme "manchester"); the ID is its code
     """
 
     row_time_s: float
     tones_hz: tuple[float, ...] = ()
     min_hz: float = 0.0
+    packet: ManchesterPacket = ManchesterPacket()
 
 
 @dataclass(frozen=True)
 class Scheme:
     """A decoding scheme: name, one-line summary, and its decoder (profile, options ->
-    (frequency [Hz] or None, id or None, confidence)), or why it is unavailable."""
+    (frequency [Hz] or None, id or None, confidence))."""
 
     name: str
     summary: str
-    decode: Callable[[tones_mod.RowProfile, DecodeOptions], tuple[float | None, int | None, float]] | None
-    unavailable: str | None = None
+    decode: Callable[[tones_mod.RowProfile, DecodeOptions], tuple[float | None, int | None, float]]
 
 
 def _decode_tone(profile: tones_mod.RowProfile, options: DecodeOptions):
@@ -137,11 +140,20 @@ def _decode_tone(profile: tones_mod.RowProfile, options: DecodeOptions):
     return tone.frequency_hz, tones_mod.classify(tone, options.tones_hz), tone.confidence
 
 
+def _decode_manchester(profile: tones_mod.RowProfile, options: DecodeOptions):
+    """The drive's stripe decoder (``positioning.vlc.stripes.decode``) on one photo's
+    row profile: a lamp must show a whole packet (``n_chips`` chips) in its rows, and a
+    chip must outlast the lens's blur (4 rows decode, 1.3 rows do not)."""
+    ok = profile.weight > 0
+    decoded = stripes.decode(options.packet, np.flatnonzero(ok) * profile.row_time_s, profile.grey[ok],
+                             profile.weight[ok])
+    return None, decoded.code, decoded.confidence
+
+
 SCHEMES: dict[str, Scheme] = {
     "tones": Scheme("tones", "square-wave tones, ID = index of the frequency (Luxapose)", _decode_tone),
-    "manchester": Scheme("manchester", "Manchester packets folded over frames", None,
-                         "not available until issue 9's Manchester stripe decoder is on main "
-                         "(a single photo shows under one packet of a lamp anyway)"),
+    "manchester": Scheme("manchester", "Manchester packets (positioning.vlc.packet), ID = the code; "
+                                       "frequency_hz is null", _decode_manchester),
 }
 
 
@@ -310,7 +322,7 @@ def check_tones(tones_hz) -> tuple[float, ...]:
 
 
 def decode_photo(grey: np.ndarray, row_time_s: float, scheme: str = "tones", scan: str = "rows",
-                 tones_hz=(), min_hz: float | None = None) -> list[PhotoBlob]:
+                 tones_hz=(), min_hz: float | None = None, packet: ManchesterPacket | None = None) -> list[PhotoBlob]:
     """Every lamp of a grey photo, decoded (module docstring).
 
     grey : array, shape (H, W), uint8
@@ -319,6 +331,8 @@ def decode_photo(grey: np.ndarray, row_time_s: float, scheme: str = "tones", sca
     tones_hz : listed tones [Hz] (IDs index them)
     min_hz : lowest tone to hold together and search [Hz]; default the lowest listed
         tone, else ``DEFAULT_MIN_HZ``
+    packet : the Manchester packet format of scheme "manchester" (default
+        ``ManchesterPacket()``, the drive's)
     """
     if not (math.isfinite(row_time_s) and row_time_s > 0):
         raise ValueError(f"row_time_s must be a finite time > 0 [s], got {row_time_s!r}")
@@ -327,15 +341,13 @@ def decode_photo(grey: np.ndarray, row_time_s: float, scheme: str = "tones", sca
     if scheme not in SCHEMES:
         raise ValueError(f"unknown scheme {scheme!r} (have {', '.join(SCHEMES)})")
     spec = SCHEMES[scheme]
-    if spec.decode is None:
-        raise ValueError(f"scheme {scheme!r}: {spec.unavailable}")
     if grey.ndim != 2 or grey.size == 0:
         raise ValueError(f"need a grey image of shape (H, W), got {grey.shape}")
     tones_hz = check_tones(tones_hz)
     if min_hz is None:
         min_hz = min(tones_hz) if tones_hz else DEFAULT_MIN_HZ
     img = np.ascontiguousarray(grey.T) if scan == "cols" else grey
-    options = DecodeOptions(float(row_time_s), tones_hz, float(min_hz))
+    options = DecodeOptions(float(row_time_s), tones_hz, float(min_hz), packet or ManchesterPacket())
     h, w = img.shape
     close_rows = min(math.ceil(1.25 / (min_hz * row_time_s)), h)  # longest stripe period, and some [rows]
     blobs = []
