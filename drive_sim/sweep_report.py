@@ -317,7 +317,11 @@ def _judge_focal(data):
         best = float(x[int(np.nanargmin(y))])
         ok &= 45 <= best <= 60
         parts.append(f"{solver} best at {best:g} mm ({_cm(np.nanmin(y))} cm)")
-    return (REPRODUCED if ok else NOT_REPRODUCED), "; ".join(parts)
+    x, y = _series(s, v, "rig", "mean_m")
+    spread = float(np.nanmax(y[x >= 40]) / np.nanmin(y[x >= 40])) if np.any(x >= 40) else float("nan")
+    why = "" if ok else (f" -- the rig's mean is within x{spread:.2f} from 40 mm on (the +10 % speedometer's bias "
+                         "dominates it), so it has no clear optimum; its CRLB keeps falling with the focal length")
+    return (REPRODUCED if ok else NOT_REPRODUCED), "; ".join(parts) + why
 
 
 def _judge_blooming(data):
