@@ -66,6 +66,7 @@ TRACK_MAX_AGE_S = 0.35  # a track unseen this long is dropped [s]
 # ... with the frame scheme: a lamp sampled in its off half is not detected, and its
 # track is sampled at its predicted pixel meanwhile (five dark frames in a row at 10 Hz)
 FRAME_TRACK_MAX_AGE_S = 0.55
+CROWD_PX = 12.0  # frame scheme: a blob this close (edge to edge) to another one is not sampled, its track starts afresh [px]
 FRAME_DECODE_EVERY = 2  # frame scheme: a track is decoded again after this many new frames (one bit)
 GATE_CHI2 = 13.82  # chi^2 (2 dof) at 99.9 %: the association gate
 PIXEL_SIGMA_PX = 0.5  # centroid noise and stripe shift, added to the predicted pixel covariance [px]
@@ -547,14 +548,29 @@ class Identifier:
         (its lamp dark), at its predicted pixel (``_match``)."""
         gamma = camera.intrinsics.gamma
         matched = {id(tr) for tr in tracks}
-        for b, size, tr in zip(blobs, sizes, tracks):
+        pixels = np.array([b.pixel for b in blobs], float).reshape(-1, 2)
+
+        def crowded(px, size, skip=-1) -> bool:
+            """Another blob near enough to share the window or the track (lamps near the
+            vanishing point): that lamp's light would be read as this one's."""
+            d = np.linalg.norm(pixels - px, axis=1) - 0.5 * (sizes + size)
+            if 0 <= skip < len(d):
+                d[skip] = np.inf
+            return bool((d < CROWD_PX).any())
+
+        for i, (b, size, tr) in enumerate(zip(blobs, sizes, tracks)):
             tr.half_px = max(tr.half_px, int(math.ceil(0.5 * size)) + 2)
+            if crowded(pixels[i], size, i):  # start afresh from this sample: its history may be another lamp's
+                tr.flux, tr.new = frames.FrameTrack(self.frame), 0
             tr.flux.add(t_s, frames.window_flux(image, b.pixel, tr.half_px, gamma))
             tr.new += 1
         for tr in self.tracks[camera.name]:
             if id(tr) not in matched and tr.guess is not None and tr.flux is not None:
-                tr.flux.add(t_s, frames.window_flux(image, tr.guess, tr.half_px, gamma))
-                tr.new += 1
+                if crowded(tr.guess, 2.0 * tr.half_px - 4):
+                    tr.flux, tr.new = frames.FrameTrack(self.frame), 0
+                else:
+                    tr.flux.add(t_s, frames.window_flux(image, tr.guess, tr.half_px, gamma))
+                    tr.new += 1
                 tr.guess = None
 
     def _match(self, camera: RigCamera, t_s: float, pixels: np.ndarray, sizes: np.ndarray, predicted,
