@@ -19,6 +19,12 @@ Per frame and camera (``Identifier.identify``):
    of them per frame: the cross-check). A code names a lamp through the map (code = lamp
    id mod 2**id_bits); a code that several lamps share is resolved by the pose (the
    candidate predicted nearest the blob) or not at all.
+   With the frame scheme (``frame``, ``positioning.vlc.frames``) a track keeps one flux
+   sample per frame instead of stripe samples: at its blob, or at its predicted pixel
+   when no blob was found (the lamp dark); a blob within ``CROWD_PX`` of another starts
+   its samples afresh (near the vanishing point two lamps share a window or swap
+   tracks). Each track decodes on its own every ``FRAME_DECODE_EVERY`` frames (one bit)
+   until it decodes, also with a pose (the cross-check is then decoded vs associated).
 3. Association (with a pose): every lamp's projection is predicted from the tracker's
    pose, its covariance propagated to pixels (numerical Jacobian in x, y, z and heading,
    plus ``PIXEL_SIGMA_PX`` of centroid noise and 5 % of the blob's size for the stripes),
