@@ -12,8 +12,8 @@ two frames one interval apart sample the same level: bit 0) or ``carrier_hz + ra
 1. ``window_flux`` -- per frame and lamp, the background-subtracted *linear* light
    (grey^gamma) summed over a window of fixed size around the lamp's pixel: the detected
    blob's, or the track's predicted pixel when the lamp is dark and no blob was found
-   (a lamp sampled in its off half is not detected at all). The identifier does not
-   sample a blob crowded by another (``positioning.vlc.identify.CROWD_PX``).
+   (a lamp sampled in its off half is not detected at all). The identifier starts
+   the samples of a blob crowded by another afresh (``positioning.vlc.identify.CROWD_PX``).
 2. ``FrameTrack`` -- the (frame time, flux) samples of one lamp. Flux changes with
    distance; it is *size-normalised* by the local "on" level: the largest flux within
    ``NORM_HALF_FRAMES`` frames (an exposure of 1/5 carrier period samples the full-on
