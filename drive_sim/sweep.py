@@ -308,7 +308,7 @@ SWEEPS: dict[str, SweepSpec] = {s.name: s for s in (
     SweepSpec("ids", "speed [km/h]", "beyond the paper",
               "(not in the paper, which assumes the IDs known) The lamps broadcast their IDs and the receiver decodes "
               "them from the rolling-shutter stripes (scenarios/default.toml): decoded against truth IDs.",
-              _ids_points, chunk_frames=None, repeats=lambda quick: 1 if quick else 3),
+              _ids_points, chunk_frames=None),
 )}
 NOT_YET: dict[str, str] = {}  # sweeps that cannot run yet, and why
 
