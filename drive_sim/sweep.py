@@ -166,8 +166,8 @@ def indoor_scenario(quick: bool) -> Scenario:
              for row, x in enumerate((-0.3, 0.3)) for k in range(7)]
     table = {
         "name": "indoor",
-        # 5 frames per level (full): at 20 MP the blooming of level 13 costs ~90 s a frame
-        "drive": {"source": "straight", "speed_kmh": 0.0, "frames": 3 if quick else 5, "frame_rate_hz": 2.0},
+        # 3 frames per level: at 20 MP the blooming of level 13 costs ~90 s a frame
+        "drive": {"source": "straight", "speed_kmh": 0.0, "frames": 3, "frame_rate_hz": 2.0},
         "speedometer": {"error_fraction": 0.0, "noise_fraction": 0.0},
         "gyro": {"noise_rps": 0.0, "bias_rps": 0.0},
         "lights": {"size_m": INDOOR_LED_SIDE_M, "luminance_cd_m2": INDOOR_LUMINANCE_CD_M2, "lamp": lamps},
@@ -301,10 +301,10 @@ SWEEPS: dict[str, SweepSpec] = {s.name: s for s in (
               _indoor_points, chunk_frames=None),
     SweepSpec("map_error", "lamp survey error sigma [cm]", "beyond the paper",
               "(not in the paper) The lamp map is surveyed with an error of sigma per axis.",
-              _map_error_points, chunk_frames=None, repeats=lambda quick: 1 if quick else 5),
+              _map_error_points, chunk_frames=None, repeats=lambda quick: 1 if quick else 2),
     SweepSpec("calibration", "calibration error (per variant)", "beyond the paper",
               "(not in the paper) The receiver's rig calibration is off: mounting angle, mounting offset or focal length.",
-              _calibration_points, chunk_frames=None, repeats=lambda quick: 1 if quick else 5),
+              _calibration_points, chunk_frames=None, repeats=lambda quick: 1 if quick else 2),
     SweepSpec("ids", "speed [km/h]", "beyond the paper",
               "(not in the paper, which assumes the IDs known) The lamps broadcast their IDs and the receiver decodes "
               "them from the rolling-shutter stripes (scenarios/default.toml): decoded against truth IDs.",
