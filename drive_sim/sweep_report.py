@@ -330,10 +330,15 @@ def _judge_blooming(data):
     s = data["blooming"]
     v = s[0]["variant"]
     x, y = _series(s, v, "rig", "mean_m")
+    _, noise = _series(s, v, "rig", "centroid_noise_px")
+    _, bound = _series(s, v, "rig", "crlb_m")
     ratio = float(y[-1] / y[0])
-    ok = 1.0 <= ratio < 2.0  # grows, but by less than double at the highest level
+    ok = 1.02 <= ratio < 2.0  # grows (by 2 % at least), but by less than double at the highest level
+    why = "" if ok else (f" -- the measured centroid noise grows ({noise[0]:.2f} -> {noise[-1]:.2f} px, the CRLB "
+                         f"{_cm(bound[0])} -> {_cm(bound[-1])} cm), but the error is the +10 % speedometer's bias, "
+                         "which blooming does not change: no impact at all rather than a small one")
     return (REPRODUCED if ok else NOT_REPRODUCED), (
-        f"rig compensated mean {_cm(y[0])} cm at level {x[0]:g}, {_cm(y[-1])} cm at level {x[-1]:g} (x{ratio:.2f})")
+        f"rig compensated mean {_cm(y[0])} cm at level {x[0]:g}, {_cm(y[-1])} cm at level {x[-1]:g} (x{ratio:.2f})" + why)
 
 
 def _judge_horizontal(data):
