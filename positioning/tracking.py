@@ -62,15 +62,8 @@ Why (issue 11, "an honest filter"; measured, tests/test_reliability_filter.py):
    frame rate and it was far looser than the road: on the default drive (projected points)
    the one-step prior claimed 15.9 mm vertical and 5.3 mm lateral std against 1.6 and
    2.3 mm actual errors, and the NIS mean was 1.1-1.2 (3 expected). Continuous white
-   noise sized from the drive (``TrackerParams``): NIS 2.93 (band 2.82-3.19) and NEES
-   3.31 (band 2.44-3.62) over six seeds.
-4. Manoeuvres beyond the levels. Rendered drives of the default street at other seeds
-   (the ``ids`` sweep: braking behind traffic during a lane change) had the filter gate
-   five fixes in a row and re-initialise: Kalman max 16-22 cm against fixes under 4 cm.
-   A fix the model's levels would gate now gets one step of manoeuvre-level process
-   noise (``manoeuvre_accel_std_mps2``, ``manoeuvre_yaw_accel_std_rps2``) before it is
-   judged; so that the base levels no longer absorb those episodes, yaw acceleration went
-   0.1 -> 0.05 rad/s^2 and side slip 5 -> 4 mm/s (NIS and NEES back in their bands).
+   noise sized from the drive (``TrackerParams``): NIS 2.88 (band 2.82-3.19) and NEES
+   2.98 (band 2.44-3.62) over six seeds.
 3. 5 Hz. White yaw acceleration moves the position too (variance v^2 q dt^5 / 20: 1 cm
    at 5 Hz, 2 mm at 10 Hz); without that term the filter was worse than the fixes at 5 Hz
    in a lane change (kalman p95 1.68 cm against rig 1.08 cm, NEES 6.6); with it 0.58 cm.
@@ -132,9 +125,8 @@ class TrackerParams:
     # (tests/test_reliability_filter.py).
     accel_std_mps2: float = 0.05  # longitudinal acceleration: speed change over 1 s [m/s^2 x 1 s]
     manoeuvre_accel_std_mps2: float = 2.0  # the same while the speedometer shows a manoeuvre (braking) [m/s^2 x 1 s]
-    manoeuvre_yaw_accel_std_rps2: float = 1.0  # yaw level of a step whose fix the model's levels would gate [rad/s^2 x 1 s]
-    yaw_accel_std_rps2: float = 0.05  # yaw acceleration: yaw-rate change over 1 s [rad/s^2 x 1 s]
-    lateral_std_mps: float = 0.004  # side slip (white lateral velocity): sideways drift over 1 s / 1 s [m/s]
+    yaw_accel_std_rps2: float = 0.1  # yaw acceleration: yaw-rate change over 1 s [rad/s^2 x 1 s]
+    lateral_std_mps: float = 0.005  # side slip (white lateral velocity): sideways drift over 1 s / 1 s [m/s]
     vertical_std_mps: float = 0.001  # Z random walk, std of its 1 s increment / 1 s [m/s]
     gate_chi2: float = 16.27  # fix gate on the position innovation (chi^2, 3 dof, p = 0.999)
     speed_bias: bool = True  # estimate the speedometer scale bias (else b is held at 0)
@@ -146,8 +138,7 @@ class TrackerParams:
     max_gated_fixes: int = 5  # after this many fixes gated in a row, re-initialise on the next one
 
     def __post_init__(self) -> None:
-        for name in ("accel_std_mps2", "manoeuvre_accel_std_mps2", "manoeuvre_yaw_accel_std_rps2", "yaw_accel_std_rps2",
-                     "gate_chi2", "fix_heading_std_rad",
+        for name in ("accel_std_mps2", "manoeuvre_accel_std_mps2", "yaw_accel_std_rps2", "gate_chi2", "fix_heading_std_rad",
                      "initial_speed_std_mps", "initial_yaw_rate_std_rps"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name}: must be > 0, got {getattr(self, name)}")
@@ -373,7 +364,7 @@ class Tracker:
         return f"Tracker(initialised={self.initialised}, t={self.t_s}, x={np.array2string(self.ekf.x, precision=4)})"
 
     # --- the model ----------------------------------------------------------------
-    def _Q(self, dt: float, manoeuvre: bool = False) -> np.ndarray:
+    def _Q(self, dt: float) -> np.ndarray:
         """Process noise over ``dt`` [s]: the continuous white inputs w (Q_c) carried through
         the CTRV dynamics, Q = int_0^dt F(tau) G Q_c G' F(tau)' dtau (Bar-Shalom et al. 2001,
         §6.2.2, p. 269-270, for the CWNA case), F(tau) = df/dx over tau from the current
@@ -381,15 +372,12 @@ class Tracker:
         tau^4: a yaw acceleration moves the position by v q_w dt^5 / 20 in variance, which
         matters at 5 Hz). Inputs: longitudinal acceleration -> v, yaw acceleration ->
         omega, side-slip velocity -> position (sideways), vertical velocity -> Z, bias drift -> b.
-        The same process at any frame rate. ``manoeuvre``: the longitudinal and yaw
-        inputs at their manoeuvre levels (a step whose fix the model's levels would gate)."""
+        The same process at any frame rate."""
         p, psi = self.params, self.ekf.x[IPSI]
         G = np.zeros((DIM_X, 5))  # columns: the five white inputs above
         G[IV, 0] = G[IW, 1] = G[IZ, 3] = G[IB, 4] = 1.0
         G[[IX, IY], 2] = np.cos(psi), np.sin(psi)  # the vehicle's right in the world
-        accel = max(p.manoeuvre_accel_std_mps2, self.accel_std_mps2) if manoeuvre else self.accel_std_mps2
-        yaw_accel = max(p.manoeuvre_yaw_accel_std_rps2, p.yaw_accel_std_rps2) if manoeuvre else p.yaw_accel_std_rps2
-        qc = np.array([accel, yaw_accel, p.lateral_std_mps, p.vertical_std_mps,
+        qc = np.array([self.accel_std_mps2, p.yaw_accel_std_rps2, p.lateral_std_mps, p.vertical_std_mps,
                        p.bias_drift_per_sqrt_s if p.speed_bias else 0.0]) ** 2  # PSDs: std^2 x 1 s
         Q = np.zeros((DIM_X, DIM_X))
         for node, weight in zip(_GL3_NODES, _GL3_WEIGHTS):
@@ -540,24 +528,13 @@ class Tracker:
         y = _fix_residual(z, hx)  # innovation y = z - h(x)
         S = H @ ekf.P @ H.T + R  # S = H P H' + R
         d2 = float(y[:3] @ np.linalg.solve(S[:3, :3], y[:3]))  # d^2 = y' S^-1 y (position, 3 dof)
-        manoeuvre = False
-        if d2 > p.gate_chi2 and dt > 0:
-            # a manoeuvre the model's levels do not hold (braking behind traffic, a lane change
-            # while slowing): this step's prior gets the manoeuvre levels' process noise
-            # before the fix is judged, a bounded growth (2 m/s^2 and 1 rad/s^2 over one
-            # step), so a fix metres off is still gated (Bar-Shalom et al. 2001, §11.2)
-            P_m = ekf.P + self._Q(dt, manoeuvre=True) - ekf.Q
-            S_m = H @ P_m @ H.T + R
-            d2_m = float(y[:3] @ np.linalg.solve(S_m[:3, :3], y[:3]))
-            if d2_m <= p.gate_chi2:  # accepted; its NIS stays the model's d^2 (a consistency measure)
-                ekf.P, manoeuvre = P_m, True
-        if d2 > p.gate_chi2 and not manoeuvre:
+        if d2 > p.gate_chi2:
             self.gated_in_a_row += 1
             return self._state(t_s, False, d2, f"gated: d2 = {d2:.1f} > {p.gate_chi2:g}")
         ekf.update(z, lambda x: H, lambda x: hx, R=R, residual=_fix_residual)
         ekf.x[IPSI] = wrap_angle(ekf.x[IPSI])
         self.gated_in_a_row = 0
-        return self._state(t_s, True, d2, "accepted (manoeuvre: process noise raised for this step)" if manoeuvre else "accepted")
+        return self._state(t_s, True, d2, "accepted")
 
     def _not_initialised(self, t_s: float) -> TrackState:
         nan3 = np.full(3, np.nan)

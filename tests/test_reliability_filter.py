@@ -89,7 +89,7 @@ def test_nis_inside_its_95pct_chi2_band_on_the_default_scenario(default_runs):
     # NIS = the fix's position innovation y' S^-1 y (3 dof; TrackState.nis). A consistent
     # filter's innovations are white (measured lag-1 autocorrelation 0.00), so the time
     # average over K fixes of N runs is chi^2(3K) / K (Bar-Shalom et al. 2001, §5.4.2,
-    # p. 236-237). After a 1 s warm-up: K ~ 665, band [2.82, 3.19]; measured 2.93.
+    # p. 236-237). After a 1 s warm-up: K ~ 665, band [2.82, 3.19]; measured 2.88.
     # (The old discrete process noise gave 1.1-1.2: a covariance too loose to believe.)
     nis = np.array([o.track.nis for run in default_runs for _, o in run[10:] if o.track.nis is not None])
     lo, hi = stats.chi2.ppf([0.025, 0.975], 3 * len(nis)) / len(nis)
@@ -100,7 +100,7 @@ def test_nees_inside_its_95pct_chi2_band_on_the_default_scenario(default_runs):
     # NEES of the position (3 dof) at frames 1 s apart (t = 2, 3, .. 12 s): the error's
     # autocorrelation at a 1 s lag is measured under 0.13 (0.5-0.8 at one frame), so
     # these N x M samples are nearly independent and their mean is chi^2(3NM) / NM:
-    # band [2.44, 3.62] for 6 x 11; measured 3.31.
+    # band [2.44, 3.62] for 6 x 11; measured 2.98.
     e = np.array([nees(o.track, t.position_m) for run in default_runs for t, o in run[20::10]])
     lo, hi = stats.chi2.ppf([0.025, 0.975], 3 * len(e)) / len(e)
     assert lo < e.mean() < hi, (e.mean(), lo, hi)
