@@ -76,6 +76,14 @@ Limits (measured, not fixed here):
   while it disagrees (``Tracker.manoeuvring``): kalman 1.8 cm, 5 fixes gated, NEES 7.3 --
   better than its input, still overconfident while the switch lags; an IMM would do better.
   On the default drive the switch does not fire (NIS and NEES unchanged).
+- Manoeuvres beyond the levels on other seeds. Rendered drives of the default street at
+  other seeds (the ``ids`` sweep: braking behind traffic during a lane change) gate five
+  fixes in a row and re-initialise: Kalman max 16-22 cm against fixes under 4 cm. Tried
+  and reverted: one step of manoeuvre-level process noise for a fix the levels would
+  gate took those to ~2 cm, but let the biased fixes of a lamp map surveyed 3 cm off
+  (``map_error`` sweep) in, and the speed they dragged fed back into the compensation:
+  Kalman max 13.7 m against 1.9 m without it. An IMM, or a gate on the speed the
+  compensation takes, is the way on.
 - Frame stamps. A stamp off by e files a fix, which is of the instant its rows were
   read, at the wrong time: -v e along the road (2.8 cm at 100 km/h and 1 ms). Taken as
   exact, 1 ms of jitter (scenarios/faults/frames_and_time.toml) gave kalman p95 19.6 cm
