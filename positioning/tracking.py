@@ -80,10 +80,14 @@ Limits (measured, not fixed here):
   other seeds (the ``ids`` sweep: braking behind traffic during a lane change) gate five
   fixes in a row and re-initialise: Kalman max 16-22 cm against fixes under 4 cm. Tried
   and reverted: one step of manoeuvre-level process noise for a fix the levels would
-  gate took those to ~2 cm, but let the biased fixes of a lamp map surveyed 3 cm off
-  (``map_error`` sweep) in, and the speed they dragged fed back into the compensation:
-  Kalman max 13.7 m against 1.9 m without it. An IMM, or a gate on the speed the
-  compensation takes, is the way on.
+  gate took those to ~2 cm, but let more of the biased fixes of a lamp map surveyed 3 cm
+  off in (``map_error`` sweep, one seed): Kalman max 13.7 m against 1.9 m without it.
+- Lamp map errors. With the map surveyed 1-10 cm off (``map_error`` sweep) each lamp set
+  gives a differently biased fix; the jumps drag the filter's speed, which feeds the
+  compensation (``velocity = "tracker"``), and the filter diverges to metres (max 1.2 m
+  at 1 cm, 1.9 m at 3 cm, 10-14 m at 5-7 cm, mean 0.7-1.4 m at 5-10 cm) while the rig
+  fixes stay 3-46 cm mean and the tracker never says it is lost. An IMM, map-error
+  terms in R, or a gate on the speed the compensation takes, is the way on.
 - Frame stamps. A stamp off by e files a fix, which is of the instant its rows were
   read, at the wrong time: -v e along the road (2.8 cm at 100 km/h and 1 ms). Taken as
   exact, 1 ms of jitter (scenarios/faults/frames_and_time.toml) gave kalman p95 19.6 cm
