@@ -561,7 +561,8 @@ def gather(specs: dict, sweeps_dir: Path, docs_dir: Path) -> Path:
               "worth of the lamp's waveform, so a lamp shows no stripes and no ID can be decoded from them: decode "
               "rate 0 at 1/2000 s at every distance in `vlc_decode.png` (``docs/vlc_decode.py``). The paper assumes "
               "the IDs known; its scenarios here keep `ids = \"truth\"`, and the default drive decodes its IDs at "
-              "a one-row exposure (`ids` sweep).",
+              "a one-row exposure (`ids` sweep); at 1/2000 s only the frame-rate scheme, one sample per frame, "
+              "decodes (`scenarios/frame_street.toml`: first fix after 1.9 s).",
               "- **Blooming is a symmetric halo.** The renderer's blooming spreads light evenly about each lamp, so "
               "it does not move centroids as the paper's real images did (Fig. 22); positions are lost only where "
               "saturated discs merge.", ""]

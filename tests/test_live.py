@@ -51,7 +51,8 @@ def test_serve_web_serves_the_page_and_stops_on_ctrl_c(tmp_path):
         assert _listening(grpc_port)  # the proxy the drive streamed to, still up for late browsers
         assert (tmp_path / "d.rrd").exists()  # teed: the file is written as in a plain run
         os.kill(proc.pid, signal.SIGINT)  # Ctrl-C
-        assert proc.wait(timeout=20) == 0, proc.stderr.read()[-2000:]
+        # the servers shut down with the command; on a loaded machine that took over 20 s
+        assert proc.wait(timeout=90) == 0, proc.stderr.read()[-2000:]
         assert not _listening(web_port) and not _listening(grpc_port)  # server stopped with the command
     finally:
         viewer.stop_group(proc.pid)

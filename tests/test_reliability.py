@@ -505,7 +505,9 @@ def test_sigint_leaves_a_verified_partial_recording(tmp_path):
     from drive_sim.record import read_scalars
 
     path = tmp_path / "long.toml"
-    path.write_text(SMALL_TOML.replace("frames = 12", "frames = 400"))
+    # long enough that it is still running when the signal comes, however loaded the
+    # machine (at 400 frames a loaded CI machine finished it in the second the test waits)
+    path.write_text(SMALL_TOML.replace("frames = 12", "frames = 4000"))
     rrd = tmp_path / "long.rrd"
     partial = tmp_path / "long.partial.rrd"
     proc = subprocess.Popen([sys.executable, "-m", "drive_sim.cli", "run", str(path), "--out", str(rrd), "--quiet"],
