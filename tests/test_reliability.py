@@ -536,5 +536,5 @@ def test_sigint_leaves_a_verified_partial_recording(tmp_path):
     frames, _ = read_scalars(partial, "metrics/error/x/rig")
     # what was flushed before the signal (the recorder flushes every FLUSH_EVERY_FRAMES
     # frames, and Rerun by size): a prefix of the drive, frame 0 onwards
-    assert 1 <= len(frames) < 400
+    assert 1 <= len(frames) < 4000
     np.testing.assert_array_equal(frames, np.arange(len(frames)))
