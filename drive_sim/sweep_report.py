@@ -395,8 +395,10 @@ def _judge_indoor_blooming(data):
     s = data["indoor"]
     rows = sorted(_rows(s, s[0]["variant"], "rig"), key=lambda q: float(q["value"]))
     fixed = [q for q in rows if float(q["fix_rate"]) > 0.5]
-    # grows: the last level with a fix at least twice the error of the first
-    grows = len(fixed) >= 2 and float(fixed[-1]["mean_m"]) > 2.0 * float(fixed[0]["mean_m"])
+    # grows: the last level with a fix at least twice the error of the first, and by a
+    # millimetre at least (sub-0.1 mm errors doubling is noise, not growth)
+    grows = len(fixed) >= 2 and float(fixed[-1]["mean_m"]) > max(2.0 * float(fixed[0]["mean_m"]),
+                                                                   float(fixed[0]["mean_m"]) + 0.001)
     lost = [float(q["value"]) for q in rows if float(q["fix_rate"]) <= 0.5]
     lost_like_paper = bool(lost) and 10 <= min(lost) <= 13
     why = []
