@@ -27,10 +27,18 @@ def _listening(port: int) -> bool:
         return s.connect_ex(("127.0.0.1", port)) == 0
 
 
+def _ctrl_c_as_a_terminal_delivers_it() -> None:
+    """The child's SIGINT as a terminal has it: a job started with `&` by a
+    non-interactive shell (a CI runner) ignores SIGINT, its children inherit that, and
+    Python then installs no KeyboardInterrupt handler: Ctrl-C would do nothing."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _run(*args, env=None, stdout=subprocess.PIPE, stderr=subprocess.PIPE) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "drive_sim.cli", "run", str(SCENARIO), "--frames", "2", "--quiet", *args],
                             stdout=stdout, stderr=stderr, text=True, cwd=ROOT,
-                            env={**os.environ, "RERUN_ANALYTICS": "0", **(env or {})}, start_new_session=True)
+                            env={**os.environ, "RERUN_ANALYTICS": "0", **(env or {})}, start_new_session=True,
+                            preexec_fn=_ctrl_c_as_a_terminal_delivers_it)
 
 
 def test_serve_web_serves_the_page_and_stops_on_ctrl_c(tmp_path):
@@ -51,8 +59,7 @@ def test_serve_web_serves_the_page_and_stops_on_ctrl_c(tmp_path):
         assert _listening(grpc_port)  # the proxy the drive streamed to, still up for late browsers
         assert (tmp_path / "d.rrd").exists()  # teed: the file is written as in a plain run
         os.kill(proc.pid, signal.SIGINT)  # Ctrl-C
-        # the servers shut down with the command; on a loaded machine that took over 20 s
-        assert proc.wait(timeout=90) == 0, proc.stderr.read()[-2000:]
+        assert proc.wait(timeout=20) == 0, proc.stderr.read()[-2000:]
         assert not _listening(web_port) and not _listening(grpc_port)  # server stopped with the command
     finally:
         viewer.stop_group(proc.pid)

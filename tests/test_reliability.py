@@ -505,14 +505,16 @@ def test_sigint_leaves_a_verified_partial_recording(tmp_path):
     from drive_sim.record import read_scalars
 
     path = tmp_path / "long.toml"
-    # long enough that it is still running when the signal comes, however loaded the
-    # machine (at 400 frames a loaded CI machine finished it in the second the test waits)
-    path.write_text(SMALL_TOML.replace("frames = 12", "frames = 4000"))
+    path.write_text(SMALL_TOML.replace("frames = 12", "frames = 400"))
     rrd = tmp_path / "long.rrd"
     partial = tmp_path / "long.partial.rrd"
+    # SIGINT as a terminal delivers it: a job started with `&` by a non-interactive shell
+    # (a CI runner) ignores SIGINT and its children inherit that (Python then installs no
+    # KeyboardInterrupt handler)
     proc = subprocess.Popen([sys.executable, "-m", "drive_sim.cli", "run", str(path), "--out", str(rrd), "--quiet"],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "RERUN_ANALYTICS": "0"})
+                            env={**os.environ, "RERUN_ANALYTICS": "0"},
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         deadline = time.monotonic() + 120
         # wait until at least one flush has reached the file, then interrupt
@@ -536,5 +538,5 @@ def test_sigint_leaves_a_verified_partial_recording(tmp_path):
     frames, _ = read_scalars(partial, "metrics/error/x/rig")
     # what was flushed before the signal (the recorder flushes every FLUSH_EVERY_FRAMES
     # frames, and Rerun by size): a prefix of the drive, frame 0 onwards
-    assert 1 <= len(frames) < 4000
+    assert 1 <= len(frames) < 400
     np.testing.assert_array_equal(frames, np.arange(len(frames)))
