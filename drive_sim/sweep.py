@@ -51,6 +51,7 @@ from positioning.camera import Rig, RigCamera
 from positioning.records import Detection, ObservationFrame, SolveFailure
 
 PAPER_SCENARIO = Path(__file__).resolve().parent.parent / "scenarios" / "paper_table1.toml"
+DEFAULT_SCENARIO = PAPER_SCENARIO.parent / "default.toml"  # the ``ids`` sweep's drive
 DEFAULT_OUT = Path("recordings") / "sweeps"
 QUICK_RESOLUTION_PX = (900, 600)  # quick sensor: Table 1's 36 x 24 mm at a quarter of the pixels per side
 QUICK_SAMPLE_EVERY_M = 4.0  # quick pace along the road (paper: 0.1 m) [m]
@@ -261,9 +262,6 @@ def _calibration_points(quick: bool) -> list[SweepPoint]:
     return [SweepPoint(kind, v, base, (kind, v)) for kind, values in kinds.items() for v in values]
 
 
-DEFAULT_SCENARIO = PAPER_SCENARIO.parent / "default.toml"
-
-
 def _ids_points(quick: bool) -> list[SweepPoint]:
     # the default drive (lamps broadcast Manchester packets, one-row exposure, tracked):
     # decoded IDs against the truth oracle on the same drive, over the speed, which sets
@@ -310,13 +308,10 @@ SWEEPS: dict[str, SweepSpec] = {s.name: s for s in (
               "them from the rolling-shutter stripes (scenarios/default.toml): decoded against truth IDs.",
               _ids_points, chunk_frames=None),
 )}
-NOT_YET: dict[str, str] = {}  # sweeps that cannot run yet, and why
 
 
 def spec(name: str) -> SweepSpec:
-    """The sweep ``name``; InputError (one line) for an unknown or not-yet-possible one."""
-    if name in NOT_YET:
-        raise InputError(f"sweep {name}: {NOT_YET[name]}")
+    """The sweep ``name``; InputError (one line) for an unknown one."""
     if name not in SWEEPS:
         raise InputError(f"sweep: unknown sweep {name!r} (have {', '.join(SWEEPS)}, report)")
     return SWEEPS[name]

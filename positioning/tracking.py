@@ -68,7 +68,7 @@ Why (issue 11, "an honest filter"; measured, tests/test_reliability_filter.py):
    at 5 Hz, 2 mm at 10 Hz); without that term the filter was worse than the fixes at 5 Hz
    in a lane change (kalman p95 1.68 cm against rig 1.08 cm, NEES 6.6); with it 0.58 cm.
 
-Limits (measured, not fixed here):
+Limits (measured; the last one is fixed, the others are not):
 - Braking. The longitudinal level (0.05 m/s^2) is the default drive's; an ego that brakes
   at ~4.6 m/s^2 behind traffic (the rendered 20 Hz street above, seed 2) is outside it:
   the speed lagged by 1.5 m/s, 15 fixes were gated, kalman p95 8.5 cm against rig 5.2 cm,
