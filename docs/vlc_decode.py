@@ -56,6 +56,7 @@ def trial(distance_m: float, exposure_rows: int, seed: int, frames: int) -> tupl
                    "pose_deg": [20.0, 0.0, 0.0]},
         "rig": [{"name": "cam", "offset_m": [0.5, 1.0, 1.3]}],
         "vlc": {"scheme": "manchester", "chip_s": chip},
+        "positioning": {"ids": "truth"},  # a render fixture: the stripe decoder is called on its frames below
     })
     world, renderer = build_world(sc), render.RigRenderer(sc)
     waveforms = vlc.waveforms(sc.vlc, sc.lamp_map(), sc.seed, 10.0)

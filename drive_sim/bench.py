@@ -60,7 +60,7 @@ def bench_scenario(path: str | None) -> scenario_mod.Scenario:
     elif DEFAULT_SCENARIO.exists():
         sc = scenario_mod.load(DEFAULT_SCENARIO)
     else:
-        sc = scenario_mod.Scenario()
+        sc = scenario_mod.Scenario.paper()
     return sc.replace(camera__resolution_px=(3600, 2400), drive__source="straight", drive__speed_kmh=100.0,
                       render__renderer="fast")
 

@@ -59,7 +59,7 @@ def compare(frames: int = 200, seed: int = 0, speed_scale: float = 1.1, noise_px
     names = registry.check_names(solvers, require_available=False)
     unavailable = {n: registry.spec(n).unavailable_reason() for n in names if registry.spec(n).unavailable_reason()}
     names = tuple(n for n in names if n not in unavailable)
-    sc = Scenario()
+    sc = Scenario.paper()
     rig, lamps = sc.rig_model(), sc.lamp_map()
     out = {"frames": int(frames), "seed": int(seed), "speed_scale": speed_scale, "noise_px": noise_px,
            "solvers": list(names), "unavailable": unavailable, "cases": {}}

@@ -467,8 +467,8 @@ class Scenario:
         v = self.vlc
         if self.positioning.ids == "decode":
             _check(v.scheme in ("manchester", "frame"), f"{where}: positioning.ids",
-                   f"'decode' reads the Manchester stripes or the frame scheme: needs [vlc] scheme = 'manchester' "
-                   f"or 'frame', got {v.scheme!r}")
+                   f"'decode' (the default) reads the IDs the lamps broadcast, and [vlc] scheme = {v.scheme!r} "
+                   f"broadcasts none: set [vlc] scheme = 'manchester' or 'frame', or ids = 'truth' (the labelled oracle)")
             exposure = self.camera.exposure_s
             if v.scheme == "frame":  # an exposure of a whole carrier period averages the square wave to 1/2
                 _check(exposure * (v.carrier_hz + 0.5 * (v.frame_rate_hz or self.drive.frame_rate_hz)) <= 0.35,
@@ -560,6 +560,13 @@ class Scenario:
                               r.pose_deg if r.pose_deg is not None else self.camera.pose_deg)
             for r in self.rig
         ))
+
+    @classmethod
+    def paper(cls) -> "Scenario":
+        """The defaults -- Table 1's camera and road, constant lamps -- with the paper's own
+        assumption that every lamp is identified: ``ids = "truth"``, the labelled oracle
+        (the defaults alone decode IDs, which constant lamps do not broadcast)."""
+        return cls(positioning=ReceiverConfig(ids="truth"))
 
     def replace(self, **sections) -> "Scenario":
         """A copy with whole sections replaced, or ``section__key=value`` for one key."""

@@ -179,9 +179,10 @@ def indoor_scenario(quick: bool) -> Scenario:
                    "f_number": 2.8, "pose_deg": [90.0, 0.0, 90.0]},
         "rig": [{"name": "cam1", "offset_m": [0.15, 0.0, INDOOR_CAMERA_HEIGHT_M]},
                 {"name": "cam2", "offset_m": [-0.15, 0.0, INDOOR_CAMERA_HEIGHT_M]}],
-        # `dlt` is "without the proposed algorithm" (one camera); the DLTs get no gate
+        # `dlt` is "without the proposed algorithm" (one camera); the DLTs get no gate;
+        # the paper's own assumption that every LED is identified (the labelled oracle)
         "positioning": {"solvers": ["dlt", "paper_dlt", "rig"], "velocity": "speedometer",
-                        "dlt_max_reprojection_rms_px": math.inf},
+                        "dlt_max_reprojection_rms_px": math.inf, "ids": "truth"},
         "tracking": {"enabled": False},
     }
     from drive_sim.scenario import from_dict

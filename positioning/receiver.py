@@ -89,7 +89,7 @@ class ReceiverConfig:
     solvers: tuple[str, ...] = solvers_mod.DEFAULT_SOLVERS
     compensation: bool = True
     velocity: str = "speedometer"
-    ids: str = "truth"
+    ids: str = "decode"
     max_reprojection_rms_px: float = 2.0
     dlt_max_reprojection_rms_px: float = 10.0
     min_blob_pixels: int = MIN_BLOB_PIXELS

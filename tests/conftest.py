@@ -21,7 +21,7 @@ from drive_sim.trajectory import ConstantTurn
 def table1():
     """Table 1 geometry: 36x24 mm, 3600x2400 px, 35 mm, readout 0.05 s, lamps 7 m high,
     25 m apart, rows at X = -5 and +5 m; the default two-camera rig (heights 1.3/1.6 m)."""
-    sc = scenario_mod.Scenario()
+    sc = scenario_mod.Scenario.paper()
     return sc, sc.rig_model(), sc.lamp_map()
 
 

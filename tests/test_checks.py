@@ -74,7 +74,7 @@ def test_unknown_metric_is_bad_input_before_the_drive(tmp_path):
 
 def test_check_without_bounds_is_bad_input(tmp_path):
     path = tmp_path / "plain.toml"
-    path.write_text('name = "plain"\n[drive]\nframes = 1\nsource = "straight"\n')
+    path.write_text('name = "plain"\n[drive]\nframes = 1\nsource = "straight"\n[positioning]\nids = "truth"\n')
     proc = _cli("run", str(path), "--check", "--no-record")
     assert proc.returncode == 2 and "has no [[check]] entries" in proc.stderr
 
@@ -88,7 +88,7 @@ def test_check_without_bounds_is_bad_input(tmp_path):
 ])
 def test_bad_check_tables_fail_in_one_line(table, message):
     with pytest.raises(sc.ScenarioError) as info:
-        sc.from_dict({"drive": {"frames": 1}, "check": [table]}, "bad.toml")
+        sc.from_dict({"drive": {"frames": 1}, "positioning": {"ids": "truth"}, "check": [table]}, "bad.toml")
     text = str(info.value)
     assert text.startswith("bad.toml") and message in text and "\n" not in text
 

@@ -281,7 +281,7 @@ def test_fast_path_on_rendered_frames():
     from drive_sim.render import render_camera, visible_truth
     from drive_sim.trajectory import ConstantTurn
 
-    sc = scenario_mod.Scenario()
+    sc = scenario_mod.Scenario.paper()
     traj = ConstantTurn(start_m=(0.0, 0.0, 0.0), speed_mps=100 / 3.6)
     cam = sc.rig_model().cameras[0]
     img = render_camera(sc, cam, traj, 0.5)
@@ -345,7 +345,7 @@ def test_fast_path_is_exactly_algorithm_2_on_random_frames():
         frames.append((img, {"kernel_px": KERNEL, "threshold_rule": ("noise", "otsu")[i % 2]}))
     odd = draw((601, 899), lamp_quads(rng, 6, (601, 899)), background=10.0, noise=0.0)
     frames.append((odd, {"kernel_px": KERNEL}))
-    sc = scenario_mod.Scenario()
+    sc = scenario_mod.Scenario.paper()
     traj = ConstantTurn(start_m=(0.0, 0.0, 0.0), speed_mps=100 / 3.6)
     cams = sc.rig_model().cameras
     for t, cam in ((0.1, cams[0]), (0.9, cams[1])):
@@ -385,7 +385,7 @@ def _benchmark(repeats: int = 10) -> None:
     shape = (2400, 3600)
     quads = lamp_quads(rng, 20, shape, margin=60)
     frames = {"synthetic 20 quads, uneven bg": draw(shape, quads, value=180.0, background=uneven(shape), noise=2.0, rng=rng)}
-    sc = scenario_mod.Scenario()
+    sc = scenario_mod.Scenario.paper()
     traj = ConstantTurn(start_m=(0.0, 0.0, 0.0), speed_mps=100 / 3.6)
     for cam in sc.rig_model():
         frames[f"rendered {cam.name} t=0.5 s"] = render_camera(sc, cam, traj, 0.5)

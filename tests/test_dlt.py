@@ -24,7 +24,7 @@ EQUAL_HEIGHTS = (scenario_mod.RigEntry("cam1", (0.5, 1.0, 1.3)), scenario_mod.Ri
 
 
 def _rig(entries):
-    return scenario_mod.Scenario().replace(rig=entries).rig_model()
+    return scenario_mod.Scenario.paper().replace(rig=entries).rig_model()
 
 
 def _frames(rig, lamps, traj, n, noise_px, speed_scale, seed=0, t0_s=0.5, dt_s=0.037):

@@ -16,7 +16,7 @@ def _scenario(seed=3, **drive):
     table = {"source": "highway-env", "speed_kmh": 72.0, "frames": 21, "frame_rate_hz": 10.0,
              "lanes": 3, "lane": 1, "vehicles": 0}
     table.update(drive)
-    return scenario_mod.from_dict({"seed": seed, "drive": table})
+    return scenario_mod.from_dict({"seed": seed, "drive": table, "positioning": {"ids": "truth"}})
 
 
 @pytest.fixture(scope="module")

@@ -148,4 +148,4 @@ def test_missing_poselib_is_one_clear_line(tmp_path, obs_frames, capsys, no_pose
     assert "\n" not in err and "'compare' extra" in err and "--solvers" in err, err
     assert not out.exists()
     with pytest.raises(scenario_mod.ScenarioError, match=r"positioning\.solvers: solver 'poselib'.*compare"):
-        scenario_mod.from_dict({"drive": {"frames": 1}, "positioning": {"solvers": ["rig", "poselib"]}}, "s.toml")
+        scenario_mod.from_dict({"drive": {"frames": 1}, "positioning": {"solvers": ["rig", "poselib"], "ids": "truth"}}, "s.toml")

@@ -37,6 +37,7 @@ def small_scenario(frames: int = FRAMES, every_n: int = EVERY_N):
         "drive": {"frames": frames},
         "camera": {"resolution_px": [360, 240], "sensor_mm": [36, 24], "focal_length_mm": 3.5},
         "record": {"every_n_frames": every_n},
+        "positioning": {"ids": "truth"},
     })
 
 

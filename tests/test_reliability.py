@@ -51,14 +51,15 @@ def to_toml(table: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-# A valid, small, fast scenario: 240x160 px, 6 lamps a row, 3 frames of a straight drive.
+# A valid, small, fast scenario: 240x160 px, 6 lamps a row, 3 frames of a straight drive
+# (constant lamps, so the truth-ID oracle).
 BASE = {
     "name": "mut",
     "seed": 3,
     "drive": {"source": "straight", "speed_kmh": 100.0, "frames": 3, "frame_rate_hz": 10.0},
     "lights": {"count_per_row": 6, "first_y_m": 10.0},
     "camera": {"resolution_px": [240, 160], "exposure_s": 0.0005},
-    "positioning": {"solvers": ["paper_dlt", "rig"], "velocity": "tracker"},
+    "positioning": {"solvers": ["paper_dlt", "rig"], "velocity": "tracker", "ids": "truth"},
     "tracking": {"enabled": True},
     "record": {"image_scale": 0.5},
 }
@@ -201,7 +202,7 @@ def obs_base(tmp_path_factory):
     from drive_sim.trajectory import ConstantTurn
     from positioning import obsfile
 
-    s = sc.Scenario()
+    s = sc.Scenario.paper()
     rig, lamps = s.rig_model(), s.lamp_map()
     rng = np.random.default_rng(0)
     frames = [observe(rig, lamps, ConstantTurn(speed_mps=27.0), 0.1 * k, rng)[0] for k in range(2)]
@@ -437,6 +438,7 @@ resolution_px = [900, 600]
 [positioning]
 solvers = ["paper_dlt", "rig"]
 velocity = "tracker"
+ids = "truth"  # constant lamps: the labelled oracle
 """
 
 

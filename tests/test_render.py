@@ -27,7 +27,7 @@ def small_scenario(exposure_s=1 / 2000, **kw) -> scenario_mod.Scenario:
     """Table 1 optics on a 360x240 sensor (same 36x24 mm, so the field of view is kept):
     f = 350 px, readout 0.05 s, row time 2.083e-4 s; the paper's camera (centre coverage,
     no lens blur, paper noise, here none) so that the answers can be worked out by hand."""
-    sc = scenario_mod.Scenario().replace(camera__resolution_px=(360, 240), camera__exposure_s=exposure_s,
+    sc = scenario_mod.Scenario.paper().replace(camera__resolution_px=(360, 240), camera__exposure_s=exposure_s,
                                          effects__noise_fraction=0.0, effects__coverage="centre",
                                          effects__psf_sigma_px=0.0, effects__noise="paper")
     return sc.replace(**kw) if kw else sc
@@ -201,6 +201,8 @@ count_per_row = 4
 [camera]
 resolution_px = [900, 600]
 exposure_s = 0.0005
+[positioning]
+ids = "truth"
 """
 
 

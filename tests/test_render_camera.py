@@ -32,7 +32,7 @@ ROOT_TABLE1 = Path(__file__).resolve().parents[1] / "scenarios" / "paper_table1.
 
 def small(**kw) -> scenario_mod.Scenario:
     """Table 1 optics on a 360x240 sensor (f = 350 px)."""
-    return scenario_mod.Scenario().replace(camera__resolution_px=(360, 240), **kw)
+    return scenario_mod.Scenario.paper().replace(camera__resolution_px=(360, 240), **kw)
 
 
 def up_camera(sc) -> RigCamera:
@@ -76,7 +76,7 @@ def test_fast_area_coverage_agrees_with_the_supersampled_reference():
     up to ~1/32 of a pixel along an edge; averaged over 3 sub-periods that is under 1
     grey on nearly every pixel; blob centroids agree far below the 0.1 px scale of
     interest."""
-    sc = scenario_mod.Scenario().replace(camera__resolution_px=(360, 240), drive__source="straight", **AREA)
+    sc = scenario_mod.Scenario.paper().replace(camera__resolution_px=(360, 240), drive__source="straight", **AREA)
     lamps = LampMap.rows((-5.0, 5.0), 25.0, 7.0, 25.0, 2)  # 4 lamps 11-50 m ahead
     traj = build_world(sc).trajectory
     for cam in sc.rig_model():
@@ -229,6 +229,7 @@ def test_a_rig_of_two_different_cameras_renders_each_with_its_own_settings():
         "rig": [{"name": "cam1", "offset_m": [0.0, 0.0, 0.0], "pose_deg": [90.0, 0.0, 0.0]},
                 {"name": "cam2", "offset_m": [0.0, 0.0, 0.0], "pose_deg": [90.0, 0.0, 0.0],
                  "camera": {"focal_length_mm": 50.0, "iso": 400.0}}],
+        "positioning": {"ids": "truth"},
     })
     lamps = LampMap([1], [[0.0, 0.0, 5.3]], 0.3, 4096.0)
     images = render.RigRenderer(sc, lamps).render(ConstantTurn(), 0.0)
@@ -246,7 +247,7 @@ def test_static_lamp_detected_and_centred_from_15_to_150_m():
     Table 1 camera (default physical camera): detected, and its centroid within 0.1 px
     of the projected face centre moved by the perspective offset (the area centroid of
     the projected quad; 0.27 px at 15 m, < 0.01 px beyond 40 m). Measured: <= 0.04 px."""
-    sc = scenario_mod.Scenario()
+    sc = scenario_mod.Scenario.paper()
     cam = sc.rig_model().cameras[0]
     traj = ConstantTurn(speed_mps=0.0)
     T = traj.world_from_vehicle(np.array([0.0]))[0]

@@ -47,14 +47,14 @@ def _compare(sc, cameras, t_frame=0.2, waveforms=None, frame_index=1):
 def test_fast_equals_reference(speed_kmh, exposure_s, resolution_px, noise_fraction, cameras):
     """The issue's grid: 360x240 and 900x600 (both cameras at the small size, camera 1 at
     the larger to keep the literal renderer's time down), 0/50/100 km/h, 1/2000 and 1/15 s."""
-    sc = scenario_mod.Scenario().replace(
+    sc = scenario_mod.Scenario.paper().replace(
         camera__resolution_px=resolution_px, camera__exposure_s=exposure_s, drive__speed_kmh=speed_kmh,
         effects__noise_fraction=noise_fraction, **PAPER_CAMERA)
     _compare(sc, sc.rig_model().cameras[:cameras])
 
 
 def test_fast_equals_reference_with_blooming_background_noise_and_waveforms():
-    sc = scenario_mod.Scenario().replace(
+    sc = scenario_mod.Scenario.paper().replace(
         camera__resolution_px=(360, 240), camera__exposure_s=1 / 500, effects__blooming_level=3.0,
         effects__noise_fraction=0.1, effects__background_luminance_cd_m2=300.0, **PAPER_CAMERA)
     square = {1: lambda t: 0.5 * (1 + np.sign(np.sin(2 * np.pi * 2000 * t))), 21: lambda t: 0.3 + 0 * t}
@@ -66,7 +66,7 @@ def test_fast_equals_reference_turning_with_lamps_cut_by_the_image_border():
     enough that some faces are cut by the image border, with blooming spilling over it."""
     from drive_sim.trajectory import ConstantTurn
 
-    sc = scenario_mod.Scenario().replace(camera__resolution_px=(360, 240), camera__exposure_s=1 / 250,
+    sc = scenario_mod.Scenario.paper().replace(camera__resolution_px=(360, 240), camera__exposure_s=1 / 250,
                                          effects__noise_fraction=0.1, effects__blooming_level=2.0, **PAPER_CAMERA)
     lamps = LampMap.rows((-9.0, -6.0, -3.0, 0.0, 3.0, 6.0, 9.0), 6.0, 7.0, 10.0, 6, size_m=0.6)
     traj = ConstantTurn(speed_mps=100 / 3.6, yaw_rate_rps=0.5)

@@ -31,27 +31,27 @@ def test_shipped_scenario_loads(path):
 
 def test_frame_count_from_distance_and_pace():
     # 0..100 m every 0.1 m is 1001 positions (both ends included)
-    s = sc.from_dict({"drive": {"speed_kmh": 100.0, "distance_m": 100.0, "sample_every_m": 0.1}})
+    s = sc.from_dict({"drive": {"speed_kmh": 100.0, "distance_m": 100.0, "sample_every_m": 0.1}, "positioning": {"ids": "truth"}})
     assert s.drive.n_frames == 1001
     assert s.drive.frame_interval_s == pytest.approx(0.1 / (100 / 3.6))
     # 2 s at 10 Hz: frames at 0.0, 0.1, ..., 2.0
-    s = sc.from_dict({"drive": {"duration_s": 2.0, "frame_rate_hz": 10.0}})
+    s = sc.from_dict({"drive": {"duration_s": 2.0, "frame_rate_hz": 10.0}, "positioning": {"ids": "truth"}})
     assert s.drive.n_frames == 21
 
 
 def test_static_vehicle_takes_frames():
-    s = sc.from_dict({"drive": {"speed_kmh": 0.0, "frames": 4}})
+    s = sc.from_dict({"drive": {"speed_kmh": 0.0, "frames": 4}, "positioning": {"ids": "truth"}})
     assert s.drive.n_frames == 4
 
 
 def test_table1_intrinsics():
     # 35 mm on a 36 mm / 3600 px sensor: 10 um pixels, f = 3500 px; readout 0.05 s / 2400 rows
-    intr = sc.Scenario().camera.intrinsics()
+    intr = sc.Scenario.paper().camera.intrinsics()
     assert intr.focal_length_px == (3500.0, 3500.0)
     assert intr.row_time_s == pytest.approx(0.05 / 2400)
     assert (intr.exposure_s, intr.iso, intr.f_number, intr.gamma) == (1 / 2000, 100.0, 4.0, 2.2)
     # the optics reach the camera type the renderer's exposure model reads
-    custom = sc.Scenario().replace(camera__iso=400.0, camera__f_number=2.8)
+    custom = sc.Scenario.paper().replace(camera__iso=400.0, camera__f_number=2.8)
     assert (custom.rig_model().cameras[0].intrinsics.iso, custom.rig_model().cameras[0].intrinsics.f_number) == (400.0, 2.8)
 
 
@@ -79,6 +79,8 @@ def test_table1_intrinsics():
     ],
 )
 def test_bad_scenarios_fail_in_one_line(table, message):
+    # constant lamps: the truth-ID oracle, so that each table fails for its own reason
+    table = {**table, "positioning": {"ids": "truth", **table.get("positioning", {})}}
     with pytest.raises(sc.ScenarioError) as info:
         sc.from_dict(table, "bad.toml")
     text = str(info.value)
@@ -86,21 +88,21 @@ def test_bad_scenarios_fail_in_one_line(table, message):
 
 
 def test_replace_keeps_validation():
-    s = sc.Scenario()
+    s = sc.Scenario.paper()
     assert s.replace(camera__exposure_s=1 / 15).camera.exposure_s == pytest.approx(1 / 15)
     with pytest.raises(sc.ScenarioError):
         s.replace(camera__exposure_s=-1.0)
 
 
 def test_sensors_are_seeded_and_bounded():
-    s = sc.from_dict({"seed": 7, "drive": {"frames": 1}, "speedometer": {"error_fraction": 0.1, "noise_fraction": 0.0}})
+    s = sc.from_dict({"seed": 7, "drive": {"frames": 1}, "speedometer": {"error_fraction": 0.1, "noise_fraction": 0.0}, "positioning": {"ids": "truth"}})
     a, b = Sensors(s), Sensors(s)
     assert a.speed_bias_fraction == b.speed_bias_fraction
     assert abs(a.speed_bias_fraction) <= 0.1
     # no noise: the reading is the true speed scaled by exactly (1 + bias)
     speed, _ = a.read(20.0, 0.0)
     assert speed == pytest.approx(20.0 * (1 + a.speed_bias_fraction))
-    other = Sensors(sc.from_dict({"seed": 8, "drive": {"frames": 1}}))
+    other = Sensors(sc.from_dict({"seed": 8, "drive": {"frames": 1}, "positioning": {"ids": "truth"}}))
     assert other.speed_bias_fraction != a.speed_bias_fraction
 
 
@@ -152,13 +154,13 @@ def test_every_key_is_documented():
 
 
 def test_fixed_speedometer_bias():
-    s = sc.from_dict({"drive": {"frames": 1}, "speedometer": {"bias_fraction": 0.1, "noise_fraction": 0.0}})
+    s = sc.from_dict({"drive": {"frames": 1}, "speedometer": {"bias_fraction": 0.1, "noise_fraction": 0.0}, "positioning": {"ids": "truth"}})
     speed, _ = Sensors(s).read(25.0, 0.0)
     assert speed == pytest.approx(27.5)  # reads exactly 10 % high
 
 
 def test_base_scenario_is_extended(tmp_path):
-    (tmp_path / "a.toml").write_text('name = "a"\nseed = 5\n[drive]\nframes = 3\nsource = "straight"\n[camera]\nfocal_length_mm = 50.0\n')
+    (tmp_path / "a.toml").write_text('name = "a"\nseed = 5\n[drive]\nframes = 3\nsource = "straight"\n[camera]\nfocal_length_mm = 50.0\n[positioning]\nids = "truth"\n')
     (tmp_path / "sub").mkdir()
     (tmp_path / "sub" / "b.toml").write_text('base = "../a.toml"\nname = "b"\n[camera]\niso = 200.0\n')
     s = sc.load(tmp_path / "sub" / "b.toml")

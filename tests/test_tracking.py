@@ -215,7 +215,7 @@ def test_tracks_a_highway_env_lane_change_without_gating():
 
     sc = scenario_mod.from_dict({"seed": 2, "drive": {
         "source": "highway-env", "speed_kmh": 100.0, "frames": 121, "vehicles": 0,
-        "lane_changes": [{"at_s": 2.0, "lane": 2}, {"at_s": 7.0, "lane": 1}]}})
+        "lane_changes": [{"at_s": 2.0, "lane": 2}, {"at_s": 7.0, "lane": 1}]}, "positioning": {"ids": "truth"}})
     run = drive(6, n=121, traj=highway.simulate(sc).trajectory)
     assert sum(not s.fix_accepted for _, _, s in run[1:]) <= 1
     filt, raw = _errors(run)

@@ -84,6 +84,7 @@ def _one_lamp(distance_m: float, exposure_s: float, chip_s: float, frames: int, 
                    "exposure_s": exposure_s, "iso": 100.0 * 0.0005 / exposure_s, "pose_deg": [20.0, 0.0, 0.0]},
         "rig": [{"name": "cam1", "offset_m": [0.5, 1.0, 1.3]}],
         "vlc": {"scheme": "manchester", "chip_s": chip_s},
+        "positioning": {"ids": "truth"},  # a render fixture: the decoders are called on its frames below
     })
     world, renderer = build_world(sc), render.RigRenderer(sc)
     waveforms = vlc.waveforms(sc.vlc, sc.lamp_map(), sc.seed, 10.0)
@@ -139,10 +140,12 @@ def test_corrupt_packet_is_rejected_by_the_crc():
 @pytest.mark.parametrize("table, message", [
     ({"vlc": {"scheme": "morse"}}, "vlc.scheme: must be one of none, manchester, frame, got 'morse'"),
     ({"vlc": {"off_level": 1.0}}, "vlc.off_level: must be in [0, 1)"),
-    ({"positioning": {"ids": "decode"}}, "positioning.ids: 'decode' reads the Manchester stripes"),
+    ({"positioning": {"ids": "decode"}}, "positioning.ids: 'decode' (the default) reads the IDs the lamps broadcast"),
+    # the default is 'decode': constant lamps are refused until the oracle is asked for by name
+    ({}, "or ids = 'truth' (the labelled oracle)"),
     # the paper's 1/2000 s against 28 us chips: nothing to decode, refused before the drive
     ({"positioning": {"ids": "decode"}, "vlc": {"scheme": "manchester"}}, "averages chips of 27.8 us away"),
-    ({"vlc": {"scheme": "frame", "carrier_hz": 405.0}}, "vlc.carrier_hz: must be a multiple of the frame rate 10 Hz"),
+    ({"vlc": {"scheme": "frame", "carrier_hz": 405.0}, "positioning": {"ids": "truth"}}, "vlc.carrier_hz: must be a multiple of the frame rate 10 Hz"),
 ])
 def test_vlc_table_is_validated_in_one_line(table, message):
     with pytest.raises(scenario_mod.ScenarioError) as exc:

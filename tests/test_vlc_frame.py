@@ -37,6 +37,7 @@ def _far_lamp(distance_m: float, frames_n: int, exposure_s: float = 0.0005, spee
                    "exposure_s": exposure_s, "iso": 100.0, "pose_deg": [10.0, 0.0, 0.0]},
         "rig": [{"name": "cam1", "offset_m": [0.5, 1.0, 1.3]}],
         "vlc": {"scheme": "frame"},
+        "positioning": {"ids": "truth"},  # a render fixture: the decoders are called on its frames below
     })
     world, renderer = build_world(sc), render.RigRenderer(sc)
     waveforms = vlc.waveforms(sc.vlc, sc.lamp_map(), sc.seed, RATE_HZ)
