@@ -83,6 +83,8 @@ class _IdScore:
     associated : detections labelled (or confirmed) by map association
     rejected : decoded IDs that contradicted a confident association (not used)
     fix_rate_after_first_fix : rig fixes / frames from the first fix on
+    (``Drive.metrics`` adds) ambiguous : decodes of a code several lamps share that
+    nothing told apart (not used); coarse_prior : "gnss" with a [gnss] fix, else None
     """
 
     def __init__(self, mode: str):
@@ -217,8 +219,9 @@ class Drive:
         step.timing_ms["detect"] = (time.perf_counter() - tic) * 1e3
         if decode:
             tic = time.perf_counter()
+            coarse = self.sensors.gnss(truth.position_m, truth.heading_rad)
             detections, step.blob_ids = self.receiver.identify(faults.receiver_time(t_s), step.images, step.blobs,
-                                                                step.speedometer_mps, step.gyro_rps)
+                                                                step.speedometer_mps, step.gyro_rps, coarse)
             step.timing_ms["identify"] = (time.perf_counter() - tic) * 1e3
         step.detections = tuple(faults.relabel(detections))
 
@@ -293,6 +296,9 @@ class Drive:
                 "nis_dof": 3,
             }
         out["ids"] = self.ids.metrics(self.acc, self.times[0] + self.scenario.camera.exposure_s / 2.0)
+        identifier = self.receiver.identifier
+        out["ids"]["ambiguous"] = None if identifier is None else identifier.counts["ambiguous"]
+        out["ids"]["coarse_prior"] = "gnss" if self.scenario.gnss.enabled else None
         if self.scenario.faults.any:
             out["faults"] = self._fault_metrics(names)
         return out

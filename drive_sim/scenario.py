@@ -145,6 +145,26 @@ class GyroConfig:
 
 
 @dataclass(frozen=True)
+class GnssConfig:
+    """The scenario's ``[gnss]`` table: a coarse GNSS fix and course every frame, with the
+    accuracy it reports (``positioning.records.CoarsePose``); the receiver uses it only to
+    tell apart lamps that share a broadcast code before its first fix.
+
+    enabled : false = the car has no GNSS
+    position_std_m : std of each horizontal coordinate [m] (2.5: +-5 m at 2 sigma)
+    heading_std_deg : std of the course [deg] (2.5: +-5 deg at 2 sigma)
+    """
+
+    enabled: bool = False
+    position_std_m: float = 2.5
+    heading_std_deg: float = 2.5
+
+    def validate(self, where: str) -> None:
+        _check(0 < self.position_std_m <= 1000, f"{where}.position_std_m", f"must be in (0, 1000] m, got {self.position_std_m}")
+        _check(0 < self.heading_std_deg <= 180, f"{where}.heading_std_deg", f"must be in (0, 180] deg, got {self.heading_std_deg}")
+
+
+@dataclass(frozen=True)
 class LampEntry:
     id: int = 0
     position_m: tuple[float, float, float] = (0.0, 0.0, 7.0)
@@ -416,6 +436,7 @@ class Scenario:
     drive: DriveConfig = field(default_factory=lambda: DriveConfig(frames=1))
     speedometer: SpeedometerConfig = field(default_factory=SpeedometerConfig)
     gyro: GyroConfig = field(default_factory=GyroConfig)
+    gnss: GnssConfig = field(default_factory=GnssConfig)  # a coarse pose for the ID bootstrap (drive_sim.sensors)
     lights: LightsConfig = field(default_factory=LightsConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
     rig: tuple[RigEntry, ...] = DEFAULT_RIG
@@ -434,7 +455,7 @@ class Scenario:
         _check(len(self.rig) >= 1, f"{where}: rig", "needs at least one camera")
         names = [r.name for r in self.rig]
         _check(len(set(names)) == len(names), f"{where}: rig", f"camera names must be unique, got {names}")
-        for key in ("drive", "speedometer", "gyro", "lights", "camera", "effects", "render", "record", "faults", "vlc"):
+        for key in ("drive", "speedometer", "gyro", "gnss", "lights", "camera", "effects", "render", "record", "faults", "vlc"):
             getattr(self, key).validate(f"{where}: {key}")
         for k, r in enumerate(self.rig):
             r.validate(f"{where}: rig[{k}]")

@@ -38,7 +38,7 @@ from positioning import solvers as solvers_mod
 from positioning.camera import Rig
 from positioning.detect import MIN_BLOB_PIXELS
 from positioning.lamps import LampMap
-from positioning.records import Detection, Fix, ObservationFrame, SolveFailure
+from positioning.records import CoarsePose, Detection, Fix, ObservationFrame, SolveFailure
 from positioning.rig import RigOptions
 from positioning.tracking import IB, IV, SensorSpecs, Tracker, TrackerParams, TrackState
 from positioning.vlc.frames import FrameScheme
@@ -149,7 +149,7 @@ class Receiver:
         self.tracker = Tracker(tracking, sensors) if tracking.enabled else None
         # ids = "decode": the lamps' broadcast format (the standard the car implements)
         # (frame_scheme: the lamps send the frame-rate scheme, positioning.vlc.frames; None: stripes)
-        self.identifier = (Identifier(rig, lamps, packet or ManchesterPacket(), frame_scheme)
+        self.identifier = (Identifier(rig, lamps, packet or ManchesterPacket(), frame_scheme, sensors.timestamp_std_s)
                            if config.ids == "decode" else None)
         self._last_fix: Fix | None = None
         # (t_s [s], raw speedometer reading [m/s] or None, rig fix position (3,) or None, its std [m])
@@ -220,18 +220,20 @@ class Receiver:
         return float(speed_mps), None
 
     def identify(self, t_s: float, images: dict, blobs: dict, speed_mps: float | None = None,
-                 yaw_rate_rps: float | None = None) -> tuple[list[Detection], list[BlobId]]:
+                 yaw_rate_rps: float | None = None, coarse: CoarsePose | None = None
+                 ) -> tuple[list[Detection], list[BlobId]]:
         """The lamp IDs of one frame's blobs (``ids = "decode"``): decoded from their
         stripes, associated through the map from the tracker's prediction at ``t_s``
         (``positioning.vlc.identify``). Returns (detections for ``process``, what became
-        of every blob). The speedometer and gyro readings move the blobs before a first fix."""
+        of every blob). The speedometer and gyro readings move the blobs before a first
+        fix; a coarse pose (a GNSS fix at ``t_s``) then tells apart lamps that share a code."""
         if self.identifier is None:
             raise ValueError(f"identify: needs ids = 'decode', this receiver has ids = {self.config.ids!r}")
         pred = self.tracker.predict_state(t_s) if self.tracker is not None else None
         if pred is not None and not pred.initialised:
             pred = None
         speed = speed_mps if speed_mps is not None and math.isfinite(speed_mps) else None
-        return self.identifier.identify(t_s, images, blobs, pred, speed, yaw_rate_rps)
+        return self.identifier.identify(t_s, images, blobs, pred, speed, yaw_rate_rps, coarse)
 
     def process(
         self,

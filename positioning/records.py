@@ -26,6 +26,30 @@ class Detection:
 
 
 @dataclass(frozen=True)
+class CoarsePose:
+    """A coarse pose from outside the cameras (a GNSS receiver's fix and course), with
+    the accuracy it reports: used only to tell apart lamps that broadcast the same code
+    before the cameras have a fix (``positioning.vlc.identify``).
+
+    position_m : (x, y) of the vehicle origin in the world [m]
+    heading_rad : heading [rad], 0 = along +Y, CCW
+    position_std_m : std of each of x and y [m]; heading_std_rad : std of the heading [rad]
+    """
+
+    position_m: tuple[float, float]
+    heading_rad: float
+    position_std_m: float
+    heading_std_rad: float
+
+    def __post_init__(self) -> None:
+        values = (*self.position_m, self.heading_rad, self.position_std_m, self.heading_std_rad)
+        if len(self.position_m) != 2 or not all(np.isfinite(values)):
+            raise ValueError(f"CoarsePose: position_m must be (x, y) and every value finite, got {values}")
+        if not (self.position_std_m > 0 and self.heading_std_rad > 0):
+            raise ValueError(f"CoarsePose: the stds must be > 0, got {self.position_std_m}, {self.heading_std_rad}")
+
+
+@dataclass(frozen=True)
 class ObservationFrame:
     """Everything the car has for one synchronised frame of the rig.
 

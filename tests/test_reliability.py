@@ -264,8 +264,7 @@ def faulty(**faults):
     base = sc.load(ROOT / "scenarios" / "default.toml")
     # IDs from the oracle ("truth"): these faults test the solvers and the tracker against
     # wrong IDs and map entries as a decoder could hand them; with decoded IDs the map
-    # association already keeps most of them out (and a timestamp jitter of 1 ms breaks
-    # the stripe fold, which needs frame times good to microseconds)
+    # association already keeps most of them out
     s = base.replace(drive__source="straight", drive__frames=30, drive__duration_s=None, drive__lane_changes=(),
                      positioning__solvers=("rig",), positioning__ids="truth")
     return s.replace(faults=sc.FaultsConfig(**faults))

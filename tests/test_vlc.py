@@ -137,6 +137,58 @@ def test_corrupt_packet_is_rejected_by_the_crc():
     assert good.code == 37  # the same samples of the intact packet decode
 
 
+def _jittered_frames(lamp_id: int, rng, frames: int, rows: int, exposure_s: float = ROW_S, jitter_s: float = 1e-3,
+                     noise: float = 0.05):
+    """Stripe samples (times, values, weights, frame stamps) of one lamp over ``frames``
+    10 Hz frames of ``rows`` rows each, every frame stamped ``jitter_s`` (std) off; the
+    lamp's level differs per frame (distance), ``noise`` is relative per row."""
+    cfg = scenario_mod.VlcConfig(scheme="manchester")
+    wf = vlc.ChipWaveform(vlc.manchester_levels(cfg, lamp_id), cfg.chip_s, rng.uniform(0, 1), rng.uniform(-1e-5, 1e-5))
+    out = []
+    for k in range(frames):
+        stamp, r = 0.1 * k + rng.normal(0.0, jitter_s), np.arange(rows)
+        v = rng.uniform(0.5, 2.0) * wf.mean_over(0.1 * k + r * ROW_S, exposure_s) * (1 + rng.normal(0.0, noise, rows))
+        out.append((stamp + r * ROW_S, v, np.full(rows, 10.0), np.full(rows, stamp)))
+    return [np.concatenate(a) for a in zip(*out)]
+
+
+def test_jittered_frame_stamps_decode_per_frame_and_never_wrong():
+    """A frame clock off by 1 ms (36 chips) leaves the fold by absolute time nothing to fold;
+    searched frame by frame the packet decodes, and over 600 random lamps, row counts
+    (12-30), frame counts (3-8) and 5 % noise it never names a wrong code (measured: 0
+    wrong in 3000 such trials, 72-75 % decoded; the fold decoded 3 of 1200 right, 1 wrong)."""
+    p = scenario_mod.VlcConfig(scheme="manchester").packet
+    rng = np.random.default_rng(5)
+    right = wrong = 0
+    for _ in range(600):
+        lamp = int(rng.integers(1, 400))
+        res = stripes.decode_per_frame(p, *_jittered_frames(lamp, rng, int(rng.integers(3, 9)), int(rng.integers(12, 31))))
+        right += res.code == lamp % 64
+        wrong += res.code is not None and res.code != lamp % 64
+    assert wrong == 0
+    assert 0.6 < right / 600 < 0.9  # 20+ rows over 5+ frames decode every time (measured); 12 rows over 3 frames never
+    t, v, w, f = _jittered_frames(37, rng, 8, 20)
+    assert stripes.decode_per_frame(p, t, v, w, f).code == 37
+    assert stripes.decode(p, t, v, w).code != 37  # the fold by the stamps cannot
+    track = stripes.StripeTrack()
+    for stamp in np.unique(f):  # through a track (frame by frame, as the identifier adds them)
+        m = f == stamp
+        track.add(t[m], v[m], w[m], stamp)
+    assert track.decode(p, per_frame=True).code == 37
+
+
+def test_per_frame_decode_refuses_the_paper_exposure_and_too_little():
+    p = scenario_mod.VlcConfig(scheme="manchester").packet
+    rng = np.random.default_rng(6)
+    for _ in range(50):  # 1/2000 s: 24 rows of exposure average every chip away
+        res = stripes.decode_per_frame(p, *_jittered_frames(int(rng.integers(1, 400)), rng, 8, 20, exposure_s=0.0005))
+        assert res.code is None and res.reason.startswith("no stripes"), res
+    res = stripes.decode_per_frame(p, *_jittered_frames(37, rng, 2, 30))
+    assert res.code is None and res.reason.startswith("incomplete: 2 of 3 frames")
+    res = stripes.decode_per_frame(p, *_jittered_frames(37, rng, 8, 11))  # 11 rows: 8 chips a frame, too few
+    assert res.code is None and res.reason.startswith("incomplete: 0 of 3 frames")
+
+
 @pytest.mark.parametrize("table, message", [
     ({"vlc": {"scheme": "morse"}}, "vlc.scheme: must be one of none, manchester, frame, got 'morse'"),
     ({"vlc": {"off_level": 1.0}}, "vlc.off_level: must be in [0, 1)"),

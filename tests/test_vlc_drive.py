@@ -3,6 +3,8 @@ street, lens, exposure, frame rate and rig; a small sensor and few frames."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -111,3 +113,71 @@ def test_identified_blobs_of_the_first_frames_are_unchanged():
         used = sorted(b.lamp_id for b in st.blob_ids if b.lamp_id is not None)
         dec = sorted({b.decoded_id for b in st.blob_ids if b.decoded_id is not None})
         assert (len(st.blob_ids), used, dec) == expected, f"frame {k}"
+
+
+# --- a road longer than the codes: lamps that share a code (the coarse GNSS prior) ------
+
+LONG_ROAD = {"lights__count_per_row": 200}  # 6 km of two rows: each 6-bit code is 6 or 7 lamps'
+
+
+def test_a_shared_code_is_named_by_a_coarse_pose_within_its_accuracy():
+    """Lamp 203 (row 1, third lamp) shares code 11 with lamps 11, 75, 139, 267, 331, 395
+    (at least 234 m away). Its blob is named by a coarse pose 5 m and 5 deg off (2 sigma of
+    the pose's reported 2.5 m and 2.5 deg); not by one 300 m off (no candidate in its gate),
+    nor without one; the misses are counted as ambiguous."""
+    from positioning.records import CoarsePose
+    from positioning.vlc.identify import Identifier, project_rolling
+
+    s = other_street(1, **LONG_ROAD)
+    lamps, rig = s.lamp_map(), s.rig_model()
+    idf = Identifier(rig, lamps, s.vlc.packet)
+    code = s.vlc.packet.code_of(203)
+    assert code == 11 and (idf.codes == code).sum() == 7
+    cam = rig.cameras[0]
+    p, speed = np.array([2.0, 0.0, 0.0]), 60 / 3.6
+    pixel = project_rolling(cam, p, 0.0, np.array([0.0, speed, 0.0]), 0.0, lamps.position_of([203]))[0]
+    assert np.isfinite(pixel).all()
+
+    def named(coarse):
+        return idf._lamp_of_code(code, None, idf._coarse_at(cam, pixel, coarse, speed))
+
+    sd, sh = 2.5, math.radians(2.5)
+    for dx, dy, dpsi in [(5.0, 0.0, 0.0), (0.0, -5.0, 0.0), (3.5, 3.5, math.radians(5.0)), (0.0, 0.0, -math.radians(5.0))]:
+        assert named(CoarsePose((2.0 + dx, dy), dpsi, sd, sh)) == 203
+    assert idf.counts["ambiguous"] == 0
+    assert named(CoarsePose((2.0, 300.0), 0.0, sd, sh)) is None
+    assert named(None) is None
+    assert idf.counts["ambiguous"] == 2
+    with pytest.raises(ValueError, match="stds must be > 0"):
+        CoarsePose((0.0, 0.0), 0.0, 0.0, sh)
+
+
+def test_a_long_road_needs_the_coarse_prior_and_positions_with_it():
+    """On 6 km of lamps every code repeats, periodically: without a coarse pose no decoded
+    code names a lamp and the car never gets a first fix (the map looks the same a period
+    further on); with a GNSS of 2.5 m and 2.5 deg std it positions as on the short street."""
+    without = loop.run_scenario(other_street(40, **LONG_ROAD), record=False, progress=False)
+    assert without["ids"]["time_to_first_fix_s"] is None and without["solvers"]["rig"]["fixes"] == 0
+    assert without["ids"]["ambiguous"] > 0 and without["ids"]["coarse_prior"] is None  # 24 measured
+    with_gnss = loop.run_scenario(other_street(40, gnss__enabled=True, **LONG_ROAD), record=False, progress=False)
+    ids, rig = with_gnss["ids"], with_gnss["solvers"]["rig"]
+    assert ids["coarse_prior"] == "gnss" and ids["ambiguous"] == 0
+    # the first code (lamp 203's) decodes at frame 9: 0.67 s measured (the short street's
+    # lamp 23 sends another code, decoded at frame 5)
+    assert ids["time_to_first_fix_s"] <= 1.0
+    assert ids["fix_rate_after_first_fix"] >= 0.99 and ids["used_wrong_fraction"] <= 0.001
+    assert 0.001 < rig["error_m"]["p95"] <= 0.04  # 1.6 cm measured
+
+
+def test_a_jittery_frame_clock_decodes_frame_by_frame_when_its_spec_is_known():
+    """Frames stamped 1 ms (std) off: folded by their stamps no lamp ever decodes (no fix
+    in 40 frames); told the clock's spec, the identifier searches each frame's packet
+    phase on its own (``stripes.decode_per_frame``) and the drive positions."""
+    jitter = sc.FaultsConfig(timestamp_jitter_s=0.001)
+    blind = loop.run_scenario(other_street(40, faults=jitter), record=False, progress=False)
+    assert blind["ids"]["time_to_first_fix_s"] is None and blind["solvers"]["rig"]["fixes"] == 0
+    m = loop.run_scenario(other_street(40, faults=jitter, camera__timestamp_std_s=0.001), record=False, progress=False)
+    ids, rig = m["ids"], m["solvers"]["rig"]
+    assert ids["time_to_first_fix_s"] <= 1.0  # 0.87 s measured (13 frames)
+    assert ids["fix_rate_after_first_fix"] >= 0.99 and ids["used_wrong_fraction"] <= 0.001
+    assert 0.001 < rig["error_m"]["p95"] <= 0.04  # the fixes are of the rows' instants: 1.4 cm measured

@@ -41,14 +41,23 @@ Per frame and camera (``Identifier.identify``):
    the lamp's on level: some of its rows dark, its centroid off) keeps its ID on its
    track but is not used this frame ("partial").
 
-Bootstrapping (``_bootstrap``): before the first fix there is no prior at all; the first
-pose comes from the decoded lamps (two, or one and the map's other lamps) and the
-association it allows. That needs no coarse prior while every code is unique on the map
-(6-bit codes, the default road's 60 lamps). On a longer road the codes repeat every
-2**id_bits lamps: a decoded code is then resolved only with a pose, so the bootstrap
-would need a coarse prior (a GNSS-grade +-5 m, +-5 deg tells apart codes that repeat
-every 64 lamps, 800 m of a two-row road) -- not implemented: without one, such codes are
-not used before the first fix.
+Bootstrapping (``_bootstrap``): the first pose comes from the decoded lamps (two, or one
+and the map's other lamps) and the association it allows. That needs no prior while
+every code is unique on the map (6-bit codes, the default road's 60 lamps). On a longer
+road the codes repeat every 2**id_bits lamps, and a code several lamps share names none
+of them until something tells them apart: with a pose, the candidate predicted nearest
+the blob; before one, a coarse pose (``positioning.records.CoarsePose``: a GNSS fix and
+course, say +-5 m and +-5 deg at 2 sigma). The blob's ray then meets the lamp-height
+plane at a world point, and the one candidate within ``COARSE_GATE_SIGMAS`` of it (its
+std from the coarse pose's at the blob's range, plus ``COARSE_RANGE_FRACTION`` of the
+range for the lamp-height plane) is the lamp; none or several: not used (counted
+``ambiguous``). Lamps that share a code stand 64 lamps apart along a row (800 m at
+25 m) or, between two rows numbered one after the other, the row length minus a
+multiple of 64 lamps (hundreds of metres on a long road), far outside that gate.
+Without a coarse pose such codes are never used before the first fix: on a road whose
+codes repeat periodically (every map numbered so) no lamp is told apart and the car
+gets no first fix at all, however long it drives -- the map itself looks the same a
+period further on.
 """
 
 from __future__ import annotations
@@ -62,7 +71,7 @@ from scipy.optimize import linear_sum_assignment
 from positioning import geometry
 from positioning.camera import Rig, RigCamera
 from positioning.lamps import LampMap
-from positioning.records import Detection
+from positioning.records import CoarsePose, Detection
 from positioning.vlc import frames, stripes
 from positioning.vlc.packet import ManchesterPacket
 
@@ -87,6 +96,12 @@ BOOTSTRAP_HEADING_STEP_RAD = math.radians(0.25)  # heading search step with one 
 BOOTSTRAP_MATCH_M = 0.5  # an undecoded blob this close (+ 3 % of its range) to a mapped lamp matches [m]
 BOOTSTRAP_MIN_MATCHES = 3  # undecoded blobs a one-lamp bootstrap heading must match
 BOOTSTRAP_STD = (0.5, 0.1, math.radians(0.5))  # (x, y [m]; z [m]; heading [rad]) std of that pose
+# A coarse pose names a lamp of a shared code if it is the only candidate within this many
+# sigmas of the blob's point on the lamp-height plane (sigma: the coarse pose's position
+# std and its heading std times the range) ...
+COARSE_GATE_SIGMAS = 4.0
+COARSE_RANGE_FRACTION = 0.1  # ... plus this fraction of the range (lamp height and road slope off the plane)
+COARSE_GATE_FLOOR_M = 1.0  # ... plus this [m]
 # the frame scheme: a blob whose flux is below this fraction of its lamp's on level was
 # caught while its rows' exposures straddled an on/off edge: part of the face dark, its
 # centroid off (by up to half the face), so it is not handed to the solvers this frame
@@ -203,9 +218,13 @@ class Identifier:
     rig, lamps : the car's cameras and lamp map; packet : the broadcast format
     """
 
-    def __init__(self, rig: Rig, lamps: LampMap, packet: ManchesterPacket, frame: frames.FrameScheme | None = None):
+    def __init__(self, rig: Rig, lamps: LampMap, packet: ManchesterPacket, frame: frames.FrameScheme | None = None,
+                 timestamp_std_s: float = 0.0):
         self.rig, self.lamps, self.packet = rig, lamps, packet
         self.frame = frame  # the frame-rate scheme (None: Manchester stripes)
+        # frame stamps worse than the fold's bin (an eighth of a chip): each frame's
+        # packet phase is searched on its own (``stripes.decode_per_frame``)
+        self.per_frame = timestamp_std_s > packet.chip_s / stripes.SUBBINS
         self.max_age_s = TRACK_MAX_AGE_S if frame is None else FRAME_TRACK_MAX_AGE_S
         self.codes = np.array([packet.code_of(i) for i in lamps.ids], dtype=np.int64)
         self.lamp_height_m = float(np.median(lamps.positions_m[:, 2])) if len(lamps) else 0.0
@@ -214,26 +233,63 @@ class Identifier:
         self.lamp_decoded: dict[int, int | None] = {}  # lamp -> what its two-camera samples decoded to
         self._lamp_tried: dict[int, int] = {}  # lamp -> its sample count at the last decode attempt
         self._next = 0
-        self.counts = {"decoded": 0, "associated": 0, "rejected": 0, "decode_attempts": 0}
+        # ambiguous: decodes whose code several lamps share and nothing told apart
+        self.counts = {"decoded": 0, "associated": 0, "rejected": 0, "decode_attempts": 0, "ambiguous": 0}
 
     # --- decoding ----------------------------------------------------------------
-    def _lamp_of_code(self, code: int, near: np.ndarray | None) -> int | None:
+    def _lamp_of_code(self, code: int, near: np.ndarray | None, coarse_at: tuple[np.ndarray, float] | None = None
+                      ) -> int | None:
         """The lamp broadcasting ``code``; several: the one whose predicted pixel is
-        nearest ``near`` (lamp index -> distance [px], NaN: not predicted), else None."""
+        nearest ``near`` (lamp index -> distance [px], NaN: not predicted), or without
+        that the only one within ``coarse_at`` (world (x, y) [m], gate [m]: ``_coarse_at``);
+        else None (counted ``ambiguous``)."""
         cand = np.flatnonzero(self.codes == code)
         if len(cand) == 1:
             return int(self.lamps.ids[cand[0]])
-        if len(cand) == 0 or near is None:
+        if len(cand) == 0:
             return None
-        d = near[cand]
-        if not np.isfinite(d).any():
+        if near is not None and np.isfinite(near[cand]).any():
+            return int(self.lamps.ids[cand[int(np.nanargmin(near[cand]))]])
+        if near is None and coarse_at is not None:
+            point, gate = coarse_at
+            inside = cand[np.linalg.norm(self.lamps.positions_m[cand, :2] - point, axis=1) <= gate]
+            if len(inside) == 1:
+                return int(self.lamps.ids[inside[0]])
+        self.counts["ambiguous"] += 1
+        return None
+
+    def _on_plane(self, cam: RigCamera, pixel, height_m: float, speed_mps: float) -> np.ndarray | None:
+        """Where the ray of ``pixel`` meets the horizontal plane at ``height_m``, in the
+        vehicle frame at the frame's time (moved on by ``speed_mps`` over the pixel's row
+        time: seen later, further ahead) [m], (3,); None for a ray that does not rise."""
+        R, o = cam.vehicle_from_camera[:3, :3], cam.vehicle_from_camera[:3, 3]
+        d = R @ cam.intrinsics.rays(np.asarray(pixel, float))[0]
+        if d[2] <= 1e-6:
             return None
-        return int(self.lamps.ids[cand[int(np.nanargmin(d))]])
+        Pv = o + (height_m - o[2]) / d[2] * d
+        Pv[1] += speed_mps * pixel[1] * cam.intrinsics.row_time_s
+        return Pv
+
+    def _coarse_at(self, cam: RigCamera, pixel, coarse: CoarsePose | None, speed_mps: float):
+        """(world (x, y) of the blob on the map's lamp-height plane by the coarse pose [m],
+        the gate around it [m]) or None."""
+        if coarse is None:
+            return None
+        Pv = self._on_plane(cam, pixel, self.lamp_height_m, speed_mps)
+        if Pv is None:
+            return None
+        c, s = math.cos(coarse.heading_rad), math.sin(coarse.heading_rad)
+        x, y = Pv[0], Pv[1]  # vehicle frame: x right, y forward; heading 0 = along +Y, CCW
+        point = np.array(coarse.position_m, float) + np.array([c * x - s * y, s * x + c * y])
+        r = math.hypot(x, y)
+        gate = (COARSE_GATE_SIGMAS * math.hypot(coarse.position_std_m, r * coarse.heading_std_rad)
+                + COARSE_RANGE_FRACTION * r + COARSE_GATE_FLOOR_M)
+        return point, gate
 
     def _decode(self, samples) -> tuple[int | None, float]:
         """Decode a ``stripes.StripeTrack`` or a ``frames.FrameTrack``: (code, confidence) or (None, 0)."""
         self.counts["decode_attempts"] += 1
-        res = samples.decode() if isinstance(samples, frames.FrameTrack) else samples.decode(self.packet)
+        res = samples.decode() if isinstance(samples, frames.FrameTrack) else samples.decode(self.packet, self.per_frame)
         if res.code is None or res.confidence < MIN_CONFIDENCE:
             return None, 0.0
         return res.code, res.confidence
@@ -317,7 +373,7 @@ class Identifier:
         return out
 
     def _bootstrap(self, t_s: float, per_cam, motion: tuple[float, float]):
-        """A pose from the decoded blobs alone (no prior). Each blob's ray meets the
+        """A pose from the decoded blobs alone (no pose prior). Each blob's ray meets the
         horizontal plane of its lamp's mapped height (an undecoded blob: the map's median
         height), giving the lamp in the vehicle frame at t_s (moved on by the speedometer's
         speed over the blob's row time). On a flat road (vehicle origin on the ground, z = 0):
@@ -336,16 +392,12 @@ class Identifier:
         P, X, Q, rng_m = [], [], [], []
         seen: set[int] = set()
         for cam, bl, pixels, sizes, tracks, samples, predicted in per_cam:
-            R, o = cam.vehicle_from_camera[:3, :3], cam.vehicle_from_camera[:3, 3]
             for b, tr in zip(bl, tracks):
                 decoded = tr.decoded_id is not None and self.lamps.has(tr.decoded_id)
                 Xw = self.lamps.position_of([tr.decoded_id])[0] if decoded else None
-                d = R @ cam.intrinsics.rays(np.asarray(b.pixel, float))[0]
-                if d[2] <= 1e-6:
+                Pv = self._on_plane(cam, b.pixel, Xw[2] if decoded else self.lamp_height_m, motion[0])
+                if Pv is None:
                     continue
-                height = Xw[2] if decoded else self.lamp_height_m
-                Pv = o + (height - o[2]) / d[2] * d
-                Pv[1] += motion[0] * b.pixel[1] * cam.intrinsics.row_time_s  # seen later: further ahead at t_s
                 if decoded:
                     P.append(Pv[:2])
                     X.append(Xw[:2])
@@ -409,7 +461,8 @@ class Identifier:
 
     # --- one frame -------------------------------------------------------------------
     def identify(self, t_s: float, images: dict, blobs: dict, pred=None, speed_mps: float | None = None,
-                 yaw_rate_rps: float | None = None) -> tuple[list[Detection], list[BlobId]]:
+                 yaw_rate_rps: float | None = None, coarse: CoarsePose | None = None
+                 ) -> tuple[list[Detection], list[BlobId]]:
         """Label the blobs of one rig frame.
 
         t_s : the frame's time (middle of row 0's exposure) [s]
@@ -417,6 +470,8 @@ class Identifier:
         pred : the tracker's prediction at t_s (``TrackState``, initialised) or None
         speed_mps, yaw_rate_rps : the speedometer and gyro readings (image motion before a
             first fix; None: none)
+        coarse : a coarse pose at t_s (a GNSS fix) or None: before a pose, it tells apart
+            the lamps of a code several lamps share
         Returns the detections for the solvers and what became of every blob.
         """
         detections: list[Detection] = []
@@ -447,7 +502,7 @@ class Identifier:
                 if self.frame is not None:  # decoded on its own, every bit, also as the cross-check with a pose
                     tr.pending = tr.decoded_id is None and tr.new >= FRAME_DECODE_EVERY and len(tr.flux) >= self.frame.n_frames
                     continue
-                tr.samples.add(*smp)
+                tr.samples.add(*smp, t_s)
                 tr.new += len(smp[0])
                 tr.pending = tr.new >= MIN_NEW_SAMPLES
                 # with a pose, a track the map names is decoded with its lamp's two-camera samples
@@ -471,14 +526,16 @@ class Identifier:
                         tr.pending, tr.new = False, 0
                         if code is not None:
                             near = None if predicted is None else np.linalg.norm(predicted[0] - pixels[i], axis=1)
-                            tr.decoded_id, tr.confidence = self._lamp_of_code(code, near), c
+                            at = self._coarse_at(cam, pixels[i], coarse, motion[0]) if predicted is None else None
+                            tr.decoded_id, tr.confidence = self._lamp_of_code(code, near, at), c
                 elif tr.decoded_id is None and (tr.pending or (other is not None and other.pending)) and len(tr.samples):
                     pool = tr.samples if other is None else tr.samples.merged(other.samples)
                     code, c = self._decode(pool)
                     tr.pending, tr.new = False, 0
                     if code is not None:
                         near = None if predicted is None else np.linalg.norm(predicted[0] - pixels[i], axis=1)
-                        tr.decoded_id, tr.confidence = self._lamp_of_code(code, near), c
+                        at = self._coarse_at(cam, pixels[i], coarse, motion[0]) if predicted is None else None
+                        tr.decoded_id, tr.confidence = self._lamp_of_code(code, near, at), c
         # pass 2, before a first fix: a pose from the decoded lamps alone, for the association
         if pred is None:
             pred = self._bootstrap(t_s, per_cam, motion)
@@ -492,7 +549,7 @@ class Identifier:
             for smp, a, conf in zip(samples, assoc, confident):
                 if a is not None and conf:
                     lamp = int(self.lamps.ids[a])
-                    self.lamp_samples.setdefault(lamp, stripes.StripeTrack()).add(*smp)
+                    self.lamp_samples.setdefault(lamp, stripes.StripeTrack()).add(*smp, t_s)
             row += [assoc, confident]
         due = sorted(((len(acc) - self._lamp_tried.get(lamp, 0), lamp) for lamp, acc in self.lamp_samples.items()
                       if self.lamp_decoded.get(lamp) is None and len(acc) >= self._lamp_tried.get(lamp, 0) + MIN_NEW_SAMPLES
@@ -502,9 +559,11 @@ class Identifier:
             self._lamp_tried[lamp] = len(acc)
             code, _ = self._decode(acc)
             if code is not None:
-                named = self._lamp_of_code(code, None)  # None: a code several lamps share
-                if named is None and self.packet.code_of(lamp) == code:
+                if self.packet.code_of(lamp) == code:
                     named = lamp
+                else:  # a contradiction names the other lamp, if the code is only its
+                    cand = np.flatnonzero(self.codes == code)
+                    named = int(self.lamps.ids[cand[0]]) if len(cand) == 1 else None
                 self.lamp_decoded[lamp] = -1 if named is None else named
         # pass 4: the ID of every blob
         for cam, bl, pixels, sizes, tracks, samples, predicted, assoc, confident in per_cam:

@@ -167,23 +167,26 @@ def demodulate_blobs(image: np.ndarray, blobs, gamma: float = 2.2) -> list:
 
 
 class StripeTrack:
-    """The stripe samples of one lamp over frames and cameras (times must grow)."""
+    """The stripe samples of one lamp over frames and cameras (times must grow), each
+    with the stamp of the frame it came from (``frame_s``: one rig frame, both cameras)."""
 
     def __init__(self, span_s: float = SPAN_S):
         self.span_s = float(span_s)
         self.t = np.zeros(0)
         self.v = np.zeros(0)
         self.w = np.zeros(0)
+        self.f = np.zeros(0)
 
-    def add(self, times_s: np.ndarray, values: np.ndarray, weights: np.ndarray) -> None:
+    def add(self, times_s: np.ndarray, values: np.ndarray, weights: np.ndarray, frame_s: float = math.nan) -> None:
         if len(times_s) == 0:
             return
         self.t = np.concatenate([self.t, times_s])
         self.v = np.concatenate([self.v, values])
         self.w = np.concatenate([self.w, weights])
+        self.f = np.concatenate([self.f, np.full(len(times_s), float(frame_s))])
         keep = self.t >= self.t.max() - self.span_s
         if not keep.all():
-            self.t, self.v, self.w = self.t[keep], self.v[keep], self.w[keep]
+            self.t, self.v, self.w, self.f = self.t[keep], self.v[keep], self.w[keep], self.f[keep]
 
     def __len__(self) -> int:
         return len(self.t)
@@ -195,9 +198,14 @@ class StripeTrack:
         out.t = np.concatenate([self.t, other.t])[order]
         out.v = np.concatenate([self.v, other.v])[order]
         out.w = np.concatenate([self.w, other.w])[order]
+        out.f = np.concatenate([self.f, other.f])[order]
         return out
 
-    def decode(self, packet: ManchesterPacket) -> Decoded:
+    def decode(self, packet: ManchesterPacket, per_frame: bool = False) -> Decoded:
+        """``decode`` (the fold by absolute time), or with ``per_frame`` ``decode_per_frame``
+        (for frame stamps too poor to fold by: each frame's phase searched on its own)."""
+        if per_frame:
+            return decode_per_frame(packet, self.t, self.v, self.w, self.f)
         return decode(packet, self.t, self.v, self.w)
 
 
@@ -315,3 +323,75 @@ def _check_alignment(packet: ManchesterPacket, score: np.ndarray, s: int, a: flo
     rival = np.max(np.where(dist >= SUBBINS // 2, score, -np.inf))
     margin = 1.0 if not math.isfinite(rival) else max(0.0, 1.0 - max(rival, 0.0) / score[s])
     return Decoded(codes.pop(), float(min(1.0, contrast) * min(1.0, 4.0 * margin)), "ok", contrast, chips_seen)
+
+
+# --- frames whose stamps are too poor to fold by: every frame's phase on its own ---------
+
+FRAME_MIN_SAMPLES = 12  # a frame's rows of one lamp below this say too little of the packet (9 chips)
+FRAME_MIN_FRAMES = 3  # frames a per-frame decode needs
+FRAME_MIN_CORRELATION = 0.8  # the winning code's mean best correlation
+FRAME_MIN_MARGIN = 0.08  # ... and its lead over the second code
+_TEMPLATES: dict[tuple, np.ndarray] = {}
+
+
+def _template_spectra(packet: ManchesterPacket) -> np.ndarray:
+    """(codes, B) conjugate FFTs of every code's packet at bin resolution, chips as +-1 (cached)."""
+    key = (packet.id_bits, packet.n_chips)
+    out = _TEMPLATES.get(key)
+    if out is None:
+        chips = np.array([packet.chips(c) for c in range(1 << packet.id_bits)], float) * 2.0 - 1.0
+        out = _TEMPLATES[key] = np.conj(np.fft.rfft(np.repeat(chips, SUBBINS, axis=1), axis=1))
+    return out
+
+
+def decode_per_frame(packet: ManchesterPacket, times_s: np.ndarray, values: np.ndarray, weights: np.ndarray,
+                     frames_s: np.ndarray) -> Decoded:
+    """Decode samples whose frames' stamps are off by more than a chip (a jittery frame
+    clock): within one frame the rows are timed by the sensor's row clock, exact, but
+    from frame to frame the packet's phase is unknown. So each frame (the samples of one
+    ``frames_s``, both cameras) is correlated on its own with every code's packet at
+    every cyclic shift (FFTs over the ``SUBBINS`` bins of a chip; weighted Pearson r, the
+    lamp's level and distance drop out), each code keeps its best shift per frame, and
+    the frames' best correlations are averaged, weighted by their sample counts. The
+    code with the best mean wins if it is at least ``FRAME_MIN_CORRELATION`` and leads
+    the second code by ``FRAME_MIN_MARGIN``, over at least ``FRAME_MIN_FRAMES`` frames of
+    ``FRAME_MIN_SAMPLES`` rows. This reads a code from the codebook rather than bits,
+    so the CRC cannot reject it: the margin does (a wrong code must match every frame's
+    partial packet at its best shift as well as the right one)."""
+    t, v, w, f = (np.asarray(a, float) for a in (times_s, values, weights, frames_s))
+    N, B = packet.n_chips, packet.n_chips * SUBBINS
+    spectra = _template_spectra(packet)
+    total = np.zeros(len(spectra))
+    n_total, used = 0, 0
+    for frame in np.unique(f):
+        m = f == frame
+        if m.sum() < FRAME_MIN_SAMPLES:
+            continue
+        ww, vv = w[m], v[m]
+        W = ww.sum()
+        mean_v = (ww * vv).sum() / W
+        var_v = (ww * (vv - mean_v) ** 2).sum() / W
+        if not (W > 0 and var_v > 0):
+            continue
+        b = np.minimum((np.mod(t[m] - t[m].min(), packet.period_s) / packet.chip_s * SUBBINS).astype(np.int64), B - 1)
+        y = np.bincount(b, ww * (vv - mean_v), B)  # centred: its correlation is the covariance
+        mask = np.bincount(b, ww, B)
+        # xc[c, s] = sum_j y_j T_c(b_j + s): cross-correlations at every shift s, all codes at once
+        xc_y = np.fft.irfft(np.fft.rfft(y)[None, :] * spectra, B, axis=1)
+        xc_m = np.fft.irfft(np.fft.rfft(mask)[None, :] * spectra, B, axis=1) / W  # mean template value seen
+        var_t = np.maximum(1.0 - xc_m**2, 1e-9)  # the template is +-1: its mean square is 1
+        r = (xc_y / W) / np.sqrt(var_t * var_v)
+        n = int(m.sum())
+        total += n * r.max(axis=1)
+        n_total += n
+        used += 1
+    if used < FRAME_MIN_FRAMES:
+        return Decoded(None, 0.0, f"incomplete: {used} of {FRAME_MIN_FRAMES} frames of {FRAME_MIN_SAMPLES} rows")
+    mean_r = total / n_total
+    order = np.argsort(-mean_r)
+    best, second = float(mean_r[order[0]]), float(mean_r[order[1]]) if len(order) > 1 else -1.0
+    if best < FRAME_MIN_CORRELATION:
+        return Decoded(None, 0.0, f"no stripes: best correlation {best:.2f} < {FRAME_MIN_CORRELATION}")
+    if best - second < FRAME_MIN_MARGIN:
+        return Decoded(None, 0.0, f"ambiguous: codes {int(order[0])} and {int(order[1])} correlate {best:.2f} and {second:.2f}")
+    return Decoded(int(order[0]), float(min(1.0, (best - second) / (2 * FRAME_MIN_MARGIN))), "ok")
