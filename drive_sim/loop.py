@@ -217,16 +217,16 @@ class Drive:
                 detections.extend(labelled)
                 step.messages.extend(notes)
         step.timing_ms["detect"] = (time.perf_counter() - tic) * 1e3
+        t_stamp = faults.receiver_time(t_s)  # the frame time the receiver is given (one stamp per frame)
         if decode:
             tic = time.perf_counter()
             coarse = self.sensors.gnss(truth.position_m, truth.heading_rad)
-            detections, step.blob_ids = self.receiver.identify(faults.receiver_time(t_s), step.images, step.blobs,
+            detections, step.blob_ids = self.receiver.identify(t_stamp, step.images, step.blobs,
                                                                 step.speedometer_mps, step.gyro_rps, coarse)
             step.timing_ms["identify"] = (time.perf_counter() - tic) * 1e3
         step.detections = tuple(faults.relabel(detections))
 
         # --- the receiver: solvers and tracker (positioning.receiver) ---------------
-        t_stamp = faults.receiver_time(t_s)  # the frame time the receiver is given
         out = self.receiver.process(t_stamp, step.detections, step.speedometer_mps, step.gyro_rps)
         step.observation = out.frame
         step.fixes, step.track = out.fixes, out.track

@@ -181,3 +181,18 @@ def test_a_jittery_frame_clock_decodes_frame_by_frame_when_its_spec_is_known():
     assert ids["time_to_first_fix_s"] <= 1.0  # 0.87 s measured (13 frames)
     assert ids["fix_rate_after_first_fix"] >= 0.99 and ids["used_wrong_fraction"] <= 0.001
     assert 0.001 < rig["error_m"]["p95"] <= 0.04  # the fixes are of the rows' instants: 1.4 cm measured
+
+
+def test_identify_and_process_get_the_same_stamp_of_a_jittered_frame(monkeypatch):
+    """One stamp per frame: the identifier and the solvers see the same (jittered) time
+    (each drew its own once, and the tracker's prediction for the association was for
+    another instant than the fix: the filter lagged, Kalman p95 4.0 against 2.4 cm)."""
+    d = loop.Drive(other_street(6, faults=sc.FaultsConfig(timestamp_jitter_s=0.001), camera__timestamp_std_s=0.001))
+    seen = {"identify": [], "process": []}
+    for name in seen:
+        real = getattr(d.receiver, name)
+        monkeypatch.setattr(d.receiver, name, lambda t, *a, _real=real, _name=name: seen[_name].append(t) or _real(t, *a))
+    for k in range(6):
+        d.step(k)
+    assert len(seen["process"]) == 6 and seen["identify"] == seen["process"]
+    assert np.ptp(np.array(seen["process"]) - d.times[:6]) > 1e-4  # jittered: the stamps are not the frame times
