@@ -258,6 +258,14 @@ class Identifier:
         self.counts["ambiguous"] += 1
         return None
 
+    def _name(self, code: int, cam: RigCamera, pixel: np.ndarray, predicted, coarse: CoarsePose | None,
+              speed_mps: float) -> int | None:
+        """The lamp a blob at ``pixel`` decoded as ``code`` is: by the lamps' predicted
+        pixels (``_predict``) when there is a pose, else by the coarse pose."""
+        if predicted is not None:
+            return self._lamp_of_code(code, np.linalg.norm(predicted[0] - pixel, axis=1))
+        return self._lamp_of_code(code, None, self._coarse_at(cam, pixel, coarse, speed_mps))
+
     def _on_plane(self, cam: RigCamera, pixel, height_m: float, speed_mps: float) -> np.ndarray | None:
         """Where the ray of ``pixel`` meets the horizontal plane at ``height_m``, in the
         vehicle frame at the frame's time (moved on by ``speed_mps`` over the pixel's row
@@ -525,17 +533,13 @@ class Identifier:
                         code, c = self._decode(tr.flux)
                         tr.pending, tr.new = False, 0
                         if code is not None:
-                            near = None if predicted is None else np.linalg.norm(predicted[0] - pixels[i], axis=1)
-                            at = self._coarse_at(cam, pixels[i], coarse, motion[0]) if predicted is None else None
-                            tr.decoded_id, tr.confidence = self._lamp_of_code(code, near, at), c
+                            tr.decoded_id, tr.confidence = self._name(code, cam, pixels[i], predicted, coarse, motion[0]), c
                 elif tr.decoded_id is None and (tr.pending or (other is not None and other.pending)) and len(tr.samples):
                     pool = tr.samples if other is None else tr.samples.merged(other.samples)
                     code, c = self._decode(pool)
                     tr.pending, tr.new = False, 0
                     if code is not None:
-                        near = None if predicted is None else np.linalg.norm(predicted[0] - pixels[i], axis=1)
-                        at = self._coarse_at(cam, pixels[i], coarse, motion[0]) if predicted is None else None
-                        tr.decoded_id, tr.confidence = self._lamp_of_code(code, near, at), c
+                        tr.decoded_id, tr.confidence = self._name(code, cam, pixels[i], predicted, coarse, motion[0]), c
         # pass 2, before a first fix: a pose from the decoded lamps alone, for the association
         if pred is None:
             pred = self._bootstrap(t_s, per_cam, motion)
