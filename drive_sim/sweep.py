@@ -252,7 +252,10 @@ def _indoor_points(quick: bool) -> list[SweepPoint]:
 def _map_error_points(quick: bool) -> list[SweepPoint]:
     base = tracked_scenario(quick)
     sigmas_cm = (0.0, 5.0, 10.0) if quick else (0.0, 1.0, 2.0, 3.0, 5.0, 7.0, 10.0)
-    return [SweepPoint("lamp survey error, 10 Hz tracked drive", s, base, map_error_sigma_m=s / 100.0) for s in sigmas_cm]
+    # the receiver told the survey's std ([positioning] map_std_m) or taking the map as exact
+    return [SweepPoint(variant, s, base.replace(positioning__map_std_m=s / 100.0 if known else 0.0), map_error_sigma_m=s / 100.0)
+            for variant, known in (("survey std known to the receiver", True), ("map taken as exact", False))
+            for s in sigmas_cm]
 
 
 def _calibration_points(quick: bool) -> list[SweepPoint]:

@@ -84,6 +84,8 @@ class ReceiverConfig:
     pixel_noise_px : the centroid noise std the rig solver's covariance assumes [px]
         (``RigOptions.pixel_noise_px``); the Kalman stage weighs the fixes by it, so it
         should be the camera's measured centroid error (``scenarios/default.toml``)
+    map_std_m : the lamp map's survey error the rig solver's covariance allows for, std
+        per axis and lamp [m] (``RigOptions.map_std_m``; 0: the map is exact)
     """
 
     solvers: tuple[str, ...] = solvers_mod.DEFAULT_SOLVERS
@@ -94,6 +96,7 @@ class ReceiverConfig:
     dlt_max_reprojection_rms_px: float = 10.0
     min_blob_pixels: int = MIN_BLOB_PIXELS
     pixel_noise_px: float = RigOptions.pixel_noise_px
+    map_std_m: float = 0.0
 
     def __post_init__(self) -> None:
         try:
@@ -110,6 +113,8 @@ class ReceiverConfig:
             raise ValueError(f"dlt_max_reprojection_rms_px: must be > 0 (inf = no gate), got {self.dlt_max_reprojection_rms_px}")
         if not (self.pixel_noise_px > 0 and math.isfinite(self.pixel_noise_px)):
             raise ValueError(f"pixel_noise_px: must be > 0 and finite, got {self.pixel_noise_px}")
+        if not 0 <= self.map_std_m < 10:
+            raise ValueError(f"map_std_m: must be in [0, 10) m, got {self.map_std_m}")
         if self.min_blob_pixels < 1:
             raise ValueError(f"min_blob_pixels: must be >= 1, got {self.min_blob_pixels}")
 
@@ -175,7 +180,7 @@ class Receiver:
                 velocity = "estimated" if (c.velocity == "estimated" or not speed_known) else "forward_speed"
                 out[name] = dataclasses.replace(
                     spec.options, compensation=compensation, velocity=velocity, max_rms_px=c.max_reprojection_rms_px,
-                    pixel_noise_px=c.pixel_noise_px,
+                    pixel_noise_px=c.pixel_noise_px, map_std_m=c.map_std_m,
                     speed_consider_fraction=speed_consider_fraction if velocity == "forward_speed" else 0.0)
             elif spec.family == "dlt":
                 out[name] = dataclasses.replace(spec.options, compensation=compensation,

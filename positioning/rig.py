@@ -149,6 +149,8 @@ class RigOptions:
         a prior with this relative std (e.g. 0.10, the paper's typical error) [-]
     speed_consider_fraction : > 0 adds a speed error of this relative std to the
         covariance of a hard-constrained solve ("consider" covariance) [-]
+    map_std_m : > 0 adds the lamp map's survey error, this std per axis and lamp, to the
+        covariance ("consider": each lamp's error moves the fix by dx/dX_lamp) [m]
     """
 
     compensation: bool = True
@@ -166,6 +168,7 @@ class RigOptions:
     max_position_std_m: float = 0.5
     speed_std_fraction: float = 0.0
     speed_consider_fraction: float = 0.0
+    map_std_m: float = 0.0
 
     def __post_init__(self) -> None:
         for key, allowed in (("velocity", VELOCITY_MODES), ("yaw_rate", YAW_RATE_MODES), ("loss", LOSSES)):
@@ -182,6 +185,8 @@ class RigOptions:
             raise ValueError(f"max_ransac_iterations: must be >= 1, got {self.max_ransac_iterations}")
         if self.speed_std_fraction < 0 or self.speed_consider_fraction < 0:
             raise ValueError("speed_std_fraction and speed_consider_fraction: must be >= 0")
+        if not (0 <= self.map_std_m < 10):
+            raise ValueError(f"map_std_m: must be in [0, 10) m, got {self.map_std_m}")
 
     @property
     def tau_px(self) -> float:
@@ -601,6 +606,16 @@ class _RigProblem:
             return SolveFailure(name, "degenerate", "the lamps seen do not determine the pose (singular normal matrix)")
         if np.linalg.cond(JtJ) > MAX_CONDITION or not np.all(np.isfinite(cov)):
             return SolveFailure(name, "degenerate", "the lamps seen do not determine the pose (ill-conditioned)")
+        if o.map_std_m > 0:
+            # each lamp's survey error e (std map_std_m per axis, the same in every camera
+            # that sees it) moves the pixels by d pixel/d X = -d pixel/d p = -J_p on its
+            # rows, and the solution by dx/dX = (J'J)^-1 J_L' J_L,p: "consider" covariance
+            inv = np.linalg.inv(JtJ)
+            rows = np.repeat(sub.lamp_ids, 2)
+            for lamp in np.unique(sub.lamp_ids):
+                JL = J[: 2 * len(z)][rows == lamp]
+                A = inv @ (JL.T @ JL[:, :3])
+                cov = cov + o.map_std_m**2 * (A @ A.T)
         dx_ds, consider_std = None, 0.0
         if model.velocity == "forward_speed" and not model.est_speed and o.compensation:
             # the solution's sensitivity to the compensation speed it was given,

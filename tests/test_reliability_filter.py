@@ -42,13 +42,16 @@ NOISE_PX = 0.3  # projected centroid noise [px], and what the fixes' covariance 
 DEFAULT = sc.load(ROOT / "scenarios" / "default.toml").replace(positioning__pixel_noise_px=NOISE_PX)
 
 
-def drive(scenario: sc.Scenario):
-    """(truth, ReceiverOutput) per frame of the scenario, on projected points."""
+def drive(scenario: sc.Scenario, map_error_m: float = 0.0):
+    """(truth, ReceiverOutput) per frame of the scenario, on projected points; the
+    receiver's lamp map surveyed with ``map_error_m`` (std per axis, one draw per lamp
+    for the whole drive) [m]."""
     world = build_world(scenario)
     rig, lamps = scenario.rig_model(), scenario.lamp_map()
     sensors = Sensors(scenario)
     rng = np.random.default_rng([scenario.seed, 7])
-    rx = Receiver(rig, lamps, scenario.positioning, scenario.tracking, scenario.sensor_specs())
+    mapped = dataclasses.replace(lamps, positions_m=lamps.positions_m + rng.normal(0.0, map_error_m, lamps.positions_m.shape))
+    rx = Receiver(rig, mapped, scenario.positioning, scenario.tracking, scenario.sensor_specs())
     out = []
     for t_frame in frame_times(scenario):
         t_s = t_frame + scenario.camera.exposure_s / 2  # as the drive loop: mid row-0 exposure
@@ -231,3 +234,29 @@ def test_every_emitted_estimate_is_finite(default_runs):
             for a in (s.position_m, s.velocity_mps, s.covariance, [s.speed_mps, s.heading_rad, s.speed_bias]):
                 assert np.all(np.isfinite(a))
             assert np.all(np.linalg.eigvalsh(s.position_covariance) > 0)  # a covariance, not just numbers
+
+
+def test_a_surveyed_lamp_map_with_its_std_known_keeps_the_filter_on_the_road():
+    """The lamp map surveyed to 3 cm (std per axis; each lamp's error stays for the whole
+    drive). Taken as exact, the fixes' covariance is pixel noise alone: the filter weighs
+    each lamp set's differently biased fix hundreds of times too much, and the jumps drag
+    its speed, which feeds the compensation: it ran off by metres (measured: Kalman max
+    2.4 m on seed 1, 13.8 m on seed 2; NEES ~1000). Told the survey's std
+    (``map_std_m``), the rig solver adds each lamp's error through the fix's sensitivity
+    to it, and the filter stays below its fixes' error (measured Kalman max 13.3 cm against
+    the fixes' 43 cm on seed 2)."""
+    s = DEFAULT.replace(seed=2)
+    exact = drive(s, map_error_m=0.03)
+    known = drive(s.replace(positioning__map_std_m=0.03), map_error_m=0.03)
+
+    def kalman_max(run):
+        return max(float(np.linalg.norm(o.track.position_m - t.position_m)) for t, o in run if o.track.initialised)
+
+    rig_max = max(float(np.linalg.norm(o.fixes["rig"].position_m - t.position_m)) for t, o in known
+                  if isinstance(o.fixes["rig"], Fix))
+    assert kalman_max(exact) > 0.5  # the failure this guards against
+    assert kalman_max(known) < min(0.25, rig_max)
+    # the lamps' errors persist over the ~10 frames a lamp is seen, which the filter
+    # averages as if independent: still overconfident (measured NEES 31 against 2010), 3 dof
+    nees_known = np.nanmean([nees(o.track, t.position_m) for t, o in known if o.track.initialised])
+    assert 3.0 < nees_known < 60.0

@@ -248,3 +248,37 @@ def test_jacobian_matches_finite_differences(table1, velocity, yaw_rate, speed_s
     np.testing.assert_allclose(J, num, rtol=1e-5, atol=1e-4 * np.abs(num).max())
 
 
+
+
+def test_covariance_with_lamp_map_errors(table1, straight_100kmh):
+    """A lamp map surveyed with 2 cm (std per axis) errors, drawn afresh per frame: with
+    pixel noise alone the stated covariance is far too small; with ``map_std_m`` = the
+    survey's std ("consider": each lamp's error through the fix's sensitivity to it, one
+    error for every camera that sees the lamp) the NEES is back near its 6 dof."""
+    from positioning.lamps import LampMap
+
+    _, rig, lamps = table1
+    rng = np.random.default_rng(4)
+    frames, truths = [], []
+    for k in range(N_FRAMES):
+        frame, truth = observe(rig, lamps, straight_100kmh, k * FRAME_STEP_S, rng)
+        frames.append(frame)
+        truths.append(truth)
+    surveyed = [LampMap(lamps.ids, lamps.positions_m + rng.normal(0.0, 0.02, lamps.positions_m.shape),
+                        lamps.size_m, lamps.luminance_cd_m2) for _ in frames]
+
+    def mean_nees(**options):
+        out = []
+        for frame, truth, mapped in zip(frames, truths, surveyed):
+            f = solve_rig(frame, rig, mapped, RigOptions(**options))
+            assert f.ok, f
+            e = np.concatenate([f.position_m - truth.position_m,
+                                geometry.vector_from_rotation(f.rotation @ truth.world_from_vehicle[:3, :3].T)])
+            out.append(e @ np.linalg.solve(f.covariance, e))
+        return np.mean(out)
+
+    assert mean_nees() > 30  # the map error is many times the 0.3 px pixel noise's share: 604 measured
+    # chi-square, 6 dof: the mean of 40 is 6 +- 0.55 (1 sigma), a ~3-sigma band (6.5 measured)
+    assert 4.0 < mean_nees(map_std_m=0.02) < 8.5
+    with pytest.raises(ValueError, match="map_std_m"):
+        RigOptions(map_std_m=-0.01)
