@@ -263,7 +263,14 @@ def _calibration_points(quick: bool) -> list[SweepPoint]:
     kinds = {"mount angle [deg]": (0.0, 0.5, 1.0) if quick else (0.0, 0.1, 0.2, 0.5, 1.0),
              "mount offset [cm]": (0.0, 1.0, 2.0) if quick else (0.0, 0.5, 1.0, 2.0),
              "focal length [%]": (0.0, 0.5, 1.0) if quick else (0.0, 0.1, 0.2, 0.5, 1.0)}
-    return [SweepPoint(kind, v, base, (kind, v)) for kind, values in kinds.items() for v in values]
+    points = [SweepPoint(kind, v, base, (kind, v)) for kind, values in kinds.items() for v in values]
+    # the same errors with their std known to the receiver (the rig solver's consider terms;
+    # a mount error of size v in a random direction is v / sqrt(3) per axis)
+    known = {"mount angle [deg]": lambda v: {"positioning__mount_std_deg": v / math.sqrt(3)},
+             "focal length [%]": lambda v: {"positioning__focal_std_fraction": v / 100.0}}
+    points += [SweepPoint(f"{kind} (std known)", v, base.replace(**std(v)), (kind, v))
+               for kind, std in known.items() for v in kinds[kind]]
+    return points
 
 
 def _ids_points(quick: bool) -> list[SweepPoint]:

@@ -86,6 +86,9 @@ class ReceiverConfig:
         should be the camera's measured centroid error (``scenarios/default.toml``)
     map_std_m : the lamp map's survey error the rig solver's covariance allows for, std
         per axis and lamp [m] (``RigOptions.map_std_m``; 0: the map is exact)
+    mount_std_deg, focal_std_fraction : the rig calibration's errors it allows for: each
+        camera's mounting angles (std per axis [deg]) and focal length (relative std)
+        (``RigOptions.mount_std_rad``, ``focal_std_fraction``; 0: the calibration is exact)
     """
 
     solvers: tuple[str, ...] = solvers_mod.DEFAULT_SOLVERS
@@ -97,6 +100,8 @@ class ReceiverConfig:
     min_blob_pixels: int = MIN_BLOB_PIXELS
     pixel_noise_px: float = RigOptions.pixel_noise_px
     map_std_m: float = 0.0
+    mount_std_deg: float = 0.0
+    focal_std_fraction: float = 0.0
 
     def __post_init__(self) -> None:
         try:
@@ -115,6 +120,10 @@ class ReceiverConfig:
             raise ValueError(f"pixel_noise_px: must be > 0 and finite, got {self.pixel_noise_px}")
         if not 0 <= self.map_std_m < 10:
             raise ValueError(f"map_std_m: must be in [0, 10) m, got {self.map_std_m}")
+        if not 0 <= self.mount_std_deg < 10:
+            raise ValueError(f"mount_std_deg: must be in [0, 10) deg, got {self.mount_std_deg}")
+        if not 0 <= self.focal_std_fraction < 0.5:
+            raise ValueError(f"focal_std_fraction: must be in [0, 0.5), got {self.focal_std_fraction}")
         if self.min_blob_pixels < 1:
             raise ValueError(f"min_blob_pixels: must be >= 1, got {self.min_blob_pixels}")
 
@@ -181,6 +190,7 @@ class Receiver:
                 out[name] = dataclasses.replace(
                     spec.options, compensation=compensation, velocity=velocity, max_rms_px=c.max_reprojection_rms_px,
                     pixel_noise_px=c.pixel_noise_px, map_std_m=c.map_std_m,
+                    mount_std_rad=math.radians(c.mount_std_deg), focal_std_fraction=c.focal_std_fraction,
                     speed_consider_fraction=speed_consider_fraction if velocity == "forward_speed" else 0.0)
             elif spec.family == "dlt":
                 out[name] = dataclasses.replace(spec.options, compensation=compensation,

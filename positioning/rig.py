@@ -151,6 +151,11 @@ class RigOptions:
         covariance of a hard-constrained solve ("consider" covariance) [-]
     map_std_m : > 0 adds the lamp map's survey error, this std per axis and lamp, to the
         covariance ("consider": each lamp's error moves the fix by dx/dX_lamp) [m]
+    mount_std_rad : > 0 adds each camera's mounting-angle error, this std per axis, to
+        the covariance (consider, as ``map_std_m``; one error for all of a camera's
+        observations) [rad]
+    focal_std_fraction : > 0 adds each camera's focal-length error, this relative std,
+        to the covariance (consider) [-]
     """
 
     compensation: bool = True
@@ -169,6 +174,8 @@ class RigOptions:
     speed_std_fraction: float = 0.0
     speed_consider_fraction: float = 0.0
     map_std_m: float = 0.0
+    mount_std_rad: float = 0.0
+    focal_std_fraction: float = 0.0
 
     def __post_init__(self) -> None:
         for key, allowed in (("velocity", VELOCITY_MODES), ("yaw_rate", YAW_RATE_MODES), ("loss", LOSSES)):
@@ -187,6 +194,10 @@ class RigOptions:
             raise ValueError("speed_std_fraction and speed_consider_fraction: must be >= 0")
         if not (0 <= self.map_std_m < 10):
             raise ValueError(f"map_std_m: must be in [0, 10) m, got {self.map_std_m}")
+        if not (0 <= self.mount_std_rad < 0.5):
+            raise ValueError(f"mount_std_rad: must be in [0, 0.5) rad, got {self.mount_std_rad}")
+        if not (0 <= self.focal_std_fraction < 0.5):
+            raise ValueError(f"focal_std_fraction: must be in [0, 0.5), got {self.focal_std_fraction}")
 
     @property
     def tau_px(self) -> float:
@@ -574,6 +585,44 @@ class _RigProblem:
         h.inliers = inl
         return h
 
+    def _calibration_consider(self, h: _Hypothesis, sub: _Data, J: np.ndarray, inv: np.ndarray) -> np.ndarray:
+        """The covariance the cameras' calibration errors add: for each camera, each axis
+        of its mounting rotation (std ``mount_std_rad``) and its focal scale (std
+        ``focal_std_fraction``) moves its pixels by J_c (central differences of the
+        residuals) and the solution by (J'J)^-1 J' J_c."""
+        o, model = self.o, self.model
+        x = model.pack(h.p, h.speed_mps, h.yaw_rate_rps)
+        n2 = J.shape[0]
+
+        def residuals(d: _Data) -> np.ndarray:
+            return model.evaluate(x, h.R, d)[0][:n2]
+
+        out = np.zeros((J.shape[1], J.shape[1]))
+        eps = 1e-6
+        for c in np.unique(sub.cam):
+            m = sub.cam == c
+            perturbed = []
+            if o.mount_std_rad > 0:
+                for axis in range(3):
+                    pair = []
+                    for sign in (1.0, -1.0):
+                        R_cv = sub.R_cv.copy()
+                        R_cv[m] = geometry.rotation_from_vector(sign * eps * np.eye(3)[axis]) @ R_cv[m]
+                        pair.append(dataclasses.replace(sub, R_cv=R_cv))
+                    perturbed.append((pair, o.mount_std_rad))
+            if o.focal_std_fraction > 0:
+                pair = []
+                for sign in (1.0, -1.0):
+                    f = sub.f.copy()
+                    f[m] *= 1.0 + sign * eps
+                    pair.append(dataclasses.replace(sub, f=f))
+                perturbed.append((pair, o.focal_std_fraction))
+            for (plus, minus), std in perturbed:
+                col = (residuals(plus) - residuals(minus)) / (2 * eps)
+                A = inv @ (J.T @ col)
+                out += std**2 * np.outer(A, A)
+        return out
+
     def covariance(self, h: _Hypothesis, name: str) -> Fix | SolveFailure:
         """The fix at ``h`` on its inliers: RMS gate, sigma^2 (J'J)^-1 (plus the
         speedometer's "consider" term), position-std gate."""
@@ -616,6 +665,8 @@ class _RigProblem:
                 JL = J[: 2 * len(z)][rows == lamp]
                 A = inv @ (JL.T @ JL[:, :3])
                 cov = cov + o.map_std_m**2 * (A @ A.T)
+        if o.mount_std_rad > 0 or o.focal_std_fraction > 0:
+            cov = cov + self._calibration_consider(h, sub, J[: 2 * len(z)], np.linalg.inv(JtJ))
         dx_ds, consider_std = None, 0.0
         if model.velocity == "forward_speed" and not model.est_speed and o.compensation:
             # the solution's sensitivity to the compensation speed it was given,

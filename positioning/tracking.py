@@ -68,7 +68,7 @@ Why (issue 11, "an honest filter"; measured, tests/test_reliability_filter.py):
    at 5 Hz, 2 mm at 10 Hz); without that term the filter was worse than the fixes at 5 Hz
    in a lane change (kalman p95 1.68 cm against rig 1.08 cm, NEES 6.6); with it 0.58 cm.
 
-Limits (measured; the last one is fixed, the others are not):
+Limits (measured; the last two are fixed, the others are not):
 - Braking. The longitudinal level (0.05 m/s^2) is the default drive's; an ego that brakes
   at ~4.6 m/s^2 behind traffic (the rendered 20 Hz street above, seed 2) is outside it:
   the speed lagged by 1.5 m/s, 15 fixes were gated, kalman p95 8.5 cm against rig 5.2 cm,
@@ -82,12 +82,17 @@ Limits (measured; the last one is fixed, the others are not):
   and reverted: one step of manoeuvre-level process noise for a fix the levels would
   gate took those to ~2 cm, but let more of the biased fixes of a lamp map surveyed 3 cm
   off in (``map_error`` sweep, one seed): Kalman max 13.7 m against 1.9 m without it.
-- Lamp map errors. With the map surveyed 1-10 cm off (``map_error`` sweep) each lamp set
-  gives a differently biased fix; the jumps drag the filter's speed, which feeds the
-  compensation (``velocity = "tracker"``), and the filter diverges to metres (max 1.2 m
-  at 1 cm, 1.9 m at 3 cm, 10-14 m at 5-7 cm, mean 0.7-1.4 m at 5-10 cm) while the rig
-  fixes stay 3-46 cm mean and the tracker never says it is lost. An IMM, map-error
-  terms in R, or a gate on the speed the compensation takes, is the way on.
+- Lamp map errors. With the map surveyed 1-10 cm off (``map_error`` sweep) and taken as
+  exact, each lamp set gives a differently biased fix with a pixel-noise covariance; the
+  filter believes them hundreds of times too much, the jumps drag its speed, which feeds
+  the compensation (``velocity = "tracker"``), and it diverged to metres (max 1.2 m at
+  1 cm, 1.9 m at 3 cm, 10-14 m at 5-7 cm) while the rig fixes stayed at 3-46 cm mean.
+  Fixed where the receiver knows its map's survey std (``[positioning] map_std_m``, the
+  rig solver's "consider" term for each lamp): on projected default drives at 3 cm,
+  Kalman max 0.79 m -> 0.14 m (the fixes' 0.41 m), NEES 2010 -> 31. Still overconfident:
+  a lamp's error persists over the ~10 frames it is seen, and the filter averages those
+  fixes as if independent (a Schmidt filter with the lamps' errors as consider states
+  would not).
 - Frame stamps. A stamp off by e files a fix, which is of the instant its rows were
   read, at the wrong time: -v e along the road (2.8 cm at 100 km/h and 1 ms). Taken as
   exact, 1 ms of jitter (scenarios/faults/frames_and_time.toml) gave kalman p95 19.6 cm

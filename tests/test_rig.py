@@ -282,3 +282,36 @@ def test_covariance_with_lamp_map_errors(table1, straight_100kmh):
     assert 4.0 < mean_nees(map_std_m=0.02) < 8.5
     with pytest.raises(ValueError, match="map_std_m"):
         RigOptions(map_std_m=-0.01)
+
+
+@pytest.mark.parametrize("kind, size, option, measured", [
+    ("mount angle", 0.03, {"mount_std_rad": np.radians(0.03) / np.sqrt(3)}, (450, 10.5)),  # |error| 0.03 deg: 0.017 deg per axis
+    ("focal length", 0.2, {"focal_std_fraction": 0.002}, (137, 7.3)),
+])
+def test_covariance_with_calibration_errors(table1, straight_100kmh, kind, size, option, measured):
+    """Each camera's mounting angles (0.03 deg in a random direction: 2 px at 3500 px) or
+    focal length (0.2 %) off, drawn afresh per frame (``drive_sim.sweep.miscalibrated_rig``):
+    pixel noise alone understates the covariance by two orders; with the calibration's std
+    as a consider term (each camera's error through the fix's sensitivity to it, by central
+    differences) the NEES comes down by a factor 20-50, to near its 6 dof (measured
+    without / with in ``measured``). The band is wider than chi^2's for 40 frames (6 +-
+    1.7 at 3 sigma): with the mount error the measured mean sits at 8-10.5 over noise
+    draws, a residual understatement not traced (a fixed-size error in a random
+    direction of the mount's Euler angles is not the Gaussian rotation vector assumed)."""
+    from drive_sim.sweep import miscalibrated_rig
+
+    sc, rig, lamps = table1
+
+    def mean_nees(**options):
+        out = []
+        for k in range(N_FRAMES):
+            frame, truth = observe(rig, lamps, straight_100kmh, k * FRAME_STEP_S, np.random.default_rng([4, k]))
+            f = solve_rig(frame, miscalibrated_rig(sc, kind, size, k), lamps, RigOptions(**options))
+            assert f.ok, f
+            e = np.concatenate([f.position_m - truth.position_m,
+                                geometry.vector_from_rotation(f.rotation @ truth.world_from_vehicle[:3, :3].T)])
+            out.append(e @ np.linalg.solve(f.covariance, e))
+        return np.mean(out)
+
+    assert mean_nees() > 50
+    assert 4.0 < mean_nees(**option) < 15.0
