@@ -65,7 +65,10 @@ log(R_est R_true^T)): a world-frame (left) rotation perturbation,
 R_est = exp([e]x) R_true. When speed or yaw rate are estimated, the 6x6 block is their
 marginal (it includes their uncertainty). A speedometer error is in it only with
 ``speed_consider_fraction`` > 0 (or ``speed_std_fraction`` > 0): at 10 % off the
-pixel-only covariance gives NEES ~140 instead of 6.
+pixel-only covariance gives NEES ~140 instead of 6. The same "consider" terms carry the
+lamp map's survey error (``map_std_m``: NEES 604 -> 6.5 with 2 cm) and the rig
+calibration's (``mount_std_rad``, ``focal_std_fraction``): each error, one per lamp or
+camera, moves the fix by its sensitivity (J'J)^-1 J' J_e (``tests/test_rig.py``).
 """
 
 from __future__ import annotations
@@ -655,18 +658,18 @@ class _RigProblem:
             return SolveFailure(name, "degenerate", "the lamps seen do not determine the pose (singular normal matrix)")
         if np.linalg.cond(JtJ) > MAX_CONDITION or not np.all(np.isfinite(cov)):
             return SolveFailure(name, "degenerate", "the lamps seen do not determine the pose (ill-conditioned)")
+        inv = cov / o.pixel_noise_px**2  # (J'J)^-1
         if o.map_std_m > 0:
             # each lamp's survey error e (std map_std_m per axis, the same in every camera
             # that sees it) moves the pixels by d pixel/d X = -d pixel/d p = -J_p on its
             # rows, and the solution by dx/dX = (J'J)^-1 J_L' J_L,p: "consider" covariance
-            inv = np.linalg.inv(JtJ)
             rows = np.repeat(sub.lamp_ids, 2)
             for lamp in np.unique(sub.lamp_ids):
                 JL = J[: 2 * len(z)][rows == lamp]
                 A = inv @ (JL.T @ JL[:, :3])
                 cov = cov + o.map_std_m**2 * (A @ A.T)
         if o.mount_std_rad > 0 or o.focal_std_fraction > 0:
-            cov = cov + self._calibration_consider(h, sub, J[: 2 * len(z)], np.linalg.inv(JtJ))
+            cov = cov + self._calibration_consider(h, sub, J[: 2 * len(z)], inv)
         dx_ds, consider_std = None, 0.0
         if model.velocity == "forward_speed" and not model.est_speed and o.compensation:
             # the solution's sensitivity to the compensation speed it was given,

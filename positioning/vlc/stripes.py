@@ -359,7 +359,7 @@ def decode_per_frame(packet: ManchesterPacket, times_s: np.ndarray, values: np.n
     so the CRC cannot reject it: the margin does (a wrong code must match every frame's
     partial packet at its best shift as well as the right one)."""
     t, v, w, f = (np.asarray(a, float) for a in (times_s, values, weights, frames_s))
-    N, B = packet.n_chips, packet.n_chips * SUBBINS
+    B = packet.n_chips * SUBBINS
     spectra = _template_spectra(packet)
     total = np.zeros(len(spectra))
     n_total, used = 0, 0
