@@ -309,10 +309,13 @@ SWEEPS: dict[str, SweepSpec] = {s.name: s for s in (
               "level 8; no position at levels 12-13; without the two-camera algorithm the error is tens of room sizes.",
               _indoor_points, chunk_frames=None),
     SweepSpec("map_error", "lamp survey error sigma [cm]", "beyond the paper",
-              "(not in the paper) The lamp map is surveyed with an error of sigma per axis.",
+              "(not in the paper) The lamp map is surveyed with an error of sigma per axis; the receiver knows the "
+              "survey's std ([positioning] map_std_m, the rig solver's consider term) or takes the map as exact.",
               _map_error_points, chunk_frames=None, repeats=lambda quick: 1 if quick else 2),
     SweepSpec("calibration", "calibration error (per variant)", "beyond the paper",
-              "(not in the paper) The receiver's rig calibration is off: mounting angle, mounting offset or focal length.",
+              "(not in the paper) The receiver's rig calibration is off: mounting angle, mounting offset or focal length; "
+              "for angle and focal length also with the error's std known to the receiver ([positioning] "
+              "mount_std_deg, focal_std_fraction: consider terms).",
               _calibration_points, chunk_frames=None, repeats=lambda quick: 1 if quick else 2),
     SweepSpec("ids", "speed [km/h]", "beyond the paper",
               "(not in the paper, which assumes the IDs known) The lamps broadcast their IDs and the receiver decodes "
