@@ -220,9 +220,9 @@ class Drive:
         t_stamp = faults.receiver_time(t_s)  # the frame time the receiver is given (one stamp per frame)
         if decode:
             tic = time.perf_counter()
-            coarse = self.sensors.gnss(truth.position_m, truth.heading_rad)
+            step.gnss = self.sensors.gnss(truth.position_m, truth.heading_rad)
             detections, step.blob_ids = self.receiver.identify(t_stamp, step.images, step.blobs,
-                                                                step.speedometer_mps, step.gyro_rps, coarse)
+                                                                step.speedometer_mps, step.gyro_rps, step.gnss)
             step.timing_ms["identify"] = (time.perf_counter() - tic) * 1e3
         step.detections = tuple(faults.relabel(detections))
 

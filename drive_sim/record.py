@@ -22,6 +22,7 @@ Entity tree (world frame: X right across the road, Y along the road, Z up [m])::
                                    ids = "decode" each blob box is labelled with its ID and
                                    state and coloured by it (``ID_STATE_COLOURS``)
     world/traffic                  other vehicles (Boxes3D), every frame
+    world/gnss                     the GNSS fix ([gnss]) on the road, its 2-sigma ellipse, every frame
     world/trajectory/NAME          NAME = truth, each solver, kalman: a 2-point segment
                                    and a point per frame; the blueprint shows each
                                    trajectory over all past frames (a trail)
@@ -336,6 +337,11 @@ class Recorder:
         T = np.asarray(step.truth.world_from_vehicle, dtype=float)
         rec.log("world/vehicle", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
         self._log_traffic(step)
+        if step.gnss is not None:
+            g = step.gnss
+            rec.log("world/gnss", rr.Ellipsoids3D(centers=[(g.position_m[0], g.position_m[1], 0.05)],
+                                                  half_sizes=[(2 * g.position_std_m, 2 * g.position_std_m, 0.05)],
+                                                  colors=(250, 200, 40), fill_mode="solid"))
         self._log_trajectories(step)
         if step.index % self.every_n_frames == 0:
             for cam in self.rig:

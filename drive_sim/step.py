@@ -32,6 +32,7 @@ class StepResult:
     track : the Kalman state after this frame (positioning.tracking), or None
     nees : the tracker's position NEES against truth at this frame (None: no track yet)
     speedometer_mps, gyro_rps : what the car's sensors read [m/s], [rad/s] (speed None: no reading)
+    gnss : the GNSS fix the identifier was given ([gnss]; positioning.records.CoarsePose), or None
     dropped : the cameras never delivered this frame ([faults]): nothing but truth is set
     errors_m : solver name (and "kalman") -> position error (3,) world [m], fix - truth
     traffic_m : (M, 3) other vehicles' origins (ground under the rear axle) [m] (NaN rows: not on the road)
@@ -56,6 +57,7 @@ class StepResult:
     speedometer_mps: float | None = 0.0
     dropped: bool = False
     gyro_rps: float = 0.0
+    gnss: object | None = None
     errors_m: dict[str, np.ndarray] = field(default_factory=dict)
     traffic_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     traffic_headings_rad: np.ndarray = field(default_factory=lambda: np.zeros(0))

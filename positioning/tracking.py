@@ -88,8 +88,9 @@ Limits (measured; the last two are fixed, the others are not):
   the compensation (``velocity = "tracker"``), and it diverged to metres (max 1.2 m at
   1 cm, 1.9 m at 3 cm, 10-14 m at 5-7 cm) while the rig fixes stayed at 3-46 cm mean.
   Fixed where the receiver knows its map's survey std (``[positioning] map_std_m``, the
-  rig solver's "consider" term for each lamp): on projected default drives at 3 cm,
-  Kalman max 0.79 m -> 0.14 m (the fixes' 0.41 m), NEES 2010 -> 31. Still overconfident:
+  rig solver's "consider" term for each lamp): on projected default drives at 3 cm
+  (seeds 1-3), Kalman max 0.24-1.28 m -> 0.12-0.28 m (the fixes' 0.24-0.33 m), NEES
+  800-1200 -> 12-40; on the rendered ``map_error`` sweep 1.5 m -> 27 cm. Still overconfident:
   a lamp's error persists over the ~10 frames it is seen, and the filter averages those
   fixes as if independent (a Schmidt filter with the lamps' errors as consider states
   would not).

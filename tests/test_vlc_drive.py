@@ -80,9 +80,9 @@ def test_a_decoded_id_that_contradicts_the_map_is_rejected(monkeypatch):
 
 def test_recording_draws_ids_and_counts(tmp_path):
     out = tmp_path / "ids.rrd"
-    loop.run_scenario(other_street(8), out_rrd=out, progress=False)
+    loop.run_scenario(other_street(8, gnss__enabled=True), out_rrd=out, progress=False)
     paths = entity_paths(out)
-    assert {"metrics/ids/associated", "metrics/ids/unknown", "metrics/ids/decoded_associated"} <= paths
+    assert {"metrics/ids/associated", "metrics/ids/unknown", "metrics/ids/decoded_associated", "world/gnss"} <= paths
     frames, counts = read_scalars(out, "metrics/ids/associated")
     assert counts[0] == 0 and counts[-1] > 0  # nothing named before the first fix, the map names blobs after
 
