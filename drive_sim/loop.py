@@ -83,8 +83,8 @@ class _IdScore:
     associated : detections labelled (or confirmed) by map association
     rejected : decoded IDs that contradicted a confident association (not used)
     fix_rate_after_first_fix : rig fixes / frames from the first fix on
-    (``Drive.metrics`` adds) ambiguous : decodes of a code several lamps share that
-    nothing told apart (not used); coarse_prior : "gnss" with a [gnss] fix, else None
+    ambiguous : decodes of a code several lamps share that nothing told apart (not used)
+    coarse_prior : "gnss" with a [gnss] fix, else None
     """
 
     def __init__(self, mode: str):
@@ -114,7 +114,9 @@ class _IdScore:
             self.associated += int(b.state in ("associated", "decoded+associated"))
             self.rejected += int(b.state == "rejected")
 
-    def metrics(self, acc: "_Accumulator", t0_s: float) -> dict:
+    def metrics(self, acc: "_Accumulator", t0_s: float, identifier, gnss: bool) -> dict:
+        """``identifier``: the receiver's (``positioning.vlc.identify.Identifier``, None
+        without decoding); ``gnss``: the car has a [gnss] fix."""
         decode = self.mode == "decode"
         return {
             "mode": self.mode,
@@ -125,6 +127,8 @@ class _IdScore:
             "used_wrong_fraction": (self.used_wrong / self.used if self.used else 0.0) if decode else 0.0,
             "associated": self.associated if decode else None,
             "rejected": self.rejected if decode else None,
+            "ambiguous": None if identifier is None else identifier.counts["ambiguous"],
+            "coarse_prior": "gnss" if gnss else None,
         }
 
 
@@ -295,10 +299,8 @@ class Drive:
                 "nis_mean": float(np.nanmean(acc.nis)) if np.isfinite(acc.nis).any() else None,  # fix innovations
                 "nis_dof": 3,
             }
-        out["ids"] = self.ids.metrics(self.acc, self.times[0] + self.scenario.camera.exposure_s / 2.0)
-        identifier = self.receiver.identifier
-        out["ids"]["ambiguous"] = None if identifier is None else identifier.counts["ambiguous"]
-        out["ids"]["coarse_prior"] = "gnss" if self.scenario.gnss.enabled else None
+        out["ids"] = self.ids.metrics(self.acc, self.times[0] + self.scenario.camera.exposure_s / 2.0,
+                                      self.receiver.identifier, self.scenario.gnss.enabled)
         if self.scenario.faults.any:
             out["faults"] = self._fault_metrics(names)
         return out

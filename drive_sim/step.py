@@ -9,7 +9,7 @@ import numpy as np
 
 from drive_sim.messages import Message
 from drive_sim.trajectory import VehicleState
-from positioning.records import Detection, Fix, ObservationFrame, SolveFailure
+from positioning.records import CoarsePose, Detection, Fix, ObservationFrame, SolveFailure
 from positioning.tracking import TrackState
 
 
@@ -57,7 +57,7 @@ class StepResult:
     speedometer_mps: float | None = 0.0
     dropped: bool = False
     gyro_rps: float = 0.0
-    gnss: object | None = None
+    gnss: CoarsePose | None = None
     errors_m: dict[str, np.ndarray] = field(default_factory=dict)
     traffic_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     traffic_headings_rad: np.ndarray = field(default_factory=lambda: np.zeros(0))

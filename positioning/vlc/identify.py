@@ -191,6 +191,16 @@ def project_rolling(camera: RigCamera, p, psi, vel, w, X: np.ndarray) -> np.ndar
     return uv
 
 
+def on_lamp_plane(camera: RigCamera, pixels: np.ndarray, height_m: float) -> np.ndarray:
+    """Where the rays of pixels (N, 2) [px] meet the horizontal plane z = ``height_m``
+    (vehicle frame) [m], (N, 3); NaN rows for rays that do not rise to it."""
+    R, o = camera.vehicle_from_camera[:3, :3], camera.vehicle_from_camera[:3, 3]
+    d = camera.intrinsics.rays(np.asarray(pixels, float).reshape(-1, 2)) @ R.T  # ray directions in the vehicle frame
+    up = d[:, 2] > 1e-6
+    s = np.where(up, (height_m - o[2]) / np.where(up, d[:, 2], 1.0), np.nan)
+    return o + s[:, None] * d
+
+
 def flow_predict(camera: RigCamera, pixels: np.ndarray, dt_s: float, speed_mps: float, yaw_rate_rps: float,
                  lamp_height_m: float) -> np.ndarray:
     """Where pixels (N, 2) [px] of lamps at ``lamp_height_m`` (vehicle frame z [m]) move
@@ -200,10 +210,7 @@ def flow_predict(camera: RigCamera, pixels: np.ndarray, dt_s: float, speed_mps: 
     plane keep their pixel."""
     px = np.asarray(pixels, float).reshape(-1, 2)
     R, o = camera.vehicle_from_camera[:3, :3], camera.vehicle_from_camera[:3, 3]
-    d = camera.intrinsics.rays(px) @ R.T  # ray directions in the vehicle frame
-    up = d[:, 2] > 1e-6
-    s = np.where(up, (lamp_height_m - o[2]) / np.where(up, d[:, 2], 1.0), np.nan)
-    P = o + s[:, None] * d
+    P = on_lamp_plane(camera, px, lamp_height_m)
     P[:, 1] -= speed_mps * dt_s  # the car moved forward (vehicle +y)
     a = -yaw_rate_rps * dt_s  # and turned: points rotate the other way
     c, sn = math.cos(a), math.sin(a)
@@ -267,14 +274,12 @@ class Identifier:
         return self._lamp_of_code(code, None, self._coarse_at(cam, pixel, coarse, speed_mps))
 
     def _on_plane(self, cam: RigCamera, pixel, height_m: float, speed_mps: float) -> np.ndarray | None:
-        """Where the ray of ``pixel`` meets the horizontal plane at ``height_m``, in the
-        vehicle frame at the frame's time (moved on by ``speed_mps`` over the pixel's row
-        time: seen later, further ahead) [m], (3,); None for a ray that does not rise."""
-        R, o = cam.vehicle_from_camera[:3, :3], cam.vehicle_from_camera[:3, 3]
-        d = R @ cam.intrinsics.rays(np.asarray(pixel, float))[0]
-        if d[2] <= 1e-6:
+        """``on_lamp_plane`` of one pixel, in the vehicle frame at the frame's time (moved
+        on by ``speed_mps`` over the pixel's row time: seen later, further ahead) [m], (3,);
+        None for a ray that does not rise."""
+        Pv = on_lamp_plane(cam, pixel, height_m)[0]
+        if not np.isfinite(Pv).all():
             return None
-        Pv = o + (height_m - o[2]) / d[2] * d
         Pv[1] += speed_mps * pixel[1] * cam.intrinsics.row_time_s
         return Pv
 
@@ -286,10 +291,9 @@ class Identifier:
         Pv = self._on_plane(cam, pixel, self.lamp_height_m, speed_mps)
         if Pv is None:
             return None
-        c, s = math.cos(coarse.heading_rad), math.sin(coarse.heading_rad)
-        x, y = Pv[0], Pv[1]  # vehicle frame: x right, y forward; heading 0 = along +Y, CCW
-        point = np.array(coarse.position_m, float) + np.array([c * x - s * y, s * x + c * y])
-        r = math.hypot(x, y)
+        pose = geometry.world_from_vehicle((*coarse.position_m, 0.0), coarse.heading_rad)
+        point = geometry.apply(pose, Pv)[:2]
+        r = math.hypot(Pv[0], Pv[1])
         gate = (COARSE_GATE_SIGMAS * math.hypot(coarse.position_std_m, r * coarse.heading_std_rad)
                 + COARSE_RANGE_FRACTION * r + COARSE_GATE_FLOOR_M)
         return point, gate
