@@ -4,15 +4,29 @@ Pixel (u, v): u is the column, v the row; (0, 0) is the centre of the top-left p
 Rows are read top to bottom: row v starts exposing at ``t_frame + v * row_time_s``
 and stays exposed for ``exposure_s``. A point seen at row v was seen at
 ``t_frame + v * row_time_s`` (plus half the exposure for a blur centroid, Fig. 16).
+
+Lens distortion (``CameraIntrinsics.distortion``, OpenCV's plumb_bob / Brown-Conrady
+model, coefficients (k1, k2, p1, p2, k3)): ``project`` and ``rays`` are the ideal
+pinhole camera, in which the solvers work; ``distort`` maps ideal pixels to where the
+lens puts them in the image (what a renderer draws and a detector measures) and
+``undistort`` maps image pixels back. With the default zeros both are the identity.
 """
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
 from positioning import geometry
+
+# undistort: OpenCV's fixed-point iteration run to convergence (its default of exactly
+# 5 iterations left 0.002 px at the corners of a 2000 x 1500 px, f = 1500 px lens with
+# k1 = -0.12, k2 = 0.05; these criteria leave 1e-9 px, tests/test_calibration.py); the
+# EPS is in pixels.
+UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-9)
 
 
 @dataclass(frozen=True)
@@ -29,6 +43,10 @@ class CameraIntrinsics:
         level (Table 1: 100, 4, 2.2). The solvers do not need them; the exposure model
         that turns luminance into grey levels does (``drive_sim.exposure``), and so would
         a real car's exposure control.
+    distortion : (k1, k2, p1, p2, k3), OpenCV's plumb_bob coefficients [-] (default
+        zeros: a pinhole lens). On normalised ideal coordinates (x, y), r^2 = x^2 + y^2:
+        x_d = x (1 + k1 r^2 + k2 r^4 + k3 r^6) + 2 p1 x y + p2 (r^2 + 2 x^2),
+        y_d = y (1 + k1 r^2 + k2 r^4 + k3 r^6) + p1 (r^2 + 2 y^2) + 2 p2 x y.
     """
 
     focal_length_px: tuple[float, float]
@@ -39,8 +57,13 @@ class CameraIntrinsics:
     iso: float = 100.0
     f_number: float = 4.0
     gamma: float = 2.2
+    distortion: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
+        d = tuple(float(k) for k in np.asarray(self.distortion, dtype=float).reshape(-1))
+        if len(d) != 5 or not all(np.isfinite(d)):
+            raise ValueError(f"distortion must be 5 finite numbers (k1, k2, p1, p2, k3), got {self.distortion}")
+        object.__setattr__(self, "distortion", d)
         w, h = self.resolution_px
         if w <= 0 or h <= 0:
             raise ValueError(f"resolution_px must be positive, got {self.resolution_px}")
@@ -64,6 +87,7 @@ class CameraIntrinsics:
         iso: float = 100.0,
         f_number: float = 4.0,
         gamma: float = 2.2,
+        distortion: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0),
     ) -> "CameraIntrinsics":
         """Intrinsics from the physical sensor (Table 1 style).
 
@@ -71,6 +95,7 @@ class CameraIntrinsics:
         resolution_px : (width, height) [px]
         focal_length_mm : lens focal length [mm]
         readout_time_s : time from row 0's exposure start to the last row's [s]
+        distortion : (k1, k2, p1, p2, k3) of the lens (class docstring)
 
         >>> cam = CameraIntrinsics.from_sensor((36, 24), (3600, 2400), 35, 0.05, 1/2000)
         >>> cam.focal_length_px, cam.principal_point_px, round(cam.row_time_s * 1e6, 4)  # row time [us]
@@ -88,6 +113,7 @@ class CameraIntrinsics:
             iso=float(iso),
             f_number=float(f_number),
             gamma=float(gamma),
+            distortion=tuple(distortion),
         )
 
     @property
@@ -127,8 +153,73 @@ class CameraIntrinsics:
         uv[z <= 0] = np.nan
         return uv
 
+    @property
+    def has_distortion(self) -> bool:
+        """True unless every distortion coefficient is 0 (a pinhole lens)."""
+        return any(k != 0.0 for k in self.distortion)
+
+    @functools.cached_property
+    def max_radius_sq(self) -> float:
+        """Largest r^2 (normalised ideal radius squared) the radial model maps one to
+        one: r_d = r (1 + k1 r^2 + k2 r^4 + k3 r^6) grows with r while
+        1 + 3 k1 s + 5 k2 s^2 + 7 k3 s^3 > 0 (s = r^2); beyond the first root the lens
+        model folds back (barrel distortion would put points far outside the field
+        of view back into the image). inf when it never folds."""
+        k1, k2, _, _, k3 = self.distortion
+        roots = np.roots([7.0 * k3, 5.0 * k2, 3.0 * k1, 1.0]) if (k1 or k2 or k3) else []
+        real = [r.real for r in np.atleast_1d(roots) if abs(r.imag) < 1e-12 and r.real > 0]
+        return float(min(real)) if real else float("inf")
+
+    def distort(self, pixels: np.ndarray) -> np.ndarray:
+        """Ideal pinhole pixels -> where the lens puts them in the image.
+
+        pixels : array, shape (N, 2)
+            Ideal (undistorted) pixels (u, v) [px], as ``project`` gives them.
+
+        Returns array, shape (N, 2): image pixels [px] (the same as OpenCV's
+        ``projectPoints`` with this K and distortion). NaN stays NaN; points beyond
+        the radius where the lens model folds back (``max_radius_sq``) give NaN.
+        Exactly the input without distortion.
+        """
+        uv = np.asarray(pixels, dtype=float).reshape(-1, 2)
+        if not self.has_distortion:
+            return uv.copy()
+        k1, k2, p1, p2, k3 = self.distortion
+        (fx, fy), (cx, cy) = self.focal_length_px, self.principal_point_px
+        x, y = (uv[:, 0] - cx) / fx, (uv[:, 1] - cy) / fy
+        r2 = x * x + y * y
+        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+        yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+        out = np.stack([fx * xd + cx, fy * yd + cy], axis=1)
+        with np.errstate(invalid="ignore"):
+            out[~(r2 <= self.max_radius_sq)] = np.nan
+        return out
+
+    def undistort(self, pixels: np.ndarray) -> np.ndarray:
+        """Image pixels -> ideal pinhole pixels (the inverse of ``distort``).
+
+        pixels : array, shape (N, 2)
+            Pixels (u, v) measured in the image [px].
+
+        Returns array, shape (N, 2): ideal pixels [px], by ``cv2.undistortPoints``
+        with P = K, iterated to convergence (``UNDISTORT_CRITERIA``). Exactly the
+        input without distortion; NaN rows stay NaN.
+        """
+        uv = np.asarray(pixels, dtype=float).reshape(-1, 2)
+        if not self.has_distortion or len(uv) == 0:
+            return uv.copy()
+        out = np.full(uv.shape, np.nan)
+        ok = np.isfinite(uv).all(axis=1)
+        if ok.any():
+            K = self.K
+            out[ok] = cv2.undistortPoints(uv[ok].reshape(-1, 1, 2), K, np.array(self.distortion), None, None, K,
+                                          UNDISTORT_CRITERIA).reshape(-1, 2)
+        return out
+
     def rays(self, pixels: np.ndarray) -> np.ndarray:
-        """Camera-frame bearing vectors (N, 3) with z = 1 for pixels (N, 2) [px]."""
+        """Camera-frame bearing vectors (N, 3) with z = 1 for ideal (undistorted)
+        pixels (N, 2) [px]."""
         px = np.asarray(pixels, dtype=float).reshape(-1, 2)
         (fx, fy), (cx, cy) = self.focal_length_px, self.principal_point_px
         return np.stack([(px[:, 0] - cx) / fx, (px[:, 1] - cy) / fy, np.ones(len(px))], axis=1)

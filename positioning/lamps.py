@@ -2,13 +2,46 @@
 
 Each lamp is a square emitting face (Table 1: 30 x 30 cm), horizontal, facing down,
 its centre at ``positions_m`` (Table 1: 7 m high, 25 m apart, two rows 10 m apart).
+What a lamp broadcasts may be listed too: its Manchester code (``codes``) or its tone
+(``frequencies_hz``).
+
+Lamp file (``read_lamps_csv`` / ``write_lamps_csv``), ``lamps.csv``::
+
+    id,x_m,y_m,z_m,code,frequency_hz
+    0,0.3556,0.3683,2.46,0,2000.0
+
+One lamp per line after the header: ``id`` (an integer, unique), the centre of its
+emitting face ``x_m, y_m, z_m`` in a right-handed world frame, z up [m]; optional
+columns ``code`` (the Manchester code it broadcasts, an integer >= 0),
+``frequency_hz`` (its tone [Hz]), ``size_m`` (side of its face [m]) and
+``luminance_cd_m2`` [cd/m^2]. An optional column, when present, has a value on every
+line. Blank lines and lines starting with ``#`` are skipped. Bad input (a duplicate
+id, NaN, a missing or unknown column, a value that is not a number) raises
+``LampFileError``, one line naming the file, the line and the column:
+``lamps.csv: line 4: id: 3 is given twice (line 2)``.
 """
 
 from __future__ import annotations
 
+import csv
+import io
+import math
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
+
+from positioning.textfile import write_text_atomic
+
+# What a lamp file's lamps are when it does not say (Table 1's faces).
+DEFAULT_SIZE_M = 0.3
+DEFAULT_LUMINANCE_CD_M2 = 4096.0
+CSV_REQUIRED = ("id", "x_m", "y_m", "z_m")
+CSV_OPTIONAL = ("code", "frequency_hz", "size_m", "luminance_cd_m2")
+
+
+class LampFileError(ValueError):
+    """A lamp file that cannot be used: one line, ``<file>: line <n>: <column>: <what>``."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -23,12 +56,19 @@ class LampMap:
         Side of each square emitting face [m].
     luminance_cd_m2 : array, shape (N,)
         Luminance of each face when fully on [cd/m^2].
+    codes : array, shape (N,), int, or None
+        The Manchester code each lamp broadcasts (>= 0; codes may repeat). None: not
+        given, a lamp then broadcasts ``id mod 2**id_bits`` (``broadcast_codes``).
+    frequencies_hz : array, shape (N,), or None
+        The tone each lamp blinks [Hz] (> 0; Luxapose's scheme). None: not given.
     """
 
     ids: np.ndarray
     positions_m: np.ndarray = field(repr=False)
     size_m: np.ndarray = field(repr=False)
     luminance_cd_m2: np.ndarray = field(repr=False)
+    codes: np.ndarray | None = field(default=None, repr=False)
+    frequencies_hz: np.ndarray | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         ids = np.asarray(self.ids, dtype=np.int64).reshape(-1)
@@ -44,7 +84,19 @@ class LampMap:
         lum = np.broadcast_to(np.asarray(self.luminance_cd_m2, dtype=float), (n,)).copy()
         if np.any(size <= 0) or np.any(lum < 0):
             raise ValueError("lamp size_m must be > 0 and luminance_cd_m2 >= 0")
-        for name, value in (("ids", ids), ("positions_m", pos), ("size_m", size), ("luminance_cd_m2", lum)):
+        fields = [("ids", ids), ("positions_m", pos), ("size_m", size), ("luminance_cd_m2", lum)]
+        if self.codes is not None:
+            raw = np.asarray(self.codes).reshape(-1)
+            codes = raw.astype(np.int64)
+            if codes.shape != (n,) or not np.array_equal(codes, raw) or np.any(codes < 0):
+                raise ValueError(f"codes must be {n} integers >= 0, got {self.codes!r}")
+            fields.append(("codes", codes))
+        if self.frequencies_hz is not None:
+            freq = np.asarray(self.frequencies_hz, dtype=float).reshape(-1)
+            if freq.shape != (n,) or not np.all(np.isfinite(freq)) or np.any(freq <= 0):
+                raise ValueError(f"frequencies_hz must be {n} finite frequencies > 0 [Hz], got {self.frequencies_hz!r}")
+            fields.append(("frequencies_hz", freq))
+        for name, value in fields:
             value.setflags(write=False)
             object.__setattr__(self, name, value)
         object.__setattr__(self, "_index", {int(i): k for k, i in enumerate(ids)})
@@ -74,6 +126,13 @@ class LampMap:
     def __len__(self) -> int:
         return len(self.ids)
 
+    def broadcast_codes(self, id_bits: int) -> np.ndarray:
+        """The Manchester code (N,) each lamp broadcasts: ``codes`` when given, else
+        ``id mod 2**id_bits`` (``positioning.vlc.packet``)."""
+        if self.codes is not None:
+            return self.codes
+        return self.ids % (1 << int(id_bits))
+
     def index_of(self, lamp_ids) -> np.ndarray:
         """Row indices (M,) of the given lamp ids; raise KeyError for unknown ids."""
         try:
@@ -94,3 +153,101 @@ class LampMap:
         h = self.size_m[:, None] / 2.0
         offsets = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], dtype=float)
         return self.positions_m[:, None, :] + offsets[None, :, :] * h[:, :, None]
+
+
+# --- the lamp file ---------------------------------------------------------------------
+
+def _csv_number(text: str, where: str, line: int, column: str) -> float:
+    try:
+        x = float(text)
+    except ValueError:
+        raise LampFileError(f"{where}: line {line}: {column}: needs a number, got {text!r}") from None
+    if not math.isfinite(x):
+        raise LampFileError(f"{where}: line {line}: {column}: needs a finite number, got {text!r}")
+    return x
+
+
+def read_lamps_csv(path, size_m: float = DEFAULT_SIZE_M, luminance_cd_m2: float = DEFAULT_LUMINANCE_CD_M2) -> LampMap:
+    """The lamp map of a lamp file (module docstring); ``size_m`` and
+    ``luminance_cd_m2`` for a file without those columns. LampFileError (one line) on
+    bad input."""
+    where = str(path)
+    try:
+        text = Path(path).read_text(encoding="utf-8-sig")
+    except UnicodeDecodeError:
+        raise LampFileError(f"{where}: file: not a text file") from None
+    except OSError as exc:
+        raise LampFileError(f"{where}: file: cannot read: {exc.strerror or exc}") from None
+    rows = [(k + 1, r) for k, r in enumerate(csv.reader(io.StringIO(text)))]
+    rows = [(k, [c.strip() for c in r]) for k, r in rows if r and any(c.strip() for c in r) and not r[0].lstrip().startswith("#")]
+    if not rows:
+        raise LampFileError(f"{where}: line 1: header: missing (need {','.join(CSV_REQUIRED)})")
+    head_line, header = rows[0]
+    for column in header:
+        if column not in CSV_REQUIRED + CSV_OPTIONAL:
+            raise LampFileError(f"{where}: line {head_line}: {column or '(empty)'}: unknown column "
+                                f"(have {', '.join(CSV_REQUIRED + CSV_OPTIONAL)})")
+        if header.count(column) > 1:
+            raise LampFileError(f"{where}: line {head_line}: {column}: column given twice")
+    for column in CSV_REQUIRED:
+        if column not in header:
+            raise LampFileError(f"{where}: line {head_line}: {column}: missing column")
+    values: dict[str, list] = {c: [] for c in header}
+    first_line_of: dict[int, int] = {}
+    for line, cells in rows[1:]:
+        if len(cells) != len(header):
+            raise LampFileError(f"{where}: line {line}: {header[min(len(cells), len(header) - 1)]}: needs "
+                                f"{len(header)} values ({','.join(header)}), got {len(cells)}")
+        for column, cell in zip(header, cells):
+            if cell == "":
+                raise LampFileError(f"{where}: line {line}: {column}: missing value")
+            if column in ("id", "code"):
+                try:
+                    value = int(cell)
+                except ValueError:  # a whole number written as 3.0 is 3
+                    x = _csv_number(cell, where, line, column)
+                    if not x.is_integer():
+                        raise LampFileError(f"{where}: line {line}: {column}: needs a whole number, got {cell!r}") from None
+                    value = int(x)
+            else:
+                value = _csv_number(cell, where, line, column)
+            values[column].append(value)
+        lamp_id = values["id"][-1]
+        if lamp_id in first_line_of:
+            raise LampFileError(f"{where}: line {line}: id: {lamp_id} is given twice (line {first_line_of[lamp_id]})")
+        first_line_of[lamp_id] = line
+        checks = (("code", lambda v: v >= 0, "must be >= 0"), ("frequency_hz", lambda v: v > 0, "must be > 0 [Hz]"),
+                  ("size_m", lambda v: v > 0, "must be > 0 [m]"), ("luminance_cd_m2", lambda v: v >= 0, "must be >= 0"))
+        for column, ok, what in checks:
+            if column in values and not ok(values[column][-1]):
+                raise LampFileError(f"{where}: line {line}: {column}: {what}, got {values[column][-1]}")
+    n = len(values["id"])
+    pos = np.array([values["x_m"], values["y_m"], values["z_m"]], dtype=float).T.reshape(n, 3)
+    return LampMap(np.array(values["id"], dtype=np.int64), pos,
+                   np.array(values["size_m"], float) if "size_m" in values else size_m,
+                   np.array(values["luminance_cd_m2"], float) if "luminance_cd_m2" in values else luminance_cd_m2,
+                   codes=np.array(values["code"], np.int64) if "code" in values else None,
+                   frequencies_hz=np.array(values["frequency_hz"], float) if "frequency_hz" in values else None)
+
+
+def lamps_csv(lamps: LampMap) -> str:
+    """The lamp file's text (``write_lamps_csv``): floats as Python's ``repr`` (read
+    back exactly); ``size_m`` and ``luminance_cd_m2`` only where they differ from the
+    defaults on some lamp."""
+    columns = list(CSV_REQUIRED)
+    data = [lamps.ids.tolist(), *(lamps.positions_m[:, k].tolist() for k in range(3))]
+    for column, arr, default in (("code", lamps.codes, None), ("frequency_hz", lamps.frequencies_hz, None),
+                                 ("size_m", lamps.size_m, DEFAULT_SIZE_M),
+                                 ("luminance_cd_m2", lamps.luminance_cd_m2, DEFAULT_LUMINANCE_CD_M2)):
+        if arr is not None and (default is None or np.any(arr != default)):
+            columns.append(column)
+            data.append(arr.tolist())
+    lines = [",".join(columns)]
+    for row in zip(*data):
+        lines.append(",".join(str(v) if isinstance(v, int) else repr(float(v)) for v in row))
+    return "\n".join(lines) + "\n"
+
+
+def write_lamps_csv(path, lamps: LampMap) -> None:
+    """Write a lamp file (atomically: the old file or the new one, never half)."""
+    write_text_atomic(path, lamps_csv(lamps))
