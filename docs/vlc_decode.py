@@ -28,6 +28,7 @@ import numpy as np  # noqa: E402
 from drive_sim import render, vlc  # noqa: E402
 from drive_sim import scenario as scenario_mod  # noqa: E402
 from drive_sim.world import build_world  # noqa: E402
+from positioning.vlc.scheme import IdScheme  # noqa: E402
 from positioning.detect import detect_leds_fast  # noqa: E402
 from positioning.vlc import stripes  # noqa: E402
 
@@ -43,7 +44,7 @@ def trial(distance_m: float, exposure_rows: int, seed: int, frames: int) -> tupl
     exposure_s = exposure_rows * ROW_S
     period = 0.1
     chip = (period / (round(period / (exposure_s * 4 / 3)) + 0.5) if exposure_rows < 24
-            else scenario_mod.VlcConfig().chip_s)
+            else IdScheme().chip_s)
     th = math.radians(20.0)
     travel = 5.0 / 3.6 * frames * period
     lamp = (0.5, distance_m * math.cos(th) + 1.0 + travel / 2, 1.3 + distance_m * math.sin(th))

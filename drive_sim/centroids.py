@@ -14,6 +14,8 @@ Used by ``tests/test_render_camera.py`` (acceptance bounds) and
 
 from __future__ import annotations
 
+import dataclasses
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,7 +23,7 @@ import numpy as np
 from drive_sim import ids as ids_mod
 from drive_sim import render
 from drive_sim.world import build_world
-from positioning.detect import detect_leds_fast
+from positioning.detect import detect
 
 
 @dataclass(frozen=True)
@@ -49,10 +51,13 @@ class CentroidCheck:
 
 def check_centroids(scenario, frames: int, min_pixels: int | None = None) -> CentroidCheck:
     """Render ``frames`` frames of ``scenario`` (both cameras), detect the blobs
-    (``detect_leds_fast``, ``min_pixels`` default the scenario's ``min_blob_pixels``),
+    (the receiver's detector with the scenario's ``[positioning.detect]``, ``min_pixels``
+    in place of its own if given),
     label them with the truth lamp they cover (``drive_sim.ids``) and compare each
     centroid with the lamp's rolling-shutter projected centre."""
-    min_pixels = scenario.positioning.min_blob_pixels if min_pixels is None else min_pixels
+    options = scenario.positioning.detect
+    if min_pixels is not None:
+        options = dataclasses.replace(options, min_pixels=min_pixels)
     traj = build_world(scenario).trajectory
     lamps = scenario.lamp_map()
     renderer = render.RigRenderer(scenario, lamps)
@@ -64,7 +69,7 @@ def check_centroids(scenario, frames: int, min_pixels: int | None = None) -> Cen
         images = renderer.render(traj, t_frame, frame_index=k)
         for cam in renderer.rig:
             truth = {t.lamp_id: t for t in render.visible_truth(scenario, cam, traj, t_frame, lamps)}
-            blobs = detect_leds_fast(images[cam.name], min_pixels=min_pixels, gamma=cam.intrinsics.gamma).blobs
+            blobs = detect(images[cam.name], options, cam.intrinsics.gamma).blobs
             labelled, _ = ids_mod.truth_ids(cam.name, blobs, {i: t.centre_px for i, t in truth.items()})
             seen = {d.lamp_id: d.pixel for d in labelled}
             for lamp_id, t in truth.items():

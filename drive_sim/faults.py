@@ -98,6 +98,11 @@ class Faults:
             out.append(d)
         return out
 
+    def wrap_ids(self, identifier):
+        """The identifier the receiver is handed: ``identifier`` itself, or with
+        ``wrong_id_fraction`` one whose detections pass through ``relabel``."""
+        return identifier if self.config.wrong_id_fraction <= 0 else _Relabelled(identifier, self)
+
     def _speedometer_fault(self, t_s: float):
         """(index, SpeedometerFault) active at ``t_s``, or None."""
         return next(((k, f) for k, f in enumerate(self.config.speedometer) if f.from_s <= t_s < f.to_s), None)
@@ -137,3 +142,18 @@ class Faults:
         out += [Message.info(f"frame {k}: fault ends: {x} (t = {t_s:.2f} s)") for x in sorted(self._active - now)]
         self._active = now
         return out
+
+
+class _Relabelled:
+    """An identifier whose every detection may get a wrong lamp id (``Faults.relabel``)."""
+
+    def __init__(self, inner, faults: Faults):
+        self.inner, self.faults = inner, faults
+
+    @property
+    def counts(self) -> dict:
+        return self.inner.counts
+
+    def identify(self, *args, **kwargs):
+        detections, report = self.inner.identify(*args, **kwargs)
+        return self.faults.relabel(detections), report

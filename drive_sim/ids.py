@@ -2,9 +2,11 @@
 handed truth.
 
 With ``[positioning] ids = "truth"`` (a labelled oracle for experiments, and the paper's
-own assumption in its scenarios) the drive loop labels each detected blob with the ID of
-the lamp whose rolling-shutter projection falls on it: perfect VLC decoding. With
-``ids = "decode"`` (the default) the receiver decodes the IDs itself
+own assumption in its scenarios) the drive hands the receiver a ``TruthIds``: an object
+with the identifier's interface (``positioning.receiver.BlobIdentifier``) that labels
+each detected blob with the ID of the lamp whose rolling-shutter projection falls on it
+(perfect VLC decoding), from the truth pixels the drive gives it before each frame.
+With ``ids = "decode"`` (the default) the receiver decodes the IDs itself
 (``positioning.vlc``) and this module only *scores* them (``truth_label``), in the
 metrics. Nothing else of the truth reaches the receiver.
 """
@@ -48,6 +50,29 @@ def truth_ids(
             ))
         detections.append(Detection(camera, int(inside[0][0]), (float(u), float(v))))
     return detections, messages
+
+
+class TruthIds:
+    """The labelled oracle, with the identifier's interface: ``see`` the frame's truth
+    pixels (camera -> {lamp id: (u, v)}), then ``identify`` labels every blob by
+    ``truth_ids``. It reports no ``BlobId`` (nothing is decoded); what it noticed (a
+    blob on no lamp, merged lamps) waits in ``messages`` for the drive to log."""
+
+    def __init__(self):
+        self.truth_pixels: dict[str, dict[int, tuple[float, float]]] = {}
+        self.messages: list[Message] = []
+        self.counts = {"ambiguous": 0}
+
+    def see(self, truth_pixels: dict[str, dict[int, tuple[float, float]]]) -> None:
+        self.truth_pixels = truth_pixels
+
+    def identify(self, t_s, images, blobs, pred=None, speed_mps=None, yaw_rate_rps=None, coarse=None):
+        detections: list[Detection] = []
+        for camera, camera_blobs in blobs.items():
+            labelled, notes = truth_ids(camera, camera_blobs, self.truth_pixels.get(camera, {}))
+            detections += labelled
+            self.messages += notes
+        return detections, []
 
 
 def lamps_on(blob, truth_pixels: dict[int, tuple[float, float]], margin_px: float = 2.0) -> list[tuple[int, float]]:

@@ -1,5 +1,6 @@
-"""The drive loop: at every camera frame render both rolling-shutter frames, detect
-the lamps, label them (``ids``), solve with every configured solver, track, record.
+"""The drive loop: at every camera frame render both rolling-shutter frames, hand them
+to the receiver (``positioning.receiver.Receiver.step``: detect, demodulate, identify,
+solve, track), score its answer against truth, record.
 
 A run is a pure function of (scenario, seed): same scenario file, same numbers.
 Time convention: frame k starts (row 0 starts exposing) at ``t_frame = k * interval``;
@@ -27,12 +28,10 @@ from drive_sim.scenario import Scenario, load
 from drive_sim.sensors import Sensors
 from drive_sim.step import StepResult
 from drive_sim.world import build_world, frame_times
-from positioning.detect import detect_leds_fast
 from positioning.obsfile import write_json_atomic, write_obs
 from positioning.receiver import Receiver
 from positioning.records import Fix
 from positioning.tracking import nees
-from positioning.vlc.stripes import demodulate_blobs
 
 STAGES = ("render", "detect", "identify", "solve", "track", "record", "step")  # "identify": decoding, blob tracking, association
 
@@ -149,10 +148,26 @@ def error_stats(errors) -> dict:
     }
 
 
-class Drive:
-    """One drive of a scenario, stepped frame by frame (``run`` drives it all)."""
+def build_receiver(scenario: Scenario, rig=None, lamps=None, identifier=None) -> Receiver:
+    """The receiver a drive of ``scenario`` runs, built from the scenario's configuration
+    alone: what a car knows of itself -- its rig (``rig``: a miscalibrated one, say),
+    its lamp map (``lamps``: the true one unless given), ``[positioning]`` listening for
+    what the lamps broadcast, the tracker's tuning, the sensors' spec bounds and noise
+    levels (never the drawn biases). ``identifier``: the labelled oracle
+    (``ids = "truth"``), else the receiver decodes by itself."""
+    setup = scenario.receiver_setup()
+    return Receiver(scenario.rig_model() if rig is None else rig, scenario.lamp_map() if lamps is None else lamps,
+                    setup.positioning, setup.tracking, setup.sensors, identifier)
 
-    def __init__(self, scenario: Scenario):
+
+class Drive:
+    """One drive of a scenario, stepped frame by frame (``run`` drives it all): render,
+    the receiver's frame pipeline (``positioning.receiver.Receiver.step``), score.
+
+    receiver_rig : the rig the receiver believes it has (default: the true one)
+    """
+
+    def __init__(self, scenario: Scenario, receiver_rig=None):
         self.scenario = scenario
         self.world = build_world(scenario)
         self.rig = scenario.rig_model()
@@ -161,12 +176,12 @@ class Drive:
         self.sensors = Sensors(scenario)
         self.times = frame_times(scenario)
         self.faults = Faults(scenario, self.lamps)
-        # the receiver gets only what a car knows of itself: its own config, the tracker's
-        # tuning, the sensors' spec bounds and noise levels (never the drawn biases), and
-        # its lamp map (the true one unless [faults] map_errors says otherwise)
-        self.receiver = Receiver(self.rig, self.faults.receiver_lamps(self.lamps), scenario.positioning,
-                                 scenario.tracking, scenario.sensor_specs(), scenario.vlc.packet,
-                                 scenario.frame_scheme())
+        self.decode = scenario.positioning.ids == "decode"
+        # ids = "truth": the one labelled door for truth (drive_sim.ids), shown each frame's truth pixels
+        self.oracle = None if self.decode else ids_mod.TruthIds()
+        lamps = self.faults.receiver_lamps(self.lamps)  # the receiver's map: [faults] map_errors applied
+        self.receiver = build_receiver(scenario, receiver_rig, lamps, self.oracle)
+        self.receiver.identifier = self.faults.wrap_ids(self.receiver.identifier)  # [faults] wrong_id_fraction
         # what the lamps broadcast ([vlc]); a dead lamp ([faults]) stays dark whatever it would send
         self.waveforms = {**(vlc.waveforms(scenario.vlc, self.lamps, scenario.seed, scenario.drive.frame_rate_hz) or {}),
                           **(self.faults.waveforms() or {})} or None
@@ -201,40 +216,30 @@ class Drive:
             step.images[name] = np.zeros_like(step.images[name])
             faults.counts["blind_frames"][name] += 1
         step.timing_ms["render"] = (time.perf_counter() - tic) * 1e3
-
-        # --- detect + lamp IDs (decoded by the receiver, or the truth oracle) ------
-        tic = time.perf_counter()
-        detections = []
-        decode = sc.positioning.ids == "decode"
+        # the lamps' true rolling-shutter pixels: to score the receiver (and, ids = "truth", the oracle's labels)
         for cam in self.rig:
-            result = detect_leds_fast(step.images[cam.name], min_pixels=sc.positioning.min_blob_pixels,
-                                      gamma=cam.intrinsics.gamma)  # centroids in linear exposure
-            step.blobs[cam.name] = list(result.blobs)
-            if sc.vlc.scheme in ("manchester", "frame"):  # centroids weighted by coverage, not by the modulated light
-                step.blobs[cam.name] = demodulate_blobs(step.images[cam.name], result.blobs, cam.intrinsics.gamma)
-            truth_list = render.visible_truth(sc, cam, traj, t_frame, lamps=self.lamps)
-            step.truth_pixels[cam.name] = {int(t.lamp_id): (float(t.centre_px[0]), float(t.centre_px[1])) for t in truth_list}
-            if decode:  # truth only to score the receiver's IDs
-                step.blob_truth[cam.name] = [ids_mod.truth_label(b, step.truth_pixels[cam.name]) for b in step.blobs[cam.name]]
-            else:
-                labelled, notes = ids_mod.truth_ids(cam.name, step.blobs[cam.name], step.truth_pixels[cam.name])
-                detections.extend(labelled)
-                step.messages.extend(notes)
-        step.timing_ms["detect"] = (time.perf_counter() - tic) * 1e3
-        t_stamp = faults.receiver_time(t_s)  # the frame time the receiver is given (one stamp per frame)
-        if decode:
-            tic = time.perf_counter()
-            step.gnss = self.sensors.gnss(truth.position_m, truth.heading_rad)
-            detections, step.blob_ids = self.receiver.identify(t_stamp, step.images, step.blobs,
-                                                                step.speedometer_mps, step.gyro_rps, step.gnss)
-            step.timing_ms["identify"] = (time.perf_counter() - tic) * 1e3
-        step.detections = tuple(faults.relabel(detections))
+            step.truth_pixels[cam.name] = {int(t.lamp_id): (float(t.centre_px[0]), float(t.centre_px[1]))
+                                           for t in render.visible_truth(sc, cam, traj, t_frame, lamps=self.lamps)}
 
-        # --- the receiver: solvers and tracker (positioning.receiver) ---------------
-        out = self.receiver.process(t_stamp, step.detections, step.speedometer_mps, step.gyro_rps)
+        # --- the receiver: detect, demodulate, identify, solve, track (positioning.receiver)
+        t_stamp = faults.receiver_time(t_s)  # the frame time the receiver is given (one stamp per frame)
+        if self.decode:
+            step.gnss = self.sensors.gnss(truth.position_m, truth.heading_rad)
+        else:
+            self.oracle.see(step.truth_pixels)
+        out = self.receiver.step(t_stamp, step.images, step.speedometer_mps, step.gyro_rps, step.gnss)
+        if self.oracle is not None:
+            step.messages += self.oracle.messages
+            self.oracle.messages = []
+        step.blobs, step.blob_ids, step.detections = out.blobs, out.blob_ids, out.frame.detections
+        if self.decode:  # truth only to score the receiver's IDs
+            step.blob_truth = {cam: [ids_mod.truth_label(b, step.truth_pixels[cam]) for b in bl]
+                               for cam, bl in step.blobs.items()}
         step.observation = out.frame
         step.fixes, step.track = out.fixes, out.track
         step.timing_ms.update(out.timing_ms)
+
+        # --- score ------------------------------------------------------------------
         # the receiver's notes (a sensor it did not use) repeat while the condition lasts
         step.messages += [Message.warn(f"frame {k}: {note}", key=f"receiver/{note.split(':')[0]}") for note in out.notes]
         self.acc.faulty[k] = bool(blind) or faults.speedometer_faulty(t_s)  # a transient fault is active
@@ -300,7 +305,7 @@ class Drive:
                 "nis_dof": 3,
             }
         out["ids"] = self.ids.metrics(self.acc, self.times[0] + self.scenario.camera.exposure_s / 2.0,
-                                      self.receiver.identifier, self.scenario.gnss.enabled)
+                                      self.receiver.identifier if self.decode else None, self.scenario.gnss.enabled)
         if self.scenario.faults.any:
             out["faults"] = self._fault_metrics(names)
         return out

@@ -1,32 +1,31 @@
 """Scenario files (``scenarios/*.toml``): the one loader and the one typed config.
 
-Every key is documented in ``scenarios/README.md``. Validation is strict: an unknown
-key, a wrong type, NaN/inf or a value out of range raises ``ScenarioError`` with one
-line naming the file and the key.
+Every key is documented in ``scenarios/README.md``. Validation is strict (the
+receiver's own converter, ``positioning.config.build``): an unknown key, a wrong type,
+NaN/inf or a value out of range raises ``ScenarioError`` with one line naming the file
+and the key.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import math
 import tomllib
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from drive_sim.checks import Check
-from drive_sim import vlc
 from positioning.camera import CameraIntrinsics, Rig, RigCamera
+from positioning.config import ConfigError, ReceiverSetup, build
 from positioning.lamps import LampMap
 from positioning.receiver import ReceiverConfig, check_tracking
 from positioning.tracking import SensorSpecs, TrackerParams
-from positioning.vlc.packet import ManchesterPacket
+from positioning.vlc.scheme import IdScheme
 
 
-class ScenarioError(ValueError):
+class ScenarioError(ConfigError):
     """A scenario file that cannot be used; the message is one line: where and what."""
 
 
@@ -381,42 +380,6 @@ class FaultsConfig:
 
 
 @dataclass(frozen=True)
-class VlcConfig:
-    """The scenario's ``[vlc]`` table (units in brackets).
-
-    scheme : "none", "manchester" or "frame"
-    chip_s : Manchester chip [s] (0.1 s / 3600.5 = 27.8 us: 4/3 of a Table 1 row, and half
-        a chip of phase shift from one 10 Hz frame to the next)
-    id_bits : bits of each lamp's broadcast code (code = lamp id mod 2**id_bits)
-    off_level : relative intensity of an off chip, in [0, 1)
-    clock_ppm : bound of each lamp's clock frequency error [ppm]
-    carrier_hz : frame scheme: bit-0 square wave [Hz]; must be a multiple of the frame rate
-    frame_rate_hz : frame scheme: the nominal camera frame rate [Hz] (0 = the drive's)
-    """
-
-    scheme: str = "none"
-    chip_s: float = 0.1 / 3600.5
-    id_bits: int = 6
-    off_level: float = 0.2
-    clock_ppm: float = 10.0
-    carrier_hz: float = 400.0
-    frame_rate_hz: float = 0.0
-
-    def validate(self, where: str) -> None:
-        _check(self.scheme in vlc.SCHEMES, f"{where}.scheme", f"must be one of {', '.join(vlc.SCHEMES)}, got {self.scheme!r}")
-        _check(1e-6 <= self.chip_s <= 1e-2, f"{where}.chip_s", f"must be in [1e-6, 1e-2] s, got {self.chip_s}")
-        _check(1 <= self.id_bits <= 32, f"{where}.id_bits", f"must be in [1, 32], got {self.id_bits}")
-        _check(0 <= self.off_level < 1, f"{where}.off_level", f"must be in [0, 1), got {self.off_level}")
-        _check(0 <= self.clock_ppm <= 1000, f"{where}.clock_ppm", f"must be in [0, 1000], got {self.clock_ppm}")
-        _check(self.carrier_hz > 0, f"{where}.carrier_hz", f"must be > 0, got {self.carrier_hz}")
-        _check(self.frame_rate_hz >= 0, f"{where}.frame_rate_hz", f"must be >= 0 (0 = the drive's), got {self.frame_rate_hz}")
-
-    @property
-    def packet(self) -> ManchesterPacket:
-        return ManchesterPacket(self.chip_s, self.id_bits, self.off_level, self.clock_ppm)
-
-
-@dataclass(frozen=True)
 class RecordConfig:
     image_scale: float = 0.25  # camera images downscaled by this factor in the .rrd
     jpeg_quality: int = 80  # JPEG quality of recorded images
@@ -447,7 +410,7 @@ class Scenario:
     record: RecordConfig = field(default_factory=RecordConfig)
     check: tuple[Check, ...] = ()  # [[check]] error bounds for `drive-sim run --check` (drive_sim.checks)
     faults: FaultsConfig = field(default_factory=FaultsConfig)
-    vlc: VlcConfig = field(default_factory=VlcConfig)  # what the lamps broadcast (drive_sim.vlc)
+    vlc: IdScheme = IdScheme()  # what the lamps broadcast (drive_sim.vlc); the receiver's positioning.vlc listens
     source: str = "<defaults>"  # path the scenario was read from
 
     def validate(self, where: str) -> None:
@@ -455,7 +418,7 @@ class Scenario:
         _check(len(self.rig) >= 1, f"{where}: rig", "needs at least one camera")
         names = [r.name for r in self.rig]
         _check(len(set(names)) == len(names), f"{where}: rig", f"camera names must be unique, got {names}")
-        for key in ("drive", "speedometer", "gyro", "gnss", "lights", "camera", "effects", "render", "record", "faults", "vlc"):
+        for key in ("drive", "speedometer", "gyro", "gnss", "lights", "camera", "effects", "render", "record", "faults"):
             getattr(self, key).validate(f"{where}: {key}")
         for k, r in enumerate(self.rig):
             r.validate(f"{where}: rig[{k}]")
@@ -482,37 +445,30 @@ class Scenario:
         self._check_physics(where)
 
     def _check_vlc(self, where: str) -> None:
-        """[vlc] against the rest: decoded IDs need lamps that broadcast them; the frame
-        scheme's carrier must be a multiple of its frame rate (two frames then sample one
-        level of a bit 0)."""
-        v = self.vlc
+        """[vlc] (what the lamps send) and [positioning.vlc] (what the receiver listens
+        for) against the rest: decoded IDs need a scheme that broadcasts them and an
+        exposure that reads it; the frame scheme's carrier must be a multiple of its
+        frame rate (two frames then sample one level of a bit 0)."""
+        listen = self.receiver_config().vlc
         if self.positioning.ids == "decode":
-            _check(v.scheme in ("manchester", "frame"), f"{where}: positioning.ids",
-                   f"'decode' (the default) reads the IDs the lamps broadcast, and [vlc] scheme = {v.scheme!r} "
+            _check(listen.decodes, f"{where}: positioning.ids",
+                   f"'decode' (the default) reads the IDs the lamps broadcast, and [vlc] scheme = {listen.scheme!r} "
                    f"broadcasts none: set [vlc] scheme = 'manchester' or 'frame', or ids = 'truth' (the labelled oracle)")
             exposure = self.camera.exposure_s
-            if v.scheme == "frame":  # an exposure of a whole carrier period averages the square wave to 1/2
-                _check(exposure * (v.carrier_hz + 0.5 * (v.frame_rate_hz or self.drive.frame_rate_hz)) <= 0.35,
+            if listen.scheme == "frame":  # an exposure of a whole carrier period averages the square wave to 1/2
+                _check(exposure * (listen.carrier_hz + 0.5 * listen.frame_rate_hz) <= 0.35,
                        f"{where}: positioning.ids",
                        f"'decode' of the frame scheme needs an exposure of at most 0.35 carrier periods: "
-                       f"{exposure * 1e6:.3g} us against {v.carrier_hz:g} Hz")
-            _check(v.scheme == "frame" or exposure <= v.chip_s, f"{where}: positioning.ids",
+                       f"{exposure * 1e6:.3g} us against {listen.carrier_hz:g} Hz")
+            _check(listen.scheme == "frame" or exposure <= listen.chip_s, f"{where}: positioning.ids",
                    f"'decode' needs stripes: an exposure of {exposure * 1e6:.3g} us averages chips of "
-                   f"{v.chip_s * 1e6:.3g} us away (an exposure of about 3/4 chip shows them)")
-        if v.scheme == "frame":
-            rate = v.frame_rate_hz or self.drive.frame_rate_hz
-            ratio = v.carrier_hz / rate
-            _check(abs(ratio - round(ratio)) < 1e-9, f"{where}: vlc.carrier_hz",
-                   f"must be a multiple of the frame rate {rate:g} Hz, got {v.carrier_hz:g}")
-
-    def frame_scheme(self):
-        """The frame-rate scheme the receiver decodes (``positioning.vlc.frames.FrameScheme``),
-        None unless [vlc] scheme = "frame"."""
-        if self.vlc.scheme != "frame":
-            return None
-        from positioning.vlc.frames import FrameScheme
-
-        return FrameScheme(self.vlc.frame_rate_hz or self.drive.frame_rate_hz, self.vlc.carrier_hz, self.vlc.packet)
+                   f"{listen.chip_s * 1e6:.3g} us away (an exposure of about 3/4 chip shows them)")
+        for key, v in (("vlc", self.vlc), ("positioning.vlc", listen)):
+            if v.scheme == "frame":
+                rate = v.frame_rate_hz or self.drive.frame_rate_hz
+                ratio = v.carrier_hz / rate
+                _check(abs(ratio - round(ratio)) < 1e-9, f"{where}: {key}.carrier_hz",
+                       f"must be a multiple of the frame rate {rate:g} Hz, got {v.carrier_hz:g}")
 
     def memory_estimate_bytes(self) -> int:
         """Peak memory a drive of this scenario needs, estimated from its sizes [B]
@@ -564,6 +520,19 @@ class Scenario:
     def lamp_map(self) -> LampMap:
         return self.lights.lamp_map()
 
+    def receiver_config(self) -> ReceiverConfig:
+        """[positioning] as the car runs it: listening for what the lamps broadcast
+        unless [positioning.vlc] says otherwise, the frame scheme at the drive's frame
+        rate unless its table names one."""
+        listen = self.positioning.vlc or self.vlc
+        if listen.scheme == "frame" and not listen.frame_rate_hz:
+            listen = dataclasses.replace(listen, frame_rate_hz=self.drive.frame_rate_hz)
+        return dataclasses.replace(self.positioning, vlc=listen)
+
+    def receiver_setup(self) -> ReceiverSetup:
+        """Everything the car's receiver is configured with (besides its rig and map)."""
+        return ReceiverSetup(self.receiver_config(), self.tracking, self.sensor_specs())
+
     def sensor_specs(self) -> SensorSpecs:
         """What the car knows of its sensors: the spec bounds and noise levels of
         [speedometer] and [gyro] and the camera clock's spec, never the errors a run draws."""
@@ -590,74 +559,19 @@ class Scenario:
         return cls(positioning=ReceiverConfig(ids="truth"))
 
     def replace(self, **sections) -> "Scenario":
-        """A copy with whole sections replaced, or ``section__key=value`` for one key."""
+        """A copy with whole sections replaced, or ``section__key=value`` (any depth:
+        ``positioning__rig__map_std_m=0.03``) for one key."""
+
+        def put(obj, path: list[str], value):
+            if len(path) == 1:
+                return dataclasses.replace(obj, **{path[0]: value})
+            return dataclasses.replace(obj, **{path[0]: put(getattr(obj, path[0]), path[1:], value)})
+
         out = self
         for key, value in sections.items():
-            if "__" in key:
-                sec, sub = key.split("__", 1)
-                out = dataclasses.replace(out, **{sec: dataclasses.replace(getattr(out, sec), **{sub: value})})
-            else:
-                out = dataclasses.replace(out, **{key: value})
+            out = put(out, key.split("__"), value)
         out.validate(out.source)
         return out
-
-
-# --- generic, strict TOML -> dataclass conversion ------------------------------------
-
-# Keys whose value may be +inf (TOML ``inf``): "no limit".
-_INF_OK = {"dlt_max_reprojection_rms_px"}
-
-
-def _convert(value, tp, where: str):
-    origin = typing.get_origin(tp)
-    args = typing.get_args(tp)
-    if origin is typing.Union or (origin is not None and str(origin) == "<class 'types.UnionType'>"):
-        non_none = [a for a in args if a is not type(None)]
-        return _convert(value, non_none[0], where)
-    if tp is float:
-        _check(isinstance(value, (int, float)) and not isinstance(value, bool), where, f"must be a number, got {value!r}")
-        _check(math.isfinite(value) or (value == math.inf and where.rpartition(".")[2] in _INF_OK), where,
-               f"must be finite, got {value!r}" + (" (inf = no gate)" if where.rpartition(".")[2] in _INF_OK else ""))
-        return float(value) + 0.0  # -0.0 -> 0.0: it passes ">= 0" but numpy's normal() rejects it as a scale
-    if tp is int:
-        _check(isinstance(value, int) and not isinstance(value, bool), where, f"must be an integer, got {value!r}")
-        return int(value)
-    if tp is bool:
-        _check(isinstance(value, bool), where, f"must be true or false, got {value!r}")
-        return value
-    if tp is str:
-        _check(isinstance(value, str), where, f"must be a string, got {value!r}")
-        return value
-    if dataclasses.is_dataclass(tp):
-        _check(isinstance(value, dict), where, f"must be a table, got {value!r}")
-        return _build(tp, value, where)
-    if origin is tuple:
-        _check(isinstance(value, list), where, f"must be an array, got {value!r}")
-        if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_convert(v, args[0], f"{where}[{k}]") for k, v in enumerate(value))
-        _check(len(value) == len(args), where, f"must have {len(args)} elements, got {len(value)}")
-        return tuple(_convert(v, a, f"{where}[{k}]") for k, (v, a) in enumerate(zip(value, args)))
-    raise TypeError(f"unsupported config type {tp} at {where}")
-
-
-def _build(cls, table: dict, where: str):
-    hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls)}
-    if cls is Scenario:
-        names.discard("source")  # set by the loader, not by the file
-    kwargs = {}
-    for key, value in table.items():
-        if key not in names:
-            near = difflib.get_close_matches(key, sorted(names), n=1)
-            hint = f"did you mean {near[0]!r}? " if near else ""
-            _check(False, f"{where}.{key}" if where else key, f"unknown key ({hint}known: {', '.join(sorted(names))})")
-        kwargs[key] = _convert(value, hints[key], f"{where}.{key}" if where else key)
-    try:
-        return cls(**kwargs)
-    except ValueError as exc:  # the receiver's own dataclasses validate themselves ("key: what")
-        if isinstance(exc, ScenarioError):
-            raise
-        raise ScenarioError(f"{where}.{exc}" if where else str(exc)) from None
 
 
 def _read_table(path: Path, chain: tuple[Path, ...] = ()) -> dict:
@@ -700,7 +614,7 @@ def load(path: str | Path) -> Scenario:
 def from_dict(table: dict, source: str = "<dict>") -> Scenario:
     """Build a validated Scenario from a parsed TOML table."""
     try:
-        scenario = _build(Scenario, table, "")
+        scenario = build(Scenario, table, "", error=ScenarioError, skip=("source",))
     except ScenarioError as exc:
         raise ScenarioError(f"{source}: {exc}") from None
     scenario = dataclasses.replace(scenario, source=source)

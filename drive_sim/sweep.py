@@ -182,7 +182,7 @@ def indoor_scenario(quick: bool) -> Scenario:
         # `dlt` is "without the proposed algorithm" (one camera); the DLTs get no gate;
         # the paper's own assumption that every LED is identified (the labelled oracle)
         "positioning": {"solvers": ["dlt", "paper_dlt", "rig"], "velocity": "speedometer",
-                        "dlt_max_reprojection_rms_px": math.inf, "ids": "truth"},
+                        "dlt": {"max_rms_px": math.inf}, "ids": "truth"},
         "tracking": {"enabled": False},
     }
     from drive_sim.scenario import from_dict
@@ -252,8 +252,8 @@ def _indoor_points(quick: bool) -> list[SweepPoint]:
 def _map_error_points(quick: bool) -> list[SweepPoint]:
     base = tracked_scenario(quick)
     sigmas_cm = (0.0, 5.0, 10.0) if quick else (0.0, 1.0, 2.0, 3.0, 5.0, 7.0, 10.0)
-    # the receiver told the survey's std ([positioning] map_std_m) or taking the map as exact
-    return [SweepPoint(variant, s, base.replace(positioning__map_std_m=s / 100.0 if known else 0.0), map_error_sigma_m=s / 100.0)
+    # the receiver told the survey's std ([positioning.rig] map_std_m) or taking the map as exact
+    return [SweepPoint(variant, s, base.replace(positioning__rig__map_std_m=s / 100.0 if known else 0.0), map_error_sigma_m=s / 100.0)
             for variant, known in (("survey std known to the receiver", True), ("map taken as exact", False))
             for s in sigmas_cm]
 
@@ -266,8 +266,8 @@ def _calibration_points(quick: bool) -> list[SweepPoint]:
     points = [SweepPoint(kind, v, base, (kind, v)) for kind, values in kinds.items() for v in values]
     # the same errors with their std known to the receiver (the rig solver's consider terms;
     # a mount error of size v in a random direction is v / sqrt(3) per axis)
-    known = {"mount angle [deg]": lambda v: {"positioning__mount_std_deg": v / math.sqrt(3)},
-             "focal length [%]": lambda v: {"positioning__focal_std_fraction": v / 100.0}}
+    known = {"mount angle [deg]": lambda v: {"positioning__rig__mount_std_deg": v / math.sqrt(3)},
+             "focal length [%]": lambda v: {"positioning__rig__focal_std_fraction": v / 100.0}}
     points += [SweepPoint(f"{kind} (std known)", v, base.replace(**std(v)), (kind, v))
                for kind, std in known.items() for v in kinds[kind]]
     return points
@@ -310,7 +310,7 @@ SWEEPS: dict[str, SweepSpec] = {s.name: s for s in (
               _indoor_points, chunk_frames=None),
     SweepSpec("map_error", "lamp survey error sigma [cm]", "beyond the paper",
               "(not in the paper) The lamp map is surveyed with an error of sigma per axis; the receiver knows the "
-              "survey's std ([positioning] map_std_m, the rig solver's consider term) or takes the map as exact.",
+              "survey's std ([positioning.rig] map_std_m, the rig solver's consider term) or takes the map as exact.",
               _map_error_points, chunk_frames=None, repeats=lambda quick: 1 if quick else 2),
     SweepSpec("calibration", "calibration error (per variant)", "beyond the paper",
               "(not in the paper) The receiver's rig calibration is off: mounting angle, mounting offset or focal length; "
@@ -388,14 +388,10 @@ def run_task(task: Task) -> TaskResult:
     """Drive frames [frame_start, frame_stop) of the task's scenario; one row per frame
     and solver (errors NaN and ``failure`` set where a solver gave no fix)."""
     from drive_sim.loop import Drive
-    from positioning.receiver import Receiver
 
     sc = task.sweep_point.scenario
-    drive = Drive(sc)
-    if task.sweep_point.calibration is not None:
-        kind, size = task.sweep_point.calibration
-        drive.receiver = Receiver(miscalibrated_rig(sc, kind, size, sc.seed), drive.faults.receiver_lamps(drive.lamps),
-                                  sc.positioning, sc.tracking, sc.sensor_specs())
+    calibration = task.sweep_point.calibration
+    drive = Drive(sc, receiver_rig=None if calibration is None else miscalibrated_rig(sc, *calibration, sc.seed))
     names = list(sc.positioning.solvers) + (["kalman"] if sc.tracking.enabled else [])
     compensated = {n: ("yes" if n == "kalman" or solvers_mod.spec(n).compensated else "no") for n in names}
     out = TaskResult()

@@ -117,7 +117,7 @@ def clocks(lamps: LampMap, seed: int, period_s: float, ppm: float) -> tuple[np.n
 
 def waveforms(config, lamps: LampMap, seed: int, frame_rate_hz: float) -> dict | None:
     """Lamp id -> waveform of every lamp under ``config`` (the scenario's ``[vlc]``,
-    ``drive_sim.scenario.VlcConfig``; None for scheme "none")."""
+    ``positioning.vlc.scheme.IdScheme``; None for scheme "none")."""
     if config.scheme == "none":
         return None
     if config.scheme == "manchester":

@@ -74,6 +74,46 @@ RECOMMENDED_CENTROID = "centroid_weighted_px"
 # Smallest component kept as a blob [px] (any number of rows, one included): module docstring.
 MIN_BLOB_PIXELS = 4
 
+THRESHOLD_RULES = ("noise", "otsu")
+FACTORS = (1, 2, 4, 8)
+
+
+@dataclass(frozen=True)
+class DetectOptions:
+    """Every knob of the detector (``detect``; the receiver's ``[positioning.detect]``).
+
+    min_pixels : components with fewer pixels are rejected ("small") [px]
+    kernel_px : side of the opening's square window [px], odd; None = ``default_kernel_px``
+        widened by ``fit_kernel_px`` where the frame's largest bright blob would not fit
+    min_contrast : least LED grey above the background [grey levels]
+    noise_sigmas : threshold floor above the median, in robust noise sigmas
+    threshold_rule : "noise" (the noise floor) or "otsu" (the paper's step 4, raised to
+        the floor); the module docstring says why "noise" is the default
+    factor : ``detect_leds_fast``'s max-pooling factor of the candidate search (1, 2, 4, 8)
+    """
+
+    min_pixels: int = MIN_BLOB_PIXELS
+    kernel_px: int | None = None
+    min_contrast: float = 12.0
+    noise_sigmas: float = 8.0
+    threshold_rule: str = "noise"
+    factor: int = 4
+
+    def __post_init__(self) -> None:
+        if self.min_pixels < 1:
+            raise ValueError(f"min_pixels: must be >= 1, got {self.min_pixels}")
+        if self.kernel_px is not None and not (self.kernel_px >= 3 and self.kernel_px % 2 == 1):
+            raise ValueError(f"kernel_px: must be odd and >= 3 (or absent: automatic), got {self.kernel_px}")
+        if not (self.min_contrast > 0 and np.isfinite(self.min_contrast)):
+            raise ValueError(f"min_contrast: must be > 0 [grey], got {self.min_contrast}")
+        if not (self.noise_sigmas > 0 and np.isfinite(self.noise_sigmas)):
+            raise ValueError(f"noise_sigmas: must be > 0, got {self.noise_sigmas}")
+        if self.threshold_rule not in THRESHOLD_RULES:
+            raise ValueError(f"threshold_rule: must be one of {', '.join(THRESHOLD_RULES)}, got {self.threshold_rule!r}")
+        if self.factor not in FACTORS:
+            raise ValueError(f"factor: must be one of {', '.join(map(str, FACTORS))}, got {self.factor}")
+
+
 _SQUARE3 = cv2.getStructuringElement(cv2.MORPH_RECT, (3, 3))
 
 # Bounding box of a blob: ((r0, r1), (c0, c1)), rows and columns inclusive [px].
@@ -177,7 +217,7 @@ def fit_kernel_px(image: np.ndarray, kernel_px: int, min_contrast: float = 12.0)
 
 
 def _check_rule(threshold_rule: str) -> None:
-    if threshold_rule not in ("noise", "otsu"):
+    if threshold_rule not in THRESHOLD_RULES:
         raise ValueError(f"threshold_rule must be 'noise' or 'otsu', got {threshold_rule!r}")
 
 
@@ -310,11 +350,11 @@ def _measure(
 
 def detect_leds(
     image: np.ndarray,
-    min_pixels: int = MIN_BLOB_PIXELS,
-    kernel_px: int | None = None,
-    min_contrast: float = 12.0,
-    noise_sigmas: float = 8.0,
-    threshold_rule: str = "noise",
+    min_pixels: int = DetectOptions.min_pixels,
+    kernel_px: int | None = DetectOptions.kernel_px,
+    min_contrast: float = DetectOptions.min_contrast,
+    noise_sigmas: float = DetectOptions.noise_sigmas,
+    threshold_rule: str = DetectOptions.threshold_rule,
     gamma: float = 2.2,
 ) -> DetectionResult:
     """Paper Algorithm 2 on the whole frame at full resolution.
@@ -425,13 +465,13 @@ def _blobs_from_full(img, no_bg, threshold, bias, gamma, factor, min_pixels):
 
 def detect_leds_fast(
     image: np.ndarray,
-    min_pixels: int = MIN_BLOB_PIXELS,
-    kernel_px: int | None = None,
-    min_contrast: float = 12.0,
-    noise_sigmas: float = 8.0,
-    threshold_rule: str = "noise",
+    min_pixels: int = DetectOptions.min_pixels,
+    kernel_px: int | None = DetectOptions.kernel_px,
+    min_contrast: float = DetectOptions.min_contrast,
+    noise_sigmas: float = DetectOptions.noise_sigmas,
+    threshold_rule: str = DetectOptions.threshold_rule,
     gamma: float = 2.2,
-    factor: int = 4,
+    factor: int = DetectOptions.factor,
 ) -> DetectionResult:
     """Algorithm 2, exactly (same threshold, blobs and centroids as ``detect_leds``),
     with the search on a small frame and the measurement at full size.
@@ -460,7 +500,7 @@ def detect_leds_fast(
     less (``python tests/test_detect.py`` for wall times).
     """
     _check_rule(threshold_rule)
-    if factor not in (1, 2, 4, 8):
+    if factor not in FACTORS:
         raise ValueError(f"factor must be 1, 2, 4 or 8, got {factor}")
     img = _check_image(image)
     H, W = img.shape
@@ -533,3 +573,10 @@ def _detect_exact_histogram(img, k, min_pixels, min_contrast, noise_sigmas, thre
         return DetectionResult((), (), None, k)
     blobs, rejected = _blobs_from_full(img, no_bg, threshold, bias, gamma, factor, min_pixels)
     return DetectionResult(tuple(blobs), tuple(rejected), threshold, k)
+
+
+def detect(image: np.ndarray, options: DetectOptions = DetectOptions(), gamma: float = 2.2) -> DetectionResult:
+    """The receiver's detector: ``detect_leds_fast`` with ``options`` (Algorithm 2,
+    exactly); ``gamma`` is the camera's (``CameraIntrinsics.gamma``)."""
+    return detect_leds_fast(image, options.min_pixels, options.kernel_px, options.min_contrast, options.noise_sigmas,
+                            options.threshold_rule, gamma, options.factor)

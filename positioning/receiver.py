@@ -1,7 +1,13 @@
-"""The receiver's frame-by-frame loop: labelled detections and sensor readings in,
-fixes from every configured solver and the tracked state out.
+"""The receiver's frame pipeline: a rig frame's images and sensor readings in, fixes
+from every configured solver and the tracked state out (``Receiver.step``); or, one
+stage later, labelled detections in (``Receiver.process``: OBS.json files).
 
 What it composes (each piece is its own module):
+- detection (``positioning.detect``) and, where the lamps broadcast, centroids
+  demodulated from the stripes (``positioning.vlc.stripes.demodulate_blobs``);
+- the blobs' lamp IDs (``positioning.vlc.identify``: decoded by the scheme the receiver
+  listens for, ``[positioning.vlc]``, and associated through the map; or an oracle with
+  the same interface handed in, ``ids = "truth"``);
 - priors from the tracker's prediction (or, without a tracker, the previous fix):
   heading (the paper DLT's Delta-C is in world coordinates, so it needs one), position
   (the rig solver's initial guess) and velocity (rolling-shutter compensation with
@@ -18,10 +24,11 @@ speedometer error. The tracker takes that term back out and models the fix's spe
 dependence itself (``Fix.speed_sensitivity``, ``positioning.tracking``). The
 speedometer reading is checked against the fixes' own speed before it is used.
 
-Configuration: ``ReceiverConfig`` is the scenario's ``[positioning]`` table,
-``TrackerParams`` its ``[tracking]`` table and ``SensorSpecs`` what the car knows of its
-sensors (from ``[speedometer]`` and ``[gyro]``); every default lives once, here and in
-``positioning.tracking``.
+Configuration: ``ReceiverConfig`` is the scenario's ``[positioning]`` table (with one
+option record per stage: detect, vlc, rig, dlt, poselib), ``TrackerParams`` its
+``[tracking]`` table and ``SensorSpecs`` what the car knows of its sensors (from
+``[speedometer]``, ``[gyro]`` and the camera clock); every default lives once, in the
+record's own module.
 """
 
 from __future__ import annotations
@@ -31,21 +38,25 @@ import math
 import time
 from collections import deque
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 
 from positioning import solvers as solvers_mod
 from positioning.camera import Rig
-from positioning.detect import MIN_BLOB_PIXELS
+from positioning.detect import DetectOptions, detect
+from positioning.dlt import DltOptions
+from positioning.poselib_solver import PoseLibOptions
 from positioning.lamps import LampMap
 from positioning.records import CoarsePose, Detection, Fix, ObservationFrame, SolveFailure
 from positioning.rig import RigOptions
 from positioning.tracking import IB, IV, SensorSpecs, Tracker, TrackerParams, TrackState
-from positioning.vlc.frames import FrameScheme
 from positioning.vlc.identify import BlobId, Identifier
-from positioning.vlc.packet import ManchesterPacket
+from positioning.vlc.scheme import IdScheme
+from positioning.vlc.stripes import demodulate_blobs
 
 TRACKED_SOLVER = "rig"  # whose fixes feed the tracker
+DEFAULT_SCHEME = IdScheme("manchester")  # what a receiver listens for when its config names no scheme
 VELOCITY_SOURCES = ("speedometer", "tracker", "estimated")  # where compensation takes its speed
 ID_SOURCES = ("decode", "truth")  # where blobs get their lamp IDs ("decode": positioning.vlc; "truth": the drive loop's oracle)
 # The speedometer is checked against the fixes: over the last SPEED_CHECK_FRAMES frames,
@@ -64,9 +75,16 @@ SPEED_GATE_SIGMAS, SPEED_GATE_FLOOR_MPS = 5.0, 0.2
 TRACKER_SPEED_MAX_STD_MPS = 1.0
 
 
+# Options the receiver sets per frame from its own [positioning] keys (compensation,
+# velocity) and the speed's uncertainty: a solver family's table may not set them.
+_PER_FRAME = {"rig": ("compensation", "velocity", "speed_consider_fraction"), "dlt": ("compensation",),
+              "poselib": ("compensation",)}
+
+
 @dataclass(frozen=True)
 class ReceiverConfig:
-    """What the car runs (the scenario's ``[positioning]`` table).
+    """What the car runs (the scenario's ``[positioning]`` table; its sub-tables are the
+    option records of each stage, with the stage's own defaults).
 
     solvers : names from ``positioning.solvers.NAMES``, run every frame
     compensation : False turns the rolling-shutter compensation off in every solver
@@ -75,33 +93,35 @@ class ReceiverConfig:
         rig solver applies it along its own solved heading); "estimated" (the rig
         solver solves the speed with the pose)
     ids : lamp-ID source of the blobs: "decode" (``positioning.vlc.identify``: decoded from
-        the lamps' stripes, associated through the map) or "truth" (a labelled oracle: the
-        drive loop labels blobs from the simulator's truth)
-    max_reprojection_rms_px : rig and PoseLib fixes with a larger RMS are rejected [px]
-    dlt_max_reprojection_rms_px : DLT-family fixes with a larger RMS are rejected [px];
-        ``inf`` = no gate (the paper reports every solve)
-    min_blob_pixels : detections smaller than this are not trusted [px] (``positioning.detect``)
-    pixel_noise_px : the centroid noise std the rig solver's covariance assumes [px]
-        (``RigOptions.pixel_noise_px``); the Kalman stage weighs the fixes by it, so it
-        should be the camera's measured centroid error (``scenarios/default.toml``)
-    map_std_m : the lamp map's survey error the rig solver's covariance allows for, std
-        per axis and lamp [m] (``RigOptions.map_std_m``; 0: the map is exact)
-    mount_std_deg, focal_std_fraction : the rig calibration's errors it allows for: each
-        camera's mounting angles (std per axis [deg]) and focal length (relative std)
-        (``RigOptions.mount_std_rad``, ``focal_std_fraction``; 0: the calibration is exact)
+        the lamps' broadcast by ``vlc``, associated through the map) or "truth" (a labelled
+        oracle handed to the receiver: the drive loop's ``drive_sim.ids.TruthIds``)
+    vlc : ``[positioning.vlc]``, the ID scheme the receiver listens for
+        (``positioning.vlc.scheme.IdScheme``); None: a scenario's receiver listens for
+        what its lamps broadcast (``drive_sim.scenario.Scenario.receiver_config``), a
+        receiver on its own for ``DEFAULT_SCHEME``
+    detect : ``[positioning.detect]``, the detector (``positioning.detect.DetectOptions``)
+    rig : ``[positioning.rig]``, the rig solvers' options (``positioning.rig.RigOptions``):
+        its ``max_rms_px`` gate, ``pixel_noise_px`` (the centroid noise the fix covariance
+        assumes: the Kalman stage weighs the fixes by it, so it should be the camera's
+        measured centroid error), ``map_std_m``, ``mount_std_deg``, ``focal_std_fraction``
+        (the map's and the calibration's errors the covariance allows for; 0: exact)
+    dlt : ``[positioning.dlt]``, the DLT solvers' (``positioning.dlt.DltOptions``; its
+        ``max_rms_px = inf``: no gate, the paper reports every solve)
+    poselib : ``[positioning.poselib]``, PoseLib's (``positioning.poselib_solver.PoseLibOptions``)
+
+    ``compensation``, ``velocity`` and the speed's consider term are the receiver's per
+    frame: a family's table that sets them is refused.
     """
 
     solvers: tuple[str, ...] = solvers_mod.DEFAULT_SOLVERS
     compensation: bool = True
     velocity: str = "speedometer"
     ids: str = "decode"
-    max_reprojection_rms_px: float = 2.0
-    dlt_max_reprojection_rms_px: float = 10.0
-    min_blob_pixels: int = MIN_BLOB_PIXELS
-    pixel_noise_px: float = RigOptions.pixel_noise_px
-    map_std_m: float = 0.0
-    mount_std_deg: float = 0.0
-    focal_std_fraction: float = 0.0
+    vlc: IdScheme | None = None
+    detect: DetectOptions = DetectOptions()
+    rig: RigOptions = RigOptions()
+    dlt: DltOptions = DltOptions()
+    poselib: PoseLibOptions = PoseLibOptions()
 
     def __post_init__(self) -> None:
         try:
@@ -112,20 +132,13 @@ class ReceiverConfig:
             raise ValueError(f"velocity: must be one of {', '.join(VELOCITY_SOURCES)}, got {self.velocity!r}")
         if self.ids not in ID_SOURCES:
             raise ValueError(f"ids: must be one of {', '.join(ID_SOURCES)}, got {self.ids!r}")
-        if not self.max_reprojection_rms_px > 0:
-            raise ValueError(f"max_reprojection_rms_px: must be > 0, got {self.max_reprojection_rms_px}")
-        if not self.dlt_max_reprojection_rms_px > 0:
-            raise ValueError(f"dlt_max_reprojection_rms_px: must be > 0 (inf = no gate), got {self.dlt_max_reprojection_rms_px}")
-        if not (self.pixel_noise_px > 0 and math.isfinite(self.pixel_noise_px)):
-            raise ValueError(f"pixel_noise_px: must be > 0 and finite, got {self.pixel_noise_px}")
-        if not 0 <= self.map_std_m < 10:
-            raise ValueError(f"map_std_m: must be in [0, 10) m, got {self.map_std_m}")
-        if not 0 <= self.mount_std_deg < 10:
-            raise ValueError(f"mount_std_deg: must be in [0, 10) deg, got {self.mount_std_deg}")
-        if not 0 <= self.focal_std_fraction < 0.5:
-            raise ValueError(f"focal_std_fraction: must be in [0, 0.5), got {self.focal_std_fraction}")
-        if self.min_blob_pixels < 1:
-            raise ValueError(f"min_blob_pixels: must be >= 1, got {self.min_blob_pixels}")
+        for family, keys in _PER_FRAME.items():
+            options = getattr(self, family)
+            default = type(options)()
+            for key in keys:
+                if getattr(options, key) != getattr(default, key):
+                    raise ValueError(f"{family}.{key}: the receiver sets it per frame (from positioning.compensation "
+                                     "and positioning.velocity): set those instead")
 
 
 def check_tracking(config: ReceiverConfig, tracking: TrackerParams) -> None:
@@ -137,12 +150,32 @@ def check_tracking(config: ReceiverConfig, tracking: TrackerParams) -> None:
         raise ValueError("positioning.velocity: 'tracker' needs [tracking] enabled = true")
 
 
+class BlobIdentifier(Protocol):
+    """What names the blobs of a frame (``positioning.vlc.identify.Identifier``, or an
+    oracle with the same interface); ``counts`` holds its tallies (at least "ambiguous")."""
+
+    counts: dict
+
+    def identify(self, t_s: float, images: dict, blobs: dict, pred: TrackState | None = None,
+                 speed_mps: float | None = None, yaw_rate_rps: float | None = None,
+                 coarse: CoarsePose | None = None) -> tuple[list[Detection], list[BlobId]]: ...
+
+
+def make_identifier(rig: Rig, lamps: LampMap, scheme: IdScheme, sensors: SensorSpecs = SensorSpecs()) -> Identifier:
+    """The receiver's decoder of the lamps' IDs for the scheme it listens for;
+    ValueError (one line) for a scheme that broadcasts nothing."""
+    if not scheme.decodes:
+        raise ValueError("vlc.scheme: 'none' broadcasts no ID: listen for 'manchester' or 'frame', or use ids = 'truth'")
+    return Identifier(rig, lamps, scheme.packet, scheme.frame_scheme(), sensors.timestamp_std_s)
+
+
 @dataclass(eq=False)
 class ReceiverOutput:
     """One frame's answer: the frame with the priors from before this frame's solves
     (what an OBS.json export holds; its ``speed_mps`` is the reading the receiver used,
     None when missing or stuck), each solver's fix or failure, the fix that fed the
-    tracker (None if it failed), the tracked state (None without a tracker), timings [ms]."""
+    tracker (None if it failed), the tracked state (None without a tracker), timings [ms];
+    from ``Receiver.step`` also the blobs of every camera and the ID each got."""
 
     frame: ObservationFrame
     fixes: dict[str, Fix | SolveFailure]
@@ -150,21 +183,33 @@ class ReceiverOutput:
     track: TrackState | None
     timing_ms: dict[str, float]
     notes: list[str] = field(default_factory=list)  # what the receiver noticed (a sensor it did not use)
+    blobs: dict[str, list] = field(default_factory=dict)  # ``step``: camera -> its blobs (``positioning.detect.Blob``)
+    blob_ids: list[BlobId] = field(default_factory=list)  # ``step``: what became of every blob
 
 
 class Receiver:
-    """The car's positioning loop over frames (times must not decrease)."""
+    """The car's positioning loop over frames (times must not decrease).
+
+    rig, lamps : the car's cameras and lamp map
+    config, tracking, sensors : ``[positioning]``, ``[tracking]`` and what the car knows
+        of its sensors (``SensorSpecs``)
+    identifier : what names the blobs (an object with ``identify``, as
+        ``positioning.vlc.identify.Identifier``); None: the receiver's own decoder for
+        ``ids = "decode"``; ``ids = "truth"`` needs one handed in (the oracle)
+    """
 
     def __init__(self, rig: Rig, lamps: LampMap, config: ReceiverConfig = ReceiverConfig(),
                  tracking: TrackerParams = TrackerParams(), sensors: SensorSpecs = SensorSpecs(),
-                 packet: ManchesterPacket | None = None, frame_scheme: FrameScheme | None = None):
+                 identifier: BlobIdentifier | None = None):
         check_tracking(config, tracking)
         self.rig, self.lamps, self.config, self.sensors = rig, lamps, config, sensors
         self.tracker = Tracker(tracking, sensors) if tracking.enabled else None
-        # ids = "decode": the lamps' broadcast format (the standard the car implements)
-        # (frame_scheme: the lamps send the frame-rate scheme, positioning.vlc.frames; None: stripes)
-        self.identifier = (Identifier(rig, lamps, packet or ManchesterPacket(), frame_scheme, sensors.timestamp_std_s)
-                           if config.ids == "decode" else None)
+        self.scheme = config.vlc or DEFAULT_SCHEME
+        if identifier is None:
+            if config.ids == "truth":
+                raise ValueError("ids: 'truth' needs the labelled oracle handed to the receiver (identifier=...)")
+            identifier = make_identifier(rig, lamps, self.scheme, sensors)
+        self.identifier = identifier
         self._last_fix: Fix | None = None
         # (t_s [s], raw speedometer reading [m/s] or None, rig fix position (3,) or None, its std [m])
         self._recent: deque = deque(maxlen=SPEED_CHECK_FRAMES)
@@ -177,27 +222,20 @@ class Receiver:
         return f"Receiver(cameras={self.rig.names}, lamps={len(self.lamps)}, {self.config})"
 
     def _options(self, speed_consider_fraction: float, speed_known: bool = True) -> dict:
-        """Each configured solver's options: its defaults with this receiver's gates,
-        compensation switch and velocity source (``speed_known`` False: neither the
-        speedometer nor the tracker knows the speed, so the rig solver estimates it)."""
+        """Each configured solver's options: its family's record of this receiver's
+        config with the per-frame choices applied (compensation, velocity source and
+        the speed's consider term; ``speed_known`` False: neither the speedometer nor
+        the tracker knows the speed, so the rig solver estimates it)."""
         c = self.config
         out = {}
         for name in c.solvers:
             spec = solvers_mod.spec(name)
-            compensation = spec.compensated and c.compensation
+            changes = {"compensation": spec.compensated and c.compensation}
             if spec.family == "rig":
                 velocity = "estimated" if (c.velocity == "estimated" or not speed_known) else "forward_speed"
-                out[name] = dataclasses.replace(
-                    spec.options, compensation=compensation, velocity=velocity, max_rms_px=c.max_reprojection_rms_px,
-                    pixel_noise_px=c.pixel_noise_px, map_std_m=c.map_std_m,
-                    mount_std_rad=math.radians(c.mount_std_deg), focal_std_fraction=c.focal_std_fraction,
-                    speed_consider_fraction=speed_consider_fraction if velocity == "forward_speed" else 0.0)
-            elif spec.family == "dlt":
-                out[name] = dataclasses.replace(spec.options, compensation=compensation,
-                                                max_rms_px=c.dlt_max_reprojection_rms_px)
-            else:
-                out[name] = dataclasses.replace(spec.options, compensation=compensation,
-                                                max_rms_px=c.max_reprojection_rms_px)
+                changes.update(velocity=velocity,
+                               speed_consider_fraction=speed_consider_fraction if velocity == "forward_speed" else 0.0)
+            out[name] = dataclasses.replace(getattr(c, spec.family), **changes)
         return out
 
     def _speed_reading(self, speed_mps: float | None, pred: TrackState | None) -> tuple[float | None, str | None]:
@@ -234,21 +272,48 @@ class Receiver:
             self._trusted_bias = (float(pred.speed_bias), float(pred.covariance[IB, IB]))
         return float(speed_mps), None
 
-    def identify(self, t_s: float, images: dict, blobs: dict, speed_mps: float | None = None,
-                 yaw_rate_rps: float | None = None, coarse: CoarsePose | None = None
-                 ) -> tuple[list[Detection], list[BlobId]]:
-        """The lamp IDs of one frame's blobs (``ids = "decode"``): decoded from their
-        stripes, associated through the map from the tracker's prediction at ``t_s``
-        (``positioning.vlc.identify``). Returns (detections for ``process``, what became
-        of every blob). The speedometer and gyro readings move the blobs before a first
-        fix; a coarse pose (a GNSS fix at ``t_s``) then tells apart lamps that share a code."""
-        if self.identifier is None:
-            raise ValueError(f"identify: needs ids = 'decode', this receiver has ids = {self.config.ids!r}")
+    def step(self, t_s: float, images: dict, speed_mps: float | None = None, yaw_rate_rps: float | None = None,
+             gnss: CoarsePose | None = None) -> ReceiverOutput:
+        """Position one frame of the rig from its images: detect, demodulate, identify,
+        solve with every configured solver, track.
+
+        t_s : the frame's time: the middle of row 0's exposure [s] (a blob centroid at
+            row v was seen at t_s + v * row_time)
+        images : camera name -> uint8 frame (H, W) as the camera delivered it
+        speed_mps : speedometer reading [m/s]; yaw_rate_rps : gyro reading [rad/s] (None: none)
+        gnss : a coarse pose at ``t_s`` (a GNSS fix), or None: before a first fix it tells
+            apart lamps that share a code
+
+        The output's ``timing_ms`` has every stage ("detect", "identify", "solve",
+        "track"); its ``blobs`` and ``blob_ids`` say what was found and what became of it.
+        ValueError (one line) for a missing camera or a frame of the wrong size.
+        """
+        c = self.config
+        tic = time.perf_counter()
+        blobs = {}
+        for cam in self.rig:
+            image = images.get(cam.name)
+            if image is None:
+                raise ValueError(f"images: no frame of camera {cam.name!r} (have {', '.join(images) or 'none'})")
+            w, h = cam.intrinsics.resolution_px
+            if np.shape(image) != (h, w):
+                raise ValueError(f"images[{cam.name!r}]: a {w} x {h} camera, got a frame of shape {np.shape(image)}")
+            found = detect(image, c.detect, cam.intrinsics.gamma).blobs
+            if self.scheme.decodes:  # centroids weighted by the lamp's coverage, not by its modulated light
+                found = demodulate_blobs(image, found, cam.intrinsics.gamma)
+            blobs[cam.name] = list(found)
+        detect_ms = (time.perf_counter() - tic) * 1e3
+        tic = time.perf_counter()
         pred = self.tracker.predict_state(t_s) if self.tracker is not None else None
         if pred is not None and not pred.initialised:
             pred = None
         speed = speed_mps if speed_mps is not None and math.isfinite(speed_mps) else None
-        return self.identifier.identify(t_s, images, blobs, pred, speed, yaw_rate_rps, coarse)
+        detections, blob_ids = self.identifier.identify(t_s, images, blobs, pred, speed, yaw_rate_rps, gnss)
+        identify_ms = (time.perf_counter() - tic) * 1e3
+        out = self.process(t_s, tuple(detections), speed_mps, yaw_rate_rps)
+        out.timing_ms = {"detect": detect_ms, "identify": identify_ms, **out.timing_ms}
+        out.blobs, out.blob_ids = blobs, blob_ids
+        return out
 
     def process(
         self,

@@ -67,13 +67,14 @@ marginal (it includes their uncertainty). A speedometer error is in it only with
 ``speed_consider_fraction`` > 0 (or ``speed_std_fraction`` > 0): at 10 % off the
 pixel-only covariance gives NEES ~140 instead of 6. The same "consider" terms carry the
 lamp map's survey error (``map_std_m``: NEES 604 -> 6.5 with 2 cm) and the rig
-calibration's (``mount_std_rad``, ``focal_std_fraction``): each error, one per lamp or
+calibration's (``mount_std_deg``, ``focal_std_fraction``): each error, one per lamp or
 camera, moves the fix by its sensitivity (J'J)^-1 J' J_e (``tests/test_rig.py``).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -154,9 +155,9 @@ class RigOptions:
         covariance of a hard-constrained solve ("consider" covariance) [-]
     map_std_m : > 0 adds the lamp map's survey error, this std per axis and lamp, to the
         covariance ("consider": each lamp's error moves the fix by dx/dX_lamp) [m]
-    mount_std_rad : > 0 adds each camera's mounting-angle error, this std per axis, to
+    mount_std_deg : > 0 adds each camera's mounting-angle error, this std per axis, to
         the covariance (consider, as ``map_std_m``; one error for all of a camera's
-        observations) [rad]
+        observations) [deg]
     focal_std_fraction : > 0 adds each camera's focal-length error, this relative std,
         to the covariance (consider) [-]
     """
@@ -177,7 +178,7 @@ class RigOptions:
     speed_std_fraction: float = 0.0
     speed_consider_fraction: float = 0.0
     map_std_m: float = 0.0
-    mount_std_rad: float = 0.0
+    mount_std_deg: float = 0.0
     focal_std_fraction: float = 0.0
 
     def __post_init__(self) -> None:
@@ -197,8 +198,8 @@ class RigOptions:
             raise ValueError("speed_std_fraction and speed_consider_fraction: must be >= 0")
         if not (0 <= self.map_std_m < 10):
             raise ValueError(f"map_std_m: must be in [0, 10) m, got {self.map_std_m}")
-        if not (0 <= self.mount_std_rad < 0.5):
-            raise ValueError(f"mount_std_rad: must be in [0, 0.5) rad, got {self.mount_std_rad}")
+        if not (0 <= self.mount_std_deg < 10):
+            raise ValueError(f"mount_std_deg: must be in [0, 10) deg, got {self.mount_std_deg}")
         if not (0 <= self.focal_std_fraction < 0.5):
             raise ValueError(f"focal_std_fraction: must be in [0, 0.5), got {self.focal_std_fraction}")
 
@@ -590,7 +591,7 @@ class _RigProblem:
 
     def _calibration_consider(self, h: _Hypothesis, sub: _Data, J: np.ndarray, inv: np.ndarray) -> np.ndarray:
         """The covariance the cameras' calibration errors add: for each camera, each axis
-        of its mounting rotation (std ``mount_std_rad``) and its focal scale (std
+        of its mounting rotation (std ``mount_std_deg``) and its focal scale (std
         ``focal_std_fraction``) moves its pixels by J_c (central differences of the
         residuals) and the solution by (J'J)^-1 J' J_c."""
         o, model = self.o, self.model
@@ -605,14 +606,14 @@ class _RigProblem:
         for c in np.unique(sub.cam):
             m = sub.cam == c
             perturbed = []
-            if o.mount_std_rad > 0:
+            if o.mount_std_deg > 0:
                 for axis in range(3):
                     pair = []
                     for sign in (1.0, -1.0):
                         R_cv = sub.R_cv.copy()
                         R_cv[m] = geometry.rotation_from_vector(sign * eps * np.eye(3)[axis]) @ R_cv[m]
                         pair.append(dataclasses.replace(sub, R_cv=R_cv))
-                    perturbed.append((pair, o.mount_std_rad))
+                    perturbed.append((pair, math.radians(o.mount_std_deg)))
             if o.focal_std_fraction > 0:
                 pair = []
                 for sign in (1.0, -1.0):
@@ -668,7 +669,7 @@ class _RigProblem:
                 JL = J[: 2 * len(z)][rows == lamp]
                 A = inv @ (JL.T @ JL[:, :3])
                 cov = cov + o.map_std_m**2 * (A @ A.T)
-        if o.mount_std_rad > 0 or o.focal_std_fraction > 0:
+        if o.mount_std_deg > 0 or o.focal_std_fraction > 0:
             cov = cov + self._calibration_consider(h, sub, J[: 2 * len(z)], inv)
         dx_ds, consider_std = None, 0.0
         if model.velocity == "forward_speed" and not model.est_speed and o.compensation:

@@ -39,7 +39,7 @@ NOISE_PX = 0.3  # projected centroid noise [px], and what the fixes' covariance 
 # default.toml assumes its physical camera's 0.15 px; the projected points here carry
 # 0.3 px, the level the process noise was sized at. (At 0.15 px on projected points the
 # motion model shows: NIS 2.60 and NEES 4.70, both just outside their bands.)
-DEFAULT = sc.load(ROOT / "scenarios" / "default.toml").replace(positioning__pixel_noise_px=NOISE_PX)
+DEFAULT = sc.load(ROOT / "scenarios" / "default.toml").replace(positioning__rig__pixel_noise_px=NOISE_PX)
 
 
 def drive(scenario: sc.Scenario, map_error_m: float = 0.0):
@@ -248,7 +248,7 @@ def test_a_surveyed_lamp_map_with_its_std_known_keeps_the_filter_on_the_road():
     0.27 m; 0.12-0.28 m over seeds 1-3)."""
     s = DEFAULT.replace(seed=3)
     exact = drive(s, map_error_m=0.03)
-    known = drive(s.replace(positioning__map_std_m=0.03), map_error_m=0.03)
+    known = drive(s.replace(positioning__rig__map_std_m=0.03), map_error_m=0.03)
 
     def kalman_max(run):
         return max(float(np.linalg.norm(o.track.position_m - t.position_m)) for t, o in run if o.track.initialised)

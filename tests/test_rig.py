@@ -285,7 +285,7 @@ def test_covariance_with_lamp_map_errors(table1, straight_100kmh):
 
 
 @pytest.mark.parametrize("kind, size, option, measured", [
-    ("mount angle", 0.03, {"mount_std_rad": np.radians(0.03) / np.sqrt(3)}, (450, 10.5)),  # |error| 0.03 deg: 0.017 deg per axis
+    ("mount angle", 0.03, {"mount_std_deg": 0.03 / np.sqrt(3)}, (450, 10.5)),  # |error| 0.03 deg: 0.017 deg per axis
     ("focal length", 0.2, {"focal_std_fraction": 0.002}, (137, 7.3)),
 ])
 def test_covariance_with_calibration_errors(table1, straight_100kmh, kind, size, option, measured):

@@ -10,6 +10,7 @@ import pytest
 from drive_sim import render, vlc
 from drive_sim import scenario as scenario_mod
 from drive_sim.world import build_world
+from positioning.vlc.scheme import IdScheme
 from positioning.detect import detect_leds_fast
 from positioning.vlc import stripes
 from positioning.vlc.packet import ManchesterPacket, crc8
@@ -38,7 +39,7 @@ def test_every_one_and_two_bit_error_is_rejected():
 
 
 def test_packet_is_balanced_and_flicker_free():
-    cfg = scenario_mod.VlcConfig(scheme="manchester")
+    cfg = IdScheme(scheme="manchester")
     p = cfg.packet
     assert p.n_chips == 6 + 2 * (6 + 8)  # preamble, 6-bit code, CRC-8
     for lamp_id in range(64):
@@ -115,7 +116,7 @@ def test_one_lamp_decodes_to_its_id(distance_m, exposure_rows):
 
 def test_paper_exposure_is_undecodable_never_wrong():
     # 1/2000 s is 24 rows, 18 chips of the default packet: every row averages the stripes away
-    sc, track, _ = _one_lamp(15.0, 0.0005, scenario_mod.VlcConfig().chip_s, frames=10, speed_kmh=5.0)
+    sc, track, _ = _one_lamp(15.0, 0.0005, IdScheme().chip_s, frames=10, speed_kmh=5.0)
     res = track.decode(sc.vlc.packet)
     assert res.code is None
     assert res.reason.startswith("no stripes")
@@ -124,7 +125,7 @@ def test_paper_exposure_is_undecodable_never_wrong():
 def test_corrupt_packet_is_rejected_by_the_crc():
     # samples of a lamp whose packet has one bit flipped (both chips swapped): decodable
     # stripes, but the CRC refuses them
-    cfg = scenario_mod.VlcConfig(scheme="manchester")
+    cfg = IdScheme(scheme="manchester")
     p = cfg.packet
     levels = vlc.manchester_levels(cfg, 37).copy()
     levels[6 + 2 * 3], levels[6 + 2 * 3 + 1] = levels[6 + 2 * 3 + 1], levels[6 + 2 * 3]  # bit 3 flipped
@@ -142,7 +143,7 @@ def _jittered_frames(lamp_id: int, rng, frames: int, rows: int, exposure_s: floa
     """Stripe samples (times, values, weights, frame stamps) of one lamp over ``frames``
     10 Hz frames of ``rows`` rows each, every frame stamped ``jitter_s`` (std) off; the
     lamp's level differs per frame (distance), ``noise`` is relative per row."""
-    cfg = scenario_mod.VlcConfig(scheme="manchester")
+    cfg = IdScheme(scheme="manchester")
     wf = vlc.ChipWaveform(vlc.manchester_levels(cfg, lamp_id), cfg.chip_s, rng.uniform(0, 1), rng.uniform(-1e-5, 1e-5))
     out = []
     for k in range(frames):
@@ -157,7 +158,7 @@ def test_jittered_frame_stamps_decode_per_frame_and_never_wrong():
     searched frame by frame the packet decodes, and over 600 random lamps, row counts
     (12-30), frame counts (3-8) and 5 % noise it never names a wrong code (measured: 0
     wrong in 3000 such trials, 72-75 % decoded; the fold decoded 3 of 1200 right, 1 wrong)."""
-    p = scenario_mod.VlcConfig(scheme="manchester").packet
+    p = IdScheme(scheme="manchester").packet
     rng = np.random.default_rng(5)
     right = wrong = 0
     for _ in range(600):
@@ -178,7 +179,7 @@ def test_jittered_frame_stamps_decode_per_frame_and_never_wrong():
 
 
 def test_per_frame_decode_refuses_the_paper_exposure_and_too_little():
-    p = scenario_mod.VlcConfig(scheme="manchester").packet
+    p = IdScheme(scheme="manchester").packet
     rng = np.random.default_rng(6)
     for _ in range(50):  # 1/2000 s: 24 rows of exposure average every chip away
         res = stripes.decode_per_frame(p, *_jittered_frames(int(rng.integers(1, 400)), rng, 8, 20, exposure_s=0.0005))

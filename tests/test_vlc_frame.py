@@ -11,6 +11,7 @@ import pytest
 from drive_sim import render, vlc
 from drive_sim import scenario as scenario_mod
 from drive_sim.world import build_world
+from positioning.vlc.scheme import IdScheme
 from positioning.detect import detect_leds_fast
 from positioning.vlc import frames, stripes
 
@@ -18,7 +19,7 @@ ROW_S = 0.05 / 2400  # Table 1 row time [s]
 RATE_HZ = 10.0
 
 
-def _scheme(cfg: scenario_mod.VlcConfig) -> frames.FrameScheme:
+def _scheme(cfg: IdScheme) -> frames.FrameScheme:
     return frames.FrameScheme(RATE_HZ, cfg.carrier_hz, cfg.packet)
 
 
@@ -89,7 +90,7 @@ def _samples(bits, n, exposure_s=0.0005, seed=0, t0=0.037):
 
 
 def test_corrupt_sequence_is_rejected_by_the_crc():
-    cfg = scenario_mod.VlcConfig(scheme="frame")
+    cfg = IdScheme(scheme="frame")
     p, sch = cfg.packet, _scheme(cfg)
     bits = list(vlc.FRAME_SOF_BITS) + p.payload_bits(37)
     good = frames.decode(sch, *_samples(bits, 60))
@@ -101,7 +102,7 @@ def test_corrupt_sequence_is_rejected_by_the_crc():
 
 
 def test_noise_and_constant_lamps_are_never_decoded():
-    sch = _scheme(scenario_mod.VlcConfig(scheme="frame"))
+    sch = _scheme(IdScheme(scheme="frame"))
     rng = np.random.default_rng(5)
     t = np.arange(60) / RATE_HZ
     # 300 sequences of random flux: none may pass (start of frame, consistency, one erasure, CRC)
