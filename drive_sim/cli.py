@@ -88,8 +88,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = command("solve", help="position every frame of an observation file (OBS.json -> FIXES.json)")
     p.add_argument("obs", help="observation JSON file")
     p.add_argument("--out", required=True, help="fixes JSON file to write (required)")
-    p.add_argument("--solvers", type=_solver_list, default=DEFAULT_SOLVERS,
-                   help="comma-separated solver names (`drive-sim solvers` lists them)")
+    p.add_argument("--solvers", type=_solver_list, default=None,
+                   help="comma-separated solver names (`drive-sim solvers` lists them) in place of the receiver's "
+                        f"(default: the receiver's; {','.join(DEFAULT_SOLVERS)} when the file carries none)")
+    p.add_argument("--receiver", default=None, metavar="RECEIVER.toml",
+                   help="the receiver's configuration (default: the one the file carries, as a drive's --obs "
+                        "writes it; without one the frames are solved on their own)")
     p.set_defaults(func=_cmd_solve)
 
     p = command("solvers", help="list the registered solvers (name, family, what each needs)")
@@ -180,7 +184,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    from drive_sim.scenario import ScenarioError
+    from positioning.config import ConfigError
     from positioning.obsfile import ObsFileError
 
     try:
@@ -189,7 +193,7 @@ def main(argv: list[str] | None = None) -> int:
         # the recorder keeps what it flushed as NAME.partial.rrd; no final file is written
         print("drive-sim: interrupted (a recording in progress is kept as NAME.partial.rrd)", file=sys.stderr)
         return 130
-    except (ScenarioError, ObsFileError, InputError) as exc:
+    except (ConfigError, ObsFileError, InputError) as exc:
         print(f"drive-sim: error: {exc}", file=sys.stderr)
         return 2
 
@@ -208,8 +212,10 @@ def _cmd_render(args) -> int:
 
 def _cmd_solve(args) -> int:
     from positioning import obsfile
+    from positioning.config import read_receiver_config
 
-    obsfile.solve_file(args.obs, args.out, args.solvers)
+    setup = None if args.receiver is None else read_receiver_config(args.receiver)
+    obsfile.solve_file(args.obs, args.out, args.solvers, setup)
     return 0
 
 

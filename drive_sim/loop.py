@@ -11,6 +11,7 @@ and truth are compared at ``t_s``.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import time
 from pathlib import Path
@@ -365,7 +366,8 @@ def run_scenario(
             tic = time.perf_counter()
             step = drive.step(k)
             if obs_path is not None and not step.dropped:  # kept only when asked for: long drives stay flat
-                observations.append(step.observation)
+                # the speedometer as read (the frame holds the reading the receiver used)
+                observations.append(dataclasses.replace(step.observation, speed_mps=step.speedometer_mps))
             if series is not None and not step.dropped:
                 series.add(step)
             if recorder is not None and not step.dropped:
@@ -391,7 +393,7 @@ def run_scenario(
     if metrics_path is not None:
         write_json_atomic(metrics_path, metrics)
     if obs_path is not None:
-        write_obs(obs_path, drive.rig, drive.lamps, observations)
+        write_obs(obs_path, drive.receiver.rig, drive.receiver.lamps, observations, drive.scenario.receiver_setup())
     return metrics
 
 

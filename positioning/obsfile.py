@@ -7,7 +7,8 @@ OBS.json::
                   "vehicle_from_camera": {"rotation": [[3x3]], "translation_m": [x, y, z]}}, ...],
      "lamps": [{"id": 7, "position_m": [x, y, z]}, ...],
      "frames": [{"t_s": 0.0, "speed_mps": 27.3, "heading_rad": 0.0, "yaw_rate_rps": 0.0,
-                 "detections": [{"camera": "cam1", "lamp_id": 7, "pixel": [u, v]}, ...]}, ...]}
+                 "detections": [{"camera": "cam1", "lamp_id": 7, "pixel": [u, v]}, ...]}, ...],
+     "receiver": {"positioning": {...}, "tracking": {...}, "sensors": {...}} (optional)}
 
 Conventions (the same as everywhere in ``positioning``):
 
@@ -17,7 +18,7 @@ Conventions (the same as everywhere in ``positioning``):
 - pixel (0, 0) is the centre of the top-left pixel; u column, v row;
 - a detection at row v was seen at ``t_s + v * row_time_s`` (rolling shutter); the
   cameras are synchronised (one ``t_s`` per frame);
-- ``speed_mps``, ``heading_rad`` (0 = +Y, counter-clockwise seen from above),
+- ``speed_mps`` (the speedometer's reading), ``heading_rad`` (0 = +Y, counter-clockwise seen from above),
   ``yaw_rate_rps`` (gyro), ``position_prior_m`` and ``velocity_mps`` (a tracker's prior,
   world frame) are optional per frame; ``null`` is the same as absent.
 
@@ -29,12 +30,19 @@ NaN/inf, a detection from a camera not in ``cameras``, a rotation that is not on
 JSON) raises ``ObsFileError`` with one line naming the file and the JSON path, e.g.
 ``obs.json: frames[3].detections[0].camera: unknown camera 'cam3'``.
 
+``receiver`` is the receiver's configuration (``positioning.config.ReceiverSetup``: the
+tables and keys of a scenario's ``[positioning]`` and ``[tracking]``, and ``sensors``;
+``"inf"`` for an infinite gate): a drive's ``--obs`` writes the one it ran, so that
+``drive-sim solve`` positions the file with the same solvers, gates and tracker and gets
+the drive's fixes. Without it the frames are solved on their own, each with its priors.
+
 FIXES.json::
 
     {"source": "obs.json", "solvers": ["paper_dlt", "rig"],
      "frames": [{"t_s": ..., "fixes": {"rig": {"position_m": [x, y, z], "heading_rad": h,
                                               "reprojection_rms_px": e, ...},
                                        "paper_dlt": {"error": "<kind>: <reason>"}},
+                 "track": {"position_m": [x, y, z], "position_std_m": [...], ...} (with a tracker),
                  "notes": ["..."] (only when there is something to say)}, ...]}
 
 It is written atomically (a temporary file renamed into place): on any error nothing
@@ -43,18 +51,23 @@ is written.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
 import tempfile
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
 from positioning.camera import CameraIntrinsics, Rig, RigCamera
 from positioning.lamps import LampMap
 from positioning.records import Detection, ObservationFrame
-from positioning.solvers import DEFAULT_SOLVERS, check_names
+from positioning.config import ConfigError, ReceiverSetup, setup_from_table, to_table
+from positioning.receiver import Receiver
+from positioning.solvers import check_names
+from positioning.tracking import TrackerParams
 
 _CAMERA_KEYS = {"name", "focal_length_px", "principal_point_px", "resolution_px", "row_time_s",
                 "exposure_s", "vehicle_from_camera"}
@@ -202,10 +215,20 @@ def _read_frame(r: _Reader, value, where: str, cameras: set[str]) -> Observation
     )
 
 
-def parse_obs(data, source: str = "<obs>") -> tuple[Rig, LampMap, list[ObservationFrame]]:
-    """(rig, lamps, frames) from parsed OBS.json content; ObsFileError on any problem."""
+class ObsFile(NamedTuple):
+    """What an OBS.json holds: the rig, the lamp map, the frames, and the receiver's
+    configuration the drive ran (``positioning.config.ReceiverSetup``; None: not given)."""
+
+    rig: Rig
+    lamps: LampMap
+    frames: list[ObservationFrame]
+    setup: ReceiverSetup | None = None
+
+
+def parse_obs(data, source: str = "<obs>") -> ObsFile:
+    """The content of parsed OBS.json; ObsFileError on any problem."""
     r = _Reader(source)
-    top = r.table(data, "", {"cameras", "lamps", "frames"}, {"cameras", "lamps", "frames"})
+    top = r.table(data, "", {"cameras", "lamps", "frames"}, {"cameras", "lamps", "frames", "receiver"})
     cams_json = r.array(top["cameras"], "cameras")
     if not cams_json:
         r.fail("cameras", "needs at least one camera")
@@ -225,10 +248,17 @@ def parse_obs(data, source: str = "<obs>") -> tuple[Rig, LampMap, list[Observati
         pos.append(r.vector(lt["position_m"], _join(w, "position_m"), 3))
     lamps = LampMap(np.array(ids, dtype=np.int64), np.array(pos, dtype=float).reshape(-1, 3), _LAMP_SIZE_M, _LAMP_LUMINANCE)
     frames = [_read_frame(r, f, f"frames[{k}]", set(names)) for k, f in enumerate(r.array(top["frames"], "frames"))]
-    return Rig(tuple(cams)), lamps, frames
+    setup = None
+    if top.get("receiver") is not None:
+        try:
+            setup = setup_from_table(r.table(top["receiver"], "receiver", set(), {"positioning", "tracking", "sensors"}),
+                                     "receiver")
+        except ConfigError as exc:
+            r.fail("", str(exc))
+    return ObsFile(Rig(tuple(cams)), lamps, frames, setup)
 
 
-def read_obs(path: str | Path) -> tuple[Rig, LampMap, list[ObservationFrame]]:
+def read_obs(path: str | Path) -> ObsFile:
     """Read and validate OBS.json; raise ObsFileError (one line) on any problem."""
     path = Path(path)
     try:
@@ -243,8 +273,19 @@ def read_obs(path: str | Path) -> tuple[Rig, LampMap, list[ObservationFrame]]:
     return parse_obs(data, str(path))
 
 
-def obs_to_json(rig: Rig, lamps: LampMap, frames) -> dict:
-    """The OBS.json content (a dict) of a rig, a lamp map and observation frames."""
+def _json_floats(value):
+    """A table with every infinite float as the string "inf" (JSON has none; the reader
+    takes it where it means "no gate", ``positioning.config.INF_OK``)."""
+    if isinstance(value, dict):
+        return {k: _json_floats(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_json_floats(v) for v in value]
+    return "inf" if isinstance(value, float) and math.isinf(value) else value
+
+
+def obs_to_json(rig: Rig, lamps: LampMap, frames, setup: ReceiverSetup | None = None) -> dict:
+    """The OBS.json content (a dict) of a rig, a lamp map, observation frames and (if
+    given) the receiver's configuration."""
     cams = []
     for cam in rig:
         intr, T = cam.intrinsics, cam.vehicle_from_camera
@@ -271,11 +312,14 @@ def obs_to_json(rig: Rig, lamps: LampMap, frames) -> dict:
             for d in fr.detections
         ]
         out_frames.append(f)
-    return {
+    out = {
         "cameras": cams,
         "lamps": [{"id": int(i), "position_m": [float(x) for x in p]} for i, p in zip(lamps.ids, lamps.positions_m)],
         "frames": out_frames,
     }
+    if setup is not None:
+        out["receiver"] = _json_floats(to_table(setup))
+    return out
 
 
 def write_json_atomic(path: str | Path, content: dict) -> None:
@@ -295,9 +339,10 @@ def write_json_atomic(path: str | Path, content: dict) -> None:
         raise
 
 
-def write_obs(path: str | Path, rig: Rig, lamps: LampMap, frames) -> None:
-    """Write OBS.json (atomically) for a rig, a lamp map and observation frames."""
-    write_json_atomic(path, obs_to_json(rig, lamps, frames))
+def write_obs(path: str | Path, rig: Rig, lamps: LampMap, frames, setup: ReceiverSetup | None = None) -> None:
+    """Write OBS.json (atomically) for a rig, a lamp map, observation frames and the
+    receiver's configuration."""
+    write_json_atomic(path, obs_to_json(rig, lamps, frames, setup))
 
 
 def check_solvers(solvers) -> tuple[str, ...]:
@@ -309,43 +354,62 @@ def check_solvers(solvers) -> tuple[str, ...]:
         raise ObsFileError(f"--solvers: {exc}") from None
 
 
-def solve_frames(rig: Rig, lamps: LampMap, frames, solvers=DEFAULT_SOLVERS) -> list[dict]:
-    """Run every solver on every frame; returns FIXES.json's "frames" entries.
+# Without a receiver configuration the frames are solved on their own, each with its
+# own priors (a file written by hand, or by an earlier version).
+INDEPENDENT_FRAMES = ReceiverSetup(tracking=TrackerParams(enabled=False))
+
+
+def solve_frames(rig: Rig, lamps: LampMap, frames, setup: ReceiverSetup = INDEPENDENT_FRAMES) -> list[dict]:
+    """The receiver of ``setup`` on every frame (``Receiver.process``: the same solvers,
+    gates and tracker as the drive that wrote the file); returns FIXES.json's "frames".
 
     Each entry: {"t_s", "fixes": {solver: Fix.to_json() + "n_observations", or
-    {"error": "<kind>: <reason>"}}, "notes": [...] (only if any)}. Frames are solved
-    independently; within a frame, a DLT without a heading takes the rig fix's
-    (``positioning.receiver.solve_all``).
+    {"error": "<kind>: <reason>"}}, "track": {...} (with a tracker, once it runs),
+    "notes": [...] (only if any)}. A frame's own priors (heading, position, velocity)
+    are used where the receiver has none of its own.
     """
-    from positioning.receiver import solve_all
-
-    names = check_solvers(solvers)
+    rx = Receiver(rig, lamps, setup.positioning, setup.tracking, setup.sensors)
     out = []
     for fr in frames:
         entry: dict = {"t_s": float(fr.t_s), "fixes": {}}
+        notes = []
         unknown = sorted({d.lamp_id for d in fr.detections if not lamps.has(d.lamp_id)})
         if unknown:
-            entry["notes"] = [f"skipped detections of lamps not in the map: {unknown}"]
-        for name, result in solve_all(names, fr, rig, lamps).items():
-            js = result.to_json()
-            if result.ok:
-                js["n_observations"] = int(result.n_observations)
+            notes.append(f"skipped detections of lamps not in the map: {unknown}")
+        result = rx.process(fr.t_s, fr.detections, fr.speed_mps, fr.yaw_rate_rps, prior=fr)
+        for name, fix in result.fixes.items():
+            js = fix.to_json()
+            if fix.ok:
+                js["n_observations"] = int(fix.n_observations)
             entry["fixes"][name] = js
+        if result.track is not None and result.track.initialised:
+            entry["track"] = result.track.to_json()
+        notes += result.notes
+        if notes:
+            entry["notes"] = notes
         out.append(entry)
     return out
 
 
-def solve_file(obs_path: str | Path, out_path: str | Path, solvers=DEFAULT_SOLVERS) -> dict:
+def solve_file(obs_path: str | Path, out_path: str | Path, solvers=None, setup: ReceiverSetup | None = None) -> dict:
     """OBS.json -> FIXES.json (``drive-sim solve``). Returns the written content.
 
+    setup : the receiver's configuration (default: the one the file carries, else
+        ``INDEPENDENT_FRAMES``); solvers : the solvers in place of its own
     Raises ObsFileError (one line) for a bad file or solver name; then nothing is written.
     """
-    names = check_solvers(solvers)
-    rig, lamps, frames = read_obs(obs_path)
+    names = None if solvers is None else check_solvers(solvers)
+    obs = read_obs(obs_path)
+    setup = setup or obs.setup or INDEPENDENT_FRAMES
+    if names is not None:
+        try:
+            setup = dataclasses.replace(setup, positioning=dataclasses.replace(setup.positioning, solvers=names))
+        except ValueError as exc:
+            raise ObsFileError(f"--solvers: {exc}") from None
     content = {
         "source": str(obs_path),
-        "solvers": list(names),
-        "frames": solve_frames(rig, lamps, frames, names),
+        "solvers": list(setup.positioning.solvers),
+        "frames": solve_frames(obs.rig, obs.lamps, obs.frames, setup),
     }
     write_json_atomic(out_path, content)
     return content

@@ -195,7 +195,8 @@ class Receiver:
         of its sensors (``SensorSpecs``)
     identifier : what names the blobs (an object with ``identify``, as
         ``positioning.vlc.identify.Identifier``); None: the receiver's own decoder for
-        ``ids = "decode"``; ``ids = "truth"`` needs one handed in (the oracle)
+        ``ids = "decode"``; ``ids = "truth"`` needs one handed in (the oracle) for
+        ``step``, and without it positions only labelled detections (``process``)
     """
 
     def __init__(self, rig: Rig, lamps: LampMap, config: ReceiverConfig = ReceiverConfig(),
@@ -205,11 +206,9 @@ class Receiver:
         self.rig, self.lamps, self.config, self.sensors = rig, lamps, config, sensors
         self.tracker = Tracker(tracking, sensors) if tracking.enabled else None
         self.scheme = config.vlc or DEFAULT_SCHEME
-        if identifier is None:
-            if config.ids == "truth":
-                raise ValueError("ids: 'truth' needs the labelled oracle handed to the receiver (identifier=...)")
+        if identifier is None and config.ids == "decode":
             identifier = make_identifier(rig, lamps, self.scheme, sensors)
-        self.identifier = identifier
+        self.identifier = identifier  # None: ids = "truth" and no oracle; ``process`` only
         self._last_fix: Fix | None = None
         # (t_s [s], raw speedometer reading [m/s] or None, rig fix position (3,) or None, its std [m])
         self._recent: deque = deque(maxlen=SPEED_CHECK_FRAMES)
@@ -289,6 +288,9 @@ class Receiver:
         ValueError (one line) for a missing camera or a frame of the wrong size.
         """
         c = self.config
+        if self.identifier is None:
+            raise ValueError("ids: 'truth' and no oracle was handed to this receiver: it can position labelled "
+                             "detections only (process)")
         tic = time.perf_counter()
         blobs = {}
         for cam in self.rig:
@@ -321,12 +323,16 @@ class Receiver:
         detections: tuple[Detection, ...],
         speed_mps: float | None = None,
         yaw_rate_rps: float | None = None,
+        prior: ObservationFrame | None = None,
     ) -> ReceiverOutput:
         """Position one frame.
 
         t_s : the frame's time: a detection at row v was seen at t_s + v * row_time [s]
         detections : lamp images with their lamp IDs
         speed_mps : speedometer reading [m/s]; yaw_rate_rps : gyro reading [rad/s]
+        prior : priors from outside (an OBS.json frame's heading, position, velocity),
+            used only where the receiver has none of its own (no tracker prediction, no
+            previous fix)
         """
         c = self.config
         timing: dict[str, float] = {}
@@ -345,6 +351,8 @@ class Receiver:
         elif last is not None:
             heading, position = last.heading_rad, last.position_m
             velocity = last.velocity_mps if c.velocity == "estimated" else None
+        elif prior is not None:
+            heading, position, velocity = prior.heading_rad, prior.position_prior_m, prior.velocity_mps
         else:
             heading = position = velocity = None
         frame = ObservationFrame(

@@ -226,6 +226,14 @@ class TrackState:
         count: their innovation is one of the filter's)."""
         return self.gate_distance
 
+    def to_json(self) -> dict:
+        """The state as FIXES.json and ``drive-sim replay`` write it (initialised states)."""
+        return {"position_m": [float(x) for x in self.position_m],
+                "position_std_m": [float(x) for x in np.sqrt(np.diag(self.position_covariance))],
+                "velocity_mps": [float(x) for x in self.velocity_mps], "heading_rad": float(self.heading_rad),
+                "yaw_rate_rps": float(self.yaw_rate_rps), "speed_bias": float(self.speed_bias),
+                "fix_accepted": bool(self.fix_accepted), "reason": self.reason}
+
     def __repr__(self) -> str:
         if not self.initialised:
             return f"TrackState(t={self.t_s:.3f} s, not initialised: {self.reason})"

@@ -26,7 +26,7 @@ def test_round_trip(tmp_path, obs_frames):
     rig, lamps, frames, truths = obs_frames
     obs = tmp_path / "obs.json"
     obsfile.write_obs(obs, rig, lamps, frames)
-    rig2, lamps2, frames2 = obsfile.read_obs(obs)
+    rig2, lamps2, frames2, _ = obsfile.read_obs(obs)
     assert frames2 == frames  # every field survives (floats are written with repr precision)
     assert rig2.names == rig.names
     for a, b in zip(rig, rig2):
@@ -149,3 +149,39 @@ def test_missing_poselib_is_one_clear_line(tmp_path, obs_frames, capsys, no_pose
     assert not out.exists()
     with pytest.raises(scenario_mod.ScenarioError, match=r"positioning\.solvers: solver 'poselib'.*compare"):
         scenario_mod.from_dict({"drive": {"frames": 1}, "positioning": {"solvers": ["rig", "poselib"], "ids": "truth"}}, "s.toml")
+
+
+def test_a_drives_obs_file_solves_to_the_drives_own_fixes_and_track(tmp_path):
+    """`drive-sim run --obs` writes the receiver the drive ran (solvers, gates, tracker,
+    sensor specs), the receiver's map and the speedometer as read; `drive-sim solve` on
+    it rebuilds that receiver and gets every frame's fixes and track exactly. A drive
+    with a speedometer dropout, a map error and the receiver's own gates (the paper DLT
+    gated at 10 px): what a frames-on-their-own solve would not reproduce."""
+    from pathlib import Path
+
+    from drive_sim import loop
+    from drive_sim import scenario as sc
+
+    root = Path(__file__).resolve().parents[1]
+    s = sc.load(root / "scenarios" / "default.toml").replace(
+        camera__resolution_px=(900, 600), positioning__ids="truth", drive__source="straight", drive__lane_changes=(),
+        drive__duration_s=None, drive__frames=14,
+        faults=sc.FaultsConfig(speedometer=(sc.SpeedometerFault("dropout", 0.5, 0.9),),
+                               map_errors=(sc.MapError(12, (0.3, 0.0, 0.0)),)))
+    obs, out = tmp_path / "obs.json", tmp_path / "fixes.json"
+    loop.run_scenario(s, record=False, progress=False, obs_path=obs)
+    d = loop.Drive(s)  # the same drive again (a run is a pure function of its scenario)
+    steps = [d.step(k) for k in range(14)]
+    assert cli.main(["solve", str(obs), "--out", str(out)]) == 0
+    frames = json.loads(out.read_text())["frames"]
+    assert len(frames) == 14
+    tracked = 0
+    for step, entry in zip(steps, frames):
+        assert entry["t_s"] == step.t_s
+        for name, fix in step.fixes.items():
+            assert entry["fixes"][name] == {**fix.to_json(), **({"n_observations": fix.n_observations} if fix.ok else {})}
+        if step.track is not None and step.track.initialised:
+            assert entry["track"] == step.track.to_json()
+            tracked += 1
+    assert tracked >= 10  # the case is real: the tracker ran on most frames
+    assert any("speedometer: no reading" in n for e in frames for n in e.get("notes", []))
