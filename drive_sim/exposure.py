@@ -412,22 +412,42 @@ def camera_from_world(camera, world_from_vehicle: np.ndarray) -> tuple[np.ndarra
     return T[:, :3, :3], T[:, :3, 3]
 
 
+def distort_px(intrinsics: CameraIntrinsics, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Where the lens puts ideal pinhole pixels: (u, v) arrays of one shape [px] ->
+    distorted (u, v) of that shape (``CameraIntrinsics.distort``; beyond the lens
+    model's fold NaN). The inputs themselves without distortion.
+
+    Lens distortion in both renderers: each face's four corners are projected by the
+    pinhole and then distorted; the face is drawn as the quad of the distorted corners
+    (straight edges between them; a distorted edge bows by about l^2 / 8 |d''|, l the
+    edge's length and d the lens's displacement). Measured on 35 px faces through a
+    phone lens that moves them by up to 41 px (k1 = -0.12): light centroids within
+    0.041 px of the distorted centres, against 0.005 px through a pinhole lens
+    (tests/test_render_distortion.py).
+    """
+    if not intrinsics.has_distortion:
+        return u, v
+    d = intrinsics.distort(np.stack([np.ravel(u), np.ravel(v)], axis=1))
+    return d[:, 0].reshape(np.shape(u)), d[:, 1].reshape(np.shape(v))
+
+
 def project_faces(camera, R: np.ndarray, c: np.ndarray, corners_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Pinhole projection of lamp face corners (Algorithm 1's LEDS_PROJECTION).
+    """Projection of lamp face corners (Algorithm 1's LEDS_PROJECTION): pinhole, then
+    the lens distortion of the camera (``distort_px``).
 
     R, c : (P,3,3), (P,3) pose of each pair (from ``camera_from_world``)
     corners_m : (P,4,3) face corners in the world [m]
-    Returns (uv (P,4,2) [px], valid (P,)): valid = all four corners in front (z > 0);
-    a face with a corner behind the camera is not drawn.
+    Returns (uv (P,4,2) [px], valid (P,)): valid = all four corners in front (z > 0)
+    and inside the lens model's fold; any other face is not drawn.
     """
     p = (corners_m - c[:, None, :]) @ R  # rows (X - c)^T R = (R^T (X - c))^T
     front = p[..., 2] > 1e-6
-    valid = front[:, 0] & front[:, 1] & front[:, 2] & front[:, 3]
     (fx, fy), (cx, cy) = camera.intrinsics.focal_length_px, camera.intrinsics.principal_point_px
     z = np.where(front, p[..., 2], np.nan)  # corners behind the camera give NaN
     uv = np.empty(p.shape[:-1] + (2,))
-    uv[..., 0] = fx * p[..., 0] / z + cx
-    uv[..., 1] = fy * p[..., 1] / z + cy
+    uv[..., 0], uv[..., 1] = distort_px(camera.intrinsics, fx * p[..., 0] / z + cx, fy * p[..., 1] / z + cy)
+    ok = np.isfinite(uv).all(axis=-1)
+    valid = ok[:, 0] & ok[:, 1] & ok[:, 2] & ok[:, 3]
     return uv, valid
 
 

@@ -30,8 +30,10 @@ def project_rolling(
     t0_s : time at which row 0 sees the scene [s] (frame start, or the middle of
         row 0's exposure for blob centroids)
 
-    Returns (uv, t_seen): pixels (N, 2) [px] and the instant each point was seen (N,) [s].
-    Points behind the camera give NaN.
+    Returns (uv, t_seen): image pixels (N, 2) [px], through the lens distortion of the
+    camera (``CameraIntrinsics.distort``: a row is a row of the sensor), and the instant
+    each point was seen (N,) [s]. Points behind the camera (or beyond the lens model's
+    fold) give NaN.
     """
     pts = geometry.check_points(points_world, "points_world")
     intr = camera.intrinsics
@@ -41,7 +43,7 @@ def project_rolling(
         T = trajectory.world_from_vehicle(t) @ camera.vehicle_from_camera  # (N, 4, 4) world_from_camera
         R, c = T[:, :3, :3], T[:, :3, 3]
         p_cam = np.einsum("nji,nj->ni", R, pts - c)  # R^T (X - c)
-        uv = intr.project(p_cam)
+        uv = intr.distort(intr.project(p_cam))  # the image pixel: the lens's (identity without distortion)
         v = np.where(np.isfinite(uv[:, 1]), uv[:, 1], 0.0)
         t_new = t0_s + v * intr.row_time_s
         if np.allclose(t_new, t, atol=1e-12, rtol=0):

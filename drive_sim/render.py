@@ -25,6 +25,11 @@ own exposure model (built once per drive, ``RigRenderer`` for the rig):
 5. Lens blur, blooming on each lamp's padded patch, the noise and the grey level
    (``ExposureModel.frame``).
 
+Lens distortion (``CameraIntrinsics.distortion``): the corners are projected by the
+pinhole and then distorted (``exposure.distort_px``, as the reference does), the cull
+bounds through the lens too; rows, and so the instants a face is seen, are those of
+the distorted image, as on a real sensor.
+
 Coverage "centre" quantises a blob: a horizontal face seen from below at distance d
 is h L f / d^2 pixels tall (h height above the camera, L side): Table 1 (h = 5.7 m,
 L = 0.3 m, f = 3500 px) gives 0.27 px at 150 m and 0.1 px at 250 m. Such a face
@@ -59,6 +64,9 @@ from positioning.camera import RigCamera
 from positioning.lamps import LampMap
 
 _CULL_SAMPLES = 5  # instants over the exposure window at which lamps are culled
+# A distorted face's cull box: its linear bound times this (the lens's map is not linear
+# across a face; 1.25 covers a face of a tenth of the focal length at k1 = -0.3)
+_CULL_LENS_MARGIN = 1.25
 _MAX_TRIPLES = 1_000_000  # (lamp, sub-period, row) triples handled at once (about)
 # Exposure below this fraction of the largest deposit is rounding residue of the row
 # sums (they leave ~1e-16 of it where no light is), not light: 1e-9 of a pixel's
@@ -116,6 +124,7 @@ class CameraRenderer:
         (self.fx, self.fy), (self.cx, self.cy) = intr.focal_length_px, intr.principal_point_px
         self.f2 = np.array([self.fx, self.fy], float)[:, None, None]  # (2, 1, 1): u, v
         self.c2 = np.array([self.cx, self.cy], float)[:, None, None]
+        self.distorted = intr.has_distortion  # corners distorted after the pinhole (ex.distort_px)
         self.last_px = np.array([[self.W - 1.0], [self.H - 1.0]])  # (2, 1)
         self.col_lim = np.array([[0.0], [1.0 - self.W]])  # (2, 1)
         # the sub-period grid (ex.sub_periods without t_frame): step T, middles (k + 1/2) T,
@@ -217,6 +226,9 @@ class CameraRenderer:
         r = half / np.where(valid, near, np.nan)  # bound of the face's angular radius
         uv = self.f2 * p[:2] / zc + self.c2
         ruv = self.f2 * r
+        if self.distorted:  # the circle's distorted image: its centre and a box from +-r along u and v
+            uv, ruv = self._distorted_circles(uv, ruv)
+            valid = valid & np.isfinite(uv).all(axis=0) & np.isfinite(ruv).all(axis=0)
         # motion between samples pads the box (NaN steps, from invalid samples, count 0)
         pad = 1.0 + ex.psf_reach_px(self.model.psf_sigma_px, self.psf_cells) + np.fmax.reduce(np.abs(uv[:, 1:] - uv[:, :-1]), axis=1, initial=0.0)
         # (an all-invalid lamp gets inf / -inf bounds and fails the tests below)
@@ -227,6 +239,25 @@ class CameraRenderer:
         inside = (hi >= 0) & (lo <= self.last_px)
         idx = (inside[0] & inside[1] & (r0 <= r1)).nonzero()[0]
         return idx, r0[idx].astype(np.int64), r1[idx].astype(np.int64)
+
+    def _distorted_circles(self, uv: np.ndarray, ruv: np.ndarray):
+        """Cull bounds through the lens: centres (2, S, N) and radii (2, S, N) [px] of the
+        faces' pinhole circles -> distorted centres and half-sides of a box holding each
+        distorted circle: per axis the larger displacement of the points +-r along u plus
+        that of +-r along v (a bound for a linear map), times ``_CULL_LENS_MARGIN``, plus
+        1 px for the map's curvature across the face."""
+        intr = self.camera.intrinsics
+        cu, cv = ex.distort_px(intr, uv[0], uv[1])
+        half = np.zeros((2,) + cu.shape)
+        for axis in (0, 1):
+            spread = np.zeros((2,) + cu.shape)
+            for sign in (1.0, -1.0):
+                q = uv.copy()
+                q[axis] = q[axis] + sign * ruv[axis]
+                du, dv = ex.distort_px(intr, q[0], q[1])
+                spread = np.fmax(spread, np.abs(np.stack([du - cu, dv - cv])))
+            half += spread
+        return np.stack([cu, cv]), _CULL_LENS_MARGIN * half + 1.0
 
     def _lamps_exposure(self, times, T, k_lo, lamp_idx, k_first, k_stop, waveforms):
         """Luminous exposure of the lamps ``lamp_idx`` (sub-periods k_first..k_stop - 1 each;
@@ -247,7 +278,10 @@ class CameraRenderer:
         pt = p.transpose(2, 1, 0)  # (3, 4 corners, P): rows of v contiguous below
         pz = pt[2]
         z = np.where(pz > 1e-6, pz, np.nan)  # corners behind the camera give NaN (pair not drawn)
-        v = self.fy * pt[1] / z + self.cy  # (4, P)
+        if self.distorted:  # pinhole, then the lens (beyond its fold NaN: not drawn, as the reference)
+            u_all, v = ex.distort_px(self.camera.intrinsics, self.fx * pt[0] / z + self.cx, self.fy * pt[1] / z + self.cy)
+        else:
+            v = self.fy * pt[1] / z + self.cy  # (4, P)
         vmin = np.minimum(np.minimum(v[0], v[1]), np.minimum(v[2], v[3]))
         vmax = np.maximum(np.maximum(v[0], v[1]), np.maximum(v[2], v[3]))
         area = self.model.coverage == "area"
@@ -268,8 +302,11 @@ class CameraRenderer:
                 if m is not None and fn is not None:
                     at = pair_lg == lamp_idx[m]
                     w_pair[at] *= ex.waveform_values(fn, times[k_lo:][pair_k[at]], self.step)
-        ps = p.take(sel, axis=0).transpose(2, 1, 0)  # (3, 4, S): all corners in front
-        uv = self.f2 * ps[:2] / ps[2] + self.c2  # (2, 4, S) [px]
+        if self.distorted:
+            uv = np.stack([u_all.take(sel, axis=1), v.take(sel, axis=1)])  # (2, 4, S) [px]
+        else:
+            ps = p.take(sel, axis=0).transpose(2, 1, 0)  # (3, 4, S): all corners in front
+            uv = self.f2 * ps[:2] / ps[2] + self.c2  # (2, 4, S) [px]
         # area coverage with a lens blur: on PSF_SUPERSAMPLING cells per pixel side
         cells = self.psf_cells if area and self.model.psf_sigma_px > 0 else 1
         if area:
