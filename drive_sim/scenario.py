@@ -219,6 +219,8 @@ class CameraConfig:
     # the spec of the frame timestamps, which the receiver knows (SensorSpecs): the std of
     # their error [s]; [faults] timestamp_jitter_s is the error a drive draws
     timestamp_std_s: float = 0.0
+    # lens distortion (k1, k2, p1, p2, k3), OpenCV's plumb_bob [-]; zeros = a pinhole lens
+    distortion: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
 
     def validate(self, where: str) -> None:
         _check(all(s > 0 for s in self.sensor_mm), f"{where}.sensor_mm", "must be > 0")
@@ -228,11 +230,18 @@ class CameraConfig:
         _check(0 < self.exposure_s <= 1, f"{where}.exposure_s", "must be in (0, 1]")
         _check(self.iso > 0 and self.f_number > 0 and self.gamma > 0, where, "iso, f_number and gamma must be > 0")
         _check(0 <= self.timestamp_std_s <= 0.01, f"{where}.timestamp_std_s", "must be in [0, 0.01] s")
+        _check(all(abs(k) <= 10 for k in self.distortion), f"{where}.distortion", "each coefficient must be in [-10, 10]")
+        intr = self.intrinsics()  # (every other key is valid by now)
+        corner_sq = sum(((n - 1) / 2 / f) ** 2 for n, f in zip(intr.resolution_px, intr.focal_length_px))  # r^2 at a corner
+        fold_sq = intr.max_radius_sq
+        _check(fold_sq > corner_sq, f"{where}.distortion",
+               f"the lens model folds back inside the image (at r = {math.sqrt(fold_sq):.3f}, the corner is at "
+               f"{math.sqrt(corner_sq):.3f} focal lengths)")
 
     def intrinsics(self) -> CameraIntrinsics:
         return CameraIntrinsics.from_sensor(
             self.sensor_mm, self.resolution_px, self.focal_length_mm, self.readout_time_s, self.exposure_s,
-            self.iso, self.f_number, self.gamma,
+            self.iso, self.f_number, self.gamma, self.distortion,
         )
 
 

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import cv2
 import numpy as np
+import pytest
 
 from drive_sim import exposure as ex
 from drive_sim import still
@@ -109,3 +112,16 @@ def test_fast_equals_reference_through_a_distorted_lens():
     assert len(cf) == len(cr) >= 15
     np.testing.assert_allclose(cf[:, :2], cr[:, :2], atol=0.03)  # [px]: the samples quantise edges (measured 0.017)
     np.testing.assert_allclose(cf[:, 2], cr[:, 2], rtol=0.01)  # light per lamp
+
+
+def test_scenario_camera_distortion_reaches_the_rig_and_is_checked(tmp_path):
+    from drive_sim.scenario import ScenarioError, load
+
+    base = Path(__file__).resolve().parents[1] / "scenarios" / "default.toml"
+    good = tmp_path / "lens.toml"
+    good.write_text(f'base = "{base}"\n[camera]\ndistortion = [-0.1, 0.04, 0.0, 0.0, 0.0]\n')
+    assert all(c.intrinsics.distortion == (-0.1, 0.04, 0.0, 0.0, 0.0) for c in load(good).rig_model())
+    bad = tmp_path / "fold.toml"
+    bad.write_text(f'base = "{base}"\n[camera]\ndistortion = [-2.0, 0.0, 0.0, 0.0, 0.0]\n')
+    with pytest.raises(ScenarioError, match=r"fold.toml: camera.distortion: the lens model folds back"):
+        load(bad)
