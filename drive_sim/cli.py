@@ -96,6 +96,18 @@ def build_parser() -> argparse.ArgumentParser:
                         "writes it; without one the frames are solved on their own)")
     p.set_defaults(func=_cmd_solve)
 
+    p = command("replay", help="run the receiver alone on a logged drive (a folder as --export writes it)",
+                description="Run the receiver alone on a logged drive: per camera its frames (PNG), frames.csv, "
+                            "sensors.csv, rig.yaml, lamps.csv, receiver.toml (positioning/drivelog.py says each "
+                            "file's columns). With a truth.csv in the folder the answers are scored.")
+    p.add_argument("log", help="the logged drive's folder")
+    p.add_argument("--out", default=None, metavar="FIXES.json", help="every frame's fixes and track (default: none written)")
+    p.add_argument("--rrd", default=None, metavar="PATH", help="a Rerun recording of the receiver's view "
+                                                             "(default: none written)")
+    p.add_argument("--metrics", default=None, help="metrics JSON path (default: none written)")
+    p.add_argument("--quiet", action="store_true", help="no progress")
+    p.set_defaults(func=_cmd_replay)
+
     p = command("solvers", help="list the registered solvers (name, family, what each needs)")
     p.set_defaults(func=_cmd_solvers)
 
@@ -115,6 +127,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", type=_positive_int, help="stop after N frames (default: the whole drive)")
     p.add_argument("--obs", help="also write what the receiver was given as OBS.json, for drive-sim solve "
                                  "(default: none written)")
+    p.add_argument("--export", metavar="DIR", help="also write what the car would have logged (frames as PNG, "
+                   "frames.csv, sensors.csv, rig.yaml, lamps.csv, receiver.toml) and the drive's truth, for "
+                   "drive-sim replay, into this new folder (default: none written)")
     p.add_argument("--check", action="store_true",
                    help="evaluate the scenario's [[check]] bounds after the drive: one line each, exit 1 if one fails")
     p.add_argument("--quiet", action="store_true", help="no progress (a bar on a terminal, a line every 5 %% otherwise)")
@@ -154,6 +169,32 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="also write the JSON here (default: none written)")
     p.set_defaults(func=_cmd_decode)
 
+    p = command("locate", help="position one camera of any pose from one photo of decodable lamps (POSE.json)",
+                description="Decode the lamps in one photo, name them by the lamp file, undistort, and solve the "
+                            "camera's 6-DoF pose (P3P in RANSAC, then least squares; positioning.locate). Prints "
+                            "POSE.json: status ok | ambiguous | too_few_lamps | degenerate, position_m, rotation "
+                            "(world_from_camera), covariance_m2, lamps_used, candidates, conflicts. A photo without "
+                            "lamps is not an error (status too_few_lamps, exit 0).")
+    p.add_argument("image", help="PNG or JPEG file, pixels as stored")
+    p.add_argument("--camera", required=True, help="camera YAML (ROS camera_info layout plus row_time_s, scan, "
+                                                   "exposure_s) (required)")
+    p.add_argument("--lamps", required=True, help="lamps CSV: id,x_m,y_m,z_m[,code][,frequency_hz] (required)")
+    p.add_argument("--scheme", default="tones", help="what the lamps broadcast: tones (frequency_hz) or manchester (code)")
+    p.add_argument("--scan", choices=("rows", "cols"), default=None,
+                   help="override the camera file's scan: the image axis along which the shutter advances "
+                        "(default: the file's)")
+    p.add_argument("--row-time-s", type=float, default=None,
+                   help="override the camera file's row_time_s [s] (default: the file's)")
+    p.add_argument("--velocity-mps", default=None,
+                   help="the camera's world-frame velocity vx,vy,vz [m/s] during the readout, for the rolling "
+                        "shutter (default: a still camera)")
+    p.add_argument("--pixel-noise-px", type=float, default=1.0, help="std of a lamp's pixel, for the covariance [px]")
+    p.add_argument("--chip-s", type=float, default=None,
+                   help="--scheme manchester: one chip [s] (default: the drive's, 27.8 us)")
+    p.add_argument("--id-bits", type=int, default=None, help="--scheme manchester: bits of the code (default: 6)")
+    p.add_argument("--out", default=None, help="also write POSE.json here (default: none written)")
+    p.set_defaults(func=_cmd_locate)
+
     p = command("bench", help="time each stage at full resolution")
     p.add_argument("--scenario", default=None, help="scenario TOML (default scenarios/paper_table1.toml geometry)")
     p.add_argument("--repeats", type=_positive_int, default=20, help="frames timed per stage")
@@ -185,6 +226,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     from positioning.config import ConfigError
+    from positioning.drivelog import DriveLogError
     from positioning.obsfile import ObsFileError
 
     try:
@@ -193,7 +235,7 @@ def main(argv: list[str] | None = None) -> int:
         # the recorder keeps what it flushed as NAME.partial.rrd; no final file is written
         print("drive-sim: interrupted (a recording in progress is kept as NAME.partial.rrd)", file=sys.stderr)
         return 130
-    except (ConfigError, ObsFileError, InputError) as exc:
+    except (ConfigError, ObsFileError, DriveLogError, InputError) as exc:
         print(f"drive-sim: error: {exc}", file=sys.stderr)
         return 2
 
@@ -216,6 +258,21 @@ def _cmd_solve(args) -> int:
 
     setup = None if args.receiver is None else read_receiver_config(args.receiver)
     obsfile.solve_file(args.obs, args.out, args.solvers, setup)
+    return 0
+
+
+def _cmd_replay(args) -> int:
+    from drive_sim.replay import replay
+
+    metrics = replay(args.log, out_fixes=args.out, rrd=args.rrd, metrics_path=args.metrics, progress=not args.quiet)
+    print(f"replay {args.log}: {metrics['frames']} frames" + ("" if metrics["scored"] else " (no truth.csv: not scored)"))
+    print(summary_table(metrics))
+    for key, label in (("recording", "recording"),):
+        if key in metrics:
+            print(f"{label}: {metrics[key]}")
+    for path, label in ((args.out, "fixes"), (args.metrics, "metrics")):
+        if path:
+            print(f"{label}: {path}")
     return 0
 
 
@@ -261,6 +318,7 @@ def _cmd_run(args) -> int:
             progress=not args.quiet,
             obs_path=args.obs,
             live=live,
+            export_dir=args.export,
         )
         print(f"scenario {metrics['scenario']}: {metrics['frames']} frames")
         print(summary_table(metrics))
@@ -271,6 +329,8 @@ def _cmd_run(args) -> int:
             print(f"metrics: {args.metrics}")
         if args.obs:
             print(f"observations: {args.obs}  (position them again with: drive-sim solve {args.obs} --out FIXES.json)")
+        if args.export:
+            print(f"logged drive: {args.export}  (run the receiver on it with: drive-sim replay {args.export})")
         outcomes = checks.evaluate(scenario.check, metrics) if args.check else []
         for outcome in outcomes:
             print(outcome.line())
@@ -326,7 +386,7 @@ def _cmd_decode(args) -> int:
             raise InputError(f"--tones-hz: need comma-separated frequencies > 0 [Hz], each once, "
                              f"got {args.tones_hz!r}") from None
     if args.out:
-        from drive_sim.loop import check_outputs
+        from drive_sim.outputs import check_outputs
 
         check_outputs([args.out])
     try:
@@ -336,6 +396,45 @@ def _cmd_decode(args) -> int:
     blobs = photo.decode_photo(grey, args.row_time_s, scheme=args.scheme, scan=args.scan, tones_hz=tones_hz,
                                packet=packet)
     result = {"blobs": [b.to_json() for b in blobs]}
+    print(json.dumps(result, indent=1))
+    if args.out:
+        write_json_atomic(args.out, result)
+    return 0
+
+
+def _cmd_locate(args) -> int:
+    import json
+
+    from positioning import locate
+    from positioning.obsfile import write_json_atomic
+    from positioning.vlc.packet import ManchesterPacket
+
+    if args.row_time_s is not None and not (math.isfinite(args.row_time_s) and args.row_time_s > 0):
+        raise InputError(f"--row-time-s: must be a finite time > 0 [s], got {args.row_time_s!r}")
+    velocity = None
+    if args.velocity_mps is not None:
+        try:
+            velocity = tuple(float(x) for x in args.velocity_mps.split(","))
+        except ValueError:
+            velocity = ()
+        if len(velocity) != 3 or not all(math.isfinite(x) for x in velocity):
+            raise InputError(f"--velocity-mps: need three finite numbers vx,vy,vz [m/s], got {args.velocity_mps!r}")
+    try:
+        options = locate.LocateOptions(args.pixel_noise_px, velocity_mps=velocity)
+        default = ManchesterPacket()
+        packet = ManchesterPacket(chip_s=default.chip_s if args.chip_s is None else args.chip_s,
+                                  id_bits=default.id_bits if args.id_bits is None else args.id_bits)
+    except ValueError as exc:
+        raise InputError(f"--pixel-noise-px/--chip-s/--id-bits: {exc}") from None
+    if args.out:
+        from drive_sim.outputs import check_outputs
+
+        check_outputs([args.out])
+    try:
+        result = locate.locate_files(args.image, args.camera, args.lamps, args.scheme, args.scan, args.row_time_s,
+                                     packet, options).to_json()
+    except locate.LocateInputError as exc:
+        raise InputError(str(exc)) from None
     print(json.dumps(result, indent=1))
     if args.out:
         write_json_atomic(args.out, result)
@@ -352,7 +451,7 @@ def _cmd_bench(args) -> int:
     if unknown or not stages:
         raise InputError(f"--stages: unknown stage(s) {', '.join(unknown) or '(none)'} (have {', '.join(known)}, all)")
     if args.out:
-        from drive_sim.loop import check_outputs
+        from drive_sim.outputs import check_outputs
 
         check_outputs([args.out])
     results = bench.run_bench(args.scenario, int(args.repeats), stages)
@@ -372,7 +471,7 @@ def _cmd_compare(args) -> int:
     except ValueError as exc:
         raise InputError(f"--solvers: {exc}") from None
     if args.out:
-        from drive_sim.loop import check_outputs
+        from drive_sim.outputs import check_outputs
 
         check_outputs([args.out])
     result = compare.compare(frames=args.frames, seed=args.seed, solvers=names)
