@@ -12,7 +12,6 @@ and truth are compared at ``t_s``.
 from __future__ import annotations
 
 import dataclasses
-import os
 import time
 from pathlib import Path
 
@@ -21,54 +20,19 @@ import numpy as np
 from drive_sim import checks, plots
 from drive_sim import ids as ids_mod
 from drive_sim import render, vlc
-from drive_sim.errors import InputError
+from drive_sim.outputs import check_export_dir, check_outputs
 from drive_sim.messages import Message
 from drive_sim.progress import progress as progress_reporter
 from drive_sim.faults import Faults
 from drive_sim.scenario import Scenario, load
+from drive_sim.scoring import STAGES, Scores, error_stats
 from drive_sim.sensors import Sensors
 from drive_sim.step import StepResult
 from drive_sim.world import build_world, frame_times
 from positioning.obsfile import write_json_atomic, write_obs
 from positioning.receiver import Receiver
 from positioning.records import Fix
-from positioning.tracking import nees
 
-STAGES = ("render", "detect", "identify", "solve", "track", "record", "step")  # "identify": decoding, blob tracking, association
-
-
-class _Accumulator:
-    """Per-solver error and fix bookkeeping for the metrics, in arrays allocated once per
-    drive (one row per frame, NaN where nothing was recorded): a long drive keeps a few
-    dozen bytes per frame, not a Python object per value."""
-
-    def __init__(self, n_frames: int):
-        self.n = int(n_frames)
-        self.errors: dict[str, np.ndarray] = {}  # name -> (n, 3) fix - truth [m], NaN rows: no fix
-        self.attempts: dict[str, int] = {}
-        self.failures: dict[str, dict[str, int]] = {}
-        self.rejected: dict[str, int] = {}  # outlier observations each solver rejected
-        self.nees = np.full(self.n, np.nan)
-        self.nis = np.full(self.n, np.nan)  # the fix's NIS (3 dof), gated fixes too; NaN: no fix
-        self.faulty = np.zeros(self.n, dtype=bool)  # frames with a transient fault active
-        self.timing: dict[str, np.ndarray] = {s: np.full(self.n, np.nan, dtype=np.float32) for s in STAGES}
-
-    def add(self, name: str, k: int, error: np.ndarray | None, failure_kind: str | None = None) -> None:
-        self.attempts[name] = self.attempts.get(name, 0) + 1
-        rows = self.errors.get(name)
-        if rows is None:
-            rows = self.errors[name] = np.full((self.n, 3), np.nan)
-        if error is not None:
-            rows[k] = error
-        elif failure_kind is not None:
-            kinds = self.failures.setdefault(name, {})
-            kinds[failure_kind] = kinds.get(failure_kind, 0) + 1
-
-    def errors_of(self, name: str, frames: np.ndarray | None = None) -> np.ndarray:
-        """The (m, 3) errors [m] of ``name``'s fixes (on ``frames``, a boolean mask, if given)."""
-        rows = self.errors.get(name, np.zeros((0, 3)))
-        ok = np.isfinite(rows[:, 0])
-        return rows[ok if frames is None else ok & frames[: len(rows)]]
 
 
 class _IdScore:
@@ -114,7 +78,7 @@ class _IdScore:
             self.associated += int(b.state in ("associated", "decoded+associated"))
             self.rejected += int(b.state == "rejected")
 
-    def metrics(self, acc: "_Accumulator", t0_s: float, identifier, gnss: bool) -> dict:
+    def metrics(self, acc: Scores, t0_s: float, identifier, gnss: bool) -> dict:
         """``identifier``: the receiver's (``positioning.vlc.identify.Identifier``, None
         without decoding); ``gnss``: the car has a [gnss] fix."""
         decode = self.mode == "decode"
@@ -130,23 +94,6 @@ class _IdScore:
             "ambiguous": None if identifier is None else identifier.counts["ambiguous"],
             "coarse_prior": "gnss" if gnss else None,
         }
-
-
-def error_stats(errors) -> dict:
-    """mean / p95 / max of the 3D error and mean |x|, |y|, |z| [m] (None when no fix:
-    the metrics file is strict JSON)."""
-    e = np.asarray(errors, dtype=float).reshape(-1, 3)
-    if len(e) == 0:
-        return dict.fromkeys(("mean", "p95", "max", "mean_abs_x", "mean_abs_y", "mean_abs_z"))
-    n = np.linalg.norm(e, axis=1)
-    return {
-        "mean": float(n.mean()),
-        "p95": float(np.percentile(n, 95)),
-        "max": float(n.max()),
-        "mean_abs_x": float(np.abs(e[:, 0]).mean()),
-        "mean_abs_y": float(np.abs(e[:, 1]).mean()),
-        "mean_abs_z": float(np.abs(e[:, 2]).mean()),
-    }
 
 
 def build_receiver(scenario: Scenario, rig=None, lamps=None, identifier=None) -> Receiver:
@@ -187,7 +134,7 @@ class Drive:
         self.waveforms = {**(vlc.waveforms(scenario.vlc, self.lamps, scenario.seed, scenario.drive.frame_rate_hz) or {}),
                           **(self.faults.waveforms() or {})} or None
         self.ids = _IdScore(scenario.positioning.ids)
-        self.acc = _Accumulator(len(self.times))
+        self.acc = Scores(len(self.times))
         self._pending: list[Message] = []  # messages of dropped frames, logged with the next frame
 
     def step(self, k: int) -> StepResult:
@@ -245,70 +192,52 @@ class Drive:
         step.messages += [Message.warn(f"frame {k}: {note}", key=f"receiver/{note.split(':')[0]}") for note in out.notes]
         self.acc.faulty[k] = bool(blind) or faults.speedometer_faulty(t_s)  # a transient fault is active
         self.ids.add(step, isinstance(out.fixes.get("rig"), Fix))
+        # the tracker estimates the car at its stamp (a time on the car's clock); a fix, of
+        # the instant its rows were read, is scored at that instant
+        at_stamp = truth if t_stamp == t_s else traj.state(t_stamp)
+        step.errors_m, step.nees = self.acc.score(k, out, truth.position_m, at_stamp.position_m)
         for name, result in out.fixes.items():
-            if isinstance(result, Fix):
-                step.errors_m[name] = np.asarray(result.position_m) - truth.position_m
-                self.acc.add(name, k, step.errors_m[name])
-                self.acc.rejected[name] = self.acc.rejected.get(name, 0) + result.n_rejected
-            else:
+            if not isinstance(result, Fix):
                 step.messages.append(Message.warn(f"frame {k}: {result}", key=f"{name}/{result.kind}"))
-                self.acc.add(name, k, None, result.kind)
-        if step.track is not None:
-            if step.track.initialised:
-                # the tracker estimates the car at its stamp (a time on the car's clock); a
-                # fix, of the instant its rows were read, is scored at that instant
-                at_stamp = truth if t_stamp == t_s else traj.state(t_stamp)
-                step.errors_m["kalman"] = np.asarray(step.track.position_m) - at_stamp.position_m
-                self.acc.add("kalman", k, step.errors_m["kalman"])
-                step.nees = float(nees(step.track, at_stamp.position_m))
-                self.acc.nees[k] = step.nees
-                if step.track.nis is not None:
-                    self.acc.nis[k] = float(step.track.nis)
-                if not step.track.fix_accepted and out.tracked_fix is not None:
-                    step.messages.append(Message.warn(f"frame {k}: kalman: {step.track.reason}", key="kalman/rejected"))
-            else:
-                self.acc.add("kalman", k, None, "not_initialised")
+        if step.track is not None and step.track.initialised and not step.track.fix_accepted \
+                and out.tracked_fix is not None:
+            step.messages.append(Message.warn(f"frame {k}: kalman: {step.track.reason}", key="kalman/rejected"))
         if len(self.world.traffic.t_s):
             kk = min(k, len(self.world.traffic.t_s) - 1)
             step.traffic_m = self.world.traffic.positions_m[kk]
             step.traffic_headings_rad = self.world.traffic.headings_rad[kk]
         return step
 
+    def log_writer(self, folder: Path):
+        """A ``positioning.drivelog.LogWriter`` of this drive: the receiver's rig, map (each
+        lamp's broadcast code listed) and configuration."""
+        from positioning.drivelog import LogWriter
+
+        lamps, scheme = self.receiver.lamps, self.receiver.scheme
+        if scheme.decodes and lamps.codes is None:
+            lamps = dataclasses.replace(lamps, codes=lamps.broadcast_codes(scheme.id_bits))
+        return LogWriter(folder, self.receiver.rig, lamps, self.scenario.receiver_setup())
+
+    def export_step(self, writer, step: StepResult) -> None:
+        """Log a delivered frame as the car would (the stamp it was given, its sensors'
+        readings) and its truth."""
+        from positioning.drivelog import TruthRow
+
+        t_stamp = step.observation.t_s
+        writer.frame(step.index, t_stamp, step.images, step.speedometer_mps, step.gyro_rps, step.gnss)
+        at_stamp = step.truth if t_stamp == step.t_s else self.world.trajectory.state(t_stamp)
+        writer.truth(step.index, TruthRow(step.t_s, step.truth.position_m, step.truth.heading_rad, step.truth.speed_mps,
+                                          step.truth.yaw_rate_rps, at_stamp.position_m))
+
     def metrics(self) -> dict:
         acc = self.acc
-        tracking = self.receiver.tracker is not None
-        names = list(self.scenario.positioning.solvers) + (["kalman"] if tracking else [])
-        solvers = {}
-        for name in names:
-            n = acc.attempts.get(name, 0)
-            errors = acc.errors_of(name)
-            solvers[name] = {
-                "fix_rate": (len(errors) / n) if n else 0.0,
-                "fixes": len(errors),
-                "error_m": error_stats(errors),
-                "failures": acc.failures.get(name, {}),
-            }
-        out = {
-            "scenario": self.scenario.name,
-            "seed": self.scenario.seed,
-            "frames": int(max(acc.attempts.values(), default=0)),
-            "solvers": solvers,
-            "timing_ms": {s: (float(np.nanmedian(v)) if np.isfinite(v).any() else None)  # None: not run
-                          for s, v in acc.timing.items()},
-            "speedometer_bias_fraction": self.sensors.speed_bias_fraction,
-        }
-        if tracking:
-            out["tracking"] = {
-                "error_m": solvers["kalman"]["error_m"],
-                "nees_mean": float(np.nanmean(acc.nees)) if np.isfinite(acc.nees).any() else None,
-                "nees_dof": 3,
-                "nis_mean": float(np.nanmean(acc.nis)) if np.isfinite(acc.nis).any() else None,  # fix innovations
-                "nis_dof": 3,
-            }
+        out = {"scenario": self.scenario.name, "seed": self.scenario.seed,
+               **acc.metrics(self.scenario.positioning.solvers, self.receiver.tracker is not None),
+               "speedometer_bias_fraction": self.sensors.speed_bias_fraction}
         out["ids"] = self.ids.metrics(self.acc, self.times[0] + self.scenario.camera.exposure_s / 2.0,
                                       self.receiver.identifier if self.decode else None, self.scenario.gnss.enabled)
         if self.scenario.faults.any:
-            out["faults"] = self._fault_metrics(names)
+            out["faults"] = self._fault_metrics(list(out["solvers"]))
         return out
 
     def _fault_metrics(self, names: list[str]) -> dict:
@@ -331,6 +260,7 @@ def run_scenario(
     progress: bool = True,
     obs_path: str | Path | None = None,
     live=None,
+    export_dir: str | Path | None = None,
 ) -> dict:
     """Drive ``scenario`` end to end; return the metrics dict (and write the files).
 
@@ -341,6 +271,10 @@ def run_scenario(
         detections, speedometer, gyro, heading prior per frame; rig and lamp map), so
         that ``drive-sim solve`` can position it again offline
     live : a ``drive_sim.live.Live``: also stream the recording to a viewer (needs record=True)
+    export_dir : where to write what the car would have logged (``positioning.drivelog``:
+        its frames as PNG, frames.csv, sensors.csv, rig.yaml, lamps.csv, receiver.toml) and
+        the drive's truth (truth.csv), for ``drive-sim replay``; written into
+        ``DIR.partial`` and renamed to ``DIR`` when the drive completes
 
     With a recording, ``NAME.png`` beside ``NAME.rrd`` shows the errors, fix rates and
     lamps used over the drive (``drive_sim.plots``). The scenario's [[check]] metric
@@ -349,6 +283,8 @@ def run_scenario(
     out_rrd = (Path(out_rrd) if out_rrd else Path("recordings") / f"{scenario.name}.rrd") if record else None
     png = out_rrd.with_suffix(".png") if record else None
     check_outputs(p for p in (out_rrd, png, metrics_path, obs_path) if p is not None)  # fail now, not after the drive
+    if export_dir is not None:
+        export_dir = check_export_dir(export_dir)
     drive = Drive(scenario)
     checks.validate_paths(scenario.check, drive.metrics(), scenario.source)
     n = len(drive.times) if frames is None else min(int(frames), len(drive.times))
@@ -360,6 +296,7 @@ def run_scenario(
 
     observations = []
     series = plots.DriveSeries(n) if record else None  # the PNG's numbers
+    export = None if export_dir is None else drive.log_writer(export_dir.with_name(export_dir.name + ".partial"))
     bar = progress_reporter(n, scenario.name, enabled=progress)
     try:
         for k in range(n):
@@ -370,6 +307,8 @@ def run_scenario(
                 observations.append(dataclasses.replace(step.observation, speed_mps=step.speedometer_mps))
             if series is not None and not step.dropped:
                 series.add(step)
+            if export is not None and not step.dropped:
+                drive.export_step(export, step)
             if recorder is not None and not step.dropped:
                 t_rec = time.perf_counter()
                 recorder.log_step(step)
@@ -387,6 +326,10 @@ def run_scenario(
         if recorder is not None:
             recorder.close()
     metrics = drive.metrics()
+    if export is not None:
+        export.close()
+        export.folder.rename(export_dir)
+        metrics["export"] = str(export_dir)
     if record:
         metrics["recording"] = str(out_rrd)
         metrics["plot"] = str(plots.write_png(png, series, f"{scenario.name}: {metrics['frames']} frames"))
@@ -395,17 +338,3 @@ def run_scenario(
     if obs_path is not None:
         write_obs(obs_path, drive.receiver.rig, drive.receiver.lamps, observations, drive.scenario.receiver_setup())
     return metrics
-
-
-def check_outputs(paths) -> None:
-    """Every output path must be a file path in a folder we can write (created if
-    missing); raise InputError (one line) otherwise."""
-    for path in map(Path, paths):
-        if path.is_dir():
-            raise InputError(f"{path}: is a directory, need a file path")
-        try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise InputError(f"{path}: cannot create its folder: {exc.strerror}") from None
-        if not os.access(path.parent, os.W_OK):
-            raise InputError(f"{path}: folder is not writable")

@@ -64,10 +64,12 @@ os.environ.setdefault("RERUN_ANALYTICS", "0")  # no network here; never phone ho
 import rerun as rr  # noqa: E402
 import rerun.blueprint as rrb  # noqa: E402
 
-from drive_sim.scenario import Scenario  # noqa: E402
+from drive_sim.scenario import RecordConfig, Scenario  # noqa: E402
 from positioning.solvers import NAMES as SOLVERS  # noqa: E402
 from drive_sim.step import StepResult  # noqa: E402
+from drive_sim.trajectory import VehicleState  # noqa: E402
 from drive_sim.world import World  # noqa: E402
+from positioning import geometry  # noqa: E402
 from positioning.camera import Rig  # noqa: E402
 from positioning.lamps import LampMap  # noqa: E402
 from drive_sim.messages import Repeats  # noqa: E402
@@ -188,7 +190,7 @@ class Recorder:
     scenario : the drive's Scenario ([record] sets image scale, JPEG quality, cadence)
     lamps : the lamp map (drawn once, labelled with the IDs)
     rig : the car's cameras (frusta, 2D views)
-    world : lane centres and width for the road drawing
+    world : lane centres and width for the road drawing (None: no road, ``for_replay``)
     recording_id : Rerun recording id (default: derived from the scenario name and seed,
         so a rerun of a scenario is the same recording)
     live : a ``drive_sim.live.Live`` to stream to a viewer as well as to the file, or None
@@ -240,12 +242,21 @@ class Recorder:
         self.rec.send_recording_name(scenario.name)
         self._log_static()
 
+    @classmethod
+    def for_replay(cls, path: str | os.PathLike, name: str, lamps: LampMap, rig: Rig,
+                   record: RecordConfig = RecordConfig()) -> "Recorder":
+        """A recorder of a logged drive's replay (``drive_sim.replay``): no road or
+        traffic to draw, truth only where the log has it (``log_step`` of a step whose
+        ``truth`` is None puts the car where the tracker, or the rig fix, says)."""
+        return cls(path, Scenario(name=name, record=record), lamps, rig, None)
+
     # --- static scene -------------------------------------------------------------
     def _log_static(self) -> None:
         rec = self.rec
         rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         rec.log("world/vehicle", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)  # the follow view's origin
-        self._log_road()
+        if self.world is not None:
+            self._log_road()
         ids = [str(int(i)) for i in self.lamps.ids]
         half = np.stack([self.lamps.size_m / 2, self.lamps.size_m / 2, np.full(len(self.lamps), 0.05)], axis=1)
         rec.log("world/lamps", rr.Boxes3D(
@@ -334,8 +345,9 @@ class Recorder:
         rec = self.rec
         rec.set_time("frame", sequence=int(step.index))
         rec.set_time("sim_time", duration=float(step.t_s))
-        T = np.asarray(step.truth.world_from_vehicle, dtype=float)
-        rec.log("world/vehicle", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
+        T = self._vehicle_pose(step)
+        if T is not None:
+            rec.log("world/vehicle", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
         self._log_traffic(step)
         if step.gnss is not None:
             g = step.gnss
@@ -354,6 +366,33 @@ class Recorder:
         self._frames_logged += 1
         if self._frames_logged % FLUSH_EVERY_FRAMES == 0:
             rec.flush()
+
+    def log_replay(self, frame, images: dict, out, errors_m: dict, nees: float | None, truth=None) -> None:
+        """Log one frame of a replay (``drive_sim.replay``): the logged frame
+        (``positioning.drivelog.LoggedFrame``) and its images, the receiver's answer
+        (``ReceiverOutput``), its scores (``drive_sim.scoring.Scores.score``) and the
+        log's truth row (``positioning.drivelog.TruthRow``, or None)."""
+        state = None
+        if truth is not None:
+            c, s_ = np.cos(truth.heading_rad), np.sin(truth.heading_rad)
+            state = VehicleState(truth.t_s, truth.position_m, truth.heading_rad,
+                                 truth.speed_mps * np.array([-s_, c, 0.0]), truth.yaw_rate_rps)
+        self.log_step(StepResult(
+            index=frame.index, t_s=frame.t_s if truth is None else truth.t_s, truth=state, images=images,
+            blobs=out.blobs, detections=out.frame.detections, blob_ids=out.blob_ids, observation=out.frame,
+            fixes=out.fixes, track=out.track, nees=nees, speedometer_mps=frame.speed_mps,
+            gyro_rps=frame.yaw_rate_rps or 0.0, gnss=frame.gnss, errors_m=errors_m, timing_ms=out.timing_ms))
+
+    @staticmethod
+    def _vehicle_pose(step: StepResult) -> np.ndarray | None:
+        """world_from_vehicle (4, 4) where the car is drawn: the truth, or without it
+        (a replay of a log without truth) the track, else the rig fix; None: nowhere yet."""
+        if step.truth is not None:
+            return np.asarray(step.truth.world_from_vehicle, dtype=float)
+        if step.track is not None and step.track.initialised:
+            return geometry.world_from_vehicle(step.track.position_m, step.track.heading_rad)
+        fix = step.fixes.get("rig")
+        return geometry.transform(fix.rotation, fix.position_m) if isinstance(fix, Fix) else None
 
     def _log_traffic(self, step: StepResult) -> None:
         pos = np.asarray(step.traffic_m, dtype=float).reshape(-1, 3)
@@ -379,6 +418,10 @@ class Recorder:
         """Name -> estimated vehicle position [m]: each solver's fix, and the filtered
         estimates that only have an error (kalman: truth + errors_m, by definition)."""
         out = {name: np.asarray(f.position_m, dtype=float) for name, f in step.fixes.items() if isinstance(f, Fix)}
+        if step.truth is None:  # a replay without truth: the track as it is
+            if step.track is not None and step.track.initialised:
+                out["kalman"] = np.asarray(step.track.position_m, dtype=float)
+            return out
         truth = np.asarray(step.truth.position_m, dtype=float)
         for name, err in step.errors_m.items():
             if name not in out:
@@ -386,7 +429,9 @@ class Recorder:
         return out
 
     def _log_trajectories(self, step: StepResult) -> None:
-        positions = {"truth": np.asarray(step.truth.position_m, dtype=float), **self._estimates(step)}
+        positions = self._estimates(step)
+        if step.truth is not None:
+            positions = {"truth": np.asarray(step.truth.position_m, dtype=float), **positions}
         for name, p in positions.items():
             entity = f"world/trajectory/{name}"
             colour = colour_of(name)
@@ -460,7 +505,8 @@ class Recorder:
             if ok:  # observations the solver rejected as outliers (wrong IDs, a wrong map entry)
                 self._series(f"metrics/outliers/{name}", result.n_rejected, name, colour_of(name))
         rec = self.rec
-        rec.log("metrics/speed/truth", rr.Scalars(step.truth.speed_mps))
+        if step.truth is not None:
+            rec.log("metrics/speed/truth", rr.Scalars(step.truth.speed_mps))
         if step.speedometer_mps is not None:  # None: no reading (a [faults] dropout)
             rec.log("metrics/speed/speedometer", rr.Scalars(float(step.speedometer_mps)))
         track = step.track

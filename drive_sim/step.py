@@ -20,7 +20,7 @@ class StepResult:
     index : frame number (Rerun timeline ``frame``)
     t_s : receiver time of the frame: the middle of row 0's exposure [s]
         (Rerun timeline ``sim_time``); fixes and truth refer to this instant
-    truth : truth vehicle state at ``t_s``
+    truth : truth vehicle state at ``t_s`` (None: a replayed log without truth)
     images : camera name -> uint8 frame (H, W), full resolution
     blobs : camera name -> detected blobs (positioning.detect.Blob)
     detections : labelled detections handed to the solvers
@@ -43,7 +43,7 @@ class StepResult:
 
     index: int
     t_s: float
-    truth: VehicleState
+    truth: VehicleState | None
     images: dict[str, np.ndarray] = field(default_factory=dict)
     blobs: dict[str, list] = field(default_factory=dict)
     detections: tuple[Detection, ...] = ()

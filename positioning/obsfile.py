@@ -371,24 +371,26 @@ def solve_frames(rig: Rig, lamps: LampMap, frames, setup: ReceiverSetup = INDEPE
     rx = Receiver(rig, lamps, setup.positioning, setup.tracking, setup.sensors)
     out = []
     for fr in frames:
-        entry: dict = {"t_s": float(fr.t_s), "fixes": {}}
-        notes = []
         unknown = sorted({d.lamp_id for d in fr.detections if not lamps.has(d.lamp_id)})
-        if unknown:
-            notes.append(f"skipped detections of lamps not in the map: {unknown}")
-        result = rx.process(fr.t_s, fr.detections, fr.speed_mps, fr.yaw_rate_rps, prior=fr)
-        for name, fix in result.fixes.items():
-            js = fix.to_json()
-            if fix.ok:
-                js["n_observations"] = int(fix.n_observations)
-            entry["fixes"][name] = js
-        if result.track is not None and result.track.initialised:
-            entry["track"] = result.track.to_json()
-        notes += result.notes
-        if notes:
-            entry["notes"] = notes
-        out.append(entry)
+        notes = [f"skipped detections of lamps not in the map: {unknown}"] if unknown else []
+        out.append(fixes_entry(rx.process(fr.t_s, fr.detections, fr.speed_mps, fr.yaw_rate_rps, prior=fr), notes))
     return out
+
+
+def fixes_entry(result, notes: list[str] = ()) -> dict:
+    """One frame of FIXES.json from the receiver's answer (``ReceiverOutput``)."""
+    entry: dict = {"t_s": float(result.frame.t_s), "fixes": {}}
+    for name, fix in result.fixes.items():
+        js = fix.to_json()
+        if fix.ok:
+            js["n_observations"] = int(fix.n_observations)
+        entry["fixes"][name] = js
+    if result.track is not None and result.track.initialised:
+        entry["track"] = result.track.to_json()
+    notes = [*notes, *result.notes]
+    if notes:
+        entry["notes"] = notes
+    return entry
 
 
 def solve_file(obs_path: str | Path, out_path: str | Path, solvers=None, setup: ReceiverSetup | None = None) -> dict:

@@ -16,8 +16,8 @@ Per frame and camera (``Identifier.identify``):
 2. Decoding. Each track's samples are folded and decoded (``stripes.decode``) every
    ``MIN_NEW_SAMPLES`` new rows until it decodes; once there is a pose, a track the map
    names is decoded only through its lamp's two-camera samples (``LAMP_DECODES_PER_FRAME``
-   of them per frame: the cross-check). A code names a lamp through the map (code = lamp
-   id mod 2**id_bits); a code that several lamps share is resolved by the pose (the
+   of them per frame: the cross-check). A code names a lamp through the map (its listed
+   ``codes``, else code = lamp id mod 2**id_bits); a code that several lamps share is resolved by the pose (the
    candidate predicted nearest the blob) or not at all.
    With the frame scheme (``frame``, ``positioning.vlc.frames``) a track keeps one flux
    sample per frame instead of stripe samples: at its blob, or at its predicted pixel
@@ -233,7 +233,7 @@ class Identifier:
         # packet phase is searched on its own (``stripes.decode_per_frame``)
         self.per_frame = timestamp_std_s > packet.chip_s / stripes.SUBBINS
         self.max_age_s = TRACK_MAX_AGE_S if frame is None else FRAME_TRACK_MAX_AGE_S
-        self.codes = np.array([packet.code_of(i) for i in lamps.ids], dtype=np.int64)
+        self.codes = np.asarray(lamps.broadcast_codes(packet.id_bits), dtype=np.int64)  # the map's, or id mod 2**bits
         self.lamp_height_m = float(np.median(lamps.positions_m[:, 2])) if len(lamps) else 0.0
         self.tracks: dict[str, list[_Track]] = {cam.name: [] for cam in rig}
         self.lamp_samples: dict[int, stripes.StripeTrack] = {}
@@ -567,7 +567,7 @@ class Identifier:
             self._lamp_tried[lamp] = len(acc)
             code, _ = self._decode(acc)
             if code is not None:
-                if self.packet.code_of(lamp) == code:
+                if self.codes[self.lamps.index_of([lamp])[0]] == code:
                     named = lamp
                 else:  # a contradiction names the other lamp, if the code is only its
                     cand = np.flatnonzero(self.codes == code)
