@@ -98,8 +98,7 @@ MIN_TRIANGLE_FRACTION = 1e-3
 SAME_POSITION_M, SAME_ROTATION_RAD = 0.01, 0.01
 # Another pose explaining as many lamps with an RMS within AMBIGUITY_RMS_RATIO of the
 # best's (or within AMBIGUITY_SIGMAS pixel noises) is as good: the photo does not tell
-# them apart. Planar lamps seen nearly head-on allow a mirrored pose (IPPE's second
-# solution); measured on the rendered ceiling at 2.2 m it is tens of pixels off.
+# them apart (planar lamps seen nearly head-on from afar allow a mirrored pose).
 AMBIGUITY_RMS_RATIO, AMBIGUITY_SIGMAS = 2.0, 3.0
 # At most this many distinct hypotheses are refined in the search for a second pose.
 MAX_REFINED = 8

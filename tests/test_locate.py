@@ -140,8 +140,8 @@ def test_a_car_camera_looking_ahead_at_100_kmh_rolling_shutter_and_repeated_code
     res = locate.solve_pose(found, cam.intrinsics, lamps, "rows", locate.LocateOptions(0.3, velocity_mps=(0.0, speed, 0.0)))
     assert res.status == "ok", res.reason
     err = np.linalg.norm(res.pose.position_m - true_c)
-    # 0.3 px at 16-90 m: about 1 cm; the lamps are read 14-30 ms after line 0, so
-    # without the rolling shutter the fix is ~0.4-0.8 m behind
-    assert err < 0.05
+    # 10 lamps at 0.3 px, 16-130 m ahead: measured 2.3 mm; the lamps are read 14-30 ms
+    # after line 0, so the still-camera model (no velocity) is off by 6.2 cm
+    assert err < 0.02
     still_res = locate.solve_pose(found, cam.intrinsics, lamps, "rows", locate.LocateOptions(0.3, inlier_px=50.0))
     assert still_res.pose is None or np.linalg.norm(still_res.pose.position_m - true_c) > 5 * err
