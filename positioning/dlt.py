@@ -248,7 +248,7 @@ def _observations(
         X = lamps.position_of([d.lamp_id])[0]
         px = np.asarray(d.pixel, dtype=float)
         dc = (np.zeros(3) if velocity is None  # Eq. 13-14
-              else compensation.displacement_m(compensation.row_times_s([px[1]], cam.intrinsics.row_time_s), velocity)[0])
+              else compensation.displacement_m(compensation.row_times_s([d.row], cam.intrinsics.row_time_s), velocity)[0])
         # camera j's ray re-imaged into the reference camera's K and orientation
         c1_from_cj = (ref.camera_from_vehicle @ cam.vehicle_from_camera)[:3, :3]
         ray_j = cam.intrinsics.rays(px[None])[0]

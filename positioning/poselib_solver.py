@@ -114,7 +114,7 @@ def solve_poselib(frame: ObservationFrame, rig: Rig, lamps: LampMap, options: Po
     yaw_rate = float(frame.yaw_rate_rps or 0.0) if o.compensation else 0.0
     uv = [np.array([d.pixel for d in p], dtype=float).reshape(-1, 2) for p in per_cam]
     X = [lamps.position_of([d.lamp_id for d in p]) if p else np.zeros((0, 3)) for p in per_cam]
-    dt = [compensation.row_times_s(u[:, 1], cam.intrinsics.row_time_s) for u, cam in zip(uv, rig)]
+    dt = [compensation.row_times_s([d.row for d in p], cam.intrinsics.row_time_s) for p, cam in zip(per_cam, rig)]
     cameras, exts = _poselib_rig(rig)
     ransac = {"max_reproj_error": float(o.max_reproj_error_px), "seed": int(o.seed)}
 

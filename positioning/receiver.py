@@ -283,8 +283,12 @@ class Receiver:
         gnss : a coarse pose at ``t_s`` (a GNSS fix), or None: before a first fix it tells
             apart lamps that share a code
 
-        The output's ``timing_ms`` has every stage ("detect", "identify", "solve",
-        "track"); its ``blobs`` and ``blob_ids`` say what was found and what became of it.
+        Detection and demodulation work in the image as it is; where a lens distorts,
+        the centroids are undistorted (``CameraIntrinsics.undistort``) before the
+        identifier and the solvers see them, each detection keeping the image row that
+        times it (``Detection.row_px``). The output's ``timing_ms`` has every stage
+        ("detect", "identify", "solve", "track"); its ``blobs`` (as found in the image)
+        and ``blob_ids`` say what was found and what became of it.
         ValueError (one line) for a missing camera or a frame of the wrong size.
         """
         c = self.config
@@ -304,18 +308,39 @@ class Receiver:
             if self.scheme.decodes:  # centroids weighted by the lamp's coverage, not by its modulated light
                 found = demodulate_blobs(image, found, cam.intrinsics.gamma)
             blobs[cam.name] = list(found)
+        ideal, rows = self._undistorted(blobs)
         detect_ms = (time.perf_counter() - tic) * 1e3
         tic = time.perf_counter()
         pred = self.tracker.predict_state(t_s) if self.tracker is not None else None
         if pred is not None and not pred.initialised:
             pred = None
         speed = speed_mps if speed_mps is not None and math.isfinite(speed_mps) else None
-        detections, blob_ids = self.identifier.identify(t_s, images, blobs, pred, speed, yaw_rate_rps, gnss)
+        detections, blob_ids = self.identifier.identify(t_s, images, ideal, pred, speed, yaw_rate_rps, gnss)
+        if rows:  # the image row each undistorted centroid was read at: its time
+            detections = [dataclasses.replace(d, row_px=rows[d.camera][d.pixel]) if d.camera in rows else d
+                          for d in detections]
         identify_ms = (time.perf_counter() - tic) * 1e3
         out = self.process(t_s, tuple(detections), speed_mps, yaw_rate_rps)
         out.timing_ms = {"detect": detect_ms, "identify": identify_ms, **out.timing_ms}
         out.blobs, out.blob_ids = blobs, blob_ids
         return out
+
+    def _undistorted(self, blobs: dict) -> tuple[dict, dict]:
+        """The blobs with ideal (pinhole) centroids for the identifier and the solvers,
+        where a camera's lens distorts (their boxes stay the image's: the stripes are read
+        there), and per such camera {ideal centroid: the image row it was read at}."""
+        ideal, rows = dict(blobs), {}
+        for cam in self.rig:
+            intr, found = cam.intrinsics, blobs[cam.name]
+            if not intr.has_distortion or not found:
+                continue
+            image_px = np.array([(*b.centroid_px, *b.centroid_weighted_px) for b in found], float).reshape(-1, 2)
+            pin = intr.undistort(image_px).reshape(-1, 4)
+            ideal[cam.name] = [dataclasses.replace(b, centroid_px=(float(p[0]), float(p[1])),
+                                                   centroid_weighted_px=(float(p[2]), float(p[3])))
+                               for b, p in zip(found, pin)]
+            rows[cam.name] = {b.pixel: float(src.pixel[1]) for b, src in zip(ideal[cam.name], found)}
+        return ideal, rows
 
     def process(
         self,

@@ -1,7 +1,8 @@
 """Records that cross module boundaries: observations in, fixes or failures out.
 
 An observation is one lamp seen by one camera at one pixel. Its time comes from its
-row: a detection at row v was seen at ``t_s + v * row_time_s`` (rolling shutter).
+row: a detection at row v was seen at ``t_s + v * row_time_s`` (rolling shutter; v is
+the image row, ``Detection.row``, also where the lens distortion moves the pixel).
 """
 
 from __future__ import annotations
@@ -17,12 +18,21 @@ class Detection:
 
     camera : name of the rig camera
     lamp_id : id of the lamp (decoded by VLC, or given by the drive loop's stand-in)
-    pixel : (u, v) centroid [px]
+    pixel : (u, v) centroid [px], ideal (pinhole): undistorted where the lens distorts
+    row_px : the image row the centroid was read at [px], which gives its time (None:
+        ``pixel[1]``, the same without lens distortion; with it, undistortion moves the
+        pixel and not the instant the row was exposed)
     """
 
     camera: str
     lamp_id: int
     pixel: tuple[float, float]
+    row_px: float | None = None
+
+    @property
+    def row(self) -> float:
+        """The row whose exposure time is the detection's [px]."""
+        return self.pixel[1] if self.row_px is None else self.row_px
 
 
 @dataclass(frozen=True)

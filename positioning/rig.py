@@ -361,7 +361,8 @@ def _gather(frame: ObservationFrame, rig: Rig, lamps: LampMap, compensate: bool)
     f = np.array([c.intrinsics.focal_length_px for c in cams], dtype=float)
     c0 = np.array([c.intrinsics.principal_point_px for c in cams], dtype=float)
     row_time = np.array([c.intrinsics.row_time_s for c in cams])
-    dt = compensation.row_times_s(uv[:, 1], row_time[cam]) if compensate else np.zeros(n)
+    rows = np.array([det.row for det in keep], dtype=float)
+    dt = compensation.row_times_s(rows, row_time[cam]) if compensate else np.zeros(n)
     X = lamps.position_of(ids) if n else np.zeros((0, 3))
     return _Data(cam, ids, X, uv, dt, R_cv[cam], t_vc[cam], f[cam], c0[cam]), ""
 

@@ -76,3 +76,56 @@ def test_poselib_beside_the_rig_solver(table1, straight_100kmh):
     _, _, lamps = table1
     assert list(outs[0].fixes) == ["rig", "poselib"]
     assert all(set(f.lamps_used) <= set(lamps.ids) for f in pl)
+
+
+def _distorted_drive(resolution_px, ids, frames, distortion, receiver_pinhole=False):
+    """Rig-solver and Kalman (fix rate, p95 [m]) and the wrong-ID fraction of the default
+    drive's camera with a lens of ``distortion`` (rendered through it), straight, at
+    ``resolution_px``; ``receiver_pinhole``: the receiver is told its lens is pinhole."""
+    import dataclasses
+    from pathlib import Path
+
+    from drive_sim import loop
+    from drive_sim import scenario as sc
+    from positioning.camera import Rig, RigCamera
+
+    s = sc.load(Path(__file__).resolve().parents[1] / "scenarios" / "default.toml").replace(
+        camera__resolution_px=resolution_px, positioning__ids=ids, drive__source="straight", drive__lane_changes=(),
+        drive__duration_s=None, drive__frames=frames, camera__distortion=distortion)
+    rig = None
+    if receiver_pinhole:
+        rig = Rig(tuple(RigCamera(c.name, dataclasses.replace(c.intrinsics, distortion=(0.0,) * 5), c.vehicle_from_camera)
+                        for c in s.rig_model()))
+    d = loop.Drive(s, receiver_rig=rig)
+    for k in range(frames):
+        d.step(k)
+    m = d.metrics()
+    return ({n: (m["solvers"][n]["fix_rate"], m["solvers"][n]["error_m"]["p95"]) for n in ("rig", "kalman")},
+            m["ids"]["used_wrong_fraction"])
+
+
+LENS = (-0.08, 0.01, 0.0005, -0.0003, 0.0)  # barrel: the corners of the 36 mm-wide frame move ~2 % (tens of px)
+
+
+def test_a_distorting_lens_is_undistorted_before_solving():
+    """Centroids are found in the distorted image and undistorted before the solvers,
+    each timed by the image row it was read at. Measured (900 x 600, truth IDs, 10
+    frames): rig p95 4.12 cm through the lens against 4.15 cm without one; the same
+    frames taken as pinhole 24.8 cm."""
+    lens, _ = _distorted_drive((900, 600), "truth", 10, LENS)
+    pinhole, _ = _distorted_drive((900, 600), "truth", 10, (0.0,) * 5)
+    wrong, _ = _distorted_drive((900, 600), "truth", 10, LENS, receiver_pinhole=True)
+    assert lens["rig"][0] == pinhole["rig"][0] == 1.0
+    # undistorted, the lens costs nothing: within 20 % of the pinhole camera's p95 (4 cm at 900 x 600)
+    assert 0.02 < lens["rig"][1] < 1.2 * pinhole["rig"][1] < 0.06
+    assert wrong["rig"][1] > 4 * lens["rig"][1]  # the case is real: ignored, the lens costs 20 cm
+
+
+def test_decoding_through_a_distorting_lens():
+    """IDs decoded at full resolution through the lens: the stripes are read in the image,
+    association works on the undistorted centroids (measured over 12 frames: first fix at
+    frame 2, no wrong ID, rig p95 1.87 cm; 21.7 cm taken as pinhole)."""
+    lens, wrong_ids = _distorted_drive((3600, 2400), "decode", 8, LENS)
+    assert wrong_ids == 0.0
+    assert lens["rig"][0] >= 0.7  # fixed from the first or second frame on
+    assert 0.003 < lens["rig"][1] < 0.03  # the decoded default drive's band (README: p95 1.4 cm)

@@ -189,9 +189,9 @@ def test_identify_and_process_get_the_same_stamp_of_a_jittered_frame(monkeypatch
     another instant than the fix: the filter lagged, Kalman p95 4.0 against 2.4 cm)."""
     d = loop.Drive(other_street(6, faults=sc.FaultsConfig(timestamp_jitter_s=0.001), camera__timestamp_std_s=0.001))
     seen = {"identify": [], "process": []}
-    for name in seen:
-        real = getattr(d.receiver, name)
-        monkeypatch.setattr(d.receiver, name, lambda t, *a, _real=real, _name=name: seen[_name].append(t) or _real(t, *a))
+    for owner, name in ((d.receiver.identifier, "identify"), (d.receiver, "process")):
+        real = getattr(owner, name)
+        monkeypatch.setattr(owner, name, lambda t, *a, _real=real, _name=name: seen[_name].append(t) or _real(t, *a))
     for k in range(6):
         d.step(k)
     assert len(seen["process"]) == 6 and seen["identify"] == seen["process"]
