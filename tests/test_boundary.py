@@ -109,3 +109,13 @@ def test_cycle_detector_finds_a_planted_cycle(tmp_path):
     edges = import_graph(tmp_path, ("pkg",))
     assert cycles(edges) == [["pkg.a", "pkg.b", "pkg.c"]]
     assert edges["pkg.d"] == {"pkg.a"}
+
+
+def test_the_drive_loop_hands_frames_to_the_receiver():
+    """One frame pipeline, owned by the receiver: the drive loop renders, calls
+    ``Receiver.step`` and scores; it imports no detector, demodulator or identifier."""
+    edges = import_graph(ROOT, ("positioning", "drive_sim"))
+    assert "positioning.receiver" in edges["drive_sim.loop"]
+    stages = {"positioning.detect", "positioning.vlc.stripes", "positioning.vlc.frames", "positioning.vlc.identify",
+              "positioning.solvers", "positioning.tracking"}
+    assert edges["drive_sim.loop"] & stages == set()
