@@ -74,6 +74,18 @@ DISC_INSET_PX = 1.0
 # Smallest lamp kept [px across, at full resolution].
 MIN_LAMP_PX = 8
 
+# Along the scan the tone's profile spans the lamp's glow out to this many radii either side.
+GLOW_RADII = 5.0
+
+# A glow line counts when its envelope is this many noise sigmas of a line's mean ...
+GLOW_SNR = 10.0
+
+# ... and this fraction of the lamp's bright level.
+GLOW_MIN_FRACTION = 0.01
+
+# Lowest pixel noise sigma assumed [grey levels] (a black JPEG background reads 0).
+NOISE_FLOOR_GREY = 1.0
+
 # Lowest tone the detector must hold together [Hz] when no tone list is given
 # (Luxapose's tones are 1-10 kHz; a longer period would split a lamp into bars).
 DEFAULT_MIN_HZ = 1000.0
@@ -133,6 +145,7 @@ class Scheme:
     name: str
     summary: str
     decode: Callable[[tones_mod.RowProfile, DecodeOptions], tuple[float | None, int | None, float]]
+    glow: bool = False  # the profile spans the lamp's glow, normalised (``glow_profile``); else its core's chords
 
 
 def _decode_tone(profile: tones_mod.RowProfile, options: DecodeOptions):
@@ -151,7 +164,7 @@ def _decode_manchester(profile: tones_mod.RowProfile, options: DecodeOptions):
 
 
 SCHEMES: dict[str, Scheme] = {
-    "tones": Scheme("tones", "square-wave tones, ID = index of the frequency (Luxapose)", _decode_tone),
+    "tones": Scheme("tones", "square-wave tones, ID = index of the frequency (Luxapose)", _decode_tone, glow=True),
     "manchester": Scheme("manchester", "Manchester packets (positioning.vlc.packet), ID = the code; "
                                        "frequency_hz is null", _decode_manchester),
 }
@@ -248,10 +261,22 @@ def _disc(lit: np.ndarray, level: np.ndarray, r0: int, c0: int, shape: tuple[int
     return rs, cs, mask
 
 
-def find_lamps(grey: np.ndarray, close_rows: int) -> list[tuple[slice, slice, np.ndarray, float]]:
-    """Lamps of a grey image whose axis 0 is the scan axis: per lamp its box (row and
-    column slices), its mask in the box, and the box's background grey (steps 2-3 of
-    the module docstring). ``close_rows``: the longest stripe period [rows]."""
+@dataclass(frozen=True)
+class LampRegion:
+    """A lamp found in a grey image whose axis 0 is the scan axis: its box (row and
+    column slices), its mask in the box, the box's background and the lamp's bright
+    level above it (the 99th percentile) [grey levels]."""
+
+    rows: slice
+    cols: slice
+    mask: np.ndarray
+    background_grey: float
+    bright_grey: float
+
+
+def find_lamps(grey: np.ndarray, close_rows: int) -> list[LampRegion]:
+    """Lamps of a grey image whose axis 0 is the scan axis (steps 2-3 of the module
+    docstring). ``close_rows``: the longest stripe period [rows]."""
     h, w = grey.shape
     factor = max(1, math.ceil(max(h, w) / DETECT_LONG_SIDE_PX))
     small = cv2.resize(grey, (w // factor, h // factor), interpolation=cv2.INTER_AREA) if factor > 1 else grey
@@ -294,18 +319,58 @@ def find_lamps(grey: np.ndarray, close_rows: int) -> list[tuple[slice, slice, np
         disc = _disc(lit_here, level, rs.start + my, cs.start + mx, (h, w))
         if disc is None:
             disc = (slice(rs.start + my, rs.start + my + mh), slice(cs.start + mx, cs.start + mx + mw), closed)
-        lamps.append((*disc, bg))
+        lamps.append(LampRegion(*disc, bg, bright))
     return _unique(lamps)
+
+
+def noise_grey(grey: np.ndarray) -> float:
+    """A pixel's noise sigma [grey levels]: robust sigma of neighbour differences across
+    the scan on every 16th line, at least ``NOISE_FLOOR_GREY`` (a black JPEG background
+    reads 0 almost everywhere)."""
+    d = np.diff(grey[::16].astype(np.float32), axis=1)
+    return max(1.4826 * float(np.median(np.abs(d - np.median(d)))) / math.sqrt(2), NOISE_FLOOR_GREY)
+
+
+def glow_profile(grey: np.ndarray, lamp: LampRegion, lamps: list[LampRegion], close_rows: int, noise: float,
+                 row_time_s: float) -> tones_mod.RowProfile:
+    """The lamp's row profile for a tone (step 4 of the module docstring): over its
+    striped glow when the glow shows bars beyond the core (``tones.glow_bars``: the mean
+    above background across the core's columns of every line within ``GLOW_RADII`` of
+    the lamp's radii along the scan, stopping at another lamp's box), else over the
+    core's chords (``tones.row_profile``)."""
+    h, _ = grey.shape
+    rr, cc = np.nonzero(lamp.mask)
+    c_lo, c_hi = lamp.cols.start + int(cc.min()), lamp.cols.start + int(cc.max()) + 1
+    centre = lamp.rows.start + float(rr.mean())
+    reach = GLOW_RADII * 0.5 * max(c_hi - c_lo, int(np.ptp(rr)) + 1)
+    lo = min(max(0, math.floor(centre - reach)), lamp.rows.start)
+    hi = max(min(h, math.ceil(centre + reach) + 1), lamp.rows.stop)
+    for other in lamps:
+        if other is lamp or other.cols.stop <= c_lo or other.cols.start >= c_hi:
+            continue
+        if other.rows.stop <= lamp.rows.start:
+            lo = max(lo, other.rows.stop)
+        elif other.rows.start >= lamp.rows.stop:
+            hi = min(hi, other.rows.start)
+    width = c_hi - c_lo
+    line = (grey[lo:hi, c_lo:c_hi].astype(np.float64) - lamp.background_grey).mean(axis=1)
+    floor = max(GLOW_SNR * noise / math.sqrt(width), GLOW_MIN_FRACTION * lamp.bright_grey)
+    glow = tones_mod.glow_bars(tones_mod.RowProfile(line, np.full(hi - lo, float(width)), row_time_s),
+                               slice(lamp.rows.start - lo, lamp.rows.stop - lo), floor, close_rows)
+    if glow is not None:
+        return glow
+    return tones_mod.row_profile(grey[lamp.rows, lamp.cols].astype(np.float32) - lamp.background_grey, lamp.mask,
+                                 row_time_s)
 
 
 def _unique(lamps):
     """Drop boxes inside an earlier one (a component's box can hold a neighbour's)."""
-    lamps = sorted(lamps, key=lambda x: -(x[0].stop - x[0].start) * (x[1].stop - x[1].start))
+    lamps = sorted(lamps, key=lambda x: -(x.rows.stop - x.rows.start) * (x.cols.stop - x.cols.start))
     kept = []
     for lamp in lamps:
-        rs, cs = lamp[0], lamp[1]
-        if not any(k[0].start <= rs.start and rs.stop <= k[0].stop and k[1].start <= cs.start and cs.stop <= k[1].stop
-                   for k in kept):
+        rs, cs = lamp.rows, lamp.cols
+        if not any(k.rows.start <= rs.start and rs.stop <= k.rows.stop and k.cols.start <= cs.start
+                   and cs.stop <= k.cols.stop for k in kept):
             kept.append(lamp)
     return kept
 
@@ -351,9 +416,14 @@ def decode_photo(grey: np.ndarray, row_time_s: float, scheme: str = "tones", sca
     h, w = img.shape
     close_rows = min(math.ceil(1.25 / (min_hz * row_time_s)), h)  # longest stripe period, and some [rows]
     blobs = []
-    for rs, cs, mask, bg in find_lamps(img, close_rows):
-        fg = img[rs, cs].astype(np.float32) - bg
-        profile = tones_mod.row_profile(fg, mask, row_time_s)
+    lamps = find_lamps(img, close_rows)
+    noise = noise_grey(img)
+    for lamp in lamps:
+        rs, cs, mask = lamp.rows, lamp.cols, lamp.mask
+        if spec.glow:
+            profile = glow_profile(img, lamp, lamps, close_rows, noise, row_time_s)
+        else:
+            profile = tones_mod.row_profile(img[rs, cs].astype(np.float32) - lamp.background_grey, mask, row_time_s)
         frequency, ident, confidence = spec.decode(profile, options)
         rr, cc = np.nonzero(mask)
         row_px, col_px = rs.start + float(rr.mean()), cs.start + float(cc.mean())

@@ -67,6 +67,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import minimize_scalar
+from scipy.signal import find_peaks
 
 # Harmonics of the tone in the least-squares model (1 = pure sinusoid). Three fit a
 # square wave of duty 0.2-0.8 to within the noise of a blurred, JPEG-compressed photo.
@@ -96,6 +97,9 @@ MIN_CHORD_FRACTION = 0.3
 
 # Fewest rows of a profile that can carry a tone [rows].
 MIN_ROWS = 8
+
+# A bar of a lamp's glow stands this fraction of its height above the dips beside it.
+BAR_DEPTH = 0.5
 
 
 @dataclass(frozen=True)
@@ -140,6 +144,55 @@ def row_profile(foreground: np.ndarray, mask: np.ndarray, row_time_s: float) -> 
     total = np.where(mask, foreground, 0).sum(axis=1, dtype=np.float64)
     grey = np.divide(total, weight, out=np.zeros_like(total), where=weight > 0)  # chord mean
     return RowProfile(grey, weight, float(row_time_s))
+
+
+def glow_bars(profile: RowProfile, core: slice, floor: float, max_gap_rows: float) -> RowProfile | None:
+    """The profile of a lamp and its striped glow, each bar scaled to a height of 1;
+    None when no bar of the glow shows beyond the core.
+
+    profile : the lamp's rows and those of its glow either side along the scan
+    core : the rows of ``profile`` that are the lamp's core
+    floor : lowest bar height that counts [grey]
+    max_gap_rows : farthest apart two bars of one lamp are [rows] (the longest period)
+
+    A bar is a local maximum of at least ``floor`` standing ``BAR_DEPTH`` of its height
+    above the higher of the dips either side (a dark gap; a noise bump on a flank does
+    not). From the core's bars the profile runs out bar by bar while the next bar is
+    within ``max_gap_rows``, and past each outermost bar as far as its inner half
+    reaches, stopping at the dip before a bar not kept.
+    Each row is divided by the envelope, log-linear between the bars' tops (exact for a
+    glow falling off exponentially) and flat beyond the outermost ones, and clipped at 1
+    (a bar's top is its own height where the line between two tops dips into it)."""
+    y = profile.grey
+    ok = profile.weight > 0
+    yz = np.where(ok, y, 0.0)
+    peaks, props = find_peaks(np.concatenate([[0.0], yz, [0.0]]), height=floor, prominence=0)
+    bars = peaks[props["prominences"] >= np.maximum(BAR_DEPTH * props["peak_heights"], floor)] - 1
+    inner = np.flatnonzero((bars >= core.start) & (bars < core.stop))
+    if inner.size == 0:
+        return None
+    i0, i1 = int(inner[0]), int(inner[-1])
+    while i0 > 0 and bars[i0] - bars[i0 - 1] <= max_gap_rows:
+        i0 -= 1
+    while i1 < bars.size - 1 and bars[i1 + 1] - bars[i1] <= max_gap_rows:
+        i1 += 1
+    kept = bars[i0:i1 + 1]
+    if kept[0] >= core.start and kept[-1] < core.stop:
+        return None
+    n = y.size
+    first, last = int(kept[0]), int(kept[-1])
+    lo_stop = first - int(np.argmin(yz[bars[i0 - 1]:first + 1][::-1])) if i0 > 0 else 0
+    hi_stop = last + int(np.argmin(yz[last:bars[i1 + 1] + 1])) if i1 < bars.size - 1 else n - 1
+    # the outer flanks as long as the inner ones (to the dip between the two outermost bars)
+    lo = max(lo_stop, 2 * first - (first + int(np.argmin(yz[first:kept[1] + 1]))))
+    hi = min(hi_stop, 2 * last - (int(kept[-2]) + int(np.argmin(yz[kept[-2]:last + 1])))) + 1
+    lo, hi = min(lo, core.start), max(hi, core.stop)
+    env = np.exp(np.interp(np.arange(lo, hi), kept, np.log(y[kept])))
+    grey = np.zeros(n)
+    weight = np.zeros(n)
+    grey[lo:hi] = np.minimum(y[lo:hi] / env, 1.0)
+    weight[lo:hi] = profile.weight[lo:hi]
+    return RowProfile(grey, np.where(ok, weight, 0.0), profile.row_time_s)
 
 
 @dataclass(frozen=True)
