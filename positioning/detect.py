@@ -90,6 +90,10 @@ class DetectOptions:
     threshold_rule : "noise" (the noise floor) or "otsu" (the paper's step 4, raised to
         the floor); the module docstring says why "noise" is the default
     factor : ``detect_leds_fast``'s max-pooling factor of the candidate search (1, 2, 4, 8)
+    sampled : the noise floor from ``SAMPLE_TILES`` tiles of the background instead of
+        the whole frame's histogram (``detect_sampled``: the real-time path; exactly
+        Algorithm 2's threshold whenever the tiles' median and MAD are the frame's);
+        False: ``detect_leds_fast``, Algorithm 2 to the bit
     """
 
     min_pixels: int = MIN_BLOB_PIXELS
@@ -98,6 +102,7 @@ class DetectOptions:
     noise_sigmas: float = 8.0
     threshold_rule: str = "noise"
     factor: int = 4
+    sampled: bool = True
 
     def __post_init__(self) -> None:
         if self.min_pixels < 1:
@@ -201,14 +206,19 @@ def fit_kernel_px(image: np.ndarray, kernel_px: int, min_contrast: float = 12.0)
     >>> fit_kernel_px(img, 19)
     301
     """
-    sample = image[::FIT_STRIDE, ::FIT_STRIDE]
-    lo, hi = int(sample.min()), int(sample.max())
+    sample = np.ascontiguousarray(image[::FIT_STRIDE, ::FIT_STRIDE])
+    lo, hi = (int(x) for x in cv2.minMaxLoc(sample)[:2])
     if hi - lo < min_contrast:
         return kernel_px
-    bright = (sample > lo + (hi - lo) // 2).view(np.uint8)
-    n, _, stats, _ = cv2.connectedComponentsWithStats(bright, connectivity=8)
-    if n <= 1:
+    bright = cv2.threshold(sample, lo + (hi - lo) // 2, 1, cv2.THRESH_BINARY)[1]
+    boxes = _clusters(bright, 4)
+    if not boxes:
         return kernel_px
+    # each bright blob lies in one cluster, its smaller side at most the cluster box's:
+    # the labelling is needed only when a box could hold a blob the window would cut
+    if max(min(r1 - r0, c1 - c0) for r0, r1, c0, c1, _ in boxes) * FIT_STRIDE < kernel_px - 2 * FIT_STRIDE:
+        return kernel_px
+    n, _, stats, _ = cv2.connectedComponentsWithStats(bright, connectivity=8)
     side = int(np.minimum(stats[1:, cv2.CC_STAT_WIDTH], stats[1:, cv2.CC_STAT_HEIGHT]).max()) * FIT_STRIDE
     if side < kernel_px - 2 * FIT_STRIDE:
         return kernel_px
@@ -532,33 +542,165 @@ def detect_leds_fast(
         rest[r0 // factor : r1 // factor, c0 // factor : c1 // factor] = gmin
     if int(rest.max()) > gmin:
         return _detect_exact_histogram(img, k, min_pixels, min_contrast, noise_sigmas, threshold_rule, gamma, factor)
-    windows = []
+    windows = [_core_no_bg(img, core, k) for core in cores]
     hist = np.zeros(256)
-    square = cv2.getStructuringElement(cv2.MORPH_RECT, (k, k))
-    half = k // 2
-    for r0, r1, c0, c1 in cores:
-        # opening = dilate(erode): the erosion is exact within k/2 + 1 of the core if
-        # computed on the core +- k, the dilation then exact on the core +- 1
-        R0, R1, C0, C1 = max(0, r0 - k), min(H, r1 + k), max(0, c0 - k), min(W, c1 + k)
-        D0, D1, E0, E1 = max(0, r0 - half - 1), min(H, r1 + half + 1), max(0, c0 - half - 1), min(W, c1 + half + 1)
-        eroded = cv2.erode(img[R0:R1, C0:C1], square)
-        background = cv2.dilate(eroded[D0 - R0 : D1 - R0, E0 - C0 : E1 - C0], square)
-        no_bg = cv2.subtract(img[D0:D1, E0:E1], background)
+    for no_bg, (D0, E0), (r0, r1, c0, c1), _ in windows:
         hist += _histogram(np.ascontiguousarray(no_bg[r0 - D0 : r1 - D0, c0 - E0 : c1 - E0]))
-        windows.append((no_bg, (D0, E0), (r0, r1, c0, c1)))
     hist[0] += H * W - hist.sum()  # the rest of the frame: no_bg = 0 exactly
     threshold, bias = _threshold(hist, min_contrast, noise_sigmas, threshold_rule)
     if threshold is None:
         return DetectionResult((), (), None, k)
+    blobs, rejected = _label_cores(img, windows, threshold, bias, gamma, min_pixels)
+    return DetectionResult(tuple(blobs), tuple(rejected), threshold, k)
+
+
+def _core_no_bg(img: np.ndarray, core, k: int, own: np.ndarray | None = None):
+    """no_bg exactly as the whole frame's opening gives it, around one core (r0, r1,
+    c0, c1; half-open) [px]: (no_bg of the core +- (k/2 + 1), its top-left (row, col),
+    the core, ``own``: the core's pixels that are its own (None: all)). The erosion is
+    exact within k/2 + 1 of the core when computed on the core +- k, the dilation then
+    exact on the core +- 1."""
+    H, W = img.shape
+    r0, r1, c0, c1 = core
+    half = k // 2
+    R0, R1, C0, C1 = max(0, r0 - k), min(H, r1 + k), max(0, c0 - k), min(W, c1 + k)
+    D0, D1, E0, E1 = max(0, r0 - half - 1), min(H, r1 + half + 1), max(0, c0 - half - 1), min(W, c1 + half + 1)
+    window = img[R0:R1, C0:C1]
+    if (R0, C0, R1, C1) == (r0 - k, c0 - k, r1 + k, c1 + k):  # the window is inside the frame
+        level = _flat_opening(window, k)
+        if level is not None:
+            return cv2.subtract(img[D0:D1, E0:E1], level), (D0, E0), core, own
+    square = cv2.getStructuringElement(cv2.MORPH_RECT, (k, k))
+    eroded = cv2.erode(window, square)
+    background = cv2.dilate(eroded[D0 - R0 : D1 - R0, E0 - C0 : E1 - C0], square)
+    return cv2.subtract(img[D0:D1, E0:E1], background), (D0, E0), core, own
+
+
+FLAT_CELL_PX = 8  # ``_flat_opening``'s cells [px]
+
+
+def _flat_opening(window: np.ndarray, k: int) -> int | None:
+    """The window's minimum m if it is, provably, the opening of every pixel at least
+    k from the window's edge; else None (then the opening must be computed).
+
+    Every k x k square in the window holds a whole block of a x a of its cells of
+    ``FLAT_CELL_PX`` (the window's last partial row and column of cells left out), a =
+    (k + 2) // cell - 2, however it is placed. If no such block of cells lacks a pixel of m, every square inside the window has minimum m, so the erosion is
+    m and the opening -- the largest erosion over the squares holding a pixel -- is m:
+    exactly. A noisy night sky is such a background (the default camera: half its
+    background pixels at the minimum), and then no erosion is computed at all."""
+    cell = FLAT_CELL_PX
+    a = (k + 2) // cell - 2
+    h, w = window.shape
+    if a < 1 or h < a * cell or w < a * cell:
+        return None
+    m = int(cv2.minMaxLoc(window)[0])
+    hc, wc = h // cell, w // cell
+    at_min = cv2.compare(window[: hc * cell, : wc * cell], m, cv2.CMP_EQ)
+    cells = cv2.resize(at_min, (wc, hc), interpolation=cv2.INTER_AREA)  # > 0: the cell holds m
+    lacking = cv2.compare(cells, 0, cv2.CMP_EQ)
+    if cv2.erode(lacking, np.ones((a, a), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0).any():
+        return None
+    return m
+
+
+def _label_cores(img, windows, threshold: float, bias: float, gamma: float, min_pixels: int):
+    """Step 5 in each core of ``windows`` (``_core_no_bg``'s), the core labelled with a
+    one-pixel ring for the fringe: (blobs, rejected)."""
+    H, W = img.shape
     blobs: list[Blob] = []
     rejected: list = []
-    for no_bg, (R0, C0), (r0, r1, c0, c1) in windows:
-        # label the core only (plus a one-pixel ring for the fringe)
+    for no_bg, (D0, E0), (r0, r1, c0, c1), own in windows:
         a0, a1, b0, b1 = max(0, r0 - 1), min(H, r1 + 1), max(0, c0 - 1), min(W, c1 + 1)
-        sub = no_bg[a0 - R0 : a1 - R0, b0 - C0 : b1 - C0]
+        sub = no_bg[a0 - D0 : a1 - D0, b0 - E0 : b1 - E0]
         box = np.zeros(sub.shape, np.uint8)
-        box[r0 - a0 : r1 - a0, c0 - b0 : c1 - b0] = sub[r0 - a0 : r1 - a0, c0 - b0 : c1 - b0] > threshold
+        lit = sub[r0 - a0 : r1 - a0, c0 - b0 : c1 - b0] > threshold
+        box[r0 - a0 : r1 - a0, c0 - b0 : c1 - b0] = lit if own is None else lit & own
         _label_box(sub, box, img[a0:a1, b0:b1], (a0, b0), (H, W), min_pixels, bias, gamma, blobs, rejected)
+    return blobs, rejected
+
+
+# The real-time path's noise floor (``detect_sampled``): the background-subtracted grey of
+# SAMPLE_STRIPS strips of SAMPLE_STRIP_ROWS rows, as wide as the frame less the kernel on
+# each side, evenly down the frame: 11 % of a 3600 x 2400 frame. On a night sky a strip's
+# opening is its minimum, certified without an erosion (``_flat_opening``); with 2 strips
+# of 32 x 1024 px the median or MAD came out one grey level off on 6 of the default
+# drive's 242 frames (a threshold of 25.7 for 38.6)
+SAMPLE_STRIPS = 3
+SAMPLE_STRIP_ROWS = 96
+CLUSTER_CELL_PX = 16  # candidate pixels are grouped by 8-connected cells of this size [px]
+
+
+def _clusters(binary: np.ndarray, cell: int = CLUSTER_CELL_PX) -> list:
+    """The groups of nonzero pixels of a uint8 image: cells of ``cell`` px that hold
+    one, 8-connected. Returns (r0, r1, c0, c1, own) per group: its box (half-open
+    [px]) and which of the box's pixels lie in its own cells (bool array; None when no
+    other group's cell is in the box). An 8-connected component of the nonzero pixels
+    lies in one group's cells."""
+    nz = cv2.findNonZero(binary)
+    if nz is None:
+        return []
+    xy = nz.reshape(-1, 2)
+    H, W = binary.shape
+    grid = np.zeros((-(-H // cell), -(-W // cell)), np.uint8)
+    grid[xy[:, 1] // cell, xy[:, 0] // cell] = 1
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(grid, connectivity=8)
+    boxes = stats[1:, :4].astype(np.int64)  # x, y, w, h [cells]
+    out = []
+    for g, (x, y, w, h) in enumerate(boxes, start=1):
+        r0, r1, c0, c1 = y * cell, min(H, (y + h) * cell), x * cell, min(W, (x + w) * cell)
+        # another group's cells inside this box: this group's own pixels only (None: all)
+        others = labels[y : y + h, x : x + w]
+        own = None
+        if np.any((others != g) & (others != 0)):
+            own = np.repeat(np.repeat(others == g, cell, axis=0), cell, axis=1)[: r1 - r0, : c1 - c0]
+        out.append((r0, r1, c0, c1, own))
+    return out
+
+
+def sampled_noise_floor(img: np.ndarray, k: int, noise_sigmas: float) -> tuple[float, float]:
+    """(median, median + noise_sigmas * 1.4826 * MAD) of no_bg on ``SAMPLE_STRIPS``
+    strips (each's opening exact: ``_core_no_bg``) instead of the whole frame: on every
+    frame of the default drive (ISO 2400, half the background pixels at the minimum)
+    the same integer median and MAD as the whole frame's 8.6 Mpx."""
+    H, W = img.shape
+    th = min(SAMPLE_STRIP_ROWS, H)
+    c0, c1 = (k, W - k) if W > 3 * k else (0, W)
+    hist = np.zeros(256)
+    for j in range(SAMPLE_STRIPS):
+        r0 = min(max(0, int((j + 0.5) * H / SAMPLE_STRIPS) - th // 2), H - th)
+        no_bg, (D0, E0), _, _ = _core_no_bg(img, (r0, r0 + th, c0, c1), k)
+        hist += _histogram(np.ascontiguousarray(no_bg[r0 - D0 : r0 + th - D0, c0 - E0 : c1 - E0]))
+    return _noise_floor(hist, noise_sigmas)
+
+
+def detect_sampled(image: np.ndarray, options: DetectOptions = DetectOptions(), gamma: float = 2.2) -> DetectionResult:
+    """The real-time detector: Algorithm 2's blobs and centroids without a full-frame
+    opening (``DetectOptions.sampled``; the noise rule only).
+
+    1. The noise floor T and bias from ``sampled_noise_floor`` (the whole frame's when
+       the tiles' median and MAD are: they were on every frame measured; else T moves by
+       the difference and a pixel within it of T may join or leave a blob).
+    2. Candidates: every pixel brighter than the frame's minimum g plus T, the frame's
+       one pass (``cv2.threshold`` and ``cv2.findNonZero``): no_bg = image - opening <=
+       image - g, so every LED pixel is one.
+    3. The candidates' groups (``_clusters``), each measured exactly as Algorithm 2 does
+       (``_core_no_bg``, ``_label_cores``): the same blobs and centroids as the whole
+       frame's no_bg, given the same T.
+
+    ``DetectionResult.threshold`` is T (not None when the frame has no LED).
+    """
+    img = _check_image(image)
+    o = options
+    if o.threshold_rule != "noise":
+        raise ValueError("detect_sampled: the noise rule only (Otsu needs the whole frame's histogram)")
+    k = fit_kernel_px(img, default_kernel_px(img.shape), o.min_contrast) if o.kernel_px is None else int(o.kernel_px)
+    bias, floor = sampled_noise_floor(img, k, o.noise_sigmas)
+    threshold = max(floor, float(o.min_contrast))
+    gmin = cv2.minMaxLoc(img)[0]
+    candidates = cv2.threshold(img, gmin + threshold, 1, cv2.THRESH_BINARY)[1]
+    windows = [_core_no_bg(img, (r0, r1, c0, c1), k, own) for r0, r1, c0, c1, own in _clusters(candidates)]
+    blobs, rejected = _label_cores(img, windows, threshold, bias, gamma, o.min_pixels)
     return DetectionResult(tuple(blobs), tuple(rejected), threshold, k)
 
 
@@ -576,7 +718,10 @@ def _detect_exact_histogram(img, k, min_pixels, min_contrast, noise_sigmas, thre
 
 
 def detect(image: np.ndarray, options: DetectOptions = DetectOptions(), gamma: float = 2.2) -> DetectionResult:
-    """The receiver's detector: ``detect_leds_fast`` with ``options`` (Algorithm 2,
-    exactly); ``gamma`` is the camera's (``CameraIntrinsics.gamma``)."""
+    """The receiver's detector: ``detect_sampled`` (``options.sampled`` and the noise
+    rule) or ``detect_leds_fast`` (Algorithm 2 to the bit) with ``options``; ``gamma``
+    is the camera's (``CameraIntrinsics.gamma``)."""
+    if options.sampled and options.threshold_rule == "noise":
+        return detect_sampled(image, options, gamma)
     return detect_leds_fast(image, options.min_pixels, options.kernel_px, options.min_contrast, options.noise_sigmas,
                             options.threshold_rule, gamma, options.factor)

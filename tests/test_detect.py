@@ -424,3 +424,88 @@ def test_thin_dim_lamp_is_a_blob_beside_a_bright_one():
     assert abs(b.pixel[0] - 304.3) < 0.2 and abs(b.pixel[1] - 250.5) < 0.3  # grey-weighted, as drawn
     otsu = detect_leds(img, kernel_px=KERNEL, gamma=LINEAR, threshold_rule="otsu").blobs
     assert len(otsu) == 1 and otsu[0].cols[0] < 250
+
+
+def _random_frames(rng):
+    """The seeded random frames of the exactness test: flat and uneven backgrounds,
+    with and without noise, near-touching lamps (noise rule only)."""
+    frames = []
+    shape = (600, 900)
+    for i in range(16):
+        quads = lamp_quads(rng, int(rng.integers(1, 16)), shape, half_h=(1.5, 10.0))
+        value = float(rng.uniform(30.0, 230.0))
+        kind = i % 4
+        if kind == 0:
+            img = draw(shape, quads, value=value, background=10.0, noise=0.0)
+        elif kind == 1:
+            img = draw(shape, quads, value=value, background=uneven(shape), noise=0.0, rng=rng)
+        elif kind == 2:
+            img = draw(shape, quads, value=value, background=uneven(shape), noise=float(rng.uniform(0.5, 5.0)), rng=rng)
+        else:
+            quads.append([(u + 9.0, v + 1.0) for u, v in quads[0]])
+            img = draw(shape, quads, value=value, background=20.0, noise=float(rng.uniform(0.0, 3.0)), rng=rng)
+        frames.append(img)
+    return frames
+
+
+def test_sampled_detector_is_algorithm_2_where_its_noise_floor_is():
+    """``detect_sampled`` (the receiver's real-time path) on the random frames: wherever
+    its sampled noise floor equals the whole frame's (every frame here), the same
+    threshold, blobs, rejections and centroids as Algorithm 2 (to 1e-9 px)."""
+    from positioning.detect import DetectOptions, detect_sampled
+
+    worst, blobs = 0.0, 0
+    for img in _random_frames(np.random.default_rng(12)):
+        full = detect_leds(img, kernel_px=KERNEL)
+        fast = detect_sampled(img, DetectOptions(kernel_px=KERNEL))
+        d = _same_detection(full, fast)
+        worst = max(worst, *d.values())
+        blobs += len(full.blobs)
+    assert blobs > 60
+    assert worst <= 1e-9
+
+
+def test_sampled_detector_on_the_physical_camera():
+    """The default camera (shot and read noise at ISO 2400, a one-row exposure, area
+    coverage, blur) at full resolution, both cameras: the sampled noise floor is the
+    whole frame's, and so is every blob to the bit; no erosion was computed for a lamp
+    whose surroundings hold the frame's minimum densely (``_flat_opening``)."""
+    from pathlib import Path
+
+    from drive_sim import render, vlc
+    from drive_sim import scenario as scenario_mod
+    from drive_sim.world import build_world
+    from positioning.detect import DetectOptions, detect_sampled
+
+    sc = scenario_mod.load(Path(__file__).resolve().parents[1] / "scenarios" / "default.toml").replace(
+        drive__source="straight", drive__lane_changes=(), drive__duration_s=None, drive__frames=2)
+    lamps = sc.lamp_map()
+    images = render.RigRenderer(sc, lamps).render(build_world(sc).trajectory, 0.1, frame_index=1,
+                                                  waveforms=vlc.waveforms(sc.vlc, lamps, sc.seed, 10.0))
+    blobs = 0
+    for img in images.values():
+        full = detect_leds(img)
+        d = _same_detection(full, detect_sampled(img, DetectOptions()))
+        assert max(d.values()) <= 1e-9
+        blobs += len(full.blobs)
+    assert blobs >= 20  # the case is real: the lamps of both cameras (12 and 16 measured)
+
+
+def test_flat_opening_certificate():
+    """``_flat_opening`` says the opening is the window's minimum only when it is: a
+    noisy sky holding its minimum densely passes, and cv2's opening agrees; a dark
+    patch-free block (a bright rectangle wider than the window) fails it."""
+    import cv2
+
+    from positioning.detect import _flat_opening
+
+    rng = np.random.default_rng(3)
+    k = 75
+    sky = rng.integers(0, 9, (300, 320)).astype(np.uint8)  # a value 0 in ~1/9 of the pixels
+    sky[140:150, 150:170] = 200  # a lamp
+    level = _flat_opening(sky, k)
+    opened = cv2.morphologyEx(sky, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_RECT, (k, k)))
+    assert level == 0 and np.all(opened[k:-k, k:-k] == 0)
+    glow = sky.copy()
+    glow[60:240, 60:260] = np.maximum(glow[60:240, 60:260], 3)  # no minimum in a block wider than the window
+    assert _flat_opening(glow, k) is None
