@@ -40,8 +40,9 @@ class Lamp:
     The face is a superellipse |x / (aspect r)|^p + |y / r|^p <= 1 (x across the scan,
     y along it; p = ``shape_power``: 2 an ellipse, 4-8 the rounded bar of a real lamp's
     saturated core), its edge a linear ramp ``edge_px`` wide. ``glow`` adds a scattered glow around it: ``glow`` of the face's
-    linear level at its edge, falling by e every ``glow_px`` outside it, exposed row by
-    row like the face (so striped). ``cycle_spread``: each cycle of the tone has its own
+    linear level at its edge, falling by e every ``glow_px`` outside it along the scan
+    (``glow_across`` times faster across it beyond the face's sides), exposed row by row
+    like the face (so striped). ``cycle_spread``: each cycle of the tone has its own
     brightness, uniform in [1 - spread, 1] of the face's, drawn from ``cycle_seed`` (a
     reflection shares its lamp's). ``reflection_of``: the index of the lamp this blob
     mirrors (same tone, phase and cycles: its stripes are in phase with the lamp's);
@@ -60,6 +61,7 @@ class Lamp:
     shape_power: float = 2.0                # superellipse exponent of the face [-]
     glow: float = 0.0                       # glow at the face's edge / face level, linear [-]
     glow_px: float = 0.0                    # e-folding length of the glow outside the face [px]
+    glow_across: float = 1.0                # the glow falls off this much faster across the scan [-]
     cycle_spread: float = 0.0               # per-cycle brightness spread [-]
     cycle_seed: int = 0
     reflection_of: int | None = None
@@ -127,14 +129,20 @@ def _face(lamp: Lamp, rows: np.ndarray, cols: np.ndarray, spec: PhotoSpec) -> np
     exposed to its share of the waveform."""
     r = lamp.radius_px
     dx, dy = (cols[None, :] - lamp.u) / lamp.aspect, rows[:, None] - lamp.v
-    if lamp.shape_power == 2:
-        rho = np.hypot(dx, dy)
-    else:
-        rho = r * ((np.abs(dx) / r) ** lamp.shape_power + (np.abs(dy) / r) ** lamp.shape_power) ** (1 / lamp.shape_power)
+
+    def radius(dx):  # the superellipse's radius through each pixel [px]
+        if lamp.shape_power == 2:
+            return np.hypot(dx, dy)
+        p = lamp.shape_power
+        return r * ((np.abs(dx) / r) ** p + (np.abs(dy) / r) ** p) ** (1 / p)
+
+    rho = radius(dx)
     cover = np.clip((r - rho) / lamp.edge_px + 0.5, 0, 1)  # the face, its edge a ramp (1 px: antialiased)
     face = cover * (1 - 0.15 * np.clip(rho / r, 0, 1) ** 2)  # diffuser fall-off
     if lamp.glow > 0:
-        face = face + lamp.glow * np.exp(-np.maximum(rho - r, 0) / lamp.glow_px)
+        beyond = np.maximum(np.abs(dx) - r, 0)  # across the scan, beyond the face's side
+        across = np.minimum(np.abs(dx), r) + lamp.glow_across * beyond
+        face = face + lamp.glow * np.exp(-np.maximum(radius(across) - r, 0) / lamp.glow_px)
     level = row_levels(lamp, rows, spec.row_time_s, spec.exposure_s) * cycle_gains(lamp, rows, spec.row_time_s,
                                                                                    spec.exposure_s)
     return (spec.peak_grey * lamp.brightness * face * level[:, None]).astype(np.float32)
@@ -193,6 +201,16 @@ def stored_pixel(spec: PhotoSpec, lamp: Lamp) -> tuple[float, float]:
     return lamp.u, lamp.v
 
 
+def _distinct_tone(rng: np.random.Generator, taken: list[int], n_tones: int) -> int:
+    """A random tone index not yet in the photo while one is left (a tone is a lamp's ID:
+    two lamps of one tone are one ID twice); redrawn on a repeat, so a photo without one
+    draws as it did before this rule."""
+    tone = int(rng.integers(n_tones))
+    while tone in taken and len(set(taken)) < n_tones:
+        tone = int(rng.integers(n_tones))
+    return tone
+
+
 @dataclass(frozen=True)
 class RandomPhoto:
     """A seeded random photo and its truth: the spec, and for each lamp the index of
@@ -207,7 +225,8 @@ def random_photo(seed: int, width_px: int = 1600, height_px: int = 1200, lamps: 
                  tones_hz: tuple[float, ...] = DEFAULT_TONES_HZ, rotate: bool | None = None,
                  radius_px: tuple[float, float] = (50.0, 125.0), edge_lamp: bool | None = None,
                  peak: tuple[float, float] = (0.8, 2.0), blur_px: tuple[float, float] = (0.5, 1.3)) -> RandomPhoto:
-    """A photo with ``lamps`` non-overlapping round lamps, each a random listed tone,
+    """A photo with ``lamps`` non-overlapping round lamps, each a random listed tone (no
+    two alike while tones are left),
     duty 0.25-0.75, random phase; exposure 15-60 us, blur sigma ``blur_px`` (0.5-1.3 px),
     an 'on' lamp ``peak`` times full well (0.8-2: stripe tops clip and bloom),
     ambient 5-40 grey, JPEG quality 75-95, half of them colour JPEGs of a tinted white;
@@ -238,7 +257,7 @@ def random_photo(seed: int, width_px: int = 1600, height_px: int = 1200, lamps: 
                 break
         else:
             raise ValueError(f"cannot place {lamps} lamps of radius {radius_px} in {width_px} x {height_px}")
-        tone = int(rng.integers(len(tones_hz)))
+        tone = _distinct_tone(rng, ids, len(tones_hz))
         placed.append(Lamp(u, v, r, tones_hz[tone], duty=rng.uniform(0.25, 0.75),
                            phase_s=rng.uniform(0, 1 / tones_hz[tone]), brightness=rng.uniform(0.8, 1.2)))
         ids.append(tone)
@@ -266,15 +285,17 @@ def realistic_photo(seed: int, width_px: int = 1200, height_px: int = 900, lamps
                     reflection: bool | None = None, edge_lamp: bool | None = None) -> RandomPhoto:
     """A photo like Luxapose's real ones (``/work/shared/real/luxapose``, measured there):
     small lamps whose saturated core is a bar, not a disc, in a glow striped out to
-    ~3 radii along the scan, on a black background.
+    ~3 radii along the scan, on a black background. No two lamps share a tone (while
+    tones are left).
 
     Each lamp: 20-40 px along the scan (``radius_px`` 10-20), 1-1.5x that across, a
     superellipse face of power 3-8 (bars as tall at the core's ends as in its middle)
     whose edge ramps over 0.2-0.5 of its radius, a
     random listed tone, duty 0.3-0.6, 2-8x full well (the core's bars clip flat); a glow
     that stores 10-45 % of white just outside the face and 2 % of white 1.3-3 radii
-    further out (the real lamps: 12-50 %, and 2 % 1.3-3 radii out), striped like the face with
-    fully dark gaps; each tone cycle's brightness uniform in [1 - s, 1], s in 0-0.6 (bar
+    further out along the scan (the real lamps: 12-50 %, and 2 % 1.3-3 radii out), falling
+    1.5-2.5x faster across it (real glows reach ~1.5x as far along the scan as across),
+    striped like the face with fully dark gaps; each tone cycle's brightness uniform in [1 - s, 1], s in 0-0.6 (bar
     heights vary from bar to bar on top of the glow's fall-off, 2-5x in all). Exposure
     20-60 us, blur sigma 0.5-1.2 px, ambient 0-2 grey and read noise 1-2 grey cut by a
     black level 2.5 read-noise sigmas above the ambient, a tone curve of gamma 0.7-1 (the
@@ -316,13 +337,15 @@ def realistic_photo(seed: int, width_px: int = 1200, height_px: int = 900, lamps
                 brightness = rng.uniform(0.8, 1.2)
                 glow = (linear(glow_edge) - ambient) / (peak * brightness)
                 glow_px = fall_px / np.log((linear(glow_edge) - ambient) / (linear(0.02) - ambient))
+                glow_across = rng.uniform(1.5, 2.5)
                 power = rng.uniform(3.0, 8.0)
                 edge = rng.uniform(0.2, 0.5) * r
             else:  # an elongated reflection, dimmer than its lamp
                 long_px, short_px = rng.uniform(25.0, 45.0), rng.uniform(6.0, 10.0)
                 r, aspect = (long_px, short_px / long_px) if rng.random() < 0.5 else (short_px, long_px / short_px)
                 brightness = source.brightness * rng.uniform(0.05, 0.5)
-                glow, glow_px, power, edge = source.glow, 0.5 * source.glow_px, 2.0, 0.3 * short_px
+                glow, glow_px, glow_across = source.glow, 0.5 * source.glow_px, source.glow_across
+                power, edge = 2.0, 0.3 * short_px
             reach = r * max(aspect, 1.0) + glow_px * max(np.log(peak * brightness * glow / 0.5), 0) if glow else r
             if edge_lamp and k == 0:  # cut by an edge across the scan: a side of its glow is lost
                 inside = rng.uniform(0.6, 0.9) * 2 * r
@@ -336,15 +359,17 @@ def realistic_photo(seed: int, width_px: int = 1200, height_px: int = 900, lamps
         else:
             raise ValueError(f"cannot place {n_blobs} lamps in {width_px} x {height_px}")
         if source is None:
-            tone = int(rng.integers(len(tones_hz)))
+            tone = _distinct_tone(rng, ids, len(tones_hz))
             f = tones_hz[tone]
             lamp = Lamp(u, v, r, f, duty=rng.uniform(0.3, 0.6), phase_s=rng.uniform(0, 1 / f),
                         brightness=brightness, aspect=aspect, shape_power=power, glow=glow, glow_px=glow_px,
+                        glow_across=glow_across,
                         cycle_spread=rng.uniform(0.0, 0.6), cycle_seed=int(rng.integers(1 << 31)), edge_px=edge)
             ids.append(tone)
         else:
             lamp = replace(source, u=u, v=v, radius_px=r, aspect=aspect, brightness=brightness, shape_power=power,
-                           glow=glow, glow_px=glow_px, edge_px=edge, reflection_of=placed.index(source))
+                           glow=glow, glow_px=glow_px, glow_across=glow_across, edge_px=edge,
+                           reflection_of=placed.index(source))
         placed.append(lamp)
         extents.append(reach)
     spec = PhotoSpec(width_px, height_px, tuple(placed), exposure_s=rng.uniform(20e-6, 60e-6), peak_grey=peak,

@@ -38,6 +38,7 @@ Cost: reading a 7712 x 4352 JPEG and decoding it: README (``docs/tones_eval.py``
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -78,13 +79,19 @@ MIN_LAMP_PX = 8
 GLOW_RADII = 5.0
 
 # A glow line counts when its envelope is this many noise sigmas of a line's mean ...
-GLOW_SNR = 10.0
+GLOW_SNR = 5.0
 
 # ... and this fraction of the lamp's bright level.
-GLOW_MIN_FRACTION = 0.01
+GLOW_MIN_FRACTION = 0.005
 
 # Lowest pixel noise sigma assumed [grey levels] (a black JPEG background reads 0).
 NOISE_FLOOR_GREY = 1.0
+
+# A lamp's mask is at most this long for its width (the real photo's: 1.0-1.5) [-].
+LAMP_MAX_ELONGATION = 2.0
+
+# Of blobs decoded to one ID, a lamp is at least this much brighter than the others [-].
+DUPLICATE_DIMMER = 1.5
 
 # Lowest tone the detector must hold together [Hz] when no tone list is given
 # (Luxapose's tones are 1-10 kHz; a longer period would split a lamp into bars).
@@ -106,6 +113,9 @@ class PhotoBlob:
     id : index of the tone in the given list, None when not classified
     confidence : in [0, 1] (``positioning.vlc.tones``)
     touches_edge : the lamp is cut by the frame's edge
+    conflict : another blob of the photo decoded to the same ID (``resolve_duplicates``:
+        at most one of them, the one that is clearly the lamp, keeps it)
+    bright_grey : the blob's bright level above background [grey levels]
     """
 
     pixel: tuple[float, float]
@@ -114,6 +124,8 @@ class PhotoBlob:
     id: int | None
     confidence: float
     touches_edge: bool = False
+    conflict: bool = False
+    bright_grey: float = 0.0
 
     def to_json(self) -> dict:
         return {"pixel": [round(self.pixel[0], 2), round(self.pixel[1], 2)], "size_px": list(self.size_px),
@@ -323,15 +335,7 @@ def find_lamps(grey: np.ndarray, close_rows: int) -> list[LampRegion]:
     return _unique(lamps)
 
 
-def noise_grey(grey: np.ndarray) -> float:
-    """A pixel's noise sigma [grey levels]: robust sigma of neighbour differences across
-    the scan on every 16th line, at least ``NOISE_FLOOR_GREY`` (a black JPEG background
-    reads 0 almost everywhere)."""
-    d = np.diff(grey[::16].astype(np.float32), axis=1)
-    return max(1.4826 * float(np.median(np.abs(d - np.median(d)))) / math.sqrt(2), NOISE_FLOOR_GREY)
-
-
-def glow_profile(grey: np.ndarray, lamp: LampRegion, lamps: list[LampRegion], close_rows: int, noise: float,
+def glow_profile(grey: np.ndarray, lamp: LampRegion, lamps: list[LampRegion], close_rows: int,
                  row_time_s: float) -> tones_mod.RowProfile:
     """The lamp's row profile for a tone (step 4 of the module docstring): over its
     striped glow when the glow shows bars beyond the core (``tones.glow_bars``: the mean
@@ -354,7 +358,10 @@ def glow_profile(grey: np.ndarray, lamp: LampRegion, lamps: list[LampRegion], cl
             hi = min(hi, other.rows.start)
     width = c_hi - c_lo
     line = (grey[lo:hi, c_lo:c_hi].astype(np.float64) - lamp.background_grey).mean(axis=1)
-    floor = max(GLOW_SNR * noise / math.sqrt(width), GLOW_MIN_FRACTION * lamp.bright_grey)
+    step = np.diff(line)
+    noise = max(1.4826 * float(np.median(np.abs(step - np.median(step)))) / math.sqrt(2),
+                NOISE_FLOOR_GREY / math.sqrt(width))  # a line's noise sigma [grey]
+    floor = max(GLOW_SNR * noise, GLOW_MIN_FRACTION * lamp.bright_grey)
     glow = tones_mod.glow_bars(tones_mod.RowProfile(line, np.full(hi - lo, float(width)), row_time_s),
                                slice(lamp.rows.start - lo, lamp.rows.stop - lo), floor, close_rows)
     if glow is not None:
@@ -417,11 +424,10 @@ def decode_photo(grey: np.ndarray, row_time_s: float, scheme: str = "tones", sca
     close_rows = min(math.ceil(1.25 / (min_hz * row_time_s)), h)  # longest stripe period, and some [rows]
     blobs = []
     lamps = find_lamps(img, close_rows)
-    noise = noise_grey(img)
     for lamp in lamps:
         rs, cs, mask = lamp.rows, lamp.cols, lamp.mask
         if spec.glow:
-            profile = glow_profile(img, lamp, lamps, close_rows, noise, row_time_s)
+            profile = glow_profile(img, lamp, lamps, close_rows, row_time_s)
         else:
             profile = tones_mod.row_profile(img[rs, cs].astype(np.float32) - lamp.background_grey, mask, row_time_s)
         frequency, ident, confidence = spec.decode(profile, options)
@@ -433,6 +439,36 @@ def decode_photo(grey: np.ndarray, row_time_s: float, scheme: str = "tones", sca
             pixel, size = (row_px, col_px), (size[1], size[0])
         else:
             pixel = (col_px, row_px)
-        blobs.append(PhotoBlob(pixel, size, frequency, ident, float(confidence), edge))
+        blobs.append(PhotoBlob(pixel, size, frequency, ident, float(confidence), edge, bright_grey=lamp.bright_grey))
+    blobs = resolve_duplicates(blobs)
     blobs.sort(key=lambda b: (b.pixel[1], b.pixel[0]))
     return blobs
+
+
+def _elongation(blob: PhotoBlob) -> float:
+    return max(blob.size_px) / max(min(blob.size_px), 1)
+
+
+def resolve_duplicates(blobs: list[PhotoBlob]) -> list[PhotoBlob]:
+    """Blobs that decoded to one ID (a lamp's reflection, a fragment of its glow: the
+    same waveform, stripes in phase) are all marked ``conflict``. The ID stays on the
+    one that is clearly the lamp, else on none: a lamp is at most ``LAMP_MAX_ELONGATION``
+    long for its width, and every other blob of the ID is either ``DUPLICATE_DIMMER``
+    times dimmer than it or more elongated than a lamp (a reflection off a surface is a
+    streak, 79 x 17 px on the real photos' rig)."""
+    out = list(blobs)
+    groups: dict[int, list[int]] = {}
+    for k, b in enumerate(blobs):
+        if b.id is not None:
+            groups.setdefault(b.id, []).append(k)
+    for members in groups.values():
+        if len(members) < 2:
+            continue
+        best = max(members, key=lambda k: (blobs[k].bright_grey, -_elongation(blobs[k])))
+        lamp = blobs[best]
+        keeps = _elongation(lamp) <= LAMP_MAX_ELONGATION and all(
+            lamp.bright_grey >= DUPLICATE_DIMMER * blobs[k].bright_grey or _elongation(blobs[k]) > LAMP_MAX_ELONGATION
+            for k in members if k != best)
+        for k in members:
+            out[k] = dataclasses.replace(blobs[k], conflict=True, id=blobs[k].id if keeps and k == best else None)
+    return out

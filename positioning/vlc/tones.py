@@ -265,9 +265,10 @@ def estimate_tone(profile: RowProfile, min_hz: float = 0.0, max_hz: float | None
     """
     T = profile.row_time_s
     valid = profile.weight > 0
-    n_rows = profile.grey.size
     if profile.rows < MIN_ROWS:
         return ToneEstimate(None, None, 0.0, 0.0, f"{profile.rows} rows (need {MIN_ROWS})")
+    rows = np.flatnonzero(valid)
+    n_rows = int(rows[-1] - rows[0]) + 1  # the span of the profile's rows
     nyquist = 0.5 / T
     max_hz = nyquist if max_hz is None else min(max_hz, nyquist)
     span_s = n_rows * T
@@ -275,7 +276,7 @@ def estimate_tone(profile: RowProfile, min_hz: float = 0.0, max_hz: float | None
     if min_hz >= max_hz:
         return ToneEstimate(None, None, 0.0, 0.0, f"a blob of {n_rows} rows shows under {MIN_CYCLES} cycles of any tone "
                                                   f"up to {max_hz:.0f} Hz")
-    t = np.flatnonzero(valid) * T
+    t = rows * T
     y = profile.grey[valid]
     sw = np.sqrt(profile.weight[valid])
 
