@@ -90,10 +90,14 @@ class DetectOptions:
     threshold_rule : "noise" (the noise floor) or "otsu" (the paper's step 4, raised to
         the floor); the module docstring says why "noise" is the default
     factor : ``detect_leds_fast``'s max-pooling factor of the candidate search (1, 2, 4, 8)
-    sampled : the noise floor from ``SAMPLE_TILES`` tiles of the background instead of
-        the whole frame's histogram (``detect_sampled``: the real-time path; exactly
-        Algorithm 2's threshold whenever the tiles' median and MAD are the frame's);
+    sampled : the noise floor from ``SAMPLE_STRIPS`` strips of the background instead
+        of the whole frame's histogram (``detect_sampled``: the real-time path; exactly
+        Algorithm 2's threshold whenever the strips' median and MAD are the frame's);
         False: ``detect_leds_fast``, Algorithm 2 to the bit
+    full_every : the receiver's tracked mode: a whole-frame detection every this many
+        frames of a camera, and between them only around the lamps its tracker predicts
+        (``detect_tracked``; 1: every frame whole). Lit things the map does not hold are
+        then found at the next whole frame
     """
 
     min_pixels: int = MIN_BLOB_PIXELS
@@ -103,6 +107,7 @@ class DetectOptions:
     threshold_rule: str = "noise"
     factor: int = 4
     sampled: bool = True
+    full_every: int = 1
 
     def __post_init__(self) -> None:
         if self.min_pixels < 1:
@@ -115,6 +120,8 @@ class DetectOptions:
             raise ValueError(f"noise_sigmas: must be > 0, got {self.noise_sigmas}")
         if self.threshold_rule not in THRESHOLD_RULES:
             raise ValueError(f"threshold_rule: must be one of {', '.join(THRESHOLD_RULES)}, got {self.threshold_rule!r}")
+        if self.full_every < 1:
+            raise ValueError(f"full_every: must be >= 1, got {self.full_every}")
         if self.factor not in FACTORS:
             raise ValueError(f"factor: must be one of {', '.join(map(str, FACTORS))}, got {self.factor}")
 
@@ -167,12 +174,15 @@ class DetectionResult:
     threshold : grey level of the background-subtracted frame above which a pixel is
         LED (None: the frame has no LED contrast at all)
     kernel_px : side of the opening's square window [px]
+    bias : the background's noise level of no_bg (its median) the centroid weights
+        are above [grey] (``detect_sampled``, ``detect_tracked``; 0 elsewhere)
     """
 
     blobs: tuple[Blob, ...]
     rejected: tuple[tuple[str, BBox], ...] = ()
     threshold: float | None = None
     kernel_px: int = 0
+    bias: float = 0.0
 
 
 def default_kernel_px(shape: tuple[int, int]) -> int:
@@ -701,7 +711,36 @@ def detect_sampled(image: np.ndarray, options: DetectOptions = DetectOptions(), 
     candidates = cv2.threshold(img, gmin + threshold, 1, cv2.THRESH_BINARY)[1]
     windows = [_core_no_bg(img, (r0, r1, c0, c1), k, own) for r0, r1, c0, c1, own in _clusters(candidates)]
     blobs, rejected = _label_cores(img, windows, threshold, bias, gamma, o.min_pixels)
-    return DetectionResult(tuple(blobs), tuple(rejected), threshold, k)
+    return DetectionResult(tuple(blobs), tuple(rejected), threshold, k, bias)
+
+
+def detect_tracked(image: np.ndarray, regions, last: DetectionResult, options: DetectOptions = DetectOptions(),
+                   gamma: float = 2.2) -> DetectionResult | None:
+    """The tracked mode: the blobs inside ``regions`` (boxes (r0, r1, c0, c1), half-open
+    [px]: where the caller predicts its lamps) with the threshold, noise bias and kernel
+    of ``last`` (a full ``detect_sampled`` of the same camera), without touching the rest
+    of the frame. Each region is searched and measured exactly as ``detect_sampled``
+    does. A lit group that reaches its region's edge (the lamp is not where it was
+    predicted, or larger) makes the answer None: the caller detects the whole frame.
+    Whatever is lit outside the regions is not found (the caller's full detections every
+    few frames find it)."""
+    img = _check_image(image)
+    H, W = img.shape
+    if last.threshold is None:
+        return None
+    k, threshold = last.kernel_px, last.threshold
+    boxes = [(max(0, int(r0)), min(H, int(r1)), max(0, int(c0)), min(W, int(c1))) for r0, r1, c0, c1 in regions]
+    windows = []
+    for r0, r1, c0, c1 in _merge_boxes([b for b in boxes if b[0] < b[1] and b[2] < b[3]]):
+        # candidates above the minimum of the region's surroundings: every LED pixel of it
+        gmin = cv2.minMaxLoc(img[max(0, r0 - k) : min(H, r1 + k), max(0, c0 - k) : min(W, c1 + k)])[0]
+        candidates = cv2.threshold(img[r0:r1, c0:c1], gmin + threshold, 1, cv2.THRESH_BINARY)[1]
+        for y0, y1, x0, x1, own in _clusters(candidates):
+            if (y0 == 0 < r0) or (x0 == 0 < c0) or (y1 == r1 - r0 and r1 < H) or (x1 == c1 - c0 and c1 < W):
+                return None  # a lit group reaches the region's edge: it may go on outside
+            windows.append(_core_no_bg(img, (y0 + r0, y1 + r0, x0 + c0, x1 + c0), k, own))
+    blobs, rejected = _label_cores(img, windows, threshold, last.bias, gamma, options.min_pixels)
+    return DetectionResult(tuple(blobs), tuple(rejected), threshold, k, last.bias)
 
 
 def _detect_exact_histogram(img, k, min_pixels, min_contrast, noise_sigmas, threshold_rule, gamma, factor) -> DetectionResult:

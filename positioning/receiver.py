@@ -43,19 +43,20 @@ from typing import Protocol
 import numpy as np
 
 from positioning import solvers as solvers_mod
-from positioning.camera import Rig
-from positioning.detect import DetectOptions, detect
+from positioning.camera import Rig, RigCamera
+from positioning.detect import DetectOptions, detect, detect_tracked
 from positioning.dlt import DltOptions
 from positioning.poselib_solver import PoseLibOptions
 from positioning.lamps import LampMap
 from positioning.records import CoarsePose, Detection, Fix, ObservationFrame, SolveFailure
 from positioning.rig import RigOptions
 from positioning.tracking import IB, IV, SensorSpecs, Tracker, TrackerParams, TrackState
-from positioning.vlc.identify import BlobId, Identifier
+from positioning.vlc.identify import BlobId, Identifier, project_rolling
 from positioning.vlc.scheme import IdScheme
 from positioning.vlc.stripes import demodulate_blobs
 
 TRACKED_SOLVER = "rig"  # whose fixes feed the tracker
+TRACK_MARGIN_PX = 24  # the tracked mode searches this far around each lamp's predicted face [px]
 DEFAULT_SCHEME = IdScheme("manchester")  # what a receiver listens for when its config names no scheme
 VELOCITY_SOURCES = ("speedometer", "tracker", "estimated")  # where compensation takes its speed
 ID_SOURCES = ("decode", "truth")  # where blobs get their lamp IDs ("decode": positioning.vlc; "truth": the drive loop's oracle)
@@ -216,6 +217,9 @@ class Receiver:
         # trusted: a refused speedometer is judged by it (a re-initialised tracker knows none)
         self._trusted_bias: tuple[float, float] | None = None
         self._speed_suspect = False
+        # the tracked mode's state per camera: its last whole-frame detection, frames since
+        self._last_full: dict = {}
+        self._since_full: dict[str, int] = {cam.name: 0 for cam in rig}
 
     def __repr__(self) -> str:
         return f"Receiver(cameras={self.rig.names}, lamps={len(self.lamps)}, {self.config})"
@@ -295,7 +299,10 @@ class Receiver:
         if self.identifier is None:
             raise ValueError("ids: 'truth' and no oracle was handed to this receiver: it can position labelled "
                              "detections only (process)")
-        tic = time.perf_counter()
+        pred = self.tracker.predict_state(t_s) if self.tracker is not None else None
+        if pred is not None and not pred.initialised:
+            pred = None
+        timing = {"detect": 0.0, "demodulate": 0.0}
         blobs = {}
         for cam in self.rig:
             image = images.get(cam.name)
@@ -304,26 +311,58 @@ class Receiver:
             w, h = cam.intrinsics.resolution_px
             if np.shape(image) != (h, w):
                 raise ValueError(f"images[{cam.name!r}]: a {w} x {h} camera, got a frame of shape {np.shape(image)}")
-            found = detect(image, c.detect, cam.intrinsics.gamma).blobs
+            tic = time.perf_counter()
+            found = self._detect(cam, image, pred).blobs
+            timing["detect"] += (time.perf_counter() - tic) * 1e3
             if self.scheme.decodes:  # centroids weighted by the lamp's coverage, not by its modulated light
+                tic = time.perf_counter()
                 found = demodulate_blobs(image, found, cam.intrinsics.gamma)
+                timing["demodulate"] += (time.perf_counter() - tic) * 1e3
             blobs[cam.name] = list(found)
-        ideal, rows = self._undistorted(blobs)
-        detect_ms = (time.perf_counter() - tic) * 1e3
         tic = time.perf_counter()
-        pred = self.tracker.predict_state(t_s) if self.tracker is not None else None
-        if pred is not None and not pred.initialised:
-            pred = None
+        ideal, rows = self._undistorted(blobs)
         speed = speed_mps if speed_mps is not None and math.isfinite(speed_mps) else None
         detections, blob_ids = self.identifier.identify(t_s, images, ideal, pred, speed, yaw_rate_rps, gnss)
         if rows:  # the image row each undistorted centroid was read at: its time
             detections = [dataclasses.replace(d, row_px=rows[d.camera][d.pixel]) if d.camera in rows else d
                           for d in detections]
-        identify_ms = (time.perf_counter() - tic) * 1e3
+        timing["identify"] = (time.perf_counter() - tic) * 1e3
         out = self.process(t_s, tuple(detections), speed_mps, yaw_rate_rps)
-        out.timing_ms = {"detect": detect_ms, "identify": identify_ms, **out.timing_ms}
+        out.timing_ms = {**timing, **out.timing_ms}
         out.blobs, out.blob_ids = blobs, blob_ids
         return out
+
+    def _detect(self, cam: RigCamera, image: np.ndarray, pred: TrackState | None):
+        """One camera's blobs: the whole frame (``positioning.detect.detect``), or, in the
+        tracked mode (``[positioning.detect] full_every`` > 1, a tracker running), only
+        around the lamps the tracker predicts in this frame between whole frames
+        (``detect_tracked``; a lamp not where predicted: the whole frame)."""
+        o = self.config.detect
+        last = self._last_full.get(cam.name)
+        if o.full_every > 1 and pred is not None and last is not None and self._since_full[cam.name] < o.full_every - 1:
+            result = detect_tracked(image, self._predicted_regions(cam, pred), last, o, cam.intrinsics.gamma)
+            if result is not None:
+                self._since_full[cam.name] += 1
+                return result
+        result = detect(image, o, cam.intrinsics.gamma)
+        if result.threshold is not None and o.full_every > 1:
+            self._last_full[cam.name], self._since_full[cam.name] = result, 0
+        return result
+
+    def _predicted_regions(self, cam: RigCamera, pred: TrackState) -> list:
+        """Where the lamps should be in this frame of ``cam`` (image pixels, the lens's
+        distortion applied): per lamp in view a box of its predicted face
+        (``project_rolling`` of its centre, its size at its range) grown by
+        ``TRACK_MARGIN_PX`` (the prediction's error, the blur and the glow)."""
+        X = self.lamps.positions_m
+        uv = project_rolling(cam, np.asarray(pred.position_m, float), pred.heading_rad,
+                             np.asarray(pred.velocity_mps, float), float(pred.yaw_rate_rps), X)
+        uv = cam.intrinsics.distort(uv)
+        intr = cam.intrinsics
+        size = max(intr.focal_length_px) * self.lamps.size_m / np.maximum(np.linalg.norm(X - pred.position_m, axis=1), 1e-3)
+        half = 0.5 * size + TRACK_MARGIN_PX
+        ok = np.isfinite(uv).all(axis=1) & intr.in_image(uv, margin_px=-half.max())
+        return [(v - g, v + g + 1, u - g, u + g + 1) for (u, v), g in zip(uv[ok], np.ceil(half[ok]))]
 
     def _undistorted(self, blobs: dict) -> tuple[dict, dict]:
         """The blobs with ideal (pinhole) centroids for the identifier and the solvers,
@@ -400,7 +439,8 @@ class Receiver:
         speed_known = motion_frame.speed_mps is not None
 
         tic = time.perf_counter()
-        fixes = solve_all(c.solvers, frame, self.rig, self.lamps, self._options(consider, speed_known), motion_frame)
+        fixes = solve_all(c.solvers, frame, self.rig, self.lamps, self._options(consider, speed_known), motion_frame,
+                          timing)
         timing["solve"] = (time.perf_counter() - tic) * 1e3
 
         tracked = fixes.get(TRACKED_SOLVER)
@@ -425,12 +465,14 @@ def solve_all(
     lamps: LampMap,
     options: dict | None = None,
     motion_frame: ObservationFrame | None = None,
+    timing_ms: dict | None = None,
 ) -> dict[str, Fix | SolveFailure]:
     """Every solver on one frame, in the configured order (a dict keyed like ``names``).
 
     options : solver name -> options (default: each solver's own)
     motion_frame : the frame the rig and PoseLib families solve (e.g. the tracker's speed
         in place of the speedometer's); default ``frame``
+    timing_ms : if given, each solver's wall time [ms] goes in as ``"solve_NAME"``
 
     The rig family runs first, so that a solver that needs a heading (the fused DLT's
     Delta-C is in world coordinates; the DLTs and PoseLib apply the speed along it) and
@@ -446,6 +488,9 @@ def solve_all(
                             and solvers_mod.spec(n).family == "rig"), None)
             if rig_fix is not None:
                 fr = dataclasses.replace(fr, heading_rad=rig_fix.heading_rad)
+        tic = time.perf_counter()
         fixes[s.name] = solvers_mod.solve(s.name, fr, rig, lamps, options.get(s.name))
+        if timing_ms is not None:
+            timing_ms[f"solve_{s.name}"] = (time.perf_counter() - tic) * 1e3
     return {n: fixes[n] for n in names}
 

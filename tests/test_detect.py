@@ -509,3 +509,50 @@ def test_flat_opening_certificate():
     glow = sky.copy()
     glow[60:240, 60:260] = np.maximum(glow[60:240, 60:260], 3)  # no minimum in a block wider than the window
     assert _flat_opening(glow, k) is None
+
+
+def test_tracked_mode_measures_the_predicted_lamps_as_the_whole_frame_does():
+    """``detect_tracked`` around where the lamps are (here: each full-frame blob's box
+    grown by 20 px) finds exactly those blobs, to the bit; a region that cuts a lamp
+    makes it ask for the whole frame (None), never a truncated blob."""
+    from positioning.detect import DetectOptions, detect_sampled, detect_tracked
+
+    rng = np.random.default_rng(5)
+    quads = lamp_quads(rng, 9, SHAPE, half_h=(2.0, 8.0))
+    img = draw(SHAPE, quads, value=150.0, background=3.0, noise=2.0, rng=rng)
+    o = DetectOptions(kernel_px=KERNEL)
+    full = detect_sampled(img, o)
+    assert len(full.blobs) == 9
+    regions = [(b.rows[0] - 20, b.rows[1] + 21, b.cols[0] - 20, b.cols[1] + 21) for b in full.blobs[:5]]
+    tracked = detect_tracked(img, regions, full, o)
+    a = {b.bbox: b for b in full.blobs}
+    assert len(tracked.blobs) == 5 and all(b.bbox in a for b in tracked.blobs)
+    for b in tracked.blobs:
+        assert b.centroid_weighted_px == a[b.bbox].centroid_weighted_px and b.pixel_count == a[b.bbox].pixel_count
+    b = full.blobs[0]
+    cut = [(b.rows[0] - 20, b.rows[1] + 21, b.cols[0] - 20, (b.cols[0] + b.cols[1]) // 2)]
+    assert detect_tracked(img, cut, full, o) is None
+
+
+def test_tracked_mode_in_the_receiver_keeps_the_fixes():
+    """The receiver's tracked mode (``[positioning.detect] full_every = 5``: the whole
+    frame every 5th frame, between them only around the lamps the tracker predicts) on
+    40 frames of the default drive: the same rig fixes (to 1e-6 m) as whole frames."""
+    from pathlib import Path
+
+    from drive_sim import loop
+    from drive_sim import scenario as scenario_mod
+
+    base = scenario_mod.load(Path(__file__).resolve().parents[1] / "scenarios" / "default.toml").replace(
+        drive__source="straight", drive__lane_changes=(), drive__duration_s=None, drive__frames=40)
+    fixes = {}
+    for every in (1, 5):
+        d = loop.Drive(base.replace(positioning__detect__full_every=every))
+        fixes[every] = [d.step(k).fixes.get("rig") for k in range(40)]
+    n = 0
+    for a, b in zip(fixes[1], fixes[5]):
+        assert a.ok == b.ok
+        if a.ok:
+            assert np.allclose(a.position_m, b.position_m, atol=1e-6)
+            n += 1
+    assert n >= 35
