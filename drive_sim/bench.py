@@ -1,36 +1,38 @@
-"""``drive-sim bench``: each stage timed on its own, at full resolution.
+"""``drive-sim bench``: what each stage costs, on any scenario's own drive, full resolution.
 
-Geometry: the scenario's (default ``scenarios/paper_table1.toml``, Table 1), forced to
-a 3600x2400 sensor, a straight drive at 100 km/h and the fast renderer. Frames are
-taken one frame interval apart so the lamps move through the image.
+One run, after a warm-up, on the scenario's drive as it is (highway-env traffic and
+lane changes included), medians:
 
-Stages (``--stages``, comma list or "all"):
-- render     fast renderer, ms per camera frame (both cameras), the physical camera
-             (area coverage, lens blur, sensor noise; goal <= 15 ms median) and the
-             paper's (pixel-centre coverage, the paper's noise) for its cost
-- reference  the literal Algorithm 1 against the fast renderer at 900x600 (same FOV):
-             speed-up (goal >= 1000x) and pixel agreement; plus one 3600x2400 frame
-- detect     ``positioning.detect.detect_leds`` (Algorithm 2) and ``detect_leds_fast`` (the
-             drive loop's path) on full-resolution rendered frames
-- solve      registered solvers (``positioning.solvers.solve``: rig, poselib, paper_dlt)
-             on projected-point frames, clean and with 20 % wrong IDs
-A row whose solver cannot run here (PoseLib not installed) is skipped with a note.
-- identify   lamp IDs with ``ids = "decode"`` (``positioning.vlc.identify``: stripe
-             decoding, blob tracking, map association) on the default drive
-             (``scenarios/default.toml``, 3600x2400, straight 100 km/h): ms per camera
-             frame, on the frames after the first fix (goal <= 3 ms), and before it
-- long       (by name only) long drives in fresh processes: peak memory of a one-minute
-             and a ``LONG_MINUTES`` drive without recording, and the .rrd size of
-             recorded drives of ``LONG_RECORD_MINUTES`` (MB per minute of drive, verified
-             by ``rerun rrd verify``). The default street at 10 Hz on a 900x600 sensor
-             (the same field of view): memory flatness is about what a drive keeps per
-             frame, not about the frame size.
+- ``stages_ms``: per camera frame ``render`` (the scenario's physical camera),
+  ``render_paper`` (the same geometry with the paper's camera: pixel-centre coverage,
+  its 0-10 % noise), ``detect`` (the receiver's whole-frame detector,
+  ``positioning.detect.detect``), ``detect_tracked`` (its tracked mode on the same
+  frame: only around the lamps the tracker predicts, ``detect_tracked``),
+  ``demodulate``; per rig frame ``identify``, ``solve_rig``, ``solve_poselib``,
+  ``solve_paper_dlt`` (each on the frame the receiver's solvers saw, with its options),
+  ``track``, ``record`` (``Recorder.log_step`` in the drive's thread);
+- ``receiver_ms``: ``Receiver.step`` per rig frame (everything the receiver runs);
+- ``step_hz``, ``step_hz_recording``: whole drive steps per second, without and with
+  the recording (``run_scenario``);
+- ``peak_rss_mb``: the process's peak memory; ``machine``: cores, load average before
+  and after, library versions (timings are the machine's: read them with its load).
+
+``--quick``: fewer frames (a smoke run; figures are rougher). Extra sections by name
+(``--stages``): ``reference`` (the literal Algorithm 1 against the fast renderer) and
+``long`` (peak memory and .rrd growth of long drives, minutes of work). ``scaling``
+(``drive-sim bench --scaling``): the receiver's and the step's cost against the sensor's
+resolution and the lamps in view, the README's tables.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import os
+import platform
+import resource
 import statistics
+import tempfile
 import time
 from pathlib import Path
 
@@ -38,77 +40,180 @@ import numpy as np
 
 from drive_sim import scenario as scenario_mod
 
-STAGES = ("render", "reference", "detect", "identify", "solve")  # "all"
-IDENTIFY_SCENARIO = Path(__file__).resolve().parent.parent / "scenarios" / "default.toml"
-IDENTIFY_GOAL_MS = 3.0  # decoding + tracking + association per full-resolution camera frame [ms]
-EXTRA_STAGES = ("long",)  # asked for by name only (minutes of work)
+DEFAULT_SCENARIO = Path(__file__).resolve().parent.parent / "scenarios" / "default.toml"
+STAGE_KEYS = ("render", "render_paper", "detect", "detect_tracked", "demodulate", "identify", "solve_rig",
+              "solve_poselib", "solve_paper_dlt", "track", "record")
+PER_CAMERA = ("render", "render_paper", "detect", "detect_tracked", "demodulate")  # the rest: per rig frame
+EXTRA_STAGES = ("reference", "long")  # asked for by name (--stages)
+FRAMES = {False: (5, 40), True: (3, 6)}  # (warm-up, timed) frames: full, --quick
 LONG_MINUTES = 60.0  # the long drive of the "long" stage [min of drive]
 LONG_RECORD_MINUTES = (1.0, 10.0)  # recorded drives whose .rrd sizes show the growth [min]
-DEFAULT_SCENARIO = Path(__file__).resolve().parent.parent / "scenarios" / "paper_table1.toml"
+# --scaling: sensors of 1, 2, 4, 8.6 and 24 MP on Table 1's 36 x 24 mm, and lamp spacings [m]
+SCALING_RESOLUTIONS_PX = ((1224, 816), (1732, 1155), (2450, 1633), (3600, 2400), (6000, 4000))
+SCALING_SPACINGS_M = (10.0, 25.0, 50.0)
 
 
-def _stats_ms(times_s: list[float]) -> dict:
-    ms = np.array(times_s) * 1e3
-    return {"n": int(len(ms)), "median_ms": float(np.median(ms)), "p90_ms": float(np.percentile(ms, 90)),
-            "min_ms": float(ms.min()), "max_ms": float(ms.max())}
+def _median_ms(values) -> float | None:
+    v = [x for x in values if x is not None and np.isfinite(x)]
+    return float(np.median(v)) if v else None
+
+
+def machine() -> dict:
+    """What the figures were measured on."""
+    import cv2
+    import rerun
+    import scipy
+
+    return {"cores": os.cpu_count(), "load_average": list(os.getloadavg()), "platform": platform.platform(),
+            "python": platform.python_version(), "numpy": np.__version__, "scipy": scipy.__version__,
+            "opencv": cv2.__version__, "rerun": rerun.__version__, "opencv_threads": cv2.getNumThreads()}
 
 
 def bench_scenario(path: str | None) -> scenario_mod.Scenario:
-    """The bench's scenario: the file's (or Table 1's) geometry at 3600x2400, 100 km/h straight."""
-    if path is not None:
-        sc = scenario_mod.load(path)
-    elif DEFAULT_SCENARIO.exists():
-        sc = scenario_mod.load(DEFAULT_SCENARIO)
-    else:
-        sc = scenario_mod.Scenario.paper()
-    return sc.replace(camera__resolution_px=(3600, 2400), drive__source="straight", drive__speed_kmh=100.0,
-                      render__renderer="fast")
+    """The bench's scenario: the file's (default ``scenarios/default.toml``) as it is."""
+    return scenario_mod.load(path or DEFAULT_SCENARIO)
+
+
+def _family_options(config, name: str):
+    """The receiver's options of solver ``name`` (its family's record, the solver's own
+    compensation), for a solver the scenario may not run."""
+    from positioning import solvers
+
+    spec = solvers.spec(name)
+    return dataclasses.replace(getattr(config, spec.family), compensation=spec.compensated and config.compensation)
+
+
+def bench_drive(sc, warmup: int, n: int) -> dict:
+    """The stages, ``receiver_ms`` and the detector's modes on the scenario's drive."""
+    import cv2
+
+    from drive_sim import loop, render
+    from drive_sim.record import Recorder
+    from positioning import solvers
+    from positioning.detect import detect, detect_tracked
+    from positioning.vlc.stripes import demodulate_blobs
+
+    d = loop.Drive(sc)
+    rx = d.receiver
+    n_cams = len(d.rig)
+    paper = render.RigRenderer(sc.replace(effects__coverage="centre", effects__psf_sigma_px=0.0, effects__noise="paper"),
+                               d.lamps)
+    times = {k: [] for k in (*STAGE_KEYS, "receiver")}
+    options = {name: _family_options(rx.config, name) for name in ("rig", "paper_dlt", "poselib")}
+    available = {name: solvers.spec(name).unavailable_reason() is None for name in options}
+    last_full: dict = {}
+    tracked_found = whole_found = 0
+    with tempfile.TemporaryDirectory() as tmp:
+        recorder = Recorder(Path(tmp) / "bench.rrd", sc, d.lamps, d.rig, d.world)
+        try:
+            for k in range(min(warmup + n, len(d.times))):
+                timed = k >= warmup
+                t_s = float(d.times[k]) + sc.camera.exposure_s / 2.0
+                pred = rx.tracker.predict_state(t_s) if rx.tracker is not None else None
+                pred = pred if pred is not None and pred.initialised else None
+                st = d.step(k)
+                if st.dropped:
+                    continue
+                tic = time.perf_counter()
+                recorder.log_step(st)
+                record_ms = (time.perf_counter() - tic) * 1e3
+                tic = time.perf_counter()
+                paper.render(d.world.trajectory, float(d.times[k]), frame_index=k, waveforms=d.waveforms)
+                paper_ms = (time.perf_counter() - tic) * 1e3
+                if not timed:
+                    continue
+                times["record"].append(record_ms)
+                times["render_paper"].append(paper_ms / n_cams)
+                times["render"].append(st.timing_ms["render"] / n_cams)
+                times["receiver"].append(st.timing_ms["receiver"])
+                for key in ("identify", "track"):
+                    times[key].append(st.timing_ms.get(key))
+                for cam in d.rig:
+                    image = st.images[cam.name]
+                    tic = time.perf_counter()
+                    full = detect(image, rx.config.detect, cam.intrinsics.gamma)
+                    times["detect"].append((time.perf_counter() - tic) * 1e3)
+                    tic = time.perf_counter()
+                    demodulate_blobs(image, full.blobs, cam.intrinsics.gamma)
+                    times["demodulate"].append((time.perf_counter() - tic) * 1e3)
+                    if pred is not None and cam.name in last_full:
+                        regions = rx._predicted_regions(cam, pred)
+                        tic = time.perf_counter()
+                        tracked = detect_tracked(image, regions, last_full[cam.name], rx.config.detect, cam.intrinsics.gamma)
+                        if tracked is not None:
+                            times["detect_tracked"].append((time.perf_counter() - tic) * 1e3)
+                            tracked_found += len(tracked.blobs)
+                            whole_found += len(full.blobs)
+                    last_full[cam.name] = full
+                for name, opts in options.items():
+                    if available[name] and st.observation is not None:
+                        tic = time.perf_counter()
+                        solvers.solve(name, st.observation, rx.rig, rx.lamps, opts)
+                        times[f"solve_{name}"].append((time.perf_counter() - tic) * 1e3)
+        finally:
+            recorder.close()
+    return {"stages_ms": {k: _median_ms(times[k]) for k in STAGE_KEYS},
+            "receiver_ms": _median_ms(times["receiver"]),
+            "frames_timed": len(times["receiver"]),
+            "detect_tracked_found_fraction": (tracked_found / whole_found) if whole_found else None}
+
+
+def bench_steps(sc, frames: int) -> dict:
+    """Whole drive steps per second (``run_scenario``), without and with the recording."""
+    from drive_sim import loop
+
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for key, record in (("step_hz", False), ("step_hz_recording", True)):
+            tic = time.perf_counter()
+            m = loop.run_scenario(sc, out_rrd=Path(tmp) / "steps.rrd" if record else None, frames=frames,
+                                  record=record, progress=False)
+            out[key] = m["frames"] / (time.perf_counter() - tic)
+    return out
+
+
+def run_bench(scenario_path: str | None = None, quick: bool = False, stages=()) -> dict:
+    """Every stage of the scenario's drive (module docstring) and the extra ``stages``;
+    returns the figures as a JSON-ready dict."""
+    sc = bench_scenario(scenario_path)
+    warmup, n = FRAMES[quick]
+    results: dict = {"scenario": sc.name, "source": sc.source, "quick": quick,
+                     "units": {"stages_ms": f"median ms per camera frame ({', '.join(PER_CAMERA)}), "
+                                            "per rig frame (the others)", "receiver_ms": "median ms per rig frame"}}
+    load_before = list(os.getloadavg())
+    results.update(bench_drive(sc, warmup, n))
+    results.update(bench_steps(sc, warmup + n))
+    if "reference" in stages:
+        results["reference"] = bench_reference(sc.replace(camera__resolution_px=(3600, 2400)), 3 if quick else 10)
+    if "long" in stages:
+        results["long"] = bench_long()
+    results["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    results["machine"] = {**machine(), "load_average_before": load_before}
+    return results
+
+
+def run_scaling(scenario_path: str | None = None, quick: bool = False) -> dict:
+    """The README's tables: ``receiver_ms``, the stages and ``step_hz`` of the scenario's
+    drive at each of ``SCALING_RESOLUTIONS_PX`` (the same 36 x 24 mm sensor, so the same
+    field of view) and each of ``SCALING_SPACINGS_M`` (more or fewer lamps in view)."""
+    sc = bench_scenario(scenario_path)
+    warmup, n = FRAMES[True] if quick else (3, 15)
+    rows = {"resolution": [], "spacing": []}
+    for res in SCALING_RESOLUTIONS_PX:
+        s = sc.replace(camera__resolution_px=res)
+        r = bench_drive(s, warmup, n)
+        rows["resolution"].append({"resolution_px": list(res), "megapixels": res[0] * res[1] / 1e6, **r,
+                                   **bench_steps(s, warmup + n)})
+    for spacing in SCALING_SPACINGS_M:
+        length = sc.lights.spacing_m * sc.lights.count_per_row
+        s = sc.replace(lights__spacing_m=spacing, lights__count_per_row=int(np.ceil(length / spacing)))
+        r = bench_drive(s, warmup, n)
+        rows["spacing"].append({"spacing_m": spacing, **r, **bench_steps(s, warmup + n)})
+    return {"scenario": sc.name, "rows": rows, "machine": machine()}
 
 
 def _frame_times(sc, n: int) -> np.ndarray:
     return 0.1 + np.arange(n) * sc.drive.frame_interval_s
-
-
-# The two cameras the render stage times: the physical default and the paper's Algorithm 1.
-CAMERAS = {
-    "area+sensor": dict(effects__coverage="area", effects__psf_sigma_px=0.3, effects__noise="sensor"),
-    "centre+paper": dict(effects__coverage="centre", effects__psf_sigma_px=0.0, effects__noise="paper"),
-}
-
-
-def bench_render(sc, repeats: int) -> tuple[dict, dict]:
-    """Fast renderer at full resolution, per camera frame, with the physical camera
-    (``render``: area coverage, lens blur, sensor noise, the default) and the paper's
-    (``render_centre``); the renderer is built once, as in a drive. Returns (figures
-    by key, the physical camera's last frames)."""
-    from drive_sim import render
-    from drive_sim.world import build_world
-
-    traj = build_world(sc).trajectory
-    lamps = sc.lamp_map()
-    out, frames = {}, {}
-    for key, (label, changes) in zip(("render", "render_centre"), CAMERAS.items()):
-        renderer = render.RigRenderer(sc.replace(**changes), lamps)
-        tic = time.perf_counter()
-        renderer.render(traj, 0.0, 0)  # warm-up: the first frame builds the noise tables
-        warm = time.perf_counter() - tic
-        times, per_cam = [], {r.camera.name: [] for r in renderer.cameras}
-        for k, t in enumerate(_frame_times(sc, repeats)):
-            imgs = {}
-            for r in renderer.cameras:
-                tic = time.perf_counter()
-                imgs[r.camera.name] = r.render(traj, float(t), k + 1)
-                dt = time.perf_counter() - tic
-                times.append(dt)
-                per_cam[r.camera.name].append(dt)
-            if key == "render":
-                frames = imgs  # keep only the last frames (for detect), as the drive loop does
-        out[key] = {"camera": label, "resolution_px": list(renderer.rig.cameras[0].intrinsics.resolution_px),
-                    "exposure_s": sc.camera.exposure_s, "lamps": len(lamps), "warmup_ms": warm * 1e3, **_stats_ms(times),
-                    "per_camera_median_ms": {n: float(np.median(v) * 1e3) for n, v in per_cam.items()},
-                    "goal_median_ms": 15.0}
-    out["render"]["cost_vs_centre"] = out["render"]["median_ms"] / out["render_centre"]["median_ms"]
-    return out, frames
 
 
 def bench_reference(sc, repeats: int) -> dict:
@@ -162,134 +267,6 @@ def bench_reference(sc, repeats: int) -> dict:
                               "speedup": rt / statistics.median(ft), "fraction_identical": float((d == 0).mean()),
                               "max_abs_grey_diff": int(d.max())}
     return out
-
-
-def bench_detect(sc, frames: dict, repeats: int) -> dict:
-    """Both detection paths on the same full-resolution frames: Algorithm 2 as written
-    (``detect_leds``) and the fast path the drive loop runs (``detect_leds_fast``), with
-    the largest difference of their recommended centroids [px]."""
-    try:
-        from positioning.detect import detect_leds, detect_leds_fast
-    except ImportError as exc:
-        return {"skipped": f"positioning.detect not importable yet: {exc}"}
-    if not frames:
-        from drive_sim import render
-        from drive_sim.world import build_world
-
-        frames = render.render_rig(sc, build_world(sc).trajectory, 0.1)
-    out = {}
-    results = {}
-    for label, fn in (("algorithm2", detect_leds), ("fast", detect_leds_fast)):
-        times, n_blobs = [], []
-        for _ in range(repeats):
-            for name, img in frames.items():
-                tic = time.perf_counter()
-                res = fn(img)
-                times.append(time.perf_counter() - tic)
-                n_blobs.append(len(res.blobs))
-                results[label, name] = res
-        out[label] = {**_stats_ms(times), "blobs_per_frame": float(np.mean(n_blobs))}
-    diffs = []
-    for name in frames:
-        a = sorted(b.pixel for b in results["algorithm2", name].blobs)
-        f = sorted(b.pixel for b in results["fast", name].blobs)
-        if len(a) != len(f):
-            out["fast"]["blob_count_differs"] = True
-            continue
-        diffs += [float(np.hypot(p[0] - q[0], p[1] - q[1])) for p, q in zip(a, f)]
-    out["max_centroid_diff_px"] = max(diffs, default=float("nan"))
-    return out
-
-
-def bench_identify(repeats: int) -> dict:
-    """``Receiver.identify`` on the drive loop's own frames of the default drive (decoded
-    IDs), ms per camera frame (the rig frame's time over its cameras), after and before
-    the first fix; the rendering and detection around it are not timed."""
-    from drive_sim import loop
-
-    sc = scenario_mod.load(IDENTIFY_SCENARIO).replace(
-        camera__resolution_px=(3600, 2400), drive__source="straight", drive__speed_kmh=100.0,
-        drive__frames=max(6, repeats), drive__duration_s=None, drive__lane_changes=())
-    d = loop.Drive(sc)
-    n_cams = len(d.rig)
-    after, before = [], []
-    for k in range(sc.drive.n_frames):
-        fixed_before = d.receiver.tracker is not None and d.receiver.tracker.initialised
-        st = d.step(k)
-        ms = st.timing_ms.get("identify")
-        if ms is not None:
-            (after if fixed_before else before).append(ms / 1e3 / n_cams)
-    out = {"goal_median_ms": IDENTIFY_GOAL_MS}
-    out["after_first_fix"] = _stats_ms(after) if after else {"skipped": "no fix in these frames"}
-    out["before_first_fix"] = _stats_ms(before) if before else {"skipped": "fixed from the first frame"}
-    return out
-
-
-# solve-stage rows: (row name, registry name, option changes, frame set)
-SOLVE_ROWS = (
-    ("rig", "rig", {}, "clean"),
-    ("rig, 20% wrong IDs", "rig", {}, "wrong_ids"),
-    ("rig, no RANSAC", "rig", {"ransac": False}, "clean"),
-    ("poselib", "poselib", {}, "clean"),
-    ("poselib, 20% wrong IDs", "poselib", {}, "wrong_ids"),
-    ("paper_dlt", "paper_dlt", {}, "clean"),
-)
-
-
-def bench_solve(sc, repeats: int) -> dict:
-    """Solvers through the registry on projected-point frames (0.3 px noise, exact
-    speedometer), clean and with 20 % wrong IDs: ms per solve, failures, p95 error."""
-    from drive_sim.synthetic import observe
-    from drive_sim.world import build_world
-    from positioning import solvers
-
-    traj = build_world(sc).trajectory
-    lamps, rig = sc.lamp_map(), sc.rig_model()
-    rng = np.random.default_rng(sc.seed)
-    times_s = [float(t) + sc.camera.exposure_s / 2 for t in _frame_times(sc, repeats)]
-    sets = {"clean": [observe(rig, lamps, traj, t, rng) for t in times_s],
-            "wrong_ids": [observe(rig, lamps, traj, t, rng, wrong_id_fraction=0.2) for t in times_s]}
-    out = {}
-    for row, name, changes, which in SOLVE_ROWS:
-        missing = solvers.spec(name).unavailable_reason()
-        if missing:
-            out[row] = {"skipped": missing}
-            continue
-        options = solvers.options_for(name, **changes)
-        times, errors, failures = [], [], 0
-        for frame, truth in sets[which]:
-            tic = time.perf_counter()
-            fix = solvers.solve(name, frame, rig, lamps, options)
-            times.append(time.perf_counter() - tic)
-            if fix.ok:
-                errors.append(float(np.linalg.norm(fix.position_m - truth.position_m)))
-            else:
-                failures += 1
-        out[row] = {**_stats_ms(times), "failures": failures,
-                    "p95_error_m": float(np.percentile(errors, 95)) if errors else None,
-                    "detections_per_frame": float(np.mean([len(f.detections) for f, _ in sets[which]]))}
-    return out
-
-
-def run_bench(scenario_path: str | None, repeats: int = 20, stages=STAGES) -> dict:
-    """All requested stages; returns the figures as a JSON-ready dict."""
-    sc = bench_scenario(scenario_path)
-    results: dict = {"scenario": sc.name, "source": sc.source, "repeats": repeats}
-    frames: dict = {}
-    if "render" in stages:
-        figures, frames = bench_render(sc, repeats)
-        results.update(figures)
-    if "reference" in stages:
-        results["reference"] = bench_reference(sc, repeats)
-    if "detect" in stages:
-        results["detect"] = bench_detect(sc, frames, max(1, repeats // 4))
-    if "identify" in stages:
-        results["identify"] = bench_identify(repeats)
-    if "solve" in stages:
-        results["solve"] = bench_solve(sc, repeats)
-    if "long" in stages:
-        results["long"] = bench_long()
-    return results
 
 
 _LONG_DRIVE = """

@@ -6,9 +6,12 @@ Each ``_cmd_*`` function turns parsed arguments into one library call
 prints its summary table (the tables are here too); library modules never see
 argparse objects.
 
-Bad input (a scenario or observation file that cannot be used, a bad option) prints
-one line ``drive-sim: error: <where>: <what>`` and exits with code 2, leaving nothing
-half-written. Exit codes: ``EXIT_CODES``.
+Bad input (a scenario or observation file that cannot be used, a bad option, an
+output path that cannot be written: each command declares its output options with
+its parser, ``outputs`` and ``output_dirs``, checked before anything else) prints one
+line ``drive-sim: error: <where>: <what>`` and exits with code 2, leaving nothing
+half-written. A signal (Ctrl-C, SIGTERM, SIGHUP: ``drive_sim.interrupt``) prints one
+line saying what was kept and exits with 128 + its number. Exit codes: ``EXIT_CODES``.
 """
 
 from __future__ import annotations
@@ -44,7 +47,25 @@ def _positive_int(text: str) -> int:
 
 
 EXIT_CODES = ("exit codes: 0 success; 1 a --check bound failed; 2 bad input (scenario, option, file); "
-              "130 interrupted (Ctrl-C)")
+              "128 + the signal's number when interrupted: 130 SIGINT (Ctrl-C), 143 SIGTERM, 129 SIGHUP "
+              "(what was done so far is kept)")
+
+
+def _default_solvers() -> str:
+    from positioning.solvers import DEFAULT_SOLVERS
+
+    return ",".join(DEFAULT_SOLVERS)
+
+
+def _schemes() -> str:
+    from positioning.vlc.photo import SCHEMES
+
+    return ", ".join(SCHEMES)
+
+
+# Help texts that list a registry name it only when the help is shown: importing the
+# registries (SciPy, OpenCV) would cost every command over a second before its first check.
+_REGISTRY_HELP = {"{default_solvers}": _default_solvers, "{schemes}": _schemes}
 
 
 class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
@@ -52,14 +73,18 @@ class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescrip
     its own words what happens when it is not given."""
 
     def _get_help_string(self, action):
+        text = action.help
+        for key, fill in _REGISTRY_HELP.items():
+            if text and key in text:
+                text = text.replace(key, fill())
         default = action.default
         if default is None or default is argparse.SUPPRESS or not action.option_strings:
-            return action.help
+            return text
         if isinstance(default, bool):
             default = "on" if default else "off"
         elif isinstance(default, tuple):
             default = ",".join(map(str, default))
-        return f"{action.help} (default: {default})"
+        return f"{text} (default: {default})"
 
 
 def _solver_list(text: str) -> tuple[str, ...]:
@@ -67,8 +92,6 @@ def _solver_list(text: str) -> tuple[str, ...]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from positioning.solvers import DEFAULT_SOLVERS
-
     parser = argparse.ArgumentParser(
         prog="drive-sim",
         description="VLC street-light vehicle positioning with rolling-shutter cameras: simulate, solve, record.",
@@ -83,18 +106,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("scenario", help="scenario TOML file")
     p.add_argument("--at-s", type=_positive_float, default=0.0, help="frame start time [s]")
     p.add_argument("--out", required=True, help="output directory (required)")
-    p.set_defaults(func=_cmd_render)
+    p.set_defaults(func=_cmd_render, output_dirs=("--out",))
 
     p = command("solve", help="position every frame of an observation file (OBS.json -> FIXES.json)")
     p.add_argument("obs", help="observation JSON file")
     p.add_argument("--out", required=True, help="fixes JSON file to write (required)")
     p.add_argument("--solvers", type=_solver_list, default=None,
                    help="comma-separated solver names (`drive-sim solvers` lists them) in place of the receiver's "
-                        f"(default: the receiver's; {','.join(DEFAULT_SOLVERS)} when the file carries none)")
+                        "(default: the receiver's; {default_solvers} when the file carries none)")
     p.add_argument("--receiver", default=None, metavar="RECEIVER.toml",
                    help="the receiver's configuration (default: the one the file carries, as a drive's --obs "
                         "writes it; without one the frames are solved on their own)")
-    p.set_defaults(func=_cmd_solve)
+    p.set_defaults(func=_cmd_solve, outputs=("--out",))
 
     p = command("replay", help="run the receiver alone on a logged drive (a folder as --export writes it)",
                 description="Run the receiver alone on a logged drive: per camera its frames (PNG), frames.csv, "
@@ -106,7 +129,7 @@ def build_parser() -> argparse.ArgumentParser:
                                                              "(default: none written)")
     p.add_argument("--metrics", default=None, help="metrics JSON path (default: none written)")
     p.add_argument("--quiet", action="store_true", help="no progress")
-    p.set_defaults(func=_cmd_replay)
+    p.set_defaults(func=_cmd_replay, outputs=("--out", "--rrd", "--metrics"))
 
     p = command("solvers", help="list the registered solvers (name, family, what each needs)")
     p.set_defaults(func=_cmd_solvers)
@@ -145,9 +168,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="gRPC port of the viewer started by --spawn / --serve-web")
     p.add_argument("--web-viewer-port", type=_positive_int, default=DEFAULT_WEB_PORT,
                    help="port of the web viewer's page for --serve-web")
-    p.set_defaults(func=_cmd_run)
-
-    from positioning.vlc.photo import SCHEMES
+    p.set_defaults(func=_cmd_run, outputs=("--out", "--metrics", "--obs"), output_dirs=("--export",))
 
     p = command("decode", help="decode the lamps in one photo (PNG or JPEG): pixel, size, tone, ID as JSON",
                 description="Decode the lamps in one photo (PNG or JPEG, any size) and print JSON "
@@ -157,7 +178,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("image", help="PNG or JPEG file")
     p.add_argument("--row-time-s", type=float, required=True,
                    help="time between successive lines along the scan axis [s], e.g. 21e-6 (required)")
-    p.add_argument("--scheme", default="tones", help=f"decoding scheme: {', '.join(SCHEMES)}")
+    p.add_argument("--scheme", default="tones", help="decoding scheme: {schemes}")
     p.add_argument("--scan", choices=("rows", "cols"), default="rows",
                    help="image axis along which the rolling shutter advances (a portrait photo stored rotated: cols)")
     p.add_argument("--tones-hz", default=None,
@@ -167,7 +188,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "a chip of several lines)")
     p.add_argument("--id-bits", type=int, default=None, help="--scheme manchester: bits of the code (default: 6)")
     p.add_argument("--out", default=None, help="also write the JSON here (default: none written)")
-    p.set_defaults(func=_cmd_decode)
+    p.set_defaults(func=_cmd_decode, outputs=("--out",))
 
     p = command("locate", help="position one camera of any pose from one photo of decodable lamps (POSE.json)",
                 description="Decode the lamps in one photo, name them by the lamp file, undistort, and solve the "
@@ -193,21 +214,24 @@ def build_parser() -> argparse.ArgumentParser:
                    help="--scheme manchester: one chip [s] (default: the drive's, 27.8 us)")
     p.add_argument("--id-bits", type=int, default=None, help="--scheme manchester: bits of the code (default: 6)")
     p.add_argument("--out", default=None, help="also write POSE.json here (default: none written)")
-    p.set_defaults(func=_cmd_locate)
+    p.set_defaults(func=_cmd_locate, outputs=("--out",))
 
-    p = command("bench", help="time each stage at full resolution")
-    p.add_argument("--scenario", default=None, help="scenario TOML (default scenarios/paper_table1.toml geometry)")
-    p.add_argument("--repeats", type=_positive_int, default=20, help="frames timed per stage")
-    p.add_argument("--stages", default="all", help="comma-separated stages, or all")
-    p.add_argument("--out", default=None, help="write the figures as JSON here (default: none written)")
-    p.set_defaults(func=_cmd_bench)
+    p = command("bench", help="what each stage of a scenario's drive costs, at its resolution (medians, JSON)")
+    p.add_argument("--scenario", default=None, help="any scenario TOML (default: scenarios/default.toml)")
+    p.add_argument("--quick", action="store_true", help="a few frames only (a smoke run)")
+    p.add_argument("--stages", default="", help="extra sections: comma-separated of reference, long (minutes)")
+    p.add_argument("--scaling", action="store_true",
+                   help="instead: the cost against the resolution (1-24 MP) and the lamps in view (spacing 10-50 m)")
+    p.add_argument("--json", "--out", dest="json", default=None, metavar="PATH",
+                   help="write the figures as JSON here (default: none written)")
+    p.set_defaults(func=_cmd_bench, outputs=("--json",))
 
     p = command("compare", help="solvers side by side (default rig vs PoseLib) on the same projected observations")
     p.add_argument("--frames", type=_positive_int, default=200, help="frames compared")
     p.add_argument("--seed", type=int, default=0, help="seed of the projected observations")
     p.add_argument("--solvers", type=_solver_list, default=("rig", "poselib"), help="comma-separated solver names")
     p.add_argument("--out", default=None, help="write the figures as JSON here (default: none written)")
-    p.set_defaults(func=_cmd_compare)
+    p.set_defaults(func=_cmd_compare, outputs=("--out",))
 
     p = command("sweep", help="one of the paper's figures as a sweep (CSV, PNG, report), or `report`")
     p.add_argument("name", help="speed, distance, resolution, exposure, focal, blooming, indoor, map_error, "
@@ -225,19 +249,44 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    from drive_sim.interrupt import signal_of, signals_raise
+
+    with signals_raise():
+        try:
+            _check_output_options(args)
+            return int(args.func(args) or 0)
+        except KeyboardInterrupt as exc:  # Ctrl-C, SIGTERM, SIGHUP: the run noted what it kept
+            sig = signal_of(exc)
+            kept = "; ".join(getattr(exc, "__notes__", ()))
+            print(f"drive-sim: interrupted by {sig.name}" + (f"; kept {kept}" if kept else ""), file=sys.stderr)
+            return 128 + sig
+        except Exception as exc:
+            if not _is_bad_input(exc):
+                raise
+            print(f"drive-sim: error: {exc}", file=sys.stderr)
+            return 2
+
+
+def _check_output_options(args) -> None:
+    """The command's output options (its parser's ``outputs``: files, ``output_dirs``:
+    folders) checked before anything is read or imported: one line, exit code 2."""
+    from drive_sim.outputs import check_output_dirs, check_outputs
+
+    def given(options):
+        return [(option, getattr(args, option.lstrip("-").replace("-", "_"))) for option in options]
+
+    check_outputs(given(getattr(args, "outputs", ())))
+    check_output_dirs(given(getattr(args, "output_dirs", ())))
+
+
+def _is_bad_input(exc: Exception) -> bool:
+    if isinstance(exc, InputError):  # before the imports below: an early refusal stays quick
+        return True
     from positioning.config import ConfigError
     from positioning.drivelog import DriveLogError
     from positioning.obsfile import ObsFileError
 
-    try:
-        return int(args.func(args) or 0)
-    except KeyboardInterrupt:
-        # the recorder keeps what it flushed as NAME.partial.rrd; no final file is written
-        print("drive-sim: interrupted (a recording in progress is kept as NAME.partial.rrd)", file=sys.stderr)
-        return 130
-    except (ConfigError, ObsFileError, DriveLogError, InputError) as exc:
-        print(f"drive-sim: error: {exc}", file=sys.stderr)
-        return 2
+    return isinstance(exc, (ConfigError, ObsFileError, DriveLogError))
 
 
 # --- commands ------------------------------------------------------------------------
@@ -299,16 +348,18 @@ def _live(args):
 def _cmd_run(args) -> int:
     import contextlib
 
+    live = _live(args)
+    if live is not None:
+        live.check_usable()
     from drive_sim import checks, loop
     from drive_sim.scenario import load
 
     scenario = load(args.scenario)
     if args.check and not scenario.check:
         raise InputError(f"{args.scenario}: --check: the scenario has no [[check]] entries")
-    live = _live(args)
-    if live is not None:
-        live.check_usable()
     with live.session() if live is not None else contextlib.nullcontext():
+        if live is not None:  # where to look, before the first frame
+            print(live.where, flush=True)
         metrics = loop.run_scenario(
             scenario,
             out_rrd=None if args.no_record else args.out,
@@ -340,14 +391,16 @@ def _cmd_run(args) -> int:
 
 
 def _serve_until_interrupted(page_url: str) -> None:
+    """After the drive: serve until Ctrl-C, SIGTERM or SIGHUP, the mode's normal end
+    (the command's exit code is the drive's)."""
     import time
 
-    try:  # the line inside: a Ctrl-C right after it (a waiting user, a test) is a clean stop too
-        print(f"serving the drive at {page_url}  (Ctrl-C to stop)", flush=True)
+    try:  # the line inside: a signal right after it (a waiting user, a test) is a clean stop too
+        print(f"the drive is done; still serving it at {page_url}  (Ctrl-C to stop)", flush=True)
         while True:
             time.sleep(1.0)
     except KeyboardInterrupt:
-        print("stopped serving")
+        print("stopped serving", flush=True)
 
 
 def _cmd_scenarios(args) -> int:
@@ -385,10 +438,6 @@ def _cmd_decode(args) -> int:
         except ValueError:
             raise InputError(f"--tones-hz: need comma-separated frequencies > 0 [Hz], each once, "
                              f"got {args.tones_hz!r}") from None
-    if args.out:
-        from drive_sim.outputs import check_outputs
-
-        check_outputs([args.out])
     try:
         grey = photo.read_grey(args.image)
     except photo.PhotoError as exc:
@@ -426,10 +475,6 @@ def _cmd_locate(args) -> int:
                                   id_bits=default.id_bits if args.id_bits is None else args.id_bits)
     except ValueError as exc:
         raise InputError(f"--pixel-noise-px/--chip-s/--id-bits: {exc}") from None
-    if args.out:
-        from drive_sim.outputs import check_outputs
-
-        check_outputs([args.out])
     try:
         result = locate.locate_files(args.image, args.camera, args.lamps, args.scheme, args.scan, args.row_time_s,
                                      packet, options).to_json()
@@ -445,19 +490,18 @@ def _cmd_bench(args) -> int:
     from drive_sim import bench
     from positioning.obsfile import write_json_atomic
 
-    stages = bench.STAGES if args.stages in (None, "all") else _solver_list(args.stages)
-    known = bench.STAGES + bench.EXTRA_STAGES
-    unknown = [s for s in stages if s not in known]
-    if unknown or not stages:
-        raise InputError(f"--stages: unknown stage(s) {', '.join(unknown) or '(none)'} (have {', '.join(known)}, all)")
-    if args.out:
-        from drive_sim.outputs import check_outputs
-
-        check_outputs([args.out])
-    results = bench.run_bench(args.scenario, int(args.repeats), stages)
-    print(bench_table(results))
-    if args.out:
-        write_json_atomic(args.out, results)
+    stages = _solver_list(args.stages)
+    unknown = [s for s in stages if s not in bench.EXTRA_STAGES]
+    if unknown:
+        raise InputError(f"--stages: unknown stage(s) {', '.join(unknown)} (have {', '.join(bench.EXTRA_STAGES)})")
+    if args.scaling:
+        results = bench.run_scaling(args.scenario, args.quick)
+        print(scaling_table(results))
+    else:
+        results = bench.run_bench(args.scenario, args.quick, stages)
+        print(bench_table(results))
+    if args.json:
+        write_json_atomic(args.json, results)
     return 0
 
 
@@ -470,10 +514,6 @@ def _cmd_compare(args) -> int:
         names = solvers.check_names(args.solvers, require_available=False)
     except ValueError as exc:
         raise InputError(f"--solvers: {exc}") from None
-    if args.out:
-        from drive_sim.outputs import check_outputs
-
-        check_outputs([args.out])
     result = compare.compare(frames=args.frames, seed=args.seed, solvers=names)
     print(compare_table(result))
     if args.out:
@@ -484,16 +524,22 @@ def _cmd_compare(args) -> int:
 def _cmd_sweep(args) -> int:
     from pathlib import Path
 
+    from drive_sim.outputs import check_output_dirs
+
+    if args.name != "report":  # there --out is what the report reads
+        check_output_dirs([("--out", args.out)])
     from drive_sim import sweep, sweep_report
 
     if args.name == "report":
+        check_output_dirs([("sweep report", "docs")])
         out = sweep_report.gather(sweep.SWEEPS, Path(args.out) if args.out else sweep.DEFAULT_OUT, Path("docs"))
         print(f"report: {out}")
         return 0
     meta = sweep.run_sweep(args.name, quick=args.quick, workers=args.workers, scheduler=args.scheduler,
                            out_dir=args.out, progress=not args.quiet)
-    print(f"sweep {meta['sweep']}{' (quick)' if meta['quick'] else ''}: {meta['tasks']} tasks, {meta['frames']} frames "
-          f"in {meta['wall_s']} s ({meta['executor']})")
+    resumed = f" ({meta['tasks_resumed']} done before, resumed)" if meta["tasks_resumed"] else ""
+    print(f"sweep {meta['sweep']}{' (quick)' if meta['quick'] else ''}: {meta['tasks']} tasks{resumed}, {meta['frames']} "
+          f"frames in {meta['wall_s']} s ({meta['executor']})")
     for key in ("samples", "summary", "plot", "report"):
         print(f"{key}: {meta[key]}")
     return 0
@@ -527,61 +573,57 @@ def summary_table(metrics: dict) -> str:
     return "\n".join(rows)
 
 
+def _ms(x) -> str:
+    return "-" if x is None else f"{x:.2f}"
+
+
 def bench_table(results: dict) -> str:
-    lines = [f"drive-sim bench: {results['scenario']} ({results['source']}), repeats {results['repeats']}",
-             f"{'stage':<30}{'median ms':>12}{'p90 ms':>10}{'n':>6}  note"]
+    """The figures of ``bench.run_bench`` as plain text (medians)."""
+    m = results["machine"]
+    lines = [f"drive-sim bench: {results['scenario']} ({results['source']}){' --quick' if results['quick'] else ''}, "
+             f"{results['frames_timed']} frames; {m['cores']} cores, load {m['load_average_before'][0]:.2f} -> "
+             f"{m['load_average'][0]:.2f}",
+             f"{'stage':<18}{'median ms':>10}  per"]
+    from drive_sim.bench import PER_CAMERA
 
-    def row(name, r, note=""):
-        if "skipped" in r:
-            lines.append(f"{name:<30}{'-':>12}{'-':>10}{'-':>6}  skipped: {r['skipped']}")
-        else:
-            lines.append(f"{name:<30}{r['median_ms']:>12.2f}{r['p90_ms']:>10.2f}{r['n']:>6}  {note}")
-
-    if "render" in results:
-        r = results["render"]
-        w, h = r["resolution_px"]
-        row(f"render {w}x{h}", r, f"per camera frame, {r['camera']}, goal <= {r['goal_median_ms']:g} ms, {r['lamps']} lamps, "
-                                  f"{r['cost_vs_centre']:.1f}x the paper's camera")
-        row("  paper's camera", results["render_centre"], results["render_centre"]["camera"])
-    if "reference" in results:
-        r = results["reference"]
-        lines.append(f"{'reference 900x600':<30}{r['reference_median_ms']:>12.1f}{'':>10}{r['frames']:>6}  "
-                     f"fast {r['fast_median_ms']:.2f} ms -> speed-up {r['speedup']:.0f}x "
-                     f"(best times {r['speedup_of_best_times']:.0f}x; goal >= {r['goal_speedup']:g}x); "
-                     f"within 1 grey {100 * r['min_fraction_within_1_grey']:.3f} %, identical "
-                     f"{100 * r['min_fraction_identical']:.3f} %, max diff {r['max_abs_grey_diff']}")
-        fr = r["full_resolution"]
-        w, h = fr["resolution_px"]
-        lines.append(f"{f'reference {w}x{h}':<30}{fr['reference_ms']:>12.1f}{'':>10}{fr['frames']:>6}  "
-                     f"fast {fr['fast_ms']:.2f} ms -> speed-up {fr['speedup']:.0f}x; identical "
-                     f"{100 * fr['fraction_identical']:.3f} %, max diff {fr['max_abs_grey_diff']}")
-    if "detect" in results:
-        r = results["detect"]
-        if "skipped" in r:
-            row("detect", r, "")
-        else:
-            row("detect Algorithm 2", r["algorithm2"], f"{r['algorithm2']['blobs_per_frame']:.1f} blobs per frame")
-            row("detect fast", r["fast"], f"goal <= 10 ms; centroids within {r['max_centroid_diff_px']:.4f} px of Algorithm 2's")
-    if "identify" in results:
-        r = results["identify"]
-        row("identify (decode IDs)", r["after_first_fix"], f"per camera frame after the first fix: decode, track, associate; "
-                                                           f"goal <= {r['goal_median_ms']:g} ms")
-        row("  before the first fix", r["before_first_fix"], "decoding every track, bootstrap")
+    for stage, ms in results["stages_ms"].items():
+        lines.append(f"{stage:<18}{_ms(ms):>10}  {'camera frame' if stage in PER_CAMERA else 'rig frame'}")
+    found = results.get("detect_tracked_found_fraction")
+    if found is not None:
+        lines.append(f"{'':<18}{'':>10}  (the tracked mode found {100 * found:.1f} % of the whole frame's blobs)")
+    lines += [f"{'receiver':<18}{_ms(results['receiver_ms']):>10}  rig frame (Receiver.step)",
+              f"step {results['step_hz']:.1f} Hz without recording, {results['step_hz_recording']:.1f} Hz recording; "
+              f"peak RSS {results['peak_rss_mb']:.0f} MB"]
+    r = results.get("reference")
+    if r is not None:
+        lines.append(f"reference 900x600: {r['reference_median_ms']:.1f} ms, fast {r['fast_median_ms']:.2f} ms -> "
+                     f"speed-up {r['speedup']:.0f}x (goal >= {r['goal_speedup']:g}x); within 1 grey "
+                     f"{100 * r['min_fraction_within_1_grey']:.3f} %, identical {100 * r['min_fraction_identical']:.3f} %")
     if "long" in results:
         r = results["long"]
         for name, x in r["no_record"].items():
-            lines.append(f"{'long drive ' + name:<30}{'':>12}{'':>10}{x['frames']:>6}  peak RSS {x['peak_rss_mb']:.0f} MB, "
+            lines.append(f"long drive {name}: {x['frames']} frames, peak RSS {x['peak_rss_mb']:.0f} MB, "
                          f"{x['seconds']:.0f} s, no recording, rig p95 {100 * x['rig_p95_m']:.2f} cm")
-        lines.append(f"{'':<30}{'':>12}{'':>10}{'':>6}  peak RSS long / 1 min = {r['peak_rss_ratio_long_over_1min']:.3f}")
+        lines.append(f"peak RSS long / 1 min = {r['peak_rss_ratio_long_over_1min']:.3f}")
         for name, x in r["record"].items():
-            lines.append(f"{'recorded drive ' + name:<30}{'':>12}{'':>10}{x['frames']:>6}  .rrd {x['rrd_mb']:.1f} MB = "
-                         f"{x['rrd_mb_per_min']:.2f} MB per minute, verified {x['verified']}, peak RSS {x['peak_rss_mb']:.0f} MB")
-    if "solve" in results:
-        for name, r in results["solve"].items():
-            note = "" if "skipped" in r else (
-                f"{r['detections_per_frame']:.1f} detections, {r['failures']} failures, p95 "
-                + ("-" if r["p95_error_m"] is None else f"{100 * r['p95_error_m']:.2f} cm"))
-            row(f"solve {name}", r, note)
+            lines.append(f"recorded drive {name}: {x['frames']} frames, .rrd {x['rrd_mb']:.1f} MB = "
+                         f"{x['rrd_mb_per_min']:.2f} MB per minute, verified {x['verified']}")
+    return "\n".join(lines)
+
+
+def scaling_table(results: dict) -> str:
+    """``bench.run_scaling`` as two plain-text tables (medians, ms)."""
+    head = f"{'receiver':>9}{'detect':>8}{'tracked':>8}{'identify':>9}{'solve rig':>10}{'render':>8}{'step Hz':>8}"
+
+    def cells(r):
+        st = r["stages_ms"]
+        return (f"{_ms(r['receiver_ms']):>9}{_ms(st['detect']):>8}{_ms(st['detect_tracked']):>8}{_ms(st['identify']):>9}"
+                f"{_ms(st['solve_rig']):>10}{_ms(st['render']):>8}{r['step_hz']:>8.1f}")
+
+    lines = [f"{'resolution':<16}{'MP':>5}" + head]
+    lines += [f"{'x'.join(map(str, r['resolution_px'])):<16}{r['megapixels']:>5.1f}" + cells(r) for r in results["rows"]["resolution"]]
+    lines += ["", f"{'lamp spacing m':<21}" + head]
+    lines += [f"{r['spacing_m']:<21g}" + cells(r) for r in results["rows"]["spacing"]]
     return "\n".join(lines)
 
 

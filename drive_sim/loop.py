@@ -175,7 +175,9 @@ class Drive:
             step.gnss = self.sensors.gnss(truth.position_m, truth.heading_rad)
         else:
             self.oracle.see(step.truth_pixels)
+        tic = time.perf_counter()
         out = self.receiver.step(t_stamp, step.images, step.speedometer_mps, step.gyro_rps, step.gnss)
+        step.timing_ms["receiver"] = (time.perf_counter() - tic) * 1e3
         if self.oracle is not None:
             step.messages += self.oracle.messages
             self.oracle.messages = []
@@ -278,27 +280,33 @@ def run_scenario(
 
     With a recording, ``NAME.png`` beside ``NAME.rrd`` shows the errors, fix rates and
     lamps used over the drive (``drive_sim.plots``). The scenario's [[check]] metric
-    paths are validated before the first frame (``InputError``).
+    paths and every output path are validated before the first frame (``InputError``).
+    Interrupted (a KeyboardInterrupt: Ctrl-C or another signal, ``drive_sim.interrupt``):
+    the recording so far is finished as ``NAME.partial.rrd``, the metrics of the frames
+    done are written with ``"partial": true`` and ``"frames_done"``, an export keeps the
+    frames done in ``DIR.partial``; each is noted on the exception, which propagates.
     """
     out_rrd = (Path(out_rrd) if out_rrd else Path("recordings") / f"{scenario.name}.rrd") if record else None
     png = out_rrd.with_suffix(".png") if record else None
-    check_outputs(p for p in (out_rrd, png, metrics_path, obs_path) if p is not None)  # fail now, not after the drive
+    # fail now, not after the drive
+    check_outputs([("--out", out_rrd), ("--out", png), ("--metrics", metrics_path), ("--obs", obs_path)])
     if export_dir is not None:
         export_dir = check_export_dir(export_dir)
     drive = Drive(scenario)
     checks.validate_paths(scenario.check, drive.metrics(), scenario.source)
     n = len(drive.times) if frames is None else min(int(frames), len(drive.times))
-    recorder = None
-    if record:
-        from drive_sim.record import Recorder
-
-        recorder = Recorder(str(out_rrd), scenario, drive.lamps, drive.rig, drive.world, live=live)
-
+    recorder = export = None
     observations = []
     series = plots.DriveSeries(n) if record else None  # the PNG's numbers
-    export = None if export_dir is None else drive.log_writer(export_dir.with_name(export_dir.name + ".partial"))
     bar = progress_reporter(n, scenario.name, enabled=progress)
+    done = 0  # frames the loop has gone through
     try:
+        if record:
+            from drive_sim.record import Recorder
+
+            recorder = Recorder(str(out_rrd), scenario, drive.lamps, drive.rig, drive.world, live=live)
+        if export_dir is not None:
+            export = drive.log_writer(export_dir.with_name(export_dir.name + ".partial"))
         for k in range(n):
             tic = time.perf_counter()
             step = drive.step(k)
@@ -321,6 +329,17 @@ def run_scenario(
             rig_err = step.errors_m.get("rig")
             if rig_err is not None:
                 bar.set_postfix_str(f"rig {np.linalg.norm(rig_err) * 100:.1f} cm")
+            done = k + 1
+    except KeyboardInterrupt as exc:  # Ctrl-C or another signal (drive_sim.interrupt): keep what is done
+        if recorder is not None:  # finished below, under its partial name
+            exc.add_note(f"the recording so far: {recorder.partial_path}")
+        if export is not None:
+            export.close()
+            exc.add_note(f"the log so far: {export.folder}")
+        if metrics_path is not None:
+            write_json_atomic(metrics_path, {**drive.metrics(), "partial": True, "frames_done": done})
+            exc.add_note(f'the metrics of the {done} frames done: {metrics_path} ("partial": true)')
+        raise
     finally:
         bar.close()
         if recorder is not None:

@@ -1,24 +1,37 @@
-"""``drive-sim bench``: the command runs, reports each stage, and rejects bad stages.
-(Smoke test only: speed targets live in the benchmark output, not in tests.)"""
+"""``drive-sim bench``: the command runs on a shipped scenario and its JSON is complete.
+(Smoke test only: speed targets live in the benchmark's output, never in tests.)"""
 
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 from drive_sim import cli
+from drive_sim.bench import STAGE_KEYS
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
-def test_bench_render_and_solve_smoke(tmp_path, capsys):
+def test_bench_quick_json_is_complete(tmp_path, capsys):
+    """--quick on the default scenario (highway-env traffic and lane changes): every
+    stage the issue names, each a positive median (PoseLib's only where it is installed)."""
+    import importlib.util
+
     out = tmp_path / "bench.json"
-    assert cli.main(["bench", "--repeats", "1", "--stages", "render,solve", "--out", str(out)]) == 0
+    assert cli.main(["bench", "--quick", "--json", str(out)]) == 0
     res = json.loads(out.read_text())
-    assert res["render"]["resolution_px"] == [3600, 2400] and res["render"]["n"] == 2  # both cameras
-    assert {"rig", "rig, 20% wrong IDs", "paper_dlt", "poselib"} <= set(res["solve"])
-    assert res["solve"]["rig"]["failures"] == 0 and res["solve"]["rig"]["p95_error_m"] < 0.05
-    assert json.loads(out.read_text())["render"]["n"] == 2
-    assert "render 3600x2400" in capsys.readouterr().out
+    assert {"machine", "stages_ms", "receiver_ms", "step_hz", "step_hz_recording", "peak_rss_mb"} <= set(res)
+    assert set(res["stages_ms"]) == set(STAGE_KEYS)
+    for stage, ms in res["stages_ms"].items():
+        if stage == "solve_poselib" and importlib.util.find_spec("poselib") is None:
+            continue
+        assert ms is not None and ms > 0, stage
+    assert res["receiver_ms"] > res["stages_ms"]["detect"] > 0  # both cameras' detection is inside the receiver
+    assert res["step_hz"] > 0 and res["step_hz_recording"] > 0 and res["peak_rss_mb"] > 100
+    assert {"cores", "load_average", "numpy", "opencv", "rerun"} <= set(res["machine"])
+    assert "receiver" in capsys.readouterr().out
 
 
 def test_bench_rejects_unknown_stage(capsys):
-    assert cli.main(["bench", "--repeats", "1", "--stages", "render,paint"]) == 2
+    assert cli.main(["bench", "--quick", "--stages", "reference,paint"]) == 2
     assert "unknown stage" in capsys.readouterr().err
