@@ -145,6 +145,9 @@ class Blob:
         Mean background-subtracted grey of the component's pixels in each row (0 for a
         row the component does not touch); the VLC decoder's input.
     peak : largest grey of the component in the input frame (255 = saturated)
+    stripe_levels : (rows (n,), level (n,), width (n,)) of its interior rows' stripe
+        levels, set by ``positioning.vlc.stripes.demodulate_blobs`` (None: not computed)
+        and used again by the stripe decoder, so a frame's stripes are read once
     """
 
     centroid_px: tuple[float, float]
@@ -154,6 +157,7 @@ class Blob:
     cols: tuple[int, int]
     row_profile: np.ndarray = field(repr=False)
     peak: int
+    stripe_levels: tuple | None = field(default=None, repr=False)
 
     @property
     def pixel(self) -> tuple[float, float]:

@@ -507,7 +507,7 @@ class Identifier:
                 self._sample_flux(cam, img, t_s, bl, sizes, tracks)
                 samples = [_NO_SAMPLES] * len(bl)
             else:
-                samples = [stripes.row_samples(img, b.rows, b.cols, t_s, cam.intrinsics.row_time_s, cam.intrinsics.gamma)
+                samples = [stripes.blob_samples(img, b, t_s, cam.intrinsics.row_time_s, cam.intrinsics.gamma)
                            if tr.decoded_id is None and self.lamp_decoded.get(tr.lamp_id) is None else _NO_SAMPLES
                            for b, tr in zip(bl, tracks)]
             for tr, smp in zip(tracks, samples):

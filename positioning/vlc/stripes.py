@@ -131,6 +131,15 @@ def row_samples(image: np.ndarray, rows: tuple[int, int], cols: tuple[int, int],
     return (t_s + r * row_time_s, level, width)
 
 
+def blob_samples(image: np.ndarray, blob, t_s: float, row_time_s: float, gamma: float = 2.2):
+    """``row_samples`` of a detected blob, from its ``stripe_levels`` where
+    ``demodulate_blobs`` read them already."""
+    if blob.stripe_levels is None:
+        return row_samples(image, blob.rows, blob.cols, t_s, row_time_s, gamma)
+    r, level, width = blob.stripe_levels
+    return (t_s + r * row_time_s, level, width)
+
+
 def demodulated_centroid(image: np.ndarray, rows: tuple[int, int], cols: tuple[int, int], gamma: float = 2.2,
                          margin_px: int = 2) -> tuple[float, float] | None:
     """The blob's centroid (u, v) [px] weighted by *coverage*, not by light: each row's
@@ -139,9 +148,12 @@ def demodulated_centroid(image: np.ndarray, rows: tuple[int, int], cols: tuple[i
     pull the centroid towards the bright chips. None for a blob under ``MIN_ROWS`` rows
     (no stripes to undo: use the detector's centroid)."""
     out = _row_levels(image, rows, cols, gamma, margin_px)
-    if out is None:
-        return None
-    (a0, b0), lin, r, level, _ = out
+    return None if out is None else _coverage_centroid(*out)
+
+
+def _coverage_centroid(corner, lin, r, level, width) -> tuple[float, float] | None:
+    """``demodulated_centroid`` from ``_row_levels``'s answer."""
+    a0, b0 = corner
     rr = np.arange(lin.shape[0]) + a0
     lev = np.interp(rr, r, level)  # nearest interior level beyond the ends
     cover = lin / np.maximum(lev, 1e-12)[:, None]
@@ -156,13 +168,17 @@ def demodulated_centroid(image: np.ndarray, rows: tuple[int, int], cols: tuple[i
 def demodulate_blobs(image: np.ndarray, blobs, gamma: float = 2.2) -> list:
     """The blobs with their recommended centroid (``Blob.centroid_weighted_px``) replaced
     by ``demodulated_centroid`` where it applies (blobs of ``MIN_ROWS`` rows or more):
-    what the solvers use when lamps broadcast by stripes."""
+    what the solvers use when lamps broadcast by stripes; their ``stripe_levels`` set."""
     import dataclasses
 
     out = []
     for b in blobs:
-        c = demodulated_centroid(image, b.rows, b.cols, gamma)
-        out.append(b if c is None else dataclasses.replace(b, centroid_weighted_px=c))
+        levels = _row_levels(image, b.rows, b.cols, gamma, 2)
+        c = None if levels is None else _coverage_centroid(*levels)
+        if c is None:
+            out.append(b)
+        else:  # the row levels kept for the decoder (``blob_samples``)
+            out.append(dataclasses.replace(b, centroid_weighted_px=c, stripe_levels=levels[2:]))
     return out
 
 
