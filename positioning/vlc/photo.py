@@ -69,6 +69,10 @@ BACKGROUND_CELLS = 128
 # Rows lit at least this fraction of the bright level give the circle's chord ends.
 DISC_ROW_LEVEL = 0.7
 
+# A circle is fitted only to lit rows spanning this fraction of its diameter (a 1 kHz
+# lamp of duty 0.25 lights 0.55 of its rows, a reflection streak across the scan 0.1).
+DISC_MIN_ROWS = 0.4
+
 # A round lamp's mask stays this far inside its fitted circle [px] (blurred edge).
 DISC_INSET_PX = 1.0
 
@@ -87,7 +91,8 @@ GLOW_MIN_FRACTION = 0.005
 # Lowest pixel noise sigma assumed [grey levels] (a black JPEG background reads 0).
 NOISE_FLOOR_GREY = 1.0
 
-# A lamp's mask is at most this long for its width (the real photo's: 1.0-1.5) [-].
+# A lamp's mask is at most this long for its width (the real photo's: 1.0-1.5; a
+# reflection streak on the real rig 4.6) [-].
 LAMP_MAX_ELONGATION = 2.0
 
 # Of blobs decoded to one ID, a lamp is at least this much brighter than the others [-].
@@ -115,6 +120,8 @@ class PhotoBlob:
     touches_edge : the lamp is cut by the frame's edge
     conflict : another blob of the photo decoded to the same ID (``resolve_duplicates``:
         at most one of them, the one that is clearly the lamp, keeps it)
+    streak : the blob is more than ``LAMP_MAX_ELONGATION`` times longer along the scan
+        than across it and not cut by the frame: a reflection, never a lamp, so no ID
     bright_grey : the blob's bright level above background [grey levels]
     """
 
@@ -125,6 +132,7 @@ class PhotoBlob:
     confidence: float
     touches_edge: bool = False
     conflict: bool = False
+    streak: bool = False
     bright_grey: float = 0.0
 
     def to_json(self) -> dict:
@@ -262,9 +270,11 @@ def _disc(lit: np.ndarray, level: np.ndarray, r0: int, c0: int, shape: tuple[int
         return None
     cx, cy, r, rms = fit_circle(x, y)
     # the points must hold the circle: half as wide or as tall as it (an edge-cut lamp
-    # is tall, a lamp lit in a few middle rows wide)
-    support = 0.5 * max(float((right - left + 1).max()), float(rows[-1] - rows[0] + 1))
-    if not (r > 0 and rms < 1.0 + 0.03 * r and r < 1.5 * support + 2):
+    # is tall, a lamp lit in a few middle rows wide), and span DISC_MIN_ROWS of its
+    # height (a streak across the scan, a few rows tall, is no disc)
+    span = float(rows[-1] - rows[0] + 1)
+    support = 0.5 * max(float((right - left + 1).max()), span)
+    if not (r > 0 and rms < 1.0 + 0.03 * r and r < 1.5 * support + 2 and span >= DISC_MIN_ROWS * 2 * r):
         return None
     rs = slice(max(0, int(np.floor(cy - r))), min(h, int(np.ceil(cy + r)) + 1))
     cs = slice(max(0, int(np.floor(cx - r))), min(w, int(np.ceil(cx + r)) + 1))
@@ -435,11 +445,13 @@ def decode_photo(grey: np.ndarray, row_time_s: float, scheme: str = "tones", sca
         row_px, col_px = rs.start + float(rr.mean()), cs.start + float(cc.mean())
         size = (int(np.ptp(cc)) + 1, int(np.ptp(rr)) + 1)  # the mask's box (across the scan, along it)
         edge = bool(rs.start == 0 or cs.start == 0 or rs.stop == h or cs.stop == w)
+        streak = not edge and size[1] > LAMP_MAX_ELONGATION * size[0]
         if scan == "cols":  # axis 0 of img is the stored image's columns
             pixel, size = (row_px, col_px), (size[1], size[0])
         else:
             pixel = (col_px, row_px)
-        blobs.append(PhotoBlob(pixel, size, frequency, ident, float(confidence), edge, bright_grey=lamp.bright_grey))
+        blobs.append(PhotoBlob(pixel, size, frequency, None if streak else ident, float(confidence), edge,
+                               streak=streak, bright_grey=lamp.bright_grey))
     blobs = resolve_duplicates(blobs)
     blobs.sort(key=lambda b: (b.pixel[1], b.pixel[0]))
     return blobs

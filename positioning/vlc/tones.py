@@ -63,6 +63,7 @@ saturation and blur: README); a tone that lands further off gets no ID, not a wr
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -101,6 +102,15 @@ MIN_ROWS = 8
 # A bar of a lamp's glow stands this fraction of its height above the dips beside it.
 BAR_DEPTH = 0.5
 
+# The confidence ramps from 0 to full over these cycles shown [cycles]: one lamp's own
+# stripes, and a lamp's core joined to its glow's bars.
+CORE_CYCLES = (1.5, 2.5)
+GLOW_CYCLES = (3.0, 5.0)
+
+# The confidence reaches 0 when trimming half a period off an end moves the frequency
+# by this fraction of it.
+MAX_SPREAD = 0.02
+
 
 @dataclass(frozen=True)
 class RowProfile:
@@ -112,11 +122,16 @@ class RowProfile:
         Pixels of the blob in each row [px]; 0 for a row without any.
     row_time_s : float
         Time between successive rows [s]; row n is read at n * row_time_s.
+    glow : bool
+        The profile joins a lamp's core to the bars of its glow (``glow_bars``): bars of
+        different heights and widths, so it needs more cycles (``GLOW_CYCLES``) than one
+        lamp's own stripes (``CORE_CYCLES``) for a confident tone.
     """
 
     grey: np.ndarray
     weight: np.ndarray
     row_time_s: float
+    glow: bool = False
 
     def __post_init__(self):
         if self.grey.shape != self.weight.shape or self.grey.ndim != 1:
@@ -192,19 +207,24 @@ def glow_bars(profile: RowProfile, core: slice, floor: float, max_gap_rows: floa
     weight = np.zeros(n)
     grey[lo:hi] = np.minimum(y[lo:hi] / env, 1.0)
     weight[lo:hi] = profile.weight[lo:hi]
-    return RowProfile(grey, np.where(ok, weight, 0.0), profile.row_time_s)
+    return RowProfile(grey, np.where(ok, weight, 0.0), profile.row_time_s, glow=True)
 
 
 @dataclass(frozen=True)
 class ToneEstimate:
     """A decoded tone: frequency [Hz] (None when undecodable), its 1-sigma uncertainty
-    [Hz], confidence in [0, 1], cycles the blob shows, and why when undecodable."""
+    [Hz], confidence in [0, 1], cycles the blob shows, and why when undecodable; ``r2``
+    the share of the profile's variance the tone explains, ``spread`` the relative
+    change of the frequency with half a period trimmed off either end (module
+    docstring: the confidence is made of cycles, r2 and spread)."""
 
     frequency_hz: float | None
     sigma_hz: float | None
     confidence: float
     cycles: float
     reason: str = ""
+    r2: float = 0.0
+    spread: float = 0.0
 
     def __repr__(self):
         if self.frequency_hz is None:
@@ -263,6 +283,26 @@ def estimate_tone(profile: RowProfile, min_hz: float = 0.0, max_hz: float | None
     min_hz, max_hz : float
         Band searched [Hz]; max_hz defaults to the row rate's Nyquist limit 1 / (2 T).
     """
+    tone = _fit(profile, min_hz, max_hz, harmonics)
+    if tone.frequency_hz is None:
+        return tone
+    f = tone.frequency_hz
+    rows = np.flatnonzero(profile.weight > 0)
+    half = max(int(round(0.5 / (f * profile.row_time_s))), 1)
+    spread = 0.0
+    for cut in (rows[:half], rows[-half:]):  # half a period off either end
+        weight = profile.weight.copy()
+        weight[cut] = 0
+        trimmed = _fit(dataclasses.replace(profile, weight=weight), min_hz, max_hz, harmonics)
+        spread = max(spread, float("inf") if trimmed.frequency_hz is None else abs(trimmed.frequency_hz - f) / f)
+    lo, hi = GLOW_CYCLES if profile.glow else CORE_CYCLES
+    confidence = (tone.r2 * float(np.clip((tone.cycles - lo) / (hi - lo), 0.0, 1.0))
+                  * float(np.clip(1.0 - spread / MAX_SPREAD, 0.0, 1.0)))
+    return dataclasses.replace(tone, confidence=confidence, spread=spread)
+
+
+def _fit(profile: RowProfile, min_hz: float, max_hz: float | None, harmonics: int) -> ToneEstimate:
+    """Steps 1-2 of the module docstring: the tone, its sigma and r2 (as the confidence)."""
     T = profile.row_time_s
     valid = profile.weight > 0
     if profile.rows < MIN_ROWS:
@@ -310,8 +350,9 @@ def estimate_tone(profile: RowProfile, min_hz: float = 0.0, max_hz: float | None
     sigma = float(np.sqrt(2 * s2 / curv)) if curv > 0 else float("inf")
     sigma = max(sigma, REL_FLOOR * f)
     if confidence < MIN_CONFIDENCE_TONE:
-        return ToneEstimate(None, None, confidence, cycles, f"no tone (confidence {confidence:.2f} < {MIN_CONFIDENCE_TONE})")
-    return ToneEstimate(f, sigma, confidence, cycles)
+        return ToneEstimate(None, None, confidence, cycles, f"no tone (confidence {confidence:.2f} < {MIN_CONFIDENCE_TONE})",
+                            r2=confidence)
+    return ToneEstimate(f, sigma, confidence, cycles, r2=confidence)
 
 
 def classify(tone: ToneEstimate, tones_hz) -> int | None:
