@@ -11,6 +11,12 @@ and a gRPC sink (``RecordingStream.set_sinks``), with the same default blueprint
 - ``serve_web``: starts Rerun's web viewer with its gRPC proxy on 127.0.0.1
   (``rerun --serve-web --bind 127.0.0.1``, its own process group), streams to it,
   and after the drive keeps serving until Ctrl-C (``session()``).
+
+``where`` is the line that says where to look, printed before the first frame. A port
+that is taken, a viewer that is not there, no display: one line before the drive
+(``check_usable``). However the run ends (a signal included, ``drive_sim.interrupt``),
+``session()`` stops the server it started, and both ports are free again; the desktop
+viewer of ``spawn`` is the user's window and stays open, as after a finished drive.
 """
 
 from __future__ import annotations
@@ -57,6 +63,15 @@ class Live:
         return self.url if self.mode == "connect" and self.url else grpc_url(self.grpc_port)
 
     @property
+    def where(self) -> str:
+        """Where to watch the drive, one line."""
+        if self.mode == "serve_web":
+            return f"serving the drive at {self.page_url}  (open it in a browser)"
+        if self.mode == "spawn":
+            return f"streaming the drive to the desktop viewer at {self.target}  (started unless one runs there)"
+        return f"streaming the drive to the viewer at {self.target}"
+
+    @property
     def page_url(self) -> str | None:
         """serve_web: the address to open in a browser."""
         if self.mode != "serve_web":
@@ -72,6 +87,13 @@ class Live:
         no_display = sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
         if self.mode == "spawn" and no_display:
             raise InputError("--spawn: no display here (DISPLAY / WAYLAND_DISPLAY unset); use --serve-web and open the printed address")
+        if self.mode == "serve_web":
+            if self.web_port == self.grpc_port:
+                raise InputError(f"--serve-web: --port and --web-viewer-port are both {self.grpc_port}; give two ports")
+            for port, option in ((self.web_port, "--web-viewer-port"), (self.grpc_port, "--port")):
+                if not _port_free(port):
+                    raise InputError(f"--serve-web: port {port} on 127.0.0.1 is in use (another viewer?); "
+                                     f"choose another with {option} PORT")
         if self.mode == "connect":
             url = urllib.parse.urlparse(self.target)
             if url.scheme not in ("rerun", "rerun+http", "rerun+https") or not url.hostname:
@@ -115,3 +137,15 @@ class Live:
             rr.spawn(port=self.grpc_port, connect=False, hide_welcome_screen=True,
                      executable_path=rerun_cli(), recording=rec)
         rec.set_sinks(rr.FileSink(partial_path), rr.GrpcSink(self.target), default_blueprint=default_blueprint)
+
+
+def _port_free(port: int) -> bool:
+    """Nothing listens on 127.0.0.1:port (a server could bind it now; a closed
+    connection's TIME_WAIT does not count, as for the servers, which reuse addresses)."""
+    with socket.socket() as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True

@@ -1,13 +1,63 @@
-"""Output paths, checked before the work: a run that cannot write its results says so
-in one line before it starts, not with a traceback after it (``InputError``)."""
+"""Output paths, checked before the work: a command that cannot write its results says
+so in one line naming the option and the path before it starts (``InputError``, exit
+code 2), not with a traceback after it.
+
+A folder is writable when a file can be created in it: a probe file is created and
+removed (``os.access`` passes folders such as ``/proc`` that take no new file). Missing
+folders are created. The files themselves are written whole or not at all (a temporary
+file in the same folder, then a rename): ``replacing`` here,
+``positioning.obsfile.write_json_atomic``, ``positioning.textfile.write_text_atomic``.
+"""
 
 from __future__ import annotations
 
 import os
 import shutil
+import tempfile
+from contextlib import contextmanager
 from pathlib import Path
 
 from drive_sim.errors import InputError
+
+
+def _writable_folder(option: str, path: Path, folder: Path) -> None:
+    """Create ``folder`` if missing and create and remove a probe file in it."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"{option} {path}: cannot create the folder {folder}: {exc.strerror or exc}") from None
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".drive-sim-probe-", dir=folder)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise InputError(f"{option} {path}: cannot write in {folder}: {exc.strerror or exc}") from None
+
+
+def check_outputs(outputs) -> None:
+    """``outputs``: (option, file path or None) pairs, e.g. ``[("--metrics", "m.json")]``;
+    None is an output not asked for. Each path must name a file (not a folder) in a folder
+    where a file can be created; InputError (one line: option, path, why) otherwise."""
+    for option, path in outputs:
+        if path is None:
+            continue
+        path = Path(path)
+        if path.is_dir():
+            raise InputError(f"{option} {path}: is a folder, need a file path")
+        _writable_folder(option, path, path.parent)
+
+
+def check_output_dirs(outputs) -> None:
+    """``outputs``: (option, folder path or None) pairs of folders a command fills. Each
+    must be a folder or not exist yet, in a folder where a file can be created (the folder
+    itself is not created here: some commands move it into place whole)."""
+    for option, path in outputs:
+        if path is None:
+            continue
+        path = Path(path)
+        if path.exists() and not path.is_dir():
+            raise InputError(f"{option} {path}: exists and is not a folder")
+        _writable_folder(option, path, path if path.is_dir() else path.parent)
 
 
 def check_export_dir(path) -> Path:
@@ -19,21 +69,24 @@ def check_export_dir(path) -> Path:
     partial = path.with_name(path.name + ".partial")
     if partial.exists():
         shutil.rmtree(partial)  # an interrupted export's leftovers
-    check_outputs([path / "frames.csv"])
-    if path.exists():
-        path.rmdir()  # renamed into place when the drive completes
+    check_output_dirs([("--export", path)])
     return path
 
 
-def check_outputs(paths) -> None:
-    """Every output path must be a file path in a folder we can write (created if
-    missing); raise InputError (one line) otherwise."""
-    for path in map(Path, paths):
-        if path.is_dir():
-            raise InputError(f"{path}: is a directory, need a file path")
-        try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise InputError(f"{path}: cannot create its folder: {exc.strerror}") from None
-        if not os.access(path.parent, os.W_OK):
-            raise InputError(f"{path}: folder is not writable")
+@contextmanager
+def replacing(path):
+    """Write a file whole or not at all: yields a temporary path in ``path``'s folder
+    (same suffix, so a writer that picks its format by the name picks the right one),
+    renamed to ``path`` when the block ends without an exception, removed otherwise."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent if str(path.parent) else ".")
+    umask = os.umask(0)
+    os.umask(umask)
+    os.fchmod(fd, 0o666 & ~umask)  # mkstemp's 0600 would outlive the rename
+    os.close(fd)
+    try:
+        yield Path(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise

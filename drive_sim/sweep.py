@@ -7,7 +7,9 @@ whole drive per repeat (tracked drives, whose Kalman stage needs every frame). A
 is a pure function of its fields: seeded per point and repeat (the renderer's noise is
 seeded per frame index, so a chunk of frames is the same as those frames in a whole
 drive), so the rows are identical whether a process pool or a Dask cluster runs them,
-and they are written in task order, never in completion order.
+and they are written in task order, never in completion order. Each task's result is
+kept when it finishes (``TaskStore``, ``OUT/tasks.partial/``): a sweep interrupted and
+run again runs only the tasks not done, and gives the same files as one run through.
 
 Every frame also yields what the physical limit needs: the centroid error of every
 detection against its rolling-shutter truth projection (``render.visible_truth``, the
@@ -30,10 +32,13 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import hashlib
+import io
 import json
 import math
 import os
 import re
+import shutil
 import sys
 import time
 from collections import Counter
@@ -44,11 +49,13 @@ from typing import Callable
 import numpy as np
 
 from drive_sim.errors import InputError
+from drive_sim.outputs import check_output_dirs, replacing
 from drive_sim.scenario import MapError, Scenario, load
 from positioning import crlb as crlb_mod
 from positioning import solvers as solvers_mod
 from positioning.camera import Rig, RigCamera
 from positioning.records import Detection, ObservationFrame, SolveFailure
+from positioning.textfile import write_text_atomic
 
 PAPER_SCENARIO = Path(__file__).resolve().parent.parent / "scenarios" / "paper_table1.toml"
 DEFAULT_SCENARIO = PAPER_SCENARIO.parent / "default.toml"  # the ``ids`` sweep's drive
@@ -429,17 +436,63 @@ def check_scheduler(address: str) -> None:
         raise InputError(f"--scheduler: expected tcp://HOST:PORT, got {address!r}")
 
 
-def run_tasks(tasks: list[Task], workers: int = 1, scheduler: str | None = None, progress: bool = True) -> list[TaskResult]:
+class TaskStore:
+    """The finished tasks of a sweep, one JSON file each in ``folder``, written (whole or
+    not at all) as each task finishes: a sweep interrupted and run again runs only the
+    tasks without a file. A file is named by a hash of its task's fields, the point's
+    whole scenario included, so a task that changed runs again; a change of the code
+    between the two runs is not seen (remove the folder to start afresh). Floats keep
+    every bit through JSON (``repr``; NaN and Infinity as Python writes them)."""
+
+    def __init__(self, folder: Path):
+        self.folder = Path(folder)
+
+    def _path(self, task: Task) -> Path:
+        return self.folder / f"{hashlib.sha256(repr(task).encode()).hexdigest()[:24]}.json"
+
+    def load(self, task: Task) -> TaskResult | None:
+        """The task's result if it finished in an earlier run, else None."""
+        try:
+            data = json.loads(self._path(task).read_text(encoding="utf-8"))
+        except (FileNotFoundError, ValueError):
+            return None
+        return TaskResult([tuple(r) for r in data["rows"]], [tuple(c) for c in data["centroid_errors_px"]])
+
+    def save(self, task: Task, result: TaskResult) -> None:
+        self.folder.mkdir(parents=True, exist_ok=True)
+        where = f"{task.sweep} point {task.point} repeat {task.repeat} frames {task.frame_start}-{task.frame_stop}"
+        write_text_atomic(self._path(task), json.dumps(
+            {"task": where, "rows": result.rows, "centroid_errors_px": result.centroid_errors_px}) + "\n")
+
+    def remove(self) -> None:
+        shutil.rmtree(self.folder, ignore_errors=True)
+
+
+def run_tasks(tasks: list[Task], workers: int = 1, scheduler: str | None = None, progress: bool = True,
+              store: TaskStore | None = None) -> list[TaskResult]:
     """Run every task; results in task order whichever executor ran them.
 
     workers : local processes (1: in this process); ignored with ``scheduler``
     scheduler : a Dask distributed scheduler address (tcp://HOST:PORT)
+    store : where finished tasks are kept: the tasks it holds are not run again
+
+    Interrupted (a KeyboardInterrupt, any signal of ``drive_sim.interrupt``) or a task
+    failing, the local worker processes are killed, not waited for; the store keeps
+    every task that finished.
     """
     from tqdm import tqdm
 
-    results: list[TaskResult | None] = [None] * len(tasks)
-    bar = tqdm(total=sum(t.frames for t in tasks), desc=tasks[0].sweep if tasks else "sweep", unit="frame",
-               disable=not progress, file=sys.stderr)
+    results: list[TaskResult | None] = [None if store is None else store.load(t) for t in tasks]
+    todo = [i for i, r in enumerate(results) if r is None]
+    bar = tqdm(total=sum(t.frames for t in tasks), initial=sum(t.frames for t, r in zip(tasks, results) if r is not None),
+               desc=tasks[0].sweep if tasks else "sweep", unit="frame", disable=not progress, file=sys.stderr)
+
+    def finished(i: int, result: TaskResult) -> None:
+        results[i] = result
+        if store is not None:
+            store.save(tasks[i], result)
+        bar.update(tasks[i].frames)
+
     try:
         if scheduler is not None:
             check_scheduler(scheduler)
@@ -449,29 +502,41 @@ def run_tasks(tasks: list[Task], workers: int = 1, scheduler: str | None = None,
                 client = Client(scheduler, timeout="10s")
             except (OSError, TimeoutError) as exc:
                 raise InputError(f"--scheduler: cannot reach {scheduler}: {exc}") from None
-            with client:
-                futures = client.map(run_task, tasks, pure=False)
-                index = {f.key: i for i, f in enumerate(futures)}
+            with client:  # closing the client releases (cancels) what it has not collected
+                futures = client.map(run_task, [tasks[i] for i in todo], pure=False)
+                index = {f.key: i for i, f in zip(todo, futures)}
                 for f in as_completed(futures):
-                    i = index[f.key]
-                    results[i] = f.result()
-                    bar.update(tasks[i].frames)
+                    finished(index[f.key], f.result())
         elif workers <= 1:
-            for i, t in enumerate(tasks):
-                results[i] = run_task(t)
-                bar.update(t.frames)
+            for i in todo:
+                finished(i, run_task(tasks[i]))
         else:
             from concurrent.futures import ProcessPoolExecutor, as_completed as done
 
-            with ProcessPoolExecutor(max_workers=workers) as pool:
-                futures = {pool.submit(run_task, t): i for i, t in enumerate(tasks)}
-                for f in done(futures):
-                    i = futures[f]
-                    results[i] = f.result()
-                    bar.update(tasks[i].frames)
+            from drive_sim.interrupt import ignore_signals
+
+            with ProcessPoolExecutor(max_workers=workers, initializer=ignore_signals) as pool:
+                try:
+                    futures = {pool.submit(run_task, tasks[i]): i for i in todo}
+                    for f in done(futures):
+                        finished(futures[f], f.result())
+                except BaseException:  # the `with` would wait for the running tasks
+                    _kill_workers(pool)
+                    raise
     finally:
         bar.close()
     return results
+
+
+def _kill_workers(pool) -> None:
+    """Kill a ProcessPoolExecutor's worker processes now (SIGKILL: they ignore the
+    signals) and cancel what has not started (Python 3.14 has ``pool.kill_workers()``)."""
+    processes = list((pool._processes or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for p in processes:
+        p.kill()
+    for p in processes:
+        p.join()
 
 
 # --- outputs -------------------------------------------------------------------------
@@ -525,11 +590,13 @@ def summarise(sweep: SweepSpec, results: list[TaskResult], tasks: list[Task]) ->
 
 
 def write_csv(path: Path, columns, rows) -> None:
-    with open(path, "w", newline="", encoding="utf-8") as fh:
-        w = csv.writer(fh)
-        w.writerow(columns)
-        for r in rows:
-            w.writerow([_fmt(r[c] if isinstance(r, dict) else r[k]) for k, c in enumerate(columns)])
+    """The rows (tuples, or dicts by column) under a header, written whole or not at all."""
+    text = io.StringIO()
+    w = csv.writer(text)
+    w.writerow(columns)
+    for r in rows:
+        w.writerow([_fmt(r[c] if isinstance(r, dict) else r[k]) for k, c in enumerate(columns)])
+    write_text_atomic(path, text.getvalue())
 
 
 def run_sweep(name: str, quick: bool = False, workers: int | None = None, scheduler: str | None = None,
@@ -537,34 +604,47 @@ def run_sweep(name: str, quick: bool = False, workers: int | None = None, schedu
     """Run the sweep ``name`` and write to ``out_dir`` (default recordings/sweeps/NAME/):
     ``samples.csv`` (every frame x solver), ``summary.csv`` (per point and solver, with
     the CRLB and RMSE / CRLB), ``NAME.png`` (the paper's axes), ``report.md`` and
-    ``meta.json``. Returns the meta dict (paths, wall time, executor)."""
+    ``meta.json``, each whole or not at all. Returns the meta dict (paths, wall time,
+    executor, tasks resumed).
+
+    Each task's result is kept in ``OUT/tasks.partial/`` when it finishes (removed once
+    the outputs are written): interrupted, the same call again resumes from them. The
+    interruption (a KeyboardInterrupt) propagates, noting how many tasks are kept."""
     sweep = spec(name)
     if scheduler is not None:
         check_scheduler(scheduler)
     out = Path(out_dir) if out_dir is not None else DEFAULT_OUT / name
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise InputError(f"--out: cannot create {out}: {exc.strerror}") from None
-    if not os.access(out, os.W_OK):
-        raise InputError(f"--out: {out} is not writable")
+    check_output_dirs([("--out", out)])
+    out.mkdir(parents=True, exist_ok=True)
     workers = (os.cpu_count() or 1) if workers is None else int(workers)
     tic = time.perf_counter()
     load_start = os.getloadavg()[0]  # other work on the machine slows the wall time
     tasks = build_tasks(sweep, quick)
-    results = run_tasks(tasks, workers, scheduler, progress)
+    store = TaskStore(out / "tasks.partial")
+    resumed = sum(store.load(t) is not None for t in tasks)
+    if resumed and progress:
+        print(f"sweep {name}: resuming, {resumed} of {len(tasks)} tasks done in {store.folder}", file=sys.stderr)
+    try:
+        results = run_tasks(tasks, workers, scheduler, progress, store)
+    except KeyboardInterrupt as exc:
+        kept = sum(store.load(t) is not None for t in tasks)
+        exc.add_note(f"{kept} of {len(tasks)} tasks done in {store.folder} (the same command resumes from them)")
+        raise
     samples, summary = summarise(sweep, results, tasks)
     wall_s = time.perf_counter() - tic
     write_csv(out / "samples.csv", SAMPLE_COLUMNS, samples)
     write_csv(out / "summary.csv", SUMMARY_COLUMNS, summary)
     meta = {"sweep": name, "quick": bool(quick), "quick_note": QUICK_NOTE if quick else "", "tasks": len(tasks), "frames": sum(t.frames for t in tasks),
+            "tasks_resumed": resumed,
             "wall_s": round(wall_s, 1), "executor": scheduler or f"process pool, {workers} workers",
             "machine": {"cpus": os.cpu_count(), "load_start": round(load_start, 1), "load_end": round(os.getloadavg()[0], 1)},
             "samples": str(out / "samples.csv"), "summary": str(out / "summary.csv"),
             "plot": str(out / f"{name}.png"), "report": str(out / "report.md")}
     from drive_sim import sweep_report
 
-    sweep_report.plot(sweep, summary, samples, out / f"{name}.png")
-    (out / "report.md").write_text(sweep_report.sweep_markdown(sweep, summary, meta, f"{name}.png"), encoding="utf-8")
-    (out / "meta.json").write_text(json.dumps(meta, indent=2) + "\n", encoding="utf-8")
+    with replacing(out / f"{name}.png") as png:
+        sweep_report.plot(sweep, summary, samples, png)
+    write_text_atomic(out / "report.md", sweep_report.sweep_markdown(sweep, summary, meta, f"{name}.png"))
+    write_text_atomic(out / "meta.json", json.dumps(meta, indent=2) + "\n")
+    store.remove()
     return meta

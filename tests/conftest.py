@@ -1,4 +1,6 @@
-"""Shared fixtures: a synthetic Table 1 scene (lamps, rig, straight 100 km/h drive).
+"""Shared fixtures: a synthetic Table 1 scene (lamps, rig, straight 100 km/h drive);
+drive-sim started as a terminal or `timeout` starts it, a small drive to interrupt,
+``rerun rrd verify``.
 
 Rerun analytics are off for every test (no network here).
 """
@@ -6,6 +8,10 @@ Rerun analytics are off for every test (no network here).
 from __future__ import annotations
 
 import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
 
 os.environ.setdefault("RERUN_ANALYTICS", "0")
 os.environ.setdefault("RERUN_TELEMETRY_ENABLED", "false")
@@ -49,3 +55,66 @@ def no_poselib(monkeypatch):
         return real_import(name, *args, **kwargs)
 
     monkeypatch.setattr(builtins, "__import__", guarded)
+
+
+# --- commands run the way a terminal, `timeout` or a CI job runs them ----------------------
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _signals_at_their_defaults() -> None:
+    """SIGINT, SIGTERM and SIGHUP as a terminal has them: a job started with `&` by a
+    non-interactive shell (a CI runner) ignores SIGINT, `nohup` SIGHUP, children inherit
+    that, and drive-sim leaves an ignored signal ignored (drive_sim.interrupt)."""
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, signal.SIG_DFL)
+
+
+@pytest.fixture
+def drive_sim_process():
+    """Start ``drive-sim ARGS`` (``python -m drive_sim.cli``, or ``python SCRIPT ARGS``) in
+    its own process group with the signals at their defaults: a test signals the group
+    (``os.killpg``), as Ctrl-C and a hangup reach a terminal's foreground group and
+    `timeout` its command's group. What still runs at the end of the test is stopped."""
+    from drive_sim.viewer import stop_group
+
+    started = []
+
+    def start(*args, script=None, env=None, stdout=subprocess.PIPE, stderr=subprocess.PIPE) -> subprocess.Popen:
+        program = ["-m", "drive_sim.cli"] if script is None else [str(script)]
+        proc = subprocess.Popen([sys.executable, *program, *map(str, args)], stdout=stdout, stderr=stderr,
+                                text=True, cwd=ROOT, env={**os.environ, "RERUN_ANALYTICS": "0", **(env or {})},
+                                start_new_session=True, preexec_fn=_signals_at_their_defaults)
+        started.append(proc)
+        return proc
+
+    yield start
+    for proc in started:
+        if proc.poll() is None:
+            stop_group(proc.pid)
+            proc.wait(timeout=30)
+
+
+@pytest.fixture
+def small_drive(tmp_path) -> Path:
+    """The default drive (121 frames, decoded IDs) on a 900 x 600 px sensor: ~10 s of
+    frames on a 2-core machine, long enough to be interrupted while it runs."""
+    path = tmp_path / "small.toml"
+    path.write_text(f'base = "{ROOT / "scenarios" / "default.toml"}"\nname = "small"\n'
+                    "[camera]\nresolution_px = [900, 600]\n")
+    return path
+
+
+@pytest.fixture
+def rrd_verify():
+    """``rerun rrd verify PATH``: (exit code, output)."""
+    from drive_sim.viewer import rerun_cli
+
+    if not Path(rerun_cli()).exists():
+        pytest.skip("the rerun CLI is not installed")
+
+    def verify(path) -> tuple[int, str]:
+        out = subprocess.run([rerun_cli(), "rrd", "verify", str(path)], capture_output=True, text=True, timeout=120)
+        return out.returncode, out.stdout + out.stderr
+
+    return verify

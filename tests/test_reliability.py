@@ -5,6 +5,8 @@ Sections:
 2. Property tests: mutated scenario and OBS.json files run or fail in exactly that way
 3. Faults survived (the scenario's [faults] table)
 4. Same answer twice
+
+(A signal during a run: tests/test_interrupt.py.)
 """
 
 from __future__ import annotations
@@ -492,52 +494,3 @@ def test_results_do_not_depend_on_the_number_of_threads(tmp_path):
                         str(out)], env=env, check=True, capture_output=True, timeout=300, cwd=ROOT)
         metrics.append(_without_timings(json.loads(out.read_text())))
     assert metrics[0] == metrics[1]
-
-
-def test_sigint_leaves_a_verified_partial_recording(tmp_path):
-    """Ctrl-C during `drive-sim run`: exit 130, one line, no NAME.rrd, and a NAME.partial.rrd
-    that `rerun rrd verify` accepts, holding the frames flushed so far."""
-    import os
-    import signal
-    import subprocess
-    import sys
-    import time
-
-    from drive_sim.record import read_scalars
-
-    path = tmp_path / "long.toml"
-    path.write_text(SMALL_TOML.replace("frames = 12", "frames = 400"))
-    rrd = tmp_path / "long.rrd"
-    partial = tmp_path / "long.partial.rrd"
-    # SIGINT as a terminal delivers it: a job started with `&` by a non-interactive shell
-    # (a CI runner) ignores SIGINT and its children inherit that (Python then installs no
-    # KeyboardInterrupt handler)
-    proc = subprocess.Popen([sys.executable, "-m", "drive_sim.cli", "run", str(path), "--out", str(rrd), "--quiet"],
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "RERUN_ANALYTICS": "0"},
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-    try:
-        deadline = time.monotonic() + 120
-        # wait until at least one flush has reached the file, then interrupt
-        while time.monotonic() < deadline:
-            if partial.exists() and partial.stat().st_size > 50_000:
-                break
-            if proc.poll() is not None:
-                pytest.fail(f"drive ended early: {proc.communicate()}")
-            time.sleep(0.2)
-        time.sleep(1.0)
-        proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == 130, err
-    assert err.strip().count("\n") == 0 and "interrupted" in err
-    assert not rrd.exists() and partial.exists()
-    out = subprocess.run([_rerun_cli(), "rrd", "verify", str(partial)], capture_output=True, text=True, timeout=60)
-    assert out.returncode == 0, out.stderr[-1500:]
-    frames, _ = read_scalars(partial, "metrics/error/x/rig")
-    # what was flushed before the signal (the recorder flushes every FLUSH_EVERY_FRAMES
-    # frames, and Rerun by size): a prefix of the drive, frame 0 onwards
-    assert 1 <= len(frames) < 400
-    np.testing.assert_array_equal(frames, np.arange(len(frames)))
