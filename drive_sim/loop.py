@@ -20,7 +20,7 @@ import numpy as np
 from drive_sim import checks, plots
 from drive_sim import ids as ids_mod
 from drive_sim import render, vlc
-from drive_sim.outputs import check_export_dir, check_outputs
+from drive_sim.outputs import check_export_dir, check_outputs, keep_partial_metrics
 from drive_sim.messages import Message
 from drive_sim.progress import progress as progress_reporter
 from drive_sim.faults import Faults
@@ -336,9 +336,7 @@ def run_scenario(
         if export is not None:
             export.close()
             exc.add_note(f"the log so far: {export.folder}")
-        if metrics_path is not None:
-            write_json_atomic(metrics_path, {**drive.metrics(), "partial": True, "frames_done": done})
-            exc.add_note(f'the metrics of the {done} frames done: {metrics_path} ("partial": true)')
+        keep_partial_metrics(exc, metrics_path, drive.metrics(), done)
         raise
     finally:
         bar.close()

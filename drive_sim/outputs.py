@@ -73,6 +73,18 @@ def check_export_dir(path) -> Path:
     return path
 
 
+def keep_partial_metrics(exc: BaseException, path, metrics: dict, frames_done: int) -> None:
+    """A run cut short (``exc``, a KeyboardInterrupt): ``metrics`` of its frames done
+    written to ``path`` (None: not asked for) with ``"partial": true`` and
+    ``"frames_done"``, and noted on ``exc`` (the command's last line says what was kept)."""
+    if path is None:
+        return
+    from positioning.obsfile import write_json_atomic
+
+    write_json_atomic(path, {**metrics, "partial": True, "frames_done": int(frames_done)})
+    exc.add_note(f'the metrics of the {frames_done} frames done: {path} ("partial": true)')
+
+
 @contextmanager
 def replacing(path):
     """Write a file whole or not at all: yields a temporary path in ``path``'s folder

@@ -533,11 +533,19 @@ class Recorder:
             self.rec.log("log", rr.TextLog(m.text, level=m.level))
 
     # --- end of the drive -------------------------------------------------------------
-    def _finish(self) -> None:
-        self._log_messages(self._repeats.finish(self._last_index))
-        self.rec.flush()
-        self.rec.disconnect()  # closes the file (writes the footer)
-        self._closed = True
+    def _finish(self, aborting: bool) -> None:
+        """Flush and close the file (its footer), whatever the flush meets. Aborting, a live
+        viewer whose stream was cut (the flush raises RuntimeError) neither keeps the file
+        from being finished nor replaces the exception that ends the run."""
+        try:
+            self._log_messages(self._repeats.finish(self._last_index))
+            self.rec.flush()
+        except RuntimeError:
+            if not aborting:
+                raise
+        finally:
+            self.rec.disconnect()  # closes the file (writes the footer)
+            self._closed = True
 
     def close(self) -> None:
         """Finish the file and rename ``NAME.partial.rrd`` to ``NAME.rrd`` (idempotent). Called
@@ -547,13 +555,13 @@ class Recorder:
         if sys.exc_info()[0] is not None:
             self.abort()
             return
-        self._finish()
+        self._finish(aborting=False)
         os.replace(self.partial_path, self.path)
 
     def abort(self) -> None:
         """Finish the file but keep the partial name: the run did not complete."""
         if not self._closed:
-            self._finish()
+            self._finish(aborting=True)
 
     def __enter__(self) -> "Recorder":
         return self

@@ -28,11 +28,13 @@ def replay(folder: str | Path, out_fixes: str | Path | None = None, rrd: str | P
     (the drive's layout; without truth every error figure is None and only the fix rates
     and failures say something) and write the files asked for. ``drivelog.DriveLogError``
     or ``InputError`` (one line) for a log or an output path that cannot be used, before
-    any frame."""
-    from drive_sim.outputs import check_outputs
+    any frame. Interrupted (a KeyboardInterrupt: Ctrl-C or another signal), the
+    recording so far is kept as ``NAME.partial.rrd`` and the metrics of the frames done
+    are written with ``"partial": true``; each is noted on the exception."""
+    from drive_sim.outputs import check_outputs, keep_partial_metrics
 
     log = drivelog.read(folder)
-    check_outputs(p for p in (out_fixes, rrd, metrics_path) if p is not None)
+    check_outputs([("--out", out_fixes), ("--rrd", rrd), ("--metrics", metrics_path)])
     setup = log.setup
     if setup.positioning.ids != "decode":
         raise InputError(f"{Path(folder) / 'receiver.toml'}: positioning.ids: {setup.positioning.ids!r} is the "
@@ -47,6 +49,11 @@ def replay(folder: str | Path, out_fixes: str | Path | None = None, rrd: str | P
         recorder = Recorder.for_replay(rrd, Path(folder).name, log.lamps, log.rig)
     entries = []
     bar = progress_reporter(len(log.frames), f"replay {Path(folder).name}", enabled=progress)
+
+    def summary() -> dict:
+        return {"log": str(folder), "scored": log.truth is not None,
+                **scores.metrics(setup.positioning.solvers, rx.tracker is not None)}
+
     try:
         for fr in log.frames:
             tic = time.perf_counter()
@@ -57,17 +64,22 @@ def replay(folder: str | Path, out_fixes: str | Path | None = None, rrd: str | P
             errors, nees = scores.score(fr.index, out, None if truth is None else truth.position_m,
                                         None if truth is None else truth.stamp_position_m)
             for stage, ms in out.timing_ms.items():
-                scores.timing[stage][fr.index] = ms
+                if stage in scores.timing:  # the metrics' stages (drive_sim.scoring.STAGES), as the drive loop keeps
+                    scores.timing[stage][fr.index] = ms
             scores.timing["step"][fr.index] = (time.perf_counter() - tic) * 1e3
             if recorder is not None:
                 recorder.log_replay(fr, images, out, errors, nees, truth)
             bar.update(1)
+    except KeyboardInterrupt as exc:  # Ctrl-C or another signal (drive_sim.interrupt): keep what is done
+        if recorder is not None:  # finished below, under its partial name
+            exc.add_note(f"the recording so far: {recorder.partial_path}")
+        keep_partial_metrics(exc, metrics_path, summary(), len(entries))
+        raise
     finally:
         bar.close()
         if recorder is not None:
             recorder.close()
-    metrics = {"log": str(folder), "scored": log.truth is not None,
-               **scores.metrics(setup.positioning.solvers, rx.tracker is not None)}
+    metrics = summary()
     if rrd is not None:
         metrics["recording"] = str(rrd)
     if out_fixes is not None:

@@ -122,3 +122,24 @@ def test_a_sweep_killed_halfway_resumes_from_its_finished_tasks(tmp_path, drive_
     sweep.run_sweep("tiny", quick=True, workers=2, out_dir=whole, progress=False)
     for name in ("samples.csv", "summary.csv"):  # the same files as a sweep run through
         assert (out / name).read_bytes() == (whole / name).read_bytes(), name
+
+
+def test_an_interrupted_export_keeps_the_frames_done_in_its_partial_folder(small_drive, tmp_path, monkeypatch, capsys):
+    from drive_sim import cli, loop
+    from drive_sim.interrupt import Interrupted
+
+    step = loop.Drive.step
+
+    def step_until_the_signal(self, k):  # SIGHUP while frame 3 is driven
+        if k == 3:
+            raise Interrupted(signal.SIGHUP)
+        return step(self, k)
+
+    monkeypatch.setattr(loop.Drive, "step", step_until_the_signal)
+    log = tmp_path / "log"
+    assert cli.main(["run", str(small_drive), "--no-record", "--quiet", "--export", str(log)]) == 129
+    kept = log.with_name("log.partial")
+    assert capsys.readouterr().err.splitlines() == [f"drive-sim: interrupted by SIGHUP; kept the log so far: {kept}"]
+    assert not log.exists()  # a log is renamed into place only when the drive completes
+    rows = (kept / "frames.csv").read_text().splitlines()
+    assert len(rows) == 1 + 3 * 2 and len(list((kept / "cam1").glob("*.png"))) == 3  # header, 3 frames x 2 cameras

@@ -115,3 +115,35 @@ def test_replay_needs_nothing_of_the_simulator():
                           "print(' '.join(sorted(m for m in sys.modules if m.startswith('drive_sim'))))"],
                          capture_output=True, text=True, check=True, cwd=ROOT).stdout.split()
     assert set(out) <= {"drive_sim", "drive_sim.replay", "drive_sim.errors", "drive_sim.progress", "drive_sim.scoring"}, out
+
+
+def test_an_interrupted_replay_keeps_its_recording_and_the_metrics_of_the_frames_done(exported, tmp_path, capsys,
+                                                                                       monkeypatch, rrd_verify):
+    import signal
+
+    from drive_sim.interrupt import Interrupted
+    from positioning.receiver import Receiver
+
+    tmp, _ = exported
+    step = Receiver.step
+    calls = []
+
+    def step_until_the_signal(self, *args, **kwargs):  # SIGTERM while the 4th frame is positioned
+        calls.append(1)
+        if len(calls) == 4:
+            raise Interrupted(signal.SIGTERM)
+        return step(self, *args, **kwargs)
+
+    monkeypatch.setattr(Receiver, "step", step_until_the_signal)
+    out, metrics, rrd = tmp_path / "fixes.json", tmp_path / "replay.json", tmp_path / "replay.rrd"
+    assert cli.main(["replay", str(tmp / "log"), "--out", str(out), "--metrics", str(metrics), "--rrd", str(rrd),
+                     "--quiet"]) == 143
+    partial = tmp_path / "replay.partial.rrd"
+    assert capsys.readouterr().err.splitlines() == [
+        f"drive-sim: interrupted by SIGTERM; kept the recording so far: {partial}; "
+        f'the metrics of the 3 frames done: {metrics} ("partial": true)']
+    m = json.loads(metrics.read_text())
+    assert m["partial"] is True and m["frames_done"] == 3 and m["frames"] == 3 and m["scored"]
+    assert not out.exists() and not rrd.exists()  # nothing that looks complete
+    code, text = rrd_verify(partial)
+    assert code == 0, text
