@@ -124,7 +124,8 @@ def test_scenarios_lists_every_shipped_file(capsys):
 
 def test_every_option_shows_its_default_and_help_states_exit_codes():
     parser = cli.build_parser()
-    assert "130 interrupted" in parser.format_help() and "1 a --check bound failed" in parser.format_help()
+    assert "130 SIGINT (Ctrl-C), 143 SIGTERM, 129 SIGHUP" in parser.format_help()
+    assert "1 a --check bound failed" in parser.format_help()
     (sub,) = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
     for name, p in sub.choices.items():
         text = p.format_help()
