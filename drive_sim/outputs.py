@@ -91,12 +91,12 @@ def replacing(path):
     (same suffix, so a writer that picks its format by the name picks the right one),
     renamed to ``path`` when the block ends without an exception, removed otherwise."""
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent if str(path.parent) else ".")
-    umask = os.umask(0)
-    os.umask(umask)
-    os.fchmod(fd, 0o666 & ~umask)  # mkstemp's 0600 would outlive the rename
-    os.close(fd)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
     try:
+        umask = os.umask(0)
+        os.umask(umask)
+        os.fchmod(fd, 0o666 & ~umask)  # mkstemp's 0600 would outlive the rename
+        os.close(fd)
         yield Path(tmp)
         os.replace(tmp, path)
     except BaseException:
