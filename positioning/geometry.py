@@ -12,6 +12,8 @@ Conventions (../shared/DESIGN.md), written once here and used everywhere:
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -114,13 +116,23 @@ def skew(w: np.ndarray) -> np.ndarray:
 
 
 def rotation_from_vector(rotvec: np.ndarray) -> np.ndarray:
-    """Rodrigues: rotation matrix (3, 3) from an axis-angle vector (3,) [rad]."""
-    rotvec = np.asarray(rotvec, dtype=float)
-    theta = float(np.linalg.norm(rotvec))
+    """Rodrigues: rotation matrix (3, 3) from an axis-angle vector (3,) [rad],
+    R = cos t I + sin t [k]x + (1 - cos t) k k' (t = |rotvec|, k = rotvec / t; below
+    1e-12 rad, I + [rotvec]x). In scalars: the solvers call it once per iteration.
+
+    >>> np.allclose(rotation_from_vector([0.0, 0.0, np.pi / 2]) @ [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+    True
+    """
+    x, y, z = np.asarray(rotvec, dtype=float).reshape(3).tolist()
+    theta = math.sqrt(x * x + y * y + z * z)
     if theta < 1e-12:
-        return np.eye(3) + skew(rotvec)
-    k = skew(rotvec / theta)
-    return np.eye(3) + np.sin(theta) * k + (1.0 - np.cos(theta)) * (k @ k)
+        return np.array([[1.0, -z, y], [z, 1.0, -x], [-y, x, 1.0]])
+    x, y, z = x / theta, y / theta, z / theta
+    c, s = math.cos(theta), math.sin(theta)
+    C = 1.0 - c
+    return np.array([[c + C * x * x, C * x * y - s * z, C * x * z + s * y],
+                     [C * x * y + s * z, c + C * y * y, C * y * z - s * x],
+                     [C * x * z - s * y, C * y * z + s * x, c + C * z * z]])
 
 
 def vector_from_rotation(R: np.ndarray) -> np.ndarray:

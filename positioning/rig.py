@@ -39,13 +39,14 @@ Robustness (``RigOptions.ransac``): a RANSAC over lamp correspondences (P3P on o
 lamp positions shifted by Lemma 1, MSAC-scored with the full rolling-shutter model on
 all cameras, adaptive stop) rejects wrong IDs; a local-optimisation step re-selects
 the inliers (3 px) and wins back near lamps a biased first solution pushed out. Each
-refinement is plain least squares (``scipy.optimize.least_squares(method="lm")``,
-MINPACK's Levenberg-Marquardt: fast from afar; it replaced a hand-written one that the
-bench measured no faster, 2.5 ms per clean frame both, 8.4 vs 7.3 ms with 20 % wrong
-IDs), then scipy's ``least_squares`` with the robust loss (Huber, ``f_scale_px``) on the
-inliers. When
-the first plain solve already explains every observation, RANSAC is skipped: a clean
-frame costs ~2 ms, one with wrong IDs ~6-10 ms (2-core machine).
+refinement is plain least squares (MINPACK's Levenberg-Marquardt, called through
+``scipy.optimize.leastsq``, the routine ``least_squares(method="lm")`` wraps at 0.2 ms
+more a call: fast from afar; it replaced a hand-written one that the bench measured no
+faster), then scipy's ``least_squares`` with the robust loss (Huber, ``f_scale_px``) on
+the inliers -- not run when every residual lies in Huber's quadratic zone, where the
+two problems are one. When the first plain solve already explains every observation,
+RANSAC is skipped: a clean frame costs ~1.5 ms, one with wrong IDs ~10 ms (CPU time on
+a loaded 2-core machine).
 
 The solve runs in named stages (``_RigProblem``): ``initialise`` (the frame's prior,
 else PnP), ``first_solve`` (plain least squares on everything: a clean frame ends
@@ -76,10 +77,11 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import cv2
 import numpy as np
-from scipy.optimize import least_squares
+from scipy.optimize import least_squares, leastsq
 
 from positioning import compensation, geometry
 from positioning.camera import Rig
@@ -89,7 +91,6 @@ from positioning.records import Fix, ObservationFrame, SolveFailure
 VELOCITY_MODES = ("forward_speed", "given", "estimated")
 YAW_RATE_MODES = ("gyro", "estimated", "none")
 LOSSES = ("huber", "soft_l1", "linear", "cauchy")
-_EZ = np.array([0.0, 0.0, 1.0])
 
 # --- thresholds, each with its reason ---------------------------------------------------
 # Inlier threshold on an observation's residual norm: max(INLIER_FLOOR_PX,
@@ -210,12 +211,17 @@ class RigOptions:
 
 
 def _left_jacobian(phi: np.ndarray) -> np.ndarray:
-    """SO(3) left Jacobian: exp([phi + d]x) = exp([J d]x) exp([phi]x) to first order."""
-    theta = float(np.linalg.norm(phi))
-    K = geometry.skew(phi)
-    if theta < 1e-8:
-        return np.eye(3) + 0.5 * K
-    return np.eye(3) + (1 - np.cos(theta)) / theta**2 * K + (theta - np.sin(theta)) / theta**3 * (K @ K)
+    """SO(3) left Jacobian: exp([phi + d]x) = exp([J d]x) exp([phi]x) to first order,
+    J = I + a [phi]x + b [phi]x^2 with a = (1 - cos t) / t^2, b = (t - sin t) / t^3,
+    t = |phi| ([phi]x^2 = phi phi' - t^2 I; a, b = 1/2, 0 below t = 1e-8)."""
+    x, y, z = phi.tolist()
+    t2 = x * x + y * y + z * z
+    theta = math.sqrt(t2)
+    a, b = (0.5, 0.0) if theta < 1e-8 else ((1 - math.cos(theta)) / t2, (theta - math.sin(theta)) / (t2 * theta))
+    c = 1.0 - b * t2
+    return np.array([[c + b * x * x, b * x * y - a * z, b * x * z + a * y],
+                     [b * x * y + a * z, c + b * y * y, b * y * z - a * x],
+                     [b * x * z - a * y, b * y * z + a * x, c + b * z * z]])
 
 
 def _skew_rows(a: np.ndarray) -> np.ndarray:
@@ -243,6 +249,19 @@ class _Data:
 
     def subset(self, idx) -> "_Data":
         return _Data(*(getattr(self, k)[idx] for k in self.__dataclass_fields__))
+
+
+class _Projection(NamedTuple):
+    """The rolling-shutter projection of N observations at one parameter vector."""
+
+    R: np.ndarray  # (3, 3) world_from_vehicle rotation at t_s
+    speed: float  # [m/s]
+    w: float  # yaw rate [rad/s]
+    v: np.ndarray  # (3,) world velocity at t_s [m/s]
+    a: np.ndarray  # (N,) yaw turned by each observation's time, w dt [rad]
+    q: np.ndarray  # (N, 3) shifted lamp minus p, world axes [m]
+    pc: np.ndarray  # (N, 3) lamp in its camera's frame [m]
+    xy: np.ndarray  # (N, 2) normalised image coordinates pc[:2] / pc[2]
 
 
 class _Model:
@@ -288,58 +307,104 @@ class _Model:
             return self.v_world
         return speed * R[:, 1]
 
-    def evaluate(self, x, R_ref, d: _Data, jac: bool = False):
-        """Residuals (2N,) [px] (predicted - observed); with ``jac`` also J (2N, P)."""
+    def project(self, x, R_ref, d: _Data) -> _Projection:
+        """Every observation's lamp through the rolling-shutter model at x (module docstring)."""
         p, R, speed, w = self.unpack(x, R_ref)
         v = self.velocity_of(R, speed)
-        dt = d.dt
-        zxv = np.array([-v[1], v[0], 0.0])
-        D = d.X - p - compensation.displacement_m(dt, v, w)  # (N, 3)
-        a = w * dt
-        ca, sa = np.cos(a), np.sin(a)
+        a = w * d.dt
+        D = d.X - p - compensation.displacement_m(d.dt, v, w)  # (N, 3)
         q = compensation.unrotate_yaw(D, a)  # Rz(-a) D: the shifted lamp minus p (Lemma 1)
         y = q @ R  # R^T q: vehicle frame
         pc = np.einsum("nij,nj->ni", d.R_cv, y - d.t_vc)  # camera frame
-        z = pc[:, 2]
-        uv = d.f * pc[:, :2] / z[:, None] + d.c
-        r = (uv - d.uv).ravel()
+        return _Projection(R, speed, w, v, a, q, pc, pc[:, :2] / pc[:, 2:3])
+
+    def residuals(self, pr: _Projection, d: _Data) -> np.ndarray:
+        """Residuals (2N,) [px] (predicted - observed) of the projection ``pr``; with a
+        speed prior one more, weight * (speed - speedometer)."""
+        r = (d.f * pr.xy + d.c - d.uv).ravel()
         if self.prior_weight > 0:
-            r = np.append(r, self.prior_weight * (speed - self.speed))
-        if not jac:
-            return r, z
-        n = len(dt)
-        Jp = np.zeros((n, 2, 3))  # d pixel / d camera point
-        Jp[:, 0, 0] = d.f[:, 0] / z
-        Jp[:, 0, 2] = -d.f[:, 0] * pc[:, 0] / z**2
-        Jp[:, 1, 1] = d.f[:, 1] / z
-        Jp[:, 1, 2] = -d.f[:, 1] * pc[:, 1] / z**2
-        G = np.einsum("nij,njk->nik", Jp, d.R_cv) @ R.T  # d pixel / d q
-        M = np.zeros((n, 3, 3))  # Rz(-a)
-        M[:, 0, 0], M[:, 0, 1], M[:, 1, 0], M[:, 1, 1], M[:, 2, 2] = ca, sa, -sa, ca, 1.0
-        H = np.einsum("nij,njk->nik", G, M)  # d pixel / d D
-        cols = [-H]  # p
-        Jl = _left_jacobian(x[3:6])
-        Jrot = np.einsum("nij,njk->nik", G, _skew_rows(q))  # y = R^T q, R -> exp([e]x) R
+            r = np.append(r, self.prior_weight * (pr.speed - self.speed))
+        return r
+
+    def evaluate(self, x, R_ref, d: _Data, jac: bool = False):
+        """Residuals (2N,) [px] (predicted - observed) and depths z (N,) [m]; with
+        ``jac`` also J (2N, P). With a speed prior, r and J carry one more row."""
+        pr = self.project(x, R_ref, d)
+        r, z = self.residuals(pr, d), pr.pc[:, 2]
+        return (r, z, self.jacobian(x, pr, d)) if jac else (r, z)
+
+    def jacobian(self, x, pr: _Projection, d: _Data) -> np.ndarray:
+        """J = d r / d x (2N, P) at x, whose projection is ``pr`` (plus the prior's row)."""
+        R, speed, w, v, a, q, pc, xy = pr
+        z = pc[:, 2]
+        dt, n = d.dt, len(d.dt)
+        J = np.empty((n, 2, self.n_params))
+        # G = d pixel / d q = diag(f) / z [I2 | -xy] B, B = R_cv R^T   (N, 2, 3)
+        B = d.R_cv @ R.T
+        G = (d.f / z[:, None])[:, :, None] * (B[:, :2, :] - xy[:, :, None] * B[:, 2:3, :])
+        # H = d pixel / d D = G Rz(-a)
+        ca, sa = np.cos(a)[:, None], np.sin(a)[:, None]
+        H = np.empty_like(G)
+        H[:, :, 0] = G[:, :, 0] * ca - G[:, :, 1] * sa
+        H[:, :, 1] = G[:, :, 0] * sa + G[:, :, 1] * ca
+        H[:, :, 2] = G[:, :, 2]
+        J[:, :, :3] = -H  # D = X - p - dp
+        # rotation, R -> exp([e]x) R: y = R^T q moves by R^T [q]x e
+        Jrot = G @ _skew_rows(q)
         if self.velocity != "given":
-            # v = speed * R e_y also turns with R: d v / d e = -speed [f]x
-            Zs = geometry.skew(_EZ)
-            A = dt[:, None, None] * np.eye(3) + 0.5 * w * (dt**2)[:, None, None] * Zs  # d dp / d v
-            Jrot = Jrot + speed * np.einsum("nij,njk->nik", H, A) @ geometry.skew(R[:, 1])
-        cols.append(Jrot @ Jl)
-        if self.est_speed:
+            # v = speed R e_y turns with R: d v / d e = -speed [f]x (f = R e_y); and
+            # dp = A v with A = dt I + 1/2 w dt^2 [e_z]x, so d pixel / d v = -H A,
+            # row h A = dt h + 1/2 w dt^2 (h x e_z)'
             fwd = R[:, 1]
-            dpds = dt[:, None] * fwd + 0.5 * w * (dt**2)[:, None] * np.cross(_EZ, fwd)
-            cols.append(-np.einsum("nij,nj->ni", H, dpds)[:, :, None])
+            half_wdt2 = (0.5 * w * dt**2)[:, None]
+            HA = dt[:, None, None] * H
+            HA[:, :, 0] += half_wdt2 * H[:, :, 1]
+            HA[:, :, 1] -= half_wdt2 * H[:, :, 0]
+            Jrot += speed * HA @ geometry.skew(fwd)  # (-H A)(-speed [f]x)
+        J[:, :, 3:6] = Jrot @ _left_jacobian(x[3:6])
+        k = 6
+        if self.est_speed:
+            J[:, :, k] = -HA @ fwd  # d pixel / d speed = -H A f
+            k += 1
         if self.est_yaw:
-            ezq = np.stack([-q[:, 1], q[:, 0], np.zeros(n)], axis=1)
-            dq = -dt[:, None] * ezq - np.einsum("nij,nj->ni", M, 0.5 * (dt**2)[:, None] * zxv)
-            cols.append(np.einsum("nij,nj->ni", G, dq)[:, :, None])
-        J = np.concatenate(cols, axis=2).reshape(2 * n, -1)
+            # dq/dw = -dt (e_z x q) - Rz(-a) 1/2 dt^2 (e_z x v), so
+            # d pixel / d w = -dt G (e_z x q) - 1/2 dt^2 H (e_z x v)
+            zxq = G[:, :, 1] * q[:, None, 0] - G[:, :, 0] * q[:, None, 1]  # G (e_z x q)
+            hzv = H[:, :, 1] * v[0] - H[:, :, 0] * v[1]  # H (e_z x v)
+            J[:, :, k] = -dt[:, None] * zxq - (0.5 * dt**2)[:, None] * hzv
+        J = J.reshape(2 * n, -1)
         if self.prior_weight > 0:
             prior_row = np.zeros((1, J.shape[1]))
             prior_row[0, 6] = self.prior_weight
             J = np.vstack([J, prior_row])
-        return r, z, J
+        return J
+
+
+class _Evaluations:
+    """r(x) and J(x) on one set of observations for a least-squares run, each computed
+    once for the last x asked (MINPACK asks for r at every trial step, for J only at
+    the accepted ones)."""
+
+    def __init__(self, model: _Model, R_ref: np.ndarray, d: _Data):
+        self.model, self.R_ref, self.d = model, R_ref, d
+        self.key = None
+
+    def projection(self, x: np.ndarray) -> _Projection:
+        key = x.tobytes()
+        if key != self.key:
+            self.key, self.pr, self.J = key, self.model.project(x, self.R_ref, self.d), None
+            self.r = self.model.residuals(self.pr, self.d)
+        return self.pr
+
+    def fun(self, x: np.ndarray) -> np.ndarray:
+        self.projection(x)
+        return self.r
+
+    def jac(self, x: np.ndarray) -> np.ndarray:
+        self.projection(x)
+        if self.J is None:
+            self.J = self.model.jacobian(x, self.pr, self.d)
+        return self.J
 
 
 def _gather(frame: ObservationFrame, rig: Rig, lamps: LampMap, compensate: bool):
@@ -429,13 +494,28 @@ def _p3p_hypotheses(sample: _Data, camera, model: _Model, speed: float, omega: f
     return out
 
 
-def _score(model, R, p, speed, omega, d: _Data, tau: float):
-    """Per-observation residual norms [px] of a pose hypothesis (inf behind a camera)."""
-    x = model.pack(p, speed, omega)
-    r, z = model.evaluate(x, R, d)
-    e = np.linalg.norm(r[: 2 * len(z)].reshape(-1, 2), axis=1)
+def _msac(r: np.ndarray, z: np.ndarray, tau: float) -> tuple[np.ndarray, float]:
+    """Per-observation residual norms e (N,) [px] from residuals r (2N,) and depths z
+    (N,) (inf behind a camera), and the MSAC cost sum min(e, tau)^2 [px^2]."""
+    n = len(z)
+    e = np.hypot(r[0 : 2 * n : 2], r[1 : 2 * n : 2])
     e[~(z > 0)] = np.inf
-    return e, float(np.sum(np.minimum(e, tau) ** 2))  # MSAC cost
+    return e, float(np.sum(np.minimum(e, tau) ** 2))
+
+
+@dataclass(frozen=True)
+class _LsqResult:
+    """One least-squares run: its solution x (relative to the hypothesis it started
+    from), the projection and residuals there (pr, fun), whether it converged and why
+    it stopped, the observations it was solved on (idx) and whether the loss was plain."""
+
+    x: np.ndarray
+    pr: _Projection
+    fun: np.ndarray
+    converged: bool
+    message: str
+    idx: np.ndarray
+    plain: bool
 
 
 @dataclass
@@ -450,7 +530,7 @@ class _Hypothesis:
     speed_mps: float
     yaw_rate_rps: float
     inliers: np.ndarray | None = None
-    result: object | None = None
+    result: _LsqResult | None = None
 
 
 class _RigProblem:
@@ -466,35 +546,47 @@ class _RigProblem:
         self.grow_px = GROW_SCALE * self.tau
 
     # --- building blocks ---------------------------------------------------------------
+    def observations(self, idx: np.ndarray) -> _Data:
+        """The observations ``idx`` (sorted, distinct indices), not copied when that is all."""
+        return self.d if len(idx) == self.n_obs else self.d.subset(idx)
+
     def refine(self, h: _Hypothesis, idx, max_nfev: int = REFINE_NFEV, robust: bool = True) -> _Hypothesis:
         """Least squares on the observations ``idx``, from ``h``: plain first (MINPACK's
         Levenberg-Marquardt, fast from afar), then the robust loss (scipy's TRF crawls in
-        its linear region when started far away, so it only polishes)."""
-        sub = self.d.subset(idx)
-        cache = {}
+        its linear region when started far away, so it only polishes).
 
-        def run(x):
-            key = x.tobytes()
-            if key not in cache:
-                cache.clear()
-                cache[key] = self.model.evaluate(x, h.R, sub, jac=True)
-            return cache[key]
-
+        Runs that would not move the answer are skipped: the plain one when ``h`` is
+        already a converged plain solve on ``idx`` (it would stop where it starts), the
+        robust one when the loss is Huber and every residual of the plain solution lies
+        in its quadratic zone (|r| <= ``f_scale_px``: there the two problems are the
+        same, so the plain minimum is the robust one)."""
+        idx = np.asarray(idx)
+        ev = _Evaluations(self.model, h.R, self.observations(idx))
         x0 = self.model.pack(h.p, h.speed_mps, h.yaw_rate_rps)
-        res = least_squares(lambda x: run(x)[0], x0, jac=lambda x: run(x)[2], method="lm",  # MINPACK
-                            max_nfev=max_nfev, ftol=1e-10, xtol=1e-10)
-        if robust and self.o.loss != "linear":
-            res = least_squares(
-                lambda x: run(x)[0], res.x, jac=lambda x: run(x)[2],
-                loss=self.o.loss, f_scale=self.o.f_scale_px, method="trf", x_scale="jac", max_nfev=max_nfev,
-                ftol=1e-6, xtol=1e-9, gtol=1e-8,
-            )
+        res = h.result
+        if res is None or not (res.plain and res.converged and np.array_equal(res.idx, idx)):
+            # MINPACK's lmder, as least_squares(method="lm") calls it, without its wrapper
+            x, _, _, message, status = leastsq(ev.fun, x0, Dfun=ev.jac, full_output=True, ftol=1e-10, xtol=1e-10,
+                                               gtol=1e-8, maxfev=max_nfev)
+            res = _LsqResult(x, ev.projection(x), ev.fun(x), status in (1, 2, 3, 4), message, idx, plain=True)
+        else:
+            res = dataclasses.replace(res, x=x0)
+        o = self.o
+        quadratic = o.loss == "huber" and res.converged and bool(np.all(np.abs(res.fun) <= o.f_scale_px))
+        if robust and o.loss != "linear" and not quadratic:
+            out = least_squares(ev.fun, res.x, jac=ev.jac, loss=o.loss, f_scale=o.f_scale_px, method="trf",
+                                x_scale="jac", max_nfev=max_nfev, ftol=1e-6, xtol=1e-9, gtol=1e-8)
+            res = _LsqResult(out.x, ev.projection(out.x), ev.fun(out.x), out.status > 0, out.message, idx, plain=False)
         p, R, speed, omega = self.model.unpack(res.x, h.R)
         return _Hypothesis(R, p, speed, omega, h.inliers, res)
 
     def score(self, h: _Hypothesis, tau: float) -> tuple[np.ndarray, float]:
-        """Per-observation residual norms [px] of ``h`` (inf behind a camera) and its MSAC cost."""
-        return _score(self.model, h.R, h.p, h.speed_mps, h.yaw_rate_rps, self.d, tau)
+        """Per-observation residual norms [px] of ``h`` (inf behind a camera) and its MSAC
+        cost; from its least-squares result when that was solved on every observation."""
+        res = h.result
+        if res is not None and len(res.idx) == self.n_obs:
+            return _msac(res.fun, res.pr.pc[:, 2], tau)
+        return _msac(*self.model.evaluate(self.model.pack(h.p, h.speed_mps, h.yaw_rate_rps), h.R, self.d), tau)
 
     # --- stages ------------------------------------------------------------------------
     def initialise(self, frame: ObservationFrame) -> _Hypothesis | None:
@@ -590,42 +682,32 @@ class _RigProblem:
         h.inliers = inl
         return h
 
-    def _calibration_consider(self, h: _Hypothesis, sub: _Data, J: np.ndarray, inv: np.ndarray) -> np.ndarray:
+    def _calibration_consider(self, pr: _Projection, sub: _Data, J: np.ndarray, inv: np.ndarray) -> np.ndarray:
         """The covariance the cameras' calibration errors add: for each camera, each axis
         of its mounting rotation (std ``mount_std_deg``) and its focal scale (std
-        ``focal_std_fraction``) moves its pixels by J_c (central differences of the
-        residuals) and the solution by (J'J)^-1 J' J_c."""
-        o, model = self.o, self.model
-        x = model.pack(h.p, h.speed_mps, h.yaw_rate_rps)
-        n2 = J.shape[0]
-
-        def residuals(d: _Data) -> np.ndarray:
-            return model.evaluate(x, h.R, d)[0][:n2]
-
+        ``focal_std_fraction``) moves its pixels by J_c and the solution by
+        (J'J)^-1 J' J_c. A rotation e of the camera (camera_from_vehicle -> exp([e]x)
+        camera_from_vehicle) moves pc by e x pc, the pixel by -J_pc [pc]x e with
+        J_pc = diag(f) / z [I2 | -xy]; a focal scale s moves the pixel by s f xy."""
+        o = self.o
+        n = len(sub.dt)
+        cols, stds = [], []
+        if o.mount_std_deg > 0:
+            J_pc = np.zeros((n, 2, 3))
+            J_pc[:, 0, 0], J_pc[:, 1, 1] = sub.f[:, 0] / pr.pc[:, 2], sub.f[:, 1] / pr.pc[:, 2]
+            J_pc[:, :, 2] = -sub.f * pr.xy / pr.pc[:, 2:3]
+            cols.append(-J_pc @ _skew_rows(pr.pc))
+            stds += [math.radians(o.mount_std_deg)] * 3
+        if o.focal_std_fraction > 0:
+            cols.append((sub.f * pr.xy)[:, :, None])
+            stds.append(o.focal_std_fraction)
+        E = np.concatenate(cols, axis=2)  # (N, 2, k): d pixel / d calibration error
+        Jn = J.reshape(n, 2, -1)
         out = np.zeros((J.shape[1], J.shape[1]))
-        eps = 1e-6
         for c in np.unique(sub.cam):
             m = sub.cam == c
-            perturbed = []
-            if o.mount_std_deg > 0:
-                for axis in range(3):
-                    pair = []
-                    for sign in (1.0, -1.0):
-                        R_cv = sub.R_cv.copy()
-                        R_cv[m] = geometry.rotation_from_vector(sign * eps * np.eye(3)[axis]) @ R_cv[m]
-                        pair.append(dataclasses.replace(sub, R_cv=R_cv))
-                    perturbed.append((pair, math.radians(o.mount_std_deg)))
-            if o.focal_std_fraction > 0:
-                pair = []
-                for sign in (1.0, -1.0):
-                    f = sub.f.copy()
-                    f[m] *= 1.0 + sign * eps
-                    pair.append(dataclasses.replace(sub, f=f))
-                perturbed.append((pair, o.focal_std_fraction))
-            for (plus, minus), std in perturbed:
-                col = (residuals(plus) - residuals(minus)) / (2 * eps)
-                A = inv @ (J.T @ col)
-                out += std**2 * np.outer(A, A)
+            A = inv @ np.einsum("nip,nik->pk", Jn[m], E[m])  # (J'J)^-1 J' J_c
+            out += (A * np.square(stds)) @ A.T
         return out
 
     def covariance(self, h: _Hypothesis, name: str) -> Fix | SolveFailure:
@@ -640,13 +722,21 @@ class _RigProblem:
         if n_in < self.n_obs and len(lamps_in) < MIN_LAMPS_AFTER_REJECTION:
             return SolveFailure(name, "no_consensus", f"{self.n_obs - n_in} observations rejected and only "
                                                       f"{len(lamps_in)} lamps agree: not enough to tell which are wrong")
-        if h.result.status <= 0 or not np.all(np.isfinite(h.result.x)):
+        if not h.result.converged or not np.all(np.isfinite(h.result.x)):
             return SolveFailure(name, "no_convergence", f"least squares stopped: {h.result.message}")
         idx = np.flatnonzero(h.inliers)
-        sub = self.d.subset(idx)
-        # phi = 0: J is w.r.t. the left perturbation
-        r, z, J = model.evaluate(model.pack(h.p, h.speed_mps, h.yaw_rate_rps), h.R, sub, jac=True)
-        e = np.linalg.norm(r[: 2 * len(z)].reshape(-1, 2), axis=1)
+        sub = self.observations(idx)
+        # the sensitivity to the compensation speed it was given (below) needs d r / d speed:
+        # the same residuals with the speed as one more unknown (column 6)
+        with_ds = model.velocity == "forward_speed" and not model.est_speed and o.compensation
+        at = _Model("estimated", model.yaw_rate, h.speed_mps, None, h.yaw_rate_rps) if with_ds else model
+        x = at.pack(h.p, h.speed_mps, h.yaw_rate_rps)  # phi = 0: J is w.r.t. the left perturbation
+        # the pose h was solved at, projected by its least squares (if on these observations)
+        pr = h.result.pr if np.array_equal(h.result.idx, idx) else at.project(x, h.R, sub)
+        r, z, J = at.residuals(pr, sub), pr.pc[:, 2], at.jacobian(x, pr, sub)
+        if with_ds:
+            Js, J = J[:, 6], np.delete(J, 6, axis=1)
+        e, _ = _msac(r, z, np.inf)
         rms = float(np.sqrt(np.mean(e**2)))
         if not np.all(z > 0):
             return SolveFailure(name, "no_convergence", "solution puts lamps behind a camera")
@@ -665,19 +755,19 @@ class _RigProblem:
             # each lamp's survey error e (std map_std_m per axis, the same in every camera
             # that sees it) moves the pixels by d pixel/d X = -d pixel/d p = -J_p on its
             # rows, and the solution by dx/dX = (J'J)^-1 J_L' J_L,p: "consider" covariance
-            rows = np.repeat(sub.lamp_ids, 2)
-            for lamp in np.unique(sub.lamp_ids):
-                JL = J[: 2 * len(z)][rows == lamp]
-                A = inv @ (JL.T @ JL[:, :3])
-                cov = cov + o.map_std_m**2 * (A @ A.T)
+            # cov += map_std^2 sum_L A_L A_L',  A_L = (J'J)^-1 J_L' J_L,p
+            _, lamp_of_row = np.unique(np.repeat(sub.lamp_ids, 2), return_inverse=True)
+            Jr = J[: 2 * len(z)]
+            JtJp = np.zeros((lamp_of_row.max() + 1, J.shape[1], 3))
+            np.add.at(JtJp, lamp_of_row, Jr[:, :, None] * Jr[:, None, :3])  # J_L' J_L,p per lamp
+            A = inv @ JtJp
+            cov = cov + o.map_std_m**2 * np.einsum("lij,lkj->ik", A, A)
         if o.mount_std_deg > 0 or o.focal_std_fraction > 0:
-            cov = cov + self._calibration_consider(h, sub, J[: 2 * len(z)], inv)
+            cov = cov + self._calibration_consider(pr, sub, J[: 2 * len(z)], inv)
         dx_ds, consider_std = None, 0.0
-        if model.velocity == "forward_speed" and not model.est_speed and o.compensation:
+        if with_ds:
             # the solution's sensitivity to the compensation speed it was given,
             # dx/ds = -(J'J)^-1 J' J_s (Fix.speed_sensitivity: a tracker models it)
-            with_speed = _Model("estimated", model.yaw_rate, h.speed_mps, None, h.yaw_rate_rps)
-            Js = with_speed.evaluate(with_speed.pack(h.p, h.speed_mps, h.yaw_rate_rps), h.R, sub, jac=True)[2][:, 6]
             dx_ds = -np.linalg.solve(JtJ, J.T @ Js)
             if o.speed_consider_fraction > 0:
                 # "consider" covariance: the speed's own error (std = fraction x reading)
