@@ -568,54 +568,70 @@ def detect_leds_fast(
     return DetectionResult(tuple(blobs), tuple(rejected), threshold, k)
 
 
-def _core_no_bg(img: np.ndarray, core, k: int, own: np.ndarray | None = None):
+def _core_no_bg(img: np.ndarray, core, k: int, own: np.ndarray | None = None, flat: "FlatMap | None" = None):
     """no_bg exactly as the whole frame's opening gives it, around one core (r0, r1,
     c0, c1; half-open) [px]: (no_bg of the core +- (k/2 + 1), its top-left (row, col),
     the core, ``own``: the core's pixels that are its own (None: all)). The erosion is
     exact within k/2 + 1 of the core when computed on the core +- k, the dilation then
-    exact on the core +- 1."""
+    exact on the core +- 1; where ``flat`` certifies the window's opening as the frame's
+    minimum, no erosion is computed."""
     H, W = img.shape
     r0, r1, c0, c1 = core
     half = k // 2
     R0, R1, C0, C1 = max(0, r0 - k), min(H, r1 + k), max(0, c0 - k), min(W, c1 + k)
     D0, D1, E0, E1 = max(0, r0 - half - 1), min(H, r1 + half + 1), max(0, c0 - half - 1), min(W, c1 + half + 1)
-    window = img[R0:R1, C0:C1]
-    if (R0, C0, R1, C1) == (r0 - k, c0 - k, r1 + k, c1 + k):  # the window is inside the frame
-        level = _flat_opening(window, k)
-        if level is not None:
-            return cv2.subtract(img[D0:D1, E0:E1], level), (D0, E0), core, own
+    if flat is not None and (R0, C0, R1, C1) == (r0 - k, c0 - k, r1 + k, c1 + k) and flat.holds(R0, R1, C0, C1):
+        return cv2.subtract(img[D0:D1, E0:E1], flat.minimum), (D0, E0), core, own
     square = cv2.getStructuringElement(cv2.MORPH_RECT, (k, k))
-    eroded = cv2.erode(window, square)
+    eroded = cv2.erode(img[R0:R1, C0:C1], square)
     background = cv2.dilate(eroded[D0 - R0 : D1 - R0, E0 - C0 : E1 - C0], square)
     return cv2.subtract(img[D0:D1, E0:E1], background), (D0, E0), core, own
 
 
-FLAT_CELL_PX = 8  # ``_flat_opening``'s cells [px]
+FLAT_CELL_PX = 8  # ``FlatMap``'s cells [px]
 
 
-def _flat_opening(window: np.ndarray, k: int) -> int | None:
-    """The window's minimum m if it is, provably, the opening of every pixel at least
-    k from the window's edge; else None (then the opening must be computed).
+class FlatMap:
+    """Where a frame's opening (k x k squares) is, provably, the frame's minimum m.
 
-    Every k x k square in the window holds a whole block of a x a of its cells of
-    ``FLAT_CELL_PX`` (the window's last partial row and column of cells left out), a =
-    (k + 2) // cell - 2, however it is placed. If no such block of cells lacks a pixel of m, every square inside the window has minimum m, so the erosion is
-    m and the opening -- the largest erosion over the squares holding a pixel -- is m:
-    exactly. A noisy night sky is such a background (the default camera: half its
-    background pixels at the minimum), and then no erosion is computed at all."""
-    cell = FLAT_CELL_PX
-    a = (k + 2) // cell - 2
-    h, w = window.shape
-    if a < 1 or h < a * cell or w < a * cell:
-        return None
-    m = int(cv2.minMaxLoc(window)[0])
-    hc, wc = h // cell, w // cell
-    at_min = cv2.compare(window[: hc * cell, : wc * cell], m, cv2.CMP_EQ)
-    cells = cv2.resize(at_min, (wc, hc), interpolation=cv2.INTER_AREA)  # > 0: the cell holds m
-    lacking = cv2.compare(cells, 0, cv2.CMP_EQ)
-    if cv2.erode(lacking, np.ones((a, a), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0).any():
-        return None
-    return m
+    Every k x k square holds a whole block of a x a cells of ``FLAT_CELL_PX``, a =
+    (k + 2) // cell - 2, however it is placed (a cell lost at each end). If no such block
+    inside a window lacks a pixel of m, every square inside the window has minimum m, so
+    the erosion there is m and so is the opening of every pixel whose squares all lie in
+    the window: exactly, with no erosion computed. A noisy night sky is such a background
+    (the default camera: half its background pixels at the minimum). One pass over the
+    frame (``cv2.compare``, an area resize to cells), then each window is an O(1) look-up
+    in the integral image of the lacking blocks (``holds``)."""
+
+    def __init__(self, img: np.ndarray, k: int):
+        cell = FLAT_CELL_PX
+        self.a = (k + 2) // cell - 2
+        self.minimum = int(cv2.minMaxLoc(img)[0])
+        H, W = img.shape
+        self.hc, self.wc = H // cell, W // cell
+        if self.a < 1 or self.hc < self.a or self.wc < self.a:
+            self.count = None
+            return
+        at_min = cv2.compare(img[: self.hc * cell, : self.wc * cell], self.minimum, cv2.CMP_EQ)
+        cells = cv2.resize(at_min, (self.wc, self.hc), interpolation=cv2.INTER_AREA)  # > 0: the cell holds m
+        lacking = cv2.compare(cells, 0, cv2.CMP_EQ) // 255
+        # block (i, j): the a x a cells from (i, j) all lack m (blocks off the grid do not count)
+        blocks = cv2.erode(lacking, np.ones((self.a, self.a), np.uint8), anchor=(0, 0),
+                           borderType=cv2.BORDER_CONSTANT, borderValue=0)
+        self.count = cv2.integral(blocks)  # (hc + 1, wc + 1): lacking blocks above and left of each corner
+
+    def holds(self, r0: int, r1: int, c0: int, c1: int) -> bool:
+        """True if every k x k square inside rows [r0, r1) and columns [c0, c1) holds a
+        pixel of the frame's minimum; False when that is not certain."""
+        if self.count is None:
+            return False
+        cell, a = FLAT_CELL_PX, self.a
+        i0, i1, j0, j1 = -(-r0 // cell), r1 // cell, -(-c0 // cell), c1 // cell  # the whole cells inside
+        if i1 > self.hc or j1 > self.wc or i1 - i0 < a or j1 - j0 < a:
+            return False  # reaching the frame's partial last cells, or too small to know
+        ib, jb = i1 - a + 1, j1 - a + 1  # block corners inside: rows [i0, ib), columns [j0, jb)
+        S = self.count
+        return int(S[ib, jb] - S[i0, jb] - S[ib, j0] + S[i0, j0]) == 0
 
 
 def _label_cores(img, windows, threshold: float, bias: float, gamma: float, min_pixels: int):
@@ -635,30 +651,42 @@ def _label_cores(img, windows, threshold: float, bias: float, gamma: float, min_
 
 
 # The real-time path's noise floor (``detect_sampled``): the background-subtracted grey of
-# SAMPLE_STRIPS strips of SAMPLE_STRIP_ROWS rows, as wide as the frame less the kernel on
-# each side, evenly down the frame: 11 % of a 3600 x 2400 frame. On a night sky a strip's
-# opening is its minimum, certified without an erosion (``_flat_opening``); with 2 strips
-# of 32 x 1024 px the median or MAD came out one grey level off on 6 of the default
-# drive's 242 frames (a threshold of 25.7 for 38.6)
-SAMPLE_STRIPS = 3
-SAMPLE_STRIP_ROWS = 96
+# SAMPLE_STRIPS strips of SAMPLE_STRIP_ROWS rows, the middle half of the frame's width,
+# evenly down the frame: 330 kpx of a 3600 x 2400 frame. On a night sky a strip's opening
+# is its minimum, certified without an erosion (``FlatMap``). Measured against the
+# whole frame's floor (the default drive's 242 frames and frame_street's 200): 4 strips
+# of 48 rows (as 3 of 96, 2 of 64 and 6 of 32 over a third) always the same; 2 strips of
+# 32 x 1024 px one grey off in the median or MAD on 6 frames (a threshold of 25.7 for 38.6)
+SAMPLE_STRIPS = 4
+SAMPLE_STRIP_ROWS = 48
 CLUSTER_CELL_PX = 16  # candidate pixels are grouped by 8-connected cells of this size [px]
 
 
-def _clusters(binary: np.ndarray, cell: int = CLUSTER_CELL_PX) -> list:
+def _cell_max(image: np.ndarray, cell: int) -> np.ndarray:
+    """The largest grey of each ``cell`` x ``cell`` cell of a uint8 image (the last row
+    and column of cells may be partial), one pass over the image."""
+    H, W = image.shape
+    Hc, Wc = -(-H // cell), -(-W // cell)
+    if (Hc * cell, Wc * cell) != (H, W):
+        padded = np.zeros((Hc * cell, Wc * cell), np.uint8)
+        padded[:H, :W] = image
+        image = padded
+    rows = image.reshape(Hc, cell, Wc * cell).max(axis=1)  # over each cell's rows
+    # over each cell's columns: a 1 x cell dilation anchored at the cell's left (numpy's
+    # reduction over a short last axis is ten times slower)
+    return cv2.dilate(rows, np.ones((1, cell), np.uint8), anchor=(0, 0))[:, ::cell]
+
+
+def _clusters(binary: np.ndarray, cell: int = CLUSTER_CELL_PX, grid: np.ndarray | None = None) -> list:
     """The groups of nonzero pixels of a uint8 image: cells of ``cell`` px that hold
-    one, 8-connected. Returns (r0, r1, c0, c1, own) per group: its box (half-open
-    [px]) and which of the box's pixels lie in its own cells (bool array; None when no
-    other group's cell is in the box). An 8-connected component of the nonzero pixels
-    lies in one group's cells."""
-    nz = cv2.findNonZero(binary)
-    if nz is None:
-        return []
-    xy = nz.reshape(-1, 2)
+    one, 8-connected (``grid``: those cells given, one per cell, when the image is not).
+    Returns (r0, r1, c0, c1, own) per group: its box (half-open [px]) and which of the
+    box's pixels lie in its own cells (bool array; None when no other group's cell is in
+    the box). An 8-connected component of the nonzero pixels lies in one group's cells."""
+    if grid is None:
+        grid = _cell_max(binary, cell)
     H, W = binary.shape
-    grid = np.zeros((-(-H // cell), -(-W // cell)), np.uint8)
-    grid[xy[:, 1] // cell, xy[:, 0] // cell] = 1
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(grid, connectivity=8)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats((grid > 0).view(np.uint8), connectivity=8)
     boxes = stats[1:, :4].astype(np.int64)  # x, y, w, h [cells]
     out = []
     for g, (x, y, w, h) in enumerate(boxes, start=1):
@@ -672,18 +700,18 @@ def _clusters(binary: np.ndarray, cell: int = CLUSTER_CELL_PX) -> list:
     return out
 
 
-def sampled_noise_floor(img: np.ndarray, k: int, noise_sigmas: float) -> tuple[float, float]:
+def sampled_noise_floor(img: np.ndarray, k: int, noise_sigmas: float, flat: FlatMap | None = None) -> tuple[float, float]:
     """(median, median + noise_sigmas * 1.4826 * MAD) of no_bg on ``SAMPLE_STRIPS``
     strips (each's opening exact: ``_core_no_bg``) instead of the whole frame: on every
     frame of the default drive (ISO 2400, half the background pixels at the minimum)
     the same integer median and MAD as the whole frame's 8.6 Mpx."""
     H, W = img.shape
     th = min(SAMPLE_STRIP_ROWS, H)
-    c0, c1 = (k, W - k) if W > 3 * k else (0, W)
+    c0, c1 = (W // 4, W - W // 4) if W > 4 * k else (0, W)
     hist = np.zeros(256)
     for j in range(SAMPLE_STRIPS):
         r0 = min(max(0, int((j + 0.5) * H / SAMPLE_STRIPS) - th // 2), H - th)
-        no_bg, (D0, E0), _, _ = _core_no_bg(img, (r0, r0 + th, c0, c1), k)
+        no_bg, (D0, E0), _, _ = _core_no_bg(img, (r0, r0 + th, c0, c1), k, flat=flat)
         hist += _histogram(np.ascontiguousarray(no_bg[r0 - D0 : r0 + th - D0, c0 - E0 : c1 - E0]))
     return _noise_floor(hist, noise_sigmas)
 
@@ -695,9 +723,10 @@ def detect_sampled(image: np.ndarray, options: DetectOptions = DetectOptions(), 
     1. The noise floor T and bias from ``sampled_noise_floor`` (the whole frame's when
        the tiles' median and MAD are: they were on every frame measured; else T moves by
        the difference and a pixel within it of T may join or leave a blob).
-    2. Candidates: every pixel brighter than the frame's minimum g plus T, the frame's
-       one pass (``cv2.threshold`` and ``cv2.findNonZero``): no_bg = image - opening <=
-       image - g, so every LED pixel is one.
+    2. Candidates: every pixel brighter than the frame's minimum g plus T: no_bg =
+       image - opening <= image - g, so every LED pixel is one. The frame's one pass is
+       the largest grey of each cell of ``CLUSTER_CELL_PX`` (``_cell_max``): the cells
+       holding a candidate.
     3. The candidates' groups (``_clusters``), each measured exactly as Algorithm 2 does
        (``_core_no_bg``, ``_label_cores``): the same blobs and centroids as the whole
        frame's no_bg, given the same T.
@@ -709,11 +738,13 @@ def detect_sampled(image: np.ndarray, options: DetectOptions = DetectOptions(), 
     if o.threshold_rule != "noise":
         raise ValueError("detect_sampled: the noise rule only (Otsu needs the whole frame's histogram)")
     k = fit_kernel_px(img, default_kernel_px(img.shape), o.min_contrast) if o.kernel_px is None else int(o.kernel_px)
-    bias, floor = sampled_noise_floor(img, k, o.noise_sigmas)
+    flat = FlatMap(img, k)
+    bias, floor = sampled_noise_floor(img, k, o.noise_sigmas, flat)
     threshold = max(floor, float(o.min_contrast))
-    gmin = cv2.minMaxLoc(img)[0]
-    candidates = cv2.threshold(img, gmin + threshold, 1, cv2.THRESH_BINARY)[1]
-    windows = [_core_no_bg(img, (r0, r1, c0, c1), k, own) for r0, r1, c0, c1, own in _clusters(candidates)]
+    # the cells holding a candidate: their largest grey above gmin + T (the frame's one pass)
+    cells = _cell_max(img, CLUSTER_CELL_PX) > flat.minimum + threshold
+    windows = [_core_no_bg(img, (r0, r1, c0, c1), k, own, flat)
+               for r0, r1, c0, c1, own in _clusters(img, CLUSTER_CELL_PX, cells)]
     blobs, rejected = _label_cores(img, windows, threshold, bias, gamma, o.min_pixels)
     return DetectionResult(tuple(blobs), tuple(rejected), threshold, k, bias)
 

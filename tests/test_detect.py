@@ -491,24 +491,25 @@ def test_sampled_detector_on_the_physical_camera():
     assert blobs >= 20  # the case is real: the lamps of both cameras (12 and 16 measured)
 
 
-def test_flat_opening_certificate():
-    """``_flat_opening`` says the opening is the window's minimum only when it is: a
-    noisy sky holding its minimum densely passes, and cv2's opening agrees; a dark
-    patch-free block (a bright rectangle wider than the window) fails it."""
+def test_flat_map_certifies_a_flat_opening_only_where_it_is():
+    """``FlatMap`` says a window's opening is the frame's minimum only where it is: on a
+    noisy sky holding its minimum densely it does, and cv2's opening agrees; around a
+    glow without a pixel at the minimum wider than the window it does not."""
     import cv2
 
-    from positioning.detect import _flat_opening
+    from positioning.detect import FlatMap
 
     rng = np.random.default_rng(3)
     k = 75
-    sky = rng.integers(0, 9, (300, 320)).astype(np.uint8)  # a value 0 in ~1/9 of the pixels
-    sky[140:150, 150:170] = 200  # a lamp
-    level = _flat_opening(sky, k)
+    sky = rng.integers(0, 9, (600, 640)).astype(np.uint8)  # the minimum 0 in ~1/9 of the pixels
+    sky[300:310, 300:320] = 200  # a lamp
+    sky[60:240, 60:260] = np.maximum(sky[60:240, 60:260], 3)  # a glow: no minimum over 180 x 200 px
+    flat = FlatMap(sky, k)
     opened = cv2.morphologyEx(sky, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_RECT, (k, k)))
-    assert level == 0 and np.all(opened[k:-k, k:-k] == 0)
-    glow = sky.copy()
-    glow[60:240, 60:260] = np.maximum(glow[60:240, 60:260], 3)  # no minimum in a block wider than the window
-    assert _flat_opening(glow, k) is None
+    assert flat.minimum == 0
+    assert flat.holds(300 - k, 310 + k, 300 - k, 320 + k) and np.all(opened[299:311, 299:321] == 0)
+    assert not flat.holds(40, 300, 40, 300)  # the glow's window
+    assert opened[100:200, 100:220].min() == 3  # the case is real: the opening there is not the minimum
 
 
 def test_tracked_mode_measures_the_predicted_lamps_as_the_whole_frame_does():

@@ -119,7 +119,7 @@ def test_bad_scenario_is_one_line_for_every_command(case, tmp_path, capsys):
     metrics, rrd, obs, out_dir = tmp_path / "m.json", tmp_path / "r.rrd", tmp_path / "o.json", tmp_path / "frames"
     for argv in (["run", path, "--metrics", metrics, "--out", rrd, "--obs", obs, "--quiet"],
                  ["render", path, "--out", out_dir],
-                 ["bench", "--scenario", path, "--stages", "solve", "--repeats", "1"]):
+                 ["bench", "--scenario", path, "--quick"]):
         rc, err = run_cli(argv, capsys)
         assert_clean_refusal(rc, err, str(path), [metrics, rrd, obs, out_dir, rrd.with_suffix(".partial.rrd")])
         for w in words:
