@@ -1,9 +1,13 @@
-"""Tone decoding on photos (positioning.vlc): estimator, classification, photo
-pipeline on synthetic phone photos of LED tags (drive_sim.tone_photos), the CLI.
+"""Tone decoding on photos (positioning.vlc): estimator, glow profile, confidence,
+classification, the photo pipeline on synthetic phone photos of LED tags
+(drive_sim.tone_photos: the old round-lamp class and the realistic class), the one real
+Luxapose photo (skipped when ../shared/real is absent), the CLI.
 
-The figures the bounds come from: ``python docs/tones_eval.py`` (README): over 50
-seeded 1600 x 1200 photos (200 lamps) 99.5 % decoded to the right ID, none wrong,
-worst frequency error 1.7 %; two 7712 x 4352 JPEGs 16/16, read + decode ~0.35 s.
+The figures the bounds come from: ``python docs/tones_eval.py`` (docs/tones_eval.json):
+over 50 seeded 1600 x 1200 photos (200 lamps) 98 % decoded to the right ID, none wrong,
+worst frequency error 1.7 %; over 200 realistic 1200 x 900 photos (800 lamps) 74 %
+right, none wrong, no reflection named, wrong tones (> 3 % off) at confidence 0.35 at
+most; two 7712 x 4352 JPEGs 16/16; the real photo 4/4 right, none wrong.
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ from positioning.vlc import photo, tones
 
 ROOT = Path(__file__).resolve().parents[1]
 T = tp.ROW_TIME_S
+REAL = ROOT.parent / "shared" / "real" / "luxapose"  # not in the repository: its licence is unknown
 
 
 # --- the waveform the renderer integrates (hand-computable) -----------------------------
@@ -92,6 +97,54 @@ def test_classify_gives_an_id_only_when_one_listed_tone_fits():
     assert tones.classify(tone(1010.0), ()) is None
 
 
+def test_glow_bars_scale_each_bar_to_one_and_stop_where_the_glow_does():
+    # a core bar of 200 (rows 40-48) and glow bars of 40, 10, 3 every 16 rows either side,
+    # dark gaps of 0 between; a noise bump of 0.8 after the last bar
+    y = np.zeros(140)
+    for centre, height in ((44, 200), (28, 40), (60, 40), (12, 10), (76, 10), (92, 3)):
+        y[centre - 4:centre + 5] = height
+    y[108:111] = [0.4, 0.8, 0.4]
+    profile = tones.RowProfile(y, np.full(y.size, 20.0), T)
+    out = tones.glow_bars(profile, slice(38, 51), floor=1.0, max_gap_rows=20)
+    assert out.glow
+    kept = out.weight > 0
+    # the bars of 200, 40, 10 and 3 all read 1 and the gaps 0, whatever their heights
+    np.testing.assert_allclose(out.grey[[12, 28, 44, 60, 76, 92]], 1.0)
+    assert np.all(out.grey[kept & (y == 0)] == 0)
+    # the profile runs from the outermost bars' outer flanks (as long as their inner
+    # halves: 8 rows past the top, to the dip 8 rows in) and leaves the bump out
+    assert np.flatnonzero(kept)[[0, -1]].tolist() == [4, 100]
+    # a bar further than max_gap_rows from the last one is no part of the lamp
+    cut = tones.glow_bars(profile, slice(38, 51), floor=1.0, max_gap_rows=15)
+    assert cut is None  # 16 rows apart: only the core's own bar is left
+
+
+def test_glow_bars_none_without_a_bar_beyond_the_core():
+    y = np.zeros(60)
+    y[20:40] = np.hanning(20) * 100  # one lamp, unstriped glow: no bar of its own beyond the core
+    assert tones.glow_bars(tones.RowProfile(y, np.full(60, 10.0), T), slice(18, 42), floor=1.0,
+                           max_gap_rows=20) is None
+
+
+def _blob(size, bright, ident=3, u=100.0):
+    return photo.PhotoBlob((u, 50.0), size, 3000.0, ident, 0.9, bright_grey=bright)
+
+
+def test_resolve_duplicates_keeps_an_id_only_on_the_one_clearly_the_lamp():
+    lamp, streak, fragment = _blob((30, 30), 250), _blob((80, 15), 250, u=300), _blob((12, 12), 40, u=500)
+    other = _blob((30, 30), 250, ident=4, u=700)
+    got = photo.resolve_duplicates([lamp, streak, fragment, other])
+    # the round lamp over a saturated streak and a dim glow fragment: the lamp keeps it
+    assert [b.id for b in got] == [3, None, None, 4]
+    assert [b.conflict for b in got] == [True, True, True, False]
+    # two round lamps alike (a saturated round reflection is one): neither is the lamp
+    twin = _blob((31, 29), 240, u=900)
+    assert [b.id for b in photo.resolve_duplicates([lamp, twin])] == [None, None]
+    # brighter by DUPLICATE_DIMMER (1.5x) is the lamp, whatever the shapes
+    dim = _blob((29, 30), 250 / photo.DUPLICATE_DIMMER, u=900)
+    assert [b.id for b in photo.resolve_duplicates([lamp, dim])] == [3, None]
+
+
 # --- whole photos ---------------------------------------------------------------------------
 
 def _match(rp, blobs):
@@ -124,7 +177,9 @@ def test_decode_rate_and_frequency_error_on_synthetic_phone_photos():
                 rel.append(abs(blob.frequency_hz - lamp.frequency_hz) / lamp.frequency_hz)
     # never a wrong ID: classify answers None when unsure
     assert wrong == 0
-    # measured 199/200 over seeds 0-49; the one miss is saturated in every row (no stripes left)
+    # measured 118/120 here, 196/200 over seeds 0-49: one miss is saturated in every row
+    # (no stripes left), three are tones too fragile for an ID's confidence (2.3-3 cycles
+    # that move 0.8-1.6 % with half a period trimmed off, or a glow profile of r2 0.58)
     assert right / lamps >= 0.95
     # worst measured 1.7 % over seeds 0-49 (a lamp cut by the frame to 3 cycles, clipped
     # stripes), 0.4 % over these; an ID's tolerance is 3 %. The median is ~0.03 % (many cycles)
@@ -174,6 +229,99 @@ def test_a_full_size_jpeg_decodes_in_well_under_a_few_seconds(tmp_path):
     assert all(b is not None and b.id == k for b, k in zip(matched, rp.tone_ids))
     # measured ~0.35 s for read + decode on a loaded 2-core machine; "a few seconds" is the goal
     assert seconds < 3.0
+
+
+# --- the realistic class and the real photo -------------------------------------------------
+
+def _nearest(spec, lamp, blobs):
+    u, v = tp.stored_pixel(spec, lamp)
+    b = min(blobs, key=lambda b: np.hypot(b.pixel[0] - u, b.pixel[1] - v))
+    return b if np.hypot(b.pixel[0] - u, b.pixel[1] - v) < lamp.radius_px * max(lamp.aspect, 1.0) else None
+
+
+def test_realistic_photos_have_what_real_photos_have():
+    rp = tp.realistic_photo(3, rotate=False, reflection=False, edge_lamp=False)
+    grey = tp.render(rp.spec)
+    assert np.median(grey) == 0  # a black background (the real photo's median is 0)
+    for lamp in rp.spec.lamps:
+        u, v, r = int(round(lamp.u)), int(round(lamp.v)), lamp.radius_px
+        line = grey[:, u - 3:u + 4].mean(axis=1)  # along the scan through the lamp
+        core = line[int(v - 0.5 * r):int(v + 0.5 * r)]
+        # beyond the face and its edge's ramp (up to 0.25 r of it saturates)
+        glow = np.concatenate([line[int(v - 3 * r):int(v - 1.5 * r)], line[int(v + 1.5 * r):int(v + 3 * r)]])
+        assert core.max() > 230  # the core's bars saturate
+        # the glow is striped out to 3 radii: bars of 2-50 % of white (the real lamps':
+        # 10-45 % next to the core, 2 % 1.3-3 radii out) with fully dark gaps between
+        assert 0.02 * 255 < glow.max() < 0.5 * 255
+        assert glow.min() < 2
+    # a lamp's saturated core is a bar, not a disc: 0.8 of its radius along the scan from
+    # its centre it saturates across the scan over more than 0.8 of its width at the
+    # centre (measured 0.84-0.97 on these lamps; the same lamps as discs 0.62-0.70)
+    for lamp in rp.spec.lamps:
+        steady = dataclasses.replace(lamp, frequency_hz=0.0)  # the face without its stripes
+        u, v, r = int(round(lamp.u)), lamp.v, lamp.radius_px
+        cols = np.arange(u - 3 * int(r), u + 3 * int(r))
+        width = [np.count_nonzero(tp._face(steady, np.array([round(v + dy)]), cols, rp.spec) > rp.spec.full_well_grey)
+                 for dy in (0.0, -0.8 * r)]
+        assert width[1] > 0.8 * width[0]
+
+
+def test_realistic_photos_decode_right_and_never_name_a_reflection():
+    right = wrong = lamps = reflections = named = 0
+    for seed in range(24):  # 96 lamps and 12 reflections of a lamp, in phase with it
+        rp = tp.realistic_photo(seed)
+        blobs = _decode(rp)
+        for k, lamp in enumerate(rp.spec.lamps):
+            blob = _nearest(rp.spec, lamp, blobs)
+            if lamp.reflection_of is not None:
+                reflections += 1
+                named += blob is not None and blob.id is not None
+                continue
+            lamps += 1
+            right += blob is not None and blob.id == rp.tone_ids[k]
+            wrong += blob is not None and blob.id is not None and blob.id != rp.tone_ids[k]
+    assert reflections == 12
+    assert wrong == 0 and named == 0
+    # measured 69/96 here (docs/tones_eval.py: 595/800): the rest show too few cycles of
+    # their glow (small lamps, low tones) and get no ID, not a wrong one
+    assert right / lamps >= 0.65
+
+
+def test_a_wrong_tone_has_a_confidence_below_the_id_threshold():
+    right, wrong = [], []
+    for rp in (tp.realistic_photo(seed) for seed in range(30)):
+        blobs = _decode(rp)
+        for lamp in rp.spec.lamps[:len(rp.tone_ids)]:
+            blob = _nearest(rp.spec, lamp, blobs)
+            if blob is not None and blob.frequency_hz is not None:
+                off = abs(blob.frequency_hz / lamp.frequency_hz - 1) > tones.REL_TOL
+                (wrong if off else right).append(blob.confidence)
+    assert len(wrong) >= 3  # realistic seeds 14, 19 and 29 hold lamps decoded > 3 % off
+    # measured 0.0 on each (docs/tones_eval.py: 0.35 at most over 28 wrong tones of 800
+    # lamps); before the confidence counted cycles and the trimmed fit, 0.59-0.98
+    assert max(wrong) < tones.MIN_CONFIDENCE_ID
+    # while most right tones reach it: measured 0.77 here (90/117; 0.77 of the realistic set's)
+    assert np.mean(np.array(right) >= tones.MIN_CONFIDENCE_ID) > 0.65
+
+
+def test_the_real_luxapose_photo_four_lamps_right_none_wrong():
+    path = REAL / "2014-02-27--18-16-34-97.jpg"
+    if not path.exists():
+        pytest.skip("the real photo (../shared/real/luxapose) is not here")
+    blobs = photo.decode_photo(photo.read_grey(path), 2.1035e-05, scan="cols",
+                               tones_hz=(2000, 2500, 3000, 3500, 4000))
+    peer = {0: (3055, 3196), 2: (3259, 5631), 3: (1937, 4527), 4: (3161, 4403)}  # its README
+    named = []
+    for ident, (u, v) in peer.items():
+        blob = min(blobs, key=lambda b: np.hypot(b.pixel[0] - u, b.pixel[1] - v))
+        named.append(blob)
+        assert np.hypot(blob.pixel[0] - u, blob.pixel[1] - v) < 3  # measured 0.4-1.6 px from the peer's pixel
+        assert blob.id == ident
+        # measured -0.3 ... +0.6 % (the stripe edges time the tags within 0.5 % of nominal;
+        # the peer's FFT: +0.3 ... +2.9 %); the core alone gave +32 % and -3.7 %
+        assert abs(blob.frequency_hz / (2000 + 500 * ident) - 1) < 0.01
+        assert tones.MIN_CONFIDENCE_ID <= blob.confidence  # measured 0.70-0.88
+    assert all(b.id is None for b in blobs if all(b is not n for n in named))  # nothing else named
 
 
 # --- the command ---------------------------------------------------------------------------------

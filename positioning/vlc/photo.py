@@ -10,21 +10,47 @@ Pipeline (``decode_photo``):
    ``DETECT_LONG_SIDE_PX``): background = grey opening with a square of 1/6 of the
    short side (``background_of``; a lamp must be smaller than that), threshold =
    median + 6 robust sigmas of the background-subtracted image, at least
-   ``MIN_CONTRAST_GREY``; a
-   closing along the scan axis as long as the longest tone period merges the
-   stripes of a lamp (which split it into bars) into one component.
-3. Per component, at full resolution in its box: the lamp's pixels are those above
-   ``MASK_LEVEL`` of its bright level (the 99th percentile above background: a
-   half-maximum-like threshold that puts a blurred edge where it was and leaves
-   blooming glow out), closed along the scan axis the same way. When the ends of
-   the lit rows' chords lie on a circle (``fit_circle``), the mask is that disc
-   (``DISC_INSET_PX`` inside it): a lamp whose top or bottom falls in a dark stripe
-   shows fewer lit rows than it has, and the disc hands those dark rows back to the
-   profile (at 1 kHz and duty 0.25 a 117-px lamp lights only two bars, 63 rows; the
-   disc's 115 rows decode it). Other shapes keep the closed mask. The box's
-   background is the opening's median over the box.
-4. Row profile and decode by the scheme (``SCHEMES``: ``positioning.vlc.tones`` for
-   tones, ``positioning.vlc.stripes`` for Manchester packets).
+   ``MIN_CONTRAST_GREY``; a closing along the scan axis as long as the longest tone
+   period merges the stripes of a lamp (which split it into bars) into one component.
+3. Per component, at full resolution in its box (``find_lamps``): the lamp's pixels
+   are those above ``MASK_LEVEL`` of its bright level (the 99th percentile above
+   background), closed along the scan axis the same way. When the ends of the lit
+   rows' chords lie on a circle (``fit_circle``) and span ``DISC_MIN_ROWS`` of it, the
+   mask is that disc (``DISC_INSET_PX`` inside it): a round lamp whose top or bottom
+   falls in a dark stripe shows fewer lit rows than it has, and the disc hands those
+   dark rows back to the profile (at 1 kHz and duty 0.25 a 117-px lamp lights only two
+   bars, 63 rows; the disc's 115 rows decode it). Other shapes keep the closed mask.
+   The box's background is the opening's median over the box.
+4. Row profile (``glow_profile``) and decode by the scheme (``SCHEMES``:
+   ``positioning.vlc.tones`` for tones, ``positioning.vlc.stripes`` for Manchester
+   packets, which reads the mask's chords). For a tone the profile spans the lamp's
+   glow: a real lamp's lit core is no disc but a few saturated bars (the Luxapose
+   photo's four lamps: 36-55 px masks, 1.5-2.5 stripe periods long, the circle fit
+   refused on 3 of 4), and the stripes go on beyond it in the glow, 10-45 % of white
+   next to the core down to 2 % 1.3-3 radii out, with fully dark gaps and bar heights
+   falling 2-10x from bar to bar (``tone_photos.realistic_photo`` renders this). On
+   the core alone the tone model locked onto ~2 cycles per mask: 2649 Hz for the 2 kHz
+   lamp, 2888 for the 3 kHz one, at confidence 0.9. The profile is the mean above
+   background across the mask's columns of every line out to ``GLOW_RADII`` of the
+   lamp's radii (half its mask's longer side) along the scan, stopping at another
+   lamp's box; ``tones.glow_bars`` keeps the bars that chain out from the core and
+   scales each to a height of 1. A bar counts at ``GLOW_SNR`` sigmas of the line's own
+   noise (its neighbour differences: a residual background gradient or JPEG blocks
+   count, a lower floor let the old set's backgrounds chain into bars) and at least
+   ``GLOW_MIN_FRACTION`` of the lamp's bright level. On the real photo the glow shows
+   5.5-11.5 cycles and the four tones come out within -0.3 ... +0.6 % (the stripe edges
+   time the tags within 0.3-0.5 % of nominal). A lamp whose glow shows no bar beyond
+   its core (a synthetic disc with unstriped bloom) is decoded on its mask's chords
+   (``tones.row_profile``).
+5. IDs the photo cannot back (``resolve_duplicates``): a blob more than
+   ``LAMP_MAX_ELONGATION`` times longer along the scan than across (``streak``: a
+   reflection off a surface, 79 x 17 px on the real rig; the real lamps' masks are
+   0.7-1.0 times as long along the scan as across) gets no ID. Blobs that decode to one
+   ID (a reflection or a fragment of a lamp's glow: the same waveform, stripes in
+   phase) are all marked ``conflict``; the ID stays on the brightest when it is clearly
+   the lamp (``DUPLICATE_DIMMER`` times brighter than each other one, or round where
+   the other is elongated), else on none: two lamps alike, or a lamp and a saturated
+   round reflection of it, are not told apart.
 
 Lamps cut by the frame edge are kept: a tone needs no whole lamp (their ``pixel`` is
 the visible part's centre). ``pixel`` is the mean pixel coordinate of the lamp's
@@ -33,7 +59,9 @@ a weighted centroid. For a lamp that is not round and whose top or bottom falls 
 dark stripe, the mask ends at the last lit stripe: its ``pixel`` and ``size_px`` are
 then short by up to half a dark stripe along the scan.
 
-Cost: reading a 7712 x 4352 JPEG and decoding it: README (``docs/tones_eval.py``).
+Measured (``docs/tones_eval.py``, ``docs/tones_eval.json``): decode rates, frequency
+errors and the confidence of right and wrong tones on the synthetic sets, the real
+photo's four lamps, and the cost of reading and decoding a 7712 x 4352 JPEG.
 """
 
 from __future__ import annotations
@@ -79,19 +107,23 @@ DISC_INSET_PX = 1.0
 # Smallest lamp kept [px across, at full resolution].
 MIN_LAMP_PX = 8
 
-# Along the scan the tone's profile spans the lamp's glow out to this many radii either side.
+# Along the scan a tone's profile spans the lamp's glow out to this many radii either
+# side (real glows reach 2 % of white 1.3-3 radii beyond the core; of 240 realistic
+# lamps 12 came out > 3 % off at 3.5 radii, 9 at 4, 8 at 5).
 GLOW_RADII = 5.0
 
-# A glow line counts when its envelope is this many noise sigmas of a line's mean ...
+# A bar of the glow stands at least this many noise sigmas of its line (of 239
+# realistic lamps 12 came out > 3 % off at 10 sigmas, 6 at 5; at 4, noise chained into
+# bars cost 8 of the old set's 200 IDs) ...
 GLOW_SNR = 5.0
 
 # ... and this fraction of the lamp's bright level.
 GLOW_MIN_FRACTION = 0.005
 
-# Lowest pixel noise sigma assumed [grey levels] (a black JPEG background reads 0).
+# Lowest noise sigma of a pixel assumed [grey levels] (a black JPEG background reads 0).
 NOISE_FLOOR_GREY = 1.0
 
-# A lamp's mask is at most this long for its width (the real photo's: 1.0-1.5; a
+# A lamp's mask is at most this long for its width (the real photo's: 1.1-1.5; a
 # reflection streak on the real rig 4.6) [-].
 LAMP_MAX_ELONGATION = 2.0
 
@@ -464,10 +496,10 @@ def _elongation(blob: PhotoBlob) -> float:
 def resolve_duplicates(blobs: list[PhotoBlob]) -> list[PhotoBlob]:
     """Blobs that decoded to one ID (a lamp's reflection, a fragment of its glow: the
     same waveform, stripes in phase) are all marked ``conflict``. The ID stays on the
-    one that is clearly the lamp, else on none: a lamp is at most ``LAMP_MAX_ELONGATION``
-    long for its width, and every other blob of the ID is either ``DUPLICATE_DIMMER``
-    times dimmer than it or more elongated than a lamp (a reflection off a surface is a
-    streak, 79 x 17 px on the real photos' rig)."""
+    brightest when it is clearly the lamp, else on none: every other blob of the ID is
+    ``DUPLICATE_DIMMER`` times dimmer than it (a reflection sends back part of the
+    light), or more than ``LAMP_MAX_ELONGATION`` long for its width while it is not (a
+    reflection off a surface is a streak, 79 x 17 px on the real photos' rig)."""
     out = list(blobs)
     groups: dict[int, list[int]] = {}
     for k, b in enumerate(blobs):
@@ -478,9 +510,9 @@ def resolve_duplicates(blobs: list[PhotoBlob]) -> list[PhotoBlob]:
             continue
         best = max(members, key=lambda k: (blobs[k].bright_grey, -_elongation(blobs[k])))
         lamp = blobs[best]
-        keeps = _elongation(lamp) <= LAMP_MAX_ELONGATION and all(
-            lamp.bright_grey >= DUPLICATE_DIMMER * blobs[k].bright_grey or _elongation(blobs[k]) > LAMP_MAX_ELONGATION
-            for k in members if k != best)
+        round_lamp = _elongation(lamp) <= LAMP_MAX_ELONGATION
+        keeps = all(lamp.bright_grey >= DUPLICATE_DIMMER * blobs[k].bright_grey
+                    or (round_lamp and _elongation(blobs[k]) > LAMP_MAX_ELONGATION) for k in members if k != best)
         for k in members:
             out[k] = dataclasses.replace(blobs[k], conflict=True, id=blobs[k].id if keeps and k == best else None)
     return out

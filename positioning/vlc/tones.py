@@ -5,11 +5,23 @@ exposure [s]): each row integrates the lamp's waveform over its own window, so a
 blinking at f shows stripes with a period of 1 / (f T) rows along the scan axis. The
 decoder turns one blob into a *row profile* and estimates f from it.
 
-Row profile (``row_profile``): for each row of the blob the mean of the
-background-subtracted grey over the blob's pixels in that row (its chord), so a round
-lamp's short top and bottom chords weigh the same grey as its wide middle; the weight
-of a row is its chord's width [px] (the mean of w pixels has 1/w of a pixel's noise
-variance).
+Row profile, of a lamp's own stripes (``row_profile``): for each row of the blob the
+mean of the background-subtracted grey over the blob's pixels in that row (its chord),
+so a round lamp's short top and bottom chords weigh the same grey as its wide middle;
+the weight of a row is its chord's width [px] (the mean of w pixels has 1/w of a
+pixel's noise variance).
+
+Row profile over a lamp's glow (``glow_bars``, from ``positioning.vlc.photo``): a real
+lamp's core is a few saturated bars (1.5-2.5 periods), and its stripes go on in its
+glow, bar after bar falling 2-10x, with fully dark gaps between. The bars that chain out
+from the core (each a local maximum standing ``BAR_DEPTH`` of its height above its dips)
+are kept, and every row is divided by an envelope through the bars' tops, log-linear
+between them (a glow falling off exponentially), flat beyond the outermost and clipped at
+1, so each bar reads 1 and each gap 0 whatever its height. (Each bar divided by its own
+top, tried first, pulled the bars of a falling glow towards the core: +0.6 ... +1.8 %
+on the real photo; a grey closing as the envelope widened their outer flanks: -0.2 ...
+-1.3 %, and -3 ... -10 % on the realistic set; extrapolating the outermost slopes
+beyond the last bars: 18 of 400 realistic lamps > 3 % off against 16 flat.)
 
 Frequency (``estimate_tone``), in two steps:
 
@@ -42,23 +54,44 @@ skew the wave beyond three harmonics. Measured on a 1.4 kHz lamp of duty 0.33 cu
 the frame to 3.1 cycles: -1.7 % as rendered, -1.4 ... -0.8 % with one of these
 distortions removed, -0.5 % with all four removed (the square wave's own harmonics
 beyond the third); JPEG and noise changed nothing. (Six harmonics: -1.3 % on this
-lamp, but a worse worst case on the stress set, 2.8 % against 2.3 %.) The row time T is taken as
-given: a relative error in T is the same relative error in f. Measured figures:
-``docs/tones_eval.py`` and README.
+lamp, but a worse worst case on the stress set, 2.8 % against 2.3 %.) A glow profile
+joins bars of different heights and widths (the core's saturated bars are wider than
+its glow's): the bars at its ends are off by up to ~0.15 period, so its error is up
+to ~0.15 / cycles, and on the realistic set (``docs/tones_eval.py``) every tone > 3 %
+off showed under 4.4 cycles but one (5.7). One, two or three harmonics, a linear or
+no trend: within 3 of 240 lamps the same. The row time T is taken as given: a relative
+error in T is the same relative error in f.
 
-Confidence: the fraction of the detrended profile's weighted variance the tone model
-explains (R^2 in [0, 1]): 0.05-0.25 for pure noise of ~100 rows (the best of many
-trial frequencies; steady lamps in photos reach 0.24), above 0.8 for visible stripes.
-Frequency uncertainty ``sigma_hz``: from the curvature of the residual at its minimum
-(the Cramer-Rao form for the fit), floored by ``REL_FLOOR`` of f for what the model
-leaves out.
+Confidence: how far the tone can be trusted, the product of three factors in [0, 1]:
+
+- ``r2``, the fraction of the detrended profile's weighted variance the tone model
+  explains: 0.05-0.25 for pure noise of ~100 rows (the best of many trial frequencies;
+  steady lamps in photos reach 0.24), above 0.8 for visible stripes. Below
+  ``MIN_CONFIDENCE_TONE`` no frequency is reported.
+- the cycles shown, a ramp from 0 to 1 over ``CORE_CYCLES`` for a lamp's own stripes
+  and over ``GLOW_CYCLES`` for a glow profile (above).
+- the ``spread``, the largest relative change of the frequency when half a period is
+  trimmed off either end of the profile (the tone refitted): 1 - spread /
+  ``MAX_SPREAD``, 0 beyond (a fit held by its end bars moves; a lock on the wrong
+  number of cycles jumps).
+
+r2 alone, the confidence before, was 0.59-0.98 (median 0.84) on the realistic set's
+wrong tones and 0.88-0.91 on the real photo's two wrong ones. The ramps and ``MAX_SPREAD`` were chosen on the
+synthetic sets (a grid over both ramps' ends and 1-5 % of spread) for no wrong tone
+at ``MIN_CONFIDENCE_ID`` and the most right ones: the realistic set's wrong tones
+reach 0.35 at most, 77 % of its right ones and 98 % of the old set's reach 0.5, and
+the real photo's four lamps 0.70-0.88. Frequency uncertainty ``sigma_hz``: from the
+curvature of the residual at its minimum (the Cramer-Rao form for the fit), floored
+by ``REL_FLOOR`` of f for what the model leaves out.
 
 Classification (``classify``): the ID is k only when the confidence reaches
 ``MIN_CONFIDENCE_ID``, 3 sigma is within ``REL_TOL`` of f, |f - f_k| <= ``REL_TOL`` f_k,
 and no other listed tone lies within ``REL_TOL`` + 3 sigma of f. An unlisted tone or
 two listed ones in reach (ambiguous) give no ID: never a guess. ``REL_TOL`` = 3 % is
-above the worst error measured on synthetic phone photos (1.7 %; 2.3 % with harder
-saturation and blur: README); a tone that lands further off gets no ID, not a wrong one.
+above the worst error of a tone at ``MIN_CONFIDENCE_ID`` measured on synthetic phone
+photos (1.7 % on the old set, 2.3 % with harder saturation and blur, 2.1 % on the
+realistic set: ``docs/tones_eval.json``); a tone that lands further off gets no ID, not
+a wrong one.
 """
 
 from __future__ import annotations
@@ -103,12 +136,15 @@ MIN_ROWS = 8
 BAR_DEPTH = 0.5
 
 # The confidence ramps from 0 to full over these cycles shown [cycles]: one lamp's own
-# stripes, and a lamp's core joined to its glow's bars.
+# stripes (the old set: 2.1 cycles and up within 1.7 %), and a lamp's core joined to its
+# glow's bars (the realistic set: 16 of 34 tones under 3 cycles > 3 % off, 10 of 74 at
+# 3-4 cycles, 1 of 103 at 4-5, 1 of 587 above).
 CORE_CYCLES = (1.5, 2.5)
 GLOW_CYCLES = (3.0, 5.0)
 
 # The confidence reaches 0 when trimming half a period off an end moves the frequency
-# by this fraction of it.
+# by this fraction of it (the old set's right tones move 0.01 % at the median, 0.6 %
+# at the 99th percentile; 26 of the realistic set's 28 wrong ones more than 0.5 %).
 MAX_SPREAD = 0.02
 
 
@@ -195,12 +231,17 @@ def glow_bars(profile: RowProfile, core: slice, floor: float, max_gap_rows: floa
     if kept[0] >= core.start and kept[-1] < core.stop:
         return None
     n = y.size
+
+    def dip(a, b):  # the middle of the lowest rows between rows a and b
+        low = np.flatnonzero(yz[a:b + 1] <= yz[a:b + 1].min())
+        return a + int(round(0.5 * (low[0] + low[-1])))
+
     first, last = int(kept[0]), int(kept[-1])
-    lo_stop = first - int(np.argmin(yz[bars[i0 - 1]:first + 1][::-1])) if i0 > 0 else 0
-    hi_stop = last + int(np.argmin(yz[last:bars[i1 + 1] + 1])) if i1 < bars.size - 1 else n - 1
+    lo_stop = dip(int(bars[i0 - 1]), first) if i0 > 0 else 0
+    hi_stop = dip(last, int(bars[i1 + 1])) if i1 < bars.size - 1 else n - 1
     # the outer flanks as long as the inner ones (to the dip between the two outermost bars)
-    lo = max(lo_stop, 2 * first - (first + int(np.argmin(yz[first:kept[1] + 1]))))
-    hi = min(hi_stop, 2 * last - (int(kept[-2]) + int(np.argmin(yz[kept[-2]:last + 1])))) + 1
+    lo = max(lo_stop, 2 * first - dip(first, int(kept[1])))
+    hi = min(hi_stop, 2 * last - dip(int(kept[-2]), last)) + 1
     lo, hi = min(lo, core.start), max(hi, core.stop)
     env = np.exp(np.interp(np.arange(lo, hi), kept, np.log(y[kept])))
     grey = np.zeros(n)
