@@ -10,7 +10,8 @@ lane changes included), medians:
   frame: only around the lamps the tracker predicts, ``detect_tracked``),
   ``demodulate``; per rig frame ``identify``, ``solve_rig``, ``solve_poselib``,
   ``solve_paper_dlt`` (each on the frame the receiver's solvers saw, with its options),
-  ``track``, ``record`` (``Recorder.log_step`` in the drive's thread);
+  ``track``, ``record`` (``Recorder.log_step`` in the drive's thread; the logging itself
+  runs on the recorder's thread: ``record_thread_ms``);
 - ``receiver_ms``: ``Receiver.step`` per rig frame (everything the receiver runs);
 - ``step_hz``, ``step_hz_recording``: whole drive steps per second, without and with
   the recording (``run_scenario``);
@@ -153,6 +154,7 @@ def bench_drive(sc, warmup: int, n: int) -> dict:
         finally:
             recorder.close()
     return {"stages_ms": {k: _median_ms(times[k]) for k in STAGE_KEYS},
+            "record_thread_ms": _median_ms(recorder.thread_ms[warmup:]),
             "receiver_ms": _median_ms(times["receiver"]),
             "frames_timed": len(times["receiver"]),
             "detect_tracked_found_fraction": (tracked_found / whole_found) if whole_found else None}

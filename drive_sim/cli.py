@@ -591,7 +591,8 @@ def bench_table(results: dict) -> str:
     found = results.get("detect_tracked_found_fraction")
     if found is not None:
         lines.append(f"{'':<18}{'':>10}  (the tracked mode found {100 * found:.1f} % of the whole frame's blobs)")
-    lines += [f"{'receiver':<18}{_ms(results['receiver_ms']):>10}  rig frame (Receiver.step)",
+    lines += [f"{'':<18}{_ms(results['record_thread_ms']):>10}  rig frame on the recorder's own thread",
+              f"{'receiver':<18}{_ms(results['receiver_ms']):>10}  rig frame (Receiver.step)",
               f"step {results['step_hz']:.1f} Hz without recording, {results['step_hz_recording']:.1f} Hz recording; "
               f"peak RSS {results['peak_rss_mb']:.0f} MB"]
     r = results.get("reference")

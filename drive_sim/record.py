@@ -53,7 +53,10 @@ from __future__ import annotations
 
 import os
 import sys
+import time
 import uuid
+from collections import deque
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 import cv2
@@ -83,6 +86,7 @@ EGO_BODY_CENTRE_M = (0.0, 1.25, 0.7)  # ego box centre in the vehicle frame (ori
 DASH_M, GAP_M = 3.0, 9.0  # lane-marking dash and gap lengths [m]
 ROAD_MARGIN_M = 25.0  # road drawn this far beyond the first and last lamp [m]
 FLUSH_EVERY_FRAMES = 20  # the recorder writes its buffered rows to the file every n frames
+PENDING_FRAMES = 2  # frames handed to the recorder's thread and not yet logged, at most (each holds its images)
 FLUSH_TICK_S = 600.0  # Rerun's own batching tick, a backstop only [s]
 FLUSH_NUM_BYTES = 8 * 1024 * 1024  # ... and Rerun flushes when this many bytes are buffered
 
@@ -222,7 +226,10 @@ class Recorder:
         self._frames_logged = 0
         self._closed = False
         self._repeats = Repeats()
-        self._last_index = -1
+        self._last_index, self._last_t_s = -1, 0.0
+        self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="recorder")  # ``log_step``'s thread
+        self._pending: deque[Future] = deque()
+        self.thread_ms: list[float] = []  # each frame's logging on the recorder's thread [ms] (drive-sim bench)
         if recording_id is None:
             recording_id = str(uuid.uuid5(uuid.NAMESPACE_URL, f"vlc_drive_sim/{scenario.name}/{scenario.seed}"))
         # A frame of the drive takes 0.25-0.7 s; with Rerun's default 0.2 s batching tick
@@ -339,9 +346,29 @@ class Recorder:
 
     # --- per frame --------------------------------------------------------------------
     def log_step(self, step: StepResult) -> None:
-        """Log one frame of the drive (timelines ``frame`` = step.index, ``sim_time`` = step.t_s)."""
+        """Log one frame of the drive (timelines ``frame`` = step.index, ``sim_time`` =
+        step.t_s), on the recorder's own thread: the call hands the step over and returns
+        (the images' downscaling and JPEG encoding, ~20 ms a full-resolution frame pair,
+        run beside the drive: OpenCV releases the GIL). At most ``PENDING_FRAMES`` wait; a
+        failure of the logging comes back on the next call or on ``close``. One worker
+        logs the frames in order, so the file is what logging in the drive's thread wrote."""
         if self._closed:
             raise RuntimeError("Recorder is closed")
+        while self._pending and (self._pending[0].done() or len(self._pending) >= PENDING_FRAMES):
+            self._pending.popleft().result()  # a failure of an earlier frame surfaces here
+        self._pending.append(self._worker.submit(self._log_step_now, step))
+
+    def _wait(self) -> None:
+        """Every handed-over frame logged (the first failure raised)."""
+        while self._pending:
+            self._pending.popleft().result()
+
+    def _log_step_now(self, step: StepResult) -> None:
+        tic = time.perf_counter()
+        self._log_step_at(step)
+        self.thread_ms.append((time.perf_counter() - tic) * 1e3)
+
+    def _log_step_at(self, step: StepResult) -> None:
         rec = self.rec
         rec.set_time("frame", sequence=int(step.index))
         rec.set_time("sim_time", duration=float(step.t_s))
@@ -362,7 +389,7 @@ class Recorder:
         self._log_messages(self._repeats.frame(step.index, step.messages))
         for key, frames in self._repeats.counts.items():
             self._series(f"metrics/repeats/{key}", frames, key, colour_of(key))
-        self._last_index = int(step.index)
+        self._last_index, self._last_t_s = int(step.index), float(step.t_s)
         self._frames_logged += 1
         if self._frames_logged % FLUSH_EVERY_FRAMES == 0:
             rec.flush()
@@ -536,8 +563,20 @@ class Recorder:
     def _finish(self, aborting: bool) -> None:
         """Flush and close the file (its footer), whatever the flush meets. Aborting, a live
         viewer whose stream was cut (the flush raises RuntimeError) neither keeps the file
-        from being finished nor replaces the exception that ends the run."""
+        from being finished nor replaces the exception that ends the run; nor does a frame
+        whose logging failed."""
         try:
+            try:
+                self._wait()
+            except Exception:
+                if not aborting:
+                    raise
+            finally:
+                self._pending.clear()
+                self._worker.shutdown(wait=True)
+            if self._last_index >= 0:  # the closing messages at the last frame's time, as the drive's thread had it
+                self.rec.set_time("frame", sequence=self._last_index)
+                self.rec.set_time("sim_time", duration=self._last_t_s)
             self._log_messages(self._repeats.finish(self._last_index))
             self.rec.flush()
         except RuntimeError:

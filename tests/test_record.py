@@ -238,7 +238,7 @@ def test_hard_kill_leaves_readable_partial(tmp_path):
     import textwrap
 
     script = textwrap.dedent(f"""
-        import os, sys
+        import dataclasses, os, sys
         sys.path[:0] = [{str(Path(__file__).parent)!r}, {str(Path(__file__).parents[1])!r}]
         import test_record as T
         from drive_sim.record import FLUSH_EVERY_FRAMES, Recorder
@@ -246,9 +246,8 @@ def test_hard_kill_leaves_readable_partial(tmp_path):
         lamps, rig, world = T._parts(sc)
         rec = Recorder({str(tmp_path / "d.rrd")!r}, sc, lamps, rig, world)
         step = T.fake_step(0, sc, world, rig, lamps)
-        for k in range(FLUSH_EVERY_FRAMES + 2):
-            step.index, step.t_s = k, k * 0.1
-            rec.log_step(step)
+        for k in range(FLUSH_EVERY_FRAMES + 2):  # a step per frame: the recorder logs it on its own thread
+            rec.log_step(dataclasses.replace(step, index=k, t_s=k * 0.1))
         os._exit(1)
     """)
     out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
