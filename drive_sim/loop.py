@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -137,7 +138,26 @@ class Drive:
         self.acc = Scores(len(self.times))
         self._pending: list[Message] = []  # messages of dropped frames, logged with the next frame
 
-    def step(self, k: int) -> StepResult:
+    def render_frame(self, k: int) -> tuple[dict, dict, float] | None:
+        """Frame ``k`` as the cameras see it: (camera -> uint8 image before any fault,
+        camera -> the lamps' true rolling-shutter pixels {id: (u, v)}, render time [ms]);
+        None for a frame the cameras never deliver. A function of ``k`` alone (the noise
+        is seeded by the frame number), so ``run_scenario`` renders the next frame on the
+        other core while the receiver works on this one."""
+        if self.faults.dropped(k):
+            return None
+        sc, traj, t_frame = self.scenario, self.world.trajectory, float(self.times[k])
+        tic = time.perf_counter()
+        images = self.renderer.render(traj, t_frame, frame_index=k, waveforms=self.waveforms)
+        render_ms = (time.perf_counter() - tic) * 1e3
+        truth_pixels = {cam.name: {int(t.lamp_id): (float(t.centre_px[0]), float(t.centre_px[1]))
+                                   for t in render.visible_truth(sc, cam, traj, t_frame, lamps=self.lamps)}
+                        for cam in self.rig}
+        return images, truth_pixels, render_ms
+
+    def step(self, k: int, rendered: tuple | None = None) -> StepResult:
+        """Frame ``k`` of the drive: the sensors, the cameras' frames (``rendered``: this
+        frame's ``render_frame``, if done already), the receiver's answer and its score."""
         sc = self.scenario
         traj = self.world.trajectory
         t_frame = float(self.times[k])
@@ -157,17 +177,11 @@ class Drive:
         step.messages += self._pending + events
         self._pending = []
 
-        # --- render -------------------------------------------------------------
-        tic = time.perf_counter()
-        step.images = self.renderer.render(traj, t_frame, frame_index=k, waveforms=self.waveforms)
+        # --- render (and the lamps' true pixels: to score the receiver, and the oracle's labels)
+        step.images, step.truth_pixels, step.timing_ms["render"] = rendered or self.render_frame(k)
         for name in blind:  # a blind camera delivers a black frame
             step.images[name] = np.zeros_like(step.images[name])
             faults.counts["blind_frames"][name] += 1
-        step.timing_ms["render"] = (time.perf_counter() - tic) * 1e3
-        # the lamps' true rolling-shutter pixels: to score the receiver (and, ids = "truth", the oracle's labels)
-        for cam in self.rig:
-            step.truth_pixels[cam.name] = {int(t.lamp_id): (float(t.centre_px[0]), float(t.centre_px[1]))
-                                           for t in render.visible_truth(sc, cam, traj, t_frame, lamps=self.lamps)}
 
         # --- the receiver: detect, demodulate, identify, solve, track (positioning.receiver)
         t_stamp = faults.receiver_time(t_s)  # the frame time the receiver is given (one stamp per frame)
@@ -300,6 +314,7 @@ def run_scenario(
     series = plots.DriveSeries(n) if record else None  # the PNG's numbers
     bar = progress_reporter(n, scenario.name, enabled=progress)
     done = 0  # frames the loop has gone through
+    renderer_thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="render")
     try:
         if record:
             from drive_sim.record import Recorder
@@ -307,9 +322,14 @@ def run_scenario(
             recorder = Recorder(str(out_rrd), scenario, drive.lamps, drive.rig, drive.world, live=live)
         if export_dir is not None:
             export = drive.log_writer(export_dir.with_name(export_dir.name + ".partial"))
+        # the next frame renders on the other core while the receiver works on this one
+        # (OpenCV and numpy release the GIL); the drive's draws stay in frame order here
+        ahead = renderer_thread.submit(drive.render_frame, 0) if n else None
         for k in range(n):
             tic = time.perf_counter()
-            step = drive.step(k)
+            rendered = ahead.result()
+            ahead = renderer_thread.submit(drive.render_frame, k + 1) if k + 1 < n else None
+            step = drive.step(k, rendered)
             if obs_path is not None and not step.dropped:  # kept only when asked for: long drives stay flat
                 # the speedometer as read (the frame holds the reading the receiver used)
                 observations.append(dataclasses.replace(step.observation, speed_mps=step.speedometer_mps))
@@ -339,6 +359,7 @@ def run_scenario(
         keep_partial_metrics(exc, metrics_path, drive.metrics(), done)
         raise
     finally:
+        renderer_thread.shutdown(wait=True, cancel_futures=True)
         bar.close()
         if recorder is not None:
             recorder.close()

@@ -138,3 +138,20 @@ def test_solvers_command_lists_the_registry(capsys):
     for name in solvers.NAMES:
         assert f"\n{name} " in out
     assert "heading" in out and "poselib" in out
+
+
+def test_the_pipelined_drive_is_the_stepped_drive():
+    """run_scenario renders frame k + 1 on another thread while the receiver works on
+    frame k: the metrics are those of stepping the drive frame by frame (a camera blind
+    for a while, so the frames' faults are in play)."""
+    s = sc.load(ROOT / "scenarios" / "faults" / "both_blind.toml").replace(
+        camera__resolution_px=(900, 600), positioning__ids="truth")
+    piped = loop.run_scenario(s, frames=25, record=False, progress=False)
+    d = loop.Drive(s)
+    for k in range(25):
+        d.step(k)
+    stepped = d.metrics()
+    for m in (piped, stepped):
+        m.pop("timing_ms")
+    assert piped == stepped
+    assert piped["solvers"]["rig"]["fixes"] > 10  # the case is real: it positions
