@@ -1,12 +1,21 @@
 """Synthetic phone photos of LED tags blinking square-wave tones (Luxapose's setting).
 
 What the tone decoder (``positioning.vlc.photo``) must survive on a real photo,
-rendered on purpose: round lamps 100-250 px across, square waves of 1-10 kHz with
-duty cycles 0.25-0.75, an exposure that is a fraction of the tone period (each row
-integrates the waveform over it), a line every ~21 us, stripe tops that saturate and
-bloom, the lens's Gaussian blur, shot and read noise, the phone's tone curve (gamma),
-an ambient background with a gradient, lamps cut by the image edge, JPEG compression,
-and portrait frames stored rotated (the scan then advances along the columns).
+rendered on purpose, in two seeded classes:
+
+- ``random_photo``: round lamps 100-250 px across, square waves of 1-10 kHz with duty
+  cycles 0.25-0.75, an exposure that is a fraction of the tone period (each row
+  integrates the waveform over it), a line every ~21 us, stripe tops that saturate and
+  bloom, the lens's Gaussian blur, shot and read noise, the phone's tone curve (gamma),
+  an ambient background with a gradient, lamps cut by the image edge, JPEG
+  compression, and portrait frames stored rotated (the scan then advances along the
+  columns).
+- ``realistic_photo``: what the real Luxapose photo (``../shared/real/luxapose``) has
+  and the first class lacks: small lamps (20-40 px) whose saturated core is a bar-shaped
+  superellipse, not a disc, a glow around each striped like the lamp (the glow is
+  exposed row by row too) with fully dark gaps, out to ~3 radii along the scan,
+  each cycle of a tone its own brightness, reflections whose stripes are in phase with
+  their lamp's, a black background under a black level, JPEG.
 
 Pixel convention (positioning.camera): (u, v) = (column, row) of the *stored* image,
 (0, 0) the centre of the top-left pixel. On the sensor, row r is exposed over
@@ -226,8 +235,8 @@ def random_photo(seed: int, width_px: int = 1600, height_px: int = 1200, lamps: 
                  radius_px: tuple[float, float] = (50.0, 125.0), edge_lamp: bool | None = None,
                  peak: tuple[float, float] = (0.8, 2.0), blur_px: tuple[float, float] = (0.5, 1.3)) -> RandomPhoto:
     """A photo with ``lamps`` non-overlapping round lamps, each a random listed tone (no
-    two alike while tones are left),
-    duty 0.25-0.75, random phase; exposure 15-60 us, blur sigma ``blur_px`` (0.5-1.3 px),
+    two alike while tones are left), duty 0.25-0.75, random phase; exposure 15-60 us,
+    blur sigma ``blur_px`` (0.5-1.3 px),
     an 'on' lamp ``peak`` times full well (0.8-2: stripe tops clip and bloom),
     ambient 5-40 grey, JPEG quality 75-95, half of them colour JPEGs of a tinted white;
     with probability 1/2 (or ``edge_lamp``) one lamp is cut by one of the frame's four
@@ -283,31 +292,33 @@ def with_packets(photo: RandomPhoto, packet) -> tuple[PhotoSpec, tuple[int, ...]
 def realistic_photo(seed: int, width_px: int = 1200, height_px: int = 900, lamps: int = 4,
                     tones_hz: tuple[float, ...] = REALISTIC_TONES_HZ, rotate: bool | None = None,
                     reflection: bool | None = None, edge_lamp: bool | None = None) -> RandomPhoto:
-    """A photo like Luxapose's real ones (``/work/shared/real/luxapose``, measured there):
-    small lamps whose saturated core is a bar, not a disc, in a glow striped out to
-    ~3 radii along the scan, on a black background. No two lamps share a tone (while
-    tones are left).
+    """A photo like Luxapose's real ones (``../shared/real/luxapose``, measured there):
+    small lamps whose saturated core is a bar, not a disc, in a glow striped out to ~3
+    radii along the scan, on a black background. No two lamps share a tone (while
+    tones are left); tones from ``REALISTIC_TONES_HZ`` (2-5 kHz).
 
     Each lamp: 20-40 px along the scan (``radius_px`` 10-20), 1-1.5x that across, a
-    superellipse face of power 3-8 (bars as tall at the core's ends as in its middle)
-    whose edge ramps over 0.2-0.5 of its radius, a
-    random listed tone, duty 0.3-0.6, 2-8x full well (the core's bars clip flat); a glow
-    that stores 10-45 % of white just outside the face and 2 % of white 1.3-3 radii
-    further out along the scan (the real lamps: 12-50 %, and 2 % 1.3-3 radii out), falling
-    1.5-2.5x faster across it (real glows reach ~1.5x as far along the scan as across),
-    striped like the face with fully dark gaps; each tone cycle's brightness uniform in [1 - s, 1], s in 0-0.6 (bar
-    heights vary from bar to bar on top of the glow's fall-off, 2-5x in all). Exposure
-    20-60 us, blur sigma 0.5-1.2 px, ambient 0-2 grey and read noise 1-2 grey cut by a
-    black level 2.5 read-noise sigmas above the ambient, a tone curve of gamma 0.7-1 (the
-    stored background is 0-2 grey, as real), JPEG
-    quality 80-95, half of them colour JPEGs of a bluish white (4:2:0 chroma), half
-    stored rotated (scan along the columns). With probability 1/2 (or ``reflection``) a
-    reflection of one lamp: an elliptical blob 50-90 x 12-20 px (long side along or
-    across the scan), 5-50 % of its lamp's brightness, its stripes in phase with the
-    lamp's (same waveform: it is appended to ``spec.lamps`` after the lamps, with
-    ``reflection_of``; ``tone_ids`` covers the lamps only, a reflection has no ID).
-    With probability 1/4 (or ``edge_lamp``) one lamp is cut by an edge across the scan
-    (its glow cut on one side; 0.6-0.9 of its face visible)."""
+    superellipse face of power 3-8 (its bars as wide across the scan at the core's ends
+    as in its middle) whose edge ramps over 0.2-0.5 of its radius, duty 0.3-0.6, 2-8x
+    full well (the core's bars clip flat). A glow that stores 10-45 % of white just
+    outside the face and 2 % of white 1.3-3 radii further out along the scan (the real
+    lamps: 12-50 %, and 2 % 1.3-3 radii out), falling 1.5-2.5x faster across it beyond
+    the face's sides (real glows reach ~1.5x as far along the scan as across), striped
+    like the face with fully dark gaps; each tone cycle's brightness uniform in
+    [1 - s, 1], s in 0-0.6, so from bar to bar the heights fall by the glow's fall-off
+    over a period (2-10x) and vary by up to 2.5x more. Exposure 20-60 us, blur sigma
+    0.5-1.2 px, ambient 0-2 grey and read noise 1-2 grey cut by a black level 2.5
+    read-noise sigmas above the ambient and a tone curve of gamma 0.7-1 (the stored
+    background is 0-2 grey, as real), JPEG quality 80-95, half of them colour JPEGs of
+    a bluish white (4:2:0 chroma), half stored rotated (scan along the columns).
+
+    With probability 1/2 (or ``reflection``) a reflection of one lamp: an elliptical
+    blob 50-90 x 12-20 px (its long side along or across the scan), 5-50 % of its lamp's
+    brightness, its stripes in phase with the lamp's (the same waveform and cycles); it
+    is appended to ``spec.lamps`` after the lamps, with ``reflection_of`` set, and
+    ``tone_ids`` covers the lamps only (a reflection has no ID). With probability 1/4 (or
+    ``edge_lamp``) one lamp is cut by an edge across the scan (its glow cut on one side;
+    0.6-0.9 of its face visible)."""
     rng = np.random.default_rng([seed, 20140227])
     rotate = bool(rng.random() < 0.5) if rotate is None else rotate
     reflection = bool(rng.random() < 0.5) if reflection is None else reflection

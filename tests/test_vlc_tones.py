@@ -315,9 +315,9 @@ def test_the_real_luxapose_photo_four_lamps_right_none_wrong():
     for ident, (u, v) in peer.items():
         blob = min(blobs, key=lambda b: np.hypot(b.pixel[0] - u, b.pixel[1] - v))
         named.append(blob)
-        assert np.hypot(blob.pixel[0] - u, blob.pixel[1] - v) < 3  # measured 0.4-1.6 px from the peer's pixel
+        assert np.hypot(blob.pixel[0] - u, blob.pixel[1] - v) < 3  # measured 0.5-1.7 px from the peer's pixel
         assert blob.id == ident
-        # measured -0.3 ... +0.6 % (the stripe edges time the tags within 0.5 % of nominal;
+        # measured +0.3 ... +0.6 % (the stripe edges time the tags within 0.5 % of nominal;
         # the peer's FFT: +0.3 ... +2.9 %); the core alone gave +32 % and -3.7 %
         assert abs(blob.frequency_hz / (2000 + 500 * ident) - 1) < 0.01
         assert tones.MIN_CONFIDENCE_ID <= blob.confidence  # measured 0.70-0.88

@@ -25,8 +25,8 @@ Pipeline (``decode_photo``):
    ``positioning.vlc.tones`` for tones, ``positioning.vlc.stripes`` for Manchester
    packets, which reads the mask's chords). For a tone the profile spans the lamp's
    glow: a real lamp's lit core is no disc but a few saturated bars (the Luxapose
-   photo's four lamps: 36-55 px masks, 1.5-2.5 stripe periods long, the circle fit
-   refused on 3 of 4), and the stripes go on beyond it in the glow, 10-45 % of white
+   photo's four lamps: 35-55 px masks, 1.5-4.4 stripe periods long, the circle fit
+   refused on all four), and the stripes go on beyond it in the glow, 10-45 % of white
    next to the core down to 2 % 1.3-3 radii out, with fully dark gaps and bar heights
    falling 2-10x from bar to bar (``tone_photos.realistic_photo`` renders this). On
    the core alone the tone model locked onto ~2 cycles per mask: 2649 Hz for the 2 kHz
@@ -35,10 +35,11 @@ Pipeline (``decode_photo``):
    lamp's radii (half its mask's longer side) along the scan, stopping at another
    lamp's box; ``tones.glow_bars`` keeps the bars that chain out from the core and
    scales each to a height of 1. A bar counts at ``GLOW_SNR`` sigmas of the line's own
-   noise (its neighbour differences: a residual background gradient or JPEG blocks
-   count, a lower floor let the old set's backgrounds chain into bars) and at least
-   ``GLOW_MIN_FRACTION`` of the lamp's bright level. On the real photo the glow shows
-   5.5-11.5 cycles and the four tones come out within -0.3 ... +0.6 % (the stripe edges
+   noise (the robust sigma of its neighbour differences, so that a residual background
+   gradient or JPEG blocks count: a floor from the pixels' noise let the old set's
+   backgrounds chain into bars) and at least ``GLOW_MIN_FRACTION`` of the lamp's bright
+   level. On the real photo the glow shows
+   5.5-14 cycles and the four tones come out within +0.3 ... +0.6 % (the stripe edges
    time the tags within 0.3-0.5 % of nominal). A lamp whose glow shows no bar beyond
    its core (a synthetic disc with unstriped bloom) is decoded on its mask's chords
    (``tones.row_profile``).
@@ -197,7 +198,7 @@ class Scheme:
     name: str
     summary: str
     decode: Callable[[tones_mod.RowProfile, DecodeOptions], tuple[float | None, int | None, float]]
-    glow: bool = False  # the profile spans the lamp's glow, normalised (``glow_profile``); else its core's chords
+    glow: bool = False  # the profile spans the lamp's glow (``glow_profile``); else its core's chords
 
 
 def _decode_tone(profile: tones_mod.RowProfile, options: DecodeOptions):

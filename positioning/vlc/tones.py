@@ -89,9 +89,9 @@ Classification (``classify``): the ID is k only when the confidence reaches
 and no other listed tone lies within ``REL_TOL`` + 3 sigma of f. An unlisted tone or
 two listed ones in reach (ambiguous) give no ID: never a guess. ``REL_TOL`` = 3 % is
 above the worst error of a tone at ``MIN_CONFIDENCE_ID`` measured on synthetic phone
-photos (1.7 % on the old set, 2.3 % with harder saturation and blur, 2.1 % on the
-realistic set: ``docs/tones_eval.json``); a tone that lands further off gets no ID, not
-a wrong one.
+photos (0.5 % on the old set, 0.8 % with harder saturation and blur, 1.6 % on the
+realistic set; of all the tones reported on the first two, 1.7 % and 2.3 %:
+``docs/tones_eval.json``); a tone that lands further off gets no ID, not a wrong one.
 """
 
 from __future__ import annotations
