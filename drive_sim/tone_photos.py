@@ -47,15 +47,15 @@ class Lamp:
     repeated Manchester packet of chips ``chip_s`` long.
 
     The face is a superellipse |x / (aspect r)|^p + |y / r|^p <= 1 (x across the scan,
-    y along it; p = ``shape_power``: 2 an ellipse, 4-8 the rounded bar of a real lamp's
-    saturated core), its edge a linear ramp ``edge_px`` wide. ``glow`` adds a scattered glow around it: ``glow`` of the face's
-    linear level at its edge, falling by e every ``glow_px`` outside it along the scan
-    (``glow_across`` times faster across it beyond the face's sides), exposed row by row
-    like the face (so striped). ``cycle_spread``: each cycle of the tone has its own
-    brightness, uniform in [1 - spread, 1] of the face's, drawn from ``cycle_seed`` (a
-    reflection shares its lamp's). ``reflection_of``: the index of the lamp this blob
-    mirrors (same tone, phase and cycles: its stripes are in phase with the lamp's);
-    None for a lamp."""
+    y along it; p = ``shape_power``: 2 an ellipse, 3-8 the rounded bar of a real lamp's
+    saturated core), its edge a linear ramp ``edge_px`` wide (1: antialiased). ``glow``
+    adds a scattered glow around it: ``glow`` of the face's linear level at its edge,
+    falling by e every ``glow_px`` outside it along the scan (``glow_across`` times
+    faster across it beyond the face's sides), exposed row by row like the face (so
+    striped). ``cycle_spread``: each cycle of the tone has its own brightness, uniform
+    in [1 - spread, 1] of the face's, drawn from ``cycle_seed`` (a reflection shares
+    its lamp's). ``reflection_of``: the index of the lamp this blob mirrors (same tone,
+    phase and cycles: its stripes are in phase with the lamp's); None for a lamp."""
 
     u: float
     v: float
@@ -133,7 +133,7 @@ def cycle_gains(lamp: Lamp, rows: np.ndarray, row_time_s: float, exposure_s: flo
     return gains[k]
 
 
-def _face(lamp: Lamp, rows: np.ndarray, cols: np.ndarray, spec: PhotoSpec) -> np.ndarray:
+def lamp_grey(lamp: Lamp, rows: np.ndarray, cols: np.ndarray, spec: PhotoSpec) -> np.ndarray:
     """The lamp's linear grey over its window before blur: face and glow, each row
     exposed to its share of the waveform."""
     r = lamp.radius_px
@@ -177,7 +177,7 @@ def render(spec: PhotoSpec) -> np.ndarray:
         c0, c1 = max(0, int(lamp.u - across) - reach), min(w, int(lamp.u + across) + reach + 1)
         if r0 >= r1 or c0 >= c1:
             continue
-        img[r0:r1, c0:c1] += _face(lamp, np.arange(r0, r1), np.arange(c0, c1), spec)
+        img[r0:r1, c0:c1] += lamp_grey(lamp, np.arange(r0, r1), np.arange(c0, c1), spec)
     if spec.bloom_fraction > 0:  # charge above full well spills into the neighbours
         over = np.maximum(img - spec.full_well_grey, 0)
         if over.any():

@@ -13,6 +13,7 @@ most; two 7712 x 4352 JPEGs 16/16; the real photo 4/4 right, none wrong.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import subprocess
 import sys
@@ -233,6 +234,13 @@ def test_a_full_size_jpeg_decodes_in_well_under_a_few_seconds(tmp_path):
 
 # --- the realistic class and the real photo -------------------------------------------------
 
+@functools.lru_cache(maxsize=None)
+def _realistic(seed):
+    """A realistic photo and its decoded blobs (two tests read the same seeds)."""
+    rp = tp.realistic_photo(seed)
+    return rp, _decode(rp)
+
+
 def _nearest(spec, lamp, blobs):
     u, v = tp.stored_pixel(spec, lamp)
     b = min(blobs, key=lambda b: np.hypot(b.pixel[0] - u, b.pixel[1] - v))
@@ -261,7 +269,7 @@ def test_realistic_photos_have_what_real_photos_have():
         steady = dataclasses.replace(lamp, frequency_hz=0.0)  # the face without its stripes
         u, v, r = int(round(lamp.u)), lamp.v, lamp.radius_px
         cols = np.arange(u - 3 * int(r), u + 3 * int(r))
-        width = [np.count_nonzero(tp._face(steady, np.array([round(v + dy)]), cols, rp.spec) > rp.spec.full_well_grey)
+        width = [np.count_nonzero(tp.lamp_grey(steady, np.array([round(v + dy)]), cols, rp.spec) > rp.spec.full_well_grey)
                  for dy in (0.0, -0.8 * r)]
         assert width[1] > 0.8 * width[0]
 
@@ -269,8 +277,7 @@ def test_realistic_photos_have_what_real_photos_have():
 def test_realistic_photos_decode_right_and_never_name_a_reflection():
     right = wrong = lamps = reflections = named = 0
     for seed in range(24):  # 96 lamps and 12 reflections of a lamp, in phase with it
-        rp = tp.realistic_photo(seed)
-        blobs = _decode(rp)
+        rp, blobs = _realistic(seed)
         for k, lamp in enumerate(rp.spec.lamps):
             blob = _nearest(rp.spec, lamp, blobs)
             if lamp.reflection_of is not None:
@@ -289,8 +296,7 @@ def test_realistic_photos_decode_right_and_never_name_a_reflection():
 
 def test_a_wrong_tone_has_a_confidence_below_the_id_threshold():
     right, wrong = [], []
-    for rp in (tp.realistic_photo(seed) for seed in range(30)):
-        blobs = _decode(rp)
+    for rp, blobs in (_realistic(seed) for seed in range(30)):
         for lamp in rp.spec.lamps[:len(rp.tone_ids)]:
             blob = _nearest(rp.spec, lamp, blobs)
             if blob is not None and blob.frequency_hz is not None:

@@ -15,7 +15,7 @@ Pipeline (``decode_photo``):
 3. Per component, at full resolution in its box (``find_lamps``): the lamp's pixels
    are those above ``MASK_LEVEL`` of its bright level (the 99th percentile above
    background), closed along the scan axis the same way. When the ends of the lit
-   rows' chords lie on a circle (``fit_circle``) and span ``DISC_MIN_ROWS`` of it, the
+   rows' chords lie on a circle (``fit_circle``) and span ``DISC_MIN_SPAN`` of it, the
    mask is that disc (``DISC_INSET_PX`` inside it): a round lamp whose top or bottom
    falls in a dark stripe shows fewer lit rows than it has, and the disc hands those
    dark rows back to the profile (at 1 kHz and duty 0.25 a 117-px lamp lights only two
@@ -100,7 +100,7 @@ DISC_ROW_LEVEL = 0.7
 
 # A circle is fitted only to lit rows spanning this fraction of its diameter (a 1 kHz
 # lamp of duty 0.25 lights 0.55 of its rows, a reflection streak across the scan 0.1).
-DISC_MIN_ROWS = 0.4
+DISC_MIN_SPAN = 0.4
 
 # A round lamp's mask stays this far inside its fitted circle [px] (blurred edge).
 DISC_INSET_PX = 1.0
@@ -303,11 +303,11 @@ def _disc(lit: np.ndarray, level: np.ndarray, r0: int, c0: int, shape: tuple[int
         return None
     cx, cy, r, rms = fit_circle(x, y)
     # the points must hold the circle: half as wide or as tall as it (an edge-cut lamp
-    # is tall, a lamp lit in a few middle rows wide), and span DISC_MIN_ROWS of its
+    # is tall, a lamp lit in a few middle rows wide), and span DISC_MIN_SPAN of its
     # height (a streak across the scan, a few rows tall, is no disc)
     span = float(rows[-1] - rows[0] + 1)
     support = 0.5 * max(float((right - left + 1).max()), span)
-    if not (r > 0 and rms < 1.0 + 0.03 * r and r < 1.5 * support + 2 and span >= DISC_MIN_ROWS * 2 * r):
+    if not (r > 0 and rms < 1.0 + 0.03 * r and r < 1.5 * support + 2 and span >= DISC_MIN_SPAN * 2 * r):
         return None
     rs = slice(max(0, int(np.floor(cy - r))), min(h, int(np.ceil(cy + r)) + 1))
     cs = slice(max(0, int(np.floor(cx - r))), min(w, int(np.ceil(cx + r)) + 1))

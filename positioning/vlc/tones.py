@@ -76,13 +76,14 @@ Confidence: how far the tone can be trusted, the product of three factors in [0,
   number of cycles jumps).
 
 r2 alone, the confidence before, was 0.59-0.98 (median 0.84) on the realistic set's
-wrong tones and 0.88-0.91 on the real photo's two wrong ones. The ramps and ``MAX_SPREAD`` were chosen on the
-synthetic sets (a grid over both ramps' ends and 1-5 % of spread) for no wrong tone
-at ``MIN_CONFIDENCE_ID`` and the most right ones: the realistic set's wrong tones
-reach 0.35 at most, 77 % of its right ones and 98 % of the old set's reach 0.5, and
-the real photo's four lamps 0.70-0.88. Frequency uncertainty ``sigma_hz``: from the
-curvature of the residual at its minimum (the Cramer-Rao form for the fit), floored
-by ``REL_FLOOR`` of f for what the model leaves out.
+wrong tones and 0.88-0.91 on the real photo's two wrong ones. The ramps and
+``MAX_SPREAD`` were chosen on the synthetic sets (a grid over both ramps' ends and 1-5 %
+of spread) for no wrong tone at ``MIN_CONFIDENCE_ID`` and the most right ones: the
+realistic set's wrong tones reach 0.35 at most, 77 % of its right ones and 98 % of the
+old set's reach 0.5, and the real photo's four lamps 0.70-0.88 (``docs/tones_eval.json``).
+Frequency uncertainty ``sigma_hz``: from the curvature of the residual at its minimum
+(the Cramer-Rao form for the fit), floored by ``REL_FLOOR`` of f for what the model
+leaves out.
 
 Classification (``classify``): the ID is k only when the confidence reaches
 ``MIN_CONFIDENCE_ID``, 3 sigma is within ``REL_TOL`` of f, |f - f_k| <= ``REL_TOL`` f_k,
@@ -368,7 +369,8 @@ def _fit(profile: RowProfile, min_hz: float, max_hz: float | None, harmonics: in
     peak = int(np.argmax(r2))
     if peak == 0 and grid.size > 1:  # still rising towards the lowest frequency: a trend, not a tone
         return ToneEstimate(None, None, float(r2[0]), float(grid[0] * span_s),
-                            f"no tone (the periodogram peaks at the band's low edge, {grid[0]:.0f} Hz)")
+                            f"no tone (the periodogram peaks at the band's low edge, {grid[0]:.0f} Hz)",
+                            r2=float(r2[0]))
     f0 = float(grid[peak])
 
     # fine: least squares with harmonics over f within a grid step of the peak
