@@ -388,18 +388,42 @@ def waveform_values(waveform: Waveform | None, times_s: np.ndarray, step_s: floa
         exact mean over [t - T/2, t + T/2], so that chips shorter than or not aligned with
         the sub-periods integrate right; others are sampled at the instants.
     Raise ValueError if the waveform returns a wrong shape or values outside [0, 1]."""
-    if waveform is None:
-        return np.ones(len(times_s))
-    mean_over = getattr(waveform, "mean_over", None)
-    if step_s > 0 and mean_over is not None:
-        w = np.asarray(mean_over(np.asarray(times_s, float), float(step_s)), dtype=float)
+    return lamp_waveform_values([waveform], np.zeros(len(times_s), np.int64), times_s, step_s)
+
+
+def lamp_waveform_values(waveforms: list[Waveform | None], which: np.ndarray, times_s: np.ndarray,
+                         step_s: float = 0.0) -> np.ndarray:
+    """``waveform_values(waveforms[which[i]], times_s[i], step_s)`` for every i (K,), with
+    ``which`` (K,) grouped (each lamp's instants together). Waveforms all of one class
+    with a ``mean_over_many(waveforms, which, times_s, width_s)`` (``vlc.ChipWaveform``)
+    are evaluated in one call; others one lamp at a time.
+    Raise ValueError if a waveform returns a wrong shape or values outside [0, 1]."""
+    times = np.asarray(times_s, float)
+    kinds = {type(w) for w in waveforms}
+    many = getattr(kinds.pop(), "mean_over_many", None) if len(kinds) == 1 else None
+    if step_s > 0 and many is not None:
+        w = _shaped(many(waveforms, which, times, float(step_s)), times)
     else:
-        w = np.asarray(waveform(np.asarray(times_s, float)), dtype=float)
-    w = np.broadcast_to(w, np.shape(times_s)) if w.ndim == 0 else w
-    if w.shape != np.shape(times_s):
-        raise ValueError(f"waveform must return shape {np.shape(times_s)}, got {w.shape}")
+        w = np.ones(len(times))
+        starts = np.flatnonzero(np.diff(which, prepend=-1))
+        for a, b in zip(starts, list(starts[1:]) + [len(times)]):
+            fn = waveforms[which[a]]
+            if fn is None:
+                continue
+            mean_over = getattr(fn, "mean_over", None)
+            t = times[a:b]
+            w[a:b] = _shaped(mean_over(t, float(step_s)) if step_s > 0 and mean_over is not None else fn(t), t)
     if not np.all(np.isfinite(w)) or np.any(w < 0) or np.any(w > 1):
         raise ValueError("waveform values must be finite and in [0, 1]")
+    return w
+
+
+def _shaped(w, times: np.ndarray) -> np.ndarray:
+    """A waveform's answer as float (K,) like ``times`` (a scalar broadcast); ValueError otherwise."""
+    w = np.asarray(w, dtype=float)
+    w = np.broadcast_to(w, times.shape) if w.ndim == 0 else w
+    if w.shape != times.shape:
+        raise ValueError(f"waveform must return shape {times.shape}, got {w.shape}")
     return w
 
 

@@ -21,7 +21,8 @@ own exposure model (built once per drive, ``RigRenderer`` for the rig):
      blur this is done on ``exposure.PSF_SUPERSAMPLING`` cells per pixel side, blurred
      there and summed into pixels (the lens blurs the image before the pixels
      integrate it).
-4. Per lamp, a box: the deposits summed (bincount) and run along the rows (cumsum).
+4. Per lamp, a box (all of a frame's boxes in one flat buffer): the deposits summed
+   (bincount) and run along the rows (cumsum).
 5. Lens blur, blooming on each lamp's padded patch, the noise and the grey level
    (``ExposureModel.frame``).
 
@@ -271,7 +272,8 @@ class CameraRenderer:
         if n_pairs == 0:
             return [], []
         pair_k = np.arange(n_pairs) - (cs - n_k - (k_first - k_lo)).repeat(n_k)  # relative to k_lo
-        pair_lg = lamp_idx.repeat(n_k)  # lamp of each pair (pairs are lamp-major)
+        pair_m = np.arange(len(lamp_idx)).repeat(n_k)  # kept lamp of each pair (pairs are lamp-major)
+        pair_lg = lamp_idx.take(pair_m)  # its index in the lamp map
         # LEDS_PROJECTION: corners in the camera frame at the middle of sub-period k
         Tp = T.take(pair_k, axis=0)  # (P, 4, 4) world_from_camera
         p = (lc.corners12.take(pair_lg, axis=0) - Tp[:, _C12, 3]).reshape(n_pairs, 4, 3) @ Tp[:, :3, :3]
@@ -294,14 +296,10 @@ class CameraRenderer:
         if len(sel) == 0:
             return [], []
         # weight of each selected pair: L * waveform(t_k) * T
-        w_pair = self.lum_step.take(pair_lg)
+        w_sel = self.lum_step.take(pair_lg.take(sel))
         if waveforms:
-            kept = {int(lc.ids[j]): m for m, j in enumerate(lamp_idx)}
-            for lamp_id, fn in waveforms.items():
-                m = kept.get(int(lamp_id))
-                if m is not None and fn is not None:
-                    at = pair_lg == lamp_idx[m]
-                    w_pair[at] *= ex.waveform_values(fn, times[k_lo:][pair_k[at]], self.step)
+            fns = [waveforms.get(int(i)) for i in lc.ids.take(lamp_idx)]
+            w_sel *= ex.lamp_waveform_values(fns, pair_m.take(sel), times[k_lo:].take(pair_k.take(sel)), self.step)
         if self.distorted:
             uv = np.stack([u_all.take(sel, axis=1), v.take(sel, axis=1)])  # (2, 4, S) [px]
         else:
@@ -310,13 +308,13 @@ class CameraRenderer:
         # area coverage with a lens blur: on PSF_SUPERSAMPLING cells per pixel side
         cells = self.psf_cells if area and self.model.psf_sigma_px > 0 else 1
         if area:
-            dep = self._area_deposits(uv, ra[sel], rb[sel], w_pair.take(sel), cells)
+            dep = self._area_deposits(uv, ra[sel], rb[sel], w_sel, cells)
         else:
-            dep = self._centre_deposits(uv, ra[sel], rb[sel], w_pair.take(sel))
+            dep = self._centre_deposits(uv, ra[sel], rb[sel], w_sel)
         if dep is None:
             return [], []
         pair_of, rows, cols, val = dep
-        return self._accumulate(pair_lg.take(sel).take(pair_of), rows, cols, val, cells)
+        return self._boxes(pair_lg.take(sel).take(pair_of), rows, cols, val, cells)
 
     def _centre_deposits(self, uv, ra, rb, w):
         """Algorithm 1's coverage: for each (pair, row) the quad's x-span on the row's
@@ -427,101 +425,117 @@ class CameraRenderer:
         pair_of = piece_pair.take(it).take(ic)
         return pair_of, row.take(ic).astype(np.int64), col.astype(np.int64), acc * (w.take(pair_of) / cells ** 2)
 
-    def _accumulate(self, lamp_of, rows, cols, val, cells=1):
-        """Per-lamp boxes from deposits (lamp (D,), cell row, cell column, exposure;
-        grouped by lamp; ``cells`` cells per pixel side): lists of (flat pixel indices,
-        exposure) per patch, pixels with light inside the image only (``_boxes``). The
-        boxes of one stack share its widest box's width, so lamps go in stacks of
-        similar width (a power of 2 apart): a near lamp 60 px wide would otherwise
-        make every far lamp's 8 px box 60 px wide."""
-        n = len(lamp_of)
-        change = np.empty(n, bool)  # lamp_of is grouped: group starts where it changes
+    def _boxes(self, lamp_of, rows, cols, val, cells=1):
+        """Per-lamp boxes from deposits (lamp (D,), grouped by lamp; cell row, cell column,
+        exposure; ``cells`` cells per pixel side, > 1 with the lens blur): lists of (flat
+        pixel indices, exposure), pixels with light inside the image only (with blooming:
+        each lamp's patch).
+
+        A lamp's box spans the pixels of its deposits plus the lens blur's reach m on every
+        side. The boxes lie one after another in one flat buffer, each with its own size,
+        so that every step is one numpy call for all of them:
+        1. the deposits summed (bincount) and run along the buffer (cumsum): every row's
+           deposits sum to zero, so each row's running sums are its own, up to rounding
+           residue (~1e-16 of the deposits) carried from row to row: not light;
+        2. the lens blur along the rows (a row's margins hold its blurred light), each
+           pixel's cells summed;
+        3. the boxes transposed (column-major) with their margins above and below, the
+           blur along the columns, each pixel's cells summed.
+        """
+        W, H, model = self.W, self.H, self.model
+        change = np.empty(len(lamp_of), bool)  # lamp_of is grouped: a box starts where it changes
         change[0] = True
         np.not_equal(lamp_of[1:], lamp_of[:-1], out=change[1:])
         g_first = change.nonzero()[0]
-        pc = cols // cells  # pixel column of each deposit
-        g_width = np.maximum.reduceat(pc, g_first) - np.minimum.reduceat(pc, g_first) + 1
-        stack = np.ceil(np.log2(g_width)).astype(np.int64)
-        if (stack == stack[0]).all():
-            return self._boxes(change, rows, cols, val, cells)
-        flats, values = [], []
-        of = stack.take(change.cumsum() - 1)  # stack of each deposit
-        for b in np.unique(stack):
-            at = (of == b).nonzero()[0]
-            f, v = self._boxes(change.take(at) | (at == at[0]), rows.take(at), cols.take(at), val.take(at), cells)
-            flats += f
-            values += v
-        return flats, values
-
-    def _boxes(self, change, rows, cols, val, cells):
-        """``_accumulate`` for one stack of lamps (``change``: True where a lamp's deposits
-        start): running sums along the rows give each box's exposure; the lens blur on
-        the cells, the cells summed into pixels, blooming per lamp."""
-        W, H, model = self.W, self.H, self.model
-        psf = model.psf_sigma_px
-        g_first = change.nonzero()[0]
+        g_of = change.cumsum() - 1  # box of each deposit
         pr, pc = rows // cells, cols // cells  # pixel of each deposit
-        g_rmin = np.minimum.reduceat(pr, g_first)
-        g_rmax = np.maximum.reduceat(pr, g_first)
-        g_cmin = np.minimum.reduceat(pc, g_first)
-        g_cmax = np.maximum.reduceat(pc, g_first)
-        m = ex.psf_reach_px(psf, cells)  # margin of each box for the lens blur [px]
-        g_rows = g_rmax - g_rmin + 1 + 2 * m
-        g_base = g_rows.cumsum() - g_rows
-        width = int((g_cmax - g_cmin).max()) + 1 + 2 * m  # [px]
-        n_rows = int(g_base[-1] + g_rows[-1])  # [px]
-        g_of = change.cumsum() - 1  # group of each deposit
-        r_img = np.arange(n_rows) - (g_base - g_rmin + m).repeat(g_rows)  # image row of each box row
-        c_off = (g_cmin - m).repeat(g_rows)  # image column of each box row's first column
-        cw = cells * width
-        at = (rows + cells * (g_base - g_rmin + m).take(g_of)) * cw + (cols - cells * (g_cmin - m).take(g_of))
-        shape = (cells * n_rows, cw)
-        h = np.bincount(at, val, shape[0] * cw).reshape(shape).cumsum(axis=1)
-        # every row's deposits sum to zero: what the running sums leave elsewhere is
-        # rounding residue (~1e-16 of the deposits), not light
+        m = ex.psf_reach_px(model.psf_sigma_px, cells)  # margin of each box for the lens blur [px]
+        r_lit = np.minimum.reduceat(pr, g_first)  # each box's rows with deposits: r_lit .. + n_lit - 1
+        n_lit = np.maximum.reduceat(pr, g_first) + 1 - r_lit
+        c0 = np.minimum.reduceat(pc, g_first) - m  # image column of each box's first column
+        n_c = np.maximum.reduceat(pc, g_first) + m + 1 - c0  # columns per box [px]
+        cw = cells * n_c  # cells per box row
+        size = cells * n_lit * cw  # cells per box (steps 1 and 2: rows with deposits only)
+        base = size.cumsum() - size  # each box's first cell in the buffer
+        at = base.take(g_of) + (rows - cells * r_lit.take(g_of)) * cw.take(g_of) + (cols - cells * c0.take(g_of))
+        h = np.bincount(at, val, int(base[-1] + size[-1])).cumsum()
         h[h <= _COVERAGE_EPS * np.abs(val).max()] = 0.0
-        for g in ((g_cmin - m < 0) | (g_cmin - m + width > W)).nonzero()[0]:  # light outside the frame is not in it
-            b0, b1 = cells * int(g_base[g]), cells * int(g_base[g] + g_rows[g])
-            c0 = int(g_cmin[g]) - m  # image column of the box's first column
-            h[b0:b1, :cells * max(-c0, 0)] = 0.0
-            h[b0:b1, cells * max(W - c0, 0):] = 0.0
-        lit = None
-        if model.blooming_level > 1.0:  # the lit pixels, before the lens blur (blooming's extent)
-            lit = (h > 0).reshape(n_rows, cells, width, cells).any(axis=(1, 3))
-        if psf > 0:  # along the columns, sum them into pixels, along the rows, sum them into pixels
-            h = ndimage.correlate1d(h, self.psf_k, axis=1, mode="constant", cval=0.0)
+        for g in ((c0 < 0) | (c0 + n_c > W)).nonzero()[0]:  # light outside the frame is not in it
+            box = h[base[g]:base[g] + size[g]].reshape(-1, cw[g])
+            box[:, :cells * max(-c0[g], 0)] = 0.0
+            box[:, cells * max(W - c0[g], 0):] = 0.0
+        if model.blooming_level > 1.0:  # the lit pixels' extent, before the lens blur (blooming's)
+            ext_r, ext_c = self._lit_extents(h, base, cw, cells)
+        r0, n_r = r_lit - m, n_lit + 2 * m  # image row of each box's first row, rows per box [px]
         if cells > 1:
-            h = h.reshape(cells * n_rows, width, cells).sum(axis=2)
-        if psf > 0:  # boxes are 2 m pixels apart: none blurs into another
-            h = ndimage.correlate1d(h, self.psf_k, axis=0, mode="constant", cval=0.0)
-        if cells > 1:
-            h = h.reshape(n_rows, cells, width).sum(axis=1)
+            h = ndimage.correlate1d(h, self.psf_k, mode="constant", cval=0.0)
+            h = _sum_runs(h, cells)  # box g: (cells n_lit, n_c) from base[g] / cells
+            # column-major, each column of cells n_r cells with cells m empty above and below
+            rc = cells * n_r
+            col_base = (rc * n_c).cumsum() - rc * n_c
+            g_e = np.arange(len(size)).repeat(size // cells)
+            i, j = np.divmod(np.arange(len(h)) - (base // cells).take(g_e), n_c.take(g_e))
+            cols_major = np.zeros(int(col_base[-1] + rc[-1] * n_c[-1]))
+            cols_major[col_base.take(g_e) + j * rc.take(g_e) + (i + cells * m)] = h
+            h = _sum_runs(ndimage.correlate1d(cols_major, self.psf_k, mode="constant", cval=0.0), cells)
+        # pixel (r, c) of box g: buffer base_px[g] + (c - c0) n_r + (r - r0) (column-major,
+        # cells > 1) or + (r - r0) n_c + (c - c0) (row-major)
+        base_px = (n_r * n_c).cumsum() - n_r * n_c
+        inner = n_r if cells > 1 else n_c
         if model.blooming_level <= 1.0:
-            rr, cc_ = (h > 0).nonzero()
-            r, c = r_img.take(rr), c_off.take(rr) + cc_
+            lit = (h > 0).nonzero()[0]
+            g = np.searchsorted(base_px, lit, side="right") - 1
+            a, b = np.divmod(lit - base_px.take(g), inner.take(g))
+            (r, c) = (b, a) if cells > 1 else (a, b)
+            r, c = r + r0.take(g), c + c0.take(g)
             inside = (r >= 0) & (r < H) & (c >= 0) & (c < W)  # the blur spreads light off the frame too
-            return [(r * W + c)[inside]], [h[rr, cc_][inside]]
+            return [(r * W + c)[inside]], [h.take(lit)[inside]]
         flats, values = [], []
-        for g in range(len(g_first)):
-            b0, b1 = int(g_base[g]), int(g_base[g] + g_rows[g])
-            lit_r, lit_c = lit[b0:b1].any(axis=1).nonzero()[0], lit[b0:b1].any(axis=0).nonzero()[0]
-            if len(lit_r) == 0:
+        for g in range(len(size)):
+            if ext_r[g] == 0:
                 continue
-            sigma = model.blooming_sigma(int(lit_r[-1] - lit_r[0] + 1), int(lit_c[-1] - lit_c[0] + 1))
+            sigma = model.blooming_sigma(int(ext_r[g]), int(ext_c[g]))
             rad = ex.bloom_radius(sigma)
-            r0, c0 = int(g_rmin[g]) - m, int(g_cmin[g]) - m  # image position of the box
-            top, bottom = max(r0 - rad, 0), min(r0 + (b1 - b0) - 1 + rad, H - 1)
-            left, right = max(c0 - rad, 0), min(c0 + width - 1 + rad, W - 1)
+            box = h[base_px[g]:base_px[g] + n_r[g] * n_c[g]]
+            box = box.reshape(n_c[g], n_r[g]).T if cells > 1 else box.reshape(n_r[g], n_c[g])
+            top, bottom = max(r0[g] - rad, 0), min(r0[g] + n_r[g] - 1 + rad, H - 1)
+            left, right = max(c0[g] - rad, 0), min(c0[g] + n_c[g] - 1 + rad, W - 1)
             patch = np.zeros((bottom - top + 1, right - left + 1))
             # the box's in-image part
-            i0, i1 = max(r0, 0), min(r0 + (b1 - b0), H)
-            j0, j1 = max(c0, 0), min(c0 + width, W)
-            patch[i0 - top:i1 - top, j0 - left:j1 - left] = h[b0 + i0 - r0:b0 + i1 - r0, j0 - c0:j1 - c0]
+            i0, i1 = max(r0[g], 0), min(r0[g] + n_r[g], H)
+            j0, j1 = max(c0[g], 0), min(c0[g] + n_c[g], W)
+            patch[i0 - top:i1 - top, j0 - left:j1 - left] = box[i0 - r0[g]:i1 - r0[g], j0 - c0[g]:j1 - c0[g]]
             patch = ex.bloom(patch, sigma)
             rr, cc_ = np.mgrid[top:bottom + 1, left:right + 1]
             flats.append((rr * W + cc_).ravel())
             values.append(patch.ravel())
         return flats, values
+
+    @staticmethod
+    def _lit_extents(h, base, cw, cells):
+        """Rows and columns (n_boxes,) [px] spanned by each box's lit pixels (0: none lit)
+        in the flat buffer of cells ``h`` (``_boxes``: box g from base[g], cw[g] cells a row)."""
+        lit = (h > 0).nonzero()[0]
+        ext_r, ext_c = np.zeros(len(base), np.int64), np.zeros(len(base), np.int64)
+        if len(lit) == 0:
+            return ext_r, ext_c
+        g = np.searchsorted(base, lit, side="right") - 1
+        i, j = np.divmod(lit - base.take(g), cw.take(g))
+        i, j = i // cells, j // cells  # pixel row and column in the box
+        first = np.flatnonzero(np.diff(g, prepend=-1))
+        boxes = g.take(first)
+        ext_r[boxes] = np.maximum.reduceat(i, first) - np.minimum.reduceat(i, first) + 1
+        ext_c[boxes] = np.maximum.reduceat(j, first) - np.minimum.reduceat(j, first) + 1
+        return ext_r, ext_c
+
+
+def _sum_runs(x: np.ndarray, n: int) -> np.ndarray:
+    """(L,) -> (L / n,): each run of n >= 2 consecutive values summed, left to right (the
+    values of ``x.reshape(-1, n).sum(axis=1)``, without its per-row overhead)."""
+    out = x[0::n] + x[1::n]
+    for i in range(2, n):
+        out += x[i::n]
+    return out
 
 
 def led_exposure_sparse(camera, trajectory, t_frame_s, lamps, model, waveforms=None, time_step_s=0.0):

@@ -58,18 +58,39 @@ class ChipWaveform:
     def __call__(self, times_s: np.ndarray) -> np.ndarray:
         return self.levels[np.floor(self._x(times_s)).astype(np.int64) % len(self.levels)]
 
-    def _integral(self, x: np.ndarray) -> np.ndarray:
-        """Integral of the level over chips [0, x] [chips]."""
-        n = len(self.levels)
-        k = np.floor(x)
-        whole, i = np.divmod(k.astype(np.int64), n)
-        return whole * self._prefix[-1] + self._prefix[i] + (x - k) * self.levels[i]
-
     def mean_over(self, times_s: np.ndarray, width_s: float) -> np.ndarray:
         """Exact mean level over [t - w/2, t + w/2] for every t (w = ``width_s`` [s])."""
-        x = self._x(times_s)
-        half = 0.5 * width_s * (1.0 + self.drift) / self.chip_s
-        return np.clip((self._integral(x + half) - self._integral(x - half)) / (2.0 * half), 0.0, 1.0)
+        times = np.asarray(times_s, float)
+        return ChipWaveform.mean_over_many([self], np.zeros(times.shape, np.int64), times, width_s)
+
+    @staticmethod
+    def mean_over_many(waves: list["ChipWaveform"], which: np.ndarray, times_s: np.ndarray, width_s: float) -> np.ndarray:
+        """``waves[which[i]].mean_over(times_s[i], width_s)`` for every i, in one pass over
+        all the lamps' chips (laid back to back): what the renderer asks for a frame.
+
+        The mean over [x - h, x + h] is (I(x + h) - I(x - h)) / 2h in chips, x = (t - t0)
+        (1 + drift) / chip_s, h = w (1 + drift) / (2 chip_s), I(x) the integral of the level
+        over chips [0, x]: whole packets times a packet's sum, the chips before floor(x),
+        and the part of chip floor(x).
+        """
+        n = np.array([len(w.levels) for w in waves])
+        first = n.cumsum() - n  # each lamp's first chip in ``levels``
+        levels = np.concatenate([w.levels for w in waves])
+        prefix = np.concatenate([w._prefix for w in waves])  # n + 1 cumulative sums per lamp
+        first_sum = first + np.arange(len(waves))  # each lamp's first entry in ``prefix``
+        t0 = np.array([w.t0_s for w in waves])
+        gain = np.array([1.0 + w.drift for w in waves])
+        chip = np.array([w.chip_s for w in waves])
+        x = (np.asarray(times_s, float) - t0[which]) * gain[which] / chip[which]
+        half = (0.5 * width_s * gain / chip)[which]
+        n_i, first_i, sum_i, packet_i = n[which], first[which], first_sum[which], prefix[first_sum + n][which]
+
+        def integral(y):
+            k = np.floor(y)
+            whole, i = np.divmod(k.astype(np.int64), n_i)
+            return whole * packet_i + prefix[sum_i + i] + (y - k) * levels[first_i + i]
+
+        return np.clip((integral(x + half) - integral(x - half)) / (2.0 * half), 0.0, 1.0)
 
 
 def manchester_levels(config, lamp_id: int) -> np.ndarray:
