@@ -169,9 +169,14 @@ class PhotoBlob:
     bright_grey: float = 0.0
 
     def to_json(self) -> dict:
-        return {"pixel": [round(self.pixel[0], 2), round(self.pixel[1], 2)], "size_px": list(self.size_px),
-                "frequency_hz": None if self.frequency_hz is None else round(self.frequency_hz, 2),
-                "id": self.id, "confidence": round(self.confidence, 3)}
+        """The blob as ``drive-sim decode`` prints it; ``"conflict": true`` only on blobs
+        that decoded to an ID another blob of the photo has too."""
+        out = {"pixel": [round(self.pixel[0], 2), round(self.pixel[1], 2)], "size_px": list(self.size_px),
+               "frequency_hz": None if self.frequency_hz is None else round(self.frequency_hz, 2),
+               "id": self.id, "confidence": round(self.confidence, 3)}
+        if self.conflict:
+            out["conflict"] = True
+        return out
 
 
 @dataclass(frozen=True)
