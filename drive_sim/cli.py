@@ -173,8 +173,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = command("decode", help="decode the lamps in one photo (PNG or JPEG): pixel, size, tone, ID as JSON",
                 description="Decode the lamps in one photo (PNG or JPEG, any size) and print JSON "
                             '{"blobs": [{"pixel": [u, v], "size_px": [w, h], "frequency_hz": f or null, '
-                            '"id": n or null, "confidence": c}]}. An ID is the index of the decoded tone in '
-                            "--tones-hz; null when unsure (never a guess).")
+                            '"id": n or null, "confidence": c}]} ("conflict": true on blobs that decoded to an '
+                            "ID another blob has too). An ID is the index of the decoded tone in --tones-hz; null "
+                            "when unsure (never a guess).")
     p.add_argument("image", help="PNG or JPEG file")
     p.add_argument("--row-time-s", type=float, required=True,
                    help="time between successive lines along the scan axis [s], e.g. 21e-6 (required)")
