@@ -60,13 +60,15 @@ Frame time (positioning.records): a detection at row v was seen at
 
 from __future__ import annotations
 
+import functools
+import math
 from dataclasses import dataclass
-from itertools import product
+from typing import NamedTuple
 
 import numpy as np
 
 from positioning import compensation, geometry
-from positioning.camera import Rig, RigCamera
+from positioning.camera import Rig
 from positioning.lamps import LampMap
 from positioning.records import Fix, ObservationFrame, SolveFailure
 
@@ -113,16 +115,23 @@ class DltOptions:
 
 @dataclass(frozen=True)
 class _Obs:
-    """One detection ready for the DLT: the pixel in camera 1's virtual image and
-    the effective point (Lemma 1)."""
+    """N detections ready for the DLT, as arrays: each pixel in camera 1's virtual
+    image and its effective point (Lemma 1)."""
 
-    camera: int  # index in the rig
-    lamp_id: int
-    pixel: np.ndarray  # (2,) as observed by its own camera [px]
-    pixel_c1: np.ndarray  # (2,) re-imaged into camera 1's K and orientation [px]
-    point_eff: np.ndarray  # (3,) effective world point [m]
-    dc: np.ndarray  # (3,) camera displacement since the frame start (Eq. 14) [m]
-    elevation_rad: float  # elevation of the ray in the vehicle frame (nearness proxy)
+    camera: np.ndarray  # (N,) index in the rig
+    lamp_id: np.ndarray  # (N,)
+    lamp_m: np.ndarray  # (N, 3) the lamp's position, world [m]
+    pixel: np.ndarray  # (N, 2) as observed by its own camera [px]
+    pixel_c1: np.ndarray  # (N, 2) re-imaged into camera 1's K and orientation [px]
+    point_eff: np.ndarray  # (N, 3) effective world point [m]
+    dc: np.ndarray  # (N, 3) camera displacement since the frame start (Eq. 14) [m]
+    elevation_rad: np.ndarray  # (N,) elevation of the ray in the vehicle frame (nearness proxy)
+
+    def __len__(self) -> int:
+        return len(self.lamp_id)
+
+    def subset(self, idx) -> "_Obs":
+        return _Obs(*(getattr(self, k)[idx] for k in self.__dataclass_fields__))
 
 
 # --- linear algebra ------------------------------------------------------------------
@@ -130,14 +139,15 @@ class _Obs:
 def _normalise(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Hartley normalisation of (N, d) points: centroid to 0, mean distance sqrt(d).
     Returns the normalised homogeneous points (N, d + 1) and the (d+1, d+1) matrix."""
-    d = points.shape[1]
-    centre = points.mean(axis=0)
-    mean_dist = np.linalg.norm(points - centre, axis=1).mean()
-    s = np.sqrt(d) / mean_dist if mean_dist > 0 else 1.0
+    n, d = points.shape
+    centre = points.sum(axis=0) / n
+    diff = points - centre
+    mean_dist = float(np.sqrt((diff * diff).sum(axis=1)).sum()) / n
+    s = math.sqrt(d) / mean_dist if mean_dist > 0 else 1.0
     T = np.eye(d + 1)
     T[:d, :d] *= s
     T[:d, d] = -s * centre
-    homog = np.hstack([points, np.ones((len(points), 1))]) @ T.T
+    homog = np.hstack([points, np.ones((n, 1))]) @ T.T
     return homog, T
 
 
@@ -159,7 +169,8 @@ def dlt_matrix(pixels: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.n
     A[1::2, 0:4] = Xn
     A[1::2, 8:12] = -xn[:, 0:1] * Xn
     _, sv, Vt = np.linalg.svd(A, full_matrices=True)
-    sv = np.concatenate([sv, np.zeros(12 - len(sv))])
+    if len(sv) < 12:
+        sv = np.concatenate([sv, np.zeros(12 - len(sv))])
     P = np.linalg.inv(T) @ Vt[-1].reshape(3, 4) @ U  # undo the normalisation
     return P / np.linalg.norm(P), sv
 
@@ -171,7 +182,8 @@ def degeneracy(points: np.ndarray, sv: np.ndarray) -> str | None:
     """
     centred = points - points.mean(axis=0)
     s = np.linalg.svd(centred, compute_uv=False)
-    s = np.concatenate([s, np.zeros(3 - len(s))])
+    if len(s) < 3:
+        s = np.concatenate([s, np.zeros(3 - len(s))])
     if s[1] <= PLANAR_TOL * s[0]:
         return f"effective points are collinear (s2/s1 = {s[1] / s[0]:.1e} < {PLANAR_TOL:.0e})"
     if s[2] <= PLANAR_TOL * s[0]:
@@ -184,27 +196,30 @@ def degeneracy(points: np.ndarray, sv: np.ndarray) -> str | None:
     return None
 
 
+_MINORS = np.array([[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]])  # row i: the columns of P but column i
+
+
 def camera_from_projection(P: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     """Camera pose from P ~ K [R | -R C] with K known.
 
     Returns (camera_from_world rotation R (3, 3), centre C (3,) world [m], anisotropy).
-    C is the right null vector of P; R is the rotation nearest to K^-1 P[:, :3] with
-    the sign of P fixed so that det > 0. ``anisotropy`` = s1/s3 of K^-1 P[:, :3]: 1 for
-    a P that is a camera with this K, large when the linear solution is not one. A
-    camera at infinity (null vector with w = 0) raises ValueError.
+    C is the right null vector of P, (det[p2 p3 p4], -det[p1 p3 p4], det[p1 p2 p4],
+    -det[p1 p2 p3]) with p_i its columns (H&Z eq. 6.13); R is the rotation nearest to
+    K^-1 P[:, :3] with the sign of P fixed so that det > 0. ``anisotropy`` = s1/s3 of
+    K^-1 P[:, :3]: 1 for a P that is a camera with this K, large when the linear
+    solution is not one. A camera at infinity (null vector with w = 0) raises ValueError.
 
     >>> K = np.diag([1000.0, 1000.0, 1.0]); R0 = geometry.rotation_x(0.1)
     >>> R, C, a = camera_from_projection(-2 * K @ np.hstack([R0, -R0 @ [[1.0], [2.0], [3.0]]]), K)
     >>> np.allclose(R, R0), np.allclose(C, [1, 2, 3]), round(a, 12)
     (True, True, 1.0)
     """
-    _, _, Vt = np.linalg.svd(P)
-    c = Vt[-1]
+    c = np.linalg.det(P[:, _MINORS].transpose(1, 0, 2)) * [1.0, -1.0, 1.0, -1.0]
     if abs(c[3]) < 1e-12 * np.linalg.norm(c):
         raise ValueError("P has its centre at infinity")
     C = c[:3] / c[3]
     M = np.linalg.solve(K, P[:, :3])
-    if np.linalg.det(M) < 0:
+    if c[3] > 0:  # det M = det(P[:, :3]) / det K = -c4 / (fx fy)
         M = -M
     U, s, Wt = np.linalg.svd(M)
     return U @ Wt, C, float(s[0] / s[2])  # det(U Wt) = sign det(M) = +1
@@ -221,6 +236,36 @@ def _velocity(frame: ObservationFrame) -> np.ndarray | None:
     return compensation.velocity_along(frame.heading_rad, frame.speed_mps)
 
 
+class _RigArrays(NamedTuple):
+    """The rig's cameras (C of them) as stacked arrays, relative to a reference camera."""
+
+    f: np.ndarray  # (C, 2) focal lengths [px]
+    pp: np.ndarray  # (C, 2) principal points [px]
+    row_time: np.ndarray  # (C,) [s]
+    rays_to: np.ndarray  # (C, 6, 3) per camera j: K_ref R_ref_from_j (re-images its rays into the
+    #                       reference camera) over R_vehicle_from_j
+    offset: np.ndarray  # (C, 3) camera centre minus the reference camera's, vehicle frame [m]
+    R_cv: np.ndarray  # (C, 3, 3) camera_from_vehicle rotations
+    t_cv: np.ndarray  # (C, 3) camera_from_vehicle translations [m]
+
+
+@functools.lru_cache(maxsize=16)
+def _rig_arrays(rig: Rig, ref: int) -> _RigArrays:
+    """``_RigArrays`` of ``rig`` with camera ``ref`` as the reference (a rig is
+    immutable: computed once per rig)."""
+    cams, c1 = rig.cameras, rig.cameras[ref]
+    return _RigArrays(
+        f=np.array([c.intrinsics.focal_length_px for c in cams], dtype=float),
+        pp=np.array([c.intrinsics.principal_point_px for c in cams], dtype=float),
+        row_time=np.array([c.intrinsics.row_time_s for c in cams], dtype=float),
+        rays_to=np.stack([np.vstack([c1.intrinsics.K @ (c1.camera_from_vehicle @ c.vehicle_from_camera)[:3, :3],
+                                     c.vehicle_from_camera[:3, :3]]) for c in cams]),
+        offset=np.stack([c.vehicle_from_camera[:3, 3] - c1.vehicle_from_camera[:3, 3] for c in cams]),
+        R_cv=np.stack([c.camera_from_vehicle[:3, :3] for c in cams]),
+        t_cv=np.stack([c.camera_from_vehicle[:3, 3] for c in cams]),
+    )
+
+
 def _observations(
     frame: ObservationFrame,
     rig: Rig,
@@ -228,39 +273,48 @@ def _observations(
     cameras: list[int],
     velocity: np.ndarray | None,
     heading_rad: float | None,
-) -> list[_Obs]:
+) -> _Obs:
     """Effective points of every detection of ``cameras`` (rig indices) whose lamp is
-    in the map; the first detection of a lamp in a camera is kept (duplicates from
-    wrong IDs are dropped). ``velocity`` None = no compensation; ``heading_rad`` is
-    needed for any camera other than ``cameras[0]`` (dC in world coordinates)."""
-    ref = rig.cameras[cameras[0]]
-    out: list[_Obs] = []
-    seen: set = set()
+    in the map, in the frame's order; the first detection of a lamp in a camera is kept
+    (duplicates from wrong IDs are dropped). ``velocity`` None = no compensation;
+    ``heading_rad`` is needed for any camera other than ``cameras[0]`` (dC in world
+    coordinates)."""
+    index = {name: j for j, name in enumerate(rig.names)}
+    keep, seen = [], set()
     for d in frame.detections:
-        try:
-            j = rig.names.index(d.camera)
-        except ValueError:
-            continue
-        if j not in cameras or (j, d.lamp_id) in seen or not lamps.has(d.lamp_id):
+        j = index.get(d.camera)
+        if j is None or j not in cameras or (j, d.lamp_id) in seen or not lamps.has(d.lamp_id):
             continue
         seen.add((j, d.lamp_id))
-        cam = rig.cameras[j]
-        X = lamps.position_of([d.lamp_id])[0]
-        px = np.asarray(d.pixel, dtype=float)
-        dc = (np.zeros(3) if velocity is None  # Eq. 13-14
-              else compensation.displacement_m(compensation.row_times_s([d.row], cam.intrinsics.row_time_s), velocity)[0])
-        # camera j's ray re-imaged into the reference camera's K and orientation
-        c1_from_cj = (ref.camera_from_vehicle @ cam.vehicle_from_camera)[:3, :3]
-        ray_j = cam.intrinsics.rays(px[None])[0]
-        h = ref.intrinsics.K @ (c1_from_cj @ ray_j)
-        point = X - dc
-        if j != cameras[0]:
-            # Eq. 10/18: dC = C_j - C_1 in the world, from the rig offset and the heading
-            offset_v = cam.vehicle_from_camera[:3, 3] - ref.vehicle_from_camera[:3, 3]
-            point = point - geometry.rotation_z(heading_rad) @ offset_v
-        ray_v = cam.vehicle_from_camera[:3, :3] @ ray_j
-        out.append(_Obs(j, int(d.lamp_id), px, h[:2] / h[2], point, dc,
-                        float(np.arctan2(ray_v[2], np.hypot(ray_v[0], ray_v[1])))))
+        keep.append((j, d))
+    n = len(keep)
+    cam = np.array([j for j, _ in keep], dtype=np.int64)
+    ids = np.array([d.lamp_id for _, d in keep], dtype=np.int64)
+    px = np.array([d.pixel for _, d in keep], dtype=float).reshape(n, 2)
+    ra = _rig_arrays(rig, cameras[0])
+    dc = (np.zeros((n, 3)) if velocity is None  # Eq. 13-14
+          else compensation.displacement_m(compensation.row_times_s([d.row for _, d in keep], ra.row_time[cam]),
+                                           velocity))
+    X = lamps.position_of(ids) if n else np.zeros((0, 3))
+    point = X - dc
+    if heading_rad is not None:
+        # Eq. 10/18: dC = C_j - C_1 in the world, from the rig offset and the heading
+        Rz = geometry.rotation_z(heading_rad)
+        for j in set(cameras[1:]) & set(cam.tolist()):
+            point[cam == j] -= Rz @ ra.offset[j]
+    ray = np.ones((n, 3))  # camera-frame bearings, z = 1 (CameraIntrinsics.rays)
+    ray[:, :2] = (px - ra.pp[cam]) / ra.f[cam]
+    h = np.einsum("nij,nj->ni", ra.rays_to[cam], ray)  # camera j's ray re-imaged into camera 1, and in the vehicle
+    elevation = np.arctan2(h[:, 5], np.hypot(h[:, 3], h[:, 4]))
+    return _Obs(cam, ids, X, px, h[:, :2] / h[:, 2:3], point, dc, elevation)
+
+
+@functools.lru_cache(maxsize=None)
+def _choices(n: int) -> np.ndarray:
+    """Every choice of one of two copies for n lamps, (2^n, n) of 0/1, the first lamp's
+    bit the most significant (itertools.product order)."""
+    out = (np.arange(2**n)[:, None] >> np.arange(n - 1, -1, -1)) & 1
+    out.flags.writeable = False
     return out
 
 
@@ -270,7 +324,7 @@ def _thickness(points: np.ndarray) -> np.ndarray:
     return np.linalg.svd(centred, compute_uv=False)[..., -1]
 
 
-def select_paper(obs: list[_Obs], max_lamps: int | None = 6) -> list[_Obs]:
+def select_paper(obs: _Obs, max_lamps: int | None = 6) -> _Obs:
     """The LED selection of Sec. 3.3.2 (and Fig. 10), as implemented here.
 
     1. Nearer lamps first (Fig. 10: a near lamp's pixel carries more metres). The
@@ -288,30 +342,26 @@ def select_paper(obs: list[_Obs], max_lamps: int | None = 6) -> list[_Obs]:
     3. With fewer than 6 lamps every copy is used (paper: "the camera position can be
        determined with only 3 LEDs", 4 equations each).
     """
-    by_lamp: dict[int, list[_Obs]] = {}
-    for o in obs:
-        by_lamp.setdefault(o.lamp_id, []).append(o)
-    order = sorted(by_lamp, key=lambda i: -max(o.elevation_rad for o in by_lamp[i]))
-    if max_lamps is not None:
-        order = order[:max_lamps]
+    copies: dict[int, list[int]] = {}  # each lamp's detections, in order
+    for k, i in enumerate(obs.lamp_id.tolist()):
+        copies.setdefault(i, []).append(k)
+    elevation = obs.elevation_rad.tolist()
+    order = sorted(copies, key=lambda i: -max(elevation[k] for k in copies[i]))[:max_lamps]  # steepest first
     if len(order) < MIN_POINTS:
-        return [o for i in order for o in by_lamp[i]]
-    single = [by_lamp[i][0] for i in order if len(by_lamp[i]) == 1]
-    both = [by_lamp[i][:2] for i in order if len(by_lamp[i]) >= 2]
+        return obs.subset(np.array([k for i in order for k in copies[i]], dtype=np.int64))
+    chosen = [copies[i][0] for i in order if len(copies[i]) == 1]
+    both = np.array([copies[i][:2] for i in order if len(copies[i]) >= 2], dtype=np.int64).reshape(-1, 2)
     head, tail = both[:EXHAUSTIVE_MAX], both[EXHAUSTIVE_MAX:]
-    chosen = list(single)
-    if head:
-        fixed = np.array([o.point_eff for o in chosen]).reshape(-1, 3)
-        choices = np.array(list(product((0, 1), repeat=len(head))))  # (2^n, n)
-        cand = np.array([[pair[c].point_eff for pair, c in zip(head, row)] for row in choices])
-        cand = np.concatenate([np.broadcast_to(fixed, (len(choices),) + fixed.shape), cand], axis=1)
-        best = choices[int(np.argmax(_thickness(cand)))]
-        chosen += [pair[c] for pair, c in zip(head, best)]
+    X = obs.point_eff
+    if len(head):
+        n = len(head)
+        picked = head[np.arange(n), _choices(n)]  # (2^n, n) detection indices
+        cand = np.concatenate([np.broadcast_to(X[chosen], (len(picked), len(chosen), 3)), X[picked]], axis=1)
+        chosen += picked[int(np.argmax(_thickness(cand)))].tolist()
     for pair in tail:
-        pts = np.array([o.point_eff for o in chosen])
-        score = [_thickness(np.vstack([pts, o.point_eff])) for o in pair]
-        chosen.append(pair[int(np.argmax(score))])
-    return chosen
+        score = [_thickness(np.vstack([X[chosen], X[i]])) for i in pair]
+        chosen.append(int(pair[int(np.argmax(score))]))
+    return obs.subset(np.array(chosen, dtype=np.int64))
 
 
 # --- the fix ---------------------------------------------------------------------------
@@ -321,9 +371,8 @@ def _fix(
     P: np.ndarray,
     rig: Rig,
     ref: int,
-    used: list[_Obs],
-    all_obs: list[_Obs],
-    lamps: LampMap,
+    used: _Obs,
+    all_obs: _Obs,
     velocity: np.ndarray | None,
     max_anisotropy: float,
     max_rms_px: float,
@@ -340,44 +389,47 @@ def _fix(
         return SolveFailure(solver, "degenerate", (
             f"linear solution is not a camera with the calibrated K: s1/s3 of K^-1 P[:, :3] "
             f"= {anisotropy:.3g} > {max_anisotropy} (near-critical lamp configuration)"))
-    world_from_vehicle = geometry.transform(R_cw.T, C) @ cam1.camera_from_vehicle
-    ids = sorted({o.lamp_id for o in used})
-    errors = []
-    for o in (o for o in all_obs if o.lamp_id in ids):
-        cam: RigCamera = rig.cameras[o.camera]
-        X = lamps.position_of([o.lamp_id])[0]
-        # Lemma 1: seen from C_j + dc is seen as X - dc from the frame-start pose
-        p_cam = geometry.apply(geometry.invert(world_from_vehicle @ cam.vehicle_from_camera), (X - o.dc)[None])
-        if p_cam[0, 2] <= 0:
-            return SolveFailure(solver, "degenerate", f"solution puts lamp {o.lamp_id} behind camera {cam.name}")
-        errors.append(cam.intrinsics.project(p_cam)[0] - o.pixel)
-    rms = float(np.sqrt(np.mean(np.sum(np.square(errors), axis=1))))
+    ra = _rig_arrays(rig, ref)
+    R_wv, t_wv = R_cw.T @ ra.R_cv[ref], R_cw.T @ ra.t_cv[ref] + C  # world_from_vehicle = world_from_c1 c1_from_vehicle
+    ids = np.unique(used.lamp_id)
+    check = np.flatnonzero((all_obs.lamp_id[:, None] == ids).any(axis=1))  # every detection of those lamps
+    cam = all_obs.camera[check]
+    X = all_obs.lamp_m[check] - all_obs.dc[check]  # Lemma 1: seen from C_j + dc is seen as X - dc from the start pose
+    R_jw, t_jw = ra.R_cv @ R_wv.T, ra.R_cv @ (-R_wv.T @ t_wv) + ra.t_cv  # camera_from_world of each camera
+    p_cam = np.einsum("nij,nj->ni", R_jw[cam], X) + t_jw[cam]
+    behind = np.flatnonzero(p_cam[:, 2] <= 0)
+    if len(behind):
+        k = check[behind[0]]
+        return SolveFailure(solver, "degenerate", f"solution puts lamp {all_obs.lamp_id[k]} behind camera "
+                                                  f"{rig.cameras[all_obs.camera[k]].name}")
+    uv = ra.f[cam] * p_cam[:, :2] / p_cam[:, 2:] + ra.pp[cam]  # pinhole (CameraIntrinsics.project)
+    e = (uv - all_obs.pixel[check]).ravel()
+    rms = math.sqrt(float(e @ e) / len(check))
     if rms > max_rms_px:
         return SolveFailure(solver, "high_residual", (
             f"reprojection RMS {rms:.3g} px > {max_rms_px:g} px over the lamps used"))
-    R = world_from_vehicle[:3, :3]
     return Fix(
         solver=solver,
-        position_m=world_from_vehicle[:3, 3].copy(),
-        rotation=R,
-        heading_rad=geometry.heading_of(R),
+        position_m=t_wv,
+        rotation=R_wv,
+        heading_rad=geometry.heading_of(R_wv),
         reprojection_rms_px=rms,
         velocity_mps=None if velocity is None else velocity.copy(),
-        lamps_used=tuple(ids),
+        lamps_used=tuple(int(i) for i in ids),
         n_observations=len(used),
     )
 
 
-def _solve(solver: str, used: list[_Obs], rig, ref, all_obs, lamps, velocity, max_anisotropy,
+def _solve(solver: str, used: _Obs, rig, ref, all_obs, velocity, max_anisotropy,
            max_rms_px) -> Fix | SolveFailure:
     if len(used) < MIN_POINTS:
         return SolveFailure(solver, "too_few_lamps", f"{len(used)} effective points, need {MIN_POINTS}")
-    pts = np.array([o.point_eff for o in used])
-    P, sv = dlt_matrix(np.array([o.pixel_c1 for o in used]), pts)
+    pts = used.point_eff
+    P, sv = dlt_matrix(used.pixel_c1, pts)
     reason = degeneracy(pts, sv)
     if reason is not None:
         return SolveFailure(solver, "degenerate", reason)
-    return _fix(solver, P, rig, ref, used, all_obs, lamps, velocity, max_anisotropy, max_rms_px)
+    return _fix(solver, P, rig, ref, used, all_obs, velocity, max_anisotropy, max_rms_px)
 
 
 def solve_dlt(frame: ObservationFrame, rig: Rig, lamps: LampMap, options: DltOptions = DltOptions(compensation=False),
@@ -400,7 +452,7 @@ def solve_dlt(frame: ObservationFrame, rig: Rig, lamps: LampMap, options: DltOpt
     if o.compensation and velocity is None:
         return SolveFailure(name, "no_prior", "compensation needs velocity_mps, or speed_mps and heading_rad")
     obs = _observations(frame, rig, lamps, [ref], velocity, None)
-    return _solve(name, obs, rig, ref, obs, lamps, velocity, o.max_anisotropy, o.max_rms_px)
+    return _solve(name, obs, rig, ref, obs, velocity, o.max_anisotropy, o.max_rms_px)
 
 
 def solve_paper_dlt(frame: ObservationFrame, rig: Rig, lamps: LampMap, options: DltOptions = DltOptions(),
@@ -429,4 +481,4 @@ def solve_paper_dlt(frame: ObservationFrame, rig: Rig, lamps: LampMap, options: 
         return SolveFailure(name, "no_prior", "compensation needs velocity_mps or speed_mps")
     obs = _observations(frame, rig, lamps, [0, 1], velocity, frame.heading_rad)
     used = select_paper(obs, o.max_lamps)
-    return _solve(name, used, rig, 0, obs, lamps, velocity, o.max_anisotropy, o.max_rms_px)
+    return _solve(name, used, rig, 0, obs, velocity, o.max_anisotropy, o.max_rms_px)

@@ -65,7 +65,7 @@ def test_paper_dlt_equal_heights_design_matrix_null_space(table1, straight_100km
     (frame, _), = _frames(rig, lamps, straight_100kmh, 1, 0.0, 1.0)
     obs = dlt._observations(frame, rig, lamps, [0, 1], dlt._velocity(frame), frame.heading_rad)
     used = dlt.select_paper(obs)
-    _, sv = dlt.dlt_matrix(np.array([o.pixel_c1 for o in used]), np.array([o.point_eff for o in used]))
+    _, sv = dlt.dlt_matrix(used.pixel_c1, used.point_eff)
     rel = sv / sv[0]
     print("\nequal heights, noise-free: sigma_k/sigma_1 =", np.array2string(rel, precision=2))
     assert rel[7] > 1e-4  # 8 well-determined directions ...
@@ -168,18 +168,18 @@ def test_select_paper_one_copy_per_lamp_nearest_first(table1, straight_100kmh):
     (frame, truth), = _frames(rig, lamps, straight_100kmh, 1, 0.0, 1.0)
     obs = dlt._observations(frame, rig, lamps, [0, 1], dlt._velocity(frame), frame.heading_rad)
     used = dlt.select_paper(obs, max_lamps=6)
-    ids = [o.lamp_id for o in used]
+    ids = used.lamp_id.tolist()
     assert len(ids) == len(set(ids)) == 6
-    assert {o.camera for o in used} == {0, 1}  # both cameras contribute
+    assert set(used.camera.tolist()) == {0, 1}  # both cameras contribute
     # the six are the nearest lamps ahead of the vehicle (ranked by ray elevation)
     ahead = [int(i) for i in lamps.ids if lamps.position_of([i])[0][1] > truth.position_m[1] + 5]
     dist = {i: np.linalg.norm(lamps.position_of([i])[0][:2] - truth.position_m[:2]) for i in ahead}
-    seen = {o.lamp_id for o in obs}
+    seen = set(obs.lamp_id.tolist())
     nearest = sorted((i for i in dist if i in seen), key=dist.get)[:6]
     assert set(ids) == set(nearest)
     # with all lamps each still contributes once
     every = dlt.select_paper(obs, max_lamps=None)
-    assert len(every) == len({o.lamp_id for o in obs})
+    assert len(every) == len(set(obs.lamp_id.tolist()))
 
 
 # --- single-camera dlt -------------------------------------------------------------
