@@ -40,10 +40,12 @@ Sensor noise (``noise = "sensor"``)
     The charge of a pixel is Poisson(c (H_led + H_bg)) photo-electrons plus N(0,
     read_noise_e) read noise, clipped to [0, full well]; c [e- per cd s/m^2] puts
     ``full_well_e`` at the exposure the tone curve maps to grey 255 at ISO 100; the
-    charge goes back to exposure (e / c) and through the paper's tone curve. Drawn
-    afresh for every frame by ``default_rng([seed, crc32(camera name), frame index,
-    SENSOR_STREAM])``: independent from frame to frame, reproducible bit for bit
-    (``ExposureModel.frame``).
+    charge goes back to exposure (e / c) and through the paper's tone curve. A pixel
+    without LED light takes its grey from one uniform byte (``background_lut``, bytes
+    of SplitMix64, ``drive_sim.background_noise``), a lit pixel is drawn exactly.
+    Drawn afresh for every frame, keyed by ``default_rng([seed, crc32(camera name),
+    frame index, SENSOR_STREAM])``: independent from frame to frame, reproducible bit
+    for bit (``ExposureModel.frame``).
 
 Paper noise (``noise = "paper"``, paper 4.2.1)
     t_bg -> t_bg * (1 + U(0, nf)) and H_led -> H_led * (1 + U'(0, nf)) per pixel, U, U'
@@ -77,7 +79,6 @@ import zlib
 from dataclasses import dataclass
 from typing import Callable
 
-import cv2
 import numpy as np
 from scipy import ndimage, stats
 
@@ -220,6 +221,16 @@ class ExposureModel:
         lut.setflags(write=False)
         return lut
 
+    @functools.cached_property
+    def _background_pairs(self) -> np.ndarray:
+        """(65536,) uint16: ``background_lut`` of two bytes at once (``background_noise.fill``):
+        entry v holds the grey of byte v & 255 in its low byte, of byte v >> 8 in its high."""
+        v = np.arange(65536)
+        lut = self.background_lut.astype(np.uint16)
+        pairs = lut[v & 255] | (lut[v >> 8] << 8)
+        pairs.setflags(write=False)
+        return pairs
+
     # --- the frame -----------------------------------------------------------------
     def frame(self, camera_name: str, frame_index: int, shape: tuple[int, int], flat: np.ndarray, h_led: np.ndarray) -> np.ndarray:
         """The camera's grey frame (H, W) uint8 from the LED exposure ``h_led`` (M,)
@@ -228,17 +239,19 @@ class ExposureModel:
         index) and the exposure: both renderers call it.
 
         sensor: one generator ``default_rng([seed, crc32(name), frame, SENSOR_STREAM])``
-        draws, in this order, one byte per pixel for the background (``background_lut``),
-        then Poisson(mean charge) and N(0, read noise) for the pixels with LED light (in
-        flat-index order). Fresh draws every frame: frames are independent.
+        draws, in this order, the 64-bit key of the background's bytes (one per pixel,
+        ``background_noise.fill`` through ``background_lut``), then Poisson(mean charge)
+        and N(0, read noise) for the pixels with LED light (in flat-index order). Fresh
+        draws every frame: frames are independent.
         paper: the seeded texture read at the frame's offsets (module docstring).
         """
         H, W = shape
         if self.noise == "sensor":
+            from drive_sim import background_noise  # numba (~0.5 s to load): for sensor noise only
+
             rng = np.random.default_rng([int(self.seed), zlib.crc32(camera_name.encode()), int(frame_index), SENSOR_STREAM])
-            # one raw 64-bit draw per 8 pixels, mapped in place (no second 8.6 MB frame)
-            img = rng.bit_generator.random_raw(-(-H * W // 8)).view(np.uint8)[:H * W].reshape(H, W)
-            cv2.LUT(img, self.background_lut, dst=img)
+            img = np.empty((H, W), np.uint8)
+            background_noise.fill(img.reshape(-1), self._background_pairs, np.uint64(rng.bit_generator.random_raw()))
             keep = h_led > 0
             flat, h = flat[keep], h_led[keep]
             if len(flat):

@@ -216,6 +216,87 @@ def test_background_lut_is_the_exact_grey_distribution_within_its_quantisation()
     assert 0.5 * np.abs(p_exact - p_lut).sum() < (levels + 1) / 512 + 0.003
 
 
+def _splitmix64(key: int, i: int) -> int:
+    """SplitMix64's word i after ``key`` in Python integers (Steele, Lea & Flood 2014)."""
+    z = (key + (i + 1) * 0x9E3779B97F4A7C15) & (2**64 - 1)
+    z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & (2**64 - 1)
+    z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & (2**64 - 1)
+    return z ^ (z >> 31)
+
+
+def test_background_bytes_are_splitmix64_words():
+    """Through an identity table the background's bytes are SplitMix64's words after the
+    key, lowest byte first (the generator in Python integers, whose first word after key
+    0 is the published 0xE220A8397B1DCDAF); 805 pixels end with 5 bytes of word 100."""
+    from drive_sim import background_noise
+
+    assert _splitmix64(0, 0) == 0xE220A8397B1DCDAF
+    identity = np.arange(65536, dtype=np.uint16)  # entry v: byte v & 255 low, v >> 8 high
+    identity.setflags(write=False)
+    key = 0x0123456789ABCDEF
+    out = np.empty(805, np.uint8)
+    background_noise.fill(out, identity, np.uint64(key))
+    words = np.array([_splitmix64(key, i) for i in range(101)], dtype="<u8")
+    assert np.array_equal(out, words.view(np.uint8)[:805])
+
+
+def _background_frames(model, frames, camera="cam", shape=(480, 720)):
+    empty = (np.zeros(0, np.int64), np.zeros(0))
+    return [model.frame(camera, k, shape, *empty).astype(float) for k in frames]
+
+
+@pytest.mark.parametrize("background_cd_m2, lam_e, grey, grey_std", [
+    (1000.0, 91.77, 62.84, 3.14),  # shot noise 9.6 e- over read noise 3 e-
+    (4000.0, 367.1, 118.0, 2.85),  # 19.2 e- over 3 e-: the relative noise halves for 4x the charge
+])
+def test_background_noise_is_shot_and_read_noise_of_its_charge(background_cd_m2, lam_e, grey, grey_std):
+    """A frame without lamps, ISO 100, f/4, 1/2000 s, 2000 e- full well (183 e- per cd
+    s/m^2): the charge is lam = L t c e-, its grey g = 118 (L t / 2)^(1 / 2.2) and,
+    linearised, the grey std g / 2.2 * sqrt(lam + 3^2) / lam with 1/12 of rounding added.
+    345,600 pixels: the mean within 0.5 grey (the tone curve's curvature over +-3 sigma
+    lowers it by ~0.1), the std within 10 % (linearisation); the grey histogram is the
+    background table's (one uniform byte per pixel: chi-square p > 1e-4)."""
+    sc = small(effects__background_luminance_cd_m2=background_cd_m2, effects__full_well_e=2000.0)
+    m = model_of(sc)
+    assert m.background_exposure * m.electrons_per_exposure == pytest.approx(lam_e, rel=1e-3)
+    (img,) = _background_frames(m, (5,))
+    assert img.mean() == pytest.approx(grey, abs=0.5)
+    assert 0.9 * grey_std < img.std() < 1.1 * grey_std
+    levels = np.flatnonzero(np.bincount(m.background_lut, minlength=256))
+    expected = np.bincount(m.background_lut, minlength=256)[levels] / 256 * img.size
+    observed = np.bincount(img.astype(int).ravel(), minlength=256)[levels]
+    assert observed.sum() == img.size
+    assert stats.chisquare(observed, expected).pvalue > 1e-4
+
+
+def test_background_noise_of_a_dark_frame_is_read_noise():
+    """No light (L_bg = 0): the charge is N(0, 3 e-) read noise, clipped at 0, and grey 1
+    starts at 0.002 e- (ISO 100, 2000 e- full well): half the pixels are black, and the
+    lit half's greys are those of |N(0, 3)| (against 1e6 numpy draws of it: means within
+    0.05 grey)."""
+    sc = small(effects__background_luminance_cd_m2=0.0, effects__full_well_e=2000.0)
+    m = model_of(sc)
+    (img,) = _background_frames(m, (2,))
+    assert (img == 0).mean() == pytest.approx(0.5, abs=1 / 256 + 4 * 0.5 / np.sqrt(img.size))
+    draws = m.sensor_grey(np.abs(np.random.default_rng(0).normal(0.0, m.read_noise_e, 1_000_000)))
+    assert img[img > 0].mean() == pytest.approx(draws.mean(), abs=0.05)
+
+
+def test_background_noise_is_independent_between_pixels_frames_and_cameras():
+    """Background at grey ~63 (std ~3): the correlation of frames 7 and 8, of cameras "a"
+    and "b" at frame 7, and within frame 7 of pixels 1 to 8 columns apart (bytes of one
+    64-bit word and of the next) and one row apart: |r| < 4 / sqrt(N) each (four standard
+    errors of independent pixels). Frame 7 again: the same bit for bit."""
+    m = model_of(small(effects__background_luminance_cd_m2=1000.0, effects__full_well_e=2000.0))
+    a7, a8, a7_again = _background_frames(m, (7, 8, 7), "a")
+    (b7,) = _background_frames(m, (7,), "b")
+    assert np.array_equal(a7, a7_again)
+    pairs = [(a7, a8), (a7, b7), (a7[1:], a7[:-1])] + [(a7[:, d:], a7[:, :-d]) for d in range(1, 9)]
+    for x, y in pairs:
+        r = np.corrcoef(x.ravel(), y.ravel())[0, 1]
+        assert abs(r) < 4.0 / np.sqrt(x.size), r
+
+
 # --- one exposure model per camera ---------------------------------------------------
 
 def test_a_rig_of_two_different_cameras_renders_each_with_its_own_settings():

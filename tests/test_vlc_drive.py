@@ -91,18 +91,19 @@ def test_recording_draws_ids_and_counts(tmp_path):
 # used, the IDs decoded), recorded before the identify stage was optimised for the 3 ms
 # budget (issue 9): vectorised decoding and row profiles must not change a single ID.
 # (A change to the renderer or the street changes this too: regenerate it then, after
-# checking the IDs against the truth.)
+# checking the IDs against the truth. Regenerated for the background noise's SplitMix64
+# bytes: one dim blob more or less in frames 3, 8 and 9, every ID used still right.)
 FIRST_FRAMES = [
     (18, [], []),
     (18, [], []),
     (18, [], []),
-    (18, [], []),
+    (19, [], []),
     (20, [], []),
     (21, [3, 3, 4, 4, 5, 5, 6, 6, 7, 7, 23, 23, 24, 24, 25, 25, 26, 26, 27, 27, 28], [23]),
     (19, [3, 4, 4, 5, 5, 6, 6, 7, 8, 23, 23, 24, 24, 25, 25, 26, 27, 27, 28], [23]),
     (17, [3, 4, 4, 5, 5, 6, 7, 23, 23, 24, 24, 25, 25, 26, 26, 27, 28], [23]),
-    (21, [3, 4, 4, 5, 5, 6, 6, 7, 8, 9, 23, 23, 24, 24, 25, 25, 26, 27, 27, 28, 28], [23]),
-    (18, [4, 4, 5, 5, 6, 6, 7, 7, 23, 23, 24, 24, 25, 25, 26, 27, 27, 28], [23]),
+    (20, [3, 4, 4, 5, 5, 6, 6, 7, 8, 9, 23, 23, 24, 24, 25, 25, 26, 27, 27, 28], [23]),
+    (17, [4, 4, 5, 5, 6, 6, 7, 7, 23, 23, 24, 24, 25, 25, 26, 27, 28], [23]),
 ]
 
 
