@@ -130,10 +130,10 @@ def test_an_interrupted_export_keeps_the_frames_done_in_its_partial_folder(small
 
     step = loop.Drive.step
 
-    def step_until_the_signal(self, k):  # SIGHUP while frame 3 is driven
+    def step_until_the_signal(self, k, rendered=None):  # SIGHUP while frame 3 is driven
         if k == 3:
             raise Interrupted(signal.SIGHUP)
-        return step(self, k)
+        return step(self, k, rendered)
 
     monkeypatch.setattr(loop.Drive, "step", step_until_the_signal)
     log = tmp_path / "log"
