@@ -470,14 +470,16 @@ class CameraRenderer:
         if cells > 1:
             h = ndimage.correlate1d(h, self.psf_k, mode="constant", cval=0.0)
             h = _sum_runs(h, cells)  # box g: (cells n_lit, n_c) from base[g] / cells
-            # column-major, each column of cells n_r cells with cells m empty above and below
+            # column-major: each box column holds cells n_r cells, the first and last cells m
+            # of them the empty margins; box g's cell (i, j) of step 2 goes to cell i + cells m
+            # of its column j
             rc = cells * n_r
             col_base = (rc * n_c).cumsum() - rc * n_c
-            g_e = np.arange(len(size)).repeat(size // cells)
+            g_e = np.arange(len(size)).repeat(size // cells)  # box of each cell of step 2
             i, j = np.divmod(np.arange(len(h)) - (base // cells).take(g_e), n_c.take(g_e))
-            cols_major = np.zeros(int(col_base[-1] + rc[-1] * n_c[-1]))
-            cols_major[col_base.take(g_e) + j * rc.take(g_e) + (i + cells * m)] = h
-            h = _sum_runs(ndimage.correlate1d(cols_major, self.psf_k, mode="constant", cval=0.0), cells)
+            by_column = np.zeros(int(col_base[-1] + rc[-1] * n_c[-1]))
+            by_column[col_base.take(g_e) + j * rc.take(g_e) + (i + cells * m)] = h
+            h = _sum_runs(ndimage.correlate1d(by_column, self.psf_k, mode="constant", cval=0.0), cells)
         # pixel (r, c) of box g: buffer base_px[g] + (c - c0) n_r + (r - r0) (column-major,
         # cells > 1) or + (r - r0) n_c + (c - c0) (row-major)
         base_px = (n_r * n_c).cumsum() - n_r * n_c
