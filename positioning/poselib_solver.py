@@ -17,7 +17,10 @@ rig frame = the vehicle frame), so its answer rig_from_world is the vehicle pose
 
 from __future__ import annotations
 
+import functools
+import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -64,7 +67,21 @@ def unavailable_reason() -> str | None:
     return None
 
 
-def _poselib_rig(rig: Rig):
+class _PoseLibRig(NamedTuple):
+    """The rig in PoseLib's terms, and stacked for the residuals (C cameras)."""
+
+    cameras: list  # PoseLib camera dicts (PINHOLE [fx, fy, cx, cy])
+    exts: list  # poselib.CameraPose cam_from_rig, the rig frame being the vehicle frame
+    R_cv: np.ndarray  # (C, 3, 3) camera_from_vehicle rotations
+    t_cv: np.ndarray  # (C, 3) camera_from_vehicle translations [m]
+    f: np.ndarray  # (C, 2) focal lengths [px]
+    pp: np.ndarray  # (C, 2) principal points [px]
+    row_time: np.ndarray  # (C,) [s]
+
+
+@functools.lru_cache(maxsize=16)
+def _poselib_rig(rig: Rig) -> _PoseLibRig:
+    """``_PoseLibRig`` of ``rig``, once per rig (a Rig is immutable)."""
     import poselib
 
     cameras, exts = [], []
@@ -76,7 +93,11 @@ def _poselib_rig(rig: Rig):
         ext = poselib.CameraPose()
         ext.R, ext.t = T[:3, :3], T[:3, 3]
         exts.append(ext)
-    return cameras, exts
+    T = np.stack([cam.camera_from_vehicle for cam in rig])
+    return _PoseLibRig(cameras, exts, T[:, :3, :3], T[:, :3, 3],
+                       np.array([cam.intrinsics.focal_length_px for cam in rig], dtype=float),
+                       np.array([cam.intrinsics.principal_point_px for cam in rig], dtype=float),
+                       np.array([cam.intrinsics.row_time_s for cam in rig], dtype=float))
 
 
 def solve_poselib(frame: ObservationFrame, rig: Rig, lamps: LampMap, options: PoseLibOptions = PoseLibOptions(),
@@ -94,13 +115,14 @@ def solve_poselib(frame: ObservationFrame, rig: Rig, lamps: LampMap, options: Po
         return SolveFailure(name, "unsupported", missing)
     import poselib
 
-    names = set(rig.names)
-    alien = sorted({d.camera for d in frame.detections if d.camera not in names})
+    index = {cam.name: k for k, cam in enumerate(rig)}
+    alien = sorted({d.camera for d in frame.detections if d.camera not in index})
     if alien:
         return SolveFailure(name, "unsupported", f"detections from cameras not in the rig: {alien}")
-    per_cam = [[d for d in frame.detections if d.camera == cam.name and lamps.has(d.lamp_id)] for cam in rig]
-    n_obs = sum(len(p) for p in per_cam)
-    n_lamps = len({d.lamp_id for p in per_cam for d in p})
+    known = [d for d in frame.detections if lamps.has(d.lamp_id)]
+    by_camera = np.argsort([index[d.camera] for d in known], kind="stable")  # each camera's in the frame's order
+    keep = [known[i] for i in by_camera]
+    n_obs, n_lamps = len(keep), len({d.lamp_id for d in keep})
     if n_obs < 4 or n_lamps < 3:
         return SolveFailure(name, "too_few_lamps", f"{n_obs} observations of {n_lamps} known lamps (need >= 4 of >= 3)")
     velocity = None
@@ -112,54 +134,51 @@ def solve_poselib(frame: ObservationFrame, rig: Rig, lamps: LampMap, options: Po
         else:
             velocity = compensation.velocity_along(frame.heading_rad, frame.speed_mps)
     yaw_rate = float(frame.yaw_rate_rps or 0.0) if o.compensation else 0.0
-    uv = [np.array([d.pixel for d in p], dtype=float).reshape(-1, 2) for p in per_cam]
-    X = [lamps.position_of([d.lamp_id for d in p]) if p else np.zeros((0, 3)) for p in per_cam]
-    dt = [compensation.row_times_s([d.row for d in p], cam.intrinsics.row_time_s) for p, cam in zip(per_cam, rig)]
-    cameras, exts = _poselib_rig(rig)
+    pl = _poselib_rig(rig)
+    cam = np.array([index[d.camera] for d in keep], dtype=np.int64)
+    split = np.cumsum(np.bincount(cam, minlength=len(rig)))[:-1]  # where each camera's observations start
+    uv = np.array([d.pixel for d in keep], dtype=float)
+    X = lamps.position_of([d.lamp_id for d in keep])
+    dt = compensation.row_times_s([d.row for d in keep], pl.row_time[cam])
     ransac = {"max_reproj_error": float(o.max_reproj_error_px), "seed": int(o.seed)}
 
     def shifted(w, anchor):
-        if velocity is None:
-            return X
-        return [compensation.shift_lamps(x, t, velocity, w, anchor) if len(x) else x for x, t in zip(X, dt)]
+        return X if velocity is None else compensation.shift_lamps(X, dt, velocity, w, anchor)
 
     def estimate(points3):
-        pose, info = poselib.estimate_generalized_absolute_pose(uv, points3, exts, cameras, ransac, {})
-        return geometry.invert(geometry.transform(np.asarray(pose.R), np.asarray(pose.t))), info
+        pose, info = poselib.estimate_generalized_absolute_pose(np.split(uv, split), np.split(points3, split),
+                                                                pl.exts, pl.cameras, ransac, {})
+        return np.asarray(pose.R), np.asarray(pose.t), info  # vehicle_from_world
 
     anchor = None if frame.position_prior_m is None else np.asarray(frame.position_prior_m, dtype=float)
     if yaw_rate and anchor is None and velocity is not None:  # the turn's anchor from a first solve
-        anchor = estimate(shifted(0.0, None))[0][:3, 3]
+        R_vw, t_vw, _ = estimate(shifted(0.0, None))
+        anchor = -R_vw.T @ t_vw
     pts3 = shifted(yaw_rate, anchor)
-    world_from_vehicle, info = estimate(pts3)
-    inliers = [np.asarray(m, dtype=bool) for m in info.get("inliers", [])]
-    n_in = int(sum(m.sum() for m in inliers))
+    R_vw, t_vw, info = estimate(pts3)
+    inl = np.flatnonzero(np.concatenate([np.asarray(m, dtype=bool) for m in info.get("inliers", [])] or [[]]))
+    n_in = len(inl)
     if n_in < o.min_inliers:
         return SolveFailure(name, "no_consensus", f"{n_in} of {n_obs} observations are PoseLib inliers "
                                                   f"(need {o.min_inliers})")
-    errors, used = [], set()
-    for cam, u, x, p, m in zip(rig, uv, pts3, per_cam, inliers):
-        if not m.any():
-            continue
-        px = cam.project_world(world_from_vehicle, x[m])
-        errors.append(np.linalg.norm(px - u[m], axis=1))
-        used |= {d.lamp_id for d, keep in zip(p, m) if keep}
-    e = np.concatenate(errors)
-    rms = float(np.sqrt(np.mean(e**2)))
-    if not np.isfinite(rms):
+    c = cam[inl]
+    p_cam = np.einsum("nij,nj->ni", pl.R_cv[c], pts3[inl] @ R_vw.T + t_vw) + pl.t_cv[c]
+    if not np.all(p_cam[:, 2] > 0):
         return SolveFailure(name, "no_convergence", "solution puts lamps behind a camera")
+    e = (pl.f[c] * p_cam[:, :2] / p_cam[:, 2:] + pl.pp[c] - uv[inl]).ravel()  # pinhole (CameraIntrinsics.project)
+    rms = math.sqrt(float(e @ e) / n_in)
     if rms > o.max_rms_px:
         return SolveFailure(name, "high_residual", f"reprojection RMS {rms:.3g} px > {o.max_rms_px:g} px over {n_in} inliers")
-    R = world_from_vehicle[:3, :3]
+    R = R_vw.T  # world_from_vehicle
     return Fix(
         solver=name,
-        position_m=world_from_vehicle[:3, 3].copy(),
+        position_m=-R @ t_vw,
         rotation=R,
         heading_rad=geometry.heading_of(R),
         reprojection_rms_px=rms,
         velocity_mps=None if velocity is None else velocity.copy(),
         yaw_rate_rps=yaw_rate if o.compensation else None,
-        lamps_used=tuple(sorted(int(i) for i in used)),
+        lamps_used=tuple(sorted({keep[i].lamp_id for i in inl})),
         n_observations=n_in,
         n_rejected=n_obs - n_in,
     )
