@@ -60,7 +60,7 @@ def displacement_m(dt_s, velocity_mps, yaw_rate_rps: float = 0.0) -> np.ndarray:
     v = np.asarray(velocity_mps, dtype=float).reshape(3)
     dp = dt[:, None] * v
     if yaw_rate_rps:
-        dp = dp + 0.5 * yaw_rate_rps * (dt**2)[:, None] * np.array([-v[1], v[0], 0.0])
+        dp += (0.5 * yaw_rate_rps * dt**2)[:, None] * (-v[1], v[0], 0.0)
     return dp
 
 
@@ -69,7 +69,11 @@ def unrotate_yaw(vectors: np.ndarray, angle_rad) -> np.ndarray:
     a = np.asarray(angle_rad, dtype=float)
     ca, sa = np.cos(a), np.sin(a)
     D = np.asarray(vectors, dtype=float)
-    return np.stack([ca * D[:, 0] + sa * D[:, 1], -sa * D[:, 0] + ca * D[:, 1], D[:, 2]], axis=1)
+    out = np.empty_like(D)
+    out[:, 0] = ca * D[:, 0] + sa * D[:, 1]
+    out[:, 1] = -sa * D[:, 0] + ca * D[:, 1]
+    out[:, 2] = D[:, 2]
+    return out
 
 
 def shift_lamps(points_m, dt_s, velocity_mps, yaw_rate_rps: float = 0.0, anchor_m=None) -> np.ndarray:

@@ -75,6 +75,7 @@ camera, moves the fix by its sensitivity (J'J)^-1 J' J_e (``tests/test_rig.py``)
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -361,7 +362,8 @@ class _Model:
             HA[:, :, 0] += half_wdt2 * H[:, :, 1]
             HA[:, :, 1] -= half_wdt2 * H[:, :, 0]
             Jrot += speed * HA @ geometry.skew(fwd)  # (-H A)(-speed [f]x)
-        J[:, :, 3:6] = Jrot @ _left_jacobian(x[3:6])
+        phi = x[3:6]
+        J[:, :, 3:6] = Jrot @ _left_jacobian(phi) if phi.any() else Jrot  # J_l(0) = I
         k = 6
         if self.est_speed:
             J[:, :, k] = -HA @ fwd  # d pixel / d speed = -H A f
@@ -407,6 +409,19 @@ class _Evaluations:
         return self.J
 
 
+@functools.lru_cache(maxsize=16)
+def _cameras(rig: Rig) -> tuple[np.ndarray, ...]:
+    """The rig's C cameras stacked: camera_from_vehicle rotations (C, 3, 3), camera
+    centres in the vehicle frame (C, 3) [m], focal lengths and principal points (C, 2)
+    [px], row times (C,) [s]; once per rig (a Rig is immutable)."""
+    cams = list(rig)
+    return (np.stack([c.vehicle_from_camera[:3, :3].T for c in cams]),
+            np.stack([c.vehicle_from_camera[:3, 3] for c in cams]),
+            np.array([c.intrinsics.focal_length_px for c in cams], dtype=float),
+            np.array([c.intrinsics.principal_point_px for c in cams], dtype=float),
+            np.array([c.intrinsics.row_time_s for c in cams], dtype=float))
+
+
 def _gather(frame: ObservationFrame, rig: Rig, lamps: LampMap, compensate: bool):
     """Observations of the frame whose camera is in the rig and whose lamp is in the map."""
     names = {cam.name: k for k, cam in enumerate(rig)}
@@ -420,23 +435,18 @@ def _gather(frame: ObservationFrame, rig: Rig, lamps: LampMap, compensate: bool)
     uv = np.array([det.pixel for det in keep], dtype=float).reshape(n, 2)
     if not np.all(np.isfinite(uv)):
         return None, "non-finite pixel coordinates"
-    cams = list(rig)
-    R_cv = np.stack([c.vehicle_from_camera[:3, :3].T for c in cams])
-    t_vc = np.stack([c.vehicle_from_camera[:3, 3] for c in cams])
-    f = np.array([c.intrinsics.focal_length_px for c in cams], dtype=float)
-    c0 = np.array([c.intrinsics.principal_point_px for c in cams], dtype=float)
-    row_time = np.array([c.intrinsics.row_time_s for c in cams])
-    rows = np.array([det.row for det in keep], dtype=float)
-    dt = compensation.row_times_s(rows, row_time[cam]) if compensate else np.zeros(n)
+    R_cv, t_vc, f, c0, row_time = _cameras(rig)
+    dt = compensation.row_times_s([det.row for det in keep], row_time[cam]) if compensate else np.zeros(n)
     X = lamps.position_of(ids) if n else np.zeros((0, 3))
     return _Data(cam, ids, X, uv, dt, R_cv[cam], t_vc[cam], f[cam], c0[cam]), ""
 
 
 def _vehicle_from_camera_pose(R_cw: np.ndarray, t_cw: np.ndarray, camera) -> tuple[np.ndarray, np.ndarray]:
-    """(R, p) of world_from_vehicle from a camera_from_world pose and the mounting."""
-    world_from_camera = geometry.invert(geometry.transform(R_cw, t_cw))
-    T = world_from_camera @ camera.camera_from_vehicle
-    return T[:3, :3], T[:3, 3]
+    """(R, p) of world_from_vehicle from a camera_from_world pose and the mounting:
+    R = R_wc R_cv, p = R_wc (t_cv - t_cw) with R_wc = R_cw' and t_cv = -R_cv t_vc."""
+    V = camera.vehicle_from_camera
+    R_cv = V[:3, :3].T
+    return R_cw.T @ R_cv, -R_cw.T @ (R_cv @ V[:3, 3] + t_cw)
 
 
 def _shifted_points(d: _Data, model: _Model, R: np.ndarray, p: np.ndarray, speed: float, omega: float):
@@ -638,9 +648,10 @@ class _RigProblem:
             it += 1
             sel = usable[rng.choice(len(usable), p=weights)]
             pick = rng.choice(sel, size=3, replace=False)
-            if len(np.unique(d.lamp_ids[pick])) < 3:
+            if len(set(d.lamp_ids[pick].tolist())) < 3:
                 continue
-            if np.linalg.norm(np.cross(d.X[pick[1]] - d.X[pick[0]], d.X[pick[2]] - d.X[pick[0]])) < P3P_MIN_AREA_M2:
+            (a0, a1, a2), (b0, b1, b2) = (d.X[pick[1:]] - d.X[pick[0]]).tolist()
+            if math.hypot(a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0) < P3P_MIN_AREA_M2:  # |a x b|
                 continue
             camera = self.rig.cameras[int(d.cam[pick[0]])]
             for R, p in _p3p_hypotheses(d.subset(pick), camera, self.model, self.speed, self.omega):
@@ -736,8 +747,8 @@ class _RigProblem:
         r, z, J = at.residuals(pr, sub), pr.pc[:, 2], at.jacobian(x, pr, sub)
         if with_ds:
             Js, J = J[:, 6], np.delete(J, 6, axis=1)
-        e, _ = _msac(r, z, np.inf)
-        rms = float(np.sqrt(np.mean(e**2)))
+        r_px = r[: 2 * len(z)]
+        rms = math.sqrt(float(r_px @ r_px) / len(z))
         if not np.all(z > 0):
             return SolveFailure(name, "no_convergence", "solution puts lamps behind a camera")
         if rms > o.max_rms_px:
@@ -748,7 +759,8 @@ class _RigProblem:
             cov = o.pixel_noise_px**2 * np.linalg.inv(JtJ)  # sigma^2 (J'J)^-1
         except np.linalg.LinAlgError:
             return SolveFailure(name, "degenerate", "the lamps seen do not determine the pose (singular normal matrix)")
-        if np.linalg.cond(JtJ) > MAX_CONDITION or not np.all(np.isfinite(cov)):
+        s = np.linalg.svd(JtJ, compute_uv=False)
+        if not s[0] <= MAX_CONDITION * s[-1] or not np.all(np.isfinite(cov)):  # condition number s1 / sP
             return SolveFailure(name, "degenerate", "the lamps seen do not determine the pose (ill-conditioned)")
         inv = cov / o.pixel_noise_px**2  # (J'J)^-1
         if o.map_std_m > 0:
@@ -772,7 +784,7 @@ class _RigProblem:
             if o.speed_consider_fraction > 0:
                 # "consider" covariance: the speed's own error (std = fraction x reading)
                 consider_std = o.speed_consider_fraction * abs(h.speed_mps)
-                cov = cov + consider_std**2 * np.outer(dx_ds, dx_ds)
+                cov = cov + consider_std**2 * (dx_ds[:, None] * dx_ds)
         pos_std = np.sqrt(np.clip(np.diag(cov)[:3], 0, None))
         if pos_std.max() > o.max_position_std_m:
             return SolveFailure(name, "degenerate", f"position std {pos_std.max():.3g} m > {o.max_position_std_m:g} m: "
@@ -855,10 +867,11 @@ def solve_rig(frame: ObservationFrame, rig: Rig, lamps: LampMap, options: RigOpt
     model, speed, omega = motion
     problem = _RigProblem(d, model, rig, o, speed, omega)
 
-    n_obs, n_lamps = problem.n_obs, len(np.unique(d.lamp_ids))
+    first = np.unique(d.lamp_ids, return_index=True)[1]  # one observation of each lamp
+    n_obs, n_lamps = problem.n_obs, len(first)
     if n_lamps < 3 or n_obs < problem.n_min:
         return fail("too_few_lamps", f"{n_obs} observations of {n_lamps} known lamps (need >= {problem.n_min} of >= 3)")
-    uniq = lamps.position_of(np.unique(d.lamp_ids))
+    uniq = d.X[first]
     sv = np.linalg.svd(uniq - uniq.mean(axis=0), compute_uv=False)
     if sv[1] < COLLINEAR_TOL * sv[0]:
         return fail("degenerate", f"the {n_lamps} lamps seen are collinear: the rotation about their line is not determined")
