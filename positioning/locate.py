@@ -298,7 +298,9 @@ def decode(grey: np.ndarray, camera: CameraCalibration, lamps: LampMap, scheme: 
            packet: ManchesterPacket | None = None) -> tuple[list[Sighting], list[Rejected]]:
     """Decode one photo (grey (H, W) uint8, as stored) and name its blobs by the map."""
     tones = tones_of(lamps) if scheme == "tones" else ()
-    blobs = photo.decode_photo(grey, camera.intrinsics.row_time_s, scheme, camera.scan, tones, packet=packet)
+    # a map's lamps may share a tone or a code: every blob keeps its decode, the pose tells them apart
+    blobs = photo.decode_photo(grey, camera.intrinsics.row_time_s, scheme, camera.scan, tones, packet=packet,
+                               unique_ids=False)
     return sightings(blobs, lamps, scheme, packet)
 
 

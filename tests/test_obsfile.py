@@ -127,7 +127,7 @@ def test_not_json_missing_file_unknown_solver(tmp_path, obs_frames, capsys):
         (["solve", str(bad), "--out", str(out)], "not valid JSON"),
         (["solve", str(tmp_path / "none.json"), "--out", str(out)], "cannot read"),
         (["solve", str(good), "--out", str(out), "--solvers", "rig,magic"], "unknown solver 'magic'"),
-        (["solve", str(good), "--out", str(tmp_path / "no" / "dir.json")], "does not exist"),
+        (["solve", str(good), "--out", str(bad / "fixes.json")], "cannot create the folder"),  # its folder is a file
     ):
         assert cli.main(argv) == 2
         err = capsys.readouterr().err.strip()

@@ -442,7 +442,8 @@ def check_tones(tones_hz) -> tuple[float, ...]:
 
 
 def decode_photo(grey: np.ndarray, row_time_s: float, scheme: str = "tones", scan: str = "rows",
-                 tones_hz=(), min_hz: float | None = None, packet: ManchesterPacket | None = None) -> list[PhotoBlob]:
+                 tones_hz=(), min_hz: float | None = None, packet: ManchesterPacket | None = None,
+                 unique_ids: bool = True) -> list[PhotoBlob]:
     """Every lamp of a grey photo, decoded (module docstring).
 
     grey : array, shape (H, W), uint8
@@ -453,6 +454,10 @@ def decode_photo(grey: np.ndarray, row_time_s: float, scheme: str = "tones", sca
         tone, else ``DEFAULT_MIN_HZ``
     packet : the Manchester packet format of scheme "manchester" (default
         ``ManchesterPacket()``, the drive's)
+    unique_ids : every lamp in view broadcasts its own ID (Luxapose's tags), so a second
+        blob of an ID is a reflection or a fragment (``resolve_duplicates``); False: IDs
+        repeat over the map (a ceiling of lamps sharing its tones), every blob keeps what
+        it decoded and the caller tells them apart (``positioning.locate``, by the pose)
     """
     if not (math.isfinite(row_time_s) and row_time_s > 0):
         raise ValueError(f"row_time_s must be a finite time > 0 [s], got {row_time_s!r}")
@@ -490,7 +495,8 @@ def decode_photo(grey: np.ndarray, row_time_s: float, scheme: str = "tones", sca
             pixel = (col_px, row_px)
         blobs.append(PhotoBlob(pixel, size, frequency, None if streak else ident, float(confidence), edge,
                                streak=streak, bright_grey=lamp.bright_grey))
-    blobs = resolve_duplicates(blobs)
+    if unique_ids:
+        blobs = resolve_duplicates(blobs)
     blobs.sort(key=lambda b: (b.pixel[1], b.pixel[0]))
     return blobs
 
