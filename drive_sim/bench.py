@@ -1,7 +1,8 @@
 """``drive-sim bench``: what each stage costs, on any scenario's own drive, full resolution.
 
 One run, after a warm-up, on the scenario's drive as it is (highway-env traffic and
-lane changes included), medians:
+lane changes included), medians; the stages one at a time on one core (OpenCV's own
+threads set to 1), the steps as a drive runs them (both cores):
 
 - ``stages_ms``: per camera frame ``render`` (the scenario's physical camera),
   ``render_paper`` (the same geometry with the paper's camera: pixel-centre coverage,
@@ -85,7 +86,19 @@ def _family_options(config, name: str):
 
 
 def bench_drive(sc, warmup: int, n: int) -> dict:
-    """The stages, ``receiver_ms`` and the detector's modes on the scenario's drive."""
+    """The stages, ``receiver_ms`` and the detector's modes on the scenario's drive, one
+    stage at a time on one core (OpenCV's own threads set to 1 meanwhile)."""
+    import cv2
+
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        return _bench_drive(sc, warmup, n)
+    finally:
+        cv2.setNumThreads(threads)
+
+
+def _bench_drive(sc, warmup: int, n: int) -> dict:
     import cv2
 
     from drive_sim import loop, render
@@ -118,6 +131,7 @@ def bench_drive(sc, warmup: int, n: int) -> dict:
                 tic = time.perf_counter()
                 recorder.log_step(st)
                 record_ms = (time.perf_counter() - tic) * 1e3
+                recorder._wait()  # its thread done before the next stage is timed: one stage at a time
                 tic = time.perf_counter()
                 paper.render(d.world.trajectory, float(d.times[k]), frame_index=k, waveforms=d.waveforms)
                 paper_ms = (time.perf_counter() - tic) * 1e3

@@ -600,8 +600,8 @@ class FlatMap:
     the erosion there is m and so is the opening of every pixel whose squares all lie in
     the window: exactly, with no erosion computed. A noisy night sky is such a background
     (the default camera: half its background pixels at the minimum). One pass over the
-    frame (``cv2.compare``, an area resize to cells), then each window is an O(1) look-up
-    in the integral image of the lacking blocks (``holds``)."""
+    frame (each cell's minimum), then each window is an O(1) look-up in the integral
+    image of the lacking blocks (``holds``)."""
 
     def __init__(self, img: np.ndarray, k: int):
         cell = FLAT_CELL_PX
@@ -612,9 +612,10 @@ class FlatMap:
         if self.a < 1 or self.hc < self.a or self.wc < self.a:
             self.count = None
             return
-        at_min = cv2.compare(img[: self.hc * cell, : self.wc * cell], self.minimum, cv2.CMP_EQ)
-        cells = cv2.resize(at_min, (self.wc, self.hc), interpolation=cv2.INTER_AREA)  # > 0: the cell holds m
-        lacking = cv2.compare(cells, 0, cv2.CMP_EQ) // 255
+        whole = np.ascontiguousarray(img[: self.hc * cell, : self.wc * cell])  # the whole cells
+        rows = whole.reshape(self.hc, cell, self.wc * cell).min(axis=1)  # each cell's minimum, one pass
+        cells = cv2.erode(rows, np.ones((1, cell), np.uint8), anchor=(0, 0))[:, ::cell]
+        lacking = (cells > self.minimum).view(np.uint8)  # the cell holds no pixel of m
         # block (i, j): the a x a cells from (i, j) all lack m (blocks off the grid do not count)
         blocks = cv2.erode(lacking, np.ones((self.a, self.a), np.uint8), anchor=(0, 0),
                            borderType=cv2.BORDER_CONSTANT, borderValue=0)
