@@ -717,6 +717,22 @@ def sampled_noise_floor(img: np.ndarray, k: int, noise_sigmas: float, flat: Flat
     return _noise_floor(hist, noise_sigmas)
 
 
+def _fitted_kernel(img: np.ndarray, cell_max: np.ndarray, min_contrast: float) -> int:
+    """``fit_kernel_px(img, default_kernel_px(img.shape), min_contrast)``, exactly, from
+    the frame's cell maxima (``CLUSTER_CELL_PX``) where they show no blob could be wide
+    enough to widen the window: each bright blob of ``fit_kernel_px``'s sample lies in a
+    group of cells whose largest grey is as bright, and is no wider than the group's box."""
+    k = default_kernel_px(img.shape)
+    sample = np.ascontiguousarray(img[::FIT_STRIDE, ::FIT_STRIDE])
+    lo, hi = (int(x) for x in cv2.minMaxLoc(sample)[:2])
+    if hi - lo < min_contrast:
+        return k
+    groups = _clusters(img, CLUSTER_CELL_PX, cell_max > lo + (hi - lo) // 2)
+    if not groups or max(min(r1 - r0, c1 - c0) for r0, r1, c0, c1, _ in groups) < k - 2 * FIT_STRIDE:
+        return k
+    return fit_kernel_px(img, k, min_contrast)
+
+
 def detect_sampled(image: np.ndarray, options: DetectOptions = DetectOptions(), gamma: float = 2.2) -> DetectionResult:
     """The real-time detector: Algorithm 2's blobs and centroids without a full-frame
     opening (``DetectOptions.sampled``; the noise rule only).
@@ -738,12 +754,12 @@ def detect_sampled(image: np.ndarray, options: DetectOptions = DetectOptions(), 
     o = options
     if o.threshold_rule != "noise":
         raise ValueError("detect_sampled: the noise rule only (Otsu needs the whole frame's histogram)")
-    k = fit_kernel_px(img, default_kernel_px(img.shape), o.min_contrast) if o.kernel_px is None else int(o.kernel_px)
-    flat = FlatMap(img, k)
+    cell_max = _cell_max(img, CLUSTER_CELL_PX)  # one pass: each cell's largest grey
+    k = _fitted_kernel(img, cell_max, o.min_contrast) if o.kernel_px is None else int(o.kernel_px)
+    flat = FlatMap(img, k)  # one pass: each cell's smallest grey
     bias, floor = sampled_noise_floor(img, k, o.noise_sigmas, flat)
     threshold = max(floor, float(o.min_contrast))
-    # the cells holding a candidate: their largest grey above gmin + T (the frame's one pass)
-    cells = _cell_max(img, CLUSTER_CELL_PX) > flat.minimum + threshold
+    cells = cell_max > flat.minimum + threshold  # the cells holding a candidate
     windows = [_core_no_bg(img, (r0, r1, c0, c1), k, own, flat)
                for r0, r1, c0, c1, own in _clusters(img, CLUSTER_CELL_PX, cells)]
     blobs, rejected = _label_cores(img, windows, threshold, bias, gamma, o.min_pixels)

@@ -557,3 +557,21 @@ def test_tracked_mode_in_the_receiver_keeps_the_fixes():
             assert np.allclose(a.position_m, b.position_m, atol=1e-6)
             n += 1
     assert n >= 35
+
+
+def test_fitted_kernel_is_fit_kernel_px():
+    """``detect_sampled``'s kernel from the cell maxima equals ``fit_kernel_px``'s, on the
+    random frames and on frames whose bright blob widens the window (a lamp overhead)."""
+    from positioning.detect import CLUSTER_CELL_PX, _cell_max, _fitted_kernel
+
+    frames = _random_frames(np.random.default_rng(13))
+    for side in (30, 70, 140):
+        img = np.full(SHAPE, 5, np.uint8)
+        img[200:200 + side, 300:300 + int(1.5 * side)] = 250
+        frames.append(img)
+    widened = 0
+    for img in frames:
+        want = fit_kernel_px(img, default_kernel_px(img.shape))
+        assert _fitted_kernel(img, _cell_max(img, CLUSTER_CELL_PX), 12.0) == want
+        widened += want != default_kernel_px(img.shape)
+    assert widened >= 1  # the case is real: a blob wide enough to widen the window
