@@ -309,6 +309,19 @@ def _threshold(hist: np.ndarray, min_contrast: float, noise_sigmas: float, rule:
     return max(otsu, floor, float(min_contrast)), med
 
 
+_POWERS: dict[float, np.ndarray] = {}
+
+
+def _powers(gamma: float) -> np.ndarray:
+    """g ** gamma for the integer levels 0..510 (float64), cached: a table look-up gives
+    the same doubles as numpy's power of each level (the levels of ``_measure``'s
+    weights are integers when the noise bias is)."""
+    table = _POWERS.get(gamma)
+    if table is None:
+        table = _POWERS[gamma] = np.arange(511, dtype=np.float64) ** gamma
+    return table
+
+
 def _measure(
     labels: np.ndarray,
     stats: np.ndarray,
@@ -327,6 +340,7 @@ def _measure(
     ``no_bg`` on the background (its median), removed from the centroid weights."""
     H, W = frame_shape
     oy, ox = offset
+    power = _powers(gamma) if float(bias).is_integer() else None
     for k in range(1, len(stats)):
         x, y, w, h, area = (int(s) for s in stats[k])
         r0, c0 = y + oy, x + ox
@@ -341,19 +355,24 @@ def _measure(
         mask = labels[sl] == k
         ys, xs = np.nonzero(mask)
         wts = no_bg[sl][mask].astype(np.float64)
-        u_mean, v_mean = xs.mean() + c0, ys.mean() + r0
+        u_mean, v_mean = xs.sum() / area + c0, ys.sum() / area + r0  # exact: integer sums
         # weighted centroid over the component and its one-pixel fringe (the
         # anti-aliased edge below the threshold), weights above the noise bias
         y0, x0 = max(0, y - 1), max(0, x - 1)
         ring = (slice(y0, y + h + 1), slice(x0, x + w + 1))
         lab = labels[ring]
-        grown = cv2.dilate((lab == k).view(np.uint8), _SQUARE3).view(bool) & ((lab == 0) | (lab == k))
+        grown = cv2.dilate((lab == k).view(np.uint8), _SQUARE3).view(bool)
+        if len(stats) > 2:  # another component: the fringe is not its pixels
+            grown &= (lab == 0) | (lab == k)
         gy, gx = np.nonzero(grown)
         # weights: linear exposure above the background's noise level, grey^gamma (the
         # tone curve undone; gamma = 1 weights by grey)
-        g_ring = image[ring][grown].astype(np.float64)
+        g_ring = image[ring][grown]
         level = np.maximum(g_ring - no_bg[ring][grown] + bias, 0.0)  # opening + noise bias [grey]
-        gw = np.clip(g_ring ** gamma - level ** gamma, 0.0, None)
+        if power is not None:  # integer levels: the same powers from a table
+            gw = np.clip(power[g_ring] - power[level.astype(np.intp)], 0.0, None)
+        else:
+            gw = np.clip(g_ring.astype(np.float64) ** gamma - level ** gamma, 0.0, None)
         total = gw.sum()
         u_w = float(gx @ gw / total) + x0 + ox if total > 0 else u_mean
         v_w = float(gy @ gw / total) + y0 + oy if total > 0 else v_mean
