@@ -51,7 +51,7 @@ from positioning.lamps import LampMap
 from positioning.records import CoarsePose, Detection, Fix, ObservationFrame, SolveFailure
 from positioning.rig import RigOptions
 from positioning.tracking import IB, IV, SensorSpecs, Tracker, TrackerParams, TrackState
-from positioning.vlc.identify import BlobId, Identifier, project_rolling
+from positioning.vlc.identify import PREDICT_RANGE_M, BlobId, Identifier, project_rolling
 from positioning.vlc.scheme import IdScheme
 from positioning.vlc.stripes import demodulate_blobs
 
@@ -354,12 +354,13 @@ class Receiver:
         distortion applied): per lamp in view a box of its predicted face
         (``project_rolling`` of its centre, its size at its range) grown by
         ``TRACK_MARGIN_PX`` (the prediction's error, the blur and the glow)."""
-        X = self.lamps.positions_m
-        uv = project_rolling(cam, np.asarray(pred.position_m, float), pred.heading_rad,
-                             np.asarray(pred.velocity_mps, float), float(pred.yaw_rate_rps), X)
+        p = np.asarray(pred.position_m, float)
+        near = np.hypot(*(self.lamps.positions_m[:, :2] - p[:2]).T) < PREDICT_RANGE_M  # as the identifier predicts
+        X = self.lamps.positions_m[near]
+        uv = project_rolling(cam, p, pred.heading_rad, np.asarray(pred.velocity_mps, float), float(pred.yaw_rate_rps), X)
         uv = cam.intrinsics.distort(uv)
         intr = cam.intrinsics
-        size = max(intr.focal_length_px) * self.lamps.size_m / np.maximum(np.linalg.norm(X - pred.position_m, axis=1), 1e-3)
+        size = max(intr.focal_length_px) * self.lamps.size_m[near] / np.maximum(np.linalg.norm(X - p, axis=1), 1e-3)
         half = 0.5 * size + TRACK_MARGIN_PX
         ok = np.isfinite(uv).all(axis=1) & intr.in_image(uv, margin_px=-half.max())
         return [(v - g, v + g + 1, u - g, u + g + 1) for (u, v), g in zip(uv[ok], np.ceil(half[ok]))]

@@ -89,6 +89,7 @@ MIN_CONFIDENCE = 0.2  # decodes below this confidence are not used
 MIN_NEW_SAMPLES = 8  # a track or lamp is decoded again once it has this many new samples (rows)
 LAMP_DECODES_PER_FRAME = 1  # two-camera cross-check decodes per frame (the real-time budget)
 MAX_POSITION_STD_M = 2.0  # the pose is used for association only below this position std [m]
+PREDICT_RANGE_M = 1000.0  # lamps farther than this are not predicted (a 30 cm face: a third of a pixel at 35 mm) [m]
 # Bootstrap (no prior): two decoded lamps this far apart at least fix a flat-road pose [m]
 BOOTSTRAP_MIN_BASELINE_M = 5.0
 BOOTSTRAP_MAX_RESIDUAL_M = 1.0  # a decoded lamp this far from the fitted pose means a wrong ID [m]
@@ -321,7 +322,9 @@ class Identifier:
             return None
         p = np.asarray(pred.position_m, float)
         args = (pred.heading_rad, np.asarray(pred.velocity_mps, float), float(pred.yaw_rate_rps))
-        X = self.lamps.positions_m
+        # only the lamps within PREDICT_RANGE_M (a long road's thousands are not projected)
+        near = np.flatnonzero(np.hypot(*(self.lamps.positions_m[:, :2] - p[:2]).T) < PREDICT_RANGE_M)
+        X = self.lamps.positions_m[near]
         n = len(X)
         # the pose and its four perturbations (x, y, z, heading) in one projection
         steps = np.array([0.01, 0.01, 0.01, 1e-4])
@@ -333,7 +336,10 @@ class Identifier:
         uv = uv5[0]
         J = ((uv5[1:] - uv[None]) / steps[:, None, None]).transpose(1, 2, 0)  # (n, 2, 4)
         cov = J @ S @ J.transpose(0, 2, 1) + PIXEL_SIGMA_PX**2 * np.eye(2)
-        return uv, cov
+        uv_all = np.full((len(self.lamps), 2), np.nan)  # NaN: not predicted (beyond range)
+        cov_all = np.full((len(self.lamps), 2, 2), np.nan)
+        uv_all[near], cov_all[near] = uv, cov
+        return uv_all, cov_all
 
     def _associate(self, pixels: np.ndarray, sizes: np.ndarray, predicted) -> tuple[list, list]:
         """(lamp index or None per blob, confident per blob) by Mahalanobis assignment."""
