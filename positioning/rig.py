@@ -45,8 +45,9 @@ more a call: fast from afar; it replaced a hand-written one that the bench measu
 faster), then scipy's ``least_squares`` with the robust loss (Huber, ``f_scale_px``) on
 the inliers -- not run when every residual lies in Huber's quadratic zone, where the
 two problems are one. When the first plain solve already explains every observation,
-RANSAC is skipped: a clean frame costs ~1.5 ms, one with wrong IDs ~10 ms (CPU time on
-a loaded 2-core machine).
+RANSAC is skipped: a clean frame costs ~1.4 ms, ~3 ms when a residual is beyond Huber's
+1 px (scipy's robust least squares), one with wrong IDs ~8 ms (CPU time on a loaded
+2-core machine).
 
 The solve runs in named stages (``_RigProblem``): ``initialise`` (the frame's prior,
 else PnP), ``first_solve`` (plain least squares on everything: a clean frame ends

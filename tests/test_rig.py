@@ -315,3 +315,41 @@ def test_covariance_with_calibration_errors(table1, straight_100kmh, kind, size,
 
     assert mean_nees() > 50
     assert 4.0 < mean_nees(**option) < 15.0
+
+
+def test_calibration_consider_matches_finite_differences(table1, straight_100kmh):
+    """The calibration "consider" term's analytic pixel sensitivities (a rotation of a
+    camera's mounting about each axis, a scale of its focal length) against central
+    differences of the residuals: the same added covariance."""
+    from positioning import rig as rig_mod
+
+    _, rig, lamps = table1
+    frame, _ = observe(rig, lamps, straight_100kmh, 0.0, np.random.default_rng(3))
+    mount_rad, focal = np.radians(0.02), 0.002
+    plain = solve_rig(frame, rig, lamps)
+    fix = solve_rig(frame, rig, lamps, RigOptions(mount_std_deg=0.02, focal_std_fraction=focal))
+    assert np.array_equal(fix.position_m, plain.position_m)  # a consider term moves no fix
+    d, _ = rig_mod._gather(frame, rig, lamps, True)
+    model = rig_mod._Model("forward_speed", "gyro", frame.speed_mps, None, frame.yaw_rate_rps)
+    x = model.pack(fix.position_m, frame.speed_mps, frame.yaw_rate_rps)
+    _, _, J = model.evaluate(x, fix.rotation, d, jac=True)
+    inv, eps = np.linalg.inv(J.T @ J), 1e-6
+    expected = np.zeros((6, 6))
+    for c in range(len(rig)):
+        m = d.cam == c
+        for error, std in [(0, mount_rad), (1, mount_rad), (2, mount_rad), ("focal", focal)]:
+            r = []
+            for sign in (1.0, -1.0):
+                if error == "focal":
+                    f = d.f.copy()
+                    f[m] *= 1.0 + sign * eps
+                    moved = dataclasses.replace(d, f=f)
+                else:
+                    R_cv = d.R_cv.copy()
+                    R_cv[m] = geometry.rotation_from_vector(sign * eps * np.eye(3)[error]) @ R_cv[m]
+                    moved = dataclasses.replace(d, R_cv=R_cv)
+                r.append(model.evaluate(x, fix.rotation, moved)[0])
+            A = inv @ (J.T @ ((r[0] - r[1]) / (2 * eps)))  # dx / d error
+            expected += std**2 * np.outer(A, A)
+    # central differences are good to ~1e-9 relative here (h = 1e-6, pixels ~1e3)
+    np.testing.assert_allclose(fix.covariance - plain.covariance, expected, rtol=1e-6, atol=1e-9 * np.abs(expected).max())
