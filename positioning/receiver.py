@@ -106,8 +106,8 @@ class ReceiverConfig:
         assumes: the Kalman stage weighs the fixes by it, so it should be the camera's
         measured centroid error), ``map_std_m``, ``mount_std_deg``, ``focal_std_fraction``
         (the map's and the calibration's errors the covariance allows for; 0: exact)
-    dlt : ``[positioning.dlt]``, the DLT solvers' (``positioning.dlt.DltOptions``; its
-        ``max_rms_px = inf``: no gate, the paper reports every solve)
+    dlt : ``[positioning.dlt]``, the DLT solvers' (``positioning.dlt.DltOptions``;
+        ``max_rms_px = inf`` there: no gate, as the paper reports every solve)
     poselib : ``[positioning.poselib]``, PoseLib's (``positioning.poselib_solver.PoseLibOptions``)
 
     ``compensation``, ``velocity`` and the speed's consider term are the receiver's per
