@@ -324,6 +324,22 @@ def _thickness(points: np.ndarray) -> np.ndarray:
     return np.linalg.svd(centred, compute_uv=False)[..., -1]
 
 
+def _thickest(points: np.ndarray) -> int:
+    """The first of K point sets, points (K, N, 3), with the largest ``_thickness``.
+
+    The SVD settles it only among the sets whose estimate sqrt(lambda_min(C'C)) (C the
+    centred points) is within 1e-6 |C| of the best: the computed lambda_min is off by
+    at most ~20 eps |C|^2, its root by ~7e-8 |C|, so every set the SVD could rank
+    first is among them and the pick -- exact ties included -- is the SVD's."""
+    centred = points - points.mean(axis=-2, keepdims=True)
+    lam = np.linalg.eigvalsh(np.swapaxes(centred, -1, -2) @ centred)  # (K, 3), ascending
+    estimate = np.sqrt(np.maximum(lam[:, 0], 0.0))
+    near = np.flatnonzero(estimate >= estimate.max() - 1e-6 * np.sqrt(lam.sum(axis=1).max()))  # |C|^2 = trace C'C
+    if len(near) == 1:
+        return int(near[0])
+    return int(near[np.argmax(np.linalg.svd(centred[near], compute_uv=False)[:, -1])])
+
+
 def select_paper(obs: _Obs, max_lamps: int | None = 6) -> _Obs:
     """The LED selection of Sec. 3.3.2 (and Fig. 10), as implemented here.
 
@@ -357,7 +373,7 @@ def select_paper(obs: _Obs, max_lamps: int | None = 6) -> _Obs:
         n = len(head)
         picked = head[np.arange(n), _choices(n)]  # (2^n, n) detection indices
         cand = np.concatenate([np.broadcast_to(X[chosen], (len(picked), len(chosen), 3)), X[picked]], axis=1)
-        chosen += picked[int(np.argmax(_thickness(cand)))].tolist()
+        chosen += picked[_thickest(cand)].tolist()
     for pair in tail:
         score = [_thickness(np.vstack([X[chosen], X[i]])) for i in pair]
         chosen.append(int(pair[int(np.argmax(score))]))

@@ -257,3 +257,16 @@ def test_camera_from_projection_hand_made():
     P = 0.01 * K @ np.hstack([R, (-R @ C)[:, None]])
     R_est, C_est, aniso = dlt.camera_from_projection(-P, K)  # the sign of P is free
     assert np.allclose(R_est, R) and np.allclose(C_est, C) and abs(aniso - 1) < 1e-12
+
+
+def test_thickest_is_the_svd_pick():
+    """_thickest (eigenvalue estimates, the SVD among the near-best) picks the point set
+    the SVD of every set picks, exact ties included: without compensation each lamp's
+    two copies differ by the same dC, and on a regular lamp grid choices tie exactly."""
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        sets = rng.normal(size=(16, 6, 3)) * [30.0, 100.0, rng.uniform(0.01, 2.0)]
+        i, j, k = rng.choice(16, 3, replace=False)
+        sets[j] = sets[i]  # a tie, bit for bit
+        sets[k] = sets[i] * [-1.0, 1.0, 1.0]  # a tie in exact arithmetic (a mirror image)
+        assert dlt._thickest(sets) == int(np.argmax(dlt._thickness(sets)))
