@@ -1,13 +1,20 @@
 # Two commands do all the set-up on a fresh machine with Python >= 3.11 and make:
 #   make run    creates .venv, installs the project, drives scenarios/default.toml
 #   make test   creates .venv, installs the project, runs the test suite
+# Two more regenerate what docs/ shows:
+#   make docs     the default drive's pictures and figures (docs/drive.png, docs/*.metrics.json,
+#                 docs/recording.png where Chromium is), docs/REPORT.md from the committed sweep
+#                 data, the README's generated figures; about 2 minutes
+#   make sweeps   every sweep of the paper's evaluation and beyond, full size, each publishing
+#                 its summary into docs/sweeps/NAME/, then docs/REPORT.md: hours on 2 cores
+#                 (an interrupted sweep resumes); `make sweeps QUICK=1`: the --quick versions
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 export RERUN_ANALYTICS := 0
 
-.PHONY: venv run test bench clean
+.PHONY: venv run test bench docs sweeps clean
 
 venv: $(STAMP)
 
@@ -25,6 +32,23 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/drive-sim bench
+
+docs: $(STAMP)
+	$(BIN)/drive-sim run scenarios/default.toml --out recordings/default.rrd --metrics docs/default.metrics.json --quiet
+	cp recordings/default.png docs/drive.png
+	$(BIN)/drive-sim run docs/default_truth.toml --no-record --metrics docs/default_truth.metrics.json --quiet
+	@if command -v chromium >/dev/null && command -v chromedriver >/dev/null; then \
+		$(BIN)/python docs/screenshot.py recordings/default.rrd docs/recording.png; \
+	else echo "docs/recording.png kept: no chromium and chromedriver here (docs/README.md)"; fi
+	$(BIN)/drive-sim sweep report
+	$(BIN)/python docs/readme_figures.py
+
+sweeps: $(STAMP)
+	for name in $$($(BIN)/python -c 'from drive_sim.sweep import SWEEPS; print(*SWEEPS)'); do \
+		$(BIN)/drive-sim sweep $$name $(if $(QUICK),--quick --publish docs/sweeps) --quiet || exit $$?; \
+	done
+	$(BIN)/drive-sim sweep report
+	$(BIN)/python docs/readme_figures.py
 
 clean:
 	rm -rf $(VENV) recordings/*.rrd

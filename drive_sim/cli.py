@@ -236,12 +236,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = command("sweep", help="one of the paper's figures as a sweep (CSV, PNG, report), or `report`")
     p.add_argument("name", help="speed, distance, resolution, exposure, focal, blooming, indoor, map_error, "
-                                "calibration, ids; or report (gather docs/REPORT.md)")
+                                "calibration, ids; or report (docs/REPORT.md from the data in docs/sweeps/)")
     p.add_argument("--quick", action="store_true", help="reduced version: fewer points, 900x600 px sensor")
     p.add_argument("--workers", type=_positive_int, default=None, help="local worker processes (default all cores)")
     p.add_argument("--scheduler", default=None, help="run the tasks on a Dask cluster at tcp://HOST:PORT (default: local worker processes)")
-    p.add_argument("--out", default=None, help="output directory (default recordings/sweeps/NAME/; "
-                                               "for report: the folder holding the sweeps)")
+    p.add_argument("--out", default=None, help="output directory (default recordings/sweeps/NAME/); "
+                                               "for report: the report's file (default docs/REPORT.md)")
+    p.add_argument("--publish", default=None, metavar="DIR",
+                   help="publish the summary (summary.csv, meta.json, NAME.png, paired.csv) into DIR/NAME/ (default: "
+                        "docs/sweeps/ for a full sweep, nowhere for a --quick one); for report: the folder it reads "
+                        "(default docs/sweeps/)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_sweep)
     return parser
@@ -525,24 +529,27 @@ def _cmd_compare(args) -> int:
 def _cmd_sweep(args) -> int:
     from pathlib import Path
 
-    from drive_sim.outputs import check_output_dirs
+    from drive_sim.outputs import check_output_dirs, check_outputs
 
-    if args.name != "report":  # there --out is what the report reads
-        check_output_dirs([("--out", args.out)])
+    if args.name != "report":  # for report --out is the report's file, --publish the data it reads
+        check_output_dirs([("--out", args.out), ("--publish", args.publish)])
     from drive_sim import sweep, sweep_report
 
     if args.name == "report":
-        check_output_dirs([("sweep report", "docs")])
-        out = sweep_report.gather(sweep.SWEEPS, Path(args.out) if args.out else sweep.DEFAULT_OUT, Path("docs"))
+        out = Path(args.out) if args.out else sweep.DOCS_SWEEPS.parent / "REPORT.md"
+        check_outputs([("--out", out)])
+        out = sweep_report.gather(sweep.SWEEPS, Path(args.publish) if args.publish else sweep.DOCS_SWEEPS, out,
+                                  docs_dir=sweep.DOCS_SWEEPS.parent)
         print(f"report: {out}")
         return 0
     meta = sweep.run_sweep(args.name, quick=args.quick, workers=args.workers, scheduler=args.scheduler,
-                           out_dir=args.out, progress=not args.quiet)
+                           out_dir=args.out, progress=not args.quiet, publish_dir=args.publish)
     resumed = f" ({meta['tasks_resumed']} done before, resumed)" if meta["tasks_resumed"] else ""
     print(f"sweep {meta['sweep']}{' (quick)' if meta['quick'] else ''}: {meta['tasks']} tasks{resumed}, {meta['frames']} "
           f"frames in {meta['wall_s']} s ({meta['executor']})")
-    for key in ("samples", "summary", "plot", "report"):
-        print(f"{key}: {meta[key]}")
+    for key in ("samples", "summary", "plot", "report", "published"):
+        if key in meta:
+            print(f"{key}: {meta[key]}")
     return 0
 
 

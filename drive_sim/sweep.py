@@ -20,8 +20,14 @@ Kalman stage, which fuses many frames, may go below it.
 
 Scenes: ``scenarios/paper_table1.toml`` (Table 1, the paper's drive) for the §4.3
 sweeps; the same road driven at 10 Hz with the Kalman stage for the sweeps beyond the
-paper (``map_error``, ``calibration``); §5's room (``indoor_scenario``); and the default
-drive, whose lamps broadcast their IDs, for ``ids``.
+paper (``map_error``, ``calibration``); §5's room (``indoor_scenario``, and with the
+second camera 0.3 m higher, ``raised_indoor_scenario``); and the default drive, whose
+lamps broadcast their IDs, for ``ids``.
+
+A finished sweep publishes its summary (``summary.csv``, ``meta.json`` with the code's
+commit and the date, the plot, and ``paired.csv`` where two variants drive the same
+seeds) into ``docs/sweeps/NAME/``, committed: ``docs/REPORT.md`` is computed from those
+files alone (``drive_sim.sweep_report``, ``drive_sim.claims``).
 
 ``quick=True``: fewer points, a position every 4 m instead of 0.1 m and a sensor of
 900 x 600 px on the same 36 x 24 mm (pixels 4x larger, so errors ~4x larger) -- the
@@ -60,6 +66,9 @@ from positioning.textfile import write_text_atomic
 PAPER_SCENARIO = Path(__file__).resolve().parent.parent / "scenarios" / "paper_table1.toml"
 DEFAULT_SCENARIO = PAPER_SCENARIO.parent / "default.toml"  # the ``ids`` sweep's drive
 DEFAULT_OUT = Path("recordings") / "sweeps"
+# where a sweep's summary is published (summary.csv, meta.json, NAME.png, paired.csv):
+# the repository's docs/sweeps/NAME/, committed; docs/REPORT.md is computed from them
+DOCS_SWEEPS = PAPER_SCENARIO.parent.parent / "docs" / "sweeps"
 QUICK_RESOLUTION_PX = (900, 600)  # quick sensor: Table 1's 36 x 24 mm at a quarter of the pixels per side
 QUICK_SAMPLE_EVERY_M = 4.0  # quick pace along the road (paper: 0.1 m) [m]
 # what a quick sweep is, for its reports
@@ -83,6 +92,7 @@ class SweepPoint:
     scenario: Scenario
     calibration: tuple[str, float] | None = None  # (kind, size): the receiver's rig is off by this
     map_error_sigma_m: float = 0.0  # the receiver's lamp map is off by N(0, sigma) per axis [m]
+    seed_point: int | None = None  # drive the seeds of this point of the sweep (a paired run); None: its own
 
 
 @dataclass(frozen=True)
@@ -119,6 +129,8 @@ class SweepSpec:
     chunk_frames : frames per task for snapshot drives; None: one whole drive per task
     repeats : quick -> drives per point (tracked drives: other seeds)
     log_x : plot the parameter on a log axis
+    pair : (variant a, variant b) whose points of one value drive the same seeds:
+        ``paired.csv`` compares them on the frames both fixed
     """
 
     name: str
@@ -129,6 +141,7 @@ class SweepSpec:
     chunk_frames: int | None = 50
     repeats: Callable[[bool], int] = field(default=lambda quick: 1, repr=False)
     log_x: bool = False
+    pair: tuple[str, str] | None = None
 
 
 # --- scenes --------------------------------------------------------------------------
@@ -246,14 +259,30 @@ def _blooming_points(quick: bool) -> list[SweepPoint]:
     return _points(paper_scenario(quick), {"speedometer +10 % (Fig. 19)": {}}, levels, "effects__blooming_level")
 
 
+INDOOR_RAISED_M = 0.3  # the raised room: the second camera this much higher [m]
+
+
+def raised_indoor_scenario(quick: bool) -> Scenario:
+    """§5's room with the second camera ``INDOOR_RAISED_M`` higher: the effective points
+    of the fused DLT (Eq. 18) are no longer coplanar, one camera's still are -- the scene
+    on which "one camera fails where two succeed" can be tested (claim 14)."""
+    sc = indoor_scenario(quick)
+    cam1, cam2 = sc.rig
+    x, y, z = cam2.offset_m
+    return sc.replace(rig=(cam1, dataclasses.replace(cam2, offset_m=(x, y, z + INDOOR_RAISED_M))))
+
+
 def _indoor_points(quick: bool) -> list[SweepPoint]:
     # Fig. 21-23: blooming level k at the k-th exposure (one stop each); the renderer's
     # halo spans k x the LED size (level <= 1: none), our reading of "level k"
-    levels = (0, 1, 2, 8, 12) if quick else range(14)
-    base = indoor_scenario(quick)
-    return [SweepPoint("static, 14 LEDs (Figs. 21-23)", float(k),
-                       base.replace(camera__exposure_s=INDOOR_EXPOSURES_S[k], effects__blooming_level=float(k)))
-            for k in levels]
+    levels = (0, 1, 2, 8, 10, 12) if quick else range(14)
+    # the raised room at the levels of "proper settings of the camera exposure" (k <= 3)
+    raised_levels = (0, 2) if quick else range(4)
+    rooms = (("static, 14 LEDs (Figs. 21-23)", indoor_scenario(quick), levels),
+             (f"cam2 {INDOOR_RAISED_M:g} m higher (§5.2's one camera against two)", raised_indoor_scenario(quick),
+              raised_levels))
+    return [SweepPoint(name, float(k), base.replace(camera__exposure_s=INDOOR_EXPOSURES_S[k], effects__blooming_level=float(k)))
+            for name, base, ks in rooms for k in ks]
 
 
 def _map_error_points(quick: bool) -> list[SweepPoint]:
@@ -280,6 +309,9 @@ def _calibration_points(quick: bool) -> list[SweepPoint]:
     return points
 
 
+IDS_PAIR = ("decoded IDs", "truth IDs (oracle)")  # the ids sweep's two runs of one drive
+
+
 def _ids_points(quick: bool) -> list[SweepPoint]:
     # the default drive (lamps broadcast Manchester packets, one-row exposure, tracked):
     # decoded IDs against the truth oracle on the same drive, over the speed, which sets
@@ -288,8 +320,10 @@ def _ids_points(quick: bool) -> list[SweepPoint]:
     if quick:
         base = base.replace(drive__duration_s=2.0, drive__lane_changes=())
     speeds = (100.0,) if quick else (60.0, 80.0, 100.0, 120.0)
-    return _points(base, {"decoded IDs": {"positioning__ids": "decode"},
-                          "truth IDs (oracle)": {"positioning__ids": "truth"}}, speeds, "drive__speed_kmh")
+    points = _points(base, {IDS_PAIR[0]: {"positioning__ids": "decode"}, IDS_PAIR[1]: {"positioning__ids": "truth"}},
+                     speeds, "drive__speed_kmh")
+    # the truth run of a speed drives the decoded run's seeds: the same drive, the same frames
+    return points[:len(speeds)] + [dataclasses.replace(p, seed_point=k) for k, p in enumerate(points[len(speeds):])]
 
 
 SWEEPS: dict[str, SweepSpec] = {s.name: s for s in (
@@ -326,8 +360,8 @@ SWEEPS: dict[str, SweepSpec] = {s.name: s for s in (
               _calibration_points, chunk_frames=None, repeats=lambda quick: 1 if quick else 2),
     SweepSpec("ids", "speed [km/h]", "beyond the paper",
               "(not in the paper, which assumes the IDs known) The lamps broadcast their IDs and the receiver decodes "
-              "them from the rolling-shutter stripes (scenarios/default.toml): decoded against truth IDs.",
-              _ids_points, chunk_frames=None),
+              "them from the rolling-shutter stripes (scenarios/default.toml): decoded against truth IDs on the same "
+              "seeded drive.", _ids_points, chunk_frames=None, pair=IDS_PAIR),
 )}
 
 
@@ -350,9 +384,10 @@ def build_tasks(sweep: SweepSpec, quick: bool) -> list[Task]:
     tasks = []
     for i, p in enumerate(sweep.points(quick)):
         for r in range(sweep.repeats(quick)):
-            sc = p.scenario.replace(seed=task_seed(i, r))
+            seed = task_seed(i if p.seed_point is None else p.seed_point, r)
+            sc = p.scenario.replace(seed=seed)
             if p.map_error_sigma_m > 0:
-                sc = _with_map_errors(sc, p.map_error_sigma_m, task_seed(i, r))
+                sc = _with_map_errors(sc, p.map_error_sigma_m, seed)
             pt = dataclasses.replace(p, scenario=sc)
             n = sc.drive.n_frames
             step = n if sweep.chunk_frames is None else sweep.chunk_frames
@@ -589,6 +624,74 @@ def summarise(sweep: SweepSpec, results: list[TaskResult], tasks: list[Task]) ->
     return samples, summary
 
 
+PAIRED_COLUMNS = ("sweep", "variant_a", "variant_b", "value", "solver", "frames", "both_fixed",
+                  "rmse_a_m", "rmse_b_m", "mean_a_m", "mean_b_m", "max_a_m", "max_b_m")
+
+
+def paired_summary(sweep: SweepSpec, samples: list[tuple]) -> list[dict]:
+    """``sweep.pair``'s two variants compared per value and solver on the frames (repeat,
+    frame) both fixed: one row each (empty for a sweep without a pair)."""
+    if sweep.pair is None:
+        return []
+    a, b = sweep.pair
+    errors: dict[tuple, dict] = {}  # (variant, value, solver) -> {(repeat, frame): error [m]}
+    for r in samples:
+        if r[1] in (a, b):
+            errors.setdefault((r[1], r[2], r[6]), {})[(r[3], r[4])] = r[12]
+    out = []
+    for (variant, value, solver), ea in errors.items():
+        eb = errors.get((b, value, solver))
+        if variant != a or eb is None:
+            continue
+        frames = sorted(set(ea) & set(eb))
+        both = [k for k in frames if np.isfinite(ea[k]) and np.isfinite(eb[k])]
+        xa, xb = np.array([ea[k] for k in both]), np.array([eb[k] for k in both])
+        nan = float("nan")
+        out.append({"sweep": sweep.name, "variant_a": a, "variant_b": b, "value": value, "solver": solver,
+                    "frames": len(frames), "both_fixed": len(both),
+                    "rmse_a_m": float(np.sqrt(np.mean(xa**2))) if len(both) else nan,
+                    "rmse_b_m": float(np.sqrt(np.mean(xb**2))) if len(both) else nan,
+                    "mean_a_m": float(xa.mean()) if len(both) else nan, "mean_b_m": float(xb.mean()) if len(both) else nan,
+                    "max_a_m": float(xa.max()) if len(both) else nan, "max_b_m": float(xb.max()) if len(both) else nan})
+    return out
+
+
+def code_version() -> dict | None:
+    """The code a sweep ran: the repository's commit and whether ``drive_sim/``,
+    ``positioning/`` or ``scenarios/`` had uncommitted changes (None outside a git
+    checkout)."""
+    import subprocess
+
+    root = PAPER_SCENARIO.parent.parent
+    try:
+        def git(*args):
+            return subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=True, timeout=30,
+                                  check=True).stdout.strip()
+
+        return {"commit": git("rev-parse", "--short=12", "HEAD"),
+                "dirty": git("status", "--porcelain", "--", "drive_sim", "positioning", "scenarios") != ""}
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def publish(out: Path, folder: Path, name: str, meta: dict) -> Path:
+    """A finished sweep's summary into ``folder/NAME/``: ``summary.csv``, ``NAME.png``,
+    ``paired.csv`` (where the sweep has one) copied from ``out``, and ``meta.json``
+    without ``out``'s paths -- the few kB ``docs/REPORT.md`` is computed from, each file
+    whole or not at all; a file an older run left and this one did not write is removed."""
+    dest = Path(folder) / name
+    dest.mkdir(parents=True, exist_ok=True)
+    for f in ("summary.csv", "paired.csv", f"{name}.png"):
+        if (out / f).exists():
+            with replacing(dest / f) as tmp:
+                shutil.copyfile(out / f, tmp)
+        else:
+            (dest / f).unlink(missing_ok=True)
+    kept = {k: v for k, v in meta.items() if k not in ("samples", "summary", "plot", "report", "published")}
+    write_text_atomic(dest / "meta.json", json.dumps(kept, indent=2) + "\n")
+    return dest
+
+
 def write_csv(path: Path, columns, rows) -> None:
     """The rows (tuples, or dicts by column) under a header, written whole or not at all."""
     text = io.StringIO()
@@ -600,12 +703,15 @@ def write_csv(path: Path, columns, rows) -> None:
 
 
 def run_sweep(name: str, quick: bool = False, workers: int | None = None, scheduler: str | None = None,
-              out_dir: str | Path | None = None, progress: bool = True) -> dict:
+              out_dir: str | Path | None = None, progress: bool = True,
+              publish_dir: str | Path | None | bool = None) -> dict:
     """Run the sweep ``name`` and write to ``out_dir`` (default recordings/sweeps/NAME/):
     ``samples.csv`` (every frame x solver), ``summary.csv`` (per point and solver, with
-    the CRLB and RMSE / CRLB), ``NAME.png`` (the paper's axes), ``report.md`` and
-    ``meta.json``, each whole or not at all. Returns the meta dict (paths, wall time,
-    executor, tasks resumed).
+    the CRLB and RMSE / CRLB), ``paired.csv`` (a sweep with a ``pair``), ``NAME.png``
+    (the paper's axes), ``report.md`` and ``meta.json``, each whole or not at all; then
+    publish the summary (``publish``) into ``publish_dir/NAME/``: by default
+    ``DOCS_SWEEPS`` for a full sweep and nowhere for a quick one; False: nowhere.
+    Returns the meta dict (paths, wall time, executor, tasks resumed, code, date).
 
     Each task's result is kept in ``OUT/tasks.partial/`` when it finishes (removed once
     the outputs are written): interrupted, the same call again resumes from them. The
@@ -614,7 +720,10 @@ def run_sweep(name: str, quick: bool = False, workers: int | None = None, schedu
     if scheduler is not None:
         check_scheduler(scheduler)
     out = Path(out_dir) if out_dir is not None else DEFAULT_OUT / name
-    check_output_dirs([("--out", out)])
+    if publish_dir is None:
+        publish_dir = False if quick else DOCS_SWEEPS
+    publish_to = None if publish_dir is False else Path(publish_dir)
+    check_output_dirs([("--out", out)] + ([("--publish", publish_to)] if publish_to is not None else []))
     out.mkdir(parents=True, exist_ok=True)
     workers = (os.cpu_count() or 1) if workers is None else int(workers)
     tic = time.perf_counter()
@@ -631,20 +740,31 @@ def run_sweep(name: str, quick: bool = False, workers: int | None = None, schedu
         exc.add_note(f"{kept} of {len(tasks)} tasks done in {store.folder} (the same command resumes from them)")
         raise
     samples, summary = summarise(sweep, results, tasks)
+    paired = paired_summary(sweep, samples)
     wall_s = time.perf_counter() - tic
     write_csv(out / "samples.csv", SAMPLE_COLUMNS, samples)
     write_csv(out / "summary.csv", SUMMARY_COLUMNS, summary)
+    if paired:
+        write_csv(out / "paired.csv", PAIRED_COLUMNS, paired)
+    else:
+        (out / "paired.csv").unlink(missing_ok=True)
     meta = {"sweep": name, "quick": bool(quick), "quick_note": QUICK_NOTE if quick else "", "tasks": len(tasks), "frames": sum(t.frames for t in tasks),
             "tasks_resumed": resumed,
             "wall_s": round(wall_s, 1), "executor": scheduler or f"process pool, {workers} workers",
             "machine": {"cpus": os.cpu_count(), "load_start": round(load_start, 1), "load_end": round(os.getloadavg()[0], 1)},
+            "code": code_version(), "date_utc": time.strftime("%Y-%m-%d", time.gmtime()),
             "samples": str(out / "samples.csv"), "summary": str(out / "summary.csv"),
             "plot": str(out / f"{name}.png"), "report": str(out / "report.md")}
     from drive_sim import sweep_report
 
     with replacing(out / f"{name}.png") as png:
         sweep_report.plot(sweep, summary, samples, png)
-    write_text_atomic(out / "report.md", sweep_report.sweep_markdown(sweep, summary, meta, f"{name}.png"))
+    # the report reads the summary as published: numbers back from their CSV text
+    write_text_atomic(out / "report.md", sweep_report.sweep_markdown(
+        sweep, sweep_report.read_summary(out / "summary.csv"), meta, f"{name}.png",
+        sweep_report.read_summary(out / "paired.csv") if paired else None))
     write_text_atomic(out / "meta.json", json.dumps(meta, indent=2) + "\n")
+    if publish_to is not None:
+        meta["published"] = str(publish(out, publish_to, name, meta))
     store.remove()
     return meta

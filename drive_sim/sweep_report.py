@@ -1,23 +1,24 @@
-"""Figures, per-sweep reports and ``docs/REPORT.md``: the paper's claims judged on
-the sweeps' ``summary.csv`` (``drive_sim.sweep``).
+"""Figures, per-sweep reports and ``docs/REPORT.md``: the claims of ``drive_sim.claims``
+judged on the sweeps' published data (``drive_sim.sweep``).
 
-Each claim of §4.3, §5 and §6 is a ``Claim`` with a judge: a function of the
-summaries that returns a verdict ("reproduced", "not reproduced", "not applicable")
-and our numbers, or None when the sweep it needs has not been run. A report made of
-``--quick`` sweeps says so on every line: quick sweeps have 4x larger pixels and few
-positions, so they judge trends, not the paper's centimetres.
+``docs/REPORT.md`` is a pure function of ``docs/sweeps/NAME/summary.csv``,
+``meta.json`` and (``ids``) ``paired.csv``, committed with it, and of
+``docs/vlc_decode.json``: ``drive-sim sweep report`` on a fresh clone gives it byte for
+byte. A report made of ``--quick`` sweeps says so in its header and on every verdict:
+quick sweeps have 4x larger pixels and few positions, so they judge trends, not the
+paper's centimetres.
 """
 
 from __future__ import annotations
 
 import csv
 import json
-import shutil
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
+
+from drive_sim import claims
+from positioning.textfile import write_text_atomic
 
 # solver -> (colour, label): compensated solid, uncompensated the same colour, light
 STYLE = {
@@ -28,16 +29,13 @@ STYLE = {
     "kalman": ("tab:green", "Kalman (rig fixes)"),
     "dlt": ("tab:gray", "single-camera DLT"),
 }
-REPRODUCED, NOT_REPRODUCED, NOT_APPLICABLE = "reproduced", "not reproduced", "not applicable"
 
 
 def _rows(summary, variant=None, solver=None):
     return [r for r in summary if (variant is None or r["variant"] == variant) and (solver is None or r["solver"] == solver)]
 
 
-def _series(summary, variant, solver, key):
-    rows = sorted(_rows(summary, variant, solver), key=lambda r: float(r["value"]))
-    return np.array([float(r["value"]) for r in rows]), np.array([float(r[key]) for r in rows])
+_series = claims.series
 
 
 def plot(sweep, summary: list[dict], samples: list[tuple], path: Path) -> None:
@@ -131,393 +129,72 @@ def summary_table(summary: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def sweep_markdown(sweep, summary: list[dict], meta: dict, png: str) -> str:
-    """The short report of one sweep: figure, the paper's claim, the verdicts, the table."""
-    label = f"QUICK ({meta['quick_note']})" if meta["quick"] else "full"
-    verdicts = [c for c in CLAIMS if sweep.name in c.sweeps]
-    lines = [f"# drive-sim sweep {sweep.name} ({sweep.figure}) -- {label}", "",
-             f"![{sweep.name}]({png})", "", f"**The paper:** {sweep.claim}", "",
-             f"{meta['tasks']} tasks, {meta['frames']} frames, {meta['wall_s']} s wall time ({meta['executor']}"
-             f"{_machine(meta)}).", ""]
-    for c in verdicts:
-        judged = c.judge({sweep.name: summary})
-        if judged is not None:
-            lines.append(f"- **{judged[0]}** ({c.section}): {c.text} -- {judged[1]}")
-    lines += ["", summary_table(summary), ""]
-    return "\n".join(lines)
+# --- reading the data --------------------------------------------------------------------
 
-
-# --- the claims ------------------------------------------------------------------------
-
-@dataclass(frozen=True)
-class Claim:
-    section: str
-    text: str
-    sweeps: tuple[str, ...]
-    judge: Callable[[dict], "tuple[str, str] | None"]
-
-
-def _need(data, *names):
-    return all(n in data for n in names)
-
-
-def _mean_at(summary, variant, solver, pick, column="mean_m"):
-    """``column`` of ``solver`` at the swept value pick(values) picks (np.argmin: the lowest)."""
-    x, y = _series(summary, variant, solver, column)
-    return float(y[pick(x)]) if len(x) else float("nan")
-
-
-def _first(summary, prefix):
-    return next(r["variant"] for r in summary if r["variant"].startswith(prefix))
-
-
-def _judge_uncompensated_grows(data):
-    if not _need(data, "speed"):
-        return None
-    s = data["speed"]
-    v = _first(s, "speedometer exact")
-    parts, ok = [], True
-    for solver in ("paper_dlt_uncompensated", "rig_uncompensated"):
-        lo, hi = _mean_at(s, v, solver, np.argmin), _mean_at(s, v, solver, np.argmax)
-        ok &= hi > 1.25 * lo  # grows: by a quarter at least from the lowest to the highest speed
-        parts.append(f"{solver} mean {_cm(lo)} cm at the lowest speed, {_cm(hi)} cm at the highest")
-    return (REPRODUCED if ok else NOT_REPRODUCED), "; ".join(parts)
-
-
-def _judge_compensated_exact(data):
-    # judged on the rig solver, which reaches the CRLB; the paper's fused DLT is degenerate
-    # on these coplanar effective points (DESIGN.md): ~1 m at every speed, its trend is noise
-    if not _need(data, "speed"):
-        return None
-    s = data["speed"]
-    v = _first(s, "speedometer exact")
-    lo, hi = _mean_at(s, v, "rig", np.argmin), _mean_at(s, v, "rig", np.argmax)
-    b_lo, b_hi = _mean_at(s, v, "rig", np.argmin, "crlb_m"), _mean_at(s, v, "rig", np.argmax, "crlb_m")
-    d_lo, d_hi = _mean_at(s, v, "paper_dlt", np.argmin), _mean_at(s, v, "paper_dlt", np.argmax)
-    ok = hi < 0.9 * lo  # falls: by a tenth at least from the lowest to the highest speed
-    text = (f"rig mean {_cm(lo)} cm at the lowest speed, {_cm(hi)} cm at the highest; its CRLB {_cm(b_lo)} -> "
-            f"{_cm(b_hi)} cm; paper_dlt {_cm(d_lo)} -> {_cm(d_hi)} cm (degenerate here: its trend is noise)")
-    if ok and b_hi < b_lo:
-        text += (" -- the bound falls with the error: at speed the rows of one frame are read along a longer stretch "
-                 "of road, a wider baseline for the same lamps")
-    elif not ok:
-        text += (" -- with an exact speedometer our compensation removes the rolling shutter at any speed and what "
-                 "is left is the centroid noise; the paper explains its fall by nearer lamps at speed, Fig. 10")
-    return (REPRODUCED if ok else NOT_REPRODUCED), text
-
-
-def _judge_compensated_stable(data):
-    if not _need(data, "speed"):
-        return None
-    s = data["speed"]
-    v = _first(s, "speedometer +10")
-    parts, ok = [], True
-    for solver in ("paper_dlt", "rig"):
-        _, y = _series(s, v, solver, "mean_m")
-        spread = float(np.nanmax(y) / np.nanmin(y))
-        ok &= spread < 3.0  # "stable": within a factor 3 from 1 to 100 km/h
-        parts.append(f"{solver} mean {_cm(np.nanmin(y))}-{_cm(np.nanmax(y))} cm (x{spread:.1f})")
-    why = "" if ok else " (a 10 % speed error at speed v moves every lamp by 0.1 v x its row time: it grows with v " \
-                        "for any solver that trusts the speedometer)"
-    return (REPRODUCED if ok else NOT_REPRODUCED), "; ".join(parts) + why
-
-
-def _judge_always_better(data):
-    pairs = (("paper_dlt", "paper_dlt_uncompensated"), ("rig", "rig_uncompensated"))
-    paper = [n for n in ("speed", "resolution", "exposure", "focal", "blooming") if n in data]
-    if not paper:
-        return None
-    worse = {comp: [] for comp, _ in pairs}
-    total = {comp: 0 for comp, _ in pairs}
-    for name in paper:
-        for r in data[name]:
-            for comp, unc in pairs:
-                if r["solver"] != comp:
-                    continue
-                other = [q for q in data[name] if q["solver"] == unc and q["variant"] == r["variant"] and q["value"] == r["value"]]
-                if other:
-                    total[comp] += 1
-                    if not float(r["mean_m"]) < float(other[0]["mean_m"]):
-                        worse[comp].append(f"{name} {float(r['value']):g}")
-    verdict = REPRODUCED if not any(worse.values()) else NOT_REPRODUCED
-    parts = [f"{comp}: compensated mean below uncompensated at {total[comp] - len(worse[comp])} of {total[comp]} points"
-             + (f" (not at {', '.join(worse[comp][:6])}{', ...' if len(worse[comp]) > 6 else ''})" if worse[comp] else "")
-             for comp, _ in pairs if total[comp]]
-    return verdict, f"over {', '.join(paper)}: " + "; ".join(parts)
-
-
-def _judge_distance(data):
-    if not _need(data, "distance"):
-        return None
-    s = data["distance"]
-    v = s[0]["variant"]
-    rows = {r["solver"]: r for r in _rows(s, v)}
-    unc, comp = rows["rig_uncompensated"], rows["rig"]
-    x_small = unc["mean_abs_x_m"] < 0.5 * unc["mean_abs_y_m"]
-    # "almost the same" on the figure's scale: compensation changes X by under a tenth of
-    # what it changes Y (Fig. 12 plots both on one axis)
-    dx = abs(unc["mean_abs_x_m"] - comp["mean_abs_x_m"])
-    dy = abs(unc["mean_abs_y_m"] - comp["mean_abs_y_m"])
-    x_same = dx < 0.1 * dy
-    y_better = comp["mean_abs_y_m"] < 0.5 * unc["mean_abs_y_m"]
-    ok = x_small and x_same and y_better
-    return (REPRODUCED if ok else NOT_REPRODUCED), (
-        f"compensation changes the rig's mean |x| by {_cm(dx)} cm and |y| by {_cm(dy)} cm; "
-        f"rig uncompensated mean |x| {_cm(unc['mean_abs_x_m'])} cm vs |y| {_cm(unc['mean_abs_y_m'])} cm; compensated "
-        f"|x| {_cm(comp['mean_abs_x_m'])} cm, |y| {_cm(comp['mean_abs_y_m'])} cm; paper DLT uncompensated |x| "
-        f"{_cm(rows['paper_dlt_uncompensated']['mean_abs_x_m'])}, |y| {_cm(rows['paper_dlt_uncompensated']['mean_abs_y_m'])} cm")
-
-
-def _judge_resolution(data):
-    # judged on the rig solver's maximum error: its mean is the +10 % speedometer's bias
-    # (~3.7 cm at every resolution), which no pixel count changes; the paper's fused DLT
-    # is degenerate here and its numbers are given, not judged
-    if not _need(data, "resolution"):
-        return None
-    s = data["resolution"]
-    v = s[0]["variant"]
-
-    def at_mp(solver, key):
-        x, y = _series(s, v, solver, key)
-        at = {float(a): float(b) for a, b in zip(x, y)}
-        mid = min(at, key=lambda m: abs(m - 5))
-        return (min(at), mid, max(at)), (at[min(at)], at[mid], at[max(at)])
-
-    (l, m, h), (lo, mid, hi) = at_mp("rig", "max_m")
-    ok = lo > 1.2 * mid and hi > 0.8 * mid  # worse at the lowest; under 20 % gained beyond ~5 MP
-    _, (mlo, mmid, mhi) = at_mp("rig", "mean_m")
-    _, (dlo, dmid, dhi) = at_mp("paper_dlt", "mean_m")
-    return (REPRODUCED if ok else NOT_REPRODUCED), (
-        f"rig max {_cm(lo)} / {_cm(mid)} / {_cm(hi)} cm at {l:g} / {m:g} / {h:g} MP (its mean {_cm(mlo)} / "
-        f"{_cm(mmid)} / {_cm(mhi)} cm is the speedometer's bias); paper_dlt mean {_cm(dlo)} / {_cm(dmid)} / {_cm(dhi)} cm")
-
-
-def _judge_exposure(data):
-    if not _need(data, "exposure"):
-        return None
-    s = data["exposure"]
-    v = s[0]["variant"]
-    _, comp = _series(s, v, "rig", "mean_m")
-    _, pd = _series(s, v, "paper_dlt", "mean_m")
-    spread = float(np.nanmax(comp) / np.nanmin(comp))
-    ok = spread < 1.5  # "remains the same": within 50 %
-    return (REPRODUCED if ok else NOT_REPRODUCED), (
-        f"rig compensated mean {_cm(np.nanmin(comp))}-{_cm(np.nanmax(comp))} cm over the exposures (x{spread:.2f}); "
-        f"paper DLT {_cm(np.nanmin(pd))}-{_cm(np.nanmax(pd))} cm")
-
-
-def _judge_focal(data):
-    if not _need(data, "focal"):
-        return None
-    s = data["focal"]
-    v = s[0]["variant"]
-    parts, ok = [], True
-    for solver in ("paper_dlt", "rig"):
-        x, y = _series(s, v, solver, "mean_m")
-        best = float(x[int(np.nanargmin(y))])
-        ok &= 45 <= best <= 60
-        parts.append(f"{solver} best at {best:g} mm ({_cm(np.nanmin(y))} cm)")
-    x, y = _series(s, v, "rig", "mean_m")
-    spread = float(np.nanmax(y[x >= 40]) / np.nanmin(y[x >= 40])) if np.any(x >= 40) else float("nan")
-    why = "" if ok else (f" -- the rig's mean is within x{spread:.2f} from 40 mm on (the +10 % speedometer's bias "
-                         "dominates it), so it has no clear optimum; its CRLB keeps falling with the focal length")
-    return (REPRODUCED if ok else NOT_REPRODUCED), "; ".join(parts) + why
-
-
-def _judge_blooming(data):
-    if not _need(data, "blooming"):
-        return None
-    s = data["blooming"]
-    v = s[0]["variant"]
-    x, y = _series(s, v, "rig", "mean_m")
-    _, noise = _series(s, v, "rig", "centroid_noise_px")
-    _, bound = _series(s, v, "rig", "crlb_m")
-    ratio = float(y[-1] / y[0])
-    ok = 1.02 <= ratio < 2.0  # grows (by 2 % at least), but by less than double at the highest level
-    why = "" if ok else (f" -- the measured centroid noise grows ({noise[0]:.2f} -> {noise[-1]:.2f} px, the CRLB "
-                         f"{_cm(bound[0])} -> {_cm(bound[-1])} cm), but the error is the +10 % speedometer's bias, "
-                         "which blooming does not change: no impact at all rather than a small one")
-    return (REPRODUCED if ok else NOT_REPRODUCED), (
-        f"rig compensated mean {_cm(y[0])} cm at level {x[0]:g}, {_cm(y[-1])} cm at level {x[-1]:g} (x{ratio:.2f})" + why)
-
-
-def _judge_horizontal(data):
-    paper = [n for n in ("speed", "distance", "resolution", "exposure", "focal", "blooming") if n in data]
-    if not paper:
-        return None
-    worst = {}
-    for solver in ("paper_dlt", "rig"):
-        vals = [float(r["max_horizontal_m"]) for n in paper for r in data[n] if r["solver"] == solver]
-        worst[solver] = float(np.nanmax(vals))
-    ok = worst["paper_dlt"] < 0.10
-    return (REPRODUCED if ok else NOT_REPRODUCED), (
-        f"max horizontal error over {', '.join(paper)}: paper DLT {_cm(worst['paper_dlt'])} cm, rig {_cm(worst['rig'])} cm")
-
-
-def _judge_vertical(data):
-    if not _need(data, "speed"):
-        return None
-    s = data["speed"]
-    v = _first(s, "speedometer +10")
-    r = max(_rows(s, v, "paper_dlt"), key=lambda q: float(q["value"]))
-    rr = max(_rows(s, v, "rig"), key=lambda q: float(q["value"]))
-    ok = 0.05 < r["mean_abs_z_m"] < 0.45 and 0.5 < r["max_abs_z_m"] < 4.5  # 15 and 150 cm within a factor 3
-    return (REPRODUCED if ok else NOT_REPRODUCED), (
-        f"Table 1 setting ({float(r['value']):g} km/h, +10 %): paper DLT mean |z| {_cm(r['mean_abs_z_m'])} cm, max "
-        f"{_cm(r['max_abs_z_m'])} cm; rig {_cm(rr['mean_abs_z_m'])} / {_cm(rr['max_abs_z_m'])} cm")
-
-
-def _indoor_levels(s, solver):
-    rows = sorted(_rows(s, s[0]["variant"], solver), key=lambda q: float(q["value"]))
-    return ", ".join(f"k={float(q['value']):g}: " + (f"{_cm(q['mean_m'])} cm" if float(q["fix_rate"]) > 0 else "no fix")
-                     + (f" ({q['failures']})" if q["failures"] else "") for q in rows)
-
-
-def _judge_indoor(data):
-    if not _need(data, "indoor"):
-        return None
-    s = data["indoor"]
-    v = s[0]["variant"]
-    # Fig. 23's "low levels": 1/32000-1/2500 s, k <= 3
-    low = [q for q in _rows(s, v, "paper_dlt") if float(q["value"]) <= 3]
-    ok = bool(low) and all(float(q["fix_rate"]) > 0.5 and float(q["mean_m"]) < 0.5 for q in low)
-    rig_low = [q for q in _rows(s, v, "rig") if float(q["value"]) <= 3]
-    rig_ok = bool(rig_low) and all(float(q["fix_rate"]) > 0.5 and float(q["mean_m"]) < 0.5 for q in rig_low)
-    why = "" if ok else (" -- the paper's fused DLT: every LED at one height and both cameras at another make every "
-                         "effective point coplanar, and the DLT is degenerate (DESIGN.md)" + ("; the rig solver meets the claim" if rig_ok else ""))
-    return (REPRODUCED if ok else NOT_REPRODUCED), (
-        f"paper DLT {_indoor_levels(s, 'paper_dlt')}; rig {_indoor_levels(s, 'rig')}" + why)
-
-
-def _judge_indoor_blooming(data):
-    if not _need(data, "indoor"):
-        return None
-    s = data["indoor"]
-    rows = sorted(_rows(s, s[0]["variant"], "rig"), key=lambda q: float(q["value"]))
-    fixed = [q for q in rows if float(q["fix_rate"]) > 0.5]
-    # grows: the last level with a fix at least twice the error of the first, and by a
-    # millimetre at least (sub-0.1 mm errors doubling is noise, not growth)
-    grows = len(fixed) >= 2 and float(fixed[-1]["mean_m"]) > max(2.0 * float(fixed[0]["mean_m"]),
-                                                                   float(fixed[0]["mean_m"]) + 0.001)
-    lost = [float(q["value"]) for q in rows if float(q["fix_rate"]) <= 0.5]
-    lost_like_paper = bool(lost) and 10 <= min(lost) <= 13
-    why = []
-    if not grows:
-        why.append("the error does not grow before the loss: the renderer's halo is a symmetric Gaussian about each "
-                   "LED, so the weighted centroids stay put (the detector's window widens to the saturated disc, "
-                   "``positioning.detect.fit_kernel_px``)")
-    if lost:
-        why.append(f"positions are lost from level {min(lost):g}, where the saturated discs of neighbouring LEDs "
-                   "merge into one saturated region (a third of the frame at level 12) in which no blob is a single "
-                   "lamp (too_few_lamps)")
-    verdict = REPRODUCED if grows and lost_like_paper else NOT_REPRODUCED
-    return verdict, f"rig {_indoor_levels(s, 'rig')}" + (" -- " + "; ".join(why) if why else "")
-
-
-def _judge_indoor_single_camera(data):
-    if not _need(data, "indoor"):
-        return None
-    rows = _rows(data["indoor"], data["indoor"][0]["variant"], "dlt")
-    ok = all(float(q["fix_rate"]) == 0 or float(q["mean_m"]) > 5.0 for q in rows)
-    return (REPRODUCED if ok else NOT_REPRODUCED), f"single-camera DLT {_indoor_levels(data['indoor'], 'dlt')}"
-
-
-def _judge_indoor_noise(data):
-    if not _need(data, "indoor"):
-        return None
-    s = data["indoor"]
-    x, noise = _series(s, s[0]["variant"], "rig", "centroid_noise_px")
-    seen = np.isfinite(noise)
-    numbers = "measured centroid error " + ", ".join(
-        f"k={k:g}: {n:.2f} px" if np.isfinite(n) else f"k={k:g}: no lamp detected" for k, n in zip(x, noise))
-    if seen.sum() < 2:
-        return NOT_APPLICABLE, numbers + " (too few levels with detections)"
-    detected = noise[seen]
-    # grows: never falls from one detected level to the next, and the last is above the
-    # first by a fifth and by 0.02 px at least (what a few frames' scatter can fake)
-    ok = bool(np.all(np.diff(detected) >= 0) and detected[-1] > max(1.2 * detected[0], detected[0] + 0.02))
-    why = "" if ok else (" -- the renderer's halo is a symmetric Gaussian about the lamp, so it leaves the centroid "
-                         "where it was (the paper measured a growing scatter on real images)")
-    return (REPRODUCED if ok else NOT_REPRODUCED), numbers + why
-
-
-def _judge_ids(data):
-    if not _need(data, "ids"):
-        return None
-    s = data["ids"]
-    parts, ok = [], True
-    for value in sorted({float(r["value"]) for r in s}):
-        dec = [r for r in s if r["solver"] == "rig" and float(r["value"]) == value and r["variant"].startswith("decoded")]
-        tru = [r for r in s if r["solver"] == "rig" and float(r["value"]) == value and r["variant"].startswith("truth")]
-        if not dec or not tru:
-            continue
-        d, t = dec[0], tru[0]
-        # as the issue's acceptance: decoded within 20 % of truth, and (almost) every frame fixed
-        ok &= float(d["rmse_m"]) <= 1.2 * float(t["rmse_m"]) and float(d["fix_rate"]) >= 0.95
-        parts.append(f"{value:g} km/h: rig RMSE {_cm(d['rmse_m'])} cm decoded, {_cm(t['rmse_m'])} cm truth; fix rate "
-                     f"{100 * float(d['fix_rate']):.1f} % decoded, {100 * float(t['fix_rate']):.1f} % truth")
-    return (REPRODUCED if ok else NOT_REPRODUCED), "; ".join(parts)
-
-
-def _judge_crlb(data):
-    rows = [r for name in ("speed",) if name in data for r in data[name]
-            if r["solver"] == "rig" and r["variant"].startswith("speedometer exact")]
-    if not rows:
-        return None
-    ratios = np.array([float(r["rmse_over_crlb"]) for r in rows])
-    ok = bool(np.all((ratios > 0.5) & (ratios < 3.0)))  # efficient: within a few times the bound
-    return (REPRODUCED if ok else NOT_REPRODUCED), (
-        f"rig RMSE/CRLB with an exact speedometer: {', '.join(f'{x:.1f}' for x in ratios)} over the speeds "
-        f"(the 10 % speedometer adds a bias no bound covers: see the speed report)")
-
-
-CLAIMS = (
-    Claim("§4.3.1, Fig. 9", "without compensation the mean and maximum error grow with the speed", ("speed",),
-          _judge_uncompensated_grows),
-    Claim("§4.3.1, Fig. 9", "with compensation and an exact speedometer the error falls as the speed grows", ("speed",),
-          _judge_compensated_exact),
-    Claim("§4.3.1, Fig. 11; §6", "with a 10 % speedometer error the compensated error stays stable as speed grows",
-          ("speed",), _judge_compensated_stable),
-    Claim("§6", "with compensation the accuracy is always higher than without",
-          ("speed", "resolution", "exposure", "focal", "blooming"), _judge_always_better),
-    Claim("§4.3.2, Fig. 12", "X errors are small next to Y errors and the same with and without compensation; "
-          "compensation removes most of the Y error", ("distance",), _judge_distance),
-    Claim("§4.3.3, Fig. 13; §6", "4-6 MP are enough; little gain beyond 6 MP", ("resolution",), _judge_resolution),
-    Claim("§4.3.4, Fig. 15; §6", "the exposure time has a small effect; with compensation the error stays the same",
-          ("exposure",), _judge_exposure),
-    Claim("§4.3.5, Fig. 17; §6", "the best focal length is 50-55 mm", ("focal",), _judge_focal),
-    Claim("§4.3.6, Fig. 19; §6", "the error grows with blooming, but not much", ("blooming",), _judge_blooming),
-    Claim("§6", "the maximum horizontal error is below 10 cm in every simulated case",
-          ("speed", "distance", "resolution", "exposure", "focal", "blooming"), _judge_horizontal),
-    Claim("§6", "at the normal setting the mean and maximum vertical errors are 15 cm and 150 cm", ("speed",),
-          _judge_vertical),
-    Claim("§5, Fig. 23", "indoors the two-camera algorithm positions below 0.5 m at low blooming levels (k <= 3)",
-          ("indoor",), _judge_indoor),
-    Claim("§5, Fig. 23", "indoors the error grows with blooming, drastically above level 8, no position at 12-13",
-          ("indoor",), _judge_indoor_blooming),
-    Claim("§5.2", "without the two-camera algorithm (one camera, collinear-in-a-line LEDs) positioning fails",
-          ("indoor",), _judge_indoor_single_camera),
-    Claim("§5, Fig. 22", "the LED pixel-coordinate error grows with the blooming level", ("indoor",), _judge_indoor_noise),
-    Claim("(ours) the limit", "the rig solver reaches the CRLB of the geometry at the measured centroid noise",
-          ("speed",), _judge_crlb),
-    Claim("(ours) VLC", "IDs decoded from the light position as well as known IDs (RMSE within 20 %, >= 95 % of frames "
-          "fixed, first frames before a decode included)", ("ids",), _judge_ids),
-)
+TEXT_COLUMNS = ("sweep", "variant", "variant_a", "variant_b", "solver", "compensated", "failures")
 
 
 def read_summary(path: Path) -> list[dict]:
-    """summary.csv back as dicts (numbers as float, the rest as text)."""
+    """A sweep's CSV (summary.csv, paired.csv) back as dicts: numbers as float, the
+    text columns as text."""
     out = []
     with open(path, newline="", encoding="utf-8") as fh:
         for row in csv.DictReader(fh):
             conv = {}
             for k, v in row.items():
                 try:
-                    conv[k] = float(v) if k not in ("sweep", "variant", "solver", "compensated", "failures") else v
+                    conv[k] = v if k in TEXT_COLUMNS else float(v)
                 except ValueError:
                     conv[k] = v
             out.append(conv)
     return out
+
+
+def load(names, data_dir: Path) -> tuple[claims.Sweeps, dict[str, dict]]:
+    """The published data of every sweep of ``names`` found in ``data_dir``
+    (``NAME/summary.csv`` and ``NAME/meta.json``, ``NAME/paired.csv`` where the sweep
+    pairs its runs) and their metas."""
+    summaries, paired, metas = {}, {}, {}
+    for name in names:
+        d = Path(data_dir) / name
+        if (d / "summary.csv").exists() and (d / "meta.json").exists():
+            summaries[name] = read_summary(d / "summary.csv")
+            metas[name] = json.loads((d / "meta.json").read_text(encoding="utf-8"))
+            if (d / "paired.csv").exists():
+                paired[name] = read_summary(d / "paired.csv")
+    return claims.Sweeps(summaries, paired), metas
+
+
+# --- the reports -------------------------------------------------------------------------
+
+def _judge(claim: claims.Claim, data: claims.Sweeps) -> list[tuple[claims.Algorithm, claims.Judgement | None]]:
+    return [(algo, claim.judge(data, algo)) for algo in claim.columns]
+
+
+def _quick(claim: claims.Claim, metas: dict) -> bool:
+    return any(metas.get(n, {}).get("quick") for n in claim.sweeps)
+
+
+def _note(n: claims.Note) -> str:
+    return n.text if n.computed else f"*interpretation:* {n.text}"
+
+
+def sweep_markdown(sweep, summary: list[dict], meta: dict, png: str, paired: list[dict] | None = None) -> str:
+    """The short report of one sweep: figure, the paper's claim, the verdicts, the table."""
+    label = f"QUICK ({meta['quick_note']})" if meta["quick"] else "full"
+    data = claims.Sweeps({sweep.name: summary}, {sweep.name: paired} if paired else {})
+    lines = [f"# drive-sim sweep {sweep.name} ({sweep.figure}) -- {label}", "",
+             f"![{sweep.name}]({png})", "", f"**The paper:** {sweep.claim}", "",
+             f"{meta['tasks']} tasks, {meta['frames']} frames, {meta['wall_s']} s wall time ({meta['executor']}"
+             f"{_machine(meta)}).", ""]
+    for c in claims.CLAIMS:
+        if sweep.name not in c.sweeps:
+            continue
+        for algo, j in _judge(c, data):
+            if j is not None:
+                lines.append(f"- **{j.verdict}** (claim {c.number}, {c.where}, {algo.label}): {c.short} -- {j.numbers}")
+    lines += ["", summary_table(summary), ""]
+    return "\n".join(lines)
 
 
 def _machine(meta: dict) -> str:
@@ -528,58 +205,220 @@ def _machine(meta: dict) -> str:
     return f", {m['cpus']} cores, load average {m['load_start']:g} at the start, {m['load_end']:g} at the end"
 
 
-def gather(specs: dict, sweeps_dir: Path, docs_dir: Path) -> Path:
-    """docs/REPORT.md from every sweep of ``specs`` (name -> ``sweep.SweepSpec``) found
-    under ``sweeps_dir`` (their plots copied to ``docs_dir/sweeps/``): each claim with its
-    verdict, or "not run yet"."""
-    data, metas = {}, {}
-    for name in specs:
-        d = sweeps_dir / name
-        if (d / "summary.csv").exists() and (d / "meta.json").exists():
-            data[name] = read_summary(d / "summary.csv")
-            metas[name] = json.loads((d / "meta.json").read_text(encoding="utf-8"))
-    (docs_dir / "sweeps").mkdir(parents=True, exist_ok=True)
-    quick = any(m["quick"] for m in metas.values())
-    lines = ["# The paper's claims against the simulator", "",
-             "Do & Yoo (2017), §4.3, §5 and §6, judged by `drive-sim sweep NAME` (`drive_sim/sweep.py`); regenerate "
-             "with `drive-sim sweep report`.", ""]
+def _provenance(meta: dict) -> str:
+    """'code 1a2b3c4 (with uncommitted changes), 2026-12-22': what made the data."""
+    code = meta.get("code") or {}
+    parts = []
+    if code.get("commit"):
+        parts.append(f"code {code['commit']}" + (" with uncommitted changes" if code.get("dirty") else ""))
+    if meta.get("date_utc"):
+        parts.append(f"run {meta['date_utc']}")
+    return "; ".join(parts) if parts else "code and date not recorded"
+
+
+def _count(results: list[str]) -> str:
+    order = (claims.REPRODUCED, claims.NOT_REPRODUCED, claims.NOT_APPLICABLE, NOT_RUN)
+    return ", ".join(f"{results.count(v)} {v}" for v in order if results.count(v))
+
+
+NOT_RUN = "not run yet"
+
+
+def _verdict_cell(j: claims.Judgement | None, quick: bool) -> str:
+    if j is None:
+        return NOT_RUN
+    return f"**{j.verdict}**" + (" (quick)" if quick else "")
+
+
+def _differences(data: claims.Sweeps, docs_dir: Path) -> list[str]:
+    """Where the simulator and the paper differ, each with the numbers that show it."""
+    out = []
+    dlt = []
+    if "speed" in data:
+        s = data["speed"]
+        v = claims.find_variant(s, claims.BIASED)
+        if v is not None:
+            x, _ = claims.series(s, v, "rig", "mean_m")
+            top = float(x[-1])
+            dlt.append(f"at {top:g} km/h with the speedometer 10 % high the paper DLT's mean error is "
+                       f"{claims.cm(claims.value_at(s, v, 'paper_dlt', top, 'mean_m'))} cm, the rig solver's "
+                       f"{claims.cm(claims.value_at(s, v, 'rig', top, 'mean_m'))} cm on the same frames (speed sweep)")
+    if "indoor" in data:
+        s = data["indoor"]
+        room, raised = claims.find_variant(s, claims.ROOM), claims.find_variant(s, claims.RAISED_ROOM)
+        if room is not None:
+            rows = claims.rows_of(s, room, "paper_dlt")
+            frames = sum(int(r["frames"]) for r in rows)
+            degenerate = sum(int(f.split(":")[1]) for r in rows for f in r["failures"].split() if f.startswith("degenerate:"))
+            dlt.append(f"in §5's room, where every effective point is exactly coplanar, it refuses {degenerate} of "
+                       f"{frames} frames as degenerate")
+        if raised is not None:
+            rows = [r for r in claims.rows_of(s, raised, "paper_dlt") if claims.positioned(r)]
+            if rows:
+                dlt.append(f"with the second camera 0.3 m higher it positions at {claims.cm(min(float(r['mean_m']) for r in rows))}-"
+                           f"{claims.cm(max(float(r['mean_m']) for r in rows))} cm")
+    if dlt:
+        text = "; ".join(dlt)
+        out.append("- **The paper's fused DLT is poorly conditioned here.** " + text[0].upper() + text[1:] + ". *Interpretation:* "
+                   "every lamp stands at one height and the cameras are 0.3 m apart in height, so the effective points "
+                   "of Eq. 18 are nearly coplanar and its 12-unknown DLT is ill-conditioned (DESIGN.md, measured on "
+                   "projected points); the rig solver, which knows the intrinsics and the mounting, has 6 unknowns.")
+    vlc = docs_dir / "vlc_decode.json"
+    if vlc.exists():
+        d = json.loads(vlc.read_text(encoding="utf-8"))
+        long = [r for r in d.values() if r["exposure_rows"] > 3]
+        one = [r for r in d.values() if r["exposure_rows"] == 1]
+        if long and one:
+            rows = long[0]["exposure_rows"]
+            reach = max((r["distance_m"] for r in one if r["decode_rate"] >= 1.0), default=float("nan"))
+            out.append(f"- **The paper's exposure wipes out VLC stripes.** At an exposure of {rows} rows (Table 1's "
+                       f"1/2000 s) the stripe decoder decodes {100 * max(r['decode_rate'] for r in long):g} % of its trials at "
+                       f"{min(r['distance_m'] for r in long):g}-{max(r['distance_m'] for r in long):g} m; at one row, "
+                       f"every trial out to {reach:g} m (`docs/vlc_decode.json`, `docs/vlc_decode.py`). The paper "
+                       "assumes the IDs known; its scenarios here keep `ids = \"truth\"`, and the `ids` sweep decodes "
+                       "them on the default drive at a one-row exposure (claim 17).")
+    halo = []
+    if "indoor" in data:
+        s = data["indoor"]
+        room = claims.find_variant(s, claims.ROOM)
+        if room is not None:
+            _, noise = claims.series(s, room, "rig", "centroid_noise_px")
+            if np.any(np.isfinite(noise)):
+                halo.append(f"indoors the measured centroid error stays at {np.nanmin(noise):.3f}-{np.nanmax(noise):.3f} "
+                            "px at every level with detections")
+    if "blooming" in data:
+        s = data["blooming"]
+        lo, hi, n0, n1 = claims.ends(s, s[0]["variant"], "rig", "centroid_noise_px")
+        halo.append(f"on the street it goes from {n0:.2f} px at level {lo:g} to {n1:.2f} px at level {hi:g}")
+    if halo:
+        text = "; ".join(halo)
+        out.append("- **Blooming.** " + text[0].upper() + text[1:] + ". *Interpretation:* the renderer's halo is symmetric about "
+                   "each lamp, so it does not move centroids as the paper's real images did (Fig. 22); positions are "
+                   "lost where saturated discs merge.")
+    return out
+
+
+def _headline(judged: dict, metas: dict) -> list[str]:
+    """The claims counted, the paper's and the project's apart, and the QUICK warning."""
+    paper = [c for c in claims.CLAIMS if c.origin == "paper"]
+    ours = [c for c in claims.CLAIMS if c.origin == "project"]
+
+    def tally(cs, algo):
+        return [(j.verdict if j is not None else NOT_RUN) for c in cs for a, j in judged[c.number]
+                if a is algo or a is claims.DETECTOR]
+
+    lines = [f"**The paper's claims: {len(paper)}.** Each is judged on the paper's own algorithm (its fused "
+             "two-camera DLT with its compensation, `paper_dlt`) and on the project's rig solver (`rig`: the same two "
+             "cameras and compensation, 6 unknowns, a solver that reaches the CRLB). "
+             f"Paper DLT: {_count(tally(paper, claims.PAPER))}. Rig solver: {_count(tally(paper, claims.RIG))}.", "",
+             f"**The project's claims: {len(ours)}** (rig solver): {_count(tally(ours, claims.RIG))}.", ""]
+    quick = [n for n, m in metas.items() if m["quick"]]
     if quick:
-        note = next(m["quick_note"] for m in metas.values() if m["quick"])
-        lines += [f"**QUICK DATA.** Sweeps marked quick ran with {note}. The full runs are still to come.", ""]
-    lines += ["| claim | where | verdict | our numbers |", "|---|---|---|---|"]
-    for c in CLAIMS:
-        judged = c.judge(data)
-        tag = " (quick)" if judged is not None and any(metas.get(n, {}).get("quick") for n in c.sweeps if n in data) else ""
-        verdict, numbers = judged if judged is not None else ("not run yet", f"needs `drive-sim sweep {c.sweeps[0]}`")
-        lines.append(f"| {c.text} | {c.section} | **{verdict}**{tag} | {numbers} |")
-    lines += ["", "## Where this simulator and the paper differ", "",
-              "- **The paper's fused DLT is degenerate here.** Every lamp stands at one height and the two cameras "
-              "are 0.3 m apart in height, so the effective points of Eq. 18 are nearly coplanar and its 12-unknown DLT "
-              "is ill-conditioned: 0.3 px of centroid noise gives metre-level errors (the paper DLT's curves at "
-              "~1 m in `sweeps/speed.png`; `degenerate` failures indoors, where the LEDs are exactly coplanar). The "
-              "rig solver (``positioning/rig.py``) solves the same observations to the CRLB; where a claim is about "
-              "the method, it is judged on the rig solver and says so.",
-              "- **The paper's exposure wipes out VLC stripes.** At Table 1's 1/2000 s a row integrates 24 rows' "
-              "worth of the lamp's waveform, so a lamp shows no stripes and no ID can be decoded from them: decode "
-              "rate 0 at 1/2000 s at every distance in `vlc_decode.png` (``docs/vlc_decode.py``). The paper assumes "
-              "the IDs known; its scenarios here keep `ids = \"truth\"`, and the default drive decodes its IDs at "
-              "a one-row exposure (`ids` sweep); at 1/2000 s only the frame-rate scheme, one sample per frame, "
-              "decodes (`scenarios/frame_street.toml`: first fix after 1.9 s).",
-              "- **Blooming is a symmetric halo.** The renderer's blooming spreads light evenly about each lamp, so "
-              "it does not move centroids as the paper's real images did (Fig. 22); positions are lost only where "
-              "saturated discs merge.", ""]
-    lines += ["## Sweeps", ""]
-    for name, meta in metas.items():
-        png = sweeps_dir / name / f"{name}.png"
-        if png.exists():
-            shutil.copyfile(png, docs_dir / "sweeps" / png.name)
+        note = metas[quick[0]]["quick_note"]
+        lines += [f"**QUICK DATA.** {len(quick)} of the {len(metas)} sweeps here ran with {note} "
+                  f"({', '.join(quick)}). Their verdicts judge trends; the paper's numbers need the full sweeps "
+                  "(`make sweeps`).", ""]
+    return lines
+
+
+def headline(specs: dict, data_dir: Path) -> str:
+    """The report's verdict counts (and QUICK warning) alone, for the README."""
+    data, metas = load(specs, data_dir)
+    return "\n".join(_headline({c.number: _judge(c, data) for c in claims.CLAIMS}, metas)).rstrip() + "\n"
+
+
+def build_report(specs: dict, data_dir: Path, docs_dir: Path | None = None) -> str:
+    """``docs/REPORT.md``'s text from the data published in ``data_dir`` for the sweeps
+    of ``specs`` (name -> ``sweep.SweepSpec``); ``docs_dir`` (default data_dir's parent)
+    holds the other data it cites (``vlc_decode.json``). A pure function of those files."""
+    data_dir = Path(data_dir)
+    docs_dir = data_dir.parent if docs_dir is None else Path(docs_dir)
+    data, metas = load(specs, data_dir)
+    judged = {c.number: _judge(c, data) for c in claims.CLAIMS}
+    lines = ["# Does the paper hold? Do & Yoo (2017) against the simulator", "",
+             "The claims of Do & Yoo (2017), *Visible light communication based vehicle positioning using LED street "
+             "light and rolling shutter CMOS sensors* (§4.3, §5, §6), judged on the sweeps of `drive-sim sweep NAME` "
+             "(`drive_sim/sweep.py`). The rules are `drive_sim/claims.py`; this file is `drive-sim sweep report` "
+             "run on the data committed in `docs/sweeps/` (a test checks it is, byte for byte), and `make sweeps` "
+             "regenerates that data.", ""] + _headline(judged, metas)
+    lines += ["How the rules read the paper's words: \"the same\", \"stable\", \"almost identical\": every value "
+              f"within {100 * claims.TOLERANCE:g} % of the others, or within {1000 * claims.FLOOR_M:g} mm; \"increase\", "
+              f"\"decrease\": a change of at least {100 * claims.TOLERANCE:g} % and at least {1000 * claims.FLOOR_M:g} mm "
+              "from the first to the last value of the sweep. Numbers are in centimetres, three significant "
+              "digits.", "",
+              "## The claims", "",
+              "| # | claim | where | paper DLT | rig solver |", "|---|---|---|---|---|"]
+    for c in claims.CLAIMS:
+        cells = {a.key: _verdict_cell(j, _quick(c, metas)) for a, j in judged[c.number]}
+        if "detector" in cells:
+            cells = {"paper": cells["detector"] + " (detector)", "rig": cells["detector"] + " (detector)"}
+        tag = "" if c.origin == "paper" else " (project)"
+        lines.append(f"| {c.number} | {c.short}{tag} | {c.where} | {cells.get('paper', '-')} | {cells.get('rig', '-')} |")
+    lines += ["", "## Each claim", ""]
+    for c in claims.CLAIMS:
+        lines += [f"### {c.number}. {c.short} ({c.where})", ""]
+        if c.quote:
+            lines += [f"> {c.quote}", ""]
+        else:
+            lines += ["(The project's claim, not the paper's.)", ""]
+        lines += [f"- **Metric:** {c.metric}.", f"- **Rule:** {c.rule}.", f"- **Why this rule:** {c.reading}."]
+        for algo, j in judged[c.number]:
+            if j is None:
+                lines.append(f"- **{algo.label}: {NOT_RUN}** (needs `drive-sim sweep {c.sweeps[0]}`)")
+                continue
+            tag = " (quick data)" if _quick(c, metas) else ""
+            lines.append(f"- **{algo.label}: {j.verdict}**{tag}. {j.numbers}.")
+            lines += [f"  - {_note(n)}" for n in j.notes]
+        lines.append("")
+    lines += ["## Rules whose form differs from the obvious reading", "",
+              "- Every claim of the paper is judged on two solvers: its sentences are about its fused DLT, which is "
+              "poorly conditioned on this road (below), so each is also judged on the rig solver, which sees the same "
+              "frames through the same two cameras with the same compensation.",
+              f"- The words \"the same\", \"increase\" and \"decrease\" are read with one tolerance, "
+              f"{100 * claims.TOLERANCE:g} % and {1000 * claims.FLOOR_M:g} mm, in every rule: a reading of the words, not a "
+              "measured scatter; a trend is read from the first to the last value of the sweep."]
+    lines += [f"- Claim {c.number} ({c.short}): {c.differs}" for c in claims.CLAIMS if c.differs]
+    lines += ["", "## Where this simulator and the paper differ", ""] + _differences(data, docs_dir)
+    lines += ["", "## Sentences of the paper not judged here", ""]
+    lines += [f"- {where}: {what} -- {why}." for where, what, why in claims.NOT_JUDGED]
+    lines += ["", "## Sweeps", ""]
+    for name, spec in specs.items():
+        if name not in metas:
+            continue
+        meta = metas[name]
         label = "quick" if meta["quick"] else "full"
-        lines += [f"### {name} ({specs[name].figure}), {label}: {meta['frames']} frames in {meta['wall_s']} s "
-                  f"({meta['executor']}{_machine(meta)})", "", f"**The paper:** {specs[name].claim}", "",
-                  f"![{name}](sweeps/{png.name})", ""]
+        command = f"drive-sim sweep {name}" + (" --quick" if meta["quick"] else "")
+        lines += [f"### {name} ({spec.figure}), {label}", "",
+                  f"`{command}`: {meta['tasks']} tasks, {meta['frames']} frames in {meta['wall_s']} s "
+                  f"({meta['executor']}{_machine(meta)}); {_provenance(meta)}.", "",
+                  f"**The paper:** {spec.claim}", "", f"![{name}](sweeps/{name}/{name}.png)", ""]
+        if spec.figure == "beyond the paper":
+            lines += [beyond_table(data[name]), ""]
     missing = [n for n in specs if n not in metas]
     if missing:
         lines += [f"Not run yet: {', '.join(missing)}.", ""]
-    out = docs_dir / "REPORT.md"
-    out.write_text("\n".join(lines), encoding="utf-8")
+    return "\n".join(lines)
+
+
+def beyond_table(summary: list[dict]) -> str:
+    """A sweep beyond the paper in short: per point the rig fixes' and the Kalman stage's
+    mean and maximum error [cm] and the rig's fix rate."""
+    lines = ["| variant | value | rig fix rate | rig mean / max cm | Kalman mean / max cm |", "|---|---|---|---|---|"]
+    points = list(dict.fromkeys((r["variant"], float(r["value"])) for r in summary))
+    for variant, value in points:
+        at = {r["solver"]: r for r in summary if r["variant"] == variant and float(r["value"]) == value}
+        rig, kal = at.get("rig"), at.get("kalman")
+
+        def pair(r):
+            return "-" if r is None else f"{claims.cm(r['mean_m'])} / {claims.cm(r['max_m'])}"
+
+        rate = "-" if rig is None else f"{100 * float(rig['fix_rate']):.0f} %"
+        lines.append(f"| {variant} | {value:g} | {rate} | {pair(rig)} | {pair(kal)} |")
+    return "\n".join(lines)
+
+
+def gather(specs: dict, data_dir: Path, out: Path, docs_dir: Path | None = None) -> Path:
+    """Write ``build_report`` to ``out`` (whole or not at all); returns ``out``."""
+    out = Path(out)
+    write_text_atomic(out, build_report(specs, data_dir, docs_dir))
     return out

@@ -65,18 +65,20 @@ def test_speed_quick_trends(speed_pool):
 
 
 def test_report_judges_the_claims_of_the_sweeps_run(speed_pool, tmp_path):
-    out, _, _ = speed_pool
-    sweeps_dir = tmp_path / "sweeps"
-    shutil.copytree(out, sweeps_dir / "speed")
-    report = sweep_report.gather(sweep.SWEEPS, sweeps_dir, tmp_path / "docs").read_text()
+    out, meta, _ = speed_pool
+    data = tmp_path / "sweeps"
+    dest = sweep.publish(out, data, "speed", meta)
+    assert sorted(p.name for p in dest.iterdir()) == ["meta.json", "speed.png", "summary.csv"]
+    report = sweep_report.build_report(sweep.SWEEPS, data)
     assert "QUICK DATA" in report
-    rows = [line for line in report.splitlines() if line.startswith("| ") and ("§" in line or "(ours)" in line)]
-    judged = [r for r in rows if "(quick)" in r]
+    rows = [line for line in report.splitlines() if line.startswith("| ") and line[2].isdigit()]
+    assert len(rows) == len(sweep_report.claims.CLAIMS)
     # the speed sweep judges Fig. 9 (two claims), Fig. 11, §6's compensation, the
     # horizontal and vertical errors and the CRLB; every other claim waits for its sweep
+    judged = [r for r in rows if "(quick)" in r]
     assert len(judged) == 7, judged
-    assert sum("not run yet" in r for r in rows) == len(sweep_report.CLAIMS) - 7
-    assert (tmp_path / "docs" / "sweeps" / "speed.png").exists()
+    assert sum("not run yet" in r for r in rows) == len(sweep_report.claims.CLAIMS) - 7
+    assert "![speed](sweeps/speed/speed.png)" in report
 
 
 def test_exposure_quick_trends(tmp_path):
@@ -96,16 +98,29 @@ def test_exposure_quick_trends(tmp_path):
 
 
 def test_ids_quick_decoded_against_truth(tmp_path):
-    # the default drive for 2 s (21 full-resolution frames) with decoded and with truth IDs
+    # the default drive for 2 s (21 full-resolution frames) with decoded and with truth IDs,
+    # both on the same seeded drive
     sweep.run_sweep("ids", quick=True, workers=2, out_dir=tmp_path, progress=False)
     summary = sweep_report.read_summary(tmp_path / "summary.csv")
     rows = {r["variant"]: r for r in summary if r["solver"] == "rig"}
     dec, tru = rows["decoded IDs"], rows["truth IDs (oracle)"]
     # decoding needs a frame or two of stripes before the first fix (measured 2 of 21)
     assert 0.8 <= dec["fix_rate"] < 1.0 and tru["fix_rate"] == 1.0
-    # once fixed, decoded IDs position as truth IDs do (the truth run also has the worst
-    # first frames, before the tracker knows the speedometer bias: measured 0.80 vs 1.16 cm)
-    assert 0.2 * tru["rmse_m"] < dec["rmse_m"] < 1.2 * tru["rmse_m"]
+    paired = {r["solver"]: r for r in sweep_report.read_summary(tmp_path / "paired.csv")}
+    rig = paired["rig"]
+    assert rig["frames"] == 21 and rig["both_fixed"] == dec["fixes"]  # truth fixed every frame
+    # on the same frames decoded IDs position within 2x of the truth run (measured 0.78
+    # against 0.55 cm: the first fixes use the few lamps decoded by then)
+    assert 0.7 * rig["rmse_b_m"] < rig["rmse_a_m"] < 2.0 * rig["rmse_b_m"]
+
+
+def test_paired_runs_drive_the_same_seeds():
+    tasks = sweep.build_tasks(sweep.spec("ids"), quick=False)
+    seeds = {}
+    for t in tasks:
+        seeds.setdefault(t.sweep_point.value, set()).add(t.sweep_point.scenario.seed)
+    assert len(seeds) == 4 and all(len(s) == 1 for s in seeds.values())  # decoded and truth: one seed per speed
+    assert len({next(iter(s)) for s in seeds.values()}) == 4  # and a different one for each speed
 
 
 def test_pool_and_dask_give_identical_csvs(speed_pool, tmp_path):

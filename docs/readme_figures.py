@@ -1,0 +1,108 @@
+"""The README's figures that come from committed data, rewritten in place.
+
+    .venv/bin/python docs/readme_figures.py [--check]
+
+Each block of ``README.md`` between ``<!-- generated: NAME ... -->`` and
+``<!-- end generated -->`` is rewritten from the data it names (``make docs`` first
+writes that data):
+
+- ``default-drive``: the default drive as ``make run`` drives it, from
+  ``docs/default.metrics.json`` (``drive-sim run scenarios/default.toml --metrics ...``);
+- ``ids``: decoded IDs against the truth oracle on that drive, from
+  ``docs/default.metrics.json`` and ``docs/default_truth.metrics.json``
+  (``docs/default_truth.toml``: the same drive with ``ids = "truth"``);
+- ``report``: the verdict counts of ``docs/REPORT.md``, from ``docs/sweeps/``.
+
+``--check``: change nothing, exit 1 if a block differs from what the data gives (the
+test suite runs this).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from pathlib import Path
+
+DOCS = Path(__file__).resolve().parent
+README = DOCS.parent / "README.md"
+BLOCK = re.compile(r"(<!-- generated: (?P<name>[\w-]+)[^>]*-->\n)(?P<body>.*?)(<!-- end generated -->)", re.S)
+
+
+def _metrics(name: str) -> dict:
+    return json.loads((DOCS / name).read_text(encoding="utf-8"))
+
+
+def _cm(x) -> str:
+    return "–" if x is None else f"{100 * x:.2f}"
+
+
+def default_drive() -> str:
+    m = _metrics("default.metrics.json")
+    lines = [f"`drive-sim run scenarios/default.toml --metrics docs/default.metrics.json`: {m['frames']} frames, "
+             f"seed {m['seed']}, speedometer bias {100 * m['speedometer_bias_fraction']:+.0f} %; errors are the 3D "
+             "distance between the fix and the true vehicle origin at the frame's time.", "",
+             "| solver | fix rate | mean | p95 | max | mean abs x / y / z | failures |", "|---|---|---|---|---|---|---|"]
+    for name, s in m["solvers"].items():
+        e = s["error_m"]
+        fails = ", ".join(f"{k} {v}" for k, v in sorted(s["failures"].items(), key=lambda kv: -kv[1])) or "–"
+        lines.append(f"| `{name}` | {100 * s['fix_rate']:.1f} % | {_cm(e['mean'])} cm | {_cm(e['p95'])} cm | "
+                     f"{_cm(e['max'])} cm | {_cm(e['mean_abs_x'])} / {_cm(e['mean_abs_y'])} / {_cm(e['mean_abs_z'])} cm "
+                     f"| {fails} |")
+    return "\n".join(lines) + "\n"
+
+
+def ids() -> str:
+    lines = ["| ids | time to first fix | rig fix rate (after first fix) | rig mean / p95 / max | Kalman p95 | "
+             "decoded lamps | wrong IDs used | associated | rejected |", "|---|---|---|---|---|---|---|---|---|"]
+    for label, name in (("`decode`", "default.metrics.json"), ("`truth` (oracle)", "default_truth.metrics.json")):
+        m = _metrics(name)
+        rig, kal, i = m["solvers"]["rig"], m["solvers"]["kalman"], m["ids"]
+        e = rig["error_m"]
+        decoding = i["mode"] == "decode"
+        cells = [label, f"{i['time_to_first_fix_s']:g} s" if decoding else "0 s",
+                 f"{100 * rig['fix_rate']:.1f} % ({100 * i['fix_rate_after_first_fix']:.1f} %)" if decoding
+                 else f"{100 * rig['fix_rate']:.1f} %",
+                 f"{_cm(e['mean'])} / {_cm(e['p95'])} / {_cm(e['max'])} cm", f"{_cm(kal['error_m']['p95'])} cm"]
+        cells += ([f"{i['decoded_lamps']}, {i['decode_wrong']} wrong", f"{100 * i['used_wrong_fraction']:.3f} %",
+                   str(i["associated"]), str(i["rejected"])] if decoding else ["–"] * 4)
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def report() -> str:
+    sys.path.insert(0, str(DOCS.parent))
+    from drive_sim import sweep, sweep_report
+
+    return sweep_report.headline(sweep.SWEEPS, DOCS / "sweeps")
+
+
+MAKERS = {"default-drive": default_drive, "ids": ids, "report": report}
+
+
+def render(text: str) -> str:
+    """``text`` (README.md) with every generated block rewritten."""
+    def fill(m):
+        return m.group(1) + MAKERS[m.group("name")]() + m.group(4)
+
+    return BLOCK.sub(fill, text)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--check", action="store_true", help="exit 1 if README.md is not what the data gives")
+    args = ap.parse_args(argv)
+    text = README.read_text(encoding="utf-8")
+    new = render(text)
+    if args.check:
+        if new != text:
+            print("README.md: a generated block is stale (run `make docs` or docs/readme_figures.py)", file=sys.stderr)
+            return 1
+        return 0
+    README.write_text(new, encoding="utf-8")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
