@@ -762,8 +762,8 @@ CLAIMS: tuple[Claim, ...] = (
           "the room), and the two-camera solver a fix on most frames and a mean below 0.5 m",
           "the sentence is a contrast: one camera fails where two succeed, on the same frames",
           ("indoor",), judge_one_camera,
-          differs="judged in §5's room with the second camera 0.3 m higher, not in the room as the paper gives it "
-                  "(both cameras 2.1 m below the ceiling): there every LED and both cameras make every effective point "
+          differs="judged in §5's room with the second camera 0.3 m higher (0.42 m from the first, not 0.3 m), not "
+                  "in the room as the paper gives it (both cameras 2.1 m below the ceiling): there every LED and both cameras make every effective point "
                   "of Eq. 18 coplanar, so the paper's two-camera DLT is as degenerate as one camera's and no contrast "
                   "can show (claim 12). The room's numbers are given beside the verdict. \"Tens of the size of the "
                   "room\" is read as failing to position or an error beyond the room's size (5 m)."),
