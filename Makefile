@@ -37,7 +37,9 @@ docs: $(STAMP)
 	$(BIN)/drive-sim run scenarios/default.toml --out recordings/default.rrd --metrics docs/default.metrics.json --quiet
 	cp recordings/default.png docs/drive.png
 	$(BIN)/drive-sim run docs/default_truth.toml --no-record --metrics docs/default_truth.metrics.json --quiet
+	@# (a first Chromium start can settle before the recording is drawn: one more try)
 	@if command -v chromium >/dev/null && command -v chromedriver >/dev/null; then \
+		$(BIN)/python docs/screenshot.py recordings/default.rrd docs/recording.png || \
 		$(BIN)/python docs/screenshot.py recordings/default.rrd docs/recording.png; \
 	else echo "docs/recording.png kept: no chromium and chromedriver here (docs/README.md)"; fi
 	$(BIN)/drive-sim sweep report
