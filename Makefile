@@ -28,7 +28,7 @@ run: $(STAMP)
 	$(BIN)/drive-sim run scenarios/default.toml --out recordings/default.rrd --metrics recordings/default.metrics.json
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile
 
 bench: $(STAMP)
 	$(BIN)/drive-sim bench
