@@ -46,7 +46,7 @@ docs: $(STAMP)
 	$(BIN)/python docs/readme_figures.py
 
 sweeps: $(STAMP)
-	for name in $$($(BIN)/python -c 'from drive_sim.sweep import SWEEPS; print(*SWEEPS)'); do \
+	for name in $$($(BIN)/python -c 'from drive_sim.studies.sweep import SWEEPS; print(*SWEEPS)'); do \
 		$(BIN)/drive-sim sweep $$name $(if $(QUICK),--quick --publish docs/sweeps) --quiet || exit $$?; \
 	done
 	$(BIN)/drive-sim sweep report

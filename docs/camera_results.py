@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from drive_sim import loop
-from drive_sim import scenario as scenario_mod
+from drive_sim.run import loop
+from drive_sim.world import scenario as scenario_mod
 
 ROOT = Path(__file__).resolve().parents[1]
 CAMERAS = {

@@ -1,7 +1,7 @@
 """The plot ``docs/centroid_error.png``: centroid error against lamp distance for both
 coverage modes, on the Table 1 drive (``scenarios/paper_table1.toml``, both cameras,
 3600 x 2400, 100 km/h), against the independent rolling-shutter projection
-(``drive_sim.centroids``).
+(``drive_sim.studies.centroids``).
 
     .venv/bin/python docs/centroid_error.py [--frames 20] [--out docs/centroid_error.png]
 
@@ -21,8 +21,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from drive_sim import scenario as scenario_mod  # noqa: E402
-from drive_sim.centroids import check_centroids  # noqa: E402
+from drive_sim.world import scenario as scenario_mod  # noqa: E402
+from drive_sim.studies.centroids import check_centroids  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 MODES = {

@@ -73,7 +73,7 @@ def ids() -> str:
 
 def report() -> str:
     sys.path.insert(0, str(DOCS.parent))
-    from drive_sim import sweep, sweep_report
+    from drive_sim.studies import sweep, sweep_report
 
     return sweep_report.headline(sweep.SWEEPS, DOCS / "sweeps")
 

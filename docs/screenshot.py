@@ -2,7 +2,7 @@
 
     .venv/bin/python docs/screenshot.py recordings/default.rrd docs/recording.png
 
-The same path as the browser test (``drive_sim.viewer``): the recording is served by
+The same path as the browser test (``tools/browser.py``): the recording is served by
 the web viewer of the rerun-sdk wheel on 127.0.0.1, Debian's Chromium is driven by
 Selenium through Debian's chromium-driver, the picture is taken once the viewer has
 loaded and drawn, and the blueprint's layout is checked on it before it is written.
@@ -16,7 +16,8 @@ from pathlib import Path
 
 import cv2
 
-from drive_sim import viewer
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+import browser as viewer  # noqa: E402  (tools/browser.py)
 
 
 def main(argv: list[str] | None = None) -> int:

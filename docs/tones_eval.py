@@ -2,7 +2,7 @@
 
     python docs/tones_eval.py [--photos 50] [--realistic 200] [--full 2] [--out docs/tones_eval.json]
 
-Each photo (``drive_sim.tone_photos.random_photo``, seeds 0..photos-1) is 1600 x 1200
+Each photo (``drive_sim.studies.tone_photos.random_photo``, seeds 0..photos-1) is 1600 x 1200
 px with 4 round lamps 100-250 px across, tones from ``DEFAULT_TONES_HZ`` (1-10 kHz),
 duty 0.25-0.75, exposure 15-60 us, a line every 21 us, blur, noise, blooming, JPEG,
 half of them rotated (scan along the columns), half colour JPEGs, half with a lamp
@@ -42,7 +42,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from drive_sim import tone_photos as tp  # noqa: E402
+from drive_sim.studies import tone_photos as tp  # noqa: E402
 from positioning.vlc import photo, tones  # noqa: E402
 from positioning.vlc.packet import ManchesterPacket  # noqa: E402
 

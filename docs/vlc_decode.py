@@ -25,9 +25,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from drive_sim import render, vlc  # noqa: E402
-from drive_sim import scenario as scenario_mod  # noqa: E402
-from drive_sim.world import build_world  # noqa: E402
+from drive_sim.camera import render  # noqa: E402
+from drive_sim.world import vlc  # noqa: E402
+from drive_sim.world import scenario as scenario_mod  # noqa: E402
+from drive_sim.world.road import build_world  # noqa: E402
 from positioning.vlc.scheme import IdScheme  # noqa: E402
 from positioning.detect import detect_leds_fast  # noqa: E402
 from positioning.vlc import stripes  # noqa: E402

@@ -10,7 +10,7 @@ Bad input (a scenario or observation file that cannot be used, a bad option, an
 output path that cannot be written: each command declares its output options with
 its parser, ``outputs`` and ``output_dirs``, checked before anything else) prints one
 line ``drive-sim: error: <where>: <what>`` and exits with code 2, leaving nothing
-half-written. A signal (Ctrl-C, SIGTERM, SIGHUP: ``drive_sim.interrupt``) prints one
+half-written. A signal (Ctrl-C, SIGTERM, SIGHUP: ``drive_sim.run.interrupt``) prints one
 line saying what was kept and exits with 128 + its number. Exit codes: ``EXIT_CODES``.
 """
 
@@ -137,7 +137,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = command("scenarios", help="list the shipped scenarios: name, what each drives, what it checks")
     p.set_defaults(func=_cmd_scenarios)
 
-    from drive_sim.live import DEFAULT_GRPC_PORT, DEFAULT_WEB_PORT, grpc_url
+    from drive_sim.output.live import DEFAULT_GRPC_PORT, DEFAULT_WEB_PORT, grpc_url
 
     p = command("run", help="drive a scenario end to end and record it",
                        description="Drive a scenario end to end; save the .rrd (default), or stream it live to a "
@@ -254,7 +254,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    from drive_sim.interrupt import signal_of, signals_raise
+    from drive_sim.run.interrupt import signal_of, signals_raise
 
     with signals_raise():
         try:
@@ -275,7 +275,7 @@ def main(argv: list[str] | None = None) -> int:
 def _check_output_options(args) -> None:
     """The command's output options (its parser's ``outputs``: files, ``output_dirs``:
     folders) checked before anything is read or imported: one line, exit code 2."""
-    from drive_sim.outputs import check_output_dirs, check_outputs
+    from drive_sim.output.outputs import check_output_dirs, check_outputs
 
     def given(options):
         return [(option, getattr(args, option.lstrip("-").replace("-", "_"))) for option in options]
@@ -297,8 +297,8 @@ def _is_bad_input(exc: Exception) -> bool:
 # --- commands ------------------------------------------------------------------------
 
 def _cmd_render(args) -> int:
-    from drive_sim import render
-    from drive_sim.scenario import load
+    from drive_sim.camera import render
+    from drive_sim.world.scenario import load
 
     if not math.isfinite(args.at_s):
         raise InputError(f"--at-s: must be a finite number >= 0, got {args.at_s!r}")
@@ -316,7 +316,7 @@ def _cmd_solve(args) -> int:
 
 
 def _cmd_replay(args) -> int:
-    from drive_sim.replay import replay
+    from drive_sim.run.replay import replay
 
     metrics = replay(args.log, out_fixes=args.out, rrd=args.rrd, metrics_path=args.metrics, progress=not args.quiet)
     print(f"replay {args.log}: {metrics['frames']} frames" + ("" if metrics["scored"] else " (no truth.csv: not scored)"))
@@ -338,8 +338,8 @@ def _cmd_solvers(args) -> int:
 
 
 def _live(args):
-    """The live mode the options ask for (drive_sim.live.Live), or None."""
-    from drive_sim.live import Live
+    """The live mode the options ask for (drive_sim.output.live.Live), or None."""
+    from drive_sim.output.live import Live
 
     if args.spawn:
         return Live("spawn", grpc_port=args.port)
@@ -356,8 +356,8 @@ def _cmd_run(args) -> int:
     live = _live(args)
     if live is not None:
         live.check_usable()
-    from drive_sim import checks, loop
-    from drive_sim.scenario import load
+    from drive_sim.run import checks, loop
+    from drive_sim.world.scenario import load
 
     scenario = load(args.scenario)
     if args.check and not scenario.check:
@@ -409,7 +409,7 @@ def _serve_until_interrupted(page_url: str) -> None:
 
 
 def _cmd_scenarios(args) -> int:
-    from drive_sim import catalog
+    from drive_sim.world import catalog
 
     entries = catalog.shipped()
     width = max((len(e.name) for e in entries), default=0) + 2
@@ -492,7 +492,7 @@ def _cmd_locate(args) -> int:
 
 
 def _cmd_bench(args) -> int:
-    from drive_sim import bench
+    from drive_sim.studies import bench
     from positioning.obsfile import write_json_atomic
 
     stages = _solver_list(args.stages)
@@ -511,7 +511,7 @@ def _cmd_bench(args) -> int:
 
 
 def _cmd_compare(args) -> int:
-    from drive_sim import compare
+    from drive_sim.studies import compare
     from positioning import solvers
     from positioning.obsfile import write_json_atomic
 
@@ -529,11 +529,11 @@ def _cmd_compare(args) -> int:
 def _cmd_sweep(args) -> int:
     from pathlib import Path
 
-    from drive_sim.outputs import check_output_dirs, check_outputs
+    from drive_sim.output.outputs import check_output_dirs, check_outputs
 
     if args.name != "report":  # for report --out is the report's file, --publish the data it reads
         check_output_dirs([("--out", args.out), ("--publish", args.publish)])
-    from drive_sim import sweep, sweep_report
+    from drive_sim.studies import sweep, sweep_report
 
     if args.name == "report":
         out = Path(args.out) if args.out else sweep.DOCS_SWEEPS.parent / "REPORT.md"
@@ -592,7 +592,7 @@ def bench_table(results: dict) -> str:
              f"{results['frames_timed']} frames; {m['cores']} cores, load {m['load_average_before'][0]:.2f} -> "
              f"{m['load_average'][0]:.2f}",
              f"{'stage':<18}{'median ms':>10}  per"]
-    from drive_sim.bench import PER_CAMERA
+    from drive_sim.studies.bench import PER_CAMERA
 
     for stage, ms in results["stages_ms"].items():
         lines.append(f"{stage:<18}{_ms(ms):>10}  {'camera frame' if stage in PER_CAMERA else 'rig frame'}")

@@ -19,8 +19,11 @@ os.environ.setdefault("RERUN_TELEMETRY_ENABLED", "false")
 import numpy as np
 import pytest
 
-from drive_sim import scenario as scenario_mod
-from drive_sim.trajectory import ConstantTurn
+# the browser harness (tools/browser.py): a tool of the tests and the docs, not of the package
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+
+from drive_sim.world import scenario as scenario_mod
+from drive_sim.world.trajectory import ConstantTurn
 
 
 @pytest.fixture
@@ -65,7 +68,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def _signals_at_their_defaults() -> None:
     """SIGINT, SIGTERM and SIGHUP as a terminal has them: a job started with `&` by a
     non-interactive shell (a CI runner) ignores SIGINT, `nohup` SIGHUP, children inherit
-    that, and drive-sim leaves an ignored signal ignored (drive_sim.interrupt)."""
+    that, and drive-sim leaves an ignored signal ignored (drive_sim.run.interrupt)."""
     for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         signal.signal(sig, signal.SIG_DFL)
 
@@ -76,7 +79,7 @@ def drive_sim_process():
     its own process group with the signals at their defaults: a test signals the group
     (``os.killpg``), as Ctrl-C and a hangup reach a terminal's foreground group and
     `timeout` its command's group. What still runs at the end of the test is stopped."""
-    from drive_sim.viewer import stop_group
+    from browser import stop_group
 
     started = []
 
@@ -108,7 +111,7 @@ def small_drive(tmp_path) -> Path:
 @pytest.fixture
 def rrd_verify():
     """``rerun rrd verify PATH``: (exit code, output)."""
-    from drive_sim.viewer import rerun_cli
+    from browser import rerun_cli
 
     if not Path(rerun_cli()).exists():
         pytest.skip("the rerun CLI is not installed")

@@ -90,8 +90,8 @@ def cycles(edges: dict[str, set[str]]) -> list[list[str]]:
 
 def test_no_import_cycles():
     edges = import_graph(ROOT, ("positioning", "drive_sim"))
-    assert {"positioning.rig", "positioning.solvers", "drive_sim.cli", "drive_sim.loop"} <= set(edges)
-    assert "drive_sim.world" in edges["drive_sim.loop"]  # the graph sees real edges
+    assert {"positioning.rig", "positioning.solvers", "drive_sim.cli", "drive_sim.run.loop"} <= set(edges)
+    assert "drive_sim.world.road" in edges["drive_sim.run.loop"]  # the graph sees real edges
     assert cycles(edges) == [], f"import cycles: {cycles(edges)}"
     # the boundary, statically too (function-level imports included)
     crossing = sorted(m for m, e in edges.items() if m.startswith("positioning") and any(x.startswith("drive_sim") for x in e))
@@ -115,7 +115,7 @@ def test_the_drive_loop_hands_frames_to_the_receiver():
     """One frame pipeline, owned by the receiver: the drive loop renders, calls
     ``Receiver.step`` and scores; it imports no detector, demodulator or identifier."""
     edges = import_graph(ROOT, ("positioning", "drive_sim"))
-    assert "positioning.receiver" in edges["drive_sim.loop"]
+    assert "positioning.receiver" in edges["drive_sim.run.loop"]
     stages = {"positioning.detect", "positioning.vlc.stripes", "positioning.vlc.frames", "positioning.vlc.identify",
               "positioning.solvers", "positioning.tracking"}
-    assert edges["drive_sim.loop"] & stages == set()
+    assert edges["drive_sim.run.loop"] & stages == set()

@@ -13,9 +13,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from drive_sim import checks, cli, loop
-from drive_sim import scenario as sc
-from drive_sim.progress import LineProgress, progress
+from drive_sim import cli
+from drive_sim.run import checks, loop
+from drive_sim.world import scenario as sc
+from drive_sim.output.progress import LineProgress, progress
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT = ROOT / "scenarios" / "default.toml"

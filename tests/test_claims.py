@@ -1,4 +1,4 @@
-"""Every judge of drive_sim.claims on data with a known answer: for each, a small
+"""Every judge of drive_sim.studies.claims on data with a known answer: for each, a small
 summary it must judge "reproduced" and one it must judge "not reproduced", on both
 algorithms it judges. The numbers are made up to sit clearly on one side of the rule;
 where a case tests the edge of a rule, the comment says which edge.
@@ -10,8 +10,8 @@ import math
 
 import pytest
 
-from drive_sim import claims
-from drive_sim.claims import DETECTOR, PAPER, RIG, Sweeps
+from drive_sim.studies import claims
+from drive_sim.studies.claims import DETECTOR, PAPER, RIG, Sweeps
 
 NAN = float("nan")
 SOLVERS = ("paper_dlt", "paper_dlt_uncompensated", "rig", "rig_uncompensated")
@@ -241,7 +241,7 @@ def test_quotes_are_the_papers_words():
 
 
 def test_sweep_variants_carry_the_names_the_claims_read():
-    from drive_sim import sweep
+    from drive_sim.studies import sweep
 
     for name, prefixes in (("speed", (claims.EXACT, claims.BIASED)), ("indoor", (claims.ROOM, claims.RAISED_ROOM)),
                            ("ids", (claims.DECODED, claims.TRUTH))):

@@ -1,4 +1,4 @@
-"""drive_sim.compare: a small run gives both solvers' figures (PoseLib optional)."""
+"""drive_sim.studies.compare: a small run gives both solvers' figures (PoseLib optional)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,8 @@ import json
 
 import pytest
 
-from drive_sim import cli, compare
+from drive_sim import cli
+from drive_sim.studies import compare
 
 
 def test_small_compare_run(tmp_path, capsys):

@@ -1,13 +1,13 @@
 """positioning.compensation against hand-computable cases and against the simulator's
-independent truth projection (drive_sim.projection: the physics it approximates)."""
+independent truth projection (drive_sim.camera.projection: the physics it approximates)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from drive_sim.projection import project_rolling
-from drive_sim.trajectory import ConstantTurn
+from drive_sim.camera.projection import project_rolling
+from drive_sim.world.trajectory import ConstantTurn
 from positioning import compensation, geometry
 
 

@@ -277,9 +277,9 @@ def test_fast_path_equals_algorithm_2_full_frame():
 def test_fast_path_on_rendered_frames():
     """The fast renderer's frames (Table 1, 100 km/h): both paths agree, and each blob
     sits on a lamp's rolling-shutter projected centre."""
-    from drive_sim import scenario as scenario_mod
-    from drive_sim.render import render_camera, visible_truth
-    from drive_sim.trajectory import ConstantTurn
+    from drive_sim.world import scenario as scenario_mod
+    from drive_sim.camera.render import render_camera, visible_truth
+    from drive_sim.world.trajectory import ConstantTurn
 
     sc = scenario_mod.Scenario.paper()
     traj = ConstantTurn(start_m=(0.0, 0.0, 0.0), speed_mps=100 / 3.6)
@@ -317,9 +317,9 @@ def test_fast_path_is_exactly_algorithm_2_on_random_frames():
     """Seeded random frames, both branches of the fast path (flat background: the
     certified histogram; noise or uneven background: the whole-frame no_bg): same
     threshold, blobs and both centroids as Algorithm 2 (to 1e-9 px)."""
-    from drive_sim import scenario as scenario_mod
-    from drive_sim.render import render_camera
-    from drive_sim.trajectory import ConstantTurn
+    from drive_sim.world import scenario as scenario_mod
+    from drive_sim.camera.render import render_camera
+    from drive_sim.world.trajectory import ConstantTurn
 
     rng = np.random.default_rng(11)
     frames = []
@@ -377,9 +377,9 @@ def _benchmark(repeats: int = 10) -> None:
     machine the wall time includes waiting for a core; the CPU time does not."""
     import time
 
-    from drive_sim import scenario as scenario_mod
-    from drive_sim.render import render_camera
-    from drive_sim.trajectory import ConstantTurn
+    from drive_sim.world import scenario as scenario_mod
+    from drive_sim.camera.render import render_camera
+    from drive_sim.world.trajectory import ConstantTurn
 
     rng = np.random.default_rng(7)
     shape = (2400, 3600)
@@ -472,9 +472,10 @@ def test_sampled_detector_on_the_physical_camera():
     whose surroundings hold the frame's minimum densely (``_flat_opening``)."""
     from pathlib import Path
 
-    from drive_sim import render, vlc
-    from drive_sim import scenario as scenario_mod
-    from drive_sim.world import build_world
+    from drive_sim.camera import render
+    from drive_sim.world import vlc
+    from drive_sim.world import scenario as scenario_mod
+    from drive_sim.world.road import build_world
     from positioning.detect import DetectOptions, detect_sampled
 
     sc = scenario_mod.load(Path(__file__).resolve().parents[1] / "scenarios" / "default.toml").replace(
@@ -541,8 +542,8 @@ def test_tracked_mode_in_the_receiver_keeps_the_fixes():
     40 frames of the default drive: the same rig fixes (to 1e-6 m) as whole frames."""
     from pathlib import Path
 
-    from drive_sim import loop
-    from drive_sim import scenario as scenario_mod
+    from drive_sim.run import loop
+    from drive_sim.world import scenario as scenario_mod
 
     base = scenario_mod.load(Path(__file__).resolve().parents[1] / "scenarios" / "default.toml").replace(
         drive__source="straight", drive__lane_changes=(), drive__duration_s=None, drive__frames=40)

@@ -1,4 +1,4 @@
-"""DLT solvers: projected-point round trips (drive_sim.synthetic) on the Table 1 scene.
+"""DLT solvers: projected-point round trips (drive_sim.studies.synthetic) on the Table 1 scene.
 
 Run with ``-s`` to see the measured error percentiles and singular values.
 """
@@ -10,9 +10,9 @@ import math
 import numpy as np
 import pytest
 
-from drive_sim import scenario as scenario_mod
-from drive_sim.synthetic import observe
-from drive_sim.trajectory import ConstantTurn
+from drive_sim.world import scenario as scenario_mod
+from drive_sim.studies.synthetic import observe
+from drive_sim.world.trajectory import ConstantTurn
 from positioning import dlt, geometry, solvers
 from positioning.dlt import DltOptions
 from positioning.camera import Rig, RigCamera

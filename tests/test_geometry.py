@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from drive_sim.projection import project_rolling
-from drive_sim.trajectory import ConstantTurn, SampledTrajectory
+from drive_sim.camera.projection import project_rolling
+from drive_sim.world.trajectory import ConstantTurn, SampledTrajectory
 from positioning import geometry
 from positioning.camera import CameraIntrinsics, RigCamera
 from positioning.lamps import LampMap

@@ -7,9 +7,9 @@ import warnings
 import numpy as np
 import pytest
 
-from drive_sim import scenario as scenario_mod
-from drive_sim.highway import world_from_highway
-from drive_sim.world import build_world
+from drive_sim.world import scenario as scenario_mod
+from drive_sim.world.highway import world_from_highway
+from drive_sim.world.road import build_world
 
 
 def _scenario(seed=3, **drive):
@@ -118,7 +118,7 @@ def test_traffic_is_sampled_per_frame_on_the_lanes(lane_change_world):
 
 
 def test_static_vehicle_is_refused_by_the_simulator_but_parked_by_the_world():
-    from drive_sim import highway
+    from drive_sim.world import highway
 
     with pytest.raises(ValueError, match="speed_kmh > 0"):
         highway.simulate(_scenario(speed_kmh=0.0))

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from drive_sim.ids import truth_ids
+from drive_sim.run.ids import truth_ids
 
 
 @dataclass

@@ -1,4 +1,4 @@
-"""A signal ends a command as Ctrl-C does (issue 24, ``drive_sim.interrupt``): SIGINT,
+"""A signal ends a command as Ctrl-C does (issue 24, ``drive_sim.run.interrupt``): SIGINT,
 SIGTERM and SIGHUP, each sent to the command's process group as a terminal or `timeout`
 sends it, exit with 128 + the signal's number and leave what was done whole: a drive's
 recording so far (``rerun rrd verify`` accepts it) and the metrics of its frames done,
@@ -17,8 +17,8 @@ import numpy as np
 import psutil
 import pytest
 
-from drive_sim import sweep
-from drive_sim.record import read_scalars
+from drive_sim.studies import sweep
+from drive_sim.output.record import read_scalars
 
 
 def _wait_for(condition, proc, what: str, timeout_s: float = 180.0) -> None:
@@ -72,7 +72,8 @@ def test_a_signal_ends_a_drive_with_its_recording_and_metrics_kept(sig, small_dr
 TINY_CHUNK_FRAMES = 4
 TINY_SWEEP = f"""
 import dataclasses, sys
-from drive_sim import cli, sweep
+from drive_sim import cli
+from drive_sim.studies import sweep
 sweep.SWEEPS["tiny"] = dataclasses.replace(sweep.SWEEPS["speed"], name="tiny", chunk_frames={TINY_CHUNK_FRAMES})
 sys.exit(cli.main(sys.argv[1:]))
 """
@@ -125,8 +126,9 @@ def test_a_sweep_killed_halfway_resumes_from_its_finished_tasks(tmp_path, drive_
 
 
 def test_an_interrupted_export_keeps_the_frames_done_in_its_partial_folder(small_drive, tmp_path, monkeypatch, capsys):
-    from drive_sim import cli, loop
-    from drive_sim.interrupt import Interrupted
+    from drive_sim import cli
+    from drive_sim.run import loop
+    from drive_sim.run.interrupt import Interrupted
 
     step = loop.Drive.step
 

@@ -24,8 +24,8 @@ from pathlib import Path
 import psutil
 import pytest
 
-from drive_sim import viewer
-from drive_sim.live import Live, grpc_url
+import browser as viewer
+from drive_sim.output.live import Live, grpc_url
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "scenarios" / "equal_heights.toml"  # straight road: quick to set up

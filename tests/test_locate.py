@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from drive_sim import still
+from drive_sim.camera import still
 from positioning import geometry, locate
 from positioning.calibration import CameraCalibration
 from positioning.camera import CameraIntrinsics
@@ -118,8 +118,8 @@ def test_a_car_camera_looking_ahead_at_100_kmh_rolling_shutter_and_repeated_code
     geometry picks the lamp). The pixels are the renderer's truth (rolling shutter and
     lens) with 0.3 px noise: a single car frame's lamp faces are 3-40 rows tall, too few
     for the photo decoder to read a tone or a packet from one frame."""
-    from drive_sim.render import visible_truth
-    from drive_sim.scenario import load
+    from drive_sim.camera.render import visible_truth
+    from drive_sim.world.scenario import load
     from pathlib import Path
 
     sc = load(Path(__file__).resolve().parents[1] / "scenarios" / "default.toml")

@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from drive_sim import still
+from drive_sim.camera import still
 from drive_sim.cli import main
 from positioning import calibration, geometry
 from positioning.camera import CameraIntrinsics

@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from drive_sim import loop
-from drive_sim import scenario as sc
+from drive_sim.run import loop
+from drive_sim.world import scenario as sc
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -76,7 +76,7 @@ def test_short_default_drive_lands_in_its_error_bands():
 
 
 def test_recording_reads_back(tmp_path):
-    from drive_sim.record import entity_paths, read_scalars
+    from drive_sim.output.record import entity_paths, read_scalars
 
     s = sc.load(ROOT / "scenarios" / "equal_heights.toml")
     path = tmp_path / "eq.rrd"

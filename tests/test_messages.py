@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from drive_sim.messages import Message, Repeats
+from drive_sim.run.messages import Message, Repeats
 
 
 def test_level_is_given_not_guessed():
@@ -40,7 +40,7 @@ def test_recording_log_view_is_readable(tmp_path):
     from rerun.chunk import RrdReader
 
     import test_record as T
-    from drive_sim.record import Recorder, read_scalars
+    from drive_sim.output.record import Recorder, read_scalars
 
     frames = 6
     sc = T.small_scenario(frames=frames, every_n=100)

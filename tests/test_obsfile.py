@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from drive_sim import cli
-from drive_sim.synthetic import observe
+from drive_sim.studies.synthetic import observe
 from positioning import obsfile
 from positioning.records import Detection
 
@@ -138,7 +138,7 @@ def test_not_json_missing_file_unknown_solver(tmp_path, obs_frames, capsys):
 
 
 def test_missing_poselib_is_one_clear_line(tmp_path, obs_frames, capsys, no_poselib):
-    from drive_sim import scenario as scenario_mod
+    from drive_sim.world import scenario as scenario_mod
 
     rig, lamps, frames, _ = obs_frames
     obs, out = tmp_path / "obs.json", tmp_path / "fixes.json"
@@ -159,8 +159,8 @@ def test_a_drives_obs_file_solves_to_the_drives_own_fixes_and_track(tmp_path):
     gated at 10 px): what a frames-on-their-own solve would not reproduce."""
     from pathlib import Path
 
-    from drive_sim import loop
-    from drive_sim import scenario as sc
+    from drive_sim.run import loop
+    from drive_sim.world import scenario as sc
 
     root = Path(__file__).resolve().parents[1]
     s = sc.load(root / "scenarios" / "default.toml").replace(

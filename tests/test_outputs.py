@@ -1,4 +1,4 @@
-"""Output paths are checked before the work (issue 24, ``drive_sim.outputs``): a path
+"""Output paths are checked before the work (issue 24, ``drive_sim.output.outputs``): a path
 that cannot be written is one line naming the option and the path, exit code 2, before
 any input is read or any frame driven; outputs are written whole or not at all."""
 
@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from drive_sim import cli
-from drive_sim.outputs import replacing
+from drive_sim.output.outputs import replacing
 
 ROOT = Path(__file__).resolve().parents[1]
 # /proc is a folder that os.access calls writable but that takes no new file
@@ -62,7 +62,7 @@ def test_the_refusal_comes_before_the_heavy_imports():
     """Measured 0.07 s from the shell on a quiet 2-core machine: the refusal comes before
     the scenario, SciPy, OpenCV and Rerun are imported (1.5 s and more)."""
     code = ("import sys; from drive_sim import cli; rc = cli.main(['run', 'scenarios/default.toml', '--metrics', "
-            "'/proc/m.json']); print(rc, sorted(m for m in ('scipy', 'cv2', 'rerun', 'drive_sim.scenario') "
+            "'/proc/m.json']); print(rc, sorted(m for m in ('scipy', 'cv2', 'rerun', 'drive_sim.world.scenario') "
             "if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120,
                          env={**os.environ, "RERUN_ANALYTICS": "0"})

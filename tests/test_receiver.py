@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from drive_sim.synthetic import observe
+from drive_sim.studies.synthetic import observe
 from positioning.receiver import Receiver, ReceiverConfig
 from positioning.records import Fix
 from positioning.tracking import TrackerParams
@@ -85,8 +85,8 @@ def _distorted_drive(resolution_px, ids, frames, distortion, receiver_pinhole=Fa
     import dataclasses
     from pathlib import Path
 
-    from drive_sim import loop
-    from drive_sim import scenario as sc
+    from drive_sim.run import loop
+    from drive_sim.world import scenario as sc
     from positioning.camera import Rig, RigCamera
 
     s = sc.load(Path(__file__).resolve().parents[1] / "scenarios" / "default.toml").replace(

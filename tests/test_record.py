@@ -10,11 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from drive_sim import scenario as scenario_mod
-from drive_sim.messages import Message
-from drive_sim.record import Recorder, entity_paths, read_scalars
-from drive_sim.step import StepResult
-from drive_sim.world import build_world
+from drive_sim.world import scenario as scenario_mod
+from drive_sim.run.messages import Message
+from drive_sim.output.record import Recorder, entity_paths, read_scalars
+from drive_sim.run.step import StepResult
+from drive_sim.world.road import build_world
 from positioning.records import Detection, Fix, SolveFailure
 
 FRAMES = 5
@@ -241,7 +241,7 @@ def test_hard_kill_leaves_readable_partial(tmp_path):
         import dataclasses, os, sys
         sys.path[:0] = [{str(Path(__file__).parent)!r}, {str(Path(__file__).parents[1])!r}]
         import test_record as T
-        from drive_sim.record import FLUSH_EVERY_FRAMES, Recorder
+        from drive_sim.output.record import FLUSH_EVERY_FRAMES, Recorder
         sc = T.small_scenario(frames=FLUSH_EVERY_FRAMES + 2, every_n=1000)
         lamps, rig, world = T._parts(sc)
         rec = Recorder({str(tmp_path / "d.rrd")!r}, sc, lamps, rig, world)
@@ -254,7 +254,7 @@ def test_hard_kill_leaves_readable_partial(tmp_path):
     assert out.returncode == 1, out.stderr[-2000:]
     assert not (tmp_path / "d.rrd").exists()
     frames, _ = read_scalars(tmp_path / "d.partial.rrd", "metrics/error/x/rig")
-    from drive_sim.record import FLUSH_EVERY_FRAMES
+    from drive_sim.output.record import FLUSH_EVERY_FRAMES
 
     assert FLUSH_EVERY_FRAMES <= len(frames) <= FLUSH_EVERY_FRAMES + 2
     np.testing.assert_array_equal(frames, np.arange(len(frames)))

@@ -22,7 +22,7 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from drive_sim import cli
-from drive_sim import scenario as sc
+from drive_sim.world import scenario as sc
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -200,8 +200,8 @@ def test_mutated_scenarios_run_or_fail_cleanly(table, tmp_path_factory, capsys):
 
 @pytest.fixture(scope="module")
 def obs_base(tmp_path_factory):
-    from drive_sim.synthetic import observe
-    from drive_sim.trajectory import ConstantTurn
+    from drive_sim.studies.synthetic import observe
+    from drive_sim.world.trajectory import ConstantTurn
     from positioning import obsfile
 
     s = sc.Scenario.paper()
@@ -273,7 +273,7 @@ def faulty(**faults):
 
 
 def drive_faulty(s):
-    from drive_sim import loop
+    from drive_sim.run import loop
 
     d = loop.Drive(s)
     steps = [d.step(k) for k in range(s.drive.n_frames)]
@@ -354,8 +354,8 @@ def test_speedometer_dropout_compensation_takes_the_tracker_speed():
 def test_stuck_speedometer_is_refused_while_the_car_brakes(table1):
     """A reading frozen while the car brakes at 3 m/s^2 disagrees with the tracked speed
     within a few frames; the receiver stops using it and compensates with the tracker's."""
-    from drive_sim.synthetic import observe
-    from drive_sim.trajectory import SampledTrajectory
+    from drive_sim.studies.synthetic import observe
+    from drive_sim.world.trajectory import SampledTrajectory
     from positioning.receiver import Receiver, ReceiverConfig
 
     _, rig, lamps = table1

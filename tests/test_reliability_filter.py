@@ -2,11 +2,11 @@
 in their chi^2 bands), it is never worse than the fixes that feed it, and nothing it
 emits is non-finite.
 
-The drives are projected-point frames (``drive_sim.synthetic.observe``: every visible
+The drives are projected-point frames (``drive_sim.studies.synthetic.observe``: every visible
 lamp centre projected with the rolling shutter, 0.3 px Gaussian centroid noise, the
 noise the rig solver's covariance is told to assume) on the scenario's own world: highway-env
 trajectory and traffic, lamp map, rig, speedometer (bias and noise) and gyro
-(``drive_sim.sensors``), through ``positioning.receiver.Receiver`` as a car runs it.
+(``drive_sim.run.sensors``), through ``positioning.receiver.Receiver`` as a car runs it.
 Rendered frames are left out on purpose: their centroids are better than 0.3 px (the
 rendered default drive's fixes have a position NEES of 0.85 at 0.3 px, not 3), which
 would test the renderer's noise against the solver's assumption rather than the filter;
@@ -23,12 +23,12 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from drive_sim import loop
-from drive_sim import scenario as sc
-from drive_sim.scenario import LaneChange
-from drive_sim.sensors import Sensors
-from drive_sim.synthetic import observe
-from drive_sim.world import build_world, frame_times
+from drive_sim.run import loop
+from drive_sim.world import scenario as sc
+from drive_sim.world.scenario import LaneChange
+from drive_sim.run.sensors import Sensors
+from drive_sim.studies.synthetic import observe
+from drive_sim.world.road import build_world, frame_times
 from positioning.receiver import Receiver
 from positioning.records import Fix, SolveFailure
 from positioning.solvers import finite_or_failure

@@ -14,9 +14,10 @@ import cv2
 import numpy as np
 import pytest
 
-from drive_sim import cli, exposure as ex, render
-from drive_sim import scenario as scenario_mod
-from drive_sim.trajectory import ConstantTurn
+from drive_sim import cli
+from drive_sim.camera import exposure as ex, render
+from drive_sim.world import scenario as scenario_mod
+from drive_sim.world.trajectory import ConstantTurn
 from positioning.camera import RigCamera
 from positioning.lamps import LampMap
 

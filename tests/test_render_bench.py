@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 
 from drive_sim import cli
-from drive_sim.bench import STAGE_KEYS
+from drive_sim.studies.bench import STAGE_KEYS
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -14,13 +14,13 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from drive_sim import exposure as ex
-from drive_sim import render
-from drive_sim import scenario as scenario_mod
-from drive_sim.centroids import check_centroids, perspective_offset_px
-from drive_sim.reference import led_exposure_reference
-from drive_sim.trajectory import ConstantTurn
-from drive_sim.world import build_world
+from drive_sim.camera import exposure as ex
+from drive_sim.camera import render
+from drive_sim.world import scenario as scenario_mod
+from drive_sim.studies.centroids import check_centroids, perspective_offset_px
+from drive_sim.camera.reference import led_exposure_reference
+from drive_sim.world.trajectory import ConstantTurn
+from drive_sim.world.road import build_world
 from positioning.camera import RigCamera
 from positioning.detect import detect_leds_fast
 from positioning.lamps import LampMap
@@ -228,7 +228,7 @@ def test_background_bytes_are_splitmix64_words():
     """Through an identity table the background's bytes are SplitMix64's words after the
     key, lowest byte first (the generator in Python integers, whose first word after key
     0 is the published 0xE220A8397B1DCDAF); 805 pixels end with 5 bytes of word 100."""
-    from drive_sim import background_noise
+    from drive_sim.camera import background_noise
 
     assert _splitmix64(0, 0) == 0xE220A8397B1DCDAF
     identity = np.arange(65536, dtype=np.uint16)  # entry v: byte v & 255 low, v >> 8 high

@@ -8,10 +8,10 @@ import cv2
 import numpy as np
 import pytest
 
-from drive_sim import exposure as ex
-from drive_sim import still
-from drive_sim.reference import reference_frame
-from drive_sim.render import CameraRenderer
+from drive_sim.camera import exposure as ex
+from drive_sim.camera import still
+from drive_sim.camera.reference import reference_frame
+from drive_sim.camera.render import CameraRenderer
 from positioning import geometry
 from positioning.camera import CameraIntrinsics
 from positioning.detect import detect_leds_fast
@@ -63,7 +63,7 @@ def test_blob_centroids_are_at_the_distorted_projection_and_undistort_to_the_pin
 
 
 def test_visible_truth_gives_the_distorted_pixels():
-    from drive_sim.render import visible_truth
+    from drive_sim.camera.render import visible_truth
 
     intr = _phone()
     lamps = _ceiling(0.05)
@@ -92,8 +92,8 @@ def test_fast_equals_reference_through_a_distorted_lens():
     the frame's edge. Centre coverage: the same pixels (within rounding ties). Area
     coverage (the reference's 16 x 16 samples miss up to 1/32 px along an edge, which
     at a dark pixel is many grey levels): each lamp's light centroid and total."""
-    from drive_sim.reference import led_exposure_reference
-    from drive_sim.render import led_exposure_image
+    from drive_sim.camera.reference import led_exposure_reference
+    from drive_sim.camera.render import led_exposure_image
 
     intr = _phone((320, 240))
     lamps = _ceiling(0.12)
@@ -115,7 +115,7 @@ def test_fast_equals_reference_through_a_distorted_lens():
 
 
 def test_scenario_camera_distortion_reaches_the_rig_and_is_checked(tmp_path):
-    from drive_sim.scenario import ScenarioError, load
+    from drive_sim.world.scenario import ScenarioError, load
 
     base = Path(__file__).resolve().parents[1] / "scenarios" / "default.toml"
     good = tmp_path / "lens.toml"

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from drive_sim import exposure as ex
-from drive_sim import render
-from drive_sim.trajectory import ConstantTurn
+from drive_sim.camera import exposure as ex
+from drive_sim.camera import render
+from drive_sim.world.trajectory import ConstantTurn
 from positioning.camera import CameraIntrinsics, RigCamera
 from positioning.lamps import LampMap
 

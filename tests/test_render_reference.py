@@ -1,4 +1,4 @@
-"""The fast renderer against the literal Algorithm 1 (``drive_sim.reference``).
+"""The fast renderer against the literal Algorithm 1 (``drive_sim.camera.reference``).
 
 Small sensors with Table 1 optics (36x24 mm, 35 mm lens, readout 0.05 s; the focal
 length in pixels scales with the resolution so the field of view is kept), a few lamps
@@ -12,10 +12,10 @@ import cv2
 import numpy as np
 import pytest
 
-from drive_sim import render
-from drive_sim import scenario as scenario_mod
-from drive_sim.reference import render_camera_reference
-from drive_sim.world import build_world
+from drive_sim.camera import render
+from drive_sim.world import scenario as scenario_mod
+from drive_sim.camera.reference import render_camera_reference
+from drive_sim.world.road import build_world
 from positioning.lamps import LampMap
 
 PAPER_CAMERA = dict(effects__coverage="centre", effects__noise="paper", effects__psf_sigma_px=0.0)  # Algorithm 1
@@ -64,7 +64,7 @@ def test_fast_equals_reference_with_blooming_background_noise_and_waveforms():
 def test_fast_equals_reference_turning_with_lamps_cut_by_the_image_border():
     """A 0.5 rad/s turn at 100 km/h (rotation during the frame) and a lamp grid dense
     enough that some faces are cut by the image border, with blooming spilling over it."""
-    from drive_sim.trajectory import ConstantTurn
+    from drive_sim.world.trajectory import ConstantTurn
 
     sc = scenario_mod.Scenario.paper().replace(camera__resolution_px=(360, 240), camera__exposure_s=1 / 250,
                                          effects__noise_fraction=0.1, effects__blooming_level=2.0, **PAPER_CAMERA)

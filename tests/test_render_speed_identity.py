@@ -11,7 +11,7 @@ import zlib
 import numpy as np
 import pytest
 
-from drive_sim import exposure as ex
+from drive_sim.camera import exposure as ex
 
 
 def _numpy_offsets(seed, name, frame, height, width):

@@ -10,8 +10,9 @@ from pathlib import Path
 
 import pytest
 
-from drive_sim import cli, loop
-from drive_sim import scenario as sc
+from drive_sim import cli
+from drive_sim.run import loop
+from drive_sim.world import scenario as sc
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -45,7 +46,7 @@ def test_replay_of_an_exported_drive_gives_the_drives_fixes_and_track(exported, 
     assert m["tracking"]["error_m"] == drive_metrics["tracking"]["error_m"]
     # the NEES mean: the same per-frame values, summed over arrays of another length
     assert m["tracking"]["nees_mean"] == pytest.approx(drive_metrics["tracking"]["nees_mean"], rel=1e-12)
-    from drive_sim.record import entity_paths
+    from drive_sim.output.record import entity_paths
 
     paths = entity_paths(rrd)
     assert {"world/vehicle/cam1/image", "world/trajectory/rig", "world/trajectory/truth"} <= paths
@@ -111,17 +112,18 @@ def test_export_into_a_folder_in_use_is_refused_before_the_drive(tmp_path, capsy
 def test_replay_needs_nothing_of_the_simulator():
     """The receiver alone on a log: the replay imports no renderer, world, trajectory or
     scenario (the command shell's scoring and progress only)."""
-    out = subprocess.run([sys.executable, "-c", "import sys, drive_sim.replay; "
+    out = subprocess.run([sys.executable, "-c", "import sys, drive_sim.run.replay; "
                           "print(' '.join(sorted(m for m in sys.modules if m.startswith('drive_sim'))))"],
                          capture_output=True, text=True, check=True, cwd=ROOT).stdout.split()
-    assert set(out) <= {"drive_sim", "drive_sim.replay", "drive_sim.errors", "drive_sim.progress", "drive_sim.scoring"}, out
+    assert set(out) <= {"drive_sim", "drive_sim.errors", "drive_sim.run", "drive_sim.run.replay", "drive_sim.run.scoring",
+                        "drive_sim.output", "drive_sim.output.progress", "drive_sim.output.outputs"}, out
 
 
 def test_an_interrupted_replay_keeps_its_recording_and_the_metrics_of_the_frames_done(exported, tmp_path, capsys,
                                                                                        monkeypatch, rrd_verify):
     import signal
 
-    from drive_sim.interrupt import Interrupted
+    from drive_sim.run.interrupt import Interrupted
     from positioning.receiver import Receiver
 
     tmp, _ = exported

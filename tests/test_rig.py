@@ -17,8 +17,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from drive_sim.synthetic import observe
-from drive_sim.trajectory import ConstantTurn
+from drive_sim.studies.synthetic import observe
+from drive_sim.world.trajectory import ConstantTurn
 from positioning import geometry, solvers
 from positioning.records import Detection
 from positioning.rig import RigOptions, solve_rig
@@ -56,7 +56,7 @@ def test_speedometer_10pct_off_and_uncompensated(table1, straight_100kmh):
     err, fixes, truths = run(rig, lamps, straight_100kmh, obs)
     # A 10 % speed error (2.8 m/s) shifts the fix by dv x 0.015-0.025 s (the rows the
     # lamps are read at): 4-7 cm, for any single-frame solver (PoseLib with Lemma 1 gives
-    # the same 5.9 cm p95, drive_sim.compare). The brief's 3 cm needs a better speed
+    # the same 5.9 cm p95, drive_sim.studies.compare). The brief's 3 cm needs a better speed
     # (the tracker's bias-corrected one): see test_exact_speed_and_tracker_velocity.
     assert 0.03 < p95(err) < 0.08
     # the fix is still the right pose, the residuals say so
@@ -290,7 +290,7 @@ def test_covariance_with_lamp_map_errors(table1, straight_100kmh):
 ])
 def test_covariance_with_calibration_errors(table1, straight_100kmh, kind, size, option, measured):
     """Each camera's mounting angles (0.03 deg in a random direction: 2 px at 3500 px) or
-    focal length (0.2 %) off, drawn afresh per frame (``drive_sim.sweep.miscalibrated_rig``):
+    focal length (0.2 %) off, drawn afresh per frame (``drive_sim.studies.sweep.miscalibrated_rig``):
     pixel noise alone understates the covariance by two orders; with the calibration's std
     as a consider term (each camera's error through the fix's sensitivity to it, by central
     differences) the NEES comes down by a factor 20-50, to near its 6 dof (measured
@@ -298,7 +298,7 @@ def test_covariance_with_calibration_errors(table1, straight_100kmh, kind, size,
     1.7 at 3 sigma): with the mount error the measured mean sits at 8-10.5 over noise
     draws, a residual understatement not traced (a fixed-size error in a random
     direction of the mount's Euler angles is not the Gaussian rotation vector assumed)."""
-    from drive_sim.sweep import miscalibrated_rig
+    from drive_sim.studies.sweep import miscalibrated_rig
 
     sc, rig, lamps = table1
 

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from drive_sim import scenario as sc
-from drive_sim.sensors import Sensors
+from drive_sim.world import scenario as sc
+from drive_sim.run.sensors import Sensors
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = sorted((ROOT / "scenarios").glob("*.toml"))

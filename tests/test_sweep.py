@@ -12,10 +12,10 @@ import shutil
 import numpy as np
 import pytest
 
-from drive_sim import sweep, sweep_report
+from drive_sim.studies import sweep, sweep_report
 from drive_sim.cli import main
-from drive_sim.trajectory import ConstantTurn
-from drive_sim.synthetic import observe
+from drive_sim.world.trajectory import ConstantTurn
+from drive_sim.studies.synthetic import observe
 from positioning import crlb, solvers
 
 

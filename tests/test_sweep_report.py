@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from drive_sim import sweep, sweep_report
+from drive_sim.studies import sweep, sweep_report
 from drive_sim.cli import main
 
 DOCS = Path(__file__).resolve().parent.parent / "docs"

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from drive_sim.trajectory import ConstantTurn
+from drive_sim.world.trajectory import ConstantTurn
 from positioning import geometry
 from positioning.records import Fix
 from positioning.tracking import Tracker, TrackerParams, ctrv_predict, nees
@@ -211,7 +211,7 @@ def test_tracks_a_highway_env_lane_change_without_gating():
     # Two lane changes (peak 0.12 rad/s, 0.6 rad/s^2) against the default yaw-acceleration
     # noise of 0.5 rad/s^2: the manoeuvres stay inside the model, so no fix is gated
     # (but for a chance one at p = 0.999) and the filter still beats the raw fixes.
-    from drive_sim import highway, scenario as scenario_mod
+    from drive_sim.world import highway, scenario as scenario_mod
 
     sc = scenario_mod.from_dict({"seed": 2, "drive": {
         "source": "highway-env", "speed_kmh": 100.0, "frames": 121, "vehicles": 0,

@@ -2,7 +2,7 @@
 
 A short drive is served with ``rerun --serve-web --bind 127.0.0.1``, photographed by
 Chromium (Selenium + Debian's chromium-driver), and the embedded blueprint's layout is
-read off the screenshot (``drive_sim.viewer.layout_checks``). The same checks fail on
+read off the screenshot (``browser.layout_checks``). The same checks fail on
 a recording without frames, on one without the blueprint and on the viewer's
 welcome screen: that is what makes the positive case mean something. Skipped (with the reason) where Chromium is missing;
 ``.ci/run`` installs it. About 90 s of wall time on 2 cores: four page loads (the
@@ -19,8 +19,10 @@ from pathlib import Path
 import cv2
 import pytest
 
-from drive_sim import loop, record, viewer
-from drive_sim import scenario as sc
+from drive_sim.run import loop
+from drive_sim.output import record
+import browser as viewer
+from drive_sim.world import scenario as sc
 
 ROOT = Path(__file__).resolve().parents[1]
 WINDOW_PX = (960, 600)  # smaller than the README picture: software rendering is the cost

@@ -7,9 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from drive_sim import render, vlc
-from drive_sim import scenario as scenario_mod
-from drive_sim.world import build_world
+from drive_sim.camera import render
+from drive_sim.world import vlc
+from drive_sim.world import scenario as scenario_mod
+from drive_sim.world.road import build_world
 from positioning.vlc.scheme import IdScheme
 from positioning.detect import detect_leds_fast
 from positioning.vlc import stripes

@@ -8,9 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from drive_sim import loop
-from drive_sim import scenario as sc
-from drive_sim.record import entity_paths, read_scalars
+from drive_sim.run import loop
+from drive_sim.world import scenario as sc
+from drive_sim.output.record import entity_paths, read_scalars
 
 RATE_HZ = 15.0
 ROWS = 800

@@ -8,9 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from drive_sim import render, vlc
-from drive_sim import scenario as scenario_mod
-from drive_sim.world import build_world
+from drive_sim.camera import render
+from drive_sim.world import vlc
+from drive_sim.world import scenario as scenario_mod
+from drive_sim.world.road import build_world
 from positioning.vlc.scheme import IdScheme
 from positioning.detect import detect_leds_fast
 from positioning.vlc import frames, stripes
@@ -121,7 +122,7 @@ def frame_street(frames_n: int) -> scenario_mod.Scenario:
 
 
 def test_frame_street_positions_with_decoded_ids_at_the_paper_exposure():
-    from drive_sim import loop
+    from drive_sim.run import loop
 
     d = loop.Drive(frame_street(60))
     steps = [d.step(k) for k in range(60)]

@@ -1,6 +1,6 @@
 """Tone decoding on photos (positioning.vlc): estimator, glow profile, confidence,
 classification, the photo pipeline on synthetic phone photos of LED tags
-(drive_sim.tone_photos: the old round-lamp class and the realistic class), the one real
+(drive_sim.studies.tone_photos: the old round-lamp class and the realistic class), the one real
 Luxapose photo (skipped when ../shared/real is absent), the CLI.
 
 The figures the bounds come from: ``python docs/tones_eval.py`` (docs/tones_eval.json):
@@ -25,7 +25,7 @@ import numpy as np
 import pytest
 
 from drive_sim import cli
-from drive_sim import tone_photos as tp
+from drive_sim.studies import tone_photos as tp
 from positioning.vlc import photo, tones
 
 ROOT = Path(__file__).resolve().parents[1]

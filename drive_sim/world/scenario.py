@@ -1,0 +1,631 @@
+"""Scenario files (``scenarios/*.toml``): the one loader and the one typed config.
+
+Every key is documented in ``scenarios/README.md``. Validation is strict (the
+receiver's own converter, ``positioning.config.build``): an unknown key, a wrong type,
+NaN/inf or a value out of range raises ``ScenarioError`` with one line naming the file
+and the key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from drive_sim.run.checks import Check
+from positioning.camera import CameraIntrinsics, Rig, RigCamera
+from positioning.config import ConfigError, ReceiverSetup, build
+from positioning.lamps import LampMap
+from positioning.receiver import ReceiverConfig, check_tracking
+from positioning.tracking import SensorSpecs, TrackerParams
+from positioning.vlc.scheme import IdScheme
+
+
+class ScenarioError(ConfigError):
+    """A scenario file that cannot be used; the message is one line: where and what."""
+
+
+# --- limits that protect the machine, checked before any work starts ------------------
+SEED_MAX = 2**32 - 1  # numpy's seeding takes 32-bit words
+MAX_FRAMES = 1_000_000  # ~28 h at 10 Hz; a one-hour drive is 36,000
+MEMORY_BUDGET_BYTES = 12 * 2**30  # half of the project's 24 GiB machine
+# Working set of the renderer and the detector per pixel of one camera frame: the seeded
+# noise texture (float64, 8 B), the frame and its background (uint8), the detector's
+# opening / top-hat / threshold images (float32 and uint8), with room for a copy [B/px].
+BYTES_PER_PIXEL = 32
+# What a drive keeps per frame: highway-env samples of the ego (8 float64 per sub-step),
+# the traffic (4 float64 per vehicle) and the metrics' per-solver errors (~200 B each) [B].
+BYTES_PER_SUBSTEP, BYTES_PER_VEHICLE_FRAME, BYTES_PER_SOLVER_FRAME = 64, 32, 200
+
+
+def _check(cond: bool, where: str, msg: str) -> None:
+    if not cond:
+        raise ScenarioError(f"{where}: {msg}")
+
+
+@dataclass(frozen=True)
+class LaneChange:
+    at_s: float = 0.0  # time of the lane-change command [s]
+    lane: int = 0  # target lane index (highway-env: 0 = leftmost)
+
+    def validate(self, where: str) -> None:
+        _check(self.at_s >= 0, f"{where}.at_s", "must be >= 0")
+        _check(self.lane >= 0, f"{where}.lane", "must be >= 0")
+
+
+@dataclass(frozen=True)
+class DriveConfig:
+    source: str = "highway-env"  # "highway-env" | "straight"
+    speed_kmh: float = 100.0  # ego speed [km/h]; 0 with `frames` = static vehicle
+    duration_s: float | None = None  # drive length [s] (or distance_m, or frames)
+    distance_m: float | None = None  # drive length [m]
+    frames: int | None = None  # number of camera frames (overrides duration/distance)
+    frame_rate_hz: float = 10.0  # camera frame rate [Hz]
+    sample_every_m: float | None = None  # paper's position sampling pace [m] (replaces frame_rate_hz)
+    lanes: int = 3  # highway-env lanes
+    vehicles: int = 10  # highway-env other vehicles
+    lane: int = 1  # starting lane (highway-env: 0 = leftmost)
+    lane_changes: tuple[LaneChange, ...] = ()  # highway-env lane-change commands
+    start_x_m: float = 0.0  # straight: world X of the vehicle origin [m]
+    start_y_m: float = 0.0  # world Y of the vehicle origin at t = 0 [m]
+    lane_width_m: float = 4.0  # highway-env lane width [m]
+
+    def validate(self, where: str) -> None:
+        _check(self.source in ("highway-env", "straight"), f"{where}.source", f"must be 'highway-env' or 'straight', got {self.source!r}")
+        _check(0 <= self.speed_kmh <= 300, f"{where}.speed_kmh", f"must be in [0, 300], got {self.speed_kmh}")
+        _check(0 < self.frame_rate_hz <= 1000, f"{where}.frame_rate_hz", f"must be in (0, 1000], got {self.frame_rate_hz}")
+        for key in ("duration_s", "distance_m", "sample_every_m"):
+            v = getattr(self, key)
+            _check(v is None or v > 0, f"{where}.{key}", f"must be > 0, got {v}")
+        _check(self.frames is None or self.frames >= 1, f"{where}.frames", "must be >= 1")
+        _check(
+            self.frames is not None or self.duration_s is not None or self.distance_m is not None,
+            where, "give one of frames, duration_s or distance_m",
+        )
+        _check(self.sample_every_m is None or self.speed_kmh > 0, f"{where}.sample_every_m", "needs speed_kmh > 0")
+        _check(self.distance_m is None or self.speed_kmh > 0 or self.frames is not None, f"{where}.distance_m", "needs speed_kmh > 0 (a static vehicle takes frames)")
+        _check(1 <= self.lanes <= 8, f"{where}.lanes", "must be in [1, 8]")
+        _check(0 <= self.vehicles <= 100, f"{where}.vehicles", "must be in [0, 100]")
+        _check(0 <= self.lane < self.lanes, f"{where}.lane", f"must be in [0, {self.lanes - 1}]")
+        _check(self.lane_width_m > 0, f"{where}.lane_width_m", "must be > 0")
+        _check(not self.lane_changes or self.source == "highway-env", f"{where}.lane_changes",
+               "lane changes need source = 'highway-env' (a straight drive keeps its line)")
+        for k, lc in enumerate(self.lane_changes):
+            lc.validate(f"{where}.lane_changes[{k}]")
+            _check(lc.lane < self.lanes, f"{where}.lane_changes[{k}].lane", f"must be < lanes ({self.lanes})")
+
+    @property
+    def speed_mps(self) -> float:
+        return self.speed_kmh / 3.6
+
+    @property
+    def frame_interval_s(self) -> float:
+        """Time between frame starts [s]: 1/frame_rate, or sample_every_m / speed."""
+        if self.sample_every_m is not None:
+            return self.sample_every_m / self.speed_mps
+        return 1.0 / self.frame_rate_hz
+
+    @property
+    def n_frames(self) -> int:
+        """Number of frames the drive lasts."""
+        if self.frames is not None:
+            return int(self.frames)
+        if self.distance_m is not None:
+            duration = self.distance_m / self.speed_mps
+        else:
+            duration = float(self.duration_s)
+        return int(math.floor(duration / self.frame_interval_s + 1e-9)) + 1
+
+
+@dataclass(frozen=True)
+class SpeedometerConfig:
+    error_fraction: float = 0.10  # bias bound: per-run scale bias drawn in +-error_fraction (paper: 10 %)
+    noise_fraction: float = 0.005  # per-reading noise, std as a fraction of the speed
+    bias_fraction: float | None = None  # fixed scale bias (e.g. 0.10 = reads 10 % high) instead of a random draw
+
+    def validate(self, where: str) -> None:
+        _check(0 <= self.error_fraction < 1, f"{where}.error_fraction", "must be in [0, 1)")
+        _check(self.bias_fraction is None or -1 < self.bias_fraction < 1, f"{where}.bias_fraction", "must be in (-1, 1)")
+        _check(0 <= self.noise_fraction < 1, f"{where}.noise_fraction", "must be in [0, 1)")
+
+
+@dataclass(frozen=True)
+class GyroConfig:
+    noise_rps: float = 0.002  # yaw-rate noise std [rad/s]
+    bias_rps: float = 0.001  # bound of the per-run bias [rad/s]
+
+    def validate(self, where: str) -> None:
+        _check(self.noise_rps >= 0, f"{where}.noise_rps", "must be >= 0")
+        _check(self.bias_rps >= 0, f"{where}.bias_rps", "must be >= 0")
+
+
+@dataclass(frozen=True)
+class GnssConfig:
+    """The scenario's ``[gnss]`` table: a coarse GNSS fix and course every frame, with the
+    accuracy it reports (``positioning.records.CoarsePose``); the receiver uses it only to
+    tell apart lamps that share a broadcast code before its first fix.
+
+    enabled : false = the car has no GNSS
+    position_std_m : std of each horizontal coordinate [m] (2.5: +-5 m at 2 sigma)
+    heading_std_deg : std of the course [deg] (2.5: +-5 deg at 2 sigma)
+    """
+
+    enabled: bool = False
+    position_std_m: float = 2.5
+    heading_std_deg: float = 2.5
+
+    def validate(self, where: str) -> None:
+        _check(0 < self.position_std_m <= 1000, f"{where}.position_std_m", f"must be in (0, 1000] m, got {self.position_std_m}")
+        _check(0 < self.heading_std_deg <= 180, f"{where}.heading_std_deg", f"must be in (0, 180] deg, got {self.heading_std_deg}")
+
+
+@dataclass(frozen=True)
+class LampEntry:
+    id: int = 0
+    position_m: tuple[float, float, float] = (0.0, 0.0, 7.0)
+
+    def validate(self, where: str) -> None:
+        _check(self.id >= 0, f"{where}.id", "must be >= 0")
+
+
+@dataclass(frozen=True)
+class LightsConfig:
+    rows_x_m: tuple[float, ...] = (-5.0, 5.0)  # world X of each row of lamps [m]
+    spacing_m: float = 25.0  # distance between lamps along a row [m]
+    height_m: float = 7.0  # height of the emitting faces [m]
+    size_m: float = 0.3  # side of the square emitting face [m]
+    luminance_cd_m2: float = 4096.0  # face luminance [cd/m^2]
+    first_y_m: float = 0.0  # world Y of the first lamp of each row [m]
+    count_per_row: int = 40  # lamps per row
+    lamp: tuple[LampEntry, ...] = ()  # explicit lamps (replace the rows when given)
+
+    def validate(self, where: str) -> None:
+        _check(len(self.rows_x_m) >= 1, f"{where}.rows_x_m", "needs at least one row")
+        _check(self.spacing_m > 0, f"{where}.spacing_m", "must be > 0")
+        _check(0 < self.size_m < 10, f"{where}.size_m", "must be in (0, 10)")
+        _check(self.luminance_cd_m2 >= 0, f"{where}.luminance_cd_m2", "must be >= 0")
+        _check(1 <= self.count_per_row <= 100000, f"{where}.count_per_row", "must be in [1, 100000]")
+        ids = [lamp.id for lamp in self.lamp]
+        _check(len(set(ids)) == len(ids), f"{where}.lamp", "lamp ids must be unique")
+        for k, lamp in enumerate(self.lamp):
+            lamp.validate(f"{where}.lamp[{k}]")
+
+    def lamp_map(self) -> LampMap:
+        if self.lamp:
+            ids = [lamp.id for lamp in self.lamp]
+            pos = [lamp.position_m for lamp in self.lamp]
+            return LampMap(np.array(ids), np.array(pos, dtype=float), self.size_m, self.luminance_cd_m2)
+        return LampMap.rows(
+            self.rows_x_m, self.spacing_m, self.height_m, self.first_y_m,
+            self.count_per_row, self.size_m, self.luminance_cd_m2,
+        )
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    sensor_mm: tuple[float, float] = (36.0, 24.0)  # physical sensor size (w, h) [mm]
+    resolution_px: tuple[int, int] = (3600, 2400)  # (w, h) [px]
+    focal_length_mm: float = 35.0  # lens focal length [mm]
+    readout_time_s: float = 0.05  # row 0 start to last row start [s]
+    exposure_s: float = 1.0 / 2000.0  # exposure of each row [s]
+    iso: float = 100.0  # ISO speed S
+    f_number: float = 4.0  # lens aperture N
+    gamma: float = 2.2  # gamma encoding
+    pose_deg: tuple[float, float, float] = (5.0, 0.0, 0.0)  # (pitch up, yaw left, roll) [deg]
+    # the spec of the frame timestamps, which the receiver knows (SensorSpecs): the std of
+    # their error [s]; [faults] timestamp_jitter_s is the error a drive draws
+    timestamp_std_s: float = 0.0
+    # lens distortion (k1, k2, p1, p2, k3), OpenCV's plumb_bob [-]; zeros = a pinhole lens
+    distortion: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
+
+    def validate(self, where: str) -> None:
+        _check(all(s > 0 for s in self.sensor_mm), f"{where}.sensor_mm", "must be > 0")
+        _check(all(4 <= r <= 20000 for r in self.resolution_px), f"{where}.resolution_px", "must be in [4, 20000]")
+        _check(0 < self.focal_length_mm <= 2000, f"{where}.focal_length_mm", "must be in (0, 2000]")
+        _check(0 <= self.readout_time_s <= 1, f"{where}.readout_time_s", "must be in [0, 1]")
+        _check(0 < self.exposure_s <= 1, f"{where}.exposure_s", "must be in (0, 1]")
+        _check(self.iso > 0 and self.f_number > 0 and self.gamma > 0, where, "iso, f_number and gamma must be > 0")
+        _check(0 <= self.timestamp_std_s <= 0.01, f"{where}.timestamp_std_s", "must be in [0, 0.01] s")
+        _check(all(abs(k) <= 10 for k in self.distortion), f"{where}.distortion", "each coefficient must be in [-10, 10]")
+        intr = self.intrinsics()  # (every other key is valid by now)
+        corner_sq = sum(((n - 1) / 2 / f) ** 2 for n, f in zip(intr.resolution_px, intr.focal_length_px))  # r^2 at a corner
+        fold_sq = intr.max_radius_sq
+        _check(fold_sq > corner_sq, f"{where}.distortion",
+               f"the lens model folds back inside the image (at r = {math.sqrt(fold_sq):.3f}, the corner is at "
+               f"{math.sqrt(corner_sq):.3f} focal lengths)")
+
+    def intrinsics(self) -> CameraIntrinsics:
+        return CameraIntrinsics.from_sensor(
+            self.sensor_mm, self.resolution_px, self.focal_length_mm, self.readout_time_s, self.exposure_s,
+            self.iso, self.f_number, self.gamma, self.distortion,
+        )
+
+
+# [camera] keys a [[rig]] entry may set for its own camera (``camera = { iso = 400.0 }``).
+# Not the shutter timing (exposure_s, readout_time_s): the rig's frames are synchronised
+# and the drive loop and the receiver time every frame of the rig at the middle of row
+# 0's exposure, one instant for all cameras. pose_deg stays the entry's own key.
+RIG_CAMERA_KEYS = ("sensor_mm", "resolution_px", "focal_length_mm", "iso", "f_number", "gamma")
+
+CameraOverrides = dataclasses.make_dataclass(
+    "CameraOverrides",
+    [(f.name, f.type + " | None", field(default=None)) for f in dataclasses.fields(CameraConfig) if f.name in RIG_CAMERA_KEYS],
+    frozen=True,
+    namespace={"__module__": __name__, "__doc__": "A [[rig]] entry's own [camera] settings (None: the shared [camera] value).",
+               "changes": lambda self: {k: v for k, v in dataclasses.asdict(self).items() if v is not None}},
+)
+
+
+@dataclass(frozen=True)
+class RigEntry:
+    name: str = "cam"
+    offset_m: tuple[float, float, float] = (0.0, 0.0, 1.5)  # vehicle frame (x right, y forward, z up) [m]
+    pose_deg: tuple[float, float, float] | None = None  # overrides [camera].pose_deg
+    camera: CameraOverrides = field(default_factory=CameraOverrides)  # this camera's own [camera] keys
+
+    def validate(self, where: str) -> None:
+        _check(bool(self.name), f"{where}.name", "must not be empty")
+
+    def camera_config(self, shared: CameraConfig, where: str) -> CameraConfig:
+        """The shared [camera] with this entry's own keys applied, validated."""
+        cfg = dataclasses.replace(shared, **self.camera.changes())
+        cfg.validate(f"{where}.camera")
+        return cfg
+
+
+# Default rig (Fig. 8(b): camera 1 one metre right of and one metre behind camera 2).
+# Heights differ by 0.3 m: with both cameras at one height and all lamps at one
+# height every effective point of the paper's fused DLT lies in one plane and the
+# DLT is degenerate (DESIGN.md); `equal_heights.toml` shows that case.
+DEFAULT_RIG = (
+    RigEntry("cam1", (0.5, 1.0, 1.3)),
+    RigEntry("cam2", (-0.5, 2.0, 1.6)),
+)
+
+
+@dataclass(frozen=True)
+class EffectsConfig:
+    coverage: str = "area"  # "area": each pixel integrates the face over its area; "centre": Algorithm 1's pixel-centre test
+    # Lens blur, Gaussian sigma [px] in the linear exposure. A good lens at f/4 with
+    # 10 um pixels: diffraction alone is sigma ~ 0.42 lambda N = 0.9 um (550 nm), and the
+    # residual aberrations and focus error of a good lens bring the spot to ~3 um RMS.
+    psf_sigma_px: float = 0.3
+    noise: str = "sensor"  # "sensor": shot (Poisson) + read noise per frame; "paper": the paper's 0-10 % exposure factor
+    read_noise_e: float = 3.0  # sensor: read noise std [e-] (modern CMOS at base ISO: 2-5 e-)
+    full_well_e: float = 100000.0  # sensor: charge at grey 255 at ISO 100 [e-] (10 um pixel, ~1000 e-/um^2)
+    noise_fraction: float = 0.05  # paper: max random perturbation of exposure times (paper: 0-10 %)
+    blooming_level: float = 0.0  # halo spans k x the LED size (0 = none)
+    background_luminance_cd_m2: float = 1.0  # night-sky / road background [cd/m^2]
+
+    def validate(self, where: str) -> None:
+        _check(self.coverage in ("area", "centre"), f"{where}.coverage", f"must be 'area' or 'centre', got {self.coverage!r}")
+        _check(0 <= self.psf_sigma_px <= 10, f"{where}.psf_sigma_px", "must be in [0, 10]")
+        _check(self.psf_sigma_px == 0 or self.coverage == "area", f"{where}.psf_sigma_px",
+               "a lens blur needs coverage = 'area' (pixel-centre coverage has no image to blur): set it to 0")
+        _check(self.noise in ("sensor", "paper"), f"{where}.noise", f"must be 'sensor' or 'paper', got {self.noise!r}")
+        _check(0 <= self.read_noise_e <= 1000, f"{where}.read_noise_e", "must be in [0, 1000]")
+        _check(1 <= self.full_well_e <= 1e8, f"{where}.full_well_e", "must be in [1, 1e8]")
+        _check(0 <= self.noise_fraction <= 1, f"{where}.noise_fraction", "must be in [0, 1]")
+        _check(0 <= self.blooming_level <= 20, f"{where}.blooming_level", "must be in [0, 20]")
+        _check(self.background_luminance_cd_m2 >= 0, f"{where}.background_luminance_cd_m2", "must be >= 0")
+
+
+@dataclass(frozen=True)
+class RenderConfig:
+    renderer: str = "fast"  # "fast" | "reference" (literal Algorithm 1, slow)
+    time_step_s: float = 0.0  # Algorithm 1's sub-period T_i [s]; 0 = exposure / ceil(exposure / row time) (one row time at Table 1)
+
+    def validate(self, where: str) -> None:
+        _check(self.renderer in ("fast", "reference"), f"{where}.renderer", "must be 'fast' or 'reference'")
+        _check(self.time_step_s >= 0, f"{where}.time_step_s", "must be >= 0")
+
+
+# [positioning] is the receiver's own ``positioning.receiver.ReceiverConfig`` and
+# [tracking] the tracker's ``positioning.tracking.TrackerParams``: one place for each
+# default, validated by their constructors (messages start with the key).
+
+
+@dataclass(frozen=True)
+class BlindInterval:
+    camera: str = "all"  # rig camera name, or "all"
+    from_s: float = 0.0  # start of the interval [s]
+    to_s: float = 0.0  # end of the interval [s] (exclusive)
+
+    def validate(self, where: str) -> None:
+        _check(bool(self.camera), f"{where}.camera", "must not be empty")
+        _check(0 <= self.from_s < self.to_s, where, f"needs 0 <= from_s < to_s, got {self.from_s}, {self.to_s}")
+
+
+@dataclass(frozen=True)
+class MapError:
+    id: int = 0  # lamp id whose map entry is wrong
+    offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)  # map entry minus the true position [m]
+
+    def validate(self, where: str) -> None:
+        _check(all(abs(x) <= 1000 for x in self.offset_m), f"{where}.offset_m", "must be within +-1000 m")
+
+
+@dataclass(frozen=True)
+class SpeedometerFault:
+    mode: str = "dropout"  # "dropout" (no reading) | "stuck" (the reading freezes)
+    from_s: float = 0.0  # start [s]
+    to_s: float = 0.0  # end [s] (exclusive)
+
+    def validate(self, where: str) -> None:
+        _check(self.mode in ("dropout", "stuck"), f"{where}.mode", f"must be 'dropout' or 'stuck', got {self.mode!r}")
+        _check(0 <= self.from_s < self.to_s, where, f"needs 0 <= from_s < to_s, got {self.from_s}, {self.to_s}")
+
+
+@dataclass(frozen=True)
+class FaultsConfig:
+    blind: tuple[BlindInterval, ...] = ()  # cameras that see nothing (black frames) for an interval
+    dead_lamps: tuple[int, ...] = ()  # lamp ids that stay dark the whole drive
+    map_errors: tuple[MapError, ...] = ()  # lamp-map entries the receiver has wrong
+    wrong_id_fraction: float = 0.0  # fraction of detected blobs handed a wrong lamp id
+    speedometer: tuple[SpeedometerFault, ...] = ()  # speedometer dropouts and stuck readings
+    dropped_frames: tuple[int, ...] = ()  # frame indices the cameras never deliver
+    drop_fraction: float = 0.0  # random fraction of frames never delivered
+    timestamp_jitter_s: float = 0.0  # std of the error of the frame time the receiver is given [s]
+
+    def validate(self, where: str) -> None:
+        for k, b in enumerate(self.blind):
+            b.validate(f"{where}.blind[{k}]")
+        for k, m in enumerate(self.map_errors):
+            m.validate(f"{where}.map_errors[{k}]")
+        for k, f in enumerate(self.speedometer):
+            f.validate(f"{where}.speedometer[{k}]")
+        _check(0 <= self.wrong_id_fraction <= 1, f"{where}.wrong_id_fraction", "must be in [0, 1]")
+        _check(0 <= self.drop_fraction < 1, f"{where}.drop_fraction", "must be in [0, 1)")
+        _check(all(i >= 0 for i in self.dropped_frames), f"{where}.dropped_frames", "frame indices must be >= 0")
+        _check(0 <= self.timestamp_jitter_s <= 0.01, f"{where}.timestamp_jitter_s", "must be in [0, 0.01] s")
+
+    @property
+    def any(self) -> bool:
+        return self != FaultsConfig()
+
+
+@dataclass(frozen=True)
+class RecordConfig:
+    image_scale: float = 0.25  # camera images downscaled by this factor in the .rrd
+    jpeg_quality: int = 80  # JPEG quality of recorded images
+    every_n_frames: int = 1  # log camera images every n-th frame (scalars every frame)
+    timings: bool = False  # log per-stage wall times [ms]; off: two runs give identical recordings
+
+    def validate(self, where: str) -> None:
+        _check(0 < self.image_scale <= 1, f"{where}.image_scale", "must be in (0, 1]")
+        _check(1 <= self.jpeg_quality <= 100, f"{where}.jpeg_quality", "must be in [1, 100]")
+        _check(self.every_n_frames >= 1, f"{where}.every_n_frames", "must be >= 1")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str = "scenario"
+    seed: int = 1  # every random draw of a run comes from this seed
+    drive: DriveConfig = field(default_factory=lambda: DriveConfig(frames=1))
+    speedometer: SpeedometerConfig = field(default_factory=SpeedometerConfig)
+    gyro: GyroConfig = field(default_factory=GyroConfig)
+    gnss: GnssConfig = field(default_factory=GnssConfig)  # a coarse pose for the ID bootstrap (drive_sim.run.sensors)
+    lights: LightsConfig = field(default_factory=LightsConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    rig: tuple[RigEntry, ...] = DEFAULT_RIG
+    effects: EffectsConfig = field(default_factory=EffectsConfig)
+    render: RenderConfig = field(default_factory=RenderConfig)
+    positioning: ReceiverConfig = field(default_factory=ReceiverConfig)
+    tracking: TrackerParams = field(default_factory=TrackerParams)
+    record: RecordConfig = field(default_factory=RecordConfig)
+    check: tuple[Check, ...] = ()  # [[check]] error bounds for `drive-sim run --check` (drive_sim.run.checks)
+    faults: FaultsConfig = field(default_factory=FaultsConfig)
+    vlc: IdScheme = IdScheme()  # what the lamps broadcast (drive_sim.world.vlc); the receiver's positioning.vlc listens
+    source: str = "<defaults>"  # path the scenario was read from
+
+    def validate(self, where: str) -> None:
+        _check(bool(self.name), f"{where}: name", "must not be empty")
+        _check(len(self.rig) >= 1, f"{where}: rig", "needs at least one camera")
+        names = [r.name for r in self.rig]
+        _check(len(set(names)) == len(names), f"{where}: rig", f"camera names must be unique, got {names}")
+        for key in ("drive", "speedometer", "gyro", "gnss", "lights", "camera", "effects", "render", "record", "faults"):
+            getattr(self, key).validate(f"{where}: {key}")
+        for k, r in enumerate(self.rig):
+            r.validate(f"{where}: rig[{k}]")
+            r.camera_config(self.camera, f"{where}: rig[{k}]")
+        for k, c in enumerate(self.check):
+            try:
+                c.validate(f"check[{k}]")
+            except ValueError as exc:
+                raise ScenarioError(f"{where}: {exc}") from None
+        cams = {r.name for r in self.rig} | {"all"}
+        for k, b in enumerate(self.faults.blind):
+            _check(b.camera in cams, f"{where}: faults.blind[{k}].camera", f"no camera {b.camera!r} (have {', '.join(sorted(cams))})")
+        ids = set(int(i) for i in self.lamp_map().ids)
+        for key, wanted in (("dead_lamps", self.faults.dead_lamps), ("map_errors", [m.id for m in self.faults.map_errors])):
+            unknown = sorted(set(wanted) - ids)
+            _check(not unknown, f"{where}: faults.{key}", f"lamp ids not on the road: {unknown}")
+        self._check_vlc(where)
+        try:
+            check_tracking(self.positioning, self.tracking)
+        except ValueError as exc:
+            raise ScenarioError(f"{where}: {exc}") from None
+        _check(0 <= self.seed <= SEED_MAX, f"{where}: seed", f"must be in [0, 2**32 - 1], got {self.seed}")
+        self._check_limits(where)
+        self._check_physics(where)
+
+    def _check_vlc(self, where: str) -> None:
+        """[vlc] (what the lamps send) and [positioning.vlc] (what the receiver listens
+        for) against the rest: decoded IDs need a scheme that broadcasts them and an
+        exposure that reads it; the frame scheme's carrier must be a multiple of its
+        frame rate (two frames then sample one level of a bit 0)."""
+        listen = self.receiver_config().vlc
+        if self.positioning.ids == "decode":
+            _check(listen.decodes, f"{where}: positioning.ids",
+                   f"'decode' (the default) reads the IDs the lamps broadcast, and [vlc] scheme = {listen.scheme!r} "
+                   f"broadcasts none: set [vlc] scheme = 'manchester' or 'frame', or ids = 'truth' (the labelled oracle)")
+            exposure = self.camera.exposure_s
+            if listen.scheme == "frame":  # an exposure of a whole carrier period averages the square wave to 1/2
+                _check(exposure * (listen.carrier_hz + 0.5 * listen.frame_rate_hz) <= 0.35,
+                       f"{where}: positioning.ids",
+                       f"'decode' of the frame scheme needs an exposure of at most 0.35 carrier periods: "
+                       f"{exposure * 1e6:.3g} us against {listen.carrier_hz:g} Hz")
+            _check(listen.scheme == "frame" or exposure <= listen.chip_s, f"{where}: positioning.ids",
+                   f"'decode' needs stripes: an exposure of {exposure * 1e6:.3g} us averages chips of "
+                   f"{listen.chip_s * 1e6:.3g} us away (an exposure of about 3/4 chip shows them)")
+        for key, v in (("vlc", self.vlc), ("positioning.vlc", listen)):
+            if v.scheme == "frame":
+                rate = v.frame_rate_hz or self.drive.frame_rate_hz
+                ratio = v.carrier_hz / rate
+                _check(abs(ratio - round(ratio)) < 1e-9, f"{where}: {key}.carrier_hz",
+                       f"must be a multiple of the frame rate {rate:g} Hz, got {v.carrier_hz:g}")
+
+    def memory_estimate_bytes(self) -> int:
+        """Peak memory a drive of this scenario needs, estimated from its sizes [B]
+        (the constants above): every camera's frame working set plus what the drive keeps
+        per frame."""
+        d = self.drive
+        cameras = sum(c.intrinsics.width * c.intrinsics.height for c in self.rig_model())
+        substeps = max(1, math.ceil(d.frame_interval_s / 0.05))  # highway-env sub-steps per frame (<= 50 ms)
+        per_frame = (substeps * BYTES_PER_SUBSTEP + d.vehicles * BYTES_PER_VEHICLE_FRAME
+                     + (len(self.positioning.solvers) + 1) * BYTES_PER_SOLVER_FRAME)
+        return int(cameras * BYTES_PER_PIXEL + d.n_frames * per_frame)
+
+    def _check_limits(self, where: str) -> None:
+        n = self.drive.n_frames
+        _check(n <= MAX_FRAMES, f"{where}: drive", f"{n:,} frames is more than the limit of {MAX_FRAMES:,} "
+                                                    f"(~{MAX_FRAMES * self.drive.frame_interval_s / 3600:.0f} h here)")
+        need = self.memory_estimate_bytes()
+        _check(need <= MEMORY_BUDGET_BYTES, where, f"a drive would need about {need / 2**30:.1f} GiB of memory, more "
+                                                   f"than the limit of {MEMORY_BUDGET_BYTES / 2**30:.0f} GiB "
+                                                   "(fewer frames or smaller sensors)")
+
+    def _check_physics(self, where: str) -> None:
+        """Files that parse but describe no possible drive: a camera that cannot deliver
+        the frame rate, lamps behind every camera."""
+        d = self.drive
+        rig = self.rig_model()
+        # a video stream; one frame has no period, and sample_every_m drives are the
+        # paper's independent snapshots (every 0.1 m at 100 km/h is one per 3.6 ms)
+        if d.sample_every_m is None and d.n_frames > 1:
+            period = d.frame_interval_s
+            for cam in rig:
+                intr = cam.intrinsics
+                busy = intr.readout_time_s + intr.exposure_s
+                _check(period >= busy - 1e-12, f"{where}: drive.frame_rate_hz",
+                       f"a frame every {period * 1e3:.3g} ms is shorter than {cam.name}'s readout "
+                       f"{intr.readout_time_s * 1e3:.3g} ms + exposure {intr.exposure_s * 1e3:.3g} ms: no rolling-shutter "
+                       f"sensor delivers it (at most {1 / busy:.3g} Hz)")
+        lamps = self.lamp_map()
+        start = np.array([d.start_x_m, d.start_y_m, 0.0])
+        from positioning import geometry
+
+        wv = geometry.world_from_vehicle(start, 0.0)
+        in_front = any(np.any(geometry.apply(geometry.invert(wv @ cam.vehicle_from_camera), lamps.positions_m)[:, 2] > 0)
+                       for cam in rig)
+        _check(in_front, f"{where}: lights", "every lamp is behind every camera at the start of the drive: "
+                                             "nothing to position from")
+
+    # --- the objects the simulator and the receiver share -------------------------
+    def lamp_map(self) -> LampMap:
+        return self.lights.lamp_map()
+
+    def receiver_config(self) -> ReceiverConfig:
+        """[positioning] as the car runs it: listening for what the lamps broadcast
+        unless [positioning.vlc] says otherwise, the frame scheme at the drive's frame
+        rate unless its table names one."""
+        listen = self.positioning.vlc or self.vlc
+        if listen.scheme == "frame" and not listen.frame_rate_hz:
+            listen = dataclasses.replace(listen, frame_rate_hz=self.drive.frame_rate_hz)
+        return dataclasses.replace(self.positioning, vlc=listen)
+
+    def receiver_setup(self) -> ReceiverSetup:
+        """Everything the car's receiver is configured with (besides its rig and map)."""
+        return ReceiverSetup(self.receiver_config(), self.tracking, self.sensor_specs())
+
+    def sensor_specs(self) -> SensorSpecs:
+        """What the car knows of its sensors: the spec bounds and noise levels of
+        [speedometer] and [gyro] and the camera clock's spec, never the errors a run draws."""
+        return SensorSpecs(
+            speedometer_error_fraction=self.speedometer.error_fraction,
+            speedometer_noise_fraction=self.speedometer.noise_fraction,
+            gyro_noise_rps=math.hypot(self.gyro.noise_rps, self.gyro.bias_rps),
+            timestamp_std_s=self.camera.timestamp_std_s,
+        )
+
+    def rig_model(self) -> Rig:
+        """The rig: each camera from [camera] with its [[rig]] entry's own keys applied."""
+        return Rig(tuple(
+            RigCamera.mounted(r.name, r.camera_config(self.camera, r.name).intrinsics(), r.offset_m,
+                              r.pose_deg if r.pose_deg is not None else self.camera.pose_deg)
+            for r in self.rig
+        ))
+
+    @classmethod
+    def paper(cls) -> "Scenario":
+        """The defaults -- Table 1's camera and road, constant lamps -- with the paper's own
+        assumption that every lamp is identified: ``ids = "truth"``, the labelled oracle
+        (the defaults alone decode IDs, which constant lamps do not broadcast)."""
+        return cls(positioning=ReceiverConfig(ids="truth"))
+
+    def replace(self, **sections) -> "Scenario":
+        """A copy with whole sections replaced, or ``section__key=value`` (any depth:
+        ``positioning__rig__map_std_m=0.03``) for one key."""
+
+        def put(obj, path: list[str], value):
+            if len(path) == 1:
+                return dataclasses.replace(obj, **{path[0]: value})
+            return dataclasses.replace(obj, **{path[0]: put(getattr(obj, path[0]), path[1:], value)})
+
+        out = self
+        for key, value in sections.items():
+            out = put(out, key.split("__"), value)
+        out.validate(out.source)
+        return out
+
+
+def _read_table(path: Path, chain: tuple[Path, ...] = ()) -> dict:
+    """The TOML table of ``path`` merged over its ``base`` (a scenario file it extends,
+    relative to it): tables merge key by key, everything else (arrays included) replaces."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        where = f"{chain[-1]}: base" if chain else str(path)
+        raise ScenarioError(f"{where}: cannot read {path}: {exc.strerror}") from None
+    try:
+        table = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+    base = table.pop("base", None)
+    if base is None:
+        return table
+    _check(isinstance(base, str) and bool(base), f"{path}: base", f"must be a scenario file path, got {base!r}")
+    base_path = (path.parent / base).resolve()
+    _check(base_path not in chain and base_path != path.resolve(), f"{path}: base", f"{base} extends itself")
+    if len(chain) >= 8:
+        raise ScenarioError(f"{path}: base: more than 8 levels of base scenarios")
+    return _merge(_read_table(base_path, chain + (path.resolve(),)), table)
+
+
+def _merge(base: dict, over: dict) -> dict:
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merge(base[k], v) if isinstance(v, dict) and isinstance(base.get(k), dict) else v
+    return out
+
+
+def load(path: str | Path) -> Scenario:
+    """Read and validate a scenario file (and the ``base`` it extends, if any); raise
+    ScenarioError (one line) on any problem."""
+    path = Path(path)
+    return from_dict(_read_table(path), str(path))
+
+
+def from_dict(table: dict, source: str = "<dict>") -> Scenario:
+    """Build a validated Scenario from a parsed TOML table."""
+    try:
+        scenario = build(Scenario, table, "", error=ScenarioError, skip=("source",))
+    except ScenarioError as exc:
+        raise ScenarioError(f"{source}: {exc}") from None
+    scenario = dataclasses.replace(scenario, source=source)
+    scenario.validate(source)
+    return scenario
