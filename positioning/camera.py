@@ -41,7 +41,7 @@ class CameraIntrinsics:
     exposure_s : exposure time of every row [s]
     iso : ISO speed S; f_number : lens aperture N; gamma : gamma encoding of the grey
         level (Table 1: 100, 4, 2.2). The solvers do not need them; the exposure model
-        that turns luminance into grey levels does (``drive_sim.exposure``), and so would
+        that turns luminance into grey levels does (``drive_sim.camera.exposure``), and so would
         a real car's exposure control.
     distortion : (k1, k2, p1, p2, k3), OpenCV's plumb_bob coefficients [-] (default
         zeros: a pinhole lens). On normalised ideal coordinates (x, y), r^2 = x^2 + y^2:

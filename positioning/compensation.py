@@ -1,7 +1,7 @@
 """Rolling-shutter compensation (paper Sec. 3.3, Lemma 1, Eq. 13-14): row times and lamp shifts.
 
 Every solver (``dlt``, ``paper_dlt``, ``rig``, ``poselib``) takes the motion during
-readout from here; the simulator's truth projection (``drive_sim.projection``) is kept
+readout from here; the simulator's truth projection (``drive_sim.camera.projection``) is kept
 independent of this module on purpose: it is the physics that this first-order model
 approximates, and the tests compare the two.
 

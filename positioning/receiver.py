@@ -95,10 +95,10 @@ class ReceiverConfig:
         solver solves the speed with the pose)
     ids : lamp-ID source of the blobs: "decode" (``positioning.vlc.identify``: decoded from
         the lamps' broadcast by ``vlc``, associated through the map) or "truth" (a labelled
-        oracle handed to the receiver: the drive loop's ``drive_sim.ids.TruthIds``)
+        oracle handed to the receiver: the drive loop's ``drive_sim.run.ids.TruthIds``)
     vlc : ``[positioning.vlc]``, the ID scheme the receiver listens for
         (``positioning.vlc.scheme.IdScheme``); None: a scenario's receiver listens for
-        what its lamps broadcast (``drive_sim.scenario.Scenario.receiver_config``), a
+        what its lamps broadcast (``drive_sim.world.scenario.Scenario.receiver_config``), a
         receiver on its own for ``DEFAULT_SCHEME``
     detect : ``[positioning.detect]``, the detector (``positioning.detect.DetectOptions``)
     rig : ``[positioning.rig]``, the rig solvers' options (``positioning.rig.RigOptions``):

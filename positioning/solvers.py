@@ -37,7 +37,7 @@ Add a solver
    summary, default options, needs, and ``requires`` if it has an optional import.
 3. It is now selectable in scenarios (``[positioning] solvers``), ``drive-sim solve
    --solvers``, ``drive-sim compare --solvers`` and listed by ``drive-sim solvers``.
-   Add a round-trip test on projected points (``drive_sim.synthetic.observe``) with an
+   Add a round-trip test on projected points (``drive_sim.studies.synthetic.observe``) with an
    error band bounded on both sides.
 """
 

@@ -1,6 +1,6 @@
 """The frame-rate decoder (``[vlc] scheme = "frame"``): one brightness sample of a lamp
 per camera frame, in the spirit of IEEE 802.15.7's UFSOOK, for far lamps and long
-exposures where a blob shows no stripes (the transmitter: ``drive_sim.vlc.FrameWaveform``).
+exposures where a blob shows no stripes (the transmitter: ``drive_sim.world.vlc.FrameWaveform``).
 
 What a lamp sends (the standard both ends share, ``FrameScheme``): bits of two nominal
 frame intervals each, the start of frame 1 1 1 1 then the Manchester packet's ID and
@@ -43,7 +43,7 @@ import numpy as np
 from positioning.vlc.packet import ManchesterPacket
 from positioning.vlc.stripes import Decoded, _linear_lut
 
-SOF_BITS = (1, 1, 1, 1)  # the start of frame (drive_sim.vlc.FRAME_SOF_BITS)
+SOF_BITS = (1, 1, 1, 1)  # the start of frame (drive_sim.world.vlc.FRAME_SOF_BITS)
 NORM_HALF_FRAMES = 5  # the "on" level: the largest flux within this many frames either side
 MIN_LEVEL = 0.05  # |y| of both samples of a pair at least this (0.5 = fully on or off)
 MAX_MISMATCH = 0.2  # | |y1| - |y2| | at most this in a consistent pair

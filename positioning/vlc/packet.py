@@ -1,5 +1,5 @@
 """The Manchester on-off-keying packet a lamp repeats forever: the protocol both ends
-share (the transmitter in ``drive_sim.vlc`` renders it, ``positioning.vlc.stripes``
+share (the transmitter in ``drive_sim.world.vlc`` renders it, ``positioning.vlc.stripes``
 reads it).
 
 One packet, in chips of ``chip_s`` seconds (MSB first)::
