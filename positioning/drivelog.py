@@ -37,9 +37,6 @@ whose cameras disagree on t_s, times that go back.
 
 from __future__ import annotations
 
-import csv
-import io
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -51,6 +48,7 @@ from positioning.camera import Rig
 from positioning.config import ConfigError, ReceiverSetup, read_receiver_config
 from positioning.lamps import LampFileError, LampMap, read_lamps_csv
 from positioning.records import CoarsePose
+from positioning.textfile import csv_number, read_csv
 
 FRAMES_COLUMNS = ("frame", "camera", "t_s", "file")
 SENSORS_COLUMNS = ("frame", "t_s", "speed_mps", "yaw_rate_rps", "gnss_x_m", "gnss_y_m", "gnss_heading_rad",
@@ -184,50 +182,24 @@ class LogWriter:
 # --- reading -----------------------------------------------------------------------
 
 def _table(path: Path, columns: tuple[str, ...], required: bool = True) -> list[tuple[int, dict]] | None:
-    """(line number, row) of a CSV file with exactly ``columns``."""
+    """(line number, row) of a CSV file with ``columns`` (others allowed); None for a
+    missing file that is not ``required``."""
     if not path.is_file():
         if required:
             raise DriveLogError(f"{path}: missing")
         return None
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DriveLogError(f"{path}: cannot read: {getattr(exc, 'strerror', None) or exc}") from None
-    rows = list(csv.reader(io.StringIO(text)))
-    if not rows:
-        raise DriveLogError(f"{path}: line 1: header: missing (need {','.join(columns)})")
-    header = [c.strip() for c in rows[0]]
-    missing = [c for c in columns if c not in header]
-    if missing:
-        raise DriveLogError(f"{path}: line 1: {missing[0]}: missing column (need {','.join(columns)})")
-    out = []
-    for k, row in enumerate(rows[1:], start=2):
-        if not any(c.strip() for c in row):
-            continue
-        if len(row) != len(header):
-            raise DriveLogError(f"{path}: line {k}: has {len(row)} cells, the header {len(header)}")
-        out.append((k, {h: c.strip() for h, c in zip(header, row)}))
-    return out
+    return read_csv(path, columns, None, DriveLogError)
 
 
 def _number(row: dict, column: str, where: str, optional: bool = False) -> float | None:
-    text = row[column]
-    if text == "" and optional:
-        return None
-    try:
-        x = float(text)
-    except ValueError:
-        raise DriveLogError(f"{where}: {column}: needs a number, got {text!r}") from None
-    if not math.isfinite(x):
-        raise DriveLogError(f"{where}: {column}: needs a finite number, got {text!r}")
-    return x
+    return csv_number(row[column], where, column, DriveLogError, empty_ok=optional)
 
 
 def _integer(row: dict, column: str, where: str) -> int:
-    x = _number(row, column, where)
-    if x != int(x) or x < 0:
+    x = csv_number(row[column], where, column, DriveLogError, whole=True)
+    if x < 0:
         raise DriveLogError(f"{where}: {column}: needs an integer >= 0, got {row[column]!r}")
-    return int(x)
+    return x
 
 
 def read(folder: str | Path) -> DriveLog:

@@ -23,15 +23,11 @@ id, NaN, a missing or unknown column, a value that is not a number) raises
 
 from __future__ import annotations
 
-import csv
-import io
-import math
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
-from positioning.textfile import write_text_atomic
+from positioning.textfile import csv_number, read_csv, write_text_atomic
 
 # What a lamp file's lamps are when it does not say (Table 1's faces).
 DEFAULT_SIZE_M = 0.3
@@ -157,61 +153,19 @@ class LampMap:
 
 # --- the lamp file ---------------------------------------------------------------------
 
-def _csv_number(text: str, where: str, line: int, column: str) -> float:
-    try:
-        x = float(text)
-    except ValueError:
-        raise LampFileError(f"{where}: line {line}: {column}: needs a number, got {text!r}") from None
-    if not math.isfinite(x):
-        raise LampFileError(f"{where}: line {line}: {column}: needs a finite number, got {text!r}")
-    return x
-
-
 def read_lamps_csv(path, size_m: float = DEFAULT_SIZE_M, luminance_cd_m2: float = DEFAULT_LUMINANCE_CD_M2) -> LampMap:
     """The lamp map of a lamp file (module docstring); ``size_m`` and
     ``luminance_cd_m2`` for a file without those columns. LampFileError (one line) on
     bad input."""
     where = str(path)
-    try:
-        text = Path(path).read_text(encoding="utf-8-sig")
-    except UnicodeDecodeError:
-        raise LampFileError(f"{where}: file: not a text file") from None
-    except OSError as exc:
-        raise LampFileError(f"{where}: file: cannot read: {exc.strerror or exc}") from None
-    rows = [(k + 1, r) for k, r in enumerate(csv.reader(io.StringIO(text)))]
-    rows = [(k, [c.strip() for c in r]) for k, r in rows if r and any(c.strip() for c in r) and not r[0].lstrip().startswith("#")]
-    if not rows:
-        raise LampFileError(f"{where}: line 1: header: missing (need {','.join(CSV_REQUIRED)})")
-    head_line, header = rows[0]
-    for column in header:
-        if column not in CSV_REQUIRED + CSV_OPTIONAL:
-            raise LampFileError(f"{where}: line {head_line}: {column or '(empty)'}: unknown column "
-                                f"(have {', '.join(CSV_REQUIRED + CSV_OPTIONAL)})")
-        if header.count(column) > 1:
-            raise LampFileError(f"{where}: line {head_line}: {column}: column given twice")
-    for column in CSV_REQUIRED:
-        if column not in header:
-            raise LampFileError(f"{where}: line {head_line}: {column}: missing column")
+    rows = read_csv(path, CSV_REQUIRED, CSV_OPTIONAL, LampFileError, comments=True)
+    header = list(rows[0][1]) if rows else list(CSV_REQUIRED)
     values: dict[str, list] = {c: [] for c in header}
     first_line_of: dict[int, int] = {}
-    for line, cells in rows[1:]:
-        if len(cells) != len(header):
-            raise LampFileError(f"{where}: line {line}: {header[min(len(cells), len(header) - 1)]}: needs "
-                                f"{len(header)} values ({','.join(header)}), got {len(cells)}")
-        for column, cell in zip(header, cells):
-            if cell == "":
-                raise LampFileError(f"{where}: line {line}: {column}: missing value")
-            if column in ("id", "code"):
-                try:
-                    value = int(cell)
-                except ValueError:  # a whole number written as 3.0 is 3
-                    x = _csv_number(cell, where, line, column)
-                    if not x.is_integer():
-                        raise LampFileError(f"{where}: line {line}: {column}: needs a whole number, got {cell!r}") from None
-                    value = int(x)
-            else:
-                value = _csv_number(cell, where, line, column)
-            values[column].append(value)
+    for line, cells in rows:
+        at = f"{where}: line {line}"
+        for column, cell in cells.items():
+            values[column].append(csv_number(cell, at, column, LampFileError, whole=column in ("id", "code")))
         lamp_id = values["id"][-1]
         if lamp_id in first_line_of:
             raise LampFileError(f"{where}: line {line}: id: {lamp_id} is given twice (line {first_line_of[lamp_id]})")
