@@ -10,8 +10,12 @@ Bad input (a scenario or observation file that cannot be used, a bad option, an
 output path that cannot be written: each command declares its output options with
 its parser, ``outputs`` and ``output_dirs``, checked before anything else) prints one
 line ``drive-sim: error: <where>: <what>`` and exits with code 2, leaving nothing
-half-written. A signal (Ctrl-C, SIGTERM, SIGHUP: ``drive_sim.run.interrupt``) prints one
-line saying what was kept and exits with 128 + its number. Exit codes: ``EXIT_CODES``.
+half-written. The flags are this module's: library errors name scenario keys, files
+and parameters (``drive_sim.errors.ArgumentError``), and each command's ``arguments``
+say which of its options stands for which library parameter, so that the line names
+the option the user typed. A signal (Ctrl-C, SIGTERM, SIGHUP: ``drive_sim.run.interrupt``)
+prints one line saying what was kept and exits with 128 + its number. Exit codes:
+``EXIT_CODES``.
 """
 
 from __future__ import annotations
@@ -23,7 +27,7 @@ import sys
 
 os.environ.setdefault("RERUN_ANALYTICS", "0")  # no network here; never phone home
 
-from drive_sim.errors import InputError  # noqa: E402
+from drive_sim.errors import ArgumentError, InputError  # noqa: E402
 
 
 def _positive_float(text: str) -> float:
@@ -106,7 +110,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("scenario", help="scenario TOML file")
     p.add_argument("--at-s", type=_positive_float, default=0.0, help="frame start time [s]")
     p.add_argument("--out", required=True, help="output directory (required)")
-    p.set_defaults(func=_cmd_render, output_dirs=("--out",))
+    p.set_defaults(func=_cmd_render, output_dirs=("--out",), arguments={"at_s": "--at-s"})
 
     p = command("solve", help="position every frame of an observation file (OBS.json -> FIXES.json)")
     p.add_argument("obs", help="observation JSON file")
@@ -168,7 +172,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="gRPC port of the viewer started by --spawn / --serve-web")
     p.add_argument("--web-viewer-port", type=_positive_int, default=DEFAULT_WEB_PORT,
                    help="port of the web viewer's page for --serve-web")
-    p.set_defaults(func=_cmd_run, outputs=("--out", "--metrics", "--obs"), output_dirs=("--export",))
+    p.set_defaults(func=_cmd_run, outputs=("--out", "--metrics", "--obs"), output_dirs=("--export",),
+                   arguments={"spawn": "--spawn", "connect": "--connect", "serve_web": "--serve-web",
+                              "grpc_port": "--port", "web_port": "--web-viewer-port"})
 
     p = command("decode", help="decode the lamps in one photo (PNG or JPEG): pixel, size, tone, ID as JSON",
                 description="Decode the lamps in one photo (PNG or JPEG, any size) and print JSON "
@@ -247,7 +253,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "docs/sweeps/ for a full sweep, nowhere for a --quick one); for report: the folder it reads "
                         "(default docs/sweeps/)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(func=_cmd_sweep)
+    p.set_defaults(func=_cmd_sweep, arguments={"scheduler": "--scheduler"})
     return parser
 
 
@@ -268,7 +274,8 @@ def main(argv: list[str] | None = None) -> int:
         except Exception as exc:
             if not _is_bad_input(exc):
                 raise
-            print(f"drive-sim: error: {exc}", file=sys.stderr)
+            message = exc.naming(getattr(args, "arguments", {})) if isinstance(exc, ArgumentError) else exc
+            print(f"drive-sim: error: {message}", file=sys.stderr)
             return 2
 
 
@@ -307,8 +314,14 @@ def _cmd_render(args) -> int:
 
 
 def _cmd_solve(args) -> int:
-    from positioning import obsfile
+    from positioning import obsfile, solvers
     from positioning.config import read_receiver_config
+
+    if args.solvers is not None:
+        try:
+            solvers.check_names(args.solvers)
+        except ValueError as exc:
+            raise InputError(f"--solvers: {exc}") from None
 
     setup = None if args.receiver is None else read_receiver_config(args.receiver)
     obsfile.solve_file(args.obs, args.out, args.solvers, setup)
@@ -346,6 +359,8 @@ def _live(args):
     if args.connect:
         return Live("connect", url=args.connect)
     if args.serve_web:
+        if args.port == args.web_viewer_port:
+            raise InputError(f"--serve-web: --port and --web-viewer-port are both {args.port}; give two ports")
         return Live("serve_web", grpc_port=args.port, web_port=args.web_viewer_port)
     return None
 
@@ -356,6 +371,10 @@ def _cmd_run(args) -> int:
     live = _live(args)
     if live is not None:
         live.check_usable()
+    if args.export is not None:
+        from drive_sim.output.outputs import check_export_dir
+
+        check_export_dir(args.export, "--export")
     from drive_sim.run import checks, loop
     from drive_sim.world.scenario import load
 
@@ -465,6 +484,8 @@ def _cmd_locate(args) -> int:
 
     if args.row_time_s is not None and not (math.isfinite(args.row_time_s) and args.row_time_s > 0):
         raise InputError(f"--row-time-s: must be a finite time > 0 [s], got {args.row_time_s!r}")
+    if args.scheme not in locate.SCHEMES:
+        raise InputError(f"--scheme: unknown scheme {args.scheme!r} (have {', '.join(locate.SCHEMES)})")
     velocity = None
     if args.velocity_mps is not None:
         try:

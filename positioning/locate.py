@@ -622,7 +622,7 @@ def locate_files(image_path, camera_path, lamps_path, scheme: str = "tones", sca
     ``row_time_s`` override its keys when given) and a lamp file. LocateInputError, one
     line ``<file>: <field>: <what>``, when one cannot be used."""
     if scheme not in SCHEMES:
-        raise LocateInputError(f"--scheme: scheme: unknown {scheme!r} (have {', '.join(SCHEMES)})")
+        raise LocateInputError(f"scheme: unknown {scheme!r} (have {', '.join(SCHEMES)})")
     try:
         camera = read_camera(camera_path, scan=scan, row_time_s=row_time_s)
         lamps = read_lamps_csv(lamps_path)

@@ -351,11 +351,12 @@ def write_obs(path: str | Path, rig: Rig, lamps: LampMap, frames, setup: Receive
 
 def check_solvers(solvers) -> tuple[str, ...]:
     """The solver names, validated against the registry (known, runnable here);
-    ObsFileError (one line) otherwise."""
+    ObsFileError (one line, naming the receiver's key ``positioning.solvers`` they
+    replace) otherwise."""
     try:
         return check_names(solvers)
     except ValueError as exc:
-        raise ObsFileError(f"--solvers: {exc}") from None
+        raise ObsFileError(f"positioning.solvers: {exc}") from None
 
 
 # Without a receiver configuration the frames are solved on their own, each with its
@@ -411,7 +412,7 @@ def solve_file(obs_path: str | Path, out_path: str | Path, solvers=None, setup: 
         try:
             setup = dataclasses.replace(setup, positioning=dataclasses.replace(setup.positioning, solvers=names))
         except ValueError as exc:
-            raise ObsFileError(f"--solvers: {exc}") from None
+            raise ObsFileError(f"positioning.solvers {','.join(names)}: {exc}") from None
     content = {
         "source": str(obs_path),
         "solvers": list(setup.positioning.solvers),

@@ -601,13 +601,14 @@ def write_frames(sc, at_s: float, out_dir) -> Path:
     Returns ``out_dir``.
 
     The noise uses frame index round(at_s / frame interval), i.e. the drive loop's
-    frame at that time. Raise InputError (one line) on bad input.
+    frame at that time. Raise InputError (one line) on bad input: ``ArgumentError``
+    naming ``at_s`` for a time that is no frame start of the drive.
     """
-    from drive_sim.errors import InputError
+    from drive_sim.errors import ArgumentError, InputError
     from drive_sim.world.road import build_world
 
     if not (isinstance(at_s, (int, float)) and math.isfinite(at_s) and at_s >= 0):
-        raise InputError(f"--at-s: must be a finite number >= 0, got {at_s!r}")
+        raise ArgumentError("at_s", f"must be a finite number >= 0, got {at_s!r}")
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise InputError(f"{out}: exists and is not a directory")
@@ -616,7 +617,7 @@ def write_frames(sc, at_s: float, out_dir) -> Path:
         raise InputError(f"{out}: parent directory does not exist")
     last_s = (sc.drive.n_frames - 1) * sc.drive.frame_interval_s
     if at_s > last_s + 1e-9:
-        raise InputError(f"--at-s: {at_s:g} s is after the drive's last frame start ({last_s:g} s)")
+        raise ArgumentError("at_s", f"{at_s:g} s is after the drive's last frame start ({last_s:g} s, {sc.source})")
     traj = build_world(sc).trajectory
     frame_index = int(round(at_s / sc.drive.frame_interval_s))
     images = render_rig(sc, traj, at_s, frame_index=frame_index)

@@ -1,5 +1,5 @@
-"""Live viewing, the way Rerun's own examples offer it (``--spawn``, ``--connect``,
-``--serve-web``): the drive streams to a viewer while it runs.
+"""Live viewing, the way Rerun's own examples offer it (spawn a viewer, connect to one,
+serve the web viewer): the drive streams to a viewer while it runs.
 
 In every live mode the recording is still written to ``NAME.rrd`` (through the same
 ``NAME.partial.rrd`` discipline as a plain run): the stream is teed to a file sink
@@ -14,9 +14,11 @@ and a gRPC sink (``RecordingStream.set_sinks``), with the same default blueprint
 
 ``where`` is the line that says where to look, printed before the first frame. A port
 that is taken, a viewer that is not there, no display: one line before the drive
-(``check_usable``). However the run ends (a signal included, ``drive_sim.run.interrupt``),
-``session()`` stops the server it started, and both ports are free again; the desktop
-viewer of ``spawn`` is the user's window and stays open, as after a finished drive.
+(``check_usable``: an ``ArgumentError`` naming the mode and the field, ``serve_web``,
+``grpc_port``; the command layer names its options for them). However the run ends (a
+signal included, ``drive_sim.run.interrupt``), ``session()`` stops the server it
+started, and both ports are free again; the desktop viewer of ``spawn`` is the user's
+window and stays open, as after a finished drive.
 """
 
 from __future__ import annotations
@@ -81,27 +83,30 @@ class Live:
         return viewer_url(self.web_port, self.grpc_port)
 
     def check_usable(self) -> None:
-        """Raise InputError (one line) where this mode cannot work here, before the drive."""
-        from drive_sim.errors import InputError
+        """Raise ArgumentError (one line, naming the mode and the fields: ``serve_web``,
+        ``grpc_port``) where this mode cannot work here, before the drive."""
+        from drive_sim.errors import ArgumentError
 
         no_display = sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
         if self.mode == "spawn" and no_display:
-            raise InputError("--spawn: no display here (DISPLAY / WAYLAND_DISPLAY unset); use --serve-web and open the printed address")
+            raise ArgumentError("spawn", "no display here (DISPLAY / WAYLAND_DISPLAY unset); use {serve_web} and open the "
+                                         "printed address")
         if self.mode == "serve_web":
             if self.web_port == self.grpc_port:
-                raise InputError(f"--serve-web: --port and --web-viewer-port are both {self.grpc_port}; give two ports")
-            for port, option in ((self.web_port, "--web-viewer-port"), (self.grpc_port, "--port")):
+                raise ArgumentError("serve_web", f"{{grpc_port}} and {{web_port}} are both {self.grpc_port}; give two ports")
+            for port, field in ((self.web_port, "web_port"), (self.grpc_port, "grpc_port")):
                 if not _port_free(port):
-                    raise InputError(f"--serve-web: port {port} on 127.0.0.1 is in use (another viewer?); "
-                                     f"choose another with {option} PORT")
+                    raise ArgumentError("serve_web", f"port {port} on 127.0.0.1 is in use (another viewer?); "
+                                                     f"choose another with {{{field}}} PORT")
         if self.mode == "connect":
             url = urllib.parse.urlparse(self.target)
             if url.scheme not in ("rerun", "rerun+http", "rerun+https") or not url.hostname:
-                raise InputError(f"--connect: {self.target!r} is not a Rerun gRPC URL (rerun+http://HOST:PORT/proxy)")
+                raise ArgumentError("connect", f"{self.target!r} is not a Rerun gRPC URL (rerun+http://HOST:PORT/proxy)")
             try:  # a viewer that is not there would cost a timeout and a traceback after the drive
                 socket.create_connection((url.hostname, url.port or DEFAULT_GRPC_PORT), timeout=5).close()
             except OSError as exc:
-                raise InputError(f"--connect: no viewer at {self.target} ({exc.strerror or exc}); start one with `rerun`") from None
+                raise ArgumentError("connect", f"no viewer at {self.target} ({exc.strerror or exc}); start one with "
+                                               "`rerun`") from None
 
     @contextmanager
     def session(self):

@@ -1,6 +1,8 @@
 """Output paths, checked before the work: a command that cannot write its results says
 so in one line naming the option and the path before it starts (``InputError``, exit
-code 2), not with a traceback after it.
+code 2), not with a traceback after it. Each check takes the words that name an output:
+the command layer passes its options (``--metrics``), library code says what the file
+is (``metrics``) and never invents an option.
 
 A folder is writable when a file can be created in it: a probe file is created and
 removed (``os.access`` passes folders such as ``/proc`` that take no new file). Missing
@@ -35,8 +37,8 @@ def _writable_folder(option: str, path: Path, folder: Path) -> None:
 
 
 def check_outputs(outputs) -> None:
-    """``outputs``: (option, file path or None) pairs, e.g. ``[("--metrics", "m.json")]``;
-    None is an output not asked for. Each path must name a file (not a folder) in a folder
+    """``outputs``: (name, file path or None) pairs, e.g. ``[("--metrics", "m.json")]`` from
+    the command layer or ``[("metrics", path)]`` from a library; None is an output not asked for. Each path must name a file (not a folder) in a folder
     where a file can be created; InputError (one line: option, path, why) otherwise."""
     for option, path in outputs:
         if path is None:
@@ -48,7 +50,7 @@ def check_outputs(outputs) -> None:
 
 
 def check_output_dirs(outputs) -> None:
-    """``outputs``: (option, folder path or None) pairs of folders a command fills. Each
+    """``outputs``: (name, folder path or None) pairs of folders a command fills. Each
     must be a folder or not exist yet, in a folder where a file can be created (the folder
     itself is not created here: some commands move it into place whole)."""
     for option, path in outputs:
@@ -60,16 +62,17 @@ def check_output_dirs(outputs) -> None:
         _writable_folder(option, path, path if path.is_dir() else path.parent)
 
 
-def check_export_dir(path) -> Path:
+def check_export_dir(path, name: str = "export folder") -> Path:
     """An export folder must be new or empty (a logged drive is never mixed with another's
-    frames) in a folder we can write; InputError (one line) otherwise."""
+    frames) in a folder we can write; InputError (one line, the folder called ``name``:
+    the command layer passes its option) otherwise."""
     path = Path(path)
     if path.exists() and (not path.is_dir() or any(path.iterdir())):
-        raise InputError(f"--export {path}: exists and is not an empty folder (a log is written into a new one)")
+        raise InputError(f"{name} {path}: exists and is not an empty folder (a log is written into a new one)")
     partial = path.with_name(path.name + ".partial")
     if partial.exists():
         shutil.rmtree(partial)  # an interrupted export's leftovers
-    check_output_dirs([("--export", path)])
+    check_output_dirs([(name, path)])
     return path
 
 

@@ -305,7 +305,7 @@ def run_scenario(
     out_rrd = (Path(out_rrd) if out_rrd else Path("recordings") / f"{scenario.name}.rrd") if record else None
     png = out_rrd.with_suffix(".png") if record else None
     # fail now, not after the drive
-    check_outputs([("--out", out_rrd), ("--out", png), ("--metrics", metrics_path), ("--obs", obs_path)])
+    check_outputs([("recording", out_rrd), ("plot", png), ("metrics", metrics_path), ("observations", obs_path)])
     if export_dir is not None:
         export_dir = check_export_dir(export_dir)
     drive = Drive(scenario)

@@ -34,7 +34,7 @@ def replay(folder: str | Path, out_fixes: str | Path | None = None, rrd: str | P
     from drive_sim.output.outputs import check_outputs, keep_partial_metrics
 
     log = drivelog.read(folder)
-    check_outputs([("--out", out_fixes), ("--rrd", rrd), ("--metrics", metrics_path)])
+    check_outputs([("fixes", out_fixes), ("recording", rrd), ("metrics", metrics_path)])
     setup = log.setup
     if setup.positioning.ids != "decode":
         raise InputError(f"{Path(folder) / 'receiver.toml'}: positioning.ids: {setup.positioning.ids!r} is the "

@@ -54,7 +54,7 @@ from typing import Callable
 
 import numpy as np
 
-from drive_sim.errors import InputError
+from drive_sim.errors import ArgumentError, InputError
 from drive_sim.output.outputs import check_output_dirs, replacing
 from drive_sim.world.catalog import SCENARIOS_DIR
 from drive_sim.world.scenario import MapError, Scenario, load
@@ -467,9 +467,10 @@ _SCHEDULER_RE = re.compile(r"^tcp://[A-Za-z0-9_.\-\[\]:]+:\d{1,5}$")
 
 
 def check_scheduler(address: str) -> None:
-    """A Dask scheduler address must look like tcp://HOST:PORT; InputError otherwise."""
+    """A Dask scheduler address must look like tcp://HOST:PORT; ArgumentError naming
+    ``scheduler`` otherwise."""
     if not _SCHEDULER_RE.match(address):
-        raise InputError(f"--scheduler: expected tcp://HOST:PORT, got {address!r}")
+        raise ArgumentError("scheduler", f"expected tcp://HOST:PORT, got {address!r}")
 
 
 class TaskStore:
@@ -537,7 +538,7 @@ def run_tasks(tasks: list[Task], workers: int = 1, scheduler: str | None = None,
             try:
                 client = Client(scheduler, timeout="10s")
             except (OSError, TimeoutError) as exc:
-                raise InputError(f"--scheduler: cannot reach {scheduler}: {exc}") from None
+                raise ArgumentError("scheduler", f"cannot reach {scheduler}: {exc}") from None
             with client:  # closing the client releases (cancels) what it has not collected
                 futures = client.map(run_task, [tasks[i] for i in todo], pure=False)
                 index = {f.key: i for i, f in zip(todo, futures)}
@@ -724,7 +725,7 @@ def run_sweep(name: str, quick: bool = False, workers: int | None = None, schedu
     if publish_dir is None:
         publish_dir = False if quick else DOCS_SWEEPS
     publish_to = None if publish_dir is False else Path(publish_dir)
-    check_output_dirs([("--out", out)] + ([("--publish", publish_to)] if publish_to is not None else []))
+    check_output_dirs([("sweep folder", out)] + ([("publish folder", publish_to)] if publish_to is not None else []))
     out.mkdir(parents=True, exist_ok=True)
     workers = (os.cpu_count() or 1) if workers is None else int(workers)
     tic = time.perf_counter()
