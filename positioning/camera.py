@@ -3,7 +3,8 @@
 Pixel (u, v): u is the column, v the row; (0, 0) is the centre of the top-left pixel.
 Rows are read top to bottom: row v starts exposing at ``t_frame + v * row_time_s``
 and stays exposed for ``exposure_s``. A point seen at row v was seen at
-``t_frame + v * row_time_s`` (plus half the exposure for a blur centroid, Fig. 16).
+``t_frame + v * row_time_s`` (plus half the exposure for a blur centroid, Fig. 16:
+``frame_time_s``).
 
 Lens distortion (``CameraIntrinsics.distortion``, OpenCV's plumb_bob / Brown-Conrady
 model, coefficients (k1, k2, p1, p2, k3)): ``project`` and ``rays`` are the ideal
@@ -27,6 +28,22 @@ from positioning import geometry
 # k1 = -0.12, k2 = 0.05; these criteria leave 1e-9 px, tests/test_calibration.py); the
 # EPS is in pixels.
 UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-9)
+
+
+def frame_time_s(t_frame_s, exposure_s):
+    """A frame's time t_s [s]: the middle of row 0's exposure, t_frame + exposure / 2.
+
+    t_frame_s : the frame start, when row 0 starts exposing [s] (a number or an array)
+    exposure_s : the exposure of every row [s]
+
+    A blob centroid is the mean of the light over the exposure, so a centroid at row v
+    was seen at t_s + v * row_time_s: the receiver's frame time (``ObservationFrame.t_s``),
+    which the drive loop hands it and the truth projection starts from.
+
+    >>> frame_time_s(0.1, 1 / 2000)
+    0.10025
+    """
+    return t_frame_s + exposure_s / 2
 
 
 @dataclass(frozen=True)

@@ -61,7 +61,7 @@ from drive_sim.camera import exposure as ex
 from drive_sim.camera.projection import project_rolling
 from drive_sim.camera.reference import reference_frame
 from drive_sim.world.trajectory import Trajectory
-from positioning.camera import RigCamera
+from positioning.camera import RigCamera, frame_time_s
 from positioning.lamps import LampMap
 
 _CULL_SAMPLES = 5  # instants over the exposure window at which lamps are culled
@@ -589,7 +589,7 @@ def visible_truth(scenario, camera: RigCamera, trajectory: Trajectory, t_frame_s
     lamps = scenario.lamp_map() if lamps is None else lamps
     if len(lamps) == 0:
         return []
-    uv, t_seen = project_rolling(camera, trajectory, lamps.positions_m, t_frame_s + camera.intrinsics.exposure_s / 2)
+    uv, t_seen = project_rolling(camera, trajectory, lamps.positions_m, frame_time_s(t_frame_s, camera.intrinsics.exposure_s))
     ok = camera.intrinsics.in_image(uv)
     return [LampTruth(int(lamps.ids[i]), (float(uv[i, 0]), float(uv[i, 1])), float(t_seen[i])) for i in np.flatnonzero(ok)]
 
@@ -622,11 +622,10 @@ def write_frames(sc, at_s: float, out_dir) -> Path:
     frame_index = int(round(at_s / sc.drive.frame_interval_s))
     images = render_rig(sc, traj, at_s, frame_index=frame_index)
     rig = sc.rig_model()
-    exposure_s = rig.cameras[0].intrinsics.exposure_s
     truth = {
         "scenario": sc.name,
         "t_frame_s": float(at_s),
-        "t_s": float(at_s) + exposure_s / 2,
+        "t_s": frame_time_s(float(at_s), rig.cameras[0].intrinsics.exposure_s),
         "cameras": {
             cam.name: {
                 "resolution_px": [cam.intrinsics.width, cam.intrinsics.height],

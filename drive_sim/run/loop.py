@@ -32,6 +32,7 @@ from drive_sim.run.scoring import STAGES, Scores, error_stats
 from drive_sim.run.sensors import Sensors
 from drive_sim.run.step import StepResult
 from drive_sim.world.road import build_world, frame_times
+from positioning.camera import frame_time_s
 from positioning.obsfile import write_json_atomic, write_obs
 from positioning.receiver import Receiver
 from positioning.records import Fix
@@ -163,7 +164,7 @@ class Drive:
         sc = self.scenario
         traj = self.world.trajectory
         t_frame = float(self.times[k])
-        t_s = t_frame + sc.camera.exposure_s / 2.0
+        t_s = frame_time_s(t_frame, sc.camera.exposure_s)
         truth = traj.state(t_s)
         step = StepResult(index=k, t_s=t_s, truth=truth)
         faults = self.faults
@@ -252,7 +253,7 @@ class Drive:
         out = {"scenario": self.scenario.name, "seed": self.scenario.seed,
                **acc.metrics(self.scenario.positioning.solvers, self.receiver.tracker is not None),
                "speedometer_bias_fraction": self.sensors.speed_bias_fraction}
-        out["ids"] = self.ids.metrics(self.acc, self.times[0] + self.scenario.camera.exposure_s / 2.0,
+        out["ids"] = self.ids.metrics(self.acc, frame_time_s(self.times[0], self.scenario.camera.exposure_s),
                                       self.receiver.identifier if self.decode else None, self.scenario.gnss.enabled)
         if self.scenario.faults.any:
             out["faults"] = self._fault_metrics(list(out["solvers"]))
