@@ -21,16 +21,14 @@ Velocity sources (``RigOptions.velocity``):
   the fix by about dv * 0.015-0.025 s (the lamps' rows are read that long after row
   0): 10 % at 100 km/h is 4-7 cm, for any single-frame solver (PoseLib with Lemma 1
   too). ``speed_std_fraction > 0`` makes the reading a prior (std = that fraction of
-  the reading) and the speed one more unknown: better with a biased speedometer
-  (p50 1.0 vs 3.8 cm at 10 % off), worse with a good one (p95 2.8 vs 1.5 cm);
+  the reading) and the speed one more unknown: better with a biased speedometer,
+  worse with a good one;
 - ``"given"``: ``frame.velocity_mps`` (world frame, e.g. a tracker's) as given;
 - ``"estimated"``: the forward speed is one more unknown (speedometer-free). The car is
   assumed to move along its forward axis (no side slip). It is observable only
   through the rolling shutter: the lamps are read 14-30 ms after row 0 (of the 0.05 s
-  readout), so at 0.3 px noise the speed is known to 0.35-4 m/s (predicted std,
-  median 1.35; measured rms 1.6 m/s at 100 km/h), best when a near lamp sits in the
-  top rows. Position: p50 0.7 cm, p95 4.7 cm -- like a 10 %-off speedometer
-  (3.8 / 6.3 cm), worse than a good one (0.35 / 1.5 cm). tests/test_rig.py.
+  readout), so the speed is known to metres per second, best when a near lamp sits in
+  the top rows; the fix is then about as good as with a 10 %-off speedometer.
 
 Yaw rate (``RigOptions.yaw_rate``): ``"gyro"`` (``frame.yaw_rate_rps``; a missing gyro reading is
 taken as 0), ``"estimated"`` (one more unknown), or ``"none"`` (0).
@@ -40,14 +38,12 @@ lamp positions shifted by Lemma 1, MSAC-scored with the full rolling-shutter mod
 all cameras, adaptive stop) rejects wrong IDs; a local-optimisation step re-selects
 the inliers (3 px) and wins back near lamps a biased first solution pushed out. Each
 refinement is plain least squares (MINPACK's Levenberg-Marquardt, called through
-``scipy.optimize.leastsq``, the routine ``least_squares(method="lm")`` wraps at 0.2 ms
-more a call: fast from afar; it replaced a hand-written one that the bench measured no
-faster), then scipy's ``least_squares`` with the robust loss (Huber, ``f_scale_px``) on
-the inliers -- not run when every residual lies in Huber's quadratic zone, where the
-two problems are one. When the first plain solve already explains every observation,
-RANSAC is skipped: a clean frame costs ~1.4 ms, ~3 ms when a residual is beyond Huber's
-1 px (scipy's robust least squares), one with wrong IDs ~8 ms (CPU time on a loaded
-2-core machine).
+``scipy.optimize.leastsq``, the routine ``least_squares(method="lm")`` wraps, without
+its overhead per call), then scipy's ``least_squares`` with the robust loss (Huber,
+``f_scale_px``) on the inliers -- not run when every residual lies in Huber's quadratic
+zone, where the two problems are one. When the first plain solve already explains every
+observation, RANSAC is skipped: a clean frame is the cheap case, a frame with wrong IDs
+the dear one (figures: docs/performance.md).
 
 The solve runs in named stages (``_RigProblem``): ``initialise`` (the frame's prior,
 else PnP), ``first_solve`` (plain least squares on everything: a clean frame ends
@@ -66,11 +62,12 @@ sigma = ``pixel_noise_px``; the error it describes is (p_est - p_true,
 log(R_est R_true^T)): a world-frame (left) rotation perturbation,
 R_est = exp([e]x) R_true. When speed or yaw rate are estimated, the 6x6 block is their
 marginal (it includes their uncertainty). A speedometer error is in it only with
-``speed_consider_fraction`` > 0 (or ``speed_std_fraction`` > 0): at 10 % off the
-pixel-only covariance gives NEES ~140 instead of 6. The same "consider" terms carry the
-lamp map's survey error (``map_std_m``: NEES 604 -> 6.5 with 2 cm) and the rig
-calibration's (``mount_std_deg``, ``focal_std_fraction``): each error, one per lamp or
-camera, moves the fix by its sensitivity (J'J)^-1 J' J_e (``tests/test_rig.py``).
+``speed_consider_fraction`` > 0 (or ``speed_std_fraction`` > 0), else a biased
+speedometer makes the fixes far more confident than they are. The same "consider" terms
+carry the lamp map's survey error (``map_std_m``) and the rig calibration's
+(``mount_std_deg``, ``focal_std_fraction``): each error, one per lamp or camera, moves
+the fix by its sensitivity (J'J)^-1 J' J_e (``tests/test_rig.py``; the measured NEES
+with and without them: docs/design.md, "The rig solver").
 """
 
 from __future__ import annotations
