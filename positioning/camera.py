@@ -30,6 +30,26 @@ from positioning import geometry
 UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-9)
 
 
+def pinhole(xy, z, focal_length_px, principal_point_px):
+    """Pinhole projection, the one every projection of the project uses:
+    u = fx x / z + cx, v = fy y / z + cy [px].
+
+    xy : array, camera-frame x and y [m] (OpenCV axes), on the last axis (..., 2) or the
+        first (2, ...), or one of them alone; or normalised image coordinates
+        (x / z, y / z) with z = 1
+    z : array, depth along the optical axis [m], broadcasting against ``xy``
+    focal_length_px, principal_point_px : (fx, fy), (cx, cy) [px] (or arrays of them,
+        one per point), broadcasting against ``xy``
+
+    Plain arithmetic on whole arrays: what a point at z <= 0 gives is the caller's to
+    mask (``CameraIntrinsics.project`` gives NaN).
+
+    >>> pinhole(np.array([[1.0, -0.5]]), np.array([[10.0]]), (1000.0, 1000.0), (500.0, 400.0)).tolist()
+    [[600.0, 350.0]]
+    """
+    return focal_length_px * xy / z + principal_point_px
+
+
 def frame_time_s(t_frame_s, exposure_s):
     """A frame's time t_s [s]: the middle of row 0's exposure, t_frame + exposure / 2.
 
@@ -162,12 +182,9 @@ class CameraIntrinsics:
         image plane (z <= 0) give NaN.
         """
         p = geometry.check_points(points_camera, "points_camera")
-        z = p[:, 2]
         with np.errstate(divide="ignore", invalid="ignore"):
-            u = self.focal_length_px[0] * p[:, 0] / z + self.principal_point_px[0]
-            v = self.focal_length_px[1] * p[:, 1] / z + self.principal_point_px[1]
-        uv = np.stack([u, v], axis=1)
-        uv[z <= 0] = np.nan
+            uv = pinhole(p[:, :2], p[:, 2:], self.focal_length_px, self.principal_point_px)
+        uv[p[:, 2] <= 0] = np.nan
         return uv
 
     @property

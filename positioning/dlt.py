@@ -68,7 +68,7 @@ from typing import NamedTuple
 import numpy as np
 
 from positioning import compensation, geometry
-from positioning.camera import Rig
+from positioning.camera import Rig, pinhole
 from positioning.lamps import LampMap
 from positioning.records import Fix, ObservationFrame, SolveFailure
 
@@ -418,7 +418,7 @@ def _fix(
         k = check[behind[0]]
         return SolveFailure(solver, "degenerate", f"solution puts lamp {all_obs.lamp_id[k]} behind camera "
                                                   f"{rig.cameras[all_obs.camera[k]].name}")
-    uv = ra.f[cam] * p_cam[:, :2] / p_cam[:, 2:] + ra.pp[cam]  # pinhole (CameraIntrinsics.project)
+    uv = pinhole(p_cam[:, :2], p_cam[:, 2:], ra.f[cam], ra.pp[cam])
     e = (uv - all_obs.pixel[check]).ravel()
     rms = math.sqrt(float(e @ e) / len(check))
     if rms > max_rms_px:

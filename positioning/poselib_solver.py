@@ -25,7 +25,7 @@ from typing import NamedTuple
 import numpy as np
 
 from positioning import compensation, geometry
-from positioning.camera import Rig
+from positioning.camera import Rig, pinhole
 from positioning.lamps import LampMap
 from positioning.records import Fix, ObservationFrame, SolveFailure
 
@@ -165,7 +165,7 @@ def solve_poselib(frame: ObservationFrame, rig: Rig, lamps: LampMap, options: Po
     p_cam = np.einsum("nij,nj->ni", pl.R_cv[c], pts3[inl] @ R_vw.T + t_vw) + pl.t_cv[c]
     if not np.all(p_cam[:, 2] > 0):
         return SolveFailure(name, "no_convergence", "solution puts lamps behind a camera")
-    e = (pl.f[c] * p_cam[:, :2] / p_cam[:, 2:] + pl.pp[c] - uv[inl]).ravel()  # pinhole (CameraIntrinsics.project)
+    e = (pinhole(p_cam[:, :2], p_cam[:, 2:], pl.f[c], pl.pp[c]) - uv[inl]).ravel()
     rms = math.sqrt(float(e @ e) / n_in)
     if rms > o.max_rms_px:
         return SolveFailure(name, "high_residual", f"reprojection RMS {rms:.3g} px > {o.max_rms_px:g} px over {n_in} inliers")

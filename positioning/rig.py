@@ -83,7 +83,7 @@ import numpy as np
 from scipy.optimize import least_squares, leastsq
 
 from positioning import compensation, geometry
-from positioning.camera import Rig
+from positioning.camera import Rig, pinhole
 from positioning.lamps import LampMap
 from positioning.records import Fix, ObservationFrame, SolveFailure
 
@@ -320,7 +320,7 @@ class _Model:
     def residuals(self, pr: _Projection, d: _Data) -> np.ndarray:
         """Residuals (2N,) [px] (predicted - observed) of the projection ``pr``; with a
         speed prior one more, weight * (speed - speedometer)."""
-        r = (d.f * pr.xy + d.c - d.uv).ravel()
+        r = (pinhole(pr.xy, 1.0, d.f, d.c) - d.uv).ravel()  # xy normalised: z = 1
         if self.prior_weight > 0:
             r = np.append(r, self.prior_weight * (pr.speed - self.speed))
         return r

@@ -82,7 +82,7 @@ from typing import Callable
 import numpy as np
 from scipy import ndimage, stats
 
-from positioning.camera import CameraIntrinsics
+from positioning.camera import CameraIntrinsics, pinhole
 
 K_METER = 12.5  # reflected-light meter calibration constant K [cd s / m^2 per ISO]
 MIDDLE_GREY = 118.0  # grey level of ED = 0 (sRGB middle grey)
@@ -478,11 +478,10 @@ def project_faces(camera, R: np.ndarray, c: np.ndarray, corners_m: np.ndarray) -
     and inside the lens model's fold; any other face is not drawn.
     """
     p = (corners_m - c[:, None, :]) @ R  # rows (X - c)^T R = (R^T (X - c))^T
-    front = p[..., 2] > 1e-6
-    (fx, fy), (cx, cy) = camera.intrinsics.focal_length_px, camera.intrinsics.principal_point_px
-    z = np.where(front, p[..., 2], np.nan)  # corners behind the camera give NaN
-    uv = np.empty(p.shape[:-1] + (2,))
-    uv[..., 0], uv[..., 1] = distort_px(camera.intrinsics, fx * p[..., 0] / z + cx, fy * p[..., 1] / z + cy)
+    intr = camera.intrinsics
+    z = np.where(p[..., 2:] > 1e-6, p[..., 2:], np.nan)  # corners behind the camera give NaN
+    uv = pinhole(p[..., :2], z, intr.focal_length_px, intr.principal_point_px)
+    uv[..., 0], uv[..., 1] = distort_px(intr, uv[..., 0], uv[..., 1])
     ok = np.isfinite(uv).all(axis=-1)
     valid = ok[:, 0] & ok[:, 1] & ok[:, 2] & ok[:, 3]
     return uv, valid

@@ -61,7 +61,7 @@ from drive_sim.camera import exposure as ex
 from drive_sim.camera.projection import project_rolling
 from drive_sim.camera.reference import reference_frame
 from drive_sim.world.trajectory import Trajectory
-from positioning.camera import RigCamera, frame_time_s
+from positioning.camera import RigCamera, frame_time_s, pinhole
 from positioning.lamps import LampMap
 
 _CULL_SAMPLES = 5  # instants over the exposure window at which lamps are culled
@@ -122,9 +122,8 @@ class CameraRenderer:
         self.lc = _LampConstants(lamps)
         intr = camera.intrinsics
         self.W, self.H = intr.width, intr.height
-        (self.fx, self.fy), (self.cx, self.cy) = intr.focal_length_px, intr.principal_point_px
-        self.f2 = np.array([self.fx, self.fy], float)[:, None, None]  # (2, 1, 1): u, v
-        self.c2 = np.array([self.cx, self.cy], float)[:, None, None]
+        self.f2 = np.array(intr.focal_length_px, float)[:, None, None]  # (2, 1, 1): u, v
+        self.c2 = np.array(intr.principal_point_px, float)[:, None, None]
         self.distorted = intr.has_distortion  # corners distorted after the pinhole (ex.distort_px)
         self.last_px = np.array([[self.W - 1.0], [self.H - 1.0]])  # (2, 1)
         self.col_lim = np.array([[0.0], [1.0 - self.W]])  # (2, 1)
@@ -225,7 +224,7 @@ class CameraRenderer:
         valid = near > 1e-6
         zc = np.where(valid, z, np.nan)
         r = half / np.where(valid, near, np.nan)  # bound of the face's angular radius
-        uv = self.f2 * p[:2] / zc + self.c2
+        uv = pinhole(p[:2], zc, self.f2, self.c2)
         ruv = self.f2 * r
         if self.distorted:  # the circle's distorted image: its centre and a box from +-r along u and v
             uv, ruv = self._distorted_circles(uv, ruv)
@@ -281,9 +280,9 @@ class CameraRenderer:
         pz = pt[2]
         z = np.where(pz > 1e-6, pz, np.nan)  # corners behind the camera give NaN (pair not drawn)
         if self.distorted:  # pinhole, then the lens (beyond its fold NaN: not drawn, as the reference)
-            u_all, v = ex.distort_px(self.camera.intrinsics, self.fx * pt[0] / z + self.cx, self.fy * pt[1] / z + self.cy)
+            u_all, v = ex.distort_px(self.camera.intrinsics, *pinhole(pt[:2], z, self.f2, self.c2))
         else:
-            v = self.fy * pt[1] / z + self.cy  # (4, P)
+            v = pinhole(pt[1], z, self.f2[1], self.c2[1])  # (4, P)
         vmin = np.minimum(np.minimum(v[0], v[1]), np.minimum(v[2], v[3]))
         vmax = np.maximum(np.maximum(v[0], v[1]), np.maximum(v[2], v[3]))
         area = self.model.coverage == "area"
@@ -304,7 +303,7 @@ class CameraRenderer:
             uv = np.stack([u_all.take(sel, axis=1), v.take(sel, axis=1)])  # (2, 4, S) [px]
         else:
             ps = p.take(sel, axis=0).transpose(2, 1, 0)  # (3, 4, S): all corners in front
-            uv = self.f2 * ps[:2] / ps[2] + self.c2  # (2, 4, S) [px]
+            uv = pinhole(ps[:2], ps[2], self.f2, self.c2)  # (2, 4, S) [px]
         # area coverage with a lens blur: on PSF_SUPERSAMPLING cells per pixel side
         cells = self.psf_cells if area and self.model.psf_sigma_px > 0 else 1
         if area:
