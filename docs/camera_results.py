@@ -1,6 +1,6 @@
-"""The README's camera table: the default and the paper drive with the physical camera
-(area coverage + lens blur + sensor noise) and with the paper's (pixel-centre coverage
-+ the paper's noise), the rest of each scenario unchanged.
+"""The camera table of docs/results.md: the default and the paper drive with the
+physical camera (area coverage + lens blur + sensor noise) and with the paper's
+(pixel-centre coverage + the paper's noise), the rest of each scenario unchanged.
 
     .venv/bin/python docs/camera_results.py [--frames N] [--out docs/camera_results.json]
 

@@ -1,17 +1,21 @@
-"""The README's figures that come from committed data, rewritten in place.
+"""The documents' figures that come from committed data, rewritten in place.
 
     .venv/bin/python docs/readme_figures.py [--check]
 
-Each block of ``README.md`` between ``<!-- generated: NAME ... -->`` and
-``<!-- end generated -->`` is rewritten from the data it names (``make docs`` first
-writes that data):
+Each block of a page of ``PAGES`` (``README.md``, ``docs/vlc.md``, ``docs/results.md``)
+between ``<!-- generated: NAME ... -->`` and ``<!-- end generated -->`` is rewritten
+from the data it names (``make docs`` first writes that data); each block is on one
+page:
 
-- ``default-drive``: the default drive as ``make run`` drives it, from
+- ``default-drive`` (README.md): the default drive as ``make run`` drives it, from
   ``docs/default.metrics.json`` (``drive-sim run scenarios/default.toml --metrics ...``);
-- ``ids``: decoded IDs against the truth oracle on that drive, from
+- ``check`` (README.md): what ``drive-sim run scenarios/default.toml --check`` prints
+  for that drive, its ``[[check]]`` bounds evaluated on the same file;
+- ``ids`` (docs/vlc.md): decoded IDs against the truth oracle on that drive, from
   ``docs/default.metrics.json`` and ``docs/default_truth.metrics.json``
   (``docs/default_truth.toml``: the same drive with ``ids = "truth"``);
-- ``report``: the verdict counts of ``docs/REPORT.md``, from ``docs/sweeps/``.
+- ``report`` (docs/results.md): the verdict counts of ``docs/REPORT.md``, from
+  ``docs/sweeps/``.
 
 ``--check``: change nothing, exit 1 if a block differs from what the data gives (the
 test suite runs this).
@@ -27,6 +31,7 @@ from pathlib import Path
 
 DOCS = Path(__file__).resolve().parent
 README = DOCS.parent / "README.md"
+PAGES = (README, DOCS / "vlc.md", DOCS / "results.md")  # the pages with generated blocks
 BLOCK = re.compile(r"(<!-- generated: (?P<name>[\w-]+)[^>]*-->\n)(?P<body>.*?)(<!-- end generated -->)", re.S)
 
 
@@ -71,6 +76,16 @@ def ids() -> str:
     return "\n".join(lines) + "\n"
 
 
+def check() -> str:
+    sys.path.insert(0, str(DOCS.parent))
+    from drive_sim.run import checks
+    from drive_sim.world.scenario import load
+
+    outcomes = checks.evaluate(load(DOCS.parent / "scenarios" / "default.toml").check, _metrics("default.metrics.json"))
+    return "\n".join(["```", "$ drive-sim run scenarios/default.toml --check", "...",
+                      *(o.line() for o in outcomes), "```"]) + "\n"
+
+
 def report() -> str:
     sys.path.insert(0, str(DOCS.parent))
     from drive_sim.studies import sweep, sweep_report
@@ -78,11 +93,11 @@ def report() -> str:
     return sweep_report.headline(sweep.SWEEPS, DOCS / "sweeps")
 
 
-MAKERS = {"default-drive": default_drive, "ids": ids, "report": report}
+MAKERS = {"default-drive": default_drive, "check": check, "ids": ids, "report": report}
 
 
 def render(text: str) -> str:
-    """``text`` (README.md) with every generated block rewritten."""
+    """``text`` (a page of ``PAGES``) with every generated block rewritten."""
     def fill(m):
         return m.group(1) + MAKERS[m.group("name")]() + m.group(4)
 
@@ -91,16 +106,20 @@ def render(text: str) -> str:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--check", action="store_true", help="exit 1 if README.md is not what the data gives")
+    ap.add_argument("--check", action="store_true", help="exit 1 if a page is not what the data gives")
     args = ap.parse_args(argv)
-    text = README.read_text(encoding="utf-8")
-    new = render(text)
-    if args.check:
+    stale = []
+    for page in PAGES:
+        text = page.read_text(encoding="utf-8")
+        new = render(text)
         if new != text:
-            print("README.md: a generated block is stale (run `make docs` or docs/readme_figures.py)", file=sys.stderr)
-            return 1
-        return 0
-    README.write_text(new, encoding="utf-8")
+            stale.append(page.relative_to(DOCS.parent))
+            if not args.check:
+                page.write_text(new, encoding="utf-8")
+    if args.check and stale:
+        print(f"{', '.join(map(str, stale))}: a generated block is stale (run `make docs` or docs/readme_figures.py)",
+              file=sys.stderr)
+        return 1
     return 0
 
 

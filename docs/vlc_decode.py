@@ -1,5 +1,5 @@
 """The plot ``docs/vlc_decode.png``: how often and how fast the stripe decoder reads a
-lamp's ID, against the lamp's distance and the exposure (issue 9).
+lamp's ID, against the lamp's distance and the exposure (docs/vlc.md).
 
     .venv/bin/python docs/vlc_decode.py [--seeds 8] [--frames 10] [--out docs/vlc_decode.png]
 

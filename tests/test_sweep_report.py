@@ -25,9 +25,12 @@ def test_readme_figures_are_what_the_committed_data_gives():
     spec = importlib.util.spec_from_file_location("readme_figures", DOCS / "readme_figures.py")
     figures = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(figures)
-    text = figures.README.read_text(encoding="utf-8")
-    assert sorted(m.group("name") for m in figures.BLOCK.finditer(text)) == sorted(figures.MAKERS)
-    assert figures.render(text) == text, "README.md's generated figures are stale: run docs/readme_figures.py"
+    names = []
+    for page in figures.PAGES:  # README.md and the docs pages the figures live on
+        text = page.read_text(encoding="utf-8")
+        names += [m.group("name") for m in figures.BLOCK.finditer(text)]
+        assert figures.render(text) == text, f"{page.name}'s generated figures are stale: run docs/readme_figures.py"
+    assert sorted(names) == sorted(figures.MAKERS)  # every block on exactly one page
 
 
 def test_every_sweep_has_its_data_committed():
