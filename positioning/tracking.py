@@ -41,66 +41,22 @@ Measurements ``z`` with their ``H`` and ``R``:
     gyro: omega, linear; std ``SensorSpecs.gyro_noise_rps``. (A per-run gyro bias is not modelled:
         the heading fixes absorb it.)
 
-Why (issue 11, "an honest filter"; measured, tests/test_reliability_filter.py):
-
-1. Worse than what feeds it. At 20 Hz, 90 km/h, 50 mm lens, a lane change and the
-   receiver's default ``velocity = "speedometer"`` (a new user's scenario), the rig fixes
-   are solved with the speedometer's speed, so each carries the speed error along the
-   road, b v g (g ~ -20 ms: the lamps are read 14-30 ms after row 0). The solver's
-   "consider" term put that error in R as if it were white, fresh every frame; it is the
-   same bias every frame, and the filter averaged it as noise. Rendered drive (lamps 50 m
-   apart, rows at X = -8 / +4 m, 9 m high, traffic, two lane changes, +10 % speedometer,
-   seed 2): rig p95 6.36 cm, kalman 6.62 cm, NEES 8.8. Projected points (default street,
-   one lane change, seeds 1-2): rig 5.1-5.4 cm, kalman 3.6-3.8 cm, NEES 5.5-5.9. With
-   the fix's speed dependence in H (the filter estimates v and b, so it removes the bias and
-   keeps the correlation): kalman 0.6-0.8 cm, NEES 3.2-3.6 on the projected points,
-   kalman 2.1 cm on the rendered drive (before the braking limit below). With ``velocity = "tracker"`` the same model is
-   the exact form of the feedback (the fix's error is the prior's speed error); it changed
-   little there (kalman 0.79 -> 0.78 cm): that loop was not the fault.
-2. Not believable. The old process noise was discrete (acceleration held over each step,
-   Bar-Shalom p. 273), 1 m/s^2 sideways and 5 cm/s vertical, so its size depended on the
-   frame rate and it was far looser than the road: on the default drive (projected points)
-   the one-step prior claimed 15.9 mm vertical and 5.3 mm lateral std against 1.6 and
-   2.3 mm actual errors, and the NIS mean was 1.1-1.2 (3 expected). Continuous white
-   noise sized from the drive (``TrackerParams``): NIS 2.88 (band 2.82-3.19) and NEES
-   2.98 (band 2.44-3.62) over six seeds.
-3. 5 Hz. White yaw acceleration moves the position too (variance v^2 q dt^5 / 20: 1 cm
-   at 5 Hz, 2 mm at 10 Hz); without that term the filter was worse than the fixes at 5 Hz
-   in a lane change (kalman p95 1.68 cm against rig 1.08 cm, NEES 6.6); with it 0.58 cm.
-
-Limits (measured; the last two are fixed, the others are not):
-- Braking. The longitudinal level (0.05 m/s^2) is the default drive's; an ego that brakes
-  at ~4.6 m/s^2 behind traffic (the rendered 20 Hz street above, seed 2) is outside it:
-  the speed lagged by 1.5 m/s, 15 fixes were gated, kalman p95 8.5 cm against rig 5.2 cm,
-  NEES 35. The speedometer's NIS now switches the level to ``manoeuvre_accel_std_mps2``
-  while it disagrees (``Tracker.manoeuvring``): kalman 1.8 cm, 5 fixes gated, NEES 7.3 --
-  better than its input, still overconfident while the switch lags; an IMM would do better.
-  On the default drive the switch does not fire (NIS and NEES unchanged).
-- Manoeuvres beyond the levels on other seeds. Rendered drives of the default street at
-  other seeds (the ``ids`` sweep: braking behind traffic during a lane change) gate five
-  fixes in a row and re-initialise: Kalman max 16-22 cm against fixes under 4 cm. Tried
-  and reverted: one step of manoeuvre-level process noise for a fix the levels would
-  gate took those to ~2 cm, but let more of the biased fixes of a lamp map surveyed 3 cm
-  off in (``map_error`` sweep, one seed): Kalman max 13.7 m against 1.9 m without it.
-- Lamp map errors. With the map surveyed 1-10 cm off (``map_error`` sweep) and taken as
-  exact, each lamp set gives a differently biased fix with a pixel-noise covariance; the
-  filter believes them hundreds of times too much, the jumps drag its speed, which feeds
-  the compensation (``velocity = "tracker"``), and it diverged to metres (max 1.2 m at
-  1 cm, 1.9 m at 3 cm, 10-14 m at 5-7 cm) while the rig fixes stayed at 3-46 cm mean.
-  Fixed where the receiver knows its map's survey std (``[positioning] map_std_m``, the
-  rig solver's "consider" term for each lamp): on projected default drives at 3 cm
-  (seeds 1-3), Kalman max 0.24-1.28 m -> 0.12-0.28 m (the fixes' 0.24-0.33 m), NEES
-  800-1200 -> 12-40; on the rendered ``map_error`` sweep 1.5 m -> 27 cm. Still overconfident:
-  a lamp's error persists over the ~10 frames it is seen, and the filter averages those
-  fixes as if independent (a Schmidt filter with the lamps' errors as consider states
-  would not).
-- Frame stamps. A stamp off by e files a fix, which is of the instant its rows were
-  read, at the wrong time: -v e along the road (2.8 cm at 100 km/h and 1 ms). Taken as
-  exact, 1 ms of jitter (scenarios/faults/frames_and_time.toml) gave kalman p95 19.6 cm
-  against rig 2.7 cm, NEES 77 (the tracker's speed, fed back into the compensation, was
-  wrong too). With the clock's spec (``SensorSpecs.timestamp_std_s``) in R
-  (``_timestamp_R``): kalman p95 2.5 cm scored at the stamp, where the fixes themselves
-  are 5.6 cm off, NEES 2.5; the rig fixes 0.42 cm (README "What it survives").
+Limits (what the filter does not model; measurements and the history of each choice:
+docs/reliability.md, "The Kalman stage"):
+- Braking harder than ``accel_std_mps2`` allows: the speedometer's NIS switches
+  the level to ``manoeuvre_accel_std_mps2`` while it disagrees (``Tracker.manoeuvring``);
+  the switch lags, so the filter is overconfident for a while (an IMM would not be).
+- Manoeuvres beyond both levels (braking during a lane change) gate fixes in a row and
+  re-initialise the filter.
+- A lamp map or a rig calibration that is off: tell the rig solver its std
+  (``[positioning.rig] map_std_m``, ``mount_std_deg``, ``focal_std_fraction``), else the
+  fixes' covariance holds pixel noise alone and the filter runs off. Even then a lamp's
+  map error persists over the frames it is seen, which the filter averages as if
+  independent (a Schmidt filter with the lamps' errors as consider states would not).
+- Frame stamps: a fix is of the instant its rows were read; a stamp off by e files it
+  -v e along the road. Give the clock's spec (``SensorSpecs.timestamp_std_s``) and it is
+  in R (``_timestamp_R``); the filter is then scored at the stamp, the only time the
+  car knows.
 
 The tracker sees only what the car has (fixes, speedometer, gyro, time); truth reaches
 it never. ``nees`` is for the caller that has truth (the drive loop's metrics).
