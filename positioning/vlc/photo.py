@@ -28,19 +28,16 @@ Pipeline (``decode_photo``):
    photo's four lamps: 35-55 px masks, 1.5-4.4 stripe periods long, the circle fit
    refused on all four), and the stripes go on beyond it in the glow, 10-45 % of white
    next to the core down to 2 % 1.3-3 radii out, with fully dark gaps and bar heights
-   falling 2-10x from bar to bar (``tone_photos.realistic_photo`` renders this). On
-   the core alone the tone model locked onto ~2 cycles per mask: 2649 Hz for the 2 kHz
-   lamp, 2888 for the 3 kHz one, at confidence 0.9. The profile is the mean above
+   falling 2-10x from bar to bar (``tone_photos.realistic_photo`` renders this); on
+   the core alone the tone model locks onto ~2 cycles per mask. The profile is the mean above
    background across the mask's columns of every line out to ``GLOW_RADII`` of the
    lamp's radii (half its mask's longer side) along the scan, stopping at another
    lamp's box; ``tones.glow_bars`` keeps the bars that chain out from the core and
    scales each to a height of 1. A bar counts at ``GLOW_SNR`` sigmas of the line's own
    noise (the robust sigma of its neighbour differences, so that a residual background
-   gradient or JPEG blocks count: a floor from the pixels' noise let the old set's
-   backgrounds chain into bars) and at least ``GLOW_MIN_FRACTION`` of the lamp's bright
-   level. On the real photo the glow shows
-   5.5-14 cycles and the four tones come out within +0.3 ... +0.6 % (the stripe edges
-   time the tags within 0.3-0.5 % of nominal). A lamp whose glow shows no bar beyond
+   gradient or JPEG blocks count, not only the pixels' noise) and at least
+   ``GLOW_MIN_FRACTION`` of the lamp's bright level (on the real photo: docs/vlc.md).
+   A lamp whose glow shows no bar beyond
    its core (a synthetic disc with unstriped bloom) is decoded on its mask's chords
    (``tones.row_profile``).
 5. IDs the photo cannot back (``resolve_duplicates``): a blob more than

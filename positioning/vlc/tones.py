@@ -17,11 +17,8 @@ glow, bar after bar falling 2-10x, with fully dark gaps between. The bars that c
 from the core (each a local maximum standing ``BAR_DEPTH`` of its height above its dips)
 are kept, and every row is divided by an envelope through the bars' tops, log-linear
 between them (a glow falling off exponentially), flat beyond the outermost and clipped at
-1, so each bar reads 1 and each gap 0 whatever its height. (Each bar divided by its own
-top, tried first, pulled the bars of a falling glow towards the core: +0.6 ... +1.8 %
-on the real photo; a grey closing as the envelope widened their outer flanks: -0.2 ...
--1.3 %, and -3 ... -10 % on the realistic set; extrapolating the outermost slopes
-beyond the last bars: 18 of 400 realistic lamps > 3 % off against 16 flat.)
+1, so each bar reads 1 and each gap 0 whatever its height (the envelopes tried before
+this one: docs/vlc.md, "How the tone decoder was chosen").
 
 Frequency (``estimate_tone``), in two steps:
 
@@ -30,12 +27,10 @@ Frequency (``estimate_tone``), in two steps:
    weighted variance that a sinusoid explains, fitted jointly with a quadratic trend
    (the lamp's dome, vignetting, a background gradient); its highest peak. A maximum
    at the band's lowest frequency is no tone but a shape the trend leaves (a steady
-   lamp cut by the frame's edge gave "800 Hz" at confidence 0.39 before this rule). The
-   natural resolution of N rows is 1 / (N T): 476 Hz for 100 rows of 21 us, a
-   quarter of a 2 kHz tone's frequency, so this step only brackets the tone. (A
-   Hann-windowed FFT of the detrended profile, tried first, lost the fundamental of
-   a lamp showing 2.5 cycles to the window and the trend, and locked onto its second
-   harmonic: 2180 Hz for a 1 kHz tone of duty 0.26.)
+   lamp cut by the frame's edge). The natural resolution of N rows is 1 / (N T): 476 Hz
+   for 100 rows of 21 us, a quarter of a 2 kHz tone's frequency, so this step only
+   brackets the tone. (Not an FFT: a window loses the fundamental of a lamp showing
+   2.5 cycles.)
 2. Fine: weighted least squares of the profile on [1, t, t^2, cos 2 pi k f t,
    sin 2 pi k f t for k = 1..HARMONICS] (linear for a fixed f), minimised over f within
    a grid step of the coarse peak (bounded Brent). For a sinusoid in white noise
@@ -50,17 +45,11 @@ Frequency (``estimate_tone``), in two steps:
 What limits the error: the number of cycles the blob shows (frequency error of a fit
 ~ noise / (amplitude x cycles x sqrt(rows))), and the shape the model leaves out when
 few cycles show: clipped stripe tops, blooming, blur and the tone curve sharpen or
-skew the wave beyond three harmonics. Measured on a 1.4 kHz lamp of duty 0.33 cut by
-the frame to 3.1 cycles: -1.7 % as rendered, -1.4 ... -0.8 % with one of these
-distortions removed, -0.5 % with all four removed (the square wave's own harmonics
-beyond the third); JPEG and noise changed nothing. (Six harmonics: -1.3 % on this
-lamp, but a worse worst case on the stress set, 2.8 % against 2.3 %.) A glow profile
+skew the wave beyond three harmonics (JPEG and noise matter little). A glow profile
 joins bars of different heights and widths (the core's saturated bars are wider than
-its glow's): the bars at its ends are off by up to ~0.15 period, so its error is up
-to ~0.15 / cycles, and on the realistic set (``docs/tones_eval.py``) every tone > 3 %
-off showed under 4.4 cycles but one (5.7). One, two or three harmonics, a linear or
-no trend: within 3 of 240 lamps the same. The row time T is taken as given: a relative
-error in T is the same relative error in f.
+its glow's): the bars at its ends are off by up to ~0.15 period, so its error is up to
+~0.15 / cycles. The row time T is taken as given: a relative error in T is the same
+relative error in f. Measured error budgets: docs/vlc.md.
 
 Confidence: how far the tone can be trusted, the product of three factors in [0, 1]:
 
@@ -75,12 +64,9 @@ Confidence: how far the tone can be trusted, the product of three factors in [0,
   ``MAX_SPREAD``, 0 beyond (a fit held by its end bars moves; a lock on the wrong
   number of cycles jumps).
 
-r2 alone, the confidence before, was 0.59-0.98 (median 0.84) on the realistic set's
-wrong tones and 0.88-0.91 on the real photo's two wrong ones. The ramps and
-``MAX_SPREAD`` were chosen on the synthetic sets (a grid over both ramps' ends and 1-5 %
-of spread) for no wrong tone at ``MIN_CONFIDENCE_ID`` and the most right ones: the
-realistic set's wrong tones reach 0.35 at most, 77 % of its right ones and 98 % of the
-old set's reach 0.5, and the real photo's four lamps 0.70-0.88 (``docs/tones_eval.json``).
+The ramps and ``MAX_SPREAD`` were chosen on the synthetic sets (a grid over both ramps'
+ends and 1-5 % of spread) for no wrong tone at ``MIN_CONFIDENCE_ID`` and the most right
+ones (``docs/tones_eval.json``; the figures: docs/vlc.md).
 Frequency uncertainty ``sigma_hz``: from the curvature of the residual at its minimum
 (the Cramer-Rao form for the fit), floored by ``REL_FLOOR`` of f for what the model
 leaves out.
@@ -90,7 +76,7 @@ Classification (``classify``): the ID is k only when the confidence reaches
 and no other listed tone lies within ``REL_TOL`` + 3 sigma of f. An unlisted tone or
 two listed ones in reach (ambiguous) give no ID: never a guess. ``REL_TOL`` = 3 % is
 above the worst error of a tone at ``MIN_CONFIDENCE_ID`` measured on synthetic phone
-photos (0.5 % on the old set, 0.8 % with harder saturation and blur, 1.6 % on the
+photos (0.5 % on the clean set, 0.8 % with harder saturation and blur, 1.6 % on the
 realistic set; of all the tones reported on the first two, 1.7 % and 2.3 %:
 ``docs/tones_eval.json``); a tone that lands further off gets no ID, not a wrong one.
 """
