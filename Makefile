@@ -4,7 +4,7 @@
 # Two more regenerate what docs/ shows:
 #   make docs     the default drive's pictures and figures (docs/drive.png, docs/*.metrics.json,
 #                 docs/recording.png where Chromium is), docs/REPORT.md from the committed sweep
-#                 data, the README's generated figures; about 2 minutes
+#                 data, the generated figures of README.md and docs/*.md; about 2 minutes
 #   make sweeps   every sweep of the paper's evaluation and beyond, full size, each publishing
 #                 its summary into docs/sweeps/NAME/, then docs/REPORT.md: hours on 2 cores
 #                 (an interrupted sweep resumes); `make sweeps QUICK=1`: the --quick versions

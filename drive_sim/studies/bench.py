@@ -23,7 +23,8 @@ threads set to 1), the steps as a drive runs them (both cores):
 (``--stages``): ``reference`` (the literal Algorithm 1 against the fast renderer) and
 ``long`` (peak memory and .rrd growth of long drives, minutes of work). ``scaling``
 (``drive-sim bench --scaling``): the receiver's and the step's cost against the sensor's
-resolution and the lamps in view, the README's tables.
+resolution and the lamps in view. What the figures were on this machine:
+docs/performance.md.
 """
 
 from __future__ import annotations
@@ -212,7 +213,7 @@ def run_bench(scenario_path: str | None = None, quick: bool = False, stages=()) 
 
 
 def run_scaling(scenario_path: str | None = None, quick: bool = False) -> dict:
-    """The README's tables: ``receiver_ms``, the stages and ``step_hz`` of the scenario's
+    """The scaling tables: ``receiver_ms``, the stages and ``step_hz`` of the scenario's
     drive at each of ``SCALING_RESOLUTIONS_PX`` (the same 36 x 24 mm sensor, so the same
     field of view) and each of ``SCALING_SPACINGS_M`` (more or fewer lamps in view)."""
     sc = bench_scenario(scenario_path)

@@ -9,7 +9,7 @@ perspective of the face (its image's area centroid is not the image of its centr
 about 0.1 px at 13 m, below 0.01 px beyond 40 m on Table 1, ``perspective_offset_px``).
 
 Used by ``tests/test_render_camera.py`` (acceptance bounds) and
-``docs/centroid_error.py`` (the plot in the README).
+``docs/centroid_error.py`` (the plot in docs/results.md).
 """
 
 from __future__ import annotations

@@ -322,7 +322,7 @@ def _headline(judged: dict, metas: dict) -> list[str]:
 
 
 def headline(specs: dict, data_dir: Path) -> str:
-    """The report's verdict counts (and QUICK warning) alone, for the README."""
+    """The report's verdict counts (and QUICK warning) alone, for docs/results.md."""
     data, metas = load(specs, data_dir)
     return "\n".join(_headline({c.number: _judge(c, data) for c in claims.CLAIMS}, metas)).rstrip() + "\n"
 
