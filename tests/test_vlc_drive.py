@@ -64,7 +64,7 @@ def test_a_decoded_id_that_contradicts_the_map_is_rejected(monkeypatch):
     for k in range(8):
         d.step(k)
     assert d.receiver.tracker.initialised  # fixed by now (first fix at frame 5)
-    idf.lamp_decoded.clear()
+    idf.scheme.lamp_decoded.clear()
     for row in idf.tracks.values():
         for tr in row:
             tr.decoded_id, tr.pending = None, True

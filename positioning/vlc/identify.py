@@ -10,21 +10,24 @@ Per frame and camera (``Identifier.identify``):
    any other track by the car's motion since it was last seen (the tracker's speed and
    yaw rate, or the speedometer before the first fix): its pixel's ray meets the plane of
    the map's lamp height, that point moves with the car and is projected again
-   (``flow_predict``). The track keeps the blob's stripe samples
-   (``positioning.vlc.stripes.row_samples``) so partial profiles combine over frames; the
-   same lamp in the other camera (``_pairs``: stereo on the lamp-height plane) folds in too.
-2. Decoding. Each track's samples are folded and decoded (``stripes.decode``) every
-   ``MIN_NEW_SAMPLES`` new rows until it decodes; once there is a pose, a track the map
-   names is decoded only through its lamp's two-camera samples (``LAMP_DECODES_PER_FRAME``
-   of them per frame: the cross-check). A code names a lamp through the map (its listed
-   ``codes``, else code = lamp id mod 2**id_bits); a code that several lamps share is resolved by the pose (the
-   candidate predicted nearest the blob) or not at all.
-   With the frame scheme (``frame``, ``positioning.vlc.frames``) a track keeps one flux
-   sample per frame instead of stripe samples: at its blob, or at its predicted pixel
-   when no blob was found (the lamp dark); a blob within ``CROWD_PX`` of another starts
-   its samples afresh (near the vanishing point two lamps share a window or swap
-   tracks). Each track decodes on its own every ``FRAME_DECODE_EVERY`` frames (one bit)
-   until it decodes, also with a pose (the cross-check is then decoded vs associated).
+   (``flow_predict``). The track keeps what its scheme samples of its blob, so partial
+   packets combine over frames.
+2. Decoding, by the scheme the receiver listens for (one interface, ``TrackScheme``):
+   - ``StripeScheme`` (Manchester stripes): a track keeps its blobs' stripe samples
+     (``positioning.vlc.stripes.row_samples``), and the same lamp in the other camera
+     (``_pairs``: stereo on the lamp-height plane) folds in too; they are folded and
+     decoded (``stripes.decode``) every ``MIN_NEW_SAMPLES`` new rows until it decodes.
+     Once there is a pose, a track the map names is decoded only through its lamp's
+     two-camera samples (``LAMP_DECODES_PER_FRAME`` of them per frame: the cross-check).
+   - ``FrameRateScheme`` (``positioning.vlc.frames``): a track keeps one flux sample per
+     frame instead: at its blob, or at its predicted pixel when no blob was found (the
+     lamp dark); a blob within ``CROWD_PX`` of another starts its samples afresh (near
+     the vanishing point two lamps share a window or swap tracks). Each track decodes on
+     its own every ``FRAME_DECODE_EVERY`` frames (one bit) until it decodes, also with a
+     pose (the cross-check is then decoded vs associated).
+   A code names a lamp through the map (its listed ``codes``, else code = lamp id mod
+   2**id_bits); a code that several lamps share is resolved by the pose (the candidate
+   predicted nearest the blob) or not at all.
 3. Association (with a pose): every lamp's projection is predicted from the tracker's
    pose, its covariance propagated to pixels (numerical Jacobian in x, y, z and heading,
    plus ``PIXEL_SIGMA_PX`` of centroid noise and 5 % of the blob's size for the stripes),
@@ -63,12 +66,13 @@ period further on.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from typing import Protocol
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from positioning import geometry
+from positioning import compensation, geometry
 from positioning.camera import Rig, RigCamera
 from positioning.lamps import LampMap
 from positioning.records import CoarsePose, Detection
@@ -134,7 +138,13 @@ class BlobId:
     confidence: float = 0.0
 
 
-_NO_SAMPLES = (np.zeros(0), np.zeros(0), np.zeros(0))
+@dataclass(frozen=True)
+class NamesNoLamp:
+    """A decode whose code names no lamp: no lamp of the map broadcasts ``code``, or
+    several do (``candidates``, lamp IDs) and nothing tells them apart."""
+
+    code: int
+    candidates: tuple[int, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -152,43 +162,66 @@ class _Prior:
 
 @dataclass(eq=False)
 class _Track:
+    """A blob followed from frame to frame in one camera.
+
+    number : stable over the drive; pixel : its blob's last centroid [px]; t_s : when last seen [s]
+    samples : what its scheme sampled of the blob (``TrackScheme.new_samples``)
+    """
+
     number: int
     pixel: np.ndarray
     t_s: float
-    samples: stripes.StripeTrack = field(default_factory=stripes.StripeTrack)
+    samples: stripes.StripeTrack | frames.FrameTrack
     decoded_id: int | None = None
     confidence: float = 0.0
     lamp_id: int | None = None  # the lamp last given to this track (decoded or associated)
     pending: bool = True  # enough new samples since the last decode attempt
     new: int = 0  # samples added since the last decode attempt
-    flux: frames.FrameTrack | None = None  # frame scheme: one flux sample per frame
     half_px: int = frames.MIN_WINDOW_PX  # frame scheme: the flux window's half size [px]
     guess: np.ndarray | None = None  # this frame's predicted pixel (``_match``)
+
+
+@dataclass(frozen=True, eq=False)
+class _CameraFrame:
+    """One camera's part of the rig frame ``Identifier.identify`` works on.
+
+    blobs : the camera's blobs; pixels : their centroids (N, 2) [px]; sizes : their
+        boxes' larger side (N,) [px]
+    tracks : each blob's track (``_match``)
+    samples : what the scheme read of each blob this frame (``TrackScheme.sample``)
+    predicted : every lamp's predicted pixels (L, 2) [px] and covariances (L, 2, 2)
+        [px^2] (``_predict``), or None without a usable pose
+    lamp_index, confident : each blob's associated lamp (index into the map, None: none)
+        and whether the assignment is confident (``_associate``; empty before pass 3)
+    """
+
+    camera: RigCamera
+    blobs: list
+    pixels: np.ndarray
+    sizes: np.ndarray
+    tracks: list[_Track]
+    samples: list
+    predicted: tuple[np.ndarray, np.ndarray] | None
+    lamp_index: list[int | None] = field(default_factory=list)
+    confident: list[bool] = field(default_factory=list)
 
 
 def project_rolling(camera: RigCamera, p, psi, vel, w, X: np.ndarray) -> np.ndarray:
     """Pixels (N, 2) of world points X (N, 3) [m] seen by a rolling shutter: the vehicle
     at position p (3,) or one per point (N, 3) [m], heading psi [rad] (scalar or (N,)),
-    velocity vel (3,) [m/s] and yaw rate w
-    [rad/s] at the frame's t_s, moved on to each point's row time v * row_time (a fixed
-    point, 3 passes: converged to ~1e-4 px at 100 km/h). Points behind the camera give NaN."""
-    rt = camera.intrinsics.row_time_s
+    velocity vel (3,) [m/s] and yaw rate w [rad/s] at the frame's t_s; each point is seen
+    at its row's time (``positioning.compensation.row_times_s``), when it looks to the
+    t_s pose like its Lemma 1 shift (``compensation.shift_lamps``). The row is a fixed
+    point: 3 passes, converged to ~1e-4 px at 100 km/h. Points behind the camera give NaN."""
     intr = camera.intrinsics
-    (fx, fy), (cx, cy) = intr.focal_length_px, intr.principal_point_px
     Rvc, tvc = camera.vehicle_from_camera[:3, :3], camera.vehicle_from_camera[:3, 3]
+    d = X - np.asarray(p, float).reshape(-1, 3)  # world axes, from the vehicle origin [m]
     dt = np.zeros(len(X))
-    uv = np.full((len(X), 2), np.nan)
     for _ in range(3):
-        h = psi + w * dt
-        c, s = np.cos(h), np.sin(h)
-        d = X - (np.asarray(p, float).reshape(-1, 3) + np.asarray(vel)[None, :] * dt[:, None])  # world, from the vehicle
-        xv = c * d[:, 0] + s * d[:, 1]  # vehicle frame: Rz(h)^T d
-        yv = -s * d[:, 0] + c * d[:, 1]
-        pv = np.stack([xv, yv, d[:, 2]], axis=1) - tvc
-        pc = pv @ Rvc  # camera frame: Rvc^T (pv)
-        z = np.where(pc[:, 2] > 1e-6, pc[:, 2], np.nan)
-        uv = np.stack([fx * pc[:, 0] / z + cx, fy * pc[:, 1] / z + cy], axis=1)
-        dt = np.nan_to_num(uv[:, 1]) * rt
+        shifted = compensation.shift_lamps(d, dt, vel, w)  # the turn about the vehicle origin (the anchor, 0 here)
+        pv = compensation.unrotate_yaw(shifted, psi) - tvc  # vehicle frame: Rz(psi)^T, from the camera
+        uv = intr.project(pv @ Rvc)  # camera frame: Rvc^T (pv)
+        dt = compensation.row_times_s(np.nan_to_num(uv[:, 1]), intr.row_time_s)
     return uv
 
 
@@ -213,33 +246,210 @@ def flow_predict(camera: RigCamera, pixels: np.ndarray, dt_s: float, speed_mps: 
     R, o = camera.vehicle_from_camera[:3, :3], camera.vehicle_from_camera[:3, 3]
     P = on_lamp_plane(camera, px, lamp_height_m)
     P[:, 1] -= speed_mps * dt_s  # the car moved forward (vehicle +y)
-    a = -yaw_rate_rps * dt_s  # and turned: points rotate the other way
-    c, sn = math.cos(a), math.sin(a)
-    P = np.stack([c * P[:, 0] - sn * P[:, 1], sn * P[:, 0] + c * P[:, 1], P[:, 2]], axis=1)
+    P = compensation.unrotate_yaw(P, yaw_rate_rps * dt_s)  # and turned: points rotate the other way
     uv = camera.intrinsics.project((P - o) @ R)
     return np.where(np.isfinite(uv), uv, px)
+
+
+_NO_SAMPLES = (np.zeros(0), np.zeros(0), np.zeros(0))
+
+
+class TrackScheme(Protocol):
+    """How the identifier reads the IDs of one broadcast scheme: what a track keeps of
+    its blobs, when it is decoded, and how a lamp the pose names is cross-checked."""
+
+    max_age_s: float  # a track unseen this long is dropped [s]
+
+    def new_samples(self) -> stripes.StripeTrack | frames.FrameTrack:
+        """An empty store of one track's samples."""
+
+    def sample(self, identifier: "Identifier", camera: RigCamera, image: np.ndarray, t_s: float, blobs: list,
+               sizes: np.ndarray, tracks: list[_Track], posed: bool) -> list:
+        """Sample the blobs of ``camera`` into their tracks (``posed``: a pose predicts the
+        lamps) and mark the tracks due for a decode; what was read of each blob."""
+
+    def due(self, track: _Track, partner: _Track | None) -> stripes.StripeTrack | frames.FrameTrack | None:
+        """The samples to decode ``track`` from this frame (``partner``: the same lamp in
+        the other camera, or None); None: not this frame."""
+
+    def decode(self, samples) -> stripes.Decoded:
+        """Decode a track's samples."""
+
+    def cross_check(self, identifier: "Identifier", views: list[_CameraFrame], t_s: float) -> None:
+        """After association: decode the lamps the pose names from their own samples."""
+
+    def lamp_named(self, lamp_id: int) -> int | None:
+        """The lamp the cross-check decoded ``lamp_id``'s samples as (None: not decoded,
+        or naming no lamp)."""
+
+    def fully_lit(self, track: _Track) -> bool:
+        """Whether the track's blob was lit over all its rows this frame (its centroid true)."""
+
+
+class StripeScheme:
+    """Manchester stripes (``positioning.vlc.stripes``): a track keeps its blobs' row
+    samples while its ID is to be read, decoded with its partner's in the other camera
+    every ``MIN_NEW_SAMPLES`` new rows; with a pose, a track the map names is decoded
+    only through its lamp's two-camera samples (``cross_check``).
+
+    packet : the broadcast format
+    per_frame : each frame's packet phase searched on its own (``stripes.decode_per_frame``:
+        frame stamps worse than the fold's bin)
+    """
+
+    max_age_s = TRACK_MAX_AGE_S
+
+    def __init__(self, packet: ManchesterPacket, per_frame: bool = False):
+        self.packet, self.per_frame = packet, per_frame
+        self.lamp_samples: dict[int, stripes.StripeTrack] = {}  # lamp -> its two-camera samples
+        self.lamp_decoded: dict[int, int | NamesNoLamp] = {}  # lamp -> the lamp they decoded as
+        self._lamp_tried: dict[int, int] = {}  # lamp -> its sample count at the last decode attempt
+
+    def new_samples(self) -> stripes.StripeTrack:
+        return stripes.StripeTrack()
+
+    def sample(self, identifier, camera, image, t_s, blobs, sizes, tracks, posed) -> list:
+        """Each blob's row samples (``stripes.blob_samples``; none where its track or its
+        lamp has an ID already), added to its track."""
+        out = []
+        for b, tr in zip(blobs, tracks):
+            smp = (stripes.blob_samples(image, b, t_s, camera.intrinsics.row_time_s, camera.intrinsics.gamma)
+                   if tr.decoded_id is None and self.lamp_decoded.get(tr.lamp_id) is None else _NO_SAMPLES)
+            tr.samples.add(*smp, t_s)
+            tr.new += len(smp[0])
+            # with a pose, a track the map names is decoded with its lamp's two-camera
+            # samples (the cross-check), not on its own
+            tr.pending = tr.new >= MIN_NEW_SAMPLES and not (posed and tr.lamp_id is not None)
+            out.append(smp)
+        return out
+
+    def due(self, track, partner):
+        if track.decoded_id is None and (track.pending or (partner is not None and partner.pending)) \
+                and len(track.samples):
+            return track.samples if partner is None else track.samples.merged(partner.samples)
+        return None
+
+    def decode(self, samples: stripes.StripeTrack) -> stripes.Decoded:
+        return samples.decode(self.packet, self.per_frame)
+
+    def cross_check(self, identifier, views, t_s) -> None:
+        """The two-camera samples of every confidently associated lamp; the
+        ``LAMP_DECODES_PER_FRAME`` lamps with the most new samples decoded. A code that is
+        not the lamp's names the one lamp that broadcasts it (a contradiction), or none."""
+        lamps, codes = identifier.lamps, identifier.codes
+        for view in views:
+            for smp, a, conf in zip(view.samples, view.lamp_index, view.confident):
+                if a is not None and conf:
+                    self.lamp_samples.setdefault(int(lamps.ids[a]), stripes.StripeTrack()).add(*smp, t_s)
+        due = sorted(((len(acc) - self._lamp_tried.get(lamp, 0), lamp) for lamp, acc in self.lamp_samples.items()
+                      if self.lamp_decoded.get(lamp) is None and len(acc) >= self._lamp_tried.get(lamp, 0) + MIN_NEW_SAMPLES
+                      and len(acc) >= self.packet.n_chips), reverse=True)
+        for _, lamp in due[:LAMP_DECODES_PER_FRAME]:  # the lamps with the most new samples first
+            acc = self.lamp_samples[lamp]
+            self._lamp_tried[lamp] = len(acc)
+            code, _ = identifier._decode(acc)
+            if code is None:
+                continue
+            if codes[lamps.index_of([lamp])[0]] == code:
+                self.lamp_decoded[lamp] = lamp
+                continue
+            cand = tuple(int(i) for i in lamps.ids[codes == code])
+            self.lamp_decoded[lamp] = cand[0] if len(cand) == 1 else NamesNoLamp(int(code), cand)
+
+    def lamp_named(self, lamp_id):
+        named = self.lamp_decoded.get(lamp_id)
+        return None if isinstance(named, NamesNoLamp) else named
+
+    def fully_lit(self, track) -> bool:
+        return True  # a stripe is part of the blob: its centroid is demodulated (``stripes.demodulate_blobs``)
+
+
+class FrameRateScheme:
+    """The frame-rate scheme (``positioning.vlc.frames``): a track keeps one flux sample
+    per frame (``frames.window_flux``), at its blob or, for a track without a blob this
+    frame (its lamp dark), at its predicted pixel; it decodes on its own every
+    ``FRAME_DECODE_EVERY`` frames until it decodes, with a pose too (no two-camera
+    cross-check: decoded against associated is the check). A blob caught partly lit is
+    not used (``fully_lit``).
+
+    frame : the scheme's parameters (``frames.FrameScheme``)
+    """
+
+    max_age_s = FRAME_TRACK_MAX_AGE_S
+
+    def __init__(self, frame: frames.FrameScheme):
+        self.frame = frame
+
+    def new_samples(self) -> frames.FrameTrack:
+        return frames.FrameTrack(self.frame)
+
+    def sample(self, identifier, camera, image, t_s, blobs, sizes, tracks, posed) -> list:
+        """One flux sample of every live track of ``camera`` at ``t_s``; nothing is read
+        per blob."""
+        gamma = camera.intrinsics.gamma
+        matched = {id(tr) for tr in tracks}
+        pixels = np.array([b.pixel for b in blobs], float).reshape(-1, 2)
+
+        def crowded(px, size, skip=-1) -> bool:
+            """Another blob near enough to share the window or the track (lamps near the
+            vanishing point): that lamp's light would be read as this one's."""
+            d = np.linalg.norm(pixels - px, axis=1) - 0.5 * (sizes + size)
+            if 0 <= skip < len(d):
+                d[skip] = np.inf
+            return bool((d < CROWD_PX).any())
+
+        for i, (b, size, tr) in enumerate(zip(blobs, sizes, tracks)):
+            tr.half_px = max(tr.half_px, int(math.ceil(0.5 * size)) + 2)
+            if crowded(pixels[i], size, i):  # start afresh from this sample: its history may be another lamp's
+                tr.samples, tr.new = self.new_samples(), 0
+            tr.samples.add(t_s, frames.window_flux(image, b.pixel, tr.half_px, gamma))
+            tr.new += 1
+        for tr in identifier.tracks[camera.name]:
+            if id(tr) not in matched and tr.guess is not None:
+                if crowded(tr.guess, 2.0 * tr.half_px - 4):
+                    tr.samples, tr.new = self.new_samples(), 0
+                else:
+                    tr.samples.add(t_s, frames.window_flux(image, tr.guess, tr.half_px, gamma))
+                    tr.new += 1
+                tr.guess = None
+        for tr in tracks:  # decoded on its own, every bit, also as the cross-check with a pose
+            tr.pending = tr.decoded_id is None and tr.new >= FRAME_DECODE_EVERY and len(tr.samples) >= self.frame.n_frames
+        return [None] * len(blobs)
+
+    def due(self, track, partner):
+        return track.samples if track.pending else None
+
+    def decode(self, samples: frames.FrameTrack) -> stripes.Decoded:
+        return samples.decode()
+
+    def cross_check(self, identifier, views, t_s) -> None:
+        pass  # every track decodes on its own, with a pose too
+
+    def lamp_named(self, lamp_id):
+        return None
+
+    def fully_lit(self, track) -> bool:
+        return track.samples.fully_on(FULL_ON_FRACTION)
 
 
 class Identifier:
     """Blob IDs over a drive (one per receiver; frames in time order).
 
     rig, lamps : the car's cameras and lamp map; packet : the broadcast format
+    frame : the frame-rate scheme's parameters (None: Manchester stripes)
+    timestamp_std_s : the camera clock's stamp error (std) [s]
     """
 
     def __init__(self, rig: Rig, lamps: LampMap, packet: ManchesterPacket, frame: frames.FrameScheme | None = None,
                  timestamp_std_s: float = 0.0):
         self.rig, self.lamps, self.packet = rig, lamps, packet
-        self.frame = frame  # the frame-rate scheme (None: Manchester stripes)
         # frame stamps worse than the fold's bin (an eighth of a chip): each frame's
         # packet phase is searched on its own (``stripes.decode_per_frame``)
-        self.per_frame = timestamp_std_s > packet.chip_s / stripes.SUBBINS
-        self.max_age_s = TRACK_MAX_AGE_S if frame is None else FRAME_TRACK_MAX_AGE_S
+        self.scheme: TrackScheme = (StripeScheme(packet, per_frame=timestamp_std_s > packet.chip_s / stripes.SUBBINS)
+                                    if frame is None else FrameRateScheme(frame))
         self.codes = np.asarray(lamps.broadcast_codes(packet.id_bits), dtype=np.int64)  # the map's, or id mod 2**bits
         self.lamp_height_m = float(np.median(lamps.positions_m[:, 2])) if len(lamps) else 0.0
         self.tracks: dict[str, list[_Track]] = {cam.name: [] for cam in rig}
-        self.lamp_samples: dict[int, stripes.StripeTrack] = {}
-        self.lamp_decoded: dict[int, int | None] = {}  # lamp -> what its two-camera samples decoded to
-        self._lamp_tried: dict[int, int] = {}  # lamp -> its sample count at the last decode attempt
         self._next = 0
         # ambiguous: decodes whose code several lamps share and nothing told apart
         self.counts = {"decoded": 0, "associated": 0, "rejected": 0, "decode_attempts": 0, "ambiguous": 0}
@@ -281,7 +491,7 @@ class Identifier:
         Pv = on_lamp_plane(cam, pixel, height_m)[0]
         if not np.isfinite(Pv).all():
             return None
-        Pv[1] += speed_mps * pixel[1] * cam.intrinsics.row_time_s
+        Pv[1] += speed_mps * float(compensation.row_times_s(pixel[1], cam.intrinsics.row_time_s))  # seen that much later
         return Pv
 
     def _coarse_at(self, cam: RigCamera, pixel, coarse: CoarsePose | None, speed_mps: float):
@@ -300,9 +510,9 @@ class Identifier:
         return point, gate
 
     def _decode(self, samples) -> tuple[int | None, float]:
-        """Decode a ``stripes.StripeTrack`` or a ``frames.FrameTrack``: (code, confidence) or (None, 0)."""
+        """Decode a track's or a lamp's samples by the scheme: (code, confidence) or (None, 0)."""
         self.counts["decode_attempts"] += 1
-        res = samples.decode() if isinstance(samples, frames.FrameTrack) else samples.decode(self.packet, self.per_frame)
+        res = self.scheme.decode(samples)
         if res.code is None or res.confidence < MIN_CONFIDENCE:
             return None, 0.0
         return res.code, res.confidence
@@ -368,29 +578,26 @@ class Identifier:
                 confident[r] = int((d2[r] < GATE_CHI2).sum()) == 1 and int((d2[:, c] < GATE_CHI2).sum()) == 1
         return out, confident
 
-    def _pairs(self, ca: RigCamera, pa: np.ndarray, sa: np.ndarray, cb: RigCamera, pb: np.ndarray, sb: np.ndarray):
+    def _pairs(self, a: _CameraFrame, b: _CameraFrame) -> list[tuple[int, int]]:
         """(i, j): blob i of camera a and blob j of camera b that show one lamp: a's pixel,
         its ray met with the plane of the map's lamp height, projected into b, lands within
         ``TRACK_GATE_PX`` / 2 + a fifth of the blob's size of b's (mutually nearest)."""
-        if len(pa) == 0 or len(pb) == 0:
+        if len(a.pixels) == 0 or len(b.pixels) == 0:
             return []
-        R, o = ca.vehicle_from_camera[:3, :3], ca.vehicle_from_camera[:3, 3]
-        d = ca.intrinsics.rays(pa) @ R.T
-        up = d[:, 2] > 1e-6
-        P = o + np.where(up, (self.lamp_height_m - o[2]) / np.where(up, d[:, 2], 1.0), np.nan)[:, None] * d
-        Rb, ob = cb.vehicle_from_camera[:3, :3], cb.vehicle_from_camera[:3, 3]
-        uv = cb.intrinsics.project((P - ob) @ Rb)
-        dist = np.linalg.norm(uv[:, None, :] - pb[None, :, :], axis=2)
+        P = on_lamp_plane(a.camera, a.pixels, self.lamp_height_m)
+        Rb, ob = b.camera.vehicle_from_camera[:3, :3], b.camera.vehicle_from_camera[:3, 3]
+        uv = b.camera.intrinsics.project((P - ob) @ Rb)
+        dist = np.linalg.norm(uv[:, None, :] - b.pixels[None, :, :], axis=2)
         dist = np.where(np.isfinite(dist), dist, np.inf)
-        gate = 0.5 * TRACK_GATE_PX + 0.2 * np.maximum(sa[:, None], sb[None, :])
+        gate = 0.5 * TRACK_GATE_PX + 0.2 * np.maximum(a.sizes[:, None], b.sizes[None, :])
         out = []
-        for i in range(len(pa)):
+        for i in range(len(a.pixels)):
             j = int(np.argmin(dist[i]))
             if dist[i, j] < gate[i, j] and int(np.argmin(dist[:, j])) == i:
                 out.append((i, j))
         return out
 
-    def _bootstrap(self, t_s: float, per_cam, motion: tuple[float, float]):
+    def _bootstrap(self, t_s: float, views: list[_CameraFrame], motion: tuple[float, float]) -> _Prior | None:
         """A pose from the decoded blobs alone (no pose prior). Each blob's ray meets the
         horizontal plane of its lamp's mapped height (an undecoded blob: the map's median
         height), giving the lamp in the vehicle frame at t_s (moved on by the speedometer's
@@ -409,11 +616,11 @@ class Identifier:
         gate, which then names the blobs and cross-checks the decoded ones."""
         P, X, Q, rng_m = [], [], [], []
         seen: set[int] = set()
-        for cam, bl, pixels, sizes, tracks, samples, predicted in per_cam:
-            for b, tr in zip(bl, tracks):
+        for view in views:
+            for b, tr in zip(view.blobs, view.tracks):
                 decoded = tr.decoded_id is not None and self.lamps.has(tr.decoded_id)
                 Xw = self.lamps.position_of([tr.decoded_id])[0] if decoded else None
-                Pv = self._on_plane(cam, b.pixel, Xw[2] if decoded else self.lamp_height_m, motion[0])
+                Pv = self._on_plane(view.camera, b.pixel, Xw[2] if decoded else self.lamp_height_m, motion[0])
                 if Pv is None:
                     continue
                 if decoded:
@@ -492,170 +699,105 @@ class Identifier:
             the lamps of a code several lamps share
         Returns the detections for the solvers and what became of every blob.
         """
-        detections: list[Detection] = []
-        report: list[BlobId] = []
-        frame_lamp: dict[tuple[str, int], int] = {}
         if pred is not None:
             motion = (float(pred.speed_mps), float(pred.yaw_rate_rps))
         else:
             motion = (float(speed_mps or 0.0), float(yaw_rate_rps or 0.0))
-        # pass 1: track the blobs, collect their stripes, decode the tracks
-        per_cam = []
-        for cam in self.rig:
-            bl = list(blobs.get(cam.name, ()))
-            pixels = np.array([b.pixel for b in bl], float).reshape(-1, 2)
-            sizes = np.array([max(b.rows[1] - b.rows[0], b.cols[1] - b.cols[0]) + 1 for b in bl], float)
-            predicted = self._predict(cam, pred)
-            tracks = self._match(cam, t_s, pixels, sizes, predicted, motion)
-            img = images[cam.name]
-            # stripes only where an ID is still to be read (a decoded track, a decoded lamp: none)
-            if self.frame is not None:  # the frame scheme: a flux sample per track, no stripes
-                self._sample_flux(cam, img, t_s, bl, sizes, tracks)
-                samples = [_NO_SAMPLES] * len(bl)
-            else:
-                samples = [stripes.blob_samples(img, b, t_s, cam.intrinsics.row_time_s, cam.intrinsics.gamma)
-                           if tr.decoded_id is None and self.lamp_decoded.get(tr.lamp_id) is None else _NO_SAMPLES
-                           for b, tr in zip(bl, tracks)]
-            for tr, smp in zip(tracks, samples):
-                if self.frame is not None:  # decoded on its own, every bit, also as the cross-check with a pose
-                    tr.pending = tr.decoded_id is None and tr.new >= FRAME_DECODE_EVERY and len(tr.flux) >= self.frame.n_frames
-                    continue
-                tr.samples.add(*smp, t_s)
-                tr.new += len(smp[0])
-                tr.pending = tr.new >= MIN_NEW_SAMPLES
-                # with a pose, a track the map names is decoded with its lamp's two-camera samples
-                # (the cross-check), not on its own
-                if pred is not None and tr.lamp_id is not None:
-                    tr.pending = False
-            per_cam.append([cam, bl, pixels, sizes, tracks, samples, predicted])
-        # the same lamp in two cameras (stereo on the lamp-height plane): fold their samples together
-        partner: dict[int, _Track] = {}
-        for (ca, _, pa, sa, ta, _, _), (cb, _, pb, sb, tb, _, _) in zip(per_cam[:-1], per_cam[1:]):
-            for i, j in self._pairs(ca, pa, sa, cb, pb, sb):
-                partner[id(ta[i])], partner[id(tb[j])] = tb[j], ta[i]
-        for cam, bl, pixels, sizes, tracks, samples, predicted in per_cam:
-            for i, tr in enumerate(tracks):
-                other = partner.get(id(tr))
-                if tr.decoded_id is None and other is not None and other.decoded_id is not None and not other.pending:
-                    tr.decoded_id, tr.confidence = other.decoded_id, other.confidence  # the pair decoded already
-                if self.frame is not None:
-                    if tr.pending:
-                        code, c = self._decode(tr.flux)
-                        tr.pending, tr.new = False, 0
-                        if code is not None:
-                            tr.decoded_id, tr.confidence = self._name(code, cam, pixels[i], predicted, coarse, motion[0]), c
-                elif tr.decoded_id is None and (tr.pending or (other is not None and other.pending)) and len(tr.samples):
-                    pool = tr.samples if other is None else tr.samples.merged(other.samples)
-                    code, c = self._decode(pool)
-                    tr.pending, tr.new = False, 0
-                    if code is not None:
-                        tr.decoded_id, tr.confidence = self._name(code, cam, pixels[i], predicted, coarse, motion[0]), c
+        # pass 1: track the blobs, sample them, decode the tracks
+        views = [self._track(cam, t_s, images[cam.name], list(blobs.get(cam.name, ())), pred, motion) for cam in self.rig]
+        self._decode_tracks(views, coarse, motion[0])
         # pass 2, before a first fix: a pose from the decoded lamps alone, for the association
         if pred is None:
-            pred = self._bootstrap(t_s, per_cam, motion)
+            pred = self._bootstrap(t_s, views, motion)
             if pred is not None:
-                for row in per_cam:
-                    row[6] = self._predict(row[0], pred)
-        # pass 3: associate; the two-camera samples of every associated lamp
-        for row in per_cam:
-            cam, bl, pixels, sizes, tracks, samples, predicted = row
-            assoc, confident = self._associate(pixels, sizes, predicted)
-            for smp, a, conf in zip(samples, assoc, confident):
-                if a is not None and conf:
-                    lamp = int(self.lamps.ids[a])
-                    self.lamp_samples.setdefault(lamp, stripes.StripeTrack()).add(*smp, t_s)
-            row += [assoc, confident]
-        due = sorted(((len(acc) - self._lamp_tried.get(lamp, 0), lamp) for lamp, acc in self.lamp_samples.items()
-                      if self.lamp_decoded.get(lamp) is None and len(acc) >= self._lamp_tried.get(lamp, 0) + MIN_NEW_SAMPLES
-                      and len(acc) >= self.packet.n_chips), reverse=True)
-        for _, lamp in due[:LAMP_DECODES_PER_FRAME]:  # the lamps with the most new samples first
-            acc = self.lamp_samples[lamp]
-            self._lamp_tried[lamp] = len(acc)
-            code, _ = self._decode(acc)
-            if code is not None:
-                if self.codes[self.lamps.index_of([lamp])[0]] == code:
-                    named = lamp
-                else:  # a contradiction names the other lamp, if the code is only its
-                    cand = np.flatnonzero(self.codes == code)
-                    named = int(self.lamps.ids[cand[0]]) if len(cand) == 1 else None
-                self.lamp_decoded[lamp] = -1 if named is None else named
+                views = [replace(v, predicted=self._predict(v.camera, pred)) for v in views]
+        # pass 3: associate; the scheme's cross-check of the lamps the pose names
+        for k, v in enumerate(views):
+            lamp_index, confident = self._associate(v.pixels, v.sizes, v.predicted)
+            views[k] = replace(v, lamp_index=lamp_index, confident=confident)
+        self.scheme.cross_check(self, views, t_s)
         # pass 4: the ID of every blob
-        for cam, bl, pixels, sizes, tracks, samples, predicted, assoc, confident in per_cam:
-            for i, (b, tr, a, conf) in enumerate(zip(bl, tracks, assoc, confident)):
-                decoded = tr.decoded_id
+        detections: list[Detection] = []
+        report: list[BlobId] = []
+        for view in views:
+            used: set[int] = set()  # the camera's lamps given to a blob this frame
+            for i, (b, tr, a, conf) in enumerate(zip(view.blobs, view.tracks, view.lamp_index, view.confident)):
                 associated = int(self.lamps.ids[a]) if (a is not None and conf) else None
-                if associated is not None and decoded is None:
-                    two_cam = self.lamp_decoded.get(associated)
-                    if two_cam is not None:
-                        decoded = two_cam if two_cam >= 0 else None
-                if decoded is not None and associated is not None:
-                    if decoded == associated:
-                        lamp_id, state = decoded, "decoded+associated"
-                    else:
-                        lamp_id, state = None, "rejected"
-                        self.counts["rejected"] += 1
-                        tr.decoded_id = None  # let the track decode afresh
-                        tr.samples = stripes.StripeTrack()
-                        tr.flux = None if self.frame is None else frames.FrameTrack(self.frame)
-                elif associated is not None:
-                    lamp_id, state = associated, "associated"
-                elif decoded is not None:
-                    lamp_id, state = decoded, "decoded"
-                else:
+                lamp_id, state = self._label(tr, associated)
+                if lamp_id is not None and lamp_id in used:  # two blobs, one lamp: neither is sure
                     lamp_id, state = None, "unknown"
-                if state in ("decoded", "decoded+associated"):
-                    self.counts["decoded"] += 1
-                if state in ("associated", "decoded+associated"):
-                    self.counts["associated"] += 1
-                if lamp_id is not None and (cam.name, lamp_id) in frame_lamp:  # two blobs, one lamp: neither is sure
-                    lamp_id, state = None, "unknown"
-                if lamp_id is not None and self.frame is not None and not tr.flux.fully_on(FULL_ON_FRACTION):
+                if lamp_id is not None and not self.scheme.fully_lit(tr):
                     tr.lamp_id = lamp_id  # the track keeps its lamp; the solvers do not get this centroid
                     lamp_id, state = None, "partial"
                 tr.lamp_id = lamp_id if lamp_id is not None else tr.lamp_id
+                pixel = (float(b.pixel[0]), float(b.pixel[1]))
                 if lamp_id is not None:
-                    frame_lamp[(cam.name, lamp_id)] = i
-                    detections.append(Detection(cam.name, int(lamp_id), (float(b.pixel[0]), float(b.pixel[1]))))
-                report.append(BlobId(cam.name, i, (float(b.pixel[0]), float(b.pixel[1])), lamp_id, state,
-                                     tr.decoded_id, associated, tr.number, tr.confidence))
+                    used.add(lamp_id)
+                    detections.append(Detection(view.camera.name, int(lamp_id), pixel))
+                report.append(BlobId(view.camera.name, i, pixel, lamp_id, state, tr.decoded_id, associated, tr.number,
+                                     tr.confidence))
         return detections, report
 
-    def _sample_flux(self, camera: RigCamera, image: np.ndarray, t_s: float, blobs, sizes: np.ndarray,
-                     tracks: list[_Track]) -> None:
-        """Frame scheme: one flux sample of every live track of ``camera`` at ``t_s``
-        (``frames.window_flux``): at its blob, or, for a track without a blob this frame
-        (its lamp dark), at its predicted pixel (``_match``)."""
-        gamma = camera.intrinsics.gamma
-        matched = {id(tr) for tr in tracks}
+    def _track(self, cam: RigCamera, t_s: float, image: np.ndarray, blobs: list, pred, motion: tuple[float, float]
+               ) -> _CameraFrame:
+        """Pass 1 for one camera: its blobs' tracks (``_match``), sampled by the scheme."""
         pixels = np.array([b.pixel for b in blobs], float).reshape(-1, 2)
+        sizes = np.array([max(b.rows[1] - b.rows[0], b.cols[1] - b.cols[0]) + 1 for b in blobs], float)
+        predicted = self._predict(cam, pred)
+        tracks = self._match(cam, t_s, pixels, sizes, predicted, motion)
+        samples = self.scheme.sample(self, cam, image, t_s, blobs, sizes, tracks, pred is not None)
+        return _CameraFrame(cam, blobs, pixels, sizes, tracks, samples, predicted)
 
-        def crowded(px, size, skip=-1) -> bool:
-            """Another blob near enough to share the window or the track (lamps near the
-            vanishing point): that lamp's light would be read as this one's."""
-            d = np.linalg.norm(pixels - px, axis=1) - 0.5 * (sizes + size)
-            if 0 <= skip < len(d):
-                d[skip] = np.inf
-            return bool((d < CROWD_PX).any())
+    def _decode_tracks(self, views: list[_CameraFrame], coarse: CoarsePose | None, speed_mps: float) -> None:
+        """Pass 1's decodes: every track due (``TrackScheme.due``), or its ID taken from the
+        same lamp's track in the other camera (``_pairs``) where that one decoded already."""
+        partner: dict[int, _Track] = {}
+        for a, b in zip(views[:-1], views[1:]):
+            for i, j in self._pairs(a, b):
+                partner[id(a.tracks[i])], partner[id(b.tracks[j])] = b.tracks[j], a.tracks[i]
+        for view in views:
+            for i, tr in enumerate(view.tracks):
+                other = partner.get(id(tr))
+                if tr.decoded_id is None and other is not None and other.decoded_id is not None and not other.pending:
+                    tr.decoded_id, tr.confidence = other.decoded_id, other.confidence  # the pair decoded already
+                pool = self.scheme.due(tr, other)
+                if pool is None:
+                    continue
+                code, c = self._decode(pool)
+                tr.pending, tr.new = False, 0
+                if code is not None:
+                    tr.decoded_id = self._name(code, view.camera, view.pixels[i], view.predicted, coarse, speed_mps)
+                    tr.confidence = c
 
-        for i, (b, size, tr) in enumerate(zip(blobs, sizes, tracks)):
-            tr.half_px = max(tr.half_px, int(math.ceil(0.5 * size)) + 2)
-            if crowded(pixels[i], size, i):  # start afresh from this sample: its history may be another lamp's
-                tr.flux, tr.new = frames.FrameTrack(self.frame), 0
-            tr.flux.add(t_s, frames.window_flux(image, b.pixel, tr.half_px, gamma))
-            tr.new += 1
-        for tr in self.tracks[camera.name]:
-            if id(tr) not in matched and tr.guess is not None and tr.flux is not None:
-                if crowded(tr.guess, 2.0 * tr.half_px - 4):
-                    tr.flux, tr.new = frames.FrameTrack(self.frame), 0
-                else:
-                    tr.flux.add(t_s, frames.window_flux(image, tr.guess, tr.half_px, gamma))
-                    tr.new += 1
-                tr.guess = None
+    def _label(self, tr: _Track, associated: int | None) -> tuple[int | None, str]:
+        """(the ID a blob on track ``tr`` gets, its state) from its decode (its track's,
+        else the scheme's cross-check of its lamp) and its confident association
+        (``associated``, None: none); module docstring, step 4."""
+        decoded = tr.decoded_id
+        if associated is not None and decoded is None:
+            decoded = self.scheme.lamp_named(associated)
+        if decoded is not None and associated is not None:
+            if decoded != associated:
+                self.counts["rejected"] += 1
+                tr.decoded_id, tr.samples = None, self.scheme.new_samples()  # let the track decode afresh
+                return None, "rejected"
+            lamp_id, state = decoded, "decoded+associated"
+        elif associated is not None:
+            lamp_id, state = associated, "associated"
+        elif decoded is not None:
+            lamp_id, state = decoded, "decoded"
+        else:
+            return None, "unknown"
+        if state in ("decoded", "decoded+associated"):
+            self.counts["decoded"] += 1
+        if state in ("associated", "decoded+associated"):
+            self.counts["associated"] += 1
+        return lamp_id, state
 
     def _match(self, camera: RigCamera, t_s: float, pixels: np.ndarray, sizes: np.ndarray, predicted,
                motion: tuple[float, float]) -> list[_Track]:
         """The track of every blob (new tracks for blobs that match none)."""
-        tracks = [t for t in self.tracks[camera.name] if t_s - t.t_s <= self.max_age_s]
+        tracks = [t for t in self.tracks[camera.name] if t_s - t.t_s <= self.scheme.max_age_s]
         for t in tracks:
             t.guess = None
         out: list[_Track | None] = [None] * len(pixels)
@@ -686,8 +828,7 @@ class Identifier:
                     out[r] = t
         for r in range(len(pixels)):
             if out[r] is None:
-                out[r] = _Track(self._next, pixels[r].copy(), t_s,
-                                flux=None if self.frame is None else frames.FrameTrack(self.frame))
+                out[r] = _Track(self._next, pixels[r].copy(), t_s, self.scheme.new_samples())
                 self._next += 1
                 tracks.append(out[r])
         self.tracks[camera.name] = tracks
