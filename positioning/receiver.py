@@ -188,6 +188,22 @@ class ReceiverOutput:
     blob_ids: list[BlobId] = field(default_factory=list)  # ``step``: what became of every blob
 
 
+@dataclass(frozen=True)
+class _Recent:
+    """One frame of the speedometer check's window (``Receiver._speed_reading``).
+
+    t_s : the frame's time [s]
+    speed_mps : the raw speedometer reading [m/s] (None: none, or not finite)
+    position_m : the tracked rig fix's position (3,) [m], and position_std_m its
+        horizontal std [m] (both None: no fix with a covariance)
+    """
+
+    t_s: float
+    speed_mps: float | None
+    position_m: np.ndarray | None
+    position_std_m: float | None
+
+
 class Receiver:
     """The car's positioning loop over frames (times must not decrease).
 
@@ -211,8 +227,7 @@ class Receiver:
             identifier = make_identifier(rig, lamps, self.scheme, sensors)
         self.identifier = identifier  # None: ids = "truth" and no oracle; ``process`` only
         self._last_fix: Fix | None = None
-        # (t_s [s], raw speedometer reading [m/s] or None, rig fix position (3,) or None, its std [m])
-        self._recent: deque = deque(maxlen=SPEED_CHECK_FRAMES)
+        self._recent: deque[_Recent] = deque(maxlen=SPEED_CHECK_FRAMES)
         # the speedometer bias (b, var b) the tracker had learned while the readings were
         # trusted: a refused speedometer is judged by it (a re-initialised tracker knows none)
         self._trusted_bias: tuple[float, float] | None = None
@@ -248,15 +263,15 @@ class Receiver:
             return None, "speedometer: no reading"
         if not math.isfinite(speed_mps):
             return None, f"speedometer: reading {speed_mps} is not finite: not used"
-        rows = [r for r in self._recent if r[1] is not None and r[2] is not None]
+        rows = [r for r in self._recent if r.speed_mps is not None and r.position_m is not None]
         if len(rows) < 3:
             return float(speed_mps), None
-        T = rows[-1][0] - rows[0][0]
+        T = rows[-1].t_s - rows[0].t_s
         if T <= 0:
             return float(speed_mps), None
-        v_fix = float(np.linalg.norm(rows[-1][2][:2] - rows[0][2][:2])) / T  # mean speed of the fixes
-        reads = np.array([r[1] for r in rows])
-        dts = np.diff([r[0] for r in rows])
+        v_fix = float(np.linalg.norm(rows[-1].position_m[:2] - rows[0].position_m[:2])) / T  # mean speed of the fixes
+        reads = np.array([r.speed_mps for r in rows])
+        dts = np.diff([r.t_s for r in rows])
         mean_read = float(np.sum(0.5 * (reads[1:] + reads[:-1]) * dts) / T)  # trapezoid mean over the window
         if self._speed_suspect and self._trusted_bias is not None:
             b, var_b = self._trusted_bias
@@ -265,7 +280,7 @@ class Receiver:
         else:  # no tracker: the bias is only known to within the spec bound
             b, var_b = 0.0, self.sensors.speedometer_error_fraction**2
         v_read = mean_read / (1.0 + b)  # s = v (1 + b)
-        sd_fix = math.hypot(rows[0][3], rows[-1][3]) / T
+        sd_fix = math.hypot(rows[0].position_std_m, rows[-1].position_std_m) / T
         sd = math.sqrt(sd_fix**2 + v_read**2 * var_b + (self.sensors.speedometer_noise_fraction * v_read) ** 2 / len(rows))
         self._speed_suspect = abs(v_read - v_fix) > SPEED_GATE_SIGMAS * sd + SPEED_GATE_FLOOR_MPS
         if self._speed_suspect:
@@ -449,8 +464,8 @@ class Receiver:
         if tracked is not None:
             self._last_fix = tracked
         pos_sd = None if tracked is None or tracked.covariance is None else float(np.sqrt(np.trace(tracked.covariance[:2, :2])))
-        self._recent.append((float(t_s), raw_speed if raw_speed is not None and math.isfinite(raw_speed) else None,
-                             None if pos_sd is None else np.asarray(tracked.position_m, float), pos_sd))
+        self._recent.append(_Recent(float(t_s), raw_speed if raw_speed is not None and math.isfinite(raw_speed) else None,
+                                    None if pos_sd is None else np.asarray(tracked.position_m, float), pos_sd))
         track = None
         if self.tracker is not None:
             tic = time.perf_counter()
