@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -318,6 +319,17 @@ class RigCamera:
         return self.intrinsics.project(geometry.apply(camera_from_world, points_world))
 
 
+class RigArrays(NamedTuple):
+    """A rig's C cameras stacked, for the solvers' vectorised projections (``Rig.arrays``)."""
+
+    R_cv: np.ndarray  # (C, 3, 3) camera_from_vehicle rotations
+    t_cv: np.ndarray  # (C, 3) camera_from_vehicle translations [m]
+    t_vc: np.ndarray  # (C, 3) camera centres in the vehicle frame (vehicle_from_camera translations) [m]
+    f: np.ndarray  # (C, 2) focal lengths (fx, fy) [px]
+    c: np.ndarray  # (C, 2) principal points (cx, cy) [px]
+    row_time_s: np.ndarray  # (C,) row times [s]
+
+
 @dataclass(frozen=True, eq=False)
 class Rig:
     """The car's cameras (two in the paper, Fig. 8(b)); synchronised frame starts."""
@@ -344,3 +356,13 @@ class Rig:
     @property
     def names(self) -> list[str]:
         return [c.name for c in self.cameras]
+
+    @functools.cached_property
+    def arrays(self) -> RigArrays:
+        """The cameras' mountings and intrinsics as stacked arrays, computed once per rig
+        (a rig is immutable)."""
+        T = np.stack([c.camera_from_vehicle for c in self.cameras])
+        return RigArrays(T[:, :3, :3], T[:, :3, 3], np.stack([c.vehicle_from_camera[:3, 3] for c in self.cameras]),
+                         np.array([c.intrinsics.focal_length_px for c in self.cameras], dtype=float),
+                         np.array([c.intrinsics.principal_point_px for c in self.cameras], dtype=float),
+                         np.array([c.intrinsics.row_time_s for c in self.cameras], dtype=float))

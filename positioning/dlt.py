@@ -236,33 +236,23 @@ def _velocity(frame: ObservationFrame) -> np.ndarray | None:
     return compensation.velocity_along(frame.heading_rad, frame.speed_mps)
 
 
-class _RigArrays(NamedTuple):
-    """The rig's cameras (C of them) as stacked arrays, relative to a reference camera."""
+class _Reference(NamedTuple):
+    """The rig's cameras (C of them) relative to a reference camera."""
 
-    f: np.ndarray  # (C, 2) focal lengths [px]
-    pp: np.ndarray  # (C, 2) principal points [px]
-    row_time: np.ndarray  # (C,) [s]
     rays_to: np.ndarray  # (C, 6, 3) per camera j: K_ref R_ref_from_j (re-images its rays into the
     #                       reference camera) over R_vehicle_from_j
     offset: np.ndarray  # (C, 3) camera centre minus the reference camera's, vehicle frame [m]
-    R_cv: np.ndarray  # (C, 3, 3) camera_from_vehicle rotations
-    t_cv: np.ndarray  # (C, 3) camera_from_vehicle translations [m]
 
 
 @functools.lru_cache(maxsize=16)
-def _rig_arrays(rig: Rig, ref: int) -> _RigArrays:
-    """``_RigArrays`` of ``rig`` with camera ``ref`` as the reference (a rig is
+def _reference(rig: Rig, ref: int) -> _Reference:
+    """``_Reference`` of ``rig`` with camera ``ref`` as the reference (a rig is
     immutable: computed once per rig)."""
     cams, c1 = rig.cameras, rig.cameras[ref]
-    return _RigArrays(
-        f=np.array([c.intrinsics.focal_length_px for c in cams], dtype=float),
-        pp=np.array([c.intrinsics.principal_point_px for c in cams], dtype=float),
-        row_time=np.array([c.intrinsics.row_time_s for c in cams], dtype=float),
+    return _Reference(
         rays_to=np.stack([np.vstack([c1.intrinsics.K @ (c1.camera_from_vehicle @ c.vehicle_from_camera)[:3, :3],
                                      c.vehicle_from_camera[:3, :3]]) for c in cams]),
         offset=np.stack([c.vehicle_from_camera[:3, 3] - c1.vehicle_from_camera[:3, 3] for c in cams]),
-        R_cv=np.stack([c.camera_from_vehicle[:3, :3] for c in cams]),
-        t_cv=np.stack([c.camera_from_vehicle[:3, 3] for c in cams]),
     )
 
 
@@ -291,9 +281,9 @@ def _observations(
     cam = np.array([j for j, _ in keep], dtype=np.int64)
     ids = np.array([d.lamp_id for _, d in keep], dtype=np.int64)
     px = np.array([d.pixel for _, d in keep], dtype=float).reshape(n, 2)
-    ra = _rig_arrays(rig, cameras[0])
+    ra, ref = rig.arrays, _reference(rig, cameras[0])
     dc = (np.zeros((n, 3)) if velocity is None  # Eq. 13-14
-          else compensation.displacement_m(compensation.row_times_s([d.row for _, d in keep], ra.row_time[cam]),
+          else compensation.displacement_m(compensation.row_times_s([d.row for _, d in keep], ra.row_time_s[cam]),
                                            velocity))
     X = lamps.position_of(ids) if n else np.zeros((0, 3))
     point = X - dc
@@ -301,10 +291,10 @@ def _observations(
         # Eq. 10/18: dC = C_j - C_1 in the world, from the rig offset and the heading
         Rz = geometry.rotation_z(heading_rad)
         for j in set(cameras[1:]) & set(cam.tolist()):
-            point[cam == j] -= Rz @ ra.offset[j]
+            point[cam == j] -= Rz @ ref.offset[j]
     ray = np.ones((n, 3))  # camera-frame bearings, z = 1 (CameraIntrinsics.rays)
-    ray[:, :2] = (px - ra.pp[cam]) / ra.f[cam]
-    h = np.einsum("nij,nj->ni", ra.rays_to[cam], ray)  # camera j's ray re-imaged into camera 1, and in the vehicle
+    ray[:, :2] = (px - ra.c[cam]) / ra.f[cam]
+    h = np.einsum("nij,nj->ni", ref.rays_to[cam], ray)  # camera j's ray re-imaged into camera 1, and in the vehicle
     elevation = np.arctan2(h[:, 5], np.hypot(h[:, 3], h[:, 4]))
     return _Obs(cam, ids, X, px, h[:, :2] / h[:, 2:3], point, dc, elevation)
 
@@ -405,7 +395,7 @@ def _fix(
         return SolveFailure(solver, "degenerate", (
             f"linear solution is not a camera with the calibrated K: s1/s3 of K^-1 P[:, :3] "
             f"= {anisotropy:.3g} > {max_anisotropy} (near-critical lamp configuration)"))
-    ra = _rig_arrays(rig, ref)
+    ra = rig.arrays
     R_wv, t_wv = R_cw.T @ ra.R_cv[ref], R_cw.T @ ra.t_cv[ref] + C  # world_from_vehicle = world_from_c1 c1_from_vehicle
     ids = np.unique(used.lamp_id)
     check = np.flatnonzero((all_obs.lamp_id[:, None] == ids).any(axis=1))  # every detection of those lamps
@@ -418,7 +408,7 @@ def _fix(
         k = check[behind[0]]
         return SolveFailure(solver, "degenerate", f"solution puts lamp {all_obs.lamp_id[k]} behind camera "
                                                   f"{rig.cameras[all_obs.camera[k]].name}")
-    uv = pinhole(p_cam[:, :2], p_cam[:, 2:], ra.f[cam], ra.pp[cam])
+    uv = pinhole(p_cam[:, :2], p_cam[:, 2:], ra.f[cam], ra.c[cam])
     e = (uv - all_obs.pixel[check]).ravel()
     rms = math.sqrt(float(e @ e) / len(check))
     if rms > max_rms_px:

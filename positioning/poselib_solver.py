@@ -20,7 +20,6 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass
-from typing import NamedTuple
 
 import numpy as np
 
@@ -67,21 +66,11 @@ def unavailable_reason() -> str | None:
     return None
 
 
-class _PoseLibRig(NamedTuple):
-    """The rig in PoseLib's terms, and stacked for the residuals (C cameras)."""
-
-    cameras: list  # PoseLib camera dicts (PINHOLE [fx, fy, cx, cy])
-    exts: list  # poselib.CameraPose cam_from_rig, the rig frame being the vehicle frame
-    R_cv: np.ndarray  # (C, 3, 3) camera_from_vehicle rotations
-    t_cv: np.ndarray  # (C, 3) camera_from_vehicle translations [m]
-    f: np.ndarray  # (C, 2) focal lengths [px]
-    pp: np.ndarray  # (C, 2) principal points [px]
-    row_time: np.ndarray  # (C,) [s]
-
-
 @functools.lru_cache(maxsize=16)
-def _poselib_rig(rig: Rig) -> _PoseLibRig:
-    """``_PoseLibRig`` of ``rig``, once per rig (a Rig is immutable)."""
+def _poselib_rig(rig: Rig) -> tuple[list, list]:
+    """The rig in PoseLib's terms, once per rig (a Rig is immutable): its camera dicts
+    (PINHOLE [fx, fy, cx, cy]) and ``poselib.CameraPose`` cam_from_rig of each, the rig
+    frame being the vehicle frame."""
     import poselib
 
     cameras, exts = [], []
@@ -93,11 +82,7 @@ def _poselib_rig(rig: Rig) -> _PoseLibRig:
         ext = poselib.CameraPose()
         ext.R, ext.t = T[:3, :3], T[:3, 3]
         exts.append(ext)
-    T = np.stack([cam.camera_from_vehicle for cam in rig])
-    return _PoseLibRig(cameras, exts, T[:, :3, :3], T[:, :3, 3],
-                       np.array([cam.intrinsics.focal_length_px for cam in rig], dtype=float),
-                       np.array([cam.intrinsics.principal_point_px for cam in rig], dtype=float),
-                       np.array([cam.intrinsics.row_time_s for cam in rig], dtype=float))
+    return cameras, exts
 
 
 def solve_poselib(frame: ObservationFrame, rig: Rig, lamps: LampMap, options: PoseLibOptions = PoseLibOptions(),
@@ -134,12 +119,13 @@ def solve_poselib(frame: ObservationFrame, rig: Rig, lamps: LampMap, options: Po
         else:
             velocity = compensation.velocity_along(frame.heading_rad, frame.speed_mps)
     yaw_rate = float(frame.yaw_rate_rps or 0.0) if o.compensation else 0.0
-    pl = _poselib_rig(rig)
+    pl_cameras, pl_exts = _poselib_rig(rig)
+    ra = rig.arrays
     cam = np.array([index[d.camera] for d in keep], dtype=np.int64)
     split = np.cumsum(np.bincount(cam, minlength=len(rig)))[:-1]  # where each camera's observations start
     uv = np.array([d.pixel for d in keep], dtype=float)
     X = lamps.position_of([d.lamp_id for d in keep])
-    dt = compensation.row_times_s([d.row for d in keep], pl.row_time[cam])
+    dt = compensation.row_times_s([d.row for d in keep], ra.row_time_s[cam])
     ransac = {"max_reproj_error": float(o.max_reproj_error_px), "seed": int(o.seed)}
 
     def shifted(w, anchor):
@@ -147,7 +133,7 @@ def solve_poselib(frame: ObservationFrame, rig: Rig, lamps: LampMap, options: Po
 
     def estimate(points3):
         pose, info = poselib.estimate_generalized_absolute_pose(np.split(uv, split), np.split(points3, split),
-                                                                pl.exts, pl.cameras, ransac, {})
+                                                                pl_exts, pl_cameras, ransac, {})
         return np.asarray(pose.R), np.asarray(pose.t), info  # vehicle_from_world
 
     anchor = None if frame.position_prior_m is None else np.asarray(frame.position_prior_m, dtype=float)
@@ -162,10 +148,10 @@ def solve_poselib(frame: ObservationFrame, rig: Rig, lamps: LampMap, options: Po
         return SolveFailure(name, "no_consensus", f"{n_in} of {n_obs} observations are PoseLib inliers "
                                                   f"(need {o.min_inliers})")
     c = cam[inl]
-    p_cam = np.einsum("nij,nj->ni", pl.R_cv[c], pts3[inl] @ R_vw.T + t_vw) + pl.t_cv[c]
+    p_cam = np.einsum("nij,nj->ni", ra.R_cv[c], pts3[inl] @ R_vw.T + t_vw) + ra.t_cv[c]
     if not np.all(p_cam[:, 2] > 0):
         return SolveFailure(name, "no_convergence", "solution puts lamps behind a camera")
-    e = (pinhole(p_cam[:, :2], p_cam[:, 2:], pl.f[c], pl.pp[c]) - uv[inl]).ravel()
+    e = (pinhole(p_cam[:, :2], p_cam[:, 2:], ra.f[c], ra.c[c]) - uv[inl]).ravel()
     rms = math.sqrt(float(e @ e) / n_in)
     if rms > o.max_rms_px:
         return SolveFailure(name, "high_residual", f"reprojection RMS {rms:.3g} px > {o.max_rms_px:g} px over {n_in} inliers")

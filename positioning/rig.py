@@ -73,7 +73,6 @@ with and without them: docs/design.md, "The rig solver").
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -407,19 +406,6 @@ class _Evaluations:
         return self.J
 
 
-@functools.lru_cache(maxsize=16)
-def _cameras(rig: Rig) -> tuple[np.ndarray, ...]:
-    """The rig's C cameras stacked: camera_from_vehicle rotations (C, 3, 3), camera
-    centres in the vehicle frame (C, 3) [m], focal lengths and principal points (C, 2)
-    [px], row times (C,) [s]; once per rig (a Rig is immutable)."""
-    cams = list(rig)
-    return (np.stack([c.vehicle_from_camera[:3, :3].T for c in cams]),
-            np.stack([c.vehicle_from_camera[:3, 3] for c in cams]),
-            np.array([c.intrinsics.focal_length_px for c in cams], dtype=float),
-            np.array([c.intrinsics.principal_point_px for c in cams], dtype=float),
-            np.array([c.intrinsics.row_time_s for c in cams], dtype=float))
-
-
 def _gather(frame: ObservationFrame, rig: Rig, lamps: LampMap, compensate: bool):
     """Observations of the frame whose camera is in the rig and whose lamp is in the map."""
     names = {cam.name: k for k, cam in enumerate(rig)}
@@ -433,10 +419,10 @@ def _gather(frame: ObservationFrame, rig: Rig, lamps: LampMap, compensate: bool)
     uv = np.array([det.pixel for det in keep], dtype=float).reshape(n, 2)
     if not np.all(np.isfinite(uv)):
         return None, "non-finite pixel coordinates"
-    R_cv, t_vc, f, c0, row_time = _cameras(rig)
-    dt = compensation.row_times_s([det.row for det in keep], row_time[cam]) if compensate else np.zeros(n)
+    ra = rig.arrays
+    dt = compensation.row_times_s([det.row for det in keep], ra.row_time_s[cam]) if compensate else np.zeros(n)
     X = lamps.position_of(ids) if n else np.zeros((0, 3))
-    return _Data(cam, ids, X, uv, dt, R_cv[cam], t_vc[cam], f[cam], c0[cam]), ""
+    return _Data(cam, ids, X, uv, dt, ra.R_cv[cam], ra.t_vc[cam], ra.f[cam], ra.c[cam]), ""
 
 
 def _vehicle_from_camera_pose(R_cw: np.ndarray, t_cw: np.ndarray, camera) -> tuple[np.ndarray, np.ndarray]:
