@@ -28,7 +28,7 @@ from drive_sim.run.messages import Message
 from drive_sim.output.progress import progress as progress_reporter
 from drive_sim.run.faults import Faults
 from drive_sim.world.scenario import Scenario, load
-from drive_sim.run.scoring import STAGES, Scores, error_stats
+from drive_sim.run.scoring import STAGES, ErrorStats, Scores
 from drive_sim.run.sensors import Sensors
 from drive_sim.run.step import StepResult
 from drive_sim.world.road import build_world, frame_times
@@ -251,7 +251,7 @@ class Drive:
     def metrics(self) -> dict:
         acc = self.acc
         out = {"scenario": self.scenario.name, "seed": self.scenario.seed,
-               **acc.metrics(self.scenario.positioning.solvers, self.receiver.tracker is not None),
+               **acc.summary(self.scenario.positioning.solvers, self.receiver.tracker is not None).to_json(),
                "speedometer_bias_fraction": self.sensors.speed_bias_fraction}
         out["ids"] = self.ids.metrics(self.acc, frame_time_s(self.times[0], self.scenario.camera.exposure_s),
                                       self.receiver.identifier if self.decode else None, self.scenario.gnss.enabled)
@@ -264,8 +264,8 @@ class Drive:
         error on the frames with a transient fault (blind camera, speedometer) against
         the others."""
         acc = self.acc
-        during = {name: error_stats(acc.errors_of(name, acc.faulty)) for name in names}
-        outside = {name: error_stats(acc.errors_of(name, ~acc.faulty)) for name in names}
+        during = {name: dataclasses.asdict(ErrorStats.of(acc.errors_of(name, acc.faulty))) for name in names}
+        outside = {name: dataclasses.asdict(ErrorStats.of(acc.errors_of(name, ~acc.faulty))) for name in names}
         return {**self.faults.counts, "faulty_frames": int(acc.faulty.sum()), "outliers_rejected": dict(acc.rejected),
                 "error_m_during_faults": during, "error_m_outside_faults": outside}
 

@@ -52,7 +52,7 @@ def replay(folder: str | Path, out_fixes: str | Path | None = None, rrd: str | P
 
     def summary() -> dict:
         return {"log": str(folder), "scored": log.truth is not None,
-                **scores.metrics(setup.positioning.solvers, rx.tracker is not None)}
+                **scores.summary(setup.positioning.solvers, rx.tracker is not None).to_json()}
 
     try:
         for fr in log.frames:

@@ -1,10 +1,14 @@
 """Scoring a receiver against truth: each solver's and the tracker's errors over a
-drive, frame by frame into arrays, then the metrics' summary (``Scores``). The drive
-loop scores a simulated drive with it, and ``drive-sim replay`` a logged one that has a
-truth file: one scorer, so both give the same figures for the same answers.
+drive, frame by frame into arrays, then the metrics' summary (``Scores.summary``: a
+``ScoreSummary`` of ``SolverScore`` and ``ErrorStats`` records). The drive loop scores a
+simulated drive with it, and ``drive-sim replay`` a logged one that has a truth file: one
+scorer, so both give the same figures for the same answers. ``to_json()`` is what the
+metrics file holds (strict JSON: None where there is no figure).
 """
 
 from __future__ import annotations
+
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
@@ -12,23 +16,89 @@ from positioning.records import Fix
 from positioning.tracking import nees
 
 STAGES = ("render", "detect", "identify", "solve", "track", "record", "step")  # "identify": decoding, blob tracking, association
+POSITION_DOF = 3  # the NEES and the NIS are of the 3D position: a consistent filter's means are near 3
 
 
-def error_stats(errors) -> dict:
-    """mean / p95 / max of the 3D error and mean |x|, |y|, |z| [m] (None when no fix:
-    the metrics file is strict JSON)."""
-    e = np.asarray(errors, dtype=float).reshape(-1, 3)
-    if len(e) == 0:
-        return dict.fromkeys(("mean", "p95", "max", "mean_abs_x", "mean_abs_y", "mean_abs_z"))
-    n = np.linalg.norm(e, axis=1)
-    return {
-        "mean": float(n.mean()),
-        "p95": float(np.percentile(n, 95)),
-        "max": float(n.max()),
-        "mean_abs_x": float(np.abs(e[:, 0]).mean()),
-        "mean_abs_y": float(np.abs(e[:, 1]).mean()),
-        "mean_abs_z": float(np.abs(e[:, 2]).mean()),
-    }
+@dataclass(frozen=True)
+class ErrorStats:
+    """The errors of a set of fixes against truth [m]: mean, 95th percentile and max of
+    the 3D error, mean |x|, |y|, |z| (world axes); all None without a fix."""
+
+    mean: float | None = None
+    p95: float | None = None
+    max: float | None = None
+    mean_abs_x: float | None = None
+    mean_abs_y: float | None = None
+    mean_abs_z: float | None = None
+
+    @classmethod
+    def of(cls, errors) -> ErrorStats:
+        """The statistics of ``errors``, shape (N, 3): fix - truth [m]."""
+        e = np.asarray(errors, dtype=float).reshape(-1, 3)
+        if len(e) == 0:
+            return cls()
+        n = np.linalg.norm(e, axis=1)
+        return cls(float(n.mean()), float(np.percentile(n, 95)), float(n.max()), float(np.abs(e[:, 0]).mean()),
+                   float(np.abs(e[:, 1]).mean()), float(np.abs(e[:, 2]).mean()))
+
+
+@dataclass(frozen=True)
+class SolverScore:
+    """One solver's figures over a drive (or the tracker's: "kalman").
+
+    fix_rate : frames with a fix / frames it ran on [-] (0 when it never ran)
+    fixes : frames with a fix
+    error_m : the fixes' errors against truth [m]
+    failures : failure kind (``positioning.records.FAILURE_KINDS``; the tracker's
+        "not_initialised") -> frames
+    """
+
+    fix_rate: float
+    fixes: int
+    error_m: ErrorStats
+    failures: dict[str, int]
+
+
+@dataclass(frozen=True)
+class TrackingScore:
+    """The tracker's figures over a drive.
+
+    error_m : its position errors against truth at the stamps [m] (``SolverScore`` "kalman"'s)
+    nees_mean : mean NEES of its position against truth (``POSITION_DOF`` dof; None: no track)
+    nis_mean : mean NIS of the fixes it was given, gated ones too (``POSITION_DOF`` dof; None: no fix)
+    """
+
+    error_m: ErrorStats
+    nees_mean: float | None
+    nis_mean: float | None
+
+    def to_json(self) -> dict:
+        return {"error_m": asdict(self.error_m), "nees_mean": self.nees_mean, "nees_dof": POSITION_DOF,
+                "nis_mean": self.nis_mean, "nis_dof": POSITION_DOF}
+
+
+@dataclass(frozen=True)
+class ScoreSummary:
+    """What ``Scores`` makes of a drive.
+
+    frames : frames the receiver ran on
+    solvers : name -> its figures, the configured solvers' in order, then "kalman" with a tracker
+    timing_ms : stage (``STAGES``) -> its median time per frame [ms] (None: not run)
+    tracking : the tracker's figures (None: no tracker)
+    """
+
+    frames: int
+    solvers: dict[str, SolverScore]
+    timing_ms: dict[str, float | None]
+    tracking: TrackingScore | None = None
+
+    def to_json(self) -> dict:
+        """The metrics' "frames", "solvers", "timing_ms" and (with a tracker) "tracking"."""
+        out = {"frames": self.frames, "solvers": {name: asdict(s) for name, s in self.solvers.items()},
+               "timing_ms": dict(self.timing_ms)}
+        if self.tracking is not None:
+            out["tracking"] = self.tracking.to_json()
+        return out
 
 
 class Scores:
@@ -99,31 +169,18 @@ class Scores:
                 self.add("kalman", k, None, "not_initialised")
         return errors, nees_k
 
-    def metrics(self, solvers, tracking: bool) -> dict:
-        """The metrics' "frames", "solvers", "timing_ms" and (with a tracker) "tracking"."""
+    def summary(self, solvers, tracking: bool) -> ScoreSummary:
+        """The figures of ``solvers`` (names) and, with ``tracking``, of the tracker."""
         names = list(solvers) + (["kalman"] if tracking else [])
-        out_solvers = {}
+        scores = {}
         for name in names:
             n, fixes = self.attempts.get(name, 0), self.fixes.get(name, 0)
-            errors = self.errors_of(name)
-            out_solvers[name] = {
-                "fix_rate": (fixes / n) if n else 0.0,
-                "fixes": fixes,
-                "error_m": error_stats(errors),
-                "failures": self.failures.get(name, {}),
-            }
-        out = {
-            "frames": int(max(self.attempts.values(), default=0)),
-            "solvers": out_solvers,
-            "timing_ms": {s: (float(np.nanmedian(v)) if np.isfinite(v).any() else None)  # None: not run
-                          for s, v in self.timing.items()},
-        }
+            scores[name] = SolverScore((fixes / n) if n else 0.0, fixes, ErrorStats.of(self.errors_of(name)),
+                                       self.failures.get(name, {}))
+        timing = {s: (float(np.nanmedian(v)) if np.isfinite(v).any() else None) for s, v in self.timing.items()}
+        track = None
         if tracking:
-            out["tracking"] = {
-                "error_m": out_solvers["kalman"]["error_m"],
-                "nees_mean": float(np.nanmean(self.nees)) if np.isfinite(self.nees).any() else None,
-                "nees_dof": 3,
-                "nis_mean": float(np.nanmean(self.nis)) if np.isfinite(self.nis).any() else None,  # fix innovations
-                "nis_dof": 3,
-            }
-        return out
+            track = TrackingScore(scores["kalman"].error_m,
+                                  float(np.nanmean(self.nees)) if np.isfinite(self.nees).any() else None,
+                                  float(np.nanmean(self.nis)) if np.isfinite(self.nis).any() else None)
+        return ScoreSummary(int(max(self.attempts.values(), default=0)), scores, timing, track)
