@@ -25,12 +25,21 @@ def test_an_argument_error_names_parameters_or_the_options_given_for_them():
 
 
 def _raised_strings(path: Path):
-    """Every string literal inside a ``raise`` statement of ``path``, with its line."""
-    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+    """Every string literal of ``path`` that can end up in an error: inside a ``raise``,
+    or anywhere in a function that raises (a hint built first), its docstring aside."""
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    for node in ast.walk(tree):
         if isinstance(node, ast.Raise) and node.exc is not None:
-            for sub in ast.walk(node.exc):
-                if isinstance(sub, ast.Constant) and isinstance(sub.value, str):
-                    yield sub.lineno, sub.value
+            scope = node.exc
+        elif isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and any(
+                isinstance(n, ast.Raise) for n in ast.walk(node)):
+            scope = node
+        else:
+            continue
+        doc = ast.get_docstring(scope, clean=False) if not isinstance(scope, ast.expr) else None
+        for sub in ast.walk(scope):
+            if isinstance(sub, ast.Constant) and isinstance(sub.value, str) and sub.value != doc:
+                yield sub.lineno, sub.value
 
 
 def test_library_errors_name_no_command_line_flag():

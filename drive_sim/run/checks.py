@@ -90,7 +90,7 @@ def validate_paths(checks, metrics_skeleton: dict, where: str) -> None:
     for k, check in enumerate(checks):
         if check.metric not in known:
             near = difflib.get_close_matches(check.metric, sorted(known), n=3)
-            hint = f" (did you mean {', '.join(near)}?)" if near else " (see the metrics JSON, drive-sim run --metrics)"
+            hint = f" (did you mean {', '.join(near)}?)" if near else " (the metric paths are the keys of the metrics JSON a drive writes)"
             raise InputError(f"{where}: check[{k}].metric: unknown metric {check.metric!r}{hint}")
 
 
