@@ -61,7 +61,7 @@ from drive_sim.camera import exposure as ex
 from drive_sim.camera.projection import project_rolling
 from drive_sim.camera.reference import reference_frame
 from drive_sim.world.trajectory import Trajectory
-from positioning.camera import RigCamera, frame_time_s, pinhole
+from positioning.camera import Rig, RigCamera, frame_time_s, pinhole
 from positioning.lamps import LampMap
 
 _CULL_SAMPLES = 5  # instants over the exposure window at which lamps are culled
@@ -566,9 +566,10 @@ class RigRenderer:
     """Every rig camera's renderer, built once per drive (``scenario.render.renderer``:
     "fast", or "reference" for the literal Algorithm 1)."""
 
-    def __init__(self, scenario, lamps: LampMap | None = None):
+    def __init__(self, scenario, lamps: LampMap | None = None, rig: Rig | None = None):
+        """``lamps``, ``rig``: the scenario's, if its drive built them already."""
         lamps = scenario.lamp_map() if lamps is None else lamps
-        self.rig = scenario.rig_model()
+        self.rig = scenario.rig_model() if rig is None else rig
         self.cameras = tuple(CameraRenderer.for_scenario(scenario, cam, lamps) for cam in self.rig)
 
     def render(self, trajectory: Trajectory, t_frame_s: float, frame_index: int = 0, waveforms: dict | None = None) -> dict[str, np.ndarray]:

@@ -27,7 +27,7 @@ from drive_sim.output.outputs import check_export_dir, check_outputs, keep_parti
 from drive_sim.run.messages import Message
 from drive_sim.output.progress import progress as progress_reporter
 from drive_sim.run.faults import Faults
-from drive_sim.world.scenario import Scenario, load
+from drive_sim.world.scenario import Built, Scenario, load
 from drive_sim.run.scoring import STAGES, ErrorStats, Scores
 from drive_sim.run.sensors import Sensors
 from drive_sim.run.step import StepResult
@@ -100,15 +100,15 @@ class _IdScore:
         }
 
 
-def build_receiver(scenario: Scenario, rig=None, lamps=None, identifier=None) -> Receiver:
-    """The receiver a drive of ``scenario`` runs, built from the scenario's configuration
-    alone: what a car knows of itself -- its rig (``rig``: a miscalibrated one, say),
-    its lamp map (``lamps``: the true one unless given), ``[positioning]`` listening for
-    what the lamps broadcast, the tracker's tuning, the sensors' spec bounds and noise
-    levels (never the drawn biases). ``identifier``: the labelled oracle
-    (``ids = "truth"``), else the receiver decodes by itself."""
-    setup = scenario.receiver_setup()
-    return Receiver(scenario.rig_model() if rig is None else rig, scenario.lamp_map() if lamps is None else lamps,
+def build_receiver(built: Built, rig=None, lamps=None, identifier=None) -> Receiver:
+    """The receiver a drive runs, built from its scenario's configuration alone
+    (``built``: ``Scenario.build()``): what a car knows of itself -- its rig (``rig``: a
+    miscalibrated one, say), its lamp map (``lamps``: the true one unless given),
+    ``[positioning]`` listening for what the lamps broadcast, the tracker's tuning, the
+    sensors' spec bounds and noise levels (never the drawn biases). ``identifier``: the
+    labelled oracle (``ids = "truth"``), else the receiver decodes by itself."""
+    setup = built.receiver
+    return Receiver(built.rig if rig is None else rig, built.lamps if lamps is None else lamps,
                     setup.positioning, setup.tracking, setup.sensors, identifier)
 
 
@@ -121,10 +121,10 @@ class Drive:
 
     def __init__(self, scenario: Scenario, receiver_rig=None):
         self.scenario = scenario
+        self.built = scenario.build()  # the rig, the lamp map, the receiver's configuration: once
         self.world = build_world(scenario)
-        self.rig = scenario.rig_model()
-        self.lamps = scenario.lamp_map()
-        self.renderer = render.RigRenderer(scenario, self.lamps)  # each camera's exposure model, once per drive
+        self.rig, self.lamps = self.built.rig, self.built.lamps
+        self.renderer = render.RigRenderer(scenario, self.lamps, self.rig)  # each camera's exposure model, once per drive
         self.sensors = Sensors(scenario)
         self.times = frame_times(scenario)
         self.faults = Faults(scenario, self.lamps)
@@ -132,7 +132,7 @@ class Drive:
         # ids = "truth": the one labelled door for truth (drive_sim.run.ids), shown each frame's truth pixels
         self.oracle = None if self.decode else ids_mod.TruthIds()
         lamps = self.faults.receiver_lamps(self.lamps)  # the receiver's map: [faults] map_errors applied
-        self.receiver = build_receiver(scenario, receiver_rig, lamps, self.oracle)
+        self.receiver = build_receiver(self.built, receiver_rig, lamps, self.oracle)
         self.receiver.identifier = self.faults.wrap_ids(self.receiver.identifier)  # [faults] wrong_id_fraction
         # what the lamps broadcast ([vlc]); a dead lamp ([faults]) stays dark whatever it would send
         self.waveforms = {**(vlc.waveforms(scenario.vlc, self.lamps, scenario.seed, scenario.drive.frame_rate_hz) or {}),
@@ -235,7 +235,7 @@ class Drive:
         lamps, scheme = self.receiver.lamps, self.receiver.scheme
         if scheme.decodes and lamps.codes is None:
             lamps = dataclasses.replace(lamps, codes=lamps.broadcast_codes(scheme.id_bits))
-        return LogWriter(folder, self.receiver.rig, lamps, self.scenario.receiver_setup())
+        return LogWriter(folder, self.receiver.rig, lamps, self.built.receiver)
 
     def export_step(self, writer, step: StepResult) -> None:
         """Log a delivered frame as the car would (the stamp it was given, its sensors'
@@ -377,5 +377,5 @@ def run_scenario(
     if metrics_path is not None:
         write_json_atomic(metrics_path, metrics)
     if obs_path is not None:
-        write_obs(obs_path, drive.receiver.rig, drive.receiver.lamps, observations, drive.scenario.receiver_setup())
+        write_obs(obs_path, drive.receiver.rig, drive.receiver.lamps, observations, drive.built.receiver)
     return metrics

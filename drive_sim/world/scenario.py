@@ -401,6 +401,21 @@ class RecordConfig:
         _check(self.every_n_frames >= 1, f"{where}.every_n_frames", "must be >= 1")
 
 
+@dataclass(frozen=True, eq=False)
+class Built:
+    """What ``Scenario.build`` makes of a scenario for one drive.
+
+    rig : the cameras as mounted (each [[rig]] entry over [camera])
+    lamps : the true lamp map ([lights])
+    receiver : everything the car's receiver is configured with besides its rig and map
+        ([positioning] listening for what [vlc] broadcasts, [tracking], the sensors' specs)
+    """
+
+    rig: Rig
+    lamps: LampMap
+    receiver: ReceiverSetup
+
+
 @dataclass(frozen=True)
 class Scenario:
     name: str = "scenario"
@@ -526,6 +541,11 @@ class Scenario:
                                              "nothing to position from")
 
     # --- the objects the simulator and the receiver share -------------------------
+    def build(self) -> Built:
+        """The scenario built into the objects a drive needs, once: hand them down
+        rather than asking the scenario for pieces on the way."""
+        return Built(self.rig_model(), self.lamp_map(), self.receiver_setup())
+
     def lamp_map(self) -> LampMap:
         return self.lights.lamp_map()
 
