@@ -179,3 +179,29 @@ def test_fault_scenarios_load(path):
     s = sc.load(path)
     assert s.name == f"fault_{path.stem}" and s.faults.any
     assert s.drive.n_frames == sc.load(ROOT / "scenarios" / "default.toml").drive.n_frames  # the default drive
+
+
+@pytest.mark.parametrize("detect, message", [
+    ({"min_pixel": 3}, "positioning.detect.min_pixel: unknown key (did you mean 'min_pixels'?"),
+    ({"min_pixels": "three"}, "positioning.detect.min_pixels: must be an integer, got 'three'"),
+    ({"min_pixels": True}, "positioning.detect.min_pixels: must be an integer, got True"),  # cattrs takes it as 1
+    ({"min_pixels": 3.7}, "positioning.detect.min_pixels: must be an integer, got 3.7"),  # cattrs truncates to 3
+    ({"min_contrast": float("nan")}, "positioning.detect.min_contrast: must be finite, got nan"),
+])
+def test_the_converter_refuses_what_cattrs_would_take_or_blur(detect, message):
+    """The cases of docs/design.md's converter table, on our side of it."""
+    from positioning.config import ConfigError, build
+    from positioning.receiver import ReceiverConfig
+
+    with pytest.raises(ConfigError) as err:
+        build(ReceiverConfig, {"detect": detect}, "positioning")
+    assert str(err.value).startswith(message)
+    assert "\n" not in str(err.value)
+
+
+def test_a_moved_receiver_key_names_its_new_place():
+    from positioning.config import ConfigError, build
+    from positioning.receiver import ReceiverConfig
+
+    with pytest.raises(ConfigError, match=r"positioning.min_blob_pixels: moved: set \[positioning.detect\] min_pixels"):
+        build(ReceiverConfig, {"min_blob_pixels": 3}, "positioning")
