@@ -1,7 +1,7 @@
 """The speed shortcuts of the fast renderer give the same numbers as the plain formulas.
 
-``exposure.noise_offsets`` replays numpy's SeedSequence / PCG64 / Generator.integers in
-Python integers; it must equal ``default_rng([seed, crc32(name), frame]).integers(...)``.
+``exposure.noise_offsets`` must equal ``default_rng([seed, crc32(name), frame]).integers(...)``
+(and keep the LED draw off the background's cell).
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ def test_noise_offsets_equal_numpy_default_rng(seed, name):
             assert ex.noise_offsets(seed, name, frame, height, width) == _numpy_offsets(seed, name, frame, height, width)
 
 
-def test_noise_offsets_outside_the_fast_domain_fall_back_to_numpy():
+def test_noise_offsets_of_words_above_32_bits_equal_numpy():
     for args in ((2**32, "cam1", 3, 600, 900), (2**70 + 3, "cam1", 3, 600, 900), (1, "cam1", 2**40, 600, 900),
                  (1, "cam1", 3, 2**32 + 1, 900)):
         assert ex.noise_offsets(*args) == _numpy_offsets(*args)

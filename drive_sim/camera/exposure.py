@@ -499,120 +499,13 @@ def noise_texture(seed: int, height: int, width: int) -> np.ndarray:
 
 def noise_offsets(seed: int, camera_name: str, frame_index: int, height: int, width: int) -> tuple[tuple[int, int], tuple[int, int]]:
     """Per-frame torus offsets ((dy, dx) of the background draw, (dy, dx) of the LED draw):
-    ``default_rng([seed, crc32(camera name), frame index]).integers(0, [H, W, H, W])``,
-    computed by ``_fast_offsets`` (same numbers, a few microseconds) where it applies."""
-    offsets = _fast_offsets(seed, camera_name, frame_index, height, width)
-    if offsets is None:
-        rng = np.random.default_rng([int(seed), zlib.crc32(camera_name.encode()), int(frame_index)])
-        offsets = tuple(int(x) for x in rng.integers(0, [height, width, height, width]))
-    dy_bg, dx_bg, dy_led, dx_led = offsets
+    ``default_rng([seed, crc32(camera name), frame index]).integers(0, [H, W, H, W])``."""
+    rng = np.random.default_rng([int(seed), zlib.crc32(camera_name.encode()), int(frame_index)])
+    dy_bg, dx_bg, dy_led, dx_led = rng.integers(0, [height, width, height, width]).tolist()
     bg, led = (dy_bg, dx_bg), (dy_led, dx_led)
     if led == bg:  # the two draws must be different texture cells
         led = ((led[0] + height // 2) % height, (led[1] + width // 2 + 1) % width)
     return bg, led
-
-
-# numpy's SeedSequence (pool of 4 uint32 words, hashmix / mix), PCG64 (128-bit LCG,
-# XSL-RR output, 32-bit draws from halves of a 64-bit output) and Generator.integers
-# (Lemire's bounded draw, one per element), in Python integers: numpy builds a
-# SeedSequence, a PCG64 and a Generator per call (about 15 us); this is a few us.
-_M32, _M64, _M128 = (1 << 32) - 1, (1 << 64) - 1, (1 << 128) - 1
-_SS_MULT_A, _SS_MULT_B, _SS_MIX_L, _SS_MIX_R = 0x931E8875, 0x58F38DED, 0xCA01F9DD, 0x4973F715
-_PCG_MULT = (2549297995355413924 << 64) + 4865540595714422341
-
-
-def _ss_constants(h: int, mult: int, n: int) -> tuple[int, ...]:
-    out = [h]
-    for _ in range(n):
-        h = (h * mult) & _M32
-        out.append(h)
-    return tuple(out)
-
-
-_SS_A = _ss_constants(0x43B0D7E5, _SS_MULT_A, 16)  # hash constant before/after each hashmix
-_SS_B = _ss_constants(0x8B51F9DD, _SS_MULT_B, 8)
-_SEED_PREFIX: dict = {}
-
-
-def _ss_hashmix(value: int, i: int) -> int:
-    value = ((value ^ _SS_A[i]) * _SS_A[i + 1]) & _M32
-    return value ^ (value >> 16)
-
-
-def _ss_mix(x: int, y: int) -> int:
-    r = (_SS_MIX_L * x - _SS_MIX_R * y) & _M32
-    return r ^ (r >> 16)
-
-
-def _seed_prefix(seed_word: int, name_word: int) -> tuple[int, ...]:
-    """SeedSequence([seed, name, frame]) mixing up to where the frame word enters
-    (pool words 0, 1, 3 and the hashmixes mixed into word 2)."""
-    m0, m1, m3 = _ss_hashmix(seed_word, 0), _ss_hashmix(name_word, 1), _ss_hashmix(0, 3)
-    m1 = _ss_mix(m1, _ss_hashmix(m0, 4))
-    h5 = _ss_hashmix(m0, 5)
-    m3 = _ss_mix(m3, _ss_hashmix(m0, 6))
-    m0 = _ss_mix(m0, _ss_hashmix(m1, 7))
-    h8 = _ss_hashmix(m1, 8)
-    m3 = _ss_mix(m3, _ss_hashmix(m1, 9))
-    return m0, m1, m3, h5, h8
-
-
-def _fast_offsets(seed, camera_name: str, frame_index, height: int, width: int):
-    """``default_rng([seed, crc32(camera_name), frame_index]).integers(0, [height, width,
-    height, width])`` as a tuple of ints, or None outside its domain (every entropy value
-    one uint32 word, 1 <= sizes <= 2**32; numpy then does it)."""
-    seed, frame_index = int(seed), int(frame_index)
-    if not (0 <= seed <= _M32 and 0 <= frame_index <= _M32 and 1 <= height <= 1 << 32 and 1 <= width <= 1 << 32):
-        return None
-    key = (seed, camera_name)
-    pre = _SEED_PREFIX.get(key)
-    if pre is None:
-        if len(_SEED_PREFIX) > 256:
-            _SEED_PREFIX.clear()
-        pre = _SEED_PREFIX[key] = _seed_prefix(seed, zlib.crc32(camera_name.encode()))
-    m0, m1, m3, h5, h8 = pre
-    # SeedSequence pool mixing (remaining steps) and generate_state(4, uint64)
-    m2 = _ss_mix(_ss_mix(_ss_hashmix(frame_index, 2), h5), h8)
-    m0 = _ss_mix(m0, _ss_hashmix(m2, 10))
-    m1 = _ss_mix(m1, _ss_hashmix(m2, 11))
-    m3 = _ss_mix(m3, _ss_hashmix(m2, 12))
-    m0 = _ss_mix(m0, _ss_hashmix(m3, 13))
-    m1 = _ss_mix(m1, _ss_hashmix(m3, 14))
-    m2 = _ss_mix(m2, _ss_hashmix(m3, 15))
-    b = _SS_B
-    w = []
-    for i, m in enumerate((m0, m1, m2, m3, m0, m1, m2, m3)):
-        v = ((m ^ b[i]) * b[i + 1]) & _M32
-        w.append(v ^ (v >> 16))
-    # PCG64 seeding: state words little-endian pairs; inc = 2 * initseq + 1
-    init_state = (w[1] << 96) | (w[0] << 64) | (w[3] << 32) | w[2]
-    inc = (((w[5] << 96) | (w[4] << 64) | (w[7] << 32) | w[6]) << 1 | 1) & _M128
-    s = (((inc + init_state) & _M128) * _PCG_MULT + inc) & _M128
-    out = []
-    spare = None
-    for high in (height, width, height, width):
-        rng = high - 1
-        if rng == 0:
-            out.append(0)
-            continue
-        while True:
-            if spare is not None:
-                x, spare = spare, None
-            else:
-                s = (s * _PCG_MULT + inc) & _M128
-                r = s >> 122
-                n = ((s >> 64) ^ s) & _M64
-                if r:
-                    n = ((n >> r) | (n << (64 - r))) & _M64
-                x, spare = n & _M32, n >> 32
-            if rng == _M32:
-                out.append(x)
-                break
-            m = x * high
-            if (m & _M32) >= (_M32 - rng) % high:  # Lemire: reject below 2**32 mod high
-                out.append(m >> 32)
-                break
-    return tuple(out)
 
 
 def noise_at(tex: np.ndarray, offset: tuple[int, int], rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
