@@ -35,6 +35,7 @@ two frames one interval apart sample the same level: bit 0) or ``carrier_hz + ra
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -127,17 +128,11 @@ class FrameTrack:
         return decode(self.scheme, np.array(self.t), np.array(self.x))
 
 
-_VALID: dict[ManchesterPacket, dict[int, int]] = {}
-
-
+@functools.cache
 def _valid_words(packet: ManchesterPacket) -> dict[int, int]:
     """Every payload (ID and CRC bits as one integer, MSB first) the CRC accepts -> its
     code (2**id_bits of them; cached per packet format): the CRC check as one look-up."""
-    table = _VALID.get(packet)
-    if table is None:
-        table = _VALID[packet] = {int("".join(map(str, packet.payload_bits(c))), 2): c
-                                  for c in range(1 << packet.id_bits)}
-    return table
+    return {int("".join(map(str, packet.payload_bits(c))), 2): c for c in range(1 << packet.id_bits)}
 
 
 def decode(scheme: FrameScheme, times_s: np.ndarray, flux: np.ndarray) -> Decoded:

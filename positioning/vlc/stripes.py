@@ -38,6 +38,7 @@ onto the packet by their absolute time.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -67,14 +68,11 @@ class Decoded:
     chips_seen: int = 0
 
 
-_LUTS: dict[float, np.ndarray] = {}
-
-
+@functools.cache
 def _linear_lut(gamma: float) -> np.ndarray:
-    """(g / 255) ** gamma for every grey g of a uint8 frame (256,), cached per gamma."""
-    lut = _LUTS.get(gamma)
-    if lut is None:
-        lut = _LUTS[gamma] = (np.arange(256, dtype=np.float64) / 255.0) ** gamma
+    """(g / 255) ** gamma for every grey g of a uint8 frame (256,), cached per gamma (read-only)."""
+    lut = (np.arange(256, dtype=np.float64) / 255.0) ** gamma
+    lut.setflags(write=False)
     return lut
 
 
@@ -225,14 +223,11 @@ class StripeTrack:
         return decode(packet, self.t, self.v, self.w)
 
 
-_CHIP_BINS: dict[tuple[int, int], np.ndarray] = {}
-
-
+@functools.cache
 def _chip_bins(B: int, N: int) -> np.ndarray:
-    """(B, N): the bin of chip j's centre for the packet starting at bin s, (s + 8 j + 4) mod B (cached)."""
-    idx = _CHIP_BINS.get((B, N))
-    if idx is None:
-        idx = _CHIP_BINS[(B, N)] = (np.arange(B)[:, None] + SUBBINS * np.arange(N)[None, :] + SUBBINS // 2) % B
+    """(B, N): the bin of chip j's centre for the packet starting at bin s, (s + 8 j + 4) mod B (cached, read-only)."""
+    idx = (np.arange(B)[:, None] + SUBBINS * np.arange(N)[None, :] + SUBBINS // 2) % B
+    idx.setflags(write=False)
     return idx
 
 
@@ -347,16 +342,14 @@ FRAME_MIN_SAMPLES = 12  # a frame's rows of one lamp below this say too little o
 FRAME_MIN_FRAMES = 3  # frames a per-frame decode needs
 FRAME_MIN_CORRELATION = 0.8  # the winning code's mean best correlation
 FRAME_MIN_MARGIN = 0.08  # ... and its lead over the second code
-_TEMPLATES: dict[tuple, np.ndarray] = {}
 
 
+@functools.cache
 def _template_spectra(packet: ManchesterPacket) -> np.ndarray:
-    """(codes, B) conjugate FFTs of every code's packet at bin resolution, chips as +-1 (cached)."""
-    key = (packet.id_bits, packet.n_chips)
-    out = _TEMPLATES.get(key)
-    if out is None:
-        chips = np.array([packet.chips(c) for c in range(1 << packet.id_bits)], float) * 2.0 - 1.0
-        out = _TEMPLATES[key] = np.conj(np.fft.rfft(np.repeat(chips, SUBBINS, axis=1), axis=1))
+    """(codes, B) conjugate FFTs of every code's packet at bin resolution, chips as +-1 (cached per packet, read-only)."""
+    chips = np.array([packet.chips(c) for c in range(1 << packet.id_bits)], float) * 2.0 - 1.0
+    out = np.conj(np.fft.rfft(np.repeat(chips, SUBBINS, axis=1), axis=1))
+    out.setflags(write=False)
     return out
 
 
