@@ -30,7 +30,7 @@ from drive_sim.world import vlc  # noqa: E402
 from drive_sim.world import scenario as scenario_mod  # noqa: E402
 from drive_sim.world.road import build_world  # noqa: E402
 from positioning.vlc.scheme import IdScheme  # noqa: E402
-from positioning.detect import detect_leds_fast  # noqa: E402
+from positioning.detect import DetectOptions, detect_leds_fast  # noqa: E402
 from positioning.vlc import stripes  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -66,7 +66,7 @@ def trial(distance_m: float, exposure_rows: int, seed: int, frames: int) -> tupl
     for k in range(frames):
         t_frame = k * period
         img = renderer.render(world.trajectory, t_frame, k, waveforms)["cam"]
-        for b in detect_leds_fast(img, kernel_px=81).blobs:
+        for b in detect_leds_fast(img, DetectOptions(kernel_px=81)).blobs:
             heights.append(b.rows[1] - b.rows[0] + 1)
             track.add(*stripes.row_samples(img, b.rows, b.cols, t_frame + sc.camera.exposure_s / 2, ROW_S))
         res = track.decode(sc.vlc.packet)

@@ -68,6 +68,8 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from positioning.camera import CameraIntrinsics
+
 # Which centroid the drive loop should hand to the solvers (attribute of ``Blob``).
 RECOMMENDED_CENTROID = "centroid_weighted_px"
 
@@ -76,6 +78,11 @@ MIN_BLOB_PIXELS = 4
 
 THRESHOLD_RULES = ("noise", "otsu")
 FACTORS = (1, 2, 4, 8)
+
+# The tone-curve gamma a detector assumes when not given the camera's [-]: the weighted
+# centroid weights pixels by grey^gamma, i.e. linear exposure; 1 = by grey (a linear
+# sensor). The camera's default (``CameraIntrinsics.gamma``; Table 1: 2.2).
+GAMMA = CameraIntrinsics.gamma
 
 
 @dataclass(frozen=True)
@@ -98,6 +105,11 @@ class DetectOptions:
         frames of a camera, and between them only around the lamps its tracker predicts
         (``detect_tracked``; 1: every frame whole). Lit things the map does not hold are
         then found at the next whole frame
+
+    Every detector (``detect_leds``, ``detect_leds_fast``, ``detect_sampled``,
+    ``detect_tracked``, ``detect``) takes one of these and, apart from it, the camera's
+    tone-curve gamma (``GAMMA``): a calibration of the camera
+    (``CameraIntrinsics.gamma``), not a knob of the detector.
     """
 
     min_pixels: int = MIN_BLOB_PIXELS
@@ -204,7 +216,7 @@ FIT_STRIDE = 4  # ``fit_kernel_px`` looks at every 4th row and column [px]
 FIT_MARGIN = 1.5  # the fitted window is this many times the largest bright blob's smaller side
 
 
-def fit_kernel_px(image: np.ndarray, kernel_px: int, min_contrast: float = 12.0) -> int:
+def fit_kernel_px(image: np.ndarray, kernel_px: int, min_contrast: float = DetectOptions.min_contrast) -> int:
     """The opening window for this frame: ``kernel_px``, or wider where a bright blob
     would not fit in it (a blooming disc, a lamp right overhead) [px], odd.
 
@@ -238,11 +250,6 @@ def fit_kernel_px(image: np.ndarray, kernel_px: int, min_contrast: float = 12.0)
         return kernel_px
     k = min(int(FIT_MARGIN * side), min(image.shape[:2]))
     return k if k % 2 == 1 else k + 1
-
-
-def _check_rule(threshold_rule: str) -> None:
-    if threshold_rule not in THRESHOLD_RULES:
-        raise ValueError(f"threshold_rule must be 'noise' or 'otsu', got {threshold_rule!r}")
 
 
 def _check_image(image: np.ndarray) -> np.ndarray:
@@ -391,45 +398,39 @@ def _measure(
         ))
 
 
-def detect_leds(
-    image: np.ndarray,
-    min_pixels: int = DetectOptions.min_pixels,
-    kernel_px: int | None = DetectOptions.kernel_px,
-    min_contrast: float = DetectOptions.min_contrast,
-    noise_sigmas: float = DetectOptions.noise_sigmas,
-    threshold_rule: str = DetectOptions.threshold_rule,
-    gamma: float = 2.2,
-) -> DetectionResult:
+def _kernel(img: np.ndarray, options: DetectOptions) -> int:
+    """The opening window of ``options`` for this frame [px]: ``kernel_px``, or the
+    default one fitted to the frame (``fit_kernel_px``) when it is None."""
+    if options.kernel_px is not None:
+        return int(options.kernel_px)
+    return fit_kernel_px(img, default_kernel_px(img.shape), options.min_contrast)
+
+
+def detect_leds(image: np.ndarray, options: DetectOptions = DetectOptions(), gamma: float = GAMMA) -> DetectionResult:
     """Paper Algorithm 2 on the whole frame at full resolution.
 
     image : array, shape (H, W), uint8
         One camera frame (grey).
-    min_pixels : components with fewer pixels are rejected ("small") [px]
-    kernel_px : side of the opening's square window [px], odd; None =
-        ``default_kernel_px``, widened by ``fit_kernel_px`` where the frame's largest
-        bright blob would not fit (it must exceed the smaller side of the largest LED)
-    min_contrast : least LED grey above the background [grey levels]
-    noise_sigmas : threshold floor above the median, in robust noise sigmas
-    threshold_rule : "noise" (the noise floor) or "otsu" (the paper's step 4, raised
-        to the floor); see the module docstring
-    gamma : the camera's tone-curve gamma (its calibration; Table 1: 2.2): the
-        weighted centroid weights pixels by grey^gamma, i.e. linear exposure; 1 =
-        by grey (a linear sensor)
+    options : the detector's knobs (``DetectOptions``: ``min_pixels``, ``kernel_px``,
+        ``min_contrast``, ``noise_sigmas``, ``threshold_rule``; the others are the other
+        detectors'). The kernel must exceed the smaller side of the largest LED
+    gamma : the camera's tone-curve gamma (its calibration, ``GAMMA``): the weighted
+        centroid weights pixels by grey^gamma, i.e. linear exposure; 1 = by grey (a
+        linear sensor)
 
     Returns a ``DetectionResult``; a frame without LEDs gives no blobs.
     """
-    _check_rule(threshold_rule)
     img = _check_image(image)
-    k = fit_kernel_px(img, default_kernel_px(img.shape), min_contrast) if kernel_px is None else int(kernel_px)
+    k = _kernel(img, options)
     no_bg = _subtract_background(img, k)
-    threshold, bias = _threshold(_histogram(no_bg), min_contrast, noise_sigmas, threshold_rule)
+    threshold, bias = _threshold(_histogram(no_bg), options.min_contrast, options.noise_sigmas, options.threshold_rule)
     if threshold is None:
         return DetectionResult((), (), None, k)
     binary = (no_bg > threshold).view(np.uint8)
     _, labels, stats, _ = cv2.connectedComponentsWithStats(binary, connectivity=8)
     blobs: list[Blob] = []
     rejected: list = []
-    _measure(labels, stats, no_bg, img, (0, 0), img.shape, min_pixels, bias, gamma, blobs, rejected)
+    _measure(labels, stats, no_bg, img, (0, 0), img.shape, options.min_pixels, bias, gamma, blobs, rejected)
     return DetectionResult(tuple(blobs), tuple(rejected), threshold, k)
 
 
@@ -506,22 +507,13 @@ def _blobs_from_full(img, no_bg, threshold, bias, gamma, factor, min_pixels):
     return blobs, rejected
 
 
-def detect_leds_fast(
-    image: np.ndarray,
-    min_pixels: int = DetectOptions.min_pixels,
-    kernel_px: int | None = DetectOptions.kernel_px,
-    min_contrast: float = DetectOptions.min_contrast,
-    noise_sigmas: float = DetectOptions.noise_sigmas,
-    threshold_rule: str = DetectOptions.threshold_rule,
-    gamma: float = 2.2,
-    factor: int = DetectOptions.factor,
-) -> DetectionResult:
+def detect_leds_fast(image: np.ndarray, options: DetectOptions = DetectOptions(), gamma: float = GAMMA) -> DetectionResult:
     """Algorithm 2, exactly (same threshold, blobs and centroids as ``detect_leds``),
     with the search on a small frame and the measurement at full size.
 
-    1. Max-pool the frame by ``factor`` and open it (kernel / factor); every component
-       above that small frame's noise floor is a candidate; its box ("core", one small
-       pixel of margin) is merged with any core it overlaps or touches.
+    1. Max-pool the frame by ``options.factor`` and open it (kernel / factor); every
+       component above that small frame's noise floor is a candidate; its box ("core",
+       one small pixel of margin) is merged with any core it overlaps or touches.
     2. Around each core, a full-resolution window padded by the kernel: the opening
        inside the core is then exactly the whole frame's (steps 1-2), and so is the
        core's no_bg histogram.
@@ -531,36 +523,34 @@ def detect_leds_fast(
        frame's histogram -- hence Algorithm 2's threshold and noise bias -- is exact.
        Step 5 then runs in each core (all LED pixels are in the cores).
     4. Otherwise (a noisy or uneven background outside the cores, a frame whose size
-       is not a multiple of ``factor``): no_bg of the whole frame as Algorithm 2
+       is not a multiple of the factor): no_bg of the whole frame as Algorithm 2
        computes it, its histogram, and step 5 one group of LED cells at a time (no
        full-frame labelling, Algorithm 2's costliest step).
 
-    Same arguments as ``detect_leds``, plus ``factor`` (1, 2, 4 or 8). Cost per
+    Same arguments as ``detect_leds``; ``options.factor`` (1, 2, 4 or 8) too. Cost per
     3600 x 2400 frame on this 2-core machine: ~7 ms in case 3 (the renderer's frames,
     flat night background), ~25 ms in case 4 (Algorithm 2: ~60 ms, most of it the
     full-frame labelling). The full-frame opening alone is ~12-14 ms, and on a noisy
     background no_bg is not 0 anywhere in particular, so case 4 cannot be exact for
     less (``python tests/test_detect.py`` for wall times).
     """
-    _check_rule(threshold_rule)
-    if factor not in FACTORS:
-        raise ValueError(f"factor must be 1, 2, 4 or 8, got {factor}")
     img = _check_image(image)
     H, W = img.shape
-    k = fit_kernel_px(img, default_kernel_px(img.shape), min_contrast) if kernel_px is None else int(kernel_px)
+    o, factor = options, options.factor
+    k = _kernel(img, o)
     if H % factor or W % factor or H < 3 * factor or W < 3 * factor:
-        return _detect_exact_histogram(img, k, min_pixels, min_contrast, noise_sigmas, threshold_rule, gamma, factor)
+        return _detect_exact_histogram(img, k, o, gamma)
     # routing only (both branches are exact): a noisy or uneven background, where
     # step 3's certificate would fail, shows on a sparse sample of the frame
     sample = img[::8, ::8]
     if 4 * np.count_nonzero(sample > sample.min()) > sample.size:
-        return _detect_exact_histogram(img, k, min_pixels, min_contrast, noise_sigmas, threshold_rule, gamma, factor)
+        return _detect_exact_histogram(img, k, o, gamma)
     small = _max_pool(img, factor)
     gmin = int(img.min())
     no_bg_small = _subtract_background(small, max(3, (k // factor) | 1))
     hist_small = _histogram(no_bg_small)
     # candidates: anything above the small frame's noise floor; outer-contour boxes
-    candidate_level = max(_noise_floor(hist_small, noise_sigmas)[1], float(min_contrast))
+    candidate_level = max(_noise_floor(hist_small, o.noise_sigmas)[1], float(o.min_contrast))
     binary = (no_bg_small > candidate_level).view(np.uint8)
     contours, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     cores = []
@@ -574,16 +564,16 @@ def detect_leds_fast(
     for r0, r1, c0, c1 in cores:
         rest[r0 // factor : r1 // factor, c0 // factor : c1 // factor] = gmin
     if int(rest.max()) > gmin:
-        return _detect_exact_histogram(img, k, min_pixels, min_contrast, noise_sigmas, threshold_rule, gamma, factor)
+        return _detect_exact_histogram(img, k, o, gamma)
     windows = [_core_no_bg(img, core, k) for core in cores]
     hist = np.zeros(256)
     for no_bg, (D0, E0), (r0, r1, c0, c1), _ in windows:
         hist += _histogram(np.ascontiguousarray(no_bg[r0 - D0 : r1 - D0, c0 - E0 : c1 - E0]))
     hist[0] += H * W - hist.sum()  # the rest of the frame: no_bg = 0 exactly
-    threshold, bias = _threshold(hist, min_contrast, noise_sigmas, threshold_rule)
+    threshold, bias = _threshold(hist, o.min_contrast, o.noise_sigmas, o.threshold_rule)
     if threshold is None:
         return DetectionResult((), (), None, k)
-    blobs, rejected = _label_cores(img, windows, threshold, bias, gamma, min_pixels)
+    blobs, rejected = _label_cores(img, windows, threshold, bias, gamma, o.min_pixels)
     return DetectionResult(tuple(blobs), tuple(rejected), threshold, k)
 
 
@@ -752,7 +742,7 @@ def _fitted_kernel(img: np.ndarray, cell_max: np.ndarray, min_contrast: float) -
     return fit_kernel_px(img, k, min_contrast)
 
 
-def detect_sampled(image: np.ndarray, options: DetectOptions = DetectOptions(), gamma: float = 2.2) -> DetectionResult:
+def detect_sampled(image: np.ndarray, options: DetectOptions = DetectOptions(), gamma: float = GAMMA) -> DetectionResult:
     """The real-time detector: Algorithm 2's blobs and centroids without a full-frame
     opening (``DetectOptions.sampled``; the noise rule only).
 
@@ -786,7 +776,7 @@ def detect_sampled(image: np.ndarray, options: DetectOptions = DetectOptions(), 
 
 
 def detect_tracked(image: np.ndarray, regions, last: DetectionResult, options: DetectOptions = DetectOptions(),
-                   gamma: float = 2.2) -> DetectionResult | None:
+                   gamma: float = GAMMA) -> DetectionResult | None:
     """The tracked mode: the blobs inside ``regions`` (boxes (r0, r1, c0, c1), half-open
     [px]: where the caller predicts its lamps) with the threshold, noise bias and kernel
     of ``last`` (a full ``detect_sampled`` of the same camera), without touching the rest
@@ -814,24 +804,23 @@ def detect_tracked(image: np.ndarray, regions, last: DetectionResult, options: D
     return DetectionResult(tuple(blobs), tuple(rejected), threshold, k, last.bias)
 
 
-def _detect_exact_histogram(img, k, min_pixels, min_contrast, noise_sigmas, threshold_rule, gamma, factor) -> DetectionResult:
+def _detect_exact_histogram(img, k: int, o: DetectOptions, gamma: float) -> DetectionResult:
     """Step 4 of ``detect_leds_fast``: Algorithm 2's steps 1-4 on the whole frame,
     step 5 per group of LED cells. The opening as erode then dilate (what
     cv2.morphologyEx does, same borders, same result; ~30 % faster called directly)."""
     square = cv2.getStructuringElement(cv2.MORPH_RECT, (k, k))
     no_bg = cv2.subtract(img, cv2.dilate(cv2.erode(img, square), square))
-    threshold, bias = _threshold(_histogram(no_bg), min_contrast, noise_sigmas, threshold_rule)
+    threshold, bias = _threshold(_histogram(no_bg), o.min_contrast, o.noise_sigmas, o.threshold_rule)
     if threshold is None:
         return DetectionResult((), (), None, k)
-    blobs, rejected = _blobs_from_full(img, no_bg, threshold, bias, gamma, factor, min_pixels)
+    blobs, rejected = _blobs_from_full(img, no_bg, threshold, bias, gamma, o.factor, o.min_pixels)
     return DetectionResult(tuple(blobs), tuple(rejected), threshold, k)
 
 
-def detect(image: np.ndarray, options: DetectOptions = DetectOptions(), gamma: float = 2.2) -> DetectionResult:
+def detect(image: np.ndarray, options: DetectOptions = DetectOptions(), gamma: float = GAMMA) -> DetectionResult:
     """The receiver's detector: ``detect_sampled`` (``options.sampled`` and the noise
     rule) or ``detect_leds_fast`` (Algorithm 2 to the bit) with ``options``; ``gamma``
     is the camera's (``CameraIntrinsics.gamma``)."""
     if options.sampled and options.threshold_rule == "noise":
         return detect_sampled(image, options, gamma)
-    return detect_leds_fast(image, options.min_pixels, options.kernel_px, options.min_contrast, options.noise_sigmas,
-                            options.threshold_rule, gamma, options.factor)
+    return detect_leds_fast(image, options, gamma)

@@ -14,6 +14,7 @@ import pytest
 
 from positioning.detect import (
     RECOMMENDED_CENTROID,
+    DetectOptions,
     default_kernel_px,
     detect_leds,
     detect_leds_fast,
@@ -93,6 +94,7 @@ def uneven(shape, level=25.0, amplitude=40.0):
 
 SHAPE = (600, 900)
 KERNEL = 75  # the full-resolution default; small test frames would get 19 px by default
+AT_KERNEL = DetectOptions(kernel_px=KERNEL)  # the detectors' options with that window
 
 
 def test_default_kernel():
@@ -105,7 +107,7 @@ def test_centroid_of_drawn_quads():
     rng = np.random.default_rng(1)
     quads = lamp_quads(rng, 12, SHAPE)
     img = draw(SHAPE, quads, rng=rng)
-    res = detect_leds(img, kernel_px=KERNEL, gamma=LINEAR)
+    res = detect_leds(img, AT_KERNEL, LINEAR)
     assert len(res.blobs) == 12 and res.rejected == ()
     truth = [centroid(q) for q in quads]
     weighted = np.linalg.norm(match(res.blobs, truth), axis=1)
@@ -123,7 +125,7 @@ def test_weighted_centroid_is_the_better_one():
     errs_w, errs_b = [], []
     for _ in range(4):
         quads = lamp_quads(rng, 12, SHAPE, half_h=(1.5, 4.0))
-        res = detect_leds(draw(SHAPE, quads, rng=rng), kernel_px=KERNEL, gamma=LINEAR)
+        res = detect_leds(draw(SHAPE, quads, rng=rng), AT_KERNEL, LINEAR)
         truth = [centroid(q) for q in quads]
         errs_w += list(np.linalg.norm(match(res.blobs, truth), axis=1))
         errs_b += list(np.linalg.norm(match(res.blobs, truth, "centroid_px"), axis=1))
@@ -138,7 +140,7 @@ def test_weighted_centroid_is_the_better_one():
 def test_blob_fields():
     rect = [(100.0 - 0.5, 50.0 - 0.5), (130.0 - 0.5, 50.0 - 0.5), (130.0 - 0.5, 60.0 - 0.5), (100.0 - 0.5, 60.0 - 0.5)]
     img = draw(SHAPE, [rect], value=200.0, noise=0.0)  # covers columns 100..129, rows 50..59
-    (b,) = detect_leds(img, kernel_px=KERNEL, gamma=LINEAR).blobs
+    (b,) = detect_leds(img, AT_KERNEL, LINEAR).blobs
     assert b.rows == (50, 59) and b.cols == (100, 129) and b.pixel_count == 300
     assert np.allclose(b.centroid_px, (114.5, 54.5)) and np.allclose(b.centroid_weighted_px, (114.5, 54.5))
     assert b.peak == 210
@@ -151,7 +153,7 @@ def test_row_profile_shows_stripes():
     bg = np.full(SHAPE, 10.0)
     img = draw(SHAPE, [], background=bg, noise=0.5)
     img[200:240, 300:340] = np.where((np.arange(40) // 4) % 2 == 0, 230, 120)[:, None]
-    (b,) = detect_leds(img, kernel_px=KERNEL, gamma=LINEAR).blobs
+    (b,) = detect_leds(img, AT_KERNEL, LINEAR).blobs
     on = b.row_profile[(np.arange(40) // 4) % 2 == 0]
     off = b.row_profile[(np.arange(40) // 4) % 2 == 1]
     assert np.all(on > 200) and np.all((off > 90) & (off < 130))
@@ -164,7 +166,7 @@ def test_saturated_lamp():
     symmetric = [(200.3, 100.2), (240.7, 100.2), (240.7, 112.8), (200.3, 112.8)]
     asymmetric = [(300.3, 300.2), (340.7, 300.2), (340.7, 312.9), (300.3, 312.9)]
     img = draw(SHAPE, [symmetric, asymmetric], value=600.0)  # clipped at 255
-    res = detect_leds(img, kernel_px=KERNEL, gamma=LINEAR)
+    res = detect_leds(img, AT_KERNEL, LINEAR)
     assert [b.peak for b in res.blobs] == [255, 255]
     assert np.linalg.norm(match(res.blobs, [centroid(symmetric)])) < 0.05
     for attr in ("centroid_weighted_px", "centroid_px"):
@@ -180,7 +182,7 @@ def test_edge_and_small_blobs_rejected():
     ]
     img = draw(SHAPE, quads, noise=0.5)
     for detect in (detect_leds, detect_leds_fast):
-        res = detect(img, kernel_px=KERNEL)
+        res = detect(img, AT_KERNEL)
         assert len(res.blobs) == 1 and abs(res.blobs[0].centroid_weighted_px[0] - 510.0) < 0.05
         reasons = sorted(r for r, _ in res.rejected)
         assert reasons == ["edge", "edge", "small"]
@@ -194,7 +196,7 @@ def test_frame_without_leds_gives_nothing(noise, background):
     bg = uneven(SHAPE) if background is None else background
     img = draw(SHAPE, [], background=bg, noise=noise, rng=np.random.default_rng(4))
     for detect in (detect_leds, detect_leds_fast):
-        res = detect(img, kernel_px=KERNEL)
+        res = detect(img, AT_KERNEL)
         assert res.blobs == () and res.rejected == ()
 
 
@@ -203,7 +205,7 @@ def test_noisy_uneven_background_only_the_leds():
     quads = lamp_quads(rng, 10, SHAPE)
     img = draw(SHAPE, quads, value=150.0, background=uneven(SHAPE), noise=3.0, rng=rng)
     for detect in (detect_leds, detect_leds_fast):
-        res = detect(img, kernel_px=KERNEL)
+        res = detect(img, AT_KERNEL)
         assert len(res.blobs) == 10 and res.rejected == ()
         err = np.linalg.norm(match(res.blobs, [centroid(q) for q in quads]), axis=1)
         assert err.max() < 0.1  # 3 grey noise on a 150 grey lamp, and a curved background
@@ -215,7 +217,7 @@ def test_fast_path_factors_and_odd_sizes(factor):
     rng = np.random.default_rng(8)
     quads = lamp_quads(rng, 8, shape)
     img = draw(shape, quads, value=150.0, background=uneven(shape), noise=2.0, rng=rng)
-    full, fast = detect_leds(img, kernel_px=KERNEL, gamma=LINEAR), detect_leds_fast(img, kernel_px=KERNEL, gamma=LINEAR, factor=factor)
+    full, fast = detect_leds(img, AT_KERNEL, LINEAR), detect_leds_fast(img, DetectOptions(kernel_px=KERNEL, factor=factor), LINEAR)
     assert len(fast.blobs) == len(full.blobs) == 8
     d = match(fast.blobs, [b.centroid_weighted_px for b in full.blobs])
     assert np.abs(d).max() < 0.05
@@ -227,8 +229,8 @@ def test_lamp_wider_than_the_kernel_needs_a_larger_kernel():
     wide = [(100.0, 100.0), (160.0, 100.0), (160.0, 120.0), (100.0, 120.0)]
     big = [(400.0, 300.0), (440.0, 300.0), (440.0, 340.0), (400.0, 340.0)]
     img = draw(SHAPE, [wide, big], noise=0.5)
-    assert len(detect_leds(img, kernel_px=21).blobs) == 1
-    assert len(detect_leds(img, kernel_px=45).blobs) == 2
+    assert len(detect_leds(img, DetectOptions(kernel_px=21)).blobs) == 1
+    assert len(detect_leds(img, DetectOptions(kernel_px=45)).blobs) == 2
 
 
 def test_blooming_disc_wider_than_the_default_kernel_is_one_blob():
@@ -242,7 +244,7 @@ def test_blooming_disc_wider_than_the_default_kernel_is_one_blob():
     r = np.hypot(xx - cu, yy - cv)
     img = np.clip(5.0 + 400.0 * np.exp(-0.5 * (np.maximum(r - 90.0, 0.0) / 20.0) ** 2), 0, 255).astype(np.uint8)
     k0 = default_kernel_px(img.shape)
-    fixed = detect_leds(img, kernel_px=k0)
+    fixed = detect_leds(img, DetectOptions(kernel_px=k0))
     assert len(fixed.blobs) != 1 or np.hypot(*np.subtract(fixed.blobs[0].pixel, (cu, cv))) > 1.0
     k = fit_kernel_px(img, k0)
     assert k > 1.0 * 2 * 90 and k % 2 == 1  # wider than the saturated disc (its smaller side)
@@ -353,9 +355,9 @@ def test_fast_path_is_exactly_algorithm_2_on_random_frames():
     worst = {"centroid_px": 0.0, "centroid_weighted_px": 0.0}
     blobs = 0
     for img, kw in frames:
-        full = detect_leds(img, **kw)
+        full = detect_leds(img, DetectOptions(**kw))
         for factor in (4, 2):
-            fast = detect_leds_fast(img, factor=factor, **kw)
+            fast = detect_leds_fast(img, DetectOptions(factor=factor, **kw))
             d = _same_detection(full, fast)
             worst = {a: max(worst[a], d[a]) for a in worst}
         blobs += len(full.blobs)
@@ -369,7 +371,7 @@ def test_bad_input():
     with pytest.raises(ValueError, match="uint8"):
         detect_leds(np.zeros((10, 10), np.float32))
     with pytest.raises(ValueError, match="factor"):
-        detect_leds_fast(np.zeros((10, 10), np.uint8), factor=3)
+        DetectOptions(factor=3)
 
 
 def _benchmark(repeats: int = 10) -> None:
@@ -418,11 +420,11 @@ def test_thin_dim_lamp_is_a_blob_beside_a_bright_one():
     thin = [(300.2, 250.3), (308.4, 250.3), (308.4, 250.7), (300.2, 250.7)]  # 0.4 px tall, within row 250
     img = draw(SHAPE, [near], value=400.0, background=3.0, noise=1.0)
     img = np.maximum(img, draw(SHAPE, [thin], value=100.0, background=3.0, noise=0.0))
-    blobs = detect_leds(img, kernel_px=KERNEL, gamma=LINEAR).blobs
+    blobs = detect_leds(img, AT_KERNEL, LINEAR).blobs
     (b,) = [x for x in blobs if x.cols[0] > 250]
     assert b.pixel_count >= MIN_BLOB_PIXELS and b.rows[1] - b.rows[0] <= 1
     assert abs(b.pixel[0] - 304.3) < 0.2 and abs(b.pixel[1] - 250.5) < 0.3  # grey-weighted, as drawn
-    otsu = detect_leds(img, kernel_px=KERNEL, gamma=LINEAR, threshold_rule="otsu").blobs
+    otsu = detect_leds(img, DetectOptions(kernel_px=KERNEL, threshold_rule="otsu"), LINEAR).blobs
     assert len(otsu) == 1 and otsu[0].cols[0] < 250
 
 
@@ -452,12 +454,12 @@ def test_sampled_detector_is_algorithm_2_where_its_noise_floor_is():
     """``detect_sampled`` (the receiver's real-time path) on the random frames: wherever
     its sampled noise floor equals the whole frame's (every frame here), the same
     threshold, blobs, rejections and centroids as Algorithm 2 (to 1e-9 px)."""
-    from positioning.detect import DetectOptions, detect_sampled
+    from positioning.detect import detect_sampled
 
     worst, blobs = 0.0, 0
     for img in _random_frames(np.random.default_rng(12)):
-        full = detect_leds(img, kernel_px=KERNEL)
-        fast = detect_sampled(img, DetectOptions(kernel_px=KERNEL))
+        full = detect_leds(img, AT_KERNEL)
+        fast = detect_sampled(img, AT_KERNEL)
         d = _same_detection(full, fast)
         worst = max(worst, *d.values())
         blobs += len(full.blobs)
@@ -476,7 +478,7 @@ def test_sampled_detector_on_the_physical_camera():
     from drive_sim.world import vlc
     from drive_sim.world import scenario as scenario_mod
     from drive_sim.world.road import build_world
-    from positioning.detect import DetectOptions, detect_sampled
+    from positioning.detect import detect_sampled
 
     sc = scenario_mod.load(Path(__file__).resolve().parents[1] / "scenarios" / "default.toml").replace(
         drive__source="straight", drive__lane_changes=(), drive__duration_s=None, drive__frames=2)
@@ -517,12 +519,12 @@ def test_tracked_mode_measures_the_predicted_lamps_as_the_whole_frame_does():
     """``detect_tracked`` around where the lamps are (here: each full-frame blob's box
     grown by 20 px) finds exactly those blobs, to the bit; a region that cuts a lamp
     makes it ask for the whole frame (None), never a truncated blob."""
-    from positioning.detect import DetectOptions, detect_sampled, detect_tracked
+    from positioning.detect import detect_sampled, detect_tracked
 
     rng = np.random.default_rng(5)
     quads = lamp_quads(rng, 9, SHAPE, half_h=(2.0, 8.0))
     img = draw(SHAPE, quads, value=150.0, background=3.0, noise=2.0, rng=rng)
-    o = DetectOptions(kernel_px=KERNEL)
+    o = AT_KERNEL
     full = detect_sampled(img, o)
     assert len(full.blobs) == 9
     regions = [(b.rows[0] - 20, b.rows[1] + 21, b.cols[0] - 20, b.cols[1] + 21) for b in full.blobs[:5]]

@@ -12,7 +12,7 @@ from drive_sim.world import vlc
 from drive_sim.world import scenario as scenario_mod
 from drive_sim.world.road import build_world
 from positioning.vlc.scheme import IdScheme
-from positioning.detect import detect_leds_fast
+from positioning.detect import DetectOptions, detect_leds_fast
 from positioning.vlc import stripes
 from positioning.vlc.packet import ManchesterPacket, crc8
 
@@ -96,7 +96,7 @@ def _one_lamp(distance_m: float, exposure_s: float, chip_s: float, frames: int, 
     for k in range(frames):
         t_frame = k * sc.drive.frame_interval_s
         img = renderer.render(world.trajectory, t_frame, k, waveforms)["cam1"]
-        blobs = detect_leds_fast(img, kernel_px=81).blobs  # a kernel wider than the 30-row face
+        blobs = detect_leds_fast(img, DetectOptions(kernel_px=81)).blobs  # a kernel wider than the 30-row face
         assert len(blobs) == 1  # the stripes never split the face (off chips at 0.2)
         b = blobs[0]
         rows.append(b.rows[1] - b.rows[0] + 1)
