@@ -67,8 +67,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from positioning import compensation, geometry
-from positioning.camera import Rig, pinhole
+from positioning import compensation, geometry, reprojection
+from positioning.camera import Rig
 from positioning.lamps import LampMap
 from positioning.records import Fix, ObservationFrame, SolveFailure
 
@@ -383,7 +383,8 @@ def _fix(
     max_anisotropy: float,
     max_rms_px: float,
 ) -> Fix | SolveFailure:
-    """Vehicle pose from P (camera ``ref`` at the frame start) and its reprojection;
+    """Vehicle pose from P (camera ``ref`` at the frame start) and its reprojection
+    (``positioning.reprojection.finish``): ``degenerate`` when a lamp is behind a camera,
     ``high_residual`` when the RMS over every detection of the lamps used exceeds
     ``max_rms_px`` (math.inf: no gate, as the paper reports every solve)."""
     cam1 = rig.cameras[ref]
@@ -399,31 +400,13 @@ def _fix(
     R_wv, t_wv = R_cw.T @ ra.R_cv[ref], R_cw.T @ ra.t_cv[ref] + C  # world_from_vehicle = world_from_c1 c1_from_vehicle
     ids = np.unique(used.lamp_id)
     check = np.flatnonzero((all_obs.lamp_id[:, None] == ids).any(axis=1))  # every detection of those lamps
-    cam = all_obs.camera[check]
-    X = all_obs.lamp_m[check] - all_obs.dc[check]  # Lemma 1: seen from C_j + dc is seen as X - dc from the start pose
-    R_jw, t_jw = ra.R_cv @ R_wv.T, ra.R_cv @ (-R_wv.T @ t_wv) + ra.t_cv  # camera_from_world of each camera
-    p_cam = np.einsum("nij,nj->ni", R_jw[cam], X) + t_jw[cam]
-    behind = np.flatnonzero(p_cam[:, 2] <= 0)
-    if len(behind):
-        k = check[behind[0]]
-        return SolveFailure(solver, "degenerate", f"solution puts lamp {all_obs.lamp_id[k]} behind camera "
-                                                  f"{rig.cameras[all_obs.camera[k]].name}")
-    uv = pinhole(p_cam[:, :2], p_cam[:, 2:], ra.f[cam], ra.c[cam])
-    e = (uv - all_obs.pixel[check]).ravel()
-    rms = math.sqrt(float(e @ e) / len(check))
-    if rms > max_rms_px:
-        return SolveFailure(solver, "high_residual", (
-            f"reprojection RMS {rms:.3g} px > {max_rms_px:g} px over the lamps used"))
-    return Fix(
-        solver=solver,
-        position_m=t_wv,
-        rotation=R_wv,
-        heading_rad=geometry.heading_of(R_wv),
-        reprojection_rms_px=rms,
-        velocity_mps=None if velocity is None else velocity.copy(),
-        lamps_used=tuple(int(i) for i in ids),
-        n_observations=len(used),
-    )
+    # Lemma 1: seen from C_j + dc is seen as X - dc from the start pose
+    return reprojection.finish(
+        solver, rig, all_obs.camera[check], all_obs.lamp_m[check] - all_obs.dc[check], all_obs.pixel[check],
+        R_wv, t_wv, max_rms_px, "the lamps used", velocity_mps=velocity, lamps_used=ids, n_observations=len(used),
+        behind_kind="degenerate",
+        behind_reason=lambda k: (f"solution puts lamp {all_obs.lamp_id[check[k]]} behind camera "
+                                 f"{rig.cameras[all_obs.camera[check[k]]].name}"))
 
 
 def _solve(solver: str, used: _Obs, rig, ref, all_obs, velocity, max_anisotropy,

@@ -18,13 +18,12 @@ rig frame = the vehicle frame), so its answer rig_from_world is the vehicle pose
 from __future__ import annotations
 
 import functools
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from positioning import compensation, geometry
-from positioning.camera import Rig, pinhole
+from positioning import compensation, reprojection
+from positioning.camera import Rig
 from positioning.lamps import LampMap
 from positioning.records import Fix, ObservationFrame, SolveFailure
 
@@ -147,24 +146,8 @@ def solve_poselib(frame: ObservationFrame, rig: Rig, lamps: LampMap, options: Po
     if n_in < o.min_inliers:
         return SolveFailure(name, "no_consensus", f"{n_in} of {n_obs} observations are PoseLib inliers "
                                                   f"(need {o.min_inliers})")
-    c = cam[inl]
-    p_cam = np.einsum("nij,nj->ni", ra.R_cv[c], pts3[inl] @ R_vw.T + t_vw) + ra.t_cv[c]
-    if not np.all(p_cam[:, 2] > 0):
-        return SolveFailure(name, "no_convergence", "solution puts lamps behind a camera")
-    e = (pinhole(p_cam[:, :2], p_cam[:, 2:], ra.f[c], ra.c[c]) - uv[inl]).ravel()
-    rms = math.sqrt(float(e @ e) / n_in)
-    if rms > o.max_rms_px:
-        return SolveFailure(name, "high_residual", f"reprojection RMS {rms:.3g} px > {o.max_rms_px:g} px over {n_in} inliers")
     R = R_vw.T  # world_from_vehicle
-    return Fix(
-        solver=name,
-        position_m=-R @ t_vw,
-        rotation=R,
-        heading_rad=geometry.heading_of(R),
-        reprojection_rms_px=rms,
-        velocity_mps=None if velocity is None else velocity.copy(),
-        yaw_rate_rps=yaw_rate if o.compensation else None,
-        lamps_used=tuple(sorted({keep[i].lamp_id for i in inl})),
-        n_observations=n_in,
-        n_rejected=n_obs - n_in,
-    )
+    return reprojection.finish(
+        name, rig, cam[inl], pts3[inl], uv[inl], R, -R @ t_vw, o.max_rms_px, f"{n_in} inliers",
+        velocity_mps=velocity, lamps_used=[keep[i].lamp_id for i in inl], n_observations=n_in,
+        yaw_rate_rps=yaw_rate if o.compensation else None, n_rejected=n_obs - n_in)

@@ -81,7 +81,7 @@ import cv2
 import numpy as np
 from scipy.optimize import least_squares, leastsq
 
-from positioning import compensation, geometry
+from positioning import compensation, geometry, reprojection
 from positioning.camera import Rig, pinhole
 from positioning.lamps import LampMap
 from positioning.records import Fix, ObservationFrame, SolveFailure
@@ -731,13 +731,10 @@ class _RigProblem:
         r, z, J = at.residuals(pr, sub), pr.pc[:, 2], at.jacobian(x, pr, sub)
         if with_ds:
             Js, J = J[:, 6], np.delete(J, 6, axis=1)
-        r_px = r[: 2 * len(z)]
-        rms = math.sqrt(float(r_px @ r_px) / len(z))
-        if not np.all(z > 0):
-            return SolveFailure(name, "no_convergence", "solution puts lamps behind a camera")
-        if rms > o.max_rms_px:
-            return SolveFailure(name, "high_residual", f"reprojection RMS {rms:.3g} px > {o.max_rms_px:g} px "
-                                                       f"over {len(idx)} observations")
+        rms = reprojection.gate(name, reprojection.Reprojection(z, r[: 2 * len(z)]), o.max_rms_px,
+                                f"{len(idx)} observations")
+        if isinstance(rms, SolveFailure):
+            return rms
         JtJ = J.T @ J
         try:
             cov = o.pixel_noise_px**2 * np.linalg.inv(JtJ)  # sigma^2 (J'J)^-1
@@ -774,17 +771,10 @@ class _RigProblem:
             return SolveFailure(name, "degenerate", f"position std {pos_std.max():.3g} m > {o.max_position_std_m:g} m: "
                                                     "geometry too weak")
         v_used = model.velocity_of(h.R, h.speed_mps) if o.compensation else None
-        return Fix(
-            solver=name,
-            position_m=h.p,
-            rotation=h.R,
-            heading_rad=geometry.heading_of(h.R),
-            reprojection_rms_px=rms,
+        return reprojection.pose_fix(
+            name, h.R, h.p, rms, v_used, lamps_in, len(idx),
             covariance=cov[:6, :6],
-            velocity_mps=None if v_used is None else np.asarray(v_used, dtype=float).copy(),
             yaw_rate_rps=float(h.yaw_rate_rps) if o.compensation else None,
-            lamps_used=tuple(int(i) for i in lamps_in),
-            n_observations=len(idx),
             n_rejected=self.n_obs - len(idx),
             speed_mps=float(h.speed_mps) if dx_ds is not None else None,
             speed_sensitivity=None if dx_ds is None else np.asarray(dx_ds[:6], dtype=float),

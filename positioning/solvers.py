@@ -32,7 +32,9 @@ Add a solver
    ``solve_NAME(frame, rig, lamps, options, name) -> Fix | SolveFailure``: take the
    motion during readout from ``positioning.compensation``, return a ``SolveFailure``
    with a kind from ``records.FAILURE_KINDS`` whenever it cannot solve (never a garbage
-   position), fill ``Fix.lamps_used`` and ``n_observations``.
+   position), fill ``Fix.lamps_used`` and ``n_observations``. End the solve with
+   ``positioning.reprojection.finish`` (the pose's reprojection through the rig, the
+   ``max_rms_px`` gate and the ``Fix``), or its parts ``gate`` and ``pose_fix``.
 2. Register it below with ``_register(SolverSpec(...))``: name, family, one-line
    summary, default options, needs, and ``requires`` if it has an optional import.
 3. It is now selectable in scenarios (``[positioning] solvers``), ``drive-sim solve
