@@ -63,6 +63,7 @@ the top-left pixel.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import cv2
@@ -316,16 +317,13 @@ def _threshold(hist: np.ndarray, min_contrast: float, noise_sigmas: float, rule:
     return max(otsu, floor, float(min_contrast)), med
 
 
-_POWERS: dict[float, np.ndarray] = {}
-
-
+@functools.cache
 def _powers(gamma: float) -> np.ndarray:
-    """g ** gamma for the integer levels 0..510 (float64), cached: a table look-up gives
-    the same doubles as numpy's power of each level (the levels of ``_measure``'s
-    weights are integers when the noise bias is)."""
-    table = _POWERS.get(gamma)
-    if table is None:
-        table = _POWERS[gamma] = np.arange(511, dtype=np.float64) ** gamma
+    """g ** gamma for the integer levels 0..510 (float64, read-only), once per gamma: a
+    table look-up gives the same doubles as numpy's power of each level (the levels of
+    ``_measure``'s weights are integers when the noise bias is)."""
+    table = np.arange(511, dtype=np.float64) ** gamma
+    table.flags.writeable = False
     return table
 
 
