@@ -7,6 +7,7 @@ the paper's), so the bands below are in quick-sweep centimetres; each bound says
 
 from __future__ import annotations
 
+import json
 import shutil
 
 import numpy as np
@@ -131,6 +132,36 @@ def test_pool_and_dask_give_identical_csvs(speed_pool, tmp_path):
     assert meta["executor"].startswith("tcp://")
     for name in ("samples.csv", "summary.csv"):
         assert (tmp_path / name).read_bytes() == (pool_out / name).read_bytes(), name
+
+
+def test_task_store_keeps_the_records_bit_for_bit(tmp_path):
+    task = sweep.build_tasks(sweep.spec("speed"), quick=True)[0]
+    row = sweep.FrameSample(sweep="speed", variant="v", value=50.0, repeat=1, frame=3, position_y_m=0.1 + 0.2,
+                            solver="rig", compensated="yes", failure="", error_x_m=float("nan"), error_y_m=1e-17,
+                            error_z_m=-0.0, error_m=float("inf"), crlb_per_px_m=1 / 3)
+    store = sweep.TaskStore(tmp_path)
+    store.save(task, sweep.TaskResult([row], [(0.5, -0.25)]))
+    back = store.load(task)
+    assert repr(back.rows) == repr([row]) and back.centroid_errors_px == [(0.5, -0.25)]  # (NaN != NaN: by repr)
+    # the row of samples.csv: the same fields, the bound at the point's noise
+    sample = row.at_noise(0.3)
+    same = [c for c in sweep.SAMPLE_COLUMNS if c != "crlb_m"]
+    assert repr([getattr(sample, c) for c in same]) == repr([getattr(row, c) for c in same])
+    assert sample.crlb_m == 0.3 * (1 / 3) and sample.frame == 3 and sample.solver == "rig"
+    # a file of the older form (rows as lists, by position) is a task not done
+    path = next(tmp_path.glob("*.json"))
+    path.write_text(json.dumps({"task": "", "rows": [[1, 2]], "centroid_errors_px": []}))
+    assert store.load(task) is None
+
+
+def test_samples_csv_columns_are_the_records_fields(tmp_path):
+    row = sweep.FrameSample(sweep="speed", variant="v", value=1.0, repeat=0, frame=7, position_y_m=2.5, solver="dlt",
+                            compensated="no", failure="degenerate", error_x_m=float("nan"), error_y_m=float("nan"),
+                            error_z_m=float("nan"), error_m=float("nan"), crlb_per_px_m=0.5).at_noise(0.2)
+    sweep.write_csv(tmp_path / "s.csv", sweep.SAMPLE_COLUMNS, [row])
+    header, line = (tmp_path / "s.csv").read_text().splitlines()
+    assert header.split(",") == list(sweep.SAMPLE_COLUMNS)
+    assert line == "speed,v,1.0,0,7,2.5,dlt,no,degenerate,nan,nan,nan,nan,0.1"
 
 
 def test_crlb_matches_monte_carlo_of_the_rig_solver():

@@ -112,11 +112,54 @@ class Task:
         return self.frame_stop - self.frame_start
 
 
+@dataclass(frozen=True)
+class _SolverFrame:
+    """What a row of ``samples.csv`` says of one solver on one frame (SAMPLE_COLUMNS but
+    the bound): errors NaN and ``failure`` set where the solver gave no fix."""
+
+    sweep: str
+    variant: str
+    value: float  # the swept parameter (its unit: the sweep's ``parameter``)
+    repeat: int
+    frame: int
+    position_y_m: float  # the true position along the road [m]
+    solver: str
+    compensated: str  # "yes" or "no"
+    failure: str  # the SolveFailure's kind, "not_initialised", or "" for a fix
+    error_x_m: float  # fix minus truth [m]
+    error_y_m: float
+    error_z_m: float
+    error_m: float  # its norm [m]
+
+
+@dataclass(frozen=True)
+class FrameSample(_SolverFrame):
+    """A task's row: the frame's CRLB per px of centroid noise, the noise being known
+    only once every task of the point has measured it."""
+
+    crlb_per_px_m: float  # the rig geometry's position bound at 1 px of centroid noise [m/px]
+
+    def at_noise(self, noise_px: float) -> "Sample":
+        """The row of ``samples.csv``: the bound at the point's measured noise."""
+        fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(_SolverFrame)}
+        return Sample(**fields, crlb_m=noise_px * self.crlb_per_px_m)
+
+
+@dataclass(frozen=True)
+class Sample(_SolverFrame):
+    """A row of ``samples.csv`` (SAMPLE_COLUMNS, in that order)."""
+
+    crlb_m: float  # the frame's CRLB at the point's measured centroid noise [m]
+
+
+assert tuple(f.name for f in dataclasses.fields(Sample)) == SAMPLE_COLUMNS
+
+
 @dataclass
 class TaskResult:
     """Rows of one task: per (frame, solver) samples, and the per-frame limit inputs."""
 
-    rows: list[tuple] = field(default_factory=list)  # SAMPLE_COLUMNS without crlb_m, with crlb per px last
+    rows: list[FrameSample] = field(default_factory=list)
     centroid_errors_px: list[tuple[float, float]] = field(default_factory=list)  # (du, dv) per detection
 
 
@@ -456,8 +499,10 @@ def run_task(task: Task) -> TaskResult:
             failure = result.kind if isinstance(result, SolveFailure) else ("not_initialised" if e is None else "")
             ex, ey, ez = (float("nan"),) * 3 if e is None else (float(e[0]), float(e[1]), float(e[2]))
             total = float("nan") if e is None else float(np.linalg.norm(e))
-            out.rows.append((task.sweep, p.variant, p.value, task.repeat, k, float(truth.position_m[1]), name,
-                             compensated[name], failure, ex, ey, ez, total, bound))
+            out.rows.append(FrameSample(
+                sweep=task.sweep, variant=p.variant, value=p.value, repeat=task.repeat, frame=k,
+                position_y_m=float(truth.position_m[1]), solver=name, compensated=compensated[name], failure=failure,
+                error_x_m=ex, error_y_m=ey, error_z_m=ez, error_m=total, crlb_per_px_m=bound))
     return out
 
 
@@ -478,8 +523,9 @@ class TaskStore:
     not at all) as each task finishes: a sweep interrupted and run again runs only the
     tasks without a file. A file is named by a hash of its task's fields, the point's
     whole scenario included, so a task that changed runs again; a change of the code
-    between the two runs is not seen (remove the folder to start afresh). Floats keep
-    every bit through JSON (``repr``; NaN and Infinity as Python writes them)."""
+    between the two runs is not seen (remove the folder to start afresh). A row is a JSON
+    object by field name (a file of another form is a task not done); floats keep every
+    bit through JSON (``repr``; NaN and Infinity as Python writes them)."""
 
     def __init__(self, folder: Path):
         self.folder = Path(folder)
@@ -491,15 +537,16 @@ class TaskStore:
         """The task's result if it finished in an earlier run, else None."""
         try:
             data = json.loads(self._path(task).read_text(encoding="utf-8"))
-        except (FileNotFoundError, ValueError):
+            return TaskResult([FrameSample(**r) for r in data["rows"]], [tuple(c) for c in data["centroid_errors_px"]])
+        except (FileNotFoundError, ValueError, TypeError, KeyError):
             return None
-        return TaskResult([tuple(r) for r in data["rows"]], [tuple(c) for c in data["centroid_errors_px"]])
 
     def save(self, task: Task, result: TaskResult) -> None:
         self.folder.mkdir(parents=True, exist_ok=True)
         where = f"{task.sweep} point {task.point} repeat {task.repeat} frames {task.frame_start}-{task.frame_stop}"
         write_text_atomic(self._path(task), json.dumps(
-            {"task": where, "rows": result.rows, "centroid_errors_px": result.centroid_errors_px}) + "\n")
+            {"task": where, "rows": [dataclasses.asdict(r) for r in result.rows],
+             "centroid_errors_px": result.centroid_errors_px}) + "\n")
 
     def remove(self) -> None:
         shutil.rmtree(self.folder, ignore_errors=True)
@@ -582,7 +629,7 @@ def _fmt(x) -> str:
     return repr(float(x)) if isinstance(x, (float, np.floating)) else str(x)
 
 
-def summarise(sweep: SweepSpec, results: list[TaskResult], tasks: list[Task]) -> tuple[list[tuple], list[dict]]:
+def summarise(sweep: SweepSpec, results: list[TaskResult], tasks: list[Task]) -> tuple[list[Sample], list[dict]]:
     """The sample rows with each frame's CRLB in metres (the point's measured centroid
     noise times the frame's bound per px) and one summary row per (point, solver)."""
     by_point: dict[int, dict] = {}
@@ -595,12 +642,12 @@ def summarise(sweep: SweepSpec, results: list[TaskResult], tasks: list[Task]) ->
         rows, cen = by_point[i]["rows"], np.asarray(by_point[i]["cen"], dtype=float).reshape(-1, 2)
         # per-axis RMS centroid error on the rendered frames [px]
         noise_px = float(np.sqrt(np.mean(cen**2))) if len(cen) else float("nan")
-        per_px = np.array([r[-1] for r in rows], dtype=float)
-        samples += [r[:-1] + (noise_px * r[-1],) for r in rows]
-        solvers = list(dict.fromkeys(r[6] for r in rows))
+        per_px = np.array([r.crlb_per_px_m for r in rows], dtype=float)
+        samples += [r.at_noise(noise_px) for r in rows]
+        solvers = list(dict.fromkeys(r.solver for r in rows))
         for name in solvers:
-            sel = [j for j, r in enumerate(rows) if r[6] == name]
-            e = np.array([rows[j][9:12] for j in sel], dtype=float)
+            sel = [j for j, r in enumerate(rows) if r.solver == name]
+            e = np.array([(rows[j].error_x_m, rows[j].error_y_m, rows[j].error_z_m) for j in sel], dtype=float)
             ok = np.all(np.isfinite(e), axis=1)
             e = e[ok]
             n3 = np.linalg.norm(e, axis=1)
@@ -611,7 +658,8 @@ def summarise(sweep: SweepSpec, results: list[TaskResult], tasks: list[Task]) ->
             nan = float("nan")
             first = rows[sel[0]]
             summary.append({
-                "sweep": sweep.name, "variant": first[1], "value": first[2], "solver": name, "compensated": first[7],
+                "sweep": sweep.name, "variant": first.variant, "value": first.value, "solver": name,
+                "compensated": first.compensated,
                 "frames": len(sel), "fixes": int(ok.sum()), "fix_rate": ok.mean() if len(sel) else nan,
                 "mean_m": n3.mean() if len(n3) else nan, "max_m": n3.max() if len(n3) else nan, "rmse_m": rmse,
                 "mean_abs_x_m": np.abs(e[:, 0]).mean() if len(e) else nan,
@@ -621,7 +669,7 @@ def summarise(sweep: SweepSpec, results: list[TaskResult], tasks: list[Task]) ->
                 "max_abs_z_m": np.abs(e[:, 2]).max() if len(e) else nan,
                 "centroid_noise_px": noise_px, "detections": len(cen), "crlb_m": crlb_m,
                 "rmse_over_crlb": rmse / crlb_m if crlb_m > 0 else nan,
-                "failures": " ".join(f"{kind}:{n}" for kind, n in Counter(rows[j][8] for j in sel if rows[j][8]).most_common()),
+                "failures": " ".join(f"{kind}:{n}" for kind, n in Counter(rows[j].failure for j in sel if rows[j].failure).most_common()),
             })
     return samples, summary
 
@@ -630,7 +678,7 @@ PAIRED_COLUMNS = ("sweep", "variant_a", "variant_b", "value", "solver", "frames"
                   "rmse_a_m", "rmse_b_m", "mean_a_m", "mean_b_m", "max_a_m", "max_b_m")
 
 
-def paired_summary(sweep: SweepSpec, samples: list[tuple]) -> list[dict]:
+def paired_summary(sweep: SweepSpec, samples: list[Sample]) -> list[dict]:
     """``sweep.pair``'s two variants compared per value and solver on the frames (repeat,
     frame) both fixed: one row each (empty for a sweep without a pair)."""
     if sweep.pair is None:
@@ -638,8 +686,8 @@ def paired_summary(sweep: SweepSpec, samples: list[tuple]) -> list[dict]:
     a, b = sweep.pair
     errors: dict[tuple, dict] = {}  # (variant, value, solver) -> {(repeat, frame): error [m]}
     for r in samples:
-        if r[1] in (a, b):
-            errors.setdefault((r[1], r[2], r[6]), {})[(r[3], r[4])] = r[12]
+        if r.variant in (a, b):
+            errors.setdefault((r.variant, r.value, r.solver), {})[(r.repeat, r.frame)] = r.error_m
     out = []
     for (variant, value, solver), ea in errors.items():
         eb = errors.get((b, value, solver))
@@ -695,12 +743,13 @@ def publish(out: Path, folder: Path, name: str, meta: dict) -> Path:
 
 
 def write_csv(path: Path, columns, rows) -> None:
-    """The rows (tuples, or dicts by column) under a header, written whole or not at all."""
+    """The rows (records with a field per column, or dicts by column) under a header,
+    written whole or not at all."""
     text = io.StringIO()
     w = csv.writer(text)
     w.writerow(columns)
     for r in rows:
-        w.writerow([_fmt(r[c] if isinstance(r, dict) else r[k]) for k, c in enumerate(columns)])
+        w.writerow([_fmt(r[c] if isinstance(r, dict) else getattr(r, c)) for c in columns])
     write_text_atomic(path, text.getvalue())
 
 

@@ -14,11 +14,15 @@ from __future__ import annotations
 import csv
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from drive_sim.studies import claims
 from positioning.textfile import write_text_atomic
+
+if TYPE_CHECKING:
+    from drive_sim.studies.sweep import Sample
 
 # solver -> (colour, label): compensated solid, uncompensated the same colour, light
 STYLE = {
@@ -38,7 +42,7 @@ def _rows(summary, variant=None, solver=None):
 _series = claims.series
 
 
-def plot(sweep, summary: list[dict], samples: list[tuple], path: Path) -> None:
+def plot(sweep, summary: list[dict], samples: "list[Sample]", path: Path) -> None:
     """The paper's axes: mean (solid) and max (dashed) error against the parameter per
     solver, one column per variant; below, the RMSE beside the CRLB from the measured
     centroid noise. ``distance``: Fig. 12's X and Y error along the road instead."""
@@ -83,25 +87,25 @@ def plot(sweep, summary: list[dict], samples: list[tuple], path: Path) -> None:
     plt.close(fig)
 
 
-def _plot_distance(plt, samples, path: Path) -> None:
+def _plot_distance(plt, samples: "list[Sample]", path: Path) -> None:
     """Fig. 12 (a) without and (b) with compensation: X and Y error along the road."""
     fig, axes = plt.subplots(3, 1, figsize=(11, 10), sharex=True)
     pairs = ((axes[0], ("paper_dlt_uncompensated", "rig_uncompensated"), "(a) without compensation"),
              (axes[1], ("paper_dlt", "rig"), "(b) with compensation"))
     for ax, solvers, title in pairs:
         for solver in solvers:
-            rows = [r for r in samples if r[6] == solver]
-            y = np.array([r[5] for r in rows])
+            rows = [r for r in samples if r.solver == solver]
+            y = np.array([r.position_y_m for r in rows])
             colour, label = STYLE[solver]
-            ax.plot(y, 100 * np.array([r[9] for r in rows]), ":", color=colour, label=f"{label}: X error")
-            ax.plot(y, 100 * np.array([r[10] for r in rows]), "-", color=colour, label=f"{label}: Y error")
+            ax.plot(y, 100 * np.array([r.error_x_m for r in rows]), ":", color=colour, label=f"{label}: X error")
+            ax.plot(y, 100 * np.array([r.error_y_m for r in rows]), "-", color=colour, label=f"{label}: Y error")
         ax.set_title(title)
         ax.set_ylabel("error [cm]")
         ax.set_yscale("symlog", linthresh=1.0)
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=7)
-    rows = [r for r in samples if r[6] == "rig"]
-    axes[2].plot([r[5] for r in rows], [100 * r[13] for r in rows], "k-", label="CRLB (measured centroid noise)")
+    rows = [r for r in samples if r.solver == "rig"]
+    axes[2].plot([r.position_y_m for r in rows], [100 * r.crlb_m for r in rows], "k-", label="CRLB (measured centroid noise)")
     axes[2].set_ylabel("CRLB [cm]")
     axes[2].set_xlabel("position along the road [m]")
     axes[2].grid(True, alpha=0.3)
