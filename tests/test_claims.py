@@ -210,6 +210,12 @@ def test_the_words_tolerance():
     assert not claims.same([0.03, NAN]) and not claims.grows(NAN, 1.0)
 
 
+def test_failures_counted_by_kind():
+    rows = [{"failures": "degenerate:3 not_initialised:2"}, {"failures": ""}, {"failures": "degenerate:1"}]
+    assert claims.failure_count(rows, "degenerate") == 4 and claims.failure_count(rows, "not_initialised") == 2
+    assert claims.failure_count(rows, "generate") == 0 and claims.failure_count([], "degenerate") == 0
+
+
 def test_claims_table_is_complete():
     paper = [c for c in claims.CLAIMS if c.origin == "paper"]
     assert len(paper) == 15 and len(claims.CLAIMS) == 17

@@ -147,6 +147,22 @@ def value_at(summary, variant, solver, value, key) -> float:
     return float(rows[0][key]) if rows else float("nan")
 
 
+def failure_count(rows, kind: str) -> int:
+    """The frames of ``rows`` that failed as ``kind`` (the summary's "kind:n kind:n ..." column)."""
+    counts = (item.rpartition(":") for r in rows for item in r["failures"].split())
+    return sum(int(n) for k, _, n in counts if k == kind)
+
+
+def open_sweep(data: "Sweeps", name: str, prefix: str | None = None) -> tuple[list[dict] | None, str | None]:
+    """Sweep ``name``'s summary and the variant read in it: the first whose name starts
+    with ``prefix`` (None: the sweep's first variant). (None, None) when the sweep has
+    not run; (summary, None) when it has no such variant."""
+    if name not in data:
+        return None, None
+    s = data[name]
+    return s, (s[0]["variant"] if prefix is None else find_variant(s, prefix))
+
+
 def _nearest(values, target: float) -> float:
     """The swept value nearest to ``target`` (the lower one on a tie)."""
     return float(min(sorted(values), key=lambda v: abs(v - target)))
@@ -198,6 +214,16 @@ def _missing(summary, variant, *solvers) -> Judgement | None:
     return Judgement(NOT_APPLICABLE, f"no rows of {', '.join(absent)} in {variant!r}") if absent else None
 
 
+def _judged(data: Sweeps, name: str, prefix: str | None, *solvers) -> tuple[list[dict] | None, str | None,
+                                                                            Judgement | None]:
+    """What a judge reads: ``open_sweep``'s summary and variant, and ``_missing``'s
+    NOT_APPLICABLE when the variant or one of ``solvers`` is absent (None for a sweep not
+    run, or nothing missing). A judge returns the third when the first is None or the
+    third is not."""
+    s, v = open_sweep(data, name, prefix)
+    return s, v, (None if s is None else _missing(s, v, *solvers))
+
+
 def ends(summary, variant, solver, key) -> tuple[float, float, float, float]:
     x, y = series(summary, variant, solver, key)
     return x[0], x[-1], y[0], y[-1]
@@ -222,11 +248,8 @@ def _bias_note(summary, variant, algo: Algorithm) -> tuple[Note, ...]:
 # --- the judges ----------------------------------------------------------------------
 
 def _speed_trend(data: Sweeps, solver: str | None, variant_prefix: str, test) -> "Judgement | None":
-    if "speed" not in data:
-        return None
-    s = data["speed"]
-    v = find_variant(s, variant_prefix)
-    if (missing := _missing(s, v, solver)) is not None:
+    s, v, missing = _judged(data, "speed", variant_prefix, solver)
+    if s is None or missing is not None:
         return missing
     lo, hi, m0, m1 = ends(s, v, solver, "mean_m")
     _, _, x0, x1 = ends(s, v, solver, "max_m")
@@ -243,8 +266,7 @@ def judge_compensated_falls(data: Sweeps, algo: Algorithm):
     j = _speed_trend(data, algo.compensated, EXACT, falls)
     if j is None or j.verdict == NOT_APPLICABLE:
         return j
-    s = data["speed"]
-    v = find_variant(s, EXACT)
+    s, v = open_sweep(data, "speed", EXACT)
     _, _, b0, b1 = ends(s, v, algo.compensated, "crlb_m")
     _, r = series(s, v, algo.compensated, "rmse_over_crlb")
     notes = [Note(f"the CRLB of the frames it fixed: {cm(b0)} -> {cm(b1)} cm; its RMSE/CRLB {_ratio(np.nanmin(r))}-"
@@ -257,12 +279,9 @@ def judge_compensated_falls(data: Sweeps, algo: Algorithm):
 
 
 def judge_compensated_stable(data: Sweeps, algo: Algorithm):
-    if "speed" not in data:
-        return None
-    s = data["speed"]
-    v = find_variant(s, BIASED)
     solver = algo.compensated
-    if (missing := _missing(s, v, solver)) is not None:
+    s, v, missing = _judged(data, "speed", BIASED, solver)
+    if s is None or missing is not None:
         return missing
     x, mean = series(s, v, solver, "mean_m")
     _, mx = series(s, v, solver, "max_m")
@@ -308,11 +327,8 @@ BIG_DIFFERENCE = 0.5  # "a big difference": at least halved
 
 
 def judge_distance(data: Sweeps, algo: Algorithm):
-    if "distance" not in data:
-        return None
-    s = data["distance"]
-    v = s[0]["variant"]
-    if (missing := _missing(s, v, algo.compensated, algo.uncompensated)) is not None:
+    s, v, missing = _judged(data, "distance", None, algo.compensated, algo.uncompensated)
+    if s is None or missing is not None:
         return missing
     unc, comp = rows_of(s, v, algo.uncompensated)[0], rows_of(s, v, algo.compensated)[0]
     x_u, y_u, x_c, y_c = (float(unc["mean_abs_x_m"]), float(unc["mean_abs_y_m"]),
@@ -328,35 +344,39 @@ def judge_distance(data: Sweeps, algo: Algorithm):
                      f"{cm(y_c)} cm with (X x{_ratio(x_c / x_u) if x_u > 0 else '-'}): " + "; ".join(parts))
 
 
-def judge_resolution(data: Sweeps, algo: Algorithm):
-    if "resolution" not in data:
-        return None
-    s = data["resolution"]
-    v = s[0]["variant"]
-    if (missing := _missing(s, v, algo.compensated, algo.uncompensated)) is not None:
+def _both_versions(data: Sweeps, name: str, algo: Algorithm, test, notes) -> "Judgement | None":
+    """A claim of sweep ``name`` (its first variant) that holds with and without
+    compensation: ``test(summary, variant, solver) -> (holds, numbers)`` for each of
+    ``algo``'s two solvers, reproduced when it holds for both; ``notes(summary, variant,
+    algo)`` says why."""
+    s, v, missing = _judged(data, name, None, algo.compensated, algo.uncompensated)
+    if s is None or missing is not None:
         return missing
-    parts, ok = [], True
-    for solver in (algo.compensated, algo.uncompensated):
-        x, y = series(s, v, solver, "mean_m")
-        at = dict(zip(x.tolist(), y.tolist()))
-        six = _nearest(at, 6.0)
-        lo, hi = min(at), max(at)
-        degraded = grows(at[six], at[lo])  # worse at the lowest resolution than at 6 MP
-        little_gain = not falls(at[six], at[hi])  # and not much better beyond 6 MP
-        ok &= degraded and little_gain
-        parts.append(f"{solver} mean {cm(at[lo])} / {cm(at[six])} / {cm(at[hi])} cm at {lo:g} / {six:g} / {hi:g} MP")
-    return Judgement(_verdict(ok), "; ".join(parts), _bias_note(s, v, algo))
+    results = [test(s, v, solver) for solver in (algo.compensated, algo.uncompensated)]
+    return Judgement(_verdict(all(ok for ok, _ in results)), "; ".join(part for _, part in results), notes(s, v, algo))
+
+
+def _resolution_test(s, v, solver) -> tuple[bool, str]:
+    x, y = series(s, v, solver, "mean_m")
+    at = dict(zip(x.tolist(), y.tolist()))
+    six = _nearest(at, 6.0)
+    lo, hi = min(at), max(at)
+    degraded = grows(at[six], at[lo])  # worse at the lowest resolution than at 6 MP
+    little_gain = not falls(at[six], at[hi])  # and not much better beyond 6 MP
+    return degraded and little_gain, (f"{solver} mean {cm(at[lo])} / {cm(at[six])} / {cm(at[hi])} cm at "
+                                      f"{lo:g} / {six:g} / {hi:g} MP")
+
+
+def judge_resolution(data: Sweeps, algo: Algorithm):
+    return _both_versions(data, "resolution", algo, _resolution_test, _bias_note)
 
 
 SLIGHT = 2.0  # "slightly", "not high": less than doubling
 
 
 def judge_exposure(data: Sweeps, algo: Algorithm):
-    if "exposure" not in data:
-        return None
-    s = data["exposure"]
-    v = s[0]["variant"]
-    if (missing := _missing(s, v, algo.compensated, algo.uncompensated)) is not None:
+    s, v, missing = _judged(data, "exposure", None, algo.compensated, algo.uncompensated)
+    if s is None or missing is not None:
         return missing
     x, mean = series(s, v, algo.compensated, "mean_m")
     _, mx = series(s, v, algo.compensated, "max_m")
@@ -370,50 +390,44 @@ def judge_exposure(data: Sweeps, algo: Algorithm):
         _bias_note(s, v, algo))
 
 
-def judge_focal(data: Sweeps, algo: Algorithm):
-    if "focal" not in data:
-        return None
-    s = data["focal"]
-    v = s[0]["variant"]
-    if (missing := _missing(s, v, algo.compensated, algo.uncompensated)) is not None:
-        return missing
-    parts, ok = [], True
-    for solver in (algo.compensated, algo.uncompensated):
-        x, y = series(s, v, solver, "mean_m")
-        at = dict(zip(x.tolist(), y.tolist()))
-        fifty = _nearest(at, 50.0)
-        in_band = [at[f] for f in at if 50.0 <= f <= 55.0] or [at[fifty]]
-        best_band = float(np.nanmin(in_band))
-        best = float(np.nanmin(y))
-        best_at = float(x[int(np.nanargmin(y))])
-        falls_to_50 = falls(at[min(at)], at[fifty])
-        band_best = best_band <= (1 + TOLERANCE) * best
-        ok &= falls_to_50 and band_best
-        parts.append(f"{solver} mean {cm(at[min(at)])} cm at {min(at):g} mm, {cm(best_band)} cm at 50-55 mm, "
-                     f"lowest {cm(best)} cm at {best_at:g} mm")
+def _focal_test(s, v, solver) -> tuple[bool, str]:
+    x, y = series(s, v, solver, "mean_m")
+    at = dict(zip(x.tolist(), y.tolist()))
+    fifty = _nearest(at, 50.0)
+    in_band = [at[f] for f in at if 50.0 <= f <= 55.0] or [at[fifty]]
+    best_band = float(np.nanmin(in_band))
+    best = float(np.nanmin(y))
+    best_at = float(x[int(np.nanargmin(y))])
+    falls_to_50 = falls(at[min(at)], at[fifty])
+    band_best = best_band <= (1 + TOLERANCE) * best
+    return falls_to_50 and band_best, (f"{solver} mean {cm(at[min(at)])} cm at {min(at):g} mm, {cm(best_band)} cm at "
+                                       f"50-55 mm, lowest {cm(best)} cm at {best_at:g} mm")
+
+
+def _focal_notes(s, v, algo: Algorithm) -> tuple[Note, ...]:
     x, b = series(s, v, algo.compensated, "crlb_m")
-    notes = (Note(f"{algo.compensated}'s CRLB {cm(b[0])} cm at {x[0]:g} mm, {cm(b[-1])} cm at {x[-1]:g} mm"),
-             *_bias_note(s, v, algo))
-    return Judgement(_verdict(ok), "; ".join(parts), notes)
+    return (Note(f"{algo.compensated}'s CRLB {cm(b[0])} cm at {x[0]:g} mm, {cm(b[-1])} cm at {x[-1]:g} mm"),
+            *_bias_note(s, v, algo))
+
+
+def judge_focal(data: Sweeps, algo: Algorithm):
+    return _both_versions(data, "focal", algo, _focal_test, _focal_notes)
+
+
+def _blooming_test(s, v, solver) -> tuple[bool, str]:
+    lo, hi, e0, e1 = ends(s, v, solver, "mean_m")
+    return grows(e0, e1) and e1 < SLIGHT * e0, f"{solver} mean {cm(e0)} cm at level {lo:g}, {cm(e1)} cm at level {hi:g}"
+
+
+def _blooming_notes(s, v, algo: Algorithm) -> tuple[Note, ...]:
+    _, _, n0, n1 = ends(s, v, algo.compensated, "centroid_noise_px")
+    _, _, b0, b1 = ends(s, v, algo.compensated, "crlb_m")
+    return (Note(f"the measured centroid error {n0:.2f} -> {n1:.2f} px, the CRLB {cm(b0)} -> {cm(b1)} cm"),
+            *_bias_note(s, v, algo))
 
 
 def judge_blooming(data: Sweeps, algo: Algorithm):
-    if "blooming" not in data:
-        return None
-    s = data["blooming"]
-    v = s[0]["variant"]
-    if (missing := _missing(s, v, algo.compensated, algo.uncompensated)) is not None:
-        return missing
-    parts, ok = [], True
-    for solver in (algo.compensated, algo.uncompensated):
-        lo, hi, e0, e1 = ends(s, v, solver, "mean_m")
-        ok &= grows(e0, e1) and e1 < SLIGHT * e0
-        parts.append(f"{solver} mean {cm(e0)} cm at level {lo:g}, {cm(e1)} cm at level {hi:g}")
-    _, _, n0, n1 = ends(s, v, algo.compensated, "centroid_noise_px")
-    _, _, b0, b1 = ends(s, v, algo.compensated, "crlb_m")
-    notes = (Note(f"the measured centroid error {n0:.2f} -> {n1:.2f} px, the CRLB {cm(b0)} -> {cm(b1)} cm"),
-             *_bias_note(s, v, algo))
-    return Judgement(_verdict(ok), "; ".join(parts), notes)
+    return _both_versions(data, "blooming", algo, _blooming_test, _blooming_notes)
 
 
 HORIZONTAL_MAX_M = 0.10  # §6: "less than 10 cm"
@@ -440,11 +454,8 @@ FACTOR = 2.0  # a number "reproduced": within a factor 2 of the paper's
 
 
 def judge_vertical(data: Sweeps, algo: Algorithm):
-    if "speed" not in data:
-        return None
-    s = data["speed"]
-    v = find_variant(s, BIASED)
-    if (missing := _missing(s, v, algo.compensated)) is not None:
+    s, v, missing = _judged(data, "speed", BIASED, algo.compensated)
+    if s is None or missing is not None:
         return missing
     x, _ = series(s, v, algo.compensated, "mean_m")
     normal = _nearest(x, 100.0)  # Table 1: 100 km/h
@@ -465,22 +476,14 @@ def _levels(s, variant, solver) -> str:
                      + (f" ({q['failures']})" if q["failures"] else "") for q in rows)
 
 
-def _room(data: Sweeps, prefix: str, *solvers):
-    if "indoor" not in data:
-        return None, None, None
-    s = data["indoor"]
-    v = find_variant(s, prefix)
-    return s, v, _missing(s, v, *solvers)
-
-
 def judge_indoor_accuracy(data: Sweeps, algo: Algorithm):
-    s, v, missing = _room(data, ROOM, algo.compensated)
+    s, v, missing = _judged(data, "indoor", ROOM, algo.compensated)
     if s is None or missing is not None:
         return missing
     low = [q for q in rows_of(s, v, algo.compensated) if float(q["value"]) <= LOW_LEVELS]
     ok = bool(low) and all(positioned(q) and float(q["mean_m"]) < ROOM_M for q in low)
     notes = ()
-    degenerate = sum(int(f.split(":")[1]) for q in low for f in q["failures"].split() if f.startswith("degenerate:"))
+    degenerate = failure_count(low, "degenerate")
     if degenerate:
         notes = (Note(f"{degenerate} of {sum(int(q['frames']) for q in low)} frames at k <= {LOW_LEVELS} refused as "
                       "degenerate"),
@@ -493,7 +496,7 @@ DRASTIC = 2.0  # "drastically increased": at least doubled
 
 
 def judge_indoor_blooming(data: Sweeps, algo: Algorithm):
-    s, v, missing = _room(data, ROOM, algo.compensated)
+    s, v, missing = _judged(data, "indoor", ROOM, algo.compensated)
     if s is None or missing is not None:
         return missing
     rows = {float(q["value"]): q for q in rows_of(s, v, algo.compensated)}
@@ -528,10 +531,8 @@ def judge_indoor_blooming(data: Sweeps, algo: Algorithm):
 
 
 def judge_one_camera(data: Sweeps, algo: Algorithm):
-    s, v, missing = _room(data, RAISED_ROOM, "dlt", algo.compensated)
-    if s is None:
-        return None
-    if missing is not None:
+    s, v, missing = _judged(data, "indoor", RAISED_ROOM, "dlt", algo.compensated)
+    if s is None or missing is not None:
         return missing
     low = sorted((q for q in rows_of(s, v) if float(q["value"]) <= LOW_LEVELS), key=lambda q: float(q["value"]))
     one = [q for q in low if q["solver"] == "dlt"]
@@ -551,7 +552,7 @@ def judge_one_camera(data: Sweeps, algo: Algorithm):
 
 
 def judge_pixel_error(data: Sweeps, algo: Algorithm):
-    s, v, missing = _room(data, ROOM, algo.compensated)
+    s, v, missing = _judged(data, "indoor", ROOM, algo.compensated)
     if s is None or missing is not None:
         return missing
     x, noise = series(s, v, algo.compensated, "centroid_noise_px")
@@ -572,11 +573,8 @@ CRLB_RATIO = (0.5, 3.0)  # "within a few times the bound", and not far below it
 
 
 def judge_crlb(data: Sweeps, algo: Algorithm):
-    if "speed" not in data:
-        return None
-    s = data["speed"]
-    v = find_variant(s, EXACT)
-    if (missing := _missing(s, v, algo.compensated)) is not None:
+    s, v, missing = _judged(data, "speed", EXACT, algo.compensated)
+    if s is None or missing is not None:
         return missing
     x, ratios = series(s, v, algo.compensated, "rmse_over_crlb")
     ok = bool(np.all((ratios > CRLB_RATIO[0]) & (ratios < CRLB_RATIO[1])))

@@ -35,11 +35,7 @@ STYLE = {
 }
 
 
-def _rows(summary, variant=None, solver=None):
-    return [r for r in summary if (variant is None or r["variant"] == variant) and (solver is None or r["solver"] == solver)]
-
-
-_series = claims.series
+_rows, _series = claims.rows_of, claims.series
 
 
 def plot(sweep, summary: list[dict], samples: "list[Sample]", path: Path) -> None:
@@ -238,29 +234,25 @@ def _differences(data: claims.Sweeps, docs_dir: Path) -> list[str]:
     """Where the simulator and the paper differ, each with the numbers that show it."""
     out = []
     dlt = []
-    if "speed" in data:
-        s = data["speed"]
-        v = claims.find_variant(s, claims.BIASED)
-        if v is not None:
-            x, _ = claims.series(s, v, "rig", "mean_m")
-            top = float(x[-1])
-            dlt.append(f"at {top:g} km/h with the speedometer 10 % high the paper DLT's mean error is "
-                       f"{claims.cm(claims.value_at(s, v, 'paper_dlt', top, 'mean_m'))} cm, the rig solver's "
-                       f"{claims.cm(claims.value_at(s, v, 'rig', top, 'mean_m'))} cm on the same frames (speed sweep)")
-    if "indoor" in data:
-        s = data["indoor"]
-        room, raised = claims.find_variant(s, claims.ROOM), claims.find_variant(s, claims.RAISED_ROOM)
-        if room is not None:
-            rows = claims.rows_of(s, room, "paper_dlt")
-            frames = sum(int(r["frames"]) for r in rows)
-            degenerate = sum(int(f.split(":")[1]) for r in rows for f in r["failures"].split() if f.startswith("degenerate:"))
-            dlt.append(f"in §5's room, where every effective point is exactly coplanar, it refuses {degenerate} of "
-                       f"{frames} frames as degenerate")
-        if raised is not None:
-            rows = [r for r in claims.rows_of(s, raised, "paper_dlt") if claims.positioned(r)]
-            if rows:
-                dlt.append(f"with the second camera 0.3 m higher it positions at {claims.cm(min(float(r['mean_m']) for r in rows))}-"
-                           f"{claims.cm(max(float(r['mean_m']) for r in rows))} cm")
+    s, v = claims.open_sweep(data, "speed", claims.BIASED)
+    if v is not None:
+        x, _ = claims.series(s, v, "rig", "mean_m")
+        top = float(x[-1])
+        dlt.append(f"at {top:g} km/h with the speedometer 10 % high the paper DLT's mean error is "
+                   f"{claims.cm(claims.value_at(s, v, 'paper_dlt', top, 'mean_m'))} cm, the rig solver's "
+                   f"{claims.cm(claims.value_at(s, v, 'rig', top, 'mean_m'))} cm on the same frames (speed sweep)")
+    indoor, room = claims.open_sweep(data, "indoor", claims.ROOM)
+    _, raised = claims.open_sweep(data, "indoor", claims.RAISED_ROOM)
+    if room is not None:
+        rows = claims.rows_of(indoor, room, "paper_dlt")
+        frames = sum(int(r["frames"]) for r in rows)
+        dlt.append(f"in §5's room, where every effective point is exactly coplanar, it refuses "
+                   f"{claims.failure_count(rows, 'degenerate')} of {frames} frames as degenerate")
+    if raised is not None:
+        rows = [r for r in claims.rows_of(indoor, raised, "paper_dlt") if claims.positioned(r)]
+        if rows:
+            dlt.append(f"with the second camera 0.3 m higher it positions at {claims.cm(min(float(r['mean_m']) for r in rows))}-"
+                       f"{claims.cm(max(float(r['mean_m']) for r in rows))} cm")
     if dlt:
         text = "; ".join(dlt)
         out.append("- **The paper's fused DLT is poorly conditioned here.** " + text[0].upper() + text[1:] + ". *Interpretation:* "
@@ -282,17 +274,14 @@ def _differences(data: claims.Sweeps, docs_dir: Path) -> list[str]:
                        "assumes the IDs known; its scenarios here keep `ids = \"truth\"`, and the `ids` sweep decodes "
                        "them on the default drive at a one-row exposure (claim 17).")
     halo = []
-    if "indoor" in data:
-        s = data["indoor"]
-        room = claims.find_variant(s, claims.ROOM)
-        if room is not None:
-            _, noise = claims.series(s, room, "rig", "centroid_noise_px")
-            if np.any(np.isfinite(noise)):
-                halo.append(f"indoors the measured centroid error stays at {np.nanmin(noise):.3f}-{np.nanmax(noise):.3f} "
-                            "px at every level with detections")
-    if "blooming" in data:
-        s = data["blooming"]
-        lo, hi, n0, n1 = claims.ends(s, s[0]["variant"], "rig", "centroid_noise_px")
+    if room is not None:
+        _, noise = claims.series(indoor, room, "rig", "centroid_noise_px")
+        if np.any(np.isfinite(noise)):
+            halo.append(f"indoors the measured centroid error stays at {np.nanmin(noise):.3f}-{np.nanmax(noise):.3f} "
+                        "px at every level with detections")
+    s, v = claims.open_sweep(data, "blooming")
+    if v is not None:
+        lo, hi, n0, n1 = claims.ends(s, v, "rig", "centroid_noise_px")
         halo.append(f"on the street it goes from {n0:.2f} px at level {lo:g} to {n1:.2f} px at level {hi:g}")
     if halo:
         text = "; ".join(halo)
