@@ -582,7 +582,7 @@ def judge_crlb(data: Sweeps, algo: Algorithm):
                                    f"{', '.join(f'{k:g}' for k in x)} km/h, exact speedometer")
 
 
-IDS_RMSE_RATIO = 1.2  # decoded within 20 % of truth (issue 9's acceptance)
+IDS_RMSE_RATIO = 1.2  # decoded within 20 % of truth (the bound the ID decoder was accepted on)
 IDS_FIX_RATE = 0.95
 
 
