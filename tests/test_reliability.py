@@ -88,7 +88,7 @@ BAD_SCENARIOS = {  # mutation of BASE -> words the one line must contain
     "astronomical duration": ({"drive": {"frames": None, "duration_s": 1e12}}, ["frames is more than the limit"]),
     "misspelt key": ({"drive": {"framse": 3}}, ["drive.framse", "did you mean 'frames'"]),
     "NaN": ({"camera": {"focal_length_mm": math.nan}}, ["camera.focal_length_mm", "finite"]),
-    "30 Hz with a 50 ms readout": ({"drive": {"frame_rate_hz": 30.0}}, ["frame_rate_hz", "no rolling-shutter sensor", "19.8 Hz"]),
+    "30 Hz with a 50 ms readout": ({"drive": {"frame_rate_hz": 30.0}}, ["frame_rate_hz", "readout 50 ms", "no rolling-shutter sensor", "at most 20 Hz"]),
     "exposure longer than the frame period": ({"camera": {"exposure_s": 0.2}}, ["frame_rate_hz", "exposure 200 ms"]),
     "lamps behind every camera": ({"lights": {"first_y_m": -2000.0}}, ["lights", "behind every camera"]),
     "sensor too big for memory": ({"camera": {"resolution_px": [20000, 20000]}, "drive": {"frames": 3}}, ["GiB of memory", "limit"]),
@@ -140,6 +140,17 @@ def test_the_base_scenario_itself_runs(tmp_path, capsys):
     rc, err = run_cli(["run", path, "--no-record", "--quiet", "--metrics", tmp_path / "m.json"], capsys)
     assert rc == 0, err
     assert json.loads((tmp_path / "m.json").read_text())["frames"] == 3
+
+
+@pytest.mark.parametrize("rate_hz, exposure_s", [(20.0, 0.0005), (20.0, 0.05), (10.0, 0.1)])
+def test_a_sensor_at_its_highest_frame_rate_is_accepted(rate_hz, exposure_s, tmp_path, capsys):
+    """period >= max(readout, exposure): a 50 ms readout runs at 20 Hz (its rows' reads
+    back to back), and an exposure may last the whole frame period; the old rule
+    (readout + exposure) refused 20 Hz at 0.5 ms as no sensor's."""
+    path = tmp_path / "fast.toml"
+    path.write_text(to_toml(_mutate(BASE, {"drive": {"frame_rate_hz": rate_hz}, "camera": {"exposure_s": exposure_s}})))
+    rc, err = run_cli(["run", path, "--no-record", "--quiet", "--metrics", tmp_path / "m.json"], capsys)
+    assert rc == 0, err
 
 
 # --- 2. property tests ----------------------------------------------------------------

@@ -525,11 +525,15 @@ class Scenario:
             period = d.frame_interval_s
             for cam in rig:
                 intr = cam.intrinsics
-                busy = intr.readout_time_s + intr.exposure_s
+                # a rolling shutter reads one row at a time and row r of the next frame
+                # starts exposing once row r is read: the rows' reads must not overlap
+                # (period >= readout) and no row may expose two frames at once
+                # (period >= exposure); readout + exposure is not the limit
+                busy = max(intr.readout_time_s, intr.exposure_s)
+                what = "readout" if intr.readout_time_s >= intr.exposure_s else "exposure"
                 _check(period >= busy - 1e-12, f"{where}: drive.frame_rate_hz",
-                       f"a frame every {period * 1e3:.3g} ms is shorter than {cam.name}'s readout "
-                       f"{intr.readout_time_s * 1e3:.3g} ms + exposure {intr.exposure_s * 1e3:.3g} ms: no rolling-shutter "
-                       f"sensor delivers it (at most {1 / busy:.3g} Hz)")
+                       f"a frame every {period * 1e3:.3g} ms is shorter than {cam.name}'s {what} "
+                       f"{busy * 1e3:.3g} ms: no rolling-shutter sensor delivers it (at most {1 / busy:.3g} Hz)")
         lamps = self.lamp_map()
         start = np.array([d.start_x_m, d.start_y_m, 0.0])
         from positioning import geometry
