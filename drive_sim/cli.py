@@ -309,7 +309,7 @@ def _cmd_render(args) -> int:
 
     if not math.isfinite(args.at_s):
         raise InputError(f"--at-s: must be a finite number >= 0, got {args.at_s!r}")
-    render.write_frames(load(args.scenario), args.at_s, args.out)
+    render.write_frames(load(args.scenario, receiver=False), args.at_s, args.out)  # frames only: no receiver to check
     return 0
 
 

@@ -95,6 +95,7 @@ BAD_SCENARIOS = {  # mutation of BASE -> words the one line must contain
     "unknown solver": ({"positioning": {"solvers": ["rig", "magic"]}}, ["positioning.solvers", "unknown solver 'magic'"]),
     "tracker speed without a tracker": ({"tracking": {"enabled": False}}, ["positioning.velocity", "tracking"]),
 }
+RECEIVER_ONLY = {"tracker speed without a tracker"}  # `render` makes frames alone: it does not check the receiver
 
 
 def _mutate(base: dict, change: dict) -> dict:
@@ -120,6 +121,8 @@ def test_bad_scenario_is_one_line_for_every_command(case, tmp_path, capsys):
     for argv in (["run", path, "--metrics", metrics, "--out", rrd, "--obs", obs, "--quiet"],
                  ["render", path, "--out", out_dir],
                  ["bench", "--scenario", path, "--quick"]):
+        if argv[0] == "render" and case in RECEIVER_ONLY:
+            continue
         rc, err = run_cli(argv, capsys)
         assert_clean_refusal(rc, err, str(path), [metrics, rrd, obs, out_dir, rrd.with_suffix(".partial.rrd")])
         for w in words:
@@ -151,6 +154,19 @@ def test_a_sensor_at_its_highest_frame_rate_is_accepted(rate_hz, exposure_s, tmp
     path.write_text(to_toml(_mutate(BASE, {"drive": {"frame_rate_hz": rate_hz}, "camera": {"exposure_s": exposure_s}})))
     rc, err = run_cli(["run", path, "--no-record", "--quiet", "--metrics", tmp_path / "m.json"], capsys)
     assert rc == 0, err
+
+
+def test_render_checks_only_what_it_uses(tmp_path, capsys):
+    """A receiver-only refusal (decoded IDs from lamps that broadcast nothing) stops
+    `run`, not `render`, which makes the frames alone."""
+    path = tmp_path / "dark.toml"
+    path.write_text(to_toml(_mutate(BASE, {"positioning": {"ids": "decode"}, "vlc": {"scheme": "none"}})))
+    rc, err = run_cli(["run", path, "--no-record", "--quiet"], capsys)
+    assert_clean_refusal(rc, err, str(path))
+    assert "positioning.ids" in err and "broadcasts none" in err
+    rc, err = run_cli(["render", path, "--out", tmp_path / "frames"], capsys)
+    assert rc == 0, err
+    assert sorted(f.name for f in (tmp_path / "frames").iterdir()) == ["cam1.png", "cam2.png", "truth.json"]
 
 
 # --- 2. property tests ----------------------------------------------------------------

@@ -437,7 +437,11 @@ class Scenario:
     vlc: IdScheme = IdScheme()  # what the lamps broadcast (drive_sim.world.vlc); the receiver's positioning.vlc listens
     source: str = "<defaults>"  # path the scenario was read from
 
-    def validate(self, where: str) -> None:
+    def validate(self, where: str, receiver: bool = True) -> None:
+        """Refuse (``ScenarioError``, one line) a scenario that describes no possible
+        drive; with ``receiver`` also one whose receiver cannot run ([positioning] against
+        what the lamps broadcast and the cameras show, [tracking]). A command that only
+        renders (``drive-sim render``) checks the world and the cameras alone."""
         _check(bool(self.name), f"{where}: name", "must not be empty")
         _check(len(self.rig) >= 1, f"{where}: rig", "needs at least one camera")
         names = [r.name for r in self.rig]
@@ -459,20 +463,32 @@ class Scenario:
         for key, wanted in (("dead_lamps", self.faults.dead_lamps), ("map_errors", [m.id for m in self.faults.map_errors])):
             unknown = sorted(set(wanted) - ids)
             _check(not unknown, f"{where}: faults.{key}", f"lamp ids not on the road: {unknown}")
-        self._check_vlc(where)
-        try:
-            check_tracking(self.positioning, self.tracking)
-        except ValueError as exc:
-            raise ScenarioError(f"{where}: {exc}") from None
+        self._check_broadcast(where)
+        if receiver:
+            self._check_listening(where)
+            try:
+                check_tracking(self.positioning, self.tracking)
+            except ValueError as exc:
+                raise ScenarioError(f"{where}: {exc}") from None
         _check(0 <= self.seed <= SEED_MAX, f"{where}: seed", f"must be in [0, 2**32 - 1], got {self.seed}")
         self._check_limits(where)
         self._check_physics(where)
 
-    def _check_vlc(self, where: str) -> None:
-        """[vlc] (what the lamps send) and [positioning.vlc] (what the receiver listens
-        for) against the rest: decoded IDs need a scheme that broadcasts them and an
-        exposure that reads it; the frame scheme's carrier must be a multiple of its
-        frame rate (two frames then sample one level of a bit 0)."""
+    def _check_broadcast(self, where: str) -> None:
+        """[vlc], what the lamps send: the frame scheme's carrier must be a multiple of
+        its frame rate (two frames then sample one level of a bit 0)."""
+        self._check_carrier(where, "vlc", self.vlc)
+
+    def _check_carrier(self, where: str, key: str, v: IdScheme) -> None:
+        if v.scheme == "frame":
+            rate = v.frame_rate_hz or self.drive.frame_rate_hz
+            ratio = v.carrier_hz / rate
+            _check(abs(ratio - round(ratio)) < 1e-9, f"{where}: {key}.carrier_hz",
+                   f"must be a multiple of the frame rate {rate:g} Hz, got {v.carrier_hz:g}")
+
+    def _check_listening(self, where: str) -> None:
+        """[positioning.vlc] (what the receiver listens for) against the rest: decoded
+        IDs need a scheme that broadcasts them and an exposure that reads it."""
         listen = self.receiver_config().vlc
         if self.positioning.ids == "decode":
             _check(listen.decodes, f"{where}: positioning.ids",
@@ -487,12 +503,7 @@ class Scenario:
             _check(listen.scheme == "frame" or exposure <= listen.chip_s, f"{where}: positioning.ids",
                    f"'decode' needs stripes: an exposure of {exposure * 1e6:.3g} us averages chips of "
                    f"{listen.chip_s * 1e6:.3g} us away (an exposure of about 3/4 chip shows them)")
-        for key, v in (("vlc", self.vlc), ("positioning.vlc", listen)):
-            if v.scheme == "frame":
-                rate = v.frame_rate_hz or self.drive.frame_rate_hz
-                ratio = v.carrier_hz / rate
-                _check(abs(ratio - round(ratio)) < 1e-9, f"{where}: {key}.carrier_hz",
-                       f"must be a multiple of the frame rate {rate:g} Hz, got {v.carrier_hz:g}")
+        self._check_carrier(where, "positioning.vlc", listen)
 
     def memory_estimate_bytes(self) -> int:
         """Peak memory a drive of this scenario needs, estimated from its sizes [B]
@@ -637,19 +648,20 @@ def _merge(base: dict, over: dict) -> dict:
     return out
 
 
-def load(path: str | Path) -> Scenario:
+def load(path: str | Path, receiver: bool = True) -> Scenario:
     """Read and validate a scenario file (and the ``base`` it extends, if any); raise
-    ScenarioError (one line) on any problem."""
+    ScenarioError (one line) on any problem (``receiver=False``: a use without the
+    receiver, which is not checked: ``Scenario.validate``)."""
     path = Path(path)
-    return from_dict(_read_table(path), str(path))
+    return from_dict(_read_table(path), str(path), receiver)
 
 
-def from_dict(table: dict, source: str = "<dict>") -> Scenario:
-    """Build a validated Scenario from a parsed TOML table."""
+def from_dict(table: dict, source: str = "<dict>", receiver: bool = True) -> Scenario:
+    """Build a validated Scenario from a parsed TOML table (``receiver``: as ``load``)."""
     try:
         scenario = build(Scenario, table, "", error=ScenarioError, skip=("source",))
     except ScenarioError as exc:
         raise ScenarioError(f"{source}: {exc}") from None
     scenario = dataclasses.replace(scenario, source=source)
-    scenario.validate(source)
+    scenario.validate(source, receiver)
     return scenario
