@@ -67,6 +67,7 @@ import functools
 from dataclasses import dataclass, field
 
 import cv2
+import numba
 import numpy as np
 
 from positioning.camera import CameraIntrinsics
@@ -610,18 +611,23 @@ class FlatMap:
     frame (each cell's minimum), then each window is an O(1) look-up in the integral
     image of the lacking blocks (``holds``)."""
 
-    def __init__(self, img: np.ndarray, k: int):
+    def __init__(self, img: np.ndarray | None, k: int, cells: np.ndarray | None = None, minimum: int | None = None,
+                 shape: tuple[int, int] | None = None):
+        """``img`` the frame, or None with ``cells`` (each whole cell's minimum, (H // cell,
+        W // cell) uint8), the frame's ``minimum`` and ``shape`` already at hand
+        (``_frame_pass``)."""
         cell = FLAT_CELL_PX
         self.a = (k + 2) // cell - 2
-        self.minimum = int(cv2.minMaxLoc(img)[0])
-        H, W = img.shape
+        H, W = img.shape if img is not None else shape
+        self.minimum = int(cv2.minMaxLoc(img)[0]) if img is not None else int(minimum)
         self.hc, self.wc = H // cell, W // cell
         if self.a < 1 or self.hc < self.a or self.wc < self.a:
             self.count = None
             return
-        whole = np.ascontiguousarray(img[: self.hc * cell, : self.wc * cell])  # the whole cells
-        rows = whole.reshape(self.hc, cell, self.wc * cell).min(axis=1)  # each cell's minimum, one pass
-        cells = cv2.erode(rows, np.ones((1, cell), np.uint8), anchor=(0, 0))[:, ::cell]
+        if cells is None:
+            whole = np.ascontiguousarray(img[: self.hc * cell, : self.wc * cell])  # the whole cells
+            rows = whole.reshape(self.hc, cell, self.wc * cell).min(axis=1)  # each cell's minimum, one pass
+            cells = cv2.erode(rows, np.ones((1, cell), np.uint8), anchor=(0, 0))[:, ::cell]
         lacking = (cells > self.minimum).view(np.uint8)  # the cell holds no pixel of m
         # block (i, j): the a x a cells from (i, j) all lack m (blocks off the grid do not count)
         blocks = cv2.erode(lacking, np.ones((self.a, self.a), np.uint8), anchor=(0, 0),
@@ -685,6 +691,77 @@ def _cell_max(image: np.ndarray, cell: int) -> np.ndarray:
     return cv2.dilate(rows, np.ones((1, cell), np.uint8), anchor=(0, 0))[:, ::cell]
 
 
+@numba.njit(nogil=True, cache=True)
+def _frame_pass_nb(img, cmax, cmin, colmin, sample):  # pragma: no cover - compiled
+    H, W = img.shape
+    wc16 = cmax.shape[1]
+    wc8 = cmin.shape[1]
+    rmax = np.zeros(W, np.uint8)  # over the rows of the current 16-row cell
+    rmin = np.empty(W, np.uint8)  # over the rows of the current 8-row cell
+    smin = np.full(W, 255, np.uint8)  # over every 4th row
+    smax = np.zeros(W, np.uint8)
+    for j in range(W):
+        colmin[j] = 255
+    for g in range(-(-H // 8)):
+        r0 = 8 * g
+        r1 = min(H, r0 + 8)
+        row = img[r0]
+        for j in range(W):
+            rmin[j] = row[j]
+        if g % 2 == 0:
+            for j in range(W):
+                rmax[j] = row[j]
+        else:
+            for j in range(W):
+                rmax[j] = max(rmax[j], row[j])
+        for r in range(r0 + 1, r1):
+            row = img[r]
+            for j in range(W):
+                v = row[j]
+                rmin[j] = min(rmin[j], v)
+                rmax[j] = max(rmax[j], v)
+        for r in range(r0, r1, 4):
+            row = img[r]
+            for j in range(W):
+                smin[j] = min(smin[j], row[j])
+                smax[j] = max(smax[j], row[j])
+        for j in range(W):
+            colmin[j] = min(colmin[j], rmin[j])
+        if r1 - r0 == 8:  # a whole row of 8 x 8 cells (the last W % 8 columns: no cell)
+            for c in range(wc8):
+                m = rmin[8 * c]
+                for q in range(1, 8):
+                    m = min(m, rmin[8 * c + q])
+                cmin[g, c] = m
+        if g % 2 == 1 or r1 == H:  # a row of 16 x 16 cells done (the last may be partial)
+            for c in range(wc16):
+                m = np.uint8(0)
+                for q in range(16 * c, min(W, 16 * c + 16)):
+                    m = max(m, rmax[q])
+                cmax[g // 2, c] = m
+    lo, hi = 255, 0
+    for j in range(0, W, 4):
+        lo = min(lo, smin[j])
+        hi = max(hi, smax[j])
+    sample[0] = lo
+    sample[1] = hi
+
+
+def _frame_pass(img: np.ndarray):
+    """The whole frame's one pass (compiled): (each ``CLUSTER_CELL_PX`` cell's largest
+    grey, as ``_cell_max``; each whole ``FLAT_CELL_PX`` cell's smallest, as ``FlatMap``
+    computes it; the frame's minimum; the minimum and maximum of ``img[::FIT_STRIDE,
+    ::FIT_STRIDE]``, as ``fit_kernel_px`` samples it)."""
+    assert CLUSTER_CELL_PX == 16 and FLAT_CELL_PX == 8 and FIT_STRIDE == 4  # the compiled pass's cells
+    H, W = img.shape
+    cmax = np.empty((-(-H // 16), -(-W // 16)), np.uint8)
+    cmin = np.empty((H // 8, W // 8), np.uint8)
+    colmin = np.empty(W, np.uint8)
+    sample = np.empty(2, np.uint8)
+    _frame_pass_nb(img, cmax, cmin, colmin, sample)
+    return cmax, cmin, int(colmin.min()), (int(sample[0]), int(sample[1]))
+
+
 def _clusters(binary: np.ndarray, cell: int = CLUSTER_CELL_PX, grid: np.ndarray | None = None) -> list:
     """The groups of nonzero pixels of a uint8 image: cells of ``cell`` px that hold
     one, 8-connected (``grid``: those cells given, one per cell, when the image is not).
@@ -724,14 +801,18 @@ def sampled_noise_floor(img: np.ndarray, k: int, noise_sigmas: float, flat: Flat
     return _noise_floor(hist, noise_sigmas)
 
 
-def _fitted_kernel(img: np.ndarray, cell_max: np.ndarray, min_contrast: float) -> int:
+def _fitted_kernel(img: np.ndarray, cell_max: np.ndarray, min_contrast: float,
+                   sample_range: tuple[int, int] | None = None) -> int:
     """``fit_kernel_px(img, default_kernel_px(img.shape), min_contrast)``, exactly, from
     the frame's cell maxima (``CLUSTER_CELL_PX``) where they show no blob could be wide
     enough to widen the window: each bright blob of ``fit_kernel_px``'s sample lies in a
-    group of cells whose largest grey is as bright, and is no wider than the group's box."""
+    group of cells whose largest grey is as bright, and is no wider than the group's box.
+    ``sample_range``: that sample's (minimum, maximum) when known (``_frame_pass``)."""
     k = default_kernel_px(img.shape)
-    sample = np.ascontiguousarray(img[::FIT_STRIDE, ::FIT_STRIDE])
-    lo, hi = (int(x) for x in cv2.minMaxLoc(sample)[:2])
+    if sample_range is None:
+        sample = np.ascontiguousarray(img[::FIT_STRIDE, ::FIT_STRIDE])
+        sample_range = tuple(int(x) for x in cv2.minMaxLoc(sample)[:2])
+    lo, hi = sample_range
     if hi - lo < min_contrast:
         return k
     groups = _clusters(img, CLUSTER_CELL_PX, cell_max > lo + (hi - lo) // 2)
@@ -761,9 +842,10 @@ def detect_sampled(image: np.ndarray, options: DetectOptions = DetectOptions(), 
     o = options
     if o.threshold_rule != "noise":
         raise ValueError("detect_sampled: the noise rule only (Otsu needs the whole frame's histogram)")
-    cell_max = _cell_max(img, CLUSTER_CELL_PX)  # one pass: each cell's largest grey
-    k = _fitted_kernel(img, cell_max, o.min_contrast) if o.kernel_px is None else int(o.kernel_px)
-    flat = FlatMap(img, k)  # one pass: each cell's smallest grey
+    # the frame's one pass: each cell's largest grey, each flat cell's smallest, the minimum
+    cell_max, cell_min, minimum, sample_range = _frame_pass(img)
+    k = _fitted_kernel(img, cell_max, o.min_contrast, sample_range) if o.kernel_px is None else int(o.kernel_px)
+    flat = FlatMap(None, k, cell_min, minimum, img.shape)
     bias, floor = sampled_noise_floor(img, k, o.noise_sigmas, flat)
     threshold = max(floor, float(o.min_contrast))
     cells = cell_max > flat.minimum + threshold  # the cells holding a candidate

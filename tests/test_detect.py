@@ -578,3 +578,30 @@ def test_fitted_kernel_is_fit_kernel_px():
         assert _fitted_kernel(img, _cell_max(img, CLUSTER_CELL_PX), 12.0) == want
         widened += want != default_kernel_px(img.shape)
     assert widened >= 1  # the case is real: a blob wide enough to widen the window
+
+
+def test_frame_pass_is_the_cells_it_replaces():
+    """``_frame_pass`` (the sampled detector's one compiled pass over the frame) gives
+    each 16 px cell's maximum as ``_cell_max``, each whole 8 px cell's minimum as
+    ``FlatMap`` computes it, the frame's minimum and ``fit_kernel_px``'s sample range, on
+    frames of sizes that are and are not multiples of the cells."""
+    import cv2
+
+    from positioning.detect import CLUSTER_CELL_PX, FlatMap, _cell_max, _frame_pass
+
+    rng = np.random.default_rng(21)
+    for shape in ((600, 640), (601, 645), (37, 59), (8, 16), (2400, 3600)):
+        img = rng.integers(3, 60, shape).astype(np.uint8)
+        img[rng.integers(0, shape[0]), rng.integers(0, shape[1])] = 2  # the minimum in one pixel
+        img[rng.integers(0, shape[0]), rng.integers(0, shape[1])] = 250
+        cmax, cmin, minimum, (lo, hi) = _frame_pass(img)
+        H, W = shape
+        rows = img[: H // 8 * 8, : W // 8 * 8].reshape(H // 8, 8, W // 8 * 8).min(axis=1)
+        cells = cv2.erode(rows, np.ones((1, 8), np.uint8), anchor=(0, 0))[:, ::8] if W >= 8 and H >= 8 else rows
+        assert np.array_equal(cmax, _cell_max(img, CLUSTER_CELL_PX))
+        assert np.array_equal(cmin, cells.reshape(cmin.shape))
+        assert minimum == int(img.min()) == 2
+        assert (lo, hi) == (int(img[::4, ::4].min()), int(img[::4, ::4].max()))
+        if min(shape) >= 75:
+            a, b = FlatMap(img, 75), FlatMap(None, 75, cmin, minimum, shape)
+            assert a.minimum == b.minimum and np.array_equal(a.count, b.count)
