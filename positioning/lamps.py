@@ -13,17 +13,36 @@ Lamp file (``read_lamps_csv`` / ``write_lamps_csv``), ``lamps.csv``::
 One lamp per line after the header: ``id`` (an integer, unique), the centre of its
 emitting face ``x_m, y_m, z_m`` in a right-handed world frame, z up [m]; optional
 columns ``code`` (the Manchester code it broadcasts, an integer >= 0),
-``frequency_hz`` (its tone [Hz]), ``size_m`` (side of its face [m]) and
-``luminance_cd_m2`` [cd/m^2]. An optional column, when present, has a value on every
-line. Blank lines and lines starting with ``#`` are skipped. Bad input (a duplicate
-id, NaN, a missing or unknown column, a value that is not a number) raises
-``LampFileError``, one line naming the file, the line and the column:
-``lamps.csv: line 4: id: 3 is given twice (line 2)``.
+``frequency_hz`` (its tone [Hz]), ``size_m`` (side of its face [m], per lamp: lamps
+of a street may differ) and ``luminance_cd_m2`` [cd/m^2]. An optional column, when
+present, has a value on every line. Blank lines and lines starting with ``#`` are
+skipped. Bad input (a duplicate id, NaN, a missing or unknown column, a value that is
+not a number) raises ``LampFileError``, one line naming the file, the line and the
+column: ``lamps.csv: line 4: id: 3 is given twice (line 2)``.
+
+A surveyed map may give lamps by latitude and longitude instead (WGS84, degrees) and
+their ellipsoidal height ``alt_m`` [m], columns ``lat_deg,lon_deg,alt_m``: each such
+lamp is converted (``pymap3d.geodetic2enu``) to the local east-north-up frame of an
+origin, x east, y north, z up [m]. The origin is the caller's ``origin`` = (lat_deg,
+lon_deg, alt_m) (a scenario's ``[lights] origin_lat_deg / origin_lon_deg /
+origin_alt_m``), else the first geodetic lamp's latitude and longitude at altitude
+0 m (so ``alt_m`` is then the height above the ellipsoid). Give the road's altitude
+at the origin as ``origin_alt_m`` to make z the height above the road, the frame the
+receiver's flat-road bootstrap assumes (vehicle origin on the ground, z = 0). ENU is a
+plane tangent at the origin: over 1 km a lamp on the ellipsoid's level drops
+d^2 / 2R = 8 cm below it, as it does in reality; a flat simulated road does not.
+
+A file may have both sets of columns, each lamp filling one set and leaving the other
+empty (a street surveyed partly on site, partly from a local plan): its x_m, y_m, z_m
+are then in the origin's ENU frame, and such a mixed file needs the caller's
+``origin``. A line with both positions, a partial one or none, a latitude beyond
++-90 deg or a longitude beyond +-180 deg is a one-line ``LampFileError`` too.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -34,6 +53,7 @@ DEFAULT_SIZE_M = 0.3
 DEFAULT_LUMINANCE_CD_M2 = 4096.0
 CSV_REQUIRED = ("id", "x_m", "y_m", "z_m")
 CSV_OPTIONAL = ("code", "frequency_hz", "size_m", "luminance_cd_m2")
+CSV_GEODETIC = ("lat_deg", "lon_deg", "alt_m")  # instead of x_m, y_m, z_m (or beside them, one set per lamp)
 
 
 class LampFileError(ValueError):
@@ -153,35 +173,99 @@ class LampMap:
 
 # --- the lamp file ---------------------------------------------------------------------
 
-def read_lamps_csv(path, size_m: float = DEFAULT_SIZE_M, luminance_cd_m2: float = DEFAULT_LUMINANCE_CD_M2) -> LampMap:
+def geodetic_to_enu(lat_deg, lon_deg, alt_m, origin: tuple[float, float, float]) -> np.ndarray:
+    """WGS84 points (latitude, longitude [deg], ellipsoidal height [m]; arrays of one
+    shape (N,)) in the east-north-up frame of ``origin`` = (lat_deg, lon_deg, alt_m):
+    (N, 3) [m], x east, y north, z up (``pymap3d.geodetic2enu``)."""
+    import pymap3d
+
+    lat0, lon0, alt0 = (float(v) for v in origin)
+    e, n, u = pymap3d.geodetic2enu(np.asarray(lat_deg, float), np.asarray(lon_deg, float), np.asarray(alt_m, float),
+                                   lat0, lon0, alt0)
+    return np.stack([np.asarray(e, float), np.asarray(n, float), np.asarray(u, float)], axis=-1).reshape(-1, 3)
+
+
+def read_lamps_csv(path, size_m: float = DEFAULT_SIZE_M, luminance_cd_m2: float = DEFAULT_LUMINANCE_CD_M2,
+                   origin: tuple[float, float, float] | None = None) -> LampMap:
     """The lamp map of a lamp file (module docstring); ``size_m`` and
-    ``luminance_cd_m2`` for a file without those columns. LampFileError (one line) on
-    bad input."""
+    ``luminance_cd_m2`` for a file without those columns; ``origin`` (lat_deg, lon_deg,
+    alt_m) the ENU origin of geodetic lamps (None: the first one's latitude and
+    longitude at 0 m). LampFileError (one line) on bad input."""
     where = str(path)
-    rows = read_csv(path, CSV_REQUIRED, CSV_OPTIONAL, LampFileError, comments=True)
+    rows = read_csv(path, ("id",), CSV_REQUIRED[1:] + CSV_GEODETIC + CSV_OPTIONAL, LampFileError, comments=True)
     header = list(rows[0][1]) if rows else list(CSV_REQUIRED)
-    values: dict[str, list] = {c: [] for c in header}
+    head_line = _header_line(path)
+    sets = [cols for cols in (CSV_REQUIRED[1:], CSV_GEODETIC) if any(c in header for c in cols)] or [CSV_REQUIRED[1:]]
+    for cols in sets:
+        for column in cols:
+            if column not in header:
+                raise LampFileError(f"{where}: line {head_line}: {column}: missing column (need "
+                                    f"{','.join(CSV_REQUIRED)} or id,{','.join(CSV_GEODETIC)})")
+    position_columns = {c for cols in sets for c in cols}
+    values: dict[str, list] = {c: [] for c in header if c not in position_columns}
+    xyz, geo, geo_rows, xyz_lines, geo_lines = [], [], [], [], []
     first_line_of: dict[int, int] = {}
     for line, cells in rows:
         at = f"{where}: line {line}"
         for column, cell in cells.items():
-            values[column].append(csv_number(cell, at, column, LampFileError, whole=column in ("id", "code")))
+            if column not in position_columns:
+                values[column].append(csv_number(cell, at, column, LampFileError, whole=column in ("id", "code")))
         lamp_id = values["id"][-1]
         if lamp_id in first_line_of:
             raise LampFileError(f"{where}: line {line}: id: {lamp_id} is given twice (line {first_line_of[lamp_id]})")
         first_line_of[lamp_id] = line
+        given = [cols for cols in sets if any(cells[c] != "" for c in cols)]
+        if len(given) > 1:
+            raise LampFileError(f"{at}: {CSV_GEODETIC[0]}: gives both {','.join(CSV_REQUIRED[1:])} and "
+                                f"{','.join(CSV_GEODETIC)} (one position per lamp)")
+        cols = given[0] if given else sets[0]
+        if not given and len(sets) > 1:
+            raise LampFileError(f"{at}: {cols[0]}: missing value (a position: {','.join(CSV_REQUIRED[1:])} or "
+                                f"{','.join(CSV_GEODETIC)})")
+        point = [csv_number(cells[c], at, c, LampFileError) for c in cols]
+        if cols == CSV_GEODETIC:
+            if abs(point[0]) > 90:
+                raise LampFileError(f"{at}: lat_deg: must be in [-90, 90] deg, got {point[0]}")
+            if abs(point[1]) > 180:
+                raise LampFileError(f"{at}: lon_deg: must be in [-180, 180] deg, got {point[1]}")
+            geo_rows.append(len(first_line_of) - 1)
+            geo.append(point)
+            geo_lines.append(line)
+        else:
+            xyz.append(point)
+            xyz_lines.append(line)
         checks = (("code", lambda v: v >= 0, "must be >= 0"), ("frequency_hz", lambda v: v > 0, "must be > 0 [Hz]"),
                   ("size_m", lambda v: v > 0, "must be > 0 [m]"), ("luminance_cd_m2", lambda v: v >= 0, "must be >= 0"))
         for column, ok, what in checks:
             if column in values and not ok(values[column][-1]):
                 raise LampFileError(f"{where}: line {line}: {column}: {what}, got {values[column][-1]}")
     n = len(values["id"])
-    pos = np.array([values["x_m"], values["y_m"], values["z_m"]], dtype=float).T.reshape(n, 3)
+    pos = np.zeros((n, 3))
+    is_geo = np.zeros(n, bool)
+    is_geo[geo_rows] = True
+    if xyz:
+        pos[~is_geo] = np.array(xyz, dtype=float)
+    if geo:
+        if xyz and origin is None:
+            raise LampFileError(f"{where}: line {geo_lines[0]}: lat_deg: a file that mixes x_m,y_m,z_m lamps (line "
+                                f"{xyz_lines[0]}) and lat_deg,lon_deg,alt_m lamps needs the ENU origin of its x, y, z "
+                                f"from the caller (origin_lat_deg, origin_lon_deg, origin_alt_m)")
+        g = np.array(geo, dtype=float)
+        pos[is_geo] = geodetic_to_enu(g[:, 0], g[:, 1], g[:, 2], origin if origin is not None else (g[0, 0], g[0, 1], 0.0))
     return LampMap(np.array(values["id"], dtype=np.int64), pos,
                    np.array(values["size_m"], float) if "size_m" in values else size_m,
                    np.array(values["luminance_cd_m2"], float) if "luminance_cd_m2" in values else luminance_cd_m2,
                    codes=np.array(values["code"], np.int64) if "code" in values else None,
                    frequencies_hz=np.array(values["frequency_hz"], float) if "frequency_hz" in values else None)
+
+
+def _header_line(path) -> int:
+    """The line number of a lamp file's header (the first line neither blank nor a comment)."""
+    try:
+        lines = Path(path).read_text(encoding="utf-8-sig").splitlines()
+    except (OSError, UnicodeDecodeError):
+        return 1
+    return next((k + 1 for k, text in enumerate(lines) if text.strip().strip(",") and not text.lstrip().startswith("#")), 1)
 
 
 def lamps_csv(lamps: LampMap) -> str:
