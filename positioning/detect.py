@@ -609,13 +609,17 @@ class FlatMap:
     the window: exactly, with no erosion computed. A noisy night sky is such a background
     (the default camera: half its background pixels at the minimum). One pass over the
     frame (each cell's minimum), then each window is an O(1) look-up in the integral
-    image of the lacking blocks (``holds``)."""
+    image of the lacking blocks (``holds``). Built on a window of the frame (``origin``),
+    the same of the window's minimum: the tracked mode's regions (``detect_tracked``)."""
 
     def __init__(self, img: np.ndarray | None, k: int, cells: np.ndarray | None = None, minimum: int | None = None,
-                 shape: tuple[int, int] | None = None):
+                 shape: tuple[int, int] | None = None, origin: tuple[int, int] = (0, 0)):
         """``img`` the frame, or None with ``cells`` (each whole cell's minimum, (H // cell,
         W // cell) uint8), the frame's ``minimum`` and ``shape`` already at hand
-        (``_frame_pass``)."""
+        (``_frame_pass``). ``origin``: where ``img``'s top-left pixel is in the frame
+        (row, col) when it is a window of it (``detect_tracked``): ``minimum`` is then the
+        window's, and ``holds`` takes frame coordinates."""
+        self.origin = origin
         cell = FLAT_CELL_PX
         self.a = (k + 2) // cell - 2
         H, W = img.shape if img is not None else shape
@@ -639,6 +643,9 @@ class FlatMap:
         pixel of the frame's minimum; False when that is not certain."""
         if self.count is None:
             return False
+        r0, r1, c0, c1 = r0 - self.origin[0], r1 - self.origin[0], c0 - self.origin[1], c1 - self.origin[1]
+        if r0 < 0 or c0 < 0:
+            return False  # beyond its window
         cell, a = FLAT_CELL_PX, self.a
         i0, i1, j0, j1 = -(-r0 // cell), r1 // cell, -(-c0 // cell), c1 // cell  # the whole cells inside
         if i1 > self.hc or j1 > self.wc or i1 - i0 < a or j1 - j0 < a:
@@ -873,13 +880,16 @@ def detect_tracked(image: np.ndarray, regions, last: DetectionResult, options: D
     boxes = [(max(0, int(r0)), min(H, int(r1)), max(0, int(c0)), min(W, int(c1))) for r0, r1, c0, c1 in regions]
     windows = []
     for r0, r1, c0, c1 in _merge_boxes([b for b in boxes if b[0] < b[1] and b[2] < b[3]]):
+        # the region's surroundings: their minimum, and where their opening is it (``FlatMap``
+        # of the window: no erosion computed there)
+        Y0, X0 = max(0, r0 - k), max(0, c0 - k)
+        flat = FlatMap(img[Y0 : min(H, r1 + k), X0 : min(W, c1 + k)], k, origin=(Y0, X0))
         # candidates above the minimum of the region's surroundings: every LED pixel of it
-        gmin = cv2.minMaxLoc(img[max(0, r0 - k) : min(H, r1 + k), max(0, c0 - k) : min(W, c1 + k)])[0]
-        candidates = cv2.threshold(img[r0:r1, c0:c1], gmin + threshold, 1, cv2.THRESH_BINARY)[1]
+        candidates = cv2.threshold(img[r0:r1, c0:c1], flat.minimum + threshold, 1, cv2.THRESH_BINARY)[1]
         for y0, y1, x0, x1, own in _clusters(candidates):
             if (y0 == 0 < r0) or (x0 == 0 < c0) or (y1 == r1 - r0 and r1 < H) or (x1 == c1 - c0 and c1 < W):
                 return None  # a lit group reaches the region's edge: it may go on outside
-            windows.append(_core_no_bg(img, (y0 + r0, y1 + r0, x0 + c0, x1 + c0), k, own))
+            windows.append(_core_no_bg(img, (y0 + r0, y1 + r0, x0 + c0, x1 + c0), k, own, flat))
     blobs, rejected = _label_cores(img, windows, threshold, last.bias, gamma, options.min_pixels)
     return DetectionResult(tuple(blobs), tuple(rejected), threshold, k, last.bias)
 

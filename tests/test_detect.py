@@ -513,6 +513,10 @@ def test_flat_map_certifies_a_flat_opening_only_where_it_is():
     assert flat.holds(300 - k, 310 + k, 300 - k, 320 + k) and np.all(opened[299:311, 299:321] == 0)
     assert not flat.holds(40, 300, 40, 300)  # the glow's window
     assert opened[100:200, 100:220].min() == 3  # the case is real: the opening there is not the minimum
+    # built on a window (the tracked mode's regions), in frame coordinates: the same answers
+    local = FlatMap(sky[200:420, 210:410], k, origin=(200, 210))
+    assert local.minimum == 0 and local.holds(300 - k, 310 + k, 300 - k, 320 + k)
+    assert not local.holds(40, 300, 40, 300) and not FlatMap(sky[20:320, 20:320], k, origin=(20, 20)).holds(40, 300, 40, 300)
 
 
 def test_tracked_mode_measures_the_predicted_lamps_as_the_whole_frame_does():
