@@ -126,6 +126,7 @@ class _Obs:
     point_eff: np.ndarray  # (N, 3) effective world point [m]
     dc: np.ndarray  # (N, 3) camera displacement since the frame start (Eq. 14) [m]
     elevation_rad: np.ndarray  # (N,) elevation of the ray in the vehicle frame (nearness proxy)
+    range_m: np.ndarray  # (N,) horizontal range where the ray meets its lamp's mapped height [m] (inf: never)
 
     def __len__(self) -> int:
         return len(self.lamp_id)
@@ -296,7 +297,10 @@ def _observations(
     ray[:, :2] = (px - ra.c[cam]) / ra.f[cam]
     h = np.einsum("nij,nj->ni", ref.rays_to[cam], ray)  # camera j's ray re-imaged into camera 1, and in the vehicle
     elevation = np.arctan2(h[:, 5], np.hypot(h[:, 3], h[:, 4]))
-    return _Obs(cam, ids, X, px, h[:, :2] / h[:, 2:3], point, dc, elevation)
+    rise = X[:, 2] - ra.t_vc[cam, 2] if n else np.zeros(0)  # the lamp above its camera [m] (flat road)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        range_m = np.where((h[:, 5] > 0) & (rise > 0), rise * np.hypot(h[:, 3], h[:, 4]) / h[:, 5], np.inf)
+    return _Obs(cam, ids, X, px, h[:, :2] / h[:, 2:3], point, dc, elevation, range_m)
 
 
 @functools.lru_cache(maxsize=None)
@@ -335,8 +339,12 @@ def select_paper(obs: _Obs, max_lamps: int | None = 6) -> _Obs:
 
     1. Nearer lamps first (Fig. 10: a near lamp's pixel carries more metres). The
        receiver has no position, so nearness is ranked by the elevation of the lamp's
-       ray in the vehicle frame (rig calibration only): for lamps above the cameras a
-       steeper ray is a nearer lamp. The ``max_lamps`` highest are kept (None = all).
+       ray in the vehicle frame (rig calibration only): for lamps at one height above
+       the cameras a steeper ray is a nearer lamp. The ``max_lamps`` highest are kept
+       (None = all). Lamps of several heights (a surveyed street) are ranked by the
+       range at which each ray meets its own lamp's mapped height instead (a 10 m lamp
+       40 m off looks steeper than a 6 m one 25 m off); with one height the elevation
+       order is kept as it was (the same ranking for one camera).
     2. If at least 6 lamps remain, each contributes ONE of its effective LEDs (paper:
        "only one of them is selected"); which camera's copy is chosen so that the
        effective points are "apart as much as possible": the choice that maximises the
@@ -351,8 +359,12 @@ def select_paper(obs: _Obs, max_lamps: int | None = 6) -> _Obs:
     copies: dict[int, list[int]] = {}  # each lamp's detections, in order
     for k, i in enumerate(obs.lamp_id.tolist()):
         copies.setdefault(i, []).append(k)
-    elevation = obs.elevation_rad.tolist()
-    order = sorted(copies, key=lambda i: -max(elevation[k] for k in copies[i]))[:max_lamps]  # steepest first
+    if len(obs) and np.ptp(obs.lamp_m[:, 2]) > 0:  # lamps of several heights: by each one's own range
+        range_m = obs.range_m.tolist()
+        order = sorted(copies, key=lambda i: min(range_m[k] for k in copies[i]))[:max_lamps]  # nearest first
+    else:
+        elevation = obs.elevation_rad.tolist()
+        order = sorted(copies, key=lambda i: -max(elevation[k] for k in copies[i]))[:max_lamps]  # steepest first
     if len(order) < MIN_POINTS:
         return obs.subset(np.array([k for i in order for k in copies[i]], dtype=np.int64))
     chosen = [copies[i][0] for i in order if len(copies[i]) == 1]

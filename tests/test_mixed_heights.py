@@ -1,0 +1,103 @@
+"""Lamps of several heights and sizes (a surveyed street): the paper's DLT, its LED
+selection and the CRLB take each lamp's own height; the renderer draws each face at its
+own height and size, and the receiver identifies and fixes on such a frame."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from drive_sim.studies.synthetic import observe
+from drive_sim.world import scenario as scenario_mod
+from drive_sim.world.trajectory import ConstantTurn
+from positioning import crlb, dlt, geometry, solvers
+from positioning.lamps import LampMap
+from positioning.records import Detection, ObservationFrame
+
+
+def _street(seed=3, count=30):
+    """Two rows at X = -5 / +5 m, spacing 20-40 m, heights 6-10 m, sizes 0.25-0.4 m."""
+    rng = np.random.default_rng(seed)
+    pos = []
+    for x in (-5.0, 5.0):
+        y = rng.uniform(0, 20)
+        for _ in range(count // 2):
+            pos.append((x + rng.uniform(-0.25, 0.25), y, rng.uniform(6.0, 10.0)))
+            y += rng.uniform(20.0, 40.0)
+    n = len(pos)
+    return LampMap(np.arange(1, n + 1), np.array(pos), rng.uniform(0.25, 0.4, n), 4096.0)
+
+
+def _rig(heights=(1.3, 1.6)):
+    entries = (scenario_mod.RigEntry("cam1", (0.5, 1.0, heights[0])), scenario_mod.RigEntry("cam2", (-0.5, 2.0, heights[1])))
+    return scenario_mod.Scenario.paper().replace(rig=entries).rig_model()
+
+
+def test_mixed_heights_make_the_paper_dlt_solvable_with_cameras_at_one_height():
+    # cameras at one height: the street's lamps put at one height are coplanar effective
+    # points (degenerate, tests/test_dlt.py); at their own 6-10 m the fused DLT solves
+    lamps, rig = _street(), _rig((1.3, 1.3))
+    flat = LampMap(lamps.ids, np.c_[lamps.positions_m[:, :2], np.full(len(lamps), 8.0)], lamps.size_m, 4096.0)
+    traj = ConstantTurn(start_m=(0.0, 0.0, 0.0), speed_mps=100 / 3.6)
+    for t_s in (0.5, 0.537):  # (at 0.574 s a lamp passes beside cam2 within the readout: not a DLT frame)
+        frame, truth = observe(rig, lamps, traj, t_s, np.random.default_rng(0), noise_px=0.0)
+        fix = solvers.solve("paper_dlt", frame, rig, lamps)
+        assert fix.ok, fix
+        assert np.linalg.norm(fix.position_m - truth.position_m) < 1e-6
+        assert fix.reprojection_rms_px < 1e-3
+        frame, _ = observe(rig, flat, traj, t_s, np.random.default_rng(0), noise_px=0.0)
+        fix = solvers.solve("paper_dlt", frame, rig, flat)
+        assert fix.kind == "degenerate" and "coplanar" in fix.reason, fix
+
+
+def test_select_paper_ranks_lamps_of_several_heights_by_their_own_range():
+    lamps, rig = _street(), _rig()
+    traj = ConstantTurn(start_m=(0.0, 0.0, 0.0), speed_mps=100 / 3.6)
+    frame, truth = observe(rig, lamps, traj, 0.5, np.random.default_rng(1), noise_px=0.0)
+    obs = dlt._observations(frame, rig, lamps, [0, 1], dlt._velocity(frame), frame.heading_rad)
+    used = dlt.select_paper(obs, max_lamps=6)
+    seen = sorted(set(obs.lamp_id.tolist()), key=lambda i: np.linalg.norm(lamps.position_of([i])[0][:2] - truth.position_m[:2]))
+    assert set(used.lamp_id.tolist()) == set(seen[:6])
+    # the ray elevation alone ranks them otherwise on this street (a high far lamp looks near)
+    elevation = {i: max(e for e, j in zip(obs.elevation_rad, obs.lamp_id) if j == i) for i in seen}
+    assert set(sorted(seen, key=lambda i: -elevation[i])[:6]) != set(seen[:6])
+
+
+def test_crlb_on_mixed_heights_is_the_fisher_bound_of_the_pinhole_projection():
+    # standing still (no rolling-shutter motion): the bound is sqrt(trace) of the position
+    # block of (J'J)^-1, J the pixels' derivative by the pose, here by finite differences
+    lamps, rig = _street(), _rig()
+    T = geometry.world_from_vehicle((0.3, 5.0, 0.0), 0.02)
+
+    def pixels(T):
+        out = []
+        for cam in rig:
+            P = (np.linalg.inv(T @ cam.vehicle_from_camera) @ np.c_[lamps.positions_m, np.ones(len(lamps))].T).T[:, :3]
+            uv = cam.intrinsics.project(P)
+            ok = (P[:, 2] > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < cam.intrinsics.width) & (uv[:, 1] >= 0) \
+                & (uv[:, 1] < cam.intrinsics.height) & (np.linalg.norm(lamps.positions_m - T[:3, 3], axis=1) < 250)
+            out.append((cam.name, ok, uv))
+        return out
+
+    seen = pixels(T)
+    frame = ObservationFrame(0.0, tuple(Detection(name, int(lamps.ids[i]), tuple(uv[i])) for name, ok, uv in seen
+                                        for i in np.flatnonzero(ok)), 0.0, 0.02, 0.0)
+    assert len(np.unique(lamps.position_of([d.lamp_id for d in frame.detections])[:, 2])) > 3  # mixed heights seen
+    bound = crlb.position_crlb(frame, rig, lamps, T, speed_mps=0.0)
+
+    def stacked(T2):
+        return np.concatenate([uv[ok].ravel() for (_, ok, _), (_, _, uv) in zip(seen, pixels(T2))])
+
+    J, h = [], 1e-6
+    for k in range(6):
+        d = np.zeros(6)
+        d[k] = h
+        Tp, Tm = T.copy(), T.copy()
+        for Tx, s in ((Tp, 1), (Tm, -1)):
+            Tx[:3, 3] += s * d[:3]
+            Tx[:3, :3] = geometry.rotation_from_vector(s * d[3:]) @ T[:3, :3]  # the bound's left perturbation
+        J.append((stacked(Tp) - stacked(Tm)) / (2 * h))
+    J = np.array(J).T
+    expected = float(np.sqrt(np.trace(np.linalg.inv(J.T @ J)[:3, :3])))
+    assert np.isfinite(bound) and bound == pytest.approx(expected, rel=1e-3)
+
