@@ -328,6 +328,8 @@ class Tracker:
         self.initialised = False
         self.gated_in_a_row = 0
         self.speed_nis_avg = 1.0  # fading-memory mean of the speedometer's NIS (1 dof; 1 expected)
+        self._q_memo: tuple | None = None  # (key, Q) of the last ``_Q``
+        self._prior_memo: tuple | None = None  # (key, x, P) of the last ``predict_state``
 
     @property
     def manoeuvring(self) -> bool:
@@ -354,7 +356,19 @@ class Tracker:
         tau^4: a yaw acceleration moves the position by v q_w dt^5 / 20 in variance, which
         matters at 5 Hz). Inputs: longitudinal acceleration -> v, yaw acceleration ->
         omega, side-slip velocity -> position (sideways), vertical velocity -> Z, bias drift -> b.
-        The same process at any frame rate."""
+        The same process at any frame rate.
+
+        Kept for the last (dt, state, level): a frame's prior (``predict_state``, asked
+        for by the receiver before its solves) and its ``step`` need the same Q."""
+        key = (float(dt).hex(), self.ekf.x.tobytes(), self.accel_std_mps2)
+        if self._q_memo is not None and self._q_memo[0] == key:
+            return self._q_memo[1].copy()
+        Q = self._q(dt)
+        self._q_memo = (key, Q.copy())
+        return Q
+
+    def _q(self, dt: float) -> np.ndarray:
+        """``_Q`` computed."""
         p, psi = self.params, self.ekf.x[IPSI]
         G = np.zeros((DIM_X, 5))  # columns: the five white inputs above
         G[IV, 0] = G[IW, 1] = G[IZ, 3] = G[IB, 4] = 1.0
@@ -442,9 +456,15 @@ class Tracker:
         dt = t_s - self.t_s
         if dt < 0:
             raise ValueError(f"time went backwards: {t_s} < {self.t_s}")
-        x, F = ctrv_predict(self.ekf.x, dt)  # x = f(x)
-        P = F @ self.ekf.P @ F.T + self._Q(dt)  # P = F P F' + Q
-        return _make_state(t_s, x, P, False, None, "predicted")
+        # the receiver asks twice a frame (its identifier's prior, its solvers'): computed once
+        key = (float(dt).hex(), self.ekf.x.tobytes(), self.ekf.P.tobytes(), self.accel_std_mps2)
+        if self._prior_memo is not None and self._prior_memo[0] == key:
+            _, x, P = self._prior_memo
+        else:
+            x, F = ctrv_predict(self.ekf.x, dt)  # x = f(x)
+            P = F @ self.ekf.P @ F.T + self._Q(dt)  # P = F P F' + Q
+            self._prior_memo = (key, x, P)
+        return _make_state(t_s, x, P, False, None, "predicted")  # (copies x and P)
 
     def step(self, t_s: float, fix: Fix | None, speed_mps: float | None = None,
              yaw_rate_rps: float | None = None) -> TrackState:
