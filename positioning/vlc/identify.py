@@ -206,23 +206,79 @@ class _CameraFrame:
     confident: list[bool] = field(default_factory=list)
 
 
-def project_rolling(camera: RigCamera, p, psi, vel, w, X: np.ndarray) -> np.ndarray:
+def project_rolling(camera: RigCamera, p, psi, vel, w, X: np.ndarray, start: np.ndarray | None = None) -> np.ndarray:
     """Pixels (N, 2) of world points X (N, 3) [m] seen by a rolling shutter: the vehicle
     at position p (3,) or one per point (N, 3) [m], heading psi [rad] (scalar or (N,)),
     velocity vel (3,) [m/s] and yaw rate w [rad/s] at the frame's t_s; each point is seen
     at its row's time (``positioning.compensation.row_times_s``), when it looks to the
     t_s pose like its Lemma 1 shift (``compensation.shift_lamps``). The row is a fixed
-    point: 3 passes, converged to ~1e-4 px at 100 km/h. Points behind the camera give NaN."""
+    point: 3 passes, converged to ~1e-4 px at 100 km/h. Points behind the camera give NaN.
+
+    start : ``rolling_start(p, psi, vel, w, X)`` where it is known already (one pose, every
+    camera of the rig: the first pass is the same for all).
+
+    The arithmetic of ``compensation.shift_lamps``, ``unrotate_yaw``, ``row_times_s`` and
+    ``CameraIntrinsics.project``, operation for operation (the same doubles), inlined: the
+    identifier calls this for every lamp, camera and frame."""
     intr = camera.intrinsics
     Rvc, tvc = camera.vehicle_from_camera[:3, :3], camera.vehicle_from_camera[:3, 3]
-    d = X - np.asarray(p, float).reshape(-1, 3)  # world axes, from the vehicle origin [m]
-    dt = np.zeros(len(X))
-    for _ in range(3):
-        shifted = compensation.shift_lamps(d, dt, vel, w)  # the turn about the vehicle origin (the anchor, 0 here)
-        pv = compensation.unrotate_yaw(shifted, psi) - tvc  # vehicle frame: Rz(psi)^T, from the camera
-        uv = intr.project(pv @ Rvc)  # camera frame: Rvc^T (pv)
-        dt = compensation.row_times_s(np.nan_to_num(uv[:, 1]), intr.row_time_s)
+    d, v, w, rot0 = start if start is not None else rolling_start(p, psi, vel, w, X)
+    ca, sa = _cos_sin(psi)
+    fl, pp = np.asarray(intr.focal_length_px, float), np.asarray(intr.principal_point_px, float)
+    row_time = float(intr.row_time_s)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for k in range(3):
+            if k == 0:  # dt = 0: the vehicle frame at t_s itself, the same for every camera
+                pv = rot0 - tvc
+            else:
+                pv = _unrotate(_shift(d, dt, v, w), ca, sa) - tvc  # noqa: F821 (dt: the previous pass's)
+            P = pv @ Rvc  # camera frame: Rvc^T (pv)
+            uv = fl * P[:, :2] / P[:, 2:] + pp  # positioning.camera.pinhole
+            uv[P[:, 2] <= 0] = np.nan
+            rows = uv[:, 1]
+            nan = np.isnan(rows)
+            if nan.any():  # np.nan_to_num: NaN (behind the camera) -> 0
+                rows = np.where(nan, 0.0, rows)
+            if np.isinf(rows).any():
+                rows = np.nan_to_num(rows)
+            dt = rows * row_time
     return uv
+
+
+def rolling_start(p, psi, vel, w, X: np.ndarray) -> tuple:
+    """What ``project_rolling`` computes before it looks at a camera: the points from the
+    vehicle origin (N, 3), the velocity (3,), the yaw rate, and the points in the vehicle
+    frame at t_s (its first pass, every row's time 0)."""
+    d = X - np.asarray(p, float).reshape(-1, 3)  # world axes, from the vehicle origin [m]
+    v = np.asarray(vel, dtype=float).reshape(3)
+    w = w if w else 0.0
+    ca, sa = _cos_sin(psi)
+    rot0 = _unrotate(_shift(d, np.zeros(len(X)), v, w), ca, sa)
+    return d, v, w, rot0
+
+
+def _cos_sin(angle_rad):
+    a = np.asarray(angle_rad, dtype=float)
+    return np.cos(a), np.sin(a)
+
+
+def _unrotate(D: np.ndarray, ca, sa) -> np.ndarray:
+    """``compensation.unrotate_yaw`` with the angle's cosine and sine given."""
+    out = np.empty_like(D)
+    out[:, 0] = ca * D[:, 0] + sa * D[:, 1]
+    out[:, 1] = -sa * D[:, 0] + ca * D[:, 1]
+    out[:, 2] = D[:, 2]
+    return out
+
+
+def _shift(d: np.ndarray, dt: np.ndarray, v: np.ndarray, w: float) -> np.ndarray:
+    """``compensation.shift_lamps(d, dt, v, w)`` (anchor at the origin), the same operations."""
+    dp = dt[:, None] * v  # compensation.displacement_m
+    if not w:
+        return d - dp
+    dp += (0.5 * w * dt**2)[:, None] * (-v[1], v[0], 0.0)
+    zero = np.zeros(3)
+    return zero + _unrotate(d - zero - dp, *_cos_sin(w * dt))
 
 
 def on_lamp_plane(camera: RigCamera, pixels: np.ndarray, height_m: float) -> np.ndarray:
@@ -451,6 +507,7 @@ class Identifier:
         self.lamp_height_m = float(np.median(lamps.positions_m[:, 2])) if len(lamps) else 0.0
         self.tracks: dict[str, list[_Track]] = {cam.name: [] for cam in rig}
         self._next = 0
+        self._start: tuple | None = None  # (pred, _predict_start(pred)) of the last prediction
         # ambiguous: decodes whose code several lamps share and nothing told apart
         self.counts = {"decoded": 0, "associated": 0, "rejected": 0, "decode_attempts": 0, "ambiguous": 0}
 
@@ -530,6 +587,23 @@ class Identifier:
         S = P[np.ix_(idx, idx)]
         if not np.all(np.isfinite(S)) or math.sqrt(max(S[0, 0] + S[1, 1], 0.0)) > MAX_POSITION_STD_M:
             return None
+        near, n, X, steps, start = self._predict_start(pred)
+        uv5 = project_rolling(camera, None, start[0], None, None, None, start[1]).reshape(5, n, 2)
+        uv = uv5[0]
+        J = ((uv5[1:] - uv[None]) / steps[:, None, None]).transpose(1, 2, 0)  # (n, 2, 4)
+        cov = J @ S @ J.transpose(0, 2, 1) + PIXEL_SIGMA_PX**2 * np.eye(2)
+        uv_all = np.full((len(self.lamps), 2), np.nan)  # NaN: not predicted (beyond range)
+        cov_all = np.full((len(self.lamps), 2, 2), np.nan)
+        uv_all[near], cov_all[near] = uv, cov
+        return uv_all, cov_all
+
+    def _predict_start(self, pred) -> tuple:
+        """What ``_predict`` projects, the same for every camera of the frame (kept for
+        the last ``pred``): the lamps within ``PREDICT_RANGE_M`` (indices, count, positions),
+        the perturbation steps, and the heading of each of the five poses (the pose and its
+        x, y, z, heading perturbations, one row per lamp each) with ``rolling_start``."""
+        if self._start is not None and self._start[0] is pred:
+            return self._start[1]
         p = np.asarray(pred.position_m, float)
         args = (pred.heading_rad, np.asarray(pred.velocity_mps, float), float(pred.yaw_rate_rps))
         # only the lamps within PREDICT_RANGE_M (a long road's thousands are not projected)
@@ -542,14 +616,9 @@ class Identifier:
         dp[1:] = np.diag(steps)
         P5 = (p[None, :] + dp[:, :3]).repeat(n, axis=0)
         psi5 = (args[0] + dp[:, 3]).repeat(n)
-        uv5 = project_rolling(camera, P5, psi5, args[1], args[2], np.tile(X, (5, 1))).reshape(5, n, 2)
-        uv = uv5[0]
-        J = ((uv5[1:] - uv[None]) / steps[:, None, None]).transpose(1, 2, 0)  # (n, 2, 4)
-        cov = J @ S @ J.transpose(0, 2, 1) + PIXEL_SIGMA_PX**2 * np.eye(2)
-        uv_all = np.full((len(self.lamps), 2), np.nan)  # NaN: not predicted (beyond range)
-        cov_all = np.full((len(self.lamps), 2, 2), np.nan)
-        uv_all[near], cov_all[near] = uv, cov
-        return uv_all, cov_all
+        out = (near, n, X, steps, (psi5, rolling_start(P5, psi5, args[1], args[2], np.tile(X, (5, 1)))))
+        self._start = (pred, out)
+        return out
 
     def _associate(self, pixels: np.ndarray, sizes: np.ndarray, predicted) -> tuple[list, list]:
         """(lamp index or None per blob, confident per blob) by Mahalanobis assignment."""
