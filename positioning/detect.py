@@ -328,6 +328,66 @@ def _powers(gamma: float) -> np.ndarray:
     return table
 
 
+# Step 5's per-component arithmetic compiled where the noise bias is an integer (always:
+# it is a histogram's median): ``_measure_compiled``, the same doubles as the numpy code
+# below it (False: that code, the reference tests/test_detect.py compares it with)
+COMPILED_MEASURE = True
+
+
+@numba.njit(nogil=True, cache=True)
+def _measure_nb(labels, lab, y, x, h, w, no_bg, image, power, bias, others):  # pragma: no cover - compiled
+    """``_measure``'s arithmetic of one component ``lab`` (box y, x, h, w in ``labels``)
+    in the order numpy takes it (row-major): (sum of its columns, of its rows, its
+    pixels per row, the sums of their no_bg per row (in order, as np.bincount), its
+    largest grey, and its fringe's columns, rows and weights power[g] - power[level],
+    level = max(g - no_bg + bias, 0), as ``_measure``'s numpy code builds them)."""
+    Hl, Wl = labels.shape
+    sx = 0
+    sy = 0
+    peak = 0
+    counts = np.zeros(h, np.int64)
+    sums = np.zeros(h, np.float64)
+    for i in range(h):
+        for j in range(w):
+            if labels[y + i, x + j] == lab:
+                sx += j
+                sy += i
+                counts[i] += 1
+                sums[i] += np.float64(no_bg[y + i, x + j])
+                g = image[y + i, x + j]
+                if g > peak:
+                    peak = g
+    y0, x0 = max(0, y - 1), max(0, x - 1)
+    y1, x1 = min(Hl, y + h + 1), min(Wl, x + w + 1)
+    n = (y1 - y0) * (x1 - x0)
+    gx = np.empty(n, np.int64)
+    gy = np.empty(n, np.int64)
+    gw = np.empty(n, np.float64)
+    m = 0
+    for i in range(y0, y1):
+        for j in range(x0, x1):
+            v = labels[i, j]
+            if others and v != 0 and v != lab:
+                continue
+            hit = False
+            for a in range(max(y0, i - 1), min(y1, i + 2)):
+                for b in range(max(x0, j - 1), min(x1, j + 2)):
+                    if labels[a, b] == lab:
+                        hit = True
+            if not hit:
+                continue
+            g = image[i, j]
+            level = np.int64(g - no_bg[i, j]) + bias
+            if level < 0:
+                level = 0
+            d = power[g] - power[level]
+            gy[m] = i - y0
+            gx[m] = j - x0
+            gw[m] = d if d > 0.0 else 0.0
+            m += 1
+    return sx, sy, counts, sums, peak, gx[:m], gy[:m], gw[:m]
+
+
 def _measure(
     labels: np.ndarray,
     stats: np.ndarray,
@@ -347,6 +407,10 @@ def _measure(
     H, W = frame_shape
     oy, ox = offset
     power = _powers(gamma) if float(bias).is_integer() else None
+    if COMPILED_MEASURE and power is not None and len(stats) > 1 and image.dtype == no_bg.dtype == np.uint8:
+        _measure_compiled(labels, stats, no_bg, image, offset, frame_shape, min_pixels, int(bias), power,
+                          blobs, rejected)
+        return
     for k in range(1, len(stats)):
         x, y, w, h, area = (int(s) for s in stats[k])
         r0, c0 = y + oy, x + ox
@@ -394,6 +458,43 @@ def _measure(
             cols=bbox[1],
             row_profile=profile,
             peak=int(image[sl][mask].max()),
+        ))
+
+
+def _measure_compiled(labels, stats, no_bg, image, offset, frame_shape, min_pixels, bias: int, power, blobs, rejected):
+    """``_measure`` with an integer noise bias: each component's integer sums, row
+    profile, peak and fringe weights in one compiled loop (``_measure_nb``), the weighted
+    centroid's sums by the same numpy calls on the same arrays (the same doubles)."""
+    H, W = frame_shape
+    oy, ox = offset
+    labels = np.ascontiguousarray(labels)
+    others = len(stats) > 2
+    for k in range(1, len(stats)):
+        x, y, w, h, area = (int(s) for s in stats[k])
+        r0, c0 = y + oy, x + ox
+        bbox = ((r0, r0 + h - 1), (c0, c0 + w - 1))
+        if r0 == 0 or c0 == 0 or r0 + h == H or c0 + w == W:
+            rejected.append(("edge", bbox))
+            continue
+        if area < min_pixels:
+            rejected.append(("small", bbox))
+            continue
+        sx, sy, counts, sums, peak, gx, gy, gw = _measure_nb(labels, k, y, x, h, w, no_bg, image, power, bias, others)
+        u_mean, v_mean = np.int64(sx) / area + c0, np.int64(sy) / area + r0  # exact: integer sums
+        y0, x0 = max(0, y - 1), max(0, x - 1)
+        total = gw.sum()
+        u_w = float(gx @ gw / total) + x0 + ox if total > 0 else u_mean
+        v_w = float(gy @ gw / total) + y0 + oy if total > 0 else v_mean
+        profile = np.divide(sums, counts, out=np.zeros(h), where=counts > 0)
+        profile.setflags(write=False)
+        blobs.append(Blob(
+            centroid_px=(float(u_mean), float(v_mean)),
+            centroid_weighted_px=(float(u_w), float(v_w)),
+            pixel_count=int(area),
+            rows=bbox[0],
+            cols=bbox[1],
+            row_profile=profile,
+            peak=int(peak),
         ))
 
 

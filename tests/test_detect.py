@@ -609,3 +609,24 @@ def test_frame_pass_is_the_cells_it_replaces():
         if min(shape) >= 75:
             a, b = FlatMap(img, 75), FlatMap(None, 75, cmin, minimum, shape)
             assert a.minimum == b.minimum and np.array_equal(a.count, b.count)
+
+
+def test_compiled_measure_is_the_numpy_one(monkeypatch):
+    """Step 5's compiled arithmetic (``COMPILED_MEASURE``) gives every blob's centroids,
+    counts, boxes, row profile and peak to the bit as the numpy code does, on the random
+    frames (touching components, fringes, saturation) and with a non-unit gamma."""
+    import positioning.detect as det
+
+    frames = _random_frames(np.random.default_rng(14))
+    for gamma in (1.0, 2.2):
+        for img in frames:
+            for detector in (detect_leds, det.detect_sampled):
+                a = detector(img, AT_KERNEL, gamma)
+                monkeypatch.setattr(det, "COMPILED_MEASURE", False)
+                b = detector(img, AT_KERNEL, gamma)
+                monkeypatch.setattr(det, "COMPILED_MEASURE", True)
+                assert a.rejected == b.rejected and len(a.blobs) == len(b.blobs)
+                for x, y in zip(a.blobs, b.blobs):
+                    assert (x.centroid_px, x.centroid_weighted_px, x.pixel_count, x.rows, x.cols, x.peak) == \
+                        (y.centroid_px, y.centroid_weighted_px, y.pixel_count, y.rows, y.cols, y.peak)
+                    assert x.row_profile.tobytes() == y.row_profile.tobytes()
