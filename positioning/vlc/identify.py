@@ -10,12 +10,15 @@ Per frame and camera (``Identifier.identify``):
    any other track by the car's motion since it was last seen (the tracker's speed and
    yaw rate, or the speedometer before the first fix): its pixel's ray meets the plane of
    the map's lamp height, that point moves with the car and is projected again
-   (``flow_predict``). The track keeps what its scheme samples of its blob, so partial
+   (``flow_predict``). On a map of several lamp heights the ray is met at the lowest and
+   the highest lamps' heights and the blob gated on its distance to the stretch between
+   the two predictions (a track that decoded a mapped lamp: at that lamp's height). The track keeps what its scheme samples of its blob, so partial
    packets combine over frames.
 2. Decoding, by the scheme the receiver listens for (one interface, ``TrackScheme``):
    - ``StripeScheme`` (Manchester stripes): a track keeps its blobs' stripe samples
      (``positioning.vlc.stripes.row_samples``), and the same lamp in the other camera
-     (``_pairs``: stereo on the lamp-height plane) folds in too; they are folded and
+     (``_pairs``: stereo on the lamp-height plane, or on the stretch of the ray between the
+     map's lowest and highest lamps) folds in too; they are folded and
      decoded (``stripes.decode``) every ``MIN_NEW_SAMPLES`` new rows until it decodes.
      Once there is a pose, a track the map names is decoded only through its lamp's
      two-camera samples (``LAMP_DECODES_PER_FRAME`` of them per frame: the cross-check).
@@ -45,13 +48,15 @@ Per frame and camera (``Identifier.identify``):
    track but is not used this frame ("partial").
 
 Bootstrapping (``_bootstrap``): the first pose comes from the decoded lamps (two, or one
-and the map's other lamps) and the association it allows. That needs no prior while
+and the map's other lamps) and the association it allows. A decoded blob's ray meets its
+own lamp's mapped height; on a map of several heights an undecoded blob's ray is met at
+each nearby lamp's own height and matched to that lamp (``_anchored_heights``). That needs no prior while
 every code is unique on the map (6-bit codes, the default road's 60 lamps). On a longer
 road the codes repeat every 2**id_bits lamps, and a code several lamps share names none
 of them until something tells them apart: with a pose, the candidate predicted nearest
 the blob; before one, a coarse pose (``positioning.records.CoarsePose``: a GNSS fix and
-course, say +-5 m and +-5 deg at 2 sigma). The blob's ray then meets the lamp-height
-plane at a world point, and the one candidate within ``COARSE_GATE_SIGMAS`` of it (its
+course, say +-5 m and +-5 deg at 2 sigma). The blob's ray then meets each candidate's
+own height at a world point, and the one candidate within ``COARSE_GATE_SIGMAS`` of it (its
 std from the coarse pose's at the blob's range, plus ``COARSE_RANGE_FRACTION`` of the
 range for the lamp-height plane) is the lamp; none or several: not used (counted
 ``ambiguous``). Lamps that share a code stand 64 lamps apart along a row (800 m at
@@ -291,6 +296,15 @@ def on_lamp_plane(camera: RigCamera, pixels: np.ndarray, height_m: float) -> np.
     return o + s[:, None] * d
 
 
+def segment_distance(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distances (N, M) [px] from points (M, 2) to the segments a[n] -> b[n] (N, 2 each)."""
+    ab = b - a
+    ap = points[None, :, :] - a[:, None, :]
+    L2 = (ab**2).sum(axis=1)[:, None]
+    t = np.clip((ap * ab[:, None, :]).sum(axis=2) / np.where(L2 > 0, L2, 1.0), 0.0, 1.0)
+    return np.linalg.norm(ap - t[..., None] * ab[:, None, :], axis=2)
+
+
 def flow_predict(camera: RigCamera, pixels: np.ndarray, dt_s: float, speed_mps: float, yaw_rate_rps: float,
                  lamp_height_m: float) -> np.ndarray:
     """Where pixels (N, 2) [px] of lamps at ``lamp_height_m`` (vehicle frame z [m]) move
@@ -505,6 +519,10 @@ class Identifier:
                                     if frame is None else FrameRateScheme(frame))
         self.codes = np.asarray(lamps.broadcast_codes(packet.id_bits), dtype=np.int64)  # the map's, or id mod 2**bits
         self.lamp_height_m = float(np.median(lamps.positions_m[:, 2])) if len(lamps) else 0.0
+        # the lowest and highest lamp [m]: equal on a map of one height (its code paths are
+        # then the one-height ones, unchanged); a surveyed street's differ
+        z = lamps.positions_m[:, 2]
+        self.height_span_m = (float(z.min()), float(z.max())) if len(lamps) else (0.0, 0.0)
         self.tracks: dict[str, list[_Track]] = {cam.name: [] for cam in rig}
         self._next = 0
         self._start: tuple | None = None  # (pred, _predict_start(pred)) of the last prediction
@@ -512,12 +530,12 @@ class Identifier:
         self.counts = {"decoded": 0, "associated": 0, "rejected": 0, "decode_attempts": 0, "ambiguous": 0}
 
     # --- decoding ----------------------------------------------------------------
-    def _lamp_of_code(self, code: int, near: np.ndarray | None, coarse_at: tuple[np.ndarray, float] | None = None
-                      ) -> int | None:
+    def _lamp_of_code(self, code: int, near: np.ndarray | None, coarse_at=None) -> int | None:
         """The lamp broadcasting ``code``; several: the one whose predicted pixel is
         nearest ``near`` (lamp index -> distance [px], NaN: not predicted), or without
-        that the only one within ``coarse_at`` (world (x, y) [m], gate [m]: ``_coarse_at``);
-        else None (counted ``ambiguous``)."""
+        that the only one within ``coarse_at(height_m)`` (world (x, y) [m], gate [m] of the
+        blob's ray met at that candidate's height: ``_coarse_at``); else None (counted
+        ``ambiguous``)."""
         cand = np.flatnonzero(self.codes == code)
         if len(cand) == 1:
             return int(self.lamps.ids[cand[0]])
@@ -526,8 +544,10 @@ class Identifier:
         if near is not None and np.isfinite(near[cand]).any():
             return int(self.lamps.ids[cand[int(np.nanargmin(near[cand]))]])
         if near is None and coarse_at is not None:
-            point, gate = coarse_at
-            inside = cand[np.linalg.norm(self.lamps.positions_m[cand, :2] - point, axis=1) <= gate]
+            at = {z: coarse_at(z) for z in np.unique(self.lamps.positions_m[cand, 2]).tolist()}
+            inside = np.array([k for k in cand.tolist() if at[self.lamps.positions_m[k, 2]] is not None
+                               and np.linalg.norm(self.lamps.positions_m[k, :2] - at[self.lamps.positions_m[k, 2]][0])
+                               <= at[self.lamps.positions_m[k, 2]][1]], dtype=np.int64)
             if len(inside) == 1:
                 return int(self.lamps.ids[inside[0]])
         self.counts["ambiguous"] += 1
@@ -539,7 +559,9 @@ class Identifier:
         pixels (``_predict``) when there is a pose, else by the coarse pose."""
         if predicted is not None:
             return self._lamp_of_code(code, np.linalg.norm(predicted[0] - pixel, axis=1))
-        return self._lamp_of_code(code, None, self._coarse_at(cam, pixel, coarse, speed_mps))
+        if coarse is None:
+            return self._lamp_of_code(code, None)
+        return self._lamp_of_code(code, None, lambda z: self._coarse_at(cam, pixel, coarse, speed_mps, z))
 
     def _on_plane(self, cam: RigCamera, pixel, height_m: float, speed_mps: float) -> np.ndarray | None:
         """``on_lamp_plane`` of one pixel, in the vehicle frame at the frame's time (moved
@@ -551,12 +573,13 @@ class Identifier:
         Pv[1] += speed_mps * float(compensation.row_times_s(pixel[1], cam.intrinsics.row_time_s))  # seen that much later
         return Pv
 
-    def _coarse_at(self, cam: RigCamera, pixel, coarse: CoarsePose | None, speed_mps: float):
-        """(world (x, y) of the blob on the map's lamp-height plane by the coarse pose [m],
-        the gate around it [m]) or None."""
+    def _coarse_at(self, cam: RigCamera, pixel, coarse: CoarsePose | None, speed_mps: float,
+                   height_m: float | None = None):
+        """(world (x, y) of the blob on the plane z = ``height_m`` (None: the map's lamp
+        height) by the coarse pose [m], the gate around it [m]) or None."""
         if coarse is None:
             return None
-        Pv = self._on_plane(cam, pixel, self.lamp_height_m, speed_mps)
+        Pv = self._on_plane(cam, pixel, self.lamp_height_m if height_m is None else height_m, speed_mps)
         if Pv is None:
             return None
         pose = geometry.world_from_vehicle((*coarse.position_m, 0.0), coarse.heading_rad)
@@ -650,13 +673,22 @@ class Identifier:
     def _pairs(self, a: _CameraFrame, b: _CameraFrame) -> list[tuple[int, int]]:
         """(i, j): blob i of camera a and blob j of camera b that show one lamp: a's pixel,
         its ray met with the plane of the map's lamp height, projected into b, lands within
-        ``TRACK_GATE_PX`` / 2 + a fifth of the blob's size of b's (mutually nearest)."""
+        ``TRACK_GATE_PX`` / 2 + a fifth of the blob's size of b's (mutually nearest). On a
+        map of several heights: b's blob within that of the stretch of a's ray between the
+        lowest and the highest lamps' heights, projected into b (a stereo epipolar segment;
+        at the median height alone a 10 m lamp 30 m off misses by ~25 px on the default rig)."""
         if len(a.pixels) == 0 or len(b.pixels) == 0:
             return []
         P = on_lamp_plane(a.camera, a.pixels, self.lamp_height_m)
         Rb, ob = b.camera.vehicle_from_camera[:3, :3], b.camera.vehicle_from_camera[:3, 3]
         uv = b.camera.intrinsics.project((P - ob) @ Rb)
         dist = np.linalg.norm(uv[:, None, :] - b.pixels[None, :, :], axis=2)
+        lo, hi = self.height_span_m
+        if lo < hi:
+            ends = [b.camera.intrinsics.project((on_lamp_plane(a.camera, a.pixels, z) - ob) @ Rb) for z in (lo, hi)]
+            both = np.isfinite(ends[0]).all(axis=1) & np.isfinite(ends[1]).all(axis=1)
+            if both.any():
+                dist[both] = segment_distance(b.pixels, ends[0][both], ends[1][both])
         dist = np.where(np.isfinite(dist), dist, np.inf)
         gate = 0.5 * TRACK_GATE_PX + 0.2 * np.maximum(a.sizes[:, None], b.sizes[None, :])
         out = []
@@ -669,7 +701,8 @@ class Identifier:
     def _bootstrap(self, t_s: float, views: list[_CameraFrame], motion: tuple[float, float]) -> _Prior | None:
         """A pose from the decoded blobs alone (no pose prior). Each blob's ray meets the
         horizontal plane of its lamp's mapped height (an undecoded blob: the map's median
-        height), giving the lamp in the vehicle frame at t_s (moved on by the speedometer's
+        height; on a map of several heights, each candidate lamp's: ``_anchored_heights``),
+        giving the lamp in the vehicle frame at t_s (moved on by the speedometer's
         speed over the blob's row time). On a flat road (vehicle origin on the ground, z = 0):
 
         - two decoded lamps at least ``BOOTSTRAP_MIN_BASELINE_M`` apart: a 2D rigid fit
@@ -683,7 +716,7 @@ class Identifier:
 
         None otherwise. Returned as a prediction with ``BOOTSTRAP_STD`` for the association
         gate, which then names the blobs and cross-checks the decoded ones."""
-        P, X, Q, rng_m = [], [], [], []
+        P, X, Q, rng_m, rays = [], [], [], [], []
         seen: set[int] = set()
         for view in views:
             for b, tr in zip(view.blobs, view.tracks):
@@ -699,13 +732,17 @@ class Identifier:
                 elif b.rows[1] - b.rows[0] + 1 >= stripes.MIN_ROWS:  # near enough to place on the plane
                     Q.append(Pv[:2])
                     rng_m.append(float(np.hypot(*Pv[:2])))
+                    rays.append((view.camera, np.asarray(b.pixel, float)))
         if not seen:
             return None
         P, X = np.array(P), np.array(X)
         if len(seen) == 1:
             if len(Q) < BOOTSTRAP_MIN_MATCHES:
                 return None
-            P, X = self._anchored(P.mean(axis=0), X.mean(axis=0), np.array(Q), np.array(rng_m))
+            if self.height_span_m[0] < self.height_span_m[1]:
+                P, X = self._anchored_heights(P.mean(axis=0), X.mean(axis=0), rays, motion[0])
+            else:
+                P, X = self._anchored(P.mean(axis=0), X.mean(axis=0), np.array(Q), np.array(rng_m))
             if P is None:
                 return None
         if np.ptp(X, axis=0).max() < BOOTSTRAP_MIN_BASELINE_M:
@@ -752,6 +789,45 @@ class Identifier:
         m = ok[best]
         lamps_xy = self.lamps.positions_m[idx.reshape(wx.shape)[best][m], :2]
         return np.vstack([p0, Q[m]]), np.vstack([x0, lamps_xy])
+
+    def _anchored_heights(self, p0: np.ndarray, x0: np.ndarray, rays: list, speed_mps: float):
+        """``_anchored`` on a map of several lamp heights: each undecoded blob's ray (camera,
+        pixel) is met at the height of every lamp within reach of the anchor, and at each
+        searched heading the blob matches the lamp its own-height point lands nearest
+        (relative to ``BOOTSTRAP_MATCH_M`` + 3 % of that point's range), if within that.
+        The same counts, ambiguity test and result as ``_anchored``."""
+        lo, hi = self.height_span_m
+        far = [self._on_plane(cam, px, hi, speed_mps) for cam, px in rays]
+        if not rays or any(p is None for p in far):
+            return None, None
+        reach = max(float(np.hypot(*(p[:2] - p0))) for p in far) + 10.0  # the highest lamps are seen farthest
+        cand = np.flatnonzero(np.hypot(*(self.lamps.positions_m[:, :2] - x0).T) <= reach)
+        if len(cand) == 0:
+            return None, None
+        Xc = self.lamps.positions_m[cand]
+        M, C = len(rays), len(cand)
+        Q = np.empty((M, C, 2))
+        for i, (cam, px) in enumerate(rays):
+            Pv = on_lamp_plane(cam, np.repeat(px[None], C, axis=0), Xc[:, 2])  # (C, 3): at each lamp's height
+            Pv[:, 1] += speed_mps * float(compensation.row_times_s(px[1], cam.intrinsics.row_time_s))
+            Q[i] = Pv[:, :2]
+        tol = BOOTSTRAP_MATCH_M + 0.03 * np.hypot(Q[..., 0], Q[..., 1])  # (M, C)
+        psi = np.arange(0.0, 2 * math.pi, BOOTSTRAP_HEADING_STEP_RAD)
+        c, s_ = np.cos(psi)[:, None, None], np.sin(psi)[:, None, None]
+        d = Q - p0
+        ex = c * d[None, ..., 0] - s_ * d[None, ..., 1] - (Xc[:, 0] - x0[0])  # (K, M, C): x0 + Rz(psi) d - X
+        ey = s_ * d[None, ..., 0] + c * d[None, ..., 1] - (Xc[:, 1] - x0[1])
+        ratio = np.hypot(ex, ey) / tol[None]
+        j = np.argmin(ratio, axis=2)  # (K, M): each blob's best lamp at each heading
+        ok = np.take_along_axis(ratio, j[..., None], axis=2)[..., 0] < 1.0
+        counts = ok.sum(axis=1)
+        best = int(np.argmax(counts))
+        away = np.abs((psi - psi[best] + math.pi) % (2 * math.pi) - math.pi) > math.radians(5.0)
+        if counts[best] < BOOTSTRAP_MIN_MATCHES or counts[away].max(initial=0) >= counts[best]:
+            return None, None
+        m = np.flatnonzero(ok[best])
+        jj = j[best, m]
+        return np.vstack([p0, Q[m, jj]]), np.vstack([x0, Xc[jj, :2]])
 
     # --- one frame -------------------------------------------------------------------
     def identify(self, t_s: float, images: dict, blobs: dict, pred=None, speed_mps: float | None = None,
@@ -879,14 +955,30 @@ class Identifier:
                     guess[k] = predicted[0][self.lamps.index_of([t.lamp_id])[0]]  # from the tracker's pose
                 else:  # from the car's motion
                     by_dt.setdefault(t_s - t.t_s, []).append(k)
+            lo, hi = self.height_span_m
+            ends = {}  # several heights: track -> the predictions at the lowest and highest lamps
             for dt, ks in by_dt.items():
                 guess[ks] = flow_predict(camera, last[ks], dt, motion[0], motion[1], self.lamp_height_m)
+                if lo < hi:
+                    a = flow_predict(camera, last[ks], dt, motion[0], motion[1], lo)
+                    b = flow_predict(camera, last[ks], dt, motion[0], motion[1], hi)
+                    for n, k in enumerate(ks):
+                        lamp = tracks[k].decoded_id
+                        if lamp is not None and self.lamps.has(lamp):  # moves at its own lamp's height
+                            z = float(self.lamps.position_of([lamp])[0][2])
+                            guess[k] = flow_predict(camera, last[[k]], dt, motion[0], motion[1], z)[0]
+                        elif np.isfinite(a[n]).all() and np.isfinite(b[n]).all():
+                            ends[k] = (a[n], b[n])
             bad = ~np.isfinite(guess).all(axis=1)
             guess[bad] = last[bad]
             moved = np.linalg.norm(guess - last, axis=1)
             for t, g in zip(tracks, guess):
                 t.guess = g
             dist = np.linalg.norm(pixels[:, None, :] - guess[None, :, :], axis=2)
+            if ends:
+                ks = list(ends)
+                dist[:, ks] = segment_distance(pixels, np.array([ends[k][0] for k in ks]),
+                                               np.array([ends[k][1] for k in ks])).T
             gate = TRACK_GATE_PX + 0.5 * sizes[:, None] + TRACK_GATE_FRACTION * moved[None, :]
             big = 1e9
             rows, cols = linear_sum_assignment(np.where(dist < gate, dist, big))
