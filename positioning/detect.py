@@ -969,8 +969,9 @@ def detect_tracked(image: np.ndarray, regions, last: DetectionResult, options: D
     [px]: where the caller predicts its lamps) with the threshold, noise bias and kernel
     of ``last`` (a full ``detect_sampled`` of the same camera), without touching the rest
     of the frame. Each region is searched and measured exactly as ``detect_sampled``
-    does. A lit group that reaches its region's edge (the lamp is not where it was
-    predicted, or larger) makes the answer None: the caller detects the whole frame.
+    does. A candidate pixel on a region's outer rows or columns (the lamp is not where it
+    was predicted, or larger; a glow) makes the answer None: the caller detects the whole
+    frame.
     Whatever is lit outside the regions is not found (the caller's full detections every
     few frames find it)."""
     img = _check_image(image)
@@ -987,9 +988,12 @@ def detect_tracked(image: np.ndarray, regions, last: DetectionResult, options: D
         flat = FlatMap(img[Y0 : min(H, r1 + k), X0 : min(W, c1 + k)], k, origin=(Y0, X0))
         # candidates above the minimum of the region's surroundings: every LED pixel of it
         candidates = cv2.threshold(img[r0:r1, c0:c1], flat.minimum + threshold, 1, cv2.THRESH_BINARY)[1]
+        # a candidate on the region's outer rows or columns (not the frame's): an 8-connected
+        # group may go on outside (one inside it cannot reach outside but through them)
+        if ((r0 > 0 and candidates[0].any()) or (r1 < H and candidates[-1].any())
+                or (c0 > 0 and candidates[:, 0].any()) or (c1 < W and candidates[:, -1].any())):
+            return None
         for y0, y1, x0, x1, own in _clusters(candidates):
-            if (y0 == 0 < r0) or (x0 == 0 < c0) or (y1 == r1 - r0 and r1 < H) or (x1 == c1 - c0 and c1 < W):
-                return None  # a lit group reaches the region's edge: it may go on outside
             windows.append(_core_no_bg(img, (y0 + r0, y1 + r0, x0 + c0, x1 + c0), k, own, flat))
     blobs, rejected = _label_cores(img, windows, threshold, last.bias, gamma, options.min_pixels)
     return DetectionResult(tuple(blobs), tuple(rejected), threshold, k, last.bias)

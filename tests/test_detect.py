@@ -540,6 +540,11 @@ def test_tracked_mode_measures_the_predicted_lamps_as_the_whole_frame_does():
     b = full.blobs[0]
     cut = [(b.rows[0] - 20, b.rows[1] + 21, b.cols[0] - 20, (b.cols[0] + b.cols[1]) // 2)]
     assert detect_tracked(img, cut, full, o) is None
+    # a tight region (a few px around the lamp, inside one 16 px cell of its edge) is
+    # answered: only a candidate pixel on its outer rows or columns asks for the whole frame
+    tight = detect_tracked(img, [(b.rows[0] - 4, b.rows[1] + 5, b.cols[0] - 4, b.cols[1] + 5)], full, o)
+    assert tight is not None and [x.pixel_count for x in tight.blobs] == [b.pixel_count]
+    assert np.allclose(tight.blobs[0].centroid_weighted_px, b.centroid_weighted_px, rtol=0, atol=1e-9)
 
 
 def test_tracked_mode_in_the_receiver_keeps_the_fixes():
