@@ -534,8 +534,8 @@ class Identifier:
         """The lamp broadcasting ``code``; several: the one whose predicted pixel is
         nearest ``near`` (lamp index -> distance [px], NaN: not predicted), or without
         that the only one within ``coarse_at(height_m)`` (world (x, y) [m], gate [m] of the
-        blob's ray met at that candidate's height: ``_coarse_at``); else None (counted
-        ``ambiguous``)."""
+        blob's ray met at that candidate's height: ``_coarse_at``; or one (point, gate) for
+        every candidate); else None (counted ``ambiguous``)."""
         cand = np.flatnonzero(self.codes == code)
         if len(cand) == 1:
             return int(self.lamps.ids[cand[0]])
@@ -544,7 +544,8 @@ class Identifier:
         if near is not None and np.isfinite(near[cand]).any():
             return int(self.lamps.ids[cand[int(np.nanargmin(near[cand]))]])
         if near is None and coarse_at is not None:
-            at = {z: coarse_at(z) for z in np.unique(self.lamps.positions_m[cand, 2]).tolist()}
+            at = {z: coarse_at(z) if callable(coarse_at) else coarse_at  # one (point, gate) for all: as given
+                  for z in np.unique(self.lamps.positions_m[cand, 2]).tolist()}
             inside = np.array([k for k in cand.tolist() if at[self.lamps.positions_m[k, 2]] is not None
                                and np.linalg.norm(self.lamps.positions_m[k, :2] - at[self.lamps.positions_m[k, 2]][0])
                                <= at[self.lamps.positions_m[k, 2]][1]], dtype=np.int64)
