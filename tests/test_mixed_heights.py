@@ -101,3 +101,69 @@ def test_crlb_on_mixed_heights_is_the_fisher_bound_of_the_pinhole_projection():
     expected = float(np.sqrt(np.trace(np.linalg.inv(J.T @ J)[:3, :3])))
     assert np.isfinite(bound) and bound == pytest.approx(expected, rel=1e-3)
 
+
+
+# --- the identifier on a street of several heights --------------------------------------
+
+def _seen(rig, lamps, position=(0.0, 0.0, 0.0), heading=0.0):
+    """Standing still: every lamp's pixel (L, 2) in each camera (NaN: not in the image)."""
+    from positioning.vlc.identify import project_rolling
+
+    out = {}
+    for cam in rig:
+        uv = project_rolling(cam, np.array(position), heading, np.zeros(3), 0.0, lamps.positions_m)
+        inside = np.isfinite(uv).all(axis=1) & (uv[:, 0] >= 0) & (uv[:, 0] < cam.intrinsics.width) \
+            & (uv[:, 1] >= 0) & (uv[:, 1] < cam.intrinsics.height)
+        out[cam.name] = np.where(inside[:, None], uv, np.nan)
+    return out
+
+
+def _identifier(lamps):
+    from positioning.vlc.identify import Identifier
+
+    s = scenario_mod.load("scenarios/default.toml")
+    return Identifier(s.rig_model(), lamps, s.vlc.packet), s.rig_model()
+
+
+def test_stereo_pairs_of_lamps_of_several_heights_are_found_on_the_ray_between_the_heights():
+    from types import SimpleNamespace
+
+    lamps = _street(count=40)
+    idf, rig = _identifier(lamps)
+    found, found_at_median, total = 0, 0, 0
+    for y in (0.0, 10.0, 20.0):
+        px = _seen(rig, lamps, (0.0, y, 0.0))
+        both = np.flatnonzero(np.isfinite(px["cam1"]).all(axis=1) & np.isfinite(px["cam2"]).all(axis=1))
+        both = both[np.linalg.norm(lamps.positions_m[both, :2] - (0.0, y), axis=1) < 250]
+        a, b = (SimpleNamespace(camera=rig[n], pixels=px[n][both], sizes=np.full(len(both), 6.0)) for n in ("cam1", "cam2"))
+        idf.height_span_m = (float(lamps.positions_m[:, 2].min()), float(lamps.positions_m[:, 2].max()))
+        pairs = idf._pairs(a, b)
+        assert sorted(pairs) == [(i, i) for i in range(len(both))]  # every lamp, each with itself
+        idf.height_span_m = (idf.lamp_height_m,) * 2  # the map's median height alone (the one-height path)
+        median_only = idf._pairs(a, b)
+        assert all(i == j for i, j in median_only)
+        found, found_at_median, total = found + len(pairs), found_at_median + len(median_only), total + len(both)
+    # measured: 43 of 43 against 38 (the near lamps, whose pixels move most with the height, missed)
+    assert found == total >= 30 and found_at_median <= total - 4
+
+
+def test_the_one_lamp_bootstrap_matches_undecoded_blobs_at_their_own_lamps_heights():
+    lamps = _street(count=40)
+    idf, rig = _identifier(lamps)
+    cam = rig["cam1"]
+    pose = ((1.0, 12.0, 0.0), 0.01)
+    px = _seen(rig, lamps, *pose)["cam1"]
+    seen = [k for k in np.flatnonzero(np.isfinite(px).all(axis=1))
+            if np.linalg.norm(lamps.positions_m[k, :2] - pose[0][:2]) < 120]
+    anchor, others = seen[0], seen[1:]
+    p0 = idf._on_plane(cam, px[anchor], lamps.positions_m[anchor, 2], 0.0)[:2]
+    x0 = lamps.positions_m[anchor, :2]
+    P, X = idf._anchored_heights(p0, x0, [(cam, px[k]) for k in others], 0.0)
+    assert P is not None and len(X) >= 4
+    truth = {tuple(np.round(lamps.positions_m[k, :2], 9)) for k in others}
+    assert all(tuple(np.round(x, 9)) in truth for x in X[1:])  # every match is the blob's own lamp
+    # at the median height alone the same blobs land metres off their lamps: fewer or no matches
+    Qm = np.array([idf._on_plane(cam, px[k], idf.lamp_height_m, 0.0)[:2] for k in others])
+    rng_m = np.hypot(Qm[:, 0], Qm[:, 1])
+    Pm, Xm = idf._anchored(p0, x0, Qm, rng_m)
+    assert Pm is None or len(Xm) < len(X)  # measured: 6 of 6 matched, none at the median (no bootstrap)
