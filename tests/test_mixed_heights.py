@@ -167,3 +167,30 @@ def test_the_one_lamp_bootstrap_matches_undecoded_blobs_at_their_own_lamps_heigh
     rng_m = np.hypot(Qm[:, 0], Qm[:, 1])
     Pm, Xm = idf._anchored(p0, x0, Qm, rng_m)
     assert Pm is None or len(Xm) < len(X)  # measured: 6 of 6 matched, none at the median (no bootstrap)
+
+
+# --- the renderer: each face at its own height and of its own size ----------------------
+
+def test_each_face_is_drawn_at_its_own_height_and_size():
+    # a camera lying face up: a horizontal face of side s at height z is a square of
+    # f s / z px, so its light is L T (f s / z)^2 and its centroid the projected centre
+    from drive_sim.camera import exposure as ex
+    from drive_sim.camera import render
+    from drive_sim.camera.still import look_up, still_camera
+    from positioning.camera import CameraIntrinsics
+
+    intr = CameraIntrinsics((400.0, 400.0), (199.5, 199.5), (400, 400), 1e-5, 1 / 2000)
+    cam, traj = still_camera("up", intr, look_up((0.0, 0.0, 0.0)))
+    pos = np.array([[-1.5, 0.0, 6.0], [1.5, 0.0, 10.0], [0.0, 1.5, 8.0]])
+    size, lum = np.array([0.25, 0.4, 0.3]), np.array([4096.0, 2000.0, 8000.0])
+    lamps = LampMap([1, 2, 3], pos, size, lum)
+    model = ex.ExposureModel(exposure_s=intr.exposure_s, coverage="area", psf_sigma_px=0.0, noise="paper", seed=0)
+    h = render.led_exposure_image(cam, traj, 0.0, lamps, model)
+    rows, cols = np.mgrid[0:400, 0:400]
+    for k in range(3):
+        u, v = 199.5 + 400 * pos[k, 0] / pos[k, 2], 199.5 + 400 * pos[k, 1] / pos[k, 2]
+        win = (np.abs(cols - u) < 20) & (np.abs(rows - v) < 20)
+        light = h[win].sum()
+        assert light == pytest.approx(lum[k] * intr.exposure_s * (400 * size[k] / pos[k, 2]) ** 2, rel=1e-6)
+        assert (h[win] * cols[win]).sum() / light == pytest.approx(u, abs=1e-6)
+        assert (h[win] * rows[win]).sum() / light == pytest.approx(v, abs=1e-6)
