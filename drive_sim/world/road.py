@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from drive_sim.world import streets
 from drive_sim.world.scenario import Scenario
 from drive_sim.world.trajectory import ConstantTurn, Trajectory
 
@@ -24,7 +25,9 @@ class Traffic:
 class World:
     trajectory: Trajectory
     traffic: Traffic = field(default_factory=Traffic)
-    lane_centres_x_m: tuple[float, ...] = (0.0,)  # world X of each lane centre [m]
+    # each lane centre's world X on today's straight road, its offset from the centre line
+    # (to the right) on a shaped or two-way one [m]
+    lane_centres_x_m: tuple[float, ...] = (0.0,)
     lane_width_m: float = 4.0
 
 
@@ -48,12 +51,20 @@ def build_world(scenario: Scenario) -> World:
     if d.source == "straight":
         traj = ConstantTurn(start_m=(d.start_x_m, d.start_y_m, 0.0), speed_mps=d.speed_mps)
         return World(traj, lane_centres_x_m=(d.start_x_m,), lane_width_m=d.lane_width_m)
-    if d.speed_kmh == 0:
+    if not scenario.road.legacy:  # a shaped or two-way road: lanes by their offset from the centre line
+        lanes = tuple(float(x) for x in streets.lane_offsets_m(d.lanes, d.lane_width_m, scenario.road.two_way)[0])
+        if d.speed_kmh == 0:
+            start, heading = scenario.start_pose()
+            return World(ConstantTurn(start_m=tuple(start), heading0_rad=heading), lane_centres_x_m=lanes,
+                         lane_width_m=d.lane_width_m)
+    elif d.speed_kmh == 0:
         lanes = highway_lane_centres_x_m(d.lanes, d.lane_width_m)
         traj = ConstantTurn(start_m=(lanes[d.lane], d.start_y_m, 0.0), speed_mps=0.0)
         return World(traj, lane_centres_x_m=lanes, lane_width_m=d.lane_width_m)
+    else:
+        lanes = highway_lane_centres_x_m(d.lanes, d.lane_width_m)
     from drive_sim.world import highway  # highway-env is imported only when a drive needs it
 
     run = highway.simulate(scenario)
     traffic = Traffic(run.traffic_t_s, run.traffic_positions_m, run.traffic_headings_rad)
-    return World(run.trajectory, traffic, highway_lane_centres_x_m(d.lanes, d.lane_width_m), d.lane_width_m)
+    return World(run.trajectory, traffic, lanes, d.lane_width_m)

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from drive_sim.run.checks import Check
+from drive_sim.world import streets
 from positioning.camera import CameraIntrinsics, Rig, RigCamera
 from positioning.config import ConfigError, ReceiverSetup, build
 from positioning.lamps import LampMap
@@ -173,36 +174,123 @@ class LampEntry:
 
 
 @dataclass(frozen=True)
+class RoadConfig:
+    """The scenario's ``[road]``: the centre line's shape (``drive_sim.world.streets``)."""
+
+    shape: str = "straight"  # "straight" | "curve" | "roundabout" | "polyline"
+    radius_m: float | None = None  # curve (> 0 bends left, < 0 right), roundabout: radius of the centre line [m]
+    length_m: float | None = None  # straight (None: long enough for any drive), curve: length of the centre line [m]
+    points_m: tuple[tuple[float, float], ...] = ()  # polyline: the centre line through these world X, Y [m]
+    two_way: bool = False  # oncoming traffic on mirrored lanes left of the centre line
+
+    def validate(self, where: str) -> None:
+        _check(self.shape in streets.SHAPES, f"{where}.shape", f"must be one of {', '.join(streets.SHAPES)}, got {self.shape!r}")
+        r, length = self.radius_m, self.length_m
+        if self.shape in ("curve", "roundabout"):
+            _check(r is not None, f"{where}.radius_m", f"a {self.shape} needs its radius")
+            if self.shape == "roundabout":
+                _check(0 < r <= 10000, f"{where}.radius_m", f"must be in (0, 10000] m, got {r}")
+            else:
+                _check(r != 0 and abs(r) <= 100000, f"{where}.radius_m",
+                       f"must be non-zero (> 0 bends left, < 0 right) and at most 100000 m in size, got {r}")
+        else:
+            _check(r is None, f"{where}.radius_m", f"only for shape = 'curve' or 'roundabout' (shape is {self.shape!r})")
+        if self.shape == "curve":
+            _check(length is not None, f"{where}.length_m", "a curve needs its length along the centre line")
+        if length is not None:
+            _check(self.shape in ("straight", "curve"), f"{where}.length_m",
+                   f"only for shape = 'straight' or 'curve' (a {self.shape}'s length follows from its "
+                   f"{'radius' if self.shape == 'roundabout' else 'points'})")
+            _check(0 < length <= 1e6, f"{where}.length_m", f"must be in (0, 1e6] m, got {length}")
+        if self.shape == "curve":
+            _check(length < 2 * math.pi * abs(r), f"{where}.length_m",
+                   f"a curve of radius {abs(r):g} m closes on itself after {2 * math.pi * abs(r):.1f} m, got {length} "
+                   "(shape = 'roundabout' is the ring)")
+        if self.shape == "polyline":
+            p = np.array(self.points_m, dtype=float).reshape(-1, 2)
+            _check(len(p) >= 2, f"{where}.points_m", f"a polyline needs at least 2 points, got {len(p)}")
+            gaps = np.linalg.norm(np.diff(p, axis=0), axis=1)
+            _check(bool(np.all(gaps >= 1.0)), f"{where}.points_m",
+                   f"consecutive points must be at least 1 m apart, got {gaps.min():.3g} m (points {int(np.argmin(gaps))} "
+                   f"and {int(np.argmin(gaps)) + 1})")
+        else:
+            _check(not self.points_m, f"{where}.points_m", f"only for shape = 'polyline' (shape is {self.shape!r})")
+        _check(not (self.two_way and self.shape == "roundabout"), f"{where}.two_way", "a roundabout is one-way")
+
+    @property
+    def legacy(self) -> bool:
+        """Today's straight one-way road (``highway._road``: lanes centred on X = 0, the
+        ego's start at world Y = start_y_m)."""
+        return self.shape == "straight" and not self.two_way
+
+
+@dataclass(frozen=True)
 class LightsConfig:
-    rows_x_m: tuple[float, ...] = (-5.0, 5.0)  # world X of each row of lamps [m]
-    spacing_m: float = 25.0  # distance between lamps along a row [m]
+    layout: str = "both_sides"  # "both_sides" | "one_side" | "staggered" | "median" | "map" (drive_sim.world.streets)
+    rows_x_m: tuple[float, ...] = (-5.0, 5.0)  # both_sides: lateral offset of each row from the centre line (world X on a straight road) [m]
+    setback_m: float | None = None  # distance of each row from the centre line [m] (one_side: right; both_sides: replaces rows_x_m); None: 5 m
+    spacing_m: float = 25.0  # distance between lamps along a row (the centre line's arc length) [m]
     height_m: float = 7.0  # height of the emitting faces [m]
     size_m: float = 0.3  # side of the square emitting face [m]
     luminance_cd_m2: float = 4096.0  # face luminance [cd/m^2]
-    first_y_m: float = 0.0  # world Y of the first lamp of each row [m]
-    count_per_row: int = 40  # lamps per row
+    first_y_m: float = 0.0  # world Y of the first lamp of each row on a straight road [m] (= first_s_m)
+    first_s_m: float | None = None  # arc length of the first lamp [m]; given, it replaces first_y_m
+    count_per_row: int = 40  # lamps per row (fewer where the road ends or the ring closes)
+    tilt_deg: float = 0.0  # faces turned toward the centre line about the road's tangent [deg]
+    map: str = ""  # layout = "map": the lamp file (positioning.lamps), relative to the scenario file
     lamp: tuple[LampEntry, ...] = ()  # explicit lamps (replace the rows when given)
 
     def validate(self, where: str) -> None:
+        _check(self.layout in streets.LAYOUTS, f"{where}.layout", f"must be one of {', '.join(streets.LAYOUTS)}, got {self.layout!r}")
         _check(len(self.rows_x_m) >= 1, f"{where}.rows_x_m", "needs at least one row")
         _check(self.spacing_m > 0, f"{where}.spacing_m", "must be > 0")
         _check(0 < self.size_m < 10, f"{where}.size_m", "must be in (0, 10)")
         _check(self.luminance_cd_m2 >= 0, f"{where}.luminance_cd_m2", "must be >= 0")
         _check(1 <= self.count_per_row <= 100000, f"{where}.count_per_row", "must be in [1, 100000]")
+        _check(self.setback_m is None or 0 < self.setback_m <= 1000, f"{where}.setback_m", f"must be in (0, 1000] m, got {self.setback_m}")
+        _check(self.setback_m is None or self.layout in ("both_sides", "one_side", "staggered"), f"{where}.setback_m",
+               f"has no meaning for layout = {self.layout!r}" + (" (its row is on the centre line)" if self.layout == "median" else ""))
+        _check(0 <= self.tilt_deg <= 60, f"{where}.tilt_deg", f"must be in [0, 60] deg, got {self.tilt_deg}")
+        _check((self.layout == "map") == bool(self.map), f"{where}.map",
+               "layout = 'map' needs map = the lamp file" if self.layout == "map" else f"only for layout = 'map' (layout is {self.layout!r})")
+        _check(not (self.lamp and self.layout != "both_sides"), f"{where}.lamp", f"explicit lamps replace the layout: drop layout = {self.layout!r}")
+        _check(self.tilt_deg == 0 or not (self.lamp or self.layout == "map"), f"{where}.tilt_deg",
+               "explicit and mapped lamps face down (a survey gives no orientation): set 0")
         ids = [lamp.id for lamp in self.lamp]
         _check(len(set(ids)) == len(ids), f"{where}.lamp", "lamp ids must be unique")
         for k, lamp in enumerate(self.lamp):
             lamp.validate(f"{where}.lamp[{k}]")
 
-    def lamp_map(self) -> LampMap:
+    @property
+    def first_s(self) -> float:
+        """Arc length of the first lamp of each row [m]."""
+        return self.first_y_m if self.first_s_m is None else self.first_s_m
+
+    def lamp_map(self, centre: "streets.Centreline | None" = None, base_dir: Path | None = None) -> LampMap:
+        """The lamps along ``centre`` (default: today's straight road); a map file is read
+        relative to ``base_dir``."""
+        centre = streets.Straight() if centre is None else centre
         if self.lamp:
             ids = [lamp.id for lamp in self.lamp]
             pos = [lamp.position_m for lamp in self.lamp]
             return LampMap(np.array(ids), np.array(pos, dtype=float), self.size_m, self.luminance_cd_m2)
-        return LampMap.rows(
-            self.rows_x_m, self.spacing_m, self.height_m, self.first_y_m,
-            self.count_per_row, self.size_m, self.luminance_cd_m2,
-        )
+        if self.layout == "map":
+            return self.read_map(base_dir)
+        if (isinstance(centre, streets.Straight) and self.layout == "both_sides" and self.setback_m is None
+                and self.tilt_deg == 0):  # today's rows: a plain LampMap, bit for bit
+            n = len(streets.row_arc_lengths(self, centre, self.first_s))
+            return LampMap.rows(self.rows_x_m, self.spacing_m, self.height_m, self.first_s, n, self.size_m,
+                                self.luminance_cd_m2)
+        return streets.lamp_layout(self, centre)
+
+    def read_map(self, base_dir: Path | None = None) -> LampMap:
+        """layout = "map": the survey, read by ``positioning.lamps.read_lamps_csv`` (the
+        receiver's own reader: the simulator's lamps are where the map says); ``size_m``
+        and ``luminance_cd_m2`` for a file without those columns; faces horizontal."""
+        from positioning.lamps import read_lamps_csv
+
+        path = Path(self.map) if base_dir is None or Path(self.map).is_absolute() else Path(base_dir) / self.map
+        return read_lamps_csv(path, size_m=self.size_m, luminance_cd_m2=self.luminance_cd_m2)
 
 
 @dataclass(frozen=True)
@@ -424,6 +512,7 @@ class Scenario:
     speedometer: SpeedometerConfig = field(default_factory=SpeedometerConfig)
     gyro: GyroConfig = field(default_factory=GyroConfig)
     gnss: GnssConfig = field(default_factory=GnssConfig)  # a coarse pose for the ID bootstrap (drive_sim.run.sensors)
+    road: RoadConfig = field(default_factory=RoadConfig)  # the centre line's shape (drive_sim.world.streets)
     lights: LightsConfig = field(default_factory=LightsConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
     rig: tuple[RigEntry, ...] = DEFAULT_RIG
@@ -446,7 +535,7 @@ class Scenario:
         _check(len(self.rig) >= 1, f"{where}: rig", "needs at least one camera")
         names = [r.name for r in self.rig]
         _check(len(set(names)) == len(names), f"{where}: rig", f"camera names must be unique, got {names}")
-        for key in ("drive", "speedometer", "gyro", "gnss", "lights", "camera", "effects", "render", "record", "faults"):
+        for key in ("drive", "speedometer", "gyro", "gnss", "road", "lights", "camera", "effects", "render", "record", "faults"):
             getattr(self, key).validate(f"{where}: {key}")
         for k, r in enumerate(self.rig):
             r.validate(f"{where}: rig[{k}]")
@@ -459,7 +548,12 @@ class Scenario:
         cams = {r.name for r in self.rig} | {"all"}
         for k, b in enumerate(self.faults.blind):
             _check(b.camera in cams, f"{where}: faults.blind[{k}].camera", f"no camera {b.camera!r} (have {', '.join(sorted(cams))})")
-        ids = set(int(i) for i in self.lamp_map().ids)
+        self._check_road(where)
+        try:
+            lamp_ids = self.lamp_map().ids
+        except ValueError as exc:  # a lamp file that cannot be used (positioning.lamps.LampFileError: one line)
+            raise ScenarioError(f"{where}: lights.map: {exc}") from None
+        ids = set(int(i) for i in lamp_ids)
         for key, wanted in (("dead_lamps", self.faults.dead_lamps), ("map_errors", [m.id for m in self.faults.map_errors])):
             unknown = sorted(set(wanted) - ids)
             _check(not unknown, f"{where}: faults.{key}", f"lamp ids not on the road: {unknown}")
@@ -473,6 +567,61 @@ class Scenario:
         _check(0 <= self.seed <= SEED_MAX, f"{where}: seed", f"must be in [0, 2**32 - 1], got {self.seed}")
         self._check_limits(where)
         self._check_physics(where)
+
+    def _check_road(self, where: str) -> None:
+        """[road] against [drive]: a shaped or two-way road is highway-env's; its lanes fit
+        inside the curve; the drive stays on the road; the ring holds the traffic."""
+        road, d = self.road, self.drive
+        if road.legacy:
+            if road.length_m is not None and d.source == "highway-env" and d.speed_kmh > 0:
+                end = d.start_y_m + self.drive_distance_m()
+                _check(end <= road.length_m, f"{where}: road.length_m",
+                       f"the drive runs to Y = {end:.0f} m, past the road's end at {road.length_m:g} m")
+            return
+        _check(d.source == "highway-env", f"{where}: drive.source",
+               f"a {'two-way' if road.shape == 'straight' else road.shape} road is driven by highway-env: set "
+               "source = 'highway-env' (the 'straight' source drives along +Y)")
+        half = d.lanes * d.lane_width_m * (1.0 if road.two_way else 0.5)
+        if road.radius_m is not None:
+            _check(abs(road.radius_m) >= half + 5.0, f"{where}: road.radius_m",
+                   f"must be at least the road's half width + 5 m ({half + 5.0:g} m for {d.lanes} lanes of "
+                   f"{d.lane_width_m:g} m{', two-way' if road.two_way else ''}), got {road.radius_m}")
+        centre = self.centreline()
+        if centre.closed:
+            _check(0 <= d.start_y_m < centre.length_m, f"{where}: drive.start_y_m",
+                   f"the arc length of the start on the ring must be in [0, {centre.length_m:.1f}) m, got {d.start_y_m}")
+            room = streets.ring_capacity(centre.length_m, d.speed_mps, d.lanes)
+            _check(d.vehicles <= room, f"{where}: drive.vehicles",
+                   f"{d.vehicles} vehicles do not fit on a ring of {centre.length_m:.0f} m at {d.speed_kmh:g} km/h "
+                   f"with the ego (at most {room})")
+            return
+        _check(d.start_y_m >= 0, f"{where}: drive.start_y_m",
+               f"the arc length of the start must be >= 0 (the road starts at 0), got {d.start_y_m}")
+        if centre.length_m is not None and d.speed_kmh > 0:
+            end = d.start_y_m + self.drive_distance_m()
+            _check(end <= centre.length_m, f"{where}: road.length_m" if road.shape != "polyline" else f"{where}: road.points_m",
+                   f"the drive runs to s = {end:.0f} m along the road, past its end at {centre.length_m:.0f} m")
+
+    def drive_distance_m(self) -> float:
+        """How far the ego drives at most: its speed over the drive and the last frame's
+        readout [m]."""
+        d = self.drive
+        return d.speed_mps * (d.n_frames * d.frame_interval_s + self.camera.readout_time_s + self.camera.exposure_s)
+
+    def centreline(self) -> streets.Centreline:
+        """The road's centre line ([road]; ``drive_sim.world.streets``)."""
+        return streets.centreline(self.road)
+
+    def start_pose(self) -> tuple[np.ndarray, float]:
+        """The ego's origin (3,) [m] and heading [rad] at t = 0, as the road puts it: on
+        a shaped or two-way road the centre of lane ``lane`` at arc length ``start_y_m``."""
+        d = self.drive
+        if self.road.legacy:
+            return np.array([d.start_x_m, d.start_y_m, 0.0]), 0.0
+        centre = self.centreline()
+        lanes, _ = streets.lane_offsets_m(d.lanes, d.lane_width_m, self.road.two_way)
+        xy = centre.offset([d.start_y_m], [lanes[d.lane]])[0]
+        return np.array([xy[0], xy[1], 0.0]), float(centre.heading([d.start_y_m])[0])
 
     def _check_broadcast(self, where: str) -> None:
         """[vlc], what the lamps send: the frame scheme's carrier must be a multiple of
@@ -546,10 +695,10 @@ class Scenario:
                        f"a frame every {period * 1e3:.3g} ms is shorter than {cam.name}'s {what} "
                        f"{busy * 1e3:.3g} ms: no rolling-shutter sensor delivers it (at most {1 / busy:.3g} Hz)")
         lamps = self.lamp_map()
-        start = np.array([d.start_x_m, d.start_y_m, 0.0])
+        start, heading = self.start_pose()
         from positioning import geometry
 
-        wv = geometry.world_from_vehicle(start, 0.0)
+        wv = geometry.world_from_vehicle(start, heading)
         in_front = any(np.any(geometry.apply(geometry.invert(wv @ cam.vehicle_from_camera), lamps.positions_m)[:, 2] > 0)
                        for cam in rig)
         _check(in_front, f"{where}: lights", "every lamp is behind every camera at the start of the drive: "
@@ -562,7 +711,10 @@ class Scenario:
         return Built(self.rig_model(), self.lamp_map(), self.receiver_setup())
 
     def lamp_map(self) -> LampMap:
-        return self.lights.lamp_map()
+        """The true lamps: [lights] along the road's centre line (a map file relative
+        to the scenario file)."""
+        base = None if self.source.startswith("<") else Path(self.source).parent
+        return self.lights.lamp_map(self.centreline(), base)
 
     def receiver_config(self) -> ReceiverConfig:
         """[positioning] as the car runs it: listening for what the lamps broadcast
