@@ -81,7 +81,8 @@ def test_check_without_bounds_is_bad_input(tmp_path):
 
 
 @pytest.mark.parametrize("table, message", [
-    ({"metric": "solvers.rig.error_m.p95"}, "check[0]: give max, min or both"),
+    ({"metric": "solvers.rig.error_m.p95"}, "check[0]: give max, min, max_metric or several"),
+    ({"metric": "solvers.rig.error_m.p95", "max_metric": "solvers..p95"}, "check[0].max_metric: must be a dotted path"),
     ({"metric": "solvers..p95", "max": 1.0}, "check[0].metric: must be a dotted path"),
     ({"metric": "solvers.rig.fix_rate", "min": 0.9, "max": 0.5}, "check[0]: min 0.9 is above max 0.5"),
     ({"metric": "solvers.rig.fix_rate", "maximum": 0.5}, "check[0].maximum: unknown key"),
@@ -104,6 +105,23 @@ def test_paths_are_the_metrics_structure(tmp_path):
     # failure counts: the real count where it happened, 0 where it did not
     assert checks.value_of(metrics, "solvers.paper_dlt.failures.degenerate") == 2.0
     assert checks.value_of(metrics, "solvers.rig.failures.degenerate") == 0.0
+
+
+def test_a_bound_by_another_metric_of_the_drive():
+    metrics = {"solvers": {"rig": {"error_m": {"p95": 0.0135}}, "kalman": {"error_m": {"p95": 0.0064}},
+                           "dlt": {"error_m": {"p95": None}}}}
+    below = checks.Check("solvers.kalman.error_m.p95", max_metric="solvers.rig.error_m.p95")
+    (outcome,) = checks.evaluate([below], metrics)
+    assert outcome.passed and outcome.line() == ("check solvers.kalman.error_m.p95 = 0.0064 <= 0.0135 "
+                                                 "(max: solvers.rig.error_m.p95): pass")
+    above = checks.Check("solvers.rig.error_m.p95", max=0.03, max_metric="solvers.kalman.error_m.p95")
+    assert [o.passed for o in checks.evaluate([above], metrics)] == [True, False]
+    (none,) = checks.evaluate([checks.Check("solvers.rig.error_m.p95", max_metric="solvers.dlt.error_m.p95")], metrics)
+    assert not none.passed and none.line().endswith("<= none (max: solvers.dlt.error_m.p95): FAIL")
+    assert checks.describe([below]) == "kalman.error_m.p95 <= rig.error_m.p95"
+    with pytest.raises(checks.InputError, match=r"x.toml: check\[0\].max_metric: unknown metric 'solvers.rig.error_m.p59'"):
+        checks.validate_paths([checks.Check("solvers.kalman.error_m.p95", max_metric="solvers.rig.error_m.p59")],
+                              metrics, "x.toml")
 
 
 def test_no_value_fails_its_bound():

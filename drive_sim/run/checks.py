@@ -6,6 +6,13 @@ Each entry names a number of the metrics JSON by its dotted path and bounds it::
     metric = "solvers.rig.error_m.p95"   # [m], like the metric
     max = 0.03
 
+A bound may be another metric of the same drive (``max_metric``: the value must not
+exceed that one's)::
+
+    [[check]]
+    metric = "solvers.kalman.error_m.p95"
+    max_metric = "solvers.rig.error_m.p95"   # the filter no worse than its fixes
+
 ``drive-sim run SCENARIO --check`` evaluates every bound after the drive, prints one
 line per bound and exits 1 if any fails, so a CI job gates on accuracy without Python.
 A path is checked against the metrics' own structure (``Drive.metrics()`` of the
@@ -27,14 +34,18 @@ class Check:
     metric: str = ""  # dotted path into the metrics JSON, e.g. "solvers.rig.error_m.p95"
     max: float | None = None  # the value must be <= max (the metric's unit)
     min: float | None = None  # the value must be >= min (the metric's unit)
+    max_metric: str | None = None  # the value must be <= this other metric's value (dotted path)
 
     def validate(self, where: str) -> None:
         """Raise ValueError (one line, starting with ``where``); the scenario loader
         turns it into its ScenarioError."""
         if not self.metric or any(not part for part in self.metric.split(".")):
             raise ValueError(f"{where}.metric: must be a dotted path such as 'solvers.rig.error_m.p95', got {self.metric!r}")
-        if self.max is None and self.min is None:
-            raise ValueError(f"{where}: give max, min or both")
+        if self.max is None and self.min is None and self.max_metric is None:
+            raise ValueError(f"{where}: give max, min, max_metric or several")
+        if self.max_metric is not None and (not self.max_metric or any(not p for p in self.max_metric.split("."))):
+            raise ValueError(f"{where}.max_metric: must be a dotted path such as 'solvers.rig.error_m.p95', "
+                             f"got {self.max_metric!r}")
         if self.max is not None and self.min is not None and self.min > self.max:
             raise ValueError(f"{where}: min {self.min} is above max {self.max}")
 
@@ -45,12 +56,13 @@ class Outcome:
 
     metric: str
     bound: str  # "max" or "min"
-    limit: float
+    limit: float | None  # None: the bounding metric has no value
     value: float | None  # None: the metric has no value (e.g. a solver that never fixed)
+    limit_metric: str | None = None  # the metric the limit is the value of (max_metric), or None
 
     @property
     def passed(self) -> bool:
-        if self.value is None:
+        if self.value is None or self.limit is None:
             return False
         return self.value <= self.limit if self.bound == "max" else self.value >= self.limit
 
@@ -58,7 +70,9 @@ class Outcome:
         """``check solvers.rig.error_m.p95 = 0.0133 <= 0.03 (max): pass``"""
         value = "none" if self.value is None else f"{self.value:.4g}"
         op = "<=" if self.bound == "max" else ">="
-        return f"check {self.metric} = {value} {op} {self.limit:g} ({self.bound}): {'pass' if self.passed else 'FAIL'}"
+        limit = "none" if self.limit is None else f"{self.limit:g}" if self.limit_metric is None else f"{self.limit:.4g}"
+        bound = self.bound if self.limit_metric is None else f"{self.bound}: {self.limit_metric}"
+        return f"check {self.metric} = {value} {op} {limit} ({bound}): {'pass' if self.passed else 'FAIL'}"
 
 
 def _leaves(tree: dict, prefix: str = "") -> dict[str, float | None]:
@@ -88,10 +102,11 @@ def validate_paths(checks, metrics_skeleton: dict, where: str) -> None:
     the first check whose metric does not exist."""
     known = metric_paths(metrics_skeleton)
     for k, check in enumerate(checks):
-        if check.metric not in known:
-            near = difflib.get_close_matches(check.metric, sorted(known), n=3)
-            hint = f" (did you mean {', '.join(near)}?)" if near else " (the metric paths are the keys of the metrics JSON a drive writes)"
-            raise InputError(f"{where}: check[{k}].metric: unknown metric {check.metric!r}{hint}")
+        for key, path in (("metric", check.metric), ("max_metric", check.max_metric)):
+            if path is not None and path not in known:
+                near = difflib.get_close_matches(path, sorted(known), n=3)
+                hint = f" (did you mean {', '.join(near)}?)" if near else " (the metric paths are the keys of the metrics JSON a drive writes)"
+                raise InputError(f"{where}: check[{k}].{key}: unknown metric {path!r}{hint}")
 
 
 def value_of(metrics: dict, path: str) -> float | None:
@@ -105,7 +120,7 @@ def value_of(metrics: dict, path: str) -> float | None:
 
 
 def evaluate(checks, metrics: dict) -> list[Outcome]:
-    """One Outcome per bound, in the order of the checks (max before min)."""
+    """One Outcome per bound, in the order of the checks (max, min, max_metric)."""
     out = []
     for check in checks:
         value = value_of(metrics, check.metric)
@@ -113,6 +128,8 @@ def evaluate(checks, metrics: dict) -> list[Outcome]:
             limit = getattr(check, bound)
             if limit is not None:
                 out.append(Outcome(check.metric, bound, float(limit), value))
+        if check.max_metric is not None:
+            out.append(Outcome(check.metric, "max", value_of(metrics, check.max_metric), value, check.max_metric))
     return out
 
 
@@ -125,4 +142,6 @@ def describe(checks) -> str:
             parts.append(f"{name} <= {check.max:g}")
         if check.min is not None:
             parts.append(f"{name} >= {check.min:g}")
+        if check.max_metric is not None:
+            parts.append(f"{name} <= {check.max_metric.removeprefix('solvers.')}")
     return ", ".join(parts) if parts else "no checks"
