@@ -90,24 +90,35 @@ def _row_levels(image: np.ndarray, rows: tuple[int, int], cols: tuple[int, int],
     ring = np.sort(np.concatenate([win[0], win[-1], win[:, 0], win[:, -1]]))
     m = len(ring) // 2
     median = ring[m] if len(ring) % 2 else 0.5 * (ring[m - 1] + ring[m])  # np.median's value, without its overhead
-    lin_all = np.clip(win - median, 0.0, None)
+    lin_all = np.maximum(win - median, 0.0)  # np.clip(x, 0, None) is this ufunc
     lin = lin_all[r0 + 1 - a0:r1 - a0]  # interior rows
     s = lin.sum(axis=1)
-    # the mean of each row's two largest values (partition: the same two, in the same order as a sort)
-    top = np.partition(lin, lin.shape[1] - 2, axis=1)[:, -2:].mean(axis=1) if lin.shape[1] >= 2 else lin.max(axis=1)
+    # the mean of each row's two largest values (partition: the same two, in the same order
+    # as a sort; (a + b) / 2 is what mean gives for two)
+    if lin.shape[1] >= 2:
+        two = np.partition(lin, lin.shape[1] - 2, axis=1)
+        top = (two[:, -2] + two[:, -1]) / 2.0
+    else:
+        top = lin.max(axis=1)
     r = np.arange(r0 + 1, r1, dtype=float)
-    if not top.max() > 0:
+    peak = top.max()
+    if not peak > 0:
         return None
-    bright = top > 0.5 * top.max()
+    bright = top > 0.5 * peak
     width = s[bright] / top[bright]
-    if bright.sum() >= 2 and np.ptp(r[bright]) > 0:
+    n_bright = int(np.count_nonzero(bright))
+    if n_bright >= 2:  # (the rows r are distinct: two bright rows span a height)
         wt = s[bright]
-        A = np.stack([np.ones(bright.sum()), r[bright]], axis=1) * wt[:, None]
+        A = np.empty((n_bright, 2))  # [1, r] weighted by wt, row by row
+        A[:, 0] = wt
+        A[:, 1] = r[bright] * wt
         coef = np.linalg.lstsq(A, width * wt, rcond=None)[0]
         w_fit = coef[0] + coef[1] * r
     else:
         w_fit = np.full(len(r), width.mean())
     ok = w_fit >= 1.0
+    if ok.all():
+        return (a0, b0), lin_all, r, s / w_fit, w_fit
     if not ok.any():
         return None
     return (a0, b0), lin_all, r[ok], s[ok] / w_fit[ok], w_fit[ok]
