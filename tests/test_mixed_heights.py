@@ -194,3 +194,78 @@ def test_each_face_is_drawn_at_its_own_height_and_size():
         assert light == pytest.approx(lum[k] * intr.exposure_s * (400 * size[k] / pos[k, 2]) ** 2, rel=1e-6)
         assert (h[win] * cols[win]).sum() / light == pytest.approx(u, abs=1e-6)
         assert (h[win] * rows[win]).sum() / light == pytest.approx(v, abs=1e-6)
+
+
+# --- a drive on a surveyed map ------------------------------------------------------------
+
+def test_the_shipped_surveyed_map_is_a_street_of_mixed_heights_and_sizes():
+    import tomllib
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    s = scenario_mod.load(root / "scenarios" / "surveyed_map.toml")
+    lamps = s.lamp_map()
+    lights = tomllib.loads((root / "scenarios" / "surveyed_map.toml").read_text())["lights"]
+    assert lights["layout"] == "map" and len(lamps) == 53
+    z = lamps.positions_m[:, 2]
+    assert 6.0 <= z.min() and z.max() <= 10.0 and np.ptp(z) > 3.5
+    assert 0.25 <= lamps.size_m.min() and lamps.size_m.max() <= 0.4
+    for side in (-1, 1):
+        y = np.sort(lamps.positions_m[np.sign(lamps.positions_m[:, 0]) == side, 1])
+        gaps = np.diff(y)
+        assert 20.0 <= gaps.min() and gaps.max() <= 40.0 and gaps.std() > 4.0  # irregular
+    text = (root / "scenarios" / "maps" / "surveyed_street.csv").read_text().splitlines()
+    assert sum(1 for line in text[2:] if line.split(",")[1]) == 43  # 43 lamps by lat/lon, 10 by x, y, z
+
+
+def test_a_bad_map_origin_is_one_line():
+    import tomllib
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    table = tomllib.loads((root / "scenarios" / "surveyed_map.toml").read_text())
+    table["lights"]["map"] = str(root / "scenarios" / "maps" / "surveyed_street.csv")
+    for change, message in [
+        ({"origin_alt_m": None}, "lights.origin_lat_deg: give origin_lat_deg, origin_lon_deg and origin_alt_m together"),
+        ({"origin_lat_deg": 95.0}, "lights.origin_lat_deg: must be in [-90, 90] deg, got 95.0"),
+        ({"origin_lat_deg": None, "origin_lon_deg": None, "origin_alt_m": None},
+         "lights.map: " + str(root / "scenarios" / "maps" / "surveyed_street.csv") + ": line 3: lat_deg: a file that "
+         "mixes x_m,y_m,z_m lamps (line 7) and lat_deg,lon_deg,alt_m lamps needs the ENU origin"),
+    ]:
+        lights = {k: v for k, v in {**table["lights"], **change}.items() if v is not None}
+        with pytest.raises(scenario_mod.ScenarioError) as info:
+            scenario_mod.from_dict({**table, "lights": lights}, "s.toml")
+        assert str(info.value).startswith(f"s.toml: {message}") and "\n" not in str(info.value), str(info.value)
+
+
+def test_a_small_sensor_identifies_and_fixes_on_lamps_of_mixed_heights(tmp_path):
+    """Rendered frames of a 1200 x 800 pair (16 mm, 15 Hz, one-row exposure) at 60 km/h
+    past lamps 6-10 m high of 0.25-0.4 m faces: the IDs decode, the map names the
+    others, and the rig solver fixes with none used wrong."""
+    from drive_sim.run import loop
+    from positioning.lamps import write_lamps_csv
+
+    lamps = _street(seed=5, count=24)
+    write_lamps_csv(tmp_path / "lamps.csv", LampMap(lamps.ids, lamps.positions_m - (0.0, 30.0, 0.0), lamps.size_m, 6000.0))
+    rate, rows, row_s = 15.0, 800, 25e-6
+    period = 1.0 / rate
+    table = {
+        "name": "mixed_street", "seed": 7,
+        "drive": {"source": "straight", "speed_kmh": 60.0, "frames": 18, "frame_rate_hz": rate, "start_x_m": 2.0},
+        "lights": {"layout": "map", "map": str(tmp_path / "lamps.csv")},
+        "camera": {"sensor_mm": [12.0, 8.0], "resolution_px": [1200, 800], "focal_length_mm": 16.0,
+                   "readout_time_s": rows * row_s, "exposure_s": row_s, "iso": 3200.0, "f_number": 2.8,
+                   "pose_deg": [15.0, 0.0, 0.0]},
+        "rig": [{"name": "left", "offset_m": [-0.6, 1.5, 1.4]}, {"name": "right", "offset_m": [0.6, 0.5, 1.7]}],
+        "positioning": {"ids": "decode", "solvers": ["rig"], "velocity": "tracker"},
+        "tracking": {"enabled": True},
+        "vlc": {"scheme": "manchester", "chip_s": period / (round(period / (row_s * 4 / 3)) + 0.5)},
+    }
+    m = loop.run_scenario(scenario_mod.from_dict(table), record=False, progress=False)
+    ids, rig = m["ids"], m["solvers"]["rig"]
+    assert ids["decoded_lamps"] >= 1 and ids["decode_wrong"] == 0 and ids["used_wrong_fraction"] == 0.0
+    # measured: first fix after 0.67 s (one lamp decoded, the map names the rest), every frame
+    # fixed from then on, p95 1.2 cm. With the median height alone (the one-height paths) no first
+    # fix in the 18 frames: one lamp decodes, and at the median height its neighbours match no heading
+    assert ids["time_to_first_fix_s"] <= 0.8 and ids["fix_rate_after_first_fix"] >= 0.9
+    assert 0.001 < rig["error_m"]["p95"] <= 0.04

@@ -238,6 +238,11 @@ class LightsConfig:
     count_per_row: int = 40  # lamps per row (fewer where the road ends or the ring closes)
     tilt_deg: float = 0.0  # faces turned toward the centre line about the road's tangent [deg]
     map: str = ""  # layout = "map": the lamp file (positioning.lamps), relative to the scenario file
+    # layout = "map": the east-north-up origin of the file's lat_deg/lon_deg/alt_m lamps, world (0, 0, 0):
+    # WGS84 latitude, longitude [deg] and the road's ellipsoidal height there [m] (None: the file's first such lamp at 0 m)
+    origin_lat_deg: float | None = None
+    origin_lon_deg: float | None = None
+    origin_alt_m: float | None = None
     lamp: tuple[LampEntry, ...] = ()  # explicit lamps (replace the rows when given)
 
     def validate(self, where: str) -> None:
@@ -253,6 +258,17 @@ class LightsConfig:
         _check(0 <= self.tilt_deg <= 60, f"{where}.tilt_deg", f"must be in [0, 60] deg, got {self.tilt_deg}")
         _check((self.layout == "map") == bool(self.map), f"{where}.map",
                "layout = 'map' needs map = the lamp file" if self.layout == "map" else f"only for layout = 'map' (layout is {self.layout!r})")
+        origin = (self.origin_lat_deg, self.origin_lon_deg, self.origin_alt_m)
+        _check(all(v is None for v in origin) or all(v is not None for v in origin), f"{where}.origin_lat_deg",
+               "give origin_lat_deg, origin_lon_deg and origin_alt_m together (the map's ENU origin)")
+        _check(all(v is None for v in origin) or self.layout == "map", f"{where}.origin_lat_deg",
+               f"only for layout = 'map' (layout is {self.layout!r})")
+        _check(self.origin_lat_deg is None or abs(self.origin_lat_deg) <= 90, f"{where}.origin_lat_deg",
+               f"must be in [-90, 90] deg, got {self.origin_lat_deg}")
+        _check(self.origin_lon_deg is None or abs(self.origin_lon_deg) <= 180, f"{where}.origin_lon_deg",
+               f"must be in [-180, 180] deg, got {self.origin_lon_deg}")
+        _check(self.origin_alt_m is None or abs(self.origin_alt_m) <= 10000, f"{where}.origin_alt_m",
+               f"must be in [-10000, 10000] m, got {self.origin_alt_m}")
         _check(not (self.lamp and self.layout != "both_sides"), f"{where}.lamp", f"explicit lamps replace the layout: drop layout = {self.layout!r}")
         _check(self.tilt_deg == 0 or not (self.lamp or self.layout == "map"), f"{where}.tilt_deg",
                "explicit and mapped lamps face down (a survey gives no orientation): set 0")
@@ -286,11 +302,13 @@ class LightsConfig:
     def read_map(self, base_dir: Path | None = None) -> LampMap:
         """layout = "map": the survey, read by ``positioning.lamps.read_lamps_csv`` (the
         receiver's own reader: the simulator's lamps are where the map says); ``size_m``
-        and ``luminance_cd_m2`` for a file without those columns; faces horizontal."""
+        and ``luminance_cd_m2`` for a file without those columns; faces horizontal;
+        latitude/longitude lamps in the ENU frame of ``origin_*`` (given)."""
         from positioning.lamps import read_lamps_csv
 
         path = Path(self.map) if base_dir is None or Path(self.map).is_absolute() else Path(base_dir) / self.map
-        return read_lamps_csv(path, size_m=self.size_m, luminance_cd_m2=self.luminance_cd_m2)
+        origin = None if self.origin_lat_deg is None else (self.origin_lat_deg, self.origin_lon_deg, self.origin_alt_m)
+        return read_lamps_csv(path, size_m=self.size_m, luminance_cd_m2=self.luminance_cd_m2, origin=origin)
 
 
 @dataclass(frozen=True)
