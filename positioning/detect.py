@@ -683,14 +683,16 @@ def _core_no_bg(img: np.ndarray, core, k: int, own: np.ndarray | None = None, fl
     the core, ``own``: the core's pixels that are its own (None: all)). The erosion is
     exact within k/2 + 1 of the core when computed on the core +- k, the dilation then
     exact on the core +- 1; where ``flat`` certifies the window's opening as the frame's
-    minimum, no erosion is computed."""
+    minimum, no erosion is computed, and the no_bg returned is the core +- 1's (all that
+    its users read: the core and its one-pixel ring)."""
     H, W = img.shape
     r0, r1, c0, c1 = core
     half = k // 2
     R0, R1, C0, C1 = max(0, r0 - k), min(H, r1 + k), max(0, c0 - k), min(W, c1 + k)
-    D0, D1, E0, E1 = max(0, r0 - half - 1), min(H, r1 + half + 1), max(0, c0 - half - 1), min(W, c1 + half + 1)
     if flat is not None and (R0, C0, R1, C1) == (r0 - k, c0 - k, r1 + k, c1 + k) and flat.holds(R0, R1, C0, C1):
-        return cv2.subtract(img[D0:D1, E0:E1], flat.minimum), (D0, E0), core, own
+        A0, B0 = max(0, r0 - 1), max(0, c0 - 1)
+        return cv2.subtract(img[A0 : min(H, r1 + 1), B0 : min(W, c1 + 1)], flat.minimum), (A0, B0), core, own
+    D0, D1, E0, E1 = max(0, r0 - half - 1), min(H, r1 + half + 1), max(0, c0 - half - 1), min(W, c1 + half + 1)
     square = cv2.getStructuringElement(cv2.MORPH_RECT, (k, k))
     eroded = cv2.erode(img[R0:R1, C0:C1], square)
     background = cv2.dilate(eroded[D0 - R0 : D1 - R0, E0 - C0 : E1 - C0], square)
@@ -904,6 +906,12 @@ def sampled_noise_floor(img: np.ndarray, k: int, noise_sigmas: float, flat: Flat
     hist = np.zeros(256)
     for j in range(SAMPLE_STRIPS):
         r0 = min(max(0, int((j + 0.5) * H / SAMPLE_STRIPS) - th // 2), H - th)
+        if (flat is not None and flat.origin == (0, 0) and r0 >= k and r0 + th + k <= H and c0 >= k and c1 + k <= W
+                and flat.holds(r0 - k, r0 + th + k, c0 - k, c1 + k)):
+            # no_bg = image - m there (``_core_no_bg``): the strip's histogram moved down by m
+            m = flat.minimum
+            hist[: 256 - m] += _histogram(img[r0 : r0 + th, c0:c1])[m:]
+            continue
         no_bg, (D0, E0), _, _ = _core_no_bg(img, (r0, r0 + th, c0, c1), k, flat=flat)
         hist += _histogram(np.ascontiguousarray(no_bg[r0 - D0 : r0 + th - D0, c0 - E0 : c1 - E0]))
     return _noise_floor(hist, noise_sigmas)
@@ -923,8 +931,13 @@ def _fitted_kernel(img: np.ndarray, cell_max: np.ndarray, min_contrast: float,
     lo, hi = sample_range
     if hi - lo < min_contrast:
         return k
-    groups = _clusters(img, CLUSTER_CELL_PX, cell_max > lo + (hi - lo) // 2)
-    if not groups or max(min(r1 - r0, c1 - c0) for r0, r1, c0, c1, _ in groups) < k - 2 * FIT_STRIDE:
+    # the groups of bright cells (``_clusters``' boxes, [px]): their largest smaller side
+    H, W = img.shape
+    cell = CLUSTER_CELL_PX
+    _, _, stats, _ = cv2.connectedComponentsWithStats((cell_max > lo + (hi - lo) // 2).view(np.uint8), connectivity=8)
+    x, y, w, h = (stats[1:, i].astype(np.int64) for i in range(4))
+    sides = np.minimum(np.minimum(H, (y + h) * cell) - y * cell, np.minimum(W, (x + w) * cell) - x * cell)
+    if not len(sides) or int(sides.max()) < k - 2 * FIT_STRIDE:
         return k
     return fit_kernel_px(img, k, min_contrast)
 
