@@ -857,6 +857,53 @@ def _frame_pass_nb(img, cmax, cmin, colmin, sample):  # pragma: no cover - compi
     sample[1] = hi
 
 
+@numba.njit(nogil=True, cache=True)
+def _region_pass_nb(img, Y0, Y1, X0, X1, r0, r1, c0, c1, cmin, cmax):  # pragma: no cover - compiled
+    """The tracked mode's one pass over a region's surroundings: the window [Y0, Y1) x
+    [X0, X1)'s minimum (returned) and its whole 8 px cells' minima (``cmin``, the window's
+    grid, as ``FlatMap`` computes them); the region [r0, r1) x [c0, c1)'s 16 px cells'
+    maxima (``cmax``, the region's grid, its last cells partial, as ``_cell_max``)."""
+    W = X1 - X0
+    rmin = np.empty(W, np.uint8)
+    lo = np.uint8(255)
+    for g in range(-(-(Y1 - Y0) // 8)):
+        a = Y0 + 8 * g
+        b = min(Y1, a + 8)
+        row = img[a, X0:X1]
+        for j in range(W):
+            rmin[j] = row[j]
+        for i in range(a + 1, b):
+            row = img[i, X0:X1]
+            for j in range(W):
+                rmin[j] = min(rmin[j], row[j])
+        for j in range(W):
+            lo = min(lo, rmin[j])
+        if g < cmin.shape[0]:
+            for c in range(cmin.shape[1]):
+                m = rmin[8 * c]
+                for q in range(1, 8):
+                    m = min(m, rmin[8 * c + q])
+                cmin[g, c] = m
+    w = c1 - c0
+    rmax = np.empty(w, np.uint8)
+    for g in range(cmax.shape[0]):
+        a = r0 + 16 * g
+        b = min(r1, a + 16)
+        row = img[a, c0:c1]
+        for j in range(w):
+            rmax[j] = row[j]
+        for i in range(a + 1, b):
+            row = img[i, c0:c1]
+            for j in range(w):
+                rmax[j] = max(rmax[j], row[j])
+        for c in range(cmax.shape[1]):
+            m = np.uint8(0)
+            for q in range(16 * c, min(w, 16 * c + 16)):
+                m = max(m, rmax[q])
+            cmax[g, c] = m
+    return lo
+
+
 def _frame_pass(img: np.ndarray):
     """The whole frame's one pass (compiled): (each ``CLUSTER_CELL_PX`` cell's largest
     grey, as ``_cell_max``; each whole ``FLAT_CELL_PX`` cell's smallest, as ``FlatMap``
@@ -872,15 +919,17 @@ def _frame_pass(img: np.ndarray):
     return cmax, cmin, int(colmin.min()), (int(sample[0]), int(sample[1]))
 
 
-def _clusters(binary: np.ndarray, cell: int = CLUSTER_CELL_PX, grid: np.ndarray | None = None) -> list:
+def _clusters(binary: np.ndarray | None, cell: int = CLUSTER_CELL_PX, grid: np.ndarray | None = None,
+              shape: tuple[int, int] | None = None) -> list:
     """The groups of nonzero pixels of a uint8 image: cells of ``cell`` px that hold
-    one, 8-connected (``grid``: those cells given, one per cell, when the image is not).
+    one, 8-connected (``grid``: those cells given, one per cell, when the image is not;
+    ``binary`` may then be None with the image's ``shape``).
     Returns (r0, r1, c0, c1, own) per group: its box (half-open [px]) and which of the
     box's pixels lie in its own cells (bool array; None when no other group's cell is in
     the box). An 8-connected component of the nonzero pixels lies in one group's cells."""
     if grid is None:
         grid = _cell_max(binary, cell)
-    H, W = binary.shape
+    H, W = binary.shape if binary is not None else shape
     n, labels, stats, _ = cv2.connectedComponentsWithStats((grid > 0).view(np.uint8), connectivity=8)
     boxes = stats[1:, :4].astype(np.int64)  # x, y, w, h [cells]
     out = []
@@ -997,16 +1046,21 @@ def detect_tracked(image: np.ndarray, regions, last: DetectionResult, options: D
     for r0, r1, c0, c1 in _merge_boxes([b for b in boxes if b[0] < b[1] and b[2] < b[3]]):
         # the region's surroundings: their minimum, and where their opening is it (``FlatMap``
         # of the window: no erosion computed there)
-        Y0, X0 = max(0, r0 - k), max(0, c0 - k)
-        flat = FlatMap(img[Y0 : min(H, r1 + k), X0 : min(W, c1 + k)], k, origin=(Y0, X0))
-        # candidates above the minimum of the region's surroundings: every LED pixel of it
-        candidates = cv2.threshold(img[r0:r1, c0:c1], flat.minimum + threshold, 1, cv2.THRESH_BINARY)[1]
+        # (one compiled pass: the window's minimum and 8 px cells' minima, the region's 16 px
+        # cells' maxima: ``FlatMap``'s and ``_clusters``' input, as they compute it)
+        Y0, Y1, X0, X1 = max(0, r0 - k), min(H, r1 + k), max(0, c0 - k), min(W, c1 + k)
+        cmin = np.empty(((Y1 - Y0) // FLAT_CELL_PX, (X1 - X0) // FLAT_CELL_PX), np.uint8)
+        cmax = np.empty((-(-(r1 - r0) // CLUSTER_CELL_PX), -(-(c1 - c0) // CLUSTER_CELL_PX)), np.uint8)
+        gmin = _region_pass_nb(img, Y0, Y1, X0, X1, r0, r1, c0, c1, cmin, cmax)
+        flat = FlatMap(None, k, cmin, gmin, (Y1 - Y0, X1 - X0), origin=(Y0, X0))
+        # candidates: above the minimum of the region's surroundings (every LED pixel of it)
+        level = flat.minimum + threshold
         # a candidate on the region's outer rows or columns (not the frame's): an 8-connected
         # group may go on outside (one inside it cannot reach outside but through them)
-        if ((r0 > 0 and candidates[0].any()) or (r1 < H and candidates[-1].any())
-                or (c0 > 0 and candidates[:, 0].any()) or (c1 < W and candidates[:, -1].any())):
+        if ((r0 > 0 and img[r0, c0:c1].max() > level) or (r1 < H and img[r1 - 1, c0:c1].max() > level)
+                or (c0 > 0 and img[r0:r1, c0].max() > level) or (c1 < W and img[r0:r1, c1 - 1].max() > level)):
             return None
-        for y0, y1, x0, x1, own in _clusters(candidates):
+        for y0, y1, x0, x1, own in _clusters(None, CLUSTER_CELL_PX, cmax > level, (r1 - r0, c1 - c0)):
             windows.append(_core_no_bg(img, (y0 + r0, y1 + r0, x0 + c0, x1 + c0), k, own, flat))
     blobs, rejected = _label_cores(img, windows, threshold, last.bias, gamma, options.min_pixels)
     return DetectionResult(tuple(blobs), tuple(rejected), threshold, k, last.bias)

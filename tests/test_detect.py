@@ -635,3 +635,25 @@ def test_compiled_measure_is_the_numpy_one(monkeypatch):
                     assert (x.centroid_px, x.centroid_weighted_px, x.pixel_count, x.rows, x.cols, x.peak) == \
                         (y.centroid_px, y.centroid_weighted_px, y.pixel_count, y.rows, y.cols, y.peak)
                     assert x.row_profile.tobytes() == y.row_profile.tobytes()
+
+
+def test_region_pass_is_the_cells_it_replaces():
+    """``_region_pass_nb`` (the tracked mode's one pass per region) gives the window's
+    minimum and 8 px cells' minima as ``FlatMap`` on that window computes them, and the
+    region's 16 px cells' maxima as ``_cell_max`` of the region, windows clipped or not."""
+    from positioning.detect import FlatMap, _cell_max, _region_pass_nb
+
+    rng = np.random.default_rng(22)
+    img = rng.integers(4, 60, (400, 500)).astype(np.uint8)
+    img[rng.integers(0, 400, 30), rng.integers(0, 500, 30)] = 2
+    for r0, r1, c0, c1 in ((100, 163, 200, 277), (0, 50, 0, 41), (350, 400, 460, 500), (150, 151, 150, 170)):
+        k = 75
+        Y0, Y1, X0, X1 = max(0, r0 - k), min(400, r1 + k), max(0, c0 - k), min(500, c1 + k)
+        cmin = np.empty(((Y1 - Y0) // 8, (X1 - X0) // 8), np.uint8)
+        cmax = np.empty((-(-(r1 - r0) // 16), -(-(c1 - c0) // 16)), np.uint8)
+        lo = _region_pass_nb(img, Y0, Y1, X0, X1, r0, r1, c0, c1, cmin, cmax)
+        a = FlatMap(img[Y0:Y1, X0:X1], k, origin=(Y0, X0))
+        b = FlatMap(None, k, cmin, lo, (Y1 - Y0, X1 - X0), origin=(Y0, X0))
+        assert lo == a.minimum == int(img[Y0:Y1, X0:X1].min())
+        assert (a.count is None and b.count is None) or np.array_equal(a.count, b.count)
+        assert np.array_equal(cmax, _cell_max(np.ascontiguousarray(img[r0:r1, c0:c1]), 16))
