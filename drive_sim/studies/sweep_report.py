@@ -14,15 +14,14 @@ from __future__ import annotations
 import csv
 import json
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from drive_sim.studies import claims
 from positioning.textfile import write_text_atomic
 
-if TYPE_CHECKING:
-    from drive_sim.studies.sweep import Sample
+# The sample rows these plots read are drive_sim.studies.sweep.Sample records (by field
+# name); not imported: the sweep module imports this one to write its report.
 
 # solver -> (colour, label): compensated solid, uncompensated the same colour, light
 STYLE = {
@@ -38,7 +37,7 @@ STYLE = {
 _rows, _series = claims.rows_of, claims.series
 
 
-def plot(sweep, summary: list[dict], samples: "list[Sample]", path: Path) -> None:
+def plot(sweep, summary: list[dict], samples: list, path: Path) -> None:
     """The paper's axes: mean (solid) and max (dashed) error against the parameter per
     solver, one column per variant; below, the RMSE beside the CRLB from the measured
     centroid noise. ``distance``: Fig. 12's X and Y error along the road instead."""
@@ -83,7 +82,7 @@ def plot(sweep, summary: list[dict], samples: "list[Sample]", path: Path) -> Non
     plt.close(fig)
 
 
-def _plot_distance(plt, samples: "list[Sample]", path: Path) -> None:
+def _plot_distance(plt, samples: list, path: Path) -> None:
     """Fig. 12 (a) without and (b) with compensation: X and Y error along the road."""
     fig, axes = plt.subplots(3, 1, figsize=(11, 10), sharex=True)
     pairs = ((axes[0], ("paper_dlt_uncompensated", "rig_uncompensated"), "(a) without compensation"),
