@@ -526,6 +526,7 @@ class Identifier:
         self.tracks: dict[str, list[_Track]] = {cam.name: [] for cam in rig}
         self._next = 0
         self._start: tuple | None = None  # (pred, _predict_start(pred)) of the last prediction
+        self._lamp_row = {int(i): k for k, i in enumerate(lamps.ids)}  # lamp id -> its row (LampMap.index_of, no array)
         # ambiguous: decodes whose code several lamps share and nothing told apart
         self.counts = {"decoded": 0, "associated": 0, "rejected": 0, "decode_attempts": 0, "ambiguous": 0}
 
@@ -663,12 +664,14 @@ class Identifier:
         d = pixels[:, None, :] - uv[lamps][None, :, :]
         d2 = (c * d[..., 0] ** 2 - 2.0 * b * d[..., 0] * d[..., 1] + a * d[..., 1] ** 2) / (a * c - b * b)
         big = GATE_CHI2 * 1e3
-        rows, cols = linear_sum_assignment(np.where(d2 < GATE_CHI2, d2, big))
+        gated = d2 < GATE_CHI2
+        rows, cols = linear_sum_assignment(np.where(gated, d2, big))
+        per_blob, per_lamp = gated.sum(axis=1), gated.sum(axis=0)  # lamps inside each blob's gate, blobs inside each lamp's
         out, confident = [None] * n, [False] * n
-        for r, c in zip(rows, cols):
-            if d2[r, c] < GATE_CHI2:
+        for r, c in zip(rows.tolist(), cols.tolist()):
+            if gated[r, c]:
                 out[r] = int(lamps[c])
-                confident[r] = int((d2[r] < GATE_CHI2).sum()) == 1 and int((d2[:, c] < GATE_CHI2).sum()) == 1
+                confident[r] = bool(per_blob[r] == 1 and per_lamp[c] == 1)
         return out, confident
 
     def _pairs(self, a: _CameraFrame, b: _CameraFrame) -> list[tuple[int, int]]:
@@ -952,8 +955,9 @@ class Identifier:
             guess = last.copy()
             by_dt: dict[float, list[int]] = {}  # tracks moved by the car's motion, grouped by their age
             for k, t in enumerate(tracks):
-                if t.lamp_id is not None and predicted is not None and self.lamps.has(t.lamp_id):
-                    guess[k] = predicted[0][self.lamps.index_of([t.lamp_id])[0]]  # from the tracker's pose
+                row = self._lamp_row.get(int(t.lamp_id)) if t.lamp_id is not None and predicted is not None else None
+                if row is not None:
+                    guess[k] = predicted[0][row]  # from the tracker's pose
                 else:  # from the car's motion
                     by_dt.setdefault(t_s - t.t_s, []).append(k)
             lo, hi = self.height_span_m
