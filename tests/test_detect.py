@@ -657,3 +657,19 @@ def test_region_pass_is_the_cells_it_replaces():
         assert lo == a.minimum == int(img[Y0:Y1, X0:X1].min())
         assert (a.count is None and b.count is None) or np.array_equal(a.count, b.count)
         assert np.array_equal(cmax, _cell_max(np.ascontiguousarray(img[r0:r1, c0:c1]), 16))
+
+
+def test_components_are_opencvs_with_stats():
+    """``_components`` (labels without the statistics pass, boxes compiled) gives the
+    labels and boxes of cv2.connectedComponentsWithStats, in its order."""
+    import cv2
+
+    from positioning.detect import _components
+
+    rng = np.random.default_rng(23)
+    for density in (0.001, 0.05, 0.3):
+        binary = (rng.random((150, 225)) < density).view(np.uint8)
+        n, labels, boxes = _components(binary)
+        n2, labels2, stats, _ = cv2.connectedComponentsWithStats(binary, connectivity=8)
+        assert n == n2 and np.array_equal(labels, labels2)
+        assert np.array_equal(boxes[1:], stats[1:, :4])
