@@ -360,21 +360,31 @@ def _measure_nb(labels, lab, y, x, h, w, no_bg, image, power, bias, others):  # 
     y0, x0 = max(0, y - 1), max(0, x - 1)
     y1, x1 = min(Hl, y + h + 1), min(Wl, x + w + 1)
     n = (y1 - y0) * (x1 - x0)
-    gx = np.empty(n, np.int64)
-    gy = np.empty(n, np.int64)
+    gx = np.empty(n, np.float64)  # integers: the doubles numpy's int @ float casts them to
+    gy = np.empty(n, np.float64)
     gw = np.empty(n, np.float64)
+    # the fringe: the component dilated by a 3 x 3 square within the ring (separably: its
+    # rows' 3-wide OR, then the 3-tall OR of those)
+    RH, RW = y1 - y0, x1 - x0
+    hor = np.zeros((RH, RW), np.bool_)
+    for i in range(RH):
+        row = labels[y0 + i, x0:x1]
+        for j in range(RW):
+            if row[j] == lab:
+                hor[i, j] = True
+                if j > 0:
+                    hor[i, j - 1] = True
+                if j + 1 < RW:
+                    hor[i, j + 1] = True
     m = 0
     for i in range(y0, y1):
+        a = i - y0
         for j in range(x0, x1):
+            b = j - x0
+            if not (hor[a, b] or (a > 0 and hor[a - 1, b]) or (a + 1 < RH and hor[a + 1, b])):
+                continue
             v = labels[i, j]
             if others and v != 0 and v != lab:
-                continue
-            hit = False
-            for a in range(max(y0, i - 1), min(y1, i + 2)):
-                for b in range(max(x0, j - 1), min(x1, j + 2)):
-                    if labels[a, b] == lab:
-                        hit = True
-            if not hit:
                 continue
             g = image[i, j]
             level = np.int64(g - no_bg[i, j]) + bias
@@ -385,7 +395,10 @@ def _measure_nb(labels, lab, y, x, h, w, no_bg, image, power, bias, others):  # 
             gx[m] = j - x0
             gw[m] = d if d > 0.0 else 0.0
             m += 1
-    return sx, sy, counts, sums, peak, gx[:m], gy[:m], gw[:m]
+    for i in range(h):  # the row profile: as np.divide(sums, counts, where=counts > 0), 0 elsewhere
+        if counts[i] > 0:
+            sums[i] = sums[i] / counts[i]
+    return sx, sy, sums, peak, gx[:m], gy[:m], gw[:m]
 
 
 def _measure(
@@ -479,13 +492,12 @@ def _measure_compiled(labels, stats, no_bg, image, offset, frame_shape, min_pixe
         if area < min_pixels:
             rejected.append(("small", bbox))
             continue
-        sx, sy, counts, sums, peak, gx, gy, gw = _measure_nb(labels, k, y, x, h, w, no_bg, image, power, bias, others)
-        u_mean, v_mean = np.int64(sx) / area + c0, np.int64(sy) / area + r0  # exact: integer sums
+        sx, sy, profile, peak, gx, gy, gw = _measure_nb(labels, k, y, x, h, w, no_bg, image, power, bias, others)
+        u_mean, v_mean = sx / area + c0, sy / area + r0  # exact: integer sums, one rounding
         y0, x0 = max(0, y - 1), max(0, x - 1)
         total = gw.sum()
-        u_w = float(gx @ gw / total) + x0 + ox if total > 0 else u_mean
-        v_w = float(gy @ gw / total) + y0 + oy if total > 0 else v_mean
-        profile = np.divide(sums, counts, out=np.zeros(h), where=counts > 0)
+        u_w = float(np.dot(gx, gw) / total) + x0 + ox if total > 0 else u_mean  # BLAS ddot, as gx @ gw
+        v_w = float(np.dot(gy, gw) / total) + y0 + oy if total > 0 else v_mean
         profile.setflags(write=False)
         blobs.append(Blob(
             centroid_px=(float(u_mean), float(v_mean)),
@@ -802,7 +814,7 @@ def _cell_max(image: np.ndarray, cell: int) -> np.ndarray:
 
 
 @numba.njit(nogil=True, cache=True)
-def _frame_pass_nb(img, cmax, cmin, colmin, sample):  # pragma: no cover - compiled
+def _frame_pass_nb(img, cmax, cmin, colmin, sample, strip_of_row, sc0, sc1, shist):  # pragma: no cover - compiled
     H, W = img.shape
     wc16 = cmax.shape[1]
     wc8 = cmin.shape[1]
@@ -837,6 +849,12 @@ def _frame_pass_nb(img, cmax, cmin, colmin, sample):  # pragma: no cover - compi
                 smax[j] = max(smax[j], row[j])
         for j in range(W):
             colmin[j] = min(colmin[j], rmin[j])
+        for r in range(r0, r1):  # the noise strips' histograms (the rows still in cache)
+            s = strip_of_row[r]
+            if s >= 0:
+                row = img[r]
+                for j in range(sc0, sc1):
+                    shist[s, row[j]] += 1
         if r1 - r0 == 8:  # a whole row of 8 x 8 cells (the last W % 8 columns: no cell)
             for c in range(wc8):
                 m = rmin[8 * c]
@@ -904,19 +922,29 @@ def _region_pass_nb(img, Y0, Y1, X0, X1, r0, r1, c0, c1, cmin, cmax):  # pragma:
     return lo
 
 
-def _frame_pass(img: np.ndarray):
+def _frame_pass(img: np.ndarray, strips: list | None = None):
     """The whole frame's one pass (compiled): (each ``CLUSTER_CELL_PX`` cell's largest
     grey, as ``_cell_max``; each whole ``FLAT_CELL_PX`` cell's smallest, as ``FlatMap``
     computes it; the frame's minimum; the minimum and maximum of ``img[::FIT_STRIDE,
-    ::FIT_STRIDE]``, as ``fit_kernel_px`` samples it)."""
+    ::FIT_STRIDE]``, as ``fit_kernel_px`` samples it; the grey-level histogram (256,
+    int64) of each of ``strips`` (``_noise_strips``: disjoint, the same columns), None
+    without strips)."""
     assert CLUSTER_CELL_PX == 16 and FLAT_CELL_PX == 8 and FIT_STRIDE == 4  # the compiled pass's cells
     H, W = img.shape
     cmax = np.empty((-(-H // 16), -(-W // 16)), np.uint8)
     cmin = np.empty((H // 8, W // 8), np.uint8)
     colmin = np.empty(W, np.uint8)
     sample = np.empty(2, np.uint8)
-    _frame_pass_nb(img, cmax, cmin, colmin, sample)
-    return cmax, cmin, int(colmin.min()), (int(sample[0]), int(sample[1]))
+    strip_of_row = np.full(H, -1, np.int64)
+    shist = np.zeros((len(strips) if strips else 1, 256), np.int64)
+    sc0 = sc1 = 0
+    if strips:
+        sc0, sc1 = strips[0][2], strips[0][3]
+        for j, (r0, r1, c0, c1) in enumerate(strips):
+            assert (c0, c1) == (sc0, sc1) and np.all(strip_of_row[r0:r1] < 0)
+            strip_of_row[r0:r1] = j
+    _frame_pass_nb(img, cmax, cmin, colmin, sample, strip_of_row, sc0, sc1, shist)
+    return cmax, cmin, int(colmin.min()), (int(sample[0]), int(sample[1])), (shist if strips else None)
 
 
 @numba.njit(nogil=True, cache=True)
@@ -976,25 +1004,38 @@ def _clusters(binary: np.ndarray | None, cell: int = CLUSTER_CELL_PX, grid: np.n
     return out
 
 
-def sampled_noise_floor(img: np.ndarray, k: int, noise_sigmas: float, flat: FlatMap | None = None) -> tuple[float, float]:
+def _noise_strips(shape: tuple[int, int], k: int) -> list:
+    """The ``SAMPLE_STRIPS`` strips (r0, r1, c0, c1; half-open [px]) of ``sampled_noise_floor``
+    on a frame of ``shape`` with the opening window k: ``SAMPLE_STRIP_ROWS`` rows each, evenly
+    down the frame, the middle half of its width (all of it when the frame is under 4 k wide)."""
+    H, W = shape
+    th = min(SAMPLE_STRIP_ROWS, H)
+    c0, c1 = (W // 4, W - W // 4) if W > 4 * k else (0, W)
+    return [(r0, r0 + th, c0, c1) for r0 in
+            (min(max(0, int((j + 0.5) * H / SAMPLE_STRIPS) - th // 2), H - th) for j in range(SAMPLE_STRIPS))]
+
+
+def sampled_noise_floor(img: np.ndarray, k: int, noise_sigmas: float, flat: FlatMap | None = None,
+                        strip_hists: tuple | None = None) -> tuple[float, float]:
     """(median, median + noise_sigmas * 1.4826 * MAD) of no_bg on ``SAMPLE_STRIPS``
     strips (each's opening exact: ``_core_no_bg``) instead of the whole frame: on every
     frame of the default drive (ISO 2400, half the background pixels at the minimum)
-    the same integer median and MAD as the whole frame's 8.6 Mpx."""
+    the same integer median and MAD as the whole frame's 8.6 Mpx. ``strip_hists``: (the
+    strips, their image histograms) when already counted (``_frame_pass``)."""
     H, W = img.shape
-    th = min(SAMPLE_STRIP_ROWS, H)
-    c0, c1 = (W // 4, W - W // 4) if W > 4 * k else (0, W)
     hist = np.zeros(256)
-    for j in range(SAMPLE_STRIPS):
-        r0 = min(max(0, int((j + 0.5) * H / SAMPLE_STRIPS) - th // 2), H - th)
-        if (flat is not None and flat.origin == (0, 0) and r0 >= k and r0 + th + k <= H and c0 >= k and c1 + k <= W
-                and flat.holds(r0 - k, r0 + th + k, c0 - k, c1 + k)):
+    strips = _noise_strips(img.shape, k)
+    known = strip_hists is not None and strip_hists[0] == strips
+    for j, (r0, r1, c0, c1) in enumerate(strips):
+        if (flat is not None and flat.origin == (0, 0) and r0 >= k and r1 + k <= H and c0 >= k and c1 + k <= W
+                and flat.holds(r0 - k, r1 + k, c0 - k, c1 + k)):
             # no_bg = image - m there (``_core_no_bg``): the strip's histogram moved down by m
             m = flat.minimum
-            hist[: 256 - m] += _histogram(img[r0 : r0 + th, c0:c1])[m:]
+            strip = strip_hists[1][j].astype(np.float64) if known else _histogram(img[r0:r1, c0:c1])
+            hist[: 256 - m] += strip[m:]
             continue
-        no_bg, (D0, E0), _, _ = _core_no_bg(img, (r0, r0 + th, c0, c1), k, flat=flat)
-        hist += _histogram(np.ascontiguousarray(no_bg[r0 - D0 : r0 + th - D0, c0 - E0 : c1 - E0]))
+        no_bg, (D0, E0), _, _ = _core_no_bg(img, (r0, r1, c0, c1), k, flat=flat)
+        hist += _histogram(np.ascontiguousarray(no_bg[r0 - D0 : r1 - D0, c0 - E0 : c1 - E0]))
     return _noise_floor(hist, noise_sigmas)
 
 
@@ -1045,10 +1086,14 @@ def detect_sampled(image: np.ndarray, options: DetectOptions = DetectOptions(), 
     if o.threshold_rule != "noise":
         raise ValueError("detect_sampled: the noise rule only (Otsu needs the whole frame's histogram)")
     # the frame's one pass: each cell's largest grey, each flat cell's smallest, the minimum
-    cell_max, cell_min, minimum, sample_range = _frame_pass(img)
+    # (and the noise strips' histograms, for the default window: rows disjoint on any frame
+    # 4 strips tall)
+    strips = _noise_strips(img.shape, default_kernel_px(img.shape) if o.kernel_px is None else int(o.kernel_px))
+    disjoint = all(a[1] <= b[0] for a, b in zip(strips, strips[1:]))
+    cell_max, cell_min, minimum, sample_range, shist = _frame_pass(img, strips if disjoint else None)
     k = _fitted_kernel(img, cell_max, o.min_contrast, sample_range) if o.kernel_px is None else int(o.kernel_px)
     flat = FlatMap(None, k, cell_min, minimum, img.shape)
-    bias, floor = sampled_noise_floor(img, k, o.noise_sigmas, flat)
+    bias, floor = sampled_noise_floor(img, k, o.noise_sigmas, flat, (strips, shist) if disjoint else None)
     threshold = max(floor, float(o.min_contrast))
     cells = cell_max > flat.minimum + threshold  # the cells holding a candidate
     windows = [_core_no_bg(img, (r0, r1, c0, c1), k, own, flat)

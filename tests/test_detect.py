@@ -603,8 +603,12 @@ def test_frame_pass_is_the_cells_it_replaces():
         img = rng.integers(3, 60, shape).astype(np.uint8)
         img[rng.integers(0, shape[0]), rng.integers(0, shape[1])] = 2  # the minimum in one pixel
         img[rng.integers(0, shape[0]), rng.integers(0, shape[1])] = 250
-        cmax, cmin, minimum, (lo, hi) = _frame_pass(img)
         H, W = shape
+        strips = [(r, r + 3, W // 4, W - W // 4) for r in (0, H // 2, H - 3)] if H >= 9 else None
+        cmax, cmin, minimum, (lo, hi), shist = _frame_pass(img, strips)
+        if strips:  # each strip's histogram
+            for h, (r0, r1, c0, c1) in zip(shist, strips):
+                assert np.array_equal(h, np.bincount(img[r0:r1, c0:c1].ravel(), minlength=256))
         rows = img[: H // 8 * 8, : W // 8 * 8].reshape(H // 8, 8, W // 8 * 8).min(axis=1)
         cells = cv2.erode(rows, np.ones((1, 8), np.uint8), anchor=(0, 0))[:, ::8] if W >= 8 and H >= 8 else rows
         assert np.array_equal(cmax, _cell_max(img, CLUSTER_CELL_PX))
