@@ -56,19 +56,30 @@ def displacement_m(dt_s, velocity_mps, yaw_rate_rps: float = 0.0) -> np.ndarray:
     dt_s : array, shape (N,) [s]; velocity_mps : (3,) world velocity at t_s [m/s];
     yaw_rate_rps : w [rad/s], counter-clockwise seen from above
     """
-    dt = np.asarray(dt_s, dtype=float)
-    v = np.asarray(velocity_mps, dtype=float).reshape(3)
+    return _displacement(np.asarray(dt_s, dtype=float), np.asarray(velocity_mps, dtype=float).reshape(3), yaw_rate_rps)
+
+
+def _displacement(dt: np.ndarray, v: np.ndarray, w: float) -> np.ndarray:
     dp = dt[:, None] * v
-    if yaw_rate_rps:
-        dp += (0.5 * yaw_rate_rps * dt**2)[:, None] * (-v[1], v[0], 0.0)
+    if w:
+        dp += (0.5 * w * dt**2)[:, None] * (-v[1], v[0], 0.0)
     return dp
 
 
 def unrotate_yaw(vectors: np.ndarray, angle_rad) -> np.ndarray:
     """Rz(-a) applied to each row of ``vectors`` (N, 3), a (N,) or scalar [rad]."""
+    return unrotate_cos_sin(np.asarray(vectors, dtype=float), *cos_sin(angle_rad))
+
+
+def cos_sin(angle_rad) -> tuple:
+    """cos and sin of an angle or of an array of them [rad] (for ``unrotate_cos_sin``)."""
     a = np.asarray(angle_rad, dtype=float)
-    ca, sa = np.cos(a), np.sin(a)
-    D = np.asarray(vectors, dtype=float)
+    return np.cos(a), np.sin(a)
+
+
+def unrotate_cos_sin(D: np.ndarray, ca, sa) -> np.ndarray:
+    """``unrotate_yaw`` of float vectors ``D`` (N, 3) with the angle's cosine and sine
+    given (``cos_sin``): for a caller that turns many point sets by one angle."""
     out = np.empty_like(D)
     out[:, 0] = ca * D[:, 0] + sa * D[:, 1]
     out[:, 1] = -sa * D[:, 0] + ca * D[:, 1]
@@ -87,8 +98,17 @@ def shift_lamps(points_m, dt_s, velocity_mps, yaw_rate_rps: float = 0.0, anchor_
         (needed only with a yaw rate; default the world origin)
     """
     X = geometry.check_points(points_m, "points_m")
-    dp = displacement_m(dt_s, velocity_mps, yaw_rate_rps)
-    if not yaw_rate_rps:
+    return shift_lamps_unchecked(X, np.asarray(dt_s, dtype=float), np.asarray(velocity_mps, dtype=float).reshape(3),
+                                 yaw_rate_rps, None if anchor_m is None else np.asarray(anchor_m, dtype=float).reshape(3))
+
+
+def shift_lamps_unchecked(X: np.ndarray, dt: np.ndarray, v: np.ndarray, w: float = 0.0,
+                          anchor: np.ndarray | None = None) -> np.ndarray:
+    """``shift_lamps`` on arrays that are float and shaped already (X (N, 3), dt (N,),
+    v (3,), anchor (3,) or None), without its checks and conversions: for a caller that
+    shifts the same points over and over (the identifier's rolling-shutter projection)."""
+    dp = _displacement(dt, v, w)
+    if not w:
         return X - dp
-    p = np.zeros(3) if anchor_m is None else np.asarray(anchor_m, dtype=float).reshape(3)
-    return p + unrotate_yaw(X - p - dp, yaw_rate_rps * np.asarray(dt_s, dtype=float))
+    p = np.zeros(3) if anchor is None else anchor
+    return p + unrotate_cos_sin(X - p - dp, *cos_sin(w * dt))

@@ -78,7 +78,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from positioning import compensation, geometry
-from positioning.camera import Rig, RigCamera
+from positioning.camera import Rig, RigCamera, pinhole
 from positioning.lamps import LampMap
 from positioning.records import CoarsePose, Detection
 from positioning.vlc import frames, stripes
@@ -222,13 +222,13 @@ def project_rolling(camera: RigCamera, p, psi, vel, w, X: np.ndarray, start: np.
     start : ``rolling_start(p, psi, vel, w, X)`` where it is known already (one pose, every
     camera of the rig: the first pass is the same for all).
 
-    The arithmetic of ``compensation.shift_lamps``, ``unrotate_yaw``, ``row_times_s`` and
-    ``CameraIntrinsics.project``, operation for operation (the same doubles), inlined: the
-    identifier calls this for every lamp, camera and frame."""
+    The identifier calls this for every lamp, camera and frame: it uses compensation's
+    unchecked forms (``shift_lamps_unchecked``, ``unrotate_cos_sin``) and masks what
+    ``CameraIntrinsics.project`` would (the same doubles)."""
     intr = camera.intrinsics
     Rvc, tvc = camera.vehicle_from_camera[:3, :3], camera.vehicle_from_camera[:3, 3]
     d, v, w, rot0 = start if start is not None else rolling_start(p, psi, vel, w, X)
-    ca, sa = _cos_sin(psi)
+    ca, sa = compensation.cos_sin(psi)
     fl, pp = np.asarray(intr.focal_length_px, float), np.asarray(intr.principal_point_px, float)
     row_time = float(intr.row_time_s)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -236,9 +236,10 @@ def project_rolling(camera: RigCamera, p, psi, vel, w, X: np.ndarray, start: np.
             if k == 0:  # dt = 0: the vehicle frame at t_s itself, the same for every camera
                 pv = rot0 - tvc
             else:
-                pv = _unrotate(_shift(d, dt, v, w), ca, sa) - tvc  # noqa: F821 (dt: the previous pass's)
+                shifted = compensation.shift_lamps_unchecked(d, dt, v, w)  # noqa: F821 (dt: the previous pass's)
+                pv = compensation.unrotate_cos_sin(shifted, ca, sa) - tvc
             P = pv @ Rvc  # camera frame: Rvc^T (pv)
-            uv = fl * P[:, :2] / P[:, 2:] + pp  # positioning.camera.pinhole
+            uv = pinhole(P[:, :2], P[:, 2:], fl, pp)
             uv[P[:, 2] <= 0] = np.nan
             rows = uv[:, 1]
             nan = np.isnan(rows)
@@ -257,33 +258,9 @@ def rolling_start(p, psi, vel, w, X: np.ndarray) -> tuple:
     d = X - np.asarray(p, float).reshape(-1, 3)  # world axes, from the vehicle origin [m]
     v = np.asarray(vel, dtype=float).reshape(3)
     w = w if w else 0.0
-    ca, sa = _cos_sin(psi)
-    rot0 = _unrotate(_shift(d, np.zeros(len(X)), v, w), ca, sa)
+    rot0 = compensation.unrotate_cos_sin(compensation.shift_lamps_unchecked(d, np.zeros(len(X)), v, w),
+                                         *compensation.cos_sin(psi))
     return d, v, w, rot0
-
-
-def _cos_sin(angle_rad):
-    a = np.asarray(angle_rad, dtype=float)
-    return np.cos(a), np.sin(a)
-
-
-def _unrotate(D: np.ndarray, ca, sa) -> np.ndarray:
-    """``compensation.unrotate_yaw`` with the angle's cosine and sine given."""
-    out = np.empty_like(D)
-    out[:, 0] = ca * D[:, 0] + sa * D[:, 1]
-    out[:, 1] = -sa * D[:, 0] + ca * D[:, 1]
-    out[:, 2] = D[:, 2]
-    return out
-
-
-def _shift(d: np.ndarray, dt: np.ndarray, v: np.ndarray, w: float) -> np.ndarray:
-    """``compensation.shift_lamps(d, dt, v, w)`` (anchor at the origin), the same operations."""
-    dp = dt[:, None] * v  # compensation.displacement_m
-    if not w:
-        return d - dp
-    dp += (0.5 * w * dt**2)[:, None] * (-v[1], v[0], 0.0)
-    zero = np.zeros(3)
-    return zero + _unrotate(d - zero - dp, *_cos_sin(w * dt))
 
 
 def on_lamp_plane(camera: RigCamera, pixels: np.ndarray, height_m: float) -> np.ndarray:
