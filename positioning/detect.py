@@ -703,7 +703,8 @@ def _core_no_bg(img: np.ndarray, core, k: int, own: np.ndarray | None = None, fl
     R0, R1, C0, C1 = max(0, r0 - k), min(H, r1 + k), max(0, c0 - k), min(W, c1 + k)
     if flat is not None and (R0, C0, R1, C1) == (r0 - k, c0 - k, r1 + k, c1 + k) and flat.holds(R0, R1, C0, C1):
         A0, B0 = max(0, r0 - 1), max(0, c0 - 1)
-        return cv2.subtract(img[A0 : min(H, r1 + 1), B0 : min(W, c1 + 1)], flat.minimum), (A0, B0), core, own
+        # no pixel there is below the minimum: numpy's (wrapping) subtraction is exact, and cheaper
+        return np.subtract(img[A0 : min(H, r1 + 1), B0 : min(W, c1 + 1)], np.uint8(flat.minimum)), (A0, B0), core, own
     D0, D1, E0, E1 = max(0, r0 - half - 1), min(H, r1 + half + 1), max(0, c0 - half - 1), min(W, c1 + half + 1)
     square = cv2.getStructuringElement(cv2.MORPH_RECT, (k, k))
     eroded = cv2.erode(img[R0:R1, C0:C1], square)
@@ -1122,9 +1123,8 @@ def detect_tracked(image: np.ndarray, regions, last: DetectionResult, options: D
     windows = []
     for r0, r1, c0, c1 in _merge_boxes([b for b in boxes if b[0] < b[1] and b[2] < b[3]]):
         # the region's surroundings: their minimum, and where their opening is it (``FlatMap``
-        # of the window: no erosion computed there)
-        # (one compiled pass: the window's minimum and 8 px cells' minima, the region's 16 px
-        # cells' maxima: ``FlatMap``'s and ``_clusters``' input, as they compute it)
+        # of the window: no erosion computed there), from one compiled pass (the window's
+        # minimum and 8 px cells' minima, the region's 16 px cells' maxima for ``_clusters``)
         Y0, Y1, X0, X1 = max(0, r0 - k), min(H, r1 + k), max(0, c0 - k), min(W, c1 + k)
         cmin = np.empty(((Y1 - Y0) // FLAT_CELL_PX, (X1 - X0) // FLAT_CELL_PX), np.uint8)
         cmax = np.empty((-(-(r1 - r0) // CLUSTER_CELL_PX), -(-(c1 - c0) // CLUSTER_CELL_PX)), np.uint8)
