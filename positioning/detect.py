@@ -780,9 +780,17 @@ def _label_cores(img, windows, threshold: float, bias: float, gamma: float, min_
     for no_bg, (D0, E0), (r0, r1, c0, c1), own in windows:
         a0, a1, b0, b1 = max(0, r0 - 1), min(H, r1 + 1), max(0, c0 - 1), min(W, c1 + 1)
         sub = no_bg[a0 - D0 : a1 - D0, b0 - E0 : b1 - E0]
-        box = np.zeros(sub.shape, np.uint8)
-        lit = sub[r0 - a0 : r1 - a0, c0 - b0 : c1 - b0] > threshold
-        box[r0 - a0 : r1 - a0, c0 - b0 : c1 - b0] = lit if own is None else lit & own
+        box = cv2.threshold(sub, threshold, 1, cv2.THRESH_BINARY)[1]  # > threshold, as a comparison
+        if a0 < r0:  # the ring (where the frame has it) is not the core's
+            box[0] = 0
+        if a1 > r1:
+            box[-1] = 0
+        if b0 < c0:
+            box[:, 0] = 0
+        if b1 > c1:
+            box[:, -1] = 0
+        if own is not None:
+            box[r0 - a0 : r1 - a0, c0 - b0 : c1 - b0] &= own
         _label_box(sub, box, img[a0:a1, b0:b1], (a0, b0), (H, W), min_pixels, bias, gamma, blobs, rejected)
     return blobs, rejected
 

@@ -87,9 +87,10 @@ class LampTruth:
 
 class _LampConstants:
     """Per-lamp-map constants: corners (N, 12) [m] (4 corners x xyz), centres, half-diagonals,
-    luminance [cd/m^2]."""
+    luminance [cd/m^2]. Lamps stand still and show both sides of their faces."""
 
-    __slots__ = ("corners12", "pos", "half", "lum", "ids")
+    __slots__ = ("corners12", "pos", "half", "lum", "ids", "lum_step")
+    moving = False
 
     def __init__(self, lamps: LampMap):
         corners = lamps.corners_m()
@@ -98,6 +99,41 @@ class _LampConstants:
         self.half = lamps.size_m * np.sqrt(0.5)  # half-diagonal [m]
         self.lum = lamps.luminance_cd_m2
         self.ids = lamps.ids
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    def centres(self, times_s: np.ndarray) -> np.ndarray:
+        """(1, N, 3): the face centres (at every instant) [m]."""
+        return self.pos[None, :, :]
+
+    def corners_of(self, idx: np.ndarray, times_s: np.ndarray) -> np.ndarray:
+        """(P, 12): the corners of faces ``idx`` (at ``times_s``: they stand still) [m]."""
+        return self.corners12.take(idx, axis=0)
+
+
+class _MovingConstants:
+    """Lights that move with their vehicles and face one way (``drive_sim.world.car_lights.
+    CarLights``): centres and corners at any instant, and a face drawn only while the camera
+    is on its front side."""
+
+    moving = True
+
+    def __init__(self, lights):
+        self.lights = lights
+        self.half, self.lum, self.ids = lights.half, lights.lum, lights.ids
+        self.lum_step = None
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    def centres(self, times_s: np.ndarray) -> np.ndarray:
+        """(S, N, 3): the face centres at ``times_s`` (S,) [m]."""
+        return self.lights.centres_at(times_s)
+
+    def corners_of(self, idx: np.ndarray, times_s: np.ndarray) -> np.ndarray:
+        """(P, 12): the corners of face ``idx[i]`` at ``times_s[i]`` [m]."""
+        return self.lights.corners12_at(times_s, idx)
 
 
 _NEXT_CORNER = np.array([1, 2, 3, 0])
@@ -117,9 +153,13 @@ class CameraRenderer:
     """
 
     def __init__(self, camera: RigCamera, model: ex.ExposureModel, lamps: LampMap, time_step_s: float = 0.0,
-                 reference: bool = False):
+                 reference: bool = False, car_lights=None):
         self.camera, self.model, self.lamps, self.time_step_s, self.reference = camera, model, lamps, time_step_s, reference
         self.lc = _LampConstants(lamps)
+        # other vehicles' lights (drive_sim.world.car_lights.CarLights, or None), their waveforms
+        self.car_lights = car_lights if car_lights is not None and len(car_lights) else None
+        self.mc = None if self.car_lights is None else _MovingConstants(self.car_lights)
+        self.car_waveforms = None if self.car_lights is None else self.car_lights.waveforms()
         intr = camera.intrinsics
         self.W, self.H = intr.width, intr.height
         self.f2 = np.array(intr.focal_length_px, float)[:, None, None]  # (2, 1, 1): u, v
@@ -135,16 +175,18 @@ class CameraRenderer:
         self.last_row = stop_row - 1
         self.half = (np.arange(len(offsets)) + 0.5) * self.step  # times = t_frame + half (as ex.sub_periods)
         self.cull = np.linspace(0, len(offsets) - 1, _CULL_SAMPLES).round().astype(int)
-        self.lum_step = self.lc.lum * self.step  # L T per lamp [cd s/m^2]
+        self.lum_step = self.lc.lum_step = self.lc.lum * self.step  # L T per lamp [cd s/m^2]
+        if self.mc is not None:
+            self.mc.lum_step = self.mc.lum * self.step
         # the lens blur (area coverage only): cells per pixel side and its kernel on them
         self.psf_cells = ex.PSF_SUPERSAMPLING
         self.psf_k = ex.psf_kernel(model.psf_sigma_px, self.psf_cells) if model.psf_sigma_px > 0 else None
 
     @classmethod
-    def for_scenario(cls, scenario, camera: RigCamera, lamps: LampMap | None = None) -> "CameraRenderer":
+    def for_scenario(cls, scenario, camera: RigCamera, lamps: LampMap | None = None, car_lights=None) -> "CameraRenderer":
         lamps = scenario.lamp_map() if lamps is None else lamps
         model = ex.ExposureModel.for_camera(camera.intrinsics, scenario.effects, scenario.seed)
-        return cls(camera, model, lamps, scenario.render.time_step_s, scenario.render.renderer == "reference")
+        return cls(camera, model, lamps, scenario.render.time_step_s, scenario.render.renderer == "reference", car_lights)
 
     def render(self, trajectory: Trajectory, t_frame_s: float, frame_index: int = 0, waveforms: dict | None = None) -> np.ndarray:
         """The camera's rolling-shutter frame, uint8 (H, W).
@@ -156,6 +198,8 @@ class CameraRenderer:
             lamps without one are constant (fully on)
         """
         if self.reference:
+            if self.car_lights is not None:
+                raise NotImplementedError("the reference renderer draws no car lights ([traffic] lights)")
             return reference_frame(self.camera, self.model, trajectory, t_frame_s, self.lamps, waveforms, frame_index,
                                    self.time_step_s)
         flat, h = self.led_exposure(trajectory, t_frame_s, waveforms)
@@ -165,9 +209,10 @@ class CameraRenderer:
     def led_exposure(self, trajectory: Trajectory, t_frame_s: float, waveforms: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
         """LED luminous exposure at the pixels lamps reach: (flat pixel indices (M,) into
         the (H, W) frame, row-major, sorted and unique; exposure (M,) [cd s/m^2]),
-        blooming and lens blur included. Every pixel not listed has zero LED exposure."""
+        blooming and lens blur included. Every pixel not listed has zero LED exposure.
+        With car lights (``car_lights``) their light is added, drawn the same way."""
         empty = (np.zeros(0, np.int64), np.zeros(0))
-        if len(self.lamps) == 0:
+        if len(self.lamps) == 0 and self.mc is None:
             return empty
         times = float(t_frame_s) + self.half  # middles of the sub-periods (ex.sub_periods' times_s)
         # vehicle poses at the middle of every sub-period of the frame (one trajectory call);
@@ -175,29 +220,11 @@ class CameraRenderer:
         wv = trajectory.world_from_vehicle(times)
         vfc = self.camera.vehicle_from_camera
         tc = wv.take(self.cull, axis=0) @ vfc
-        lamp_idx, r0, r1 = self._lamp_rows(tc[:, :3, :3], tc[:, :3, 3])
-        if len(lamp_idx) == 0:
-            return empty
-        k_first, k_stop = self.first_k.take(r0), self.stop_k.take(r1)
-        # lamps in batches of at most ~_MAX_TRIPLES (lamp, sub-period, row) triples (bound:
-        # sub-periods x reachable rows): bounded memory for long exposures (1/15 s at
-        # 3600x2400: ~3300 sub-periods per lamp)
-        work = ((k_stop - k_first) * (r1 - r0 + 1)).cumsum()
-        if work[-1] <= _MAX_TRIPLES:
-            batches = [None]
-        else:
-            batch = np.concatenate([[0], work[:-1]]) // _MAX_TRIPLES
-            batches = [batch == b for b in np.unique(batch)]
         flats, values = [], []
-        for m in batches:
-            li, kf, ks = (lamp_idx, k_first, k_stop) if m is None else (lamp_idx[m], k_first[m], k_stop[m])
-            k_lo, k_hi = int(kf.min()), int(ks.max())
-            if k_hi <= k_lo:
-                continue
-            T = wv[k_lo:k_hi] @ vfc  # world_from_camera of sub-periods k_lo .. k_hi - 1
-            f, v = self._lamps_exposure(times, T, k_lo, li, kf, ks, waveforms)
-            flats += f
-            values += v
+        if len(self.lamps):
+            self._source_exposure(self.lc, times, wv, tc, waveforms, flats, values)
+        if self.mc is not None:
+            self._source_exposure(self.mc, times, wv, tc, self.car_waveforms, flats, values)
         if not flats:
             return empty
         flat, val = np.concatenate(flats), np.concatenate(values)
@@ -209,15 +236,45 @@ class CameraRenderer:
             flat = uniq
         return flat, val
 
-    def _lamp_rows(self, R: np.ndarray, c: np.ndarray):
+    def _source_exposure(self, src, times, wv, tc, waveforms, flats: list, values: list) -> None:
+        """The exposure patches of one kind of light (``src``: the lamps' ``_LampConstants``
+        or the car lights' ``_MovingConstants``), appended to ``flats``, ``values``."""
+        vfc = self.camera.vehicle_from_camera
+        lamp_idx, r0, r1 = self._lamp_rows(tc[:, :3, :3], tc[:, :3, 3], src, times.take(self.cull))
+        if len(lamp_idx) == 0:
+            return
+        k_first, k_stop = self.first_k.take(r0), self.stop_k.take(r1)
+        # lamps in batches of at most ~_MAX_TRIPLES (lamp, sub-period, row) triples (bound:
+        # sub-periods x reachable rows): bounded memory for long exposures (1/15 s at
+        # 3600x2400: ~3300 sub-periods per lamp)
+        work = ((k_stop - k_first) * (r1 - r0 + 1)).cumsum()
+        if work[-1] <= _MAX_TRIPLES:
+            batches = [None]
+        else:
+            batch = np.concatenate([[0], work[:-1]]) // _MAX_TRIPLES
+            batches = [batch == b for b in np.unique(batch)]
+        for m in batches:
+            li, kf, ks = (lamp_idx, k_first, k_stop) if m is None else (lamp_idx[m], k_first[m], k_stop[m])
+            k_lo, k_hi = int(kf.min()), int(ks.max())
+            if k_hi <= k_lo:
+                continue
+            T = wv[k_lo:k_hi] @ vfc  # world_from_camera of sub-periods k_lo .. k_hi - 1
+            f, v = self._lamps_exposure(times, T, k_lo, li, kf, ks, waveforms, src)
+            flats += f
+            values += v
+
+    def _lamp_rows(self, R: np.ndarray, c: np.ndarray, src=None, times_s: np.ndarray | None = None):
         """Cull: (kept lamp indices (M,), first row (M,), last row (M,)) of lamps that can
         reach the image, from poses R (S,3,3), c (S,3) at ``_CULL_SAMPLES`` instants spread
         over the exposure window. Each face is bounded by the circle of its half-diagonal
         h seen at depth z - h, padded by the image motion between samples and by the
         lens blur (conservative; a face within h of the camera plane is not drawn, as
-        behind-camera faces). u and v are handled together: arrays (2, S, N)."""
-        lc = self.lc
-        p = ((lc.pos[None, :, :] - c[:, None, :]) @ R).transpose(2, 0, 1)  # (3, S, N) camera frame [m]
+        behind-camera faces). u and v are handled together: arrays (2, S, N).
+        ``src``: the lamps (default) or the car lights, whose centres at the samples'
+        instants ``times_s`` (S,) move with their vehicles (a light off the road: NaN, culled)."""
+        lc = self.lc if src is None else src
+        pos = lc.pos[None, :, :] if not lc.moving else lc.centres(times_s)  # (1 or S, N, 3)
+        p = ((pos - c[:, None, :]) @ R).transpose(2, 0, 1)  # (3, S, N) camera frame [m]
         half = lc.half
         z = p[2]
         near = z - half
@@ -259,11 +316,13 @@ class CameraRenderer:
             half += spread
         return np.stack([cu, cv]), _CULL_LENS_MARGIN * half + 1.0
 
-    def _lamps_exposure(self, times, T, k_lo, lamp_idx, k_first, k_stop, waveforms):
+    def _lamps_exposure(self, times, T, k_lo, lamp_idx, k_first, k_stop, waveforms, src=None):
         """Luminous exposure of the lamps ``lamp_idx`` (sub-periods k_first..k_stop - 1 each;
         T (K, 4, 4): camera poses of sub-periods k_lo ..): lists of (flat pixel indices,
-        exposure) per lamp patch (a pixel may appear in several)."""
-        lc = self.lc
+        exposure) per lamp patch (a pixel may appear in several). ``src``: the lamps
+        (default) or the car lights (``_MovingConstants``: each face's corners where its
+        vehicle is at the middle of sub-period k, drawn only from its front side)."""
+        lc = self.lc if src is None else src
         # --- pairs (lamp, sub-period) ---------------------------------------------------
         n_k = k_stop - k_first
         cs = n_k.cumsum()
@@ -275,10 +334,15 @@ class CameraRenderer:
         pair_lg = lamp_idx.take(pair_m)  # its index in the lamp map
         # LEDS_PROJECTION: corners in the camera frame at the middle of sub-period k
         Tp = T.take(pair_k, axis=0)  # (P, 4, 4) world_from_camera
-        p = (lc.corners12.take(pair_lg, axis=0) - Tp[:, _C12, 3]).reshape(n_pairs, 4, 3) @ Tp[:, :3, :3]
+        corners = lc.corners_of(pair_lg, times[k_lo:].take(pair_k)) if lc.moving else lc.corners12.take(pair_lg, axis=0)
+        p = (corners - Tp[:, _C12, 3]).reshape(n_pairs, 4, 3) @ Tp[:, :3, :3]
         pt = p.transpose(2, 1, 0)  # (3, 4 corners, P): rows of v contiguous below
         pz = pt[2]
         z = np.where(pz > 1e-6, pz, np.nan)  # corners behind the camera give NaN (pair not drawn)
+        if lc.moving:  # a one-sided face: drawn while the camera (the origin here) is in front of it
+            n = np.cross(p[:, 1] - p[:, 0], p[:, 3] - p[:, 0])  # its front normal (car_lights' corner order)
+            back = ~(np.einsum("pi,pi->p", n, -p[:, 0]) > 0)  # NaN corners (off the road): not drawn either
+            z[:, back] = np.nan
         if self.distorted:  # pinhole, then the lens (beyond its fold NaN: not drawn, as the reference)
             u_all, v = ex.distort_px(self.camera.intrinsics, *pinhole(pt[:2], z, self.f2, self.c2))
         else:
@@ -295,7 +359,7 @@ class CameraRenderer:
         if len(sel) == 0:
             return [], []
         # weight of each selected pair: L * waveform(t_k) * T
-        w_sel = self.lum_step.take(pair_lg.take(sel))
+        w_sel = lc.lum_step.take(pair_lg.take(sel))
         if waveforms:
             fns = [waveforms.get(int(i)) for i in lc.ids.take(lamp_idx)]
             w_sel *= ex.lamp_waveform_values(fns, pair_m.take(sel), times[k_lo:].take(pair_k.take(sel)), self.step)
@@ -566,11 +630,12 @@ class RigRenderer:
     """Every rig camera's renderer, built once per drive (``scenario.render.renderer``:
     "fast", or "reference" for the literal Algorithm 1)."""
 
-    def __init__(self, scenario, lamps: LampMap | None = None, rig: Rig | None = None):
-        """``lamps``, ``rig``: the scenario's, if its drive built them already."""
+    def __init__(self, scenario, lamps: LampMap | None = None, rig: Rig | None = None, car_lights=None):
+        """``lamps``, ``rig``: the scenario's, if its drive built them already; ``car_lights``:
+        the other vehicles' lights (``drive_sim.world.car_lights.CarLights``), or None."""
         lamps = scenario.lamp_map() if lamps is None else lamps
         self.rig = scenario.rig_model() if rig is None else rig
-        self.cameras = tuple(CameraRenderer.for_scenario(scenario, cam, lamps) for cam in self.rig)
+        self.cameras = tuple(CameraRenderer.for_scenario(scenario, cam, lamps, car_lights) for cam in self.rig)
 
     def render(self, trajectory: Trajectory, t_frame_s: float, frame_index: int = 0, waveforms: dict | None = None) -> dict[str, np.ndarray]:
         """Every camera's frame {name: uint8 (H, W)} (arguments as ``CameraRenderer.render``)."""
@@ -618,10 +683,21 @@ def write_frames(sc, at_s: float, out_dir) -> Path:
     last_s = (sc.drive.n_frames - 1) * sc.drive.frame_interval_s
     if at_s > last_s + 1e-9:
         raise ArgumentError("at_s", f"{at_s:g} s is after the drive's last frame start ({last_s:g} s, {sc.source})")
-    traj = build_world(sc).trajectory
+    from drive_sim.world.car_lights import KINDS, CarLights
+
+    world = build_world(sc)
+    traj = world.trajectory
+    lights = CarLights.for_world(sc, world.traffic)  # [traffic] lights (None without)
     frame_index = int(round(at_s / sc.drive.frame_interval_s))
-    images = render_rig(sc, traj, at_s, frame_index=frame_index)
+    images = RigRenderer(sc, car_lights=lights).render(traj, at_s, frame_index=frame_index)
     rig = sc.rig_model()
+
+    def car_lights_seen(cam):
+        if lights is None:
+            return []
+        ids, uv, t = lights.visible(cam, traj, frame_time_s(float(at_s), cam.intrinsics.exposure_s))
+        return [{"id": int(i), "kind": KINDS[int(lights.kind[i])], "centre_px": [float(p[0]), float(p[1])],
+                 "t_seen_s": float(ts)} for i, p, ts in zip(ids, uv, t)]
     truth = {
         "scenario": sc.name,
         "t_frame_s": float(at_s),
@@ -631,6 +707,7 @@ def write_frames(sc, at_s: float, out_dir) -> Path:
                 "resolution_px": [cam.intrinsics.width, cam.intrinsics.height],
                 "lamps": [{"id": t.lamp_id, "centre_px": list(t.centre_px), "t_seen_s": t.t_seen_s}
                           for t in visible_truth(sc, cam, traj, at_s)],
+                "car_lights": car_lights_seen(cam),
             }
             for cam in rig
         },

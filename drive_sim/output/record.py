@@ -21,7 +21,10 @@ Entity tree (world frame: X right across the road, Y along the road, Z up [m])::
     world/vehicle/CAM/image/blobs|detections|truth   2D overlays in image pixels; with
                                    ids = "decode" each blob box is labelled with its ID and
                                    state and coloured by it (``ID_STATE_COLOURS``)
+    world/vehicle/CAM/image/car_lights   the car lights the camera sees (truth), [traffic] lights
     world/traffic                  other vehicles (Boxes3D), every frame
+    world/car_lights               their lights ([traffic] lights; Points3D: tail lights red,
+                                   headlights white), every frame
     world/gnss                     the GNSS fix ([gnss]) on the road, its 2-sigma ellipse, every frame
     world/trajectory/NAME          NAME = truth, each solver, kalman: a 2-point segment
                                    and a point per frame; the blueprint shows each
@@ -81,6 +84,7 @@ from positioning.records import Fix  # noqa: E402
 APPLICATION_ID = "vlc_drive_sim"
 ERROR_AXES = ("x", "y", "z", "total")
 IMAGE_PLANE_DISTANCE_M = 3.0  # how far in front of each camera its frustum's image is drawn [m]
+CAR_LIGHT_COLOURS = ((255, 40, 40), (255, 255, 220))  # tail lights, headlights ([traffic] lights)
 CAR_HALF_SIZE_M = (0.9, 2.25, 0.7)  # half width, half length, half height of a car [m]
 EGO_BODY_CENTRE_M = (0.0, 1.25, 0.7)  # ego box centre in the vehicle frame (origin under the rear axle) [m]
 DASH_M, GAP_M = 3.0, 9.0  # lane-marking dash and gap lengths [m]
@@ -376,6 +380,7 @@ class Recorder:
         if T is not None:
             rec.log("world/vehicle", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
         self._log_traffic(step)
+        self._log_car_lights(step)
         if step.gnss is not None:
             g = step.gnss
             rec.log("world/gnss", rr.Ellipsoids3D(centers=[(g.position_m[0], g.position_m[1], 0.05)],
@@ -440,6 +445,15 @@ class Recorder:
             centers=centres, half_sizes=np.tile(CAR_HALF_SIZE_M, (len(pos), 1)), colors=(200, 200, 200),
             quaternions=[rr.Quaternion(xyzw=[0.0, 0.0, np.sin(h / 2), np.cos(h / 2)]) for h in heading],
         ))
+
+    def _log_car_lights(self, step: StepResult) -> None:
+        pos = np.asarray(step.car_lights_m, dtype=float).reshape(-1, 3)
+        if len(pos) == 0:
+            return
+        kinds = np.asarray(step.car_light_kinds).reshape(-1)
+        ok = np.all(np.isfinite(pos), axis=1)
+        colours = np.where((kinds[ok] == 0)[:, None], np.array(CAR_LIGHT_COLOURS[0]), np.array(CAR_LIGHT_COLOURS[1]))
+        self.rec.log("world/car_lights", rr.Points3D(pos[ok], colors=colours.astype(np.uint8), radii=0.1))
 
     def _estimates(self, step: StepResult) -> dict[str, np.ndarray]:
         """Name -> estimated vehicle position [m]: each solver's fix, and the filtered
@@ -510,6 +524,18 @@ class Recorder:
             self.to_recorded_px(name, uv), colors=colour_of("truth"), radii=1.0,
             labels=[str(k) for k in sorted(truth)], show_labels=False,
         ))
+        if step.car_light_pixels:  # [traffic] lights: where the camera sees the other cars' lights
+            lights = step.car_light_pixels.get(name, {})
+            kinds = np.asarray(step.car_light_kinds).reshape(-1)
+            keys = sorted(lights)
+            uv = np.array([lights[k] for k in keys], dtype=float).reshape(-1, 2)
+            colours = np.array([CAR_LIGHT_COLOURS[int(kinds[k]) if k < len(kinds) else 0] for k in keys],
+                               dtype=np.uint8).reshape(-1, 3)
+            self.rec.log(f"{entity}/car_lights", rr.Points2D(
+                self.to_recorded_px(name, uv), colors=colours, radii=2.0,
+                labels=[("tail " if k < len(kinds) and kinds[k] == 0 else "head ") + str(k) for k in keys],
+                show_labels=False,
+            ))
 
     def _series(self, entity: str, value: float, name: str, colour) -> None:
         if entity not in self._known_series:

@@ -23,6 +23,7 @@ from drive_sim.output import plots
 from drive_sim.run import ids as ids_mod
 from drive_sim.camera import render
 from drive_sim.world import vlc
+from drive_sim.world.car_lights import CarLights
 from drive_sim.output.outputs import check_export_dir, check_outputs, keep_partial_metrics
 from drive_sim.run.messages import Message
 from drive_sim.output.progress import progress as progress_reporter
@@ -53,6 +54,12 @@ class _IdScore:
     fix_rate_after_first_fix : rig fixes / frames from the first fix on
     ambiguous : decodes of a code several lamps share that nothing told apart (not used)
     coarse_prior : "gnss" with a [gnss] fix, else None
+    clutter_blobs : blobs the receiver reported and did not identify as a lamp (its
+        ``BlobId``s without a lamp ID; with ids = "truth" its blobs less its detections),
+        per delivered frame: mean, max, total, and (from truth) how many of them lay on
+        another car's light (``car_lights``: the light's projected centre on the blob's box)
+    car_light_blobs : the receiver's blobs on another car's light ([traffic] lights):
+        total, and those it handed to the solvers with a lamp ID (``given_id``)
     """
 
     def __init__(self, mode: str):
@@ -62,6 +69,8 @@ class _IdScore:
         self.decoded: set[int] = set()
         self.wrong_tracks: set[tuple[str, int]] = set()
         self.used = self.used_wrong = self.associated = self.rejected = 0
+        self.frames = self.clutter = self.clutter_max = self.clutter_cars = 0
+        self.car_blobs = self.car_blobs_given_id = 0
 
     def add(self, step: StepResult, fixed: bool) -> None:
         if fixed and self.first_fix_t is None:
@@ -81,6 +90,34 @@ class _IdScore:
                 self.used_wrong += int(b.lamp_id != truth)
             self.associated += int(b.state in ("associated", "decoded+associated"))
             self.rejected += int(b.state == "rejected")
+        self._add_clutter(step)
+
+    def _add_clutter(self, step: StepResult) -> None:
+        """The frame's blobs that were no lamp to the receiver, and those on car lights."""
+        clutter = 0
+        lights = step.car_light_pixels
+        if self.mode == "decode":
+            for b in step.blob_ids:
+                blobs = step.blobs.get(b.camera, [])
+                on_car = bool(lights.get(b.camera)) and b.index < len(blobs) and \
+                    bool(ids_mod.lamps_on(blobs[b.index], lights[b.camera]))
+                self.car_blobs += int(on_car)
+                if b.lamp_id is None:
+                    clutter += 1
+                    self.clutter_cars += int(on_car)
+                else:
+                    self.car_blobs_given_id += int(on_car)
+        else:
+            for cam, blobs in step.blobs.items():
+                clutter += max(len(blobs) - sum(d.camera == cam for d in step.detections), 0)
+                for b in blobs if lights.get(cam) else ():
+                    if ids_mod.lamps_on(b, lights[cam]):
+                        self.car_blobs += 1
+                        # the oracle labels a blob only when a lamp's centre lies on it
+                        self.clutter_cars += int(not ids_mod.lamps_on(b, step.truth_pixels.get(cam, {})))
+        self.frames += 1
+        self.clutter += clutter
+        self.clutter_max = max(self.clutter_max, clutter)
 
     def metrics(self, acc: Scores, t0_s: float, identifier, gnss: bool) -> dict:
         """``identifier``: the receiver's (``positioning.vlc.identify.Identifier``, None
@@ -97,6 +134,9 @@ class _IdScore:
             "rejected": self.rejected if decode else None,
             "ambiguous": None if identifier is None else identifier.counts["ambiguous"],
             "coarse_prior": "gnss" if gnss else None,
+            "clutter_blobs": {"mean": (self.clutter / self.frames) if self.frames else 0.0, "max": self.clutter_max,
+                              "total": self.clutter, "car_lights": self.clutter_cars},
+            "car_light_blobs": {"total": self.car_blobs, "given_id": self.car_blobs_given_id if decode else None},
         }
 
 
@@ -124,7 +164,9 @@ class Drive:
         self.built = scenario.build()  # the rig, the lamp map, the receiver's configuration: once
         self.world = build_world(scenario)
         self.rig, self.lamps = self.built.rig, self.built.lamps
-        self.renderer = render.RigRenderer(scenario, self.lamps, self.rig)  # each camera's exposure model, once per drive
+        # the other vehicles' lights ([traffic] lights; None without): drawn like the lamps, never in the map
+        self.car_lights = CarLights.for_world(scenario, self.world.traffic)
+        self.renderer = render.RigRenderer(scenario, self.lamps, self.rig, self.car_lights)  # each camera's exposure model, once per drive
         self.sensors = Sensors(scenario)
         self.times = frame_times(scenario)
         self.faults = Faults(scenario, self.lamps)
@@ -182,6 +224,12 @@ class Drive:
 
         # --- render (and the lamps' true pixels: to score the receiver, and the oracle's labels)
         step.images, step.truth_pixels, step.timing_ms["render"] = rendered or self.render_frame(k)
+        if self.car_lights is not None:  # truth: where each camera sees the car lights (to score and record)
+            row0 = frame_time_s(t_frame, sc.camera.exposure_s)
+            for cam in self.rig:
+                ids, uv, _ = self.car_lights.visible(cam, traj, row0)
+                step.car_light_pixels[cam.name] = {int(i): (float(p[0]), float(p[1])) for i, p in zip(ids, uv)}
+            step.car_lights_m, step.car_light_kinds = self.car_lights.centres_at([t_s])[0], self.car_lights.kind
         for name in blind:  # a blind camera delivers a black frame
             step.images[name] = np.zeros_like(step.images[name])
             faults.counts["blind_frames"][name] += 1

@@ -28,6 +28,10 @@ class StepResult:
     blob_truth : ids = "decode": camera name -> the truth lamp of each blob (None: none), for scoring
     observation : the ObservationFrame the receiver's solvers saw (with its priors)
     truth_pixels : camera name -> {lamp_id: (u, v)} rolling-shutter projected centres [px]
+    car_light_pixels : camera name -> {light id: (u, v)}: the other cars' lights each camera
+        sees ([traffic] lights; ``drive_sim.world.car_lights``), projected the same way [px]
+    car_lights_m : (L, 3) those lights' face centres at ``t_s`` [m] (NaN rows: off the road);
+        car_light_kinds (L,): 0 tail light, 1 headlight
     fixes : solver name -> Fix or SolveFailure
     track : the Kalman state after this frame (positioning.tracking), or None
     nees : the tracker's position NEES against truth at this frame (None: no track yet)
@@ -51,6 +55,9 @@ class StepResult:
     blob_truth: dict[str, list] = field(default_factory=dict)
     observation: ObservationFrame | None = None
     truth_pixels: dict[str, dict[int, tuple[float, float]]] = field(default_factory=dict)
+    car_light_pixels: dict[str, dict[int, tuple[float, float]]] = field(default_factory=dict)
+    car_lights_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    car_light_kinds: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     fixes: dict[str, Fix | SolveFailure] = field(default_factory=dict)
     track: TrackState | None = None
     nees: float | None = None

@@ -210,12 +210,16 @@ class HighwayRun:
     """What a highway-env drive produced, in world coordinates (``world_from_highway``):
     the ego's continuous trajectory and the other vehicles at every frame start
     (t_s (K,) [s], positions_m (K, M, 3) [m], headings_rad (K, M) [rad]; NaN rows for
-    vehicles not on the road). ``drive_sim.world.road.build_world`` assembles the World."""
+    vehicles not on the road). ``drive_sim.world.road.build_world`` assembles the World.
+    With ``[traffic] lights`` also at every sub-step (``fine_*``; None otherwise)."""
 
     trajectory: SampledTrajectory
     traffic_t_s: np.ndarray
     traffic_positions_m: np.ndarray
     traffic_headings_rad: np.ndarray
+    fine_t_s: np.ndarray | None = None
+    fine_positions_m: np.ndarray | None = None
+    fine_headings_rad: np.ndarray | None = None
 
 
 class _PolyLane(PolyLaneFixedWidth):
@@ -429,6 +433,11 @@ def simulate(scenario: Scenario) -> HighwayRun:
     yaw = np.zeros(n_steps + 1)
     traffic_xy = np.full((d.n_frames, len(others), 2), np.nan)
     traffic_head = np.full((d.n_frames, len(others)), np.nan)
+    # [traffic] lights: the traffic at every sub-step too (the renderer places each light
+    # where its vehicle was while a row was exposed: drive_sim.world.car_lights)
+    fine = scenario.traffic.lights
+    fine_xy = np.full((n_steps + 1, len(others), 2), np.nan) if fine else None
+    fine_head = np.full((n_steps + 1, len(others)), np.nan) if fine else None
     for k in range(n_steps + 1):
         while changes and changes[0].at_s <= t[k] + 1e-9:
             ego.requested_lane = changes.pop(0).lane
@@ -438,6 +447,9 @@ def simulate(scenario: Scenario) -> HighwayRun:
         if k % n_sub == 0 and k // n_sub < d.n_frames:
             for m, v in enumerate(others):
                 traffic_xy[k // n_sub, m], traffic_head[k // n_sub, m] = _rear_axle(v), v.heading
+        if fine:
+            for m, v in enumerate(others):
+                fine_xy[k, m], fine_head[k, m] = _rear_axle(v), v.heading
         if k < n_steps:
             road.step(dt)
     if ego.crashed:
@@ -457,5 +469,9 @@ def simulate(scenario: Scenario) -> HighwayRun:
     del pos, heading, vel_world, yaw_world
     traffic_pos, traffic_heading, _, _ = world_from_highway(traffic_xy, traffic_head, **args)
     # traffic is drawn, never measured: float32 holds a position to 4 mm at 100 km (half the memory)
+    fine_run = {}
+    if fine:  # float64: these place the lights the cameras see
+        fine_pos, fine_heading, _, _ = world_from_highway(fine_xy, fine_head, **args)
+        fine_run = dict(fine_t_s=t, fine_positions_m=fine_pos, fine_headings_rad=fine_heading)
     return HighwayRun(traj, np.arange(d.n_frames) * frame_dt, traffic_pos.astype(np.float32),
-                      traffic_heading.astype(np.float32))
+                      traffic_heading.astype(np.float32), **fine_run)

@@ -14,11 +14,16 @@ from drive_sim.world.trajectory import ConstantTurn, Trajectory
 @dataclass(frozen=True, eq=False)
 class Traffic:
     """Other vehicles, sampled at frame times: t_s (K,), positions_m (K, M, 3) world [m],
-    headings_rad (K, M); NaN rows for vehicles not on the road at a time."""
+    headings_rad (K, M); NaN rows for vehicles not on the road at a time. With ``[traffic]
+    lights`` also at every highway-env sub-step, past the last frame's readout
+    (``fine_*``, float64; None otherwise): where ``drive_sim.world.car_lights`` places them."""
 
     t_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
     positions_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 3)))
     headings_rad: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    fine_t_s: np.ndarray | None = None
+    fine_positions_m: np.ndarray | None = None
+    fine_headings_rad: np.ndarray | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -66,5 +71,6 @@ def build_world(scenario: Scenario) -> World:
     from drive_sim.world import highway  # highway-env is imported only when a drive needs it
 
     run = highway.simulate(scenario)
-    traffic = Traffic(run.traffic_t_s, run.traffic_positions_m, run.traffic_headings_rad)
+    traffic = Traffic(run.traffic_t_s, run.traffic_positions_m, run.traffic_headings_rad,
+                      run.fine_t_s, run.fine_positions_m, run.fine_headings_rad)
     return World(run.trajectory, traffic, lanes, d.lane_width_m)

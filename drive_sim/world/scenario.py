@@ -225,6 +225,26 @@ class RoadConfig:
 
 
 @dataclass(frozen=True)
+class TrafficConfig:
+    """The scenario's ``[traffic]``: what the other vehicles show the cameras
+    (``drive_sim.world.car_lights``)."""
+
+    lights: bool = False  # every other vehicle carries two tail lights (and, on a two-way road, two headlights)
+    tail_pwm_hz: tuple[float, float] = (100.0, 500.0)  # each vehicle's LED tail lights pulse at a rate drawn in this range [Hz]
+    tail_luminance_cd_m2: float = 1000.0  # a lit tail light's face [cd/m^2]
+    head_luminance_cd_m2: float = 100000.0  # a headlight's face, constant [cd/m^2]
+
+    def validate(self, where: str) -> None:
+        f = self.tail_pwm_hz
+        _check(len(f) == 2, f"{where}.tail_pwm_hz", f"must be [low, high] [Hz], got {list(f)}")
+        _check(0 < f[0] <= f[1] <= 1e5, f"{where}.tail_pwm_hz",
+               f"must be [low, high] with 0 < low <= high <= 100000 Hz, got {list(f)}")
+        for key in ("tail_luminance_cd_m2", "head_luminance_cd_m2"):
+            v = getattr(self, key)
+            _check(0 < v <= 1e8, f"{where}.{key}", f"must be in (0, 1e8] cd/m^2, got {v}")
+
+
+@dataclass(frozen=True)
 class LightsConfig:
     layout: str = "both_sides"  # "both_sides" | "one_side" | "staggered" | "median" | "map" (drive_sim.world.streets)
     rows_x_m: tuple[float, ...] = (-5.0, 5.0)  # both_sides: lateral offset of each row from the centre line (world X on a straight road) [m]
@@ -531,6 +551,7 @@ class Scenario:
     gyro: GyroConfig = field(default_factory=GyroConfig)
     gnss: GnssConfig = field(default_factory=GnssConfig)  # a coarse pose for the ID bootstrap (drive_sim.run.sensors)
     road: RoadConfig = field(default_factory=RoadConfig)  # the centre line's shape (drive_sim.world.streets)
+    traffic: TrafficConfig = field(default_factory=TrafficConfig)  # the other vehicles' lights (drive_sim.world.car_lights)
     lights: LightsConfig = field(default_factory=LightsConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
     rig: tuple[RigEntry, ...] = DEFAULT_RIG
@@ -553,7 +574,7 @@ class Scenario:
         _check(len(self.rig) >= 1, f"{where}: rig", "needs at least one camera")
         names = [r.name for r in self.rig]
         _check(len(set(names)) == len(names), f"{where}: rig", f"camera names must be unique, got {names}")
-        for key in ("drive", "speedometer", "gyro", "gnss", "road", "lights", "camera", "effects", "render", "record", "faults"):
+        for key in ("drive", "speedometer", "gyro", "gnss", "road", "traffic", "lights", "camera", "effects", "render", "record", "faults"):
             getattr(self, key).validate(f"{where}: {key}")
         for k, r in enumerate(self.rig):
             r.validate(f"{where}: rig[{k}]")
@@ -567,6 +588,12 @@ class Scenario:
         for k, b in enumerate(self.faults.blind):
             _check(b.camera in cams, f"{where}: faults.blind[{k}].camera", f"no camera {b.camera!r} (have {', '.join(sorted(cams))})")
         self._check_road(where)
+        if self.traffic.lights:
+            _check(self.drive.source == "highway-env" and self.drive.speed_kmh > 0, f"{where}: traffic.lights",
+                   "the other vehicles are highway-env's: needs [drive] source = 'highway-env' and speed_kmh > 0 "
+                   "(a straight or static drive has no traffic)")
+            _check(self.render.renderer == "fast", f"{where}: traffic.lights",
+                   "the car lights are drawn by the fast renderer only: set [render] renderer = 'fast'")
         try:
             lamp_ids = self.lamp_map().ids
         except ValueError as exc:  # a lamp file that cannot be used (positioning.lamps.LampFileError: one line)
@@ -681,6 +708,8 @@ class Scenario:
         substeps = max(1, math.ceil(d.frame_interval_s / 0.05))  # highway-env sub-steps per frame (<= 50 ms)
         per_frame = (substeps * BYTES_PER_SUBSTEP + d.vehicles * BYTES_PER_VEHICLE_FRAME
                      + (len(self.positioning.solvers) + 1) * BYTES_PER_SOLVER_FRAME)
+        if self.traffic.lights:  # the traffic at every sub-step (<= 20 ms) for its lights
+            per_frame += max(1, math.ceil(d.frame_interval_s / 0.02)) * d.vehicles * BYTES_PER_VEHICLE_FRAME
         return int(cameras * BYTES_PER_PIXEL + d.n_frames * per_frame)
 
     def _check_limits(self, where: str) -> None:
