@@ -597,6 +597,12 @@ def summary_table(metrics: dict) -> str:
     t = metrics.get("tracking")
     if t and t["nees_mean"] is not None:
         rows.append(f"kalman NEES mean {t['nees_mean']:.2f} (3 dof: consistent near 3)")
+    ids = metrics.get("ids") or {}
+    cars, clutter = ids.get("car_light_blobs"), ids.get("clutter_blobs")
+    if cars and clutter and cars["total"]:  # [traffic] lights: what the receiver made of the other cars' lights
+        given = "-" if cars["given_id"] is None else cars["given_id"]
+        rows.append(f"car lights: {cars['total']} blobs, {given} given a lamp ID; blobs not a lamp "
+                    f"{clutter['mean']:.1f} a frame ({clutter['car_lights'] / max(metrics['frames'], 1):.1f} on car lights)")
     tm = metrics["timing_ms"]
     rows.append("median ms per frame: " + ", ".join(f"{k} {v:.1f}" for k, v in tm.items() if v is not None))
     return "\n".join(rows)
