@@ -160,22 +160,25 @@ def test_lights_face_one_way_and_move_with_their_vehicle_during_the_readout():
     assert np.all(t_seen[2:] - t0 > 0.02)
 
 
-def test_the_receiver_gives_car_lights_no_lamp_id():
+@pytest.mark.parametrize("pwm_hz, blobs", [((100.0, 500.0), 390), ((5000.0, 7000.0), 463)])
+def test_the_receiver_gives_car_lights_no_lamp_id(pwm_hz, blobs):
     """A two-way street with traffic and its lights on, a 1200 x 800 pair that decodes the
     lamps (tests/test_vlc_drive.py's street on highway-env, two lanes each way, eight
     vehicles, the lenses pitched up 10 deg instead of 15 so that the road is in view):
     the receiver sees blobs on the cars' lights every frame and names none of them a
-    lamp; no wrong ID used, and it positions from the lamps."""
+    lamp; no wrong ID used, and it positions from the lamps. Also with tail lights
+    pulsed at 5-7 kHz, stripes of 6-8 rows, near the lamps' 4/3-row chips: a square wave
+    is no Manchester packet (its preamble, chip pairs and CRC)."""
     from tests.test_vlc_drive import other_street
 
     frames = 20
     s = other_street(frames)
     s = s.replace(drive=scenario_mod.DriveConfig(source="highway-env", speed_kmh=60.0, frames=frames, frame_rate_hz=15.0,
                                                  lanes=2, lane=1, vehicles=8),
-                  road__two_way=True, traffic__lights=True, camera__pose_deg=(10.0, 0.0, 0.0))
+                  road__two_way=True, traffic__lights=True, traffic__tail_pwm_hz=pwm_hz, camera__pose_deg=(10.0, 0.0, 0.0))
     m = loop.run_scenario(s, record=False, progress=False)
     ids = m["ids"]
-    assert ids["car_light_blobs"]["total"] >= 200  # measured 390 (both cameras, 20 frames)
+    assert ids["car_light_blobs"]["total"] >= blobs // 2  # measured 390 and 463 (both cameras, 20 frames)
     assert ids["car_light_blobs"]["given_id"] == 0
     assert ids["clutter_blobs"]["car_lights"] == ids["car_light_blobs"]["total"]
     assert ids["clutter_blobs"]["total"] >= ids["clutter_blobs"]["car_lights"]
