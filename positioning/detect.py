@@ -401,6 +401,25 @@ def _measure_nb(labels, lab, y, x, h, w, no_bg, image, power, bias, others):  # 
     return sx, sy, sums, peak, gx[:m], gy[:m], gw[:m]
 
 
+def _to_measure(stats, offset, frame_shape, min_pixels: int, rejected: list):
+    """The components of a labelled region (``stats`` of its labelling, its top-left pixel
+    ``offset`` (row, col) of the frame) that step 5 measures: (k, x, y, w, h, area, r0, c0,
+    bbox) each; one touching the frame's edge or smaller than ``min_pixels`` is appended to
+    ``rejected`` instead ("edge", "small")."""
+    H, W = frame_shape
+    oy, ox = offset
+    for k in range(1, len(stats)):
+        x, y, w, h, area = (int(s) for s in stats[k])
+        r0, c0 = y + oy, x + ox
+        bbox = ((r0, r0 + h - 1), (c0, c0 + w - 1))
+        if r0 == 0 or c0 == 0 or r0 + h == H or c0 + w == W:
+            rejected.append(("edge", bbox))
+        elif area < min_pixels:
+            rejected.append(("small", bbox))
+        else:
+            yield k, x, y, w, h, area, r0, c0, bbox
+
+
 def _measure(
     labels: np.ndarray,
     stats: np.ndarray,
@@ -417,23 +436,13 @@ def _measure(
     """Step 5 on one labelled region whose top-left pixel is ``offset`` (row, col) of
     the frame; appends to ``blobs`` / ``rejected``. ``bias``: the noise level of
     ``no_bg`` on the background (its median), removed from the centroid weights."""
-    H, W = frame_shape
     oy, ox = offset
     power = _powers(gamma) if float(bias).is_integer() else None
     if COMPILED_MEASURE and power is not None and len(stats) > 1 and image.dtype == no_bg.dtype == np.uint8:
         _measure_compiled(labels, stats, no_bg, image, offset, frame_shape, min_pixels, int(bias), power,
                           blobs, rejected)
         return
-    for k in range(1, len(stats)):
-        x, y, w, h, area = (int(s) for s in stats[k])
-        r0, c0 = y + oy, x + ox
-        bbox = ((r0, r0 + h - 1), (c0, c0 + w - 1))
-        if r0 == 0 or c0 == 0 or r0 + h == H or c0 + w == W:
-            rejected.append(("edge", bbox))
-            continue
-        if area < min_pixels:
-            rejected.append(("small", bbox))
-            continue
+    for k, x, y, w, h, area, r0, c0, bbox in _to_measure(stats, offset, frame_shape, min_pixels, rejected):
         sl = (slice(y, y + h), slice(x, x + w))
         mask = labels[sl] == k
         ys, xs = np.nonzero(mask)
@@ -478,20 +487,10 @@ def _measure_compiled(labels, stats, no_bg, image, offset, frame_shape, min_pixe
     """``_measure`` with an integer noise bias: each component's integer sums, row
     profile, peak and fringe weights in one compiled loop (``_measure_nb``), the weighted
     centroid's sums by the same numpy calls on the same arrays (the same doubles)."""
-    H, W = frame_shape
     oy, ox = offset
     labels = np.ascontiguousarray(labels)
     others = len(stats) > 2
-    for k in range(1, len(stats)):
-        x, y, w, h, area = (int(s) for s in stats[k])
-        r0, c0 = y + oy, x + ox
-        bbox = ((r0, r0 + h - 1), (c0, c0 + w - 1))
-        if r0 == 0 or c0 == 0 or r0 + h == H or c0 + w == W:
-            rejected.append(("edge", bbox))
-            continue
-        if area < min_pixels:
-            rejected.append(("small", bbox))
-            continue
+    for k, x, y, w, h, area, r0, c0, bbox in _to_measure(stats, offset, frame_shape, min_pixels, rejected):
         sx, sy, profile, peak, gx, gy, gw = _measure_nb(labels, k, y, x, h, w, no_bg, image, power, bias, others)
         u_mean, v_mean = sx / area + c0, sy / area + r0  # exact: integer sums, one rounding
         y0, x0 = max(0, y - 1), max(0, x - 1)
