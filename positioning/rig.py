@@ -106,6 +106,11 @@ HYPOTHESIS_SCALE, HYPOTHESIS_SLACK_PX = 2.0, 3.0
 # tried again: a near lamp read at the top rows pins the pose at t_s, and a solution
 # biased by a speed error can push it to ~10 px before it is included.
 GROW_SCALE = 5.0
+# With a surveyed map (map_std_m > 0) a lamp's pixel may lie this many of its survey
+# error's pixel stds (f map_std / depth, per axis) from the pose's projection and still be
+# an inlier, in quadrature with the pixel-noise threshold (a 2D norm: chi2(2) 99.9 % is
+# 3.7 sigma)
+MAP_SIGMAS = 4.0
 # Lamps whose centred positions have s2 / s1 below this lie on one line (1 mm per metre):
 # the rotation about that line is not determined.
 COLLINEAR_TOL = 1e-3
@@ -153,7 +158,8 @@ class RigOptions:
     speed_consider_fraction : > 0 adds a speed error of this relative std to the
         covariance of a hard-constrained solve ("consider" covariance) [-]
     map_std_m : > 0 adds the lamp map's survey error, this std per axis and lamp, to the
-        covariance ("consider": each lamp's error moves the fix by dx/dX_lamp) [m]
+        covariance ("consider": each lamp's error moves the fix by dx/dX_lamp) and to the
+        inlier and RMS gates (what it allows at each lamp's depth: ``MAP_SIGMAS``) [m]
     mount_std_deg : > 0 adds each camera's mounting-angle error, this std per axis, to
         the covariance (consider, as ``map_std_m``; one error for all of a camera's
         observations) [deg]
@@ -488,12 +494,20 @@ def _p3p_hypotheses(sample: _Data, camera, model: _Model, speed: float, omega: f
     return out
 
 
-def _msac(r: np.ndarray, z: np.ndarray, tau: float) -> tuple[np.ndarray, float]:
+def _msac(r: np.ndarray, z: np.ndarray, tau: float, map_px_m: np.ndarray | None = None) -> tuple[np.ndarray, float]:
     """Per-observation residual norms e (N,) [px] from residuals r (2N,) and depths z
-    (N,) (inf behind a camera), and the MSAC cost sum min(e, tau)^2 [px^2]."""
+    (N,) (inf behind a camera), and the MSAC cost sum min(e, tau)^2 [px^2].
+
+    map_px_m : (N,) with a lamp map's survey error: MAP_SIGMAS x focal length x the map's
+    std [px m]; a lamp's error then moves its pixel by up to map_px_m / z, and each norm
+    is scaled by tau / hypot(tau, map_px_m / z), so the gates, the thresholds of pixel
+    noise, widen by what the map allows at each lamp's depth (None: the map is exact)."""
     n = len(z)
     e = np.hypot(r[0 : 2 * n : 2], r[1 : 2 * n : 2])
     e[~(z > 0)] = np.inf
+    if map_px_m is not None:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            e = e * (tau / np.hypot(tau, map_px_m / np.where(z > 0, z, np.inf)))
     return e, float(np.sum(np.minimum(e, tau) ** 2))
 
 
@@ -538,6 +552,9 @@ class _RigProblem:
         self.tau = options.tau_px
         self.tau_h = HYPOTHESIS_SCALE * self.tau + HYPOTHESIS_SLACK_PX
         self.grow_px = GROW_SCALE * self.tau
+        # a surveyed map (map_std_m > 0): the pixel error each lamp's survey error allows
+        # at 1 m depth, for the inlier gates (_msac) and the RMS gate (covariance)
+        self.map_px_m = (MAP_SIGMAS * d.f.max(axis=1) * options.map_std_m) if options.map_std_m > 0 else None
 
     # --- building blocks ---------------------------------------------------------------
     def observations(self, idx: np.ndarray) -> _Data:
@@ -579,8 +596,9 @@ class _RigProblem:
         cost; from its least-squares result when that was solved on every observation."""
         res = h.result
         if res is not None and len(res.idx) == self.n_obs:
-            return _msac(res.fun, res.pr.pc[:, 2], tau)
-        return _msac(*self.model.evaluate(self.model.pack(h.p, h.speed_mps, h.yaw_rate_rps), h.R, self.d), tau)
+            return _msac(res.fun, res.pr.pc[:, 2], tau, self.map_px_m)
+        return _msac(*self.model.evaluate(self.model.pack(h.p, h.speed_mps, h.yaw_rate_rps), h.R, self.d), tau,
+                     self.map_px_m)
 
     # --- stages ------------------------------------------------------------------------
     def initialise(self, frame: ObservationFrame) -> _Hypothesis | None:
@@ -731,10 +749,15 @@ class _RigProblem:
         r, z, J = at.residuals(pr, sub), pr.pc[:, 2], at.jacobian(x, pr, sub)
         if with_ds:
             Js, J = J[:, 6], np.delete(J, 6, axis=1)
-        rms = reprojection.gate(name, reprojection.Reprojection(z, r[: 2 * len(z)]), o.max_rms_px,
-                                f"{len(idx)} observations")
+        r_px, over = r[: 2 * len(z)], f"{len(idx)} observations"
+        if o.map_std_m > 0:  # the gate on each residual scaled to pixel noise from its noise plus the map's there
+            sigma = np.hypot(o.pixel_noise_px, o.map_std_m * sub.f.max(axis=1) / np.where(z > 0, z, np.inf))
+            r_px, over = r_px * np.repeat(o.pixel_noise_px / sigma, 2), over + " (scaled for the map's survey error)"
+        rms = reprojection.gate(name, reprojection.Reprojection(z, r_px), o.max_rms_px, over)
         if isinstance(rms, SolveFailure):
             return rms
+        if o.map_std_m > 0:  # the fix reports the residuals as they are [px]
+            rms = math.sqrt(float(r[: 2 * len(z)] @ r[: 2 * len(z)]) / len(z))
         JtJ = J.T @ J
         try:
             cov = o.pixel_noise_px**2 * np.linalg.inv(JtJ)  # sigma^2 (J'J)^-1

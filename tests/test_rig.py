@@ -353,3 +353,27 @@ def test_calibration_consider_matches_finite_differences(table1, straight_100kmh
             expected += std**2 * np.outer(A, A)
     # central differences are good to ~1e-9 relative here (h = 1e-6, pixels ~1e3)
     np.testing.assert_allclose(fix.covariance - plain.covariance, expected, rtol=1e-6, atol=1e-9 * np.abs(expected).max())
+
+
+def test_inlier_gates_allow_for_a_known_survey_error(table1, straight_100kmh):
+    """A 10 cm survey error (std per axis) moves a lamp 30 m away by ~12 px: a gate of
+    pixel noise alone (3 px) leaves too few inliers on most frames; told the map's std,
+    the RANSAC and RMS gates widen by what the map allows at each lamp's depth and every
+    frame is fixed. The map taken as exact (map_std_m = 0) is the old path, unchanged."""
+    from positioning.lamps import LampMap
+
+    _, rig, lamps = table1
+    rng = np.random.default_rng(7)
+    frames = [observe(rig, lamps, straight_100kmh, k * FRAME_STEP_S, rng)[0] for k in range(N_FRAMES)]
+    surveyed = [LampMap(lamps.ids, lamps.positions_m + rng.normal(0.0, 0.10, lamps.positions_m.shape),
+                        lamps.size_m, lamps.luminance_cd_m2) for _ in frames]
+
+    def fixed(**options):
+        return sum(solve_rig(f, rig, m, RigOptions(**options)).ok for f, m in zip(frames, surveyed))
+
+    exact, known = fixed(), fixed(map_std_m=0.10)
+    assert known == N_FRAMES, known
+    # the gates of pixel noise alone refuse some of these frames: 34 of 40 fixed, measured
+    # (the bound was 0.8 x 40 before the run, from the map_error sweep's 20 % with a
+    # tracker; one frame at a time, without a prior, fewer are refused): at least 3 fewer
+    assert exact <= N_FRAMES - 3, exact
