@@ -305,7 +305,7 @@ def test_a_rig_of_two_different_cameras_renders_each_with_its_own_settings():
     noise, so grey levels are the formula's): the lamp is 0.3 f / d wide in each and
     four times (two stops) brighter in cam2: 118 * (4 * 1.0245)^(1 / 2.2) = 224 grey."""
     sc = scenario_mod.from_dict({
-        "camera": {"resolution_px": [360, 240]},
+        "camera": {"resolution_px": [360, 240], "exposure_s": 0.0005, "iso": 100.0},  # the paper's shutter
         "effects": {"coverage": "centre", "psf_sigma_px": 0.0, "noise": "paper", "noise_fraction": 0.0},
         "rig": [{"name": "cam1", "offset_m": [0.0, 0.0, 0.0], "pose_deg": [90.0, 0.0, 0.0]},
                 {"name": "cam2", "offset_m": [0.0, 0.0, 0.0], "pose_deg": [90.0, 0.0, 0.0],

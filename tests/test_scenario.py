@@ -205,3 +205,18 @@ def test_a_moved_receiver_key_names_its_new_place():
 
     with pytest.raises(ConfigError, match=r"positioning.min_blob_pixels: moved: set \[positioning.detect\] min_pixels"):
         build(ReceiverConfig, {"min_blob_pixels": 3}, "positioning")
+
+
+def test_the_defaults_are_a_drive_that_runs(tmp_path):
+    """A file with a name and a duration alone is a drive with decoded IDs (the defaults:
+    a one-row exposure, Manchester packets); the paper's camera is the preset."""
+    from drive_sim.run.loop import run_scenario
+
+    path = tmp_path / "mine.toml"
+    path.write_text('name = "mine"\n[drive]\nduration_s = 0.3\n[camera]\nresolution_px = [1800, 1200]\n')
+    s = sc.load(path)
+    assert s.positioning.ids == "decode" and s.vlc.scheme == "manchester"
+    assert s.camera.exposure_s == pytest.approx(0.05 / 2400) and s.camera.exposure_s <= s.vlc.chip_s
+    assert run_scenario(s, record=False, progress=False)["frames"] == 4
+    paper = sc.Scenario.paper()
+    assert (paper.camera.exposure_s, paper.camera.iso, paper.vlc.scheme, paper.positioning.ids) == (0.0005, 100.0, "none", "truth")

@@ -194,11 +194,12 @@ def test_per_frame_decode_refuses_the_paper_exposure_and_too_little():
 @pytest.mark.parametrize("table, message", [
     ({"vlc": {"scheme": "morse"}}, "vlc.scheme: must be one of none, manchester, frame, got 'morse'"),
     ({"vlc": {"off_level": 1.0}}, "vlc.off_level: must be in [0, 1)"),
-    ({"positioning": {"ids": "decode"}}, "positioning.ids: 'decode' (the default) reads the IDs the lamps broadcast"),
+    ({"positioning": {"ids": "decode"}, "vlc": {"scheme": "none"}},
+     "positioning.ids: 'decode' (the default) reads the IDs the lamps broadcast"),
     # the default is 'decode': constant lamps are refused until the oracle is asked for by name
-    ({}, "or ids = 'truth' (the labelled oracle)"),
+    ({"vlc": {"scheme": "none"}}, "or ids = 'truth' (the labelled oracle)"),
     # the paper's 1/2000 s against 28 us chips: nothing to decode, refused before the drive
-    ({"positioning": {"ids": "decode"}, "vlc": {"scheme": "manchester"}}, "averages chips of 27.8 us away"),
+    ({"positioning": {"ids": "decode"}, "camera": {"exposure_s": 0.0005}}, "averages chips of 27.8 us away"),
     ({"vlc": {"scheme": "frame", "carrier_hz": 405.0}, "positioning": {"ids": "truth"}}, "vlc.carrier_hz: must be a multiple of the frame rate 10 Hz"),
 ])
 def test_vlc_table_is_validated_in_one_line(table, message):

@@ -237,7 +237,7 @@ def indoor_scenario(quick: bool) -> Scenario:
         "gyro": {"noise_rps": 0.0, "bias_rps": 0.0},
         "lights": {"size_m": INDOOR_LED_SIDE_M, "luminance_cd_m2": INDOOR_LUMINANCE_CD_M2, "lamp": lamps},
         "camera": {"sensor_mm": [13.2, 8.8], "resolution_px": [1368, 912] if quick else [5472, 3648],
-                   "focal_length_mm": 9.0, "readout_time_s": 0.05, "exposure_s": INDOOR_EXPOSURES_S[0],
+                   "focal_length_mm": 9.0, "readout_time_s": 0.05, "exposure_s": INDOOR_EXPOSURES_S[0], "iso": 100.0,
                    # straight up (pitch 90), rolled 90 deg so the long side of the image runs along
                    # the lamp lines: 10 of the 14 LEDs in each view (6 unrolled)
                    "f_number": 2.8, "pose_deg": [90.0, 0.0, 90.0]},
@@ -248,6 +248,7 @@ def indoor_scenario(quick: bool) -> Scenario:
         "positioning": {"solvers": ["dlt", "paper_dlt", "rig"], "velocity": "speedometer",
                         "dlt": {"max_rms_px": math.inf}, "ids": "truth"},
         "tracking": {"enabled": False},
+        "vlc": {"scheme": "none"},  # constant LEDs, as the paper's
     }
     from drive_sim.world.scenario import from_dict
 

@@ -337,8 +337,11 @@ class CameraConfig:
     resolution_px: tuple[int, int] = (3600, 2400)  # (w, h) [px]
     focal_length_mm: float = 35.0  # lens focal length [mm]
     readout_time_s: float = 0.05  # row 0 start to last row start [s]
-    exposure_s: float = 1.0 / 2000.0  # exposure of each row [s]
-    iso: float = 100.0  # ISO speed S
+    # the default drive's shutter: one row (0.05 s / 2400 rows = 1/48000 s), short enough
+    # for the lamps' Manchester stripes to show, at 4.6 stops of gain for the 4.6 stops of
+    # light it loses against Table 1's 1/2000 s at ISO 100 (``Scenario.paper``)
+    exposure_s: float = 0.05 / 2400  # exposure of each row [s]
+    iso: float = 2400.0  # ISO speed S
     f_number: float = 4.0  # lens aperture N
     gamma: float = 2.2  # gamma encoding
     pose_deg: tuple[float, float, float] = (5.0, 0.0, 0.0)  # (pitch up, yaw left, roll) [deg]
@@ -562,7 +565,9 @@ class Scenario:
     record: RecordConfig = field(default_factory=RecordConfig)
     check: tuple[Check, ...] = ()  # [[check]] error bounds for `drive-sim run --check` (drive_sim.run.checks)
     faults: FaultsConfig = field(default_factory=FaultsConfig)
-    vlc: IdScheme = IdScheme()  # what the lamps broadcast (drive_sim.world.vlc); the receiver's positioning.vlc listens
+    # what the lamps broadcast (drive_sim.world.vlc; the receiver's positioning.vlc listens):
+    # Manchester packets, decoded from the stripes of the one-row exposure
+    vlc: IdScheme = IdScheme(scheme="manchester")
     source: str = "<defaults>"  # path the scenario was read from
 
     def validate(self, where: str, receiver: bool = True) -> None:
@@ -796,10 +801,13 @@ class Scenario:
 
     @classmethod
     def paper(cls) -> "Scenario":
-        """The defaults -- Table 1's camera and road, constant lamps -- with the paper's own
-        assumption that every lamp is identified: ``ids = "truth"``, the labelled oracle
-        (the defaults alone decode IDs, which constant lamps do not broadcast)."""
-        return cls(positioning=ReceiverConfig(ids="truth"))
+        """The paper's preset: Table 1's camera at its 1/2000 s and ISO 100, constant lamps,
+        and the paper's own assumption that every lamp is identified (``ids = "truth"``,
+        the labelled oracle); the road and everything else as the defaults. The defaults
+        themselves are the default drive's: a one-row exposure, Manchester packets, decoded
+        IDs."""
+        return cls(camera=CameraConfig(exposure_s=1.0 / 2000.0, iso=100.0), vlc=IdScheme(),
+                   positioning=ReceiverConfig(ids="truth"))
 
     def replace(self, **sections) -> "Scenario":
         """A copy with whole sections replaced, or ``section__key=value`` (any depth:
