@@ -48,11 +48,16 @@ def test_broadcast_codes_are_the_given_codes_or_the_id_mod_2_to_the_bits():
     ("", "line 1: header: missing"),
 ])
 def test_bad_lamp_file_names_the_file_the_line_and_the_column(tmp_path, text, message):
+    _assert_refused_in_one_line(tmp_path, text, message)
+
+
+def _assert_refused_in_one_line(tmp_path, text: str, message: str) -> None:
+    """``text`` as a lamps.csv is refused with one line: the file, then ``message``."""
     path = tmp_path / "lamps.csv"
     path.write_text(text)
     with pytest.raises(LampFileError) as info:
         read_lamps_csv(path)
-    assert str(info.value) == f"{path}: {message}" or str(info.value).startswith(f"{path}: {message}")
+    assert str(info.value).startswith(f"{path}: {message}"), str(info.value)
     assert "\n" not in str(info.value)
 
 
@@ -129,9 +134,4 @@ def test_sizes_per_lamp_and_geodetic_lamps_round_trip_through_the_xyz_file(tmp_p
     ("id,lat_deg,lon_deg,alt_m,size_m\n1,37,127,40,0\n", "line 2: size_m: must be > 0 [m], got 0.0"),
 ])
 def test_bad_geodetic_lamp_file_is_one_line_naming_the_line_and_the_column(tmp_path, text, message):
-    path = tmp_path / "lamps.csv"
-    path.write_text(text)
-    with pytest.raises(LampFileError) as info:
-        read_lamps_csv(path)
-    assert str(info.value).startswith(f"{path}: {message}"), str(info.value)
-    assert "\n" not in str(info.value)
+    _assert_refused_in_one_line(tmp_path, text, message)
