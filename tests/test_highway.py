@@ -139,3 +139,25 @@ def test_lane_change_waits_for_a_gap_and_nobody_crashes():
         world = build_world(sc)
     p, _ = world.trajectory.sample(np.array([11.9, 19.9]))
     np.testing.assert_allclose(p[:, 0], [0.0, -4.0], atol=0.05)  # seed 2 waits for lane 2, gets lane 0
+
+
+def test_a_speed_change_brakes_the_ego_from_100_toward_60_kmh():
+    """[drive] speed_changes set highway-env's cruise target: its speed loop (a = KP_A (v0 - v),
+    KP_A = 1/0.6 s) clipped at ACC_MAX = 6 m/s^2 brakes at 6 m/s^2 while more than 3.6 m/s
+    above the target, then closes the rest in time constant 0.6 s without overshoot
+    (measured: 100 -> 60 km/h, 6.0 m/s^2 for 1.25 s, under 61 km/h 2.8 s after the command)."""
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    at_s, v0, v1 = 2.0, 100.0 / 3.6, 60.0 / 3.6
+    world = build_world(_scenario(speed_kmh=100.0, frames=61, speed_changes=[{"at_s": at_s, "speed_kmh": 60.0}]))
+    t = np.arange(0.0, 6.0, 0.1)
+    v = np.linalg.norm(world.trajectory.velocity(t)[0], axis=1)
+    before, after = v[t < at_s - 1e-9], v[t >= at_s - 1e-9]
+    np.testing.assert_allclose(before, v0, atol=1e-6)  # cruising at 100 km/h until the command
+    decel = -np.diff(after) / 0.1
+    assert np.all(decel >= -1e-6)  # braking only: the speed never rises again
+    assert decel.max() <= IDMVehicle.ACC_MAX + 0.05  # no harder than highway-env's limit (6 m/s^2)
+    # the first second brakes at the limit (the loop asks for 1/0.6 x 11.1 = 18.5 m/s^2): 6 m/s^2 +-2 %
+    assert v0 - v[np.isclose(t, at_s + 1.0)][0] == pytest.approx(IDMVehicle.ACC_MAX * 1.0, rel=0.02)
+    # toward 60 km/h, not through it: above 59.9 km/h throughout, within 0.5 km/h 3.9 s after
+    assert after.min() > v1 - 0.1 / 3.6 and v[-1] - v1 < 0.5 / 3.6

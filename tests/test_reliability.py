@@ -449,6 +449,84 @@ def test_timestamp_jitter_beyond_the_clock_spec_is_seen_in_the_nees():
     assert m["tracking"]["nees_mean"] > 15.0
 
 
+def _small_faulty(**faults):
+    """The default street's scenario as ``faulty`` gives it, at a quarter of its pixels and
+    3 frames: enough to build a drive and look at what its receiver is given."""
+    return faulty(**faults).replace(camera__resolution_px=(900, 600), drive__frames=3)
+
+
+def test_survey_draws_are_seeded_and_have_the_std_asked_for():
+    from drive_sim.run.faults import Faults
+
+    std = 0.03
+    s = _small_faulty(survey_std_m=std)
+    lamps = s.lamp_map()
+    assert len(lamps) == 60
+    offsets = Faults(s, lamps).receiver_lamps(lamps).positions_m - lamps.positions_m
+    # the same seed draws the same map; another seed another one
+    again = Faults(s, lamps).receiver_lamps(lamps).positions_m - lamps.positions_m
+    assert np.array_equal(offsets, again)
+    other = Faults(s.replace(seed=2), lamps).receiver_lamps(lamps).positions_m - lamps.positions_m
+    assert not np.allclose(other, offsets)
+    # 180 draws of N(0, std) (60 lamps x 3 axes, mean known 0): n s^2 / std^2 is chi^2 with
+    # n = 180 dof, whose two-sided 99.9 % bounds are 124.0 and 249.0 (scipy.stats.chi2.ppf),
+    # so the sample std lies in [0.830, 1.176] x std for all but 1 seed in 1000
+    rms = float(np.sqrt(np.mean(offsets ** 2)))
+    assert 0.830 * std < rms < 1.176 * std, rms
+    # a map entry per lamp, each axis its own draw: no two equal, none shared between axes
+    assert len(np.unique(offsets)) == offsets.size
+    # survey draws and map_errors add up; the metrics give the draws' RMS
+    both = Faults(s.replace(faults__map_errors=(sc.MapError(4, (2.0, 0.0, 0.0)),)), lamps)
+    np.testing.assert_allclose(both.receiver_lamps(lamps).position_of([4])[0] - lamps.position_of([4])[0],
+                               offsets[lamps.index_of([4])[0]] + [2.0, 0.0, 0.0])
+    assert both.counts["survey"]["rms_m"] == pytest.approx(rms)
+
+
+def _angle_deg(R: np.ndarray) -> float:
+    """The rotation angle of a rotation matrix [deg]."""
+    return math.degrees(math.acos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)))
+
+
+def test_mount_and_focal_errors_are_in_the_receivers_rig_only():
+    from drive_sim.run import loop
+    from positioning.geometry import mount_rotation, rotation_x, rotation_z
+
+    deg, fraction = (0.1, 0.0, 0.05), 0.005
+    s = _small_faulty(survey_std_m=0.03, mount_error_deg=(sc.MountError("cam1", deg),),
+                      focal_error_fraction=(sc.FocalError("cam2", fraction),))
+    d = loop.Drive(s)
+    true, believed = d.rig.cameras, d.receiver.rig.cameras
+    # the renderer draws the true rig, the receiver solves with the one it believes in
+    assert d.renderer.rig is d.rig
+    for a, b in zip(d.rig.cameras, s.rig_model().cameras):
+        assert np.array_equal(a.vehicle_from_camera, b.vehicle_from_camera) and a.intrinsics == b.intrinsics
+    # cam1: its pose (5, 0, 0) deg is believed to be (5.1, 0, 0.05): the pitch error turns
+    # the camera about its x axis, the roll error about its optical axis, and the two
+    # together are a rotation of 2 acos(cos(0.05) cos(0.025)) = 0.1118 deg; same centre
+    rel = true[0].vehicle_from_camera[:3, :3].T @ believed[0].vehicle_from_camera[:3, :3]
+    np.testing.assert_allclose(rel, rotation_x(math.radians(0.1)) @ rotation_z(math.radians(0.05)), atol=1e-13)
+    assert _angle_deg(rel) == pytest.approx(2 * math.degrees(math.acos(math.cos(math.radians(0.05)) * math.cos(math.radians(0.025)))), abs=1e-7)
+    np.testing.assert_allclose(believed[0].vehicle_from_camera[:3, :3], mount_rotation(5.1, 0.0, 0.05), atol=1e-15)
+    assert np.array_equal(believed[0].vehicle_from_camera[:3, 3], true[0].vehicle_from_camera[:3, 3])
+    assert believed[0].intrinsics == true[0].intrinsics
+    # cam2: the same mounting, the focal length x 1.005 (the principal point, the rest kept)
+    assert np.array_equal(believed[1].vehicle_from_camera, true[1].vehicle_from_camera)
+    assert believed[1].intrinsics.focal_length_px == tuple(f * (1 + fraction) for f in true[1].intrinsics.focal_length_px)
+    assert believed[1].intrinsics.principal_point_px == true[1].intrinsics.principal_point_px
+    # each angle alone is a rotation of exactly that angle (yaw about the vehicle's z axis)
+    for k, axis in enumerate(("pitch", "yaw", "roll")):
+        one = [0.0, 0.0, 0.0]
+        one[k] = 0.2
+        r = loop.Drive(s.replace(faults__mount_error_deg=(sc.MountError("cam2", tuple(one)),))).receiver.rig.cameras[1]
+        assert _angle_deg(true[1].vehicle_from_camera[:3, :3].T @ r.vehicle_from_camera[:3, :3]) == pytest.approx(0.2, abs=1e-7), axis
+    # the drive runs on that rig and counts the faults
+    for k in range(3):
+        d.step(k)
+    f = d.metrics()["faults"]
+    assert f["mount_error_deg"] == {"cam1": list(deg)} and f["focal_error_fraction"] == {"cam2": fraction}
+    assert 0.02 < f["survey"]["rms_m"] < 0.04 and f["survey"]["std_m"] == 0.03
+
+
 # --- 4. same answer twice; long drives, nothing lost --------------------------------------
 
 SMALL_TOML = """

@@ -76,6 +76,24 @@ def test_table1_intrinsics():
         ({"drive": {"frames": 2}, "effects": {"full_well_e": 0.0}}, "effects.full_well_e: must be in [1, 1e8]"),
         ({"drive": {"frames": 2}, "rig": [{"name": "a", "camera": {"exposure_s": 0.001}}]}, "rig[0].camera.exposure_s: unknown key"),
         ({"drive": {"frames": 2}, "rig": [{"name": "a", "camera": {"iso": -100.0}}]}, "rig[0].camera: iso, f_number and gamma must be > 0"),
+        ({"drive": {"frames": 2, "speed_changes": [{"at_s": -1.0, "speed_kmh": 60.0}]}}, "drive.speed_changes[0].at_s: must be >= 0"),
+        ({"drive": {"frames": 2, "speed_changes": [{"at_s": 1.0, "speed_kmh": 400.0}]}}, "drive.speed_changes[0].speed_kmh: must be in [0, 300]"),
+        ({"drive": {"frames": 2, "speed_changes": [{"at_s": 1.0, "speed": 60.0}]}}, "drive.speed_changes[0].speed: unknown key"),
+        ({"drive": {"frames": 2, "source": "straight", "speed_changes": [{"at_s": 1.0, "speed_kmh": 60.0}]}},
+         "drive.speed_changes: speed changes need source = 'highway-env'"),
+        ({"drive": {"frames": 2}, "faults": {"survey_std_m": -0.01}}, "faults.survey_std_m: must be in [0, 1] m"),
+        ({"drive": {"frames": 2}, "faults": {"survey_std_m": "3 cm"}}, "faults.survey_std_m: must be a number"),
+        ({"drive": {"frames": 2}, "faults": {"mount_error_deg": [{"camera": "cam1", "deg": [20.0, 0.0, 0.0]}]}},
+         "faults.mount_error_deg[0].deg: each angle must be within +-10 deg"),
+        ({"drive": {"frames": 2}, "faults": {"mount_error_deg": [{"camera": "cam1", "deg": [0.1, 0.0]}]}},
+         "faults.mount_error_deg[0].deg: must have 3 elements"),
+        ({"drive": {"frames": 2}, "faults": {"mount_error_deg": [{"camera": "cam9", "deg": [0.1, 0.0, 0.0]}]}},
+         "faults.mount_error_deg[0].camera: no camera 'cam9' (have cam1, cam2)"),
+        ({"drive": {"frames": 2}, "faults": {"focal_error_fraction": [{"camera": "cam2", "fraction": 0.7}]}},
+         "faults.focal_error_fraction[0].fraction: must be in (-0.5, 0.5)"),
+        ({"drive": {"frames": 2}, "faults": {"focal_error_fraction": [{"camera": "cam2", "fraction": 0.01},
+                                                                      {"camera": "cam2", "fraction": 0.02}]}},
+         "faults.focal_error_fraction: one entry per camera"),
     ],
 )
 def test_bad_scenarios_fail_in_one_line(table, message):
@@ -179,6 +197,36 @@ def test_fault_scenarios_load(path):
     s = sc.load(path)
     assert s.name == f"fault_{path.stem}" and s.faults.any
     assert s.drive.n_frames == sc.load(ROOT / "scenarios" / "default.toml").drive.n_frames  # the default drive
+
+
+def test_calibration_survey_and_speed_keys_round_trip_through_a_file(tmp_path):
+    path = tmp_path / "keys.toml"
+    path.write_text("""name = "keys"
+[drive]
+frames = 2
+speed_changes = [{ at_s = 3.0, speed_kmh = 60.0 }, { at_s = 6.0, speed_kmh = 90.0 }]
+[faults]
+survey_std_m = 0.03
+mount_error_deg = [{ camera = "cam1", deg = [0.1, 0.0, 0.05] }]
+focal_error_fraction = [{ camera = "cam2", fraction = 0.005 }]
+[positioning]
+ids = "truth"
+[positioning.rig]
+map_std_m = 0.03
+mount_std_deg = 0.1
+focal_std_fraction = 0.005
+""")
+    s = sc.load(path)
+    assert s.drive.speed_changes == (sc.SpeedChange(3.0, 60.0), sc.SpeedChange(6.0, 90.0))
+    assert s.faults.survey_std_m == 0.03 and s.faults.any
+    assert s.faults.mount_error_deg == (sc.MountError("cam1", (0.1, 0.0, 0.05)),)
+    assert s.faults.focal_error_fraction == (sc.FocalError("cam2", 0.005),)
+    rig = s.positioning.rig
+    assert (rig.map_std_m, rig.mount_std_deg, rig.focal_std_fraction) == (0.03, 0.1, 0.005)
+    # the drive may go faster than speed_kmh: the road it needs is counted at the fastest
+    assert s.drive.max_speed_mps == pytest.approx(100.0 / 3.6)
+    assert s.replace(drive__speed_changes=(sc.SpeedChange(1.0, 150.0),)).drive_distance_m() == \
+        pytest.approx(1.5 * s.drive_distance_m())
 
 
 @pytest.mark.parametrize("detect, message", [

@@ -156,7 +156,8 @@ class Drive:
     """One drive of a scenario, stepped frame by frame (``run`` drives it all): render,
     the receiver's frame pipeline (``positioning.receiver.Receiver.step``), score.
 
-    receiver_rig : the rig the receiver believes it has (default: the true one)
+    receiver_rig : the rig the receiver believes it has (default: the true one with
+        [faults] mount_error_deg and focal_error_fraction applied); the renderer keeps the true one
     """
 
     def __init__(self, scenario: Scenario, receiver_rig=None):
@@ -173,7 +174,9 @@ class Drive:
         self.decode = scenario.positioning.ids == "decode"
         # ids = "truth": the one labelled door for truth (drive_sim.run.ids), shown each frame's truth pixels
         self.oracle = None if self.decode else ids_mod.TruthIds()
-        lamps = self.faults.receiver_lamps(self.lamps)  # the receiver's map: [faults] map_errors applied
+        lamps = self.faults.receiver_lamps(self.lamps)  # the receiver's map: [faults] survey_std_m, map_errors applied
+        if receiver_rig is None:  # the true rig, or with [faults] mount_error_deg, focal_error_fraction
+            receiver_rig = self.faults.receiver_rig(self.rig)
         self.receiver = build_receiver(self.built, receiver_rig, lamps, self.oracle)
         self.receiver.identifier = self.faults.wrap_ids(self.receiver.identifier)  # [faults] wrong_id_fraction
         # what the lamps broadcast ([vlc]); a dead lamp ([faults]) stays dark whatever it would send

@@ -56,11 +56,12 @@ import numpy as np
 
 from drive_sim.errors import ArgumentError, InputError
 from drive_sim.output.outputs import check_output_dirs, replacing
+from drive_sim.run.faults import believed_rig
 from drive_sim.world.catalog import SCENARIOS_DIR
-from drive_sim.world.scenario import MapError, Scenario, load
+from drive_sim.world.scenario import Scenario, load
 from positioning import crlb as crlb_mod
 from positioning import solvers as solvers_mod
-from positioning.camera import Rig, RigCamera
+from positioning.camera import Rig
 from positioning.records import Detection, ObservationFrame, SolveFailure
 from positioning.textfile import write_text_atomic
 
@@ -92,7 +93,6 @@ class SweepPoint:
     value: float
     scenario: Scenario
     calibration: tuple[str, float] | None = None  # (kind, size): the receiver's rig is off by this
-    map_error_sigma_m: float = 0.0  # the receiver's lamp map is off by N(0, sigma) per axis [m]
     seed_point: int | None = None  # drive the seeds of this point of the sweep (a paired run); None: its own
 
 
@@ -333,8 +333,10 @@ def _indoor_points(quick: bool) -> list[SweepPoint]:
 def _map_error_points(quick: bool) -> list[SweepPoint]:
     base = tracked_scenario(quick)
     sigmas_cm = (0.0, 5.0, 10.0) if quick else (0.0, 1.0, 2.0, 3.0, 5.0, 7.0, 10.0)
+    # the map surveyed with a std of s ([faults] survey_std_m, drawn from each task's seed),
     # the receiver told the survey's std ([positioning.rig] map_std_m) or taking the map as exact
-    return [SweepPoint(variant, s, base.replace(positioning__rig__map_std_m=s / 100.0 if known else 0.0), map_error_sigma_m=s / 100.0)
+    return [SweepPoint(variant, s, base.replace(faults__survey_std_m=s / 100.0,
+                                                positioning__rig__map_std_m=s / 100.0 if known else 0.0))
             for variant, known in (("survey std known to the receiver", True), ("map taken as exact", False))
             for s in sigmas_cm]
 
@@ -431,8 +433,6 @@ def build_tasks(sweep: SweepSpec, quick: bool) -> list[Task]:
         for r in range(sweep.repeats(quick)):
             seed = task_seed(i if p.seed_point is None else p.seed_point, r)
             sc = p.scenario.replace(seed=seed)
-            if p.map_error_sigma_m > 0:
-                sc = _with_map_errors(sc, p.map_error_sigma_m, seed)
             pt = dataclasses.replace(p, scenario=sc)
             n = sc.drive.n_frames
             step = n if sweep.chunk_frames is None else sweep.chunk_frames
@@ -440,35 +440,23 @@ def build_tasks(sweep: SweepSpec, quick: bool) -> list[Task]:
     return tasks
 
 
-def _with_map_errors(sc: Scenario, sigma_m: float, seed: int) -> Scenario:
-    """Every lamp's map entry off by N(0, sigma) per axis [m] (seeded)."""
-    lamps = sc.lamp_map()
-    offsets = np.random.default_rng([seed, 7]).normal(0.0, sigma_m, size=(len(lamps), 3))
-    errors = tuple(MapError(int(i), tuple(float(x) for x in o)) for i, o in zip(lamps.ids, offsets))
-    return sc.replace(faults__map_errors=errors)
-
-
 def miscalibrated_rig(sc: Scenario, kind: str, size: float, seed: int) -> Rig:
     """The rig the receiver believes in: each camera's mounting angles (``size`` deg) or
     offset (``size`` cm) off in a random direction, or its focal length off by ``size``
-    % with a random sign (seeded)."""
+    % with a random sign (seeded); applied by ``drive_sim.run.faults.believed_rig``, as
+    [faults] mount_error_deg and focal_error_fraction are."""
     rng = np.random.default_rng([seed, 11])
-    cams = []
-    for entry, cam in zip(sc.rig, sc.rig_model()):
+    errors: dict[str, dict] = {"mount_deg": {}, "offset_m": {}, "focal_fraction": {}}
+    for entry in sc.rig:
         direction = rng.normal(size=3)
         direction /= np.linalg.norm(direction)
-        pose = np.array(entry.pose_deg if entry.pose_deg is not None else sc.camera.pose_deg, dtype=float)
-        offset = np.array(entry.offset_m, dtype=float)
-        intr = cam.intrinsics
         if kind.startswith("mount angle"):
-            pose = pose + size * direction
+            errors["mount_deg"][entry.name] = size * direction
         elif kind.startswith("mount offset"):
-            offset = offset + size / 100.0 * direction
+            errors["offset_m"][entry.name] = size / 100.0 * direction
         else:
-            scale = 1.0 + np.sign(direction[0]) * size / 100.0
-            intr = dataclasses.replace(intr, focal_length_px=tuple(f * scale for f in intr.focal_length_px))
-        cams.append(RigCamera.mounted(entry.name, intr, tuple(offset), tuple(pose)))
-    return Rig(tuple(cams))
+            errors["focal_fraction"][entry.name] = np.sign(direction[0]) * size / 100.0
+    return believed_rig(sc, **errors)
 
 
 def run_task(task: Task) -> TaskResult:

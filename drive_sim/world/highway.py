@@ -304,7 +304,7 @@ def _shaped_road(scenario: Scenario, rng: np.random.RandomState, duration_s: flo
     centre = scenario.centreline()
     ours, oncoming = streets.lane_offsets_m(d.lanes, d.lane_width_m, scenario.road.two_way)
     if isinstance(centre, streets.Straight):
-        end = centre.length_m if centre.length_m is not None else d.start_y_m + 2000.0 + 3.0 * d.speed_mps * duration_s
+        end = centre.length_m if centre.length_m is not None else d.start_y_m + 2000.0 + 3.0 * d.max_speed_mps * duration_s
         bounds = np.array([min(0.0, d.start_y_m) - 200.0, end])
     elif isinstance(centre, streets.Arc):
         n = max(1, math.ceil(centre.length_m / abs(centre.radius_m) / MAX_ARC_RAD - 1e-9))
@@ -417,7 +417,7 @@ def simulate(scenario: Scenario) -> HighwayRun:
     duration_s = n_steps * dt
     rng = np.random.RandomState(scenario.seed)
     if scenario.road.legacy:
-        length_m = 2000.0 + 3.0 * d.speed_mps * duration_s  # the road never ends during the drive
+        length_m = 2000.0 + 3.0 * d.max_speed_mps * duration_s  # the road never ends during the drive
         road = _road(d.lanes, d.lane_width_m, length_m, rng)
         ego, others = _legacy_traffic(road, d)
     else:
@@ -426,6 +426,9 @@ def simulate(scenario: Scenario) -> HighwayRun:
     ego.sub_step_s = dt
 
     changes = sorted(d.lane_changes, key=lambda c: c.at_s)
+    # [drive] speed_changes: a new cruise target; highway-env's speed loop (KP_A, clipped
+    # at ACC_MAX) and the adaptive cruise control brake or accelerate the ego to it
+    speed_changes = sorted(d.speed_changes, key=lambda c: c.at_s)
     t = np.arange(n_steps + 1) * dt
     xy = np.zeros((n_steps + 1, 2))
     vel = np.zeros((n_steps + 1, 2))
@@ -441,6 +444,8 @@ def simulate(scenario: Scenario) -> HighwayRun:
     for k in range(n_steps + 1):
         while changes and changes[0].at_s <= t[k] + 1e-9:
             ego.requested_lane = changes.pop(0).lane
+        while speed_changes and speed_changes[0].at_s <= t[k] + 1e-9:
+            ego.target_speed = speed_changes.pop(0).speed_kmh / 3.6
         road.act()
         xy[k], head[k] = _rear_axle(ego), ego.heading
         vel[k], yaw[k] = _ego_rates(ego)

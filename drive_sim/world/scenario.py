@@ -59,6 +59,16 @@ class LaneChange:
 
 
 @dataclass(frozen=True)
+class SpeedChange:
+    at_s: float = 0.0  # time of the command [s]
+    speed_kmh: float = 100.0  # the ego's new target speed [km/h] (highway-env brakes or accelerates to it)
+
+    def validate(self, where: str) -> None:
+        _check(self.at_s >= 0, f"{where}.at_s", f"must be >= 0, got {self.at_s}")
+        _check(0 <= self.speed_kmh <= 300, f"{where}.speed_kmh", f"must be in [0, 300], got {self.speed_kmh}")
+
+
+@dataclass(frozen=True)
 class DriveConfig:
     source: str = "highway-env"  # "highway-env" | "straight"
     speed_kmh: float = 100.0  # ego speed [km/h]; 0 with `frames` = static vehicle
@@ -71,6 +81,7 @@ class DriveConfig:
     vehicles: int = 10  # highway-env other vehicles
     lane: int = 1  # starting lane (highway-env: 0 = leftmost)
     lane_changes: tuple[LaneChange, ...] = ()  # highway-env lane-change commands
+    speed_changes: tuple[SpeedChange, ...] = ()  # highway-env target-speed commands (braking, accelerating)
     start_x_m: float = 0.0  # straight: world X of the vehicle origin [m]
     start_y_m: float = 0.0  # world Y of the vehicle origin at t = 0 [m]
     lane_width_m: float = 4.0  # highway-env lane width [m]
@@ -98,6 +109,15 @@ class DriveConfig:
         for k, lc in enumerate(self.lane_changes):
             lc.validate(f"{where}.lane_changes[{k}]")
             _check(lc.lane < self.lanes, f"{where}.lane_changes[{k}].lane", f"must be < lanes ({self.lanes})")
+        _check(not self.speed_changes or self.source == "highway-env", f"{where}.speed_changes",
+               "speed changes need source = 'highway-env' (a straight drive keeps its speed)")
+        for k, sc in enumerate(self.speed_changes):
+            sc.validate(f"{where}.speed_changes[{k}]")
+
+    @property
+    def max_speed_mps(self) -> float:
+        """The fastest the ego is told to drive: speed_kmh or a speed change's [m/s]."""
+        return max([self.speed_kmh] + [c.speed_kmh for c in self.speed_changes]) / 3.6
 
     @property
     def speed_mps(self) -> float:
@@ -479,6 +499,24 @@ class MapError:
 
 
 @dataclass(frozen=True)
+class MountError:
+    camera: str = ""  # rig camera name
+    deg: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the receiver's (pitch, yaw, roll) minus the true ones [deg]
+
+    def validate(self, where: str) -> None:
+        _check(all(abs(x) <= 10 for x in self.deg), f"{where}.deg", f"each angle must be within +-10 deg, got {list(self.deg)}")
+
+
+@dataclass(frozen=True)
+class FocalError:
+    camera: str = ""  # rig camera name
+    fraction: float = 0.0  # the receiver's focal length is the true one x (1 + fraction)
+
+    def validate(self, where: str) -> None:
+        _check(-0.5 < self.fraction < 0.5, f"{where}.fraction", f"must be in (-0.5, 0.5), got {self.fraction}")
+
+
+@dataclass(frozen=True)
 class SpeedometerFault:
     mode: str = "dropout"  # "dropout" (no reading) | "stuck" (the reading freezes)
     from_s: float = 0.0  # start [s]
@@ -494,6 +532,9 @@ class FaultsConfig:
     blind: tuple[BlindInterval, ...] = ()  # cameras that see nothing (black frames) for an interval
     dead_lamps: tuple[int, ...] = ()  # lamp ids that stay dark the whole drive
     map_errors: tuple[MapError, ...] = ()  # lamp-map entries the receiver has wrong
+    survey_std_m: float = 0.0  # every lamp's map entry off by a seeded N(0, std) draw per axis [m]
+    mount_error_deg: tuple[MountError, ...] = ()  # the receiver's mounting angles of a camera are off
+    focal_error_fraction: tuple[FocalError, ...] = ()  # the receiver's focal length of a camera is off
     wrong_id_fraction: float = 0.0  # fraction of detected blobs handed a wrong lamp id
     speedometer: tuple[SpeedometerFault, ...] = ()  # speedometer dropouts and stuck readings
     dropped_frames: tuple[int, ...] = ()  # frame indices the cameras never deliver
@@ -507,6 +548,12 @@ class FaultsConfig:
             m.validate(f"{where}.map_errors[{k}]")
         for k, f in enumerate(self.speedometer):
             f.validate(f"{where}.speedometer[{k}]")
+        _check(0 <= self.survey_std_m <= 1, f"{where}.survey_std_m", f"must be in [0, 1] m, got {self.survey_std_m}")
+        for key in ("mount_error_deg", "focal_error_fraction"):
+            names = [e.camera for e in getattr(self, key)]
+            _check(len(set(names)) == len(names), f"{where}.{key}", f"one entry per camera, got {names}")
+            for k, e in enumerate(getattr(self, key)):
+                e.validate(f"{where}.{key}[{k}]")
         _check(0 <= self.wrong_id_fraction <= 1, f"{where}.wrong_id_fraction", "must be in [0, 1]")
         _check(0 <= self.drop_fraction < 1, f"{where}.drop_fraction", "must be in [0, 1)")
         _check(all(i >= 0 for i in self.dropped_frames), f"{where}.dropped_frames", "frame indices must be >= 0")
@@ -592,6 +639,10 @@ class Scenario:
         cams = {r.name for r in self.rig} | {"all"}
         for k, b in enumerate(self.faults.blind):
             _check(b.camera in cams, f"{where}: faults.blind[{k}].camera", f"no camera {b.camera!r} (have {', '.join(sorted(cams))})")
+        for key in ("mount_error_deg", "focal_error_fraction"):
+            for k, e in enumerate(getattr(self.faults, key)):
+                _check(e.camera in names, f"{where}: faults.{key}[{k}].camera",
+                       f"no camera {e.camera!r} (have {', '.join(sorted(names))})")
         self._check_road(where)
         if self.traffic.lights:
             _check(self.drive.source == "highway-env" and self.drive.speed_kmh > 0, f"{where}: traffic.lights",
@@ -656,7 +707,7 @@ class Scenario:
         """How far the ego drives at most: its speed over the drive and the last frame's
         readout [m]."""
         d = self.drive
-        return d.speed_mps * (d.n_frames * d.frame_interval_s + self.camera.readout_time_s + self.camera.exposure_s)
+        return d.max_speed_mps * (d.n_frames * d.frame_interval_s + self.camera.readout_time_s + self.camera.exposure_s)
 
     def centreline(self) -> streets.Centreline:
         """The road's centre line ([road]; ``drive_sim.world.streets``)."""
