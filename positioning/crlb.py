@@ -37,7 +37,10 @@ def position_crlb(
     """Root of the trace of the position CRLB per unit centroid noise [m/px].
 
     frame : the observations (camera, lamp id, pixel) whose rows give each one's time;
-        evaluate at noise-free pixels (the bound is taken at the true parameters)
+        evaluate at noise-free pixels (the bound is taken at the true parameters). A
+        detection that carries its own noise (``Detection.noise_px``, e.g. short and long
+        exposures) counts with it, so where every detection does, the bound is in metres
+        at those noises (not per px)
     rig : calibrated cameras; lamps : the lamp map
     world_from_vehicle : array, shape (4, 4), the vehicle pose at ``frame.t_s``
     speed_mps : forward speed during the readout [m/s]; yaw_rate_rps : [rad/s]
@@ -51,7 +54,7 @@ def position_crlb(
     T = np.asarray(world_from_vehicle, dtype=float)
     if T.shape != (4, 4):
         raise ValueError(f"world_from_vehicle must be 4x4, got {T.shape}")
-    data, why = rig_solver._gather(frame, rig, lamps, compensate=True)
+    data, why = rig_solver._gather(frame, rig, lamps, compensate=True, pixel_noise_px=1.0)
     if data is None:
         raise ValueError(why)
     if len(np.unique(data.lamp_ids)) < 3:

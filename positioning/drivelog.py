@@ -11,10 +11,12 @@ The folder::
                       (``positioning.lamps``); a right-handed world frame, z up [m]
       receiver.toml   the receiver's configuration (``positioning.config``; optional:
                       without it the defaults of ``positioning.config.ReceiverSetup``)
-      frames.csv      frame,camera,t_s,file: one line per camera frame; t_s is the
-                      receiver's frame time, the middle of row 0's exposure [s] on the
-                      car's clock; file is relative to DIR; the cameras of one frame
-                      index share one t_s (a synchronised rig)
+      frames.csv      frame,camera,t_s,file[,exposure_s]: one line per camera frame; t_s
+                      is the receiver's frame time, the middle of row 0's exposure [s] on
+                      the car's clock; file is relative to DIR; the cameras of one frame
+                      index share one t_s (a synchronised rig); exposure_s (optional, an
+                      empty cell the same): the exposure the camera reported for the
+                      frame [s] (else its rig.yaml exposure_s)
       CAM/NNNNNN.png  each camera's frames, lossless 8-bit grey PNG (``cv2.imread`` reads
                       them back bit for bit; a lossy format would move the centroids)
       sensors.csv     frame,t_s,speed_mps,yaw_rate_rps,gnss_x_m,gnss_y_m,gnss_heading_rad,
@@ -51,6 +53,7 @@ from positioning.records import CoarsePose
 from positioning.textfile import csv_number, read_csv
 
 FRAMES_COLUMNS = ("frame", "camera", "t_s", "file")
+EXPOSURE_COLUMN = "exposure_s"  # frames.csv's optional column
 SENSORS_COLUMNS = ("frame", "t_s", "speed_mps", "yaw_rate_rps", "gnss_x_m", "gnss_y_m", "gnss_heading_rad",
                    "gnss_position_std_m", "gnss_heading_std_rad")
 TRUTH_COLUMNS = ("frame", "t_s", "x_m", "y_m", "z_m", "heading_rad", "speed_mps", "yaw_rate_rps",
@@ -70,6 +73,8 @@ class LoggedFrame:
     files : camera name -> image path
     speed_mps, yaw_rate_rps : the speedometer [m/s] and gyro [rad/s] readings (None: none)
     gnss : the GNSS fix (None: none)
+    exposures_s : camera name -> the exposure it reported for the frame [s] (cameras
+        not listed: their calibration's)
     """
 
     index: int
@@ -78,6 +83,7 @@ class LoggedFrame:
     speed_mps: float | None = None
     yaw_rate_rps: float | None = None
     gnss: CoarsePose | None = None
+    exposures_s: dict[str, float] | None = None
 
     def images(self) -> dict[str, np.ndarray]:
         """Camera name -> the uint8 grey frame (H, W); DriveLogError if one cannot be read."""
@@ -154,13 +160,15 @@ class LogWriter:
         self._truth: list[tuple] = []
 
     def frame(self, index: int, t_s: float, images: dict[str, np.ndarray], speed_mps: float | None,
-              yaw_rate_rps: float | None, gnss: CoarsePose | None = None) -> None:
-        """Log one rig frame: every camera's image and the sensors at ``t_s``."""
+              yaw_rate_rps: float | None, gnss: CoarsePose | None = None,
+              exposures_s: dict[str, float] | None = None) -> None:
+        """Log one rig frame: every camera's image (with the exposure it reported, if
+        given) and the sensors at ``t_s``."""
         for cam in self.rig:
             rel = f"{cam.name}/{index:06d}.png"
             if not cv2.imwrite(str(self.folder / rel), images[cam.name]):
                 raise OSError(f"{self.folder / rel}: cannot write the image")
-            self._frames.append((index, cam.name, t_s, rel))
+            self._frames.append((index, cam.name, t_s, rel, (exposures_s or {}).get(cam.name)))
         g = (None,) * 5 if gnss is None else (*gnss.position_m, gnss.heading_rad, gnss.position_std_m,
                                                gnss.heading_std_rad)
         self._sensors.append((index, t_s, speed_mps, yaw_rate_rps, *g))
@@ -171,7 +179,7 @@ class LogWriter:
                             row.yaw_rate_rps, *map(float, row.stamp_position_m)))
 
     def close(self) -> None:
-        for name, columns, rows in (("frames.csv", FRAMES_COLUMNS, self._frames),
+        for name, columns, rows in (("frames.csv", FRAMES_COLUMNS + (EXPOSURE_COLUMN,), self._frames),
                                     ("sensors.csv", SENSORS_COLUMNS, self._sensors),
                                     ("truth.csv", TRUTH_COLUMNS, self._truth)):
             if rows or name != "truth.csv":
@@ -217,6 +225,7 @@ def read(folder: str | Path) -> DriveLog:
     path = folder / "frames.csv"
     files: dict[int, dict[str, Path]] = {}
     times: dict[int, float] = {}
+    exposures: dict[int, dict[str, float]] = {}
     for line, row in _table(path, FRAMES_COLUMNS):
         where = f"{path}: line {line}"
         index = _integer(row, "frame", where)
@@ -233,6 +242,11 @@ def read(folder: str | Path) -> DriveLog:
         if cam in files.setdefault(index, {}):
             raise DriveLogError(f"{where}: frame {index} of camera {cam!r} is listed twice")
         files[index][cam] = image
+        exposure = _number(row, EXPOSURE_COLUMN, where, optional=True) if EXPOSURE_COLUMN in row else None
+        if exposure is not None:
+            if not 0 < exposure <= 1:
+                raise DriveLogError(f"{where}: {EXPOSURE_COLUMN}: must be in (0, 1] s, got {row[EXPOSURE_COLUMN]!r}")
+            exposures.setdefault(index, {})[cam] = exposure
     order = sorted(times)
     for index in order:
         lacking = [c for c in rig.names if c not in files[index]]
@@ -255,7 +269,7 @@ def read(folder: str | Path) -> DriveLog:
         except ValueError as exc:
             raise DriveLogError(f"{where}: gnss: {exc}") from None
         sensors[index] = (_number(row, "speed_mps", where, True), _number(row, "yaw_rate_rps", where, True), gnss)
-    frames = [LoggedFrame(i, times[i], files[i], *sensors.get(i, (None, None, None))) for i in order]
+    frames = [LoggedFrame(i, times[i], files[i], *sensors.get(i, (None, None, None)), exposures.get(i)) for i in order]
     truth = None
     path = folder / "truth.csv"
     rows = _table(path, TRUTH_COLUMNS, required=False)

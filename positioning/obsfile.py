@@ -17,7 +17,8 @@ Conventions (the same as everywhere in ``positioning``):
   camera centre in the vehicle frame [m];
 - pixel (0, 0) is the centre of the top-left pixel; u column, v row; a camera's
   intrinsics are pinhole (``pixel`` is undistorted where its lens distorts, and then an
-  optional ``row_px`` gives the image row it was read at);
+  optional ``row_px`` gives the image row it was read at); an optional ``noise_px`` is
+  the std of a detection's centroid error [px] (the rig solver weighs it by that);
 - a detection at row v (``row_px``, else the pixel's) was seen at
   ``t_s + v * row_time_s`` (rolling shutter); the cameras are synchronised (one
   ``t_s`` per frame);
@@ -195,13 +196,16 @@ def _read_frame(r: _Reader, value, where: str, cameras: set[str]) -> Observation
     dw = _join(where, "detections")
     for k, det in enumerate(r.array(t["detections"], dw)):
         w = f"{dw}[{k}]"
-        dt = r.table(det, w, {"camera", "lamp_id", "pixel"}, {"camera", "lamp_id", "pixel", "row_px"})
+        dt = r.table(det, w, {"camera", "lamp_id", "pixel"}, {"camera", "lamp_id", "pixel", "row_px", "noise_px"})
         cam = r.string(dt["camera"], _join(w, "camera"))
         if cam not in cameras:
             r.fail(_join(w, "camera"), f"unknown camera {cam!r} (have {', '.join(sorted(cameras))})")
         lamp_id = r.integer(dt["lamp_id"], _join(w, "lamp_id"))
         u, v = r.vector(dt["pixel"], _join(w, "pixel"), 2)
-        dets.append(Detection(cam, lamp_id, (u, v), r.optional_number(dt, "row_px", w)))
+        noise = r.optional_number(dt, "noise_px", w)
+        if noise is not None and not noise > 0:
+            r.fail(_join(w, "noise_px"), f"must be > 0 [px], got {noise}")
+        dets.append(Detection(cam, lamp_id, (u, v), r.optional_number(dt, "row_px", w), noise))
     vec = {}
     for key in ("position_prior_m", "velocity_mps"):
         vec[key] = None if t.get(key) is None else tuple(float(x) for x in r.vector(t[key], _join(where, key), 3))
@@ -312,7 +316,8 @@ def obs_to_json(rig: Rig, lamps: LampMap, frames, setup: ReceiverSetup | None = 
                 f[key] = [float(x) for x in getattr(fr, key)]
         f["detections"] = [
             {"camera": d.camera, "lamp_id": int(d.lamp_id), "pixel": [float(d.pixel[0]), float(d.pixel[1])],
-             **({} if d.row_px is None else {"row_px": float(d.row_px)})}
+             **({} if d.row_px is None else {"row_px": float(d.row_px)}),
+             **({} if d.noise_px is None else {"noise_px": float(d.noise_px)})}
             for d in fr.detections
         ]
         out_frames.append(f)

@@ -83,6 +83,25 @@ _PER_FRAME = {"rig": ("compensation", "velocity", "speed_consider_fraction"), "d
 
 
 @dataclass(frozen=True)
+class CentroidNoise:
+    """A measured centroid noise: the std of a camera's blob-centroid error per axis [px]
+    at one exposure [s] (``camera`` empty: every camera's). Short exposures collect less
+    light than long ones and their far lamps' centroids are noisier, so a receiver whose
+    cameras change exposure weighs each detection by the noise of its frame's exposure
+    (``Detection.noise_px``)."""
+
+    exposure_s: float
+    px: float
+    camera: str = ""
+
+    def __post_init__(self) -> None:
+        if not (0 < self.exposure_s <= 1):
+            raise ValueError(f"exposure_s: must be in (0, 1] s, got {self.exposure_s}")
+        if not (0 < self.px < 100):
+            raise ValueError(f"px: must be in (0, 100) px, got {self.px}")
+
+
+@dataclass(frozen=True)
 class ReceiverConfig:
     """What the car runs (the scenario's ``[positioning]`` table; its sub-tables are the
     option records of each stage, with the stage's own defaults).
@@ -109,6 +128,10 @@ class ReceiverConfig:
     dlt : ``[positioning.dlt]``, the DLT solvers' (``positioning.dlt.DltOptions``;
         ``max_rms_px = inf`` there: no gate, as the paper reports every solve)
     poselib : ``[positioning.poselib]``, PoseLib's (``positioning.poselib_solver.PoseLibOptions``)
+    centroid_noise : measured centroid noises (``CentroidNoise``) by camera and exposure;
+        each detection carries the one of its camera nearest its frame's exposure (in
+        log exposure; an entry for the camera before one for every camera), and the rig
+        solver weighs it by that (empty: every detection at ``rig.pixel_noise_px``)
 
     ``compensation``, ``velocity`` and the speed's consider term are the receiver's per
     frame: a family's table that sets them is refused.
@@ -123,6 +146,15 @@ class ReceiverConfig:
     rig: RigOptions = RigOptions()
     dlt: DltOptions = DltOptions()
     poselib: PoseLibOptions = PoseLibOptions()
+    centroid_noise: tuple[CentroidNoise, ...] = ()
+
+    def noise_px(self, camera: str, exposure_s: float) -> float | None:
+        """The centroid noise [px] of ``camera`` at ``exposure_s`` [s] (``centroid_noise``;
+        None: no entry for it)."""
+        rows = [n for n in self.centroid_noise if n.camera == camera] or [n for n in self.centroid_noise if not n.camera]
+        if not rows:
+            return None
+        return min(rows, key=lambda n: abs(math.log(n.exposure_s / exposure_s))).px
 
     def __post_init__(self) -> None:
         try:
@@ -159,7 +191,8 @@ class BlobIdentifier(Protocol):
 
     def identify(self, t_s: float, images: dict, blobs: dict, pred: TrackState | None = None,
                  speed_mps: float | None = None, yaw_rate_rps: float | None = None,
-                 coarse: CoarsePose | None = None) -> tuple[list[Detection], list[BlobId]]: ...
+                 coarse: CoarsePose | None = None, readable: set | None = None
+                 ) -> tuple[list[Detection], list[BlobId]]: ...
 
 
 def make_identifier(rig: Rig, lamps: LampMap, scheme: IdScheme, sensors: SensorSpecs = SensorSpecs()) -> Identifier:
@@ -220,6 +253,9 @@ class Receiver:
                  tracking: TrackerParams = TrackerParams(), sensors: SensorSpecs = SensorSpecs(),
                  identifier: BlobIdentifier | None = None):
         check_tracking(config, tracking)
+        unknown = sorted({n.camera for n in config.centroid_noise if n.camera} - set(rig.names))
+        if unknown:
+            raise ValueError(f"centroid_noise: no camera {unknown[0]!r} in the rig (have {', '.join(rig.names)})")
         self.rig, self.lamps, self.config, self.sensors = rig, lamps, config, sensors
         self.tracker = Tracker(tracking, sensors) if tracking.enabled else None
         self.scheme = config.vlc or DEFAULT_SCHEME
@@ -291,16 +327,24 @@ class Receiver:
         return float(speed_mps), None
 
     def step(self, t_s: float, images: dict, speed_mps: float | None = None, yaw_rate_rps: float | None = None,
-             gnss: CoarsePose | None = None) -> ReceiverOutput:
+             gnss: CoarsePose | None = None, exposures_s: dict | None = None) -> ReceiverOutput:
         """Position one frame of the rig from its images: detect, demodulate, identify,
         solve with every configured solver, track.
 
-        t_s : the frame's time: the middle of row 0's exposure [s] (a blob centroid at
-            row v was seen at t_s + v * row_time)
+        t_s : the frame's time: the middle of row 0's exposure [s] in every camera (a
+            rig whose cameras expose differently is triggered so that their row 0s'
+            exposures share a middle; a blob centroid at row v was seen at
+            t_s + v * row_time)
         images : camera name -> uint8 frame (H, W) as the camera delivered it
         speed_mps : speedometer reading [m/s]; yaw_rate_rps : gyro reading [rad/s] (None: none)
         gnss : a coarse pose at ``t_s`` (a GNSS fix), or None: before a first fix it tells
             apart lamps that share a code
+        exposures_s : camera name -> the exposure of its frame [s], as the camera reports
+            it (a camera not named: its calibration's ``exposure_s``). A frame whose
+            exposure cannot show the IDs (``IdScheme.unreadable``: longer than a chip) is
+            neither demodulated nor decoded: its blobs get their IDs by association
+            through the map; each detection carries the centroid noise of its camera at
+            its exposure (``ReceiverConfig.centroid_noise``)
 
         Detection and demodulation work in the image as it is; where a lens distorts,
         the centroids are undistorted (``CameraIntrinsics.undistort``) before the
@@ -319,6 +363,8 @@ class Receiver:
             pred = None
         timing = {"detect": 0.0, "demodulate": 0.0}
         blobs = {}
+        exposures = {cam.name: float((exposures_s or {}).get(cam.name, cam.intrinsics.exposure_s)) for cam in self.rig}
+        readable = {name for name, e in exposures.items() if self.scheme.decodes and self.scheme.unreadable(e) is None}
         for cam in self.rig:
             image = images.get(cam.name)
             if image is None:
@@ -329,7 +375,7 @@ class Receiver:
             tic = time.perf_counter()
             found = self._detect(cam, image, pred).blobs
             timing["detect"] += (time.perf_counter() - tic) * 1e3
-            if self.scheme.decodes:  # centroids weighted by the lamp's coverage, not by its modulated light
+            if cam.name in readable:  # centroids weighted by the lamp's coverage, not by its modulated light
                 tic = time.perf_counter()
                 found = demodulate_blobs(image, found, cam.intrinsics.gamma)
                 timing["demodulate"] += (time.perf_counter() - tic) * 1e3
@@ -337,10 +383,14 @@ class Receiver:
         tic = time.perf_counter()
         ideal, rows = self._undistorted(blobs)
         speed = speed_mps if speed_mps is not None and math.isfinite(speed_mps) else None
-        detections, blob_ids = self.identifier.identify(t_s, images, ideal, pred, speed, yaw_rate_rps, gnss)
+        detections, blob_ids = self.identifier.identify(t_s, images, ideal, pred, speed, yaw_rate_rps, gnss,
+                                                        readable=readable)
         if rows:  # the image row each undistorted centroid was read at: its time
             detections = [dataclasses.replace(d, row_px=rows[d.camera][d.pixel]) if d.camera in rows else d
                           for d in detections]
+        if c.centroid_noise:  # each detection's centroid noise at its frame's exposure
+            noise = {name: c.noise_px(name, e) for name, e in exposures.items()}
+            detections = [dataclasses.replace(d, noise_px=noise.get(d.camera)) for d in detections]
         timing["identify"] = (time.perf_counter() - tic) * 1e3
         out = self.process(t_s, tuple(detections), speed_mps, yaw_rate_rps)
         out.timing_ms = {**timing, **out.timing_ms}

@@ -22,12 +22,16 @@ class Detection:
     row_px : the image row the centroid was read at [px], which gives its time (None:
         ``pixel[1]``, the same without lens distortion; with it, undistortion moves the
         pixel and not the instant the row was exposed)
+    noise_px : the std of this centroid's error [px] (the receiver's measured centroid
+        noise of its camera at the frame's exposure, ``[positioning] centroid_noise``); the
+        rig solver weighs each detection by it (None: the solver's ``pixel_noise_px``)
     """
 
     camera: str
     lamp_id: int
     pixel: tuple[float, float]
     row_px: float | None = None
+    noise_px: float | None = None
 
     @property
     def row(self) -> float:

@@ -250,6 +250,7 @@ class _Data:
     t_vc: np.ndarray  # (N, 3) camera centre in the vehicle frame [m]
     f: np.ndarray  # (N, 2) focal lengths [px]
     c: np.ndarray  # (N, 2) principal points [px]
+    w: np.ndarray  # (N,) weight of each observation's residual: pixel_noise_px / its noise_px (1: the solver's noise)
 
     def subset(self, idx) -> "_Data":
         return _Data(*(getattr(self, k)[idx] for k in self.__dataclass_fields__))
@@ -323,9 +324,10 @@ class _Model:
         return _Projection(R, speed, w, v, a, q, pc, pc[:, :2] / pc[:, 2:3])
 
     def residuals(self, pr: _Projection, d: _Data) -> np.ndarray:
-        """Residuals (2N,) [px] (predicted - observed) of the projection ``pr``; with a
+        """Residuals (2N,) [px] (predicted - observed, each observation's times its weight
+        ``d.w``: in units of the solver's pixel noise) of the projection ``pr``; with a
         speed prior one more, weight * (speed - speedometer)."""
-        r = (pinhole(pr.xy, 1.0, d.f, d.c) - d.uv).ravel()  # xy normalised: z = 1
+        r = ((pinhole(pr.xy, 1.0, d.f, d.c) - d.uv) * d.w[:, None]).ravel()  # xy normalised: z = 1
         if self.prior_weight > 0:
             r = np.append(r, self.prior_weight * (pr.speed - self.speed))
         return r
@@ -377,7 +379,7 @@ class _Model:
             zxq = G[:, :, 1] * q[:, None, 0] - G[:, :, 0] * q[:, None, 1]  # G (e_z x q)
             hzv = H[:, :, 1] * v[0] - H[:, :, 0] * v[1]  # H (e_z x v)
             J[:, :, k] = -dt[:, None] * zxq - (0.5 * dt**2)[:, None] * hzv
-        J = J.reshape(2 * n, -1)
+        J = (J * d.w[:, None, None]).reshape(2 * n, -1)
         if self.prior_weight > 0:
             prior_row = np.zeros((1, J.shape[1]))
             prior_row[0, 6] = self.prior_weight
@@ -412,8 +414,9 @@ class _Evaluations:
         return self.J
 
 
-def _gather(frame: ObservationFrame, rig: Rig, lamps: LampMap, compensate: bool):
-    """Observations of the frame whose camera is in the rig and whose lamp is in the map."""
+def _gather(frame: ObservationFrame, rig: Rig, lamps: LampMap, compensate: bool, pixel_noise_px: float = 1.0):
+    """Observations of the frame whose camera is in the rig and whose lamp is in the map,
+    each weighted by ``pixel_noise_px`` over its own ``Detection.noise_px``."""
     names = {cam.name: k for k, cam in enumerate(rig)}
     keep = [det for det in frame.detections if det.camera in names and lamps.has(det.lamp_id)]
     unknown_cams = sorted({det.camera for det in frame.detections if det.camera not in names})
@@ -428,7 +431,8 @@ def _gather(frame: ObservationFrame, rig: Rig, lamps: LampMap, compensate: bool)
     ra = rig.arrays
     dt = compensation.row_times_s([det.row for det in keep], ra.row_time_s[cam]) if compensate else np.zeros(n)
     X = lamps.position_of(ids) if n else np.zeros((0, 3))
-    return _Data(cam, ids, X, uv, dt, ra.R_cv[cam], ra.t_vc[cam], ra.f[cam], ra.c[cam]), ""
+    w = np.array([1.0 if det.noise_px is None else pixel_noise_px / det.noise_px for det in keep], dtype=float)
+    return _Data(cam, ids, X, uv, dt, ra.R_cv[cam], ra.t_vc[cam], ra.f[cam], ra.c[cam], w), ""
 
 
 def _vehicle_from_camera_pose(R_cw: np.ndarray, t_cw: np.ndarray, camera) -> tuple[np.ndarray, np.ndarray]:
@@ -554,7 +558,8 @@ class _RigProblem:
         self.grow_px = GROW_SCALE * self.tau
         # a surveyed map (map_std_m > 0): the pixel error each lamp's survey error allows
         # at 1 m depth, for the inlier gates (_msac) and the RMS gate (covariance)
-        self.map_px_m = (MAP_SIGMAS * d.f.max(axis=1) * options.map_std_m) if options.map_std_m > 0 else None
+        # (times each observation's weight: its residuals are in units of the solver's noise)
+        self.map_px_m = (MAP_SIGMAS * d.f.max(axis=1) * options.map_std_m * d.w) if options.map_std_m > 0 else None
 
     # --- building blocks ---------------------------------------------------------------
     def observations(self, idx: np.ndarray) -> _Data:
@@ -714,7 +719,7 @@ class _RigProblem:
         if o.focal_std_fraction > 0:
             cols.append((sub.f * pr.xy)[:, :, None])
             stds.append(o.focal_std_fraction)
-        E = np.concatenate(cols, axis=2)  # (N, 2, k): d pixel / d calibration error
+        E = np.concatenate(cols, axis=2) * sub.w[:, None, None]  # (N, 2, k): d weighted pixel / d calibration error
         Jn = J.reshape(n, 2, -1)
         out = np.zeros((J.shape[1], J.shape[1]))
         for c in np.unique(sub.cam):
@@ -751,13 +756,15 @@ class _RigProblem:
             Js, J = J[:, 6], np.delete(J, 6, axis=1)
         r_px, over = r[: 2 * len(z)], f"{len(idx)} observations"
         if o.map_std_m > 0:  # the gate on each residual scaled to pixel noise from its noise plus the map's there
-            sigma = np.hypot(o.pixel_noise_px, o.map_std_m * sub.f.max(axis=1) / np.where(z > 0, z, np.inf))
+            sigma = np.hypot(o.pixel_noise_px, sub.w * o.map_std_m * sub.f.max(axis=1) / np.where(z > 0, z, np.inf))
             r_px, over = r_px * np.repeat(o.pixel_noise_px / sigma, 2), over + " (scaled for the map's survey error)"
         rms = reprojection.gate(name, reprojection.Reprojection(z, r_px), o.max_rms_px, over)
         if isinstance(rms, SolveFailure):
             return rms
-        if o.map_std_m > 0:  # the fix reports the residuals as they are [px]
-            rms = math.sqrt(float(r[: 2 * len(z)] @ r[: 2 * len(z)]) / len(z))
+        weighted = bool(np.any(sub.w != 1.0))
+        if o.map_std_m > 0 or weighted:  # the fix reports the residuals as they are [px]
+            raw = r[: 2 * len(z)] / np.repeat(sub.w, 2) if weighted else r[: 2 * len(z)]
+            rms = math.sqrt(float(raw @ raw) / len(z))
         JtJ = J.T @ J
         try:
             cov = o.pixel_noise_px**2 * np.linalg.inv(JtJ)  # sigma^2 (J'J)^-1
@@ -855,7 +862,7 @@ def solve_rig(frame: ObservationFrame, rig: Rig, lamps: LampMap, options: RigOpt
     def fail(kind, reason):
         return SolveFailure(name, kind, reason)
 
-    d, why = _gather(frame, rig, lamps, o.compensation)
+    d, why = _gather(frame, rig, lamps, o.compensation, o.pixel_noise_px)
     if d is None:
         return fail("unsupported", why)
     motion = _motion(frame, o)

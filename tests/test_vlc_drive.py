@@ -192,7 +192,7 @@ def test_identify_and_process_get_the_same_stamp_of_a_jittered_frame(monkeypatch
     seen = {"identify": [], "process": []}
     for owner, name in ((d.receiver.identifier, "identify"), (d.receiver, "process")):
         real = getattr(owner, name)
-        monkeypatch.setattr(owner, name, lambda t, *a, _real=real, _name=name: seen[_name].append(t) or _real(t, *a))
+        monkeypatch.setattr(owner, name, lambda t, *a, _real=real, _name=name, **kw: seen[_name].append(t) or _real(t, *a, **kw))
     for k in range(6):
         d.step(k)
     assert len(seen["process"]) == 6 and seen["identify"] == seen["process"]

@@ -45,6 +45,7 @@ renderer asks only for the instants it needs, the reference for all of them).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -628,18 +629,39 @@ def render_camera(scenario, camera: RigCamera, trajectory: Trajectory, t_frame_s
 
 class RigRenderer:
     """Every rig camera's renderer, built once per drive (``scenario.render.renderer``:
-    "fast", or "reference" for the literal Algorithm 1)."""
+    "fast", or "reference" for the literal Algorithm 1): one per camera and entry of its
+    exposure schedule (``Scenario.exposure_settings``), each with that exposure and ISO."""
 
     def __init__(self, scenario, lamps: LampMap | None = None, rig: Rig | None = None, car_lights=None):
         """``lamps``, ``rig``: the scenario's, if its drive built them already; ``car_lights``:
         the other vehicles' lights (``drive_sim.world.car_lights.CarLights``), or None."""
         lamps = scenario.lamp_map() if lamps is None else lamps
+        self.scenario = scenario
         self.rig = scenario.rig_model() if rig is None else rig
-        self.cameras = tuple(CameraRenderer.for_scenario(scenario, cam, lamps, car_lights) for cam in self.rig)
+        self.schedules = {cam.name: tuple(
+            CameraRenderer.for_scenario(scenario, _exposed(cam, e), lamps, car_lights)
+            for e in scenario.exposure_settings[cam.name]) for cam in self.rig}
+        self.cameras = tuple(s[0] for s in self.schedules.values())  # each camera's first setting
 
     def render(self, trajectory: Trajectory, t_frame_s: float, frame_index: int = 0, waveforms: dict | None = None) -> dict[str, np.ndarray]:
-        """Every camera's frame {name: uint8 (H, W)} (arguments as ``CameraRenderer.render``)."""
-        return {r.camera.name: r.render(trajectory, t_frame_s, frame_index, waveforms) for r in self.cameras}
+        """Every camera's frame {name: uint8 (H, W)}: frame ``frame_index`` of its schedule,
+        started at ``t_frame_s`` plus its trigger delay (``Scenario.start_offset_s``: every
+        camera's row 0 exposed around one instant); arguments as ``CameraRenderer.render``."""
+        sc, k = self.scenario, frame_index
+        out = {}
+        for name, renderers in self.schedules.items():
+            r = renderers[k % len(renderers)]
+            out[name] = r.render(trajectory, t_frame_s + sc.start_offset_s(name, k), k, waveforms)
+        return out
+
+
+def _exposed(camera: RigCamera, setting) -> RigCamera:
+    """``camera`` with the exposure and ISO of one schedule entry (the camera itself if it has them)."""
+    intr = camera.intrinsics
+    if (intr.exposure_s, intr.iso) == (setting.exposure_s, setting.iso):
+        return camera
+    return dataclasses.replace(camera, intrinsics=dataclasses.replace(intr, exposure_s=setting.exposure_s,
+                                                                      iso=setting.iso))
 
 
 def render_rig(scenario, trajectory: Trajectory, t_frame_s: float, frame_index: int = 0, lamps: LampMap | None = None,
@@ -650,11 +672,13 @@ def render_rig(scenario, trajectory: Trajectory, t_frame_s: float, frame_index: 
 
 def visible_truth(scenario, camera: RigCamera, trajectory: Trajectory, t_frame_s: float, lamps: LampMap | None = None) -> list[LampTruth]:
     """Lamps whose centre is in the image and in front of the camera, with their
-    rolling-shutter projected centre (row 0 seen at t_frame + exposure / 2)."""
+    rolling-shutter projected centre (row 0 seen at the frame's time, ``Scenario.frame_time_s``;
+    ``scenario`` None: a camera on its own, row 0 seen at t_frame + its exposure / 2)."""
     lamps = scenario.lamp_map() if lamps is None else lamps
     if len(lamps) == 0:
         return []
-    uv, t_seen = project_rolling(camera, trajectory, lamps.positions_m, frame_time_s(t_frame_s, camera.intrinsics.exposure_s))
+    t_s = frame_time_s(t_frame_s, camera.intrinsics.exposure_s) if scenario is None else scenario.frame_time_s(t_frame_s)
+    uv, t_seen = project_rolling(camera, trajectory, lamps.positions_m, t_s)
     ok = camera.intrinsics.in_image(uv)
     return [LampTruth(int(lamps.ids[i]), (float(uv[i, 0]), float(uv[i, 1])), float(t_seen[i])) for i in np.flatnonzero(ok)]
 
@@ -695,13 +719,13 @@ def write_frames(sc, at_s: float, out_dir) -> Path:
     def car_lights_seen(cam):
         if lights is None:
             return []
-        ids, uv, t = lights.visible(cam, traj, frame_time_s(float(at_s), cam.intrinsics.exposure_s))
+        ids, uv, t = lights.visible(cam, traj, sc.frame_time_s(float(at_s)))
         return [{"id": int(i), "kind": KINDS[int(lights.kind[i])], "centre_px": [float(p[0]), float(p[1])],
                  "t_seen_s": float(ts)} for i, p, ts in zip(ids, uv, t)]
     truth = {
         "scenario": sc.name,
         "t_frame_s": float(at_s),
-        "t_s": frame_time_s(float(at_s), rig.cameras[0].intrinsics.exposure_s),
+        "t_s": sc.frame_time_s(float(at_s)),
         "cameras": {
             cam.name: {
                 "resolution_px": [cam.intrinsics.width, cam.intrinsics.height],

@@ -66,7 +66,7 @@ class TruthIds:
     def see(self, truth_pixels: dict[str, dict[int, tuple[float, float]]]) -> None:
         self.truth_pixels = truth_pixels
 
-    def identify(self, t_s, images, blobs, pred=None, speed_mps=None, yaw_rate_rps=None, coarse=None):
+    def identify(self, t_s, images, blobs, pred=None, speed_mps=None, yaw_rate_rps=None, coarse=None, readable=None):
         detections: list[Detection] = []
         for camera, camera_blobs in blobs.items():
             labelled, notes = truth_ids(camera, camera_blobs, self.truth_pixels.get(camera, {}))

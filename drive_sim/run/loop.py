@@ -3,10 +3,12 @@ to the receiver (``positioning.receiver.Receiver.step``: detect, demodulate, ide
 solve, track), score its answer against truth, record.
 
 A run is a pure function of (scenario, seed): same scenario file, same numbers.
-Time convention: frame k starts (row 0 starts exposing) at ``t_frame = k * interval``;
-the receiver's time of the frame is ``t_s = t_frame + exposure/2`` (the middle of row
-0's exposure, so a blob centroid at row v was seen at ``t_s + v * row_time``); fixes
-and truth are compared at ``t_s``.
+Time convention: frame k starts at ``t_frame = k * interval``; the receiver's time of
+the frame is ``t_s = t_frame + E_max/2`` (``Scenario.frame_time_s``: the middle of row
+0's exposure in every camera, E_max the longest exposure of the rig's schedules, a
+shorter exposure triggered later by half the difference; with one exposure
+``t_frame + exposure/2``), so a blob centroid at row v was seen at ``t_s + v * row_time``;
+fixes and truth are compared at ``t_s``.
 """
 
 from __future__ import annotations
@@ -33,7 +35,6 @@ from drive_sim.run.scoring import STAGES, ErrorStats, Scores
 from drive_sim.run.sensors import Sensors
 from drive_sim.run.step import StepResult
 from drive_sim.world.road import build_world, frame_times
-from positioning.camera import frame_time_s
 from positioning.obsfile import write_json_atomic, write_obs
 from positioning.receiver import Receiver
 from positioning.records import Fix
@@ -209,7 +210,7 @@ class Drive:
         sc = self.scenario
         traj = self.world.trajectory
         t_frame = float(self.times[k])
-        t_s = frame_time_s(t_frame, sc.camera.exposure_s)
+        t_s = sc.frame_time_s(t_frame)
         truth = traj.state(t_s)
         step = StepResult(index=k, t_s=t_s, truth=truth)
         faults = self.faults
@@ -228,9 +229,8 @@ class Drive:
         # --- render (and the lamps' true pixels: to score the receiver, and the oracle's labels)
         step.images, step.truth_pixels, step.timing_ms["render"] = rendered or self.render_frame(k)
         if self.car_lights is not None:  # truth: where each camera sees the car lights (to score and record)
-            row0 = frame_time_s(t_frame, sc.camera.exposure_s)
             for cam in self.rig:
-                ids, uv, _ = self.car_lights.visible(cam, traj, row0)
+                ids, uv, _ = self.car_lights.visible(cam, traj, t_s)
                 step.car_light_pixels[cam.name] = {int(i): (float(p[0]), float(p[1])) for i, p in zip(ids, uv)}
             step.car_lights_m, step.car_light_kinds = self.car_lights.centres_at([t_s])[0], self.car_lights.kind
         for name in blind:  # a blind camera delivers a black frame
@@ -244,7 +244,8 @@ class Drive:
         else:
             self.oracle.see(step.truth_pixels)
         tic = time.perf_counter()
-        out = self.receiver.step(t_stamp, step.images, step.speedometer_mps, step.gyro_rps, step.gnss)
+        step.exposures_s = sc.exposures_s(k)  # what each camera reports with its frame
+        out = self.receiver.step(t_stamp, step.images, step.speedometer_mps, step.gyro_rps, step.gnss, step.exposures_s)
         step.timing_ms["receiver"] = (time.perf_counter() - tic) * 1e3
         if self.oracle is not None:
             step.messages += self.oracle.messages
@@ -294,7 +295,7 @@ class Drive:
         from positioning.drivelog import TruthRow
 
         t_stamp = step.observation.t_s
-        writer.frame(step.index, t_stamp, step.images, step.speedometer_mps, step.gyro_rps, step.gnss)
+        writer.frame(step.index, t_stamp, step.images, step.speedometer_mps, step.gyro_rps, step.gnss, step.exposures_s)
         at_stamp = step.truth if t_stamp == step.t_s else self.world.trajectory.state(t_stamp)
         writer.truth(step.index, TruthRow(step.t_s, step.truth.position_m, step.truth.heading_rad, step.truth.speed_mps,
                                           step.truth.yaw_rate_rps, at_stamp.position_m))
@@ -304,7 +305,7 @@ class Drive:
         out = {"scenario": self.scenario.name, "seed": self.scenario.seed,
                **acc.summary(self.scenario.positioning.solvers, self.receiver.tracker is not None).to_json(),
                "speedometer_bias_fraction": self.sensors.speed_bias_fraction}
-        out["ids"] = self.ids.metrics(self.acc, frame_time_s(self.times[0], self.scenario.camera.exposure_s),
+        out["ids"] = self.ids.metrics(self.acc, self.scenario.frame_time_s(float(self.times[0])),
                                       self.receiver.identifier if self.decode else None, self.scenario.gnss.enabled)
         if self.scenario.faults.any:
             out["faults"] = self._fault_metrics(list(out["solvers"]))

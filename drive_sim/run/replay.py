@@ -58,7 +58,7 @@ def replay(folder: str | Path, out_fixes: str | Path | None = None, rrd: str | P
         for fr in log.frames:
             tic = time.perf_counter()
             images = fr.images()
-            out = rx.step(fr.t_s, images, fr.speed_mps, fr.yaw_rate_rps, fr.gnss)
+            out = rx.step(fr.t_s, images, fr.speed_mps, fr.yaw_rate_rps, fr.gnss, fr.exposures_s)
             entries.append(fixes_entry(out))
             truth = None if log.truth is None else log.truth.get(fr.index)
             errors, nees = scores.score(fr.index, out, None if truth is None else truth.position_m,

@@ -22,6 +22,7 @@ class StepResult:
         (Rerun timeline ``sim_time``); fixes and truth refer to this instant
     truth : truth vehicle state at ``t_s`` (None: a replayed log without truth)
     images : camera name -> uint8 frame (H, W), full resolution
+    exposures_s : camera name -> the exposure of its frame [s] ([camera] exposure_schedule)
     blobs : camera name -> detected blobs (positioning.detect.Blob)
     detections : labelled detections handed to the solvers
     blob_ids : ids = "decode": what the receiver made of every blob (positioning.vlc.identify.BlobId)
@@ -49,6 +50,7 @@ class StepResult:
     t_s: float
     truth: VehicleState | None
     images: dict[str, np.ndarray] = field(default_factory=dict)
+    exposures_s: dict[str, float] = field(default_factory=dict)
     blobs: dict[str, list] = field(default_factory=dict)
     detections: tuple[Detection, ...] = ()
     blob_ids: list = field(default_factory=list)

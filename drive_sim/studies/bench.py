@@ -107,7 +107,6 @@ def _bench_drive(sc, warmup: int, n: int) -> dict:
     from drive_sim.camera import render
     from drive_sim.output.record import Recorder
     from positioning import solvers
-    from positioning.camera import frame_time_s
     from positioning.detect import detect, detect_tracked
     from positioning.vlc.stripes import demodulate_blobs
 
@@ -126,7 +125,7 @@ def _bench_drive(sc, warmup: int, n: int) -> dict:
         try:
             for k in range(min(warmup + n, len(d.times))):
                 timed = k >= warmup
-                t_s = frame_time_s(float(d.times[k]), sc.camera.exposure_s)
+                t_s = sc.frame_time_s(float(d.times[k]))
                 pred = rx.tracker.predict_state(t_s) if rx.tracker is not None else None
                 pred = pred if pred is not None and pred.initialised else None
                 st = d.step(k)

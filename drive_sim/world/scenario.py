@@ -9,6 +9,7 @@ and the key.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -352,6 +353,21 @@ class LightsConfig:
 
 
 @dataclass(frozen=True)
+class ExposureSetting:
+    """One frame's shutter in an exposure schedule."""
+
+    exposure_s: float = 0.05 / 2400  # exposure of each row [s]
+    iso: float = 2400.0  # ISO speed S
+
+    def validate(self, where: str) -> None:
+        _check(0 < self.exposure_s <= 1, f"{where}.exposure_s", "must be in (0, 1]")
+        _check(0 < self.iso <= 1e6, f"{where}.iso", "must be in (0, 1e6]")
+
+
+MAX_SCHEDULE = 64  # entries of an exposure schedule
+
+
+@dataclass(frozen=True)
 class CameraConfig:
     sensor_mm: tuple[float, float] = (36.0, 24.0)  # physical sensor size (w, h) [mm]
     resolution_px: tuple[int, int] = (3600, 2400)  # (w, h) [px]
@@ -370,6 +386,14 @@ class CameraConfig:
     timestamp_std_s: float = 0.0
     # lens distortion (k1, k2, p1, p2, k3), OpenCV's plumb_bob [-]; zeros = a pinhole lens
     distortion: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
+    # frame k is exposed by entry k mod n (exposure_s and iso then unused); empty: every
+    # frame at exposure_s and iso
+    exposure_schedule: tuple[ExposureSetting, ...] = ()
+
+    @property
+    def settings(self) -> tuple[ExposureSetting, ...]:
+        """The shutter of frame k is ``settings[k % len(settings)]``."""
+        return self.exposure_schedule or (ExposureSetting(self.exposure_s, self.iso),)
 
     def validate(self, where: str) -> None:
         _check(all(s > 0 for s in self.sensor_mm), f"{where}.sensor_mm", "must be > 0")
@@ -380,6 +404,10 @@ class CameraConfig:
         _check(self.iso > 0 and self.f_number > 0 and self.gamma > 0, where, "iso, f_number and gamma must be > 0")
         _check(0 <= self.timestamp_std_s <= 0.01, f"{where}.timestamp_std_s", "must be in [0, 0.01] s")
         _check(all(abs(k) <= 10 for k in self.distortion), f"{where}.distortion", "each coefficient must be in [-10, 10]")
+        _check(len(self.exposure_schedule) <= MAX_SCHEDULE, f"{where}.exposure_schedule",
+               f"at most {MAX_SCHEDULE} entries, got {len(self.exposure_schedule)}")
+        for k, e in enumerate(self.exposure_schedule):
+            e.validate(f"{where}.exposure_schedule[{k}]")
         intr = self.intrinsics()  # (every other key is valid by now)
         corner_sq = sum(((n - 1) / 2 / f) ** 2 for n, f in zip(intr.resolution_px, intr.focal_length_px))  # r^2 at a corner
         fold_sq = intr.max_radius_sq
@@ -387,25 +415,31 @@ class CameraConfig:
                f"the lens model folds back inside the image (at r = {math.sqrt(fold_sq):.3f}, the corner is at "
                f"{math.sqrt(corner_sq):.3f} focal lengths)")
 
-    def intrinsics(self) -> CameraIntrinsics:
+    def intrinsics(self, setting: ExposureSetting | None = None) -> CameraIntrinsics:
+        """The camera's calibration; its exposure and ISO those of ``setting`` (default:
+        the first of ``settings``)."""
+        e = setting or self.settings[0]
         return CameraIntrinsics.from_sensor(
-            self.sensor_mm, self.resolution_px, self.focal_length_mm, self.readout_time_s, self.exposure_s,
-            self.iso, self.f_number, self.gamma, self.distortion,
+            self.sensor_mm, self.resolution_px, self.focal_length_mm, self.readout_time_s, e.exposure_s,
+            e.iso, self.f_number, self.gamma, self.distortion,
         )
 
 
 # [camera] keys a [[rig]] entry may set for its own camera (``camera = { iso = 400.0 }``).
-# Not the shutter timing (exposure_s, readout_time_s): the rig's frames are synchronised
-# and the drive loop and the receiver time every frame of the rig at the middle of row
-# 0's exposure, one instant for all cameras. pose_deg stays the entry's own key.
-RIG_CAMERA_KEYS = ("sensor_mm", "resolution_px", "focal_length_mm", "iso", "f_number", "gamma")
+# Not the readout: the rig's frames are synchronised, every camera's row 0 exposed
+# around one instant (its middle: the frame's time; a camera of a shorter exposure is
+# triggered later by half the difference), so a frame's rows are timed alike in every
+# camera. pose_deg stays the entry's own key.
+RIG_CAMERA_KEYS = ("sensor_mm", "resolution_px", "focal_length_mm", "exposure_s", "iso", "f_number", "gamma",
+                   "exposure_schedule")
 
 CameraOverrides = dataclasses.make_dataclass(
     "CameraOverrides",
     [(f.name, f.type + " | None", field(default=None)) for f in dataclasses.fields(CameraConfig) if f.name in RIG_CAMERA_KEYS],
     frozen=True,
     namespace={"__module__": __name__, "__doc__": "A [[rig]] entry's own [camera] settings (None: the shared [camera] value).",
-               "changes": lambda self: {k: v for k, v in dataclasses.asdict(self).items() if v is not None}},
+               "changes": lambda self: {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
+                                        if getattr(self, f.name) is not None}},
 )
 
 
@@ -707,7 +741,7 @@ class Scenario:
         """How far the ego drives at most: its speed over the drive and the last frame's
         readout [m]."""
         d = self.drive
-        return d.max_speed_mps * (d.n_frames * d.frame_interval_s + self.camera.readout_time_s + self.camera.exposure_s)
+        return d.max_speed_mps * (d.n_frames * d.frame_interval_s + self.camera.readout_time_s + self.longest_exposure_s)
 
     def centreline(self) -> streets.Centreline:
         """The road's centre line ([road]; ``drive_sim.world.streets``)."""
@@ -744,15 +778,23 @@ class Scenario:
             _check(listen.decodes, f"{where}: positioning.ids",
                    f"'decode' (the default) reads the IDs the lamps broadcast, and [vlc] scheme = {listen.scheme!r} "
                    f"broadcasts none: set [vlc] scheme = 'manchester' or 'frame', or ids = 'truth' (the labelled oracle)")
-            exposure = self.camera.exposure_s
-            if listen.scheme == "frame":  # an exposure of a whole carrier period averages the square wave to 1/2
-                _check(exposure * (listen.carrier_hz + 0.5 * listen.frame_rate_hz) <= 0.35,
-                       f"{where}: positioning.ids",
-                       f"'decode' of the frame scheme needs an exposure of at most 0.35 carrier periods: "
-                       f"{exposure * 1e6:.3g} us against {listen.carrier_hz:g} Hz")
-            _check(listen.scheme == "frame" or exposure <= listen.chip_s, f"{where}: positioning.ids",
-                   f"'decode' needs stripes: an exposure of {exposure * 1e6:.3g} us averages chips of "
-                   f"{listen.chip_s * 1e6:.3g} us away (an exposure of about 3/4 chip shows them)")
+            # IDs are read where the stripes show (IdScheme.unreadable) and carried by
+            # association into the other frames and cameras: some exposure must read them
+            exposures = sorted({e.exposure_s for ss in self.exposure_settings.values() for e in ss})
+            why = listen.unreadable(exposures[0])
+            if why is not None:
+                need = "stripes" if listen.scheme != "frame" else "a short exposure"
+                raise ScenarioError(f"{where}: positioning.ids: 'decode' needs {need}: "
+                                    + (why if len(exposures) == 1 else f"the shortest exposure: {why}"))
+            # the frame scheme reads one flux sample per frame of every frame: a longer
+            # exposure between would break its bits
+            if listen.scheme == "frame" and listen.unreadable(exposures[-1]) is not None:
+                raise ScenarioError(f"{where}: positioning.ids: 'decode' of the frame scheme reads every frame, and "
+                                    f"{listen.unreadable(exposures[-1])} (an exposure schedule needs the Manchester scheme)")
+        names = {r.name for r in self.rig}
+        for k, n in enumerate(self.positioning.centroid_noise):
+            _check(not n.camera or n.camera in names, f"{where}: positioning.centroid_noise[{k}].camera",
+                   f"no camera {n.camera!r} (have {', '.join(sorted(names))})")
         self._check_carrier(where, "positioning.vlc", listen)
 
     def memory_estimate_bytes(self) -> int:
@@ -787,16 +829,23 @@ class Scenario:
         if d.sample_every_m is None and d.n_frames > 1:
             period = d.frame_interval_s
             for cam in rig:
-                intr = cam.intrinsics
-                # a rolling shutter reads one row at a time and row r of the next frame
-                # starts exposing once row r is read: the rows' reads must not overlap
-                # (period >= readout) and no row may expose two frames at once
-                # (period >= exposure); readout + exposure is not the limit
-                busy = max(intr.readout_time_s, intr.exposure_s)
-                what = "readout" if intr.readout_time_s >= intr.exposure_s else "exposure"
-                _check(period >= busy - 1e-12, f"{where}: drive.frame_rate_hz",
-                       f"a frame every {period * 1e3:.3g} ms is shorter than {cam.name}'s {what} "
-                       f"{busy * 1e3:.3g} ms: no rolling-shutter sensor delivers it (at most {1 / busy:.3g} Hz)")
+                readout = cam.intrinsics.readout_time_s
+                settings = self.exposure_settings[cam.name]
+                for k, e in enumerate(settings):
+                    # a rolling shutter reads one row at a time and row r of the next frame
+                    # starts exposing once row r is read: the rows' reads must not overlap
+                    # (period >= readout, and each row is read at the end of its exposure,
+                    # which the trigger centres: a longer exposure followed by a shorter
+                    # one reads half their difference earlier) and no row may expose two
+                    # frames at once (period >= exposure); readout + exposure is not the limit
+                    nxt = settings[(k + 1) % len(settings)].exposure_s
+                    read = readout + max(0.0, e.exposure_s - nxt) / 2
+                    busy = max(read, e.exposure_s)
+                    what = "readout" if read >= e.exposure_s else "exposure"
+                    what += "" if len(settings) == 1 else f" (exposure_schedule[{k}])"
+                    _check(period >= busy - 1e-12, f"{where}: drive.frame_rate_hz",
+                           f"a frame every {period * 1e3:.3g} ms is shorter than {cam.name}'s {what} "
+                           f"{busy * 1e3:.3g} ms: no rolling-shutter sensor delivers it (at most {1 / busy:.3g} Hz)")
         lamps = self.lamp_map()
         start, heading = self.start_pose()
         from positioning import geometry
@@ -806,6 +855,39 @@ class Scenario:
                        for cam in rig)
         _check(in_front, f"{where}: lights", "every lamp is behind every camera at the start of the drive: "
                                              "nothing to position from")
+
+    # --- the rig's shutter ------------------------------------------------------------
+    @functools.cached_property
+    def exposure_settings(self) -> dict[str, tuple[ExposureSetting, ...]]:
+        """Each camera's exposure schedule: frame k is exposed by entry k mod n
+        (``CameraConfig.settings``: one entry without a schedule)."""
+        return {r.name: r.camera_config(self.camera, r.name).settings for r in self.rig}
+
+    @functools.cached_property
+    def longest_exposure_s(self) -> float:
+        """The longest exposure of any camera in any frame [s]."""
+        return max(e.exposure_s for settings in self.exposure_settings.values() for e in settings)
+
+    def frame_time_s(self, t_frame_s: float) -> float:
+        """The time of the frame that starts at ``t_frame_s`` [s]: the middle of row 0's
+        exposure in every camera, t_frame + E_max / 2 (E_max: ``longest_exposure_s``).
+        The rig triggers a camera exposing E later by (E_max - E) / 2 (``start_offset_s``),
+        so every camera's rows are timed from the one instant; with one exposure this is
+        ``positioning.camera.frame_time_s``."""
+        return t_frame_s + self.longest_exposure_s / 2
+
+    def exposure_of(self, camera: str, k: int) -> ExposureSetting:
+        """The shutter of ``camera``'s frame ``k``."""
+        settings = self.exposure_settings[camera]
+        return settings[k % len(settings)]
+
+    def start_offset_s(self, camera: str, k: int) -> float:
+        """How long after the frame start ``camera`` starts exposing row 0 of frame ``k`` [s]."""
+        return (self.longest_exposure_s - self.exposure_of(camera, k).exposure_s) / 2
+
+    def exposures_s(self, k: int) -> dict[str, float]:
+        """Every camera's exposure of frame ``k`` [s] (what each camera reports with its frame)."""
+        return {name: self.exposure_of(name, k).exposure_s for name in self.exposure_settings}
 
     # --- the objects the simulator and the receiver share -------------------------
     def build(self) -> Built:

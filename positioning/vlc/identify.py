@@ -812,7 +812,7 @@ class Identifier:
 
     # --- one frame -------------------------------------------------------------------
     def identify(self, t_s: float, images: dict, blobs: dict, pred=None, speed_mps: float | None = None,
-                 yaw_rate_rps: float | None = None, coarse: CoarsePose | None = None
+                 yaw_rate_rps: float | None = None, coarse: CoarsePose | None = None, readable: set | None = None
                  ) -> tuple[list[Detection], list[BlobId]]:
         """Label the blobs of one rig frame.
 
@@ -823,6 +823,9 @@ class Identifier:
             first fix; None: none)
         coarse : a coarse pose at t_s (a GNSS fix) or None: before a pose, it tells apart
             the lamps of a code several lamps share
+        readable : the cameras whose frames can show the IDs at their exposure (None:
+            every camera); the others' blobs are tracked and associated, not sampled (a
+            long exposure averages the stripes away), and keep the IDs their tracks decoded
         Returns the detections for the solvers and what became of every blob.
         """
         if pred is not None:
@@ -830,7 +833,8 @@ class Identifier:
         else:
             motion = (float(speed_mps or 0.0), float(yaw_rate_rps or 0.0))
         # pass 1: track the blobs, sample them, decode the tracks
-        views = [self._track(cam, t_s, images[cam.name], list(blobs.get(cam.name, ())), pred, motion) for cam in self.rig]
+        views = [self._track(cam, t_s, images[cam.name], list(blobs.get(cam.name, ())), pred, motion,
+                             readable is None or cam.name in readable) for cam in self.rig]
         self._decode_tracks(views, coarse, motion[0])
         # pass 2, before a first fix: a pose from the decoded lamps alone, for the association
         if pred is None:
@@ -864,14 +868,20 @@ class Identifier:
                                      tr.confidence))
         return detections, report
 
-    def _track(self, cam: RigCamera, t_s: float, image: np.ndarray, blobs: list, pred, motion: tuple[float, float]
-               ) -> _CameraFrame:
-        """Pass 1 for one camera: its blobs' tracks (``_match``), sampled by the scheme."""
+    def _track(self, cam: RigCamera, t_s: float, image: np.ndarray, blobs: list, pred, motion: tuple[float, float],
+               readable: bool = True) -> _CameraFrame:
+        """Pass 1 for one camera: its blobs' tracks (``_match``), sampled by the scheme
+        where the frame can show the IDs (``readable``)."""
         pixels = np.array([b.pixel for b in blobs], float).reshape(-1, 2)
         sizes = np.array([max(b.rows[1] - b.rows[0], b.cols[1] - b.cols[0]) + 1 for b in blobs], float)
         predicted = self._predict(cam, pred)
         tracks = self._match(cam, t_s, pixels, sizes, predicted, motion)
-        samples = self.scheme.sample(self, cam, image, t_s, blobs, sizes, tracks, pred is not None)
+        if readable:
+            samples = self.scheme.sample(self, cam, image, t_s, blobs, sizes, tracks, pred is not None)
+        else:
+            samples = [_NO_SAMPLES] * len(blobs)
+            for tr in tracks:
+                tr.pending = False
         return _CameraFrame(cam, blobs, pixels, sizes, tracks, samples, predicted)
 
     def _decode_tracks(self, views: list[_CameraFrame], coarse: CoarsePose | None, speed_mps: float) -> None:

@@ -70,6 +70,22 @@ class IdScheme:
         """Whether lamps of this scheme broadcast an ID at all."""
         return self.scheme != "none"
 
+    def unreadable(self, exposure_s: float) -> str | None:
+        """Why a frame of this exposure [s] cannot show this scheme's IDs (None: it can):
+        Manchester stripes need an exposure of at most one chip (an exposure of about 3/4
+        chip shows them; a longer one averages the chips away); the frame scheme's square
+        wave needs at most 0.35 carrier periods (a whole period averages it to 1/2). A
+        receiver decodes only the frames that can show IDs and positions from all."""
+        if self.scheme == "frame":
+            if exposure_s * (self.carrier_hz + 0.5 * self.frame_rate_hz) > 0.35:
+                return (f"the frame scheme needs an exposure of at most 0.35 carrier periods: "
+                        f"{exposure_s * 1e6:.3g} us against {self.carrier_hz:g} Hz")
+            return None
+        if self.scheme == "manchester" and exposure_s > self.chip_s:
+            return (f"an exposure of {exposure_s * 1e6:.3g} us averages chips of {self.chip_s * 1e6:.3g} us away "
+                    "(an exposure of about 3/4 chip shows them)")
+        return None
+
     def frame_scheme(self) -> FrameScheme | None:
         """The frame-rate scheme's parameters, None unless ``scheme == "frame"``;
         ValueError without a frame rate."""
