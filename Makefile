@@ -3,8 +3,9 @@
 #   make test   creates .venv, installs the project, runs the test suite
 # Two more regenerate what docs/ shows:
 #   make docs     the default drive's pictures and figures (docs/drive.png, docs/*.metrics.json,
+#                 docs/schedules/ from drive-sim schedules,
 #                 docs/recording.png where Chromium is), docs/REPORT.md from the committed sweep
-#                 data, the generated figures of README.md and docs/*.md; about 2 minutes
+#                 data, the generated figures of README.md and docs/*.md; about 4 minutes
 #   make sweeps   every sweep of the paper's evaluation and beyond, full size, each publishing
 #                 its summary into docs/sweeps/NAME/, then docs/REPORT.md: hours on 2 cores
 #                 (an interrupted sweep resumes); `make sweeps QUICK=1`: the --quick versions
@@ -37,6 +38,8 @@ docs: $(STAMP)
 	$(BIN)/drive-sim run scenarios/default.toml --out recordings/default.rrd --metrics docs/default.metrics.json --quiet
 	cp recordings/default.png docs/drive.png
 	$(BIN)/drive-sim run docs/default_truth.toml --no-record --metrics docs/default_truth.metrics.json --quiet
+	$(BIN)/drive-sim run scenarios/exposure_schedule.toml --no-record --metrics docs/exposure_schedule.metrics.json --quiet
+	$(BIN)/drive-sim schedules --out docs/schedules --quiet > /dev/null
 	@# (a first Chromium start can settle before the recording is drawn: one more try)
 	@if command -v chromium >/dev/null && command -v chromedriver >/dev/null; then \
 		$(BIN)/python docs/screenshot.py recordings/default.rrd docs/recording.png || \

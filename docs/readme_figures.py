@@ -9,6 +9,10 @@ page:
 
 - ``default-drive`` (README.md): the default drive as ``make run`` drives it, from
   ``docs/default.metrics.json`` (``drive-sim run scenarios/default.toml --metrics ...``);
+- ``schedule-drive`` (README.md): the same drive with an exposure schedule, from
+  ``docs/exposure_schedule.metrics.json`` (``scenarios/exposure_schedule.toml``);
+- ``schedules`` (docs/schedules.md): ``drive-sim schedules``' table, from
+  ``docs/schedules/summary.csv``;
 - ``check`` (README.md): what ``drive-sim run scenarios/default.toml --check`` prints
   for that drive, its ``[[check]]`` bounds evaluated on the same file;
 - ``ids`` (docs/vlc.md): decoded IDs against the truth oracle on that drive, from
@@ -31,7 +35,7 @@ from pathlib import Path
 
 DOCS = Path(__file__).resolve().parent
 README = DOCS.parent / "README.md"
-PAGES = (README, DOCS / "vlc.md", DOCS / "results.md")  # the pages with generated blocks
+PAGES = (README, DOCS / "vlc.md", DOCS / "results.md", DOCS / "schedules.md")  # the pages with generated blocks
 BLOCK = re.compile(r"(<!-- generated: (?P<name>[\w-]+)[^>]*-->\n)(?P<body>.*?)(<!-- end generated -->)", re.S)
 
 
@@ -43,9 +47,9 @@ def _cm(x) -> str:
     return "–" if x is None else f"{100 * x:.2f}"
 
 
-def default_drive() -> str:
-    m = _metrics("default.metrics.json")
-    lines = [f"`drive-sim run scenarios/default.toml --metrics docs/default.metrics.json`: {m['frames']} frames, "
+def default_drive(scenario: str = "default") -> str:
+    m = _metrics(f"{scenario}.metrics.json")
+    lines = [f"`drive-sim run scenarios/{scenario}.toml --metrics docs/{scenario}.metrics.json`: {m['frames']} frames, "
              f"seed {m['seed']}, speedometer bias {100 * m['speedometer_bias_fraction']:+.0f} %; errors are the 3D "
              "distance between the fix and the true vehicle origin at the frame's time.", "",
              "| solver | fix rate | mean | p95 | max | mean abs x / y / z | failures |", "|---|---|---|---|---|---|---|"]
@@ -93,7 +97,28 @@ def report() -> str:
     return sweep_report.headline(sweep.SWEEPS, DOCS / "sweeps")
 
 
-MAKERS = {"default-drive": default_drive, "check": check, "ids": ids, "report": report}
+def schedule_drive() -> str:
+    return default_drive("exposure_schedule")
+
+
+def schedules() -> str:
+    import csv
+
+    sys.path.insert(0, str(DOCS.parent))
+    from drive_sim.studies.schedules import table
+
+    def value(k, v):
+        if k == "phase":
+            return v
+        return None if v == "" else (int(v) if k in ("share", "frames") else float(v))
+
+    with open(DOCS / "schedules" / "summary.csv", encoding="utf-8") as f:
+        rows = [{k: value(k, v) for k, v in r.items()} for r in csv.DictReader(f)]
+    return table(rows) + "\n"
+
+
+MAKERS = {"default-drive": default_drive, "schedule-drive": schedule_drive, "check": check, "ids": ids,
+          "report": report, "schedules": schedules}
 
 
 def render(text: str) -> str:

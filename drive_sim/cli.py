@@ -233,6 +233,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="write the figures as JSON here (default: none written)")
     p.set_defaults(func=_cmd_bench, outputs=("--json",))
 
+    p = command("schedules", help="exposure schedules: rig and Kalman p95 and first-fix time against the share of "
+                                  "short (ID-reading) frames (CSV, PNG, a Markdown table)")
+    p.add_argument("--scenario", default=None,
+                   help="the base scenario (default: scenarios/exposure_schedule.toml); its rig's schedules are replaced")
+    p.add_argument("--quick", action="store_true", help="1 in 1 and 1 in 2 only, 12 frames each (a smoke run)")
+    p.add_argument("--out", default=None, help="output directory: summary.csv, meta.json, schedules.png (default: none written)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_schedules, output_dirs=("--out",))
+
     p = command("compare", help="solvers side by side (default rig vs PoseLib) on the same projected observations")
     p.add_argument("--frames", type=_positive_int, default=200, help="frames compared")
     p.add_argument("--seed", type=int, default=0, help="seed of the projected observations")
@@ -528,6 +537,16 @@ def _cmd_bench(args) -> int:
         print(bench_table(results))
     if args.json:
         write_json_atomic(args.json, results)
+    return 0
+
+
+def _cmd_schedules(args) -> int:
+    from drive_sim.studies import schedules
+
+    rows = schedules.run_schedules(args.scenario, args.out, args.quick, progress=not args.quiet)
+    print(schedules.table(rows))
+    if args.out:
+        print(f"summary: {args.out}/summary.csv, plot: {args.out}/schedules.png")
     return 0
 
 
