@@ -161,3 +161,20 @@ def test_a_speed_change_brakes_the_ego_from_100_toward_60_kmh():
     assert v0 - v[np.isclose(t, at_s + 1.0)][0] == pytest.approx(IDMVehicle.ACC_MAX * 1.0, rel=0.02)
     # toward 60 km/h, not through it: above 59.9 km/h throughout, within 0.5 km/h 3.9 s after
     assert after.min() > v1 - 0.1 / 3.6 and v[-1] - v1 < 0.5 / 3.6
+
+
+def test_a_speed_change_with_a_rate_brakes_at_that_rate():
+    """rate_mps2 ramps the cruise target: the speed loop (time constant 0.6 s) follows a
+    ramp of 3 m/s^2 with a lag, so the ego brakes at 3 m/s^2 once the lag has built up
+    (2 s after the command) until the ramp ends, never harder; 100 -> 60 km/h at 3 m/s^2
+    is 3.7 s of ramp (measured: 3.00 m/s^2 from 1.5 s on, at most 3.01)."""
+    at_s, v0, v1, rate = 1.0, 100.0 / 3.6, 60.0 / 3.6, 3.0
+    world = build_world(_scenario(speed_kmh=100.0, frames=81,
+                                  speed_changes=[{"at_s": at_s, "speed_kmh": 60.0, "rate_mps2": rate}]))
+    t = np.arange(0.0, 8.0, 0.1)
+    v = np.linalg.norm(world.trajectory.velocity(t)[0], axis=1)
+    decel = -np.diff(v) / 0.1
+    assert decel.max() <= rate + 0.05  # never harder than the rate asked for (the cap is 6)
+    steady = (t[1:] > at_s + 2.0) & (t[1:] < at_s + (v0 - v1) / rate)  # the lag built up, the ramp not over
+    np.testing.assert_allclose(decel[steady], rate, atol=0.1)
+    assert abs(v[-1] - v1) < 0.5 / 3.6 and v.min() > v1 - 0.1 / 3.6  # at 60 km/h in the end, not through it

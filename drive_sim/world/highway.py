@@ -429,6 +429,7 @@ def simulate(scenario: Scenario) -> HighwayRun:
     # [drive] speed_changes: a new cruise target; highway-env's speed loop (KP_A, clipped
     # at ACC_MAX) and the adaptive cruise control brake or accelerate the ego to it
     speed_changes = sorted(d.speed_changes, key=lambda c: c.at_s)
+    ramp = None  # (goal [m/s], rate [m/s^2]) of a speed change with rate_mps2 > 0
     t = np.arange(n_steps + 1) * dt
     xy = np.zeros((n_steps + 1, 2))
     vel = np.zeros((n_steps + 1, 2))
@@ -445,7 +446,15 @@ def simulate(scenario: Scenario) -> HighwayRun:
         while changes and changes[0].at_s <= t[k] + 1e-9:
             ego.requested_lane = changes.pop(0).lane
         while speed_changes and speed_changes[0].at_s <= t[k] + 1e-9:
-            ego.target_speed = speed_changes.pop(0).speed_kmh / 3.6
+            command = speed_changes.pop(0)
+            if command.rate_mps2 > 0:  # the cruise target ramps to the new speed
+                ramp = (command.speed_kmh / 3.6, command.rate_mps2)
+            else:
+                ego.target_speed, ramp = command.speed_kmh / 3.6, None
+        if ramp is not None:
+            goal, rate = ramp
+            step = rate * dt
+            ego.target_speed = goal if abs(goal - ego.target_speed) <= step else ego.target_speed + math.copysign(step, goal - ego.target_speed)
         road.act()
         xy[k], head[k] = _rear_axle(ego), ego.heading
         vel[k], yaw[k] = _ego_rates(ego)

@@ -63,10 +63,14 @@ class LaneChange:
 class SpeedChange:
     at_s: float = 0.0  # time of the command [s]
     speed_kmh: float = 100.0  # the ego's new target speed [km/h] (highway-env brakes or accelerates to it)
+    # how fast the cruise target moves to speed_kmh [m/s^2]; 0: at once (highway-env's speed
+    # loop then brakes or accelerates at up to its 6 m/s^2 cap)
+    rate_mps2: float = 0.0
 
     def validate(self, where: str) -> None:
         _check(self.at_s >= 0, f"{where}.at_s", f"must be >= 0, got {self.at_s}")
         _check(0 <= self.speed_kmh <= 300, f"{where}.speed_kmh", f"must be in [0, 300], got {self.speed_kmh}")
+        _check(0 <= self.rate_mps2 <= 10, f"{where}.rate_mps2", f"must be in [0, 10] m/s^2 (0: at once), got {self.rate_mps2}")
 
 
 @dataclass(frozen=True)
