@@ -242,6 +242,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_schedules, output_dirs=("--out",))
 
+    p = command("consistency", help="the Kalman stage's NEES and NIS averaged over Monte-Carlo runs (seeds) at every "
+                                    "frame, against the chi^2 band for that many runs (CSV, JSON, PNG)")
+    p.add_argument("scenario", help="scenario TOML file")
+    p.add_argument("--runs", type=_positive_int, default=25, help="Monte-Carlo runs: seeds SEED .. SEED + RUNS - 1")
+    p.add_argument("--frames", type=_positive_int, default=None, help="frames of each run (default: the whole drive)")
+    p.add_argument("--workers", type=_positive_int, default=1, help="local worker processes")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="change a scenario key for every run (TOML value), e.g. positioning.rig.map_std_m=0; repeatable")
+    p.add_argument("--out", default=None, help="output directory: frames.csv, summary.json, consistency.png "
+                                               "(default: none written)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_consistency, output_dirs=("--out",), arguments={"set": "--set", "runs": "--runs"})
+
     p = command("compare", help="solvers side by side (default rig vs PoseLib) on the same projected observations")
     p.add_argument("--frames", type=_positive_int, default=200, help="frames compared")
     p.add_argument("--seed", type=int, default=0, help="seed of the projected observations")
@@ -547,6 +560,18 @@ def _cmd_schedules(args) -> int:
     print(schedules.table(rows))
     if args.out:
         print(f"summary: {args.out}/summary.csv, plot: {args.out}/schedules.png")
+    return 0
+
+
+def _cmd_consistency(args) -> int:
+    from drive_sim.studies import consistency
+
+    changes = consistency.parse_set(args.set)
+    summary = consistency.run_consistency(args.scenario, args.runs, args.frames, args.workers, changes, args.out,
+                                          progress=not args.quiet)
+    print(consistency.table(summary))
+    if args.out:
+        print(f"frames: {args.out}/frames.csv, summary: {args.out}/summary.json, plot: {args.out}/consistency.png")
     return 0
 
 
