@@ -106,6 +106,13 @@ class Fix:
         how the fix moves with that speed (a tracker that knows the speed better models it)
     speed_consider_std_mps : the speed std already added to ``covariance`` as a "consider"
         term, speed_consider_std^2 g g' with g = speed_sensitivity [m/s] (0: none)
+    map_sensitivity : lamp id -> d[position, rotation vector]/d (the lamp's map position)
+        (6, 3) [m/m, rad/m], A_L = (J'J)^-1 J_L' J_L,p: how the fix moves with each used
+        lamp's survey error (None: the map was taken as exact). A lamp's survey error
+        stays for the whole drive, so it moves every fix that uses it the same way; a
+        tracker that knows this models it (``positioning.tracking``)
+    map_consider_std_m : the survey std per axis already added to ``covariance`` as a
+        "consider" term, map_consider_std^2 sum_L A_L A_L' [m] (0: none)
     """
 
     solver: str
@@ -122,6 +129,8 @@ class Fix:
     speed_mps: float | None = None
     speed_sensitivity: np.ndarray | None = field(default=None, repr=False)
     speed_consider_std_mps: float = 0.0
+    map_sensitivity: dict[int, np.ndarray] | None = field(default=None, repr=False)
+    map_consider_std_m: float = 0.0
 
     @property
     def ok(self) -> bool:

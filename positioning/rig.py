@@ -589,7 +589,12 @@ class _RigProblem:
             res = dataclasses.replace(res, x=x0)
         o = self.o
         quadratic = o.loss == "huber" and res.converged and bool(np.all(np.abs(res.fun) <= o.f_scale_px))
-        if robust and o.loss != "linear" and not quadratic:
+        # a surveyed map (map_std_m > 0): plain least squares. The inliers were judged
+        # against each lamp's pixel noise plus its survey error's (the gates); a loss at
+        # f_scale_px, a pixel-noise scale, would take honest lamps 3-10 px off for
+        # outliers, and the fix would not move by its lamps' A_L (Fix.map_sensitivity) as
+        # its covariance and the tracker's lamp states assume
+        if robust and o.loss != "linear" and not quadratic and not o.map_std_m > 0:
             out = least_squares(ev.fun, res.x, jac=ev.jac, loss=o.loss, f_scale=o.f_scale_px, method="trf",
                                 x_scale="jac", max_nfev=max_nfev, ftol=1e-6, xtol=1e-9, gtol=1e-8)
             res = _LsqResult(out.x, ev.projection(out.x), ev.fun(out.x), out.status > 0, out.message, idx, plain=False)
@@ -774,6 +779,7 @@ class _RigProblem:
         if not s[0] <= MAX_CONDITION * s[-1] or not np.all(np.isfinite(cov)):  # condition number s1 / sP
             return SolveFailure(name, "degenerate", "the lamps seen do not determine the pose (ill-conditioned)")
         inv = cov / o.pixel_noise_px**2  # (J'J)^-1
+        map_sensitivity = None
         if o.map_std_m > 0:
             # each lamp's survey error e (std map_std_m per axis, the same in every camera
             # that sees it) moves the pixels by d pixel/d X = -d pixel/d p = -J_p on its
@@ -785,6 +791,9 @@ class _RigProblem:
             np.add.at(JtJp, lamp_of_row, Jr[:, :, None] * Jr[:, None, :3])  # J_L' J_L,p per lamp
             A = inv @ JtJp
             cov = cov + o.map_std_m**2 * np.einsum("lij,lkj->ik", A, A)
+            # per lamp (Fix.map_sensitivity): a tracker that keeps each lamp's error from
+            # frame to frame takes this term back out and models it
+            map_sensitivity = {int(i): np.asarray(a[:6], dtype=float) for i, a in zip(np.unique(sub.lamp_ids), A)}
         if o.mount_std_deg > 0 or o.focal_std_fraction > 0:
             cov = cov + self._calibration_consider(pr, sub, J[: 2 * len(z)], inv)
         dx_ds, consider_std = None, 0.0
@@ -809,6 +818,8 @@ class _RigProblem:
             speed_mps=float(h.speed_mps) if dx_ds is not None else None,
             speed_sensitivity=None if dx_ds is None else np.asarray(dx_ds[:6], dtype=float),
             speed_consider_std_mps=consider_std,
+            map_sensitivity=map_sensitivity,
+            map_consider_std_m=o.map_std_m if map_sensitivity is not None else 0.0,
         )
 
 
