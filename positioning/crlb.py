@@ -14,6 +14,16 @@ centroid noise measured on the rendered frames to get the bound in metres.
 It is a bound for noise only: a speedometer bias or a map error adds a bias no
 estimator removes, so the achieved RMSE over it (``RMSE / CRLB``) shows how much
 of the error is noise (near 1) and how much is something else (>> 1).
+
+With the rig solver's road prior (``RigOptions.road_prior_std``: the height, roll and
+pitch of the car known from the road plane) the bound takes the same three prior
+residuals: F = (J^T J + W^2) / sigma^2 with W the prior rows at weight sigma / std, the
+Bayesian information of Gaussian priors (Van Trees, *Detection, Estimation, and
+Modulation Theory* I, 1968, Sec. 2.4). It then no longer scales with sigma: it is
+computed at the given ``noise_px`` and still returned per px of it (times ``noise_px``:
+metres). It is finite for lamps on one line (a median row), which the prior makes
+determined. On a simulated flat road the prior's mean is the truth, so an estimator can
+do somewhat better than this bound (it is the bound for a prior that errs as its std).
 """
 
 from __future__ import annotations
@@ -33,6 +43,8 @@ def position_crlb(
     world_from_vehicle: np.ndarray,
     speed_mps: float,
     yaw_rate_rps: float = 0.0,
+    road_prior_std: tuple[float, float, float] | None = None,
+    noise_px: float = 1.0,
 ) -> float:
     """Root of the trace of the position CRLB per unit centroid noise [m/px].
 
@@ -44,6 +56,9 @@ def position_crlb(
     rig : calibrated cameras; lamps : the lamp map
     world_from_vehicle : array, shape (4, 4), the vehicle pose at ``frame.t_s``
     speed_mps : forward speed during the readout [m/s]; yaw_rate_rps : [rad/s]
+    road_prior_std : None, or the rig solver's road prior (z [m], roll [deg], pitch [deg])
+    noise_px : the centroid noise the prior is weighed against [px] (only with the prior:
+        without it the bound per px does not depend on it)
 
     Returns inf when the observations do not determine the pose (fewer than three
     lamps, collinear lamps: a singular Fisher matrix).
@@ -59,7 +74,10 @@ def position_crlb(
         raise ValueError(why)
     if len(np.unique(data.lamp_ids)) < 3:
         return float("inf")
-    model = rig_solver._Model("forward_speed", "gyro", float(speed_mps), None, float(yaw_rate_rps))
+    prior = None
+    if road_prior_std is not None:
+        prior = rig_solver.RigOptions(pixel_noise_px=float(noise_px), road_prior_std=tuple(road_prior_std)).road_prior_weights()
+    model = rig_solver._Model("forward_speed", "gyro", float(speed_mps), None, float(yaw_rate_rps), road_prior=prior)
     _, _, J = model.evaluate(model.pack(T[:3, 3], speed_mps, yaw_rate_rps), T[:3, :3], data, jac=True)
     JtJ = J.T @ J  # sigma^2 F
     if np.linalg.cond(JtJ) > rig_solver.MAX_CONDITION:

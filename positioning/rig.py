@@ -114,6 +114,11 @@ MAP_SIGMAS = 4.0
 # Lamps whose centred positions have s2 / s1 below this lie on one line (1 mm per metre):
 # the rotation about that line is not determined.
 COLLINEAR_TOL = 1e-3
+# With the road prior (RigOptions.road_prior_std): the two lamps of a RANSAC sample (or the
+# lamps of the initial pose) met on the road plane must lie this far apart [m] for their
+# 2D fit to give a heading (a 1 m error across 5 m is 0.2 rad; lamps on a median row stand
+# 60-80 m apart)
+ROAD_MIN_BASELINE_M = 5.0
 # P3P samples whose three lamps span a triangle smaller than this are skipped [m^2]:
 # near-collinear lamps make P3P degenerate (lamps of one row are exactly collinear).
 P3P_MIN_AREA_M2 = 1.0
@@ -165,6 +170,14 @@ class RigOptions:
         observations) [deg]
     focal_std_fraction : > 0 adds each camera's focal-length error, this relative std,
         to the covariance (consider) [-]
+    road_prior_std : None (default: off) or (z [m], roll [deg], pitch [deg]): the car is
+        on the road, so the height of the vehicle origin above the map's road plane
+        (z = 0: the map's z are heights above the road) and the body's roll and pitch
+        are known to these stds; each is one prior residual (``ROAD_PRIOR``), like the
+        speed prior, and lamps on one line (a median row) are then accepted: the prior
+        fixes the rotation about their line, the lamps x, y and heading. Without a frame
+        prior the pose starts from the lamps' rays met at their heights on that plane
+        (``_road_initial``), and RANSAC samples two lamps that way instead of P3P's three
     """
 
     compensation: bool = True
@@ -185,6 +198,7 @@ class RigOptions:
     map_std_m: float = 0.0
     mount_std_deg: float = 0.0
     focal_std_fraction: float = 0.0
+    road_prior_std: tuple[float, float, float] | None = None
 
     def __post_init__(self) -> None:
         for key, allowed in (("velocity", VELOCITY_MODES), ("yaw_rate", YAW_RATE_MODES), ("loss", LOSSES)):
@@ -207,6 +221,19 @@ class RigOptions:
             raise ValueError(f"mount_std_deg: must be in [0, 10) deg, got {self.mount_std_deg}")
         if not (0 <= self.focal_std_fraction < 0.5):
             raise ValueError(f"focal_std_fraction: must be in [0, 0.5), got {self.focal_std_fraction}")
+        if self.road_prior_std is not None:
+            if len(self.road_prior_std) != 3 or not all(0 < float(v) < 10 for v in self.road_prior_std):
+                raise ValueError("road_prior_std: must be [z_m, roll_deg, pitch_deg], each in (0, 10), "
+                                 f"got {list(self.road_prior_std)}")
+
+    def road_prior_weights(self) -> tuple[float, float, float] | None:
+        """The road prior's residual weights (z, roll, pitch) in pixel-noise equivalents:
+        pixel_noise_px / std (std in m, rad); None when the prior is off."""
+        if self.road_prior_std is None:
+            return None
+        z, roll, pitch = (float(v) for v in self.road_prior_std)
+        return (self.pixel_noise_px / z, self.pixel_noise_px / math.radians(roll),
+                self.pixel_noise_px / math.radians(pitch))
 
     @property
     def tau_px(self) -> float:
@@ -267,6 +294,7 @@ class _Projection(NamedTuple):
     q: np.ndarray  # (N, 3) shifted lamp minus p, world axes [m]
     pc: np.ndarray  # (N, 3) lamp in its camera's frame [m]
     xy: np.ndarray  # (N, 2) normalised image coordinates pc[:2] / pc[2]
+    p: np.ndarray | None = None  # (3,) vehicle position at t_s [m] (the road prior's height residual)
 
 
 class _Model:
@@ -277,7 +305,7 @@ class _Model:
     """
 
     def __init__(self, velocity: str, yaw_rate: str, speed_mps: float, v_world, yaw_rate_rps: float,
-                 speed_prior_weight: float = 0.0):
+                 speed_prior_weight: float = 0.0, road_prior: tuple[float, float, float] | None = None):
         self.velocity, self.yaw_rate = velocity, yaw_rate
         # speed_prior_weight > 0: the speed is an unknown with the speedometer as a prior,
         # residual weight * (speed - speedometer) [px-equivalent]
@@ -288,6 +316,10 @@ class _Model:
         self.v_world = None if v_world is None else np.asarray(v_world, dtype=float)
         self.omega = float(yaw_rate_rps)
         self.n_params = 6 + self.est_speed + self.est_yaw
+        # road_prior: the weights (z, roll, pitch) of the road prior's residuals (RigOptions.
+        # road_prior_weights): weight * (z - 0), weight * R[2, 0] (the body's right axis
+        # out of the road plane: sin roll), weight * R[2, 1] (its forward axis: sin pitch)
+        self.road_prior = None if road_prior is None else np.asarray(road_prior, dtype=float)
 
     def pack(self, p, speed, omega) -> np.ndarray:
         x = list(p) + [0.0, 0.0, 0.0]
@@ -321,7 +353,7 @@ class _Model:
         q = compensation.unrotate_yaw(D, a)  # Rz(-a) D: the shifted lamp minus p (Lemma 1)
         y = q @ R  # R^T q: vehicle frame
         pc = np.einsum("nij,nj->ni", d.R_cv, y - d.t_vc)  # camera frame
-        return _Projection(R, speed, w, v, a, q, pc, pc[:, :2] / pc[:, 2:3])
+        return _Projection(R, speed, w, v, a, q, pc, pc[:, :2] / pc[:, 2:3], p)
 
     def residuals(self, pr: _Projection, d: _Data) -> np.ndarray:
         """Residuals (2N,) [px] (predicted - observed, each observation's times its weight
@@ -330,6 +362,8 @@ class _Model:
         r = ((pinhole(pr.xy, 1.0, d.f, d.c) - d.uv) * d.w[:, None]).ravel()  # xy normalised: z = 1
         if self.prior_weight > 0:
             r = np.append(r, self.prior_weight * (pr.speed - self.speed))
+        if self.road_prior is not None:
+            r = np.append(r, self.road_prior * np.array([pr.p[2], pr.R[2, 0], pr.R[2, 1]]))
         return r
 
     def evaluate(self, x, R_ref, d: _Data, jac: bool = False):
@@ -341,7 +375,7 @@ class _Model:
 
     def jacobian(self, x, pr: _Projection, d: _Data) -> np.ndarray:
         """J = d r / d x (2N, P) at x, whose projection is ``pr`` (plus the prior's row)."""
-        R, speed, w, v, a, q, pc, xy = pr
+        R, speed, w, v, a, q, pc, xy = pr[:8]
         z = pc[:, 2]
         dt, n = d.dt, len(d.dt)
         J = np.empty((n, 2, self.n_params))
@@ -384,6 +418,15 @@ class _Model:
             prior_row = np.zeros((1, J.shape[1]))
             prior_row[0, 6] = self.prior_weight
             J = np.vstack([J, prior_row])
+        if self.road_prior is not None:
+            # R -> exp([J_l(phi) dphi]x) R moves column k by e x R[:, k]: its z by
+            # e . (R[:, k] x e_z) = e . (R[1, k], -R[0, k], 0)
+            rows = np.zeros((3, J.shape[1]))
+            rows[0, 2] = 1.0
+            for i, k in ((1, 0), (2, 1)):
+                g = np.array([R[1, k], -R[0, k], 0.0])
+                rows[i, 3:6] = g @ _left_jacobian(phi) if phi.any() else g
+            J = np.vstack([J, self.road_prior[:, None] * rows])
         return J
 
 
@@ -473,6 +516,38 @@ def _pnp_initial(d: _Data, rig: Rig, Xs: np.ndarray):
     if not ok:
         return None
     return _vehicle_from_camera_pose(cv2.Rodrigues(rvec)[0], tvec.ravel(), cam)
+
+
+def _road_initial(d: _Data, speed: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """The pose on the road plane (vehicle origin at z = 0, no roll or pitch) that puts
+    the observations' lamps where the map has them: each observation's ray met at its
+    lamp's height gives the lamp in the vehicle frame (moved on by ``speed`` over the
+    row time, the car's forward motion), and a 2D rigid fit (Kabsch; Arun et al. 1987) of
+    those points, one per lamp, to the map gives x, y and heading. Needs two lamps
+    ``ROAD_MIN_BASELINE_M`` apart; None otherwise (or a ray that does not rise to its lamp)."""
+    rays = np.concatenate([(d.uv - d.c) / d.f, np.ones((len(d.dt), 1))], axis=1)
+    rays = np.einsum("nji,nj->ni", d.R_cv, rays)  # vehicle frame: R_cv' ray
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = (d.X[:, 2] - d.t_vc[:, 2]) / rays[:, 2]
+    ok = np.isfinite(s) & (s > 0)
+    if not ok.any():
+        return None
+    P = d.t_vc[ok, :2] + s[ok, None] * rays[ok, :2]
+    P[:, 1] += speed * d.dt[ok]
+    ids, inv = np.unique(d.lamp_ids[ok], return_inverse=True)
+    if len(ids) < 2:
+        return None
+    counts = np.bincount(inv).astype(float)[:, None]
+    P = np.stack([np.bincount(inv, P[:, k]) for k in range(2)], axis=1) / counts
+    X = np.stack([np.bincount(inv, d.X[ok, k]) for k in range(2)], axis=1) / counts
+    if np.ptp(X, axis=0).max() < ROAD_MIN_BASELINE_M:
+        return None
+    pc, xc = P.mean(axis=0), X.mean(axis=0)
+    U, _, Vt = np.linalg.svd((P - pc).T @ (X - xc))  # X = Rz P + t
+    Rz = Vt.T @ np.diag([1.0, np.sign(np.linalg.det(Vt.T @ U.T))]) @ U.T
+    t = xc - Rz @ pc
+    R = geometry.rotation_z(math.atan2(Rz[1, 0], Rz[0, 0]))
+    return R, np.array([t[0], t[1], 0.0])
 
 
 def _p3p(obj: np.ndarray, uv: np.ndarray, camera):
@@ -614,8 +689,11 @@ class _RigProblem:
     def initialise(self, frame: ObservationFrame) -> _Hypothesis | None:
         """The frame's prior (position + heading), else PnP on the best camera (lamps
         shifted by Lemma 1 along the heading prior, if any); None if neither."""
+        road = None
         if frame.position_prior_m is not None and frame.heading_rad is not None:
             R, p = geometry.rotation_z(float(frame.heading_rad)), np.asarray(frame.position_prior_m, float)
+        elif self.o.road_prior_std is not None and (road := _road_initial(self.d, self.speed)) is not None:
+            R, p = road
         else:
             Xs = self.d.X
             if frame.heading_rad is not None:
@@ -643,13 +721,17 @@ class _RigProblem:
         return h
 
     def select(self) -> _Hypothesis | SolveFailure:
-        """RANSAC: P3P on three lamps of one camera (Lemma 1-aware), MSAC-scored with the
+        """RANSAC: P3P on three lamps of one camera (Lemma 1-aware; with the road prior the
+        road-plane fit of two lamps of any cameras, ``_road_initial``), MSAC-scored with the
         full rolling-shutter model on every camera, adaptive stop. Returns the best
         hypothesis with its inliers at ``tau_h`` (not refined), or a failure."""
         d, o = self.d, self.o
         rng = np.random.default_rng(o.seed)
         per_cam = [np.flatnonzero(d.cam == k) for k in range(len(self.rig))]
-        usable = [s for s in per_cam if len(np.unique(d.lamp_ids[s])) >= 3]
+        road = o.road_prior_std is not None
+        m = 2 if road else 3
+        # the road prior leaves x, y, heading: two lamps of any cameras are a sample
+        usable = [np.arange(self.n_obs)] if road else [s for s in per_cam if len(np.unique(d.lamp_ids[s])) >= 3]
         if not usable:
             return SolveFailure("", "too_few_lamps", "no camera sees 3 distinct lamps for a RANSAC hypothesis")
         weights = np.array([len(s) for s in usable], dtype=float)
@@ -659,14 +741,19 @@ class _RigProblem:
         while it < min(n_needed, o.max_ransac_iterations):
             it += 1
             sel = usable[rng.choice(len(usable), p=weights)]
-            pick = rng.choice(sel, size=3, replace=False)
-            if len(set(d.lamp_ids[pick].tolist())) < 3:
+            pick = rng.choice(sel, size=m, replace=False)
+            if len(set(d.lamp_ids[pick].tolist())) < m:
                 continue
-            (a0, a1, a2), (b0, b1, b2) = (d.X[pick[1:]] - d.X[pick[0]]).tolist()
-            if math.hypot(a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0) < P3P_MIN_AREA_M2:  # |a x b|
-                continue
-            camera = self.rig.cameras[int(d.cam[pick[0]])]
-            for R, p in _p3p_hypotheses(d.subset(pick), camera, self.model, self.speed, self.omega):
+            if road:
+                pose = _road_initial(d.subset(np.sort(pick)), self.speed)
+                hypotheses = [] if pose is None else [pose]
+            else:
+                (a0, a1, a2), (b0, b1, b2) = (d.X[pick[1:]] - d.X[pick[0]]).tolist()
+                if math.hypot(a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0) < P3P_MIN_AREA_M2:  # |a x b|
+                    continue
+                camera = self.rig.cameras[int(d.cam[pick[0]])]
+                hypotheses = _p3p_hypotheses(d.subset(pick), camera, self.model, self.speed, self.omega)
+            for R, p in hypotheses:
                 h = _Hypothesis(R, p, self.speed, self.omega)
                 e, cost = self.score(h, self.tau_h)
                 if cost < best_cost:
@@ -674,7 +761,7 @@ class _RigProblem:
                     h.inliers = e < self.tau_h
                     w = h.inliers.mean()  # adaptive stop
                     n_needed = 1 if w >= 1 else int(np.ceil(
-                        np.log(1 - RANSAC_CONFIDENCE) / np.log(min(1 - 1e-9, 1 - max(w, RANSAC_MIN_INLIER_RATIO) ** 3))))
+                        np.log(1 - RANSAC_CONFIDENCE) / np.log(min(1 - 1e-9, 1 - max(w, RANSAC_MIN_INLIER_RATIO) ** m))))
         if best is None:
             return SolveFailure("", "no_consensus", f"no RANSAC hypothesis in {it} samples")
         return best
@@ -752,7 +839,8 @@ class _RigProblem:
         # the sensitivity to the compensation speed it was given (below) needs d r / d speed:
         # the same residuals with the speed as one more unknown (column 6)
         with_ds = model.velocity == "forward_speed" and not model.est_speed and o.compensation
-        at = _Model("estimated", model.yaw_rate, h.speed_mps, None, h.yaw_rate_rps) if with_ds else model
+        at = _Model("estimated", model.yaw_rate, h.speed_mps, None, h.yaw_rate_rps,
+                    road_prior=model.road_prior) if with_ds else model
         x = at.pack(h.p, h.speed_mps, h.yaw_rate_rps)  # phi = 0: J is w.r.t. the left perturbation
         # the pose h was solved at, projected by its least squares (if on these observations)
         pr = h.result.pr if np.array_equal(h.result.idx, idx) else at.project(x, h.R, sub)
@@ -845,7 +933,7 @@ def _motion(frame: ObservationFrame, o: RigOptions) -> tuple[_Model, float, floa
     weight = 0.0
     if velocity == "forward_speed" and o.speed_std_fraction > 0 and speed > 0:
         weight = o.pixel_noise_px / (o.speed_std_fraction * speed)  # prior residual in px-equivalents
-    return _Model(velocity, yaw_rate, speed, v_world, omega, weight), speed, omega
+    return _Model(velocity, yaw_rate, speed, v_world, omega, weight, o.road_prior_weights()), speed, omega
 
 
 def solve_rig(frame: ObservationFrame, rig: Rig, lamps: LampMap, options: RigOptions = RigOptions(),
@@ -888,7 +976,7 @@ def solve_rig(frame: ObservationFrame, rig: Rig, lamps: LampMap, options: RigOpt
         return fail("too_few_lamps", f"{n_obs} observations of {n_lamps} known lamps (need >= {problem.n_min} of >= 3)")
     uniq = d.X[first]
     sv = np.linalg.svd(uniq - uniq.mean(axis=0), compute_uv=False)
-    if sv[1] < COLLINEAR_TOL * sv[0]:
+    if sv[1] < COLLINEAR_TOL * sv[0] and o.road_prior_std is None:  # the road prior fixes the rotation about the line
         return fail("degenerate", f"the {n_lamps} lamps seen are collinear: the rotation about their line is not determined")
 
     h0 = problem.initialise(frame)

@@ -263,6 +263,15 @@ def rolling_start(p, psi, vel, w, X: np.ndarray) -> tuple:
     return d, v, w, rot0
 
 
+def _heading_window(psi: np.ndarray, coarse: CoarsePose | None) -> np.ndarray:
+    """The searched headings ``psi`` [rad] a coarse pose allows: within COARSE_GATE_SIGMAS
+    of its heading std plus 5 deg of its heading (every one without a coarse pose)."""
+    if coarse is None:
+        return np.ones(len(psi), dtype=bool)
+    off = np.abs((psi - coarse.heading_rad + math.pi) % (2 * math.pi) - math.pi)
+    return off <= COARSE_GATE_SIGMAS * coarse.heading_std_rad + math.radians(5.0)
+
+
 def on_lamp_plane(camera: RigCamera, pixels: np.ndarray, height_m: float) -> np.ndarray:
     """Where the rays of pixels (N, 2) [px] meet the horizontal plane z = ``height_m``
     (vehicle frame) [m], (N, 3); NaN rows for rays that do not rise to it."""
@@ -679,7 +688,8 @@ class Identifier:
                 out.append((i, j))
         return out
 
-    def _bootstrap(self, t_s: float, views: list[_CameraFrame], motion: tuple[float, float]) -> _Prior | None:
+    def _bootstrap(self, t_s: float, views: list[_CameraFrame], motion: tuple[float, float],
+                   coarse: CoarsePose | None = None) -> _Prior | None:
         """A pose from the decoded blobs alone (no pose prior). Each blob's ray meets the
         horizontal plane of its lamp's mapped height (an undecoded blob: the map's median
         height; on a map of several heights, each candidate lamp's: ``_anchored_heights``),
@@ -693,7 +703,11 @@ class Identifier:
           in ``BOOTSTRAP_HEADING_STEP_RAD`` steps all round) that puts the most undecoded
           blobs within ``BOOTSTRAP_MATCH_M`` (+ 3 % of their range) of a mapped lamp, if at
           least ``BOOTSTRAP_MIN_MATCHES`` and no heading 5 deg away does as well; then the
-          rigid fit of the anchor and those matches.
+          rigid fit of the anchor and those matches. With a coarse pose (a GNSS course)
+          only the headings within ``COARSE_GATE_SIGMAS`` of its heading std (plus 5 deg)
+          are searched: on one row of lamps (a median-lit freeway, every lamp the same
+          height and spacing) the heading 180 deg round matches as many blobs (the car on
+          the other carriageway, facing the other way), and only the course tells them apart.
 
         None otherwise. Returned as a prediction with ``BOOTSTRAP_STD`` for the association
         gate, which then names the blobs and cross-checks the decoded ones."""
@@ -721,9 +735,9 @@ class Identifier:
             if len(Q) < BOOTSTRAP_MIN_MATCHES:
                 return None
             if self.height_span_m[0] < self.height_span_m[1]:
-                P, X = self._anchored_heights(P.mean(axis=0), X.mean(axis=0), rays, motion[0])
+                P, X = self._anchored_heights(P.mean(axis=0), X.mean(axis=0), rays, motion[0], coarse)
             else:
-                P, X = self._anchored(P.mean(axis=0), X.mean(axis=0), np.array(Q), np.array(rng_m))
+                P, X = self._anchored(P.mean(axis=0), X.mean(axis=0), np.array(Q), np.array(rng_m), coarse)
             if P is None:
                 return None
         if np.ptp(X, axis=0).max() < BOOTSTRAP_MIN_BASELINE_M:
@@ -747,7 +761,8 @@ class Identifier:
         return _Prior(np.array([t[0], t[1], 0.0]), heading, motion[0] * geometry.forward(heading), motion[0],
                       motion[1], cov)
 
-    def _anchored(self, p0: np.ndarray, x0: np.ndarray, Q: np.ndarray, rng_m: np.ndarray):
+    def _anchored(self, p0: np.ndarray, x0: np.ndarray, Q: np.ndarray, rng_m: np.ndarray,
+                  coarse: CoarsePose | None = None):
         """The heading search of ``_bootstrap`` around one decoded lamp (vehicle-frame
         point p0, map point x0): (vehicle points, map points) of the anchor and the blobs
         the best heading matches, or (None, None)."""
@@ -762,7 +777,7 @@ class Identifier:
         dist, idx = tree.query(np.stack([wx.ravel(), wy.ravel()], axis=1))
         tol = BOOTSTRAP_MATCH_M + 0.03 * rng_m
         ok = (dist.reshape(wx.shape) < tol[None, :])
-        counts = ok.sum(axis=1)
+        counts = np.where(_heading_window(psi, coarse), ok.sum(axis=1), 0)
         best = int(np.argmax(counts))
         far = np.abs((psi - psi[best] + math.pi) % (2 * math.pi) - math.pi) > math.radians(5.0)
         if counts[best] < BOOTSTRAP_MIN_MATCHES or counts[far].max(initial=0) >= counts[best]:
@@ -771,7 +786,8 @@ class Identifier:
         lamps_xy = self.lamps.positions_m[idx.reshape(wx.shape)[best][m], :2]
         return np.vstack([p0, Q[m]]), np.vstack([x0, lamps_xy])
 
-    def _anchored_heights(self, p0: np.ndarray, x0: np.ndarray, rays: list, speed_mps: float):
+    def _anchored_heights(self, p0: np.ndarray, x0: np.ndarray, rays: list, speed_mps: float,
+                          coarse: CoarsePose | None = None):
         """``_anchored`` on a map of several lamp heights: each undecoded blob's ray (camera,
         pixel) is met at the height of every lamp within reach of the anchor, and at each
         searched heading the blob matches the lamp its own-height point lands nearest
@@ -801,7 +817,7 @@ class Identifier:
         ratio = np.hypot(ex, ey) / tol[None]
         j = np.argmin(ratio, axis=2)  # (K, M): each blob's best lamp at each heading
         ok = np.take_along_axis(ratio, j[..., None], axis=2)[..., 0] < 1.0
-        counts = ok.sum(axis=1)
+        counts = np.where(_heading_window(psi, coarse), ok.sum(axis=1), 0)
         best = int(np.argmax(counts))
         away = np.abs((psi - psi[best] + math.pi) % (2 * math.pi) - math.pi) > math.radians(5.0)
         if counts[best] < BOOTSTRAP_MIN_MATCHES or counts[away].max(initial=0) >= counts[best]:
@@ -838,7 +854,7 @@ class Identifier:
         self._decode_tracks(views, coarse, motion[0])
         # pass 2, before a first fix: a pose from the decoded lamps alone, for the association
         if pred is None:
-            pred = self._bootstrap(t_s, views, motion)
+            pred = self._bootstrap(t_s, views, motion, coarse)
             if pred is not None:
                 views = [replace(v, predicted=self._predict(v.camera, pred)) for v in views]
         # pass 3: associate; the scheme's cross-check of the lamps the pose names
