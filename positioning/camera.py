@@ -319,6 +319,34 @@ class RigCamera:
         return self.intrinsics.project(geometry.apply(camera_from_world, points_world))
 
 
+def face_offset_px(camera: "RigCamera", world_from_vehicle: np.ndarray, corners_world: np.ndarray) -> np.ndarray:
+    """Where a uniformly lit face's blob centroid sits against the image of its centre:
+    the area centroid of each face's projected quad minus the projection of the face's
+    centre (pinhole, the vehicle at ``world_from_vehicle``), (N, 2) [px]; NaN where a
+    corner is behind the camera.
+
+    corners_world : (N, 4, 3) the faces' corners in order around each face [m]
+        (``positioning.lamps.LampMap.corners_m``)
+
+    A face seen obliquely is a trapezoid whose near edge is the longer: its area
+    centroid lies toward that edge, not at the image of its centre (about 0.08 px
+    toward the top of the image for the near lamps of a 1/2000 s frame on Table 1, which
+    the fix leans on most). Shoelace centroid of the four projected corners.
+    """
+    c = np.asarray(corners_world, float)
+    n = len(c)
+    q = camera.project_world(world_from_vehicle, c.reshape(-1, 3)).reshape(n, 4, 2)
+    centre = camera.project_world(world_from_vehicle, c.mean(axis=1))
+    x, y = q[..., 0], q[..., 1]
+    x1, y1 = np.roll(x, -1, axis=1), np.roll(y, -1, axis=1)
+    cross = x * y1 - x1 * y
+    area = cross.sum(axis=1) / 2
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cx = ((x + x1) * cross).sum(axis=1) / (6 * area)
+        cy = ((y + y1) * cross).sum(axis=1) / (6 * area)
+    return np.stack([cx, cy], axis=1) - centre
+
+
 class RigArrays(NamedTuple):
     """A rig's C cameras stacked, for the solvers' vectorised projections (``Rig.arrays``)."""
 

@@ -43,7 +43,8 @@ from typing import Protocol
 import numpy as np
 
 from positioning import solvers as solvers_mod
-from positioning.camera import Rig, RigCamera
+from positioning import geometry
+from positioning.camera import Rig, RigCamera, face_offset_px
 from positioning.detect import DetectOptions, detect, detect_tracked
 from positioning.dlt import DltOptions
 from positioning.poselib_solver import PoseLibOptions
@@ -128,6 +129,10 @@ class ReceiverConfig:
     dlt : ``[positioning.dlt]``, the DLT solvers' (``positioning.dlt.DltOptions``;
         ``max_rms_px = inf`` there: no gate, as the paper reports every solve)
     poselib : ``[positioning.poselib]``, PoseLib's (``positioning.poselib_solver.PoseLibOptions``)
+    face_centroid : move the detections whose centroid is the light's own (not
+        demodulated: constant lamps, or a frame too long to show stripes) by their face's
+        perspective offset at the predicted pose (``positioning.camera.face_offset_px``),
+        so that each is the image of its lamp's centre, as the solvers model it
     centroid_noise : measured centroid noises (``CentroidNoise``) by camera and exposure;
         each detection carries the one of its camera nearest its frame's exposure (in
         log exposure; an entry for the camera before one for every camera), and the rig
@@ -147,6 +152,7 @@ class ReceiverConfig:
     dlt: DltOptions = DltOptions()
     poselib: PoseLibOptions = PoseLibOptions()
     centroid_noise: tuple[CentroidNoise, ...] = ()
+    face_centroid: bool = False
 
     def noise_px(self, camera: str, exposure_s: float) -> float | None:
         """The centroid noise [px] of ``camera`` at ``exposure_s`` [s] (``centroid_noise``;
@@ -388,6 +394,8 @@ class Receiver:
         if rows:  # the image row each undistorted centroid was read at: its time
             detections = [dataclasses.replace(d, row_px=rows[d.camera][d.pixel]) if d.camera in rows else d
                           for d in detections]
+        if c.face_centroid:
+            detections = self._face_centred(detections, set(self.rig.names) - readable, pred)
         if c.centroid_noise:  # each detection's centroid noise at its frame's exposure
             noise = {name: c.noise_px(name, e) for name, e in exposures.items()}
             detections = [dataclasses.replace(d, noise_px=noise.get(d.camera)) for d in detections]
@@ -395,6 +403,26 @@ class Receiver:
         out = self.process(t_s, tuple(detections), speed_mps, yaw_rate_rps)
         out.timing_ms = {**timing, **out.timing_ms}
         out.blobs, out.blob_ids = blobs, blob_ids
+        return out
+
+    def _face_centred(self, detections: list, cameras: set, pred: TrackState | None) -> list:
+        """``detections`` of ``cameras`` moved by their faces' perspective offsets at the
+        predicted pose (the tracker's, else the last fix; none: unchanged)."""
+        pose = pred if pred is not None else self._last_fix
+        if pose is None or not cameras:
+            return detections
+        T = geometry.world_from_vehicle(np.asarray(pose.position_m, float), float(pose.heading_rad))
+        out = list(detections)
+        for cam in self.rig:
+            idx = [i for i, d in enumerate(out) if d.camera == cam.name and cam.name in cameras]
+            if not idx:
+                continue
+            off = face_offset_px(cam, T, self.lamps.corners_m()[self.lamps.index_of([out[i].lamp_id for i in idx])])
+            for i, o in zip(idx, off):
+                if np.isfinite(o).all():
+                    d = out[i]
+                    out[i] = dataclasses.replace(d, pixel=(d.pixel[0] - float(o[0]), d.pixel[1] - float(o[1])),
+                                                 row_px=d.row)  # the row keeps timing it
         return out
 
     def _detect(self, cam: RigCamera, image: np.ndarray, pred: TrackState | None):

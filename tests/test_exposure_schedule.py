@@ -175,3 +175,56 @@ def test_a_logged_drive_keeps_each_frames_exposure(tmp_path):
     log = read(tmp_path / "log")
     assert [f.exposures_s for f in log.frames] == [s.exposures_s(k) for k in range(3)]
 
+
+
+def test_a_face_parallel_to_the_image_has_no_offset_and_an_oblique_one_leans_to_its_near_edge():
+    """``face_offset_px``: a horizontal face seen by a camera looking straight up is
+    parallel to its image plane, imaged without perspective: offset 0 wherever it is.
+    Seen by a camera looking ahead (the default rig, pitched up 5 deg), the face above
+    and ahead is a trapezoid whose near edge is the longer, and its area centroid lies
+    toward that edge: down the image, toward the near edge's row, a fraction of a pixel."""
+    from positioning import geometry
+    from positioning.camera import CameraIntrinsics, RigCamera, face_offset_px
+
+    intr = CameraIntrinsics((3500.0, 3500.0), (1799.5, 1199.5), (3600, 2400), 0.0, 1e-3)
+    T = geometry.world_from_vehicle(np.zeros(3), 0.0)
+    h = 0.15  # a 30 cm face 7 m up (5.7 m above the camera)
+    square = np.array([[-h, -h, 7.0], [h, -h, 7.0], [h, h, 7.0], [-h, h, 7.0]])
+    up = RigCamera.mounted("up", intr, (0.0, 0.0, 1.3), (90.0, 0.0, 0.0))
+    for y in (0.0, 4.0):
+        assert np.abs(face_offset_px(up, T, (square + [0.0, y, 0.0])[None])[0]).max() < 1e-9
+    ahead = RigCamera.mounted("ahead", intr, (0.0, 0.0, 1.3), (5.0, 0.0, 0.0))
+    face = square + [0.0, 13.0, 0.0]  # 13 m ahead: the nearest lamp of a Table 1 frame
+    off = face_offset_px(ahead, T, face[None])[0]
+    v_centre, v_near = ahead.project_world(T, np.array([[0.0, 13.0, 7.0], [0.0, 13.0 - h, 7.0]]))[:, 1]
+    assert abs(off[0]) < 1e-9  # on the camera's axis: no sideways lean
+    assert 0.01 < off[1] * np.sign(v_near - v_centre) < 0.5  # toward the near edge, a fraction of a pixel
+
+
+def test_face_centroid_moves_only_the_frames_whose_centroid_is_the_lights_own():
+    """With face_centroid, a long (undemodulated) frame's detections move by their faces'
+    offsets at the predicted pose; a frame that shows stripes (demodulated) does not."""
+    from positioning.receiver import Receiver
+
+    s = sc.load(ROOT / "scenarios" / "exposure_schedule.toml").replace(drive__frames=6)
+    d = loop.Drive(s)
+    plain = loop.build_receiver(d.built)
+    assert d.receiver.config.face_centroid and not dataclasses.replace(plain.config, face_centroid=False).face_centroid
+    plain = Receiver(d.rig, d.lamps, dataclasses.replace(plain.config, face_centroid=False), plain.tracker.params,
+                     plain.sensors)
+    moved = {"cam1": [], "cam2": []}
+    for k in range(6):
+        images, _, _ = d.render_frame(k)
+        t_s, e = s.frame_time_s(float(d.times[k])), s.exposures_s(k)
+        a = d.receiver.step(t_s, images, 27.8, 0.0, exposures_s=e)
+        b = plain.step(t_s, images, 27.8, 0.0, exposures_s=e)
+        pa = {(x.camera, x.lamp_id): x.pixel for x in a.frame.detections}
+        for x in b.frame.detections:
+            if (x.camera, x.lamp_id) in pa:
+                moved[x.camera].append((e[x.camera], float(np.hypot(*np.subtract(pa[(x.camera, x.lamp_id)], x.pixel)))))
+    for cam, rows in moved.items():
+        short = [m for ex, m in rows if ex < 1e-4]
+        long_ = [m for ex, m in rows if ex > 1e-4]
+        assert short and long_
+        assert max(short) == 0.0  # demodulated: untouched
+        assert 0.0 < max(long_) < 0.5  # moved by the perspective, a fraction of a pixel

@@ -23,6 +23,7 @@ import numpy as np
 from drive_sim.run import ids as ids_mod
 from drive_sim.camera import render
 from drive_sim.world.road import build_world
+from positioning.camera import face_offset_px
 from positioning.detect import detect
 
 
@@ -86,11 +87,6 @@ def check_centroids(scenario, frames: int, min_pixels: int | None = None) -> Cen
 def perspective_offset_px(camera, world_from_vehicle: np.ndarray, corners_world: np.ndarray, centre_world: np.ndarray) -> np.ndarray:
     """Area centroid of a face's projected quad minus the projection of its centre (u, v)
     [px], for a static camera: where a uniformly bright face's blob centroid sits
-    relative to the projected centre (shoelace centroid of the 4 projected corners)."""
-    q = camera.project_world(world_from_vehicle, corners_world)
-    x, y = q[:, 0], q[:, 1]
-    x1, y1 = np.roll(x, -1), np.roll(y, -1)
-    c = x * y1 - x1 * y
-    a = c.sum() / 2
-    centroid = np.array([((x + x1) * c).sum() / (6 * a), ((y + y1) * c).sum() / (6 * a)])
-    return centroid - camera.project_world(world_from_vehicle, centre_world[None])[0]
+    relative to the projected centre (``positioning.camera.face_offset_px``, which the
+    receiver's ``face_centroid`` applies; ``centre_world`` is the corners' mean)."""
+    return face_offset_px(camera, world_from_vehicle, np.asarray(corners_world, float)[None])[0]
