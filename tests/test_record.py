@@ -258,3 +258,33 @@ def test_hard_kill_leaves_readable_partial(tmp_path):
 
     assert FLUSH_EVERY_FRAMES <= len(frames) <= FLUSH_EVERY_FRAMES + 2
     np.testing.assert_array_equal(frames, np.arange(len(frames)))
+
+
+@pytest.mark.parametrize("name", ["roundabout", "staggered_two_way"])
+def test_a_shaped_road_is_drawn_along_its_centre_line(tmp_path, name):
+    """The recording's road edges follow the [road] centre line (a ring, a two-way
+    street) at the road's half width, not a straight road: every edge point lies half
+    the road's width from the centre line (to 2 cm: the outline's 1 m chords)."""
+    from rerun.chunk import RrdReader
+
+    root = Path(__file__).resolve().parents[1]
+    sc = scenario_mod.load(root / "scenarios" / f"{name}.toml").replace(drive__frames=3)
+    lamps, rig, world = _parts(sc)
+    path = tmp_path / "road.rrd"
+    with Recorder(path, sc, lamps, rig, world):
+        pass
+    chunks = RrdReader(str(path)).stream().filter(content="/world/road/edges", is_static=True,
+                                                  components="LineStrips3D:strips").to_chunks()
+    strips = chunks[0].to_record_batch().column("LineStrips3D:strips").to_pylist()[0]
+    assert len(strips) == 2
+    d = sc.drive
+    half = d.lanes * d.lane_width_m * (1.0 if sc.road.two_way else 0.5)
+    centre = sc.centreline()
+    s = np.linspace(0.0, centre.length_m, 20001) if centre.length_m else np.linspace(-100.0, 600.0, 20001)
+    line = centre.point(s)
+    for strip in strips:
+        pts = np.asarray(strip)[:, :2]
+        dist = np.min(np.linalg.norm(pts[::7, None, :] - line[None, ::4, :], axis=2), axis=1)
+        np.testing.assert_allclose(dist, half, atol=0.02)
+    if sc.road.two_way:
+        assert "world/road/centre_line" in entity_paths(path)

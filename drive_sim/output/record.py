@@ -12,7 +12,8 @@ until "Reset blueprint"). Read back with ``read_scalars`` and ``entity_paths``.
 Entity tree (world frame: X right across the road, Y along the road, Z up [m])::
 
     world                          ViewCoordinates RIGHT_HAND_Z_UP (static)
-    world/road/surface|edges|markings  road from the lanes and the lamps' Y extent (static)
+    world/road/surface|edges|markings  road from the lanes and the lamps' Y extent; a shaped or two-way road ([road])
+                                   along its centre line, with centre_line on a two-way road (static)
     world/lamps                    lamp faces (Boxes3D) labelled with their IDs (static)
     world/vehicle                  Transform3D = truth world_from_vehicle, every frame
     world/vehicle/body             the car's box in the vehicle frame (static)
@@ -89,6 +90,7 @@ CAR_HALF_SIZE_M = (0.9, 2.25, 0.7)  # half width, half length, half height of a 
 EGO_BODY_CENTRE_M = (0.0, 1.25, 0.7)  # ego box centre in the vehicle frame (origin under the rear axle) [m]
 DASH_M, GAP_M = 3.0, 9.0  # lane-marking dash and gap lengths [m]
 ROAD_MARGIN_M = 25.0  # road drawn this far beyond the first and last lamp [m]
+ROAD_STEP_M = 1.0  # a shaped road's outline sampled every this much arc length [m] (a 30 m ring: 4 mm chord error)
 FLUSH_EVERY_FRAMES = 20  # the recorder writes its buffered rows to the file every n frames
 PENDING_FRAMES = 2  # frames handed to the recorder's thread and not yet logged, at most (each holds its images)
 FLUSH_TICK_S = 600.0  # Rerun's own batching tick, a backstop only [s]
@@ -295,6 +297,8 @@ class Recorder:
         rec.log("metrics/nees/expected", rr.SeriesLines(names="3 (consistent)", colors=(150, 150, 150)), static=True)
 
     def _log_road(self) -> None:
+        if not self.scenario.road.legacy:
+            return self._log_shaped_road()
         centres = np.sort(np.asarray(self.world.lane_centres_x_m, dtype=float))
         w = float(self.world.lane_width_m)
         x_left, x_right = centres[0] - w / 2, centres[-1] + w / 2
@@ -314,6 +318,48 @@ class Recorder:
             dashes.extend([[(x, s, 0.01), (x, s + DASH_M, 0.01)] for s in starts])
         if dashes:
             self.rec.log("world/road/markings", rr.LineStrips3D(dashes, colors=(235, 235, 235), radii=0.06), static=True)
+
+    def _log_shaped_road(self) -> None:
+        """A shaped or two-way road ([road]) along its centre line: the surface as a
+        triangle strip, the edges, dashed lane separators and, on a two-way road, the
+        centre line; over the ring, the polyline, or the stretch the drive covers."""
+        sc = self.scenario
+        centre, d = sc.centreline(), sc.drive
+        w = float(d.lane_width_m)
+        if centre.length_m is not None:
+            s0, s1 = 0.0, float(centre.length_m)
+        else:  # an unbounded straight: the drive's stretch
+            s0, s1 = d.start_y_m - ROAD_MARGIN_M, d.start_y_m + sc.drive_distance_m() + 3 * ROAD_MARGIN_M
+        s = np.linspace(s0, s1, max(2, int(np.ceil((s1 - s0) / ROAD_STEP_M)) + 1))
+        left, right = (-d.lanes * w, d.lanes * w) if sc.road.two_way else (-d.lanes * w / 2, d.lanes * w / 2)
+
+        def line(offset: float, z: float = 0.01) -> np.ndarray:
+            xy = centre.offset(s, np.full(len(s), offset))
+            return np.column_stack([xy, np.full(len(s), z)])
+
+        a, b = line(left, -0.01), line(right, -0.01)
+        n = len(s)
+        vertices = np.vstack([a, b])
+        k = np.arange(n - 1)
+        triangles = np.vstack([np.column_stack([k, k + 1, n + k]), np.column_stack([k + 1, n + k + 1, n + k])])
+        self.rec.log("world/road/surface", rr.Mesh3D(vertex_positions=vertices, triangle_indices=triangles,
+                                                     vertex_colors=np.tile((55, 55, 60), (2 * n, 1))), static=True)
+        self.rec.log("world/road/edges", rr.LineStrips3D([line(left), line(right)], colors=(235, 235, 235), radii=0.08),
+                     static=True)
+        offsets = np.arange(left + w, right - w / 2, w)
+        dash = (np.mod(s - s0, DASH_M + GAP_M) < DASH_M)  # the samples on a dash
+        dashes = []
+        for off in offsets:
+            if sc.road.two_way and abs(off) < 1e-9:
+                continue  # the centre line: solid, below
+            pts = line(off)
+            edges = np.flatnonzero(np.diff(np.r_[0, dash.astype(int), 0]))  # starts and stops of each run
+            dashes.extend(pts[i:j] for i, j in zip(edges[::2], edges[1::2]) if j - i >= 2)
+        if dashes:
+            self.rec.log("world/road/markings", rr.LineStrips3D(dashes, colors=(235, 235, 235), radii=0.06), static=True)
+        if sc.road.two_way:
+            self.rec.log("world/road/centre_line", rr.LineStrips3D([line(0.0)], colors=(240, 200, 60), radii=0.08),
+                         static=True)
 
     # --- image geometry -------------------------------------------------------------
     def _scaled_size(self, cam) -> tuple[int, int]:
