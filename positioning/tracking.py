@@ -25,6 +25,10 @@ acceleration into v, yaw acceleration into omega, side slip (``lateral_std_mps``
 vertical velocity as random walks of the position, a tiny random walk of ``b`` (numerical
 health). Each std is that of the change over 1 s (PSD q = std^2 x 1 s).
 
+Lamp-bias states (a surveyed map, ``map_errors``): x may carry 3 more per lamp in view
+after the 7 above (``Tracker.lamps``), static (F = I, no process noise); ``TrackState``
+holds the vehicle's 7.
+
 Measurements ``z`` with their ``H`` and ``R``:
     fix (rig solver): [X, Y, Z, psi]; R from ``Fix.covariance`` (position block and the z
         component of the rotation vector, which is the heading for a level vehicle), or
@@ -50,9 +54,15 @@ docs/reliability.md, "The Kalman stage"):
   re-initialise the filter.
 - A lamp map or a rig calibration that is off: tell the rig solver its std
   (``[positioning.rig] map_std_m``, ``mount_std_deg``, ``focal_std_fraction``), else the
-  fixes' covariance holds pixel noise alone and the filter runs off. Even then a lamp's
-  map error persists over the frames it is seen, which the filter averages as if
-  independent (a Schmidt filter with the lamps' errors as consider states would not).
+  fixes' covariance holds pixel noise alone and the filter runs off. A lamp's map error
+  persists over the frames it is seen: with ``map_errors = "lamp_states"`` (default) each
+  lamp a fix used (``Fix.map_sensitivity``, A_L) is 3 states e_L of the filter from its
+  first fix (prior N(0, std^2 I), independent) until ``LAMP_KEEP_S`` after its last, then
+  marginalised out; the fix is z = pose + g (s_f - v) + sum_L A_L e_L + n with R without
+  the solver's map consider term. ``"consider"`` holds e_L at its prior (Schmidt-Kalman:
+  zero gain rows, Joseph form); ``"white"`` leaves the term in R (the filter before:
+  overconfident, NEES 10-19 on the rendered 3 cm drives). The calibration errors are
+  still taken as fresh every frame.
 - Frame stamps: a fix is of the instant its rows were read; a stamp off by e files it
   -v e along the road. Give the clock's spec (``SensorSpecs.timestamp_std_s``) and it is
   in R (``_timestamp_R``); the filter is then scored at the stamp, the only time the
@@ -84,6 +94,7 @@ _POS = slice(IX, IZ + 1)
 SPEED_NOISE_FLOOR = 1e-4  # speedometer noise, fraction of the reading [-]
 GYRO_NOISE_FLOOR_RPS = 1e-4  # gyro noise [rad/s]
 BIAS_STD_FLOOR = 1e-3  # prior std of the speedometer bias [-]
+MAP_ERROR_MODELS = ("lamp_states", "consider", "white")  # TrackerParams.map_errors
 
 
 @dataclass(frozen=True)
@@ -110,6 +121,11 @@ class TrackerParams:
     initial_speed_std_mps: float = 30.0  # prior speed std without a speedometer reading [m/s]
     initial_yaw_rate_std_rps: float = 0.3  # prior yaw-rate std without a gyro reading [rad/s]
     max_gated_fixes: int = 5  # after this many fixes gated in a row, re-initialise on the next one
+    # a surveyed lamp map's errors (fixes with Fix.map_sensitivity): "lamp_states" (each
+    # lamp's error a state while it is in view: estimated), "consider" (the same states
+    # held at their prior: a Schmidt-Kalman filter), "white" (the solver's consider term
+    # left in R, as if fresh every frame)
+    map_errors: str = "lamp_states"
 
     def __post_init__(self) -> None:
         for name in ("accel_std_mps2", "manoeuvre_accel_std_mps2", "yaw_accel_std_rps2", "gate_chi2", "fix_heading_std_rad",
@@ -123,6 +139,8 @@ class TrackerParams:
             raise ValueError(f"fix_std_m: must be 3 values > 0, got {self.fix_std_m}")
         if self.max_gated_fixes < 1:
             raise ValueError(f"max_gated_fixes: must be >= 1, got {self.max_gated_fixes}")
+        if self.map_errors not in MAP_ERROR_MODELS:
+            raise ValueError(f"map_errors: must be one of {', '.join(MAP_ERROR_MODELS)}, got {self.map_errors!r}")
 
 
 @dataclass(frozen=True)
@@ -249,12 +267,26 @@ def ctrv_predict(x: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 class _CtrvEKF(ExtendedKalmanFilter):
-    """filterpy's EKF with the CTRV state propagation (set ``dt`` before ``predict``)."""
+    """filterpy's EKF with the CTRV state propagation (set ``dt`` before ``predict``); the
+    state may carry lamp-bias states after the vehicle's 7 (``Tracker`` map errors), which
+    stay put (F = I on them, no process noise)."""
 
     dt = 0.0
 
     def predict_x(self, u=0):
-        self.x, self.F = ctrv_predict(self.x, self.dt)  # x = f(x); F = df/dx at the prior
+        if len(self.x) == DIM_X:
+            self.x, self.F = ctrv_predict(self.x, self.dt)  # x = f(x); F = df/dx at the prior
+            return
+        x, F7 = ctrv_predict(self.x[:DIM_X], self.dt)
+        self.F = np.eye(len(self.x))
+        self.F[:DIM_X, :DIM_X] = F7
+        self.x = np.concatenate([x, self.x[DIM_X:]])
+
+    def resize(self, x: np.ndarray, P: np.ndarray) -> None:
+        """Set a state of another size (lamp-bias states added or marginalised out)."""
+        self.x, self.P = x, P
+        self.dim_x = len(x)
+        self._I = np.eye(self.dim_x)
 
 
 def _fix_residual(z: np.ndarray, hx: np.ndarray) -> np.ndarray:
@@ -307,6 +339,28 @@ def _fix_model(fix: Fix, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 _H_GYRO = np.zeros((1, DIM_X))
 _H_GYRO[0, IW] = 1.0
+# A lamp's bias states stay this long after the last fix that used it [s], then are
+# marginalised out (deleted from x and P: no information on the others is lost). A lamp
+# the solver left out for a few frames (rejected, hidden by traffic) comes back to its
+# own states; one passed overhead never returns.
+LAMP_KEEP_S = 2.0
+
+
+def _padded(H: np.ndarray, n: int) -> np.ndarray:
+    """H over the vehicle's 7 states padded with zero columns to an ``n``-state filter."""
+    if H.shape[1] == n:
+        return H
+    out = np.zeros((H.shape[0], n))
+    out[:, : H.shape[1]] = H
+    return out
+
+
+def _map_sensitivity(fix: Fix) -> dict[int, np.ndarray]:
+    """lamp id -> d[X, Y, Z, psi]/d(lamp's map position) (4, 3) of a fix that carries its
+    map's consider term (``Fix.map_sensitivity``); empty otherwise."""
+    if fix.map_sensitivity is None or not fix.map_consider_std_m > 0:
+        return {}
+    return {int(i): np.asarray(a, dtype=float).reshape(6, 3)[_FIX_ROWS] for i, a in fix.map_sensitivity.items()}
 
 
 class Tracker:
@@ -329,6 +383,10 @@ class Tracker:
         self.gated_in_a_row = 0
         self.speed_nis_avg = 1.0  # fading-memory mean of the speedometer's NIS (1 dof; 1 expected)
         self._q_memo: tuple | None = None  # (key, Q) of the last ``_Q``
+        # lamp-bias states (map_errors "lamp_states" / "consider"): the lamp ids in state
+        # order (lamp i's map error [m] is x[7 + 3 i : 10 + 3 i]) and when a fix last used each
+        self.lamps: list[int] = []
+        self._lamp_t: dict[int, float] = {}
         self._prior_memo: tuple | None = None  # (key, x, P) of the last ``predict_state``
 
     @property
@@ -360,7 +418,7 @@ class Tracker:
 
         Kept for the last (dt, state, level): a frame's prior (``predict_state``, asked
         for by the receiver before its solves) and its ``step`` need the same Q."""
-        key = (float(dt).hex(), self.ekf.x.tobytes(), self.accel_std_mps2)
+        key = (float(dt).hex(), self.ekf.x[:DIM_X].tobytes(), self.accel_std_mps2)
         if self._q_memo is not None and self._q_memo[0] == key:
             return self._q_memo[1].copy()
         Q = self._q(dt)
@@ -378,7 +436,7 @@ class Tracker:
         Q = np.zeros((DIM_X, DIM_X))
         for node, weight in zip(_GL3_NODES, _GL3_WEIGHTS):
             tau = 0.5 * dt * (1.0 + node)  # time from the input to the end of the step
-            FG = ctrv_predict(self.ekf.x, tau)[1] @ G
+            FG = ctrv_predict(self.ekf.x[:DIM_X], tau)[1] @ G
             Q += 0.5 * dt * weight * (FG * qc) @ FG.T  # Q = int F G Q_c G' F' dtau
         return 0.5 * (Q + Q.T)
 
@@ -397,6 +455,66 @@ class Tracker:
         if g is not None and fix.speed_consider_std_mps > 0:
             R = R - fix.speed_consider_std_mps**2 * np.outer(g, g)  # R = C - sigma_s^2 g g': the speed is in H
         return 0.5 * (R + R.T) + 1e-12 * np.eye(4)  # symmetric, never singular
+
+    def _map_R(self, sens: dict[int, np.ndarray], std_m: float) -> np.ndarray:
+        """The survey errors' part of a fix's R over [X, Y, Z, psi]: the solver's consider
+        term std^2 sum_L A_L A_L' (``Fix.map_sensitivity``), which the lamp states model
+        instead."""
+        R = np.zeros((4, 4))
+        for A in sens.values():
+            R += A @ A.T
+        return std_m**2 * R
+
+    @property
+    def _lamp_model(self) -> bool:
+        return self.params.map_errors != "white"
+
+    def _lamp_index(self, lamp: int) -> slice:
+        i = DIM_X + 3 * self.lamps.index(lamp)
+        return slice(i, i + 3)
+
+    def _add_lamps(self, fix: Fix, sens: dict[int, np.ndarray], t_s: float, cross: bool = False) -> None:
+        """States for the fix's lamps not yet in the filter, each at its prior: mean 0,
+        covariance std^2 I (3), independent of everything else (one draw per lamp), or,
+        with ``cross`` (the fix the filter starts from, pose = z), correlated with the
+        pose by -std^2 A_L (its error n + sum A_L e_L against the states' -e_L)."""
+        sd2 = fix.map_consider_std_m**2
+        new = [lamp for lamp in sorted(sens) if lamp not in self._lamp_t]
+        for lamp in sens:
+            self._lamp_t[lamp] = t_s
+        if not new:
+            return
+        n0 = len(self.ekf.x)
+        n = n0 + 3 * len(new)
+        x = np.concatenate([self.ekf.x, np.zeros(n - n0)])
+        P = np.zeros((n, n))
+        P[:n0, :n0] = self.ekf.P
+        for k, lamp in enumerate(new):
+            i = n0 + 3 * k
+            P[i:i + 3, i:i + 3] = sd2 * np.eye(3)
+            if cross:
+                P[_FIX_STATES, i:i + 3] = -sd2 * sens[lamp]
+                P[i:i + 3, _FIX_STATES] = -sd2 * sens[lamp].T
+        self.lamps += new
+        self.ekf.resize(x, P)
+
+    def _drop_lamps(self, t_s: float) -> None:
+        """Marginalise out the lamps no fix has used for ``LAMP_KEEP_S``: their rows and
+        columns deleted (the Gaussian's marginal on the rest)."""
+        old = [lamp for lamp in self.lamps if self._lamp_t[lamp] < t_s - LAMP_KEEP_S]
+        if not old:
+            return
+        keep = np.ones(len(self.ekf.x), dtype=bool)
+        for lamp in old:
+            keep[self._lamp_index(lamp)] = False
+            del self._lamp_t[lamp]
+        self.lamps = [lamp for lamp in self.lamps if lamp not in old]
+        self.ekf.resize(self.ekf.x[keep], self.ekf.P[np.ix_(keep, keep)])
+
+    def _clear_lamps(self) -> None:
+        if self.lamps:
+            self.lamps, self._lamp_t = [], {}
+            self.ekf.resize(self.ekf.x[:DIM_X].copy(), self.ekf.P[:DIM_X, :DIM_X].copy())
 
     def _timestamp_R(self, x: np.ndarray) -> np.ndarray:
         """What a stamp error adds to a fix's R over [X, Y, Z, psi]: the fix is of the
@@ -441,6 +559,10 @@ class Tracker:
             P = M @ P @ M.T  # P = M P M'
         P[np.ix_(_FIX_STATES, _FIX_STATES)] += self._timestamp_R(x)  # the first fix's stamp is off too
         self.ekf.x, self.ekf.P = x, P
+        self._clear_lamps()
+        sens = _map_sensitivity(fix) if self._lamp_model else {}
+        if sens:  # the pose's map part moves into its lamps' states (its covariance stays)
+            self._add_lamps(fix, sens, self.t_s, cross=True)
         self.initialised = True
         self.gated_in_a_row = 0
         self.speed_nis_avg = 1.0
@@ -461,8 +583,8 @@ class Tracker:
         if self._prior_memo is not None and self._prior_memo[0] == key:
             _, x, P = self._prior_memo
         else:
-            x, F = ctrv_predict(self.ekf.x, dt)  # x = f(x)
-            P = F @ self.ekf.P @ F.T + self._Q(dt)  # P = F P F' + Q
+            x, F = ctrv_predict(self.ekf.x[:DIM_X], dt)  # x = f(x) (the lamp states stay put)
+            P = F @ self.ekf.P[:DIM_X, :DIM_X] @ F.T + self._Q(dt)  # P = F P F' + Q
             self._prior_memo = (key, x, P)
         return _make_state(t_s, x, P, False, None, "predicted")  # (copies x and P)
 
@@ -480,11 +602,12 @@ class Tracker:
         speed_mps = speed_mps if speed_mps is not None and np.isfinite(speed_mps) else None
         yaw_rate_rps = yaw_rate_rps if yaw_rate_rps is not None and np.isfinite(yaw_rate_rps) else None
         finite_fix = fix is None or _finite_fix(fix)
-        before = self.ekf.x.copy(), self.ekf.P.copy()
+        before = self.ekf.x.copy(), self.ekf.P.copy(), list(self.lamps), dict(self._lamp_t)
         state = self._step(t_s, fix if finite_fix else None, speed_mps, yaw_rate_rps)
         if state.initialised and not (np.all(np.isfinite(self.ekf.x)) and np.all(np.isfinite(self.ekf.P))):
             # never emit a non-finite estimate: forget it and re-initialise on the next fix
-            self.ekf.x, self.ekf.P = before
+            x, P, self.lamps, self._lamp_t = before
+            self.ekf.resize(x, P)
             self.initialised = False
             return dataclasses.replace(self._not_initialised(t_s), reason="reset: the update was not finite")
         if not finite_fix:
@@ -510,20 +633,25 @@ class Tracker:
         self.t_s = t_s
         if dt > 0:
             ekf.dt = dt
-            ekf.Q = self._Q(dt)
+            ekf.Q = _padded(_padded(self._Q(dt), len(ekf.x)).T, len(ekf.x))  # no process noise on the lamps
             ekf.predict()  # x = f(x); P = F P F' + Q
+        n = len(ekf.x)
         if speed_mps is not None:
             R = np.array([[(self.speed_noise_fraction * max(abs(speed_mps), 0.1)) ** 2]])
-            ekf.update(np.array([speed_mps]), _speed_H, _speed_h, R=R)  # K = P H' S^-1; x = x + K y
+            ekf.update(np.array([speed_mps]), lambda x: _padded(_speed_H(x), n), _speed_h, R=R)  # K = P H' S^-1; x = x + K y
             # speed manoeuvre detection: fading-memory mean of eps = y' S^-1 y over ~0.5 s
             a = np.exp(-dt / MANOEUVRE_MEMORY_S) if dt > 0 else 1.0
             eps = float(ekf.y[0] ** 2 / ekf.S[0, 0])  # eps = y' S^-1 y (1 dof)
             self.speed_nis_avg = a * self.speed_nis_avg + (1.0 - a) * eps
         if yaw_rate_rps is not None:
-            ekf.update(np.array([yaw_rate_rps]), lambda x: _H_GYRO, lambda x: _H_GYRO @ x,
+            ekf.update(np.array([yaw_rate_rps]), lambda x: _padded(_H_GYRO, n), lambda x: _H_GYRO @ x[:DIM_X],
                        R=np.array([[self.gyro_noise_rps**2]]))
+        self._drop_lamps(t_s)
         if fix is None:
             return self._state(t_s, False, None, reason or "no fix")
+        sens = _map_sensitivity(fix) if self._lamp_model else {}
+        if sens or self.lamps:
+            return self._fix_update_with_lamps(t_s, fix, sens)
         z = np.array([*fix.position_m, fix.heading_rad], dtype=float)
         R = self._fix_R(fix) + self._timestamp_R(ekf.x)
         H, hx = _fix_model(fix, ekf.x)
@@ -538,6 +666,46 @@ class Tracker:
         self.gated_in_a_row = 0
         return self._state(t_s, True, d2, "accepted")
 
+    def _fix_update_with_lamps(self, t_s: float, fix: Fix, sens: dict[int, np.ndarray]) -> TrackState:
+        """The fix's update with its lamps' map errors as states: z = pose + g (s_f - v) +
+        sum_L A_L e_L + n (``_fix_model``; A_L = ``Fix.map_sensitivity``), R the fix's
+        covariance without the solver's map consider term (its pixel noise, calibration,
+        stamp). ``lamp_states``: the Kalman update of every state, lamps included;
+        ``consider`` (Schmidt-Kalman): the lamps' rows of the gain are zero, so their
+        states stay at their prior and only their correlation with the vehicle is kept
+        (Joseph form, valid for any gain)."""
+        ekf, p = self.ekf, self.params
+        self._add_lamps(fix, sens, t_s)
+        n = len(ekf.x)
+        z = np.array([*fix.position_m, fix.heading_rad], dtype=float)
+        R = self._fix_R(fix) + self._timestamp_R(ekf.x)
+        if sens:
+            R = R - self._map_R(sens, fix.map_consider_std_m)
+            R = 0.5 * (R + R.T)
+        H7, hx = _fix_model(fix, ekf.x[:DIM_X])
+        H = _padded(H7, n)
+        for lamp, A in sens.items():
+            i = self._lamp_index(lamp)
+            H[:, i] = A
+            hx = hx + A @ ekf.x[i]  # h(x) = pose + g (s_f - v) + sum_L A_L e_L
+        y = _fix_residual(z, hx)  # innovation y = z - h(x)
+        PHt = ekf.P @ H.T
+        S = H @ PHt + R  # S = H P H' + R
+        d2 = float(y[:3] @ np.linalg.solve(S[:3, :3], y[:3]))  # d^2 = y' S^-1 y (position, 3 dof)
+        if d2 > p.gate_chi2:
+            self.gated_in_a_row += 1
+            return self._state(t_s, False, d2, f"gated: d2 = {d2:.1f} > {p.gate_chi2:g}")
+        K = np.linalg.solve(S, PHt.T).T  # K = P H' S^-1
+        if p.map_errors == "consider":
+            K[DIM_X:] = 0.0  # Schmidt: the lamps' states are considered, never estimated
+        ekf.x = ekf.x + K @ y
+        ekf.x[IPSI] = wrap_angle(ekf.x[IPSI])
+        I_KH = np.eye(n) - K @ H
+        P = I_KH @ ekf.P @ I_KH.T + K @ R @ K.T  # Joseph form
+        ekf.P = 0.5 * (P + P.T)
+        self.gated_in_a_row = 0
+        return self._state(t_s, True, d2, "accepted")
+
     def _not_initialised(self, t_s: float) -> TrackState:
         nan3 = np.full(3, np.nan)
         return TrackState(t_s, False, nan3, nan3.copy(), np.nan, np.nan, np.nan, np.nan,
@@ -549,7 +717,7 @@ class Tracker:
 
 
 def _make_state(t_s, x, P, accepted, d2, reason) -> TrackState:
-    x, P = np.array(x, dtype=float), np.array(P, dtype=float)
+    x, P = np.array(x[:DIM_X], dtype=float), np.array(P[:DIM_X, :DIM_X], dtype=float)  # the vehicle's (no lamp states)
     v, psi = x[IV], x[IPSI]
     return TrackState(
         t_s, True, x[_POS].copy(), v * geometry.forward(psi),
@@ -562,6 +730,7 @@ def _finite_fix(fix: Fix) -> bool:
     """Position, heading and covariance (if any) of the fix are all finite."""
     parts = [np.asarray(fix.position_m, dtype=float), np.asarray([fix.heading_rad], dtype=float)]
     parts += [np.asarray(a, dtype=float) for a in (fix.covariance, fix.speed_sensitivity) if a is not None]
+    parts += [np.asarray(a, dtype=float) for a in (fix.map_sensitivity or {}).values()]
     if fix.speed_mps is not None:
         parts.append(np.asarray([fix.speed_mps], dtype=float))
     return all(np.all(np.isfinite(a)) for a in parts)

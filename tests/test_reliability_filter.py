@@ -244,8 +244,8 @@ def test_a_surveyed_lamp_map_with_its_std_known_keeps_the_filter_on_the_road():
     its speed, which feeds the compensation: it runs off (measured Kalman max 0.99 m here,
     0.24-1.28 m over seeds 1-3; NEES 800-1200). Told the survey's std (``map_std_m``),
     the rig solver adds each lamp's error through the fix's sensitivity to it, and the
-    filter stays below its fixes' error (measured Kalman max 0.12 m against the fixes'
-    0.27 m; 0.12-0.28 m over seeds 1-3)."""
+    filter stays below its fixes' error (measured with the lamp states: Kalman max 0.06 m
+    against the fixes' 0.24 m)."""
     s = DEFAULT.replace(seed=3)
     exact = drive(s, map_error_m=0.03)
     known = drive(s.replace(positioning__rig__map_std_m=0.03), map_error_m=0.03)
@@ -257,8 +257,45 @@ def test_a_surveyed_lamp_map_with_its_std_known_keeps_the_filter_on_the_road():
                   if isinstance(o.fixes["rig"], Fix))
     assert kalman_max(exact) > 0.5  # the failure this guards against
     assert kalman_max(known) < min(0.25, rig_max)
-    # the lamps' errors persist over the ~10 frames a lamp is seen, which the filter
-    # averages as if independent: still overconfident (measured NEES 17 against 1151;
-    # 12-40 over seeds 1-3), 3 dof
-    nees_known = np.nanmean([nees(o.track, t.position_m) for t, o in known if o.track.initialised])
-    assert 3.0 < nees_known < 60.0
+
+
+# Issue 20: the lamps' survey errors persist over the ~10 frames a lamp is seen. Kept as
+# states while their lamps are in view ([tracking] map_errors = "lamp_states", the
+# default), against the solver's consider term left in R as if fresh every frame
+# ("white", the filter before). Projected default drives, 6 s, seeds 1-3, 3 cm survey,
+# the std known. Measured (lamp_states / white): NEES 2.31 / 6.44, 6.07 / 23.98,
+# 2.85 / 15.78; NIS 2.37, 2.46, 2.55; Kalman p95 3.4, 9.9, 4.3 cm against the fixes'
+# 10.1, 14.6, 19.1 cm; max 8.3, 17.1, 5.8 against 12.1, 17.1, 23.8 (seed 2's max is the
+# first fix, where the filter starts).
+SURVEYED = [DEFAULT.replace(seed=seed, drive__duration_s=6.0, positioning__rig__map_std_m=0.03) for seed in (1, 2, 3)]
+
+
+def _mean_nees_nis(runs):
+    ne = [nees(o.track, t.position_m) for run in runs for t, o in run if o.track.initialised]
+    ni = [o.track.nis for run in runs for t, o in run if o.track.nis is not None]
+    return float(np.mean(ne)), float(np.mean(ni))
+
+
+def test_a_surveyed_lamp_maps_errors_kept_per_lamp_make_the_filter_consistent():
+    runs = [drive(s, map_error_m=0.03) for s in SURVEYED]
+    white = [drive(s.replace(tracking__map_errors="white"), map_error_m=0.03) for s in SURVEYED]
+    nees_mean, nis_mean = _mean_nees_nis(runs)
+    # 3 dof, 3 expected. The frames of a run share their lamps' errors, so three 6 s runs
+    # hold far fewer independent samples than their 180 frames (one run's mean varies by
+    # +-1.5: 2.3-6.1 measured): the bounds are those of a handful of samples, the Monte-
+    # Carlo test of the filter's logic is tests/test_map_error_states.py. Measured 3.7.
+    assert 2.0 < nees_mean < 5.5
+    # the NIS of every fix given to it, the same reason; measured 2.46
+    assert 2.0 < nis_mean < 4.0
+    # the filter before: each fix's map term taken as fresh noise, NEES 15.4 (6.4-24.0)
+    assert _mean_nees_nis(white)[0] > 3 * nees_mean
+    for run in runs:
+        assert not any(o.track.reason.startswith(("reinit", "reset")) for _, o in run)  # never re-initialised
+        rig = [float(np.linalg.norm(o.fixes["rig"].position_m - t.position_m)) for t, o in run
+               if isinstance(o.fixes["rig"], Fix)]
+        kal = [float(np.linalg.norm(o.track.position_m - t.position_m)) for t, o in run if o.track.initialised]
+        # no worse than its fixes at p95 (measured 0.23-0.68 of them) and at the worst
+        # frame (the first fix, the filter's start, may be the drive's worst: equal then);
+        # the filter's p95 not 0 (nothing handed truth)
+        assert 0.005 < np.percentile(kal, 95) < 0.8 * np.percentile(rig, 95)
+        assert max(kal) <= max(rig)
