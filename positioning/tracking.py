@@ -49,9 +49,15 @@ Limits (what the filter does not model; measurements and the history of each cho
 docs/reliability.md, "The Kalman stage"):
 - Braking harder than ``accel_std_mps2`` allows: the speedometer's NIS switches
   the level to ``manoeuvre_accel_std_mps2`` while it disagrees (``Tracker.manoeuvring``);
-  the switch lags, so the filter is overconfident for a while (an IMM would not be).
-- Manoeuvres beyond both levels (braking during a lane change) gate fixes in a row and
-  re-initialise the filter.
+  the switch lags, so a fix can arrive that the cruise level gates. Such a fix is tried
+  again from the step's start at the manoeuvre level (``Tracker.step``: a two-model test,
+  the IMM's choice made hard); taken there, it switches the level on
+  (``MANOEUVRE_NIS_SET``). Measured: braking at 3 m/s^2 during a lane change on the
+  default drive, seeds 1-3, re-initialised 3 / 0 / 0 times before and never after,
+  Kalman max 1.36 / 1.27 / 1.00 x its fixes' (27 / 9.5 / 9.8 cm before); the two-way
+  street's gentle braking in traffic (0.4 m/s^2) had drifted the filter 10 cm along the
+  road and re-initialised it (Kalman p95 4.99 against its fixes' 2.54 cm): 1.43 cm now.
+- Manoeuvres beyond both levels still gate fixes in a row and re-initialise the filter.
 - A lamp map or a rig calibration that is off: tell the rig solver its std
   (``[positioning.rig] map_std_m``, ``mount_std_deg``, ``focal_std_fraction``), else the
   fixes' covariance holds pixel noise alone and the filter runs off. A lamp's map error
@@ -303,6 +309,10 @@ _H_FIX[0, IX] = _H_FIX[1, IY] = _H_FIX[2, IZ] = _H_FIX[3, IPSI] = 1.0
 # average has std ~0.5 around 1, so 3 is a ~4-sigma alarm; braking at 4.6 m/s^2 at 20 Hz
 # passes it within a few frames.
 MANOEUVRE_MEMORY_S, MANOEUVRE_NIS = 0.5, 3.0
+# A fix gated at the cruise level but taken at the manoeuvre level switches the level on
+# by setting the speedometer's NIS memory to this (it decays back below MANOEUVRE_NIS in
+# about MANOEUVRE_MEMORY_S x ln(2) = 0.35 s without new evidence)
+MANOEUVRE_NIS_SET = 1.25 * MANOEUVRE_NIS
 _GL3_NODES = np.array([-np.sqrt(0.6), 0.0, np.sqrt(0.6)])  # Gauss-Legendre on [-1, 1]
 _GL3_WEIGHTS = np.array([5.0, 8.0, 5.0]) / 9.0
 _FIX_STATES = [IX, IY, IZ, IPSI]  # what a fix measures
@@ -603,7 +613,24 @@ class Tracker:
         yaw_rate_rps = yaw_rate_rps if yaw_rate_rps is not None and np.isfinite(yaw_rate_rps) else None
         finite_fix = fix is None or _finite_fix(fix)
         before = self.ekf.x.copy(), self.ekf.P.copy(), list(self.lamps), dict(self._lamp_t)
+        kept = self.t_s, self.gated_in_a_row, self.speed_nis_avg
         state = self._step(t_s, fix if finite_fix else None, speed_mps, yaw_rate_rps)
+        if state.initialised and not state.fix_accepted and state.gate_distance is not None and not self.manoeuvring \
+                and self.params.manoeuvre_accel_std_mps2 > self.params.accel_std_mps2:
+            # a fix gated at the cruise level: is it a manoeuvre the cruise model does not
+            # allow (the speed changing under traffic, braking)? The same step again at
+            # the manoeuvre level (``manoeuvre_accel_std_mps2``, as the speedometer's NIS
+            # switches it): if the fix fits that prediction, it is taken and the level held
+            # while the fading NIS memory decays (``MANOEUVRE_MEMORY_S``); if not, the step
+            # stays gated, at the wider prediction
+            x, P, self.lamps, self._lamp_t = before[0].copy(), before[1].copy(), list(before[2]), dict(before[3])
+            self.ekf.resize(x, P)
+            self.t_s, self.gated_in_a_row = kept[0], kept[1]
+            self.speed_nis_avg = max(kept[2], MANOEUVRE_NIS_SET)
+            self._prior_memo = None
+            state = self._step(t_s, fix if finite_fix else None, speed_mps, yaw_rate_rps)
+            if state.fix_accepted:
+                state = dataclasses.replace(state, reason=f"{state.reason} at the manoeuvre level (gated at cruise)")
         if state.initialised and not (np.all(np.isfinite(self.ekf.x)) and np.all(np.isfinite(self.ekf.P))):
             # never emit a non-finite estimate: forget it and re-initialise on the next fix
             x, P, self.lamps, self._lamp_t = before
