@@ -358,7 +358,8 @@ class Receiver:
         times it (``Detection.row_px``). The output's ``timing_ms`` has every stage
         ("detect", "identify", "solve", "track"); its ``blobs`` (as found in the image)
         and ``blob_ids`` say what was found and what became of it.
-        ValueError (one line) for a missing camera or a frame of the wrong size.
+        ValueError (one line) for a missing camera, a frame of the wrong size or an
+        exposure out of (0, 1] s.
         """
         c = self.config
         if self.identifier is None:
@@ -370,6 +371,9 @@ class Receiver:
         timing = {"detect": 0.0, "demodulate": 0.0}
         blobs = {}
         exposures = {cam.name: float((exposures_s or {}).get(cam.name, cam.intrinsics.exposure_s)) for cam in self.rig}
+        bad = [(name, e) for name, e in exposures.items() if not (math.isfinite(e) and 0 < e <= 1)]
+        if bad:
+            raise ValueError(f"exposures_s[{bad[0][0]!r}]: must be in (0, 1] s, got {bad[0][1]}")
         readable = {name for name, e in exposures.items() if self.scheme.decodes and self.scheme.unreadable(e) is None}
         for cam in self.rig:
             image = images.get(cam.name)

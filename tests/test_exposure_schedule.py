@@ -228,3 +228,14 @@ def test_face_centroid_moves_only_the_frames_whose_centroid_is_the_lights_own():
         assert short and long_
         assert max(short) == 0.0  # demodulated: untouched
         assert 0.0 < max(long_) < 0.5  # moved by the perspective, a fraction of a pixel
+
+
+def test_a_reported_exposure_out_of_range_is_refused_in_one_line():
+    s = _scenario(positioning={"ids": "truth"})
+    from positioning.receiver import Receiver
+
+    rx = Receiver(s.rig_model(), s.lamp_map(), s.positioning)
+    rx.identifier = object()  # never reached: the exposures are checked first
+    blank = {cam.name: np.zeros((600, 900), np.uint8) for cam in s.rig_model()}
+    with pytest.raises(ValueError, match=r"^exposures_s\['cam1'\]: must be in \(0, 1\] s, got 0.0$"):
+        rx.step(0.0, blank, 27.8, 0.0, exposures_s={"cam1": 0.0})
