@@ -288,3 +288,28 @@ def test_a_shaped_road_is_drawn_along_its_centre_line(tmp_path, name):
         np.testing.assert_allclose(dist, half, atol=0.02)
     if sc.road.two_way:
         assert "world/road/centre_line" in entity_paths(path)
+
+
+def test_a_rigs_changing_exposures_are_plotted_per_camera(tmp_path):
+    """An exposure schedule: each camera's exposure of every frame under
+    metrics/exposure_us/CAM [us], in its own tab; a rig of one fixed exposure logs none."""
+    from rerun.chunk import RrdReader
+
+    sc = small_scenario().replace(camera__exposure_schedule=(
+        scenario_mod.ExposureSetting(2.0833e-05, 2400.0), scenario_mod.ExposureSetting(5e-4, 100.0)))
+    lamps, rig, world = _parts(sc)
+    path = tmp_path / "sched.rrd"
+    with Recorder(path, sc, lamps, rig, world) as rec:
+        for k in range(FRAMES):
+            step = fake_step(k, sc, world, rig, lamps)
+            step.exposures_s = sc.exposures_s(k)
+            rec.log_step(step)
+    chunks = RrdReader(str(path)).stream().filter(content="/metrics/exposure_us/cam1", is_static=False,
+                                                  components="Scalars:scalars").to_chunks()
+    values = np.concatenate([np.asarray(c.to_record_batch().column("Scalars:scalars").to_pylist(), float).ravel()
+                             for c in chunks])
+    np.testing.assert_allclose(sorted(values), sorted([20.833, 500.0, 20.833, 500.0, 20.833]), rtol=1e-4)
+    plain = tmp_path / "plain.rrd"
+    with Recorder(plain, small_scenario(), lamps, rig, world) as rec:
+        rec.log_step(fake_step(0, sc, world, rig, lamps))
+    assert not any(p.startswith("metrics/exposure_us") for p in entity_paths(plain))

@@ -36,6 +36,8 @@ Entity tree (world frame: X right across the road, Y along the road, Z up [m])::
     metrics/outliers/SOLVER          observations the solver rejected (wrong IDs, map errors)
     metrics/nees/{kalman,expected}  the tracker's position NEES and its mean, 3
     metrics/detections/CAM, metrics/timing_ms/STAGE ([record] timings = true only)
+    metrics/exposure_us/CAM        each camera's exposure of the frame [us] (a rig whose
+                                   exposures change: [camera] exposure_schedule, or per camera)
     metrics/ids/STATE              ids = "decode": blobs per state this frame (both cameras;
                                    "decoded+associated" as decoded_associated)
     metrics/repeats/KEY            frames so far with a repeating message (drive_sim.run.messages)
@@ -140,10 +142,11 @@ def _image_entity(name: str) -> str:
     return f"world/vehicle/{name}/image"
 
 
-def blueprint(camera_names: list[str], timings: bool = False) -> rrb.Blueprint:
+def blueprint(camera_names: list[str], timings: bool = False, exposures: bool = False) -> rrb.Blueprint:
     """The default layout: 3D world (follows the car; an overview tab) above one 2D view
     per camera, and beside them the error / speed / lamp plots above the text log
-    (``timings``: with a tab of the per-stage wall times)."""
+    (``timings``: with a tab of the per-stage wall times; ``exposures``: of each
+    camera's exposure, for a rig whose exposures change)."""
     trail = rrb.VisibleTimeRanges(
         timeline="frame", start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.cursor_relative()
     )
@@ -180,6 +183,7 @@ def blueprint(camera_names: list[str], timings: bool = False) -> rrb.Blueprint:
             series("metrics/outliers", "Outliers rejected"),
             series("metrics/repeats", "Repeated messages (frames so far)"),
             *([series("metrics/timing_ms", "Timing [ms]")] if timings else []),
+            *([series("metrics/exposure_us", "Exposure per camera [us]")] if exposures else []),
         ),
         rrb.TextLogView(origin="log", name="Log"),
         row_shares=[3, 2, 2, 2],
@@ -217,6 +221,8 @@ class Recorder:
         # extension, so a partial recording opens as it is (`rerun NAME.partial.rrd`)
         self.partial_path = self.path.with_name(f"{self.path.stem}.partial{self.path.suffix or '.rrd'}")
         self.scenario = scenario
+        settings = scenario.exposure_settings  # each camera's exposure schedule
+        self._exposures_change = any(len(v) > 1 for v in settings.values()) or len(set(settings.values())) > 1
         self.rig = rig
         self.lamps = lamps
         self.world = world
@@ -249,9 +255,10 @@ class Recorder:
         self.rec.set_log_tick_enabled(False)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         if live is None:
-            self.rec.save(self.partial_path, default_blueprint=blueprint(rig.names, scenario.record.timings))
+            self.rec.save(self.partial_path, default_blueprint=blueprint(rig.names, scenario.record.timings,
+                                                                         self._exposures_change))
         else:  # the file and a viewer (drive_sim.output.live), the same blueprint
-            live.attach(self.rec, self.partial_path, blueprint(rig.names, scenario.record.timings))
+            live.attach(self.rec, self.partial_path, blueprint(rig.names, scenario.record.timings, self._exposures_change))
         self.rec.send_recording_name(scenario.name)
         self._log_static()
 
@@ -623,6 +630,9 @@ class Recorder:
                 counts[b.state] += 1
             for state, n in counts.items():
                 self._series(f"metrics/ids/{state.replace('+', '_')}", n, state, ID_STATE_COLOURS[state])
+        if self._exposures_change:  # an exposure schedule, or cameras of different exposures
+            for name, e in step.exposures_s.items():
+                self._series(f"metrics/exposure_us/{name}", 1e6 * float(e), name, colour_of(name))
         if self.scenario.record.timings:  # wall times are the machine's: off unless asked for
             for stage, ms in step.timing_ms.items():
                 self._series(f"metrics/timing_ms/{stage}", ms, stage, colour_of(stage))
