@@ -641,6 +641,9 @@ def summary_table(metrics: dict) -> str:
     t = metrics.get("tracking")
     if t and t["nees_mean"] is not None:
         rows.append(f"kalman NEES mean {t['nees_mean']:.2f} (3 dof: consistent near 3)")
+    if t and "reinitialised" in t and (t["reinitialised"] or t["fixes_gated"]):
+        rows.append(f"kalman: {t['fixes_gated']} fixes gated, {t['fixes_taken_at_manoeuvre_level']} taken at the "
+                    f"manoeuvre level, re-initialised {t['reinitialised']} times")
     ids = metrics.get("ids") or {}
     cars, clutter = ids.get("car_light_blobs"), ids.get("clutter_blobs")
     if cars and clutter and cars["total"]:  # [traffic] lights: what the receiver made of the other cars' lights

@@ -326,3 +326,23 @@ def test_braking_at_3_mps2_during_a_lane_change_does_not_reinitialise():
         rig = max(np.linalg.norm(o.fixes["rig"].position_m - t.position_m) for t, o in run if isinstance(o.fixes["rig"], Fix))
         kal = max(np.linalg.norm(o.track.position_m - t.position_m) for t, o in run if o.track.initialised)
         assert kal <= 2.0 * rig, (seed, kal, rig)
+
+
+def test_the_metrics_count_what_the_filter_did_with_its_fixes():
+    """metrics "tracking": re-initialisations, fixes gated, fixes taken at the manoeuvre
+    level, counted from the tracker's states frame by frame (here from a braking drive's
+    own states, projected points: the counts must match its reasons one for one)."""
+    import types
+
+    from drive_sim.run.scoring import Scores
+
+    s = DEFAULT.replace(seed=1, drive__speed_changes=(sc.SpeedChange(at_s=3.0, speed_kmh=60.0, rate_mps2=3.0),))
+    run = drive(s)
+    acc = Scores(len(run))
+    for k, (truth, o) in enumerate(run):
+        acc.score(k, types.SimpleNamespace(fixes=o.fixes, track=o.track), truth.position_m)
+    t = acc.summary(["rig"], tracking=True).to_json()["tracking"]
+    reasons = [o.track.reason for _, o in run if o.track.initialised]
+    assert t["fixes_gated"] == sum(r.startswith("gated") for r in reasons) >= 1  # the case is real: it gated
+    assert t["fixes_taken_at_manoeuvre_level"] == sum("at the manoeuvre level" in r for r in reasons) >= 1
+    assert t["reinitialised"] == 0

@@ -8,7 +8,7 @@ metrics file holds (strict JSON: None where there is no figure).
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
@@ -59,6 +59,14 @@ class SolverScore:
     failures: dict[str, int]
 
 
+# The tracker's events, counted per frame from its state's ``reason`` (metrics "tracking")
+TRACK_EVENTS = {
+    "reinitialised": lambda reason: reason.startswith("reinitialised"),
+    "fixes_gated": lambda reason: reason.startswith("gated"),
+    "fixes_taken_at_manoeuvre_level": lambda reason: "at the manoeuvre level" in reason,
+}
+
+
 @dataclass(frozen=True)
 class TrackingScore:
     """The tracker's figures over a drive.
@@ -66,15 +74,19 @@ class TrackingScore:
     error_m : its position errors against truth at the stamps [m] (``SolverScore`` "kalman"'s)
     nees_mean : mean NEES of its position against truth (``POSITION_DOF`` dof; None: no track)
     nis_mean : mean NIS of the fixes it was given, gated ones too (``POSITION_DOF`` dof; None: no fix)
+    events : what the filter did with its fixes (``TRACK_EVENTS``): re-initialised (after
+        fixes gated in a row), fixes gated, fixes gated at the cruise level and taken at
+        the manoeuvre level (``positioning.tracking.Tracker.step``)
     """
 
     error_m: ErrorStats
     nees_mean: float | None
     nis_mean: float | None
+    events: dict = field(default_factory=dict)
 
     def to_json(self) -> dict:
         return {"error_m": asdict(self.error_m), "nees_mean": self.nees_mean, "nees_dof": POSITION_DOF,
-                "nis_mean": self.nis_mean, "nis_dof": POSITION_DOF}
+                "nis_mean": self.nis_mean, "nis_dof": POSITION_DOF, **self.events}
 
 
 @dataclass(frozen=True)
@@ -115,6 +127,7 @@ class Scores:
         self.rejected: dict[str, int] = {}  # outlier observations each solver rejected
         self.nees = np.full(self.n, np.nan)
         self.nis = np.full(self.n, np.nan)  # the fix's NIS (3 dof), gated fixes too; NaN: no fix
+        self.track_events = dict.fromkeys(TRACK_EVENTS, 0)
         self.faulty = np.zeros(self.n, dtype=bool)  # frames with a transient fault active
         self.timing: dict[str, np.ndarray] = {s: np.full(self.n, np.nan, dtype=np.float32) for s in STAGES}
 
@@ -165,6 +178,8 @@ class Scores:
                 nees_k = nees_k if np.isfinite(nees_k) else None
                 if track.nis is not None:
                     self.nis[k] = float(track.nis)
+                for event, said in TRACK_EVENTS.items():
+                    self.track_events[event] += said(track.reason)
             else:
                 self.add("kalman", k, None, "not_initialised")
         return errors, nees_k
@@ -182,5 +197,6 @@ class Scores:
         if tracking:
             track = TrackingScore(scores["kalman"].error_m,
                                   float(np.nanmean(self.nees)) if np.isfinite(self.nees).any() else None,
-                                  float(np.nanmean(self.nis)) if np.isfinite(self.nis).any() else None)
+                                  float(np.nanmean(self.nis)) if np.isfinite(self.nis).any() else None,
+                                  dict(self.track_events))
         return ScoreSummary(int(max(self.attempts.values(), default=0)), scores, timing, track)
