@@ -219,3 +219,48 @@ def test_frame_scheme_is_balanced_and_two_frames_tell_a_bit():
     assert wf(t1)[0] != wf(t1)[1]
     t = np.arange(0, 0.4, 1e-6)
     assert wf(t).mean() == pytest.approx(0.5, abs=0.01)
+
+
+def _square_face(centre_px, side_px: float, angle_deg: float, level_of_row, shape=(100, 120), gamma: float = 2.2,
+                 supersampling: int = 8):
+    """A uniformly lit square face turned by ``angle_deg`` in the image, each row scaled
+    by ``level_of_row(rows)`` (the stripes), as a uint8 frame with the tone curve; and its
+    pixel coverage (H, W) in [0, 1], supersampled."""
+    H, W = shape
+    ss = supersampling
+    y, x = np.mgrid[0:H * ss, 0:W * ss]
+    x, y = (x + 0.5) / ss - 0.5, (y + 0.5) / ss - 0.5  # pixel centres at integers
+    a = math.radians(angle_deg)
+    dx, dy = x - centre_px[0], y - centre_px[1]
+    u, v = math.cos(a) * dx + math.sin(a) * dy, -math.sin(a) * dx + math.cos(a) * dy
+    cover = ((np.abs(u) <= side_px / 2) & (np.abs(v) <= side_px / 2)).reshape(H, ss, W, ss).mean(axis=(1, 3))
+    lin = cover * level_of_row(np.arange(H))[:, None] * (200 / 255) ** gamma
+    return np.round(255 * lin ** (1 / gamma)).astype(np.uint8), cover
+
+
+@pytest.mark.parametrize("angle_deg", [0.0, 20.0, 30.0, 45.0])
+def test_demodulated_centroid_of_a_turned_face(angle_deg):
+    """A face seen turned (a roundabout, a curve) is a quadrilateral with a corner at its
+    top and bottom: its rows' widths rise, then fall. The demodulated centroid must still
+    be the uniformly lit face's area centroid. Chips of 3 rows between a top and a bottom
+    pair of rows at one level, so that the partly covered first and last rows share
+    their neighbour's level: a row's partial coverage and its level cannot be told apart
+    (the decoder's own limit, not tested here). Measured: <= 0.03 px at 20 deg; one line
+    through all the rows' widths (the model before) was 0.15 px off there, and 0.08 px
+    at 30 deg."""
+    centre = (60.3, 50.6)
+    _, cover = _square_face(centre, 30.0, angle_deg, lambda r: np.ones(len(r)))
+    lit = np.flatnonzero(cover.sum(axis=1) > 0)
+    r0, r1 = lit[0], lit[-1]
+
+    def levels(r):
+        chips = np.where(((r - r0 - 2) // 3) % 2 == 0, 0.25, 1.0)
+        return np.where((r <= r0 + 1) | (r >= r1 - 1), 1.0, chips)
+
+    img, _ = _square_face(centre, 30.0, angle_deg, levels)
+    rows, cols = np.nonzero(img > 0)
+    truth = (cover.sum(axis=0) @ np.arange(cover.shape[1]) / cover.sum(),
+             cover.sum(axis=1) @ np.arange(cover.shape[0]) / cover.sum())
+    u, v = stripes.demodulated_centroid(img, (rows.min(), rows.max()), (cols.min(), cols.max()))
+    # 0.04 px: the 8-bit quantisation of the dim rows and of the partly covered pixels
+    assert abs(u - truth[0]) < 0.04 and abs(v - truth[1]) < 0.04

@@ -10,9 +10,10 @@ onto the packet by their absolute time.
    *linear* exposure of the row (grey^gamma, the tone curve undone) summed over the
    blob's columns and divided by the face's width at that row (its coverage per row).
    The width comes from the bright rows themselves, modulation-free: a row's sum divided
-   by its peak is its width whatever the chip's level, and the widths of a
-   quadrilateral's rows lie on a line, fitted by weighted least squares; dark rows take
-   the fitted width. The first and last rows (partly covered vertically) are left out.
+   by its peak is its width whatever the chip's level; a line fitted to the bright rows
+   within 3 rows of a row, by weighted least squares, gives its width (a face seen turned
+   is a quadrilateral with a corner at the top or bottom: its widths rise, then fall, and
+   follow no one line). The first and last rows (partly covered vertically) are left out.
 2. ``StripeTrack`` -- the samples of one lamp (one tracked blob, both cameras), the last
    ``span_s`` seconds of them (the decoder searches the lamp clock's drift: 10 ppm over 0.6 s is
    6 us, a fifth of a chip).
@@ -105,23 +106,53 @@ def _row_levels(image: np.ndarray, rows: tuple[int, int], cols: tuple[int, int],
     if not peak > 0:
         return None
     bright = top > 0.5 * peak
-    width = s[bright] / top[bright]
-    n_bright = int(np.count_nonzero(bright))
-    if n_bright >= 2:  # (the rows r are distinct: two bright rows span a height)
-        wt = s[bright]
-        A = np.empty((n_bright, 2))  # [1, r] weighted by wt, row by row
-        A[:, 0] = wt
-        A[:, 1] = r[bright] * wt
-        coef = np.linalg.lstsq(A, width * wt, rcond=None)[0]
-        w_fit = coef[0] + coef[1] * r
-    else:
-        w_fit = np.full(len(r), width.mean())
+    w_fit = _local_widths(r, bright, s, top)
     ok = w_fit >= 1.0
     if ok.all():
         return (a0, b0), lin_all, r, s / w_fit, w_fit
     if not ok.any():
         return None
     return (a0, b0), lin_all, r[ok], s[ok] / w_fit[ok], w_fit[ok]
+
+
+WIDTH_HALF_WINDOW_ROWS = 3  # the row widths' local line spans this many rows either side [rows]
+
+
+def _local_widths(r: np.ndarray, bright: np.ndarray, s: np.ndarray, top: np.ndarray) -> np.ndarray:
+    """Each interior row's width [px] (step 1): a row's sum over its peak on the bright
+    rows, smoothed by a line fitted to the bright rows within ``WIDTH_HALF_WINDOW_ROWS``
+    of it, weighted by their sums squared (a brighter row's peak is the surer); rows with
+    no bright row that close take the nearest fitted one's width.
+
+    A line through *all* the rows holds for a trapezoid (a face whose edges are parallel
+    to the image rows: a straight road) but not for a face seen turned, whose image is a
+    quadrilateral with a corner at the top or bottom: its widths rise, then fall, and
+    one line through them put the roundabout's demodulated centroids 0.55 px (rms, v)
+    from the uniformly lit face's, against 0.29 px with the local line."""
+    n = len(r)
+    y = np.zeros(n)
+    y[bright] = s[bright] / top[bright]
+    w = np.where(bright, s * s, 0.0)
+    i = np.arange(n, dtype=float)  # r = r[0] + i: the interior rows are consecutive
+    K = WIDTH_HALF_WINDOW_ROWS
+    box = np.ones(2 * K + 1)
+
+    def window(a: np.ndarray) -> np.ndarray:  # the sum over each row's window, rows i - K .. i + K
+        return np.convolve(a, box)[K:K + n]
+
+    S0, Si, Sii = window(w), window(w * i), window(w * i * i)
+    T0, Ti = window(w * y), window(w * y * i)
+    S1, S2 = Si - i * S0, Sii - 2 * i * Si + i * i * S0  # sums of w d and w d^2, d = row - i
+    T1 = Ti - i * T0
+    det = S0 * S2 - S1 * S1
+    with np.errstate(invalid="ignore", divide="ignore"):
+        line = (S2 * T0 - S1 * T1) / det  # the local line's value at the row itself
+        mean = T0 / S0  # one bright row in the window: its width
+    fit = np.where(det > 1e-9 * np.maximum(S0 * S0, 1e-300), line, mean)
+    have = S0 > 0
+    if not have.all():
+        fit = np.interp(i, i[have], fit[have])
+    return fit
 
 
 def row_samples(image: np.ndarray, rows: tuple[int, int], cols: tuple[int, int], t_s: float, row_time_s: float,
