@@ -50,6 +50,26 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _origin(text: str | None) -> tuple[float, float, float] | None:
+    """``--origin LAT,LON,ALT``: the east-north-up origin of a lamp file's geodetic lamps
+    (None: not given); InputError, one line, for anything else."""
+    if text is None:
+        return None
+    try:
+        lat, lon, alt = (float(x) for x in text.split(","))
+    except ValueError:
+        raise InputError(f"--origin: need lat_deg,lon_deg,alt_m (three numbers), got {text!r}") from None
+    if not (-90 <= lat <= 90 and -180 <= lon <= 180 and math.isfinite(alt)):
+        raise InputError(f"--origin: need a latitude in [-90, 90] deg, a longitude in [-180, 180] deg and a "
+                         f"finite height [m], got {text!r}")
+    return lat, lon, alt
+
+
+ORIGIN_HELP = ("the east-north-up origin (x east, y north, z up) of the lamp file's lat_deg,lon_deg,alt_m lamps: "
+               "WGS84 [deg] and the road's ellipsoidal height there [m], so that z is the height above the road "
+               "(default: the file's first geodetic lamp at 0 m; a file mixing x_m,y_m,z_m and geodetic lamps "
+               "needs it)")
+
 EXIT_CODES = ("exit codes: 0 success; 1 a --check bound failed; 2 bad input (scenario, option, file); "
               "128 + the signal's number when interrupted: 130 SIGINT (Ctrl-C), 143 SIGTERM, 129 SIGHUP "
               "(what was done so far is kept)")
@@ -132,6 +152,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rrd", default=None, metavar="PATH", help="a Rerun recording of the receiver's view "
                                                              "(default: none written)")
     p.add_argument("--metrics", default=None, help="metrics JSON path (default: none written)")
+    p.add_argument("--origin", default=None, metavar="LAT,LON,ALT", help=ORIGIN_HELP)
     p.add_argument("--quiet", action="store_true", help="no progress")
     p.set_defaults(func=_cmd_replay, outputs=("--out", "--rrd", "--metrics"))
 
@@ -206,7 +227,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("image", help="PNG or JPEG file, pixels as stored")
     p.add_argument("--camera", required=True, help="camera YAML (ROS camera_info layout plus row_time_s, scan, "
                                                    "exposure_s) (required)")
-    p.add_argument("--lamps", required=True, help="lamps CSV: id,x_m,y_m,z_m[,code][,frequency_hz] (required)")
+    p.add_argument("--lamps", required=True, help="lamps CSV: id,x_m,y_m,z_m (or lat_deg,lon_deg,alt_m)[,code]"
+                                                  "[,frequency_hz] (required)")
+    p.add_argument("--origin", default=None, metavar="LAT,LON,ALT", help=ORIGIN_HELP)
     p.add_argument("--scheme", default="tones", help="what the lamps broadcast: tones (frequency_hz) or manchester (code)")
     p.add_argument("--scan", choices=("rows", "cols"), default=None,
                    help="override the camera file's scan: the image axis along which the shutter advances "
@@ -353,7 +376,8 @@ def _cmd_solve(args) -> int:
 def _cmd_replay(args) -> int:
     from drive_sim.run.replay import replay
 
-    metrics = replay(args.log, out_fixes=args.out, rrd=args.rrd, metrics_path=args.metrics, progress=not args.quiet)
+    metrics = replay(args.log, out_fixes=args.out, rrd=args.rrd, metrics_path=args.metrics, progress=not args.quiet,
+                     origin=_origin(args.origin))
     print(f"replay {args.log}: {metrics['frames']} frames" + ("" if metrics["scored"] else " (no truth.csv: not scored)"))
     print(summary_table(metrics))
     for key, label in (("recording", "recording"),):
@@ -525,7 +549,7 @@ def _cmd_locate(args) -> int:
         raise InputError(f"--pixel-noise-px/--chip-s/--id-bits: {exc}") from None
     try:
         result = locate.locate_files(args.image, args.camera, args.lamps, args.scheme, args.scan, args.row_time_s,
-                                     packet, options).to_json()
+                                     packet, options, origin=_origin(args.origin)).to_json()
     except locate.LocateInputError as exc:
         raise InputError(str(exc)) from None
     print(json.dumps(result, indent=1))

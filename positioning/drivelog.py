@@ -210,15 +210,16 @@ def _integer(row: dict, column: str, where: str) -> int:
     return x
 
 
-def read(folder: str | Path) -> DriveLog:
+def read(folder: str | Path, origin: tuple[float, float, float] | None = None) -> DriveLog:
     """Read and check a logged drive (module docstring); DriveLogError (one line) on any
-    problem, before anything is positioned."""
+    problem, before anything is positioned. ``origin`` (lat_deg, lon_deg, alt_m): the
+    east-north-up origin of lamps.csv's geodetic lamps (``positioning.lamps.read_lamps_csv``)."""
     folder = Path(folder)
     if not folder.is_dir():
         raise DriveLogError(f"{folder}: not a folder")
     try:
         rig = read_rig(folder / "rig.yaml")
-        lamps = read_lamps_csv(folder / "lamps.csv")
+        lamps = read_lamps_csv(folder / "lamps.csv", origin=origin)
         setup = read_receiver_config(folder / "receiver.toml") if (folder / "receiver.toml").is_file() else ReceiverSetup()
     except (CalibrationError, LampFileError, ConfigError) as exc:
         raise DriveLogError(str(exc)) from None

@@ -617,15 +617,17 @@ def locate(grey: np.ndarray, camera: CameraCalibration, lamps: LampMap, scheme: 
 
 def locate_files(image_path, camera_path, lamps_path, scheme: str = "tones", scan: str | None = None,
                  row_time_s: float | None = None, packet: ManchesterPacket | None = None,
-                 options: LocateOptions = LocateOptions()) -> LocateResult:
+                 options: LocateOptions = LocateOptions(),
+                 origin: tuple[float, float, float] | None = None) -> LocateResult:
     """``locate`` on files: an image (PNG or JPEG), a camera file (``scan`` and
-    ``row_time_s`` override its keys when given) and a lamp file. LocateInputError, one
-    line ``<file>: <field>: <what>``, when one cannot be used."""
+    ``row_time_s`` override its keys when given) and a lamp file (``origin``: the
+    east-north-up origin of its geodetic lamps, ``positioning.lamps.read_lamps_csv``).
+    LocateInputError, one line ``<file>: <field>: <what>``, when one cannot be used."""
     if scheme not in SCHEMES:
         raise LocateInputError(f"scheme: unknown {scheme!r} (have {', '.join(SCHEMES)})")
     try:
         camera = read_camera(camera_path, scan=scan, row_time_s=row_time_s)
-        lamps = read_lamps_csv(lamps_path)
+        lamps = read_lamps_csv(lamps_path, origin=origin)
     except (CalibrationError, LampFileError) as exc:
         raise LocateInputError(str(exc)) from None
     if scheme == "tones" and lamps.frequencies_hz is None:

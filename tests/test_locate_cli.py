@@ -110,3 +110,40 @@ def test_scan_and_row_time_options_override_the_camera_file(files, capsys):
     assert main(["locate", str(d / "photo.png"), "--camera", str(d / "cam.yaml"), "--lamps", str(d / "lamps.csv"),
                  "--scan", "cols", "--row-time-s", "6e-5"]) == 0
     assert json.loads(capsys.readouterr().out)["status"] in ("too_few_lamps", "ambiguous")
+
+
+def test_a_geodetic_lamp_file_with_its_origin_gives_the_same_pose(files, capsys, tmp_path):
+    """The lamp file in latitude, longitude and height, and --origin its east-north-up
+    origin: the same pose as the x, y, z file (the frames agree to well under a
+    millimetre over these metres: pymap3d's round trip). Without --origin the first lamp
+    at 0 m is the origin, and the pose is that far off, not refused."""
+    import pymap3d
+
+    d, T = files
+    origin = (37.5665, 126.978, 40.0)
+    rows = [line.split(",") for line in (d / "lamps.csv").read_text().splitlines()]
+    head, body = rows[0], rows[1:]
+    ix, iy, iz = head.index("x_m"), head.index("y_m"), head.index("z_m")
+    keep = [i for i in range(len(head)) if i not in (ix, iy, iz)]
+    lines = [",".join([head[i] for i in keep] + ["lat_deg", "lon_deg", "alt_m"])]
+    for r in body:
+        lat, lon, alt = pymap3d.enu2geodetic(float(r[ix]), float(r[iy]), float(r[iz]), *origin)
+        lines.append(",".join([r[i] for i in keep] + [f"{lat:.12f}", f"{lon:.12f}", f"{alt:.6f}"]))
+    geo = tmp_path / "lamps_geo.csv"
+    geo.write_text("\n".join(lines) + "\n")
+    args = ["locate", str(d / "photo.png"), "--camera", str(d / "cam.yaml"), "--lamps"]
+    assert main(args + [str(d / "lamps.csv")]) == 0
+    xyz = json.loads(capsys.readouterr().out)
+    assert main(args + [str(geo), "--origin", ",".join(map(str, origin))]) == 0
+    enu = json.loads(capsys.readouterr().out)
+    assert enu["status"] == "ok"
+    assert np.linalg.norm(np.subtract(enu["position_m"], xyz["position_m"])) < 1e-4
+    assert main(args + [str(geo)]) == 0
+    first = json.loads(capsys.readouterr().out)
+    # the first lamp's own east-north at 0 m: 40 m up and ~1 m across from the origin
+    assert first["status"] == "ok" and np.linalg.norm(np.subtract(first["position_m"], xyz["position_m"])) > 30
+
+
+@pytest.mark.parametrize("origin", ["37.5,127", "91,0,0", "0,181,0", "0,0,nan", "a,b,c"])
+def test_a_bad_origin_is_one_line(files, capsys, tmp_path, origin):
+    assert "--origin" in _bad(files, capsys, tmp_path, extra=("--origin", origin))

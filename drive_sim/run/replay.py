@@ -23,17 +23,19 @@ from positioning.receiver import Receiver
 
 
 def replay(folder: str | Path, out_fixes: str | Path | None = None, rrd: str | Path | None = None,
-           metrics_path: str | Path | None = None, progress: bool = True) -> dict:
+           metrics_path: str | Path | None = None, progress: bool = True,
+           origin: tuple[float, float, float] | None = None) -> dict:
     """Position every frame of the logged drive in ``folder``; return the metrics dict
     (the drive's layout; without truth every error figure is None and only the fix rates
     and failures say something) and write the files asked for. ``drivelog.DriveLogError``
     or ``InputError`` (one line) for a log or an output path that cannot be used, before
     any frame. Interrupted (a KeyboardInterrupt: Ctrl-C or another signal), the
     recording so far is kept as ``NAME.partial.rrd`` and the metrics of the frames done
-    are written with ``"partial": true``; each is noted on the exception."""
+    are written with ``"partial": true``; each is noted on the exception. ``origin``
+    (lat_deg, lon_deg, alt_m): the east-north-up origin of the log's geodetic lamps."""
     from drive_sim.output.outputs import check_outputs, keep_partial_metrics
 
-    log = drivelog.read(folder)
+    log = drivelog.read(folder, origin)
     check_outputs([("fixes", out_fixes), ("recording", rrd), ("metrics", metrics_path)])
     setup = log.setup
     if setup.positioning.ids != "decode":
