@@ -14,7 +14,7 @@ from drive_sim.world.road import build_world
 from positioning.vlc.scheme import IdScheme
 from positioning.detect import DetectOptions, detect_leds_fast
 from positioning.vlc import stripes
-from positioning.vlc.packet import ManchesterPacket, crc8
+from positioning.vlc.packet import PREAMBLE, ManchesterPacket, crc8
 
 ROW_S = 0.05 / 2400  # Table 1 row time [s]
 
@@ -264,3 +264,66 @@ def test_demodulated_centroid_of_a_turned_face(angle_deg):
     u, v = stripes.demodulated_centroid(img, (rows.min(), rows.max()), (cols.min(), cols.max()))
     # 0.04 px: the 8-bit quantisation of the dim rows and of the partly covered pixels
     assert abs(u - truth[0]) < 0.04 and abs(v - truth[1]) < 0.04
+
+
+def _fold_samples(lamp_id: int, rng, missing_bits=(), weak_bits=(), n: int = 600, noise: float = 0.03):
+    """Stripe samples of one lamp over 0.3 s (one-row exposures, 5 frames' worth of rows)
+    with the chips of ``missing_bits`` (payload bit numbers) never sampled and those of
+    ``weak_bits`` read at the mid level (a bit seen only through its chips' edges)."""
+    cfg = IdScheme(scheme="manchester")
+    p = cfg.packet
+    wf = vlc.ChipWaveform(vlc.manchester_levels(cfg, lamp_id), cfg.chip_s, rng.uniform(0, p.period_s))
+    t = np.sort(rng.uniform(0.0, 0.3, 4 * n))
+    chip = np.floor((t - wf.t0_s) / p.chip_s).astype(np.int64) % p.n_chips
+    bit = np.where(chip >= len(PREAMBLE), (chip - len(PREAMBLE)) // 2, -1)
+    t = t[~np.isin(bit, missing_bits)][:n]
+    v = wf.mean_over(t, ROW_S)
+    b = bit[~np.isin(bit, missing_bits)][:n]
+    v = np.where(np.isin(b, weak_bits), (1 + cfg.off_level) / 2, v) * (1 + rng.normal(0.0, noise, len(t)))
+    return p, t, v, np.ones(len(t))
+
+
+def test_three_bits_unseen_or_too_weak_are_filled_by_the_crc():
+    """The CRC-8's Hamming distance 4 fills 3 erased bits uniquely: a lamp whose rows
+    missed 3 bits, or saw 2 of them only weakly (their chips' edges), decodes (and 4
+    missing never decodes wrong: ``test_erasures_never_decode_a_wrong_code``)."""
+    rng = np.random.default_rng(7)
+    p, t, v, w = _fold_samples(37, rng, missing_bits=(2, 5, 9))
+    assert stripes.decode(p, t, v, w).code == 37
+    p, t, v, w = _fold_samples(37, rng, missing_bits=(4,), weak_bits=(1, 10))
+    res = stripes.decode(p, t, v, w)
+    assert res.code == 37 and res.contrast >= stripes.MIN_CONTRAST  # the contrast of the bits it read
+
+
+def test_erasures_never_decode_a_wrong_code():
+    """Over 400 random lamps, 0-4 bits unseen, 0-2 more read weakly, 3 % noise: never a
+    wrong code (the erasures are at most 3, and a preamble weaker than its bits is no
+    preamble: ``MAX_BIT_STRENGTH``). Measured: 278 of 400 right, 0 wrong; with at most 2
+    erasures and every seen bit strong, as before 2026-12-22: 88 right."""
+    rng = np.random.default_rng(11)
+    right = wrong = 0
+    for _ in range(400):
+        lamp = int(rng.integers(0, 64))
+        bits = rng.permutation(14)
+        n_miss, n_weak = int(rng.integers(0, 5)), int(rng.integers(0, 3))
+        res = stripes.decode(*_fold_samples(lamp, rng, tuple(bits[:n_miss]), tuple(bits[n_miss:n_miss + n_weak]),
+                                            n=int(rng.integers(60, 400))))
+        right += res.code == lamp
+        wrong += res.code is not None and res.code != lamp
+    assert wrong == 0
+    assert right > 200  # 234 of the draws have at most 3 erasures: those decode
+
+
+def test_a_preamble_weaker_than_the_bits_is_no_preamble():
+    """The preamble's runs read at half their contrast against full-contrast bits: the
+    alignment is not the packet's (a bit's chips are an on and an off, as the preamble's
+    runs are), refused before the CRC is asked."""
+    cfg = IdScheme(scheme="manchester")
+    p = cfg.packet
+    levels = vlc.manchester_levels(cfg, 37).copy()
+    mid = (1 + cfg.off_level) / 2
+    levels[:len(PREAMBLE)] = mid + (levels[:len(PREAMBLE)] - mid) * 0.3
+    wf = vlc.ChipWaveform(levels, cfg.chip_s)
+    t = np.sort(np.random.default_rng(2).uniform(0, 0.3, 400))
+    res = stripes.decode(p, t, wf.mean_over(t, ROW_S), np.ones(len(t)))
+    assert res.code is None and res.reason.startswith("no preamble"), res

@@ -24,15 +24,19 @@ onto the packet by their absolute time.
    1 1 1 0 0 0, then one sign per Manchester bit) wins, and then:
    - a Manchester bit needs one of its two chips (alone it is compared with the mid level,
      the mean of all chips: the code is balanced); at most ``MAX_ERASURES`` bits with
-     neither, filled in by the CRC, which must accept exactly one filling; at least
+     neither (erasures), filled in by the CRC, which must accept exactly one filling; at least
      ``MIN_PREAMBLE_SEEN`` chips of each preamble run ("incomplete" otherwise: not
      enough of the packet seen yet);
-   - the preamble's on - off amplitude A must be positive and every bit's chip
-     difference at least ``MIN_CONTRAST`` A ("no stripes": a long exposure averages the
-     modulation away -- at the paper's 1/2000 s the exposure is 18 chips long and the
-     contrast stays near 0);
+   - the preamble's on - off amplitude A must be positive, and the median bit's chip
+     difference at most ``MAX_BIT_STRENGTH`` A ("no preamble": a bit's chips are an on
+     and an off, as the preamble's runs are; an alignment whose preamble is weaker than
+     its bits is not the packet's);
+   - a bit whose chip difference is under ``MIN_CONTRAST`` A is erased too, while the
+     erasures stay within ``MAX_ERASURES`` ("no stripes" beyond: a long exposure averages
+     the modulation away -- at the paper's 1/2000 s the exposure is 18 chips long and the
+     contrast stays near 0); the CRC-8's Hamming distance 4 fills 3 erasures uniquely;
    - the CRC must hold ("crc").
-   Only then is there a code, with a confidence: the weakest bit's contrast (1 = as
+   Only then is there a code, with a confidence: the weakest read bit's contrast (1 = as
    clean as the preamble) times the margin of the winning alignment over the best
    alignment at least half a chip from it.
 """
@@ -51,10 +55,14 @@ SUBBINS = 8  # phase bins per chip
 DRIFT_STEP_CHIPS = 0.1  # drift hypotheses this far apart in phase over the samples' span [chips]
 CENTRE_HALF_WIDTH = 0.375  # chips: samples this close to a chip's centre give its value (at 3/4-chip exposure at least 5/6 pure)
 MIN_CONTRAST = 0.4  # weakest bit's chip difference, as a fraction of the preamble's on - off
+# the median bit's chip difference over the preamble's on - off: about 1 where the packet is
+# where the alignment puts it (0.55-1.15 over 76 right decodes of four drives), 1.8-18 on
+# the wrong alignments the erasures let through (2026-12-22)
+MAX_BIT_STRENGTH = 1.5
 SPAN_S = 0.6  # samples older than this are dropped [s] (a lamp is tall enough for ~0.5 s at 100 km/h)
 MIN_ROWS = 3  # a blob shorter than this has no interior row [rows]
 MIN_PREAMBLE_SEEN = 2  # preamble chips that must be seen, of the on run and of the off run
-MAX_ERASURES = 2  # bits of which neither chip was seen, filled by the CRC (its Hamming distance 4 fixes up to 3)
+MAX_ERASURES = 3  # bits unseen or too weak to read, filled by the CRC (its Hamming distance 4 fills up to 3 uniquely)
 
 
 @dataclass(frozen=True)
@@ -358,11 +366,20 @@ def _check_alignment(packet: ManchesterPacket, score: np.ndarray, s: int, a: flo
     B = len(score)
     if not a > 0:
         return Decoded(None, 0.0, "no stripes: no preamble contrast", chips_seen=chips_seen)
-    contrast = float(np.abs(d[known]).min() / a)
-    if contrast < MIN_CONTRAST:
-        return Decoded(None, 0.0, f"no stripes: bit contrast {contrast:.2f} < {MIN_CONTRAST}", contrast, chips_seen)
+    strength = np.abs(d) / a
+    weakest = float(strength[known].min())
+    typical = float(np.median(strength[known]))
+    if typical > MAX_BIT_STRENGTH:  # a bit's two chips are an on and an off, as the preamble's runs are
+        return Decoded(None, 0.0, f"no preamble: the bits' contrast is {typical:.1f} x the preamble's",
+                       weakest, chips_seen)
+    # a seen bit weaker than MIN_CONTRAST is an erasure too, while the erasures stay
+    # within what the CRC fills uniquely
+    solid = known & (strength >= MIN_CONTRAST)
+    if not solid.any() or (weakest < MIN_CONTRAST and np.count_nonzero(~solid) > MAX_ERASURES):
+        return Decoded(None, 0.0, f"no stripes: bit contrast {weakest:.2f} < {MIN_CONTRAST}", weakest, chips_seen)
+    contrast = float(strength[solid].min())
     bits = (d > 0).astype(int)
-    holes = np.flatnonzero(~known)
+    holes = np.flatnonzero(~solid)
     codes = set()
     for fill in range(1 << len(holes)):  # erased bits: every filling; the CRC must pick one
         bits[holes] = [(fill >> k) & 1 for k in range(len(holes))]
