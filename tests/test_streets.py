@@ -5,6 +5,7 @@ refused in one line, and a short rendered drive on the curve positions."""
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -212,3 +213,37 @@ def test_a_short_rendered_drive_on_the_curve_positions():
     rig = m["solvers"]["rig"]
     assert rig["fix_rate"] == 1.0
     assert rig["error_m"]["max"] < 0.15
+
+
+def test_the_one_lamp_bootstrap_places_the_freeways_far_blobs():
+    """On scenarios/freeway.toml's median row one lamp at a time is near enough to decode;
+    the others are 100-300 m off, their faces one to three rows tall. Their rays meet the
+    lamps' 14 m plane to r^2 / (dz f) = 0.2 m at 140 m per pixel of elevation, well inside
+    the match tolerance (0.5 m + 3 % of the range), so the one-lamp bootstrap places them
+    and matches each to its own lamp, with the GNSS course telling the row's direction.
+    (A blob's rows were the test before: 3 or more, and this drive's first fix waited
+    1.4 s for three such blobs; 0.5 s now.)"""
+    from positioning.records import CoarsePose
+    from positioning.vlc.identify import Identifier, project_rolling
+
+    s = scenario_mod.load(Path(__file__).resolve().parents[1] / "scenarios" / "freeway.toml")
+    lamps, rig = s.lamp_map(), s.rig_model()
+    idf = Identifier(rig, lamps, s.vlc.packet)
+    cam = rig["cam1"]
+    position, heading = np.array([6.0, 40.0, 0.0]), 0.0
+    uv = project_rolling(cam, position, heading, np.zeros(3), 0.0, lamps.positions_m)
+    rng = np.linalg.norm(lamps.positions_m[:, :2] - position[:2], axis=1)
+    inside = (np.isfinite(uv).all(axis=1) & (uv[:, 0] >= 0) & (uv[:, 0] < cam.intrinsics.width)
+              & (uv[:, 1] >= 0) & (uv[:, 1] < cam.intrinsics.height) & (rng < 320))
+    seen = np.flatnonzero(inside)
+    seen = seen[np.argsort(rng[seen])]
+    anchor, others = seen[0], seen[1:]
+    assert len(others) >= 3 and rng[others].min() > 90  # the far ones: 1-3 rows each
+    P = [idf._on_plane(cam, uv[k], idf.lamp_height_m, 0.0) for k in others]
+    assert all(idf._placeable(cam, p) for p in P)
+    Q = np.array([p[:2] for p in P])
+    p0 = idf._on_plane(cam, uv[anchor], lamps.positions_m[anchor, 2], 0.0)[:2]
+    coarse = CoarsePose((position[0] + 2.0, position[1] - 2.0), heading + np.radians(2.0), 2.5, np.radians(2.5))
+    Pm, Xm = idf._anchored(p0, lamps.positions_m[anchor, :2], Q, np.hypot(Q[:, 0], Q[:, 1]), coarse)
+    assert Pm is not None and len(Xm) == len(others) + 1
+    assert np.allclose(Xm[1:], lamps.positions_m[others, :2])  # every far blob matched to its own lamp

@@ -724,7 +724,7 @@ class Identifier:
                     P.append(Pv[:2])
                     X.append(Xw[:2])
                     seen.add(int(tr.decoded_id))
-                elif b.rows[1] - b.rows[0] + 1 >= stripes.MIN_ROWS:  # near enough to place on the plane
+                elif self._placeable(view.camera, Pv):  # its ray meets the plane precisely enough
                     Q.append(Pv[:2])
                     rng_m.append(float(np.hypot(*Pv[:2])))
                     rays.append((view.camera, np.asarray(b.pixel, float)))
@@ -760,6 +760,20 @@ class Identifier:
         cov[IPSI, IPSI] = sh**2
         return _Prior(np.array([t[0], t[1], 0.0]), heading, motion[0] * geometry.forward(heading), motion[0],
                       motion[1], cov)
+
+    def _placeable(self, cam: RigCamera, Pv: np.ndarray) -> bool:
+        """Whether an undecoded blob whose ray met the lamps' height plane at ``Pv``
+        (vehicle frame [m]) is placed there well enough to be matched to a mapped lamp
+        (``_anchored``): the range error of one pixel of elevation, r^2 / (dz f) (dz: the
+        lamps above the camera), within the match tolerance at that range: on the shipped
+        streets every blob within ~700 m (8 m lamps) to ~1.3 km (14 m). (A blob's rows were
+        the test before, 3 or more: the freeway's lamps 14 m up are placed to 0.2 m at 140 m,
+        where they are one or two rows tall.)"""
+        r = math.hypot(Pv[0], Pv[1])
+        dz = self.lamp_height_m - float(cam.vehicle_from_camera[2, 3])
+        if dz <= 0:
+            return False
+        return r * r / (dz * float(cam.intrinsics.focal_length_px[1])) < BOOTSTRAP_MATCH_M + 0.03 * r
 
     def _anchored(self, p0: np.ndarray, x0: np.ndarray, Q: np.ndarray, rng_m: np.ndarray,
                   coarse: CoarsePose | None = None):
