@@ -284,3 +284,13 @@ def test_the_defaults_are_a_drive_that_runs(tmp_path):
     assert run_scenario(s, record=False, progress=False)["frames"] == 4
     paper = sc.Scenario.paper()
     assert (paper.camera.exposure_s, paper.camera.iso, paper.vlc.scheme, paper.positioning.ids) == (0.0005, 100.0, "none", "truth")
+
+
+def test_a_base_scenarios_lamp_file_is_found_from_a_file_elsewhere(tmp_path):
+    """[lights] map is relative to the file that names it: extending
+    scenarios/surveyed_map.toml from another folder reads the same survey."""
+    base = Path(__file__).resolve().parents[1] / "scenarios" / "surveyed_map.toml"
+    mine = tmp_path / "mine.toml"
+    mine.write_text(f'base = "{base}"\nname = "mine"\n[traffic]\nlights = true\n')
+    ours, theirs = sc.load(mine).lamp_map(), sc.load(base).lamp_map()
+    assert len(ours) == len(theirs) > 0 and (ours.positions_m == theirs.positions_m).all()

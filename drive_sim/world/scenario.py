@@ -974,6 +974,11 @@ def _read_table(path: Path, chain: tuple[Path, ...] = ()) -> dict:
         table = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+    lights = table.get("lights")
+    if isinstance(lights, dict) and isinstance(lights.get("map"), str) and lights["map"] \
+            and not Path(lights["map"]).is_absolute() and chain:
+        # a base scenario's lamp file is relative to the base, wherever the file extending it is
+        lights["map"] = str(path.parent / lights["map"])
     base = table.pop("base", None)
     if base is None:
         return table
