@@ -327,3 +327,31 @@ def test_a_preamble_weaker_than_the_bits_is_no_preamble():
     t = np.sort(np.random.default_rng(2).uniform(0, 0.3, 400))
     res = stripes.decode(p, t, wf.mean_over(t, ROW_S), np.ones(len(t)))
     assert res.code is None and res.reason.startswith("no preamble"), res
+
+
+def test_a_track_of_two_lamps_never_decodes_a_third():
+    """The samples of a track that swapped lamps every frame (two lamps, 3-6 frames of
+    10-30 rows, levels 0.6-1.4, 3 % noise): over 400 such tracks no decode the identifier
+    would use (confidence >= its MIN_CONFIDENCE) names a lamp that is neither, and every
+    code given follows its samples (``MIN_FIT``). Measured: 0 such of 400 (15 name one of
+    the two); with weak bits as erasures and no fit test: 1."""
+    from positioning.vlc.identify import MIN_CONFIDENCE
+
+    cfg = IdScheme(scheme="manchester")
+    p = cfg.packet
+    rng = np.random.default_rng(3)
+    third = 0
+    for _ in range(400):
+        a, b = (int(x) for x in rng.choice(64, 2, replace=False))
+        waves = [vlc.ChipWaveform(vlc.manchester_levels(cfg, i), cfg.chip_s, rng.uniform(0, p.period_s)) for i in (a, b)]
+        frames, rows = int(rng.integers(3, 7)), int(rng.integers(10, 30))
+        t, v = [], []
+        for k in range(frames):
+            tt = 0.1 * k + rng.uniform(0, 0.02) + np.arange(rows) * ROW_S
+            t.append(tt)
+            v.append(waves[k % 2].mean_over(tt, ROW_S) * rng.uniform(0.6, 1.4) * (1 + rng.normal(0, 0.03, rows)))
+        res = stripes.decode(p, np.concatenate(t), np.concatenate(v), np.ones(frames * rows))
+        if res.code is not None:
+            assert res.fit >= stripes.MIN_FIT
+            third += res.confidence >= MIN_CONFIDENCE and res.code not in (a, b)
+    assert third == 0

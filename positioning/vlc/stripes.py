@@ -35,7 +35,10 @@ onto the packet by their absolute time.
      erasures stay within ``MAX_ERASURES`` ("no stripes" beyond: a long exposure averages
      the modulation away -- at the paper's 1/2000 s the exposure is 18 chips long and the
      contrast stays near 0); the CRC-8's Hamming distance 4 fills 3 erasures uniquely;
-   - the CRC must hold ("crc").
+   - the CRC must hold ("crc");
+   - the samples near the chips' centres must follow the decoded packet's chips (their
+     correlation at least ``MIN_FIT``, "fit"): the CRC accepts 1 in 256 garbage words, and
+     a track's samples of two lamps, or of clutter, are such garbage.
    Only then is there a code, with a confidence: the weakest read bit's contrast (1 = as
    clean as the preamble) times the margin of the winning alignment over the best
    alignment at least half a chip from it.
@@ -45,7 +48,7 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -59,6 +62,10 @@ MIN_CONTRAST = 0.4  # weakest bit's chip difference, as a fraction of the preamb
 # where the alignment puts it (0.55-1.15 over 76 right decodes of four drives), 1.8-18 on
 # the wrong alignments the erasures let through (2026-12-22)
 MAX_BIT_STRENGTH = 1.5
+# the samples' correlation with the decoded packet's chips (``_fit``): 0.70-0.95 over the 81
+# right decodes of five drives (2026-12-22), 0.51 for a wrong one the CRC accepted from
+# samples that follow no one lamp (their best lamp's waveform: r = 0.30)
+MIN_FIT = 0.6
 SPAN_S = 0.6  # samples older than this are dropped [s] (a lamp is tall enough for ~0.5 s at 100 km/h)
 MIN_ROWS = 3  # a blob shorter than this has no interior row [rows]
 MIN_PREAMBLE_SEEN = 2  # preamble chips that must be seen, of the on run and of the off run
@@ -75,6 +82,7 @@ class Decoded:
     reason: str
     contrast: float = 0.0
     chips_seen: int = 0
+    fit: float = 0.0  # how the samples follow the decoded packet (``_fit``; 0 without a code)
 
 
 @functools.cache
@@ -355,9 +363,34 @@ def decode(packet: ManchesterPacket, times_s: np.ndarray, values: np.ndarray, we
             break
         out = _check_alignment(packet, score[k], s_, float(amp[k, s_]), d[k, s_], known[k, s_], int(seen_count[k, s_]))
         if out.code is not None:
-            return out
+            fit = _fit(packet, out.code, b[k] - B * k, s_, values, weights)
+            if fit >= MIN_FIT:
+                return replace(out, fit=fit)
+            out = Decoded(None, 0.0, f"fit: the samples follow the decoded packet at r = {fit:.2f} < {MIN_FIT}",
+                          out.contrast, out.chips_seen, fit)
         first = first or out
     return first
+
+
+def _fit(packet: ManchesterPacket, code: int, bins: np.ndarray, s: int, values, weights) -> float:
+    """The weighted correlation of the samples near a chip's centre (the bins ``decode``
+    averages) with the chips of ``code``'s packet starting at bin ``s``: about 1 for one
+    lamp's samples (0.86-0.98 for right decodes on the shipped drives); a decode from
+    samples of two lamps or of clutter, whose bits the CRC happened to accept, follows it
+    far less."""
+    B = packet.n_chips * SUBBINS
+    rel = np.mod(bins - s, B)
+    half = int(round(CENTRE_HALF_WIDTH * SUBBINS))
+    off = rel % SUBBINS
+    near = (off >= SUBBINS // 2 - half) & (off < SUBBINS // 2 + half)
+    if near.sum() < 3:
+        return 0.0
+    x = packet.chips(code)[rel[near] // SUBBINS].astype(float)
+    y, w = np.asarray(values, float)[near], np.asarray(weights, float)[near]
+    xm, ym = np.average(x, weights=w), np.average(y, weights=w)
+    sxy = np.average((x - xm) * (y - ym), weights=w)
+    sxx, syy = np.average((x - xm) ** 2, weights=w), np.average((y - ym) ** 2, weights=w)
+    return float(sxy / math.sqrt(sxx * syy)) if sxx > 0 and syy > 0 else 0.0
 
 
 def _check_alignment(packet: ManchesterPacket, score: np.ndarray, s: int, a: float, d: np.ndarray, known: np.ndarray,
