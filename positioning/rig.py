@@ -977,7 +977,9 @@ def solve_rig(frame: ObservationFrame, rig: Rig, lamps: LampMap, options: RigOpt
     uniq = d.X[first]
     sv = np.linalg.svd(uniq - uniq.mean(axis=0), compute_uv=False)
     if sv[1] < COLLINEAR_TOL * sv[0] and o.road_prior_std is None:  # the road prior fixes the rotation about the line
-        return fail("degenerate", f"the {n_lamps} lamps seen are collinear: the rotation about their line is not determined")
+        return fail("degenerate", f"the {n_lamps} lamps seen are collinear: the rotation about their line is not determined "
+                                  "(one row of lamps: [positioning.rig] road_prior_std, the car's height, roll and pitch on the road, "
+                                  "determines it)")
 
     h0 = problem.initialise(frame)
     if h0 is None and not o.ransac:
