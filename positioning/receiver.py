@@ -75,6 +75,12 @@ SPEED_GATE_SIGMAS, SPEED_GATE_FLOOR_MPS = 5.0, 0.2
 # this (a just re-initialised tracker's is 30 m/s); otherwise the rig solver estimates
 # the speed with the pose (speedometer-free: ~1.6 m/s rms, cm-level fixes).
 TRACKER_SPEED_MAX_STD_MPS = 1.0
+# Before that (the first frames, or a re-initialised tracker) a speedometer reading is
+# known only to its spec's bound (``SensorSpecs.speedometer_error_fraction``): the rig
+# solver takes it as a prior of that std and solves for the speed too, where it took it
+# as exact and only widened its covariance (docs/design.md: a speed prior is the better
+# choice with a biased speedometer, the worse with a good one)
+SPEED_PRIOR_UNTIL_TRACKED = True
 
 
 # Options the receiver sets per frame from its own [positioning] keys (compensation,
@@ -281,11 +287,12 @@ class Receiver:
     def __repr__(self) -> str:
         return f"Receiver(cameras={self.rig.names}, lamps={len(self.lamps)}, {self.config})"
 
-    def _options(self, speed_consider_fraction: float, speed_known: bool = True) -> dict:
+    def _options(self, speed_consider_fraction: float, speed_known: bool = True, speed_prior_fraction: float = 0.0) -> dict:
         """Each configured solver's options: its family's record of this receiver's
         config with the per-frame choices applied (compensation, velocity source and
         the speed's consider term; ``speed_known`` False: neither the speedometer nor
-        the tracker knows the speed, so the rig solver estimates it)."""
+        the tracker knows the speed, so the rig solver estimates it; ``speed_prior_fraction``
+        > 0: the reading is a prior of that relative std, the speed one more unknown)."""
         c = self.config
         out = {}
         for name in c.solvers:
@@ -295,6 +302,8 @@ class Receiver:
                 velocity = "estimated" if (c.velocity == "estimated" or not speed_known) else "forward_speed"
                 changes.update(velocity=velocity,
                                speed_consider_fraction=speed_consider_fraction if velocity == "forward_speed" else 0.0)
+                if velocity == "forward_speed" and speed_prior_fraction > 0 and c.rig.speed_std_fraction == 0:
+                    changes.update(speed_std_fraction=speed_prior_fraction, speed_consider_fraction=0.0)
             out[name] = dataclasses.replace(getattr(c, spec.family), **changes)
         return out
 
@@ -535,10 +544,13 @@ class Receiver:
             motion_frame = dataclasses.replace(frame, speed_mps=float(pred.speed_mps))
             consider = float(np.sqrt(pred.covariance[IV, IV])) / max(float(pred.speed_mps), 1e-3)
         speed_known = motion_frame.speed_mps is not None
+        # until the tracker has learned the speedometer's bias, the reading is known only to
+        # the spec's bound: a prior, and the rig solves for the speed within it
+        prior = consider if SPEED_PRIOR_UNTIL_TRACKED and not tracker_speed_ok else 0.0
 
         tic = time.perf_counter()
-        fixes = solve_all(c.solvers, frame, self.rig, self.lamps, self._options(consider, speed_known), motion_frame,
-                          timing)
+        fixes = solve_all(c.solvers, frame, self.rig, self.lamps, self._options(consider, speed_known, prior),
+                          motion_frame, timing)
         timing["solve"] = (time.perf_counter() - tic) * 1e3
 
         tracked = fixes.get(TRACKED_SOLVER)

@@ -40,6 +40,20 @@ def test_speedometer_10pct_off_tracker_velocity(table1, straight_100kmh):
     assert outs[-1].track.speed_bias == pytest.approx(0.10, abs=0.01)  # it learned the +10 %
 
 
+def test_before_the_tracker_knows_the_bias_the_reading_is_a_prior(table1, straight_100kmh, monkeypatch):
+    """The first two frames, before the tracker has learned the +10 % bias: the rig solver
+    takes the reading as a prior of the spec's 10 % and solves for the speed too
+    (``SPEED_PRIOR_UNTIL_TRACKED``). Measured: 1.98 and 0.71 cm; with the reading taken
+    as exact (the flag off) 3.70 and 3.27 cm, the single-frame limit below."""
+    from positioning import receiver as receiver_mod
+
+    rig_err, _, _ = drive(table1, straight_100kmh, "tracker", n=3)
+    assert rig_err[:2].max() < 0.025
+    monkeypatch.setattr(receiver_mod, "SPEED_PRIOR_UNTIL_TRACKED", False)
+    exact, _, _ = drive(table1, straight_100kmh, "tracker", n=3)
+    assert exact[:2].min() > 0.03  # 2.8 m/s of speed error over 14-30 ms of rows
+
+
 def test_speedometer_10pct_off_raw_reading_is_the_single_frame_limit(table1, straight_100kmh):
     rig_err, _, _ = drive(table1, straight_100kmh, "speedometer", n=30)
     # lamps are read 14-30 ms after row 0; a 2.8 m/s speed error moves the fix 4-8 cm
