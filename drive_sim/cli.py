@@ -699,8 +699,9 @@ def bench_table(results: dict) -> str:
         lines.append(f"{'':<18}{'':>10}  (the tracked mode found {100 * found:.1f} % of the whole frame's blobs)")
     lines += [f"{'':<18}{_ms(results['record_thread_ms']):>10}  rig frame on the recorder's own thread",
               f"{'receiver':<18}{_ms(results['receiver_ms']):>10}  rig frame (Receiver.step)",
-              f"step {results['step_hz']:.1f} Hz without recording, {results['step_hz_recording']:.1f} Hz recording; "
-              f"peak RSS {results['peak_rss_mb']:.0f} MB"]
+              f"step {results['step_hz']:.1f} Hz without recording, {results['step_hz_recording']:.1f} Hz recording "
+              f"(median steps; the runs took {results['drive_s']:.1f} and {results['drive_s_recording']:.1f} s with "
+              f"their set-up); peak RSS {results['peak_rss_mb']:.0f} MB"]
     r = results.get("reference")
     if r is not None:
         lines.append(f"reference 900x600: {r['reference_median_ms']:.1f} ms, fast {r['fast_median_ms']:.2f} ms -> "

@@ -20,7 +20,8 @@ def test_bench_quick_json_is_complete(tmp_path, capsys):
     out = tmp_path / "bench.json"
     assert cli.main(["bench", "--quick", "--json", str(out)]) == 0
     res = json.loads(out.read_text())
-    assert {"machine", "stages_ms", "receiver_ms", "step_hz", "step_hz_recording", "peak_rss_mb"} <= set(res)
+    assert {"machine", "stages_ms", "receiver_ms", "step_hz", "step_hz_recording", "drive_s", "drive_s_recording",
+            "peak_rss_mb"} <= set(res)
     assert set(res["stages_ms"]) == set(STAGE_KEYS)
     for stage, ms in res["stages_ms"].items():
         if stage == "solve_poselib" and importlib.util.find_spec("poselib") is None:

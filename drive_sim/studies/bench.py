@@ -15,7 +15,8 @@ threads set to 1), the steps as a drive runs them (both cores):
   runs on the recorder's thread: ``record_thread_ms``);
 - ``receiver_ms``: ``Receiver.step`` per rig frame (everything the receiver runs);
 - ``step_hz``, ``step_hz_recording``: whole drive steps per second, without and with
-  the recording (``run_scenario``);
+  the recording (``run_scenario``: 1 / its median step), and ``drive_s``,
+  ``drive_s_recording``: those runs' wall times, set-up included;
 - ``peak_rss_mb``: the process's peak memory; ``machine``: cores, load average before
   and after, library versions (timings are the machine's: read them with its load).
 
@@ -178,7 +179,12 @@ def _bench_drive(sc, warmup: int, n: int) -> dict:
 
 
 def bench_steps(sc, frames: int) -> dict:
-    """Whole drive steps per second (``run_scenario``), without and with the recording."""
+    """Whole drive steps per second (``run_scenario``), without and with the recording:
+    1 / the median of its steps' wall times (a step: waiting for the frame the other core
+    rendered, the receiver, the scoring, the recording's share in the drive's thread),
+    and ``drive_s``, each run's whole wall time with the set-up (the world, highway-env,
+    the renderers, the recorder). The rate was frames / that whole time until
+    2026-12-22, which on --quick's 6 frames was mostly the set-up: 6.6 Hz for ~30."""
     from drive_sim.run import loop
 
     out = {}
@@ -187,7 +193,8 @@ def bench_steps(sc, frames: int) -> dict:
             tic = time.perf_counter()
             m = loop.run_scenario(sc, out_rrd=Path(tmp) / "steps.rrd" if record else None, frames=frames,
                                   record=record, progress=False)
-            out[key] = m["frames"] / (time.perf_counter() - tic)
+            out[key.replace("step_hz", "drive_s")] = time.perf_counter() - tic
+            out[key] = 1e3 / m["timing_ms"]["step"]
     return out
 
 
