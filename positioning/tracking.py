@@ -48,8 +48,10 @@ Measurements ``z`` with their ``H`` and ``R``:
 Limits (what the filter does not model; measurements and the history of each choice:
 docs/reliability.md, "The Kalman stage"):
 - Braking harder than ``accel_std_mps2`` allows: the speedometer's NIS switches
-  the level to ``manoeuvre_accel_std_mps2`` while it disagrees (``Tracker.manoeuvring``);
-  the switch lags, so a fix can arrive that the cruise level gates. Such a fix is tried
+  the level to ``manoeuvre_accel_std_mps2`` while it disagrees, or while the slope of its
+  last 0.5 s of readings shows an acceleration (``Tracker.manoeuvring``,
+  ``MANOEUVRE_SLOPE_S``: the NIS alone switched the level off mid-braking once the model
+  followed); the switch lags, so a fix can arrive that the cruise level gates. Such a fix is tried
   again from the step's start at the manoeuvre level (``Tracker.step``: a two-model test,
   the IMM's choice made hard); taken there, it switches the level on
   (``MANOEUVRE_NIS_SET``). Measured: braking at 3 m/s^2 during a lane change on the
@@ -81,6 +83,7 @@ it never. ``nees`` is for the caller that has truth (the drive loop's metrics).
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -313,6 +316,14 @@ MANOEUVRE_MEMORY_S, MANOEUVRE_NIS = 0.5, 3.0
 # by setting the speedometer's NIS memory to this (it decays back below MANOEUVRE_NIS in
 # about MANOEUVRE_MEMORY_S x ln(2) = 0.35 s without new evidence)
 MANOEUVRE_NIS_SET = 1.25 * MANOEUVRE_NIS
+# The NIS is the model's own judge: at the manoeuvre level the model follows a braking, the
+# NIS falls, the level switches off and the cruise model lags again (seed 1 of the braking
+# test: the speed 0.6 m/s behind and two fixes gated 1 s into a 1.3 s braking). So the
+# level also stays on while the speedometer itself shows an acceleration: the slope of
+# its last MANOEUVRE_SLOPE_S of readings beyond MANOEUVRE_SLOPE_SIGMAS of that slope's std
+# for the readings' noise (0.14 m/s at 100 km/h: 0.44 m/s^2 over 0.5 s). A scale bias
+# scales both alike: the raw readings serve, and the bias being learned does not move it.
+MANOEUVRE_SLOPE_S, MANOEUVRE_SLOPE_SIGMAS = 0.5, 4.0
 _GL3_NODES = np.array([-np.sqrt(0.6), 0.0, np.sqrt(0.6)])  # Gauss-Legendre on [-1, 1]
 _GL3_WEIGHTS = np.array([5.0, 8.0, 5.0]) / 9.0
 _FIX_STATES = [IX, IY, IZ, IPSI]  # what a fix measures
@@ -392,6 +403,8 @@ class Tracker:
         self.initialised = False
         self.gated_in_a_row = 0
         self.speed_nis_avg = 1.0  # fading-memory mean of the speedometer's NIS (1 dof; 1 expected)
+        self._readings: list[tuple[float, float]] = []  # (t_s, speedometer reading): the last MANOEUVRE_SLOPE_S
+        self.speed_slope_sigmas = 0.0  # their slope over its std (``MANOEUVRE_SLOPE_SIGMAS``)
         self._q_memo: tuple | None = None  # (key, Q) of the last ``_Q``
         # lamp-bias states (map_errors "lamp_states" / "consider"): the lamp ids in state
         # order (lamp i's map error [m] is x[7 + 3 i : 10 + 3 i]) and when a fix last used each
@@ -403,7 +416,31 @@ class Tracker:
     def manoeuvring(self) -> bool:
         """The speedometer disagrees with the model's speed (its NIS mean is above
         ``MANOEUVRE_NIS``): braking or accelerating harder than ``accel_std_mps2`` allows."""
-        return self.speed_nis_avg > MANOEUVRE_NIS
+        return self.speed_nis_avg > MANOEUVRE_NIS or self.speed_slope_sigmas > MANOEUVRE_SLOPE_SIGMAS
+
+    def _speed_slope(self, t_s: float, speed_mps: float) -> None:
+        """Keep the reading and set ``speed_slope_sigmas``: the least-squares slope of the
+        last ``MANOEUVRE_SLOPE_S`` of readings over its std for white readings of the
+        speedometer's noise, a fraction of the reading (0 with fewer than 4)."""
+        r = self._readings
+        if r and r[-1][0] == t_s:  # the same step again (``step``'s retry at the manoeuvre level)
+            r.pop()
+        r.append((t_s, speed_mps))
+        while r and r[0][0] < t_s - MANOEUVRE_SLOPE_S - 1e-9:
+            r.pop(0)
+        if len(r) < 4:
+            self.speed_slope_sigmas = 0.0
+            return
+        t = np.array([x[0] for x in r])
+        v = np.array([x[1] for x in r])
+        dt = t - t.mean()
+        sxx = float(dt @ dt)
+        if sxx <= 0:
+            self.speed_slope_sigmas = 0.0
+            return
+        slope = float(dt @ (v - v.mean())) / sxx
+        sd = self.speed_noise_fraction * max(abs(float(v.mean())), 0.1) / math.sqrt(sxx)
+        self.speed_slope_sigmas = abs(slope) / sd
 
     @property
     def accel_std_mps2(self) -> float:
@@ -576,6 +613,7 @@ class Tracker:
         self.initialised = True
         self.gated_in_a_row = 0
         self.speed_nis_avg = 1.0
+        self._readings, self.speed_slope_sigmas = [], 0.0
 
     # --- one frame ------------------------------------------------------------------
     def predict_state(self, t_s: float) -> TrackState:
@@ -670,6 +708,7 @@ class Tracker:
             a = np.exp(-dt / MANOEUVRE_MEMORY_S) if dt > 0 else 1.0
             eps = float(ekf.y[0] ** 2 / ekf.S[0, 0])  # eps = y' S^-1 y (1 dof)
             self.speed_nis_avg = a * self.speed_nis_avg + (1.0 - a) * eps
+            self._speed_slope(t_s, speed_mps)
         if yaw_rate_rps is not None:
             ekf.update(np.array([yaw_rate_rps]), lambda x: _padded(_H_GYRO, n), lambda x: _H_GYRO @ x[:DIM_X],
                        R=np.array([[self.gyro_noise_rps**2]]))

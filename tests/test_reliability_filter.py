@@ -316,9 +316,11 @@ def test_braking_at_3_mps2_during_a_lane_change_does_not_reinitialise():
     are gated, and before the manoeuvre-level retry (a fix gated at cruise tried again at
     ``manoeuvre_accel_std_mps2``) seeds 1 and 3 re-initialised (3 and 1 times) and the
     filter's worst error was 5.2 and 2.1 x its fixes'. Now: never re-initialised. Bound:
-    the filter's max within 2x the fixes' max (measured 1.95, 1.37, 0.74; on rendered
-    frames, the default drive at seeds 1-3, 1.36, 1.27, 1.00 -- the 1.5 x asked for
-    holds there, not on seed 1's projected points)."""
+    the filter's max within 2x the fixes' max (measured 1.95, 1.37, 0.74 with the retry;
+    3.27 on seed 1 once the first fixes took the speed as a prior and the fixes' max fell
+    to 2.7 cm, the filter's 8.8 cm lag in the braking exposed; 1.00, 0.69, 0.68 since the
+    speedometer's slope holds the manoeuvre level, 2026-12-22. Rendered frames, the default
+    drive at seeds 1-3: 0.89, 0.68, 0.78)."""
     for seed in (1, 2, 3):
         s = DEFAULT.replace(seed=seed, drive__speed_changes=(sc.SpeedChange(at_s=3.0, speed_kmh=60.0, rate_mps2=3.0),))
         run = drive(s)
@@ -330,19 +332,25 @@ def test_braking_at_3_mps2_during_a_lane_change_does_not_reinitialise():
 
 def test_the_metrics_count_what_the_filter_did_with_its_fixes():
     """metrics "tracking": re-initialisations, fixes gated, fixes taken at the manoeuvre
-    level, counted from the tracker's states frame by frame (here from a braking drive's
-    own states, projected points: the counts must match its reasons one for one)."""
+    level, counted from the tracker's states frame by frame (here from two braking drives'
+    own states, projected points: the counts must match their reasons one for one; 100 ->
+    40 km/h at 3 m/s^2 on seed 1 takes a fix at the manoeuvre level, at 6 m/s^2 on seed 2
+    gates two: measured 2026-12-22, since the speedometer's slope holds the level)."""
     import types
 
     from drive_sim.run.scoring import Scores
 
-    s = DEFAULT.replace(seed=1, drive__speed_changes=(sc.SpeedChange(at_s=3.0, speed_kmh=60.0, rate_mps2=3.0),))
-    run = drive(s)
-    acc = Scores(len(run))
-    for k, (truth, o) in enumerate(run):
-        acc.score(k, types.SimpleNamespace(fixes=o.fixes, track=o.track), truth.position_m)
-    t = acc.summary(["rig"], tracking=True).to_json()["tracking"]
-    reasons = [o.track.reason for _, o in run if o.track.initialised]
-    assert t["fixes_gated"] == sum(r.startswith("gated") for r in reasons) >= 1  # the case is real: it gated
-    assert t["fixes_taken_at_manoeuvre_level"] == sum("at the manoeuvre level" in r for r in reasons) >= 1
-    assert t["reinitialised"] == 0
+    gated = manoeuvre = 0
+    for seed, rate in ((1, 3.0), (2, 6.0)):
+        s = DEFAULT.replace(seed=seed, drive__speed_changes=(sc.SpeedChange(at_s=3.0, speed_kmh=40.0, rate_mps2=rate),))
+        run = drive(s)
+        acc = Scores(len(run))
+        for k, (truth, o) in enumerate(run):
+            acc.score(k, types.SimpleNamespace(fixes=o.fixes, track=o.track), truth.position_m)
+        t = acc.summary(["rig"], tracking=True).to_json()["tracking"]
+        reasons = [o.track.reason for _, o in run if o.track.initialised]
+        assert t["fixes_gated"] == sum(r.startswith("gated") for r in reasons)
+        assert t["fixes_taken_at_manoeuvre_level"] == sum("at the manoeuvre level" in r for r in reasons)
+        assert t["reinitialised"] == 0
+        gated, manoeuvre = gated + t["fixes_gated"], manoeuvre + t["fixes_taken_at_manoeuvre_level"]
+    assert gated >= 1 and manoeuvre >= 1  # the cases are real: the filter gated, and took a fix at the manoeuvre level

@@ -235,3 +235,28 @@ def test_timestamp_spec_adds_v_squared_sigma_squared_along_the_heading():
     assert R[1, 3] == pytest.approx(27.8 * 0.1 * 1e-6)
     assert abs(R[0, 0]) < 1e-20 and R[2, 2] == 0.0
     assert not Tracker(TrackerParams(), SensorSpecs())._timestamp_R(x).any()  # no spec: nothing added
+
+
+def test_the_speedometers_slope_holds_the_manoeuvre_level():
+    """``Tracker.speed_slope_sigmas``: the slope of the last 0.5 s of readings over its
+    std for the speedometer's 0.5 % white noise. At a steady 25 m/s it stays under the 4
+    sigma alarm (a normal's |z| > 4: 6e-5 of steps); braking at 3 m/s^2 is 0.3 m/s a frame
+    against 0.125 m/s of noise: 6.8 sigma of slope over 0.5 s, so the alarm holds while the
+    braking lasts, whatever the NIS says."""
+    from positioning import tracking
+
+    rng = np.random.default_rng(4)
+    straight = ConstantTurn(start_m=(0.0, 0.0, 0.0), speed_mps=25.0)
+    tr = Tracker()
+    alarms = 0
+    for k in range(600):  # 60 s at a steady speed, a fix every frame
+        truth = straight.state(k * DT_S)
+        tr.step(k * DT_S, _fix(truth, np.zeros(6)), 25.0 * 1.1 * (1 + 0.005 * rng.standard_normal()), 0.0)
+        alarms += tr.speed_slope_sigmas > tracking.MANOEUVRE_SLOPE_SIGMAS
+    assert alarms <= 1
+    braking = []
+    for j in range(1, 15):  # 1.4 s at -3 m/s^2
+        v = (25.0 - 3.0 * j * DT_S) * 1.1 * (1 + 0.005 * rng.standard_normal())
+        tr.step((600 + j) * DT_S, None, v, 0.0)
+        braking.append(tr.manoeuvring)
+    assert all(braking[4:])  # on from the fifth reading of the braking (4 are needed for a slope) on
