@@ -26,15 +26,15 @@ from drive_sim.world import scenario as sc
 
 ROOT = Path(__file__).resolve().parents[1]
 WINDOW_PX = (960, 600)  # smaller than the README picture: software rendering is the cost
-FRAMES = 4
+FRAMES = 6  # frames 2-5 fixed: the error plot's lines have 4 points (with 2, one segment could leave the plot's range)
 
 pytestmark = pytest.mark.skipif(viewer.unavailable() is not None, reason=f"browser test: {viewer.unavailable()}")
 
 
 @pytest.fixture(scope="module")
 def recordings(tmp_path_factory):
-    """good: 4 frames of the default drive; empty: the same recorder closed before the
-    first frame (static scene only); no_blueprint: 4 frames saved without the layout."""
+    """good: FRAMES frames of the default drive; empty: the same recorder closed before the
+    first frame (static scene only); no_blueprint: FRAMES frames saved without the layout."""
     out = tmp_path_factory.mktemp("viewer")
     s = sc.load(ROOT / "scenarios" / "default.toml")
     loop.run_scenario(s, out_rrd=out / "good.rrd", frames=FRAMES, progress=False)
