@@ -546,10 +546,10 @@ class Receiver:
         speed_known = motion_frame.speed_mps is not None
         # until the tracker has learned the speedometer's bias, the reading is known only to
         # the spec's bound: a prior, and the rig solves for the speed within it
-        prior = consider if SPEED_PRIOR_UNTIL_TRACKED and not tracker_speed_ok else 0.0
+        speed_prior = consider if SPEED_PRIOR_UNTIL_TRACKED and not tracker_speed_ok else 0.0
 
         tic = time.perf_counter()
-        fixes = solve_all(c.solvers, frame, self.rig, self.lamps, self._options(consider, speed_known, prior),
+        fixes = solve_all(c.solvers, frame, self.rig, self.lamps, self._options(consider, speed_known, speed_prior),
                           motion_frame, timing)
         timing["solve"] = (time.perf_counter() - tic) * 1e3
 
