@@ -416,7 +416,7 @@ class Tracker:
     def manoeuvring(self) -> bool:
         """The speedometer disagrees with the model's speed (its NIS mean is above
         ``MANOEUVRE_NIS``), or its own readings show an acceleration (``speed_slope_sigmas``
-        above ``MANOEUVRE_SLOPE_SIGMAS``; from 4 readings in ``MANOEUVRE_SLOPE_S``, so at 8 Hz
+        above ``MANOEUVRE_SLOPE_SIGMAS``; from 4 readings in ``MANOEUVRE_SLOPE_S``, so at 6 Hz
         and above): braking or accelerating harder than ``accel_std_mps2`` allows."""
         return self.speed_nis_avg > MANOEUVRE_NIS or self.speed_slope_sigmas > MANOEUVRE_SLOPE_SIGMAS
 
