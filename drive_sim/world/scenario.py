@@ -400,9 +400,11 @@ class CameraConfig:
         return self.exposure_schedule or (ExposureSetting(self.exposure_s, self.iso),)
 
     def validate(self, where: str) -> None:
-        _check(all(s > 0 for s in self.sensor_mm), f"{where}.sensor_mm", "must be > 0")
+        # (bounds beyond every real camera, 0.1 mm to 1 m, so that the focal length in pixels
+        # and the corner's radius stay finite: hypothesis found 1e-300 mm overflowing)
+        _check(all(0.1 <= s <= 1000 for s in self.sensor_mm), f"{where}.sensor_mm", "each side must be in [0.1, 1000] mm")
         _check(all(4 <= r <= 20000 for r in self.resolution_px), f"{where}.resolution_px", "must be in [4, 20000]")
-        _check(0 < self.focal_length_mm <= 2000, f"{where}.focal_length_mm", "must be in (0, 2000]")
+        _check(0.1 <= self.focal_length_mm <= 2000, f"{where}.focal_length_mm", "must be in [0.1, 2000] mm")
         _check(0 <= self.readout_time_s <= 1, f"{where}.readout_time_s", "must be in [0, 1]")
         _check(0 < self.exposure_s <= 1, f"{where}.exposure_s", "must be in (0, 1]")
         _check(self.iso > 0 and self.f_number > 0 and self.gamma > 0, where, "iso, f_number and gamma must be > 0")
