@@ -79,7 +79,8 @@ TRACKER_SPEED_MAX_STD_MPS = 1.0
 # known only to its spec's bound (``SensorSpecs.speedometer_error_fraction``): the rig
 # solver takes it as a prior of that std and solves for the speed too, where it took it
 # as exact and only widened its covariance (docs/design.md: a speed prior is the better
-# choice with a biased speedometer, the worse with a good one)
+# choice with a biased speedometer, the worse with a good one). Only with velocity =
+# "tracker" (the tracker's speed is what it bridges to) and an exact map (below).
 SPEED_PRIOR_UNTIL_TRACKED = True
 
 
@@ -546,7 +547,12 @@ class Receiver:
         speed_known = motion_frame.speed_mps is not None
         # until the tracker has learned the speedometer's bias, the reading is known only to
         # the spec's bound: a prior, and the rig solves for the speed within it
-        speed_prior = consider if SPEED_PRIOR_UNTIL_TRACKED and not tracker_speed_ok else 0.0
+        # (velocity = "tracker" only: a receiver told to take the speedometer takes it; and
+        # on an exact map only: a survey's errors bias the speed read from the rolling
+        # shutter -- surveyed_3cm.toml, NEES 3.13 -> 3.66 and Kalman p95 7.8 -> 10.4 cm with it)
+        bridging = (SPEED_PRIOR_UNTIL_TRACKED and c.velocity == "tracker" and not tracker_speed_ok
+                    and c.rig.map_std_m == 0)
+        speed_prior = consider if bridging else 0.0
 
         tic = time.perf_counter()
         fixes = solve_all(c.solvers, frame, self.rig, self.lamps, self._options(consider, speed_known, speed_prior),
