@@ -78,7 +78,7 @@ def test_table1_intrinsics():
         # exposure schedules: an entry out of range, an exposure longer than the frame
         # period, no exposure that shows the stripes, the frame scheme between long frames
         ({"drive": {"frames": 2}, "camera": {"exposure_schedule": [{"exposure_s": 0.0}]}},
-         "camera.exposure_schedule[0].exposure_s: must be in (0, 1]"),
+         "camera.exposure_schedule[0].exposure_s: must be in [1e-6, 1] s"),
         ({"drive": {"frames": 2}, "camera": {"exposure_schedule": [{"exposure_s": 2e-5}, {"exposure_s": 0.2}]}},
          "drive.frame_rate_hz: a frame every 100 ms is shorter than cam1's exposure (exposure_schedule[1]) 200 ms"),
         ({"drive": {"frames": 2}, "positioning": {"ids": "decode"},

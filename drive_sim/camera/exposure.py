@@ -364,7 +364,7 @@ def time_step(intrinsics: CameraIntrinsics, time_step_s: float = 0.0) -> float:
     e, rt = intrinsics.exposure_s, intrinsics.row_time_s
     if rt <= 0:
         return e  # global shutter: one sub-period per exposure would lose motion; still exact for static
-    return e / math.ceil(e / rt - 1e-9)
+    return e / max(1, math.ceil(e / rt - 1e-9))  # (an exposure under a row: one sub-period)
 
 
 def _sub_period_grid(height: int, row_time_s: float, exposure_s: float, step_s: float):

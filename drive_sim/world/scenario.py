@@ -364,11 +364,14 @@ class ExposureSetting:
     iso: float = 2400.0  # ISO speed S
 
     def validate(self, where: str) -> None:
-        _check(0 < self.exposure_s <= 1, f"{where}.exposure_s", "must be in (0, 1]")
+        _check(MIN_EXPOSURE_S <= self.exposure_s <= 1, f"{where}.exposure_s", "must be in [1e-6, 1] s")
         _check(0 < self.iso <= 1e6, f"{where}.iso", "must be in (0, 1e6]")
 
 
 MAX_SCHEDULE = 64  # entries of an exposure schedule
+# the shortest exposure a camera is given [s]: 1 us, below any real shutter (and what the
+# renderer's sub-period grid can hold: 1e-300 s, accepted by "> 0", asked for 1e300 of them)
+MIN_EXPOSURE_S = 1e-6
 
 
 @dataclass(frozen=True)
@@ -406,7 +409,7 @@ class CameraConfig:
         _check(all(4 <= r <= 20000 for r in self.resolution_px), f"{where}.resolution_px", "must be in [4, 20000]")
         _check(0.1 <= self.focal_length_mm <= 2000, f"{where}.focal_length_mm", "must be in [0.1, 2000] mm")
         _check(0 <= self.readout_time_s <= 1, f"{where}.readout_time_s", "must be in [0, 1]")
-        _check(0 < self.exposure_s <= 1, f"{where}.exposure_s", "must be in (0, 1]")
+        _check(MIN_EXPOSURE_S <= self.exposure_s <= 1, f"{where}.exposure_s", "must be in [1e-6, 1] s")
         _check(self.iso > 0 and self.f_number > 0 and self.gamma > 0, where, "iso, f_number and gamma must be > 0")
         _check(0 <= self.timestamp_std_s <= 0.01, f"{where}.timestamp_std_s", "must be in [0, 0.01] s")
         _check(all(abs(k) <= 10 for k in self.distortion), f"{where}.distortion", "each coefficient must be in [-10, 10]")
