@@ -375,7 +375,7 @@ def decode(packet: ManchesterPacket, times_s: np.ndarray, values: np.ndarray, we
 def _fit(packet: ManchesterPacket, code: int, bins: np.ndarray, s: int, values, weights) -> float:
     """The weighted correlation of the samples near a chip's centre (the bins ``decode``
     averages) with the chips of ``code``'s packet starting at bin ``s``: about 1 for one
-    lamp's samples (0.86-0.98 for right decodes on the shipped drives); a decode from
+    lamp's samples (0.70-0.95 over 81 right decodes of five drives); a decode from
     samples of two lamps or of clutter, whose bits the CRC happened to accept, follows it
     far less."""
     B = packet.n_chips * SUBBINS
