@@ -121,3 +121,25 @@ def rrd_verify():
         return out.returncode, out.stdout + out.stderr
 
     return verify
+
+
+@pytest.fixture
+def geodetic_lamp_file():
+    """write(src, dst, origin): the lamp file ``src`` (x_m, y_m, z_m) as ``dst`` with each
+    lamp in lat_deg, lon_deg, alt_m of the east-north-up frame of ``origin`` = (lat_deg,
+    lon_deg, alt_m) (pymap3d), every other column as it was."""
+    import pymap3d
+
+    def write(src: Path, dst: Path, origin: tuple[float, float, float]) -> Path:
+        rows = [line.split(",") for line in Path(src).read_text().splitlines()]
+        head, body = rows[0], rows[1:]
+        pos = [head.index(c) for c in ("x_m", "y_m", "z_m")]
+        keep = [i for i in range(len(head)) if i not in pos]
+        lines = [",".join([head[i] for i in keep] + ["lat_deg", "lon_deg", "alt_m"])]
+        for r in body:
+            lat, lon, alt = pymap3d.enu2geodetic(*(float(r[i]) for i in pos), *origin)
+            lines.append(",".join([r[i] for i in keep] + [f"{lat:.12f}", f"{lon:.12f}", f"{alt:.6f}"]))
+        Path(dst).write_text("\n".join(lines) + "\n")
+        return Path(dst)
+
+    return write

@@ -112,25 +112,14 @@ def test_scan_and_row_time_options_override_the_camera_file(files, capsys):
     assert json.loads(capsys.readouterr().out)["status"] in ("too_few_lamps", "ambiguous")
 
 
-def test_a_geodetic_lamp_file_with_its_origin_gives_the_same_pose(files, capsys, tmp_path):
+def test_a_geodetic_lamp_file_with_its_origin_gives_the_same_pose(files, capsys, tmp_path, geodetic_lamp_file):
     """The lamp file in latitude, longitude and height, and --origin its east-north-up
     origin: the same pose as the x, y, z file (the frames agree to well under a
     millimetre over these metres: pymap3d's round trip). Without --origin the first lamp
     at 0 m is the origin, and the pose is that far off, not refused."""
-    import pymap3d
-
     d, T = files
     origin = (37.5665, 126.978, 40.0)
-    rows = [line.split(",") for line in (d / "lamps.csv").read_text().splitlines()]
-    head, body = rows[0], rows[1:]
-    ix, iy, iz = head.index("x_m"), head.index("y_m"), head.index("z_m")
-    keep = [i for i in range(len(head)) if i not in (ix, iy, iz)]
-    lines = [",".join([head[i] for i in keep] + ["lat_deg", "lon_deg", "alt_m"])]
-    for r in body:
-        lat, lon, alt = pymap3d.enu2geodetic(float(r[ix]), float(r[iy]), float(r[iz]), *origin)
-        lines.append(",".join([r[i] for i in keep] + [f"{lat:.12f}", f"{lon:.12f}", f"{alt:.6f}"]))
-    geo = tmp_path / "lamps_geo.csv"
-    geo.write_text("\n".join(lines) + "\n")
+    geo = geodetic_lamp_file(d / "lamps.csv", tmp_path / "lamps_geo.csv", origin)
     args = ["locate", str(d / "photo.png"), "--camera", str(d / "cam.yaml"), "--lamps"]
     assert main(args + [str(d / "lamps.csv")]) == 0
     xyz = json.loads(capsys.readouterr().out)

@@ -151,28 +151,18 @@ def test_an_interrupted_replay_keeps_its_recording_and_the_metrics_of_the_frames
     assert code == 0, text
 
 
-def test_a_survey_in_latitude_and_longitude_replays_with_its_origin(exported, tmp_path):
+def test_a_survey_in_latitude_and_longitude_replays_with_its_origin(exported, tmp_path, geodetic_lamp_file):
     """lamps.csv as a survey gives it (lat_deg, lon_deg, alt_m) and --origin the ENU
     origin of the drive's world: the same fixes as the x, y, z map (within 0.1 mm: the
     round trip of the lamps through pymap3d over 700 m is 1e-8 m, and a fix moves by
     what its lamps move)."""
     import shutil
 
-    import pymap3d
-
     tmp, _ = exported
     log = tmp_path / "log"
     shutil.copytree(tmp / "log", log)
     origin = (48.137, 11.575, 520.0)
-    rows = [line.split(",") for line in (log / "lamps.csv").read_text().splitlines()]
-    head, body = rows[0], rows[1:]
-    pos = [head.index(c) for c in ("x_m", "y_m", "z_m")]
-    keep = [i for i in range(len(head)) if i not in pos]
-    lines = [",".join([head[i] for i in keep] + ["lat_deg", "lon_deg", "alt_m"])]
-    for r in body:
-        lat, lon, alt = pymap3d.enu2geodetic(*(float(r[i]) for i in pos), *origin)
-        lines.append(",".join([r[i] for i in keep] + [f"{lat:.12f}", f"{lon:.12f}", f"{alt:.6f}"]))
-    (log / "lamps.csv").write_text("\n".join(lines) + "\n")
+    geodetic_lamp_file(log / "lamps.csv", log / "lamps.csv", origin)
     assert cli.main(["replay", str(tmp / "log"), "--out", str(tmp_path / "xyz.json"), "--quiet"]) == 0
     assert cli.main(["replay", str(log), "--origin", ",".join(map(str, origin)), "--out", str(tmp_path / "geo.json"),
                      "--quiet"]) == 0
