@@ -13,6 +13,8 @@ metrics. Nothing else of the truth reaches the receiver.
 
 from __future__ import annotations
 
+import numpy as np
+
 from drive_sim.run.messages import Message
 from positioning.records import Detection
 
@@ -36,9 +38,8 @@ def truth_ids(
     """
     detections: list[Detection] = []
     messages: list[Message] = []
-    for blob in blobs:
+    for blob, inside in zip(blobs, blob_lamps(blobs, truth_pixels, margin_px)):
         u, v = blob.pixel
-        inside = lamps_on(blob, truth_pixels, margin_px)
         if not inside:
             messages.append(Message.info(f"{camera}: blob at ({u:.1f}, {v:.1f}) px matches no lamp; not used",
                                          key=f"{camera}/blob_without_lamp"))
@@ -75,21 +76,40 @@ class TruthIds:
         return detections, []
 
 
+def blob_lamps(blobs, truth_pixels: dict[int, tuple[float, float]], margin_px: float = 2.0) -> list[list[tuple[int, float]]]:
+    """``lamps_on`` of every blob of one camera, in one pass over the lamps (numpy: a
+    drive scores ~25 blobs against ~50 lamps per frame, 4 ms a frame as Python loops)."""
+    blobs = list(blobs)
+    if not blobs or not truth_pixels:
+        return [[] for _ in blobs]
+    lamp_ids = np.fromiter(truth_pixels.keys(), dtype=np.int64, count=len(truth_pixels))
+    puv = np.array(list(truth_pixels.values()), dtype=float).reshape(-1, 2)
+    box = np.array([(b.cols[0], b.cols[1], b.rows[0], b.rows[1]) for b in blobs], dtype=float)
+    uv = np.array([b.pixel for b in blobs], dtype=float).reshape(-1, 2)
+    pu, pv = puv[None, :, 0], puv[None, :, 1]
+    inside = ((box[:, 0:1] - margin_px <= pu) & (pu <= box[:, 1:2] + margin_px)
+              & (box[:, 2:3] - margin_px <= pv) & (pv <= box[:, 3:4] + margin_px))
+    d2 = (pu - uv[:, 0:1]) ** 2 + (pv - uv[:, 1:2]) ** 2
+    out = []
+    for row, dist in zip(inside, d2):
+        j = np.flatnonzero(row)
+        j = j[np.argsort(dist[j], kind="stable")]
+        out.append([(int(lamp_ids[i]), float(dist[i])) for i in j])
+    return out
+
+
 def lamps_on(blob, truth_pixels: dict[int, tuple[float, float]], margin_px: float = 2.0) -> list[tuple[int, float]]:
     """(lamp id, squared distance [px^2] from the blob's centroid) of every lamp whose
     projected centre lies on the blob's box (within ``margin_px``), nearest first."""
-    (r0, r1), (c0, c1) = blob.rows, blob.cols
-    u, v = blob.pixel
-    inside = [
-        (lamp_id, (pu - u) ** 2 + (pv - v) ** 2)
-        for lamp_id, (pu, pv) in truth_pixels.items()
-        if c0 - margin_px <= pu <= c1 + margin_px and r0 - margin_px <= pv <= r1 + margin_px
-    ]
-    return sorted(inside, key=lambda item: item[1])
+    return blob_lamps([blob], truth_pixels, margin_px)[0]
 
 
 def truth_label(blob, truth_pixels: dict[int, tuple[float, float]], margin_px: float = 2.0) -> int | None:
     """The lamp a blob shows (the nearest of ``lamps_on``), None for none: how the drive
     loop SCORES decoded IDs (never handed to the receiver with ids = "decode")."""
-    inside = lamps_on(blob, truth_pixels, margin_px)
-    return int(inside[0][0]) if inside else None
+    return truth_labels([blob], truth_pixels, margin_px)[0]
+
+
+def truth_labels(blobs, truth_pixels: dict[int, tuple[float, float]], margin_px: float = 2.0) -> list[int | None]:
+    """``truth_label`` of every blob of one camera."""
+    return [int(inside[0][0]) if inside else None for inside in blob_lamps(blobs, truth_pixels, margin_px)]

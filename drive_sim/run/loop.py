@@ -97,11 +97,11 @@ class _IdScore:
         """The frame's blobs that were no lamp to the receiver, and those on car lights."""
         clutter = 0
         lights = step.car_light_pixels
+        on_cars = {cam: [bool(x) for x in ids_mod.blob_lamps(blobs, lights[cam])]
+                   for cam, blobs in step.blobs.items() if lights.get(cam)}
         if self.mode == "decode":
             for b in step.blob_ids:
-                blobs = step.blobs.get(b.camera, [])
-                on_car = bool(lights.get(b.camera)) and b.index < len(blobs) and \
-                    bool(ids_mod.lamps_on(blobs[b.index], lights[b.camera]))
+                on_car = b.index < len(on_cars.get(b.camera, ())) and on_cars[b.camera][b.index]
                 self.car_blobs += int(on_car)
                 if b.lamp_id is None:
                     clutter += 1
@@ -111,11 +111,14 @@ class _IdScore:
         else:
             for cam, blobs in step.blobs.items():
                 clutter += max(len(blobs) - sum(d.camera == cam for d in step.detections), 0)
-                for b in blobs if lights.get(cam) else ():
-                    if ids_mod.lamps_on(b, lights[cam]):
+                if cam not in on_cars:
+                    continue
+                on_lamp = ids_mod.blob_lamps(blobs, step.truth_pixels.get(cam, {}))
+                for on_car, lamps in zip(on_cars[cam], on_lamp):
+                    if on_car:
                         self.car_blobs += 1
                         # the oracle labels a blob only when a lamp's centre lies on it
-                        self.clutter_cars += int(not ids_mod.lamps_on(b, step.truth_pixels.get(cam, {})))
+                        self.clutter_cars += int(not lamps)
         self.frames += 1
         self.clutter += clutter
         self.clutter_max = max(self.clutter_max, clutter)
@@ -252,8 +255,7 @@ class Drive:
             self.oracle.messages = []
         step.blobs, step.blob_ids, step.detections = out.blobs, out.blob_ids, out.frame.detections
         if self.decode:  # truth only to score the receiver's IDs
-            step.blob_truth = {cam: [ids_mod.truth_label(b, step.truth_pixels[cam]) for b in bl]
-                               for cam, bl in step.blobs.items()}
+            step.blob_truth = {cam: ids_mod.truth_labels(bl, step.truth_pixels[cam]) for cam, bl in step.blobs.items()}
         step.observation = out.frame
         step.fixes, step.track = out.fixes, out.track
         step.timing_ms.update(out.timing_ms)
