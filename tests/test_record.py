@@ -313,3 +313,20 @@ def test_a_rigs_changing_exposures_are_plotted_per_camera(tmp_path):
     with Recorder(plain, small_scenario(), lamps, rig, world) as rec:
         rec.log_step(fake_step(0, sc, world, rig, lamps))
     assert not any(p.startswith("metrics/exposure_us") for p in entity_paths(plain))
+
+
+@pytest.mark.parametrize("shape,size", [((2400, 3600), (900, 600)), ((240, 360, 3), (90, 60)), ((241, 362), (90, 60)),
+                                        ((240, 360), (120, 80)), ((240, 360), (360, 240))])
+def test_downscale_is_the_area_mean_within_one_grey(shape, size):
+    """The recorded image, halved step by step, is one INTER_AREA resize to within one grey
+    level (each halving rounds); the exact size asked for, odd sizes and colour included."""
+    import cv2
+
+    from drive_sim.output.record import downscale
+
+    img = np.random.default_rng(3).integers(0, 256, shape, dtype=np.uint8)
+    got = downscale(img, size)
+    want = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
+    assert got.shape == want.shape and got.dtype == np.uint8
+    assert np.abs(got.astype(int) - want.astype(int)).max() <= 1
+    assert np.mean(got != want) < 0.5  # mostly the same grey: a rounding, not a different filter
