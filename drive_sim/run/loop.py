@@ -15,9 +15,9 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from drive_sim.run import checks
@@ -30,6 +30,7 @@ from drive_sim.output.outputs import check_export_dir, check_outputs, keep_parti
 from drive_sim.run.messages import Message
 from drive_sim.output.progress import progress as progress_reporter
 from drive_sim.run.faults import Faults
+from drive_sim.run.render_ahead import RenderAhead
 from drive_sim.world.scenario import Built, Scenario, load
 from drive_sim.run.scoring import STAGES, ErrorStats, Scores
 from drive_sim.run.sensors import Sensors
@@ -369,23 +370,34 @@ def run_scenario(
     recorder = export = None
     observations = []
     series = plots.DriveSeries(n) if record else None  # the PNG's numbers
-    bar = progress_reporter(n, scenario.name, enabled=progress)
     done = 0  # frames the loop has gone through
-    renderer_thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="render")
+    # the drive runs its own threads and process (the next frame's render, the recorder's
+    # encoding); OpenCV's pool on top of them oversubscribed the 2-core machine: 46 against
+    # 63 ms of CPU a recorded default step, 30 against 24 steps/s (one thread: on small
+    # boxes the receiver's OpenCV calls gain nothing from more). Set before the render
+    # process is forked, which inherits it (OpenCV's pool does not survive a fork)
+    cv_threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    ahead = bar = None
     try:
+        # the next frame renders on the other core while the receiver works on this one:
+        # in a forked process (drive_sim.run.render_ahead), before the threads below start
+        ahead = RenderAhead(drive, process=None if n > 1 else False)
+        bar = progress_reporter(n, scenario.name, enabled=progress)
         if record:
             from drive_sim.output.record import Recorder
 
             recorder = Recorder(str(out_rrd), scenario, drive.lamps, drive.rig, drive.world, live=live)
         if export_dir is not None:
             export = drive.log_writer(export_dir.with_name(export_dir.name + ".partial"))
-        # the next frame renders on the other core while the receiver works on this one
-        # (OpenCV and numpy release the GIL); the drive's draws stay in frame order here
-        ahead = renderer_thread.submit(drive.render_frame, 0) if n else None
+        # the drive's draws stay in frame order here
+        if n:
+            ahead.request(0)
         for k in range(n):
             tic = time.perf_counter()
             rendered = ahead.result()
-            ahead = renderer_thread.submit(drive.render_frame, k + 1) if k + 1 < n else None
+            if k + 1 < n:
+                ahead.request(k + 1)
             step = drive.step(k, rendered)
             if obs_path is not None and not step.dropped:  # kept only when asked for: long drives stay flat
                 # the speedometer as read (the frame holds the reading the receiver used)
@@ -416,8 +428,11 @@ def run_scenario(
         keep_partial_metrics(exc, metrics_path, drive.metrics(), done)
         raise
     finally:
-        renderer_thread.shutdown(wait=True, cancel_futures=True)
-        bar.close()
+        if ahead is not None:
+            ahead.close()
+        cv2.setNumThreads(cv_threads)
+        if bar is not None:
+            bar.close()
         if recorder is not None:
             recorder.close()
     metrics = drive.metrics()

@@ -17,7 +17,7 @@ threads set to 1), the steps as a drive runs them (both cores):
 - ``step_hz``, ``step_hz_recording``: whole drive steps per second, without and with
   the recording (``run_scenario``: 1 / its median step), and ``drive_s``,
   ``drive_s_recording``: those runs' wall times, set-up included;
-- ``peak_rss_mb``: the process's peak memory; ``machine``: cores, load average before
+- ``peak_rss_mb``: the peak memory of the process and its render process (``peak_rss_mb``); ``machine``: cores, load average before
   and after, library versions (timings are the machine's: read them with its load).
 
 ``--quick``: fewer frames (a smoke run; figures are rougher). Extra sections by name
@@ -56,6 +56,13 @@ LONG_RECORD_MINUTES = (1.0, 10.0)  # recorded drives whose .rrd sizes show the g
 # --scaling: sensors of 1, 2, 4, 8.6 and 24 MP on Table 1's 36 x 24 mm, and lamp spacings [m]
 SCALING_RESOLUTIONS_PX = ((1224, 816), (1732, 1155), (2450, 1633), (3600, 2400), (6000, 4000))
 SCALING_SPACINGS_M = (10.0, 25.0, 50.0)
+
+
+def peak_rss_mb() -> float:
+    """Peak resident memory [MB] of this process plus its largest child that ended (the
+    drive's render process, ``drive_sim.run.render_ahead``): an upper bound of the drive's
+    peak, the pages the fork shares counted twice."""
+    return sum(resource.getrusage(who).ru_maxrss for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)) / 1024.0
 
 
 def _median_ms(values) -> float | None:
@@ -213,7 +220,7 @@ def run_bench(scenario_path: str | None = None, quick: bool = False, stages=()) 
         results["reference"] = bench_reference(sc.replace(camera__resolution_px=(3600, 2400)), 3 if quick else 10)
     if "long" in stages:
         results["long"] = bench_long()
-    results["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    results["peak_rss_mb"] = peak_rss_mb()
     results["machine"] = {**machine(), "load_average_before": load_before}
     return results
 
@@ -296,8 +303,9 @@ def bench_reference(sc, repeats: int) -> dict:
 
 
 _LONG_DRIVE = """
-import json, resource, sys, time
+import json, sys, time
 from drive_sim.run import loop
+from drive_sim.studies.bench import peak_rss_mb
 from drive_sim.world import scenario
 minutes, out, record = float(sys.argv[1]), sys.argv[2], sys.argv[3] == "1"
 sc = scenario.load(sys.argv[4]).replace(camera__resolution_px=(900, 600), drive__duration_s=60.0 * minutes,
@@ -305,7 +313,7 @@ sc = scenario.load(sys.argv[4]).replace(camera__resolution_px=(900, 600), drive_
 tic = time.perf_counter()
 m = loop.run_scenario(sc, out_rrd=out if record else None, record=record, progress=False)
 print(json.dumps({"frames": m["frames"], "seconds": time.perf_counter() - tic,
-                  "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+                  "peak_rss_mb": peak_rss_mb(),
                   "rig_p95_m": m["solvers"]["rig"]["error_m"]["p95"]}))
 """
 
