@@ -92,3 +92,23 @@ def test_blooming_halo_spans_k_times_the_led():
     wide = np.flatnonzero(row > 0.00135 * 0.87)
     assert abs(len(wide) - k * 20) <= 2  # 60 px within the pixel quantisation of both edges
     assert ex.ExposureModel(blooming_level=1.0).blooming_sigma(20, 20) == 0.0  # k <= 1: no halo
+
+
+@pytest.mark.parametrize("shape,sigma", [((120, 97), 7.0), ((301, 260), 30.0), ((20, 33), 25.0), ((825, 826), 92.7)])
+def test_bloom_by_fft_is_scipys_gaussian_filter(shape, sigma):
+    """A long blooming kernel goes by FFT (``BLOOM_FFT_KERNEL_PX``); it gives scipy's
+    truncated, zero-padded Gaussian to within 1e-12 of the patch's peak (rounding), never
+    negative, on patches smaller than the kernel too."""
+    from scipy import ndimage
+
+    from drive_sim.camera.exposure import BLOOM_FFT_KERNEL_PX, bloom
+
+    assert 2 * int(4 * sigma + 0.5) + 1 > BLOOM_FFT_KERNEL_PX or sigma == 7.0  # 7 px: the direct branch
+    rng = np.random.default_rng(5)
+    patch = np.zeros(shape)
+    r, c = shape[0] // 2, shape[1] // 3
+    patch[r - 5:r + 6, c - 4:c + 4] = rng.uniform(0.0, 3.0, (11, 8))
+    want = patch + ndimage.gaussian_filter(patch, sigma, mode="constant", cval=0.0, truncate=4.0)
+    got = bloom(patch, sigma)
+    assert got.shape == shape and got.min() >= 0.0
+    assert np.abs(got - want).max() <= 1e-12 * want.max()

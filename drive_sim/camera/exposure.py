@@ -271,11 +271,30 @@ class ExposureModel:
         return img
 
 
+# ``bloom``'s kernels longer than this [px] are applied by FFT (scipy.signal.oaconvolve):
+# the same sums to ~1e-15 of the peak, and at sigma 93 px on an 825 x 825 patch (the
+# indoor sweep's 20 MP room at level 8) 44 against 490 ms; at sigma 8 the two cost the same
+BLOOM_FFT_KERNEL_PX = 49
+
+
 def bloom(patch: np.ndarray, sigma_px: float) -> np.ndarray:
-    """``patch + G_sigma * patch`` (zero outside the patch, kernel truncated at 4 sigma)."""
+    """``patch + G_sigma * patch`` (zero outside the patch, kernel truncated at 4 sigma:
+    scipy's ``gaussian_filter``, whose kernel is exp(-x^2 / 2 sigma^2) on |x| <= int(4
+    sigma + 1/2), normalised; by FFT beyond ``BLOOM_FFT_KERNEL_PX``, clipped at 0 against
+    its rounding)."""
     if sigma_px <= 0:
         return patch
-    return patch + ndimage.gaussian_filter(patch, sigma_px, mode="constant", cval=0.0, truncate=4.0)
+    radius = int(4.0 * sigma_px + 0.5)
+    if 2 * radius + 1 <= BLOOM_FFT_KERNEL_PX:
+        return patch + ndimage.gaussian_filter(patch, sigma_px, mode="constant", cval=0.0, truncate=4.0)
+    from scipy import signal
+
+    x = np.arange(-radius, radius + 1, dtype=float)
+    k = np.exp(-0.5 / sigma_px**2 * x**2)
+    k /= k.sum()
+    out = signal.oaconvolve(patch, k[:, None], mode="same", axes=0)
+    out = signal.oaconvolve(out, k[None, :], mode="same", axes=1)
+    return patch + np.maximum(out, 0.0)
 
 
 def bloom_radius(sigma_px: float) -> int:
