@@ -229,3 +229,22 @@ def test_bad_sweep_arguments_give_one_line_and_exit_2(argv, expected, capsys, tm
     assert main(argv + ["--out", str(tmp_path / "x")]) == 2
     err = capsys.readouterr().err.strip()
     assert expected in err and len(err.splitlines()) == 1, err
+
+
+def test_the_static_rooms_coarse_sub_periods_render_its_row_time_frames():
+    """The indoor room is static, so its sub-period of at most 1 ms (a whole fraction of
+    the exposure) lights the same pixels with the same exposure as one row time (to
+    rounding): the shortcut that makes its long exposures affordable is exact."""
+    from drive_sim.camera import render
+    from drive_sim.world.road import build_world
+
+    point = [p for p in sweep._indoor_points(True) if p.value == 8.0][0]
+    sc = point.scenario
+    e, T = sc.camera.exposure_s, sc.render.time_step_s
+    assert T <= sweep.INDOOR_MAX_STEP_S and abs(e / T - round(e / T)) < 1e-9 and round(e / T) > 1
+    world = build_world(sc)
+    cam = sc.rig_model().cameras[0]
+    (fa, ha), (fb, hb) = (render.CameraRenderer.for_scenario(s, cam).led_exposure(world.trajectory, 0.0)
+                          for s in (sc, sc.replace(render__time_step_s=0.0)))
+    assert len(fa) > 1000 and np.array_equal(fa, fb)
+    assert np.abs(ha - hb).max() <= 1e-9 * hb.max()

@@ -223,6 +223,18 @@ INDOOR_LUMINANCE_CD_M2 = 800.0 / (math.pi * math.pi * 0.025**2)
 INDOOR_EXPOSURES_S = tuple(float(x) for x in np.geomspace(1 / 32000, 1 / 5, 14))
 
 
+# the room is static (speed 0, constant LEDs): every sub-period of Algorithm 1 sees the
+# same scene, so any T = exposure / n renders the same frame (a row's window, one
+# exposure long, holds exactly n sub-periods); T of at most 1 ms instead of a row time
+# (14592 sub-periods at 1/5 s: 63 s a frame pair at level 13, 20 MP)
+INDOOR_MAX_STEP_S = 1e-3
+
+
+def indoor_time_step_s(exposure_s: float) -> float:
+    """The room's sub-period for ``exposure_s`` [s]: exposure / ceil(exposure / 1 ms)."""
+    return exposure_s / math.ceil(exposure_s / INDOOR_MAX_STEP_S - 1e-9)
+
+
 def indoor_scenario(quick: bool) -> Scenario:
     """§5's room: two Sony RX100 V (13.2 x 8.8 mm, 5472 x 3648 px, 9 mm) 0.3 m apart at
     one height, looking straight up (pitch 90 deg, roll 90 deg), static (speed 0, several frames:
@@ -249,6 +261,7 @@ def indoor_scenario(quick: bool) -> Scenario:
                         "dlt": {"max_rms_px": math.inf}, "ids": "truth"},
         "tracking": {"enabled": False},
         "vlc": {"scheme": "none"},  # constant LEDs, as the paper's
+        "render": {"time_step_s": indoor_time_step_s(INDOOR_EXPOSURES_S[0])},
     }
     from drive_sim.world.scenario import from_dict
 
@@ -326,7 +339,8 @@ def _indoor_points(quick: bool) -> list[SweepPoint]:
     rooms = (("static, 14 LEDs (Figs. 21-23)", indoor_scenario(quick), levels),
              (f"cam2 {INDOOR_RAISED_M:g} m higher (§5.2's one camera against two)", raised_indoor_scenario(quick),
               raised_levels))
-    return [SweepPoint(name, float(k), base.replace(camera__exposure_s=INDOOR_EXPOSURES_S[k], effects__blooming_level=float(k)))
+    return [SweepPoint(name, float(k), base.replace(camera__exposure_s=INDOOR_EXPOSURES_S[k], effects__blooming_level=float(k),
+                                                    render__time_step_s=indoor_time_step_s(INDOOR_EXPOSURES_S[k])))
             for name, base, ks in rooms for k in ks]
 
 
