@@ -64,6 +64,7 @@ the top-left pixel.
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass, field
 
 import cv2
@@ -770,15 +771,173 @@ class FlatMap:
         return int(S[ib, jb] - S[i0, jb] - S[ib, j0] + S[i0, j0]) == 0
 
 
+@numba.njit(nogil=True, cache=True)
+def _window_nb(sub, img_sub, level, ring, own, own_at, a0, b0, H, W, min_pixels, bias, power):  # pragma: no cover - compiled
+    """``_label_cores``'s work in one core's window, compiled: its LED pixels (``sub`` >
+    ``level``, an integer: the threshold's floor, as cv2.threshold compares), less the
+    ring rows / columns flagged in ``ring`` (top, bottom, left, right) and, inside the
+    core at ``own_at`` (row, col), the pixels ``own`` does not hold (``own`` (0, 0): all);
+    8-connected components, numbered in the raster order of their first pixel (OpenCV's
+    numbering); each one's box, area and ``_to_measure``'s verdict; the measured ones'
+    ``_measure_nb``. Returns (comp (n, 10) int64: verdict (0 measured, 1 edge, 2 small),
+    r0, r1, c0, c1 (frame, inclusive), area, sum of columns, of rows, peak, fringe length;
+    profiles, concatenated by box height; fringe x, y, weights, concatenated)."""
+    Hb, Wb = sub.shape
+    binary = np.zeros((Hb, Wb), np.bool_)
+    for i in range(Hb):
+        for j in range(Wb):
+            binary[i, j] = sub[i, j] > level
+    if ring[0]:
+        binary[0, :] = False
+    if ring[1]:
+        binary[Hb - 1, :] = False
+    if ring[2]:
+        binary[:, 0] = False
+    if ring[3]:
+        binary[:, Wb - 1] = False
+    if own.shape[0] > 0:
+        for i in range(own.shape[0]):
+            for j in range(own.shape[1]):
+                if not own[i, j]:
+                    binary[own_at[0] + i, own_at[1] + j] = False
+    # two-pass union-find; a root is its set's smallest provisional label, the label of
+    # its first pixel in raster order
+    labels = np.zeros((Hb, Wb), np.int32)
+    parent = np.zeros(Hb * Wb // 2 + 2, np.int32)
+    nxt = 1
+    for i in range(Hb):
+        for j in range(Wb):
+            if not binary[i, j]:
+                continue
+            m = 0
+            for di, dj in ((-1, -1), (-1, 0), (-1, 1), (0, -1)):
+                y, x = i + di, j + dj
+                if y < 0 or x < 0 or x >= Wb:
+                    continue
+                q = labels[y, x]
+                if q == 0:
+                    continue
+                while parent[q] != q:
+                    q = parent[q]
+                if m == 0:
+                    m = q
+                elif q != m:
+                    lo, hi = (q, m) if q < m else (m, q)
+                    parent[hi] = lo
+                    m = lo
+            if m == 0:
+                if nxt >= parent.shape[0]:
+                    grown = np.zeros(2 * parent.shape[0], np.int32)
+                    grown[: parent.shape[0]] = parent
+                    parent = grown
+                parent[nxt] = nxt
+                m = nxt
+                nxt += 1
+            labels[i, j] = m
+    final = np.zeros(nxt, np.int32)
+    n = 0
+    for q in range(1, nxt):
+        r = q
+        while parent[r] != r:
+            r = parent[r]
+        if r == q:
+            n += 1
+            final[q] = n
+        else:
+            final[q] = final[r]
+    lo_x = np.full(n + 1, Wb, np.int64)
+    lo_y = np.full(n + 1, Hb, np.int64)
+    hi_x = np.full(n + 1, -1, np.int64)
+    hi_y = np.full(n + 1, -1, np.int64)
+    area = np.zeros(n + 1, np.int64)
+    for i in range(Hb):
+        for j in range(Wb):
+            q = labels[i, j]
+            if q > 0:
+                v = final[q]
+                labels[i, j] = v
+                lo_x[v] = min(lo_x[v], j)
+                hi_x[v] = max(hi_x[v], j)
+                lo_y[v] = min(lo_y[v], i)
+                hi_y[v] = max(hi_y[v], i)
+                area[v] += 1
+    comp = np.zeros((n, 10), np.int64)
+    profiles = np.empty(0, np.float64)
+    fx = np.empty(0, np.float64)
+    fy = np.empty(0, np.float64)
+    fw = np.empty(0, np.float64)
+    others = n > 1
+    for v in range(1, n + 1):
+        x, y = lo_x[v], lo_y[v]
+        w, h = hi_x[v] - x + 1, hi_y[v] - y + 1
+        r0, c0 = y + a0, x + b0
+        c = comp[v - 1]
+        c[1], c[2], c[3], c[4], c[5] = r0, r0 + h - 1, c0, c0 + w - 1, area[v]
+        if r0 == 0 or c0 == 0 or r0 + h == H or c0 + w == W:
+            c[0] = 1
+            continue
+        if area[v] < min_pixels:
+            c[0] = 2
+            continue
+        sx, sy, profile, peak, gx, gy, gw = _measure_nb(labels, v, y, x, h, w, sub, img_sub, power, bias, others)
+        c[6], c[7], c[8], c[9] = sx, sy, peak, gw.shape[0]
+        profiles = np.concatenate((profiles, profile))
+        fx = np.concatenate((fx, gx))
+        fy = np.concatenate((fy, gy))
+        fw = np.concatenate((fw, gw))
+    return comp, profiles, fx, fy, fw
+
+
+_NO_OWN = np.zeros((0, 0), np.bool_)
+_REJECTED = {1: "edge", 2: "small"}
+# ``_label_cores`` runs ``_window_nb`` (one compiled call a core: the same blobs, centroids
+# and rejections to the bit, tests/test_detect.py) where ``_measure_compiled`` would run;
+# False: cv2's thresholding and labelling, then ``_measure`` (its reference)
+FUSED_WINDOWS = True
+
+
+def _label_window(sub, img_sub, threshold, ring, own, own_at, a0, b0, H, W, min_pixels, bias, power, blobs, rejected):
+    """``_window_nb``'s components as blobs (the weighted centroid's sums by the numpy
+    calls ``_measure_compiled`` makes: the same doubles) and rejections."""
+    comp, profiles, fx, fy, fw = _window_nb(sub, img_sub, int(math.floor(threshold)), ring, own, own_at, a0, b0, H, W,
+                                            min_pixels, int(bias), power)
+    p = f = 0
+    for verdict, r0, r1, c0, c1, area, sx, sy, peak, m in comp.tolist():
+        bbox = ((r0, r1), (c0, c1))
+        if verdict:
+            rejected.append((_REJECTED[verdict], bbox))
+            continue
+        h = r1 - r0 + 1
+        profile = profiles[p : p + h]
+        gx, gy, gw = fx[f : f + m], fy[f : f + m], fw[f : f + m]
+        p, f = p + h, f + m
+        u_mean, v_mean = sx / area + c0, sy / area + r0
+        x0, y0 = max(0, c0 - b0 - 1), max(0, r0 - a0 - 1)
+        total = gw.sum()
+        u_w = float(np.dot(gx, gw) / total) + x0 + b0 if total > 0 else u_mean
+        v_w = float(np.dot(gy, gw) / total) + y0 + a0 if total > 0 else v_mean
+        profile.setflags(write=False)
+        blobs.append(Blob(centroid_px=(float(u_mean), float(v_mean)), centroid_weighted_px=(float(u_w), float(v_w)),
+                          pixel_count=int(area), rows=bbox[0], cols=bbox[1], row_profile=profile, peak=int(peak)))
+
+
 def _label_cores(img, windows, threshold: float, bias: float, gamma: float, min_pixels: int):
     """Step 5 in each core of ``windows`` (``_core_no_bg``'s), the core labelled with a
     one-pixel ring for the fringe: (blobs, rejected)."""
     H, W = img.shape
     blobs: list[Blob] = []
     rejected: list = []
+    power = _powers(gamma) if float(bias).is_integer() else None
+    fused = FUSED_WINDOWS and COMPILED_MEASURE and power is not None and img.dtype == np.uint8
     for no_bg, (D0, E0), (r0, r1, c0, c1), own in windows:
         a0, a1, b0, b1 = max(0, r0 - 1), min(H, r1 + 1), max(0, c0 - 1), min(W, c1 + 1)
         sub = no_bg[a0 - D0 : a1 - D0, b0 - E0 : b1 - E0]
+        if fused and sub.dtype == np.uint8:
+            ring = np.array((a0 < r0, a1 > r1, b0 < c0, b1 > c1))
+            own_at = np.array((r0 - a0, c0 - b0), np.int64)
+            _label_window(sub, img[a0:a1, b0:b1], threshold, ring, _NO_OWN if own is None else own, own_at, a0, b0,
+                          H, W, min_pixels, bias, power, blobs, rejected)
+            continue
         box = cv2.threshold(sub, threshold, 1, cv2.THRESH_BINARY)[1]  # > threshold, as a comparison
         if a0 < r0:  # the ring (where the frame has it) is not the core's
             box[0] = 0

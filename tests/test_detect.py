@@ -677,3 +677,34 @@ def test_components_are_opencvs_with_stats():
         n2, labels2, stats, _ = cv2.connectedComponentsWithStats(binary, connectivity=8)
         assert n == n2 and np.array_equal(labels, labels2)
         assert np.array_equal(boxes[1:], stats[1:, :4])
+
+
+def test_fused_windows_are_the_labelling_they_replace(monkeypatch):
+    """``_window_nb`` (thresholding, the ring, labelling and step 5 of a core in one
+    compiled call) gives every blob and rejection to the bit, in the same order, as
+    OpenCV's thresholding and labelling followed by ``_measure``, on the random frames
+    (touching components, fringes, saturation, cores sharing a box), with a non-unit
+    gamma, for the whole-frame and the tracked detectors."""
+    import positioning.detect as det
+
+    frames = _random_frames(np.random.default_rng(15))
+    for gamma in (1.0, 2.2):
+        for img in frames:
+            full = det.detect_sampled(img, AT_KERNEL, gamma)
+            H, W = img.shape
+            regions = [(b.rows[0] - 12, b.rows[1] + 13, b.cols[0] - 12, b.cols[1] + 13) for b in full.blobs]
+            runs = []
+            for fused in (True, False):
+                monkeypatch.setattr(det, "FUSED_WINDOWS", fused)
+                runs.append([detect_leds_fast(img, AT_KERNEL, gamma), det.detect_sampled(img, AT_KERNEL, gamma),
+                             det.detect_tracked(img, regions, full, AT_KERNEL, gamma)])
+            for a, b in zip(*runs):
+                if a is None or b is None:
+                    assert a is None and b is None
+                    continue
+                assert a.rejected == b.rejected and len(a.blobs) == len(b.blobs)
+                for x, y in zip(a.blobs, b.blobs):
+                    assert (x.centroid_px, x.centroid_weighted_px, x.pixel_count, x.rows, x.cols, x.peak) == \
+                        (y.centroid_px, y.centroid_weighted_px, y.pixel_count, y.rows, y.cols, y.peak)
+                    assert x.row_profile.tobytes() == y.row_profile.tobytes()
+    assert sum(len(r.blobs) for r in runs[0] if r is not None) > 10  # the frames hold blobs
