@@ -182,6 +182,21 @@ def test_sensor_noise_is_fresh_every_frame_and_reproducible():
     assert np.corrcoef(pa[bg], shifted[bg])[0, 1] > 0.99
 
 
+def test_the_background_drawn_beside_the_lamps_is_the_sequential_frame():
+    """``CameraRenderer.render`` draws the background noise on another thread while it
+    computes the lamps; the frame is ``ExposureModel.frame``'s of the same exposure, bit
+    for bit (the generator's draws in the same order: the background's key, then the LED
+    pixels), every frame."""
+    sc = small(effects__background_luminance_cd_m2=300.0)
+    lamps = LampMap([1, 2], [[0.0, 0.0, 3.0], [0.4, 0.2, 3.5]], 0.3, 4096.0)
+    r = render.CameraRenderer(up_camera(sc), model_of(sc), lamps)
+    traj = ConstantTurn(speed_mps=5.0)
+    for k in (0, 1, 7):
+        flat, h = r.led_exposure(traj, 0.01 * k)
+        assert len(flat) > 100
+        assert np.array_equal(r.render(traj, 0.01 * k, k), r.model.frame("up", k, (r.H, r.W), flat, h))
+
+
 def test_sensor_noise_has_the_shot_and_read_noise_of_its_charge():
     """Lamp interior at ISO 100 with a 2000 e- full well: 4096 cd/m^2 for 1/2000 s is
     2.048 / 10.9 of grey 255's exposure, 376 e- (+ 0.5 e- of background), shot noise

@@ -232,6 +232,29 @@ class ExposureModel:
         return pairs
 
     # --- the frame -----------------------------------------------------------------
+    def sensor_background(self, camera_name: str, frame_index: int, shape: tuple[int, int]):
+        """``frame``'s first part with sensor noise: (the frame (H, W) uint8 with every
+        pixel's background grey, its generator after the background's key). It needs no
+        LED exposure and its pass releases the GIL: the fast renderer runs it on another
+        core while it computes the lamps (``CameraRenderer.render``)."""
+        from drive_sim.camera import background_noise  # numba (~0.5 s to load): for sensor noise only
+
+        rng = np.random.default_rng([int(self.seed), zlib.crc32(camera_name.encode()), int(frame_index), SENSOR_STREAM])
+        img = np.empty(shape, np.uint8)
+        background_noise.fill(img.reshape(-1), self._background_pairs, np.uint64(rng.bit_generator.random_raw()))
+        return img, rng
+
+    def sensor_leds(self, img: np.ndarray, rng, flat: np.ndarray, h_led: np.ndarray) -> np.ndarray:
+        """``frame``'s second part with sensor noise: the LED pixels drawn into ``img``
+        from ``rng`` (``sensor_background``'s), in flat-index order; returns ``img``."""
+        keep = h_led > 0
+        flat, h = flat[keep], h_led[keep]
+        if len(flat):
+            c = self.electrons_per_exposure
+            electrons = rng.poisson((h + self.background_exposure) * c) + rng.normal(0.0, self.read_noise_e, len(flat))
+            img.ravel()[flat] = self.sensor_grey(electrons)
+        return img
+
     def frame(self, camera_name: str, frame_index: int, shape: tuple[int, int], flat: np.ndarray, h_led: np.ndarray) -> np.ndarray:
         """The camera's grey frame (H, W) uint8 from the LED exposure ``h_led`` (M,)
         [cd s/m^2] at flat pixel indices ``flat`` (M,) (sorted, unique; every other pixel
@@ -247,18 +270,7 @@ class ExposureModel:
         """
         H, W = shape
         if self.noise == "sensor":
-            from drive_sim.camera import background_noise  # numba (~0.5 s to load): for sensor noise only
-
-            rng = np.random.default_rng([int(self.seed), zlib.crc32(camera_name.encode()), int(frame_index), SENSOR_STREAM])
-            img = np.empty((H, W), np.uint8)
-            background_noise.fill(img.reshape(-1), self._background_pairs, np.uint64(rng.bit_generator.random_raw()))
-            keep = h_led > 0
-            flat, h = flat[keep], h_led[keep]
-            if len(flat):
-                c = self.electrons_per_exposure
-                electrons = rng.poisson((h + self.background_exposure) * c) + rng.normal(0.0, self.read_noise_e, len(flat))
-                img.ravel()[flat] = self.sensor_grey(electrons)
-            return img
+            return self.sensor_leds(*self.sensor_background(camera_name, frame_index, shape), flat, h_led)
         bg_off, led_off = noise_offsets(self.seed, camera_name, frame_index, H, W)
         img = background_image(self, H, W, bg_off)
         if len(flat):

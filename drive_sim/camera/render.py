@@ -51,6 +51,7 @@ import math
 import os
 import shutil
 import secrets
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -203,8 +204,16 @@ class CameraRenderer:
                 raise NotImplementedError("the reference renderer draws no car lights ([traffic] lights)")
             return reference_frame(self.camera, self.model, trajectory, t_frame_s, self.lamps, waveforms, frame_index,
                                    self.time_step_s)
+        model = self.model
+        if model.noise == "sensor":  # the background's noise on another core meanwhile (its pass releases the GIL)
+            background = _background_thread().submit(model.sensor_background, self.camera.name, frame_index, (self.H, self.W))
+            try:
+                flat, h = self.led_exposure(trajectory, t_frame_s, waveforms)
+            finally:
+                img, rng = background.result()
+            return model.sensor_leds(img, rng, flat, h)
         flat, h = self.led_exposure(trajectory, t_frame_s, waveforms)
-        return self.model.frame(self.camera.name, frame_index, (self.H, self.W), flat, h)
+        return model.frame(self.camera.name, frame_index, (self.H, self.W), flat, h)
 
     # --- LED exposure -------------------------------------------------------------
     def led_exposure(self, trajectory: Trajectory, t_frame_s: float, waveforms: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -625,6 +634,19 @@ def render_camera(scenario, camera: RigCamera, trajectory: Trajectory, t_frame_s
     builds one per camera once, this builds one per call)."""
     return CameraRenderer.for_scenario(scenario.replace(render__renderer="fast"), camera, lamps).render(
         trajectory, t_frame_s, frame_index, waveforms)
+
+
+_BACKGROUND_THREADS: dict[int, ThreadPoolExecutor] = {}
+
+
+def _background_thread() -> ThreadPoolExecutor:
+    """The thread that draws the frames' background noise (``CameraRenderer.render``):
+    one per process, started on first use; per process id, since a forked child (the
+    drive's render process) inherits the executor but not its thread."""
+    pid = os.getpid()
+    if pid not in _BACKGROUND_THREADS:
+        _BACKGROUND_THREADS[pid] = ThreadPoolExecutor(max_workers=1, thread_name_prefix="background-noise")
+    return _BACKGROUND_THREADS[pid]
 
 
 class RigRenderer:
