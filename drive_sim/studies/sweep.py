@@ -224,9 +224,11 @@ INDOOR_EXPOSURES_S = tuple(float(x) for x in np.geomspace(1 / 32000, 1 / 5, 14))
 
 
 # the room is static (speed 0, constant LEDs): every sub-period of Algorithm 1 sees the
-# same scene, so any T = exposure / n renders the same frame (a row's window, one
-# exposure long, holds exactly n sub-periods); T of at most 1 ms instead of a row time
-# (14592 sub-periods at 1/5 s: 63 s a frame pair at level 13, 20 MP)
+# same scene, so any T = exposure / n gives every pixel the same exposure, to rounding
+# (a row's window, one exposure long, holds exactly n sub-periods; the sensor's draws
+# from an exposure that differs in its last bits may differ: another realisation of the
+# same noise); T of at most 1 ms instead of a row time (14592 sub-periods at 1/5 s:
+# 63 s a frame pair at level 13, 20 MP)
 INDOOR_MAX_STEP_S = 1e-3
 
 
