@@ -772,34 +772,11 @@ class FlatMap:
 
 
 @numba.njit(nogil=True, cache=True)
-def _window_nb(sub, img_sub, level, ring, own, own_at, a0, b0, H, W, min_pixels, bias, power):  # pragma: no cover - compiled
-    """``_label_cores``'s work in one core's window, compiled: its LED pixels (``sub`` >
-    ``level``, an integer: the threshold's floor, as cv2.threshold compares), less the
-    ring rows / columns flagged in ``ring`` (top, bottom, left, right) and, inside the
-    core at ``own_at`` (row, col), the pixels ``own`` does not hold (``own`` (0, 0): all);
-    8-connected components, numbered in the raster order of their first pixel (OpenCV's
-    numbering); each one's box, area and ``_to_measure``'s verdict; the measured ones'
-    ``_measure_nb``. Returns (comp (n, 10) int64: verdict (0 measured, 1 edge, 2 small),
-    r0, r1, c0, c1 (frame, inclusive), area, sum of columns, of rows, peak, fringe length;
-    profiles, concatenated by box height; fringe x, y, weights, concatenated)."""
-    Hb, Wb = sub.shape
-    binary = np.zeros((Hb, Wb), np.bool_)
-    for i in range(Hb):
-        for j in range(Wb):
-            binary[i, j] = sub[i, j] > level
-    if ring[0]:
-        binary[0, :] = False
-    if ring[1]:
-        binary[Hb - 1, :] = False
-    if ring[2]:
-        binary[:, 0] = False
-    if ring[3]:
-        binary[:, Wb - 1] = False
-    if own.shape[0] > 0:
-        for i in range(own.shape[0]):
-            for j in range(own.shape[1]):
-                if not own[i, j]:
-                    binary[own_at[0] + i, own_at[1] + j] = False
+def _label8_nb(binary):  # pragma: no cover - compiled
+    """8-connected components of a bool image, numbered 1..n in the raster order of their
+    first 2 x 2 block (OpenCV's numbering: tests/test_detect.py): (labels (H, W) int32,
+    n, each label's first and last column and row, its area; index 0 unused)."""
+    Hb, Wb = binary.shape
     # two-pass union-find; a root is its set's smallest provisional label, the label of
     # its first pixel in raster order
     labels = np.zeros((Hb, Wb), np.int32)
@@ -834,17 +811,27 @@ def _window_nb(sub, img_sub, level, ring, own, own_at, a0, b0, H, W, min_pixels,
                 m = nxt
                 nxt += 1
             labels[i, j] = m
-    final = np.zeros(nxt, np.int32)
-    n = 0
+    root = np.zeros(nxt, np.int32)
     for q in range(1, nxt):
         r = q
         while parent[r] != r:
             r = parent[r]
-        if r == q:
-            n += 1
-            final[q] = n
-        else:
-            final[q] = final[r]
+        root[q] = r
+    # numbered in the raster order of their first 2 x 2 block, as OpenCV's block-based
+    # labelling numbers them (a block's pixels are all 8-adjacent: one component each)
+    number = np.zeros(nxt, np.int32)
+    n = 0
+    for bi in range(0, Hb, 2):
+        for bj in range(0, Wb, 2):
+            for i in range(bi, min(bi + 2, Hb)):
+                for j in range(bj, min(bj + 2, Wb)):
+                    q = labels[i, j]
+                    if q > 0 and number[root[q]] == 0:
+                        n += 1
+                        number[root[q]] = n
+    final = np.zeros(nxt, np.int32)
+    for q in range(1, nxt):
+        final[q] = number[root[q]]
     lo_x = np.full(n + 1, Wb, np.int64)
     lo_y = np.full(n + 1, Hb, np.int64)
     hi_x = np.full(n + 1, -1, np.int64)
@@ -861,6 +848,38 @@ def _window_nb(sub, img_sub, level, ring, own, own_at, a0, b0, H, W, min_pixels,
                 lo_y[v] = min(lo_y[v], i)
                 hi_y[v] = max(hi_y[v], i)
                 area[v] += 1
+    return labels, n, lo_x, lo_y, hi_x, hi_y, area
+
+
+@numba.njit(nogil=True, cache=True)
+def _window_nb(sub, img_sub, level, ring, own, own_at, a0, b0, H, W, min_pixels, bias, power):  # pragma: no cover - compiled
+    """``_label_cores``'s work in one core's window, compiled: its LED pixels (``sub`` >
+    ``level``, an integer: the threshold's floor, as cv2.threshold compares), less the
+    ring rows / columns flagged in ``ring`` (top, bottom, left, right) and, inside the
+    core at ``own_at`` (row, col), the pixels ``own`` does not hold (``own`` (0, 0): all);
+    8-connected components in OpenCV's numbering (``_label8_nb``); each one's box, area and ``_to_measure``'s verdict; the measured ones'
+    ``_measure_nb``. Returns (comp (n, 10) int64: verdict (0 measured, 1 edge, 2 small),
+    r0, r1, c0, c1 (frame, inclusive), area, sum of columns, of rows, peak, fringe length;
+    profiles, concatenated by box height; fringe x, y, weights, concatenated)."""
+    Hb, Wb = sub.shape
+    binary = np.zeros((Hb, Wb), np.bool_)
+    for i in range(Hb):
+        for j in range(Wb):
+            binary[i, j] = sub[i, j] > level
+    if ring[0]:
+        binary[0, :] = False
+    if ring[1]:
+        binary[Hb - 1, :] = False
+    if ring[2]:
+        binary[:, 0] = False
+    if ring[3]:
+        binary[:, Wb - 1] = False
+    if own.shape[0] > 0:
+        for i in range(own.shape[0]):
+            for j in range(own.shape[1]):
+                if not own[i, j]:
+                    binary[own_at[0] + i, own_at[1] + j] = False
+    labels, n, lo_x, lo_y, hi_x, hi_y, area = _label8_nb(binary)
     comp = np.zeros((n, 10), np.int64)
     profiles = np.empty(0, np.float64)
     fx = np.empty(0, np.float64)
@@ -1157,18 +1176,34 @@ def _clusters(binary: np.ndarray | None, cell: int = CLUSTER_CELL_PX, grid: np.n
     if grid is None:
         grid = _cell_max(binary, cell)
     H, W = binary.shape if binary is not None else shape
-    n, labels, stats = _components((grid > 0).view(np.uint8))
-    boxes = stats[1:]  # x, y, w, h [cells]
+    labels, boxes, mixed = _groups_nb(np.ascontiguousarray(grid > 0))
     out = []
-    for g, (x, y, w, h) in enumerate(boxes, start=1):
+    for g, ((x, y, w, h), shared) in enumerate(zip(boxes.tolist(), mixed.tolist()), start=1):
         r0, r1, c0, c1 = y * cell, min(H, (y + h) * cell), x * cell, min(W, (x + w) * cell)
         # another group's cells inside this box: this group's own pixels only (None: all)
-        others = labels[y : y + h, x : x + w]
         own = None
-        if np.any((others != g) & (others != 0)):
-            own = np.repeat(np.repeat(others == g, cell, axis=0), cell, axis=1)[: r1 - r0, : c1 - c0]
+        if shared:
+            own = np.repeat(np.repeat(labels[y : y + h, x : x + w] == g, cell, axis=0), cell, axis=1)[: r1 - r0, : c1 - c0]
         out.append((r0, r1, c0, c1, own))
     return out
+
+
+@numba.njit(nogil=True, cache=True)
+def _groups_nb(grid):  # pragma: no cover - compiled
+    """``_clusters``' groups of a bool cell grid (``_label8_nb``): (labels, each group's
+    box x, y, w, h [cells] (n, 4), whether another group's cell lies in its box (n,))."""
+    labels, n, lo_x, lo_y, hi_x, hi_y, _ = _label8_nb(grid)
+    boxes = np.empty((n, 4), np.int64)
+    mixed = np.zeros(n, np.bool_)
+    for g in range(1, n + 1):
+        boxes[g - 1, 0], boxes[g - 1, 1] = lo_x[g], lo_y[g]
+        boxes[g - 1, 2], boxes[g - 1, 3] = hi_x[g] - lo_x[g] + 1, hi_y[g] - lo_y[g] + 1
+        for i in range(lo_y[g], hi_y[g] + 1):
+            for j in range(lo_x[g], hi_x[g] + 1):
+                v = labels[i, j]
+                if v != 0 and v != g:
+                    mixed[g - 1] = True
+    return labels, boxes, mixed
 
 
 def _noise_strips(shape: tuple[int, int], k: int) -> list:

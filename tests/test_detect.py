@@ -708,3 +708,41 @@ def test_fused_windows_are_the_labelling_they_replace(monkeypatch):
                         (y.centroid_px, y.centroid_weighted_px, y.pixel_count, y.rows, y.cols, y.peak)
                     assert x.row_profile.tobytes() == y.row_profile.tobytes()
     assert sum(len(r.blobs) for r in runs[0] if r is not None) > 10  # the frames hold blobs
+
+
+def _clusters_cv2(grid, cell, shape):
+    """``_clusters`` as it was before ``_groups_nb``: OpenCV's labelling of the cell grid."""
+    import cv2
+
+    H, W = shape
+    n, labels, stats, _ = cv2.connectedComponentsWithStats((grid > 0).view(np.uint8), connectivity=8)
+    out = []
+    for g in range(1, n):
+        x, y, w, h = (int(v) for v in stats[g, :4])
+        r0, r1, c0, c1 = y * cell, min(H, (y + h) * cell), x * cell, min(W, (x + w) * cell)
+        others = labels[y : y + h, x : x + w]
+        own = None
+        if np.any((others != g) & (others != 0)):
+            own = np.repeat(np.repeat(others == g, cell, axis=0), cell, axis=1)[: r1 - r0, : c1 - c0]
+        out.append((r0, r1, c0, c1, own))
+    return out
+
+
+def test_cell_groups_are_opencvs():
+    """``_clusters``' compiled labelling of the cell grid (``_groups_nb``) gives OpenCV's
+    groups in OpenCV's order, with the same boxes and own-cell masks, on random grids from
+    sparse to nearly full (groups inside others' boxes included) and partial last cells."""
+    from positioning.detect import _clusters
+
+    rng = np.random.default_rng(31)
+    shared = 0
+    for trial in range(300):
+        gh, gw = (int(v) for v in rng.integers(1, 40, 2))
+        grid = rng.random((gh, gw)) < rng.uniform(0.02, 0.9)
+        shape = (gh * 16 - int(rng.integers(0, 16)), gw * 16 - int(rng.integers(0, 16)))
+        got, want = _clusters(None, 16, grid, shape), _clusters_cv2(grid, 16, shape)
+        assert [g[:4] for g in got] == [g[:4] for g in want]
+        for a, b in zip(got, want):
+            assert (a[4] is None) == (b[4] is None) and (a[4] is None or np.array_equal(a[4], b[4]))
+            shared += a[4] is not None
+    assert shared > 50  # the own-cell masks were exercised
