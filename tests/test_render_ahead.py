@@ -84,3 +84,24 @@ def test_a_drive_killed_outright_leaves_no_render_process(small_drive, drive_sim
     proc.wait(timeout=30)
     _, alive = psutil.wait_procs(children, timeout=20)
     assert not alive, [p.pid for p in alive]
+
+
+def test_a_drive_that_stops_mid_render_gets_no_traceback_from_the_process(capfd):
+    """The drive closes (an interruption) while its process still renders the next frame:
+    the process finds the pipe closed when it answers and ends quietly."""
+    drive = _drive()
+
+    def render_frame(k):
+        time.sleep(1.0)
+        return loop.Drive.render_frame(drive, k)
+
+    drive.render_frame = render_frame
+    ahead = RenderAhead(drive, process=True)
+    ahead.request(1)
+    time.sleep(0.2)  # the child is inside the render
+    child = ahead._child
+    ahead._conn.close()  # as an interrupted drive's exit closes it, before the answer
+    child.join(timeout=20)
+    assert not child.is_alive() and child.exitcode == 0
+    ahead._slot.close()
+    assert "Traceback" not in capfd.readouterr().err

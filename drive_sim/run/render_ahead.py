@@ -142,18 +142,27 @@ def _serve(drive, conn, drive_end, slot, shapes) -> None:
         if k is None:
             return
         try:
-            rendered = drive.render_frame(k)
-            if rendered is None:
-                conn.send(("frame", None))
-                continue
-            images, truth_pixels, render_ms = rendered
-            offset = 0
-            for name, (h, w) in shapes:
-                img = images[name]
-                if img.shape != (h, w) or img.dtype != np.uint8:
-                    raise ValueError(f"{name}'s frame is {img.shape} {img.dtype}, not ({h}, {w}) uint8")
-                view[offset:offset + h * w] = img.reshape(-1)
-                offset += h * w
-            conn.send(("frame", (truth_pixels, render_ms)))
+            reply = ("frame", _render_into(drive, k, view, shapes))
         except Exception:  # noqa: BLE001 -- handed to the drive, which raises it
-            conn.send(("error", traceback.format_exc()))
+            reply = ("error", traceback.format_exc())
+        try:
+            conn.send(reply)
+        except (BrokenPipeError, EOFError, OSError):  # the drive stopped (an interruption) while this frame rendered
+            return
+
+
+def _render_into(drive, k: int, view: np.ndarray, shapes):
+    """Frame k rendered, its images written into the shared slot: (truth pixels, render
+    time [ms]), or None for a frame the cameras never deliver."""
+    rendered = drive.render_frame(k)
+    if rendered is None:
+        return None
+    images, truth_pixels, render_ms = rendered
+    offset = 0
+    for name, (h, w) in shapes:
+        img = images[name]
+        if img.shape != (h, w) or img.dtype != np.uint8:
+            raise ValueError(f"{name}'s frame is {img.shape} {img.dtype}, not ({h}, {w}) uint8")
+        view[offset:offset + h * w] = img.reshape(-1)
+        offset += h * w
+    return truth_pixels, render_ms
