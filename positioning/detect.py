@@ -1133,38 +1133,6 @@ def _frame_pass(img: np.ndarray, strips: list | None = None):
     return cmax, cmin, int(colmin.min()), (int(sample[0]), int(sample[1])), (shist if strips else None)
 
 
-@numba.njit(nogil=True, cache=True)
-def _label_boxes_nb(labels, n):  # pragma: no cover - compiled
-    """Each label's box (x, y, w, h) of a labelled image, labels 1 .. n - 1 (row 0: unused)."""
-    box = np.zeros((n, 4), np.int64)
-    lo_x = np.full(n, labels.shape[1], np.int64)
-    lo_y = np.full(n, labels.shape[0], np.int64)
-    hi_x = np.full(n, -1, np.int64)
-    hi_y = np.full(n, -1, np.int64)
-    for i in range(labels.shape[0]):
-        row = labels[i]
-        for j in range(labels.shape[1]):
-            v = row[j]
-            if v > 0:
-                lo_x[v] = min(lo_x[v], j)
-                hi_x[v] = max(hi_x[v], j)
-                lo_y[v] = min(lo_y[v], i)
-                hi_y[v] = max(hi_y[v], i)
-    for v in range(1, n):
-        box[v, 0], box[v, 1] = lo_x[v], lo_y[v]
-        box[v, 2], box[v, 3] = hi_x[v] - lo_x[v] + 1, hi_y[v] - lo_y[v] + 1
-    return box
-
-
-def _components(binary: np.ndarray):
-    """8-connected components of a uint8 image: (count with the background, labels, each
-    label's box x, y, w, h (row 0 unused)): cv2.connectedComponentsWithStats's labels and
-    boxes, without its statistics pass over every pixel (~7x the labelling on a frame's
-    cell grid)."""
-    n, labels = cv2.connectedComponents(binary, connectivity=8)
-    return n, labels, _label_boxes_nb(labels, n)
-
-
 def _clusters(binary: np.ndarray | None, cell: int = CLUSTER_CELL_PX, grid: np.ndarray | None = None,
               shape: tuple[int, int] | None = None) -> list:
     """The groups of nonzero pixels of a uint8 image: cells of ``cell`` px that hold
@@ -1258,8 +1226,8 @@ def _fitted_kernel(img: np.ndarray, cell_max: np.ndarray, min_contrast: float,
     # the groups of bright cells (``_clusters``' boxes, [px]): their largest smaller side
     H, W = img.shape
     cell = CLUSTER_CELL_PX
-    _, _, stats = _components((cell_max > lo + (hi - lo) // 2).view(np.uint8))
-    x, y, w, h = (stats[1:, i] for i in range(4))
+    _, boxes, _ = _groups_nb(np.ascontiguousarray(cell_max > lo + (hi - lo) // 2))
+    x, y, w, h = (boxes[:, i] for i in range(4))
     sides = np.minimum(np.minimum(H, (y + h) * cell) - y * cell, np.minimum(W, (x + w) * cell) - x * cell)
     if not len(sides) or int(sides.max()) < k - 2 * FIT_STRIDE:
         return k

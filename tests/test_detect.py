@@ -663,20 +663,23 @@ def test_region_pass_is_the_cells_it_replaces():
         assert np.array_equal(cmax, _cell_max(np.ascontiguousarray(img[r0:r1, c0:c1]), 16))
 
 
-def test_components_are_opencvs_with_stats():
-    """``_components`` (labels without the statistics pass, boxes compiled) gives the
-    labels and boxes of cv2.connectedComponentsWithStats, in its order."""
+def test_compiled_labelling_is_opencvs_with_stats():
+    """``_label8_nb`` (the detector's one 8-connected labelling: the cores' windows, the
+    cell groups, the kernel's fit) gives cv2.connectedComponentsWithStats's labels, in its
+    numbering, and its boxes and areas, on grids from sparse to nearly full, odd sizes."""
     import cv2
 
-    from positioning.detect import _components
+    from positioning.detect import _label8_nb
 
     rng = np.random.default_rng(23)
-    for density in (0.001, 0.05, 0.3):
-        binary = (rng.random((150, 225)) < density).view(np.uint8)
-        n, labels, boxes = _components(binary)
-        n2, labels2, stats, _ = cv2.connectedComponentsWithStats(binary, connectivity=8)
-        assert n == n2 and np.array_equal(labels, labels2)
-        assert np.array_equal(boxes[1:], stats[1:, :4])
+    for density in (0.001, 0.05, 0.3, 0.6, 0.9):
+        for shape in ((150, 225), (7, 3), (1, 40), (33, 1), (61, 59)):
+            binary = rng.random(shape) < density
+            labels, n, lo_x, lo_y, hi_x, hi_y, area = _label8_nb(binary)
+            n2, labels2, stats, _ = cv2.connectedComponentsWithStats(binary.view(np.uint8), connectivity=8)
+            assert n + 1 == n2 and np.array_equal(labels, labels2)
+            got = np.stack([lo_x, lo_y, hi_x - lo_x + 1, hi_y - lo_y + 1, area], axis=1)[1:]
+            assert np.array_equal(got, stats[1:])
 
 
 def test_fused_windows_are_the_labelling_they_replace(monkeypatch):
