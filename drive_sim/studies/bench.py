@@ -2,7 +2,9 @@
 
 One run, after a warm-up, on the scenario's drive as it is (highway-env traffic and
 lane changes included), medians; the stages one at a time on one core (OpenCV's own
-threads set to 1), the steps as a drive runs them (both cores):
+threads set to 1; ``render`` draws its background noise on a second thread meanwhile,
+as the renderer always does: ``CameraRenderer.render``), the steps as a drive runs them
+(both cores, the render in its own process):
 
 - ``stages_ms``: per camera frame ``render`` (the scenario's physical camera),
   ``render_paper`` (the same geometry with the paper's camera: pixel-centre coverage,
