@@ -493,21 +493,25 @@ def _measure_compiled(labels, stats, no_bg, image, offset, frame_shape, min_pixe
     others = len(stats) > 2
     for k, x, y, w, h, area, r0, c0, bbox in _to_measure(stats, offset, frame_shape, min_pixels, rejected):
         sx, sy, profile, peak, gx, gy, gw = _measure_nb(labels, k, y, x, h, w, no_bg, image, power, bias, others)
-        u_mean, v_mean = sx / area + c0, sy / area + r0  # exact: integer sums, one rounding
-        y0, x0 = max(0, y - 1), max(0, x - 1)
-        total = gw.sum()
-        u_w = float(np.dot(gx, gw) / total) + x0 + ox if total > 0 else u_mean  # BLAS ddot, as gx @ gw
-        v_w = float(np.dot(gy, gw) / total) + y0 + oy if total > 0 else v_mean
-        profile.setflags(write=False)
-        blobs.append(Blob(
-            centroid_px=(float(u_mean), float(v_mean)),
-            centroid_weighted_px=(float(u_w), float(v_w)),
-            pixel_count=int(area),
-            rows=bbox[0],
-            cols=bbox[1],
-            row_profile=profile,
-            peak=int(peak),
-        ))
+        blobs.append(_compiled_blob(sx, sy, area, bbox, (oy, ox), profile, peak, gx, gy, gw))
+
+
+def _compiled_blob(sx, sy, area, bbox, offset, profile, peak, gx, gy, gw) -> Blob:
+    """A blob from ``_measure_nb``'s sums: its component's column and row sums, area and
+    box (frame pixels), ``offset`` (row, col) the frame pixel of its labelled window's
+    top-left, its row profile, peak and fringe (columns, rows of the window, weights);
+    the weighted centroid's sums by numpy (BLAS ddot, as gx @ gw: the same doubles as
+    ``_measure``'s numpy code)."""
+    (r0, _), (c0, _) = bbox
+    oy, ox = offset
+    u_mean, v_mean = sx / area + c0, sy / area + r0  # exact: integer sums, one rounding
+    y0, x0 = max(0, r0 - oy - 1), max(0, c0 - ox - 1)  # the fringe's first row and column in the window
+    total = gw.sum()
+    u_w = float(np.dot(gx, gw) / total) + x0 + ox if total > 0 else u_mean
+    v_w = float(np.dot(gy, gw) / total) + y0 + oy if total > 0 else v_mean
+    profile.setflags(write=False)
+    return Blob(centroid_px=(float(u_mean), float(v_mean)), centroid_weighted_px=(float(u_w), float(v_w)),
+                pixel_count=int(area), rows=bbox[0], cols=bbox[1], row_profile=profile, peak=int(peak))
 
 
 def _kernel(img: np.ndarray, options: DetectOptions) -> int:
@@ -916,8 +920,7 @@ FUSED_WINDOWS = True
 
 
 def _label_window(sub, img_sub, threshold, ring, own, own_at, a0, b0, H, W, min_pixels, bias, power, blobs, rejected):
-    """``_window_nb``'s components as blobs (the weighted centroid's sums by the numpy
-    calls ``_measure_compiled`` makes: the same doubles) and rejections."""
+    """``_window_nb``'s components as blobs (``_compiled_blob``) and rejections."""
     comp, profiles, fx, fy, fw = _window_nb(sub, img_sub, int(math.floor(threshold)), ring, own, own_at, a0, b0, H, W,
                                             min_pixels, int(bias), power)
     p = f = 0
@@ -927,17 +930,9 @@ def _label_window(sub, img_sub, threshold, ring, own, own_at, a0, b0, H, W, min_
             rejected.append((_REJECTED[verdict], bbox))
             continue
         h = r1 - r0 + 1
-        profile = profiles[p : p + h]
-        gx, gy, gw = fx[f : f + m], fy[f : f + m], fw[f : f + m]
+        blobs.append(_compiled_blob(sx, sy, area, bbox, (a0, b0), profiles[p : p + h], peak,
+                                    fx[f : f + m], fy[f : f + m], fw[f : f + m]))
         p, f = p + h, f + m
-        u_mean, v_mean = sx / area + c0, sy / area + r0
-        x0, y0 = max(0, c0 - b0 - 1), max(0, r0 - a0 - 1)
-        total = gw.sum()
-        u_w = float(np.dot(gx, gw) / total) + x0 + b0 if total > 0 else u_mean
-        v_w = float(np.dot(gy, gw) / total) + y0 + a0 if total > 0 else v_mean
-        profile.setflags(write=False)
-        blobs.append(Blob(centroid_px=(float(u_mean), float(v_mean)), centroid_weighted_px=(float(u_w), float(v_w)),
-                          pixel_count=int(area), rows=bbox[0], cols=bbox[1], row_profile=profile, peak=int(peak)))
 
 
 def _label_cores(img, windows, threshold: float, bias: float, gamma: float, min_pixels: int):

@@ -14,7 +14,8 @@ belong to the drive alone.
 ``Drive.render_frame`` is a function of the frame index alone (the noise is seeded by
 the frame number), so the forked copy of the drive renders what the drive's own would.
 The process is forked before the drive starts threads of its own (the recorder's, the
-progress bar's); it ignores the signals the drive handles (``drive_sim.run.interrupt``:
+progress bar's; the renderer's background-noise thread, idle then, is per process id:
+the child starts its own); it ignores the signals the drive handles (``drive_sim.run.interrupt``:
 the drive stops it) and ends when its pipe closes, so a drive killed outright leaves no
 process behind. A thread is used where fork is not available (not Linux), inside a
 daemonic process (which may not have children) and for ``frames <= 1``.
