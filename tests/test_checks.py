@@ -173,6 +173,25 @@ def test_progress_in_a_log_is_a_line_every_few_percent():
     assert silent.getvalue() == ""
 
 
+def test_a_progress_line_is_written_whole():
+    """Each line goes out in one write with its newline: a signal between two writes
+    (the interruption raises in its handler) cannot leave the next message on the line."""
+    class Writes(io.StringIO):
+        def __init__(self):
+            super().__init__()
+            self.calls = []
+
+        def write(self, text):
+            self.calls.append(text)
+            return super().write(text)
+
+    log = Writes()
+    bar = progress(40, "d", stream=log)
+    for _ in range(40):
+        bar.update(1)
+    assert len(log.calls) == 20 and all(c.startswith("d: ") and c.endswith("\n") for c in log.calls)
+
+
 def test_png_beside_the_recording(tmp_path):
     import cv2
 

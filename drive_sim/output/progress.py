@@ -29,8 +29,11 @@ class LineProgress:
         if percent >= self._next_percent or self.done == self.total:
             elapsed_s = time.monotonic() - self._start
             tail = f" {self.postfix}" if self.postfix else ""
-            print(f"{self.desc}: {percent}% ({self.done}/{self.total} frames, {elapsed_s:.0f} s){tail}",
-                  file=self.stream, flush=True)
+            # one write, line and newline together: print() writes them apart, and a signal
+            # between the two (drive_sim.run.interrupt raises in the handler) left the
+            # interruption's message on the progress line (seen in tests/test_live.py)
+            self.stream.write(f"{self.desc}: {percent}% ({self.done}/{self.total} frames, {elapsed_s:.0f} s){tail}\n")
+            self.stream.flush()
             self._next_percent = (percent // STEP_PERCENT + 1) * STEP_PERCENT
 
     def set_postfix_str(self, text: str) -> None:
